@@ -1,0 +1,13 @@
+#!/usr/bin/env bash
+# The main job on a small default: plays native MinAtar breakout into a run directory (steps, episodes,
+# manifest), exports it as a rosbag2/MCAP bag and summarises it. Usage: scripts/demo.sh [OUT_DIR]
+set -euo pipefail
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$root"
+bash scripts/setup.sh
+out="${1:-runs/demo}"
+cargo build --release --bin fame
+fame="${CARGO_TARGET_DIR:-$root/target}/release/fame"
+"$fame" rollout --env minatar/breakout --seed 0 --steps 20000 --out "$out"
+"$fame" mcap "$out"
+"$fame" inspect "$out"

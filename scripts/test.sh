@@ -1,0 +1,9 @@
+#!/usr/bin/env bash
+# The test suite: sets up the project's Python environment (idempotent), then builds and runs every test of
+# the workspace with the one optimised profile. Slow learning checks are not part of it (see README.md).
+set -euo pipefail
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$root"
+bash scripts/setup.sh
+export FAME_PYTHON="$root/.venv/bin/python"
+cargo test --release --workspace "$@"

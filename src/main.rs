@@ -1,0 +1,114 @@
+//! `fame`: the command-line program over the run directory (see README.md).
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use fame_pipeline::rollout::{read_actions, rollout, Actions};
+use fame_storage::{Checkpoints, Manifest, RunDir, Table};
+
+#[derive(Parser)]
+#[command(name = "fame", version, about = "FAME continual reinforcement learning: collection, storage, evaluation")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Play an environment for N steps and write every step in the storage schema.
+    Rollout {
+        /// Environment id, e.g. `minatar/breakout` or `minatar/freeway?sticky=0&obs=shared7`.
+        #[arg(long)]
+        env: String,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        steps: u64,
+        /// Actions to play, one integer or comma-separated vector per line; uniformly random otherwise.
+        #[arg(long)]
+        actions: Option<PathBuf>,
+        /// A run directory (manifest, steps, episodes), or one `.parquet` file of steps.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Print the documented columns of the run directory's tables (Markdown).
+    Schema {
+        /// One table (steps, episodes, evals, meta_buffer); all when omitted.
+        table: Option<String>,
+    },
+    /// Summarise a run directory: manifest, tables, checkpoints.
+    Inspect { run: PathBuf },
+    /// Write the run's steps and episodes as a rosbag2 bag (MCAP + metadata.yaml), by default RUN/mcap.
+    Mcap {
+        run: PathBuf,
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+}
+
+fn main() {
+    if let Err(e) = run(Cli::parse()) {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Rollout { env, seed, steps, actions, out } => {
+            let actions = match actions {
+                Some(path) => Actions::Listed(read_actions(&path)?),
+                None => Actions::Random,
+            };
+            let s = rollout(&env, seed, steps, &actions, &out)
+                .with_context(|| format!("rollout of `{env}` into {}", out.display()))?;
+            let mean = s.mean_return.map_or("-".to_string(), |r| format!("{r:.3}"));
+            println!(
+                "{}: {} steps, {} episodes, mean return {mean}, {:.0} steps/s",
+                s.out.display(),
+                s.steps,
+                s.episodes,
+                s.steps_per_second
+            );
+        }
+        Command::Schema { table } => {
+            let tables = match table {
+                Some(name) => vec![Table::from_name(&name).with_context(|| {
+                    format!("unknown table `{name}`: expected steps, episodes, evals or meta_buffer")
+                })?],
+                None => Table::ALL.to_vec(),
+            };
+            for t in tables {
+                println!("### `{}`\n\n{}", t.name(), fame_storage::schema::markdown(t));
+            }
+        }
+        Command::Inspect { run } => inspect(&RunDir::new(run))?,
+        Command::Mcap { run, out } => {
+            let dir = RunDir::new(&run);
+            let s = fame_storage::mcap::export(&dir, out.as_deref())
+                .with_context(|| format!("exporting {} to MCAP", run.display()))?;
+            println!("{}: {} steps, {} episodes", s.path.display(), s.steps, s.episodes);
+        }
+    }
+    Ok(())
+}
+
+fn inspect(run: &RunDir) -> Result<()> {
+    let m = Manifest::load(run)?;
+    println!("run {} ({}), method {}, seed {}, status {:?}", m.run_id, run.root().display(), m.method, m.seed, m.status);
+    println!("spaces: {}", serde_json::to_string(&m.spaces)?);
+    for t in &m.sequence {
+        println!("  task {:>2} {:<28} {:?} {}/{} steps", t.position, t.name, t.status, t.steps_done, t.steps);
+    }
+    for table in Table::ALL {
+        let s = fame_storage::reader::stats(run, table)?;
+        if s.parts > 0 {
+            println!("{:<12} {:>10} rows {:>4} parts {:>10.1} MB", table.name(), s.rows, s.parts, s.bytes as f64 / 1e6);
+        }
+    }
+    for c in Checkpoints::new(run).list()? {
+        println!("checkpoint {} task {} ({})", c.card.role, c.card.task_position, c.card.learner);
+    }
+    Ok(())
+}

@@ -1,0 +1,221 @@
+//! The checkpoint store: `checkpoints/<role>/task=NN/` holds `model.safetensors` (the weights, with the card
+//! also in its metadata so a lone file describes itself) and `card.json`. A checkpoint directory is written
+//! under a temporary name and renamed when complete.
+
+use std::collections::HashMap;
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use safetensors::tensor::{Dtype as SafeDtype, SafeTensors, TensorView};
+use serde::{Deserialize, Serialize};
+
+use crate::atomic;
+use crate::error::{IoContext, Result, StorageError};
+use crate::layout::{is_temporary, partition_value, temporary_name, RunDir};
+use crate::rows::Learner;
+
+pub const WEIGHTS: &str = "model.safetensors";
+pub const CARD: &str = "card.json";
+const CARD_KEY: &str = "fame:card";
+
+/// What a checkpoint is: enough to rebuild the network and place it in the run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CheckpointCard {
+    /// `dqn`, `sac` or `ppo`.
+    pub learner: String,
+    /// `fast` or `meta`.
+    pub role: String,
+    /// The network's specification (layers, sizes), as the trainer describes it.
+    pub network: serde_json::Value,
+    /// Taken at the end of this task position.
+    pub task_position: u16,
+    pub task_name: String,
+    /// The run's sequence of environment ids.
+    pub sequence: Vec<String>,
+    pub config_hash: String,
+    pub created: String,
+}
+
+/// Element type of a stored tensor.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TensorDtype {
+    F32,
+    F64,
+    I64,
+    U8,
+}
+
+impl TensorDtype {
+    fn to_safe(self) -> SafeDtype {
+        match self {
+            TensorDtype::F32 => SafeDtype::F32,
+            TensorDtype::F64 => SafeDtype::F64,
+            TensorDtype::I64 => SafeDtype::I64,
+            TensorDtype::U8 => SafeDtype::U8,
+        }
+    }
+
+    fn from_safe(d: SafeDtype) -> Option<Self> {
+        Some(match d {
+            SafeDtype::F32 => TensorDtype::F32,
+            SafeDtype::F64 => TensorDtype::F64,
+            SafeDtype::I64 => TensorDtype::I64,
+            SafeDtype::U8 => TensorDtype::U8,
+            _ => return None,
+        })
+    }
+}
+
+/// A named tensor as little-endian bytes.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Tensor {
+    pub name: String,
+    pub dtype: TensorDtype,
+    pub shape: Vec<usize>,
+    pub data: Vec<u8>,
+}
+
+impl Tensor {
+    pub fn f32(name: &str, shape: &[usize], values: &[f32]) -> Tensor {
+        let data = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+        Tensor { name: name.into(), dtype: TensorDtype::F32, shape: shape.to_vec(), data }
+    }
+
+    /// The values of an f32 tensor.
+    pub fn to_f32(&self) -> Option<Vec<f32>> {
+        (self.dtype == TensorDtype::F32)
+            .then(|| self.data.chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect())
+    }
+}
+
+/// A stored checkpoint: where it is and what it is.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Checkpoint {
+    pub dir: PathBuf,
+    pub card: CheckpointCard,
+}
+
+impl Checkpoint {
+    pub fn weights_path(&self) -> PathBuf {
+        self.dir.join(WEIGHTS)
+    }
+
+    /// Loads the tensors.
+    pub fn load(&self) -> Result<Vec<Tensor>> {
+        let path = self.weights_path();
+        let bytes = fs::read(&path).at(&path)?;
+        let bad = |detail: String| StorageError::Checkpoint { path: path.clone(), detail };
+        let st = SafeTensors::deserialize(&bytes).map_err(|e| bad(format!("not a safetensors file: {e}")))?;
+        let mut out: Vec<Tensor> = st
+            .iter()
+            .map(|(name, view)| {
+                let dtype =
+                    TensorDtype::from_safe(view.dtype()).ok_or_else(|| bad(format!("tensor `{name}`: dtype {:?} not supported", view.dtype())))?;
+                Ok(Tensor { name: name.to_string(), dtype, shape: view.shape().to_vec(), data: view.data().to_vec() })
+            })
+            .collect::<Result<_>>()?;
+        out.sort_by(|a, b| a.name.cmp(&b.name));
+        Ok(out)
+    }
+}
+
+/// The checkpoints of a run (or of a variant).
+pub struct Checkpoints {
+    root: PathBuf,
+}
+
+impl Checkpoints {
+    pub fn new(run: &RunDir) -> Self {
+        Checkpoints { root: run.checkpoints_dir() }
+    }
+
+    pub fn dir(&self, role: Learner, task_position: u16) -> PathBuf {
+        self.root.join(role.as_str()).join(format!("task={task_position:02}"))
+    }
+
+    /// Stores a checkpoint, replacing one of the same role and task only once the new one is complete.
+    pub fn save(&self, card: &CheckpointCard, tensors: &[Tensor]) -> Result<Checkpoint> {
+        let role = Learner::parse(&card.role).ok_or_else(|| StorageError::Checkpoint {
+            path: self.root.clone(),
+            detail: format!("role `{}` is not one of fast, meta, fresh, random", card.role),
+        })?;
+        let dir = self.dir(role, card.task_position);
+        let parent = dir.parent().expect("has a role directory");
+        fs::create_dir_all(parent).at(parent)?;
+        let name = dir.file_name().unwrap().to_string_lossy().into_owned();
+        let tmp = parent.join(temporary_name(&name));
+        if tmp.exists() {
+            fs::remove_dir_all(&tmp).at(&tmp)?;
+        }
+        fs::create_dir(&tmp).at(&tmp)?;
+
+        let card_json = serde_json::to_string_pretty(card).expect("a card serialises");
+        let views = tensors
+            .iter()
+            .map(|t| {
+                TensorView::new(t.dtype.to_safe(), t.shape.clone(), &t.data)
+                    .map(|v| (t.name.clone(), v))
+                    .map_err(|e| StorageError::Checkpoint { path: tmp.join(WEIGHTS), detail: format!("tensor `{}`: {e}", t.name) })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let bytes = safetensors::serialize(views, Some(HashMap::from([(CARD_KEY.to_string(), card_json.clone())])))
+            .map_err(|e| StorageError::Checkpoint { path: tmp.join(WEIGHTS), detail: e.to_string() })?;
+        atomic::write_file(&tmp.join(WEIGHTS), &bytes)?;
+        atomic::write_file(&tmp.join(CARD), card_json.as_bytes())?;
+
+        if dir.exists() {
+            let old = parent.join(format!(".{name}.old"));
+            fs::rename(&dir, &old).at(&dir)?;
+            atomic::commit(&tmp, &dir)?;
+            fs::remove_dir_all(&old).at(&old)?;
+        } else {
+            atomic::commit(&tmp, &dir)?;
+        }
+        Ok(Checkpoint { dir, card: card.clone() })
+    }
+
+    /// One checkpoint, if stored.
+    pub fn get(&self, role: Learner, task_position: u16) -> Result<Option<Checkpoint>> {
+        let dir = self.dir(role, task_position);
+        if !dir.join(CARD).exists() {
+            return Ok(None);
+        }
+        Ok(Some(Checkpoint { card: read_card(&dir)?, dir }))
+    }
+
+    /// Every complete checkpoint, ordered by role and task position.
+    pub fn list(&self) -> Result<Vec<Checkpoint>> {
+        let mut out = Vec::new();
+        if !self.root.exists() {
+            return Ok(out);
+        }
+        for role in Learner::ALL {
+            let role_dir = self.root.join(role.as_str());
+            if !role_dir.exists() {
+                continue;
+            }
+            let mut found = Vec::new();
+            for entry in fs::read_dir(&role_dir).at(&role_dir)? {
+                let entry = entry.at(&role_dir)?;
+                let name = entry.file_name().to_string_lossy().into_owned();
+                if is_temporary(&name) || name.starts_with('.') {
+                    continue;
+                }
+                if let Some(position) = partition_value(&name, "task") {
+                    found.push((position, entry.path()));
+                }
+            }
+            found.sort();
+            for (_, dir) in found {
+                out.push(Checkpoint { card: read_card(&dir)?, dir });
+            }
+        }
+        Ok(out)
+    }
+}
+
+fn read_card(dir: &Path) -> Result<CheckpointCard> {
+    let path = dir.join(CARD);
+    let text = fs::read_to_string(&path).at(&path)?;
+    serde_json::from_str(&text).map_err(|e| StorageError::Checkpoint { path, detail: format!("card.json: {e}") })
+}

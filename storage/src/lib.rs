@@ -1,0 +1,27 @@
+//! The run directory of fame, the contract every stage reads and writes: Arrow schemas of the `steps`,
+//! `episodes`, `evals` and `meta_buffer` tables, Hive-partitioned Parquet writers and readers (record-batch
+//! streams and polars LazyFrames), MCAP export and import (rosbag2), the checkpoint store and the manifest.
+//! It knows nothing of learning or environments: collection writes into it, every batch job reads from it.
+//! `storage/README.md` documents every file and column.
+
+mod atomic;
+pub mod checkpoint;
+pub mod error;
+pub mod layout;
+pub mod manifest;
+pub mod mcap;
+pub mod reader;
+pub mod rows;
+pub mod schema;
+pub mod spaces;
+pub mod writer;
+
+pub use checkpoint::{Checkpoint, CheckpointCard, Checkpoints, Tensor, TensorDtype};
+pub use error::{Result, StorageError};
+pub use layout::RunDir;
+pub use manifest::{Manifest, Status, TaskEntry};
+pub use reader::{batches, parts, scan};
+pub use rows::{BatchRows, EpisodeRow, EvalMode, EvalRow, FieldValue, Learner, MetaRow, Phase, Row, RowBuffer, StepRow};
+pub use schema::Table;
+pub use spaces::{Action, Dtype, Space, Spaces, Value, ValueStorage};
+pub use writer::{TableWriter, WriterOptions};

@@ -1,0 +1,149 @@
+//! `manifest.json`: the resolved configuration of a run and the status of every task and artifact, rewritten
+//! atomically after every change so that a reader (or `--resume`) always sees a consistent state.
+
+use std::collections::BTreeMap;
+use std::time::SystemTime;
+
+use serde::{Deserialize, Serialize};
+
+use crate::atomic;
+use crate::error::{Result, StorageError};
+use crate::layout::RunDir;
+use crate::spaces::Spaces;
+
+pub const MANIFEST_VERSION: u32 = 1;
+
+/// Progress of a task or an artifact.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Status {
+    Pending,
+    Running,
+    Complete,
+    Failed,
+}
+
+/// One task of the sequence.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TaskEntry {
+    /// Position in the sequence, from 0 (the `task` partition of `steps` and `episodes`).
+    pub position: u16,
+    /// Index among the run's distinct tasks (a task met twice has one index).
+    pub task_index: u16,
+    /// Environment id, e.g. `minatar/breakout`.
+    pub name: String,
+    /// Environment steps budgeted for the task.
+    pub steps: u64,
+    pub status: Status,
+    /// Environment steps finished so far.
+    #[serde(default)]
+    pub steps_done: u64,
+}
+
+/// A file or directory the run produced, keyed in [`Manifest::artifacts`] by its path in the run directory.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Artifact {
+    pub status: Status,
+    /// Rows, for tables.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rows: Option<u64>,
+    pub updated: String,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    pub format_version: u32,
+    pub run_id: String,
+    pub created: String,
+    pub updated: String,
+    /// The method, e.g. `fame`, `reset`, `finetune`.
+    pub method: String,
+    pub seed: u64,
+    pub spaces: Spaces,
+    pub sequence: Vec<TaskEntry>,
+    pub status: Status,
+    /// The resolved configuration, as the program read it with every default filled in.
+    pub config: serde_json::Value,
+    /// Versions of fame and of what it ran against (crates, Python packages).
+    pub versions: BTreeMap<String, String>,
+    #[serde(default)]
+    pub artifacts: BTreeMap<String, Artifact>,
+}
+
+/// The current time as RFC 3339 (UTC, seconds).
+pub fn now() -> String {
+    humantime::format_rfc3339_seconds(SystemTime::now()).to_string()
+}
+
+impl Manifest {
+    /// A fresh manifest of a run about to start: every task pending.
+    pub fn new(run_id: &str, method: &str, seed: u64, spaces: Spaces, tasks: Vec<(u16, String, u64)>) -> Self {
+        let t = now();
+        let sequence = tasks
+            .into_iter()
+            .enumerate()
+            .map(|(i, (task_index, name, steps))| TaskEntry {
+                position: i as u16,
+                task_index,
+                name,
+                steps,
+                status: Status::Pending,
+                steps_done: 0,
+            })
+            .collect();
+        Manifest {
+            format_version: MANIFEST_VERSION,
+            run_id: run_id.into(),
+            created: t.clone(),
+            updated: t,
+            method: method.into(),
+            seed,
+            spaces,
+            sequence,
+            status: Status::Pending,
+            config: serde_json::Value::Null,
+            versions: BTreeMap::from([("fame".to_string(), env!("CARGO_PKG_VERSION").to_string())]),
+            artifacts: BTreeMap::new(),
+        }
+    }
+
+    /// Reads and checks a run's manifest. A missing or malformed file is an error naming it and the fault.
+    pub fn load(run: &RunDir) -> Result<Manifest> {
+        let path = run.manifest_path();
+        let text = match std::fs::read_to_string(&path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                return Err(StorageError::ManifestMissing { path })
+            }
+            Err(source) => return Err(StorageError::Io { path, source }),
+        };
+        let invalid = |detail: String| StorageError::ManifestInvalid { path: path.clone(), detail };
+        let manifest: Manifest = serde_json::from_str(&text).map_err(|e| invalid(e.to_string()))?;
+        if manifest.format_version != MANIFEST_VERSION {
+            return Err(invalid(format!(
+                "format_version {} is not {MANIFEST_VERSION}, the version this fame reads",
+                manifest.format_version
+            )));
+        }
+        for (i, task) in manifest.sequence.iter().enumerate() {
+            if task.position as usize != i {
+                return Err(invalid(format!("sequence[{i}] has position {}, expected {i}", task.position)));
+            }
+        }
+        Ok(manifest)
+    }
+
+    /// Writes the manifest atomically (stamping `updated`).
+    pub fn save(&mut self, run: &RunDir) -> Result<()> {
+        self.updated = now();
+        std::fs::create_dir_all(run.root())
+            .map_err(|source| StorageError::Io { path: run.root().to_path_buf(), source })?;
+        let text = serde_json::to_string_pretty(self).expect("a manifest serialises");
+        atomic::write_file(&run.manifest_path(), text.as_bytes())
+    }
+
+    /// Records the status of an artifact (a path relative to the run directory).
+    pub fn set_artifact(&mut self, key: &str, status: Status, rows: Option<u64>) {
+        self.artifacts.insert(key.to_string(), Artifact { status, rows, updated: now() });
+    }
+}

@@ -1,0 +1,175 @@
+//! Readers of a run directory's tables: record-batch streams over the finished parts (each file's schema
+//! checked against the table's), and polars LazyFrames with predicate and projection pushdown.
+
+use std::fs::{self, File};
+use std::path::{Path, PathBuf};
+
+use arrow_array::RecordBatch;
+use arrow_schema::SchemaRef;
+use parquet::arrow::arrow_reader::{ParquetRecordBatchReader, ParquetRecordBatchReaderBuilder};
+use polars::prelude::{LazyFrame, PlRefPath, ScanArgsParquet};
+
+use crate::error::{IoContext, Result, StorageError};
+use crate::layout::{part_number, partition_value, RunDir};
+use crate::schema::{check_schema, Table};
+use crate::spaces::Spaces;
+
+/// A finished part file of a table, with the partition it belongs to.
+#[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub struct Part {
+    pub partition: Option<u16>,
+    pub number: u32,
+    pub path: PathBuf,
+}
+
+/// The finished parts of a table, ordered by partition and part number. Temporary files of unfinished parts
+/// are not listed. A table that was never written has no parts.
+pub fn parts(run: &RunDir, table: Table) -> Result<Vec<Part>> {
+    let dir = run.table_dir(table);
+    if !dir.exists() {
+        return Ok(Vec::new());
+    }
+    let mut out = Vec::new();
+    match table.partition_key() {
+        Some(key) => {
+            for entry in fs::read_dir(&dir).at(&dir)? {
+                let entry = entry.at(&dir)?;
+                let name = entry.file_name().to_string_lossy().into_owned();
+                if let Some(value) = partition_value(&name, key) {
+                    parts_in(&entry.path(), Some(value), &mut out)?;
+                }
+            }
+        }
+        None => parts_in(&dir, None, &mut out)?,
+    }
+    out.sort();
+    Ok(out)
+}
+
+fn parts_in(dir: &Path, partition: Option<u16>, out: &mut Vec<Part>) -> Result<()> {
+    for entry in fs::read_dir(dir).at(dir)? {
+        let entry = entry.at(dir)?;
+        if let Some(number) = part_number(&entry.file_name().to_string_lossy()) {
+            out.push(Part { partition, number, path: entry.path() });
+        }
+    }
+    Ok(())
+}
+
+/// An open part file: its checked schema (with the fame metadata), its spaces and its batches.
+pub struct OpenPart {
+    pub schema: SchemaRef,
+    pub spaces: Spaces,
+    pub reader: ParquetRecordBatchReader,
+}
+
+/// Opens one part file of `table` and checks its schema.
+pub fn open_part(path: &Path, table: Table, batch_size: usize) -> Result<OpenPart> {
+    let file = File::open(path).at(path)?;
+    let parquet = |source| StorageError::Parquet { path: path.to_path_buf(), source };
+    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(parquet)?;
+    let spaces = check_schema(table, builder.schema()).map_err(|detail| StorageError::Schema {
+        path: path.to_path_buf(),
+        table: table.name().into(),
+        detail,
+    })?;
+    let schema = builder.schema().clone();
+    let reader = builder.with_batch_size(batch_size).build().map_err(parquet)?;
+    Ok(OpenPart { schema, spaces, reader })
+}
+
+/// A stream of the record batches of a table, part after part. Each item names its file when it fails.
+pub struct TableBatches {
+    table: Table,
+    parts: std::vec::IntoIter<Part>,
+    current: Option<(PathBuf, OpenPart)>,
+    batch_size: usize,
+}
+
+impl Iterator for TableBatches {
+    type Item = Result<RecordBatch>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        loop {
+            if let Some((path, part)) = &mut self.current {
+                match part.reader.next() {
+                    // The reader's batches lose the schema metadata; give them the file's schema back.
+                    Some(Ok(batch)) => {
+                        return Some(
+                            batch
+                                .with_schema(part.schema.clone())
+                                .map_err(|source| StorageError::Arrow { path: path.clone(), source }),
+                        )
+                    }
+                    Some(Err(source)) => {
+                        let path = path.clone();
+                        self.current = None;
+                        return Some(Err(StorageError::Arrow { path, source }));
+                    }
+                    None => self.current = None,
+                }
+            }
+            let part = self.parts.next()?;
+            match open_part(&part.path, self.table, self.batch_size) {
+                Ok(open) => self.current = Some((part.path, open)),
+                Err(e) => return Some(Err(e)),
+            }
+        }
+    }
+}
+
+/// All batches of a table, in partition and part order.
+pub fn batches(run: &RunDir, table: Table) -> Result<TableBatches> {
+    Ok(TableBatches { table, parts: parts(run, table)?.into_iter(), current: None, batch_size: 8192 })
+}
+
+/// The spaces recorded in a table's first part (None when the table is empty).
+pub fn table_spaces(run: &RunDir, table: Table) -> Result<Option<Spaces>> {
+    match parts(run, table)?.first() {
+        Some(p) => Ok(Some(open_part(&p.path, table, 1)?.spaces)),
+        None => Ok(None),
+    }
+}
+
+/// A polars LazyFrame over a table's finished parts, with the Hive partition column (`task` or `after_task`)
+/// added. Filters on the partition column skip whole directories; filters on other columns use the row-group
+/// statistics; only the selected columns are read.
+pub fn scan(run: &RunDir, table: Table) -> Result<LazyFrame> {
+    let parts = parts(run, table)?;
+    let dir = run.table_dir(table);
+    if parts.is_empty() {
+        return Err(StorageError::Schema {
+            path: dir,
+            table: table.name().into(),
+            detail: "the table has no finished parts".into(),
+        });
+    }
+    let mut args = ScanArgsParquet::default();
+    args.hive_options.enabled = Some(table.partition_key().is_some());
+    let paths: Vec<PlRefPath> =
+        parts.iter().map(|p| PlRefPath::from(p.path.to_string_lossy().as_ref())).collect();
+    LazyFrame::scan_parquet_files(paths.into_iter().collect(), args)
+        .map_err(|source| StorageError::Polars { path: dir, source })
+}
+
+/// Size of a table on disk.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct TableStats {
+    pub parts: usize,
+    pub rows: u64,
+    pub bytes: u64,
+}
+
+/// Parts, rows (from the footers, without reading data) and bytes of a table.
+pub fn stats(run: &RunDir, table: Table) -> Result<TableStats> {
+    let mut s = TableStats::default();
+    for p in parts(run, table)? {
+        let file = File::open(&p.path).at(&p.path)?;
+        s.bytes += file.metadata().at(&p.path)?.len();
+        let meta = ParquetRecordBatchReaderBuilder::try_new(file)
+            .map_err(|source| StorageError::Parquet { path: p.path.clone(), source })?;
+        s.rows += meta.metadata().file_metadata().num_rows() as u64;
+        s.parts += 1;
+    }
+    Ok(s)
+}

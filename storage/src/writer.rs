@@ -1,0 +1,247 @@
+//! The Parquet writer of a table partition: bounded memory (a row group is encoded and flushed as soon as it
+//! fills), parts rotated at a row budget, each part written under a temporary name and renamed only once
+//! complete.
+
+use std::fs::{self, File};
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+use arrow_array::RecordBatch;
+use parquet::arrow::ArrowWriter;
+use parquet::basic::{Compression, ZstdLevel};
+use parquet::file::properties::{EnabledStatistics, WriterProperties};
+use parquet::schema::types::ColumnPath;
+
+use crate::atomic;
+use crate::error::{IoContext, Result, StorageError};
+use crate::layout::{is_temporary, part_file_name, part_number};
+use crate::rows::{Row, RowBuffer};
+use crate::schema::{ColumnKind, Table};
+use crate::spaces::{Spaces, ValueStorage};
+
+/// Sizes and compression of a writer.
+#[derive(Clone, Debug)]
+pub struct WriterOptions {
+    /// Target uncompressed size of a row group; the row count follows from the row width.
+    pub row_group_bytes: usize,
+    /// A part is finished (renamed to its final name) once it holds at least this many rows.
+    pub part_rows: usize,
+    pub zstd_level: i32,
+}
+
+impl Default for WriterOptions {
+    fn default() -> Self {
+        WriterOptions { row_group_bytes: 32 << 20, part_rows: 1 << 20, zstd_level: 1 }
+    }
+}
+
+struct OpenPart {
+    tmp: PathBuf,
+    path: PathBuf,
+    writer: ArrowWriter<BufWriter<File>>,
+    rows: usize,
+}
+
+/// Where a writer puts its parts.
+enum Target {
+    /// Numbered parts in a partition directory.
+    Parts(PathBuf),
+    /// One file, whatever its size (`fame rollout --out FILE.parquet`).
+    File(PathBuf),
+}
+
+/// Writes the rows of one table partition (for example `steps/task=03`) as numbered parts.
+pub struct TableWriter {
+    table: Table,
+    target: Target,
+    options: WriterOptions,
+    properties: WriterProperties,
+    buffer: RowBuffer,
+    group_rows: usize,
+    part: Option<OpenPart>,
+    next_part: u32,
+    finished: Vec<PathBuf>,
+}
+
+impl TableWriter {
+    /// Opens a partition directory for writing. Finished parts already there are kept and numbering continues
+    /// after them; leftover temporary files of an interrupted writer are removed (they were never complete).
+    pub fn create(dir: impl Into<PathBuf>, table: Table, spaces: &Spaces, options: WriterOptions) -> Result<Self> {
+        let dir = dir.into();
+        fs::create_dir_all(&dir).at(&dir)?;
+        let mut next_part = 0;
+        for entry in fs::read_dir(&dir).at(&dir)? {
+            let entry = entry.at(&dir)?;
+            let name = entry.file_name().to_string_lossy().into_owned();
+            if is_temporary(&name) {
+                fs::remove_file(entry.path()).at(entry.path())?;
+            } else if let Some(n) = part_number(&name) {
+                next_part = next_part.max(n + 1);
+            }
+        }
+        Self::new(Target::Parts(dir), next_part, table, spaces, options)
+    }
+
+    /// A writer of one Parquet file at `path` (written under a temporary name, renamed by `finish`).
+    pub fn create_file(path: impl Into<PathBuf>, table: Table, spaces: &Spaces, options: WriterOptions) -> Result<Self> {
+        let path = path.into();
+        if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+            fs::create_dir_all(parent).at(parent)?;
+        }
+        Self::new(Target::File(path), 0, table, spaces, options)
+    }
+
+    fn new(target: Target, next_part: u32, table: Table, spaces: &Spaces, options: WriterOptions) -> Result<Self> {
+        let group_rows = (options.row_group_bytes / row_width(table, spaces)).clamp(1024, 1 << 20);
+        let properties = properties(table, spaces, &options, group_rows)?;
+        Ok(TableWriter {
+            table,
+            buffer: RowBuffer::new(table, spaces, group_rows),
+            target,
+            options,
+            properties,
+            group_rows,
+            part: None,
+            next_part,
+            finished: Vec::new(),
+        })
+    }
+
+    /// The partition directory, or the file, being written.
+    pub fn path(&self) -> &Path {
+        match &self.target {
+            Target::Parts(p) | Target::File(p) => p,
+        }
+    }
+
+    /// Appends one row; encodes and flushes a row group when the buffer is full.
+    pub fn push<'a, R: Row<'a>>(&mut self, row: &R) -> Result<()> {
+        self.buffer.push(row)?;
+        if self.buffer.len() >= self.group_rows {
+            self.flush_group()?;
+        }
+        Ok(())
+    }
+
+    /// Appends a whole batch of the table's schema (what batch jobs produce).
+    pub fn write_batch(&mut self, batch: &RecordBatch) -> Result<()> {
+        if batch.schema_ref().fields() != self.buffer.schema().fields() {
+            return Err(StorageError::Row {
+                table: self.table.name().into(),
+                detail: "batch schema differs from the table's".into(),
+            });
+        }
+        self.flush_group()?;
+        self.write(batch)
+    }
+
+    fn flush_group(&mut self) -> Result<()> {
+        if self.buffer.is_empty() {
+            return Ok(());
+        }
+        let batch = self.buffer.finish();
+        self.write(&batch)
+    }
+
+    fn write(&mut self, batch: &RecordBatch) -> Result<()> {
+        if self.part.is_none() {
+            self.open_part()?;
+        }
+        let part = self.part.as_mut().expect("opened above");
+        part.writer.write(batch).map_err(|source| StorageError::Parquet { path: part.tmp.clone(), source })?;
+        part.writer.flush().map_err(|source| StorageError::Parquet { path: part.tmp.clone(), source })?;
+        part.rows += batch.num_rows();
+        if part.rows >= self.options.part_rows && matches!(self.target, Target::Parts(_)) {
+            self.finish_part()?;
+        }
+        Ok(())
+    }
+
+    fn open_part(&mut self) -> Result<()> {
+        let path = match &self.target {
+            Target::Parts(dir) => {
+                self.next_part += 1;
+                dir.join(part_file_name(self.next_part - 1))
+            }
+            Target::File(path) => path.clone(),
+        };
+        let tmp = atomic::temporary_path(&path);
+        let file = File::create(&tmp).at(&tmp)?;
+        let writer = ArrowWriter::try_new(
+            BufWriter::with_capacity(1 << 20, file),
+            self.buffer.schema().clone(),
+            Some(self.properties.clone()),
+        )
+        .map_err(|source| StorageError::Parquet { path: tmp.clone(), source })?;
+        self.part = Some(OpenPart { tmp, path, writer, rows: 0 });
+        Ok(())
+    }
+
+    /// Finishes the current part, if any: writes the footer, syncs, renames it to its final name.
+    pub fn finish_part(&mut self) -> Result<()> {
+        self.flush_group()?;
+        let Some(part) = self.part.take() else { return Ok(()) };
+        let OpenPart { tmp, path, writer, .. } = part;
+        let file = writer
+            .into_inner()
+            .map_err(|source| StorageError::Parquet { path: tmp.clone(), source })?
+            .into_inner()
+            .map_err(|e| StorageError::Io { path: tmp.clone(), source: e.into_error() })?;
+        file.sync_all().at(&tmp)?;
+        atomic::commit(&tmp, &path)?;
+        self.finished.push(path);
+        Ok(())
+    }
+
+    /// Finishes everything written and returns the finished parts of this writer. A writer dropped without
+    /// `finish` leaves its last part as an unfinished temporary file, exactly as a crash would.
+    pub fn finish(mut self) -> Result<Vec<PathBuf>> {
+        self.finish_part()?;
+        Ok(std::mem::take(&mut self.finished))
+    }
+}
+
+/// Rough uncompressed width of a row, for sizing row groups.
+fn row_width(table: Table, spaces: &Spaces) -> usize {
+    table
+        .columns()
+        .iter()
+        .map(|c| match c.kind {
+            ColumnKind::Observation => value_width(spaces.observation.storage()),
+            ColumnKind::Action => value_width(spaces.action.storage()),
+            ColumnKind::Utf8 => 16,
+            _ => 8,
+        })
+        .sum()
+}
+
+fn value_width(storage: ValueStorage) -> usize {
+    match storage {
+        ValueStorage::Discrete => 8,
+        ValueStorage::Bytes(n) => n,
+        ValueStorage::Floats(n) => 4 * n,
+    }
+}
+
+fn properties(table: Table, spaces: &Spaces, options: &WriterOptions, group_rows: usize) -> Result<WriterProperties> {
+    let level = ZstdLevel::try_new(options.zstd_level).map_err(|e| StorageError::Row {
+        table: table.name().into(),
+        detail: format!("zstd level {}: {e}", options.zstd_level),
+    })?;
+    let mut builder = WriterProperties::builder()
+        .set_compression(Compression::ZSTD(level))
+        .set_max_row_group_row_count(Some(group_rows))
+        .set_created_by(format!("fame {}", env!("CARGO_PKG_VERSION")));
+    // Min/max statistics of observation blobs are useless for pruning and cost time and space.
+    for c in table.columns() {
+        let leaf = match (c.kind, c.kind.data_type(spaces)) {
+            (ColumnKind::Observation | ColumnKind::Action, arrow_schema::DataType::FixedSizeList(..)) => {
+                ColumnPath::new(vec![c.name.to_string(), "list".into(), "item".into()])
+            }
+            (ColumnKind::Observation | ColumnKind::Action, _) => ColumnPath::from(c.name),
+            _ => continue,
+        };
+        builder = builder.set_column_statistics_enabled(leaf, EnabledStatistics::None);
+    }
+    Ok(builder.build())
+}

@@ -5,6 +5,8 @@ set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
 bash scripts/setup.sh
+# pyo3 builds against, and the gymnasium bridge runs, the project's Python.
+export PYO3_PYTHON="$root/.venv/bin/python" FAME_PYTHON="$root/.venv/bin/python"
 out="${1:-runs/demo}"
 cargo build --release --bin fame
 fame="${CARGO_TARGET_DIR:-$root/target}/release/fame"

@@ -5,5 +5,6 @@ set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
 bash scripts/setup.sh
-export FAME_PYTHON="$root/.venv/bin/python"
+# pyo3 builds against, and the gymnasium bridge runs, the project's Python.
+export PYO3_PYTHON="$root/.venv/bin/python" FAME_PYTHON="$root/.venv/bin/python"
 cargo test --release --workspace "$@"

@@ -153,8 +153,8 @@ pub const STEPS: &[Column] = &[
     col("learner", Utf8, "who chose the action: `fast`, `meta`, `fresh` (a new learner) or `random`"),
     col("seed", U64, "the run's seed"),
     col("observation", Observation, "the observation the action was chosen from"),
-    col("action", Action, "the action taken (behaviour action, after sticky-action handling by the env)"),
-    col("reward", F32, "the environment's reward for this step, unclipped and unscaled"),
+    col("action", Action, "the action the learner chose (a sticky-action environment may repeat its previous one instead)"),
+    col("reward", F32, "the reward as the environment returned it (ALE ids clip it unless `clip_rewards=false`)"),
     col("terminated", Bool, "the episode ended in a terminal state of the MDP"),
     col("truncated", Bool, "the episode was cut by a time limit or budget (not terminal)"),
 ];
@@ -254,8 +254,8 @@ pub fn markdown(table: Table) -> String {
             F64 => "float64",
             Bool => "bool",
             Utf8 => "utf8",
-            Observation => "observation space (see below)",
-            Action => "action space (see below)",
+            Observation => "observation space",
+            Action => "action space",
         };
         let null = if c.nullable { "yes" } else { "no" };
         out.push_str(&format!("| `{}` | {} | {} | {} |\n", c.name, ty, null, c.doc));

@@ -241,7 +241,8 @@ fn properties(table: Table, spaces: &Spaces, options: &WriterOptions, group_rows
             (ColumnKind::Observation | ColumnKind::Action, _) => ColumnPath::from(c.name),
             _ => continue,
         };
-        builder = builder.set_column_statistics_enabled(leaf, EnabledStatistics::None);
+        builder = builder.set_column_statistics_enabled(leaf.clone(), EnabledStatistics::None);
+        builder = builder.set_column_dictionary_enabled(leaf, false);
     }
     Ok(builder.build())
 }

@@ -308,3 +308,12 @@ fn manifest_roundtrip() {
     assert_eq!(back, m);
     assert!(!dir.path().join("run/.manifest.json.tmp").exists());
 }
+
+#[test]
+fn storage_readme_documents_every_column() {
+    let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/README.md")).unwrap();
+    for table in Table::ALL {
+        let doc = fame_storage::schema::markdown(table);
+        assert!(readme.contains(&doc), "storage/README.md is stale for `{}`: regenerate with `fame schema`", table.name());
+    }
+}

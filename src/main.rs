@@ -37,6 +37,8 @@ enum Command {
         /// One table (steps, episodes, evals, meta_buffer); all when omitted.
         table: Option<String>,
     },
+    /// List the named task sequences, or the environment ids of one.
+    Sequences { name: Option<String> },
     /// Summarise a run directory: manifest, tables, checkpoints.
     Inspect { run: PathBuf },
     /// Write the run's steps and episodes as a rosbag2 bag (MCAP + metadata.yaml), by default RUN/mcap.
@@ -81,6 +83,16 @@ fn run(cli: Cli) -> Result<()> {
             };
             for t in tables {
                 println!("### `{}`\n\n{}", t.name(), fame_storage::schema::markdown(t));
+            }
+        }
+        Command::Sequences { name: Some(name) } => {
+            for id in fame_envs::sequence(&name)? {
+                println!("{id}");
+            }
+        }
+        Command::Sequences { name: None } => {
+            for s in fame_envs::sequences::SEQUENCES.iter() {
+                println!("{:<20} {:>2} tasks  {}", s.name, s.ids().len(), s.description);
             }
         }
         Command::Inspect { run } => inspect(&RunDir::new(run))?,

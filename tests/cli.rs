@@ -151,3 +151,19 @@ fn bad_input_gives_clear_errors() {
     assert!(text(&o).contains("manifest.json") && text(&o).contains("missing"), "{}", text(&o));
     assert!(!Path::new(&out).join("manifest.json").exists());
 }
+
+#[test]
+fn sequences_lists_the_papers_sequences() {
+    let o = fame(&["sequences"]);
+    assert!(o.status.success(), "{}", text(&o));
+    for name in ["minatar-1", "minatar-10", "metaworld-3", "cw10", "ale-spaceinvaders", "ale-freeway"] {
+        assert!(text(&o).contains(name), "{}", text(&o));
+    }
+    let o = fame(&["sequences", "ale-freeway"]);
+    let ids: Vec<String> = String::from_utf8_lossy(&o.stdout).lines().map(String::from).collect();
+    assert_eq!(ids.len(), 7);
+    assert!(ids[3].starts_with("ale/Freeway") && ids[3].contains("mode=3"), "{ids:?}");
+    let o = fame(&["sequences", "nope"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(text(&o).contains("nope") && text(&o).contains("cw10"), "{}", text(&o));
+}

@@ -97,7 +97,7 @@ fn rollout_plays_an_actions_file_into_one_parquet_file() {
     ]);
     assert!(o.status.success(), "{}", text(&o));
     let (_, reader) = {
-        let p = fame_storage::reader::open_part(&file, Table::Steps, 1024).unwrap();
+        let p = fame_storage::reader::open_part(&file, Table::Steps, None).unwrap();
         (p.spaces, p.reader)
     };
     let mut played = Vec::new();

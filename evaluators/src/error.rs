@@ -8,19 +8,39 @@ pub enum MetricsError {
     Empty { what: String },
     /// A row of a matrix has another length than the first row (or than the required one).
     #[error("{what}: row {row} has {found} entries, expected {expected}")]
-    Ragged { what: String, row: usize, expected: usize, found: usize },
+    Ragged {
+        what: String,
+        row: usize,
+        expected: usize,
+        found: usize,
+    },
     /// Two inputs that must describe the same tasks (or positions) have different counts.
     #[error("{what}: expected {expected}, found {found}")]
-    CountMismatch { what: String, expected: usize, found: usize },
+    CountMismatch {
+        what: String,
+        expected: usize,
+        found: usize,
+    },
     /// A performance-matrix entry the metric needs was not evaluated.
     #[error("performance matrix has no value for task position {eval_position} after training on position {after_position}")]
-    MissingEntry { after_position: usize, eval_position: usize },
+    MissingEntry {
+        after_position: usize,
+        eval_position: usize,
+    },
     /// A value is NaN or infinite.
     #[error("{what}: value at {index} is not finite ({value})")]
-    NonFinite { what: String, index: String, value: f64 },
+    NonFinite {
+        what: String,
+        index: String,
+        value: f64,
+    },
     /// An option is out of its range.
     #[error("option {name} = {value} is invalid: {reason}")]
-    InvalidOption { name: String, value: String, reason: String },
+    InvalidOption {
+        name: String,
+        value: String,
+        reason: String,
+    },
     /// A quantity a metric divides by is zero (or has the wrong sign), so the metric is undefined.
     #[error("{what} is undefined: {reason}")]
     Undefined { what: String, reason: String },
@@ -36,10 +56,18 @@ pub(crate) fn check_finite(what: &str, index: impl FnOnce() -> String, value: f6
     if value.is_finite() {
         Ok(())
     } else {
-        Err(MetricsError::NonFinite { what: what.to_string(), index: index(), value })
+        Err(MetricsError::NonFinite {
+            what: what.to_string(),
+            index: index(),
+            value,
+        })
     }
 }
 
 pub(crate) fn invalid(name: &str, value: impl ToString, reason: impl Into<String>) -> MetricsError {
-    MetricsError::InvalidOption { name: name.to_string(), value: value.to_string(), reason: reason.into() }
+    MetricsError::InvalidOption {
+        name: name.to_string(),
+        value: value.to_string(),
+        reason: reason.into(),
+    }
 }

@@ -63,8 +63,9 @@ pub struct OpenPart {
     pub reader: ParquetRecordBatchReader,
 }
 
-/// Opens one part file of `table` and checks its schema.
-pub fn open_part(path: &Path, table: Table, batch_size: usize) -> Result<OpenPart> {
+/// Opens one part file of `table` and checks its schema. Batches have `batch_rows` rows, or by default about
+/// 8 MiB uncompressed.
+pub fn open_part(path: &Path, table: Table, batch_rows: Option<usize>) -> Result<OpenPart> {
     let file = File::open(path).at(path)?;
     let parquet = |source| StorageError::Parquet { path: path.to_path_buf(), source };
     let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(parquet)?;
@@ -74,7 +75,8 @@ pub fn open_part(path: &Path, table: Table, batch_size: usize) -> Result<OpenPar
         detail,
     })?;
     let schema = builder.schema().clone();
-    let reader = builder.with_batch_size(batch_size).build().map_err(parquet)?;
+    let rows = batch_rows.unwrap_or_else(|| (BATCH_BYTES / table.row_width(&spaces)).clamp(1024, 65_536));
+    let reader = builder.with_batch_size(rows).build().map_err(parquet)?;
     Ok(OpenPart { schema, spaces, reader })
 }
 
@@ -83,8 +85,10 @@ pub struct TableBatches {
     table: Table,
     parts: std::vec::IntoIter<Part>,
     current: Option<(PathBuf, OpenPart)>,
-    batch_size: usize,
 }
+
+/// Read batches hold about this many uncompressed bytes (at least 1,024 rows, at most 65,536).
+const BATCH_BYTES: usize = 8 << 20;
 
 impl Iterator for TableBatches {
     type Item = Result<RecordBatch>;
@@ -110,7 +114,7 @@ impl Iterator for TableBatches {
                 }
             }
             let part = self.parts.next()?;
-            match open_part(&part.path, self.table, self.batch_size) {
+            match open_part(&part.path, self.table, None) {
                 Ok(open) => self.current = Some((part.path, open)),
                 Err(e) => return Some(Err(e)),
             }
@@ -120,13 +124,13 @@ impl Iterator for TableBatches {
 
 /// All batches of a table, in partition and part order.
 pub fn batches(run: &RunDir, table: Table) -> Result<TableBatches> {
-    Ok(TableBatches { table, parts: parts(run, table)?.into_iter(), current: None, batch_size: 8192 })
+    Ok(TableBatches { table, parts: parts(run, table)?.into_iter(), current: None })
 }
 
 /// The spaces recorded in a table's first part (None when the table is empty).
 pub fn table_spaces(run: &RunDir, table: Table) -> Result<Option<Spaces>> {
     match parts(run, table)?.first() {
-        Some(p) => Ok(Some(open_part(&p.path, table, 1)?.spaces)),
+        Some(p) => Ok(Some(open_part(&p.path, table, Some(1))?.spaces)),
         None => Ok(None),
     }
 }

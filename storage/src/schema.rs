@@ -60,6 +60,24 @@ impl Table {
         }
     }
 
+    /// Rough uncompressed width of a row in bytes, for sizing row groups and read batches.
+    pub fn row_width(self, spaces: &Spaces) -> usize {
+        let value = |storage: ValueStorage| match storage {
+            ValueStorage::Discrete => 8,
+            ValueStorage::Bytes(n) => n,
+            ValueStorage::Floats(n) => 4 * n,
+        };
+        self.columns()
+            .iter()
+            .map(|c| match c.kind {
+                ColumnKind::Observation => value(spaces.observation.storage()),
+                ColumnKind::Action => value(spaces.action.storage()),
+                ColumnKind::Utf8 => 16,
+                _ => 8,
+            })
+            .sum()
+    }
+
     /// The table's Arrow schema for a run with these spaces, with the spaces in its metadata.
     pub fn schema(self, spaces: &Spaces) -> SchemaRef {
         let fields: Vec<Field> = self

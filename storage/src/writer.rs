@@ -17,7 +17,7 @@ use crate::error::{IoContext, Result, StorageError};
 use crate::layout::{is_temporary, part_file_name, part_number};
 use crate::rows::{Row, RowBuffer};
 use crate::schema::{ColumnKind, Table};
-use crate::spaces::{Spaces, ValueStorage};
+use crate::spaces::Spaces;
 
 /// Sizes and compression of a writer.
 #[derive(Clone, Debug)]
@@ -92,7 +92,7 @@ impl TableWriter {
     }
 
     fn new(target: Target, next_part: u32, table: Table, spaces: &Spaces, options: WriterOptions) -> Result<Self> {
-        let group_rows = (options.row_group_bytes / row_width(table, spaces)).clamp(1024, 1 << 20);
+        let group_rows = (options.row_group_bytes / table.row_width(spaces)).clamp(1024, 1 << 20);
         let properties = properties(table, spaces, &options, group_rows)?;
         Ok(TableWriter {
             table,
@@ -198,28 +198,6 @@ impl TableWriter {
     pub fn finish(mut self) -> Result<Vec<PathBuf>> {
         self.finish_part()?;
         Ok(std::mem::take(&mut self.finished))
-    }
-}
-
-/// Rough uncompressed width of a row, for sizing row groups.
-fn row_width(table: Table, spaces: &Spaces) -> usize {
-    table
-        .columns()
-        .iter()
-        .map(|c| match c.kind {
-            ColumnKind::Observation => value_width(spaces.observation.storage()),
-            ColumnKind::Action => value_width(spaces.action.storage()),
-            ColumnKind::Utf8 => 16,
-            _ => 8,
-        })
-        .sum()
-}
-
-fn value_width(storage: ValueStorage) -> usize {
-    match storage {
-        ValueStorage::Discrete => 8,
-        ValueStorage::Bytes(n) => n,
-        ValueStorage::Floats(n) => 4 * n,
     }
 }
 

@@ -20,7 +20,7 @@ use crate::atomic;
 use crate::error::{IoContext, Result, StorageError};
 use crate::layout::RunDir;
 use crate::reader;
-use crate::rows::{BatchRows, FieldValue, RowBuffer};
+use crate::rows::{BatchRows, EpisodeRow, FieldValue, RowBuffer, StepRow};
 use crate::schema::{Column, ColumnKind, Table, META_SPACES, META_TABLE};
 use crate::spaces::{Spaces, ValueStorage};
 
@@ -269,12 +269,13 @@ pub fn export(run: &RunDir, out_dir: Option<&Path>) -> Result<BagSummary> {
         let batch = batch?;
         let rows = view(&batch, Table::Episodes, run)?;
         for i in 0..rows.len() {
-            let fields = rows.fields(i);
-            let (FieldValue::U64(Some(start)), FieldValue::U32(length)) = (&fields[8], &fields[9]) else {
-                unreachable!("episodes columns 8 and 9 are start_index and length")
-            };
-            let last = start + (*length as u64).max(1) - 1;
-            episodes.push((last, encode(Table::Episodes, &fields)));
+            let episode: EpisodeRow = rows.get(i).map_err(|detail| StorageError::Schema {
+                path: run.table_dir(Table::Episodes),
+                table: Table::Episodes.name().into(),
+                detail,
+            })?;
+            let last = episode.start_index + (episode.length as u64).max(1) - 1;
+            episodes.push((last, encode(Table::Episodes, &rows.fields(i))));
         }
     }
     episodes.sort_by_key(|(last, _)| *last);
@@ -293,7 +294,11 @@ pub fn export(run: &RunDir, out_dir: Option<&Path>) -> Result<BagSummary> {
         let rows = view(&batch, Table::Steps, run)?;
         for i in 0..rows.len() {
             let fields = rows.fields(i);
-            let FieldValue::U64(Some(index)) = fields[0] else { unreachable!("steps column 0 is index") };
+            let index = rows.get::<StepRow>(i).map(|s| s.index).map_err(|detail| StorageError::Schema {
+                path: run.table_dir(Table::Steps),
+                table: Table::Steps.name().into(),
+                detail,
+            })?;
             write(&mut writer, step_channel, steps, index * STEP_PERIOD_NS, &encode(Table::Steps, &fields))?;
             steps += 1;
             while pending.peek().is_some_and(|(last, _)| *last <= index) {
@@ -379,7 +384,12 @@ pub fn read(path: &Path) -> Result<BagTables> {
     let bad = |detail: String| StorageError::Mcap { path: path.clone(), detail };
     let mut spaces: Option<Spaces> = None;
     let mut buffers: Vec<(Table, RowBuffer)> = Vec::new();
-    let mut out = BagTables { spaces: Spaces { observation: crate::spaces::Space::Discrete { n: 0 }, action: crate::spaces::Space::Discrete { n: 0 } }, steps: Vec::new(), episodes: Vec::new() };
+    let (mut steps, mut episodes): (Vec<RecordBatch>, Vec<RecordBatch>) = (Vec::new(), Vec::new());
+    let mut keep = |table: Table, batch: RecordBatch| match table {
+        Table::Steps => steps.push(batch),
+        Table::Episodes => episodes.push(batch),
+        _ => {}
+    };
     const BATCH: usize = 8192;
     for message in mcap::MessageStream::new(&bytes).map_err(&err)? {
         let message = message.map_err(&err)?;
@@ -415,24 +425,14 @@ pub fn read(path: &Path) -> Result<BagTables> {
         let buffer = &mut buffers[slot].1;
         buffer.push_fields(&fields)?;
         if buffer.len() >= BATCH {
-            let batch = buffer.finish();
-            push_batch(&mut out, table, batch);
+            keep(table, buffer.finish());
         }
     }
     for (table, mut buffer) in buffers {
         if !buffer.is_empty() {
-            let batch = buffer.finish();
-            push_batch(&mut out, table, batch);
+            keep(table, buffer.finish());
         }
     }
-    out.spaces = spaces.ok_or_else(|| bad("the file holds no fame messages".into()))?;
-    Ok(out)
-}
-
-fn push_batch(out: &mut BagTables, table: Table, batch: RecordBatch) {
-    match table {
-        Table::Steps => out.steps.push(batch),
-        Table::Episodes => out.episodes.push(batch),
-        _ => {}
-    }
+    let spaces = spaces.ok_or_else(|| bad("the file holds no fame messages".into()))?;
+    Ok(BagTables { spaces, steps, episodes })
 }

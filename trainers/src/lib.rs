@@ -2,4 +2,61 @@
 //! Q-value L2, adaptive warm-up selection and BC regularisation. It sits between the environments
 //! (`fame-envs`), whose observations it learns from, and the pipeline, which stores what it produces.
 //!
-//! Not built yet: this crate is the place for issue 4 (fast learners) and the learning half of issue 5.
+//! Built so far: DQN for MinAtar ([`dqn`], [`nets`], [`replay`]). SAC, PPO, meta integration and
+//! warm-up selection are not built yet (issue 4 and issue 5).
+//!
+//! Threading: candle's CPU pools read `RAYON_NUM_THREADS` / `CANDLE_NUM_THREADS` once, at their first
+//! use. For these small networks a single thread is 3-5x faster than candle's default pools on this
+//! project's 2-core machines, so [`init_threads`] (called by every learner's constructor) sets both to
+//! `1` when they are not set. Set them yourself before the first candle call to choose otherwise.
+//!
+//! Memory: candle allocates a fresh buffer for every tensor op (megabytes for the paper network's
+//! 2048x256 layer and its Adam moments). With glibc's default thresholds those buffers are mmapped or
+//! trimmed back to the system and page-faulted in again at every update: measured, that was 44% of a
+//! DQN update's time (9.1 s system time of 21.0 s for 600 steps). [`init_threads`] therefore also raises
+//! glibc's mmap and trim thresholds (`mallopt`, on Linux with glibc only; the `MALLOC_*_` environment
+//! variables, if set, are overridden).
+
+pub mod dqn;
+pub mod nets;
+pub mod replay;
+pub mod rng;
+
+pub use dqn::{Dqn, DqnConfig, Epsilon, NetPreset, TdLoss, Transition};
+pub use nets::{NamedParam, QNet, QNetConfig};
+pub use replay::ReplayBuffer;
+
+/// Sets `RAYON_NUM_THREADS=1` and `CANDLE_NUM_THREADS=1` for the variables that are unset, once per
+/// process. Call it at the start of `main` (before other threads exist) to be safe; learners call it
+/// too, so a program that does nothing gets single-threaded candle.
+pub fn init_threads() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        tune_malloc();
+        for var in ["RAYON_NUM_THREADS", "CANDLE_NUM_THREADS"] {
+            if std::env::var_os(var).is_none() {
+                std::env::set_var(var, "1");
+            }
+        }
+    });
+}
+
+/// Keeps large freed blocks in the heap (glibc: `M_MMAP_THRESHOLD` 32 MiB, its maximum, `M_TRIM_THRESHOLD` 1 GiB,
+/// `M_TOP_PAD` 64 MiB), so that candle's per-op buffers are reused instead of page-faulted in anew.
+fn tune_malloc() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        extern "C" {
+            fn mallopt(param: i32, value: i32) -> i32;
+        }
+        const M_TRIM_THRESHOLD: i32 = -1;
+        const M_TOP_PAD: i32 = -2;
+        const M_MMAP_THRESHOLD: i32 = -3;
+        // SAFETY: mallopt only changes allocator parameters; it is safe to call at any time.
+        unsafe {
+            mallopt(M_MMAP_THRESHOLD, 32 << 20); // glibc refuses more than 32 MiB on 64-bit
+            mallopt(M_TRIM_THRESHOLD, 1 << 30);
+            mallopt(M_TOP_PAD, 64 << 20);
+        }
+    }
+}

@@ -1,0 +1,545 @@
+//! DQN for MinAtar, as the FAME paper's fast learner uses it, with the original MinAtar settings as a
+//! second preset.
+//!
+//! Update rule (one update every `update_every` environment steps once the replay buffer holds at least
+//! `max(batch_size, learning_starts)` transitions; a batch drawn uniformly with replacement):
+//!
+//! ```text
+//! y_i   = r_i + (1 - terminated_i) * gamma * max_a Q_target(s'_i, a)
+//! loss  = mean_i L(Q(s_i, a_i) - y_i)          L = d^2 (MSE) or Huber(delta)
+//! ```
+//!
+//! Only `terminated` stops the bootstrap: a transition cut by a time limit (`truncated`) is stored as not
+//! terminated and bootstraps from its next state. The target network is a hard copy of the online network,
+//! made at construction and every `target_update_every` environment steps. The optimiser is Adam (candle-nn's
+//! `AdamW` with weight decay 0, which is exactly Adam).
+
+use candle_core::{Device, Result, Tensor};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+use fame_envs::{Env, Space};
+
+use crate::nets::{im2col_hwc, NamedParam, QNet, QNetConfig};
+use crate::replay::ReplayBuffer;
+use crate::rng::Rng;
+
+/// Which network.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum NetPreset {
+    /// Conv 3x3 32 channels, 256 hidden ([`QNetConfig::paper`]).
+    Paper,
+    /// Conv 3x3 16 channels, 128 hidden ([`QNetConfig::minatar`]).
+    MinAtar,
+}
+
+/// Exploration rate as a function of the environment steps taken so far.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Epsilon {
+    Constant(f64),
+    /// `start` for the first `after` environment steps, then from `start` to `end` linearly over
+    /// `steps` steps, then `end`.
+    Linear { start: f64, end: f64, steps: u64, after: u64 },
+}
+
+impl Epsilon {
+    pub fn value(&self, step: u64) -> f64 {
+        match *self {
+            Epsilon::Constant(e) => e,
+            Epsilon::Linear { start, end, steps, after } => {
+                let t = step.saturating_sub(after);
+                if step < after {
+                    start
+                } else if steps == 0 || t >= steps {
+                    end
+                } else {
+                    start + (end - start) * (t as f64 / steps as f64)
+                }
+            }
+        }
+    }
+}
+
+/// The per-sample TD loss.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum TdLoss {
+    /// `d^2`, averaged (PyTorch `mse_loss`).
+    Mse,
+    /// `0.5 d^2` for `|d| <= delta`, `delta (|d| - 0.5 delta)` beyond, averaged (PyTorch `huber_loss`;
+    /// `delta = 1` is `smooth_l1_loss`).
+    Huber { delta: f32 },
+}
+
+/// Settings of a DQN learner.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DqnConfig {
+    pub net: NetPreset,
+    pub batch_size: usize,
+    pub replay_capacity: usize,
+    /// Updates start once the buffer holds `max(batch_size, learning_starts)` transitions.
+    pub learning_starts: usize,
+    /// One update every this many environment steps.
+    pub update_every: u64,
+    /// Hard copy of the online network into the target network every this many environment steps.
+    pub target_update_every: u64,
+    pub gamma: f32,
+    pub epsilon: Epsilon,
+    pub loss: TdLoss,
+    pub lr: f64,
+    pub adam_beta1: f64,
+    pub adam_beta2: f64,
+    pub adam_eps: f64,
+}
+
+impl DqnConfig {
+    /// The FAME paper's fast learner on MinAtar (its public code's settings, `fame-official-code.md`):
+    /// paper network, batch 64, replay 100,000, updates from 64 samples on, one update per step, target
+    /// copy every 1,000 steps, gamma 0.99, epsilon 0.1 constant, MSE, Adam lr 1e-5 (PyTorch's Adam
+    /// defaults otherwise: betas 0.9/0.999, eps 1e-8).
+    pub fn paper() -> Self {
+        DqnConfig {
+            net: NetPreset::Paper,
+            batch_size: 64,
+            replay_capacity: 100_000,
+            learning_starts: 64,
+            update_every: 1,
+            target_update_every: 1_000,
+            gamma: 0.99,
+            epsilon: Epsilon::Constant(0.1),
+            loss: TdLoss::Mse,
+            lr: 1e-5,
+            adam_beta1: 0.9,
+            adam_beta2: 0.999,
+            adam_eps: 1e-8,
+        }
+    }
+
+    /// The paper's meta learner's learning rate (1e-3) with otherwise the paper's settings.
+    pub fn paper_meta_lr() -> Self {
+        DqnConfig { lr: 1e-3, ..Self::paper() }
+    }
+
+    /// The original MinAtar DQN (Young & Tian 2019, `examples/dqn.py` of the `minatar` package):
+    /// 16-channel / 128-unit network, batch 32, replay 100,000, replay start 5,000, one update per
+    /// step, target copy every 1,000 steps, gamma 0.99, uniform random actions for the first 5,000
+    /// steps, then epsilon linear 1.0 -> 0.1 over 100,000 steps, Huber (smooth L1) loss, lr 2.5e-4.
+    /// Differences: that script uses centred RMSprop with momentum (alpha 0.95, momentum 0.95, eps 0.01),
+    /// this preset uses Adam with the same learning rate (RMSprop is not implemented here); it samples a
+    /// batch without replacement, this buffer with replacement.
+    pub fn minatar_original() -> Self {
+        DqnConfig {
+            net: NetPreset::MinAtar,
+            batch_size: 32,
+            replay_capacity: 100_000,
+            learning_starts: 5_000,
+            update_every: 1,
+            target_update_every: 1_000,
+            gamma: 0.99,
+            epsilon: Epsilon::Linear { start: 1.0, end: 0.1, steps: 100_000, after: 5_000 },
+            loss: TdLoss::Huber { delta: 1.0 },
+            lr: 2.5e-4,
+            adam_beta1: 0.9,
+            adam_beta2: 0.999,
+            adam_eps: 1e-8,
+        }
+    }
+
+    /// A preset by name: `paper`, `paper-meta-lr`, `minatar`.
+    pub fn preset(name: &str) -> std::result::Result<Self, String> {
+        match name {
+            "paper" => Ok(Self::paper()),
+            "paper-meta-lr" => Ok(Self::paper_meta_lr()),
+            "minatar" => Ok(Self::minatar_original()),
+            other => Err(format!("unknown DQN preset `{other}`: use paper, paper-meta-lr or minatar")),
+        }
+    }
+}
+
+/// One transition as plain data (for [`Dqn::loss_on`]).
+#[derive(Clone, Copy, Debug)]
+pub struct Transition<'a> {
+    pub obs: &'a [u8],
+    pub action: usize,
+    pub reward: f32,
+    pub next_obs: &'a [u8],
+    pub terminated: bool,
+}
+
+/// TD targets `y_i = r_i + (1 - terminated_i) * gamma * max_a next_q[i, a]`, `next_q` row-major
+/// `(n, actions)`. Writes `out[..n]`.
+pub fn td_targets(rewards: &[f32], terminated: &[bool], next_q: &[f32], actions: usize, gamma: f32, out: &mut [f32]) {
+    let n = rewards.len();
+    assert_eq!(terminated.len(), n);
+    assert_eq!(next_q.len(), n * actions);
+    for i in 0..n {
+        let row = &next_q[i * actions..(i + 1) * actions];
+        let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        out[i] = rewards[i] + if terminated[i] { 0.0 } else { gamma * max };
+    }
+}
+
+/// `softmax(q / tau)` into `out` (numerically stable); `tau > 0`.
+pub fn softmax_with_temperature(q: &[f32], tau: f32, out: &mut [f32]) {
+    assert!(tau > 0.0, "softmax temperature must be > 0, got {tau}");
+    let max = q.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let mut sum = 0.0f64;
+    for (o, &x) in out.iter_mut().zip(q) {
+        let e = (((x - max) / tau) as f64).exp();
+        *o = e as f32;
+        sum += e;
+    }
+    for o in out.iter_mut() {
+        *o = (*o as f64 / sum) as f32;
+    }
+}
+
+fn argmax(q: &[f32]) -> usize {
+    let mut best = 0;
+    for (i, &x) in q.iter().enumerate() {
+        if x > q[best] {
+            best = i;
+        }
+    }
+    best
+}
+
+/// A DQN learner: online and target networks, Adam, replay buffer, exploration.
+pub struct Dqn {
+    cfg: DqnConfig,
+    net_cfg: QNetConfig,
+    device: Device,
+    online: QNet,
+    target: QNet,
+    opt: AdamW,
+    replay: ReplayBuffer,
+    rng: Rng,
+    env_steps: u64,
+    updates: u64,
+    // Scratch, sized at construction (no allocation per step on the Rust side; candle allocates its
+    // tensors).
+    idx: Vec<usize>,
+    obs_b: Vec<u8>,
+    next_b: Vec<u8>,
+    actions_b: Vec<usize>,
+    rewards_b: Vec<f32>,
+    term_b: Vec<bool>,
+    targets_b: Vec<f32>,
+    one_hot: Vec<f32>,
+    patches: Vec<f32>,
+    next_patches: Vec<f32>,
+    patch1: Vec<f32>,
+    q1: Vec<f32>,
+}
+
+impl Dqn {
+    /// A learner for observations of HWC shape `obs_shape` (bytes) and `actions` discrete actions.
+    /// `seed` fixes the initial weights, the exploration and the replay sampling.
+    /// Sets single-threaded candle unless the environment says otherwise ([`crate::init_threads`]).
+    pub fn new(cfg: DqnConfig, obs_shape: [usize; 3], actions: usize, seed: u64) -> Result<Self> {
+        crate::init_threads();
+        assert!(cfg.batch_size > 0 && cfg.update_every > 0 && cfg.target_update_every > 0, "DqnConfig: zero batch, update_every or target_update_every");
+        let [h, w, c] = obs_shape;
+        let net_cfg = match cfg.net {
+            NetPreset::Paper => QNetConfig::paper(h, w, c, actions),
+            NetPreset::MinAtar => QNetConfig::minatar(h, w, c, actions),
+        };
+        let device = Device::Cpu;
+        let mut seeds = Rng::new(seed);
+        let mut init_rng = Rng::new(seeds.next_u64());
+        let online = QNet::new(net_cfg, &mut init_rng, &device)?;
+        let target = QNet::new(net_cfg, &mut init_rng, &device)?;
+        target.copy_from(&online)?;
+        let opt = Self::make_optimizer(&cfg, &online)?;
+        let replay = ReplayBuffer::new(cfg.replay_capacity, net_cfg.obs_len(), seeds.next_u64());
+        let rng = Rng::new(seeds.next_u64());
+        let b = cfg.batch_size;
+        let ol = net_cfg.obs_len();
+        let pl = net_cfg.positions() * net_cfg.patch_len();
+        Ok(Dqn {
+            idx: vec![0; b],
+            obs_b: vec![0; b * ol],
+            next_b: vec![0; b * ol],
+            actions_b: vec![0; b],
+            rewards_b: vec![0.0; b],
+            term_b: vec![false; b],
+            targets_b: vec![0.0; b],
+            one_hot: vec![0.0; b * actions],
+            patches: vec![0.0; b * pl],
+            next_patches: vec![0.0; b * pl],
+            patch1: vec![0.0; pl],
+            q1: vec![0.0; actions],
+            cfg,
+            net_cfg,
+            device,
+            online,
+            target,
+            opt,
+            replay,
+            rng,
+            env_steps: 0,
+            updates: 0,
+        })
+    }
+
+    /// A learner for an environment with a `Box` observation `(H, W, C)` of bytes and a `Discrete`
+    /// action space (native MinAtar).
+    pub fn for_env(cfg: DqnConfig, env: &dyn Env, seed: u64) -> std::result::Result<Self, String> {
+        let shape = match env.observation_space() {
+            Space::Box { shape, .. } if shape.len() == 3 => [shape[0], shape[1], shape[2]],
+            other => return Err(format!("DQN needs an (H, W, C) box observation; `{}` has {other:?}", env.id())),
+        };
+        let actions = match env.action_space() {
+            Space::Discrete { n } => *n as usize,
+            other => return Err(format!("DQN needs a discrete action space; `{}` has {other:?}", env.id())),
+        };
+        Self::new(cfg, shape, actions, seed).map_err(|e| e.to_string())
+    }
+
+    fn make_optimizer(cfg: &DqnConfig, net: &QNet) -> Result<AdamW> {
+        AdamW::new(
+            net.vars().to_vec(),
+            ParamsAdamW {
+                lr: cfg.lr,
+                beta1: cfg.adam_beta1,
+                beta2: cfg.adam_beta2,
+                eps: cfg.adam_eps,
+                weight_decay: 0.0,
+            },
+        )
+    }
+
+    pub fn config(&self) -> &DqnConfig {
+        &self.cfg
+    }
+    pub fn net_config(&self) -> &QNetConfig {
+        &self.net_cfg
+    }
+    pub fn env_steps(&self) -> u64 {
+        self.env_steps
+    }
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+    pub fn replay(&self) -> &ReplayBuffer {
+        &self.replay
+    }
+    /// The online network (for exports).
+    pub fn online(&self) -> &QNet {
+        &self.online
+    }
+    /// The exploration rate of the next behaviour action.
+    pub fn epsilon(&self) -> f64 {
+        self.cfg.epsilon.value(self.env_steps)
+    }
+
+    fn patches_tensor(&self, data: &[f32], n: usize) -> Result<Tensor> {
+        Tensor::from_slice(data, (n * self.net_cfg.positions(), self.net_cfg.patch_len()), &self.device)
+    }
+
+    /// Q-values of the online network for `n` observations (`obs.len() == n * H * W * C`), row-major
+    /// `(n, actions)`.
+    pub fn q_values(&self, obs: &[u8], n: usize) -> Result<Vec<f32>> {
+        let mut patches = vec![0.0; n * self.net_cfg.positions() * self.net_cfg.patch_len()];
+        im2col_hwc(&self.net_cfg, obs, n, &mut patches);
+        self.online.forward_patches(&self.patches_tensor(&patches, n)?)?.flatten_all()?.to_vec1()
+    }
+
+    /// Q-values of the target network, as [`Dqn::q_values`].
+    pub fn target_q_values(&self, obs: &[u8], n: usize) -> Result<Vec<f32>> {
+        let mut patches = vec![0.0; n * self.net_cfg.positions() * self.net_cfg.patch_len()];
+        im2col_hwc(&self.net_cfg, obs, n, &mut patches);
+        self.target.forward_patches(&self.patches_tensor(&patches, n)?)?.flatten_all()?.to_vec1()
+    }
+
+    fn q1(&mut self, obs: &[u8]) -> Result<()> {
+        im2col_hwc(&self.net_cfg, obs, 1, &mut self.patch1);
+        let t = self.patches_tensor(&self.patch1, 1)?;
+        let v: Vec<f32> = self.online.forward_patches(&t)?.flatten_all()?.to_vec1()?;
+        self.q1.copy_from_slice(&v);
+        Ok(())
+    }
+
+    /// The greedy action `argmax_a Q(obs, a)` (the lowest index among ties).
+    pub fn greedy_action(&mut self, obs: &[u8]) -> Result<usize> {
+        self.q1(obs)?;
+        Ok(argmax(&self.q1))
+    }
+
+    /// The behaviour action: uniform random with probability [`Dqn::epsilon`], else greedy.
+    pub fn behaviour_action(&mut self, obs: &[u8]) -> Result<usize> {
+        if self.rng.uniform() < self.epsilon() {
+            Ok(self.rng.below(self.net_cfg.actions as u64) as usize)
+        } else {
+            self.greedy_action(obs)
+        }
+    }
+
+    /// The policy distribution `softmax(Q(obs, .) / tau)`.
+    pub fn policy(&mut self, obs: &[u8], tau: f32) -> Result<Vec<f32>> {
+        self.q1(obs)?;
+        let mut out = vec![0.0; self.net_cfg.actions];
+        softmax_with_temperature(&self.q1, tau, &mut out);
+        Ok(out)
+    }
+
+    /// Records one environment step and, when due, updates the network and copies the target.
+    /// `terminated` is the environment's `terminated` only (never `truncated`). Returns the loss of
+    /// the update made at this step, if any.
+    pub fn observe(&mut self, obs: &[u8], action: usize, reward: f32, next_obs: &[u8], terminated: bool) -> Result<Option<f32>> {
+        self.replay.push(obs, action as u32, reward, next_obs, terminated);
+        self.env_steps += 1;
+        let mut loss = None;
+        let ready = self.replay.len() >= self.cfg.batch_size.max(self.cfg.learning_starts);
+        if ready && self.env_steps % self.cfg.update_every == 0 {
+            loss = Some(self.update()?);
+        }
+        if self.env_steps % self.cfg.target_update_every == 0 {
+            self.sync_target()?;
+        }
+        Ok(loss)
+    }
+
+    /// One gradient step on a batch drawn from the replay buffer. Returns the loss before the step.
+    pub fn update(&mut self) -> Result<f32> {
+        let b = self.cfg.batch_size;
+        let ol = self.net_cfg.obs_len();
+        self.replay.sample_indices(&mut self.idx);
+        for (k, &i) in self.idx.iter().enumerate() {
+            self.obs_b[k * ol..(k + 1) * ol].copy_from_slice(self.replay.obs(i));
+            self.next_b[k * ol..(k + 1) * ol].copy_from_slice(self.replay.next_obs(i));
+            self.actions_b[k] = self.replay.action(i) as usize;
+            self.rewards_b[k] = self.replay.reward(i);
+            self.term_b[k] = self.replay.terminated(i);
+        }
+        let loss = self.scratch_loss(b)?;
+        let value = loss.to_scalar::<f32>()?;
+        self.opt.backward_step(&loss)?;
+        self.updates += 1;
+        Ok(value)
+    }
+
+    /// The loss tensor of the first `n` transitions in the scratch buffers.
+    fn scratch_loss(&mut self, n: usize) -> Result<Tensor> {
+        let a = self.net_cfg.actions;
+        let pl = self.net_cfg.positions() * self.net_cfg.patch_len();
+        let ol = self.net_cfg.obs_len();
+        im2col_hwc(&self.net_cfg, &self.obs_b[..n * ol], n, &mut self.patches[..n * pl]);
+        im2col_hwc(&self.net_cfg, &self.next_b[..n * ol], n, &mut self.next_patches[..n * pl]);
+        // Targets from the target network, without gradient.
+        let next_q: Vec<f32> = self
+            .target
+            .forward_patches(&self.patches_tensor(&self.next_patches[..n * pl], n)?)?
+            .detach()
+            .flatten_all()?
+            .to_vec1()?;
+        td_targets(&self.rewards_b[..n], &self.term_b[..n], &next_q, a, self.cfg.gamma, &mut self.targets_b[..n]);
+        self.one_hot[..n * a].fill(0.0);
+        for k in 0..n {
+            self.one_hot[k * a + self.actions_b[k]] = 1.0;
+        }
+        let q = self.online.forward_patches(&self.patches_tensor(&self.patches[..n * pl], n)?)?;
+        let mask = Tensor::from_slice(&self.one_hot[..n * a], (n, a), &self.device)?;
+        let q_sa = (q * mask)?.sum(1)?;
+        let y = Tensor::from_slice(&self.targets_b[..n], n, &self.device)?;
+        let d = (q_sa - y)?;
+        match self.cfg.loss {
+            TdLoss::Mse => d.sqr()?.mean_all(),
+            TdLoss::Huber { delta } => {
+                let abs = d.abs()?;
+                let quad = abs.minimum(delta)?;
+                let lin = (abs - &quad)?;
+                ((quad.sqr()? * 0.5)? + (lin * delta as f64)?)?.mean_all()
+            }
+        }
+    }
+
+    fn fill_scratch(&mut self, batch: &[Transition<'_>]) {
+        let n = batch.len();
+        let ol = self.net_cfg.obs_len();
+        let a = self.net_cfg.actions;
+        let pl = self.net_cfg.positions() * self.net_cfg.patch_len();
+        if n > self.actions_b.len() {
+            self.obs_b.resize(n * ol, 0);
+            self.next_b.resize(n * ol, 0);
+            self.actions_b.resize(n, 0);
+            self.rewards_b.resize(n, 0.0);
+            self.term_b.resize(n, false);
+            self.targets_b.resize(n, 0.0);
+            self.one_hot.resize(n * a, 0.0);
+            self.patches.resize(n * pl, 0.0);
+            self.next_patches.resize(n * pl, 0.0);
+        }
+        for (k, t) in batch.iter().enumerate() {
+            assert!(t.action < a, "action {} out of range (actions {a})", t.action);
+            self.obs_b[k * ol..(k + 1) * ol].copy_from_slice(t.obs);
+            self.next_b[k * ol..(k + 1) * ol].copy_from_slice(t.next_obs);
+            self.actions_b[k] = t.action;
+            self.rewards_b[k] = t.reward;
+            self.term_b[k] = t.terminated;
+        }
+    }
+
+    /// The TD loss of the given transitions under the current networks, without a gradient step.
+    pub fn loss_on(&mut self, batch: &[Transition<'_>]) -> Result<f32> {
+        self.fill_scratch(batch);
+        self.scratch_loss(batch.len())?.to_scalar::<f32>()
+    }
+
+    /// The TD targets of the given transitions under the current target network.
+    pub fn targets_on(&mut self, batch: &[Transition<'_>]) -> Result<Vec<f32>> {
+        self.fill_scratch(batch);
+        self.scratch_loss(batch.len())?;
+        Ok(self.targets_b[..batch.len()].to_vec())
+    }
+
+    /// One gradient step on the given transitions (not the replay buffer). Returns the loss before it.
+    pub fn update_on(&mut self, batch: &[Transition<'_>]) -> Result<f32> {
+        self.fill_scratch(batch);
+        let loss = self.scratch_loss(batch.len())?;
+        let value = loss.to_scalar::<f32>()?;
+        self.opt.backward_step(&loss)?;
+        self.updates += 1;
+        Ok(value)
+    }
+
+    /// Hard copy of the online network into the target network.
+    pub fn sync_target(&mut self) -> Result<()> {
+        self.target.copy_from(&self.online)
+    }
+
+    /// The online network's parameters as plain data (name, shape, values).
+    pub fn parameters(&self) -> Result<Vec<NamedParam>> {
+        self.online.named_parameters()
+    }
+
+    /// The target network's parameters as plain data.
+    pub fn target_parameters(&self) -> Result<Vec<NamedParam>> {
+        self.target.named_parameters()
+    }
+
+    /// Loads the online network from plain data and copies it into the target network. The optimiser
+    /// state, the replay buffer and the step counters are kept ([`Dqn::reset_optimizer`] for a fresh Adam).
+    pub fn load_parameters(&mut self, params: &[NamedParam]) -> std::result::Result<(), String> {
+        self.online.load_named_parameters(params)?;
+        self.sync_target().map_err(|e| e.to_string())
+    }
+
+    /// A fresh Adam (zero moments, step count 0) on the current weights.
+    pub fn reset_optimizer(&mut self) -> Result<()> {
+        self.opt = Self::make_optimizer(&self.cfg, &self.online)?;
+        Ok(())
+    }
+
+    /// Fresh weights (drawn with `seed`), target copied, fresh Adam. The replay buffer and the step
+    /// counters are kept ([`Dqn::clear_replay`] empties the buffer, as the paper does at a task switch).
+    pub fn reinitialize(&mut self, seed: u64) -> Result<()> {
+        let mut rng = Rng::new(Rng::new(seed).next_u64());
+        self.online = QNet::new(self.net_cfg, &mut rng, &self.device)?;
+        self.target = QNet::new(self.net_cfg, &mut rng, &self.device)?;
+        self.target.copy_from(&self.online)?;
+        self.reset_optimizer()
+    }
+
+    /// Empties the replay buffer (memory kept).
+    pub fn clear_replay(&mut self) {
+        self.replay.clear();
+    }
+}

@@ -1,0 +1,154 @@
+//! A preallocated replay buffer of byte observations.
+//!
+//! Every slot holds `(obs, action, reward, next_obs, terminated)`; observations are stored as the
+//! environment's bytes (MinAtar's 0/1 planes), not as floats: 2 * H * W * C bytes plus 9 bytes per
+//! transition (1.4 KB for 10x10x7; 100,000 transitions are 141 MB). All memory is allocated by `new`;
+//! `push` and `sample_indices` allocate nothing. When full, the oldest transition is overwritten.
+
+use crate::rng::Rng;
+
+#[derive(Clone, Debug)]
+pub struct ReplayBuffer {
+    capacity: usize,
+    obs_len: usize,
+    obs: Vec<u8>,
+    next_obs: Vec<u8>,
+    actions: Vec<u32>,
+    rewards: Vec<f32>,
+    terminated: Vec<u8>,
+    len: usize,
+    pos: usize,
+    rng: Rng,
+}
+
+impl ReplayBuffer {
+    /// A buffer of `capacity` transitions of `obs_len`-byte observations; `seed` fixes the sampling.
+    pub fn new(capacity: usize, obs_len: usize, seed: u64) -> Self {
+        assert!(capacity > 0 && obs_len > 0, "replay buffer: capacity and observation length must be > 0");
+        ReplayBuffer {
+            capacity,
+            obs_len,
+            obs: vec![0; capacity * obs_len],
+            next_obs: vec![0; capacity * obs_len],
+            actions: vec![0; capacity],
+            rewards: vec![0.0; capacity],
+            terminated: vec![0; capacity],
+            len: 0,
+            pos: 0,
+            rng: Rng::new(seed),
+        }
+    }
+
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+    pub fn len(&self) -> usize {
+        self.len
+    }
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+    pub fn obs_len(&self) -> usize {
+        self.obs_len
+    }
+
+    /// Stores one transition (overwriting the oldest when full). `terminated` is the environment's
+    /// `terminated` only: a time-limit truncation is stored as not terminated, so that it bootstraps.
+    pub fn push(&mut self, obs: &[u8], action: u32, reward: f32, next_obs: &[u8], terminated: bool) {
+        assert_eq!(obs.len(), self.obs_len, "replay push: observation length");
+        assert_eq!(next_obs.len(), self.obs_len, "replay push: next observation length");
+        let i = self.pos;
+        self.obs[i * self.obs_len..(i + 1) * self.obs_len].copy_from_slice(obs);
+        self.next_obs[i * self.obs_len..(i + 1) * self.obs_len].copy_from_slice(next_obs);
+        self.actions[i] = action;
+        self.rewards[i] = reward;
+        self.terminated[i] = terminated as u8;
+        self.pos = (self.pos + 1) % self.capacity;
+        self.len = (self.len + 1).min(self.capacity);
+    }
+
+    /// Forgets every transition (the memory stays allocated). The sampling stream goes on.
+    pub fn clear(&mut self) {
+        self.len = 0;
+        self.pos = 0;
+    }
+
+    /// Fills `out` with slot indices drawn uniformly with replacement from the stored transitions.
+    pub fn sample_indices(&mut self, out: &mut [usize]) {
+        assert!(self.len > 0, "replay sample: the buffer is empty");
+        for o in out.iter_mut() {
+            *o = self.rng.below(self.len as u64) as usize;
+        }
+    }
+
+    pub fn obs(&self, i: usize) -> &[u8] {
+        &self.obs[i * self.obs_len..(i + 1) * self.obs_len]
+    }
+    pub fn next_obs(&self, i: usize) -> &[u8] {
+        &self.next_obs[i * self.obs_len..(i + 1) * self.obs_len]
+    }
+    pub fn action(&self, i: usize) -> u32 {
+        self.actions[i]
+    }
+    pub fn reward(&self, i: usize) -> f32 {
+        self.rewards[i]
+    }
+    pub fn terminated(&self, i: usize) -> bool {
+        self.terminated[i] != 0
+    }
+
+    /// Slot of the `k`-th most recent transition (0 = newest); `k < len`.
+    pub fn recent(&self, k: usize) -> usize {
+        assert!(k < self.len);
+        (self.pos + self.capacity - 1 - k) % self.capacity
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wraparound_overwrites_the_oldest() {
+        let mut rb = ReplayBuffer::new(3, 2, 0);
+        for t in 0..5u8 {
+            rb.push(&[t, t], t as u32, t as f32, &[t + 1, t + 1], t == 4);
+        }
+        assert_eq!(rb.len(), 3);
+        // Slots: 0 <- t=3, 1 <- t=4, 2 <- t=2.
+        assert_eq!(rb.obs(0), &[3, 3]);
+        assert_eq!(rb.obs(1), &[4, 4]);
+        assert_eq!(rb.obs(2), &[2, 2]);
+        assert_eq!(rb.next_obs(1), &[5, 5]);
+        assert_eq!((rb.action(1), rb.reward(1), rb.terminated(1)), (4, 4.0, true));
+        assert!(!rb.terminated(0));
+        assert_eq!(rb.recent(0), 1);
+        assert_eq!(rb.recent(2), 2);
+        let mut idx = [0usize; 300];
+        rb.sample_indices(&mut idx);
+        let mut seen = [false; 3];
+        for &i in &idx {
+            seen[i] = true;
+        }
+        assert_eq!(seen, [true; 3]);
+        rb.clear();
+        assert!(rb.is_empty());
+    }
+
+    #[test]
+    fn sampling_is_fixed_by_the_seed_and_only_from_filled_slots() {
+        let fill = |seed| {
+            let mut rb = ReplayBuffer::new(100, 1, seed);
+            for t in 0..10u8 {
+                rb.push(&[t], 0, 0.0, &[t], false);
+            }
+            let mut idx = [0usize; 64];
+            rb.sample_indices(&mut idx);
+            idx
+        };
+        let (a, b, c) = (fill(5), fill(5), fill(6));
+        assert_eq!(a, b);
+        assert_ne!(a, c);
+        assert!(a.iter().all(|&i| i < 10));
+    }
+}

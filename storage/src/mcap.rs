@@ -14,13 +14,15 @@ use std::fs::{self, File};
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
+use arrow_array::cast::AsArray;
+use arrow_array::types::{UInt32Type, UInt64Type};
 use arrow_array::RecordBatch;
 
 use crate::atomic;
 use crate::error::{IoContext, Result, StorageError};
 use crate::layout::RunDir;
 use crate::reader;
-use crate::rows::{BatchRows, EpisodeRow, FieldValue, RowBuffer, StepRow};
+use crate::rows::{BatchRows, FieldValue, RowBuffer};
 use crate::schema::{Column, ColumnKind, Table, META_SPACES, META_TABLE};
 use crate::spaces::{Spaces, ValueStorage};
 
@@ -268,13 +270,11 @@ pub fn export(run: &RunDir, out_dir: Option<&Path>) -> Result<BagSummary> {
     for batch in reader::batches(run, Table::Episodes)? {
         let batch = batch?;
         let rows = view(&batch, Table::Episodes, run)?;
+        // The schema is checked by `view`: these columns are there with these types.
+        let start = batch.column_by_name("start_index").expect("checked").as_primitive::<UInt64Type>();
+        let length = batch.column_by_name("length").expect("checked").as_primitive::<UInt32Type>();
         for i in 0..rows.len() {
-            let episode: EpisodeRow = rows.get(i).map_err(|detail| StorageError::Schema {
-                path: run.table_dir(Table::Episodes),
-                table: Table::Episodes.name().into(),
-                detail,
-            })?;
-            let last = episode.start_index + (episode.length as u64).max(1) - 1;
+            let last = start.value(i) + (length.value(i) as u64).max(1) - 1;
             episodes.push((last, encode(Table::Episodes, &rows.fields(i))));
         }
     }
@@ -292,14 +292,10 @@ pub fn export(run: &RunDir, out_dir: Option<&Path>) -> Result<BagSummary> {
     for batch in reader::batches(run, Table::Steps)? {
         let batch = batch?;
         let rows = view(&batch, Table::Steps, run)?;
+        let index_column = batch.column_by_name("index").expect("checked").as_primitive::<UInt64Type>();
         for i in 0..rows.len() {
-            let fields = rows.fields(i);
-            let index = rows.get::<StepRow>(i).map(|s| s.index).map_err(|detail| StorageError::Schema {
-                path: run.table_dir(Table::Steps),
-                table: Table::Steps.name().into(),
-                detail,
-            })?;
-            write(&mut writer, step_channel, steps, index * STEP_PERIOD_NS, &encode(Table::Steps, &fields))?;
+            let index = index_column.value(i);
+            write(&mut writer, step_channel, steps, index * STEP_PERIOD_NS, &encode(Table::Steps, &rows.fields(i)))?;
             steps += 1;
             while pending.peek().is_some_and(|(last, _)| *last <= index) {
                 let (last, data) = pending.next().unwrap();

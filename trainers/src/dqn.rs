@@ -13,6 +13,10 @@
 //! terminated and bootstraps from its next state. The target network is a hard copy of the online network,
 //! made at construction and every `target_update_every` environment steps. The optimiser is Adam (candle-nn's
 //! `AdamW` with weight decay 0, which is exactly Adam).
+//!
+//! Meta warm-up by behaviour cloning (paper section 3.1.2): while a [`BcRegulariser`] is set, the loss of a
+//! batch of states `s` is `TD + lambda * mean_s KL(pi_meta(.|s) || softmax(Q(s, .) / tau))`, with
+//! `pi_meta = softmax(Q_meta / tau)` of a fixed teacher network, until a given environment step.
 
 use candle_core::{Device, Result, Tensor};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW};
@@ -191,7 +195,14 @@ pub fn softmax_with_temperature(q: &[f32], tau: f32, out: &mut [f32]) {
     }
 }
 
-fn argmax(q: &[f32]) -> usize {
+/// `mean_s KL(softmax(teacher / tau) || softmax(student / tau))` over the rows of two `(n, A)` tensors.
+pub fn softmax_kl(teacher: &Tensor, student: &Tensor, tau: f32) -> Result<Tensor> {
+    let log_p = candle_nn::ops::log_softmax(&(teacher / tau as f64)?, 1)?;
+    let log_q = candle_nn::ops::log_softmax(&(student / tau as f64)?, 1)?;
+    (log_p.exp()? * (log_p - log_q)?)?.sum(1)?.mean_all()
+}
+
+pub(crate) fn argmax(q: &[f32]) -> usize {
     let mut best = 0;
     for (i, &x) in q.iter().enumerate() {
         if x > q[best] {
@@ -199,6 +210,15 @@ fn argmax(q: &[f32]) -> usize {
         }
     }
     best
+}
+
+/// The behaviour-cloning term of the meta warm-up: a fixed teacher network (the meta learner), its weight
+/// `lambda`, the softmax temperature `tau`, and the environment step from which it is no longer applied.
+pub struct BcRegulariser {
+    pub teacher: QNet,
+    pub lambda: f32,
+    pub tau: f32,
+    pub until_env_step: u64,
 }
 
 /// A DQN learner: online and target networks, Adam, replay buffer, exploration.
@@ -213,6 +233,7 @@ pub struct Dqn {
     rng: Rng,
     env_steps: u64,
     updates: u64,
+    bc: Option<BcRegulariser>,
     // Scratch, sized at construction (no allocation per step on the Rust side; candle allocates its
     // tensors).
     idx: Vec<usize>,
@@ -276,6 +297,7 @@ impl Dqn {
             rng,
             env_steps: 0,
             updates: 0,
+            bc: None,
         })
     }
 
@@ -337,16 +359,12 @@ impl Dqn {
     /// Q-values of the online network for `n` observations (`obs.len() == n * H * W * C`), row-major
     /// `(n, actions)`.
     pub fn q_values(&self, obs: &[u8], n: usize) -> Result<Vec<f32>> {
-        let mut patches = vec![0.0; n * self.net_cfg.positions() * self.net_cfg.patch_len()];
-        im2col_hwc(&self.net_cfg, obs, n, &mut patches);
-        self.online.forward_patches(&self.patches_tensor(&patches, n)?)?.flatten_all()?.to_vec1()
+        self.online.q_values(obs, n)
     }
 
     /// Q-values of the target network, as [`Dqn::q_values`].
     pub fn target_q_values(&self, obs: &[u8], n: usize) -> Result<Vec<f32>> {
-        let mut patches = vec![0.0; n * self.net_cfg.positions() * self.net_cfg.patch_len()];
-        im2col_hwc(&self.net_cfg, obs, n, &mut patches);
-        self.target.forward_patches(&self.patches_tensor(&patches, n)?)?.flatten_all()?.to_vec1()
+        self.target.q_values(obs, n)
     }
 
     fn q1(&mut self, obs: &[u8]) -> Result<()> {
@@ -435,19 +453,28 @@ impl Dqn {
         for k in 0..n {
             self.one_hot[k * a + self.actions_b[k]] = 1.0;
         }
-        let q = self.online.forward_patches(&self.patches_tensor(&self.patches[..n * pl], n)?)?;
+        let patches = self.patches_tensor(&self.patches[..n * pl], n)?;
+        let q = self.online.forward_patches(&patches)?;
         let mask = Tensor::from_slice(&self.one_hot[..n * a], (n, a), &self.device)?;
-        let q_sa = (q * mask)?.sum(1)?;
+        let q_sa = (&q * mask)?.sum(1)?;
         let y = Tensor::from_slice(&self.targets_b[..n], n, &self.device)?;
         let d = (q_sa - y)?;
-        match self.cfg.loss {
-            TdLoss::Mse => d.sqr()?.mean_all(),
+        let td = match self.cfg.loss {
+            TdLoss::Mse => d.sqr()?.mean_all()?,
             TdLoss::Huber { delta } => {
                 let abs = d.abs()?;
                 let quad = abs.minimum(delta)?;
                 let lin = (abs - &quad)?;
-                ((quad.sqr()? * 0.5)? + (lin * delta as f64)?)?.mean_all()
+                ((quad.sqr()? * 0.5)? + (lin * delta as f64)?)?.mean_all()?
             }
+        };
+        match &self.bc {
+            Some(bc) if self.env_steps < bc.until_env_step => {
+                let teacher = bc.teacher.forward_patches(&patches)?.detach();
+                let kl = softmax_kl(&teacher, &q, bc.tau)?;
+                td + (kl * bc.lambda as f64)?
+            }
+            _ => Ok(td),
         }
     }
 
@@ -536,6 +563,23 @@ impl Dqn {
         self.target = QNet::new(self.net_cfg, &mut rng, &self.device)?;
         self.target.copy_from(&self.online)?;
         self.reset_optimizer()
+    }
+
+    /// Sets (or, with None, removes) the behaviour-cloning term of the meta warm-up. The teacher must have
+    /// this learner's network shape.
+    pub fn set_bc(&mut self, bc: Option<BcRegulariser>) -> std::result::Result<(), String> {
+        if let Some(b) = &bc {
+            if b.teacher.config() != &self.net_cfg {
+                return Err(format!("BC teacher network {:?} differs from the learner's {:?}", b.teacher.config(), self.net_cfg));
+            }
+        }
+        self.bc = bc;
+        Ok(())
+    }
+
+    /// Whether the next update adds the behaviour-cloning term.
+    pub fn bc_active(&self) -> bool {
+        self.bc.as_ref().is_some_and(|b| self.env_steps < b.until_env_step)
     }
 
     /// Empties the replay buffer (memory kept).

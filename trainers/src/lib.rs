@@ -2,8 +2,9 @@
 //! Q-value L2, adaptive warm-up selection and BC regularisation. It sits between the environments
 //! (`fame-envs`), whose observations it learns from, and the pipeline, which stores what it produces.
 //!
-//! Built so far: DQN for MinAtar ([`dqn`], [`nets`], [`replay`]). SAC, PPO, meta integration and
-//! warm-up selection are not built yet (issue 4 and issue 5).
+//! Built so far: DQN for MinAtar ([`dqn`], [`nets`], [`replay`]) with the BC regulariser of the meta
+//! warm-up; meta integration of Q-networks under KL or Q-value L2 ([`meta`]); the warm-up decision rules
+//! ([`warmup`]). SAC and PPO are not built yet (issue 4).
 //!
 //! Threading: candle's CPU pools read `RAYON_NUM_THREADS` / `CANDLE_NUM_THREADS` once, at their first
 //! use. For these small networks a single thread is 3-5x faster than candle's default pools on this
@@ -18,11 +19,13 @@
 //! variables, if set, are overridden).
 
 pub mod dqn;
+pub mod meta;
 pub mod nets;
 pub mod replay;
 pub mod rng;
+pub mod warmup;
 
-pub use dqn::{Dqn, DqnConfig, Epsilon, NetPreset, TdLoss, Transition};
+pub use dqn::{BcRegulariser, Dqn, DqnConfig, Epsilon, NetPreset, TdLoss, Transition};
 pub use nets::{NamedParam, QNet, QNetConfig};
 pub use replay::ReplayBuffer;
 

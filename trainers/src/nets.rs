@@ -180,6 +180,30 @@ impl QNet {
         hidden.matmul(&self.vars[4].as_tensor().t()?)?.broadcast_add(self.vars[5].as_tensor())
     }
 
+    /// Q-values `(n, A)` of `n` HWC byte observations, row-major, in chunks of at most 1,024 (so memory
+    /// stays bounded for whole buffers).
+    pub fn q_values(&self, obs: &[u8], n: usize) -> Result<Vec<f32>> {
+        let cfg = &self.cfg;
+        assert_eq!(obs.len(), n * cfg.obs_len(), "q_values: observation bytes");
+        let mut out = Vec::with_capacity(n * cfg.actions);
+        let mut patches = Vec::new();
+        for start in (0..n).step_by(1024) {
+            let m = (n - start).min(1024);
+            patches.resize(m * cfg.positions() * cfg.patch_len(), 0.0);
+            im2col_hwc(cfg, &obs[start * cfg.obs_len()..(start + m) * cfg.obs_len()], m, &mut patches);
+            let t = Tensor::from_slice(&patches, (m * cfg.positions(), cfg.patch_len()), self.vars[0].device())?;
+            out.extend(self.forward_patches(&t)?.flatten_all()?.to_vec1::<f32>()?);
+        }
+        Ok(out)
+    }
+
+    /// A network of shape `cfg` holding `params` (as [`QNet::named_parameters`] gives them).
+    pub fn from_parameters(cfg: QNetConfig, params: &[NamedParam], device: &Device) -> std::result::Result<Self, String> {
+        let net = QNet::new(cfg, &mut Rng::new(0), device).map_err(|e| e.to_string())?;
+        net.load_named_parameters(params)?;
+        Ok(net)
+    }
+
     /// Copies every parameter of `other` into this network (same configuration).
     pub fn copy_from(&self, other: &QNet) -> Result<()> {
         assert_eq!(self.cfg, other.cfg, "copy_from: different network shapes");

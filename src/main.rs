@@ -4,6 +4,9 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
+use fame_pipeline::config::RunConfig;
+use fame_pipeline::continual::{self, RunOptions};
+use fame_pipeline::jobs;
 use fame_pipeline::rollout::{read_actions, rollout, Actions};
 use fame_storage::{Checkpoints, Manifest, RunDir, Table};
 
@@ -31,6 +34,47 @@ enum Command {
         /// A run directory (manifest, steps, episodes), or one `.parquet` file of steps.
         #[arg(long)]
         out: PathBuf,
+    },
+    /// Run a continual-learning config (TOML, see configs/) into a run directory, task by task.
+    Run {
+        config: PathBuf,
+        /// The run directory; default `runs/<config name>-<time>`.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Continue a stopped run in `--out` from its last complete task.
+        #[arg(long, requires = "out")]
+        resume: bool,
+        /// Also write the summary as JSON to this file.
+        #[arg(long)]
+        summary_json: Option<PathBuf>,
+    },
+    /// Build the meta buffers of a run from its stored steps (into a variant with --variant).
+    Curate {
+        run: PathBuf,
+        #[arg(long)]
+        last_n: Option<u64>,
+        #[arg(long)]
+        capacity: Option<u64>,
+        /// balanced or fifo.
+        #[arg(long)]
+        policy: Option<String>,
+        #[arg(long)]
+        variant: Option<String>,
+    },
+    /// Train the chain of meta learners from the stored meta buffers and fast checkpoints, then evaluate
+    /// them; with --variant into variants/NAME, leaving the run's own files untouched.
+    Integrate {
+        run: PathBuf,
+        /// kl or q-l2 (wd applies to SAC).
+        #[arg(long)]
+        divergence: String,
+        #[arg(long)]
+        variant: Option<String>,
+        /// behaviour (stored actions) or greedy (relabelled by each task's fast learner).
+        #[arg(long)]
+        actions: Option<String>,
+        #[arg(long)]
+        epochs: Option<usize>,
     },
     /// Print the documented columns of the run directory's tables (Markdown).
     Schema {
@@ -73,6 +117,33 @@ fn run(cli: Cli) -> Result<()> {
                 s.episodes,
                 s.steps_per_second
             );
+        }
+        Command::Run { config, out, resume, summary_json } => {
+            let cfg = RunConfig::load(&config)?;
+            let out = out.unwrap_or_else(|| {
+                let stem = config.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "run".into());
+                let stamp = humantime::format_rfc3339_seconds(std::time::SystemTime::now()).to_string().replace(':', "");
+                PathBuf::from("runs").join(format!("{stem}-{stamp}"))
+            });
+            let opts = RunOptions { out: out.clone(), resume, progress: true };
+            let summary = continual::run(&cfg, &opts).with_context(|| format!("running {} into {}", config.display(), out.display()))?;
+            print!("{}", summary.table());
+            if let Some(path) = summary_json {
+                std::fs::write(&path, serde_json::to_string_pretty(&summary)?).with_context(|| format!("writing {}", path.display()))?;
+            }
+        }
+        Command::Curate { run, last_n, capacity, policy, variant } => {
+            let s = jobs::curate(&RunDir::new(&run), variant.as_deref(), last_n, capacity, policy.as_deref())
+                .with_context(|| format!("curating {}", run.display()))?;
+            for r in s {
+                println!("meta buffer after task {}: {} samples {:?}", r.after_task, r.total, r.per_task);
+            }
+        }
+        Command::Integrate { run, divergence, variant, actions, epochs } => {
+            let dir = RunDir::new(&run);
+            let s = jobs::integrate(&dir, variant.as_deref(), &divergence, actions.as_deref(), epochs)
+                .with_context(|| format!("integrating {}", run.display()))?;
+            print!("{s}");
         }
         Command::Schema { table } => {
             let tables = match table {

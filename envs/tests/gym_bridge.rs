@@ -6,7 +6,6 @@
 //! with the bridge's message saying so.
 #![cfg(feature = "gymnasium")]
 
-use std::path::Path;
 use std::process::Command;
 
 use fame_envs::gym::python::python_path;
@@ -272,7 +271,7 @@ struct Record<'a> {
 const FRAME: usize = 84 * 84;
 
 fn ale_trace(config: &str) -> Vec<u8> {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("bench/ale_reference.py");
+    let script = std::path::PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").into())).join("bench/ale_reference.py");
     python(&[script.to_str().unwrap(), "trace", config])
 }
 

@@ -5,7 +5,7 @@
 //! observation, reward and terminal at every record, reporting the first difference. The interpreter is
 //! `$FAME_PYTHON` if set, else `<workspace>/.venv/bin/python` (made by `scripts/setup.sh`).
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::Command;
 use std::thread;
 
@@ -76,9 +76,8 @@ fn python() -> PathBuf {
     if let Some(python) = std::env::var_os("FAME_PYTHON") {
         return python.into();
     }
-    let workspace = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .expect("envs/ sits in the workspace");
+    let manifest = std::path::PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").into()));
+    let workspace = manifest.parent().expect("envs/ sits in the workspace");
     let python = workspace.join(".venv/bin/python");
     assert!(
         python.exists(),
@@ -90,7 +89,7 @@ fn python() -> PathBuf {
 }
 
 fn run_oracle(job: &Job) -> Vec<u8> {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/minatar_oracle.py");
+    let script = std::path::PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").into())).join("tests/minatar_oracle.py");
     let python = python();
     let output = Command::new(&python)
         .arg(&script)

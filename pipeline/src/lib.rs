@@ -1,11 +1,22 @@
-//! The jobs of fame, each reading and writing only a run directory: today the rollout that plays an
-//! environment into the `steps` and `episodes` tables; the continual loop and the batch stages (curate,
-//! integrate, export, evaluate, metrics, report) come here too. It joins the environments (`fame-envs`) to the
-//! store (`fame-storage`), converting between their plain data at the boundary.
+//! The jobs of fame, each reading and writing only a run directory: the rollout that plays an environment
+//! into the `steps` and `episodes` tables; the continual loop (`fame run`) with adaptive meta warm-up; and
+//! the batch stages it calls, which also run on their own over a finished run (curate, integrate,
+//! evaluate). It joins the environments (`fame-envs`), the learners (`fame-trainers`) and the store
+//! (`fame-storage`), converting between their plain data at the boundary.
 
+pub mod checkpoints;
+pub mod config;
+pub mod continual;
+pub mod curate;
+pub mod evaluate;
+pub mod integrate;
+pub mod jobs;
+mod progress;
 pub mod rollout;
 
 use std::path::PathBuf;
+
+use fame_storage::{BatchRows, RunDir, Table};
 
 /// Why a job failed.
 #[derive(Debug, thiserror::Error)]
@@ -18,6 +29,12 @@ pub enum PipelineError {
     Actions { path: PathBuf, line: usize, detail: String },
     #[error("{}: {source}", path.display())]
     Io { path: PathBuf, source: std::io::Error },
+    /// A configuration that cannot run (the message names the file and the field).
+    #[error("config {0}")]
+    Config(String),
+    /// The learner failed (candle) or refused its input.
+    #[error("learner: {0}")]
+    Learner(String),
     #[error("{0}")]
     Invalid(String),
 }
@@ -28,4 +45,28 @@ pub type Result<T, E = PipelineError> = std::result::Result<T, E>;
 pub fn storage_space(space: &fame_envs::Space) -> Result<fame_storage::Space> {
     let json = serde_json::to_value(space).expect("spaces serialise");
     serde_json::from_value(json).map_err(|e| PipelineError::Invalid(format!("space {space} cannot be stored: {e}")))
+}
+
+/// Calls `f` on every record batch of a table (one partition, or all), in order. A row that does not
+/// decode fails with the file's path.
+pub(crate) fn for_each_batch(
+    run: &RunDir,
+    table: Table,
+    partition: Option<u16>,
+    mut f: impl FnMut(&BatchRows<'_>) -> std::result::Result<(), String>,
+) -> Result<()> {
+    for part in fame_storage::parts(run, table)? {
+        if partition.is_some() && part.partition != partition {
+            continue;
+        }
+        let open = fame_storage::reader::open_part(&part.path, table, None)?;
+        for batch in open.reader {
+            let bad = |detail: String| PipelineError::Invalid(format!("{}: {detail}", part.path.display()));
+            let batch = batch.map_err(|e| bad(e.to_string()))?;
+            let batch = batch.with_schema(open.schema.clone()).map_err(|e| bad(e.to_string()))?;
+            let rows = BatchRows::new(table, &batch).map_err(bad)?;
+            f(&rows).map_err(bad)?;
+        }
+    }
+    Ok(())
 }

@@ -35,7 +35,7 @@ fn check_with_python(spaces: Spaces) {
         "task1_from_100": steps.iter().filter(|s| s.task_position == 1 && s.task_step >= 100).count(),
     });
     std::fs::write(dir.path().join("expected.json"), expected.to_string()).unwrap();
-    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/outside_readers.py");
+    let script = std::path::PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").into())).join("tests/outside_readers.py");
     let out = Command::new(python()).arg(&script).arg(dir.path()).output().unwrap();
     let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     assert!(out.status.success(), "{text}");

@@ -311,7 +311,7 @@ fn manifest_roundtrip() {
 
 #[test]
 fn storage_readme_documents_every_column() {
-    let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/README.md")).unwrap();
+    let readme = std::fs::read_to_string(std::path::PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").into())).join("README.md")).unwrap();
     for table in Table::ALL {
         let doc = fame_storage::schema::markdown(table);
         assert!(readme.contains(&doc), "storage/README.md is stale for `{}`: regenerate with `fame schema`", table.name());

@@ -415,6 +415,12 @@ impl Dqn {
         Ok(loss)
     }
 
+    /// Stores a transition in the replay buffer without counting an environment step or updating (the
+    /// warm-up's evaluation steps, which go into the new task's buffer).
+    pub fn remember(&mut self, obs: &[u8], action: usize, reward: f32, next_obs: &[u8], terminated: bool) {
+        self.replay.push(obs, action as u32, reward, next_obs, terminated);
+    }
+
     /// One gradient step on a batch drawn from the replay buffer. Returns the loss before the step.
     pub fn update(&mut self) -> Result<f32> {
         let b = self.cfg.batch_size;

@@ -19,6 +19,7 @@
 //! variables, if set, are overridden).
 
 pub mod dqn;
+pub mod export;
 pub mod meta;
 pub mod nets;
 pub mod replay;

@@ -12,12 +12,12 @@
 //! difference. A candidate with no finished episode cannot be chosen (its mean is undefined; the paper's
 //! code scores it -1000). Ties go to the more conservative choice: reset before fast before meta.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::rng::Rng;
 
 /// The candidates of the warm-up.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Choice {
     /// Keep training the preceding fast learner (finetune).

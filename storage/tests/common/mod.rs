@@ -202,7 +202,7 @@ pub fn python() -> PathBuf {
     if let Ok(p) = std::env::var("FAME_PYTHON") {
         return PathBuf::from(p);
     }
-    let venv = Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python");
+    let venv = std::path::PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").into())).join("../.venv/bin/python");
     assert!(
         venv.exists(),
         "the project's Python environment is missing ({}): run `scripts/setup.sh` first, or set FAME_PYTHON",

@@ -1,0 +1,390 @@
+//! The configuration of a continual run (`fame run CONFIG`, TOML). Every field has the paper's MinAtar
+//! value as its default (`reference/fame-official-code.md`), so a config names only what it changes;
+//! unknown fields are errors, so a typo never silently falls back to a default. The resolved config, every
+//! default filled in, is stored in the run's manifest.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use fame_trainers::meta::{IntegrateConfig, QDivergence};
+use fame_trainers::warmup::Rule;
+use fame_trainers::{DqnConfig, Epsilon};
+
+use crate::{PipelineError, Result};
+
+/// How the run treats a new task.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    /// Adaptive meta warm-up, then meta integration at the end of every task.
+    Fame,
+    /// A fresh learner and optimiser at every task.
+    Reset,
+    /// Keep training the previous task's learner.
+    Finetune,
+}
+
+impl Method {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Method::Fame => "fame",
+            Method::Reset => "reset",
+            Method::Finetune => "finetune",
+        }
+    }
+}
+
+/// The tasks: a named sequence (`fame sequences`) or a list of environment ids.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum SequenceSpec {
+    Named(String),
+    Ids(Vec<String>),
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    #[serde(default)]
+    pub name: Option<String>,
+    #[serde(default)]
+    pub seed: u64,
+    #[serde(default = "default_method")]
+    pub method: Method,
+    pub sequence: SequenceSpec,
+    /// Only the first this many tasks of the sequence.
+    #[serde(default)]
+    pub tasks: Option<usize>,
+    /// Environment steps per task (warm-up steps included).
+    #[serde(default = "default_steps")]
+    pub steps_per_task: u64,
+    #[serde(default)]
+    pub learner: LearnerConfig,
+    #[serde(default)]
+    pub warmup: WarmupConfig,
+    #[serde(default)]
+    pub meta: MetaConfig,
+    #[serde(default)]
+    pub eval: EvalConfig,
+}
+
+fn default_method() -> Method {
+    Method::Fame
+}
+fn default_steps() -> u64 {
+    500_000
+}
+
+/// The fast learner: a DQN preset (`paper`, `paper-meta-lr`, `minatar`) and overrides of its fields.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LearnerConfig {
+    #[serde(default = "default_algo")]
+    pub algo: String,
+    #[serde(default = "default_preset")]
+    pub preset: String,
+    pub lr: Option<f64>,
+    pub batch_size: Option<usize>,
+    pub replay_capacity: Option<usize>,
+    pub learning_starts: Option<usize>,
+    pub update_every: Option<u64>,
+    pub target_update_every: Option<u64>,
+    pub gamma: Option<f32>,
+    /// A constant exploration rate.
+    pub epsilon: Option<f64>,
+}
+
+fn default_algo() -> String {
+    "dqn".into()
+}
+fn default_preset() -> String {
+    "paper".into()
+}
+
+impl Default for LearnerConfig {
+    fn default() -> Self {
+        LearnerConfig {
+            algo: default_algo(),
+            preset: default_preset(),
+            lr: None,
+            batch_size: None,
+            replay_capacity: None,
+            learning_starts: None,
+            update_every: None,
+            target_update_every: None,
+            gamma: None,
+            epsilon: None,
+        }
+    }
+}
+
+impl LearnerConfig {
+    pub fn dqn(&self) -> Result<DqnConfig> {
+        if self.algo != "dqn" {
+            return Err(PipelineError::Config(format!(
+                "learner.algo = `{}`: the continual loop runs `dqn` so far (SAC and PPO are not built yet)",
+                self.algo
+            )));
+        }
+        let mut c = DqnConfig::preset(&self.preset).map_err(|e| PipelineError::Config(format!("learner.preset: {e}")))?;
+        if let Some(v) = self.lr {
+            c.lr = v;
+        }
+        if let Some(v) = self.batch_size {
+            c.batch_size = v;
+        }
+        if let Some(v) = self.replay_capacity {
+            c.replay_capacity = v;
+        }
+        if let Some(v) = self.learning_starts {
+            c.learning_starts = v;
+        }
+        if let Some(v) = self.update_every {
+            c.update_every = v;
+        }
+        if let Some(v) = self.target_update_every {
+            c.target_update_every = v;
+        }
+        if let Some(v) = self.gamma {
+            c.gamma = v;
+        }
+        if let Some(v) = self.epsilon {
+            c.epsilon = Epsilon::Constant(v);
+        }
+        if c.batch_size == 0 || c.update_every == 0 || c.target_update_every == 0 || c.replay_capacity < c.batch_size {
+            return Err(PipelineError::Config(format!(
+                "learner: batch_size ({}), update_every ({}) and target_update_every ({}) must be > 0 and replay_capacity ({}) at least batch_size",
+                c.batch_size, c.update_every, c.target_update_every, c.replay_capacity
+            )));
+        }
+        Ok(c)
+    }
+}
+
+/// Adaptive meta warm-up (paper section 3.1.2): `steps` evaluation steps per candidate with episodes cut at
+/// `episode_cap`, the decision `rule`, and the BC term (`lambda`, `tau`) for the first `bc_steps` steps.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct WarmupConfig {
+    pub steps: u64,
+    pub episode_cap: u32,
+    pub rule: String,
+    pub alpha: f64,
+    pub bc_steps: u64,
+    pub lambda: f32,
+    pub tau: f32,
+}
+
+impl Default for WarmupConfig {
+    fn default() -> Self {
+        WarmupConfig { steps: 600, episode_cap: 300, rule: "ranking".into(), alpha: 0.05, bc_steps: 50_000, lambda: 1.0, tau: 1.0 }
+    }
+}
+
+impl WarmupConfig {
+    pub fn rule(&self, seed: u64) -> Result<Rule> {
+        Rule::parse(&self.rule, self.alpha, seed).map_err(|e| PipelineError::Config(format!("warmup.rule: {e}")))
+    }
+}
+
+/// Which actions the meta learner is fitted to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MetaActions {
+    /// The actions the fast learner took (with its exploration): the paper's code.
+    Behaviour,
+    /// The fast learner's greedy actions at the stored states, relabelled from its checkpoint: the
+    /// paper's `pi^{Q_i}`.
+    Greedy,
+}
+
+/// Meta buffer curation and integration.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MetaConfig {
+    /// The last this many training steps of each task go into the meta buffer (N).
+    pub last_n: u64,
+    pub capacity: u64,
+    /// `balanced` (each task keeps an equal share when over capacity) or `fifo` (oldest dropped first).
+    pub capacity_policy: String,
+    /// `kl`, `q-l2` (`wd` needs a Gaussian policy: SAC).
+    pub divergence: String,
+    pub actions: MetaActions,
+    pub tau: f32,
+    pub epochs: usize,
+    pub batch_size: usize,
+    pub batches_per_epoch: Option<usize>,
+    pub lr: f64,
+    pub lr_decay: f64,
+    pub decay_every: usize,
+}
+
+impl Default for MetaConfig {
+    fn default() -> Self {
+        MetaConfig {
+            last_n: 12_000,
+            capacity: 100_000,
+            capacity_policy: "balanced".into(),
+            divergence: "kl".into(),
+            actions: MetaActions::Behaviour,
+            tau: 1.0,
+            epochs: 200,
+            batch_size: 64,
+            batches_per_epoch: None,
+            lr: 1e-3,
+            lr_decay: 0.95,
+            decay_every: 2,
+        }
+    }
+}
+
+impl MetaConfig {
+    pub fn divergence(&self) -> Result<QDivergence> {
+        parse_divergence(&self.divergence, self.tau)
+    }
+
+    pub fn integrate(&self, seed: u64) -> IntegrateConfig {
+        IntegrateConfig {
+            epochs: self.epochs,
+            batch_size: self.batch_size,
+            batches_per_epoch: self.batches_per_epoch,
+            lr: self.lr,
+            lr_decay: self.lr_decay,
+            decay_every: self.decay_every,
+            seed,
+        }
+    }
+}
+
+/// A divergence by name for Q-network meta learners.
+pub fn parse_divergence(name: &str, tau: f32) -> Result<QDivergence> {
+    match name {
+        "kl" => Ok(QDivergence::Kl { tau }),
+        "q-l2" | "ql2" => Ok(QDivergence::QL2),
+        "wd" => Err(PipelineError::Config(
+            "divergence `wd` is the closed-form W2 between Gaussian policies (Proposition 2): it applies to SAC \
+             meta learners, not to DQN's softmax policies; use `kl` or `q-l2`"
+                .into(),
+        )),
+        other => Err(PipelineError::Config(format!("unknown divergence `{other}`: use kl or q-l2 (wd for SAC)"))),
+    }
+}
+
+/// Evaluation of every checkpoint on every task at the end of each task.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EvalConfig {
+    pub episodes: u32,
+    pub episode_cap: u32,
+    /// Exploration rate during evaluation (0: greedy).
+    pub epsilon: f64,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        EvalConfig { episodes: 10, episode_cap: 300, epsilon: 0.0 }
+    }
+}
+
+impl RunConfig {
+    /// Parses a TOML config; `origin` names it in errors.
+    pub fn parse(text: &str, origin: &str) -> Result<RunConfig> {
+        let cfg: RunConfig =
+            toml::from_str(text).map_err(|e| PipelineError::Config(format!("{origin}: {}", e.to_string().trim_end())))?;
+        cfg.validate().map_err(|e| PipelineError::Config(format!("{origin}: {e}")))?;
+        Ok(cfg)
+    }
+
+    pub fn load(path: &Path) -> Result<RunConfig> {
+        let text = std::fs::read_to_string(path).map_err(|source| PipelineError::Io { path: path.into(), source })?;
+        Self::parse(&text, &path.display().to_string())
+    }
+
+    fn validate(&self) -> std::result::Result<(), String> {
+        self.learner.dqn().map_err(|e| e.to_string())?;
+        self.warmup.rule(0).map_err(|e| e.to_string())?;
+        self.meta.divergence().map_err(|e| e.to_string())?;
+        if !matches!(self.meta.capacity_policy.as_str(), "balanced" | "fifo") {
+            return Err(format!("meta.capacity_policy = `{}`: use balanced or fifo", self.meta.capacity_policy));
+        }
+        if self.steps_per_task == 0 {
+            return Err("steps_per_task must be > 0".into());
+        }
+        if self.method == Method::Fame && 3 * self.warmup.steps >= self.steps_per_task {
+            return Err(format!(
+                "warmup.steps = {} leaves no training steps: the three candidates take {} of the {} steps of a task",
+                self.warmup.steps,
+                3 * self.warmup.steps,
+                self.steps_per_task
+            ));
+        }
+        if self.eval.episodes == 0 || self.eval.episode_cap == 0 {
+            return Err("eval.episodes and eval.episode_cap must be > 0".into());
+        }
+        self.task_ids().map(|_| ())
+    }
+
+    /// The environment ids of the run's tasks, normalised.
+    pub fn task_ids(&self) -> std::result::Result<Vec<String>, String> {
+        let mut ids = match &self.sequence {
+            SequenceSpec::Named(name) => fame_envs::sequence(name).map_err(|e| format!("sequence: {e}"))?,
+            SequenceSpec::Ids(ids) => fame_envs::parse_sequence(ids).map_err(|e| format!("sequence: {e}"))?,
+        };
+        if let Some(n) = self.tasks {
+            if n == 0 || n > ids.len() {
+                return Err(format!("tasks = {n}: the sequence has {} tasks", ids.len()));
+            }
+            ids.truncate(n);
+        }
+        Ok(ids)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_the_papers_minatar_setting() {
+        let c = RunConfig::parse("sequence = \"minatar-1\"", "t.toml").unwrap();
+        assert_eq!(c.method, Method::Fame);
+        assert_eq!(c.steps_per_task, 500_000);
+        assert_eq!(c.task_ids().unwrap().len(), 7);
+        assert_eq!((c.meta.last_n, c.meta.capacity, c.warmup.steps, c.warmup.bc_steps), (12_000, 100_000, 600, 50_000));
+        assert_eq!(c.learner.dqn().unwrap(), DqnConfig::paper());
+        assert_eq!(c.meta.divergence().unwrap(), QDivergence::Kl { tau: 1.0 });
+    }
+
+    #[test]
+    fn bad_configs_say_what_and_where() {
+        let e = RunConfig::parse("sequence = \"minatar-1\"\nsteps_per_tsk = 5", "demo.toml").unwrap_err().to_string();
+        assert!(e.contains("demo.toml") && e.contains("steps_per_tsk"), "{e}");
+        let e = RunConfig::parse("sequence = \"minatar-99\"", "demo.toml").unwrap_err().to_string();
+        assert!(e.contains("minatar-99"), "{e}");
+        let e = RunConfig::parse("sequence = [\"minatar/breakout\"]\n[meta]\ndivergence = \"wd\"", "x.toml").unwrap_err().to_string();
+        assert!(e.contains("SAC"), "{e}");
+        let e = RunConfig::parse("sequence = [\"minatar/breakout\"]\nsteps_per_task = 1000\n[warmup]\nsteps = 400", "x.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("no training steps"), "{e}");
+        let e = RunConfig::parse("sequence = [\"minatar/breakout\"]\n[learner]\npreset = \"big\"", "x.toml").unwrap_err().to_string();
+        assert!(e.contains("learner.preset") && e.contains("big"), "{e}");
+        let e = RunConfig::parse("sequence = [\"minatar/breakout\"]\ntasks = 3", "x.toml").unwrap_err().to_string();
+        assert!(e.contains("tasks = 3"), "{e}");
+        let e = RunConfig::parse("sequence = [\"minatar/breakout\"\n", "x.toml").unwrap_err().to_string();
+        assert!(e.contains("x.toml") && e.contains("line"), "{e}");
+    }
+
+    #[test]
+    fn overrides_apply() {
+        let c = RunConfig::parse(
+            "sequence = [\"minatar/breakout\", \"minatar/freeway\"]\n[learner]\npreset = \"minatar\"\nlr = 0.001\nupdate_every = 4\nepsilon = 0.05",
+            "x.toml",
+        )
+        .unwrap();
+        let d = c.learner.dqn().unwrap();
+        assert_eq!((d.lr, d.update_every, d.epsilon), (0.001, 4, Epsilon::Constant(0.05)));
+        assert_eq!(c.task_ids().unwrap(), vec!["minatar/breakout", "minatar/freeway"]);
+    }
+}

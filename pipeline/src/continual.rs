@@ -1,0 +1,643 @@
+//! `fame run`: the continual loop over a task sequence (the paper's Algorithm 1 for value-based learners).
+//!
+//! For every task k: (1) for FAME, the adaptive meta warm-up plays the preceding fast learner, the meta
+//! learner and a fresh learner greedily for `warmup.steps` steps each (episodes cut at `episode_cap`), the
+//! steps counting against the task's budget and going into the new replay buffer, and decides by the
+//! configured rule; (2) the fast learner trains for the rest of the budget (with the BC term for the first
+//! `bc_steps` steps when meta won); (3) its checkpoint is stored; (4) for FAME, the meta buffer is curated
+//! and the meta learner integrated by the same batch jobs `fame curate` and `fame integrate` run; (5) the
+//! task's checkpoints are evaluated on every task of the sequence. Every step, episode, decision and
+//! evaluation is written to the run directory.
+//!
+//! Resumable: a task's state at its start is fully stored (the previous checkpoints and meta buffer; a
+//! fresh Adam and replay buffer per task; random streams seeded by the run's seed and the task position),
+//! so `--resume` removes what an interrupted task left and replays it from its start, and the finished run
+//! equals one that was never stopped.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use fame_envs::{ActionRef, Env, ObsRef, Space};
+use fame_storage::manifest::Status;
+use fame_storage::{
+    BatchRows, CheckpointCard, EpisodeRow, EvalMode, EvalRow, Learner, Manifest, Phase, RunDir, Spaces, StepRow, Table,
+    TableWriter, Value, WriterOptions,
+};
+use fame_trainers::rng::Rng;
+use fame_trainers::warmup::{decide, Choice, Decision};
+use fame_trainers::{BcRegulariser, Dqn, QNet};
+use serde::Serialize;
+
+use crate::checkpoints::{config_hash, load_qnet, qnet_spec, require_qnet, save_qnet};
+use crate::config::{Method, RunConfig};
+use crate::curate::{curate_task, CapacityPolicy, CurateOptions};
+use crate::evaluate::{evaluate, BatchPolicy, GreedyQ};
+use crate::integrate::{integrate_task, write_json};
+use crate::progress::Progress;
+use crate::{for_each_batch, storage_space, PipelineError, Result};
+
+/// How `fame run` runs.
+#[derive(Clone, Debug)]
+pub struct RunOptions {
+    pub out: PathBuf,
+    /// Continue a stopped run in `out` (its config must be the same).
+    pub resume: bool,
+    /// Draw progress lines on a terminal.
+    pub progress: bool,
+}
+
+/// The one-screen summary of a run.
+#[derive(Clone, Debug, Serialize)]
+pub struct RunSummary {
+    pub run: PathBuf,
+    pub method: String,
+    pub tasks: Vec<TaskSummary>,
+    /// `final_fast[j]`: mean evaluation return on task j of the last fast learner; `final_meta` the same
+    /// for the last meta learner (FAME).
+    pub final_fast: Vec<Option<f64>>,
+    pub final_meta: Vec<Option<f64>>,
+    pub seconds: f64,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct TaskSummary {
+    pub position: u16,
+    pub name: String,
+    pub warmup: Option<Choice>,
+    /// Mean evaluation return on its own task of the fast learner at the end of the task.
+    pub fast_on_own_task: Option<f64>,
+    pub meta_on_own_task: Option<f64>,
+}
+
+/// The seed of everything random in task k (exploration, replay, fresh weights, environment).
+fn task_seed(run_seed: u64, k: u16) -> u64 {
+    Rng::new(run_seed.wrapping_mul(0x9E37_79B9).wrapping_add(k as u64 + 1)).next_u64()
+}
+
+/// The seed of the evaluation episodes on task j (the same for every checkpoint, so they compare on the
+/// same starts).
+fn eval_seed(run_seed: u64, j: u16) -> u64 {
+    Rng::new(run_seed ^ 0xE7A1_5EED_0000_0000 ^ j as u64).next_u64()
+}
+
+/// Runs (or resumes) a continual run.
+pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunSummary> {
+    fame_trainers::init_threads();
+    let timer = Instant::now();
+    let ids = cfg.task_ids().map_err(PipelineError::Config)?;
+    let dqn = cfg.learner.dqn()?;
+    let resolved = serde_json::to_value(cfg).expect("a config serialises");
+    let run = RunDir::new(&opts.out);
+
+    // One observation and action space for all tasks (the paper's networks need it).
+    let first = fame_envs::make(&ids[0])?;
+    for id in &ids[1..] {
+        let env = fame_envs::make(id)?;
+        if env.observation_space() != first.observation_space() || env.action_space() != first.action_space() {
+            return Err(PipelineError::Config(format!(
+                "task `{id}` has observation {} and actions {}, task `{}` has {} and {}: all tasks of a run share \
+                 one space (for MinAtar use `obs=shared7`, as the named sequences do)",
+                env.observation_space(),
+                env.action_space(),
+                ids[0],
+                first.observation_space(),
+                first.action_space()
+            )));
+        }
+    }
+    let spaces = Spaces { observation: storage_space(first.observation_space())?, action: storage_space(first.action_space())? };
+    let mut manifest = if opts.resume {
+        let m = Manifest::load(&run)?;
+        if config_hash(&m.config) != config_hash(&resolved) {
+            return Err(PipelineError::Config(format!(
+                "{}: the run was started with another config; resume it with the config in its manifest, or start a new run",
+                run.manifest_path().display()
+            )));
+        }
+        m
+    } else {
+        if run.manifest_path().exists() {
+            return Err(PipelineError::Invalid(format!(
+                "{} already holds a run: pass --resume to continue it, or choose a new directory",
+                opts.out.display()
+            )));
+        }
+        let mut distinct: Vec<&String> = Vec::new();
+        let tasks = ids
+            .iter()
+            .map(|id| {
+                let index = distinct.iter().position(|d| *d == id).unwrap_or_else(|| {
+                    distinct.push(id);
+                    distinct.len() - 1
+                });
+                (index as u16, id.clone(), cfg.steps_per_task)
+            })
+            .collect();
+        let name = opts.out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "run".into());
+        let mut m = Manifest::new(&name, cfg.method.as_str(), cfg.seed, spaces.clone(), tasks);
+        m.config = resolved;
+        m.versions.insert("candle".into(), "0.11".into());
+        m.save(&run)?;
+        m
+    };
+    manifest.status = Status::Running;
+    let start = manifest.sequence.iter().position(|t| t.status != Status::Complete).unwrap_or(ids.len()) as u16;
+    clean_from(&run, start)?;
+    manifest.save(&run)?;
+
+    let mut progress = Progress::new(opts.progress);
+    for k in start..ids.len() as u16 {
+        manifest.sequence[k as usize].status = Status::Running;
+        manifest.save(&run)?;
+        let steps = run_task(cfg, &dqn, &run, &manifest, &spaces, k, &mut progress)?;
+        let t = &mut manifest.sequence[k as usize];
+        t.status = Status::Complete;
+        t.steps_done = steps;
+        manifest.set_artifact(&format!("steps/task={k:02}"), Status::Complete, Some(steps));
+        manifest.save(&run)?;
+    }
+    manifest.status = Status::Complete;
+    manifest.save(&run)?;
+    summarise(&run, &manifest, timer.elapsed().as_secs_f64())
+}
+
+/// Removes everything task positions `from..` left (an interrupted task, before it is replayed).
+pub(crate) fn clean_from(run: &RunDir, from: u16) -> Result<()> {
+    let remove_dir = |p: PathBuf| -> Result<()> {
+        if p.exists() {
+            std::fs::remove_dir_all(&p).map_err(|source| PipelineError::Io { path: p, source })?;
+        }
+        Ok(())
+    };
+    let remove_file = |p: PathBuf| -> Result<()> {
+        if p.exists() {
+            std::fs::remove_file(&p).map_err(|source| PipelineError::Io { path: p, source })?;
+        }
+        Ok(())
+    };
+    let later = |dir: &Path, key: &str| -> Vec<PathBuf> {
+        std::fs::read_dir(dir)
+            .into_iter()
+            .flatten()
+            .flatten()
+            .filter(|e| {
+                let name = e.file_name().to_string_lossy().into_owned();
+                let stem = name.trim_start_matches('.').trim_end_matches(".tmp").trim_end_matches(".json").to_string();
+                fame_storage::layout::partition_value(&stem, key).is_some_and(|v| v >= from) || name.ends_with(".tmp")
+            })
+            .map(|e| e.path())
+            .collect()
+    };
+    for table in [Table::Steps, Table::Episodes, Table::MetaBuffer] {
+        for p in later(&run.table_dir(table), table.partition_key().unwrap()) {
+            remove_dir(p)?;
+        }
+    }
+    for role in [Learner::Fast, Learner::Meta] {
+        for p in later(&run.checkpoints_dir().join(role.as_str()), "task") {
+            remove_dir(p)?;
+        }
+    }
+    for p in later(&run.root().join("warmup"), "task") {
+        remove_file(p)?;
+    }
+    for p in later(&run.root().join("integration"), "after_task") {
+        remove_file(p)?;
+    }
+    // Evaluation parts hold the evaluations of one task's checkpoints each.
+    for part in fame_storage::parts(run, Table::Evals)? {
+        let mut stale = false;
+        let open = fame_storage::reader::open_part(&part.path, Table::Evals, Some(1))?;
+        if let Some(batch) = open.reader.into_iter().next() {
+            let batch = batch.map_err(|e| PipelineError::Invalid(format!("{}: {e}", part.path.display())))?;
+            let batch = batch.with_schema(open.schema.clone()).map_err(|e| PipelineError::Invalid(e.to_string()))?;
+            let rows = BatchRows::new(Table::Evals, &batch).map_err(PipelineError::Invalid)?;
+            let row: EvalRow = rows.get(0).map_err(PipelineError::Invalid)?;
+            stale = row.checkpoint_task_position >= from;
+        }
+        if stale {
+            remove_file(part.path)?;
+        }
+    }
+    Ok(())
+}
+
+/// The observation bytes of the environment (the loop runs Q-network learners on byte observations).
+fn obs_bytes(env: &dyn Env) -> &[u8] {
+    match env.observation() {
+        ObsRef::U8(o) => o,
+        ObsRef::F32(_) => unreachable!("checked when the learner was built"),
+    }
+}
+
+/// Writes steps and episodes of one task, keeping the indices.
+struct Recorder<'a> {
+    steps: TableWriter,
+    episodes: TableWriter,
+    task_name: &'a str,
+    task_index: u16,
+    position: u16,
+    seed: u64,
+    index: u64,
+    task_step: u64,
+    episode_index: u64,
+    frame: u32,
+    episode_start: u64,
+    ret: f64,
+    reset_seed: Option<u64>,
+    obs: Vec<u8>,
+    /// Returns of the training episodes of this task, in order.
+    train_returns: Vec<f64>,
+}
+
+impl Recorder<'_> {
+    /// Steps the environment with `action`, writes the step (and the episode when it ends, by the
+    /// environment or by `cap`), resets the environment after an episode, and returns the step with the
+    /// finished episode's return.
+    fn step(&mut self, env: &mut dyn Env, action: usize, phase: Phase, learner: Learner, cap: Option<u32>, last: bool) -> Result<(fame_envs::Step, Option<f64>)> {
+        self.obs.clear();
+        self.obs.extend_from_slice(obs_bytes(env));
+        let step = env.step(ActionRef::Discrete(action as i64))?;
+        self.ret += step.reward;
+        let capped = cap.is_some_and(|c| self.frame + 1 >= c);
+        let truncated = step.truncated || ((capped || last) && !step.terminated);
+        self.steps.push(&StepRow {
+            index: self.index,
+            episode_index: self.episode_index,
+            frame_index: self.frame,
+            task_index: self.task_index,
+            task_position: self.position,
+            task_name: self.task_name,
+            task_step: self.task_step,
+            phase,
+            learner,
+            seed: self.seed,
+            observation: Value::Bytes(&self.obs),
+            action: fame_storage::Action::Discrete(action as i64),
+            reward: step.reward as f32,
+            terminated: step.terminated,
+            truncated,
+        })?;
+        self.index += 1;
+        self.task_step += 1;
+        self.frame += 1;
+        let mut finished = None;
+        if step.terminated || truncated {
+            self.episodes.push(&EpisodeRow {
+                episode_index: self.episode_index,
+                task_index: self.task_index,
+                task_position: self.position,
+                task_name: self.task_name,
+                phase,
+                learner,
+                seed: self.seed,
+                reset_seed: self.reset_seed,
+                start_index: self.episode_start,
+                length: self.frame,
+                episode_return: self.ret,
+                success: step.success,
+                terminated: step.terminated,
+                truncated,
+                final_observation: Value::Bytes(obs_bytes(env)),
+            })?;
+            finished = Some(self.ret);
+            if phase == Phase::Train {
+                self.train_returns.push(self.ret);
+            }
+            self.begin_episode(env, None)?;
+        }
+        Ok((step, finished))
+    }
+
+    fn begin_episode(&mut self, env: &mut dyn Env, seed: Option<u64>) -> Result<()> {
+        if self.frame > 0 {
+            self.episode_index += 1;
+        }
+        env.reset(seed)?;
+        self.frame = 0;
+        self.ret = 0.0;
+        self.episode_start = self.index;
+        self.reset_seed = seed;
+        Ok(())
+    }
+}
+
+/// Plays `steps` steps with a greedy policy (a warm-up candidate), storing every transition in the
+/// learner's replay buffer. Returns the finished episodes' returns.
+fn play_candidate(
+    rec: &mut Recorder<'_>,
+    env: &mut dyn Env,
+    policy: &mut dyn BatchPolicy,
+    fast: &mut Dqn,
+    steps: u64,
+    cap: u32,
+    learner: Learner,
+    seed: u64,
+) -> Result<Vec<f64>> {
+    rec.begin_episode(env, Some(seed))?;
+    let mut returns = Vec::new();
+    let mut act = [0usize];
+    for _ in 0..steps {
+        policy.actions(obs_bytes(env), 1, &mut act)?;
+        let obs = obs_bytes(env).to_vec();
+        let (step, finished) = rec.step(env, act[0], Phase::Warmup, learner, Some(cap), false)?;
+        // A reset already replaced the observation after an episode's end; the replay only needs
+        // `next_obs` for non-terminal transitions, and a truncated one bootstraps from the observation
+        // the reset gave (a small approximation also made by the paper's code).
+        fast.remember(&obs, act[0], step.reward as f32, obs_bytes(env), step.terminated);
+        if let Some(r) = finished {
+            returns.push(r);
+        }
+    }
+    // An unfinished last episode is closed as truncated in the episodes table by the next reset.
+    if rec.frame > 0 {
+        rec.episodes.push(&EpisodeRow {
+            episode_index: rec.episode_index,
+            task_index: rec.task_index,
+            task_position: rec.position,
+            task_name: rec.task_name,
+            phase: Phase::Warmup,
+            learner,
+            seed: rec.seed,
+            reset_seed: rec.reset_seed,
+            start_index: rec.episode_start,
+            length: rec.frame,
+            episode_return: rec.ret,
+            success: None,
+            terminated: false,
+            truncated: true,
+            final_observation: Value::Bytes(obs_bytes(env)),
+        })?;
+    }
+    Ok(returns)
+}
+
+/// Runs task k from its start; returns the environment steps taken.
+fn run_task(
+    cfg: &RunConfig,
+    dqn_cfg: &fame_trainers::DqnConfig,
+    run: &RunDir,
+    manifest: &Manifest,
+    spaces: &Spaces,
+    k: u16,
+    progress: &mut Progress,
+) -> Result<u64> {
+    let entry = &manifest.sequence[k as usize];
+    let seed = task_seed(cfg.seed, k);
+    let mut env = fame_envs::make(&entry.name)?;
+    let mut fast = Dqn::for_env(dqn_cfg.clone(), env.as_ref(), seed).map_err(PipelineError::Config)?;
+    let net_cfg = *fast.net_config();
+    let learn = |e: candle_core::Error| PipelineError::Learner(e.to_string());
+    let previous_fast = if k > 0 { Some(require_qnet(run, Learner::Fast, k - 1)?) } else { None };
+    let previous_meta = if k > 0 && cfg.method == Method::Fame { load_qnet(run, Learner::Meta, k - 1)? } else { None };
+    for net in previous_fast.iter().chain(previous_meta.iter()) {
+        if net.config() != &net_cfg {
+            return Err(PipelineError::Invalid(format!("task {k}: the stored network {:?} is not the configured {:?}", net.config(), net_cfg)));
+        }
+    }
+
+    let options = WriterOptions::default();
+    let episodes_before = fame_storage::reader::stats(run, Table::Episodes)?.rows;
+    let mut rec = Recorder {
+        steps: TableWriter::create(run.partition_dir(Table::Steps, k), Table::Steps, spaces, options.clone())?,
+        episodes: TableWriter::create(run.partition_dir(Table::Episodes, k), Table::Episodes, spaces, options)?,
+        task_name: &entry.name,
+        task_index: entry.task_index,
+        position: k,
+        seed: cfg.seed,
+        index: manifest.sequence[..k as usize].iter().map(|t| t.steps).sum(),
+        task_step: 0,
+        episode_index: episodes_before,
+        frame: 0,
+        episode_start: 0,
+        ret: 0.0,
+        reset_seed: None,
+        obs: Vec::new(),
+        train_returns: Vec::new(),
+    };
+    let label = format!("task {}/{} {}", k + 1, manifest.sequence.len(), entry.name);
+
+    // (1) The start of the task: the warm-up decision.
+    let mut decision: Option<Decision> = None;
+    let choice = match (cfg.method, &previous_fast) {
+        (_, None) | (Method::Reset, _) => Choice::Reset,
+        (Method::Finetune, Some(_)) => Choice::Fast,
+        (Method::Fame, Some(prev)) => {
+            let w = &cfg.warmup;
+            let fresh = QNet::new(net_cfg, &mut Rng::new(0), &candle_core::Device::Cpu).map_err(learn)?;
+            fresh.copy_from(fast.online()).map_err(learn)?;
+            let s = seed ^ 0xA5A5;
+            let fast_returns = play_candidate(&mut rec, env.as_mut(), &mut GreedyQ(prev), &mut fast, w.steps, w.episode_cap, Learner::Fast, s)?;
+            let meta_returns = match &previous_meta {
+                Some(m) => Some(play_candidate(&mut rec, env.as_mut(), &mut GreedyQ(m), &mut fast, w.steps, w.episode_cap, Learner::Meta, s + 1)?),
+                None => None,
+            };
+            let reset_returns = play_candidate(&mut rec, env.as_mut(), &mut GreedyQ(&fresh), &mut fast, w.steps, w.episode_cap, Learner::Fresh, s + 2)?;
+            let d = decide(w.rule(seed)?, &fast_returns, meta_returns.as_deref(), &reset_returns);
+            let record = serde_json::json!({
+                "task_position": k, "task_name": entry.name, "decision": d,
+                "returns": { "fast": fast_returns, "meta": meta_returns, "reset": reset_returns },
+                "steps_per_candidate": w.steps, "episode_cap": w.episode_cap,
+            });
+            write_json(&run.root().join("warmup").join(format!("task={k:02}.json")), &record)?;
+            let c = d.choice;
+            decision = Some(d);
+            c
+        }
+    };
+    match choice {
+        Choice::Fast => fast.load_parameters(&previous_fast.as_ref().unwrap().named_parameters().map_err(learn)?).map_err(PipelineError::Learner)?,
+        Choice::Meta => {
+            let teacher = previous_meta.expect("meta was a candidate");
+            let until = fast.env_steps() + cfg.warmup.bc_steps;
+            fast.set_bc(Some(BcRegulariser { teacher, lambda: cfg.warmup.lambda, tau: cfg.warmup.tau, until_env_step: until }))
+                .map_err(PipelineError::Learner)?;
+        }
+        Choice::Reset => {}
+    }
+
+    // (2) Training for the rest of the budget.
+    let train_steps = entry.steps - rec.task_step;
+    rec.begin_episode(env.as_mut(), Some(seed))?;
+    progress.restart();
+    for t in 0..train_steps {
+        let obs = obs_bytes(env.as_ref()).to_vec();
+        let action = fast.behaviour_action(&obs).map_err(learn)?;
+        let (step, _) = rec.step(env.as_mut(), action, Phase::Train, Learner::Fast, None, t + 1 == train_steps)?;
+        fast.observe(&obs, action, step.reward as f32, obs_bytes(env.as_ref()), step.terminated).map_err(learn)?;
+        progress.update(|secs| {
+            let recent = &rec.train_returns[rec.train_returns.len().saturating_sub(20)..];
+            let mean = if recent.is_empty() { "-".into() } else { format!("{:.2}", recent.iter().sum::<f64>() / recent.len() as f64) };
+            format!("{label}: {}/{} steps, {:.0} steps/s, return (last 20) {mean}", t + 1, train_steps, (t + 1) as f64 / secs)
+        });
+    }
+    rec.steps.finish()?;
+    rec.episodes.finish()?;
+
+    // (3) The fast learner's checkpoint.
+    let card = |role: Learner| CheckpointCard {
+        learner: "dqn".into(),
+        role: role.as_str().into(),
+        network: qnet_spec(&net_cfg),
+        task_position: k,
+        task_name: entry.name.clone(),
+        sequence: manifest.sequence.iter().map(|t| t.name.clone()).collect(),
+        config_hash: config_hash(&manifest.config),
+        created: fame_storage::manifest::now(),
+    };
+    save_qnet(run, Learner::Fast, card(Learner::Fast), &fast.parameters().map_err(learn)?)?;
+
+    // (4) Knowledge integration, by the batch jobs.
+    let mut integration = None;
+    if cfg.method == Method::Fame {
+        let m = &cfg.meta;
+        let curate = CurateOptions { last_n: m.last_n, capacity: m.capacity, policy: CapacityPolicy::parse(&m.capacity_policy)? };
+        curate_task(run, run, k, &curate)?;
+        integration = Some(integrate_task(run, run, manifest, k, m)?);
+    }
+
+    // (5) Evaluation of this task's checkpoints on every task.
+    let mut learners = vec![(Learner::Fast, require_qnet(run, Learner::Fast, k)?)];
+    if cfg.method == Method::Fame {
+        learners.push((Learner::Meta, require_qnet(run, Learner::Meta, k)?));
+    }
+    let scores = evaluate_checkpoints(run, manifest, spaces, k, &learners, &cfg.eval, cfg.seed)?;
+    let own = |role: Learner| scores.iter().find(|s| s.0 == role && s.1 == k).map(|s| s.2);
+    let chose = decision.as_ref().map_or(String::new(), |d| format!(", warm-up {} ({})", d.choice.as_str(), d.reason));
+    let integrated = integration.map_or(String::new(), |r| format!(", meta loss {:.3} -> {:.3}", r.report.loss_before, r.report.loss_after));
+    progress.finish(&format!(
+        "{label}: {} steps{chose}{integrated}; eval on own task: fast {}{}",
+        entry.steps,
+        fmt(own(Learner::Fast)),
+        if cfg.method == Method::Fame { format!(", meta {}", fmt(own(Learner::Meta))) } else { String::new() }
+    ));
+    Ok(entry.steps)
+}
+
+fn fmt(v: Option<f64>) -> String {
+    v.map_or("-".into(), |v| format!("{v:.2}"))
+}
+
+/// Evaluates the given checkpoints of task k on every task of the sequence, writing the `evals` rows (one
+/// part for task k). Returns (role, eval task, mean return).
+pub(crate) fn evaluate_checkpoints(
+    run: &RunDir,
+    manifest: &Manifest,
+    spaces: &Spaces,
+    k: u16,
+    learners: &[(Learner, QNet)],
+    e: &crate::config::EvalConfig,
+    run_seed: u64,
+) -> Result<Vec<(Learner, u16, f64)>> {
+    let mut writer = TableWriter::create(run.table_dir(Table::Evals), Table::Evals, spaces, WriterOptions::default())?;
+    let mut out = Vec::new();
+    for (role, net) in learners {
+        for task in &manifest.sequence {
+            let results = evaluate(&task.name, &mut GreedyQ(net), e.episodes, e.episode_cap, e.epsilon, eval_seed(run_seed, task.position))?;
+            for (i, r) in results.iter().enumerate() {
+                writer.push(&EvalRow {
+                    checkpoint_role: *role,
+                    checkpoint_task_position: k,
+                    eval_task_position: task.position,
+                    eval_task_index: task.task_index,
+                    eval_task_name: &task.name,
+                    episode: i as u32,
+                    mode: if e.epsilon > 0.0 { EvalMode::Stochastic } else { EvalMode::Greedy },
+                    seed: eval_seed(run_seed, task.position),
+                    episode_return: r.episode_return,
+                    length: r.length,
+                    success: r.success,
+                })?;
+            }
+            let mean = results.iter().map(|r| r.episode_return).sum::<f64>() / results.len() as f64;
+            out.push((*role, task.position, mean));
+        }
+    }
+    writer.finish()?;
+    Ok(out)
+}
+
+/// Mean evaluation returns `(role, checkpoint task, eval task) -> mean` from the `evals` table.
+pub fn eval_means(run: &RunDir) -> Result<std::collections::BTreeMap<(String, u16, u16), f64>> {
+    let mut sums: std::collections::BTreeMap<(String, u16, u16), (f64, u32)> = Default::default();
+    for_each_batch(run, Table::Evals, None, |rows: &BatchRows<'_>| {
+        for r in rows.iter::<EvalRow>() {
+            let r = r?;
+            let e = sums.entry((r.checkpoint_role.as_str().to_string(), r.checkpoint_task_position, r.eval_task_position)).or_default();
+            e.0 += r.episode_return;
+            e.1 += 1;
+        }
+        Ok(())
+    })?;
+    Ok(sums.into_iter().map(|(k, (s, n))| (k, s / n as f64)).collect())
+}
+
+fn summarise(run: &RunDir, manifest: &Manifest, seconds: f64) -> Result<RunSummary> {
+    let means = eval_means(run)?;
+    let last = manifest.sequence.len() as u16 - 1;
+    let get = |role: &str, after: u16, on: u16| means.get(&(role.to_string(), after, on)).copied();
+    let tasks = manifest
+        .sequence
+        .iter()
+        .map(|t| {
+            let warmup = std::fs::read_to_string(run.root().join("warmup").join(format!("task={:02}.json", t.position)))
+                .ok()
+                .and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok())
+                .and_then(|v| serde_json::from_value(v["decision"]["choice"].clone()).ok());
+            TaskSummary {
+                position: t.position,
+                name: t.name.clone(),
+                warmup,
+                fast_on_own_task: get("fast", t.position, t.position),
+                meta_on_own_task: get("meta", t.position, t.position),
+            }
+        })
+        .collect();
+    Ok(RunSummary {
+        run: run.root().to_path_buf(),
+        method: manifest.method.clone(),
+        tasks,
+        final_fast: manifest.sequence.iter().map(|t| get("fast", last, t.position)).collect(),
+        final_meta: manifest.sequence.iter().map(|t| get("meta", last, t.position)).collect(),
+        seconds,
+    })
+}
+
+impl RunSummary {
+    /// The summary as a text table: per task, the learners at the end of their own task and at the end of
+    /// the run, and the averages (the meta learner's retention shows in the last columns).
+    pub fn table(&self) -> String {
+        let mut s = format!("run {} ({}), {:.0} s\n", self.run.display(), self.method, self.seconds);
+        s += &format!("{:<4} {:<36} {:<7} {:>12} {:>12} {:>12} {:>12}\n", "task", "env", "warm-up", "fast@own", "meta@own", "fast@end", "meta@end");
+        for (i, t) in self.tasks.iter().enumerate() {
+            s += &format!(
+                "{:<4} {:<36} {:<7} {:>12} {:>12} {:>12} {:>12}\n",
+                t.position,
+                t.name,
+                t.warmup.map_or("-", |c| c.as_str()),
+                fmt(t.fast_on_own_task),
+                fmt(t.meta_on_own_task),
+                fmt(self.final_fast[i]),
+                fmt(self.final_meta[i])
+            );
+        }
+        let avg = |v: &[Option<f64>]| {
+            let x: Vec<f64> = v.iter().flatten().copied().collect();
+            (x.len() == v.len() && !x.is_empty()).then(|| x.iter().sum::<f64>() / x.len() as f64)
+        };
+        s += &format!(
+            "average performance at the end (mean over tasks): fast {}, meta {}\n",
+            fmt(avg(&self.final_fast)),
+            fmt(avg(&self.final_meta))
+        );
+        s
+    }
+}
+
+/// Guard: the loop trains Q-networks on byte observations with discrete actions.
+pub fn check_env(env: &dyn Env) -> Result<()> {
+    match (env.observation_space(), env.action_space()) {
+        (Space::Box { .. }, Space::Discrete { .. }) => Ok(()),
+        (o, a) => Err(PipelineError::Config(format!("`{}`: the continual loop runs DQN on MinAtar-like tasks; it has {o} and {a}", env.id()))),
+    }
+}

@@ -76,6 +76,25 @@ enum Command {
         #[arg(long)]
         epochs: Option<usize>,
     },
+    /// Export every checkpoint of a run (or of a variant) as ONNX: `model.onnx` beside `model.safetensors`.
+    Export {
+        run: PathBuf,
+        #[arg(long)]
+        variant: Option<String>,
+    },
+    /// Evaluate the checkpoints of a run (or of a variant) through ONNX Runtime on every task, with the
+    /// run's evaluation settings and seeds, and rewrite its `evals` table (exporting missing models first).
+    Eval {
+        run: PathBuf,
+        #[arg(long)]
+        variant: Option<String>,
+        /// Episodes per checkpoint and task; the run's `eval.episodes` by default.
+        #[arg(long)]
+        episodes: Option<u32>,
+        /// Roles to evaluate, comma-separated (fast, meta); all by default. Rows of other roles are kept.
+        #[arg(long, value_delimiter = ',')]
+        learners: Vec<String>,
+    },
     /// Print the documented columns of the run directory's tables (Markdown).
     Schema {
         /// One table (steps, episodes, evals, meta_buffer); all when omitted.
@@ -144,6 +163,42 @@ fn run(cli: Cli) -> Result<()> {
             let s = jobs::integrate(&dir, variant.as_deref(), &divergence, actions.as_deref(), epochs)
                 .with_context(|| format!("integrating {}", run.display()))?;
             print!("{s}");
+        }
+        Command::Export { run, variant } => {
+            let files = fame_pipeline::export::export_run(&RunDir::new(&run), variant.as_deref())
+                .with_context(|| format!("exporting the checkpoints of {} to ONNX", run.display()))?;
+            for f in &files {
+                println!("{}", f.display());
+            }
+            println!("{} checkpoints exported", files.len());
+        }
+        Command::Eval { run, variant, episodes, learners } => {
+            let roles = learners
+                .iter()
+                .map(|l| {
+                    fame_storage::Learner::parse(l.trim())
+                        .with_context(|| format!("--learners {l}: expected fast, meta, fresh or random"))
+                })
+                .collect::<Result<Vec<_>>>()?;
+            let dir = RunDir::new(&run);
+            let report = fame_pipeline::ort_eval::eval_run(&dir, variant.as_deref(), episodes, &roles)
+                .with_context(|| format!("evaluating {} through ONNX Runtime", run.display()))?;
+            for f in &report.exported {
+                println!("exported {}", f.display());
+            }
+            let tasks: Vec<(u16, String)> = Manifest::load(&dir)?.sequence.iter().map(|t| (t.position, t.name.clone())).collect();
+            println!(
+                "{}: {} checkpoints x {} tasks x {} episodes, {} rows written ({} of other roles kept), {:.1} s",
+                report.target.join("evals").display(),
+                report.checkpoints.len(),
+                tasks.len(),
+                report.episodes,
+                report.rows,
+                report.kept_rows,
+                report.seconds
+            );
+            println!("mean evaluation return (ONNX Runtime), per checkpoint (role, after task) and evaluated task:");
+            print!("{}", report.table(&tasks));
         }
         Command::Schema { table } => {
             let tables = match table {

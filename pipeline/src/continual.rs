@@ -76,7 +76,7 @@ fn task_seed(run_seed: u64, k: u16) -> u64 {
 
 /// The seed of the evaluation episodes on task j (the same for every checkpoint, so they compare on the
 /// same starts).
-fn eval_seed(run_seed: u64, j: u16) -> u64 {
+pub(crate) fn eval_seed(run_seed: u64, j: u16) -> u64 {
     Rng::new(run_seed ^ 0xE7A1_5EED_0000_0000 ^ j as u64).next_u64()
 }
 
@@ -162,7 +162,7 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunSummary> {
 }
 
 /// Removes everything task positions `from..` left (an interrupted task, before it is replayed).
-pub(crate) fn clean_from(run: &RunDir, from: u16) -> Result<()> {
+fn clean_from(run: &RunDir, from: u16) -> Result<()> {
     let remove_dir = |p: PathBuf| -> Result<()> {
         if p.exists() {
             std::fs::remove_dir_all(&p).map_err(|source| PipelineError::Io { path: p, source })?;

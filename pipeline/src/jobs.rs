@@ -7,7 +7,7 @@ use fame_storage::{Learner, Manifest, RunDir, Table};
 
 use crate::checkpoints::require_qnet;
 use crate::config::{MetaActions, RunConfig};
-use crate::continual::{clean_from, eval_means, evaluate_checkpoints};
+use crate::continual::{eval_means, evaluate_checkpoints};
 use crate::curate::{curate_task, CapacityPolicy, CurateOptions, CurateReport};
 use crate::integrate::{integrate_task, write_json};
 use crate::{PipelineError, Result};
@@ -79,14 +79,13 @@ pub fn integrate(run: &RunDir, variant: Option<&str>, divergence: &str, actions:
         meta.epochs = e;
     }
     if out != *run {
-        // A variant is rebuilt whole: its earlier meta learners, integrations and evaluations go.
-        for role in ["meta"] {
-            let d = out.checkpoints_dir().join(role);
+        // A variant's meta learners are rebuilt whole: its earlier ones, their integration records and
+        // evaluations go (a buffer it curated stays: the integration reads it).
+        for d in [out.checkpoints_dir().join("meta"), out.root().join("integration"), out.table_dir(Table::Evals)] {
             if d.exists() {
                 std::fs::remove_dir_all(&d).map_err(|source| PipelineError::Io { path: d.clone(), source })?;
             }
         }
-        clean_from(&out, 0)?;
     }
     let mut text = format!("{} -> {}: divergence {divergence}, actions {:?}, {} epochs\n", run.root().display(), out.root().display(), meta.actions, meta.epochs);
     let spaces = manifest.spaces.clone();

@@ -9,8 +9,10 @@ pub mod config;
 pub mod continual;
 pub mod curate;
 pub mod evaluate;
+pub mod export;
 pub mod integrate;
 pub mod jobs;
+pub mod ort_eval;
 mod progress;
 pub mod rollout;
 
@@ -35,6 +37,9 @@ pub enum PipelineError {
     /// The learner failed (candle) or refused its input.
     #[error("learner: {0}")]
     Learner(String),
+    /// ONNX Runtime could not be loaded, or refused or failed on a model (the message names the file).
+    #[error(transparent)]
+    Onnx(#[from] fame_evaluators::OnnxError),
     #[error("{0}")]
     Invalid(String),
 }

@@ -1,0 +1,109 @@
+//! `fame export`: every Q-network checkpoint of a run (or of a variant, which holds meta checkpoints only)
+//! as an ONNX model, `model.onnx` beside its `model.safetensors`, so that it runs in ONNX Runtime without
+//! this project's code (`fame eval`, `onnxruntime` in Python). The graph and the network's own metadata
+//! come from `fame_trainers::export::qnet_onnx`; this job adds where the checkpoint comes from (keys below).
+
+use std::path::{Path, PathBuf};
+
+use fame_storage::{Checkpoint, Checkpoints, Learner, Manifest, RunDir};
+
+use crate::checkpoints::require_qnet;
+use crate::{PipelineError, Result};
+
+/// The file name of an exported checkpoint, inside the checkpoint's directory.
+pub const MODEL_ONNX: &str = "model.onnx";
+
+/// The metadata keys [`export_checkpoint`] adds to those of `qnet_onnx` (`fame_trainers::export::METADATA_KEYS`).
+pub const RUN_METADATA_KEYS: [&str; 7] = [
+    "fame:role",
+    "fame:task_position",
+    "fame:task_name",
+    "fame:sequence",
+    "fame:run_id",
+    "fame:observation_space",
+    "fame:action_space",
+];
+
+/// The directory a job over `run` works in: the run, or its variant `name`.
+pub(crate) fn target_dir(run: &RunDir, variant: Option<&str>) -> Result<RunDir> {
+    match variant {
+        None => Ok(run.clone()),
+        Some(name) => {
+            if name.is_empty() || name.contains(['/', '\\']) || name.starts_with('.') {
+                return Err(PipelineError::Config(format!("variant name `{name}`: use a plain directory name")));
+            }
+            let dir = run.variant(name);
+            if !dir.root().is_dir() {
+                return Err(PipelineError::Invalid(format!("{}: no such variant of the run", dir.root().display())));
+            }
+            Ok(dir)
+        }
+    }
+}
+
+/// The path of a checkpoint's exported model.
+pub fn model_path(ckpt: &Checkpoint) -> PathBuf {
+    ckpt.dir.join(MODEL_ONNX)
+}
+
+/// The role a checkpoint's card names.
+pub(crate) fn card_role(ckpt: &Checkpoint) -> Result<Learner> {
+    Learner::parse(&ckpt.card.role).ok_or_else(|| {
+        PipelineError::Invalid(format!("checkpoint {}: role `{}` is not a learner", ckpt.dir.display(), ckpt.card.role))
+    })
+}
+
+/// Writes `model.onnx` of one checkpoint of `dir` (the run or a variant; `manifest` is the run's).
+pub fn export_checkpoint(dir: &RunDir, manifest: &Manifest, ckpt: &Checkpoint) -> Result<PathBuf> {
+    let role = card_role(ckpt)?;
+    let net = require_qnet(dir, role, ckpt.card.task_position)?;
+    let metadata: Vec<(String, String)> = RUN_METADATA_KEYS
+        .iter()
+        .map(|k| k.to_string())
+        .zip([
+            ckpt.card.role.clone(),
+            ckpt.card.task_position.to_string(),
+            ckpt.card.task_name.clone(),
+            json(&ckpt.card.sequence),
+            manifest.run_id.clone(),
+            json(&manifest.spaces.observation),
+            json(&manifest.spaces.action),
+        ])
+        .collect();
+    let path = model_path(ckpt);
+    let bad = |detail: String| PipelineError::Invalid(format!("{}: {detail}", path.display()));
+    let model = fame_trainers::export::qnet_onnx(&net, &metadata).map_err(|e| bad(e.to_string()))?;
+    model.write(&path).map_err(|e| bad(e.to_string()))?;
+    Ok(path)
+}
+
+/// A value as compact JSON, for the ONNX metadata.
+fn json<T: serde::Serialize + ?Sized>(v: &T) -> String {
+    serde_json::to_string(v).expect("metadata values serialise")
+}
+
+/// The run's manifest (a variant has none of its own: its checkpoints come from the run's sequence).
+pub(crate) fn run_manifest(run: &RunDir) -> Result<Manifest> {
+    Ok(Manifest::load(run)?)
+}
+
+/// `fame export`: writes `model.onnx` for every checkpoint of the run, or of `run.variant(name)`, replacing
+/// any earlier export. Returns the files written, in the order of `Checkpoints::list`.
+pub fn export_run(run: &RunDir, variant: Option<&str>) -> Result<Vec<PathBuf>> {
+    let manifest = run_manifest(run)?;
+    let dir = target_dir(run, variant)?;
+    let ckpts = Checkpoints::new(&dir).list()?;
+    if ckpts.is_empty() {
+        return Err(PipelineError::Invalid(format!("{}: no checkpoints to export", dir.checkpoints_dir().display())));
+    }
+    ckpts.iter().map(|c| export_checkpoint(&dir, &manifest, c)).collect()
+}
+
+/// Exports the checkpoints among `ckpts` that have no `model.onnx` yet; returns the files written.
+pub(crate) fn export_missing(dir: &RunDir, manifest: &Manifest, ckpts: &[Checkpoint]) -> Result<Vec<PathBuf>> {
+    ckpts
+        .iter()
+        .filter(|c| !Path::new(&model_path(c)).exists())
+        .map(|c| export_checkpoint(dir, manifest, c))
+        .collect()
+}

@@ -1,0 +1,384 @@
+//! `fame eval`: the evaluation of a run's checkpoints through ONNX Runtime, from their exported
+//! `model.onnx` (written first where missing, `crate::export`), on every task of the sequence with the
+//! run's evaluation settings and the same episode seeds as the evaluation inside the loop, so that its
+//! rows replace the loop's (candle) rows one for one. The new `evals` table is written beside the old one
+//! under a hidden name and swapped in by renames: a failure leaves the old table as it was.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::Mutex;
+use std::time::Instant;
+
+use fame_evaluators::OnnxPolicy;
+use fame_storage::{BatchRows, Checkpoint, Checkpoints, EvalMode, EvalRow, Learner, Manifest, RunDir, Table, TableWriter, WriterOptions};
+use fame_trainers::export::GREEDY_ACTION;
+
+use crate::config::RunConfig;
+use crate::continual::eval_seed;
+use crate::evaluate::{evaluate, BatchPolicy};
+use crate::export::{card_role, export_missing, model_path, run_manifest, target_dir};
+use crate::{for_each_batch, PipelineError, Result};
+
+/// Checkpoints evaluated at once (each ONNX Runtime session runs on one thread).
+pub const EVAL_THREADS: usize = 2;
+
+/// The greedy policy of an exported Q-network: the model's `greedy_action` output (ArgMax of `q_values`,
+/// lowest index on ties, as [`crate::evaluate::GreedyQ`]).
+pub struct OrtGreedy {
+    policy: OnnxPolicy,
+}
+
+impl OrtGreedy {
+    /// Loads an exported model; it must have the uint8 observation input and the int64 `greedy_action`
+    /// output of `fame_trainers::export::qnet_onnx`.
+    pub fn load(path: impl AsRef<Path>) -> Result<Self> {
+        let policy = OnnxPolicy::load(path)?;
+        if !policy.output_names().iter().any(|n| n == GREEDY_ACTION) {
+            return Err(PipelineError::Invalid(format!(
+                "ONNX model {} has no output `{GREEDY_ACTION}` (outputs {:?}): it is not a fame Q-network export",
+                policy.path().display(),
+                policy.output_names()
+            )));
+        }
+        Ok(OrtGreedy { policy })
+    }
+
+    pub fn policy(&self) -> &OnnxPolicy {
+        &self.policy
+    }
+}
+
+impl BatchPolicy for OrtGreedy {
+    fn actions(&mut self, obs: &[u8], n: usize, out: &mut [usize]) -> Result<()> {
+        let outputs = self.policy.run_u8(obs, n)?;
+        let path = self.policy.path();
+        let actions = outputs.i64(GREEDY_ACTION).ok_or_else(|| {
+            PipelineError::Invalid(format!("ONNX model {}: output `{GREEDY_ACTION}` is not int64", path.display()))
+        })?;
+        if actions.len() != n {
+            return Err(PipelineError::Invalid(format!(
+                "ONNX model {}: `{GREEDY_ACTION}` has {} values for a batch of {n}",
+                path.display(),
+                actions.len()
+            )));
+        }
+        for (o, &a) in out.iter_mut().zip(actions) {
+            *o = usize::try_from(a)
+                .map_err(|_| PipelineError::Invalid(format!("ONNX model {}: negative action {a}", path.display())))?;
+        }
+        Ok(())
+    }
+}
+
+/// One row of the `evals` table, owned.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EvalRecord {
+    pub checkpoint_role: Learner,
+    pub checkpoint_task_position: u16,
+    pub eval_task_position: u16,
+    pub eval_task_index: u16,
+    pub eval_task_name: String,
+    pub episode: u32,
+    pub mode: EvalMode,
+    pub seed: u64,
+    pub episode_return: f64,
+    pub length: u32,
+    pub success: Option<bool>,
+}
+
+impl EvalRecord {
+    fn from_row(r: &EvalRow<'_>) -> Self {
+        EvalRecord {
+            checkpoint_role: r.checkpoint_role,
+            checkpoint_task_position: r.checkpoint_task_position,
+            eval_task_position: r.eval_task_position,
+            eval_task_index: r.eval_task_index,
+            eval_task_name: r.eval_task_name.to_string(),
+            episode: r.episode,
+            mode: r.mode,
+            seed: r.seed,
+            episode_return: r.episode_return,
+            length: r.length,
+            success: r.success,
+        }
+    }
+
+    fn row(&self) -> EvalRow<'_> {
+        EvalRow {
+            checkpoint_role: self.checkpoint_role,
+            checkpoint_task_position: self.checkpoint_task_position,
+            eval_task_position: self.eval_task_position,
+            eval_task_index: self.eval_task_index,
+            eval_task_name: &self.eval_task_name,
+            episode: self.episode,
+            mode: self.mode,
+            seed: self.seed,
+            episode_return: self.episode_return,
+            length: self.length,
+            success: self.success,
+        }
+    }
+
+    /// The order `fame eval` writes rows in: role (as `Learner::ALL`), checkpoint task, eval task, episode.
+    pub fn key(&self) -> (usize, u16, u16, u32) {
+        let role = Learner::ALL.iter().position(|l| *l == self.checkpoint_role).unwrap_or(usize::MAX);
+        (role, self.checkpoint_task_position, self.eval_task_position, self.episode)
+    }
+}
+
+/// Every row of the `evals` table of `dir` (the run or a variant), in [`EvalRecord::key`] order.
+pub fn read_evals(dir: &RunDir) -> Result<Vec<EvalRecord>> {
+    let mut out = Vec::new();
+    for_each_batch(dir, Table::Evals, None, |rows: &BatchRows<'_>| {
+        for r in rows.iter::<EvalRow>() {
+            out.push(EvalRecord::from_row(&r?));
+        }
+        Ok(())
+    })?;
+    out.sort_by_key(EvalRecord::key);
+    Ok(out)
+}
+
+/// What `fame eval` did for one checkpoint.
+#[derive(Clone, Debug)]
+pub struct CheckpointEval {
+    pub role: Learner,
+    pub task_position: u16,
+    pub model: PathBuf,
+    /// Mean return on every task of the sequence: (eval task position, mean).
+    pub means: Vec<(u16, f64)>,
+    pub seconds: f64,
+}
+
+/// What `fame eval` did.
+#[derive(Clone, Debug)]
+pub struct EvalReport {
+    /// The run or variant directory whose `evals` table was rewritten.
+    pub target: PathBuf,
+    /// The `model.onnx` files that were missing and exported first.
+    pub exported: Vec<PathBuf>,
+    /// The checkpoints evaluated, ordered by role and task.
+    pub checkpoints: Vec<CheckpointEval>,
+    /// Episodes per checkpoint and task.
+    pub episodes: u32,
+    /// Rows written by this evaluation.
+    pub rows: usize,
+    /// Rows of other roles kept from the earlier table.
+    pub kept_rows: usize,
+    pub seconds: f64,
+}
+
+impl EvalReport {
+    /// The per-checkpoint table of mean returns (one column per eval task).
+    pub fn table(&self, manifest_tasks: &[(u16, String)]) -> String {
+        let mut s = format!("{:<6} {:>5}", "role", "after");
+        for (p, _) in manifest_tasks {
+            s += &format!(" {:>9}", format!("task {p}"));
+        }
+        s += &format!(" {:>9} {:>8}\n", "mean", "seconds");
+        for c in &self.checkpoints {
+            s += &format!("{:<6} {:>5}", c.role.as_str(), c.task_position);
+            for (p, _) in manifest_tasks {
+                match c.means.iter().find(|(t, _)| t == p) {
+                    Some((_, m)) => s += &format!(" {m:>9.3}"),
+                    None => s += &format!(" {:>9}", "-"),
+                }
+            }
+            let avg = c.means.iter().map(|m| m.1).sum::<f64>() / c.means.len().max(1) as f64;
+            s += &format!(" {avg:>9.3} {:>8.1}\n", c.seconds);
+        }
+        for (p, name) in manifest_tasks {
+            s += &format!("task {p}: {name}\n");
+        }
+        s
+    }
+}
+
+/// The run config stored in the manifest.
+fn manifest_config(run: &RunDir, manifest: &Manifest) -> Result<RunConfig> {
+    serde_json::from_value(manifest.config.clone()).map_err(|e| {
+        PipelineError::Invalid(format!("{}: the manifest's config is not a `fame run` config: {e}", run.manifest_path().display()))
+    })
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> PipelineError + '_ {
+    move |source| PipelineError::Io { path: path.to_path_buf(), source }
+}
+
+/// The hidden names the table is rebuilt and swapped under.
+fn swap_paths(dir: &RunDir) -> (PathBuf, PathBuf, PathBuf) {
+    let evals = dir.table_dir(Table::Evals);
+    let name = Table::Evals.name();
+    (evals.clone(), dir.root().join(format!(".{name}.new")), dir.root().join(format!(".{name}.old")))
+}
+
+/// Finishes or undoes a swap an earlier `fame eval` was interrupted in: an old table without a current one
+/// is put back; a half-built new one is removed.
+fn recover_swap(dir: &RunDir) -> Result<()> {
+    let (evals, new, old) = swap_paths(dir);
+    if old.exists() {
+        if evals.exists() {
+            std::fs::remove_dir_all(&old).map_err(io(&old))?;
+        } else {
+            std::fs::rename(&old, &evals).map_err(io(&evals))?;
+        }
+    }
+    if new.exists() {
+        std::fs::remove_dir_all(&new).map_err(io(&new))?;
+    }
+    Ok(())
+}
+
+/// One checkpoint's report and rows.
+type Evaluated = (CheckpointEval, Vec<EvalRecord>);
+
+/// Evaluates one checkpoint from its `model.onnx` on every task; its rows in key order.
+fn eval_checkpoint(
+    ckpt: &Checkpoint,
+    manifest: &Manifest,
+    cfg: &RunConfig,
+    episodes: u32,
+) -> Result<Evaluated> {
+    let timer = Instant::now();
+    let role = card_role(ckpt)?;
+    let path = model_path(ckpt);
+    let mut policy = OrtGreedy::load(&path)?;
+    let e = &cfg.eval;
+    let mode = if e.epsilon > 0.0 { EvalMode::Stochastic } else { EvalMode::Greedy };
+    let mut rows = Vec::new();
+    let mut means = Vec::new();
+    for task in &manifest.sequence {
+        let seed = eval_seed(cfg.seed, task.position);
+        let results = evaluate(&task.name, &mut policy, episodes, e.episode_cap, e.epsilon, seed)?;
+        for (i, r) in results.iter().enumerate() {
+            rows.push(EvalRecord {
+                checkpoint_role: role,
+                checkpoint_task_position: ckpt.card.task_position,
+                eval_task_position: task.position,
+                eval_task_index: task.task_index,
+                eval_task_name: task.name.clone(),
+                episode: i as u32,
+                mode,
+                seed,
+                episode_return: r.episode_return,
+                length: r.length,
+                success: r.success,
+            });
+        }
+        means.push((task.position, results.iter().map(|r| r.episode_return).sum::<f64>() / results.len().max(1) as f64));
+    }
+    let report = CheckpointEval { role, task_position: ckpt.card.task_position, model: path, means, seconds: timer.elapsed().as_secs_f64() };
+    Ok((report, rows))
+}
+
+/// `fame eval`: evaluates through ONNX Runtime every checkpoint of the chosen `roles` (all when empty) of
+/// the run, or of `run.variant(name)`, on every task of the sequence, `episodes` episodes each (the run's
+/// `eval.episodes` by default) with the run's cap, epsilon and evaluation seeds, and rewrites that
+/// directory's `evals` table with the new rows; rows of roles not evaluated are kept.
+pub fn eval_run(run: &RunDir, variant: Option<&str>, episodes: Option<u32>, roles: &[Learner]) -> Result<EvalReport> {
+    let timer = Instant::now();
+    let manifest = run_manifest(run)?;
+    let cfg = manifest_config(run, &manifest)?;
+    let dir = target_dir(run, variant)?;
+    let episodes = episodes.unwrap_or(cfg.eval.episodes);
+    if episodes == 0 {
+        return Err(PipelineError::Config("--episodes 0: evaluate at least one episode".into()));
+    }
+    recover_swap(&dir)?;
+
+    let all = Checkpoints::new(&dir).list()?;
+    let mut chosen = Vec::new();
+    for c in all {
+        let role = card_role(&c)?;
+        if roles.is_empty() || roles.contains(&role) {
+            chosen.push(c);
+        }
+    }
+    if chosen.is_empty() {
+        let which = if roles.is_empty() { "any".to_string() } else { roles.iter().map(|r| r.as_str()).collect::<Vec<_>>().join(",") };
+        return Err(PipelineError::Invalid(format!("{}: no {which} checkpoints to evaluate", dir.checkpoints_dir().display())));
+    }
+    let exported = export_missing(&dir, &manifest, &chosen)?;
+    fame_evaluators::init_runtime()?;
+
+    // The checkpoints, spread over the threads as they free up.
+    let next = AtomicUsize::new(0);
+    let failed = AtomicBool::new(false);
+    let results: Mutex<Vec<Option<Evaluated>>> = Mutex::new(vec![None; chosen.len()]);
+    let threads = EVAL_THREADS.min(chosen.len());
+    std::thread::scope(|s| -> Result<()> {
+        let handles: Vec<_> = (0..threads)
+            .map(|_| {
+                s.spawn(|| -> Result<()> {
+                    loop {
+                        let i = next.fetch_add(1, Ordering::SeqCst);
+                        if i >= chosen.len() || failed.load(Ordering::SeqCst) {
+                            return Ok(());
+                        }
+                        match eval_checkpoint(&chosen[i], &manifest, &cfg, episodes) {
+                            Ok(r) => results.lock().expect("no thread panics holding it")[i] = Some(r),
+                            Err(e) => {
+                                failed.store(true, Ordering::SeqCst);
+                                return Err(e);
+                            }
+                        }
+                    }
+                })
+            })
+            .collect();
+        let mut first = Ok(());
+        for h in handles {
+            let r = h.join().unwrap_or_else(|p| std::panic::resume_unwind(p));
+            if first.is_ok() {
+                first = r;
+            }
+        }
+        first
+    })?;
+    let mut checkpoints = Vec::new();
+    let mut new_rows = Vec::new();
+    for r in results.into_inner().expect("threads finished") {
+        let (c, rows) = r.expect("every checkpoint was evaluated");
+        checkpoints.push(c);
+        new_rows.extend(rows);
+    }
+
+    // Rows of the roles not evaluated now stay.
+    let mut kept: Vec<EvalRecord> = if roles.is_empty() {
+        Vec::new()
+    } else {
+        read_evals(&dir)?.into_iter().filter(|r| !roles.contains(&r.checkpoint_role)).collect()
+    };
+    let kept_rows = kept.len();
+    kept.extend(new_rows);
+    let mut rows = kept;
+    rows.sort_by_key(EvalRecord::key);
+
+    // The new table under a hidden name, then swapped in.
+    let (evals, new, old) = swap_paths(&dir);
+    let mut writer = TableWriter::create(&new, Table::Evals, &manifest.spaces, WriterOptions::default())?;
+    for r in &rows {
+        writer.push(&r.row())?;
+    }
+    writer.finish()?;
+    if evals.exists() {
+        std::fs::rename(&evals, &old).map_err(io(&evals))?;
+    }
+    std::fs::rename(&new, &evals).map_err(io(&evals))?;
+    if let Ok(d) = std::fs::File::open(dir.root()) {
+        let _ = d.sync_all();
+    }
+    if old.exists() {
+        std::fs::remove_dir_all(&old).map_err(io(&old))?;
+    }
+
+    Ok(EvalReport {
+        target: dir.root().to_path_buf(),
+        exported,
+        checkpoints,
+        episodes,
+        rows: rows.len() - kept_rows,
+        kept_rows,
+        seconds: timer.elapsed().as_secs_f64(),
+    })
+}

@@ -1,0 +1,192 @@
+//! End to end: `fame run` on a tiny native-MinAtar sequence, killed mid-task and resumed, equals the same run
+//! never stopped; `fame integrate` with another divergence writes a variant and leaves the run untouched;
+//! bad configs fail with a message naming the file and the field.
+
+use std::path::Path;
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use fame_storage::{batches, BatchRows, Checkpoints, EvalRow, Learner, Manifest, RunDir, Status, StepRow, Table};
+
+const CONFIG: &str = r#"
+name = "tiny"
+seed = 3
+sequence = ["minatar/breakout?obs=shared7", "minatar/space_invaders?obs=shared7", "minatar/freeway?obs=shared7"]
+steps_per_task = 2500
+
+[learner]
+preset = "minatar"
+learning_starts = 200
+epsilon = 0.1
+lr = 0.001
+
+[warmup]
+steps = 150
+bc_steps = 400
+
+[meta]
+last_n = 500
+epochs = 3
+
+[eval]
+episodes = 3
+episode_cap = 60
+"#;
+
+fn fame(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_fame")).args(args).output().expect("the fame binary runs")
+}
+
+fn text(out: &Output) -> String {
+    format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr))
+}
+
+/// Everything a run's outcome consists of, without timestamps: steps, evaluations, checkpoint tensors.
+#[derive(Debug, PartialEq)]
+struct Outcome {
+    steps: Vec<(u64, u64, u16, String, String, i64, f32, bool, bool, u64)>,
+    evals: Vec<(String, u16, u16, u32, f64, u32)>,
+    checkpoints: Vec<(String, u16, Vec<(String, Vec<u8>)>)>,
+    warmup: Vec<String>,
+}
+
+fn outcome(run: &RunDir) -> Outcome {
+    let mut steps = Vec::new();
+    for b in batches(run, Table::Steps).unwrap() {
+        let b = b.unwrap();
+        for r in BatchRows::new(Table::Steps, &b).unwrap().iter::<StepRow>() {
+            let r = r.unwrap();
+            let fame_storage::Action::Discrete(a) = r.action else { panic!("discrete") };
+            let fame_storage::Value::Bytes(obs) = r.observation else { panic!("bytes") };
+            let obs_sum: u64 = obs.iter().map(|&x| x as u64).sum();
+            steps.push((r.index, r.episode_index, r.task_position, r.phase.to_string(), r.learner.to_string(), a, r.reward, r.terminated, r.truncated, obs_sum));
+        }
+    }
+    let mut evals = outcome_evals(run);
+    evals.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    let checkpoints = Checkpoints::new(run)
+        .list()
+        .unwrap()
+        .into_iter()
+        .map(|c| (c.card.role.clone(), c.card.task_position, c.load().unwrap().into_iter().map(|t| (t.name, t.data)).collect()))
+        .collect();
+    let warmup = (1..3)
+        .map(|k| {
+            let v: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(run.root().join(format!("warmup/task={k:02}.json"))).unwrap()).unwrap();
+            v["decision"].to_string()
+        })
+        .collect();
+    Outcome { steps, evals, checkpoints, warmup }
+}
+
+fn wait_for(path: &Path, child: &mut std::process::Child, limit: Duration) {
+    let t = Instant::now();
+    while !path.exists() {
+        assert!(child.try_wait().unwrap().is_none(), "the run ended before {} appeared", path.display());
+        assert!(t.elapsed() < limit, "{} did not appear in {limit:?}", path.display());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[test]
+fn a_killed_run_resumes_to_the_same_result_and_variants_leave_the_run_alone() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("tiny.toml");
+    std::fs::write(&config, CONFIG).unwrap();
+    let whole = dir.path().join("whole");
+    let out = fame(&["run", config.to_str().unwrap(), "--out", whole.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out));
+    let summary = text(&out);
+    assert!(summary.contains("meta@end") && summary.contains("average performance"), "{summary}");
+
+    // The same run, killed while task 1 trains, then resumed.
+    let stopped = dir.path().join("stopped");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_fame"))
+        .args(["run", config.to_str().unwrap(), "--out", stopped.to_str().unwrap()])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    wait_for(&stopped.join("warmup/task=01.json"), &mut child, Duration::from_secs(300));
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let m = Manifest::load(&RunDir::new(&stopped)).unwrap();
+    assert_eq!(m.sequence[0].status, Status::Complete);
+    assert_ne!(m.sequence[1].status, Status::Complete, "killed before task 1 finished");
+    // A second start without --resume refuses to overwrite.
+    let again = fame(&["run", config.to_str().unwrap(), "--out", stopped.to_str().unwrap()]);
+    assert!(!again.status.success() && text(&again).contains("--resume"), "{}", text(&again));
+    let resumed = fame(&["run", config.to_str().unwrap(), "--out", stopped.to_str().unwrap(), "--resume"]);
+    assert!(resumed.status.success(), "{}", text(&resumed));
+    let (a, b) = (outcome(&RunDir::new(&whole)), outcome(&RunDir::new(&stopped)));
+    assert_eq!(a.steps.len(), 3 * 2500);
+    assert_eq!(a.checkpoints.len(), 6, "fast and meta after each of 3 tasks");
+    assert_eq!(a.evals.len(), 6 * 3 * 3, "6 checkpoints x 3 tasks x 3 episodes");
+    assert!(a.steps == b.steps, "steps differ after resume");
+    assert!(a.evals == b.evals, "evaluations differ after resume");
+    assert!(a.checkpoints == b.checkpoints, "checkpoints differ after resume");
+    assert_eq!(a.warmup, b.warmup);
+    // Warm-up steps are labelled by candidate and count against the budget.
+    let warm: Vec<_> = a.steps.iter().filter(|s| s.2 == 1 && s.3 == "warmup").collect();
+    assert_eq!(warm.len(), 3 * 150, "three candidates x 150 steps in task 1");
+    for l in ["fast", "meta", "fresh"] {
+        assert_eq!(warm.iter().filter(|s| s.4 == l).count(), 150, "{l}");
+    }
+
+    // Another divergence, offline, into a variant.
+    let run = RunDir::new(&whole);
+    let meta_before = std::fs::read(Checkpoints::new(&run).dir(Learner::Meta, 2).join("model.safetensors")).unwrap();
+    let evals_before = a.evals.clone();
+    let out = fame(&["integrate", whole.to_str().unwrap(), "--divergence", "q-l2", "--variant", "ql2"]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).contains("after task 2"), "{}", text(&out));
+    let variant = run.variant("ql2");
+    assert_eq!(Checkpoints::new(&variant).list().unwrap().len(), 3, "three meta learners in the variant");
+    let v = outcome_evals(&variant);
+    assert_eq!(v.len(), 3 * 3 * 3);
+    assert!(v.iter().all(|e| e.0 == "meta"));
+    assert_eq!(std::fs::read(Checkpoints::new(&run).dir(Learner::Meta, 2).join("model.safetensors")).unwrap(), meta_before);
+    assert_eq!(outcome(&run).evals, evals_before, "the run's own evaluations are untouched");
+    // Integrating in place over existing meta learners is refused.
+    let out = fame(&["integrate", whole.to_str().unwrap(), "--divergence", "kl"]);
+    assert!(!out.status.success() && text(&out).contains("--variant"), "{}", text(&out));
+    // WD is for Gaussian policies.
+    let out = fame(&["integrate", whole.to_str().unwrap(), "--divergence", "wd", "--variant", "wd"]);
+    assert!(!out.status.success() && text(&out).contains("SAC"), "{}", text(&out));
+    // A curated variant with a smaller N is used by its integration.
+    let out = fame(&["curate", whole.to_str().unwrap(), "--last-n", "100", "--variant", "n100"]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).contains("after task 2: 300 samples"), "{}", text(&out));
+    let out = fame(&["integrate", whole.to_str().unwrap(), "--divergence", "kl", "--variant", "n100"]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).contains("300 samples from 3 tasks"), "{}", text(&out));
+}
+
+fn outcome_evals(run: &RunDir) -> Vec<(String, u16, u16, u32, f64, u32)> {
+    let mut evals = Vec::new();
+    for b in batches(run, Table::Evals).unwrap() {
+        let b = b.unwrap();
+        for r in BatchRows::new(Table::Evals, &b).unwrap().iter::<EvalRow>() {
+            let r = r.unwrap();
+            evals.push((r.checkpoint_role.to_string(), r.checkpoint_task_position, r.eval_task_position, r.episode, r.episode_return, r.length));
+        }
+    }
+    evals
+}
+
+#[test]
+fn bad_configs_name_the_file_and_the_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("bad.toml");
+    std::fs::write(&config, "sequence = [\"minatar/breakout\", \"minatar/seaquest\"]\nsteps_per_task = 5000\n[warmup]\nsteps = 10\n").unwrap();
+    let out = fame(&["run", config.to_str().unwrap(), "--out", dir.path().join("r").to_str().unwrap()]);
+    assert!(!out.status.success());
+    assert!(text(&out).contains("share") && text(&out).contains("obs=shared7"), "{}", text(&out));
+    std::fs::write(&config, "sequence = \"minatar-1\"\n[meta]\nepochz = 3\n").unwrap();
+    let out = fame(&["run", config.to_str().unwrap()]);
+    assert!(!out.status.success());
+    assert!(text(&out).contains("bad.toml") && text(&out).contains("epochz"), "{}", text(&out));
+    let out = fame(&["run", dir.path().join("missing.toml").to_str().unwrap()]);
+    assert!(!out.status.success() && text(&out).contains("missing.toml"), "{}", text(&out));
+}

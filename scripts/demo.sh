@@ -1,7 +1,10 @@
 #!/usr/bin/env bash
-# The main job on a small default: plays native MinAtar breakout into a run directory (steps, episodes,
-# manifest), exports it as a rosbag2/MCAP bag and summarises it. Usage: scripts/demo.sh [OUT_DIR]
-# (default: a new runs/demo-<time>; an existing run directory is never overwritten)
+# The main job on a small default: a FAME continual run on three native MinAtar games
+# (configs/minatar-demo.toml, ~6-7 minutes on 2 cores): adaptive meta warm-up, fast-learner training with
+# every step stored, meta-buffer curation and KL integration after each task, evaluation of every
+# checkpoint on every task; then the checkpoints exported to ONNX and re-evaluated through ONNX Runtime,
+# the metrics, the rosbag2/MCAP export and a summary of the run directory.
+# Usage: scripts/demo.sh [OUT_DIR]   (default: a new runs/demo-<time>; an existing run is never overwritten)
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
@@ -11,6 +14,9 @@ export PYO3_PYTHON="$root/.venv/bin/python" FAME_PYTHON="$root/.venv/bin/python"
 out="${1:-runs/demo-$(date +%Y%m%d-%H%M%S)}"
 cargo build --release --bin fame
 fame="${CARGO_TARGET_DIR:-$root/target}/release/fame"
-"$fame" rollout --env minatar/breakout --seed 0 --steps 20000 --out "$out"
+"$fame" run configs/minatar-demo.toml --out "$out"
+"$fame" export "$out"
+"$fame" eval "$out"
+"$fame" metrics "$out"
 "$fame" mcap "$out"
 "$fame" inspect "$out"

@@ -47,6 +47,12 @@ enum Command {
         /// Also write the summary as JSON to this file.
         #[arg(long)]
         summary_json: Option<PathBuf>,
+        /// Override the config's method: fame, reset or finetune.
+        #[arg(long)]
+        method: Option<String>,
+        /// Override the config's seed.
+        #[arg(long)]
+        seed: Option<u64>,
     },
     /// Build the meta buffers of a run from its stored steps (into a variant with --variant).
     Curate {
@@ -95,6 +101,21 @@ enum Command {
         #[arg(long, value_delimiter = ',')]
         learners: Vec<String>,
     },
+    /// The continual-RL metrics of runs (average performance, forgetting, forward transfer against a
+    /// Reset run) and, over several runs, per-method aggregates (mean +- SE, IQM with bootstrap CI).
+    Metrics {
+        #[arg(required = true)]
+        runs: Vec<PathBuf>,
+        /// Metrics of this variant of every run (its meta learners).
+        #[arg(long)]
+        variant: Option<String>,
+        /// A Reset run of the same sequence and budget, for forward transfer.
+        #[arg(long)]
+        reference: Option<PathBuf>,
+        /// table, json or csv.
+        #[arg(long, default_value = "table")]
+        format: String,
+    },
     /// Print the documented columns of the run directory's tables (Markdown).
     Schema {
         /// One table (steps, episodes, evals, meta_buffer); all when omitted.
@@ -137,8 +158,15 @@ fn run(cli: Cli) -> Result<()> {
                 s.steps_per_second
             );
         }
-        Command::Run { config, out, resume, summary_json } => {
-            let cfg = RunConfig::load(&config)?;
+        Command::Run { config, out, resume, summary_json, method, seed } => {
+            let mut cfg = RunConfig::load(&config)?;
+            if let Some(m) = method {
+                cfg.method = serde_json::from_value(serde_json::Value::String(m.clone()))
+                    .map_err(|_| anyhow::anyhow!("--method {m}: use fame, reset or finetune"))?;
+            }
+            if let Some(s) = seed {
+                cfg.seed = s;
+            }
             let out = out.unwrap_or_else(|| {
                 let stem = config.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "run".into());
                 let stamp = humantime::format_rfc3339_seconds(std::time::SystemTime::now()).to_string().replace(':', "");
@@ -199,6 +227,28 @@ fn run(cli: Cli) -> Result<()> {
             );
             println!("mean evaluation return (ONNX Runtime), per checkpoint (role, after task) and evaluated task:");
             print!("{}", report.table(&tasks));
+        }
+        Command::Metrics { runs, variant, reference, format } => {
+            let reference = reference.map(RunDir::new);
+            let metrics = runs
+                .iter()
+                .map(|r| {
+                    fame_pipeline::metrics::run_metrics(&RunDir::new(r), variant.as_deref(), reference.as_ref())
+                        .with_context(|| format!("metrics of {}", r.display()))
+                })
+                .collect::<Result<Vec<_>>>()?;
+            let aggregates = if metrics.len() > 1 { fame_pipeline::metrics::aggregate(&metrics)? } else { Vec::new() };
+            match format.as_str() {
+                "table" => print!("{}", fame_pipeline::metrics::table(&metrics, &aggregates)),
+                "json" => println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "runs": metrics, "methods": aggregates }))?),
+                "csv" => print!("{}", fame_pipeline::metrics::csv(&metrics)),
+                other => anyhow::bail!("--format {other}: use table, json or csv"),
+            }
+            for (r, m) in runs.iter().zip(&metrics) {
+                let dir = match &variant { Some(v) => RunDir::new(r).variant(v), None => RunDir::new(r) };
+                std::fs::write(dir.metrics_path(), serde_json::to_string_pretty(m)?)
+                    .with_context(|| format!("writing {}", dir.metrics_path().display()))?;
+            }
         }
         Command::Schema { table } => {
             let tables = match table {

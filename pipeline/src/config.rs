@@ -377,6 +377,23 @@ mod tests {
     }
 
     #[test]
+    fn every_preset_in_configs_parses() {
+        let dir = std::path::PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").into())).join("../configs");
+        let mut n = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                RunConfig::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+                n += 1;
+            }
+        }
+        assert!(n >= 2, "configs/ holds the presets");
+        let paper = RunConfig::load(&dir.join("minatar-paper.toml")).unwrap();
+        let defaults = RunConfig::parse("sequence = \"minatar-1\"", "defaults").unwrap();
+        assert_eq!((paper.learner.dqn().unwrap(), &paper.warmup, &paper.meta, &paper.eval), (defaults.learner.dqn().unwrap(), &defaults.warmup, &defaults.meta, &defaults.eval), "the paper preset spells out the defaults");
+    }
+
+    #[test]
     fn overrides_apply() {
         let c = RunConfig::parse(
             "sequence = [\"minatar/breakout\", \"minatar/freeway\"]\n[learner]\npreset = \"minatar\"\nlr = 0.001\nupdate_every = 4\nepsilon = 0.05",

@@ -12,6 +12,7 @@ pub mod evaluate;
 pub mod export;
 pub mod integrate;
 pub mod jobs;
+pub mod metrics;
 pub mod ort_eval;
 mod progress;
 pub mod rollout;

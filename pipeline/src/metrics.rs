@@ -1,0 +1,255 @@
+//! `fame metrics`: the paper's numbers from a run directory alone (the `evals` table and the training
+//! episodes), through the plain-data metrics of `fame-evaluators`.
+//!
+//! - Average performance (paper section 4): the mean over tasks of the final learner's evaluation return;
+//!   the learner is the meta learner for FAME (it is what FAME deploys) and the fast learner otherwise.
+//! - Forgetting: `p_i` at the end of task i minus `p_i` at the end, of the same learner (a re-encountered
+//!   task is measured from its last occurrence).
+//! - Forward transfer (with `--reference RUN`, a Reset run of the same sequence and seed): the normalised
+//!   area between the training curves (`FtOptions::paper`: best-value normalisation and the ratio formula),
+//!   the curves being the mean training-episode return in `CURVE_BINS` equal windows of each task. A window
+//!   where neither curve rises above zero has no defined FT and is reported as such.
+//! - Over several runs of one method (seeds, sequences): mean with standard error, IQM and stratified
+//!   bootstrap confidence intervals (rliable), per method.
+
+use std::collections::BTreeMap;
+
+use fame_evaluators::aggregate::{aggregate_ci, mean_se, BootstrapOptions, ScoreMatrix, Statistic};
+use fame_evaluators::metrics::{average_performance, forgetting, forward_transfer, ForgettingOptions, FtOptions, PerfMatrix, Sequence, TaskSlot};
+use fame_storage::{BatchRows, EpisodeRow, Manifest, Phase, RunDir, Table};
+use serde::Serialize;
+
+use crate::continual::eval_means;
+use crate::{for_each_batch, PipelineError, Result};
+
+/// Windows per task of the training curves behind forward transfer.
+pub const CURVE_BINS: usize = 20;
+
+/// The metrics of one run (or variant).
+#[derive(Clone, Debug, Serialize)]
+pub struct RunMetrics {
+    pub run: String,
+    pub method: String,
+    pub seed: u64,
+    /// Which learner's evaluations the numbers are of (`meta` or `fast`).
+    pub learner: String,
+    pub tasks: Vec<String>,
+    /// Per task: final evaluation return, forgetting, forward transfer (None: undefined or no reference).
+    pub average_performance: f64,
+    pub performance: Vec<f64>,
+    pub forgetting: f64,
+    pub forgetting_per_task: Vec<f64>,
+    pub forward_transfer: Option<f64>,
+    pub forward_transfer_per_task: Vec<Option<f64>>,
+    /// `p[j][i]`: mean evaluation return on task i of the learner after task j.
+    pub matrix: Vec<Vec<Option<f64>>>,
+}
+
+fn game_of(id: &str) -> String {
+    id.split('?').next().unwrap_or(id).to_string()
+}
+
+/// The training curve of every task position: mean return of the training episodes ending in each of
+/// `bins` equal windows of the task's steps (a window without an episode end carries the previous value).
+pub fn training_curves(run: &RunDir, manifest: &Manifest, bins: usize) -> Result<Vec<Vec<f64>>> {
+    let starts: Vec<u64> = manifest.sequence.iter().scan(0u64, |s, t| { let here = *s; *s += t.steps; Some(here) }).collect();
+    let mut sums = vec![vec![(0.0f64, 0u32); bins]; manifest.sequence.len()];
+    for_each_batch(run, Table::Episodes, None, |rows: &BatchRows<'_>| {
+        for r in rows.iter::<EpisodeRow>() {
+            let r = r?;
+            if r.phase != Phase::Train {
+                continue;
+            }
+            let k = r.task_position as usize;
+            let Some(task) = manifest.sequence.get(k) else { continue };
+            let end = (r.start_index + r.length as u64).saturating_sub(starts[k]);
+            let bin = ((end.saturating_sub(1) * bins as u64) / task.steps.max(1)).min(bins as u64 - 1) as usize;
+            sums[k][bin].0 += r.episode_return;
+            sums[k][bin].1 += 1;
+        }
+        Ok(())
+    })?;
+    Ok(sums
+        .into_iter()
+        .map(|task| {
+            let mut last = 0.0;
+            task.into_iter()
+                .map(|(s, n)| {
+                    if n > 0 {
+                        last = s / n as f64;
+                    }
+                    last
+                })
+                .collect()
+        })
+        .collect())
+}
+
+/// The metrics of `dir` (a run, or a variant of `run`), with forward transfer against `reference`.
+pub fn run_metrics(run: &RunDir, variant: Option<&str>, reference: Option<&RunDir>) -> Result<RunMetrics> {
+    let manifest = Manifest::load(run)?;
+    let dir = match variant {
+        Some(v) => run.variant(v),
+        None => run.clone(),
+    };
+    let means = eval_means(&dir)?;
+    let learner = if means.keys().any(|k| k.0 == "meta") { "meta" } else { "fast" };
+    let k = manifest.sequence.len();
+    let matrix: Vec<Vec<Option<f64>>> =
+        (0..k).map(|j| (0..k).map(|i| means.get(&(learner.to_string(), j as u16, i as u16)).copied()).collect()).collect();
+    let seq = Sequence::new(manifest.sequence.iter().map(|t| TaskSlot::new(t.name.clone(), game_of(&t.name))).collect())
+        .map_err(|e| PipelineError::Invalid(e.to_string()))?;
+    let incomplete = |e: fame_evaluators::MetricsError| {
+        PipelineError::Invalid(format!("{}: {e} (is every task of the run complete and evaluated?)", dir.root().display()))
+    };
+    let p = PerfMatrix::new(matrix.clone()).map_err(incomplete)?;
+    let ap = average_performance(&seq, &p).map_err(incomplete)?;
+    let f = forgetting(&seq, &p, &ForgettingOptions::default()).map_err(incomplete)?;
+    let mut ft_per_task = vec![None; k];
+    if let Some(reference) = reference {
+        let ref_manifest = Manifest::load(reference)?;
+        let same = ref_manifest.sequence.iter().map(|t| (&t.name, t.steps)).eq(manifest.sequence.iter().map(|t| (&t.name, t.steps)));
+        if !same {
+            return Err(PipelineError::Invalid(format!(
+                "reference {} runs another sequence or budget than {}",
+                reference.root().display(),
+                run.root().display()
+            )));
+        }
+        let mine = training_curves(run, &manifest, CURVE_BINS)?;
+        let theirs = training_curves(reference, &ref_manifest, CURVE_BINS)?;
+        for i in 0..k {
+            let one = Sequence::new(vec![seq.slots()[i].clone()]).expect("one slot");
+            ft_per_task[i] = forward_transfer(&one, &mine[i..=i], &theirs[i..=i], FtOptions::paper()).ok().map(|b| b.overall);
+        }
+    }
+    let defined: Vec<f64> = ft_per_task.iter().flatten().copied().collect();
+    Ok(RunMetrics {
+        run: dir.root().display().to_string(),
+        method: match variant {
+            Some(v) => format!("{}/{v}", manifest.method),
+            None => manifest.method.clone(),
+        },
+        seed: manifest.seed,
+        learner: learner.into(),
+        tasks: manifest.sequence.iter().map(|t| t.name.clone()).collect(),
+        average_performance: ap.overall,
+        performance: ap.units.iter().map(|u| u.value).collect(),
+        forgetting: f.overall,
+        forgetting_per_task: f.units.iter().map(|u| u.value).collect(),
+        forward_transfer: (!defined.is_empty()).then(|| defined.iter().sum::<f64>() / defined.len() as f64),
+        forward_transfer_per_task: ft_per_task,
+        matrix,
+    })
+}
+
+/// One method's aggregate over its runs.
+#[derive(Clone, Debug, Serialize)]
+pub struct MethodAggregate {
+    pub method: String,
+    pub runs: usize,
+    pub average_performance: Summary,
+    pub forgetting: Summary,
+}
+
+/// Mean with standard error, IQM with a 95% stratified bootstrap interval (strata: tasks).
+#[derive(Clone, Debug, Serialize)]
+pub struct Summary {
+    pub mean: f64,
+    pub se: Option<f64>,
+    pub iqm: f64,
+    pub iqm_lower: f64,
+    pub iqm_upper: f64,
+}
+
+fn summary(rows: &[Vec<f64>]) -> Result<Summary> {
+    let bad = |e: fame_evaluators::MetricsError| PipelineError::Invalid(e.to_string());
+    let m = ScoreMatrix::new(rows).map_err(bad)?;
+    let per_run: Vec<f64> = rows.iter().map(|r| r.iter().sum::<f64>() / r.len() as f64).collect();
+    let ms = mean_se(&per_run).map_err(bad)?;
+    let ci = aggregate_ci(&m, Statistic::Iqm, BootstrapOptions::default()).map_err(bad)?;
+    Ok(Summary { mean: ms.mean, se: ms.se, iqm: ci.point, iqm_lower: ci.lower, iqm_upper: ci.upper })
+}
+
+/// Aggregates per method over runs of the same number of tasks.
+pub fn aggregate(metrics: &[RunMetrics]) -> Result<Vec<MethodAggregate>> {
+    let mut by: BTreeMap<&str, Vec<&RunMetrics>> = BTreeMap::new();
+    for m in metrics {
+        by.entry(m.method.as_str()).or_default().push(m);
+    }
+    by.into_iter()
+        .map(|(method, runs)| {
+            let ap: Vec<Vec<f64>> = runs.iter().map(|r| r.performance.clone()).collect();
+            let f: Vec<Vec<f64>> = runs.iter().map(|r| r.forgetting_per_task.clone()).collect();
+            Ok(MethodAggregate { method: method.into(), runs: runs.len(), average_performance: summary(&ap)?, forgetting: summary(&f)? })
+        })
+        .collect()
+}
+
+fn opt(v: Option<f64>) -> String {
+    v.map_or("-".into(), |v| format!("{v:.3}"))
+}
+
+/// A text table: one row per run, then one per method.
+pub fn table(metrics: &[RunMetrics], aggregates: &[MethodAggregate]) -> String {
+    let mut s = format!("{:<40} {:<16} {:>6} {:>10} {:>10} {:>10}\n", "run", "method", "seed", "avg perf", "forgetting", "FT");
+    for m in metrics {
+        s += &format!(
+            "{:<40} {:<16} {:>6} {:>10.3} {:>10.3} {:>10}\n",
+            m.run,
+            m.method,
+            m.seed,
+            m.average_performance,
+            m.forgetting,
+            opt(m.forward_transfer)
+        );
+        for (i, t) in m.tasks.iter().enumerate() {
+            s += &format!(
+                "    {:<36} {:<16} {:>6} {:>10.3} {:>10.3} {:>10}\n",
+                t,
+                "",
+                i,
+                m.performance[i],
+                m.forgetting_per_task.get(i).copied().unwrap_or(f64::NAN),
+                opt(m.forward_transfer_per_task[i])
+            );
+        }
+    }
+    if !aggregates.is_empty() {
+        s += &format!("\n{:<16} {:>4} {:>22} {:>26}\n", "method", "runs", "avg perf mean (SE)", "avg perf IQM [95% CI]");
+        for a in aggregates {
+            let p = &a.average_performance;
+            s += &format!(
+                "{:<16} {:>4} {:>14.3} ({:>6}) {:>10.3} [{:.3}, {:.3}]\n",
+                a.method,
+                a.runs,
+                p.mean,
+                opt(p.se),
+                p.iqm,
+                p.iqm_lower,
+                p.iqm_upper
+            );
+        }
+    }
+    s
+}
+
+/// CSV: one row per run and task.
+pub fn csv(metrics: &[RunMetrics]) -> String {
+    let mut s = String::from("run,method,seed,learner,position,task,performance,forgetting,forward_transfer\n");
+    for m in metrics {
+        for (i, t) in m.tasks.iter().enumerate() {
+            s += &format!(
+                "{},{},{},{},{i},{t},{},{},{}\n",
+                m.run,
+                m.method,
+                m.seed,
+                m.learner,
+                m.performance[i],
+                m.forgetting_per_task.get(i).map_or(String::new(), |v| v.to_string()),
+                m.forward_transfer_per_task[i].map_or(String::new(), |v| v.to_string())
+            );
+        }
+    }
+    s
+}

@@ -1,0 +1,142 @@
+//! `fame metrics` on planted run directories whose answers are worked by hand: a sequence A, B, A (task A
+//! re-encountered), a meta learner's evaluation matrix, and training curves of the run and of a Reset
+//! reference for forward transfer.
+
+use fame_pipeline::metrics::{aggregate, run_metrics, training_curves, CURVE_BINS};
+use fame_storage::{
+    Dtype, EpisodeRow, EvalMode, EvalRow, Learner, Manifest, Phase, RunDir, Space, Spaces, Table, TableWriter, Value,
+    WriterOptions,
+};
+
+const STEPS: u64 = 100;
+const TASKS: [&str; 3] = ["minatar/breakout?obs=shared7", "minatar/freeway?obs=shared7", "minatar/breakout?obs=shared7"];
+
+fn spaces() -> Spaces {
+    Spaces { observation: Space::Box { shape: vec![2], dtype: Dtype::U8, low: 0.into(), high: 1.into() }, action: Space::Discrete { n: 3 } }
+}
+
+/// A run: manifest, evaluations `p[j][i]` (two episodes each, returns p - 1 and p + 1), and per task one
+/// training episode ending in each of the 20 windows with the given return.
+fn planted(dir: &std::path::Path, method: &str, seed: u64, p: &[[f64; 3]; 3], curve: [f64; 3]) -> RunDir {
+    let run = RunDir::new(dir);
+    let tasks = TASKS.iter().enumerate().map(|(i, t)| ((i % 2) as u16, t.to_string(), STEPS)).collect();
+    let mut m = Manifest::new("planted", method, seed, spaces(), tasks);
+    for t in m.sequence.iter_mut() {
+        t.status = fame_storage::Status::Complete;
+    }
+    m.save(&run).unwrap();
+    let mut evals = TableWriter::create(run.table_dir(Table::Evals), Table::Evals, &spaces(), WriterOptions::default()).unwrap();
+    let role = if method == "fame" { Learner::Meta } else { Learner::Fast };
+    for (j, row) in p.iter().enumerate() {
+        for (i, &v) in row.iter().enumerate() {
+            for (e, r) in [v - 1.0, v + 1.0].into_iter().enumerate() {
+                evals
+                    .push(&EvalRow {
+                        checkpoint_role: role,
+                        checkpoint_task_position: j as u16,
+                        eval_task_position: i as u16,
+                        eval_task_index: (i % 2) as u16,
+                        eval_task_name: TASKS[i],
+                        episode: e as u32,
+                        mode: EvalMode::Greedy,
+                        seed,
+                        episode_return: r,
+                        length: 10,
+                        success: None,
+                    })
+                    .unwrap();
+            }
+        }
+    }
+    evals.finish().unwrap();
+    for k in 0..3u16 {
+        let mut w = TableWriter::create(run.partition_dir(Table::Episodes, k), Table::Episodes, &spaces(), WriterOptions::default()).unwrap();
+        for b in 0..CURVE_BINS as u64 {
+            let len = (STEPS / CURVE_BINS as u64) as u32;
+            w.push(&EpisodeRow {
+                episode_index: k as u64 * 100 + b,
+                task_index: k % 2,
+                task_position: k,
+                task_name: TASKS[k as usize],
+                phase: Phase::Train,
+                learner: Learner::Fast,
+                seed,
+                reset_seed: None,
+                start_index: k as u64 * STEPS + b * len as u64,
+                length: len,
+                episode_return: curve[k as usize],
+                success: None,
+                terminated: true,
+                truncated: false,
+                final_observation: Value::Bytes(&[0, 1]),
+            })
+            .unwrap();
+        }
+        w.finish().unwrap();
+    }
+    run
+}
+
+const P: [[f64; 3]; 3] = [[4.0, 0.0, 4.0], [3.0, 6.0, 3.0], [5.0, 2.0, 5.0]];
+
+#[test]
+fn average_performance_forgetting_and_forward_transfer_by_hand() {
+    let dir = tempfile::tempdir().unwrap();
+    let fame = planted(&dir.path().join("fame"), "fame", 0, &P, [3.0, 2.0, 4.0]);
+    let reset = planted(&dir.path().join("reset"), "reset", 0, &[[1.0; 3]; 3], [2.0, 2.0, 1.0]);
+
+    let m = run_metrics(&fame, None, Some(&reset)).unwrap();
+    assert_eq!(m.learner, "meta");
+    // AP = mean of the last row: (5 + 2 + 5) / 3.
+    assert!((m.average_performance - 4.0).abs() < 1e-12, "{m:?}");
+    assert_eq!(m.performance, vec![5.0, 2.0, 5.0]);
+    // Forgetting, one unit per distinct task from its last occurrence: breakout (position 2) 5 - 5 = 0,
+    // freeway (position 1) 6 - 2 = 4; mean 2.
+    assert_eq!(m.forgetting_per_task, vec![0.0, 4.0]);
+    assert!((m.forgetting - 2.0).abs() < 1e-12);
+    // FT per window, constant curves, best-value normalisation and (AUC - AUC_b) / (1 - AUC_b):
+    // task 0: 3 vs 2 -> a = 1, b = 2/3, FT = 1; task 2: 4 vs 1 -> a = 1, b = 1/4, FT = 1; task 1: equal
+    // curves -> b = 1, the ratio is undefined and reported as such, not as a number.
+    assert_eq!(m.forward_transfer_per_task[1], None);
+    for i in [0, 2] {
+        assert!((m.forward_transfer_per_task[i].unwrap() - 1.0).abs() < 1e-9, "{:?}", m.forward_transfer_per_task);
+    }
+    assert!((m.forward_transfer.unwrap() - 1.0).abs() < 1e-9);
+    assert_eq!(m.matrix[1][1], Some(6.0));
+
+    // The curves themselves: one value per window.
+    let curves = training_curves(&fame, &Manifest::load(&fame).unwrap(), CURVE_BINS).unwrap();
+    assert_eq!(curves[2], vec![4.0; CURVE_BINS]);
+
+    // Without a reference there is no FT; a Reset run is measured on its fast learner.
+    let r = run_metrics(&reset, None, None).unwrap();
+    assert_eq!((r.learner.as_str(), r.average_performance, r.forward_transfer), ("fast", 1.0, None));
+
+    // Two seeds of one method: mean of the per-run means with its standard error.
+    let fame2 = planted(&dir.path().join("fame2"), "fame", 1, &[[4.0, 0.0, 4.0], [3.0, 6.0, 3.0], [7.0, 4.0, 7.0]], [3.0, 2.0, 4.0]);
+    let m2 = run_metrics(&fame2, None, None).unwrap();
+    let agg = aggregate(&[m.clone(), m2]).unwrap();
+    assert_eq!(agg.len(), 1);
+    assert_eq!(agg[0].runs, 2);
+    // Per-run AP 4 and 6: mean 5, SE = sd / sqrt(2) = sqrt(2) / sqrt(2) = 1.
+    assert!((agg[0].average_performance.mean - 5.0).abs() < 1e-12);
+    assert!((agg[0].average_performance.se.unwrap() - 1.0).abs() < 1e-12);
+}
+
+#[test]
+fn incomplete_runs_and_mismatched_references_are_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let fame = planted(&dir.path().join("fame"), "fame", 0, &P, [3.0, 2.0, 4.0]);
+    // A reference of another budget.
+    let other = planted(&dir.path().join("other"), "reset", 0, &P, [1.0, 1.0, 1.0]);
+    let mut om = Manifest::load(&other).unwrap();
+    om.sequence[0].steps = 50;
+    om.save(&other).unwrap();
+    let e = run_metrics(&fame, None, Some(&other)).unwrap_err().to_string();
+    assert!(e.contains("another sequence or budget"), "{e}");
+    // A run whose evaluations are missing.
+    let empty = RunDir::new(dir.path().join("empty"));
+    Manifest::new("e", "fame", 0, spaces(), vec![(0, TASKS[0].into(), STEPS)]).save(&empty).unwrap();
+    let e = run_metrics(&empty, None, None).unwrap_err().to_string();
+    assert!(e.contains("evaluated"), "{e}");
+}

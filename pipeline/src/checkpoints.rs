@@ -2,7 +2,7 @@
 //! back, and the network's shape in the checkpoint card, so a checkpoint rebuilds its network alone.
 
 use candle_core::Device;
-use fame_storage::{CheckpointCard, Checkpoints, Learner, RunDir, Tensor};
+use fame_storage::{CheckpointCard, Checkpoints, Learner, Manifest, RunDir, Tensor};
 use fame_trainers::{NamedParam, QNet, QNetConfig};
 
 use crate::{PipelineError, Result};
@@ -33,9 +33,19 @@ pub fn qnet_config(card: &CheckpointCard) -> std::result::Result<QNetConfig, Str
     })
 }
 
-/// Stores a Q-network's parameters as the checkpoint `role`/`task=NN` of `dir`.
-pub fn save_qnet(dir: &RunDir, role: Learner, card: CheckpointCard, params: &[NamedParam]) -> Result<()> {
-    debug_assert_eq!(card.role, role.as_str());
+/// Stores a DQN Q-network's parameters as the checkpoint `role`/`task=k` of `dir` (a run or a variant of
+/// the run whose manifest is given), with its card.
+pub fn save_qnet(dir: &RunDir, manifest: &Manifest, role: Learner, k: u16, cfg: &QNetConfig, params: &[NamedParam]) -> Result<()> {
+    let card = CheckpointCard {
+        learner: "dqn".into(),
+        role: role.as_str().into(),
+        network: qnet_spec(cfg),
+        task_position: k,
+        task_name: manifest.sequence[k as usize].name.clone(),
+        sequence: manifest.sequence.iter().map(|t| t.name.clone()).collect(),
+        config_hash: config_hash(&manifest.config),
+        created: fame_storage::manifest::now(),
+    };
     let tensors: Vec<Tensor> = params.iter().map(|p| Tensor::f32(&p.name, &p.shape, &p.data)).collect();
     Checkpoints::new(dir).save(&card, &tensors)?;
     Ok(())

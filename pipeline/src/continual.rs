@@ -20,7 +20,7 @@ use std::time::Instant;
 use fame_envs::{ActionRef, Env, ObsRef, Space};
 use fame_storage::manifest::Status;
 use fame_storage::{
-    BatchRows, CheckpointCard, EpisodeRow, EvalMode, EvalRow, Learner, Manifest, Phase, RunDir, Spaces, StepRow, Table,
+    BatchRows, EpisodeRow, EvalMode, EvalRow, Learner, Manifest, Phase, RunDir, Spaces, StepRow, Table,
     TableWriter, Value, WriterOptions,
 };
 use fame_trainers::rng::Rng;
@@ -28,7 +28,7 @@ use fame_trainers::warmup::{decide, Choice, Decision};
 use fame_trainers::{BcRegulariser, Dqn, QNet};
 use serde::Serialize;
 
-use crate::checkpoints::{config_hash, load_qnet, qnet_spec, require_qnet, save_qnet};
+use crate::checkpoints::{config_hash, load_qnet, require_qnet, save_qnet};
 use crate::config::{Method, RunConfig};
 use crate::curate::{curate_task, CapacityPolicy, CurateOptions};
 use crate::evaluate::{evaluate, BatchPolicy, GreedyQ};
@@ -475,17 +475,7 @@ fn run_task(
     rec.episodes.finish()?;
 
     // (3) The fast learner's checkpoint.
-    let card = |role: Learner| CheckpointCard {
-        learner: "dqn".into(),
-        role: role.as_str().into(),
-        network: qnet_spec(&net_cfg),
-        task_position: k,
-        task_name: entry.name.clone(),
-        sequence: manifest.sequence.iter().map(|t| t.name.clone()).collect(),
-        config_hash: config_hash(&manifest.config),
-        created: fame_storage::manifest::now(),
-    };
-    save_qnet(run, Learner::Fast, card(Learner::Fast), &fast.parameters().map_err(learn)?)?;
+    save_qnet(run, manifest, Learner::Fast, k, &net_cfg, &fast.parameters().map_err(learn)?)?;
 
     // (4) Knowledge integration, by the batch jobs.
     let mut integration = None;

@@ -5,13 +5,13 @@
 //! finished run is one command.
 
 use candle_core::Device;
-use fame_storage::{CheckpointCard, Learner, Manifest, RunDir, Table};
+use fame_storage::{Learner, Manifest, RunDir, Table};
 use fame_trainers::meta::{greedy_actions, integrate, q_at, IntegrationReport, MetaBatchSource, QDivergence};
 use fame_trainers::rng::Rng;
 use fame_trainers::QNet;
 use serde::Serialize;
 
-use crate::checkpoints::{config_hash, qnet_spec, require_qnet, save_qnet};
+use crate::checkpoints::{require_qnet, save_qnet};
 use crate::config::{MetaActions, MetaConfig};
 use crate::curate::read_meta_buffer;
 use crate::{PipelineError, Result};
@@ -92,18 +92,7 @@ pub fn integrate_task(source: &RunDir, target: &RunDir, manifest: &Manifest, k: 
     };
     let data = MetaBatchSource { obs: &buf.obs, actions: &actions, tasks: &buf.tasks, targets: targets.as_deref() };
     let report = integrate(&net, &data, div, &meta.integrate(integration_seed(manifest.seed, k))).map_err(PipelineError::Learner)?;
-    let task = &manifest.sequence[k as usize];
-    let card = CheckpointCard {
-        learner: "dqn".into(),
-        role: Learner::Meta.as_str().into(),
-        network: qnet_spec(&cfg),
-        task_position: k,
-        task_name: task.name.clone(),
-        sequence: manifest.sequence.iter().map(|t| t.name.clone()).collect(),
-        config_hash: config_hash(&manifest.config),
-        created: fame_storage::manifest::now(),
-    };
-    save_qnet(target, Learner::Meta, card, &net.named_parameters().map_err(err)?)?;
+    save_qnet(target, manifest, Learner::Meta, k, &cfg, &net.named_parameters().map_err(err)?)?;
     let record = IntegrationRecord {
         after_task: k,
         divergence: div,

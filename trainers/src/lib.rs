@@ -4,7 +4,8 @@
 //!
 //! Built so far: DQN for MinAtar ([`dqn`], [`nets`], [`replay`]) with the BC regulariser of the meta
 //! warm-up; meta integration of Q-networks under KL or Q-value L2 ([`meta`]); the warm-up decision rules
-//! ([`warmup`]). SAC and PPO are not built yet (issue 4).
+//! ([`warmup`]); SAC for Meta-World ([`sac`]); ONNX export of the Q-networks ([`export`]). PPO is not
+//! built yet, and SAC is not in the continual loop yet (issue 4, issue 5).
 //!
 //! Threading: candle's CPU pools read `RAYON_NUM_THREADS` / `CANDLE_NUM_THREADS` once, at their first
 //! use. For these small networks a single thread is 3-5x faster than candle's default pools on this
@@ -24,11 +25,13 @@ pub mod meta;
 pub mod nets;
 pub mod replay;
 pub mod rng;
+pub mod sac;
 pub mod warmup;
 
 pub use dqn::{BcRegulariser, Dqn, DqnConfig, Epsilon, NetPreset, TdLoss, Transition};
 pub use nets::{NamedParam, QNet, QNetConfig};
 pub use replay::ReplayBuffer;
+pub use sac::{Sac, SacConfig, SacLosses, SacTransition};
 
 /// Sets `RAYON_NUM_THREADS=1` and `CANDLE_NUM_THREADS=1` for the variables that are unset, once per
 /// process. Call it at the start of `main` (before other threads exist) to be safe; learners call it

@@ -1,0 +1,1041 @@
+//! Soft actor-critic for Meta-World, as the FAME paper's fast learner uses it (its public code's settings,
+//! `fame-official-code.md`, "Meta-World, SAC"; the structure follows CleanRL's `sac_continuous_action.py`).
+//!
+//! Networks (parameters in PyTorch's `(out, in)` layout, orthogonal weights, zero biases):
+//!
+//! ```text
+//! actor:   obs -> fc1 (256) -> ReLU -> fc2 (256) -> ReLU -> fc_mean (A)      = mu
+//!                                                        -> fc_logstd (A)    = x
+//!          log_std = min + 0.5 (max - min) (tanh(x) + 1)   in [min, max] = [-5, 2]   (CleanRL's rescaling)
+//!          u = mu + exp(log_std) * eps,  eps ~ N(0, I);    a = tanh(u) in (-1, 1)^A
+//! q1, q2:  concat(obs, a) -> fc1 (256) -> ReLU -> fc2 (256) -> ReLU -> fc3 (1)
+//! ```
+//!
+//! Log-probability of a squashed action (change of variables through `tanh`, no `+1e-6` fudge):
+//!
+//! ```text
+//! log pi(a|s) = sum_i [ log N(u_i; mu_i, sigma_i) - log(1 - tanh(u_i)^2) ]
+//! log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))          (the numerically stable form)
+//! ```
+//!
+//! One update (CleanRL's order; every environment step once the buffer holds
+//! `max(batch_size, learning_starts)` transitions; a batch drawn uniformly with replacement):
+//!
+//! ```text
+//! alpha   = exp(log_alpha)                                        (value before this update)
+//! a' ~ pi(.|s'),  y = r + gamma (1 - terminated) (min(Q1'(s',a'), Q2'(s',a')) - alpha log pi(a'|s'))
+//! critic  = mean (Q1(s,a) - y)^2 + mean (Q2(s,a) - y)^2           -> Adam step of q1, q2
+//! a ~ pi(.|s) (reparameterised), with the critics just updated:
+//! actor   = mean (alpha log pi(a|s) - min(Q1(s,a), Q2(s,a)))      -> Adam step of the actor
+//! alpha_l = -mean (log_alpha (log pi(a|s) + target_entropy))      -> Adam step of log_alpha
+//! target  <- tau online + (1 - tau) target                        (both critics, every update)
+//! ```
+//!
+//! The temperature loss is on `log_alpha` (the SAC paper's / Stable-Baselines3's form; CleanRL multiplies
+//! by `alpha` instead, which has the same sign of gradient) and uses the `log pi` of the actor loss's sample,
+//! drawn before the actor's step (CleanRL draws a fresh one after it). Only `terminated` stops the bootstrap:
+//! a transition cut by a time limit is stored as not terminated. Actions are in `[-1, 1]^A`; a caller whose
+//! environment has other bounds maps them (Meta-World's action space is `[-1, 1]^4`). The paper's training
+//! reward scaling (Meta-World rewards divided by 500) is the caller's: [`Sac::observe`] stores the reward
+//! it is given.
+//!
+//! Randomness comes from [`crate::rng::Rng`] only (initial weights, random actions, action noise, replay
+//! sampling), so a seed fixes a run (candle single-threaded, [`crate::init_threads`]).
+
+use candle_core::{Device, Result, Tensor, Var};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+use fame_envs::{Env, Space};
+
+use crate::nets::NamedParam;
+use crate::rng::Rng;
+
+/// `0.5 * ln(2 pi)`.
+const HALF_LN_2PI: f64 = 0.918_938_533_204_672_7;
+
+/// Settings of a SAC learner.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SacConfig {
+    /// Width of both hidden layers of the actor and of each critic.
+    pub hidden: usize,
+    pub batch_size: usize,
+    pub replay_capacity: usize,
+    /// Behaviour actions are uniform random while the replay buffer holds fewer transitions than this
+    /// (so they start again after [`Sac::clear_replay`]); updates start once it holds
+    /// `max(batch_size, learning_starts)`.
+    pub learning_starts: usize,
+    /// One update every this many environment steps (once updates have started).
+    pub update_every: u64,
+    pub gamma: f32,
+    /// Polyak coefficient of the target critics: `target <- tau online + (1 - tau) target` per update.
+    pub tau: f32,
+    pub actor_lr: f64,
+    pub critic_lr: f64,
+    pub alpha_lr: f64,
+    pub initial_alpha: f64,
+    /// Whether the temperature is learned (else it stays `initial_alpha`).
+    pub learn_alpha: bool,
+    /// Target entropy; `None` is `-|A|`.
+    pub target_entropy: Option<f64>,
+    pub log_std_min: f32,
+    pub log_std_max: f32,
+    /// Gain of the orthogonal weight initialisation (PyTorch's `orthogonal_(w, gain)`).
+    pub init_gain: f64,
+    pub adam_beta1: f64,
+    pub adam_beta2: f64,
+    pub adam_eps: f64,
+}
+
+impl SacConfig {
+    /// The FAME paper's SAC on Meta-World: 2x256 ReLU actor and twin critics, orthogonal init (gain 1)
+    /// with zero biases, log-std in [-5, 2], Adam lr 1e-4 for actor, critics and temperature (PyTorch's
+    /// Adam defaults otherwise), initial alpha 0.1 learned towards entropy `-|A|`, gamma 0.99, tau 0.005,
+    /// batch 256, one update per step, 10,000 random steps first, replay 1,000,000.
+    pub fn paper() -> Self {
+        SacConfig {
+            hidden: 256,
+            batch_size: 256,
+            replay_capacity: 1_000_000,
+            learning_starts: 10_000,
+            update_every: 1,
+            gamma: 0.99,
+            tau: 0.005,
+            actor_lr: 1e-4,
+            critic_lr: 1e-4,
+            alpha_lr: 1e-4,
+            initial_alpha: 0.1,
+            learn_alpha: true,
+            target_entropy: None,
+            log_std_min: -5.0,
+            log_std_max: 2.0,
+            init_gain: 1.0,
+            adam_beta1: 0.9,
+            adam_beta2: 0.999,
+            adam_eps: 1e-8,
+        }
+    }
+
+    /// A preset by name: `paper`.
+    pub fn preset(name: &str) -> std::result::Result<Self, String> {
+        match name {
+            "paper" => Ok(Self::paper()),
+            other => Err(format!("unknown SAC preset `{other}`: use paper")),
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Plain-data maths (f64 where it is a reference, f32 where the learner uses it).
+
+/// `softplus(x) = ln(1 + e^x)`, computed as `max(x, 0) + ln(1 + e^-|x|)`.
+pub fn softplus(x: f64) -> f64 {
+    x.max(0.0) + (-x.abs()).exp().ln_1p()
+}
+
+/// `log(1 - tanh(u)^2)` in the stable form `2 (ln 2 - u - softplus(-2u))`.
+pub fn tanh_log_det_jacobian(u: f64) -> f64 {
+    2.0 * (std::f64::consts::LN_2 - u - softplus(-2.0 * u))
+}
+
+/// `log pi(tanh(u))` of the tanh-squashed diagonal Gaussian `N(mean, exp(log_std)^2)` at the pre-tanh
+/// point `u`: `sum_i [log N(u_i; mean_i, sigma_i) - log(1 - tanh(u_i)^2)]`.
+pub fn squashed_gaussian_log_prob_f64(mean: &[f64], log_std: &[f64], u: &[f64]) -> f64 {
+    assert!(mean.len() == log_std.len() && mean.len() == u.len(), "log-prob: lengths differ");
+    let mut s = 0.0;
+    for i in 0..u.len() {
+        let z = (u[i] - mean[i]) / log_std[i].exp();
+        s += -0.5 * z * z - log_std[i] - HALF_LN_2PI - tanh_log_det_jacobian(u[i]);
+    }
+    s
+}
+
+/// The bounded log-std of a raw output `x`: `min + 0.5 (max - min) (tanh(x) + 1)`.
+pub fn bounded_log_std(x: f64, min: f64, max: f64) -> f64 {
+    min + 0.5 * (max - min) * (x.tanh() + 1.0)
+}
+
+/// SAC TD targets `y_i = r_i + gamma (1 - terminated_i) (min(q1_i, q2_i) - alpha * next_log_prob_i)`,
+/// where `q1`, `q2` are the target critics at `(s'_i, a'_i)` and `next_log_prob_i = log pi(a'_i|s'_i)`.
+/// Writes `out[..n]`.
+#[allow(clippy::too_many_arguments)] // plain data in, like `dqn::td_targets`
+pub fn sac_td_targets(
+    rewards: &[f32],
+    terminated: &[bool],
+    next_q1: &[f32],
+    next_q2: &[f32],
+    next_log_prob: &[f32],
+    alpha: f32,
+    gamma: f32,
+    out: &mut [f32],
+) {
+    let n = rewards.len();
+    assert!(terminated.len() == n && next_q1.len() == n && next_q2.len() == n && next_log_prob.len() == n, "sac_td_targets: lengths differ");
+    for i in 0..n {
+        let v = next_q1[i].min(next_q2[i]) - alpha * next_log_prob[i];
+        out[i] = rewards[i] + if terminated[i] { 0.0 } else { gamma * v };
+    }
+}
+
+/// `target <- tau * online + (1 - tau) * target`, elementwise in f32.
+pub fn polyak_update(target: &mut [f32], online: &[f32], tau: f32) {
+    assert_eq!(target.len(), online.len(), "polyak_update: lengths differ");
+    for (t, &o) in target.iter_mut().zip(online) {
+        *t = tau * o + (1.0 - tau) * *t;
+    }
+}
+
+/// An orthogonal `(rows, cols)` matrix (row-major) times `gain`, as PyTorch's `orthogonal_` draws it: a
+/// standard-normal `(max, min)` matrix from `rng`, its Q factor with R's diagonal positive (here:
+/// modified Gram-Schmidt on its columns, done twice for accuracy, in f64), transposed when `rows < cols`.
+/// Rows are orthonormal when `rows <= cols` (`W W^T = gain^2 I`), columns when `rows >= cols`.
+pub fn orthogonal(rows: usize, cols: usize, gain: f64, rng: &mut Rng) -> Vec<f32> {
+    assert!(rows > 0 && cols > 0, "orthogonal: empty matrix");
+    let (big, small) = (rows.max(cols), rows.min(cols));
+    // `small` vectors of length `big` (the columns of the (big, small) matrix).
+    let mut a = vec![0f64; big * small];
+    for r in 0..big {
+        for c in 0..small {
+            a[c * big + r] = rng.normal();
+        }
+    }
+    for j in 0..small {
+        for _pass in 0..2 {
+            for k in 0..j {
+                let (done, rest) = a.split_at_mut(j * big);
+                let qk = &done[k * big..(k + 1) * big];
+                let vj = &mut rest[..big];
+                let d: f64 = qk.iter().zip(vj.iter()).map(|(x, y)| x * y).sum();
+                for (y, x) in vj.iter_mut().zip(qk) {
+                    *y -= d * x;
+                }
+            }
+        }
+        let vj = &mut a[j * big..(j + 1) * big];
+        let norm = vj.iter().map(|x| x * x).sum::<f64>().sqrt();
+        assert!(norm > 1e-12, "orthogonal: degenerate draw");
+        vj.iter_mut().for_each(|x| *x /= norm);
+    }
+    let mut w = vec![0f32; rows * cols];
+    for r in 0..rows {
+        for c in 0..cols {
+            // rows >= cols: W = Q (big = rows), W[r][c] = q_c[r]; rows < cols: W = Q^T, W[r][c] = q_r[c].
+            let v = if rows >= cols { a[c * big + r] } else { a[r * big + c] };
+            w[r * cols + c] = (v * gain) as f32;
+        }
+    }
+    w
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Tensor maths.
+
+fn softplus_t(x: &Tensor) -> Result<Tensor> {
+    x.relu()? + (x.abs()?.neg()?.exp()? + 1.0)?.log()?
+}
+
+/// `log pi` rows `(n,)` of the squashed Gaussian for `(n, A)` tensors `mean`, `log_std` and pre-tanh `u`
+/// (the tensor form of [`squashed_gaussian_log_prob_f64`]; differentiable).
+pub fn squashed_gaussian_log_prob(mean: &Tensor, log_std: &Tensor, u: &Tensor) -> Result<Tensor> {
+    let z = ((u - mean)? / log_std.exp()?)?;
+    let log_n = ((z.sqr()? * -0.5)? - log_std)?.affine(1.0, -HALF_LN_2PI)?;
+    // log(1 - tanh(u)^2) = 2 (ln 2 - u - softplus(-2u))
+    let log_det = ((u.neg()? - softplus_t(&(u * -2.0)?)?)? + std::f64::consts::LN_2)?.affine(2.0, 0.0)?;
+    (log_n - log_det)?.sum(1)
+}
+
+/// The bounded log-std tensor of raw outputs `x`: `min + 0.5 (max - min) (tanh(x) + 1)`.
+pub fn bounded_log_std_t(x: &Tensor, min: f32, max: f32) -> Result<Tensor> {
+    let half = 0.5 * (max as f64 - min as f64);
+    x.tanh()?.affine(half, min as f64 + half)
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Networks.
+
+#[derive(Debug)]
+struct Linear {
+    name: &'static str,
+    inputs: usize,
+    outputs: usize,
+    w: Var,
+    b: Var,
+}
+
+impl Linear {
+    fn new(name: &'static str, inputs: usize, outputs: usize, gain: f64, rng: &mut Rng, dev: &Device) -> Result<Self> {
+        let w = orthogonal(outputs, inputs, gain, rng);
+        Ok(Linear {
+            name,
+            inputs,
+            outputs,
+            w: Var::from_tensor(&Tensor::from_vec(w, (outputs, inputs), dev)?)?,
+            b: Var::from_tensor(&Tensor::zeros(outputs, candle_core::DType::F32, dev)?)?,
+        })
+    }
+
+    /// `x W^T + b`; with `detach`, the parameters get no gradient from this use.
+    fn forward(&self, x: &Tensor, detach: bool) -> Result<Tensor> {
+        let (w, b) = if detach {
+            (self.w.as_tensor().detach(), self.b.as_tensor().detach())
+        } else {
+            (self.w.as_tensor().clone(), self.b.as_tensor().clone())
+        };
+        x.matmul(&w.t()?)?.broadcast_add(&b)
+    }
+
+    fn shapes(&self) -> [(String, Vec<usize>); 2] {
+        [
+            (format!("{}.weight", self.name), vec![self.outputs, self.inputs]),
+            (format!("{}.bias", self.name), vec![self.outputs]),
+        ]
+    }
+
+    fn vars(&self) -> [&Var; 2] {
+        [&self.w, &self.b]
+    }
+}
+
+fn named(prefix: &str, layers: &[&Linear]) -> Result<Vec<NamedParam>> {
+    let mut out = Vec::new();
+    for l in layers {
+        for ((name, shape), var) in l.shapes().into_iter().zip(l.vars()) {
+            out.push(NamedParam { name: format!("{prefix}.{name}"), shape, data: var.as_tensor().flatten_all()?.to_vec1()? });
+        }
+    }
+    Ok(out)
+}
+
+fn load_named(prefix: &str, layers: &[&Linear], params: &[NamedParam]) -> std::result::Result<(), String> {
+    // Check everything first, so that a failed load changes nothing.
+    let mut found = Vec::new();
+    for l in layers {
+        for (name, shape) in l.shapes() {
+            let full = format!("{prefix}.{name}");
+            let p = params.iter().find(|p| p.name == full).ok_or_else(|| format!("parameter `{full}` missing"))?;
+            if p.shape != shape || p.data.len() != shape.iter().product::<usize>() {
+                return Err(format!("parameter `{full}`: shape {:?} with {} values, the network needs {shape:?}", p.shape, p.data.len()));
+            }
+            found.push(p);
+        }
+    }
+    let vars = layers.iter().flat_map(|l| l.vars());
+    for (p, var) in found.into_iter().zip(vars) {
+        let t = Tensor::from_slice(&p.data, p.shape.as_slice(), var.device()).map_err(|e| e.to_string())?;
+        var.set(&t).map_err(|e| e.to_string())?;
+    }
+    Ok(())
+}
+
+/// The squashed-Gaussian actor: its `forward` gives the pre-tanh mean and the bounded log-std.
+#[derive(Debug)]
+pub struct Actor {
+    fc1: Linear,
+    fc2: Linear,
+    fc_mean: Linear,
+    fc_logstd: Linear,
+    log_std_min: f32,
+    log_std_max: f32,
+}
+
+impl Actor {
+    fn new(cfg: &SacConfig, obs_dim: usize, act_dim: usize, rng: &mut Rng, dev: &Device) -> Result<Self> {
+        let (h, g) = (cfg.hidden, cfg.init_gain);
+        Ok(Actor {
+            fc1: Linear::new("fc1", obs_dim, h, g, rng, dev)?,
+            fc2: Linear::new("fc2", h, h, g, rng, dev)?,
+            fc_mean: Linear::new("fc_mean", h, act_dim, g, rng, dev)?,
+            fc_logstd: Linear::new("fc_logstd", h, act_dim, g, rng, dev)?,
+            log_std_min: cfg.log_std_min,
+            log_std_max: cfg.log_std_max,
+        })
+    }
+
+    fn layers(&self) -> [&Linear; 4] {
+        [&self.fc1, &self.fc2, &self.fc_mean, &self.fc_logstd]
+    }
+
+    /// The variables, for an optimiser.
+    pub fn vars(&self) -> Vec<Var> {
+        self.layers().iter().flat_map(|l| l.vars()).cloned().collect()
+    }
+
+    /// `(mean, log_std)`, both `(n, A)`, of observations `(n, obs_dim)`; differentiable in the parameters.
+    pub fn forward(&self, obs: &Tensor) -> Result<(Tensor, Tensor)> {
+        self.forward_with(obs, false)
+    }
+
+    fn forward_with(&self, obs: &Tensor, detach: bool) -> Result<(Tensor, Tensor)> {
+        let h = self.fc1.forward(obs, detach)?.relu()?;
+        let h = self.fc2.forward(&h, detach)?.relu()?;
+        let mean = self.fc_mean.forward(&h, detach)?;
+        let raw = self.fc_logstd.forward(&h, detach)?;
+        Ok((mean, bounded_log_std_t(&raw, self.log_std_min, self.log_std_max)?))
+    }
+
+    fn copy_from(&self, other: &Actor) -> Result<()> {
+        for (d, s) in self.layers().iter().flat_map(|l| l.vars()).zip(other.layers().iter().flat_map(|l| l.vars())) {
+            d.set(&s.as_tensor().copy()?)?;
+        }
+        Ok(())
+    }
+}
+
+/// A Q-network on `concat(obs, action)`; `forward` gives `(n,)`.
+#[derive(Debug)]
+pub struct Critic {
+    fc1: Linear,
+    fc2: Linear,
+    fc3: Linear,
+}
+
+impl Critic {
+    fn new(cfg: &SacConfig, obs_dim: usize, act_dim: usize, rng: &mut Rng, dev: &Device) -> Result<Self> {
+        let (h, g) = (cfg.hidden, cfg.init_gain);
+        Ok(Critic {
+            fc1: Linear::new("fc1", obs_dim + act_dim, h, g, rng, dev)?,
+            fc2: Linear::new("fc2", h, h, g, rng, dev)?,
+            fc3: Linear::new("fc3", h, 1, g, rng, dev)?,
+        })
+    }
+
+    fn layers(&self) -> [&Linear; 3] {
+        [&self.fc1, &self.fc2, &self.fc3]
+    }
+
+    /// The variables, for an optimiser.
+    pub fn vars(&self) -> Vec<Var> {
+        self.layers().iter().flat_map(|l| l.vars()).cloned().collect()
+    }
+
+    /// `Q(s, a)` as `(n,)` from `concat(obs, action)` rows `(n, obs_dim + act_dim)`.
+    pub fn forward(&self, obs_action: &Tensor) -> Result<Tensor> {
+        self.forward_with(obs_action, false)
+    }
+
+    fn forward_with(&self, x: &Tensor, detach: bool) -> Result<Tensor> {
+        let h = self.fc1.forward(x, detach)?.relu()?;
+        let h = self.fc2.forward(&h, detach)?.relu()?;
+        self.fc3.forward(&h, detach)?.squeeze(1)
+    }
+
+    fn copy_from(&self, other: &Critic) -> Result<()> {
+        for (d, s) in self.layers().iter().flat_map(|l| l.vars()).zip(other.layers().iter().flat_map(|l| l.vars())) {
+            d.set(&s.as_tensor().copy()?)?;
+        }
+        Ok(())
+    }
+
+    /// `self <- tau * online + (1 - tau) * self` ([`polyak_update`]).
+    fn soft_update_from(&self, online: &Critic, tau: f32) -> Result<()> {
+        for (d, s) in self.layers().iter().flat_map(|l| l.vars()).zip(online.layers().iter().flat_map(|l| l.vars())) {
+            let mut t: Vec<f32> = d.as_tensor().flatten_all()?.to_vec1()?;
+            let o: Vec<f32> = s.as_tensor().flatten_all()?.to_vec1()?;
+            polyak_update(&mut t, &o, tau);
+            d.set(&Tensor::from_vec(t, d.as_tensor().shape(), d.device())?)?;
+        }
+        Ok(())
+    }
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Replay.
+
+/// A preallocated replay buffer of f32 observations and actions (all memory allocated by `new`; `push`
+/// and `sample_indices` allocate nothing; the oldest transition is overwritten when full).
+#[derive(Clone, Debug)]
+pub struct ContinuousReplay {
+    capacity: usize,
+    obs_dim: usize,
+    act_dim: usize,
+    obs: Vec<f32>,
+    next_obs: Vec<f32>,
+    actions: Vec<f32>,
+    rewards: Vec<f32>,
+    terminated: Vec<u8>,
+    len: usize,
+    pos: usize,
+    rng: Rng,
+}
+
+impl ContinuousReplay {
+    pub fn new(capacity: usize, obs_dim: usize, act_dim: usize, seed: u64) -> Self {
+        assert!(capacity > 0 && obs_dim > 0 && act_dim > 0, "replay buffer: capacity and dimensions must be > 0");
+        ContinuousReplay {
+            capacity,
+            obs_dim,
+            act_dim,
+            obs: vec![0.0; capacity * obs_dim],
+            next_obs: vec![0.0; capacity * obs_dim],
+            actions: vec![0.0; capacity * act_dim],
+            rewards: vec![0.0; capacity],
+            terminated: vec![0; capacity],
+            len: 0,
+            pos: 0,
+            rng: Rng::new(seed),
+        }
+    }
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+    pub fn len(&self) -> usize {
+        self.len
+    }
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+    /// Stores one transition; `terminated` is the environment's `terminated` only.
+    pub fn push(&mut self, obs: &[f32], action: &[f32], reward: f32, next_obs: &[f32], terminated: bool) {
+        let (od, ad, i) = (self.obs_dim, self.act_dim, self.pos);
+        assert_eq!(obs.len(), od, "replay push: observation length");
+        assert_eq!(next_obs.len(), od, "replay push: next observation length");
+        assert_eq!(action.len(), ad, "replay push: action length");
+        self.obs[i * od..(i + 1) * od].copy_from_slice(obs);
+        self.next_obs[i * od..(i + 1) * od].copy_from_slice(next_obs);
+        self.actions[i * ad..(i + 1) * ad].copy_from_slice(action);
+        self.rewards[i] = reward;
+        self.terminated[i] = terminated as u8;
+        self.pos = (self.pos + 1) % self.capacity;
+        self.len = (self.len + 1).min(self.capacity);
+    }
+    /// Fills `out` with indices drawn uniformly with replacement from the stored transitions.
+    pub fn sample_indices(&mut self, out: &mut [usize]) {
+        assert!(self.len > 0, "sampling an empty replay buffer");
+        for o in out.iter_mut() {
+            *o = self.rng.below(self.len as u64) as usize;
+        }
+    }
+    pub fn obs(&self, i: usize) -> &[f32] {
+        &self.obs[i * self.obs_dim..(i + 1) * self.obs_dim]
+    }
+    pub fn next_obs(&self, i: usize) -> &[f32] {
+        &self.next_obs[i * self.obs_dim..(i + 1) * self.obs_dim]
+    }
+    pub fn action(&self, i: usize) -> &[f32] {
+        &self.actions[i * self.act_dim..(i + 1) * self.act_dim]
+    }
+    pub fn reward(&self, i: usize) -> f32 {
+        self.rewards[i]
+    }
+    pub fn terminated(&self, i: usize) -> bool {
+        self.terminated[i] != 0
+    }
+    /// Forgets every transition (memory kept).
+    pub fn clear(&mut self) {
+        self.len = 0;
+        self.pos = 0;
+    }
+}
+
+// ---------------------------------------------------------------------------------------------------
+// The learner.
+
+/// One transition as plain data (for [`Sac::update_on`] and the other `*_on` methods).
+#[derive(Clone, Copy, Debug)]
+pub struct SacTransition<'a> {
+    pub obs: &'a [f32],
+    pub action: &'a [f32],
+    pub reward: f32,
+    pub next_obs: &'a [f32],
+    pub terminated: bool,
+}
+
+/// The values of one update, before its steps.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SacLosses {
+    /// `mean (Q1 - y)^2 + mean (Q2 - y)^2`.
+    pub critic: f32,
+    /// `mean (alpha log pi - min(Q1, Q2))` (with the critics after their step, inside an update).
+    pub actor: f32,
+    /// `-mean (log_alpha (log pi + target_entropy))`.
+    pub alpha_loss: f32,
+    /// The temperature used in this update.
+    pub alpha: f32,
+    /// `mean log pi(a|s)` of the actor loss's sample.
+    pub log_prob: f32,
+    /// `mean min(Q1, Q2)(s, a)` of the actor loss's sample.
+    pub q: f32,
+}
+
+/// A SAC learner: actor, twin critics and their targets, temperature, three Adams, replay buffer.
+pub struct Sac {
+    cfg: SacConfig,
+    obs_dim: usize,
+    act_dim: usize,
+    target_entropy: f64,
+    device: Device,
+    actor: Actor,
+    q1: Critic,
+    q2: Critic,
+    q1_target: Critic,
+    q2_target: Critic,
+    log_alpha: Var,
+    actor_opt: AdamW,
+    critic_opt: AdamW,
+    alpha_opt: AdamW,
+    replay: ContinuousReplay,
+    rng: Rng,
+    env_steps: u64,
+    updates: u64,
+    // Scratch, sized at construction (grown by the `*_on` methods for larger batches).
+    idx: Vec<usize>,
+    obs_b: Vec<f32>,
+    act_b: Vec<f32>,
+    next_b: Vec<f32>,
+    rewards_b: Vec<f32>,
+    term_b: Vec<bool>,
+    targets_b: Vec<f32>,
+    eps_next: Vec<f32>,
+    eps_cur: Vec<f32>,
+    eps1: Vec<f32>,
+}
+
+struct Nets {
+    actor: Actor,
+    q1: Critic,
+    q2: Critic,
+    q1_target: Critic,
+    q2_target: Critic,
+}
+
+impl Sac {
+    /// A learner for `obs_dim` f32 observations and `act_dim` actions in `[-1, 1]`. `seed` fixes the
+    /// initial weights, the random actions, the action noise and the replay sampling. Sets
+    /// single-threaded candle unless the environment says otherwise ([`crate::init_threads`]).
+    pub fn new(cfg: SacConfig, obs_dim: usize, act_dim: usize, seed: u64) -> Result<Self> {
+        crate::init_threads();
+        assert!(obs_dim > 0 && act_dim > 0, "Sac: zero observation or action dimension");
+        assert!(cfg.batch_size > 0 && cfg.update_every > 0 && cfg.hidden > 0, "SacConfig: zero batch, update_every or hidden");
+        assert!(cfg.initial_alpha > 0.0, "SacConfig: initial_alpha must be > 0");
+        assert!(cfg.log_std_min < cfg.log_std_max, "SacConfig: log_std_min must be below log_std_max");
+        let device = Device::Cpu;
+        let mut seeds = Rng::new(seed);
+        let nets = Self::make_nets(&cfg, obs_dim, act_dim, seeds.next_u64(), &device)?;
+        let replay = ContinuousReplay::new(cfg.replay_capacity, obs_dim, act_dim, seeds.next_u64());
+        let rng = Rng::new(seeds.next_u64());
+        let log_alpha = Var::from_tensor(&Tensor::new(&[cfg.initial_alpha.ln() as f32], &device)?)?;
+        let (actor_opt, critic_opt, alpha_opt) = Self::make_optimizers(&cfg, &nets.actor, &nets.q1, &nets.q2, &log_alpha)?;
+        let b = cfg.batch_size;
+        Ok(Sac {
+            target_entropy: cfg.target_entropy.unwrap_or(-(act_dim as f64)),
+            idx: vec![0; b],
+            obs_b: vec![0.0; b * obs_dim],
+            act_b: vec![0.0; b * act_dim],
+            next_b: vec![0.0; b * obs_dim],
+            rewards_b: vec![0.0; b],
+            term_b: vec![false; b],
+            targets_b: vec![0.0; b],
+            eps_next: vec![0.0; b * act_dim],
+            eps_cur: vec![0.0; b * act_dim],
+            eps1: vec![0.0; act_dim],
+            cfg,
+            obs_dim,
+            act_dim,
+            device,
+            actor: nets.actor,
+            q1: nets.q1,
+            q2: nets.q2,
+            q1_target: nets.q1_target,
+            q2_target: nets.q2_target,
+            log_alpha,
+            actor_opt,
+            critic_opt,
+            alpha_opt,
+            replay,
+            rng,
+            env_steps: 0,
+            updates: 0,
+        })
+    }
+
+    /// A learner for an environment with a 1-D `Box` f32 observation and a 1-D `Box` action space. The
+    /// learner's actions are in `[-1, 1]`: for other bounds the caller maps them (Meta-World's are
+    /// `[-1, 1]`).
+    pub fn for_env(cfg: SacConfig, env: &dyn Env, seed: u64) -> std::result::Result<Self, String> {
+        let obs_dim = match env.observation_space() {
+            Space::Box { shape, dtype: fame_envs::Dtype::F32, .. } if shape.len() == 1 => shape[0],
+            other => return Err(format!("SAC needs a 1-D f32 box observation; `{}` has {other:?}", env.id())),
+        };
+        let act_dim = match env.action_space() {
+            Space::Box { shape, .. } if shape.len() == 1 => shape[0],
+            other => return Err(format!("SAC needs a 1-D box action space; `{}` has {other:?}", env.id())),
+        };
+        Self::new(cfg, obs_dim, act_dim, seed).map_err(|e| e.to_string())
+    }
+
+    fn make_nets(cfg: &SacConfig, obs_dim: usize, act_dim: usize, seed: u64, dev: &Device) -> Result<Nets> {
+        let mut rng = Rng::new(seed);
+        let actor = Actor::new(cfg, obs_dim, act_dim, &mut rng, dev)?;
+        let q1 = Critic::new(cfg, obs_dim, act_dim, &mut rng, dev)?;
+        let q2 = Critic::new(cfg, obs_dim, act_dim, &mut rng, dev)?;
+        // The targets start as copies (their own draws are overwritten).
+        let q1_target = Critic::new(cfg, obs_dim, act_dim, &mut Rng::new(0), dev)?;
+        let q2_target = Critic::new(cfg, obs_dim, act_dim, &mut Rng::new(0), dev)?;
+        q1_target.copy_from(&q1)?;
+        q2_target.copy_from(&q2)?;
+        Ok(Nets { actor, q1, q2, q1_target, q2_target })
+    }
+
+    fn adam(cfg: &SacConfig, vars: Vec<Var>, lr: f64) -> Result<AdamW> {
+        AdamW::new(vars, ParamsAdamW { lr, beta1: cfg.adam_beta1, beta2: cfg.adam_beta2, eps: cfg.adam_eps, weight_decay: 0.0 })
+    }
+
+    fn make_optimizers(cfg: &SacConfig, actor: &Actor, q1: &Critic, q2: &Critic, log_alpha: &Var) -> Result<(AdamW, AdamW, AdamW)> {
+        let mut critic_vars = q1.vars();
+        critic_vars.extend(q2.vars());
+        Ok((
+            Self::adam(cfg, actor.vars(), cfg.actor_lr)?,
+            Self::adam(cfg, critic_vars, cfg.critic_lr)?,
+            Self::adam(cfg, vec![log_alpha.clone()], cfg.alpha_lr)?,
+        ))
+    }
+
+    pub fn config(&self) -> &SacConfig {
+        &self.cfg
+    }
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+    pub fn act_dim(&self) -> usize {
+        self.act_dim
+    }
+    pub fn target_entropy(&self) -> f64 {
+        self.target_entropy
+    }
+    pub fn env_steps(&self) -> u64 {
+        self.env_steps
+    }
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+    pub fn replay(&self) -> &ContinuousReplay {
+        &self.replay
+    }
+    /// The actor (for the meta learner's losses and exports).
+    pub fn actor(&self) -> &Actor {
+        &self.actor
+    }
+    pub fn critics(&self) -> (&Critic, &Critic) {
+        (&self.q1, &self.q2)
+    }
+    /// The current temperature `exp(log_alpha)`.
+    pub fn alpha(&self) -> Result<f32> {
+        Ok(self.log_alpha.as_tensor().to_vec1::<f32>()?[0].exp())
+    }
+    /// Whether the next behaviour action is uniform random (the buffer holds fewer than
+    /// `learning_starts` transitions).
+    pub fn random_phase(&self) -> bool {
+        self.replay.len() < self.cfg.learning_starts
+    }
+
+    fn obs_tensor(&self, obs: &[f32], n: usize) -> Result<Tensor> {
+        Tensor::from_slice(obs, (n, self.obs_dim), &self.device)
+    }
+
+    /// Pre-tanh `(mean, std)` of the policy at one observation (what FAME-WD compares).
+    pub fn policy(&self, obs: &[f32]) -> Result<(Vec<f32>, Vec<f32>)> {
+        self.policy_batch(obs, 1)
+    }
+
+    /// Pre-tanh `(mean, std)` of `n` observations, row-major `(n, A)` each, in chunks of at most 1,024.
+    pub fn policy_batch(&self, obs: &[f32], n: usize) -> Result<(Vec<f32>, Vec<f32>)> {
+        assert_eq!(obs.len(), n * self.obs_dim, "policy: observation length");
+        let (mut means, mut stds) = (Vec::with_capacity(n * self.act_dim), Vec::with_capacity(n * self.act_dim));
+        for start in (0..n).step_by(1024) {
+            let m = (n - start).min(1024);
+            let x = self.obs_tensor(&obs[start * self.obs_dim..(start + m) * self.obs_dim], m)?;
+            let (mean, log_std) = self.actor.forward_with(&x, true)?;
+            means.extend(mean.flatten_all()?.to_vec1::<f32>()?);
+            stds.extend(log_std.exp()?.flatten_all()?.to_vec1::<f32>()?);
+        }
+        Ok((means, stds))
+    }
+
+    /// `tanh(mean)`: the deterministic (evaluation) action.
+    pub fn deterministic_action(&self, obs: &[f32]) -> Result<Vec<f32>> {
+        let (mut mean, _) = self.policy(obs)?;
+        mean.iter_mut().for_each(|m| *m = m.tanh());
+        Ok(mean)
+    }
+
+    /// `tanh(mean + std * eps)`, `eps ~ N(0, I)`: an action sampled from the policy.
+    pub fn sample_action(&mut self, obs: &[f32]) -> Result<Vec<f32>> {
+        let (mut mean, std) = self.policy(obs)?;
+        for e in self.eps1.iter_mut() {
+            *e = self.rng.normal() as f32;
+        }
+        for ((m, s), e) in mean.iter_mut().zip(&std).zip(&self.eps1) {
+            *m = (*m + s * e).tanh();
+        }
+        Ok(mean)
+    }
+
+    /// The behaviour action: uniform in `[-1, 1]^A` while [`Sac::random_phase`], else sampled.
+    pub fn behaviour_action(&mut self, obs: &[f32]) -> Result<Vec<f32>> {
+        if self.random_phase() {
+            Ok((0..self.act_dim).map(|_| (self.rng.uniform() * 2.0 - 1.0) as f32).collect())
+        } else {
+            self.sample_action(obs)
+        }
+    }
+
+    /// Records one environment step and, when due, makes one update. `terminated` is the environment's
+    /// `terminated` only (never `truncated`). Returns the update's values, if one was made.
+    pub fn observe(&mut self, obs: &[f32], action: &[f32], reward: f32, next_obs: &[f32], terminated: bool) -> Result<Option<SacLosses>> {
+        self.replay.push(obs, action, reward, next_obs, terminated);
+        self.env_steps += 1;
+        let ready = self.replay.len() >= self.cfg.batch_size.max(self.cfg.learning_starts);
+        if ready && self.env_steps.is_multiple_of(self.cfg.update_every) {
+            return Ok(Some(self.update()?));
+        }
+        Ok(None)
+    }
+
+    /// Stores a transition without counting an environment step or updating (warm-up evaluation steps).
+    pub fn remember(&mut self, obs: &[f32], action: &[f32], reward: f32, next_obs: &[f32], terminated: bool) {
+        self.replay.push(obs, action, reward, next_obs, terminated);
+    }
+
+    /// Empties the replay buffer (memory kept), as the paper does at a task switch.
+    pub fn clear_replay(&mut self) {
+        self.replay.clear();
+    }
+
+    fn fill_noise(&mut self, n: usize) {
+        let k = n * self.act_dim;
+        for e in self.eps_next[..k].iter_mut() {
+            *e = self.rng.normal() as f32;
+        }
+        for e in self.eps_cur[..k].iter_mut() {
+            *e = self.rng.normal() as f32;
+        }
+    }
+
+    /// One update on a batch drawn from the replay buffer.
+    pub fn update(&mut self) -> Result<SacLosses> {
+        let (b, od, ad) = (self.cfg.batch_size, self.obs_dim, self.act_dim);
+        self.replay.sample_indices(&mut self.idx);
+        for (k, &i) in self.idx.iter().enumerate() {
+            self.obs_b[k * od..(k + 1) * od].copy_from_slice(self.replay.obs(i));
+            self.next_b[k * od..(k + 1) * od].copy_from_slice(self.replay.next_obs(i));
+            self.act_b[k * ad..(k + 1) * ad].copy_from_slice(self.replay.action(i));
+            self.rewards_b[k] = self.replay.reward(i);
+            self.term_b[k] = self.replay.terminated(i);
+        }
+        self.fill_noise(b);
+        self.scratch_update(b, true)
+    }
+
+    fn fill_scratch(&mut self, batch: &[SacTransition<'_>]) {
+        let (n, od, ad) = (batch.len(), self.obs_dim, self.act_dim);
+        if n > self.rewards_b.len() {
+            self.obs_b.resize(n * od, 0.0);
+            self.next_b.resize(n * od, 0.0);
+            self.act_b.resize(n * ad, 0.0);
+            self.rewards_b.resize(n, 0.0);
+            self.term_b.resize(n, false);
+            self.targets_b.resize(n, 0.0);
+            self.eps_next.resize(n * ad, 0.0);
+            self.eps_cur.resize(n * ad, 0.0);
+        }
+        for (k, t) in batch.iter().enumerate() {
+            assert!(t.obs.len() == od && t.next_obs.len() == od && t.action.len() == ad, "transition {k}: wrong lengths");
+            self.obs_b[k * od..(k + 1) * od].copy_from_slice(t.obs);
+            self.next_b[k * od..(k + 1) * od].copy_from_slice(t.next_obs);
+            self.act_b[k * ad..(k + 1) * ad].copy_from_slice(t.action);
+            self.rewards_b[k] = t.reward;
+            self.term_b[k] = t.terminated;
+        }
+    }
+
+    fn set_noise(&mut self, n: usize, eps_next: &[f32], eps_cur: &[f32]) {
+        let k = n * self.act_dim;
+        assert!(eps_next.len() == k && eps_cur.len() == k, "noise: need batch * act_dim values");
+        self.eps_next[..k].copy_from_slice(eps_next);
+        self.eps_cur[..k].copy_from_slice(eps_cur);
+    }
+
+    /// One update on the given transitions (not the replay buffer), noise from the learner's generator.
+    pub fn update_on(&mut self, batch: &[SacTransition<'_>]) -> Result<SacLosses> {
+        self.fill_scratch(batch);
+        self.fill_noise(batch.len());
+        self.scratch_update(batch.len(), true)
+    }
+
+    /// The losses of the given transitions under the current networks, without any step, with the given
+    /// standard-normal noise (`batch * act_dim` values each, row-major): `eps_next` makes `a'` at `s'`,
+    /// `eps_cur` makes the actor loss's `a` at `s`.
+    pub fn losses_on(&mut self, batch: &[SacTransition<'_>], eps_next: &[f32], eps_cur: &[f32]) -> Result<SacLosses> {
+        self.fill_scratch(batch);
+        self.set_noise(batch.len(), eps_next, eps_cur);
+        self.scratch_update(batch.len(), false)
+    }
+
+    /// The TD targets of the given transitions under the current actor and target critics, with `a'` made
+    /// from the given noise (as [`Sac::losses_on`]).
+    pub fn targets_on(&mut self, batch: &[SacTransition<'_>], eps_next: &[f32]) -> Result<Vec<f32>> {
+        self.fill_scratch(batch);
+        let zeros = vec![0.0; eps_next.len()];
+        self.set_noise(batch.len(), eps_next, &zeros);
+        let n = batch.len();
+        let alpha = self.alpha()?;
+        self.compute_targets(n, alpha)?;
+        Ok(self.targets_b[..n].to_vec())
+    }
+
+    /// Writes `targets_b[..n]` from the scratch batch and `eps_next`.
+    fn compute_targets(&mut self, n: usize, alpha: f32) -> Result<()> {
+        let (od, ad) = (self.obs_dim, self.act_dim);
+        let next = self.obs_tensor(&self.next_b[..n * od], n)?;
+        let (mu, log_std) = self.actor.forward_with(&next, true)?;
+        let eps = Tensor::from_slice(&self.eps_next[..n * ad], (n, ad), &self.device)?;
+        let u = (&mu + (log_std.exp()? * eps)?)?;
+        let log_prob: Vec<f32> = squashed_gaussian_log_prob(&mu, &log_std, &u)?.to_vec1()?;
+        let x = Tensor::cat(&[&next, &u.tanh()?], 1)?;
+        let q1: Vec<f32> = self.q1_target.forward_with(&x, true)?.to_vec1()?;
+        let q2: Vec<f32> = self.q2_target.forward_with(&x, true)?.to_vec1()?;
+        sac_td_targets(&self.rewards_b[..n], &self.term_b[..n], &q1, &q2, &log_prob, alpha, self.cfg.gamma, &mut self.targets_b[..n]);
+        Ok(())
+    }
+
+    /// The update (or, without `step`, only its losses) on the first `n` scratch transitions and noise.
+    fn scratch_update(&mut self, n: usize, step: bool) -> Result<SacLosses> {
+        let (od, ad) = (self.obs_dim, self.act_dim);
+        let alpha = self.alpha()?;
+        // Critics.
+        self.compute_targets(n, alpha)?;
+        let obs = self.obs_tensor(&self.obs_b[..n * od], n)?;
+        let act = Tensor::from_slice(&self.act_b[..n * ad], (n, ad), &self.device)?;
+        let y = Tensor::from_slice(&self.targets_b[..n], n, &self.device)?;
+        let x = Tensor::cat(&[&obs, &act], 1)?;
+        let l1 = (self.q1.forward_with(&x, false)? - &y)?.sqr()?.mean_all()?;
+        let l2 = (self.q2.forward_with(&x, false)? - &y)?.sqr()?.mean_all()?;
+        let critic_loss = (l1 + l2)?;
+        let critic = critic_loss.to_scalar::<f32>()?;
+        if step {
+            self.critic_opt.backward_step(&critic_loss)?;
+        }
+        // Actor, against the (updated) critics, whose parameters get no gradient here.
+        let (mu, log_std) = self.actor.forward_with(&obs, false)?;
+        let eps = Tensor::from_slice(&self.eps_cur[..n * ad], (n, ad), &self.device)?;
+        let u = (&mu + (log_std.exp()? * eps)?)?;
+        let log_prob = squashed_gaussian_log_prob(&mu, &log_std, &u)?;
+        let xa = Tensor::cat(&[&obs, &u.tanh()?], 1)?;
+        let q = self.q1.forward_with(&xa, true)?.minimum(&self.q2.forward_with(&xa, true)?)?;
+        let actor_loss = ((&log_prob * alpha as f64)? - &q)?.mean_all()?;
+        let actor = actor_loss.to_scalar::<f32>()?;
+        let mean_log_prob = log_prob.mean_all()?.to_scalar::<f32>()?;
+        let mean_q = q.mean_all()?.to_scalar::<f32>()?;
+        if step {
+            self.actor_opt.backward_step(&actor_loss)?;
+        }
+        // Temperature: -mean(log_alpha (log pi + H)) = -log_alpha (mean log pi + H).
+        let c = -(mean_log_prob as f64 + self.target_entropy);
+        let alpha_loss_t = (self.log_alpha.as_tensor() * c)?.sum_all()?;
+        let alpha_loss = alpha_loss_t.to_scalar::<f32>()?;
+        if step {
+            if self.cfg.learn_alpha {
+                self.alpha_opt.backward_step(&alpha_loss_t)?;
+            }
+            self.soft_update_targets()?;
+            self.updates += 1;
+        }
+        Ok(SacLosses { critic, actor, alpha_loss, alpha, log_prob: mean_log_prob, q: mean_q })
+    }
+
+    /// One Polyak step of both target critics: `target <- tau online + (1 - tau) target`.
+    pub fn soft_update_targets(&mut self) -> Result<()> {
+        self.q1_target.soft_update_from(&self.q1, self.cfg.tau)?;
+        self.q2_target.soft_update_from(&self.q2, self.cfg.tau)
+    }
+
+    /// Hard copy of the critics into the target critics.
+    pub fn sync_targets(&mut self) -> Result<()> {
+        self.q1_target.copy_from(&self.q1)?;
+        self.q2_target.copy_from(&self.q2)
+    }
+
+    /// The parameters as plain data: `actor.{fc1,fc2,fc_mean,fc_logstd}.{weight,bias}`,
+    /// `q1.{fc1,fc2,fc3}.{weight,bias}`, the same for `q2`, and `log_alpha` (shape `[1]`).
+    pub fn parameters(&self) -> Result<Vec<NamedParam>> {
+        let mut p = self.actor_parameters()?;
+        p.extend(named("q1", &self.q1.layers())?);
+        p.extend(named("q2", &self.q2.layers())?);
+        p.push(NamedParam { name: "log_alpha".into(), shape: vec![1], data: self.log_alpha.as_tensor().to_vec1()? });
+        Ok(p)
+    }
+
+    /// The actor's parameters only (`actor.*`).
+    pub fn actor_parameters(&self) -> Result<Vec<NamedParam>> {
+        named("actor", &self.actor.layers())
+    }
+
+    /// The target critics' parameters (`q1_target.*`, `q2_target.*`).
+    pub fn target_parameters(&self) -> Result<Vec<NamedParam>> {
+        let mut p = named("q1_target", &self.q1_target.layers())?;
+        p.extend(named("q2_target", &self.q2_target.layers())?);
+        Ok(p)
+    }
+
+    /// Loads everything [`Sac::parameters`] gives (all names required) and copies the critics into the
+    /// targets. Optimiser states, replay buffer and counters are kept ([`Sac::reset_optimizers`]).
+    pub fn load_parameters(&mut self, params: &[NamedParam]) -> std::result::Result<(), String> {
+        let la = params.iter().find(|p| p.name == "log_alpha").ok_or("parameter `log_alpha` missing")?;
+        if la.shape != [1] || la.data.len() != 1 {
+            return Err(format!("parameter `log_alpha`: shape {:?}, needs [1]", la.shape));
+        }
+        // Validate all before changing anything.
+        let probe = |prefix: &str, layers: &[&Linear]| -> std::result::Result<(), String> {
+            for l in layers {
+                for (name, shape) in l.shapes() {
+                    let full = format!("{prefix}.{name}");
+                    let p = params.iter().find(|p| p.name == full).ok_or_else(|| format!("parameter `{full}` missing"))?;
+                    if p.shape != shape || p.data.len() != shape.iter().product::<usize>() {
+                        return Err(format!("parameter `{full}`: shape {:?}, the network needs {shape:?}", p.shape));
+                    }
+                }
+            }
+            Ok(())
+        };
+        probe("actor", &self.actor.layers())?;
+        probe("q1", &self.q1.layers())?;
+        probe("q2", &self.q2.layers())?;
+        load_named("actor", &self.actor.layers(), params)?;
+        load_named("q1", &self.q1.layers(), params)?;
+        load_named("q2", &self.q2.layers(), params)?;
+        let t = Tensor::from_slice(&la.data, 1, &self.device).map_err(|e| e.to_string())?;
+        self.log_alpha.set(&t).map_err(|e| e.to_string())?;
+        self.sync_targets().map_err(|e| e.to_string())
+    }
+
+    /// Loads only the actor (`actor.*`; other names are ignored): the FAME warm-up copies the meta
+    /// actor's weights and nothing else.
+    pub fn load_actor_parameters(&mut self, params: &[NamedParam]) -> std::result::Result<(), String> {
+        load_named("actor", &self.actor.layers(), params)
+    }
+
+    /// Copies another learner's actor (same shapes) into this one.
+    pub fn copy_actor_from(&mut self, other: &Sac) -> Result<()> {
+        self.actor.copy_from(&other.actor)
+    }
+
+    /// Fresh Adams (zero moments, step 0) for actor, critics and temperature, on the current values.
+    pub fn reset_optimizers(&mut self) -> Result<()> {
+        let (a, c, t) = Self::make_optimizers(&self.cfg, &self.actor, &self.q1, &self.q2, &self.log_alpha)?;
+        self.actor_opt = a;
+        self.critic_opt = c;
+        self.alpha_opt = t;
+        Ok(())
+    }
+
+    /// Fresh weights (those [`Sac::new`] draws with `seed`), targets copied, `alpha = initial_alpha`,
+    /// fresh Adams. The replay buffer, the generators and the step counters are kept.
+    pub fn reinitialize(&mut self, seed: u64) -> Result<()> {
+        let nets = Self::make_nets(&self.cfg, self.obs_dim, self.act_dim, Rng::new(seed).next_u64(), &self.device)?;
+        self.actor = nets.actor;
+        self.q1 = nets.q1;
+        self.q2 = nets.q2;
+        self.q1_target = nets.q1_target;
+        self.q2_target = nets.q2_target;
+        self.log_alpha.set(&Tensor::new(&[self.cfg.initial_alpha.ln() as f32], &self.device)?)?;
+        self.reset_optimizers()
+    }
+}

@@ -116,6 +116,17 @@ enum Command {
         #[arg(long, default_value = "table")]
         format: String,
     },
+    /// The paper's tables (report.md) and figures (SVG: learning curves, average performance after each
+    /// task, warm-up choices, performance profile) for the given runs.
+    Report {
+        #[arg(required = true)]
+        runs: Vec<PathBuf>,
+        /// A Reset run of the same sequence and budget, for forward transfer.
+        #[arg(long)]
+        reference: Option<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Print the documented columns of the run directory's tables (Markdown).
     Schema {
         /// One table (steps, episodes, evals, meta_buffer); all when omitted.
@@ -248,6 +259,14 @@ fn run(cli: Cli) -> Result<()> {
                 let dir = match &variant { Some(v) => RunDir::new(r).variant(v), None => RunDir::new(r) };
                 std::fs::write(dir.metrics_path(), serde_json::to_string_pretty(m)?)
                     .with_context(|| format!("writing {}", dir.metrics_path().display()))?;
+            }
+        }
+        Command::Report { runs, reference, out } => {
+            let dirs: Vec<RunDir> = runs.iter().map(RunDir::new).collect();
+            let files = fame_pipeline::report::report(&dirs, reference.map(RunDir::new).as_ref(), &out)
+                .with_context(|| format!("report into {}", out.display()))?;
+            for f in files {
+                println!("{}", f.display());
             }
         }
         Command::Schema { table } => {

@@ -15,6 +15,7 @@ pub mod jobs;
 pub mod metrics;
 pub mod ort_eval;
 mod progress;
+pub mod report;
 pub mod rollout;
 
 use std::path::PathBuf;

@@ -140,3 +140,29 @@ fn incomplete_runs_and_mismatched_references_are_errors() {
     let e = run_metrics(&empty, None, None).unwrap_err().to_string();
     assert!(e.contains("evaluated"), "{e}");
 }
+
+#[test]
+fn report_writes_the_tables_and_figures() {
+    let dir = tempfile::tempdir().unwrap();
+    let fame = planted(&dir.path().join("fame"), "fame", 0, &P, [3.0, 2.0, 4.0]);
+    let fame2 = planted(&dir.path().join("fame2"), "fame", 1, &P, [3.0, 2.5, 4.0]);
+    let reset = planted(&dir.path().join("reset"), "reset", 0, &[[1.0; 3]; 3], [2.0, 2.0, 1.0]);
+    let out = dir.path().join("report");
+    let files = fame_pipeline::report::report(&[fame, fame2, reset.clone()], Some(&reset), &out).unwrap();
+    assert_eq!(files.len(), 5);
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    // Per-run rows (AP 4 for the FAME runs, 1 for Reset) and the per-method table.
+    assert!(md.contains("| fame | 0 | meta | 4.000 | 2.000 | 1.000 |"), "{md}");
+    assert!(md.contains("| reset | 0 | fast | 1.000 |"), "{md}");
+    assert!(md.contains("| fame | 2 | 4.000 (0.000) |"), "{md}");
+    assert!(md.contains("| 1 minatar/freeway?obs=shared7 | 3.00 | 6.00 | 3.00 |"), "{md}");
+    for f in files.iter().filter(|f| f.extension().is_some_and(|e| e == "svg")) {
+        let svg = std::fs::read_to_string(f).unwrap();
+        assert!(svg.starts_with("<svg xmlns=\"http://www.w3.org/2000/svg\"") && svg.trim_end().ends_with("</svg>"), "{}", f.display());
+        assert!(!svg.contains("NaN") && !svg.contains("inf"), "{}: {svg}", f.display());
+    }
+    let curves = std::fs::read_to_string(out.join("learning_curves.svg")).unwrap();
+    assert_eq!(curves.matches("<polyline").count(), 3, "one training curve per run");
+    let profile = std::fs::read_to_string(out.join("performance_profile.svg")).unwrap();
+    assert_eq!(profile.matches("<polyline").count(), 2, "one profile per method");
+}

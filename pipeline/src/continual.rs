@@ -519,11 +519,29 @@ pub(crate) fn evaluate_checkpoints(
     e: &crate::config::EvalConfig,
     run_seed: u64,
 ) -> Result<Vec<(Learner, u16, f64)>> {
+    // Every (checkpoint, task) pair is independent: two workers (this project's machines have 2 cores,
+    // candle runs single-threaded), results written in a fixed order.
+    let jobs: Vec<(&Learner, &QNet, &fame_storage::TaskEntry)> =
+        learners.iter().flat_map(|(role, net)| manifest.sequence.iter().map(move |t| (role, net, t))).collect();
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let results: Vec<std::sync::Mutex<Option<Result<Vec<crate::evaluate::EpisodeResult>>>>> =
+        jobs.iter().map(|_| std::sync::Mutex::new(None)).collect();
+    std::thread::scope(|scope| {
+        for _ in 0..EVAL_WORKERS.min(jobs.len()) {
+            scope.spawn(|| loop {
+                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let Some((_, net, task)) = jobs.get(i) else { break };
+                let r = evaluate(&task.name, &mut GreedyQ(net), e.episodes, e.episode_cap, e.epsilon, eval_seed(run_seed, task.position));
+                *results[i].lock().unwrap() = Some(r);
+            });
+        }
+    });
     let mut writer = TableWriter::create(run.table_dir(Table::Evals), Table::Evals, spaces, WriterOptions::default())?;
     let mut out = Vec::new();
-    for (role, net) in learners {
-        for task in &manifest.sequence {
-            let results = evaluate(&task.name, &mut GreedyQ(net), e.episodes, e.episode_cap, e.epsilon, eval_seed(run_seed, task.position))?;
+    for ((role, _, task), slot) in jobs.iter().zip(results) {
+        let role = *role;
+        {
+            let results = slot.into_inner().unwrap().expect("every job ran")?;
             for (i, r) in results.iter().enumerate() {
                 writer.push(&EvalRow {
                     checkpoint_role: *role,
@@ -546,6 +564,9 @@ pub(crate) fn evaluate_checkpoints(
     writer.finish()?;
     Ok(out)
 }
+
+/// Threads of the in-loop evaluation.
+const EVAL_WORKERS: usize = 2;
 
 /// Mean evaluation returns `(role, checkpoint task, eval task) -> mean` from the `evals` table.
 pub fn eval_means(run: &RunDir) -> Result<std::collections::BTreeMap<(String, u16, u16), f64>> {

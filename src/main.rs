@@ -47,7 +47,7 @@ enum Command {
         /// Also write the summary as JSON to this file.
         #[arg(long)]
         summary_json: Option<PathBuf>,
-        /// Override the config's method: fame, reset or finetune.
+        /// Override the config's method: fame, reset, finetune or largebuffer.
         #[arg(long)]
         method: Option<String>,
         /// Override the config's seed.
@@ -173,7 +173,7 @@ fn run(cli: Cli) -> Result<()> {
             let mut cfg = RunConfig::load(&config)?;
             if let Some(m) = method {
                 cfg.method = serde_json::from_value(serde_json::Value::String(m.clone()))
-                    .map_err(|_| anyhow::anyhow!("--method {m}: use fame, reset or finetune"))?;
+                    .map_err(|_| anyhow::anyhow!("--method {m}: use fame, reset, finetune or largebuffer"))?;
             }
             if let Some(s) = seed {
                 cfg.seed = s;

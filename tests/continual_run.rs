@@ -71,6 +71,7 @@ fn outcome(run: &RunDir) -> Outcome {
         .map(|c| (c.card.role.clone(), c.card.task_position, c.load().unwrap().into_iter().map(|t| (t.name, t.data)).collect()))
         .collect();
     let warmup = (1..3)
+        .filter(|k| run.root().join(format!("warmup/task={k:02}.json")).exists())
         .map(|k| {
             let v: serde_json::Value =
                 serde_json::from_str(&std::fs::read_to_string(run.root().join(format!("warmup/task={k:02}.json"))).unwrap()).unwrap();
@@ -173,6 +174,27 @@ fn outcome_evals(run: &RunDir) -> Vec<(String, u16, u16, u32, f64, u32)> {
         }
     }
     evals
+}
+
+#[test]
+fn largebuffer_and_finetune_baselines_run_on_the_same_pipeline() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("tiny.toml");
+    std::fs::write(&config, CONFIG.replace("steps_per_task = 2500", "steps_per_task = 1200\ntasks = 2").replace("lr = 0.001", "lr = 0.001\nreplay_capacity = 5000")).unwrap();
+    for method in ["largebuffer", "finetune"] {
+        let out = dir.path().join(method);
+        let r = fame(&["run", config.to_str().unwrap(), "--method", method, "--out", out.to_str().unwrap()]);
+        assert!(r.status.success(), "{method}: {}", text(&r));
+        let run = RunDir::new(&out);
+        let o = outcome(&run);
+        assert_eq!(o.steps.len(), 2 * 1200, "{method}: no warm-up steps, the whole budget trains");
+        assert!(o.steps.iter().all(|s| s.3 == "train" && s.4 == "fast"));
+        assert_eq!(o.checkpoints.len(), 2, "{method}: fast checkpoints only");
+        assert_eq!(Manifest::load(&run).unwrap().method, method);
+        assert!(!run.root().join("meta_buffer").exists());
+    }
+    let r = fame(&["run", config.to_str().unwrap(), "--method", "multihead"]);
+    assert!(!r.status.success() && text(&r).contains("multihead"), "{}", text(&r));
 }
 
 #[test]

@@ -23,6 +23,9 @@ pub enum Method {
     Reset,
     /// Keep training the previous task's learner.
     Finetune,
+    /// Finetune with a replay buffer that keeps every task's transitions (`replay_capacity` per task).
+    #[serde(rename = "largebuffer")]
+    LargeBuffer,
 }
 
 impl Method {
@@ -31,6 +34,7 @@ impl Method {
             Method::Fame => "fame",
             Method::Reset => "reset",
             Method::Finetune => "finetune",
+            Method::LargeBuffer => "largebuffer",
         }
     }
 }

@@ -252,8 +252,9 @@ struct Recorder<'a> {
 
 impl Recorder<'_> {
     /// Steps the environment with `action`, writes the step (and the episode when it ends, by the
-    /// environment or by `cap`), resets the environment after an episode, and returns the step with the
-    /// finished episode's return.
+    /// environment or by `cap`), and returns the step with the finished episode's return. After an
+    /// episode's end the environment still shows its final observation (the true next state of the last
+    /// transition, which a truncated transition bootstraps from); call [`Recorder::begin_episode`] next.
     fn step(&mut self, env: &mut dyn Env, action: usize, phase: Phase, learner: Learner, cap: Option<u32>, last: bool) -> Result<(fame_envs::Step, Option<f64>)> {
         self.obs.clear();
         self.obs.extend_from_slice(obs_bytes(env));
@@ -304,7 +305,6 @@ impl Recorder<'_> {
             if phase == Phase::Train {
                 self.train_returns.push(self.ret);
             }
-            self.begin_episode(env, None)?;
         }
         Ok((step, finished))
     }
@@ -337,39 +337,64 @@ fn play_candidate(
     rec.begin_episode(env, Some(seed))?;
     let mut returns = Vec::new();
     let mut act = [0usize];
-    for _ in 0..steps {
+    for i in 0..steps {
         policy.actions(obs_bytes(env), 1, &mut act)?;
         let obs = obs_bytes(env).to_vec();
-        let (step, finished) = rec.step(env, act[0], Phase::Warmup, learner, Some(cap), false)?;
-        // A reset already replaced the observation after an episode's end; the replay only needs
-        // `next_obs` for non-terminal transitions, and a truncated one bootstraps from the observation
-        // the reset gave (a small approximation also made by the paper's code).
+        // The candidate's last step closes its episode as truncated: not a return unless it also ended
+        // the episode (terminated, or reached the cap).
+        let last = i + 1 == steps;
+        let (step, finished) = rec.step(env, act[0], Phase::Warmup, learner, Some(cap), last)?;
         fast.remember(&obs, act[0], step.reward as f32, obs_bytes(env), step.terminated);
-        if let Some(r) = finished {
-            returns.push(r);
+        match finished {
+            Some(r) if !last || step.terminated || rec.frame >= cap => returns.push(r),
+            _ => {}
+        }
+        if finished.is_some() && !last {
+            rec.begin_episode(env, None)?;
         }
     }
-    // An unfinished last episode is closed as truncated in the episodes table by the next reset.
-    if rec.frame > 0 {
-        rec.episodes.push(&EpisodeRow {
-            episode_index: rec.episode_index,
-            task_index: rec.task_index,
-            task_position: rec.position,
-            task_name: rec.task_name,
-            phase: Phase::Warmup,
-            learner,
-            seed: rec.seed,
-            reset_seed: rec.reset_seed,
-            start_index: rec.episode_start,
-            length: rec.frame,
-            episode_return: rec.ret,
-            success: None,
-            terminated: false,
-            truncated: true,
-            final_observation: Value::Bytes(obs_bytes(env)),
+    Ok(returns)
+}
+
+/// Puts every stored transition of tasks `0..k` into the learner's replay buffer, in the order they were
+/// taken: the steps table holds them all (the next observation is the next row's, or the episode's final
+/// observation at its end), so a LargeBuffer run needs no state beyond its run directory.
+fn refill_replay(run: &RunDir, k: u16, fast: &mut Dqn) -> Result<()> {
+    let mut finals: std::collections::HashMap<u64, Vec<u8>> = Default::default();
+    for j in 0..k {
+        for_each_batch(run, Table::Episodes, Some(j), |rows: &BatchRows<'_>| {
+            for r in rows.iter::<EpisodeRow>() {
+                let r = r?;
+                if let Value::Bytes(o) = r.final_observation {
+                    finals.insert(r.episode_index, o.to_vec());
+                }
+            }
+            Ok(())
         })?;
     }
-    Ok(returns)
+    // (obs, action, reward, terminated, ends the episode, episode index) of the row waiting for its next.
+    let mut pending: Option<(Vec<u8>, usize, f32, bool, bool, u64)> = None;
+    for j in 0..k {
+        for_each_batch(run, Table::Steps, Some(j), |rows: &BatchRows<'_>| {
+            for r in rows.iter::<StepRow>() {
+                let r = r?;
+                let (Value::Bytes(obs), fame_storage::Action::Discrete(a)) = (r.observation, r.action) else {
+                    return Err("a LargeBuffer run needs byte observations and discrete actions".into());
+                };
+                if let Some((o, pa, pr, term, ends, ep)) = pending.take() {
+                    let next = if ends { finals.get(&ep).ok_or(format!("episode {ep} has no final observation"))?.as_slice() } else { obs };
+                    fast.remember(&o, pa, pr, next, term);
+                }
+                pending = Some((obs.to_vec(), a as usize, r.reward, r.terminated, r.terminated || r.truncated, r.episode_index));
+            }
+            Ok(())
+        })?;
+        if let Some((o, pa, pr, term, _, ep)) = pending.take() {
+            let next = finals.get(&ep).ok_or_else(|| PipelineError::Invalid(format!("task {j}: episode {ep} has no final observation")))?;
+            fast.remember(&o, pa, pr, next, term);
+        }
+    }
+    Ok(())
 }
 
 /// Runs task k from its start; returns the environment steps taken.
@@ -385,7 +410,14 @@ fn run_task(
     let entry = &manifest.sequence[k as usize];
     let seed = task_seed(cfg.seed, k);
     let mut env = fame_envs::make(&entry.name)?;
-    let mut fast = Dqn::for_env(dqn_cfg.clone(), env.as_ref(), seed).map_err(PipelineError::Config)?;
+    let mut dqn_cfg = dqn_cfg.clone();
+    if cfg.method == Method::LargeBuffer {
+        dqn_cfg.replay_capacity *= manifest.sequence.len();
+    }
+    let mut fast = Dqn::for_env(dqn_cfg, env.as_ref(), seed).map_err(PipelineError::Config)?;
+    if cfg.method == Method::LargeBuffer {
+        refill_replay(run, k, &mut fast)?;
+    }
     let net_cfg = *fast.net_config();
     let learn = |e: candle_core::Error| PipelineError::Learner(e.to_string());
     let previous_fast = if k > 0 { Some(require_qnet(run, Learner::Fast, k - 1)?) } else { None };
@@ -421,7 +453,7 @@ fn run_task(
     let mut decision: Option<Decision> = None;
     let choice = match (cfg.method, &previous_fast) {
         (_, None) | (Method::Reset, _) => Choice::Reset,
-        (Method::Finetune, Some(_)) => Choice::Fast,
+        (Method::Finetune | Method::LargeBuffer, Some(_)) => Choice::Fast,
         (Method::Fame, Some(prev)) => {
             let w = &cfg.warmup;
             let fresh = QNet::new(net_cfg, &mut Rng::new(0), &candle_core::Device::Cpu).map_err(learn)?;
@@ -463,8 +495,12 @@ fn run_task(
     for t in 0..train_steps {
         let obs = obs_bytes(env.as_ref()).to_vec();
         let action = fast.behaviour_action(&obs).map_err(learn)?;
-        let (step, _) = rec.step(env.as_mut(), action, Phase::Train, Learner::Fast, None, t + 1 == train_steps)?;
+        let last = t + 1 == train_steps;
+        let (step, finished) = rec.step(env.as_mut(), action, Phase::Train, Learner::Fast, None, last)?;
         fast.observe(&obs, action, step.reward as f32, obs_bytes(env.as_ref()), step.terminated).map_err(learn)?;
+        if finished.is_some() && !last {
+            rec.begin_episode(env.as_mut(), None)?;
+        }
         progress.update(|secs| {
             let recent = &rec.train_returns[rec.train_returns.len().saturating_sub(20)..];
             let mean = if recent.is_empty() { "-".into() } else { format!("{:.2}", recent.iter().sum::<f64>() / recent.len() as f64) };

@@ -115,6 +115,9 @@ enum Command {
         /// table, json or csv.
         #[arg(long, default_value = "table")]
         format: String,
+        /// Forward-transfer definition: paper, fame-code or continual-world.
+        #[arg(long, default_value = "paper")]
+        ft: String,
     },
     /// The paper's tables (report.md) and figures (SVG: learning curves, average performance after each
     /// task, warm-up choices, performance profile) for the given runs.
@@ -239,12 +242,13 @@ fn run(cli: Cli) -> Result<()> {
             println!("mean evaluation return (ONNX Runtime), per checkpoint (role, after task) and evaluated task:");
             print!("{}", report.table(&tasks));
         }
-        Command::Metrics { runs, variant, reference, format } => {
+        Command::Metrics { runs, variant, reference, format, ft } => {
             let reference = reference.map(RunDir::new);
+            let ft = fame_pipeline::metrics::ft_options(&ft)?;
             let metrics = runs
                 .iter()
                 .map(|r| {
-                    fame_pipeline::metrics::run_metrics(&RunDir::new(r), variant.as_deref(), reference.as_ref())
+                    fame_pipeline::metrics::run_metrics_with(&RunDir::new(r), variant.as_deref(), reference.as_ref(), ft)
                         .with_context(|| format!("metrics of {}", r.display()))
                 })
                 .collect::<Result<Vec<_>>>()?;

@@ -6,7 +6,8 @@
 //! - Forgetting: `p_i` at the end of task i minus `p_i` at the end, of the same learner (a re-encountered
 //!   task is measured from its last occurrence).
 //! - Forward transfer (with `--reference RUN`, a Reset run of the same sequence and seed): the normalised
-//!   area between the training curves (`FtOptions::paper`: best-value normalisation and the ratio formula),
+//!   area between the training curves (`FtOptions::paper` by default: best-value normalisation and the ratio
+//!   formula; `fame-code` and `continual-world` as options),
 //!   the curves being the mean training-episode return in `CURVE_BINS` equal windows of each task. A window
 //!   where neither curve rises above zero has no defined FT and is reported as such.
 //! - Over several runs of one method (seeds, sequences): mean with standard error, IQM and stratified
@@ -85,8 +86,24 @@ pub fn training_curves(run: &RunDir, manifest: &Manifest, bins: usize) -> Result
         .collect())
 }
 
-/// The metrics of `dir` (a run, or a variant of `run`), with forward transfer against `reference`.
+/// Forward-transfer definitions by name: `paper` (default), `fame-code`, `continual-world`.
+pub fn ft_options(name: &str) -> Result<FtOptions> {
+    match name {
+        "paper" => Ok(FtOptions::paper()),
+        "fame-code" => Ok(FtOptions::fame_code()),
+        "continual-world" => Ok(FtOptions::continual_world()),
+        other => Err(PipelineError::Config(format!("forward-transfer definition `{other}`: use paper, fame-code or continual-world"))),
+    }
+}
+
+/// The metrics of `dir` (a run, or a variant of `run`), with forward transfer against `reference`
+/// ([`FtOptions::paper`]).
 pub fn run_metrics(run: &RunDir, variant: Option<&str>, reference: Option<&RunDir>) -> Result<RunMetrics> {
+    run_metrics_with(run, variant, reference, FtOptions::paper())
+}
+
+/// [`run_metrics`] with a chosen forward-transfer definition.
+pub fn run_metrics_with(run: &RunDir, variant: Option<&str>, reference: Option<&RunDir>, ft: FtOptions) -> Result<RunMetrics> {
     let manifest = Manifest::load(run)?;
     let dir = match variant {
         Some(v) => run.variant(v),
@@ -120,7 +137,7 @@ pub fn run_metrics(run: &RunDir, variant: Option<&str>, reference: Option<&RunDi
         let theirs = training_curves(reference, &ref_manifest, CURVE_BINS)?;
         for i in 0..k {
             let one = Sequence::new(vec![seq.slots()[i].clone()]).expect("one slot");
-            ft_per_task[i] = forward_transfer(&one, &mine[i..=i], &theirs[i..=i], FtOptions::paper()).ok().map(|b| b.overall);
+            ft_per_task[i] = forward_transfer(&one, &mine[i..=i], &theirs[i..=i], ft).ok().map(|b| b.overall);
         }
     }
     let defined: Vec<f64> = ft_per_task.iter().flatten().copied().collect();

@@ -11,17 +11,18 @@
 //!
 //! Only `terminated` stops the bootstrap: a transition cut by a time limit (`truncated`) is stored as not
 //! terminated and bootstraps from its next state. The target network is a hard copy of the online network,
-//! made at construction and every `target_update_every` environment steps. The optimiser is Adam (candle-nn's
-//! `AdamW` with weight decay 0, which is exactly Adam).
+//! made at construction and every `target_update_every` environment steps. The optimiser is Adam
+//! ([`crate::adam::Adam`]: in place, PyTorch's Adam with weight decay 0, bit-identical to candle-nn's `AdamW`
+//! with weight decay 0).
 //!
 //! Meta warm-up by behaviour cloning (paper section 3.1.2): while a [`BcRegulariser`] is set, the loss of a
 //! batch of states `s` is `TD + lambda * mean_s KL(pi_meta(.|s) || softmax(Q(s, .) / tau))`, with
 //! `pi_meta = softmax(Q_meta / tau)` of a fixed teacher network, until a given environment step.
 
 use candle_core::{Device, Result, Tensor};
-use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 use fame_envs::{Env, Space};
 
+use crate::adam::{Adam, AdamParams};
 use crate::nets::{im2col_hwc, NamedParam, QNet, QNetConfig};
 use crate::replay::ReplayBuffer;
 use crate::rng::Rng;
@@ -228,7 +229,7 @@ pub struct Dqn {
     device: Device,
     online: QNet,
     target: QNet,
-    opt: AdamW,
+    opt: Adam,
     replay: ReplayBuffer,
     rng: Rng,
     env_steps: u64,
@@ -315,10 +316,10 @@ impl Dqn {
         Self::new(cfg, shape, actions, seed).map_err(|e| e.to_string())
     }
 
-    fn make_optimizer(cfg: &DqnConfig, net: &QNet) -> Result<AdamW> {
-        AdamW::new(
+    fn make_optimizer(cfg: &DqnConfig, net: &QNet) -> Result<Adam> {
+        Adam::new(
             net.vars().to_vec(),
-            ParamsAdamW {
+            AdamParams {
                 lr: cfg.lr,
                 beta1: cfg.adam_beta1,
                 beta2: cfg.adam_beta2,

@@ -19,6 +19,7 @@
 //! glibc's mmap and trim thresholds (`mallopt`, on Linux with glibc only; the `MALLOC_*_` environment
 //! variables, if set, are overridden).
 
+pub mod adam;
 pub mod dqn;
 pub mod export;
 pub mod meta;

@@ -8,7 +8,7 @@
 //! gradient, so this avoids candle's convolution kernels and their backward pass, and it is checked
 //! against candle's own `conv2d` on the NCHW float tensor (`tests` below).
 
-use candle_core::{DType, Device, Result, Tensor, Var};
+use candle_core::{bail, CpuStorage, CustomOp1, DType, Device, Layout, Result, Shape, Tensor, Var};
 
 use crate::rng::Rng;
 
@@ -115,6 +115,39 @@ pub fn obs_to_nchw(cfg: &QNetConfig, obs: &[u8], n: usize, device: &Device) -> R
     hwc.to_dtype(DType::F32)?.permute((0, 3, 1, 2))?.contiguous()
 }
 
+/// `(B, X, Y) -> (B, Y, X)` into a new contiguous `f32` tensor; its gradient is the same swap. candle's
+/// `transpose(1, 2)?.contiguous()` computes the same values, but its backward sums the transposed gradient
+/// into the gradient store element by element over strided memory (measured ~1 ms of a paper-network
+/// update for the 64x2048 activation); this one hands back a contiguous gradient.
+struct SwapLast2;
+
+impl CustomOp1 for SwapLast2 {
+    fn name(&self) -> &'static str {
+        "fame-swap-last-2"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (b, x, y) = layout.shape().dims3()?;
+        let CpuStorage::F32(data) = storage else { bail!("fame-swap-last-2: f32 only") };
+        let Some((o0, o1)) = layout.contiguous_offsets() else { bail!("fame-swap-last-2: contiguous input only") };
+        let src = &data[o0..o1];
+        let mut out = vec![0f32; b * x * y];
+        for (s, d) in src.chunks_exact(x * y).zip(out.chunks_exact_mut(x * y)) {
+            for i in 0..x {
+                let row = &s[i * y..(i + 1) * y];
+                for (j, &v) in row.iter().enumerate() {
+                    d[j * x + i] = v;
+                }
+            }
+        }
+        Ok((CpuStorage::F32(out), Shape::from((b, y, x))))
+    }
+
+    fn bwd(&self, _arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
+        Ok(Some(grad_res.contiguous()?.apply_op1(SwapLast2)?))
+    }
+}
+
 /// A Q-network whose parameters are candle variables.
 #[derive(Debug)]
 pub struct QNet {
@@ -159,13 +192,27 @@ impl QNet {
         let n = rows / cfg.positions();
         let p = cfg.positions();
         let f = cfg.conv_channels;
+        let (hid, a) = (cfg.hidden, cfg.actions);
+        // Every layer runs transposed (features x batch): `conv^T = W_conv patches^T` (F, n*P), `h^T = W_fc
+        // flat^T`, `q^T = W_head h^T`. Each weight is then a matmul's plain left operand, so its gradient
+        // (`grad_out^T @ input`) comes out of candle's backward contiguous in the weight's own layout, and the
+        // biases broadcast along rows. With `x W^T` the 2048x256 weight's gradient came back through a
+        // transpose and was summed into the gradient store element by element over strided memory (~2.3 ms
+        // of a 12 ms paper-network update).
         let wconv = self.vars[0].as_tensor().reshape((f, cfg.patch_len()))?;
-        let conv = patches.matmul(&wconv.t()?)?.broadcast_add(self.vars[1].as_tensor())?.relu()?;
-        // (n*P, F) -> (n, P, F) -> (n, F, P) -> (n, F*P): PyTorch's NCHW flatten order.
-        let flat = conv.reshape((n, p, f))?.transpose(1, 2)?.contiguous()?.reshape((n, f * p))?;
-        let hidden =
-            flat.matmul(&self.vars[2].as_tensor().t()?)?.broadcast_add(self.vars[3].as_tensor())?.relu()?;
-        hidden.matmul(&self.vars[4].as_tensor().t()?)?.broadcast_add(self.vars[5].as_tensor())
+        let conv_t = wconv
+            .matmul(&patches.t()?)?
+            .broadcast_add(&self.vars[1].as_tensor().reshape((f, 1))?)?
+            .relu()?;
+        // (F, n*P) -> (F, n, P) -> (F, P, n) -> (F*P, n): the transposed NCHW flatten (row f * P + p).
+        let flat_t = conv_t.reshape((f, n, p))?.apply_op1(SwapLast2)?.reshape((f * p, n))?;
+        let hidden_t = self.vars[2]
+            .as_tensor()
+            .matmul(&flat_t)?
+            .broadcast_add(&self.vars[3].as_tensor().reshape((hid, 1))?)?
+            .relu()?;
+        let q_t = self.vars[4].as_tensor().matmul(&hidden_t)?.broadcast_add(&self.vars[5].as_tensor().reshape((a, 1))?)?;
+        q_t.t()?.contiguous()
     }
 
     /// Q-values `(n, A)` from the NCHW float tensor `(n, C, H, W)`, through candle's `conv2d`; the

@@ -8,3 +8,11 @@ bash scripts/setup.sh
 # pyo3 builds against, and the gymnasium bridge runs, the project's Python.
 export PYO3_PYTHON="$root/.venv/bin/python" FAME_PYTHON="$root/.venv/bin/python"
 cargo test --release --workspace "$@"
+# The Python package `fame` (python/, its own cargo workspace and target directory, see python/README.md):
+# built and installed into .venv, then its tests, which use the fame binary the line above built.
+(
+  cd python
+  VIRTUAL_ENV="$root/.venv" CARGO_TARGET_DIR="${FAME_PYTHON_TARGET:-$HOME/.cache/fame-python-target}" \
+    "$root/.venv/bin/maturin" develop --release --quiet
+)
+FAME_BIN="${CARGO_TARGET_DIR:-$root/target}/release/fame" "$root/.venv/bin/python" -m pytest python/tests -q

@@ -1,0 +1,55 @@
+"""Type stubs of ``fame._native`` (python/src/lib.rs): fame's native environments, stepped from Python."""
+
+from typing import Final
+
+from typing_extensions import Buffer
+
+MINATAR_IDS: Final[list[str]]
+"""The ids of the native MinAtar games: minatar/breakout, minatar/space_invaders, ..."""
+
+class NativeEnv:
+    """A fame environment built from an id, e.g. ``minatar/breakout?sticky=0.1&max_steps=300``.
+
+    Already reset, as by ``reset(0)``. Observations are the 0/1 bytes of the ``(10, 10, C)`` array in C order.
+    Raises ``ValueError`` (with fame's message) for an unknown id or a bad option.
+    """
+
+    def __init__(self, id: str) -> None: ...
+    @property
+    def id(self) -> str:
+        """The canonical id: ``NativeEnv(env.id)`` builds the same environment."""
+    @property
+    def observation_space(self) -> str:
+        """The observation space as JSON: ``{"kind":"box","shape":[10,10,4],"dtype":"bool","low":0,"high":1}``."""
+    @property
+    def action_space(self) -> str:
+        """The action space as JSON: ``{"kind":"discrete","n":6}``."""
+    @property
+    def max_episode_steps(self) -> int | None:
+        """The time limit the environment applies itself (``max_steps=N``), or None."""
+    @property
+    def obs_len(self) -> int:
+        """The number of bytes of an observation."""
+    def attach(self, buffer: Buffer | None) -> None:
+        """Attaches a writable C-contiguous buffer of ``obs_len`` one-byte items (bool or uint8 NumPy array)
+        that every ``reset`` and ``step`` fills with the observation (written at once); None detaches.
+        Raises ``ValueError`` for a read-only buffer or one of the wrong size or layout."""
+    def reset(self, seed: int | None = None) -> None:
+        """Starts an episode: a seed (0 to 2**64 - 1) restarts the random stream, None continues it."""
+    def step(self, action: int) -> tuple[float, bool, bool]:
+        """One step: ``(reward, terminated, truncated)``; the observation goes to the attached buffer.
+        Raises ``ValueError`` for an action outside the space, ``RuntimeError`` when stepping an episode
+        that ``max_steps`` truncated without a reset."""
+    def observation(self) -> bytes:
+        """The current observation as new bytes."""
+    def observation_into(self, buffer: Buffer) -> None:
+        """Copies the current observation into a writable buffer of ``obs_len`` one-byte items."""
+
+def check_id(id: str) -> str:
+    """The canonical form of an id, checked without building the environment (``ValueError`` if bad)."""
+
+def sequence(name: str) -> list[str]:
+    """The environment ids of a named task sequence of the paper (``ValueError`` for an unknown name)."""
+
+def sequence_names() -> list[str]:
+    """The names of the paper's task sequences."""

@@ -54,6 +54,24 @@ enum Command {
         #[arg(long)]
         seed: Option<u64>,
     },
+    /// Train one learner on one task into a run directory (steps, episodes, checkpoint, evaluation): a
+    /// one-task run of the Reset method, so every other command works on it.
+    Train {
+        #[arg(long)]
+        env: String,
+        /// dqn (sac and ppo are not in the pipeline yet).
+        #[arg(long, default_value = "dqn")]
+        algo: String,
+        /// paper, paper-meta-lr or minatar.
+        #[arg(long, default_value = "paper")]
+        preset: String,
+        #[arg(long)]
+        steps: u64,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Build the meta buffers of a run from its stored steps (into a variant with --variant).
     Curate {
         run: PathBuf,
@@ -192,6 +210,18 @@ fn run(cli: Cli) -> Result<()> {
             if let Some(path) = summary_json {
                 std::fs::write(&path, serde_json::to_string_pretty(&summary)?).with_context(|| format!("writing {}", path.display()))?;
             }
+        }
+        Command::Train { env, algo, preset, steps, seed, out } => {
+            let text = format!(
+                "seed = {seed}\nmethod = \"reset\"\nsequence = [{}]\nsteps_per_task = {steps}\n[learner]\nalgo = {}\npreset = {}\n",
+                serde_json::to_string(&env)?,
+                serde_json::to_string(&algo)?,
+                serde_json::to_string(&preset)?
+            );
+            let cfg = RunConfig::parse(&text, "fame train")?;
+            let opts = RunOptions { out: out.clone(), resume: false, progress: true };
+            let summary = continual::run(&cfg, &opts).with_context(|| format!("training on `{env}` into {}", out.display()))?;
+            print!("{}", summary.table());
         }
         Command::Curate { run, last_n, capacity, policy, variant } => {
             let s = jobs::curate(&RunDir::new(&run), variant.as_deref(), last_n, capacity, policy.as_deref())

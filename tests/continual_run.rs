@@ -212,3 +212,18 @@ fn bad_configs_name_the_file_and_the_field() {
     let out = fame(&["run", dir.path().join("missing.toml").to_str().unwrap()]);
     assert!(!out.status.success() && text(&out).contains("missing.toml"), "{}", text(&out));
 }
+
+#[test]
+fn train_is_a_one_task_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("t");
+    let r = fame(&["train", "--env", "minatar/breakout?obs=shared7", "--preset", "minatar", "--steps", "2000", "--seed", "4", "--out", out.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    let run = RunDir::new(&out);
+    let m = Manifest::load(&run).unwrap();
+    assert_eq!((m.method.as_str(), m.seed, m.sequence.len(), m.status), ("reset", 4, 1, Status::Complete));
+    assert_eq!(Checkpoints::new(&run).list().unwrap().len(), 1);
+    assert_eq!(outcome_evals(&run).len(), 10, "the fast learner evaluated on its task");
+    let r = fame(&["train", "--env", "minatar/breakout", "--algo", "sac", "--steps", "10", "--out", dir.path().join("s").to_str().unwrap()]);
+    assert!(!r.status.success() && text(&r).contains("learner.algo = `sac`") && !text(&r).contains("config config"), "{}", text(&r));
+}

@@ -127,7 +127,7 @@ impl LearnerConfig {
     pub fn dqn(&self) -> Result<DqnConfig> {
         if self.algo != "dqn" {
             return Err(PipelineError::Config(format!(
-                "learner.algo = `{}`: the continual loop runs `dqn` so far (SAC and PPO are not built yet)",
+                "learner.algo = `{}`: the pipeline runs `dqn` so far (SAC is built but not in the loop yet; PPO is not built)",
                 self.algo
             )));
         }
@@ -306,9 +306,13 @@ impl RunConfig {
     }
 
     fn validate(&self) -> std::result::Result<(), String> {
-        self.learner.dqn().map_err(|e| e.to_string())?;
-        self.warmup.rule(0).map_err(|e| e.to_string())?;
-        self.meta.divergence().map_err(|e| e.to_string())?;
+        let inner = |e: PipelineError| match e {
+            PipelineError::Config(m) => m,
+            other => other.to_string(),
+        };
+        self.learner.dqn().map_err(inner)?;
+        self.warmup.rule(0).map_err(inner)?;
+        self.meta.divergence().map_err(inner)?;
         if !matches!(self.meta.capacity_policy.as_str(), "balanced" | "fifo") {
             return Err(format!("meta.capacity_policy = `{}`: use balanced or fifo", self.meta.capacity_policy));
         }

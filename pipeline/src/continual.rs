@@ -531,9 +531,12 @@ fn run_task(
     let own = |role: Learner| scores.iter().find(|s| s.0 == role && s.1 == k).map(|s| s.2);
     let chose = decision.as_ref().map_or(String::new(), |d| format!(", warm-up {} ({})", d.choice.as_str(), d.reason));
     let integrated = integration.map_or(String::new(), |r| format!(", meta loss {:.3} -> {:.3}", r.report.loss_before, r.report.loss_after));
+    let done: u64 = manifest.sequence[..=k as usize].iter().map(|t| t.steps).sum();
+    let total: u64 = manifest.sequence.iter().map(|t| t.steps).sum();
     progress.finish(&format!(
-        "{label}: {} steps{chose}{integrated}; eval on own task: fast {}{}",
+        "{label}: {} steps ({:.0}% of the run){chose}{integrated}; eval on own task: fast {}{}",
         entry.steps,
+        100.0 * done as f64 / total as f64,
         fmt(own(Learner::Fast)),
         if cfg.method == Method::Fame { format!(", meta {}", fmt(own(Learner::Meta))) } else { String::new() }
     ));

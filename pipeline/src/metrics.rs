@@ -11,7 +11,8 @@
 //!   the curves being the mean training-episode return in `CURVE_BINS` equal windows of each task. A window
 //!   where neither curve rises above zero has no defined FT and is reported as such.
 //! - Over several runs of one method (seeds, sequences): mean with standard error, IQM and stratified
-//!   bootstrap confidence intervals (rliable), per method.
+//!   bootstrap confidence intervals (rliable), per method; with several methods, forgetting normalised by
+//!   the standard deviation across methods per task (the paper's MinAtar tables).
 
 use std::collections::BTreeMap;
 
@@ -167,6 +168,10 @@ pub struct MethodAggregate {
     pub runs: usize,
     pub average_performance: Summary,
     pub forgetting: Summary,
+    /// The paper's MinAtar normalisation: each task's forgetting (mean over this method's runs) divided by
+    /// the standard deviation of that task's value across the methods compared, then averaged over tasks;
+    /// tasks where all methods forget the same are left out. None with a single method.
+    pub normalised_forgetting: Option<f64>,
 }
 
 /// Mean with standard error, IQM with a 95% stratified bootstrap interval (strata: tasks).
@@ -194,13 +199,45 @@ pub fn aggregate(metrics: &[RunMetrics]) -> Result<Vec<MethodAggregate>> {
     for m in metrics {
         by.entry(m.method.as_str()).or_default().push(m);
     }
-    by.into_iter()
+    let mut out = by
+        .iter()
         .map(|(method, runs)| {
             let ap: Vec<Vec<f64>> = runs.iter().map(|r| r.performance.clone()).collect();
             let f: Vec<Vec<f64>> = runs.iter().map(|r| r.forgetting_per_task.clone()).collect();
-            Ok(MethodAggregate { method: method.into(), runs: runs.len(), average_performance: summary(&ap)?, forgetting: summary(&f)? })
+            Ok(MethodAggregate {
+                method: method.to_string(),
+                runs: runs.len(),
+                average_performance: summary(&ap)?,
+                forgetting: summary(&f)?,
+                normalised_forgetting: None,
+            })
         })
-        .collect()
+        .collect::<Result<Vec<_>>>()?;
+    // Per method, per task: mean forgetting over its runs.
+    let per_task: Vec<Vec<f64>> = by
+        .values()
+        .map(|runs| {
+            let t = runs[0].forgetting_per_task.len();
+            (0..t).map(|i| runs.iter().map(|r| r.forgetting_per_task.get(i).copied().unwrap_or(0.0)).sum::<f64>() / runs.len() as f64).collect()
+        })
+        .collect();
+    let same_tasks = per_task.iter().all(|r| r.len() == per_task[0].len());
+    if per_task.len() >= 2 && same_tasks {
+        let columns: Vec<(usize, f64)> = (0..per_task[0].len())
+            .filter_map(|c| {
+                let col: Vec<f64> = per_task.iter().map(|r| r[c]).collect();
+                let mean = col.iter().sum::<f64>() / col.len() as f64;
+                let sd = (col.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / col.len() as f64).sqrt();
+                (sd > 0.0).then_some((c, sd))
+            })
+            .collect();
+        if !columns.is_empty() {
+            for (agg, row) in out.iter_mut().zip(&per_task) {
+                agg.normalised_forgetting = Some(columns.iter().map(|&(c, sd)| row[c] / sd).sum::<f64>() / columns.len() as f64);
+            }
+        }
+    }
+    Ok(out)
 }
 
 fn opt(v: Option<f64>) -> String {
@@ -233,18 +270,25 @@ pub fn table(metrics: &[RunMetrics], aggregates: &[MethodAggregate]) -> String {
         }
     }
     if !aggregates.is_empty() {
-        s += &format!("\n{:<16} {:>4} {:>22} {:>26}\n", "method", "runs", "avg perf mean (SE)", "avg perf IQM [95% CI]");
+        s += &format!(
+            "\n{:<16} {:>4} {:>22} {:>26} {:>22} {:>12}\n",
+            "method", "runs", "avg perf mean (SE)", "avg perf IQM [95% CI]", "forgetting mean (SE)", "F / sd"
+        );
         for a in aggregates {
             let p = &a.average_performance;
+            let f = &a.forgetting;
             s += &format!(
-                "{:<16} {:>4} {:>14.3} ({:>6}) {:>10.3} [{:.3}, {:.3}]\n",
+                "{:<16} {:>4} {:>14.3} ({:>6}) {:>10.3} [{:.3}, {:.3}] {:>14.3} ({:>6}) {:>12}\n",
                 a.method,
                 a.runs,
                 p.mean,
                 opt(p.se),
                 p.iqm,
                 p.iqm_lower,
-                p.iqm_upper
+                p.iqm_upper,
+                f.mean,
+                opt(f.se),
+                opt(a.normalised_forgetting)
             );
         }
     }

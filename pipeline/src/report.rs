@@ -170,14 +170,15 @@ pub fn report(runs: &[RunDir], reference: Option<&RunDir>, out: &Path) -> Result
         let _ = writeln!(md, "| {} | {} | {} | {} | {:.3} | {:.3} | {ft} |", m.run, m.method, m.seed, m.learner, m.average_performance, m.forgetting);
     }
     if metrics.len() > 1 && metrics.iter().all(|m| m.tasks.len() == metrics[0].tasks.len()) {
-        md += "\n## Per method (over runs)\n\n| method | runs | average performance mean (SE) | IQM [95% CI] | forgetting mean (SE) |\n| --- | --- | --- | --- | --- |\n";
+        md += "\n## Per method (over runs)\n\n| method | runs | average performance mean (SE) | IQM [95% CI] | forgetting mean (SE) | forgetting / sd across methods |\n| --- | --- | --- | --- | --- | --- |\n";
         for a in aggregate(&metrics)? {
             let se = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.3}"));
             let p = &a.average_performance;
             let _ = writeln!(
                 md,
-                "| {} | {} | {:.3} ({}) | {:.3} [{:.3}, {:.3}] | {:.3} ({}) |",
-                a.method, a.runs, p.mean, se(p.se), p.iqm, p.iqm_lower, p.iqm_upper, a.forgetting.mean, se(a.forgetting.se)
+                "| {} | {} | {:.3} ({}) | {:.3} [{:.3}, {:.3}] | {:.3} ({}) | {} |",
+                a.method, a.runs, p.mean, se(p.se), p.iqm, p.iqm_lower, p.iqm_upper, a.forgetting.mean, se(a.forgetting.se),
+                se(a.normalised_forgetting)
             );
         }
     }

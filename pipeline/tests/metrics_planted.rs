@@ -112,6 +112,12 @@ fn average_performance_forgetting_and_forward_transfer_by_hand() {
     let r = run_metrics(&reset, None, None).unwrap();
     assert_eq!((r.learner.as_str(), r.average_performance, r.forward_transfer), ("fast", 1.0, None));
 
+    // Forgetting normalised by the spread across methods (the paper's MinAtar tables): per task, FAME
+    // [0, 4] and Reset [0, 0]; breakout has no spread (left out), freeway's sd is 2: FAME 2, Reset 0.
+    let both = aggregate(&[m.clone(), r.clone()]).unwrap();
+    let norm: Vec<(String, Option<f64>)> = both.iter().map(|a| (a.method.clone(), a.normalised_forgetting)).collect();
+    assert_eq!(norm, vec![("fame".to_string(), Some(2.0)), ("reset".to_string(), Some(0.0))]);
+
     // Two seeds of one method: mean of the per-run means with its standard error.
     let fame2 = planted(&dir.path().join("fame2"), "fame", 1, &[[4.0, 0.0, 4.0], [3.0, 6.0, 3.0], [7.0, 4.0, 7.0]], [3.0, 2.0, 4.0]);
     let m2 = run_metrics(&fame2, None, None).unwrap();

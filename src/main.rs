@@ -89,7 +89,7 @@ enum Command {
     /// them; with --variant into variants/NAME, leaving the run's own files untouched.
     Integrate {
         run: PathBuf,
-        /// kl or q-l2 (wd applies to SAC).
+        /// kl, q-l2 or q-l2-all (wd applies to SAC).
         #[arg(long)]
         divergence: String,
         #[arg(long)]

@@ -212,7 +212,7 @@ pub struct MetaConfig {
     pub capacity: u64,
     /// `balanced` (each task keeps an equal share when over capacity) or `fifo` (oldest dropped first).
     pub capacity_policy: String,
-    /// `kl`, `q-l2` (`wd` needs a Gaussian policy: SAC).
+    /// `kl`, `q-l2`, `q-l2-all` (`wd` needs a Gaussian policy: SAC).
     pub divergence: String,
     pub actions: MetaActions,
     pub tau: f32,
@@ -266,12 +266,13 @@ pub fn parse_divergence(name: &str, tau: f32) -> Result<QDivergence> {
     match name {
         "kl" => Ok(QDivergence::Kl { tau }),
         "q-l2" | "ql2" => Ok(QDivergence::QL2),
+        "q-l2-all" => Ok(QDivergence::QL2All),
         "wd" => Err(PipelineError::Config(
             "divergence `wd` is the closed-form W2 between Gaussian policies (Proposition 2): it applies to SAC \
              meta learners, not to DQN's softmax policies; use `kl` or `q-l2`"
                 .into(),
         )),
-        other => Err(PipelineError::Config(format!("unknown divergence `{other}`: use kl or q-l2 (wd for SAC)"))),
+        other => Err(PipelineError::Config(format!("unknown divergence `{other}`: use kl, q-l2 or q-l2-all (wd for SAC)"))),
     }
 }
 

@@ -80,6 +80,18 @@ pub fn integrate_task(source: &RunDir, target: &RunDir, manifest: &Manifest, k: 
             }
             Some(y)
         }
+        QDivergence::QL2All => {
+            // Every action's value: the previous meta learner's on earlier tasks' states, Q_k's on task k's.
+            let a = cfg.actions;
+            let mut y = vec![0f32; n * a];
+            for &t in &source_tasks {
+                let r = range_of(t);
+                let net = if t == k { &fast_k } else { previous.as_ref().unwrap_or(&fast_k) };
+                let obs = &buf.obs[r.start * buf.obs_len..r.end * buf.obs_len];
+                y[r.start * a..r.end * a].copy_from_slice(&net.q_values(obs, r.len()).map_err(err)?);
+            }
+            Some(y)
+        }
         QDivergence::Kl { .. } => None,
     };
     let net = match &previous {

@@ -28,6 +28,11 @@ pub enum QDivergence {
     Kl { tau: f32 },
     /// Squared error of Q-values at the stored actions against the incremental targets (Proposition 3).
     QL2,
+    /// Squared error of every action's Q-value against the teachers' (the previous meta learner on earlier
+    /// tasks' states, the fast learner on the new task's): not in the paper; the MSE distillation of Rusu et
+    /// al. (2015), which also constrains the actions the buffer never took.
+    #[serde(rename = "q-l2-all")]
+    QL2All,
 }
 
 /// Settings of one integration.
@@ -53,7 +58,7 @@ impl IntegrateConfig {
 
 /// The meta buffer as plain data: observations (HWC bytes, `obs_len` each), the action of each sample,
 /// the task (any label; samples with the same label form one task) and, for [`QDivergence::QL2`], the
-/// regression target of each sample.
+/// regression target of each sample (for [`QDivergence::QL2All`], one target per action: `n * A` values).
 #[derive(Clone, Copy, Debug)]
 pub struct MetaBatchSource<'a> {
     pub obs: &'a [u8],
@@ -105,6 +110,10 @@ fn batch_loss(net: &QNet, patches: &Tensor, actions: &[u32], targets: Option<&[f
             let y = Tensor::from_slice(targets.expect("QL2 needs targets"), n, patches.device())?;
             ((q * mask)?.sum(1)? - y)?.sqr()?.mean_all()
         }
+        QDivergence::QL2All => {
+            let y = Tensor::from_slice(targets.expect("QL2All needs targets"), (n, a), patches.device())?;
+            (q - y)?.sqr()?.mean_all()
+        }
     }
 }
 
@@ -127,8 +136,11 @@ fn check(net: &QNet, data: &MetaBatchSource<'_>, div: QDivergence) -> std::resul
         return Err(format!("meta buffer: action {bad} out of range for {} actions", cfg.actions));
     }
     match (div, data.targets) {
-        (QDivergence::QL2, None) => Err("q-l2 integration needs a target for every sample".into()),
+        (QDivergence::QL2 | QDivergence::QL2All, None) => Err("q-l2 integration needs a target for every sample".into()),
         (QDivergence::QL2, Some(t)) if t.len() != n => Err(format!("q-l2: {} targets for {n} samples", t.len())),
+        (QDivergence::QL2All, Some(t)) if t.len() != n * cfg.actions => {
+            Err(format!("q-l2-all: {} targets for {n} samples x {} actions", t.len(), cfg.actions))
+        }
         _ => Ok(()),
     }
 }
@@ -159,11 +171,12 @@ impl Scratch {
         self.obs.clear();
         self.actions.clear();
         self.targets.clear();
+        let per = data.targets.map_or(0, |t| t.len() / data.actions.len());
         for &i in idx {
             self.obs.extend_from_slice(&data.obs[i * ol..(i + 1) * ol]);
             self.actions.push(data.actions[i]);
             if let Some(t) = data.targets {
-                self.targets.push(t[i]);
+                self.targets.extend_from_slice(&t[i * per..(i + 1) * per]);
             }
         }
         let n = idx.len();

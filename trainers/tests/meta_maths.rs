@@ -43,6 +43,15 @@ fn kl_and_q_l2_objectives_hand_computed_with_equal_task_weights() {
     let got = objective(&net, &data, QDivergence::QL2).unwrap();
     assert!((got as f64 - want).abs() < 1e-6, "Q-L2 objective {got}, hand {want}");
     assert_eq!(q_at(&net, &obs, &actions).unwrap(), vec![1.0, 2.0, 2.0, 0.5, 0.5]);
+
+    // Q-L2 over all actions: targets per (sample, action); Q(s, .) = [1, 2, 0.5] everywhere.
+    let all = [1.0f32, 2.0, 0.5, /**/ 0.0, 2.0, 0.5, /**/ 1.0, 2.0, 0.5, /**/ 1.0, 0.0, 0.5, /**/ 1.0, 2.0, 1.5];
+    let data_all = MetaBatchSource { targets: Some(&all), ..data };
+    // Task 0: squared residuals 0, 1, 0 over 9 values; task 7: 4 and 1 over 6 values.
+    let want = (1.0 / 9.0 + 5.0 / 6.0) / 2.0;
+    let got = objective(&net, &data_all, QDivergence::QL2All).unwrap();
+    assert!((got as f64 - want).abs() < 1e-6, "Q-L2-all objective {got}, hand {want}");
+    assert!(objective(&net, &data, QDivergence::QL2All).unwrap_err().contains("q-l2-all"));
     assert_eq!(greedy_actions(&net, &obs, 5).unwrap(), vec![1; 5]);
 }
 

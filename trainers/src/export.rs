@@ -120,13 +120,7 @@ pub fn qnet_metadata(cfg: &QNetConfig) -> Vec<(String, String)> {
 /// [`Model::to_bytes`].
 pub fn qnet_onnx(net: &QNet, metadata: &[(String, String)]) -> Result<Model, ExportError> {
     let cfg = *net.config();
-    let mut pairs = qnet_metadata(&cfg);
-    for (k, v) in metadata {
-        if pairs.iter().any(|(have, _)| have == k) {
-            return Err(ExportError::DuplicateMetadataKey(k.clone()));
-        }
-        pairs.push((k.clone(), v.clone()));
-    }
+    let pairs = merged(qnet_metadata(&cfg), metadata)?;
 
     let mut g = Graph::new("fame_dqn_qnet");
     g.doc_string = format!(
@@ -181,6 +175,93 @@ pub fn qnet_onnx(net: &QNet, metadata: &[(String, String)]) -> Result<Model, Exp
     );
 
     let mut model = Model::new(g).with_doc_string("fame DQN Q-network (fame-trainers, fame-onnx)");
+    model.metadata = pairs;
+    Ok(model)
+}
+
+/// The learner's own metadata followed by the caller's pairs; a key given twice is refused (ONNX readers
+/// keep one value per key).
+fn merged(mut pairs: Vec<(String, String)>, extra: &[(String, String)]) -> Result<Vec<(String, String)>, ExportError> {
+    for (k, v) in extra {
+        if pairs.iter().any(|(have, _)| have == k) {
+            return Err(ExportError::DuplicateMetadataKey(k.clone()));
+        }
+        pairs.push((k.clone(), v.clone()));
+    }
+    Ok(pairs)
+}
+
+/// Names of the SAC actor graph's outputs: the pre-tanh Gaussian (what FAME-WD compares) and the
+/// deterministic action `tanh(mean)`.
+pub const SAC_MEAN: &str = "mean";
+pub const SAC_STD: &str = "std";
+pub const SAC_ACTION: &str = "action";
+
+/// ONNX graph of a SAC actor (`crate::sac`):
+///
+/// ```text
+/// observation float [batch, obs_dim]
+///   -> Gemm(fc1) -> Relu -> Gemm(fc2) -> Relu
+///   -> Gemm(fc_mean)                                   -> mean float [batch, A]   (pre-tanh)
+///   -> Gemm(fc_logstd) -> Tanh -> +1 -> *half -> +min  -> Exp -> std float [batch, A]
+///   mean -> Tanh                                       -> action float [batch, A] (deterministic)
+/// ```
+/// with `log_std = min + (max - min) / 2 * (tanh(x) + 1)`, the actor's bounded log-std.
+pub fn sac_actor_onnx(sac: &crate::sac::Sac, metadata: &[(String, String)]) -> Result<Model, ExportError> {
+    let cfg = sac.config();
+    let (obs_dim, act_dim) = (sac.obs_dim(), sac.act_dim());
+    let params = sac.actor_parameters()?;
+    let hidden = params.iter().find(|p| p.name == "actor.fc1.weight").map_or(0, |p| p.shape[0]);
+    let network = format!(
+        "{{\"kind\":\"sac-actor\",\"obs_dim\":{obs_dim},\"act_dim\":{act_dim},\"hidden\":{hidden},\"log_std_min\":{},\"log_std_max\":{}}}",
+        cfg.log_std_min, cfg.log_std_max
+    );
+    let pairs = merged(
+        vec![
+            ("fame:learner".into(), "sac".into()),
+            ("fame:network".into(), network),
+            ("fame:input".into(), OBSERVATION.into()),
+            ("fame:observation_shape".into(), format!("[{obs_dim}]")),
+            ("fame:observation_dtype".into(), "float32".into()),
+            ("fame:actions".into(), act_dim.to_string()),
+            ("fame:outputs".into(), format!("[\"{SAC_MEAN}\",\"{SAC_STD}\",\"{SAC_ACTION}\"]")),
+        ],
+        metadata,
+    )?;
+    let mut g = Graph::new("fame_sac_actor");
+    g.doc_string = format!("SAC actor: {obs_dim} -> {hidden} -> {hidden} -> (mean, bounded log-std) x {act_dim}");
+    for p in params {
+        g.initializers.push(Tensor::float(&p.name, &p.shape, p.data)?);
+    }
+    let half = 0.5 * (cfg.log_std_max - cfg.log_std_min);
+    g.initializers.push(Tensor::float("one", &[], vec![1.0])?);
+    g.initializers.push(Tensor::float("log_std_half_range", &[], vec![half])?);
+    g.initializers.push(Tensor::float("log_std_min", &[], vec![cfg.log_std_min])?);
+    let batch = || Dim::symbolic(BATCH);
+    let fixed = |n: usize| Dim::Fixed(n as u64);
+    g.inputs.push(ValueInfo::new(OBSERVATION, ElemType::Float, vec![batch(), fixed(obs_dim)]));
+    let gemm = |name: &str, x: &str, out: &str| {
+        Node::new("Gemm", name, &[x, &format!("actor.{name}.weight"), &format!("actor.{name}.bias")], &[out])
+            .with_attr(Attribute::int("transB", 1))
+    };
+    g.nodes = vec![
+        gemm("fc1", OBSERVATION, "h1_pre"),
+        Node::new("Relu", "relu1", &["h1_pre"], &["h1"]),
+        gemm("fc2", "h1", "h2_pre"),
+        Node::new("Relu", "relu2", &["h2_pre"], &["h2"]),
+        gemm("fc_mean", "h2", SAC_MEAN),
+        gemm("fc_logstd", "h2", "raw_log_std"),
+        Node::new("Tanh", "log_std_tanh", &["raw_log_std"], &["t"]),
+        Node::new("Add", "log_std_plus_one", &["t", "one"], &["t1"]),
+        Node::new("Mul", "log_std_scale", &["t1", "log_std_half_range"], &["t2"]),
+        Node::new("Add", "log_std_shift", &["t2", "log_std_min"], &["log_std"]),
+        Node::new("Exp", "std", &["log_std"], &[SAC_STD]),
+        Node::new("Tanh", "action", &[SAC_MEAN], &[SAC_ACTION]),
+    ];
+    for (name, doc) in [(SAC_MEAN, "pre-tanh mean"), (SAC_STD, "std of the pre-tanh Gaussian"), (SAC_ACTION, "tanh(mean), the deterministic action")] {
+        g.outputs.push(ValueInfo::new(name, ElemType::Float, vec![batch(), fixed(act_dim)]).with_doc_string(doc));
+    }
+    let mut model = Model::new(g).with_doc_string("fame SAC actor (fame-trainers, fame-onnx)");
     model.metadata = pairs;
     Ok(model)
 }

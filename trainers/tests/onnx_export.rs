@@ -257,3 +257,41 @@ fn the_outside_check_rejects_q_values_that_differ() {
     assert!(!out.status.success(), "a shifted Q-value passed the check");
     assert!(stderr.contains("max |q_ort - q_candle|"), "{stderr}");
 }
+
+/// The SAC actor's graph gives candle's (mean, std) and tanh(mean) in ONNX Runtime.
+#[test]
+fn sac_actor_matches_onnx_runtime() {
+    use fame_trainers::export::sac_actor_onnx;
+    use fame_trainers::{Sac, SacConfig};
+    let sac = Sac::new(SacConfig::paper(), 39, 4, 3).unwrap();
+    let n = 9;
+    let mut rng = Rng(11);
+    // Observations spread wide, so some log-std pre-activations reach the bounds.
+    let obs: Vec<f32> = (0..n * 39).map(|_| ((rng.next() >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 20.0).collect();
+    let (mean, std) = sac.policy_batch(&obs, n).unwrap();
+    let action: Vec<f32> = (0..n).flat_map(|i| sac.deterministic_action(&obs[i * 39..(i + 1) * 39]).unwrap()).collect();
+    let dir = tempfile::tempdir().unwrap();
+    sac_actor_onnx(&sac, &pairs(&[("fame:task_name", "metaworld/reach")])).unwrap().write(dir.path().join("model.onnx")).unwrap();
+    let f32s = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+    std::fs::write(dir.path().join("obs.f32"), f32s(&obs)).unwrap();
+    std::fs::write(dir.path().join("expected.f32"), f32s(&[mean, std, action].concat())).unwrap();
+    let script = r#"
+import sys, numpy as np, onnx, onnxruntime as ort
+d = sys.argv[1]
+m = onnx.load(d + "/model.onnx"); onnx.checker.check_model(m, full_check=True)
+s = ort.InferenceSession(d + "/model.onnx", providers=["CPUExecutionProvider"])
+obs = np.fromfile(d + "/obs.f32", dtype=np.float32).reshape(-1, 39)
+mean, std, action = s.run(["mean", "std", "action"], {"observation": obs})
+exp = np.fromfile(d + "/expected.f32", dtype=np.float32).reshape(3, -1, 4)
+for name, got, want in zip(["mean", "std", "action"], [mean, std, action], exp):
+    err = np.abs(got - want).max()
+    assert err <= 1e-5 + 1e-5 * np.abs(want).max(), (name, err)
+meta = s.get_modelmeta().custom_metadata_map
+assert meta["fame:learner"] == "sac" and meta["fame:task_name"] == "metaworld/reach", meta
+assert std.min() >= np.exp(-5) * 0.999 and std.max() <= np.exp(2) * 1.001
+print("SAC_ONNX_OK")
+"#;
+    let out = Command::new(python()).arg("-c").arg(script).arg(dir.path()).output().unwrap();
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success() && text.contains("SAC_ONNX_OK"), "{text}");
+}

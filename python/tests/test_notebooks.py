@@ -9,10 +9,11 @@ import pytest
 
 from fame.runs import fame_binary
 
-nbformat = pytest.importorskip("nbformat")
-nbclient = pytest.importorskip("nbclient")
-pytest.importorskip("ipykernel")
-pytest.importorskip("matplotlib")
+# Pinned in scripts/requirements.txt: a missing one is a failure, not a skip. matplotlib is imported by the
+# notebooks' own kernel (test_envs.py keeps it out of this process).
+import nbclient
+import nbformat
+import ipykernel  # noqa: F401
 
 NOTEBOOKS = Path(__file__).resolve().parents[2] / "notebooks"
 

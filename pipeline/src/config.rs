@@ -301,6 +301,13 @@ impl RunConfig {
         Ok(cfg)
     }
 
+    /// The resolved config a run stored in its manifest.
+    pub fn from_manifest(run: &fame_storage::RunDir, manifest: &fame_storage::Manifest) -> Result<RunConfig> {
+        serde_json::from_value(manifest.config.clone()).map_err(|e| {
+            PipelineError::Invalid(format!("{}: the manifest's config is not a `fame run` config: {e}", run.manifest_path().display()))
+        })
+    }
+
     pub fn load(path: &Path) -> Result<RunConfig> {
         let text = std::fs::read_to_string(path).map_err(|source| PipelineError::Io { path: path.into(), source })?;
         Self::parse(&text, &path.display().to_string())

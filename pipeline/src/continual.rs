@@ -20,7 +20,7 @@ use std::time::Instant;
 use fame_envs::{ActionRef, Env, ObsRef, Space};
 use fame_storage::manifest::Status;
 use fame_storage::{
-    BatchRows, EpisodeRow, EvalMode, EvalRow, Learner, Manifest, Phase, RunDir, Spaces, StepRow, Table,
+    BatchRows, EpisodeRow, EvalRow, Learner, Manifest, Phase, RunDir, Spaces, StepRow, Table,
     TableWriter, Value, WriterOptions,
 };
 use fame_trainers::rng::Rng;
@@ -31,7 +31,7 @@ use serde::Serialize;
 use crate::checkpoints::{config_hash, load_qnet, require_qnet, save_qnet};
 use crate::config::{Method, RunConfig};
 use crate::curate::{curate_task, CapacityPolicy, CurateOptions};
-use crate::evaluate::{evaluate, BatchPolicy, GreedyQ};
+use crate::evaluate::{eval_mode, evaluate, BatchPolicy, EvalRecord, GreedyQ};
 use crate::integrate::{integrate_task, write_json};
 use crate::progress::Progress;
 use crate::{for_each_batch, storage_space, PipelineError, Result};
@@ -577,28 +577,15 @@ pub(crate) fn evaluate_checkpoints(
     });
     let mut writer = TableWriter::create(run.table_dir(Table::Evals), Table::Evals, spaces, WriterOptions::default())?;
     let mut out = Vec::new();
-    for ((role, _, task), slot) in jobs.iter().zip(results) {
-        let role = *role;
-        {
-            let results = slot.into_inner().unwrap().expect("every job ran")?;
-            for (i, r) in results.iter().enumerate() {
-                writer.push(&EvalRow {
-                    checkpoint_role: *role,
-                    checkpoint_task_position: k,
-                    eval_task_position: task.position,
-                    eval_task_index: task.task_index,
-                    eval_task_name: &task.name,
-                    episode: i as u32,
-                    mode: if e.epsilon > 0.0 { EvalMode::Stochastic } else { EvalMode::Greedy },
-                    seed: eval_seed(run_seed, task.position),
-                    episode_return: r.episode_return,
-                    length: r.length,
-                    success: r.success,
-                })?;
-            }
-            let mean = results.iter().map(|r| r.episode_return).sum::<f64>() / results.len() as f64;
-            out.push((*role, task.position, mean));
+    let mode = eval_mode(e.epsilon);
+    for ((&role, _, task), slot) in jobs.iter().zip(results) {
+        let results = slot.into_inner().unwrap().expect("every job ran")?;
+        let seed = eval_seed(run_seed, task.position);
+        for r in EvalRecord::episodes(role, k, task, mode, seed, &results) {
+            writer.push(&r.row())?;
         }
+        let mean = results.iter().map(|r| r.episode_return).sum::<f64>() / results.len() as f64;
+        out.push((role, task.position, mean));
     }
     writer.finish()?;
     Ok(out)

@@ -4,6 +4,7 @@
 //! by its seed whatever the policy.
 
 use fame_envs::{ActionRef, Env, ObsRef};
+use fame_storage::{EvalMode, EvalRow, Learner, TaskEntry};
 
 use crate::{PipelineError, Result};
 
@@ -17,18 +18,20 @@ pub struct GreedyQ<'a>(pub &'a fame_trainers::QNet);
 
 impl BatchPolicy for GreedyQ<'_> {
     fn actions(&mut self, obs: &[u8], n: usize, out: &mut [usize]) -> Result<()> {
-        let a = self.0.config().actions;
-        let q = self.0.q_values(obs, n).map_err(|e| PipelineError::Learner(e.to_string()))?;
-        for (o, row) in out.iter_mut().zip(q.chunks(a)) {
-            let mut best = 0;
-            for (i, &v) in row.iter().enumerate() {
-                if v > row[best] {
-                    best = i;
-                }
-            }
-            *o = best;
+        let greedy = fame_trainers::meta::greedy_actions(self.0, obs, n).map_err(|e| PipelineError::Learner(e.to_string()))?;
+        for (o, a) in out.iter_mut().zip(greedy) {
+            *o = a as usize;
         }
         Ok(())
+    }
+}
+
+/// How an evaluation with exploration rate `epsilon` chose its actions.
+pub fn eval_mode(epsilon: f64) -> EvalMode {
+    if epsilon > 0.0 {
+        EvalMode::Stochastic
+    } else {
+        EvalMode::Greedy
     }
 }
 
@@ -98,4 +101,84 @@ pub fn evaluate(
         running = still;
     }
     Ok(results.into_iter().map(|r| r.expect("every episode finished")).collect())
+}
+
+/// One row of the `evals` table, owned.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EvalRecord {
+    pub checkpoint_role: Learner,
+    pub checkpoint_task_position: u16,
+    pub eval_task_position: u16,
+    pub eval_task_index: u16,
+    pub eval_task_name: String,
+    pub episode: u32,
+    pub mode: EvalMode,
+    pub seed: u64,
+    pub episode_return: f64,
+    pub length: u32,
+    pub success: Option<bool>,
+}
+
+impl EvalRecord {
+    /// The rows of one evaluation: checkpoint `role` after task `checkpoint_task`, on `task`, one per episode.
+    pub(crate) fn episodes<'a>(
+        role: Learner,
+        checkpoint_task: u16,
+        task: &'a TaskEntry,
+        mode: EvalMode,
+        seed: u64,
+        results: &'a [EpisodeResult],
+    ) -> impl Iterator<Item = EvalRecord> + 'a {
+        results.iter().enumerate().map(move |(i, r)| EvalRecord {
+            checkpoint_role: role,
+            checkpoint_task_position: checkpoint_task,
+            eval_task_position: task.position,
+            eval_task_index: task.task_index,
+            eval_task_name: task.name.clone(),
+            episode: i as u32,
+            mode,
+            seed,
+            episode_return: r.episode_return,
+            length: r.length,
+            success: r.success,
+        })
+    }
+
+    pub(crate) fn from_row(r: &EvalRow<'_>) -> Self {
+        EvalRecord {
+            checkpoint_role: r.checkpoint_role,
+            checkpoint_task_position: r.checkpoint_task_position,
+            eval_task_position: r.eval_task_position,
+            eval_task_index: r.eval_task_index,
+            eval_task_name: r.eval_task_name.to_string(),
+            episode: r.episode,
+            mode: r.mode,
+            seed: r.seed,
+            episode_return: r.episode_return,
+            length: r.length,
+            success: r.success,
+        }
+    }
+
+    pub(crate) fn row(&self) -> EvalRow<'_> {
+        EvalRow {
+            checkpoint_role: self.checkpoint_role,
+            checkpoint_task_position: self.checkpoint_task_position,
+            eval_task_position: self.eval_task_position,
+            eval_task_index: self.eval_task_index,
+            eval_task_name: &self.eval_task_name,
+            episode: self.episode,
+            mode: self.mode,
+            seed: self.seed,
+            episode_return: self.episode_return,
+            length: self.length,
+            success: self.success,
+        }
+    }
+
+    /// The order `fame eval` writes rows in: role (as `Learner::ALL`), checkpoint task, eval task, episode.
+    pub fn key(&self) -> (usize, u16, u16, u32) {
+        let role = Learner::ALL.iter().position(|l| *l == self.checkpoint_role).unwrap_or(usize::MAX);
+        (role, self.checkpoint_task_position, self.eval_task_position, self.episode)
+    }
 }

@@ -15,9 +15,7 @@ use crate::{PipelineError, Result};
 /// The run's manifest, its resolved config and the number of completed tasks (from the first).
 fn completed(run: &RunDir) -> Result<(Manifest, RunConfig, u16)> {
     let manifest = Manifest::load(run)?;
-    let cfg: RunConfig = serde_json::from_value(manifest.config.clone()).map_err(|e| {
-        PipelineError::Invalid(format!("{}: the manifest's config is not a `fame run` config: {e}", run.manifest_path().display()))
-    })?;
+    let cfg = RunConfig::from_manifest(run, &manifest)?;
     let done = manifest.sequence.iter().take_while(|t| t.status == Status::Complete).count() as u16;
     if done == 0 {
         return Err(PipelineError::Invalid(format!("{}: no task of the run is complete", run.root().display())));

@@ -10,12 +10,13 @@ use std::sync::Mutex;
 use std::time::Instant;
 
 use fame_evaluators::OnnxPolicy;
-use fame_storage::{BatchRows, Checkpoint, Checkpoints, EvalMode, EvalRow, Learner, Manifest, RunDir, Table, TableWriter, WriterOptions};
+use fame_storage::{BatchRows, Checkpoint, Checkpoints, EvalRow, Learner, Manifest, RunDir, Table, TableWriter, WriterOptions};
 use fame_trainers::export::GREEDY_ACTION;
 
 use crate::config::RunConfig;
 use crate::continual::eval_seed;
-use crate::evaluate::{evaluate, BatchPolicy};
+pub use crate::evaluate::EvalRecord;
+use crate::evaluate::{eval_mode, evaluate, BatchPolicy};
 use crate::export::{card_role, export_missing, model_path, run_manifest, target_dir};
 use crate::{for_each_batch, PipelineError, Result};
 
@@ -67,62 +68,6 @@ impl BatchPolicy for OrtGreedy {
                 .map_err(|_| PipelineError::Invalid(format!("ONNX model {}: negative action {a}", path.display())))?;
         }
         Ok(())
-    }
-}
-
-/// One row of the `evals` table, owned.
-#[derive(Clone, Debug, PartialEq)]
-pub struct EvalRecord {
-    pub checkpoint_role: Learner,
-    pub checkpoint_task_position: u16,
-    pub eval_task_position: u16,
-    pub eval_task_index: u16,
-    pub eval_task_name: String,
-    pub episode: u32,
-    pub mode: EvalMode,
-    pub seed: u64,
-    pub episode_return: f64,
-    pub length: u32,
-    pub success: Option<bool>,
-}
-
-impl EvalRecord {
-    fn from_row(r: &EvalRow<'_>) -> Self {
-        EvalRecord {
-            checkpoint_role: r.checkpoint_role,
-            checkpoint_task_position: r.checkpoint_task_position,
-            eval_task_position: r.eval_task_position,
-            eval_task_index: r.eval_task_index,
-            eval_task_name: r.eval_task_name.to_string(),
-            episode: r.episode,
-            mode: r.mode,
-            seed: r.seed,
-            episode_return: r.episode_return,
-            length: r.length,
-            success: r.success,
-        }
-    }
-
-    fn row(&self) -> EvalRow<'_> {
-        EvalRow {
-            checkpoint_role: self.checkpoint_role,
-            checkpoint_task_position: self.checkpoint_task_position,
-            eval_task_position: self.eval_task_position,
-            eval_task_index: self.eval_task_index,
-            eval_task_name: &self.eval_task_name,
-            episode: self.episode,
-            mode: self.mode,
-            seed: self.seed,
-            episode_return: self.episode_return,
-            length: self.length,
-            success: self.success,
-        }
-    }
-
-    /// The order `fame eval` writes rows in: role (as `Learner::ALL`), checkpoint task, eval task, episode.
-    pub fn key(&self) -> (usize, u16, u16, u32) {
-        let role = Learner::ALL.iter().position(|l| *l == self.checkpoint_role).unwrap_or(usize::MAX);
-        (role, self.checkpoint_task_position, self.eval_task_position, self.episode)
     }
 }
 
@@ -194,13 +139,6 @@ impl EvalReport {
     }
 }
 
-/// The run config stored in the manifest.
-fn manifest_config(run: &RunDir, manifest: &Manifest) -> Result<RunConfig> {
-    serde_json::from_value(manifest.config.clone()).map_err(|e| {
-        PipelineError::Invalid(format!("{}: the manifest's config is not a `fame run` config: {e}", run.manifest_path().display()))
-    })
-}
-
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> PipelineError + '_ {
     move |source| PipelineError::Io { path: path.to_path_buf(), source }
 }
@@ -244,27 +182,13 @@ fn eval_checkpoint(
     let path = model_path(ckpt);
     let mut policy = OrtGreedy::load(&path)?;
     let e = &cfg.eval;
-    let mode = if e.epsilon > 0.0 { EvalMode::Stochastic } else { EvalMode::Greedy };
+    let mode = eval_mode(e.epsilon);
     let mut rows = Vec::new();
     let mut means = Vec::new();
     for task in &manifest.sequence {
         let seed = eval_seed(cfg.seed, task.position);
         let results = evaluate(&task.name, &mut policy, episodes, e.episode_cap, e.epsilon, seed)?;
-        for (i, r) in results.iter().enumerate() {
-            rows.push(EvalRecord {
-                checkpoint_role: role,
-                checkpoint_task_position: ckpt.card.task_position,
-                eval_task_position: task.position,
-                eval_task_index: task.task_index,
-                eval_task_name: task.name.clone(),
-                episode: i as u32,
-                mode,
-                seed,
-                episode_return: r.episode_return,
-                length: r.length,
-                success: r.success,
-            });
-        }
+        rows.extend(EvalRecord::episodes(role, ckpt.card.task_position, task, mode, seed, &results));
         means.push((task.position, results.iter().map(|r| r.episode_return).sum::<f64>() / results.len().max(1) as f64));
     }
     let report = CheckpointEval { role, task_position: ckpt.card.task_position, model: path, means, seconds: timer.elapsed().as_secs_f64() };
@@ -278,7 +202,7 @@ fn eval_checkpoint(
 pub fn eval_run(run: &RunDir, variant: Option<&str>, episodes: Option<u32>, roles: &[Learner]) -> Result<EvalReport> {
     let timer = Instant::now();
     let manifest = run_manifest(run)?;
-    let cfg = manifest_config(run, &manifest)?;
+    let cfg = RunConfig::from_manifest(run, &manifest)?;
     let dir = target_dir(run, variant)?;
     let episodes = episodes.unwrap_or(cfg.eval.episodes);
     if episodes == 0 {

@@ -76,9 +76,7 @@ impl ReplayBuffer {
     /// Fills `out` with slot indices drawn uniformly with replacement from the stored transitions.
     pub fn sample_indices(&mut self, out: &mut [usize]) {
         assert!(self.len > 0, "replay sample: the buffer is empty");
-        for o in out.iter_mut() {
-            *o = self.rng.below(self.len as u64) as usize;
-        }
+        self.rng.fill_below(self.len, out);
     }
 
     pub fn obs(&self, i: usize) -> &[u8] {

@@ -50,6 +50,13 @@ impl Rng {
         }
     }
 
+    /// Fills `out` with uniform integers in `0..n` (n > 0): replay sampling with replacement.
+    pub fn fill_below(&mut self, n: usize, out: &mut [usize]) {
+        for o in out.iter_mut() {
+            *o = self.below(n as u64) as usize;
+        }
+    }
+
     /// Standard normal (Box-Muller; one value per call).
     pub fn normal(&mut self) -> f64 {
         let u1 = 1.0 - self.uniform(); // (0, 1]

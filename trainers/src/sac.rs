@@ -499,9 +499,7 @@ impl ContinuousReplay {
     /// Fills `out` with indices drawn uniformly with replacement from the stored transitions.
     pub fn sample_indices(&mut self, out: &mut [usize]) {
         assert!(self.len > 0, "sampling an empty replay buffer");
-        for o in out.iter_mut() {
-            *o = self.rng.below(self.len as u64) as usize;
-        }
+        self.rng.fill_below(self.len, out);
     }
     pub fn obs(&self, i: usize) -> &[f32] {
         &self.obs[i * self.obs_dim..(i + 1) * self.obs_dim]

@@ -59,14 +59,17 @@ enum Command {
     Train {
         #[arg(long)]
         env: String,
-        /// dqn (sac and ppo are not in the pipeline yet).
+        /// dqn (MinAtar) or sac (Meta-World); ppo is not in the pipeline yet.
         #[arg(long, default_value = "dqn")]
         algo: String,
-        /// paper, paper-meta-lr or minatar.
+        /// dqn: paper, paper-meta-lr or minatar; sac: paper.
         #[arg(long, default_value = "paper")]
         preset: String,
         #[arg(long)]
         steps: u64,
+        /// The learner trains on the reward times this (the paper divides Meta-World rewards by 500).
+        #[arg(long)]
+        reward_scale: Option<f32>,
         #[arg(long, default_value_t = 0)]
         seed: u64,
         #[arg(long)]
@@ -211,13 +214,16 @@ fn run(cli: Cli) -> Result<()> {
                 std::fs::write(&path, serde_json::to_string_pretty(&summary)?).with_context(|| format!("writing {}", path.display()))?;
             }
         }
-        Command::Train { env, algo, preset, steps, seed, out } => {
-            let text = format!(
+        Command::Train { env, algo, preset, steps, reward_scale, seed, out } => {
+            let mut text = format!(
                 "seed = {seed}\nmethod = \"reset\"\nsequence = [{}]\nsteps_per_task = {steps}\n[learner]\nalgo = {}\npreset = {}\n",
                 serde_json::to_string(&env)?,
                 serde_json::to_string(&algo)?,
                 serde_json::to_string(&preset)?
             );
+            if let Some(r) = reward_scale {
+                text += &format!("reward_scale = {r:?}\n");
+            }
             let cfg = RunConfig::parse(&text, "fame train")?;
             let opts = RunOptions { out: out.clone(), resume: false, progress: true };
             let summary = continual::run(&cfg, &opts).with_context(|| format!("training on `{env}` into {}", out.display()))?;

@@ -2,17 +2,10 @@
 //! inspection, and clear errors for bad input.
 
 use std::path::Path;
-use std::process::{Command, Output};
+mod common;
 
+use common::{fame, text};
 use fame_storage::{batches, BatchRows, EpisodeRow, Manifest, RunDir, Status, StepRow, Table, Value};
-
-fn fame(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_fame")).args(args).output().expect("the fame binary runs")
-}
-
-fn text(out: &Output) -> String {
-    format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr))
-}
 
 fn steps_of(run: &RunDir) -> Vec<(u64, u64, u32, Vec<u8>, i64, f32, bool, bool)> {
     let mut out = Vec::new();

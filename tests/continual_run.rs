@@ -3,10 +3,13 @@
 //! bad configs fail with a message naming the file and the field.
 
 use std::path::Path;
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use fame_storage::{batches, BatchRows, Checkpoints, EvalRow, Learner, Manifest, RunDir, Status, StepRow, Table};
+mod common;
+
+use common::{eval_rows, fame, text};
+use fame_storage::{batches, BatchRows, Checkpoints, Learner, Manifest, RunDir, Status, StepRow, Table};
 
 const CONFIG: &str = r#"
 name = "tiny"
@@ -33,13 +36,6 @@ episodes = 3
 episode_cap = 60
 "#;
 
-fn fame(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_fame")).args(args).output().expect("the fame binary runs")
-}
-
-fn text(out: &Output) -> String {
-    format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr))
-}
 
 /// Everything a run's outcome consists of, without timestamps: steps, evaluations, checkpoint tensors.
 #[derive(Debug, PartialEq)]
@@ -62,7 +58,7 @@ fn outcome(run: &RunDir) -> Outcome {
             steps.push((r.index, r.episode_index, r.task_position, r.phase.to_string(), r.learner.to_string(), a, r.reward, r.terminated, r.truncated, obs_sum));
         }
     }
-    let mut evals = outcome_evals(run);
+    let mut evals = eval_rows(run);
     evals.sort_by(|a, b| a.partial_cmp(b).unwrap());
     let checkpoints = Checkpoints::new(run)
         .list()
@@ -144,7 +140,7 @@ fn a_killed_run_resumes_to_the_same_result_and_variants_leave_the_run_alone() {
     assert!(text(&out).contains("after task 2"), "{}", text(&out));
     let variant = run.variant("ql2");
     assert_eq!(Checkpoints::new(&variant).list().unwrap().len(), 3, "three meta learners in the variant");
-    let v = outcome_evals(&variant);
+    let v = eval_rows(&variant);
     assert_eq!(v.len(), 3 * 3 * 3);
     assert!(v.iter().all(|e| e.0 == "meta"));
     assert_eq!(std::fs::read(Checkpoints::new(&run).dir(Learner::Meta, 2).join("model.safetensors")).unwrap(), meta_before);
@@ -162,18 +158,6 @@ fn a_killed_run_resumes_to_the_same_result_and_variants_leave_the_run_alone() {
     let out = fame(&["integrate", whole.to_str().unwrap(), "--divergence", "kl", "--variant", "n100"]);
     assert!(out.status.success(), "{}", text(&out));
     assert!(text(&out).contains("300 samples from 3 tasks"), "{}", text(&out));
-}
-
-fn outcome_evals(run: &RunDir) -> Vec<(String, u16, u16, u32, f64, u32)> {
-    let mut evals = Vec::new();
-    for b in batches(run, Table::Evals).unwrap() {
-        let b = b.unwrap();
-        for r in BatchRows::new(Table::Evals, &b).unwrap().iter::<EvalRow>() {
-            let r = r.unwrap();
-            evals.push((r.checkpoint_role.to_string(), r.checkpoint_task_position, r.eval_task_position, r.episode, r.episode_return, r.length));
-        }
-    }
-    evals
 }
 
 #[test]
@@ -223,7 +207,9 @@ fn train_is_a_one_task_run() {
     let m = Manifest::load(&run).unwrap();
     assert_eq!((m.method.as_str(), m.seed, m.sequence.len(), m.status), ("reset", 4, 1, Status::Complete));
     assert_eq!(Checkpoints::new(&run).list().unwrap().len(), 1);
-    assert_eq!(outcome_evals(&run).len(), 10, "the fast learner evaluated on its task");
+    assert_eq!(eval_rows(&run).len(), 10, "the fast learner evaluated on its task");
     let r = fame(&["train", "--env", "minatar/breakout", "--algo", "sac", "--steps", "10", "--out", dir.path().join("s").to_str().unwrap()]);
-    assert!(!r.status.success() && text(&r).contains("learner.algo = `sac`") && !text(&r).contains("config config"), "{}", text(&r));
+    assert!(!r.status.success() && text(&r).contains("SAC needs a 1-D f32 box observation") && !text(&r).contains("config config"), "{}", text(&r));
+    let r = fame(&["train", "--env", "minatar/breakout", "--algo", "ppo", "--steps", "10", "--out", dir.path().join("p").to_str().unwrap()]);
+    assert!(!r.status.success() && text(&r).contains("learner.algo = `ppo`"), "{}", text(&r));
 }

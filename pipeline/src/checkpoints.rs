@@ -1,8 +1,12 @@
-//! Q-network checkpoints in the run directory: the trainers' plain parameters to the store's tensors and
-//! back, and the network's shape in the checkpoint card, so a checkpoint rebuilds its network alone.
+//! Checkpoints in the run directory: the trainers' plain parameters to the store's tensors and back, and
+//! the network's shape in the checkpoint card, so a checkpoint rebuilds its network alone. A DQN
+//! checkpoint is a Q-network (`minatar-qnet`); a SAC fast checkpoint holds the whole agent (actor, critics,
+//! temperature: `sac`), a SAC meta checkpoint the actor only (`sac-actor`). Both SAC kinds load as the
+//! policy, [`Policy::Gaussian`].
 
 use candle_core::Device;
 use fame_storage::{CheckpointCard, Checkpoints, Learner, Manifest, RunDir, Tensor};
+use fame_trainers::sac::{Actor, ActorSpec};
 use fame_trainers::{NamedParam, QNet, QNetConfig};
 
 use crate::{PipelineError, Result};
@@ -36,10 +40,33 @@ pub fn qnet_config(card: &CheckpointCard) -> std::result::Result<QNetConfig, Str
 /// Stores a DQN Q-network's parameters as the checkpoint `role`/`task=k` of `dir` (a run or a variant of
 /// the run whose manifest is given), with its card.
 pub fn save_qnet(dir: &RunDir, manifest: &Manifest, role: Learner, k: u16, cfg: &QNetConfig, params: &[NamedParam]) -> Result<()> {
+    save(dir, manifest, "dqn", role, k, qnet_spec(cfg), params)
+}
+
+/// The card's `network` entry of a SAC checkpoint: `sac` (the whole agent) or `sac-actor`.
+fn sac_spec(kind: &str, spec: &ActorSpec) -> serde_json::Value {
+    let mut v = serde_json::to_value(spec).expect("a spec serialises");
+    v["kind"] = kind.into();
+    v
+}
+
+/// Stores a SAC fast learner: every parameter of the agent (`fame_trainers::Sac::parameters`).
+pub fn save_sac_agent(dir: &RunDir, manifest: &Manifest, k: u16, sac: &fame_trainers::Sac) -> Result<()> {
+    let params = sac.parameters().map_err(|e| PipelineError::Learner(e.to_string()))?;
+    save(dir, manifest, "sac", Learner::Fast, k, sac_spec("sac", &sac.actor().spec()), &params)
+}
+
+/// Stores a SAC actor alone (the meta learner).
+pub fn save_actor(dir: &RunDir, manifest: &Manifest, role: Learner, k: u16, actor: &Actor) -> Result<()> {
+    let params = actor.named_parameters().map_err(|e| PipelineError::Learner(e.to_string()))?;
+    save(dir, manifest, "sac", role, k, sac_spec("sac-actor", &actor.spec()), &params)
+}
+
+fn save(dir: &RunDir, manifest: &Manifest, learner: &str, role: Learner, k: u16, network: serde_json::Value, params: &[NamedParam]) -> Result<()> {
     let card = CheckpointCard {
-        learner: "dqn".into(),
+        learner: learner.into(),
         role: role.as_str().into(),
-        network: qnet_spec(cfg),
+        network,
         task_position: k,
         task_name: manifest.sequence[k as usize].name.clone(),
         sequence: manifest.sequence.iter().map(|t| t.name.clone()).collect(),
@@ -51,31 +78,99 @@ pub fn save_qnet(dir: &RunDir, manifest: &Manifest, role: Learner, k: u16, cfg: 
     Ok(())
 }
 
-/// Loads the checkpoint `role`/`task=NN` of `dir` as a network, if it exists. A checkpoint that does not
-/// describe or fit a Q-network is an error naming it.
-pub fn load_qnet(dir: &RunDir, role: Learner, task: u16) -> Result<Option<QNet>> {
+/// A stored learner's policy: a Q-network (greedy over Q) or a squashed-Gaussian actor.
+pub enum Policy {
+    Q(QNet),
+    Gaussian(Actor),
+}
+
+impl Policy {
+    /// The card's `learner` for this kind of policy.
+    pub fn learner(&self) -> &'static str {
+        match self {
+            Policy::Q(_) => "dqn",
+            Policy::Gaussian(_) => "sac",
+        }
+    }
+}
+
+/// The checkpoint `role`/`task=NN` of `dir`, its card read and its tensors loaded as plain parameters.
+fn load_params(dir: &RunDir, role: Learner, task: u16) -> Result<Option<(fame_storage::Checkpoint, Vec<NamedParam>)>> {
     let Some(ckpt) = Checkpoints::new(dir).get(role, task)? else { return Ok(None) };
-    let bad = |detail: String| PipelineError::Invalid(format!("checkpoint {}: {detail}", ckpt.dir.display()));
-    let cfg = qnet_config(&ckpt.card).map_err(bad)?;
     let params = ckpt
         .load()?
         .into_iter()
         .map(|t| {
-            let data = t.to_f32().ok_or_else(|| bad(format!("tensor `{}` is not f32", t.name)))?;
+            let data = t
+                .to_f32()
+                .ok_or_else(|| PipelineError::Invalid(format!("checkpoint {}: tensor `{}` is not f32", ckpt.dir.display(), t.name)))?;
             Ok(NamedParam { name: t.name, shape: t.shape, data })
         })
         .collect::<Result<Vec<_>>>()?;
-    QNet::from_parameters(cfg, &params, &Device::Cpu).map(Some).map_err(bad)
+    Ok(Some((ckpt, params)))
 }
 
-/// Loads a checkpoint that must exist.
+/// Loads the checkpoint `role`/`task=NN` of `dir` as a policy, if it exists. A checkpoint whose card
+/// names no known network, or whose tensors do not fit it, is an error naming it.
+pub fn load_policy(dir: &RunDir, role: Learner, task: u16) -> Result<Option<Policy>> {
+    let Some((ckpt, params)) = load_params(dir, role, task)? else { return Ok(None) };
+    let bad = |detail: String| PipelineError::Invalid(format!("checkpoint {}: {detail}", ckpt.dir.display()));
+    match ckpt.card.network.get("kind").and_then(|v| v.as_str()) {
+        Some("minatar-qnet") => {
+            let cfg = qnet_config(&ckpt.card).map_err(bad)?;
+            QNet::from_parameters(cfg, &params, &Device::Cpu).map(|q| Some(Policy::Q(q))).map_err(bad)
+        }
+        Some("sac" | "sac-actor") => {
+            let spec: ActorSpec = serde_json::from_value(ckpt.card.network.clone()).map_err(|e| bad(format!("card.network: {e}")))?;
+            Actor::from_parameters(&spec, &params).map(|a| Some(Policy::Gaussian(a))).map_err(bad)
+        }
+        other => Err(bad(format!("card.network.kind is {other:?}: not a network fame knows (minatar-qnet, sac, sac-actor)"))),
+    }
+}
+
+fn missing(dir: &RunDir, role: Learner, task: u16) -> PipelineError {
+    PipelineError::Invalid(format!("{}: no {role} checkpoint for task {task}", Checkpoints::new(dir).dir(role, task).display()))
+}
+
+/// Loads a policy checkpoint that must exist.
+pub fn require_policy(dir: &RunDir, role: Learner, task: u16) -> Result<Policy> {
+    load_policy(dir, role, task)?.ok_or_else(|| missing(dir, role, task))
+}
+
+/// Loads the checkpoint `role`/`task=NN` of `dir` as a Q-network, if it exists.
+pub fn load_qnet(dir: &RunDir, role: Learner, task: u16) -> Result<Option<QNet>> {
+    match load_policy(dir, role, task)? {
+        None => Ok(None),
+        Some(Policy::Q(q)) => Ok(Some(q)),
+        Some(other) => Err(PipelineError::Invalid(format!(
+            "{}: a {} checkpoint, not a Q-network",
+            Checkpoints::new(dir).dir(role, task).display(),
+            other.learner()
+        ))),
+    }
+}
+
+/// Loads a Q-network checkpoint that must exist.
 pub fn require_qnet(dir: &RunDir, role: Learner, task: u16) -> Result<QNet> {
-    load_qnet(dir, role, task)?.ok_or_else(|| {
-        PipelineError::Invalid(format!(
-            "{}: no {role} checkpoint for task {task}",
-            Checkpoints::new(dir).dir(role, task).display()
-        ))
-    })
+    load_qnet(dir, role, task)?.ok_or_else(|| missing(dir, role, task))
+}
+
+/// Loads a SAC actor checkpoint (fast or meta) that must exist.
+pub fn require_actor(dir: &RunDir, role: Learner, task: u16) -> Result<Actor> {
+    match require_policy(dir, role, task)? {
+        Policy::Gaussian(a) => Ok(a),
+        other => Err(PipelineError::Invalid(format!(
+            "{}: a {} checkpoint, not a SAC actor",
+            Checkpoints::new(dir).dir(role, task).display(),
+            other.learner()
+        ))),
+    }
+}
+
+/// Loads a SAC fast checkpoint's whole agent into `sac` (the Finetune path: actor, critics, temperature).
+pub fn load_sac_agent(dir: &RunDir, task: u16, sac: &mut fame_trainers::Sac) -> Result<()> {
+    let (ckpt, params) = load_params(dir, Learner::Fast, task)?.ok_or_else(|| missing(dir, Learner::Fast, task))?;
+    sac.load_parameters(&params).map_err(|e| PipelineError::Invalid(format!("checkpoint {}: {e}", ckpt.dir.display())))
 }
 
 /// A stable 64-bit FNV-1a hash of a config's JSON, in hex: cards and resumes compare configs by it.

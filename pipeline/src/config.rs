@@ -9,7 +9,8 @@ use serde::{Deserialize, Serialize};
 
 use fame_trainers::meta::{IntegrateConfig, QDivergence};
 use fame_trainers::warmup::Rule;
-use fame_trainers::{DqnConfig, Epsilon};
+use fame_trainers::meta_policy::PolicyDivergence;
+use fame_trainers::{DqnConfig, Epsilon, SacConfig};
 
 use crate::{PipelineError, Result};
 
@@ -95,8 +96,20 @@ pub struct LearnerConfig {
     pub update_every: Option<u64>,
     pub target_update_every: Option<u64>,
     pub gamma: Option<f32>,
-    /// A constant exploration rate.
+    /// A constant exploration rate (DQN).
     pub epsilon: Option<f64>,
+    /// Width of the hidden layers (SAC).
+    pub hidden: Option<usize>,
+    /// The reward the learner trains on is the environment's times this (the paper divides Meta-World
+    /// rewards by 500 for SAC); the stored steps keep the environment's reward.
+    pub reward_scale: Option<f32>,
+}
+
+/// The fast learner a config resolves to.
+#[derive(Clone, Debug, PartialEq)]
+pub enum LearnerKind {
+    Dqn(DqnConfig),
+    Sac(SacConfig),
 }
 
 fn default_algo() -> String {
@@ -119,18 +132,77 @@ impl Default for LearnerConfig {
             target_update_every: None,
             gamma: None,
             epsilon: None,
+            hidden: None,
+            reward_scale: None,
         }
     }
 }
 
 impl LearnerConfig {
-    pub fn dqn(&self) -> Result<DqnConfig> {
-        if self.algo != "dqn" {
+    /// The learner's settings: `dqn` (MinAtar) or `sac` (Meta-World).
+    pub fn kind(&self) -> Result<LearnerKind> {
+        match self.algo.as_str() {
+            "dqn" => self.dqn().map(LearnerKind::Dqn),
+            "sac" => self.sac().map(LearnerKind::Sac),
+            other => Err(PipelineError::Config(format!(
+                "learner.algo = `{other}`: the continual loop runs `dqn` (MinAtar) or `sac` (Meta-World); PPO is not in the loop yet"
+            ))),
+        }
+    }
+
+    /// The factor applied to rewards before the learner sees them.
+    pub fn reward_scale(&self) -> f32 {
+        self.reward_scale.unwrap_or(1.0)
+    }
+
+    fn refuse(&self, algo: &str, fields: &[(&str, bool)]) -> Result<()> {
+        match fields.iter().find(|(_, set)| *set) {
+            Some((name, _)) => Err(PipelineError::Config(format!("learner.{name} is not a setting of `{algo}`"))),
+            None => Ok(()),
+        }
+    }
+
+    pub fn sac(&self) -> Result<SacConfig> {
+        if self.algo != "sac" {
+            return Err(PipelineError::Config(format!("learner.algo = `{}`, not `sac`", self.algo)));
+        }
+        self.refuse("sac", &[("target_update_every", self.target_update_every.is_some()), ("epsilon", self.epsilon.is_some())])?;
+        let mut c = SacConfig::preset(&self.preset).map_err(|e| PipelineError::Config(format!("learner.preset: {e}")))?;
+        if let Some(v) = self.lr {
+            (c.actor_lr, c.critic_lr, c.alpha_lr) = (v, v, v);
+        }
+        if let Some(v) = self.batch_size {
+            c.batch_size = v;
+        }
+        if let Some(v) = self.replay_capacity {
+            c.replay_capacity = v;
+        }
+        if let Some(v) = self.learning_starts {
+            c.learning_starts = v;
+        }
+        if let Some(v) = self.update_every {
+            c.update_every = v;
+        }
+        if let Some(v) = self.gamma {
+            c.gamma = v;
+        }
+        if let Some(v) = self.hidden {
+            c.hidden = v;
+        }
+        if c.batch_size == 0 || c.update_every == 0 || c.hidden == 0 || c.replay_capacity < c.batch_size {
             return Err(PipelineError::Config(format!(
-                "learner.algo = `{}`: the pipeline runs `dqn` so far (SAC is built but not in the loop yet; PPO is not built)",
-                self.algo
+                "learner: batch_size ({}), update_every ({}) and hidden ({}) must be > 0 and replay_capacity ({}) at least batch_size",
+                c.batch_size, c.update_every, c.hidden, c.replay_capacity
             )));
         }
+        Ok(c)
+    }
+
+    pub fn dqn(&self) -> Result<DqnConfig> {
+        if self.algo != "dqn" {
+            return Err(PipelineError::Config(format!("learner.algo = `{}`, not `dqn`", self.algo)));
+        }
+        self.refuse("dqn", &[("hidden", self.hidden.is_some())])?;
         let mut c = DqnConfig::preset(&self.preset).map_err(|e| PipelineError::Config(format!("learner.preset: {e}")))?;
         if let Some(v) = self.lr {
             c.lr = v;
@@ -244,8 +316,17 @@ impl Default for MetaConfig {
 }
 
 impl MetaConfig {
+    /// The divergence for a Q-network meta learner (DQN).
     pub fn divergence(&self) -> Result<QDivergence> {
         parse_divergence(&self.divergence, self.tau)
+    }
+
+    /// The divergence for a meta learner of the given kind.
+    pub fn divergence_for(&self, kind: &LearnerKind) -> Result<Divergence> {
+        match kind {
+            LearnerKind::Dqn(_) => self.divergence().map(Divergence::Q),
+            LearnerKind::Sac(_) => parse_policy_divergence(&self.divergence).map(Divergence::Policy),
+        }
     }
 
     pub fn integrate(&self, seed: u64) -> IntegrateConfig {
@@ -258,6 +339,26 @@ impl MetaConfig {
             decay_every: self.decay_every,
             seed,
         }
+    }
+}
+
+/// The divergence of a meta integration: of Q-networks (DQN) or of Gaussian actors (SAC).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[serde(untagged)]
+pub enum Divergence {
+    Q(QDivergence),
+    Policy(PolicyDivergence),
+}
+
+/// A divergence by name for Gaussian meta actors.
+pub fn parse_policy_divergence(name: &str) -> Result<PolicyDivergence> {
+    match name {
+        "kl" => Ok(PolicyDivergence::Kl),
+        "wd" => Ok(PolicyDivergence::Wd),
+        "q-l2" | "ql2" | "q-l2-all" => Err(PipelineError::Config(format!(
+            "divergence `{name}` regresses Q-values of a Q-network meta learner (DQN); a SAC meta learner is an actor: use kl or wd"
+        ))),
+        other => Err(PipelineError::Config(format!("unknown divergence `{other}`: use kl or wd for SAC"))),
     }
 }
 
@@ -318,9 +419,15 @@ impl RunConfig {
             PipelineError::Config(m) => m,
             other => other.to_string(),
         };
-        self.learner.dqn().map_err(inner)?;
+        let kind = self.learner.kind().map_err(inner)?;
         self.warmup.rule(0).map_err(inner)?;
-        self.meta.divergence().map_err(inner)?;
+        self.meta.divergence_for(&kind).map_err(inner)?;
+        if matches!(kind, LearnerKind::Sac(_)) && self.method == Method::LargeBuffer {
+            return Err("method = largebuffer runs DQN only so far (its replay is rebuilt from byte observations)".into());
+        }
+        if !(self.learner.reward_scale() > 0.0 && self.learner.reward_scale().is_finite()) {
+            return Err(format!("learner.reward_scale = {}: must be a positive number", self.learner.reward_scale()));
+        }
         if !matches!(self.meta.capacity_policy.as_str(), "balanced" | "fifo") {
             return Err(format!("meta.capacity_policy = `{}`: use balanced or fifo", self.meta.capacity_policy));
         }

@@ -17,22 +17,23 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use fame_envs::{ActionRef, Env, ObsRef, Space};
+use fame_envs::{ActionRef, Env, ObsRef};
 use fame_storage::manifest::Status;
 use fame_storage::{
-    BatchRows, EpisodeRow, EvalRow, Learner, Manifest, Phase, RunDir, Spaces, StepRow, Table,
-    TableWriter, Value, WriterOptions,
+    BatchRows, EpisodeRow, EvalRow, Learner, Manifest, Phase, RunDir, Spaces, StepRow, Table, TableWriter, Value,
+    WriterOptions,
 };
 use fame_trainers::rng::Rng;
 use fame_trainers::warmup::{decide, Choice, Decision};
-use fame_trainers::{BcRegulariser, Dqn, QNet};
 use serde::Serialize;
 
-use crate::checkpoints::{config_hash, load_qnet, require_qnet, save_qnet};
+use crate::checkpoints::{config_hash, load_policy, require_policy, Policy};
 use crate::config::{Method, RunConfig};
 use crate::curate::{curate_task, CapacityPolicy, CurateOptions};
-use crate::evaluate::{eval_mode, evaluate, BatchPolicy, EvalRecord, GreedyQ};
+use crate::evaluate::{eval_mode, evaluate, BatchPolicy, EvalRecord};
+use crate::fast::Fast;
 use crate::integrate::{integrate_task, write_json};
+use crate::policy::{Greedy, ObsBuf};
 use crate::progress::Progress;
 use crate::{for_each_batch, storage_space, PipelineError, Result};
 
@@ -75,9 +76,16 @@ fn task_seed(run_seed: u64, k: u16) -> u64 {
 }
 
 /// The seed of the evaluation episodes on task j (the same for every checkpoint, so they compare on the
-/// same starts).
+/// same starts; episode i adds i).
 pub(crate) fn eval_seed(run_seed: u64, j: u16) -> u64 {
-    Rng::new(run_seed ^ 0xE7A1_5EED_0000_0000 ^ j as u64).next_u64()
+    reset_seed(Rng::new(run_seed ^ 0xE7A1_5EED_0000_0000 ^ j as u64).next_u64())
+}
+
+/// An environment reset seed from a mixed 64-bit value: its top 31 bits, since some environments take
+/// only 32-bit seeds (Meta-World seeds numpy's legacy generator, ALE an int), with room to add episode
+/// numbers.
+fn reset_seed(mixed: u64) -> u64 {
+    mixed >> 33
 }
 
 /// Runs (or resumes) a continual run.
@@ -85,7 +93,7 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunSummary> {
     fame_trainers::init_threads();
     let timer = Instant::now();
     let ids = cfg.task_ids().map_err(PipelineError::Config)?;
-    let dqn = cfg.learner.dqn()?;
+    cfg.learner.kind()?;
     let resolved = serde_json::to_value(cfg).expect("a config serialises");
     let run = RunDir::new(&opts.out);
 
@@ -149,7 +157,7 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunSummary> {
     for k in start..ids.len() as u16 {
         manifest.sequence[k as usize].status = Status::Running;
         manifest.save(&run)?;
-        let steps = run_task(cfg, &dqn, &run, &manifest, &spaces, k, &mut progress)?;
+        let steps = run_task(cfg, &run, &manifest, &spaces, k, &mut progress)?;
         let t = &mut manifest.sequence[k as usize];
         t.status = Status::Complete;
         t.steps_done = steps;
@@ -222,11 +230,19 @@ fn clean_from(run: &RunDir, from: u16) -> Result<()> {
     Ok(())
 }
 
-/// The observation bytes of the environment (the loop runs Q-network learners on byte observations).
-fn obs_bytes(env: &dyn Env) -> &[u8] {
-    match env.observation() {
-        ObsRef::U8(o) => o,
-        ObsRef::F32(_) => unreachable!("checked when the learner was built"),
+/// An observation as a stored value.
+fn value(obs: ObsRef<'_>) -> Value<'_> {
+    match obs {
+        ObsRef::U8(o) => Value::Bytes(o),
+        ObsRef::F32(o) => Value::Floats(o),
+    }
+}
+
+/// An action as a stored value.
+fn stored_action(a: ActionRef<'_>) -> fame_storage::Action<'_> {
+    match a {
+        ActionRef::Discrete(a) => fame_storage::Action::Discrete(a),
+        ActionRef::Continuous(v) => fame_storage::Action::Continuous(v),
     }
 }
 
@@ -245,7 +261,8 @@ struct Recorder<'a> {
     episode_start: u64,
     ret: f64,
     reset_seed: Option<u64>,
-    obs: Vec<u8>,
+    /// The observation the last step acted on.
+    obs: ObsBuf,
     /// Returns of the training episodes of this task, in order.
     train_returns: Vec<f64>,
 }
@@ -255,10 +272,10 @@ impl Recorder<'_> {
     /// environment or by `cap`), and returns the step with the finished episode's return. After an
     /// episode's end the environment still shows its final observation (the true next state of the last
     /// transition, which a truncated transition bootstraps from); call [`Recorder::begin_episode`] next.
-    fn step(&mut self, env: &mut dyn Env, action: usize, phase: Phase, learner: Learner, cap: Option<u32>, last: bool) -> Result<(fame_envs::Step, Option<f64>)> {
-        self.obs.clear();
-        self.obs.extend_from_slice(obs_bytes(env));
-        let step = env.step(ActionRef::Discrete(action as i64))?;
+    /// The observation acted on stays in `self.obs`.
+    fn step(&mut self, env: &mut dyn Env, action: ActionRef<'_>, phase: Phase, learner: Learner, cap: Option<u32>, last: bool) -> Result<(fame_envs::Step, Option<f64>)> {
+        self.obs.set(env.observation());
+        let step = env.step(action)?;
         self.ret += step.reward;
         let capped = cap.is_some_and(|c| self.frame + 1 >= c);
         let truncated = step.truncated || ((capped || last) && !step.terminated);
@@ -273,8 +290,8 @@ impl Recorder<'_> {
             phase,
             learner,
             seed: self.seed,
-            observation: Value::Bytes(&self.obs),
-            action: fame_storage::Action::Discrete(action as i64),
+            observation: value(self.obs.as_ref()),
+            action: stored_action(action),
             reward: step.reward as f32,
             terminated: step.terminated,
             truncated,
@@ -299,7 +316,7 @@ impl Recorder<'_> {
                 success: step.success,
                 terminated: step.terminated,
                 truncated,
-                final_observation: Value::Bytes(obs_bytes(env)),
+                final_observation: value(env.observation()),
             })?;
             finished = Some(self.ret);
             if phase == Phase::Train {
@@ -322,13 +339,14 @@ impl Recorder<'_> {
     }
 }
 
-/// Plays `steps` steps with a greedy policy (a warm-up candidate), storing every transition in the
-/// learner's replay buffer. Returns the finished episodes' returns.
+/// Plays `steps` steps with a greedy (deterministic) policy, a warm-up candidate, storing every
+/// transition in the learner's replay buffer. Returns the finished episodes' returns.
+#[allow(clippy::too_many_arguments)]
 fn play_candidate(
     rec: &mut Recorder<'_>,
     env: &mut dyn Env,
     policy: &mut dyn BatchPolicy,
-    fast: &mut Dqn,
+    fast: &mut Fast,
     steps: u64,
     cap: u32,
     learner: Learner,
@@ -336,15 +354,14 @@ fn play_candidate(
 ) -> Result<Vec<f64>> {
     rec.begin_episode(env, Some(seed))?;
     let mut returns = Vec::new();
-    let mut act = [0usize];
+    let mut act = crate::policy::ActionBatch::Discrete(Vec::new());
     for i in 0..steps {
-        policy.actions(obs_bytes(env), 1, &mut act)?;
-        let obs = obs_bytes(env).to_vec();
+        policy.actions(env.observation(), 1, &mut act)?;
         // The candidate's last step closes its episode as truncated: not a return unless it also ended
         // the episode (terminated, or reached the cap).
         let last = i + 1 == steps;
-        let (step, finished) = rec.step(env, act[0], Phase::Warmup, learner, Some(cap), last)?;
-        fast.remember(&obs, act[0], step.reward as f32, obs_bytes(env), step.terminated);
+        let (step, finished) = rec.step(env, act.get(0), Phase::Warmup, learner, Some(cap), last)?;
+        fast.remember(rec.obs.as_ref(), act.get(0), step.reward, env.observation(), step.terminated)?;
         match finished {
             Some(r) if !last || step.terminated || rec.frame >= cap => returns.push(r),
             _ => {}
@@ -359,7 +376,7 @@ fn play_candidate(
 /// Puts every stored transition of tasks `0..k` into the learner's replay buffer, in the order they were
 /// taken: the steps table holds them all (the next observation is the next row's, or the episode's final
 /// observation at its end), so a LargeBuffer run needs no state beyond its run directory.
-fn refill_replay(run: &RunDir, k: u16, fast: &mut Dqn) -> Result<()> {
+fn refill_replay(run: &RunDir, k: u16, fast: &mut fame_trainers::Dqn) -> Result<()> {
     let mut finals: std::collections::HashMap<u64, Vec<u8>> = Default::default();
     for j in 0..k {
         for_each_batch(run, Table::Episodes, Some(j), |rows: &BatchRows<'_>| {
@@ -398,34 +415,23 @@ fn refill_replay(run: &RunDir, k: u16, fast: &mut Dqn) -> Result<()> {
 }
 
 /// Runs task k from its start; returns the environment steps taken.
-fn run_task(
-    cfg: &RunConfig,
-    dqn_cfg: &fame_trainers::DqnConfig,
-    run: &RunDir,
-    manifest: &Manifest,
-    spaces: &Spaces,
-    k: u16,
-    progress: &mut Progress,
-) -> Result<u64> {
+fn run_task(cfg: &RunConfig, run: &RunDir, manifest: &Manifest, spaces: &Spaces, k: u16, progress: &mut Progress) -> Result<u64> {
     let entry = &manifest.sequence[k as usize];
     let seed = task_seed(cfg.seed, k);
     let mut env = fame_envs::make(&entry.name)?;
-    let mut dqn_cfg = dqn_cfg.clone();
-    if cfg.method == Method::LargeBuffer {
-        dqn_cfg.replay_capacity *= manifest.sequence.len();
+    let large = cfg.method == Method::LargeBuffer;
+    let mut fast = Fast::new(cfg, env.as_ref(), seed, if large { manifest.sequence.len() } else { 1 })?;
+    if large {
+        let dqn = fast.dqn_mut().ok_or_else(|| PipelineError::Config("method = largebuffer runs DQN only".into()))?;
+        refill_replay(run, k, dqn)?;
     }
-    let mut fast = Dqn::for_env(dqn_cfg, env.as_ref(), seed).map_err(PipelineError::Config)?;
-    if cfg.method == Method::LargeBuffer {
-        refill_replay(run, k, &mut fast)?;
+    let previous_fast = if k > 0 { Some(require_policy(run, Learner::Fast, k - 1)?) } else { None };
+    let previous_meta = if k > 0 && cfg.method == Method::Fame { load_policy(run, Learner::Meta, k - 1)? } else { None };
+    if let Some(p) = &previous_fast {
+        fast.check_fits(p, &format!("task {k}: the fast checkpoint of task {}", k - 1))?;
     }
-    let net_cfg = *fast.net_config();
-    let learn = |e: candle_core::Error| PipelineError::Learner(e.to_string());
-    let previous_fast = if k > 0 { Some(require_qnet(run, Learner::Fast, k - 1)?) } else { None };
-    let previous_meta = if k > 0 && cfg.method == Method::Fame { load_qnet(run, Learner::Meta, k - 1)? } else { None };
-    for net in previous_fast.iter().chain(previous_meta.iter()) {
-        if net.config() != &net_cfg {
-            return Err(PipelineError::Invalid(format!("task {k}: the stored network {:?} is not the configured {:?}", net.config(), net_cfg)));
-        }
+    if let Some(p) = &previous_meta {
+        fast.check_fits(p, &format!("task {k}: the meta checkpoint of task {}", k - 1))?;
     }
 
     let options = WriterOptions::default();
@@ -444,7 +450,7 @@ fn run_task(
         episode_start: 0,
         ret: 0.0,
         reset_seed: None,
-        obs: Vec::new(),
+        obs: ObsBuf::like(env.observation()),
         train_returns: Vec::new(),
     };
     let label = format!("task {}/{} {}", k + 1, manifest.sequence.len(), entry.name);
@@ -456,15 +462,14 @@ fn run_task(
         (Method::Finetune | Method::LargeBuffer, Some(_)) => Choice::Fast,
         (Method::Fame, Some(prev)) => {
             let w = &cfg.warmup;
-            let fresh = QNet::new(net_cfg, &mut Rng::new(0), &candle_core::Device::Cpu).map_err(learn)?;
-            fresh.copy_from(fast.online()).map_err(learn)?;
-            let s = seed ^ 0xA5A5;
-            let fast_returns = play_candidate(&mut rec, env.as_mut(), &mut GreedyQ(prev), &mut fast, w.steps, w.episode_cap, Learner::Fast, s)?;
+            let fresh = fast.policy()?;
+            let s = reset_seed(seed ^ 0xA5A5);
+            let fast_returns = play_candidate(&mut rec, env.as_mut(), &mut Greedy(prev), &mut fast, w.steps, w.episode_cap, Learner::Fast, s)?;
             let meta_returns = match &previous_meta {
-                Some(m) => Some(play_candidate(&mut rec, env.as_mut(), &mut GreedyQ(m), &mut fast, w.steps, w.episode_cap, Learner::Meta, s + 1)?),
+                Some(m) => Some(play_candidate(&mut rec, env.as_mut(), &mut Greedy(m), &mut fast, w.steps, w.episode_cap, Learner::Meta, s + 1)?),
                 None => None,
             };
-            let reset_returns = play_candidate(&mut rec, env.as_mut(), &mut GreedyQ(&fresh), &mut fast, w.steps, w.episode_cap, Learner::Fresh, s + 2)?;
+            let reset_returns = play_candidate(&mut rec, env.as_mut(), &mut Greedy(&fresh), &mut fast, w.steps, w.episode_cap, Learner::Fresh, s + 2)?;
             let d = decide(w.rule(seed)?, &fast_returns, meta_returns.as_deref(), &reset_returns);
             let record = serde_json::json!({
                 "task_position": k, "task_name": entry.name, "decision": d,
@@ -477,27 +482,17 @@ fn run_task(
             c
         }
     };
-    match choice {
-        Choice::Fast => fast.load_parameters(&previous_fast.as_ref().unwrap().named_parameters().map_err(learn)?).map_err(PipelineError::Learner)?,
-        Choice::Meta => {
-            let teacher = previous_meta.expect("meta was a candidate");
-            let until = fast.env_steps() + cfg.warmup.bc_steps;
-            fast.set_bc(Some(BcRegulariser { teacher, lambda: cfg.warmup.lambda, tau: cfg.warmup.tau, until_env_step: until }))
-                .map_err(PipelineError::Learner)?;
-        }
-        Choice::Reset => {}
-    }
+    fast.adopt(choice, run, k, previous_meta, cfg)?;
 
     // (2) Training for the rest of the budget.
     let train_steps = entry.steps - rec.task_step;
-    rec.begin_episode(env.as_mut(), Some(seed))?;
+    rec.begin_episode(env.as_mut(), Some(reset_seed(seed)))?;
     progress.restart();
     for t in 0..train_steps {
-        let obs = obs_bytes(env.as_ref()).to_vec();
-        let action = fast.behaviour_action(&obs).map_err(learn)?;
+        let action = fast.behaviour(env.observation())?;
         let last = t + 1 == train_steps;
-        let (step, finished) = rec.step(env.as_mut(), action, Phase::Train, Learner::Fast, None, last)?;
-        fast.observe(&obs, action, step.reward as f32, obs_bytes(env.as_ref()), step.terminated).map_err(learn)?;
+        let (step, finished) = rec.step(env.as_mut(), action.as_ref(), Phase::Train, Learner::Fast, None, last)?;
+        fast.observe(rec.obs.as_ref(), action.as_ref(), step.reward, env.observation(), step.terminated)?;
         if finished.is_some() && !last {
             rec.begin_episode(env.as_mut(), None)?;
         }
@@ -511,7 +506,7 @@ fn run_task(
     rec.episodes.finish()?;
 
     // (3) The fast learner's checkpoint.
-    save_qnet(run, manifest, Learner::Fast, k, &net_cfg, &fast.parameters().map_err(learn)?)?;
+    fast.save(run, manifest, k)?;
 
     // (4) Knowledge integration, by the batch jobs.
     let mut integration = None;
@@ -523,9 +518,9 @@ fn run_task(
     }
 
     // (5) Evaluation of this task's checkpoints on every task.
-    let mut learners = vec![(Learner::Fast, require_qnet(run, Learner::Fast, k)?)];
+    let mut learners = vec![(Learner::Fast, require_policy(run, Learner::Fast, k)?)];
     if cfg.method == Method::Fame {
-        learners.push((Learner::Meta, require_qnet(run, Learner::Meta, k)?));
+        learners.push((Learner::Meta, require_policy(run, Learner::Meta, k)?));
     }
     let scores = evaluate_checkpoints(run, manifest, spaces, k, &learners, &cfg.eval, cfg.seed)?;
     let own = |role: Learner| scores.iter().find(|s| s.0 == role && s.1 == k).map(|s| s.2);
@@ -554,13 +549,13 @@ pub(crate) fn evaluate_checkpoints(
     manifest: &Manifest,
     spaces: &Spaces,
     k: u16,
-    learners: &[(Learner, QNet)],
+    learners: &[(Learner, Policy)],
     e: &crate::config::EvalConfig,
     run_seed: u64,
 ) -> Result<Vec<(Learner, u16, f64)>> {
     // Every (checkpoint, task) pair is independent: two workers (this project's machines have 2 cores,
     // candle runs single-threaded), results written in a fixed order.
-    let jobs: Vec<(&Learner, &QNet, &fame_storage::TaskEntry)> =
+    let jobs: Vec<(&Learner, &Policy, &fame_storage::TaskEntry)> =
         learners.iter().flat_map(|(role, net)| manifest.sequence.iter().map(move |t| (role, net, t))).collect();
     let next = std::sync::atomic::AtomicUsize::new(0);
     let results: Vec<std::sync::Mutex<Option<Result<Vec<crate::evaluate::EpisodeResult>>>>> =
@@ -570,7 +565,7 @@ pub(crate) fn evaluate_checkpoints(
             scope.spawn(|| loop {
                 let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                 let Some((_, net, task)) = jobs.get(i) else { break };
-                let r = evaluate(&task.name, &mut GreedyQ(net), e.episodes, e.episode_cap, e.epsilon, eval_seed(run_seed, task.position));
+                let r = evaluate(&task.name, &mut Greedy(net), e.episodes, e.episode_cap, e.epsilon, eval_seed(run_seed, task.position));
                 *results[i].lock().unwrap() = Some(r);
             });
         }
@@ -668,13 +663,5 @@ impl RunSummary {
             fmt(avg(&self.final_meta))
         );
         s
-    }
-}
-
-/// Guard: the loop trains Q-networks on byte observations with discrete actions.
-pub fn check_env(env: &dyn Env) -> Result<()> {
-    match (env.observation_space(), env.action_space()) {
-        (Space::Box { .. }, Space::Discrete { .. }) => Ok(()),
-        (o, a) => Err(PipelineError::Config(format!("`{}`: the continual loop runs DQN on MinAtar-like tasks; it has {o} and {a}", env.id()))),
     }
 }

@@ -10,6 +10,7 @@ use fame_storage::{Action, BatchRows, MetaRow, Phase, RunDir, StepRow, Table, Ta
 use polars::prelude::*;
 use serde::Serialize;
 
+use crate::policy::{ActionBatch, ObsBuf};
 use crate::{for_each_batch, PipelineError, Result};
 
 /// What a curation keeps.
@@ -168,39 +169,54 @@ fn keep_thresholds(indices: &BTreeMap<u16, Vec<u64>>, opts: &CurateOptions) -> B
     out
 }
 
-/// The meta buffer after task k as plain data: observation bytes, actions and source task positions.
+/// The meta buffer after task k as plain data: observations (`obs_len` values each), actions and source
+/// task positions.
 pub struct MetaBuffer {
-    pub obs: Vec<u8>,
-    pub actions: Vec<u32>,
+    pub obs: ObsBuf,
+    pub actions: ActionBatch,
     pub tasks: Vec<u16>,
     pub obs_len: usize,
 }
 
 /// Reads `meta_buffer/after_task=k` of `dir`.
 pub fn read_meta_buffer(dir: &RunDir, k: u16) -> Result<MetaBuffer> {
-    let mut b = MetaBuffer { obs: Vec::new(), actions: Vec::new(), tasks: Vec::new(), obs_len: 0 };
+    let mut b: Option<MetaBuffer> = None;
     for_each_batch(dir, Table::MetaBuffer, Some(k), |rows: &BatchRows<'_>| {
         for r in rows.iter::<MetaRow>() {
             let r = r?;
-            match (r.observation, r.action) {
-                (fame_storage::Value::Bytes(o), Action::Discrete(a)) => {
-                    b.obs_len = o.len();
-                    b.obs.extend_from_slice(o);
-                    b.actions.push(a as u32);
-                    b.tasks.push(r.source_task_position);
-                }
-                _ => return Err("the meta buffer of a Q-network learner needs byte observations and discrete actions".into()),
+            let (len, dim) = (match r.observation { fame_storage::Value::Bytes(o) => o.len(), fame_storage::Value::Floats(o) => o.len() }, match r.action { Action::Discrete(_) => 0, Action::Continuous(v) => v.len() });
+            let b = b.get_or_insert_with(|| MetaBuffer {
+                obs: match r.observation {
+                    fame_storage::Value::Bytes(_) => ObsBuf::U8(Vec::new()),
+                    fame_storage::Value::Floats(_) => ObsBuf::F32(Vec::new()),
+                },
+                actions: if dim == 0 { ActionBatch::Discrete(Vec::new()) } else { ActionBatch::Continuous { dim, values: Vec::new() } },
+                tasks: Vec::new(),
+                obs_len: len,
+            });
+            if len != b.obs_len {
+                return Err(format!("observations of {len} and {} values in one meta buffer", b.obs_len));
             }
+            match (&mut b.obs, r.observation) {
+                (ObsBuf::U8(v), fame_storage::Value::Bytes(o)) => v.extend_from_slice(o),
+                (ObsBuf::F32(v), fame_storage::Value::Floats(o)) => v.extend_from_slice(o),
+                _ => return Err("byte and float observations in one meta buffer".into()),
+            }
+            match (&mut b.actions, r.action) {
+                (ActionBatch::Discrete(v), Action::Discrete(a)) => v.push(usize::try_from(a).map_err(|_| format!("negative action {a}"))?),
+                (ActionBatch::Continuous { dim, values }, Action::Continuous(a)) if a.len() == *dim => values.extend_from_slice(a),
+                _ => return Err("actions of different kinds or sizes in one meta buffer".into()),
+            }
+            b.tasks.push(r.source_task_position);
         }
         Ok(())
     })?;
-    if b.actions.is_empty() {
-        return Err(PipelineError::Invalid(format!(
+    b.ok_or_else(|| {
+        PipelineError::Invalid(format!(
             "{}: the meta buffer after task {k} is missing or empty (run `fame curate` first)",
             dir.partition_dir(Table::MetaBuffer, k).display()
-        )));
-    }
-    Ok(b)
+        ))
+    })
 }
 
 #[cfg(test)]

@@ -3,28 +3,12 @@
 //! steps on MinAtar). Each episode's environment is reset with its own seed, so an evaluation is fixed
 //! by its seed whatever the policy.
 
-use fame_envs::{ActionRef, Env, ObsRef};
+use fame_envs::{Env, Space};
 use fame_storage::{EvalMode, EvalRow, Learner, TaskEntry};
 
-use crate::{PipelineError, Result};
-
-/// A policy over batches of byte observations: writes one discrete action per observation.
-pub trait BatchPolicy {
-    fn actions(&mut self, obs: &[u8], n: usize, out: &mut [usize]) -> Result<()>;
-}
-
-/// The greedy policy of a Q-network in candle.
-pub struct GreedyQ<'a>(pub &'a fame_trainers::QNet);
-
-impl BatchPolicy for GreedyQ<'_> {
-    fn actions(&mut self, obs: &[u8], n: usize, out: &mut [usize]) -> Result<()> {
-        let greedy = fame_trainers::meta::greedy_actions(self.0, obs, n).map_err(|e| PipelineError::Learner(e.to_string()))?;
-        for (o, a) in out.iter_mut().zip(greedy) {
-            *o = a as usize;
-        }
-        Ok(())
-    }
-}
+pub use crate::policy::{ActionBatch, BatchPolicy, GreedyQ};
+use crate::policy::ObsBuf;
+use crate::Result;
 
 /// How an evaluation with exploration rate `epsilon` chose its actions.
 pub fn eval_mode(epsilon: f64) -> EvalMode {
@@ -44,7 +28,8 @@ pub struct EpisodeResult {
 }
 
 /// Plays `episodes` episodes of `env_id` (each reset with `seed + i`) with `policy`, taking a uniformly
-/// random action with probability `epsilon`, cutting episodes at `cap` steps.
+/// random action with probability `epsilon` (for a box action space, uniform within its bounds), cutting
+/// episodes at `cap` steps.
 pub fn evaluate(
     env_id: &str,
     policy: &mut dyn BatchPolicy,
@@ -55,39 +40,30 @@ pub fn evaluate(
 ) -> Result<Vec<EpisodeResult>> {
     let n = episodes as usize;
     let mut envs: Vec<Box<dyn Env>> = (0..n).map(|_| fame_envs::make(env_id)).collect::<std::result::Result<_, _>>()?;
-    let actions_n = match envs[0].action_space() {
-        fame_envs::Space::Discrete { n } => *n as usize,
-        other => return Err(PipelineError::Invalid(format!("evaluation needs discrete actions; `{env_id}` has {other:?}"))),
-    };
+    let space = envs[0].action_space().clone();
     for (i, env) in envs.iter_mut().enumerate() {
         env.reset(Some(seed.wrapping_add(i as u64)))?;
     }
-    let obs_len = match envs[0].observation() {
-        ObsRef::U8(o) => o.len(),
-        ObsRef::F32(_) => return Err(PipelineError::Invalid(format!("evaluation needs byte observations; `{env_id}` gives floats"))),
-    };
     let mut rng = fame_trainers::rng::Rng::new(seed ^ 0xE7A1_0000_0000_0001);
     let mut results: Vec<Option<EpisodeResult>> = vec![None; n];
     let mut returns = vec![0.0f64; n];
     let mut success: Vec<Option<bool>> = vec![None; n];
     let mut running: Vec<usize> = (0..n).collect();
-    let mut batch = Vec::with_capacity(n * obs_len);
-    let mut acts = vec![0usize; n];
+    let mut batch = ObsBuf::like(envs[0].observation());
+    let mut acts = ActionBatch::Discrete(Vec::new());
+    let mut random = Vec::new();
     let mut length = 0u32;
     while !running.is_empty() {
         batch.clear();
         for &i in &running {
-            match envs[i].observation() {
-                ObsRef::U8(o) => batch.extend_from_slice(o),
-                ObsRef::F32(_) => unreachable!("checked above"),
-            }
+            batch.extend(envs[i].observation());
         }
-        policy.actions(&batch, running.len(), &mut acts[..running.len()])?;
+        policy.actions(batch.as_ref(), running.len(), &mut acts)?;
         length += 1;
         let mut still = Vec::with_capacity(running.len());
         for (k, &i) in running.iter().enumerate() {
-            let a = if epsilon > 0.0 && rng.uniform() < epsilon { rng.below(actions_n as u64) as usize } else { acts[k] };
-            let step = envs[i].step(ActionRef::Discrete(a as i64))?;
+            let action = if epsilon > 0.0 && rng.uniform() < epsilon { random_action(&space, &mut rng, &mut random) } else { acts.get(k) };
+            let step = envs[i].step(action)?;
             returns[i] += step.reward;
             if let Some(s) = step.success {
                 success[i] = Some(success[i].unwrap_or(false) || s);
@@ -101,6 +77,34 @@ pub fn evaluate(
         running = still;
     }
     Ok(results.into_iter().map(|r| r.expect("every episode finished")).collect())
+}
+
+/// A uniformly random action of `space` (its values written into `buf` for a box).
+pub(crate) fn random_action<'a>(space: &Space, rng: &mut fame_trainers::rng::Rng, buf: &'a mut Vec<f32>) -> fame_envs::ActionRef<'a> {
+    match space {
+        Space::Discrete { n } => fame_envs::ActionRef::Discrete(rng.below(*n) as i64),
+        Space::Box { shape, low, high, .. } => {
+            let dim: usize = shape.iter().product();
+            buf.clear();
+            for i in 0..dim {
+                let (lo, hi) = (bound(low, i, -1.0), bound(high, i, 1.0));
+                buf.push((lo + rng.uniform() * (hi - lo)) as f32);
+            }
+            fame_envs::ActionRef::Continuous(buf)
+        }
+    }
+}
+
+fn bound(b: &fame_envs::Bound, i: usize, default: f64) -> f64 {
+    let v = match b {
+        fame_envs::Bound::Scalar(v) => *v as f64,
+        fame_envs::Bound::PerElement(v) => v.get(i).map_or(default, |&x| x as f64),
+    };
+    if v.is_finite() {
+        v
+    } else {
+        default
+    }
 }
 
 /// One row of the `evals` table, owned.

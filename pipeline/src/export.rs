@@ -1,19 +1,20 @@
-//! `fame export`: every Q-network checkpoint of a run (or of a variant, which holds meta checkpoints only)
-//! as an ONNX model, `model.onnx` beside its `model.safetensors`, so that it runs in ONNX Runtime without
-//! this project's code (`fame eval`, `onnxruntime` in Python). The graph and the network's own metadata
-//! come from `fame_trainers::export::qnet_onnx`; this job adds where the checkpoint comes from (keys below).
+//! `fame export`: every checkpoint of a run (or of a variant, which holds meta checkpoints only) as an
+//! ONNX model, `model.onnx` beside its `model.safetensors`, so that it runs in ONNX Runtime without this
+//! project's code (`fame eval`, `onnxruntime` in Python). The graph and the network's own metadata come
+//! from `fame_trainers::export` (`qnet_onnx` for DQN, `sac_actor_onnx` for a SAC checkpoint's actor); this
+//! job adds where the checkpoint comes from (keys below).
 
 use std::path::{Path, PathBuf};
 
 use fame_storage::{Checkpoint, Checkpoints, Learner, Manifest, RunDir};
 
-use crate::checkpoints::require_qnet;
+use crate::checkpoints::{require_policy, Policy};
 use crate::{PipelineError, Result};
 
 /// The file name of an exported checkpoint, inside the checkpoint's directory.
 pub const MODEL_ONNX: &str = "model.onnx";
 
-/// The metadata keys [`export_checkpoint`] adds to those of `qnet_onnx` (`fame_trainers::export::METADATA_KEYS`).
+/// The metadata keys [`export_checkpoint`] adds to the network's own (`fame_trainers::export::METADATA_KEYS`).
 pub const RUN_METADATA_KEYS: [&str; 7] = [
     "fame:role",
     "fame:task_position",
@@ -56,7 +57,7 @@ pub(crate) fn card_role(ckpt: &Checkpoint) -> Result<Learner> {
 /// Writes `model.onnx` of one checkpoint of `dir` (the run or a variant; `manifest` is the run's).
 pub fn export_checkpoint(dir: &RunDir, manifest: &Manifest, ckpt: &Checkpoint) -> Result<PathBuf> {
     let role = card_role(ckpt)?;
-    let net = require_qnet(dir, role, ckpt.card.task_position)?;
+    let policy = require_policy(dir, role, ckpt.card.task_position)?;
     let metadata: Vec<(String, String)> = RUN_METADATA_KEYS
         .iter()
         .map(|k| k.to_string())
@@ -72,7 +73,11 @@ pub fn export_checkpoint(dir: &RunDir, manifest: &Manifest, ckpt: &Checkpoint) -
         .collect();
     let path = model_path(ckpt);
     let bad = |detail: String| PipelineError::Invalid(format!("{}: {detail}", path.display()));
-    let model = fame_trainers::export::qnet_onnx(&net, &metadata).map_err(|e| bad(e.to_string()))?;
+    let model = match &policy {
+        Policy::Q(net) => fame_trainers::export::qnet_onnx(net, &metadata),
+        Policy::Gaussian(actor) => fame_trainers::export::sac_actor_onnx(actor, &metadata),
+    }
+    .map_err(|e| bad(e.to_string()))?;
     model.write(&path).map_err(|e| bad(e.to_string()))?;
     Ok(path)
 }

@@ -1,26 +1,30 @@
 //! `fame integrate`: trains the chain of meta learners task by task from the stored meta buffers and
 //! fast-learner checkpoints, with no environment. The meta learner after task k starts from the one after
-//! task k-1 and is fitted to the buffer after task k (`fame_trainers::meta`). Run into a variant
+//! task k-1 and is fitted to the buffer after task k: a Q-network for DQN runs (`fame_trainers::meta`:
+//! kl, q-l2, q-l2-all), a Gaussian actor for SAC runs (`fame_trainers::meta_policy`: kl, wd). Run into a variant
 //! (`variants/<name>/`), it writes only there and reads the run's files: swapping the divergence of a
 //! finished run is one command.
 
 use candle_core::Device;
 use fame_storage::{Learner, Manifest, RunDir, Table};
 use fame_trainers::meta::{greedy_actions, integrate, q_at, IntegrationReport, MetaBatchSource, QDivergence};
+use fame_trainers::meta_policy::{integrate_actor, PolicyDivergence, PolicyMetaSource};
 use fame_trainers::rng::Rng;
+use fame_trainers::sac::Actor;
 use fame_trainers::QNet;
 use serde::Serialize;
 
-use crate::checkpoints::{require_qnet, save_qnet};
-use crate::config::{MetaActions, MetaConfig};
-use crate::curate::read_meta_buffer;
+use crate::checkpoints::{require_actor, require_policy, require_qnet, save_actor, save_qnet, Policy};
+use crate::config::{parse_policy_divergence, Divergence, MetaActions, MetaConfig};
+use crate::curate::{read_meta_buffer, MetaBuffer};
+use crate::policy::{ActionBatch, ObsBuf};
 use crate::{PipelineError, Result};
 
 /// The integration of one task, as recorded in `integration/after_task=NN.json`.
 #[derive(Clone, Debug, Serialize)]
 pub struct IntegrationRecord {
     pub after_task: u16,
-    pub divergence: QDivergence,
+    pub divergence: Divergence,
     pub actions: MetaActions,
     pub buffer_from: String,
     #[serde(flatten)]
@@ -33,13 +37,60 @@ pub fn integration_seed(run_seed: u64, k: u16) -> u64 {
 }
 
 /// Integrates the meta learner after task `k` into `target` (the run itself or a variant of `source`).
+/// The kind of meta learner follows the run's fast checkpoints.
 pub fn integrate_task(source: &RunDir, target: &RunDir, manifest: &Manifest, k: u16, meta: &MetaConfig) -> Result<IntegrationRecord> {
-    let div = meta.divergence()?;
-    let fast_k = require_qnet(source, Learner::Fast, k)?;
-    let cfg = *fast_k.config();
     // The variant's own buffer if it curated one, else the run's.
     let buffer_dir = if target.partition_dir(Table::MetaBuffer, k).exists() { target } else { source };
     let buf = read_meta_buffer(buffer_dir, k)?;
+    let (divergence, report) = match require_policy(source, Learner::Fast, k)? {
+        Policy::Q(fast_k) => {
+            let div = meta.divergence()?;
+            (Divergence::Q(div), integrate_q(source, target, manifest, k, meta, div, fast_k, &buf)?)
+        }
+        Policy::Gaussian(fast_k) => {
+            let div = parse_policy_divergence(&meta.divergence)?;
+            (Divergence::Policy(div), integrate_gaussian(source, target, manifest, k, meta, div, fast_k, &buf)?)
+        }
+    };
+    let record = IntegrationRecord { after_task: k, divergence, actions: meta.actions, buffer_from: buffer_dir.root().display().to_string(), report };
+    let path = target.root().join("integration").join(format!("after_task={k:02}.json"));
+    write_json(&path, &record)?;
+    Ok(record)
+}
+
+fn learn(e: candle_core::Error) -> PipelineError {
+    PipelineError::Learner(e.to_string())
+}
+
+/// The index range of source task `t`'s samples (a buffer holds each task's samples together).
+fn range_of(tasks: &[u16], t: u16) -> std::ops::Range<usize> {
+    let start = tasks.iter().position(|&x| x == t).unwrap();
+    let end = tasks.iter().rposition(|&x| x == t).unwrap() + 1;
+    start..end
+}
+
+/// The buffer's source tasks in order.
+fn source_tasks(tasks: &[u16]) -> Vec<u16> {
+    let mut v = tasks.to_vec();
+    v.dedup();
+    v
+}
+
+#[allow(clippy::too_many_arguments)]
+fn integrate_q(
+    source: &RunDir,
+    target: &RunDir,
+    manifest: &Manifest,
+    k: u16,
+    meta: &MetaConfig,
+    div: QDivergence,
+    fast_k: QNet,
+    buf: &MetaBuffer,
+) -> Result<IntegrationReport> {
+    let cfg = *fast_k.config();
+    let (ObsBuf::U8(obs), ActionBatch::Discrete(stored)) = (&buf.obs, &buf.actions) else {
+        return Err(PipelineError::Invalid(format!("meta buffer after task {k}: a Q-network meta learner needs byte observations and discrete actions")));
+    };
     if buf.obs_len != cfg.obs_len() {
         return Err(PipelineError::Invalid(format!(
             "meta buffer after task {k}: observations of {} bytes, the network takes {}",
@@ -47,48 +98,37 @@ pub fn integrate_task(source: &RunDir, target: &RunDir, manifest: &Manifest, k: 
             cfg.obs_len()
         )));
     }
-    let err = |e: candle_core::Error| PipelineError::Learner(e.to_string());
-    let n = buf.actions.len();
-    let range_of = |t: u16| {
-        let start = buf.tasks.iter().position(|&x| x == t).unwrap();
-        let end = buf.tasks.iter().rposition(|&x| x == t).unwrap() + 1;
-        start..end
-    };
-    let mut source_tasks: Vec<u16> = buf.tasks.clone();
-    source_tasks.dedup();
-    let mut actions = buf.actions.clone();
+    let n = stored.len();
+    let ol = buf.obs_len;
+    let mut actions: Vec<u32> = stored.iter().map(|&a| a as u32).collect();
+    let tasks = source_tasks(&buf.tasks);
     if meta.actions == MetaActions::Greedy {
         // Relabel every task's states with its own fast learner's greedy actions.
-        for &t in &source_tasks {
-            let r = range_of(t);
+        for &t in &tasks {
+            let r = range_of(&buf.tasks, t);
             let net = if t == k { None } else { Some(require_qnet(source, Learner::Fast, t)?) };
             let net = net.as_ref().unwrap_or(&fast_k);
-            let obs = &buf.obs[r.start * buf.obs_len..r.end * buf.obs_len];
-            actions[r.clone()].copy_from_slice(&greedy_actions(net, obs, r.len()).map_err(err)?);
+            actions[r.clone()].copy_from_slice(&greedy_actions(net, &obs[r.start * ol..r.end * ol], r.len()).map_err(learn)?);
         }
     }
     let previous = if k > 0 { Some(require_qnet(target, Learner::Meta, k - 1)?) } else { None };
+    // The teacher of each sample: the previous meta learner on earlier tasks' states, Q_k on task k's.
+    let teacher = |t: u16| if t == k { &fast_k } else { previous.as_ref().unwrap_or(&fast_k) };
     let targets = match div {
         QDivergence::QL2 => {
-            // y = Q_{k-1}^M(s, a) on earlier tasks' states, Q_k(s, a) on task k's.
             let mut y = vec![0f32; n];
-            for &t in &source_tasks {
-                let r = range_of(t);
-                let net = if t == k { &fast_k } else { previous.as_ref().unwrap_or(&fast_k) };
-                let obs = &buf.obs[r.start * buf.obs_len..r.end * buf.obs_len];
-                y[r.clone()].copy_from_slice(&q_at(net, obs, &actions[r]).map_err(err)?);
+            for &t in &tasks {
+                let r = range_of(&buf.tasks, t);
+                y[r.clone()].copy_from_slice(&q_at(teacher(t), &obs[r.start * ol..r.end * ol], &actions[r]).map_err(learn)?);
             }
             Some(y)
         }
         QDivergence::QL2All => {
-            // Every action's value: the previous meta learner's on earlier tasks' states, Q_k's on task k's.
             let a = cfg.actions;
             let mut y = vec![0f32; n * a];
-            for &t in &source_tasks {
-                let r = range_of(t);
-                let net = if t == k { &fast_k } else { previous.as_ref().unwrap_or(&fast_k) };
-                let obs = &buf.obs[r.start * buf.obs_len..r.end * buf.obs_len];
-                y[r.start * a..r.end * a].copy_from_slice(&net.q_values(obs, r.len()).map_err(err)?);
+            for &t in &tasks {
+                let r = range_of(&buf.tasks, t);
+                y[r.start * a..r.end * a].copy_from_slice(&teacher(t).q_values(&obs[r.start * ol..r.end * ol], r.len()).map_err(learn)?);
             }
             Some(y)
         }
@@ -96,25 +136,78 @@ pub fn integrate_task(source: &RunDir, target: &RunDir, manifest: &Manifest, k: 
     };
     let net = match &previous {
         Some(p) => {
-            let net = QNet::new(cfg, &mut Rng::new(0), &Device::Cpu).map_err(err)?;
-            net.copy_from(p).map_err(err)?;
+            let net = QNet::new(cfg, &mut Rng::new(0), &Device::Cpu).map_err(learn)?;
+            net.copy_from(p).map_err(learn)?;
             net
         }
-        None => QNet::new(cfg, &mut Rng::new(integration_seed(manifest.seed, k) ^ 0x17), &Device::Cpu).map_err(err)?,
+        None => QNet::new(cfg, &mut Rng::new(integration_seed(manifest.seed, k) ^ 0x17), &Device::Cpu).map_err(learn)?,
     };
-    let data = MetaBatchSource { obs: &buf.obs, actions: &actions, tasks: &buf.tasks, targets: targets.as_deref() };
+    let data = MetaBatchSource { obs, actions: &actions, tasks: &buf.tasks, targets: targets.as_deref() };
     let report = integrate(&net, &data, div, &meta.integrate(integration_seed(manifest.seed, k))).map_err(PipelineError::Learner)?;
-    save_qnet(target, manifest, Learner::Meta, k, &cfg, &net.named_parameters().map_err(err)?)?;
-    let record = IntegrationRecord {
-        after_task: k,
-        divergence: div,
-        actions: meta.actions,
-        buffer_from: buffer_dir.root().display().to_string(),
-        report,
+    save_qnet(target, manifest, Learner::Meta, k, &cfg, &net.named_parameters().map_err(learn)?)?;
+    Ok(report)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn integrate_gaussian(
+    source: &RunDir,
+    target: &RunDir,
+    manifest: &Manifest,
+    k: u16,
+    meta: &MetaConfig,
+    div: PolicyDivergence,
+    fast_k: Actor,
+    buf: &MetaBuffer,
+) -> Result<IntegrationReport> {
+    let spec = fast_k.spec();
+    let (ObsBuf::F32(obs), ActionBatch::Continuous { values: stored, .. }) = (&buf.obs, &buf.actions) else {
+        return Err(PipelineError::Invalid(format!("meta buffer after task {k}: a SAC meta actor needs float observations and box actions")));
     };
-    let path = target.root().join("integration").join(format!("after_task={k:02}.json"));
-    write_json(&path, &record)?;
-    Ok(record)
+    if buf.obs_len != spec.obs_dim || stored.len() != buf.tasks.len() * spec.act_dim {
+        return Err(PipelineError::Invalid(format!(
+            "meta buffer after task {k}: observations of {} values and {} action values per sample; the actor takes {} and gives {}",
+            buf.obs_len,
+            stored.len() / buf.tasks.len().max(1),
+            spec.obs_dim,
+            spec.act_dim
+        )));
+    }
+    let (ol, ad) = (buf.obs_len, spec.act_dim);
+    let tasks = source_tasks(&buf.tasks);
+    let mut actions = stored.clone();
+    if meta.actions == MetaActions::Greedy {
+        // Relabel every task's states with its own fast actor's deterministic actions.
+        for &t in &tasks {
+            let r = range_of(&buf.tasks, t);
+            let own = if t == k { None } else { Some(require_actor(source, Learner::Fast, t)?) };
+            let actor = own.as_ref().unwrap_or(&fast_k);
+            actions[r.start * ad..r.end * ad].copy_from_slice(&actor.deterministic_actions(&obs[r.start * ol..r.end * ol], r.len()).map_err(learn)?);
+        }
+    }
+    let previous = if k > 0 { Some(require_actor(target, Learner::Meta, k - 1)?) } else { None };
+    let targets = match div {
+        PolicyDivergence::Wd => {
+            // The previous meta actor's (mean, std) on earlier tasks' states, the fast actor's on task k's.
+            let (mut means, mut stds) = (vec![0f32; actions.len()], vec![0f32; actions.len()]);
+            for &t in &tasks {
+                let r = range_of(&buf.tasks, t);
+                let teacher = if t == k { &fast_k } else { previous.as_ref().unwrap_or(&fast_k) };
+                let (m, s) = teacher.mean_std(&obs[r.start * ol..r.end * ol], r.len()).map_err(learn)?;
+                means[r.start * ad..r.end * ad].copy_from_slice(&m);
+                stds[r.start * ad..r.end * ad].copy_from_slice(&s);
+            }
+            Some((means, stds))
+        }
+        PolicyDivergence::Kl => None,
+    };
+    let actor = match &previous {
+        Some(p) => Actor::from_parameters(&spec, &p.named_parameters().map_err(learn)?).map_err(PipelineError::Learner)?,
+        None => Actor::fresh(&spec, 1.0, integration_seed(manifest.seed, k) ^ 0x17).map_err(learn)?,
+    };
+    let data = PolicyMetaSource { obs, actions: &actions, tasks: &buf.tasks, targets: targets.as_ref().map(|(m, s)| (m.as_slice(), s.as_slice())) };
+    let report = integrate_actor(&actor, &data, div, &meta.integrate(integration_seed(manifest.seed, k))).map_err(PipelineError::Learner)?;
+    save_actor(target, manifest, Learner::Meta, k, &actor)?;
+    Ok(report)
 }
 
 /// Writes a JSON file atomically (temporary name, then rename).

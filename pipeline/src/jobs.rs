@@ -5,7 +5,7 @@
 use fame_storage::manifest::Status;
 use fame_storage::{Learner, Manifest, RunDir, Table};
 
-use crate::checkpoints::require_qnet;
+use crate::checkpoints::require_policy;
 use crate::config::{MetaActions, RunConfig};
 use crate::continual::{eval_means, evaluate_checkpoints};
 use crate::curate::{curate_task, CapacityPolicy, CurateOptions, CurateReport};
@@ -65,7 +65,7 @@ pub fn integrate(run: &RunDir, variant: Option<&str>, divergence: &str, actions:
     let out = target(run, variant, "meta learners", has_meta)?;
     let mut meta = cfg.meta.clone();
     meta.divergence = divergence.to_string();
-    meta.divergence()?;
+    meta.divergence_for(&cfg.learner.kind()?)?;
     if let Some(a) = actions {
         meta.actions = match a {
             "behaviour" | "behavior" => MetaActions::Behaviour,
@@ -89,8 +89,8 @@ pub fn integrate(run: &RunDir, variant: Option<&str>, divergence: &str, actions:
     let spaces = manifest.spaces.clone();
     for k in 0..done {
         let r = integrate_task(run, &out, &manifest, k, &meta)?;
-        let net = require_qnet(&out, Learner::Meta, k)?;
-        evaluate_checkpoints(&out, &manifest, &spaces, k, &[(Learner::Meta, net)], &cfg.eval, cfg.seed)?;
+        let policy = require_policy(&out, Learner::Meta, k)?;
+        evaluate_checkpoints(&out, &manifest, &spaces, k, &[(Learner::Meta, policy)], &cfg.eval, cfg.seed)?;
         text += &format!(
             "after task {k}: {} samples from {} tasks, loss {:.4} -> {:.4} ({:.1} s)\n",
             r.report.samples, r.report.tasks, r.report.loss_before, r.report.loss_after, r.report.seconds

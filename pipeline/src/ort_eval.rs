@@ -11,37 +11,43 @@ use std::time::Instant;
 
 use fame_evaluators::OnnxPolicy;
 use fame_storage::{BatchRows, Checkpoint, Checkpoints, EvalRow, Learner, Manifest, RunDir, Table, TableWriter, WriterOptions};
-use fame_trainers::export::GREEDY_ACTION;
+use fame_trainers::export::{GREEDY_ACTION, SAC_ACTION};
 
 use crate::config::RunConfig;
 use crate::continual::eval_seed;
 pub use crate::evaluate::EvalRecord;
-use crate::evaluate::{eval_mode, evaluate, BatchPolicy};
+use crate::evaluate::{eval_mode, evaluate, ActionBatch, BatchPolicy};
 use crate::export::{card_role, export_missing, model_path, run_manifest, target_dir};
 use crate::{for_each_batch, PipelineError, Result};
 
 /// Checkpoints evaluated at once (each ONNX Runtime session runs on one thread).
 pub const EVAL_THREADS: usize = 2;
 
-/// The greedy policy of an exported Q-network: the model's `greedy_action` output (ArgMax of `q_values`,
-/// lowest index on ties, as [`crate::evaluate::GreedyQ`]).
+/// The greedy policy of an exported checkpoint: a Q-network's `greedy_action` output (ArgMax of
+/// `q_values`, lowest index on ties, as [`crate::evaluate::GreedyQ`]) or a SAC actor's deterministic
+/// `action` output (`tanh(mean)`, as [`crate::policy::DeterministicActor`]).
 pub struct OrtGreedy {
     policy: OnnxPolicy,
+    /// The model gives continuous actions (`SAC_ACTION`) rather than a greedy index.
+    continuous: bool,
 }
 
 impl OrtGreedy {
     /// Loads an exported model; it must have the uint8 observation input and the int64 `greedy_action`
-    /// output of `fame_trainers::export::qnet_onnx`.
+    /// output of `fame_trainers::export::qnet_onnx`, or the float input and `action` output of
+    /// `sac_actor_onnx`.
     pub fn load(path: impl AsRef<Path>) -> Result<Self> {
         let policy = OnnxPolicy::load(path)?;
-        if !policy.output_names().iter().any(|n| n == GREEDY_ACTION) {
+        let has = |name: &str| policy.output_names().iter().any(|n| n == name);
+        let continuous = !has(GREEDY_ACTION) && has(SAC_ACTION);
+        if !has(GREEDY_ACTION) && !continuous {
             return Err(PipelineError::Invalid(format!(
-                "ONNX model {} has no output `{GREEDY_ACTION}` (outputs {:?}): it is not a fame Q-network export",
+                "ONNX model {} has neither `{GREEDY_ACTION}` nor `{SAC_ACTION}` among its outputs {:?}: it is not a fame policy export",
                 policy.path().display(),
                 policy.output_names()
             )));
         }
-        Ok(OrtGreedy { policy })
+        Ok(OrtGreedy { policy, continuous })
     }
 
     pub fn policy(&self) -> &OnnxPolicy {
@@ -50,23 +56,27 @@ impl OrtGreedy {
 }
 
 impl BatchPolicy for OrtGreedy {
-    fn actions(&mut self, obs: &[u8], n: usize, out: &mut [usize]) -> Result<()> {
-        let outputs = self.policy.run_u8(obs, n)?;
+    fn actions(&mut self, obs: fame_envs::ObsRef<'_>, n: usize, out: &mut ActionBatch) -> Result<()> {
+        let outputs = match obs {
+            fame_envs::ObsRef::U8(o) => self.policy.run_u8(o, n)?,
+            fame_envs::ObsRef::F32(o) => self.policy.run_f32(o, n)?,
+        };
         let path = self.policy.path();
-        let actions = outputs.i64(GREEDY_ACTION).ok_or_else(|| {
-            PipelineError::Invalid(format!("ONNX model {}: output `{GREEDY_ACTION}` is not int64", path.display()))
-        })?;
+        let bad = |detail: String| PipelineError::Invalid(format!("ONNX model {}: {detail}", path.display()));
+        if self.continuous {
+            let values = outputs.f32(SAC_ACTION).ok_or_else(|| bad(format!("output `{SAC_ACTION}` is not float")))?;
+            if n == 0 || values.len() % n != 0 {
+                return Err(bad(format!("`{SAC_ACTION}` has {} values for a batch of {n}", values.len())));
+            }
+            *out = ActionBatch::Continuous { dim: values.len() / n, values: values.to_vec() };
+            return Ok(());
+        }
+        let actions = outputs.i64(GREEDY_ACTION).ok_or_else(|| bad(format!("output `{GREEDY_ACTION}` is not int64")))?;
         if actions.len() != n {
-            return Err(PipelineError::Invalid(format!(
-                "ONNX model {}: `{GREEDY_ACTION}` has {} values for a batch of {n}",
-                path.display(),
-                actions.len()
-            )));
+            return Err(bad(format!("`{GREEDY_ACTION}` has {} values for a batch of {n}", actions.len())));
         }
-        for (o, &a) in out.iter_mut().zip(actions) {
-            *o = usize::try_from(a)
-                .map_err(|_| PipelineError::Invalid(format!("ONNX model {}: negative action {a}", path.display())))?;
-        }
+        let actions = actions.iter().map(|&a| usize::try_from(a).map_err(|_| bad(format!("negative action {a}")))).collect::<Result<Vec<_>>>()?;
+        *out = ActionBatch::Discrete(actions);
         Ok(())
     }
 }

@@ -207,11 +207,10 @@ pub const SAC_ACTION: &str = "action";
 ///   mean -> Tanh                                       -> action float [batch, A] (deterministic)
 /// ```
 /// with `log_std = min + (max - min) / 2 * (tanh(x) + 1)`, the actor's bounded log-std.
-pub fn sac_actor_onnx(sac: &crate::sac::Sac, metadata: &[(String, String)]) -> Result<Model, ExportError> {
-    let cfg = sac.config();
-    let (obs_dim, act_dim) = (sac.obs_dim(), sac.act_dim());
-    let params = sac.actor_parameters()?;
-    let hidden = params.iter().find(|p| p.name == "actor.fc1.weight").map_or(0, |p| p.shape[0]);
+pub fn sac_actor_onnx(actor: &crate::sac::Actor, metadata: &[(String, String)]) -> Result<Model, ExportError> {
+    let cfg = actor.spec();
+    let (obs_dim, act_dim, hidden) = (cfg.obs_dim, cfg.act_dim, cfg.hidden);
+    let params = actor.named_parameters()?;
     let network = format!(
         "{{\"kind\":\"sac-actor\",\"obs_dim\":{obs_dim},\"act_dim\":{act_dim},\"hidden\":{hidden},\"log_std_min\":{},\"log_std_max\":{}}}",
         cfg.log_std_min, cfg.log_std_max

@@ -4,8 +4,9 @@
 //!
 //! Built so far: DQN for MinAtar ([`dqn`], [`nets`], [`replay`]) with the BC regulariser of the meta
 //! warm-up; meta integration of Q-networks under KL or Q-value L2 ([`meta`]); the warm-up decision rules
-//! ([`warmup`]); SAC for Meta-World ([`sac`]); ONNX export of the Q-networks ([`export`]). PPO is not
-//! built yet, and SAC is not in the continual loop yet (issue 4, issue 5).
+//! ([`warmup`]); SAC for Meta-World ([`sac`]) and the integration of its Gaussian meta actor under KL or
+//! Wasserstein ([`meta_policy`]); ONNX export of the Q-networks and the SAC actor ([`export`]). PPO is
+//! not built yet (issue 4).
 //!
 //! Threading: candle's CPU pools read `RAYON_NUM_THREADS` / `CANDLE_NUM_THREADS` once, at their first
 //! use. For these small networks a single thread is 3-5x faster than candle's default pools on this
@@ -23,6 +24,7 @@ pub mod adam;
 pub mod dqn;
 pub mod export;
 pub mod meta;
+pub mod meta_policy;
 pub mod nets;
 pub mod replay;
 pub mod rng;

@@ -146,7 +146,7 @@ fn check(net: &QNet, data: &MetaBatchSource<'_>, div: QDivergence) -> std::resul
 }
 
 /// Per-task lists of sample indices, tasks in order of their labels.
-fn by_task(tasks: &[u16]) -> Vec<Vec<usize>> {
+pub(crate) fn by_task(tasks: &[u16]) -> Vec<Vec<usize>> {
     let mut labels: Vec<u16> = tasks.to_vec();
     labels.sort_unstable();
     labels.dedup();
@@ -209,21 +209,34 @@ pub fn objective(net: &QNet, data: &MetaBatchSource<'_>, div: QDivergence) -> st
 pub fn integrate(net: &QNet, data: &MetaBatchSource<'_>, div: QDivergence, cfg: &IntegrateConfig) -> std::result::Result<IntegrationReport, String> {
     crate::init_threads();
     check(net, data, div)?;
+    let mut s = Scratch { obs: Vec::new(), actions: Vec::new(), targets: Vec::new(), patches: Vec::new() };
+    fit(net.vars().to_vec(), data.tasks, cfg, || objective(net, data, div), |idx| {
+        let p = s.fill(net, data, idx)?;
+        let targets = data.targets.map(|_| s.targets.as_slice());
+        batch_loss(net, &p, &s.actions, targets, div)
+    })
+}
+
+/// The supervised loop every meta learner shares: `epochs` x `batches_per_epoch` minibatches, each drawn
+/// task by task in turn (equal weight per task, see the module doc), a fresh Adam with the decaying
+/// learning rate, and the objective before and after. `loss` gives a minibatch's loss from sample indices.
+pub(crate) fn fit(
+    vars: Vec<candle_core::Var>,
+    tasks: &[u16],
+    cfg: &IntegrateConfig,
+    objective: impl Fn() -> std::result::Result<f32, String>,
+    mut loss: impl FnMut(&[usize]) -> Result<Tensor>,
+) -> std::result::Result<IntegrationReport, String> {
     if cfg.batch_size == 0 || cfg.decay_every == 0 {
         return Err("integration: batch_size and decay_every must be > 0".into());
     }
     let timer = std::time::Instant::now();
     let err = |e: candle_core::Error| e.to_string();
-    let groups = by_task(data.tasks);
-    let loss_before = objective(net, data, div)?;
-    let mut opt = AdamW::new(
-        net.vars().to_vec(),
-        ParamsAdamW { lr: cfg.lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.0 },
-    )
-    .map_err(err)?;
+    let groups = by_task(tasks);
+    let loss_before = objective()?;
+    let mut opt = AdamW::new(vars, ParamsAdamW { lr: cfg.lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.0 }).map_err(err)?;
     let mut rng = Rng::new(cfg.seed);
-    let batches = cfg.batches_per_epoch.unwrap_or_else(|| data.len().div_ceil(cfg.batch_size));
-    let mut s = Scratch { obs: Vec::new(), actions: Vec::new(), targets: Vec::new(), patches: Vec::new() };
+    let batches = cfg.batches_per_epoch.unwrap_or_else(|| tasks.len().div_ceil(cfg.batch_size));
     let mut idx = vec![0usize; cfg.batch_size];
     let mut epoch_losses = Vec::with_capacity(cfg.epochs);
     let mut updates = 0;
@@ -236,18 +249,16 @@ pub fn integrate(net: &QNet, data: &MetaBatchSource<'_>, div: QDivergence, cfg: 
                 let g = &groups[(first + k) % groups.len()];
                 *slot = g[rng.below(g.len() as u64) as usize];
             }
-            let p = s.fill(net, data, &idx).map_err(err)?;
-            let targets = data.targets.map(|_| s.targets.as_slice());
-            let loss = batch_loss(net, &p, &s.actions, targets, div).map_err(err)?;
-            sum += loss.to_scalar::<f32>().map_err(err)? as f64;
-            opt.backward_step(&loss).map_err(err)?;
+            let l = loss(&idx).map_err(err)?;
+            sum += l.to_scalar::<f32>().map_err(err)? as f64;
+            opt.backward_step(&l).map_err(err)?;
             updates += 1;
         }
         epoch_losses.push((sum / batches.max(1) as f64) as f32);
     }
-    let loss_after = objective(net, data, div)?;
+    let loss_after = objective()?;
     Ok(IntegrationReport {
-        samples: data.len(),
+        samples: tasks.len(),
         tasks: groups.len(),
         epochs: cfg.epochs,
         updates,

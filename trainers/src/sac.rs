@@ -45,6 +45,7 @@
 use candle_core::{Device, Result, Tensor, Var};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 use fame_envs::{Env, Space};
+use serde::{Deserialize, Serialize};
 
 use crate::nets::NamedParam;
 use crate::rng::Rng;
@@ -325,6 +326,16 @@ fn load_named(prefix: &str, layers: &[&Linear], params: &[NamedParam]) -> std::r
     Ok(())
 }
 
+/// The shape of an actor: enough to rebuild it from its parameters (checkpoint cards store it).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ActorSpec {
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    pub hidden: usize,
+    pub log_std_min: f32,
+    pub log_std_max: f32,
+}
+
 /// The squashed-Gaussian actor: its `forward` gives the pre-tanh mean and the bounded log-std.
 #[derive(Debug)]
 pub struct Actor {
@@ -351,6 +362,57 @@ impl Actor {
 
     fn layers(&self) -> [&Linear; 4] {
         [&self.fc1, &self.fc2, &self.fc_mean, &self.fc_logstd]
+    }
+
+    pub fn spec(&self) -> ActorSpec {
+        ActorSpec {
+            obs_dim: self.fc1.inputs,
+            act_dim: self.fc_mean.outputs,
+            hidden: self.fc1.outputs,
+            log_std_min: self.log_std_min,
+            log_std_max: self.log_std_max,
+        }
+    }
+
+    /// A fresh actor of `spec` (orthogonal weights of `gain`, zero biases), fixed by `seed`.
+    pub fn fresh(spec: &ActorSpec, gain: f64, seed: u64) -> Result<Self> {
+        let cfg = SacConfig { hidden: spec.hidden, log_std_min: spec.log_std_min, log_std_max: spec.log_std_max, init_gain: gain, ..SacConfig::paper() };
+        Actor::new(&cfg, spec.obs_dim, spec.act_dim, &mut Rng::new(seed), &Device::Cpu)
+    }
+
+    /// An actor of `spec` with the given parameters (`actor.*`, as [`Actor::named_parameters`] gives).
+    pub fn from_parameters(spec: &ActorSpec, params: &[NamedParam]) -> std::result::Result<Self, String> {
+        let actor = Actor::fresh(spec, 1.0, 0).map_err(|e| e.to_string())?;
+        load_named("actor", &actor.layers(), params)?;
+        Ok(actor)
+    }
+
+    /// The parameters as plain data, `actor.{fc1,fc2,fc_mean,fc_logstd}.{weight,bias}`.
+    pub fn named_parameters(&self) -> Result<Vec<NamedParam>> {
+        named("actor", &self.layers())
+    }
+
+    /// Pre-tanh `(mean, std)` of `n` observations (row-major `(n, A)` each, no gradient), in chunks of at
+    /// most 1,024: what FAME-WD compares.
+    pub fn mean_std(&self, obs: &[f32], n: usize) -> Result<(Vec<f32>, Vec<f32>)> {
+        let (od, ad) = (self.fc1.inputs, self.fc_mean.outputs);
+        assert_eq!(obs.len(), n * od, "policy: observation length");
+        let (mut means, mut stds) = (Vec::with_capacity(n * ad), Vec::with_capacity(n * ad));
+        for start in (0..n).step_by(1024) {
+            let m = (n - start).min(1024);
+            let x = Tensor::from_slice(&obs[start * od..(start + m) * od], (m, od), &Device::Cpu)?;
+            let (mean, log_std) = self.forward_with(&x, true)?;
+            means.extend(mean.flatten_all()?.to_vec1::<f32>()?);
+            stds.extend(log_std.exp()?.flatten_all()?.to_vec1::<f32>()?);
+        }
+        Ok((means, stds))
+    }
+
+    /// `tanh(mean)` of `n` observations: the deterministic (evaluation) actions, row-major `(n, A)`.
+    pub fn deterministic_actions(&self, obs: &[f32], n: usize) -> Result<Vec<f32>> {
+        let (mut mean, _) = self.mean_std(obs, n)?;
+        mean.iter_mut().for_each(|m| *m = m.tanh());
+        Ok(mean)
     }
 
     /// The variables, for an optimiser.
@@ -735,16 +797,7 @@ impl Sac {
 
     /// Pre-tanh `(mean, std)` of `n` observations, row-major `(n, A)` each, in chunks of at most 1,024.
     pub fn policy_batch(&self, obs: &[f32], n: usize) -> Result<(Vec<f32>, Vec<f32>)> {
-        assert_eq!(obs.len(), n * self.obs_dim, "policy: observation length");
-        let (mut means, mut stds) = (Vec::with_capacity(n * self.act_dim), Vec::with_capacity(n * self.act_dim));
-        for start in (0..n).step_by(1024) {
-            let m = (n - start).min(1024);
-            let x = self.obs_tensor(&obs[start * self.obs_dim..(start + m) * self.obs_dim], m)?;
-            let (mean, log_std) = self.actor.forward_with(&x, true)?;
-            means.extend(mean.flatten_all()?.to_vec1::<f32>()?);
-            stds.extend(log_std.exp()?.flatten_all()?.to_vec1::<f32>()?);
-        }
-        Ok((means, stds))
+        self.actor.mean_std(obs, n)
     }
 
     /// `tanh(mean)`: the deterministic (evaluation) action.
@@ -1013,6 +1066,14 @@ impl Sac {
     /// Copies another learner's actor (same shapes) into this one.
     pub fn copy_actor_from(&mut self, other: &Sac) -> Result<()> {
         self.actor.copy_from(&other.actor)
+    }
+
+    /// Copies an actor of the same spec into this learner (the FAME warm-up's meta actor).
+    pub fn set_actor(&mut self, actor: &Actor) -> std::result::Result<(), String> {
+        if actor.spec() != self.actor.spec() {
+            return Err(format!("actor {:?} does not fit the learner's {:?}", actor.spec(), self.actor.spec()));
+        }
+        self.actor.copy_from(actor).map_err(|e| e.to_string())
     }
 
     /// Fresh Adams (zero moments, step 0) for actor, critics and temperature, on the current values.

@@ -271,7 +271,7 @@ fn sac_actor_matches_onnx_runtime() {
     let (mean, std) = sac.policy_batch(&obs, n).unwrap();
     let action: Vec<f32> = (0..n).flat_map(|i| sac.deterministic_action(&obs[i * 39..(i + 1) * 39]).unwrap()).collect();
     let dir = tempfile::tempdir().unwrap();
-    sac_actor_onnx(&sac, &pairs(&[("fame:task_name", "metaworld/reach")])).unwrap().write(dir.path().join("model.onnx")).unwrap();
+    sac_actor_onnx(sac.actor(), &pairs(&[("fame:task_name", "metaworld/reach")])).unwrap().write(dir.path().join("model.onnx")).unwrap();
     let f32s = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
     std::fs::write(dir.path().join("obs.f32"), f32s(&obs)).unwrap();
     std::fs::write(dir.path().join("expected.f32"), f32s(&[mean, std, action].concat())).unwrap();

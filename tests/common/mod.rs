@@ -1,0 +1,29 @@
+//! What the binary's integration tests share: running `fame` and reading its output and tables.
+#![allow(dead_code)]
+
+use std::process::{Command, Output};
+
+use fame_storage::{batches, BatchRows, EvalRow, RunDir, Table};
+
+/// Runs the `fame` binary built for these tests.
+pub fn fame(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_fame")).args(args).output().expect("the fame binary runs")
+}
+
+/// Stdout and stderr together.
+pub fn text(out: &Output) -> String {
+    format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr))
+}
+
+/// Every `evals` row as (role, checkpoint task, eval task, episode, return, length).
+pub fn eval_rows(run: &RunDir) -> Vec<(String, u16, u16, u32, f64, u32)> {
+    let mut evals = Vec::new();
+    for b in batches(run, Table::Evals).unwrap() {
+        let b = b.unwrap();
+        for r in BatchRows::new(Table::Evals, &b).unwrap().iter::<EvalRow>() {
+            let r = r.unwrap();
+            evals.push((r.checkpoint_role.to_string(), r.checkpoint_task_position, r.eval_task_position, r.episode, r.episode_return, r.length));
+        }
+    }
+    evals
+}

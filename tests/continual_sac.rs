@@ -1,0 +1,104 @@
+//! End to end, policy-based FAME (paper section 3.2): `fame run` with SAC on two Meta-World tasks through
+//! the gymnasium bridge, FAME-WD integration of the meta actor; then FAME-KL offline as a variant, the
+//! export of every SAC checkpoint to ONNX and its evaluation through ONNX Runtime, equal to the loop's.
+
+mod common;
+
+use common::{eval_rows, fame, text};
+use fame_storage::{Checkpoints, Learner, Manifest, RunDir, Status};
+
+const CONFIG: &str = r#"
+seed = 1
+sequence = ["metaworld/reach", "metaworld/button-press"]
+steps_per_task = 1200
+
+[learner]
+algo = "sac"
+hidden = 32
+batch_size = 32
+learning_starts = 200
+reward_scale = 0.002
+
+[warmup]
+steps = 200
+episode_cap = 200
+
+[meta]
+divergence = "wd"
+last_n = 400
+epochs = 3
+lr = 0.001
+
+[eval]
+episodes = 2
+episode_cap = 200
+"#;
+
+fn json(path: std::path::PathBuf) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))).unwrap()
+}
+
+#[test]
+fn sac_fame_wd_runs_and_kl_is_one_offline_command() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("sac.toml");
+    std::fs::write(&config, CONFIG).unwrap();
+    let out = dir.path().join("run");
+    let r = fame(&["run", config.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    let run = RunDir::new(&out);
+    let m = Manifest::load(&run).unwrap();
+    assert_eq!((m.status, m.sequence.len()), (Status::Complete, 2));
+
+    // The fast checkpoint holds the whole agent, the meta checkpoint the actor alone.
+    let ckpts = Checkpoints::new(&run);
+    let fast = ckpts.get(Learner::Fast, 1).unwrap().unwrap();
+    let meta = ckpts.get(Learner::Meta, 1).unwrap().unwrap();
+    assert_eq!((fast.card.learner.as_str(), fast.card.network["kind"].as_str()), ("sac", Some("sac")));
+    assert_eq!(meta.card.network["kind"].as_str(), Some("sac-actor"));
+    let names = |c: &fame_storage::Checkpoint| c.load().unwrap().into_iter().map(|t| t.name).collect::<Vec<_>>();
+    assert!(names(&fast).iter().any(|n| n.starts_with("q1.")) && names(&fast).contains(&"log_alpha".to_string()));
+    assert!(names(&meta).iter().all(|n| n.starts_with("actor.")), "{:?}", names(&meta));
+
+    // The warm-up of task 1 played all three candidates, one 200-step episode each, and decided.
+    let w = json(out.join("warmup/task=01.json"));
+    for c in ["fast", "meta", "reset"] {
+        assert_eq!(w["returns"][c].as_array().map(|a| a.len()), Some(1), "{c}: {w}");
+    }
+    assert!(w["decision"]["choice"].is_string(), "{w}");
+    // WD integration: targets from teachers, both tasks in the buffer after task 1.
+    let i = json(out.join("integration/after_task=01.json"));
+    assert_eq!(i["divergence"]["divergence"], "wd", "{i}");
+    assert_eq!(i["tasks"], 2);
+    assert!(i["loss_after"].as_f64().unwrap() < i["loss_before"].as_f64().unwrap(), "{i}");
+    let evals = eval_rows(&run);
+    assert_eq!(evals.len(), 2 * 2 * 2 * 2, "fast and meta x 2 checkpoints x 2 tasks x 2 episodes");
+
+    // FAME-KL from the same stored buffers and checkpoints, into a variant; the run is untouched.
+    let meta_before = std::fs::read(meta.dir.join("model.safetensors")).unwrap();
+    let r = fame(&["integrate", out.to_str().unwrap(), "--divergence", "kl", "--variant", "kl"]);
+    assert!(r.status.success(), "{}", text(&r));
+    let kl = json(out.join("variants/kl/integration/after_task=01.json"));
+    assert_eq!(kl["divergence"]["divergence"], "kl", "{kl}");
+    assert_eq!(eval_rows(&run.variant("kl")).len(), 2 * 2 * 2, "the variant's two meta actors evaluated");
+    assert_eq!(std::fs::read(meta.dir.join("model.safetensors")).unwrap(), meta_before);
+    // Q-value regression needs a Q-network meta learner.
+    let r = fame(&["integrate", out.to_str().unwrap(), "--divergence", "q-l2", "--variant", "q"]);
+    assert!(!r.status.success() && text(&r).contains("use kl or wd"), "{}", text(&r));
+
+    // Every SAC checkpoint exports to ONNX, and ONNX Runtime plays them as candle did in the loop.
+    let r = fame(&["export", out.to_str().unwrap()]);
+    assert!(r.status.success() && text(&r).contains("4 checkpoints exported"), "{}", text(&r));
+    let r = fame(&["eval", out.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    let mut again = eval_rows(&run);
+    let mut before = evals;
+    again.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    before.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    assert_eq!(again.len(), before.len());
+    for (a, b) in again.iter().zip(&before) {
+        assert_eq!((&a.0, a.1, a.2, a.3, a.5), (&b.0, b.1, b.2, b.3, b.5), "same episodes");
+        // float32 graph vs candle: tiny differences in actions may move the return a little.
+        assert!((a.4 - b.4).abs() <= 1e-3 * b.4.abs().max(1.0), "{a:?} vs {b:?}");
+    }
+}

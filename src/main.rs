@@ -140,7 +140,7 @@ enum Command {
         #[arg(long, default_value = "paper")]
         ft: String,
     },
-    /// The paper's tables (report.md) and figures (SVG: learning curves, average performance after each
+    /// The paper's tables (report.md) and figures (PNG and SVG: learning curves, average performance after each
     /// task, warm-up choices, performance profile) for the given runs.
     Report {
         #[arg(required = true)]

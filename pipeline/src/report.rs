@@ -1,167 +1,54 @@
-//! `fame report`: the paper's tables side by side for several runs (methods as rows) and its pictures as SVG:
-//! training curves, average performance after each task, warm-up choices, and the performance profile of
-//! the final evaluation scores. Everything comes from the run directories (and their `metrics`), so a
-//! report can be rebuilt at any time; the SVG is written by hand (no plotting dependency) and opens in any
-//! browser or vector editor.
+//! `fame report`: the paper's tables side by side for several runs (methods as rows) and its pictures, each
+//! as `NAME.svg` and `NAME.png` side by side: training curves, average performance after each task, warm-up
+//! choices, and the performance profile of the final evaluation scores. Everything comes from the run
+//! directories (and their `metrics`), so a report can be rebuilt at any time. The pictures are drawn by
+//! `fame-plot` (no dependencies; SVG and PNG from one layout); `report.md` shows the PNGs, which every
+//! Markdown viewer displays, and links the SVGs for vector editors and papers.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use fame_evaluators::aggregate::{linspace, performance_profile, ProfileCompare, ScoreMatrix};
+use fame_plot::{BarChart, LineChart, Series};
 use fame_storage::{Manifest, RunDir};
 
 use crate::metrics::{aggregate, run_metrics, training_curves, RunMetrics, CURVE_BINS};
 use crate::{PipelineError, Result};
 
-const COLOURS: [&str; 8] = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf"];
-
-/// One line of a chart.
-pub struct Series {
-    pub label: String,
-    pub points: Vec<(f64, f64)>,
-}
-
-/// A line chart as SVG: axes with ticks, one polyline per series, a legend, optional vertical markers.
-pub fn line_chart(title: &str, x_label: &str, y_label: &str, series: &[Series], markers: &[f64]) -> String {
-    let (w, h, left, right, top, bottom) = (720.0, 420.0, 70.0, 180.0, 40.0, 50.0);
-    let all = series.iter().flat_map(|s| s.points.iter());
-    let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
-    for &(x, y) in all {
-        x0 = x0.min(x);
-        x1 = x1.max(x);
-        y0 = y0.min(y);
-        y1 = y1.max(y);
-    }
-    if !x0.is_finite() {
-        (x0, x1, y0, y1) = (0.0, 1.0, 0.0, 1.0);
-    }
-    if x1 <= x0 {
-        x1 = x0 + 1.0;
-    }
-    if y1 <= y0 {
-        y1 = y0 + 1.0;
-    }
-    let pad = 0.05 * (y1 - y0);
-    let (y0, y1) = (y0 - pad, y1 + pad);
-    let px = |x: f64| left + (x - x0) / (x1 - x0) * (w - left - right);
-    let py = |y: f64| h - bottom - (y - y0) / (y1 - y0) * (h - top - bottom);
-    let mut s = String::new();
-    let _ = write!(
-        s,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="sans-serif" font-size="12">
-<rect width="100%" height="100%" fill="white"/>
-<text x="{}" y="22" font-size="15" text-anchor="middle">{}</text>
-"#,
-        (left + w - right) / 2.0,
-        escape(title)
-    );
-    let _ = writeln!(s, r#"<line x1="{left}" y1="{}" x2="{}" y2="{}" stroke="black"/>"#, h - bottom, w - right, h - bottom);
-    let _ = writeln!(s, r#"<line x1="{left}" y1="{top}" x2="{left}" y2="{}" stroke="black"/>"#, h - bottom);
-    for i in 0..=5 {
-        let (xv, yv) = (x0 + (x1 - x0) * i as f64 / 5.0, y0 + (y1 - y0) * i as f64 / 5.0);
-        let _ = writeln!(s, r#"<text x="{:.1}" y="{}" text-anchor="middle">{}</text>"#, px(xv), h - bottom + 16.0, tick(xv));
-        let _ = writeln!(s, r#"<text x="{}" y="{:.1}" text-anchor="end">{}</text>"#, left - 6.0, py(yv) + 4.0, tick(yv));
-        let _ = writeln!(s, r##"<line x1="{left}" y1="{:.1}" x2="{}" y2="{:.1}" stroke="#eee"/>"##, py(yv), w - right, py(yv));
-    }
-    for &m in markers {
-        let _ = writeln!(s, r##"<line x1="{:.1}" y1="{top}" x2="{:.1}" y2="{}" stroke="#999" stroke-dasharray="4 3"/>"##, px(m), px(m), h - bottom);
-    }
-    let _ = writeln!(s, r#"<text x="{}" y="{}" text-anchor="middle">{}</text>"#, (left + w - right) / 2.0, h - 12.0, escape(x_label));
-    let _ = writeln!(s, r#"<text x="16" y="{}" text-anchor="middle" transform="rotate(-90 16 {})">{}</text>"#, h / 2.0, h / 2.0, escape(y_label));
-    for (i, se) in series.iter().enumerate() {
-        let c = COLOURS[i % COLOURS.len()];
-        let pts: Vec<String> = se.points.iter().map(|&(x, y)| format!("{:.1},{:.1}", px(x), py(y))).collect();
-        let _ = writeln!(s, r#"<polyline fill="none" stroke="{c}" stroke-width="2" points="{}"/>"#, pts.join(" "));
-        if se.points.len() <= 12 {
-            for &(x, y) in &se.points {
-                let _ = writeln!(s, r#"<circle cx="{:.1}" cy="{:.1}" r="3" fill="{c}"/>"#, px(x), py(y));
-            }
-        }
-        let ly = top + 10.0 + 18.0 * i as f64;
-        let _ = writeln!(s, r#"<line x1="{}" y1="{ly}" x2="{}" y2="{ly}" stroke="{c}" stroke-width="3"/>"#, w - right + 10.0, w - right + 30.0);
-        let _ = writeln!(s, r#"<text x="{}" y="{}">{}</text>"#, w - right + 35.0, ly + 4.0, escape(&se.label));
-    }
-    s.push_str("</svg>\n");
-    s
-}
-
-/// A grouped bar chart as SVG: one group per category, one bar per series.
-pub fn bar_chart(title: &str, y_label: &str, categories: &[String], series: &[(String, Vec<f64>)]) -> String {
-    let (w, h, left, right, top, bottom) = (720.0, 380.0, 70.0, 180.0, 40.0, 50.0);
-    let ymax = series.iter().flat_map(|s| s.1.iter()).copied().fold(0.0f64, f64::max).max(1e-9);
-    let gw = (w - left - right) / categories.len().max(1) as f64;
-    let bw = gw * 0.8 / series.len().max(1) as f64;
-    let py = |y: f64| h - bottom - y / ymax * (h - top - bottom);
-    let mut s = format!(
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="sans-serif" font-size="12">
-<rect width="100%" height="100%" fill="white"/>
-<text x="{}" y="22" font-size="15" text-anchor="middle">{}</text>
-<line x1="{left}" y1="{}" x2="{}" y2="{}" stroke="black"/>
-<text x="16" y="{}" text-anchor="middle" transform="rotate(-90 16 {})">{}</text>
-"#,
-        (left + w - right) / 2.0,
-        escape(title),
-        h - bottom,
-        w - right,
-        h - bottom,
-        h / 2.0,
-        h / 2.0,
-        escape(y_label)
-    );
-    for i in 0..=4 {
-        let v = ymax * i as f64 / 4.0;
-        let _ = writeln!(s, r#"<text x="{}" y="{:.1}" text-anchor="end">{}</text>"#, left - 6.0, py(v) + 4.0, tick(v));
-    }
-    for (c, cat) in categories.iter().enumerate() {
-        let gx = left + gw * c as f64 + gw * 0.1;
-        for (i, (_, values)) in series.iter().enumerate() {
-            let v = values.get(c).copied().unwrap_or(0.0);
-            let _ = writeln!(
-                s,
-                r#"<rect x="{:.1}" y="{:.1}" width="{:.1}" height="{:.1}" fill="{}"/>"#,
-                gx + bw * i as f64,
-                py(v),
-                bw,
-                h - bottom - py(v),
-                COLOURS[i % COLOURS.len()]
-            );
-        }
-        let _ = writeln!(s, r#"<text x="{:.1}" y="{}" text-anchor="middle">{}</text>"#, gx + gw * 0.4, h - bottom + 16.0, escape(cat));
-    }
-    for (i, (label, _)) in series.iter().enumerate() {
-        let ly = top + 10.0 + 18.0 * i as f64;
-        let _ = writeln!(s, r#"<rect x="{}" y="{}" width="20" height="10" fill="{}"/>"#, w - right + 10.0, ly - 5.0, COLOURS[i % COLOURS.len()]);
-        let _ = writeln!(s, r#"<text x="{}" y="{}">{}</text>"#, w - right + 35.0, ly + 4.0, escape(label));
-    }
-    s.push_str("</svg>\n");
-    s
-}
-
-fn tick(v: f64) -> String {
-    if v.abs() >= 10_000.0 {
-        format!("{:.0}k", v / 1000.0)
-    } else if v.abs() >= 100.0 || v == v.trunc() {
-        format!("{v:.0}")
-    } else {
-        format!("{v:.2}")
-    }
-}
-
-fn escape(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
-}
-
-fn write(path: PathBuf, text: &str) -> Result<PathBuf> {
-    std::fs::write(&path, text).map_err(|source| PipelineError::Io { path: path.clone(), source })?;
+fn write(path: PathBuf, bytes: impl AsRef<[u8]>) -> Result<PathBuf> {
+    std::fs::write(&path, bytes).map_err(|source| PipelineError::Io { path: path.clone(), source })?;
     Ok(path)
 }
 
-/// Writes the report of `runs` into `out`: `report.md` (tables) and the SVG figures. Returns the files.
+/// The figures written so far: files, and the Markdown that shows them.
+struct Figures<'a> {
+    out: &'a Path,
+    files: Vec<PathBuf>,
+    md: String,
+}
+
+impl Figures<'_> {
+    /// Writes `name.svg` and `name.png` and adds them to the Markdown under `title`.
+    fn add(&mut self, name: &str, title: &str, svg: String, png: Vec<u8>) -> Result<()> {
+        self.files.push(write(self.out.join(format!("{name}.svg")), svg)?);
+        self.files.push(write(self.out.join(format!("{name}.png")), png)?);
+        let _ = write!(self.md, "\n### {title}\n\n![{title}]({name}.png)\n\n[SVG]({name}.svg)\n");
+        Ok(())
+    }
+
+    fn line(&mut self, name: &str, chart: LineChart) -> Result<()> {
+        let title = chart.title.clone();
+        self.add(name, &title, chart.to_svg(), chart.to_png())
+    }
+}
+
+/// Writes the report of `runs` into `out`: `report.md` (tables, then the figures) and the figures as SVG and
+/// PNG. Returns the files, `report.md` first.
 pub fn report(runs: &[RunDir], reference: Option<&RunDir>, out: &Path) -> Result<Vec<PathBuf>> {
     std::fs::create_dir_all(out).map_err(|source| PipelineError::Io { path: out.into(), source })?;
     let metrics: Vec<RunMetrics> = runs.iter().map(|r| run_metrics(r, None, reference)).collect::<Result<_>>()?;
     let label = |m: &RunMetrics| format!("{} s{}", m.method, m.seed);
-    let mut files = Vec::new();
+    let mut figures = Figures { out, files: Vec::new(), md: String::from("\n## Figures\n") };
 
     // Tables.
     let mut md = String::from("# fame report\n\n## Per run\n\n| run | method | seed | learner | average performance | forgetting | forward transfer |\n| --- | --- | --- | --- | --- | --- | --- |\n");
@@ -198,7 +85,6 @@ pub fn report(runs: &[RunDir], reference: Option<&RunDir>, out: &Path) -> Result
             md.push('\n');
         }
     }
-    files.push(write(out.join("report.md"), &md)?);
 
     // Training curves over the whole run, one series per run.
     let mut curves = Vec::new();
@@ -217,15 +103,17 @@ pub fn report(runs: &[RunDir], reference: Option<&RunDir>, out: &Path) -> Result
                 markers.push(start);
             }
         }
-        curves.push(Series { label: label(m), points });
+        curves.push(Series::new(label(m), points));
     }
-    files.push(write(out.join("learning_curves.svg"), &line_chart("Training return of the fast learner", "environment steps", "mean episode return", &curves, &markers))?);
+    let mut chart = LineChart::new("Training return of the fast learner", "environment steps", "mean episode return").markers(markers);
+    chart.series = curves;
+    figures.line("learning_curves", chart)?;
 
     // Average performance after each task.
     let ap: Vec<Series> = metrics
         .iter()
         .map(|m| Series {
-            label: label(m),
+            name: label(m),
             points: m
                 .matrix
                 .iter()
@@ -237,7 +125,9 @@ pub fn report(runs: &[RunDir], reference: Option<&RunDir>, out: &Path) -> Result
                 .collect(),
         })
         .collect();
-    files.push(write(out.join("average_performance.svg"), &line_chart("Average performance over all tasks after each task", "tasks trained", "mean evaluation return", &ap, &[]))?);
+    let mut chart = LineChart::new("Average performance over all tasks after each task", "tasks trained", "mean evaluation return");
+    chart.series = ap;
+    figures.line("average_performance", chart)?;
 
     // Warm-up choices.
     let choices = ["fast", "meta", "reset"];
@@ -260,7 +150,8 @@ pub fn report(runs: &[RunDir], reference: Option<&RunDir>, out: &Path) -> Result
         })
         .collect();
     let cats: Vec<String> = choices.iter().map(|s| s.to_string()).collect();
-    files.push(write(out.join("warmup_choices.svg"), &bar_chart("Adaptive meta warm-up: share of task switches", "share", &cats, &counts))?);
+    let chart = counts.into_iter().fold(BarChart::new("Adaptive meta warm-up: share of task switches", "share", cats), |c, (name, values)| c.series(name, values));
+    figures.add("warmup_choices", &chart.title, chart.to_svg(), chart.to_png())?;
 
     // Performance profile of the final scores, per method.
     let mut by: std::collections::BTreeMap<String, Vec<Vec<f64>>> = Default::default();
@@ -276,9 +167,15 @@ pub fn report(runs: &[RunDir], reference: Option<&RunDir>, out: &Path) -> Result
             let bad = |e: fame_evaluators::MetricsError| PipelineError::Invalid(e.to_string());
             let m = ScoreMatrix::new(&rows).map_err(bad)?;
             let p = performance_profile(&m, &taus, ProfileCompare::Greater).map_err(bad)?;
-            Ok(Series { label: method, points: taus.iter().copied().zip(p).collect() })
+            Ok(Series::new(method, taus.iter().copied().zip(p).collect()))
         })
         .collect::<Result<Vec<_>>>()?;
-    files.push(write(out.join("performance_profile.svg"), &line_chart("Performance profile of the final evaluation", "return threshold tau", "share of run x task scores > tau", &profiles, &[]))?);
+    let mut chart = LineChart::new("Performance profile of the final evaluation", "return threshold tau", "share of run x task scores > tau");
+    chart.series = profiles;
+    figures.line("performance_profile", chart)?;
+
+    md += &figures.md;
+    let mut files = vec![write(out.join("report.md"), &md)?];
+    files.extend(figures.files);
     Ok(files)
 }

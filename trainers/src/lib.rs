@@ -5,8 +5,9 @@
 //! Built so far: DQN for MinAtar ([`dqn`], [`nets`], [`replay`]) with the BC regulariser of the meta
 //! warm-up; meta integration of Q-networks under KL or Q-value L2 ([`meta`]); the warm-up decision rules
 //! ([`warmup`]); SAC for Meta-World ([`sac`]) and the integration of its Gaussian meta actor under KL or
-//! Wasserstein ([`meta_policy`]); ONNX export of the Q-networks and the SAC actor ([`export`]). PPO is
-//! not built yet (issue 4).
+//! Wasserstein ([`meta_policy`]); PPO for the ALE Atari modes (Nature CNN) and vector observations (MLP)
+//! ([`ppo`]); ONNX export of the Q-networks, the SAC actor and the PPO policy ([`export`]). PPO is not in
+//! the continual loop yet (issue 4, issue 5).
 //!
 //! Threading: candle's CPU pools read `RAYON_NUM_THREADS` / `CANDLE_NUM_THREADS` once, at their first
 //! use. For these small networks a single thread is 3-5x faster than candle's default pools on this
@@ -26,6 +27,7 @@ pub mod export;
 pub mod meta;
 pub mod meta_policy;
 pub mod nets;
+pub mod ppo;
 pub mod replay;
 pub mod rng;
 pub mod sac;
@@ -33,6 +35,7 @@ pub mod warmup;
 
 pub use dqn::{BcRegulariser, Dqn, DqnConfig, Epsilon, NetPreset, TdLoss, Transition};
 pub use nets::{NamedParam, QNet, QNetConfig};
+pub use ppo::{Act, Ppo, PpoConfig, PpoNetwork, PpoStats, Rollout};
 pub use replay::ReplayBuffer;
 pub use sac::{Sac, SacConfig, SacLosses, SacTransition};
 

@@ -1,0 +1,1273 @@
+//! PPO (clipped surrogate, Schulman et al. 2017) for discrete actions, as the FAME paper's Atari fast
+//! learner uses it: CleanRL's `ppo_atari.py` (which CompoNet's and the paper's code adapt; settings in
+//! `fame-official-code.md`, "Atari (ALE v5 modes), PPO"), and CleanRL's `ppo.py` for vector observations.
+//!
+//! Networks (parameters in PyTorch's layout: convolutions `(out, in, kh, kw)`, linear `(out, in)`;
+//! orthogonal weights with gain sqrt(2), actor head 0.01, critic head 1; zero biases):
+//!
+//! ```text
+//! Nature CNN (u8 images (C, H, W), e.g. ALE's (4, 84, 84)):
+//!   x / 255 -> conv1 32 8x8/4 -> ReLU -> conv2 64 4x4/2 -> ReLU -> conv3 64 3x3/1 -> ReLU
+//!           -> flatten (NCHW order, 3136 on 84x84) -> fc 512 -> ReLU -> actor (A) = logits
+//!                                                                  -> critic (1) = value
+//! MLP (f32 vectors): actor  obs -> [Linear -> tanh] x k -> actor (A)     separate networks, as
+//!                    critic obs -> [Linear -> tanh] x k -> critic (1)    CleanRL's ppo.py
+//! ```
+//!
+//! One update on a rollout of `n_envs x n_steps` steps (CleanRL's order):
+//!
+//! ```text
+//! lr = lr0 (1 - u / U)                    u updates done so far in the schedule, U = total updates
+//! A = GAE(gamma, lambda), R = A + V_old   (see [`gae`])
+//! for epoch in 1..=E: shuffle; for each minibatch:
+//!   A_mb <- (A_mb - mean) / (std + 1e-8)  (per minibatch, unbiased std, when `norm_adv`)
+//!   r = exp(log pi(a|s) - log pi_old(a|s))
+//!   L_pi = mean max(-A r, -A clip(r, 1 - c, 1 + c))
+//!   L_v  = 0.5 mean max((V - R)^2, (V_old + clip(V - V_old, -c_v, c_v) - R)^2)
+//!   L    = L_pi - ent_coef mean H(pi) + vf_coef L_v
+//!   gradients scaled to global norm <= max_grad_norm (PyTorch's clip_grad_norm_), one Adam step
+//! ```
+//!
+//! The convolutions run as matrix products over image patches: the first layer's patches are built straight
+//! from the observation bytes (no gradient needed), the others through a patch op with its own backward
+//! (NHWC activations, so no transposes between layers). candle's own `conv2d` backward would also compute a
+//! full transposed convolution for the input images; [`PolicyNet::forward_reference`] is the plain
+//! `conv2d` path the tests compare against.
+//!
+//! Randomness comes from [`crate::rng::Rng`] only (weights, action sampling, minibatch shuffles), so a seed
+//! fixes a run (candle single-threaded, [`crate::init_threads`]).
+
+use std::cell::RefCell;
+
+use candle_core::backprop::GradStore;
+use candle_core::{bail, CpuStorage, CustomOp1, DType, Device, Layout, Result, Shape, Tensor, Var, D};
+use fame_envs::{Dtype, Env, ObsRef, Space};
+
+use crate::adam::{Adam, AdamParams};
+use crate::nets::NamedParam;
+use crate::rng::Rng;
+use crate::sac::orthogonal;
+
+/// The network family of a PPO learner.
+#[derive(Clone, Debug, PartialEq)]
+pub enum PpoNetwork {
+    /// The Nature DQN CNN with a shared trunk, for u8 image observations `(C, H, W)` (divided by 255 inside).
+    NatureCnn,
+    /// Separate actor and critic MLPs with tanh after every hidden layer, for f32 vector observations.
+    Mlp { hidden: Vec<usize> },
+}
+
+/// Settings of a PPO learner.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PpoConfig {
+    pub network: PpoNetwork,
+    pub learning_rate: f64,
+    /// Anneal the learning rate linearly to 0 over [`PpoConfig::total_updates`].
+    pub anneal_lr: bool,
+    pub adam_eps: f64,
+    pub n_envs: usize,
+    pub n_steps: usize,
+    pub n_minibatches: usize,
+    pub update_epochs: usize,
+    /// Policy ratio clip `c`.
+    pub clip_coef: f32,
+    /// Value clip `c_v` (CleanRL's `clip_vloss` uses `clip_coef`); `None`: unclipped `0.5 (V - R)^2`.
+    pub value_clip: Option<f32>,
+    pub ent_coef: f32,
+    pub vf_coef: f32,
+    pub max_grad_norm: f64,
+    pub gamma: f32,
+    pub gae_lambda: f32,
+    /// Normalise advantages per minibatch.
+    pub norm_adv: bool,
+    /// Environment steps of the whole run (all envs together): fixes the annealing horizon.
+    pub total_steps: u64,
+}
+
+impl PpoConfig {
+    /// The FAME paper's Atari PPO (CleanRL `ppo_atari.py`): Nature CNN, lr 2.5e-4 annealed to 0, Adam eps
+    /// 1e-5, 8 envs x 128 steps, 4 minibatches, 4 epochs, clip 0.1 (value too), entropy 0.01, value coef
+    /// 0.5, grad norm 0.5, gamma 0.99, lambda 0.95, 1M steps per task.
+    pub fn paper() -> Self {
+        PpoConfig {
+            network: PpoNetwork::NatureCnn,
+            learning_rate: 2.5e-4,
+            anneal_lr: true,
+            adam_eps: 1e-5,
+            n_envs: 8,
+            n_steps: 128,
+            n_minibatches: 4,
+            update_epochs: 4,
+            clip_coef: 0.1,
+            value_clip: Some(0.1),
+            ent_coef: 0.01,
+            vf_coef: 0.5,
+            max_grad_norm: 0.5,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            norm_adv: true,
+            total_steps: 1_000_000,
+        }
+    }
+
+    /// CleanRL's `ppo.py` CartPole settings: 2x64 tanh MLPs, lr 2.5e-4 annealed, 4 envs x 128 steps, clip
+    /// 0.2 (value too), entropy 0.01, 4 minibatches, 4 epochs, 500k steps; the rest as [`PpoConfig::paper`].
+    pub fn cartpole() -> Self {
+        PpoConfig {
+            network: PpoNetwork::Mlp { hidden: vec![64, 64] },
+            n_envs: 4,
+            clip_coef: 0.2,
+            value_clip: Some(0.2),
+            total_steps: 500_000,
+            ..Self::paper()
+        }
+    }
+
+    /// A preset by name: `paper` or `cartpole`.
+    pub fn preset(name: &str) -> std::result::Result<Self, String> {
+        match name {
+            "paper" => Ok(Self::paper()),
+            "cartpole" => Ok(Self::cartpole()),
+            other => Err(format!("unknown PPO preset `{other}`: use paper or cartpole")),
+        }
+    }
+
+    pub fn batch_size(&self) -> usize {
+        self.n_envs * self.n_steps
+    }
+
+    pub fn minibatch_size(&self) -> usize {
+        self.batch_size() / self.n_minibatches
+    }
+
+    /// Updates of the whole run, `total_steps / batch_size` (at least 1).
+    pub fn total_updates(&self) -> u64 {
+        (self.total_steps / self.batch_size() as u64).max(1)
+    }
+
+    fn validate(&self) -> std::result::Result<(), String> {
+        if self.n_envs == 0 || self.n_steps == 0 || self.n_minibatches == 0 || self.update_epochs == 0 {
+            return Err("PpoConfig: n_envs, n_steps, n_minibatches and update_epochs must be > 0".into());
+        }
+        if !self.batch_size().is_multiple_of(self.n_minibatches) {
+            return Err(format!(
+                "PpoConfig: batch n_envs * n_steps = {} is not a multiple of n_minibatches = {}",
+                self.batch_size(),
+                self.n_minibatches
+            ));
+        }
+        if let PpoNetwork::Mlp { hidden } = &self.network {
+            if hidden.is_empty() || hidden.contains(&0) {
+                return Err(format!("PpoConfig: MLP hidden sizes {hidden:?} must be non-empty and > 0"));
+            }
+        }
+        Ok(())
+    }
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Plain-data maths.
+
+/// Generalised advantage estimation over a `(T, N)` rollout stored time-major (index `t * N + e`), with
+/// CleanRL's flags: `dones[t * N + e]` is true when observation `t` of env `e` is the first of a new episode
+/// (the step before it ended one), `last_dones[e]` the same for the observation after the rollout, whose
+/// value is `last_values[e]`. Writes the advantages into `out`; the returns are `out + values`.
+///
+/// ```text
+/// nonterminal_t = 1 - (t == T-1 ? last_dones : dones[t+1]);  next_v = (t == T-1 ? last_values : values[t+1])
+/// delta_t = r_t + gamma next_v nonterminal_t - v_t;   A_t = delta_t + gamma lambda nonterminal_t A_{t+1}
+/// ```
+#[allow(clippy::too_many_arguments)] // plain data in
+pub fn gae_into(
+    rewards: &[f32],
+    values: &[f32],
+    dones: &[bool],
+    last_values: &[f32],
+    last_dones: &[bool],
+    gamma: f32,
+    lambda: f32,
+    out: &mut [f32],
+) {
+    let n = last_values.len();
+    assert!(n > 0 && last_dones.len() == n, "gae: last_values and last_dones need one value per env");
+    let len = rewards.len();
+    assert!(len.is_multiple_of(n) && values.len() == len && dones.len() == len && out.len() == len, "gae: lengths differ");
+    let t_len = len / n;
+    for e in 0..n {
+        let mut last = 0f32;
+        for t in (0..t_len).rev() {
+            let i = t * n + e;
+            let (next_nonterminal, next_value) = if t + 1 == t_len {
+                (1.0 - last_dones[e] as u8 as f32, last_values[e])
+            } else {
+                (1.0 - dones[i + n] as u8 as f32, values[i + n])
+            };
+            let delta = rewards[i] + gamma * next_value * next_nonterminal - values[i];
+            last = delta + gamma * lambda * next_nonterminal * last;
+            out[i] = last;
+        }
+    }
+}
+
+/// [`gae_into`] into a new vector of advantages.
+pub fn gae(rewards: &[f32], values: &[f32], dones: &[bool], last_values: &[f32], last_dones: &[bool], gamma: f32, lambda: f32) -> Vec<f32> {
+    let mut out = vec![0.0; rewards.len()];
+    gae_into(rewards, values, dones, last_values, last_dones, gamma, lambda, &mut out);
+    out
+}
+
+/// `(x - mean) / (std + 1e-8)` in place, with PyTorch's unbiased std (0 for fewer than 2 values).
+pub fn normalize_advantages(x: &mut [f32]) {
+    let n = x.len();
+    if n == 0 {
+        return;
+    }
+    let mean = x.iter().map(|&v| v as f64).sum::<f64>() / n as f64;
+    let var = if n > 1 { x.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / (n - 1) as f64 } else { 0.0 };
+    let d = var.sqrt() + 1e-8;
+    for v in x.iter_mut() {
+        *v = ((*v as f64 - mean) / d) as f32;
+    }
+}
+
+/// Index of the largest value, the lowest on ties.
+fn argmax(row: &[f32]) -> usize {
+    let mut best = 0;
+    for (i, &v) in row.iter().enumerate() {
+        if v > row[best] {
+            best = i;
+        }
+    }
+    best
+}
+
+/// Log-softmax of one row into `out` (f64 accumulation).
+fn log_softmax_row(row: &[f32], out: &mut [f64]) {
+    let m = row.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b)) as f64;
+    let lse = m + row.iter().map(|&v| (v as f64 - m).exp()).sum::<f64>().ln();
+    for (o, &v) in out.iter_mut().zip(row) {
+        *o = v as f64 - lse;
+    }
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Tensor maths (differentiable; tests call them on hand-made inputs).
+
+/// Log-probabilities `(n, A)` of categorical logits `(n, A)`.
+pub fn log_softmax(logits: &Tensor) -> Result<Tensor> {
+    candle_nn::ops::log_softmax(logits, D::Minus1)
+}
+
+/// Entropy `(n,)` of the categoricals with these logits: `-sum_a p_a log p_a`.
+pub fn categorical_entropy(logits: &Tensor) -> Result<Tensor> {
+    let lp = log_softmax(logits)?;
+    (lp.exp()? * &lp)?.sum(1)?.neg()
+}
+
+/// The clipped surrogate loss `mean max(-A r, -A clip(r, 1 - c, 1 + c))` of ratios `r` and advantages `A`,
+/// both `(n,)`.
+pub fn clipped_surrogate_loss(ratio: &Tensor, advantages: &Tensor, clip: f32) -> Result<Tensor> {
+    let a = advantages.neg()?;
+    let unclipped = (&a * ratio)?;
+    let clipped = (&a * ratio.clamp(1.0 - clip as f64, 1.0 + clip as f64)?)?;
+    unclipped.maximum(&clipped)?.mean_all()
+}
+
+/// The value loss: `0.5 mean max((V - R)^2, (V_old + clip(V - V_old, -c, c) - R)^2)` with `clip = Some(c)`,
+/// `0.5 mean (V - R)^2` without; all `(n,)`.
+pub fn clipped_value_loss(values: &Tensor, old_values: &Tensor, returns: &Tensor, clip: Option<f32>) -> Result<Tensor> {
+    let unclipped = (values - returns)?.sqr()?;
+    let l = match clip {
+        Some(c) => {
+            let v = (old_values + (values - old_values)?.clamp(-c as f64, c as f64)?)?;
+            unclipped.maximum(&(v - returns)?.sqr()?)?
+        }
+        None => unclipped,
+    };
+    l.mean_all()? * 0.5
+}
+
+/// The coefficients of [`ppo_loss`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LossCoefs {
+    pub clip_coef: f32,
+    pub value_clip: Option<f32>,
+    pub ent_coef: f32,
+    pub vf_coef: f32,
+}
+
+impl LossCoefs {
+    pub fn from_config(cfg: &PpoConfig) -> Self {
+        LossCoefs { clip_coef: cfg.clip_coef, value_clip: cfg.value_clip, ent_coef: cfg.ent_coef, vf_coef: cfg.vf_coef }
+    }
+}
+
+/// The PPO loss of one minibatch and its parts (scalars; `total` is differentiable).
+#[derive(Clone, Debug)]
+pub struct PpoLoss {
+    pub total: Tensor,
+    pub policy: Tensor,
+    pub value: Tensor,
+    pub entropy: Tensor,
+    /// `mean((r - 1) - log r)` (CleanRL's `approx_kl`), not differentiated.
+    pub approx_kl: f32,
+    /// Share of ratios with `|r - 1| > clip_coef`.
+    pub clip_frac: f32,
+}
+
+/// The PPO loss `L_pi - ent_coef H + vf_coef L_v` of new `logits (n, A)` and `values (n,)` for the taken
+/// `actions (n,)` (u32), given the rollout's `old_log_probs`, `advantages` (already normalised if wanted),
+/// `returns` and `old_values` (all `(n,)`).
+#[allow(clippy::too_many_arguments)]
+pub fn ppo_loss(
+    logits: &Tensor,
+    values: &Tensor,
+    actions: &Tensor,
+    old_log_probs: &Tensor,
+    advantages: &Tensor,
+    returns: &Tensor,
+    old_values: &Tensor,
+    coefs: &LossCoefs,
+) -> Result<PpoLoss> {
+    let lp = log_softmax(logits)?;
+    let new_lp = lp.gather(&actions.unsqueeze(1)?, 1)?.squeeze(1)?;
+    let entropy = (lp.exp()? * &lp)?.sum(1)?.neg()?.mean_all()?;
+    let log_ratio = (new_lp - old_log_probs)?;
+    let ratio = log_ratio.exp()?;
+    let policy = clipped_surrogate_loss(&ratio, advantages, coefs.clip_coef)?;
+    let value = clipped_value_loss(values, old_values, returns, coefs.value_clip)?;
+    let total = ((&policy - (&entropy * coefs.ent_coef as f64)?)? + (&value * coefs.vf_coef as f64)?)?;
+    let (lr, r): (Vec<f32>, Vec<f32>) = (log_ratio.detach().to_vec1()?, ratio.detach().to_vec1()?);
+    let n = r.len().max(1) as f64;
+    let approx_kl = (lr.iter().zip(&r).map(|(&l, &r)| (r as f64 - 1.0) - l as f64).sum::<f64>() / n) as f32;
+    let clip_frac = (r.iter().filter(|&&r| (r - 1.0).abs() > coefs.clip_coef).count() as f64 / n) as f32;
+    Ok(PpoLoss { total, policy, value, entropy, approx_kl, clip_frac })
+}
+
+/// Scales the gradients of `vars` in `grads` so that their global L2 norm is at most `max_norm`, as
+/// PyTorch's `clip_grad_norm_` (factor `max_norm / (norm + 1e-6)` when below 1). Returns the norm before.
+pub fn clip_grad_norm(grads: &mut GradStore, vars: &[Var], max_norm: f64) -> Result<f64> {
+    let mut sq = 0f64;
+    for v in vars {
+        if let Some(g) = grads.get(v.as_tensor()) {
+            sq += g.sqr()?.sum_all()?.to_dtype(DType::F64)?.to_scalar::<f64>()?;
+        }
+    }
+    let norm = sq.sqrt();
+    let coef = max_norm / (norm + 1e-6);
+    if coef < 1.0 {
+        for v in vars {
+            if let Some(g) = grads.remove(v.as_tensor()) {
+                grads.insert(v.as_tensor(), (g * coef)?);
+            }
+        }
+    }
+    Ok(norm)
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Convolution as patches.
+
+/// Patches of `n` CHW byte images divided by 255: rows `(b, oy, ox)`, columns `c * k * k + ky * k + kx`
+/// (the order of a `(F, C, k, k)` weight flattened). Allocation-free.
+#[allow(clippy::too_many_arguments)]
+pub fn im2col_chw_u8(obs: &[u8], n: usize, c: usize, h: usize, w: usize, k: usize, s: usize, out: &mut [f32]) {
+    let (oh, ow) = ((h - k) / s + 1, (w - k) / s + 1);
+    let kk = c * k * k;
+    assert_eq!(obs.len(), n * c * h * w, "im2col: observation bytes");
+    assert_eq!(out.len(), n * oh * ow * kk, "im2col: output length");
+    for b in 0..n {
+        let img = &obs[b * c * h * w..(b + 1) * c * h * w];
+        for oy in 0..oh {
+            for ox in 0..ow {
+                let row = &mut out[((b * oh + oy) * ow + ox) * kk..][..kk];
+                for ch in 0..c {
+                    for ky in 0..k {
+                        let src = &img[(ch * h + oy * s + ky) * w + ox * s..][..k];
+                        let dst = &mut row[(ch * k + ky) * k..][..k];
+                        for (d, &v) in dst.iter_mut().zip(src) {
+                            *d = v as f32 / 255.0;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Patches of an NHWC f32 tensor `(n, H, W, C)` into `(n * OH * OW, k * k * C)`, columns in `(ky, kx, c)`
+/// order (so each kernel row is one contiguous copy); backward: [`Col2ImNhwc`].
+struct Im2ColNhwc {
+    k: usize,
+    s: usize,
+}
+
+/// Sums patch gradients `(n * OH * OW, k * k * C)` back into `(n, H, W, C)`.
+struct Col2ImNhwc {
+    k: usize,
+    s: usize,
+    dims: (usize, usize, usize, usize),
+}
+
+impl CustomOp1 for Im2ColNhwc {
+    fn name(&self) -> &'static str {
+        "fame-im2col-nhwc"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (n, h, w, c) = layout.shape().dims4()?;
+        let CpuStorage::F32(data) = storage else { bail!("fame-im2col: f32 only") };
+        let Some((o0, o1)) = layout.contiguous_offsets() else { bail!("fame-im2col: contiguous input only") };
+        let src = &data[o0..o1];
+        let (k, s) = (self.k, self.s);
+        let (oh, ow) = ((h - k) / s + 1, (w - k) / s + 1);
+        let (kc, kk) = (k * c, k * k * c);
+        let mut out = vec![0f32; n * oh * ow * kk];
+        for b in 0..n {
+            for oy in 0..oh {
+                for ox in 0..ow {
+                    let row = &mut out[((b * oh + oy) * ow + ox) * kk..][..kk];
+                    for ky in 0..k {
+                        let base = ((b * h + oy * s + ky) * w + ox * s) * c;
+                        row[ky * kc..(ky + 1) * kc].copy_from_slice(&src[base..base + kc]);
+                    }
+                }
+            }
+        }
+        Ok((CpuStorage::F32(out), Shape::from((n * oh * ow, kk))))
+    }
+
+    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
+        let op = Col2ImNhwc { k: self.k, s: self.s, dims: arg.dims4()? };
+        Ok(Some(grad_res.contiguous()?.apply_op1(op)?))
+    }
+}
+
+impl CustomOp1 for Col2ImNhwc {
+    fn name(&self) -> &'static str {
+        "fame-col2im-nhwc"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (n, h, w, c) = self.dims;
+        let CpuStorage::F32(data) = storage else { bail!("fame-col2im: f32 only") };
+        let Some((o0, o1)) = layout.contiguous_offsets() else { bail!("fame-col2im: contiguous input only") };
+        let src = &data[o0..o1];
+        let (k, s) = (self.k, self.s);
+        let (oh, ow) = ((h - k) / s + 1, (w - k) / s + 1);
+        let (kc, kk) = (k * c, k * k * c);
+        if src.len() != n * oh * ow * kk {
+            bail!("fame-col2im: {} values for {n}x{oh}x{ow} patches of {kk}", src.len());
+        }
+        let mut out = vec![0f32; n * h * w * c];
+        for b in 0..n {
+            for oy in 0..oh {
+                for ox in 0..ow {
+                    let row = &src[((b * oh + oy) * ow + ox) * kk..][..kk];
+                    for ky in 0..k {
+                        let base = ((b * h + oy * s + ky) * w + ox * s) * c;
+                        for (d, &g) in out[base..base + kc].iter_mut().zip(&row[ky * kc..(ky + 1) * kc]) {
+                            *d += g;
+                        }
+                    }
+                }
+            }
+        }
+        Ok((CpuStorage::F32(out), Shape::from((n, h, w, c))))
+    }
+}
+
+/// `patches @ W^T` for constant `patches (rows, K)` and the weight `W (F, K)` as the op's argument, so the
+/// backward computes only `grad_W = grad^T @ patches` (candle's matmul would also form the patches'
+/// gradient, as large as the patches).
+struct ConstPatchesMatmul {
+    patches: Tensor,
+}
+
+impl CustomOp1 for ConstPatchesMatmul {
+    fn name(&self) -> &'static str {
+        "fame-const-patches-matmul"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (f, k) = layout.shape().dims2()?;
+        let CpuStorage::F32(data) = storage else { bail!("fame-const-matmul: f32 only") };
+        let Some((o0, o1)) = layout.contiguous_offsets() else { bail!("fame-const-matmul: contiguous weight only") };
+        let w = Tensor::from_slice(&data[o0..o1], (f, k), &Device::Cpu)?;
+        let out = self.patches.matmul(&w.t()?)?;
+        let shape = out.shape().clone();
+        Ok((CpuStorage::F32(out.flatten_all()?.to_vec1()?), shape))
+    }
+
+    fn bwd(&self, _arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
+        Ok(Some(grad_res.t()?.matmul(&self.patches)?))
+    }
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Networks.
+
+#[derive(Debug)]
+struct Layer {
+    name: String,
+    shape: Vec<usize>, // weight shape
+    w: Var,
+    b: Var,
+}
+
+impl Layer {
+    /// A weight of `shape` (`(out, in)` or `(out, in, k, k)`), orthogonal over `(out, prod(rest))`.
+    fn new(name: &str, shape: &[usize], gain: f64, rng: &mut Rng, dev: &Device) -> Result<Self> {
+        let out = shape[0];
+        let fan: usize = shape[1..].iter().product();
+        let w = orthogonal(out, fan, gain, rng);
+        Ok(Layer {
+            name: name.to_string(),
+            shape: shape.to_vec(),
+            w: Var::from_tensor(&Tensor::from_vec(w, shape, dev)?)?,
+            b: Var::from_tensor(&Tensor::zeros(out, DType::F32, dev)?)?,
+        })
+    }
+
+    fn linear(&self, x: &Tensor) -> Result<Tensor> {
+        x.matmul(&self.w.as_tensor().t()?)?.broadcast_add(self.b.as_tensor())
+    }
+
+    /// The weight as `(F, C * k * k)`.
+    fn w2(&self) -> Result<Tensor> {
+        self.w.as_tensor().reshape((self.shape[0], self.shape[1..].iter().product::<usize>()))
+    }
+
+    /// A convolution weight `(F, C, k, k)` as `(F, k * k * C)`, the column order of [`Im2ColNhwc`].
+    fn w2_hwc(&self) -> Result<Tensor> {
+        let f = self.shape[0];
+        self.w.as_tensor().permute((0, 2, 3, 1))?.contiguous()?.reshape((f, self.shape[1..].iter().product::<usize>()))
+    }
+
+    fn shapes(&self) -> [(String, Vec<usize>); 2] {
+        [(format!("{}.weight", self.name), self.shape.clone()), (format!("{}.bias", self.name), vec![self.shape[0]])]
+    }
+
+    fn vars(&self) -> [&Var; 2] {
+        [&self.w, &self.b]
+    }
+}
+
+/// The Nature CNN's convolutions: (out channels, kernel, stride).
+pub const NATURE_CONVS: [(usize, usize, usize); 3] = [(32, 8, 4), (64, 4, 2), (64, 3, 1)];
+/// Width of the Nature CNN's hidden layer.
+pub const NATURE_HIDDEN: usize = 512;
+
+/// Spatial sizes after each Nature convolution of an `h x w` image (`None` if the image is too small).
+pub fn nature_sizes(h: usize, w: usize) -> Option<[(usize, usize); 3]> {
+    let mut out = [(0, 0); 3];
+    let (mut h, mut w) = (h, w);
+    for (i, &(_, k, s)) in NATURE_CONVS.iter().enumerate() {
+        if h < k || w < k {
+            return None;
+        }
+        h = (h - k) / s + 1;
+        w = (w - k) / s + 1;
+        out[i] = (h, w);
+    }
+    Some(out)
+}
+
+/// The policy and value network of a PPO learner.
+#[derive(Debug)]
+pub struct PolicyNet {
+    network: PpoNetwork,
+    obs_shape: Vec<usize>,
+    actions: usize,
+    /// CNN: conv1, conv2, conv3, fc; MLP: the actor's hidden layers.
+    trunk: Vec<Layer>,
+    /// MLP only: the critic's hidden layers.
+    critic_trunk: Vec<Layer>,
+    actor: Layer,
+    critic: Layer,
+}
+
+impl PolicyNet {
+    /// A fresh network for observations of `obs_shape` (`[C, H, W]` for the CNN, `[d]` for the MLP) and
+    /// `actions` discrete actions.
+    pub fn new(network: &PpoNetwork, obs_shape: &[usize], actions: usize, rng: &mut Rng, dev: &Device) -> std::result::Result<Self, String> {
+        let e = |e: candle_core::Error| e.to_string();
+        let sqrt2 = std::f64::consts::SQRT_2;
+        if actions == 0 {
+            return Err("PPO network: zero actions".into());
+        }
+        let (trunk, critic_trunk, feat) = match network {
+            PpoNetwork::NatureCnn => {
+                let [c, h, w] = obs_shape else {
+                    return Err(format!("Nature CNN needs image observations (C, H, W), got shape {obs_shape:?}"));
+                };
+                let sizes = nature_sizes(*h, *w).ok_or_else(|| format!("Nature CNN: image {h}x{w} is too small (needs at least 36x36)"))?;
+                let mut layers = Vec::new();
+                let mut cin = *c;
+                for (i, &(f, k, _)) in NATURE_CONVS.iter().enumerate() {
+                    layers.push(Layer::new(&format!("conv{}", i + 1), &[f, cin, k, k], sqrt2, rng, dev).map_err(e)?);
+                    cin = f;
+                }
+                let flat = cin * sizes[2].0 * sizes[2].1;
+                layers.push(Layer::new("fc", &[NATURE_HIDDEN, flat], sqrt2, rng, dev).map_err(e)?);
+                (layers, Vec::new(), NATURE_HIDDEN)
+            }
+            PpoNetwork::Mlp { hidden } => {
+                let [d] = obs_shape else { return Err(format!("the MLP needs vector observations (d,), got shape {obs_shape:?}")) };
+                let mut make = |prefix: &str| -> std::result::Result<Vec<Layer>, String> {
+                    let mut layers = Vec::new();
+                    let mut inp = *d;
+                    for (i, &hd) in hidden.iter().enumerate() {
+                        layers.push(Layer::new(&format!("{prefix}_fc{}", i + 1), &[hd, inp], sqrt2, rng, dev).map_err(e)?);
+                        inp = hd;
+                    }
+                    Ok(layers)
+                };
+                let a = make("actor")?;
+                let c = make("critic")?;
+                (a, c, *hidden.last().unwrap())
+            }
+        };
+        let actor = Layer::new("actor", &[actions, feat], 0.01, rng, dev).map_err(e)?;
+        let critic = Layer::new("critic", &[1, feat], 1.0, rng, dev).map_err(e)?;
+        Ok(PolicyNet { network: network.clone(), obs_shape: obs_shape.to_vec(), actions, trunk, critic_trunk, actor, critic })
+    }
+
+    pub fn network(&self) -> &PpoNetwork {
+        &self.network
+    }
+    pub fn obs_shape(&self) -> &[usize] {
+        &self.obs_shape
+    }
+    pub fn obs_len(&self) -> usize {
+        self.obs_shape.iter().product()
+    }
+    pub fn actions(&self) -> usize {
+        self.actions
+    }
+
+    fn layers(&self) -> impl Iterator<Item = &Layer> {
+        self.trunk.iter().chain(&self.critic_trunk).chain([&self.actor, &self.critic])
+    }
+
+    /// The variables, for an optimiser (in the order of [`PolicyNet::named_parameters`]).
+    pub fn vars(&self) -> Vec<Var> {
+        self.layers().flat_map(|l| l.vars()).cloned().collect()
+    }
+
+    /// Names and shapes of the parameters: CNN `conv1..3`, `fc`, `actor`, `critic`; MLP `actor_fc1..`,
+    /// `critic_fc1..`, `actor`, `critic`; each `.weight` then `.bias`.
+    pub fn parameter_shapes(&self) -> Vec<(String, Vec<usize>)> {
+        self.layers().flat_map(|l| l.shapes()).collect()
+    }
+
+    pub fn parameter_count(&self) -> usize {
+        self.parameter_shapes().iter().map(|(_, s)| s.iter().product::<usize>()).sum()
+    }
+
+    pub fn named_parameters(&self) -> Result<Vec<NamedParam>> {
+        let mut out = Vec::new();
+        for l in self.layers() {
+            for ((name, shape), var) in l.shapes().into_iter().zip(l.vars()) {
+                out.push(NamedParam { name, shape, data: var.as_tensor().flatten_all()?.to_vec1()? });
+            }
+        }
+        Ok(out)
+    }
+
+    /// Loads every parameter of this network from `params` (all names required with their shapes; checked
+    /// before anything changes).
+    pub fn load_named_parameters(&self, params: &[NamedParam]) -> std::result::Result<(), String> {
+        let mut found = Vec::new();
+        for (name, shape) in self.parameter_shapes() {
+            let p = params.iter().find(|p| p.name == name).ok_or_else(|| format!("parameter `{name}` missing"))?;
+            if p.shape != shape || p.data.len() != shape.iter().product::<usize>() {
+                return Err(format!("parameter `{name}`: shape {:?} with {} values, the network needs {shape:?}", p.shape, p.data.len()));
+            }
+            found.push(p);
+        }
+        for (p, var) in found.into_iter().zip(self.vars()) {
+            let t = Tensor::from_slice(&p.data, p.shape.as_slice(), var.device()).map_err(|e| e.to_string())?;
+            var.set(&t).map_err(|e| e.to_string())?;
+        }
+        Ok(())
+    }
+
+    /// Copies every parameter of `other` (same shapes).
+    pub fn copy_from(&self, other: &PolicyNet) -> Result<()> {
+        assert_eq!(self.parameter_shapes(), other.parameter_shapes(), "copy_from: different networks");
+        for (d, s) in self.vars().iter().zip(other.vars()) {
+            d.set(&s.as_tensor().copy()?)?;
+        }
+        Ok(())
+    }
+
+    fn check_obs(&self, obs: ObsRef<'_>, n: usize) -> Result<()> {
+        let len = n * self.obs_len();
+        match (obs, &self.network) {
+            (ObsRef::U8(x), PpoNetwork::NatureCnn) if x.len() == len => Ok(()),
+            (ObsRef::F32(x), PpoNetwork::Mlp { .. }) if x.len() == len => Ok(()),
+            (ObsRef::U8(x), PpoNetwork::NatureCnn) => {
+                bail!("PPO network: {} observation bytes for {n} observations of {:?}", x.len(), self.obs_shape)
+            }
+            (ObsRef::F32(x), PpoNetwork::Mlp { .. }) => {
+                bail!("PPO network: {} observation values for {n} observations of {:?}", x.len(), self.obs_shape)
+            }
+            (ObsRef::U8(_), _) => bail!("PPO network: u8 observations need the Nature CNN"),
+            (ObsRef::F32(_), _) => bail!("PPO network: f32 observations need the MLP"),
+        }
+    }
+
+    /// `(logits (n, A), values (n,))` of `n` observations; differentiable in the parameters. `scratch`
+    /// holds the first layer's patches (CNN).
+    fn forward_with(&self, obs: ObsRef<'_>, n: usize, scratch: &mut Vec<f32>) -> Result<(Tensor, Tensor)> {
+        self.check_obs(obs, n)?;
+        let dev = self.actor.w.device();
+        match obs {
+            ObsRef::U8(x) => {
+                let [c, h, w] = self.obs_shape[..] else { unreachable!() };
+                let (_, k1, s1) = NATURE_CONVS[0];
+                let sizes = nature_sizes(h, w).expect("checked at construction");
+                let rows = n * sizes[0].0 * sizes[0].1;
+                scratch.resize(rows * c * k1 * k1, 0.0);
+                im2col_chw_u8(x, n, c, h, w, k1, s1, scratch);
+                let patches = Tensor::from_slice(scratch.as_slice(), (rows, c * k1 * k1), dev)?;
+                let l1 = &self.trunk[0];
+                let mut a = l1.w2()?.apply_op1(ConstPatchesMatmul { patches })?.broadcast_add(l1.b.as_tensor())?.relu()?;
+                for (i, l) in self.trunk[1..3].iter().enumerate() {
+                    let (f_prev, _, _) = NATURE_CONVS[i];
+                    let (hh, ww) = sizes[i];
+                    let (_, k, s) = NATURE_CONVS[i + 1];
+                    let p = a.reshape((n, hh, ww, f_prev))?.apply_op1(Im2ColNhwc { k, s })?;
+                    a = p.matmul(&l.w2_hwc()?.t()?)?.broadcast_add(l.b.as_tensor())?.relu()?;
+                }
+                // (n * P, F) NHWC -> (n, F * P) in PyTorch's NCHW flatten order.
+                let (f3, p3) = (NATURE_CONVS[2].0, sizes[2].0 * sizes[2].1);
+                let flat = a.reshape((n, p3, f3))?.transpose(1, 2)?.contiguous()?.reshape((n, f3 * p3))?;
+                let hid = self.trunk[3].linear(&flat)?.relu()?;
+                Ok((self.actor.linear(&hid)?, self.critic.linear(&hid)?.squeeze(1)?))
+            }
+            ObsRef::F32(x) => {
+                let x = Tensor::from_slice(x, (n, self.obs_len()), dev)?;
+                let mut a = x.clone();
+                for l in &self.trunk {
+                    a = l.linear(&a)?.tanh()?;
+                }
+                let mut v = x;
+                for l in &self.critic_trunk {
+                    v = l.linear(&v)?.tanh()?;
+                }
+                Ok((self.actor.linear(&a)?, self.critic.linear(&v)?.squeeze(1)?))
+            }
+        }
+    }
+
+    /// `(logits (n, A), values (n,))` of `n` observations (differentiable in the parameters).
+    pub fn forward(&self, obs: ObsRef<'_>, n: usize) -> Result<(Tensor, Tensor)> {
+        self.forward_with(obs, n, &mut Vec::new())
+    }
+
+    /// The same as [`PolicyNet::forward`] through candle's `conv2d` on the NCHW float tensor (CNN; the MLP
+    /// path is the same): the reference the patch path is tested against.
+    pub fn forward_reference(&self, obs: ObsRef<'_>, n: usize) -> Result<(Tensor, Tensor)> {
+        let ObsRef::U8(x) = obs else { return self.forward(obs, n) };
+        self.check_obs(obs, n)?;
+        let dev = self.actor.w.device();
+        let [c, h, w] = self.obs_shape[..] else { unreachable!() };
+        let mut a = (Tensor::from_slice(x, (n, c, h, w), dev)?.to_dtype(DType::F32)? / 255.0)?;
+        for (l, &(f, _, s)) in self.trunk[..3].iter().zip(&NATURE_CONVS) {
+            a = a.conv2d(l.w.as_tensor(), 0, s, 1, 1)?.broadcast_add(&l.b.as_tensor().reshape((1, f, 1, 1))?)?.relu()?;
+        }
+        let hid = self.trunk[3].linear(&a.flatten_from(1)?)?.relu()?;
+        Ok((self.actor.linear(&hid)?, self.critic.linear(&hid)?.squeeze(1)?))
+    }
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Rollout storage.
+
+/// `n_steps x n_envs` steps, time-major (index `t * n_envs + e`), observations in their own dtype (u8 images
+/// stay bytes). All memory is allocated by `new`.
+#[derive(Clone, Debug)]
+pub struct Rollout {
+    n_envs: usize,
+    n_steps: usize,
+    obs_len: usize,
+    obs_u8: Vec<u8>,
+    obs_f32: Vec<f32>,
+    actions: Vec<u32>,
+    log_probs: Vec<f32>,
+    values: Vec<f32>,
+    rewards: Vec<f32>,
+    starts: Vec<bool>,
+    advantages: Vec<f32>,
+    returns: Vec<f32>,
+    steps: usize,
+    finished: bool,
+}
+
+impl Rollout {
+    pub fn new(n_envs: usize, n_steps: usize, obs_len: usize, images: bool) -> Self {
+        let len = n_envs * n_steps;
+        Rollout {
+            n_envs,
+            n_steps,
+            obs_len,
+            obs_u8: if images { vec![0; len * obs_len] } else { Vec::new() },
+            obs_f32: if images { Vec::new() } else { vec![0.0; len * obs_len] },
+            actions: vec![0; len],
+            log_probs: vec![0.0; len],
+            values: vec![0.0; len],
+            rewards: vec![0.0; len],
+            starts: vec![false; len],
+            advantages: vec![0.0; len],
+            returns: vec![0.0; len],
+            steps: 0,
+            finished: false,
+        }
+    }
+    /// Time steps stored so far (each of `n_envs` environments).
+    pub fn steps(&self) -> usize {
+        self.steps
+    }
+    pub fn is_full(&self) -> bool {
+        self.steps == self.n_steps
+    }
+    /// Whether advantages and returns have been computed ([`Ppo::finish_rollout`]).
+    pub fn is_finished(&self) -> bool {
+        self.finished
+    }
+    pub fn actions(&self) -> &[u32] {
+        &self.actions[..self.steps * self.n_envs]
+    }
+    pub fn log_probs(&self) -> &[f32] {
+        &self.log_probs[..self.steps * self.n_envs]
+    }
+    pub fn values(&self) -> &[f32] {
+        &self.values[..self.steps * self.n_envs]
+    }
+    pub fn rewards(&self) -> &[f32] {
+        &self.rewards[..self.steps * self.n_envs]
+    }
+    /// Whether each stored observation is the first of an episode.
+    pub fn starts(&self) -> &[bool] {
+        &self.starts[..self.steps * self.n_envs]
+    }
+    pub fn advantages(&self) -> &[f32] {
+        &self.advantages
+    }
+    pub fn returns(&self) -> &[f32] {
+        &self.returns
+    }
+    /// Bytes of observation memory.
+    pub fn obs_bytes(&self) -> usize {
+        self.obs_u8.len() + 4 * self.obs_f32.len()
+    }
+    pub fn clear(&mut self) {
+        self.steps = 0;
+        self.finished = false;
+    }
+}
+
+// ---------------------------------------------------------------------------------------------------
+// The learner.
+
+/// Means over the minibatches of one update.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PpoStats {
+    pub loss: f32,
+    pub policy_loss: f32,
+    pub value_loss: f32,
+    pub entropy: f32,
+    pub approx_kl: f32,
+    pub clip_frac: f32,
+    /// Global gradient norm before clipping.
+    pub grad_norm: f32,
+    pub learning_rate: f64,
+    /// `1 - Var(R - V_old) / Var(R)` over the rollout.
+    pub explained_variance: f32,
+}
+
+/// Sampled actions with their log-probabilities and values, one per observation.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Act {
+    pub actions: Vec<usize>,
+    pub log_probs: Vec<f32>,
+    pub values: Vec<f32>,
+}
+
+/// A PPO learner: network, Adam, rollout storage, generator and the learning-rate schedule.
+pub struct Ppo {
+    cfg: PpoConfig,
+    device: Device,
+    net: PolicyNet,
+    opt: Adam,
+    rng: Rng,
+    rollout: Rollout,
+    /// Updates done in the current learning-rate schedule, and in total.
+    schedule_updates: u64,
+    updates: u64,
+    total_updates: u64,
+    // Scratch.
+    patches: RefCell<Vec<f32>>,
+    lp_row: Vec<f64>,
+    idx: Vec<usize>,
+    mb_u8: Vec<u8>,
+    mb_f32: Vec<f32>,
+    mb_actions: Vec<u32>,
+    mb_lp: Vec<f32>,
+    mb_adv: Vec<f32>,
+    mb_ret: Vec<f32>,
+    mb_val: Vec<f32>,
+}
+
+impl Ppo {
+    /// A learner for observations of `obs_shape` and `actions` discrete actions. `seed` fixes the initial
+    /// weights, the sampled actions and the minibatch shuffles.
+    pub fn new(cfg: PpoConfig, obs_shape: &[usize], actions: usize, seed: u64) -> std::result::Result<Self, String> {
+        crate::init_threads();
+        cfg.validate()?;
+        let device = Device::Cpu;
+        let mut seeds = Rng::new(seed);
+        let net = PolicyNet::new(&cfg.network, obs_shape, actions, &mut Rng::new(seeds.next_u64()), &device)?;
+        let rng = Rng::new(seeds.next_u64());
+        let opt = Self::make_adam(&cfg, &net).map_err(|e| e.to_string())?;
+        let images = matches!(cfg.network, PpoNetwork::NatureCnn);
+        let rollout = Rollout::new(cfg.n_envs, cfg.n_steps, net.obs_len(), images);
+        let (b, mb, ol) = (cfg.batch_size(), cfg.minibatch_size(), net.obs_len());
+        Ok(Ppo {
+            total_updates: cfg.total_updates(),
+            idx: (0..b).collect(),
+            mb_u8: if images { vec![0; mb * ol] } else { Vec::new() },
+            mb_f32: if images { Vec::new() } else { vec![0.0; mb * ol] },
+            mb_actions: vec![0; mb],
+            mb_lp: vec![0.0; mb],
+            mb_adv: vec![0.0; mb],
+            mb_ret: vec![0.0; mb],
+            mb_val: vec![0.0; mb],
+            lp_row: vec![0.0; actions],
+            patches: RefCell::new(Vec::new()),
+            cfg,
+            device,
+            net,
+            opt,
+            rng,
+            rollout,
+            schedule_updates: 0,
+            updates: 0,
+        })
+    }
+
+    /// A learner for `env`: a `(C, H, W)` u8 image space needs the Nature CNN, a 1-D f32 box the MLP; the
+    /// action space must be discrete.
+    pub fn for_env(cfg: PpoConfig, env: &dyn Env, seed: u64) -> std::result::Result<Self, String> {
+        let actions = match env.action_space() {
+            Space::Discrete { n } if *n > 0 => *n as usize,
+            other => return Err(format!("PPO needs a discrete action space; `{}` has {other}", env.id())),
+        };
+        let shape = match (env.observation_space(), &cfg.network) {
+            (Space::Box { shape, dtype: Dtype::U8, .. }, PpoNetwork::NatureCnn) if shape.len() == 3 => shape.clone(),
+            (Space::Box { shape, dtype: Dtype::F32, .. }, PpoNetwork::Mlp { .. }) if shape.len() == 1 => shape.clone(),
+            (other, PpoNetwork::NatureCnn) => {
+                return Err(format!("the Nature CNN needs u8 image observations (C, H, W); `{}` has {other}: use an MLP preset (e.g. cartpole)", env.id()))
+            }
+            (other, PpoNetwork::Mlp { .. }) => {
+                return Err(format!("the MLP needs 1-D f32 observations; `{}` has {other}: use the Nature CNN (preset paper) for images", env.id()))
+            }
+        };
+        Self::new(cfg, &shape, actions, seed)
+    }
+
+    fn make_adam(cfg: &PpoConfig, net: &PolicyNet) -> Result<Adam> {
+        Adam::new(net.vars(), AdamParams { lr: cfg.learning_rate, eps: cfg.adam_eps, ..AdamParams::default() })
+    }
+
+    pub fn config(&self) -> &PpoConfig {
+        &self.cfg
+    }
+    pub fn net(&self) -> &PolicyNet {
+        &self.net
+    }
+    pub fn rollout(&self) -> &Rollout {
+        &self.rollout
+    }
+    pub fn actions(&self) -> usize {
+        self.net.actions
+    }
+    pub fn obs_shape(&self) -> &[usize] {
+        &self.net.obs_shape
+    }
+    /// Updates made in total.
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+    pub fn learning_rate(&self) -> f64 {
+        self.opt.learning_rate()
+    }
+
+    /// Restarts the learning-rate schedule: the next update uses the full rate, annealed over
+    /// `total_steps / batch` updates (a new task).
+    pub fn restart_schedule(&mut self, total_steps: u64) {
+        self.cfg.total_steps = total_steps;
+        self.total_updates = self.cfg.total_updates();
+        self.schedule_updates = 0;
+    }
+
+    /// `(logits (n * A) row-major, values (n))` of `n` observations.
+    pub fn logits_values(&self, obs: ObsRef<'_>, n: usize) -> Result<(Vec<f32>, Vec<f32>)> {
+        let (l, v) = self.net.forward_with(obs, n, &mut self.patches.borrow_mut())?;
+        Ok((l.flatten_all()?.to_vec1()?, v.to_vec1()?))
+    }
+
+    /// The policy's logits, `n * A` values row-major.
+    pub fn logits(&self, obs: ObsRef<'_>, n: usize) -> Result<Vec<f32>> {
+        Ok(self.logits_values(obs, n)?.0)
+    }
+
+    /// The greedy actions (argmax of the logits, lowest index on ties).
+    pub fn greedy_actions(&self, obs: ObsRef<'_>, n: usize) -> Result<Vec<usize>> {
+        let a = self.net.actions;
+        Ok(self.logits(obs, n)?.chunks_exact(a).map(argmax).collect())
+    }
+
+    /// Actions sampled from the policy's categoricals, with their log-probabilities and the values.
+    pub fn act(&mut self, obs: ObsRef<'_>, n: usize) -> Result<Act> {
+        let (logits, values) = self.logits_values(obs, n)?;
+        let mut out = Act { actions: Vec::with_capacity(n), log_probs: Vec::with_capacity(n), values };
+        for row in logits.chunks_exact(self.net.actions) {
+            log_softmax_row(row, &mut self.lp_row);
+            let u = self.rng.uniform();
+            let mut acc = 0.0;
+            let mut a = self.lp_row.len() - 1; // rounding: the last action takes the rest
+            for (i, &lp) in self.lp_row.iter().enumerate() {
+                acc += lp.exp();
+                if u < acc {
+                    a = i;
+                    break;
+                }
+            }
+            out.actions.push(a);
+            out.log_probs.push(self.lp_row[a] as f32);
+        }
+        Ok(out)
+    }
+
+    /// Stores one time step of all `n_envs` environments: the observations the actions were taken in,
+    /// whether each is the first of an episode, what [`Ppo::act`] gave and the rewards received.
+    pub fn store(&mut self, obs: ObsRef<'_>, starts: &[bool], act: &Act, rewards: &[f32]) -> std::result::Result<(), String> {
+        let r = &mut self.rollout;
+        let (n, ol) = (r.n_envs, r.obs_len);
+        if r.is_full() {
+            return Err(format!("PPO rollout is full ({} steps): update first", r.n_steps));
+        }
+        if starts.len() != n || rewards.len() != n || act.actions.len() != n || act.log_probs.len() != n || act.values.len() != n {
+            return Err(format!("PPO store: need {n} starts, rewards, actions, log-probs and values"));
+        }
+        let at = r.steps * n;
+        match obs {
+            ObsRef::U8(x) if !r.obs_u8.is_empty() && x.len() == n * ol => r.obs_u8[at * ol..(at + n) * ol].copy_from_slice(x),
+            ObsRef::F32(x) if !r.obs_f32.is_empty() && x.len() == n * ol => r.obs_f32[at * ol..(at + n) * ol].copy_from_slice(x),
+            _ => return Err(format!("PPO store: need {n} observations of {ol} values of the network's dtype")),
+        }
+        for e in 0..n {
+            r.actions[at + e] = act.actions[e] as u32;
+            r.log_probs[at + e] = act.log_probs[e];
+            r.values[at + e] = act.values[e];
+            r.rewards[at + e] = rewards[e];
+            r.starts[at + e] = starts[e];
+        }
+        r.steps += 1;
+        r.finished = false;
+        Ok(())
+    }
+
+    /// Computes advantages and returns of the full rollout, bootstrapping from the observations after it.
+    pub fn finish_rollout(&mut self, last_obs: ObsRef<'_>, last_starts: &[bool]) -> Result<()> {
+        if !self.rollout.is_full() {
+            bail!("PPO rollout holds {} of {} steps", self.rollout.steps, self.rollout.n_steps);
+        }
+        let (_, last_values) = self.logits_values(last_obs, self.cfg.n_envs)?;
+        if last_starts.len() != self.cfg.n_envs {
+            bail!("PPO: need {} last starts", self.cfg.n_envs);
+        }
+        let r = &mut self.rollout;
+        gae_into(&r.rewards, &r.values, &r.starts, &last_values, last_starts, self.cfg.gamma, self.cfg.gae_lambda, &mut r.advantages);
+        for ((ret, &a), &v) in r.returns.iter_mut().zip(&r.advantages).zip(&r.values) {
+            *ret = a + v;
+        }
+        r.finished = true;
+        Ok(())
+    }
+
+    /// One PPO update of the full rollout and then clears it ([`Ppo::finish_rollout`] + [`Ppo::optimise`]).
+    pub fn update(&mut self, last_obs: ObsRef<'_>, last_starts: &[bool]) -> Result<PpoStats> {
+        self.finish_rollout(last_obs, last_starts)?;
+        let s = self.optimise()?;
+        self.rollout.clear();
+        Ok(s)
+    }
+
+    /// Fills the minibatch scratch with the rollout's rows `idx[start..start + m]`.
+    fn gather(&mut self, start: usize, m: usize) {
+        let r = &self.rollout;
+        let ol = r.obs_len;
+        for (k, &i) in self.idx[start..start + m].iter().enumerate() {
+            if r.obs_u8.is_empty() {
+                self.mb_f32[k * ol..(k + 1) * ol].copy_from_slice(&r.obs_f32[i * ol..(i + 1) * ol]);
+            } else {
+                self.mb_u8[k * ol..(k + 1) * ol].copy_from_slice(&r.obs_u8[i * ol..(i + 1) * ol]);
+            }
+            self.mb_actions[k] = r.actions[i];
+            self.mb_lp[k] = r.log_probs[i];
+            self.mb_adv[k] = r.advantages[i];
+            self.mb_ret[k] = r.returns[i];
+            self.mb_val[k] = r.values[i];
+        }
+        if self.cfg.norm_adv {
+            normalize_advantages(&mut self.mb_adv[..m]);
+        }
+    }
+
+    /// The loss of the first `m` scratch rows.
+    fn scratch_loss(&self, m: usize) -> Result<PpoLoss> {
+        let ol = self.net.obs_len();
+        let obs = if self.mb_u8.is_empty() { ObsRef::F32(&self.mb_f32[..m * ol]) } else { ObsRef::U8(&self.mb_u8[..m * ol]) };
+        let (logits, values) = self.net.forward_with(obs, m, &mut self.patches.borrow_mut())?;
+        let t = |x: &[f32]| Tensor::from_slice(&x[..m], m, &self.device);
+        let actions = Tensor::from_slice(&self.mb_actions[..m], m, &self.device)?;
+        ppo_loss(&logits, &values, &actions, &t(&self.mb_lp)?, &t(&self.mb_adv)?, &t(&self.mb_ret)?, &t(&self.mb_val)?, &LossCoefs::from_config(&self.cfg))
+    }
+
+    /// `update_epochs` passes of shuffled minibatches over the finished rollout, with the annealed learning
+    /// rate, one Adam step per minibatch after global grad-norm clipping. Keeps the rollout.
+    pub fn optimise(&mut self) -> Result<PpoStats> {
+        if !self.rollout.finished {
+            bail!("PPO: finish the rollout (advantages) before optimising");
+        }
+        let lr = if self.cfg.anneal_lr {
+            let frac = 1.0 - (self.schedule_updates.min(self.total_updates) as f64) / self.total_updates as f64;
+            frac * self.cfg.learning_rate
+        } else {
+            self.cfg.learning_rate
+        };
+        self.opt.set_learning_rate(lr);
+        let (b, mb) = (self.cfg.batch_size(), self.cfg.minibatch_size());
+        let vars = self.net.vars();
+        let mut sums = [0f64; 7];
+        let mut count = 0usize;
+        for _ in 0..self.cfg.update_epochs {
+            for i in (1..b).rev() {
+                let j = self.rng.below(i as u64 + 1) as usize;
+                self.idx.swap(i, j);
+            }
+            for start in (0..b).step_by(mb) {
+                self.gather(start, mb);
+                let l = self.scratch_loss(mb)?;
+                let mut grads = l.total.backward()?;
+                let norm = clip_grad_norm(&mut grads, &vars, self.cfg.max_grad_norm)?;
+                self.opt.step(&grads)?;
+                for (s, v) in sums.iter_mut().zip([
+                    l.total.to_scalar::<f32>()? as f64,
+                    l.policy.to_scalar::<f32>()? as f64,
+                    l.value.to_scalar::<f32>()? as f64,
+                    l.entropy.to_scalar::<f32>()? as f64,
+                    l.approx_kl as f64,
+                    l.clip_frac as f64,
+                    norm,
+                ]) {
+                    *s += v;
+                }
+                count += 1;
+            }
+        }
+        self.schedule_updates += 1;
+        self.updates += 1;
+        let m = |i: usize| (sums[i] / count as f64) as f32;
+        Ok(PpoStats {
+            loss: m(0),
+            policy_loss: m(1),
+            value_loss: m(2),
+            entropy: m(3),
+            approx_kl: m(4),
+            clip_frac: m(5),
+            grad_norm: m(6),
+            learning_rate: lr,
+            explained_variance: explained_variance(&self.rollout.values, &self.rollout.returns),
+        })
+    }
+
+    /// The loss over the whole finished rollout under the current network (advantages normalised over
+    /// the whole batch when `norm_adv`), without any step: what [`Ppo::optimise`] lowers. One forward over
+    /// the whole rollout (for the paper's CNN and batch, about 0.5 GB of first-layer patches).
+    pub fn rollout_loss(&mut self) -> Result<PpoLoss> {
+        if !self.rollout.finished {
+            bail!("PPO: finish the rollout before computing its loss");
+        }
+        let b = self.cfg.batch_size();
+        let saved: Vec<usize> = self.idx.clone();
+        self.idx.iter_mut().enumerate().for_each(|(i, x)| *x = i);
+        let mb = self.cfg.minibatch_size();
+        // The scratch holds one minibatch: grow it for the whole batch.
+        let ol = self.net.obs_len();
+        if self.mb_u8.is_empty() {
+            self.mb_f32.resize(b * ol, 0.0);
+        } else {
+            self.mb_u8.resize(b * ol, 0);
+        }
+        for v in [&mut self.mb_lp, &mut self.mb_adv, &mut self.mb_ret, &mut self.mb_val] {
+            v.resize(b, 0.0);
+        }
+        self.mb_actions.resize(b, 0);
+        self.gather(0, b);
+        let l = self.scratch_loss(b);
+        self.idx = saved;
+        for v in [&mut self.mb_lp, &mut self.mb_adv, &mut self.mb_ret, &mut self.mb_val] {
+            v.truncate(mb);
+        }
+        self.mb_actions.truncate(mb);
+        self.mb_u8.truncate(mb * ol);
+        self.mb_f32.truncate(mb * ol);
+        l
+    }
+
+    /// The parameters as plain data ([`PolicyNet::parameter_shapes`] names).
+    pub fn parameters(&self) -> Result<Vec<NamedParam>> {
+        self.net.named_parameters()
+    }
+
+    /// Loads every parameter (names and shapes of [`Ppo::parameters`]); the optimiser's moments, the
+    /// rollout and the counters are kept ([`Ppo::reset_optimizer`]).
+    pub fn load_parameters(&mut self, params: &[NamedParam]) -> std::result::Result<(), String> {
+        self.net.load_named_parameters(params)
+    }
+
+    /// A fresh Adam (zero moments, step 0) on the current values.
+    pub fn reset_optimizer(&mut self) -> Result<()> {
+        self.opt = Self::make_adam(&self.cfg, &self.net)?;
+        Ok(())
+    }
+
+    /// Fresh weights (those [`Ppo::new`] draws with `seed`) and a fresh Adam. The rollout, the generator,
+    /// the counters and the learning-rate schedule are kept.
+    pub fn reinitialize(&mut self, seed: u64) -> std::result::Result<(), String> {
+        let mut seeds = Rng::new(seed);
+        self.net = PolicyNet::new(&self.cfg.network, &self.net.obs_shape, self.net.actions, &mut Rng::new(seeds.next_u64()), &self.device)?;
+        self.reset_optimizer().map_err(|e| e.to_string())
+    }
+}
+
+/// `1 - Var(returns - values) / Var(returns)` (NaN when the returns do not vary).
+pub fn explained_variance(values: &[f32], returns: &[f32]) -> f32 {
+    let n = values.len() as f64;
+    let var = |x: &mut dyn Iterator<Item = f64>| {
+        let v: Vec<f64> = x.collect();
+        let m = v.iter().sum::<f64>() / n;
+        v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n
+    };
+    let vr = var(&mut returns.iter().map(|&x| x as f64));
+    if vr == 0.0 {
+        return f32::NAN;
+    }
+    let vd = var(&mut returns.iter().zip(values).map(|(&r, &v)| (r - v) as f64));
+    (1.0 - vd / vr) as f32
+}

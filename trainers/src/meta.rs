@@ -14,9 +14,9 @@
 //! exponential learning-rate decay (the paper: 1e-3, x0.95 every 2 epochs, 200 epochs).
 
 use candle_core::{Device, Result, Tensor};
-use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 use serde::Serialize;
 
+use crate::adam::{Adam, AdamParams};
 use crate::nets::{im2col_hwc, QNet};
 use crate::rng::Rng;
 
@@ -234,7 +234,7 @@ pub(crate) fn fit(
     let err = |e: candle_core::Error| e.to_string();
     let groups = by_task(tasks);
     let loss_before = objective()?;
-    let mut opt = AdamW::new(vars, ParamsAdamW { lr: cfg.lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.0 }).map_err(err)?;
+    let mut opt = Adam::new(vars, AdamParams { lr: cfg.lr, ..AdamParams::default() }).map_err(err)?;
     let mut rng = Rng::new(cfg.seed);
     let batches = cfg.batches_per_epoch.unwrap_or_else(|| tasks.len().div_ceil(cfg.batch_size));
     let mut idx = vec![0usize; cfg.batch_size];

@@ -43,10 +43,10 @@
 //! sampling), so a seed fixes a run (candle single-threaded, [`crate::init_threads`]).
 
 use candle_core::{Device, Result, Tensor, Var};
-use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 use fame_envs::{Env, Space};
 use serde::{Deserialize, Serialize};
 
+use crate::adam::{Adam, AdamParams};
 use crate::nets::NamedParam;
 use crate::rng::Rng;
 
@@ -628,9 +628,9 @@ pub struct Sac {
     q1_target: Critic,
     q2_target: Critic,
     log_alpha: Var,
-    actor_opt: AdamW,
-    critic_opt: AdamW,
-    alpha_opt: AdamW,
+    actor_opt: Adam,
+    critic_opt: Adam,
+    alpha_opt: Adam,
     replay: ContinuousReplay,
     rng: Rng,
     env_steps: u64,
@@ -734,11 +734,11 @@ impl Sac {
         Ok(Nets { actor, q1, q2, q1_target, q2_target })
     }
 
-    fn adam(cfg: &SacConfig, vars: Vec<Var>, lr: f64) -> Result<AdamW> {
-        AdamW::new(vars, ParamsAdamW { lr, beta1: cfg.adam_beta1, beta2: cfg.adam_beta2, eps: cfg.adam_eps, weight_decay: 0.0 })
+    fn adam(cfg: &SacConfig, vars: Vec<Var>, lr: f64) -> Result<Adam> {
+        Adam::new(vars, AdamParams { lr, beta1: cfg.adam_beta1, beta2: cfg.adam_beta2, eps: cfg.adam_eps, weight_decay: 0.0 })
     }
 
-    fn make_optimizers(cfg: &SacConfig, actor: &Actor, q1: &Critic, q2: &Critic, log_alpha: &Var) -> Result<(AdamW, AdamW, AdamW)> {
+    fn make_optimizers(cfg: &SacConfig, actor: &Actor, q1: &Critic, q2: &Critic, log_alpha: &Var) -> Result<(Adam, Adam, Adam)> {
         let mut critic_vars = q1.vars();
         critic_vars.extend(q2.vars());
         Ok((

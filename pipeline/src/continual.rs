@@ -154,6 +154,7 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunSummary> {
     manifest.save(&run)?;
 
     let mut progress = Progress::new(opts.progress);
+    progress.begin_run(manifest.sequence[..start as usize].iter().map(|t| t.steps).sum());
     for k in start..ids.len() as u16 {
         manifest.sequence[k as usize].status = Status::Running;
         manifest.save(&run)?;
@@ -486,6 +487,8 @@ fn run_task(cfg: &RunConfig, run: &RunDir, manifest: &Manifest, spaces: &Spaces,
 
     // (2) Training for the rest of the budget.
     let train_steps = entry.steps - rec.task_step;
+    let run_total: u64 = manifest.sequence.iter().map(|t| t.steps).sum();
+    let run_before: u64 = manifest.sequence[..k as usize].iter().map(|t| t.steps).sum();
     rec.begin_episode(env.as_mut(), Some(reset_seed(seed)))?;
     progress.restart();
     for t in 0..train_steps {
@@ -496,7 +499,7 @@ fn run_task(cfg: &RunConfig, run: &RunDir, manifest: &Manifest, spaces: &Spaces,
         if finished.is_some() && !last {
             rec.begin_episode(env.as_mut(), None)?;
         }
-        progress.update(|secs| {
+        progress.update(run_before + rec.task_step, run_total, |secs| {
             let recent = &rec.train_returns[rec.train_returns.len().saturating_sub(20)..];
             let mean = if recent.is_empty() { "-".into() } else { format!("{:.2}", recent.iter().sum::<f64>() / recent.len() as f64) };
             format!("{label}: {}/{} steps, {:.0} steps/s, return (last 20) {mean}", t + 1, train_steps, (t + 1) as f64 / secs)
@@ -526,12 +529,10 @@ fn run_task(cfg: &RunConfig, run: &RunDir, manifest: &Manifest, spaces: &Spaces,
     let own = |role: Learner| scores.iter().find(|s| s.0 == role && s.1 == k).map(|s| s.2);
     let chose = decision.as_ref().map_or(String::new(), |d| format!(", warm-up {} ({})", d.choice.as_str(), d.reason));
     let integrated = integration.map_or(String::new(), |r| format!(", meta loss {:.3} -> {:.3}", r.report.loss_before, r.report.loss_after));
-    let done: u64 = manifest.sequence[..=k as usize].iter().map(|t| t.steps).sum();
-    let total: u64 = manifest.sequence.iter().map(|t| t.steps).sum();
     progress.finish(&format!(
         "{label}: {} steps ({:.0}% of the run){chose}{integrated}; eval on own task: fast {}{}",
         entry.steps,
-        100.0 * done as f64 / total as f64,
+        100.0 * (run_before + entry.steps) as f64 / run_total as f64,
         fmt(own(Learner::Fast)),
         if cfg.method == Method::Fame { format!(", meta {}", fmt(own(Learner::Meta))) } else { String::new() }
     ));

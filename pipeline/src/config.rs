@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use fame_trainers::meta::{IntegrateConfig, QDivergence};
 use fame_trainers::warmup::Rule;
 use fame_trainers::meta_policy::PolicyDivergence;
-use fame_trainers::{DqnConfig, Epsilon, SacConfig};
+use fame_trainers::{DqnConfig, Epsilon, PpoConfig, PpoNetwork, SacConfig};
 
 use crate::{PipelineError, Result};
 
@@ -81,7 +81,8 @@ fn default_steps() -> u64 {
     500_000
 }
 
-/// The fast learner: a DQN preset (`paper`, `paper-meta-lr`, `minatar`) and overrides of its fields.
+/// The fast learner: a DQN preset (`paper`, `paper-meta-lr`, `minatar`), a SAC preset (`paper`) or a PPO
+/// preset (`paper`, `cartpole`; one task through `fame train --algo ppo`), and overrides of its fields.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LearnerConfig {
@@ -98,11 +99,15 @@ pub struct LearnerConfig {
     pub gamma: Option<f32>,
     /// A constant exploration rate (DQN).
     pub epsilon: Option<f64>,
-    /// Width of the hidden layers (SAC).
+    /// Width of the hidden layers (SAC; PPO's MLP, every hidden layer).
     pub hidden: Option<usize>,
     /// The reward the learner trains on is the environment's times this (the paper divides Meta-World
     /// rewards by 500 for SAC); the stored steps keep the environment's reward.
     pub reward_scale: Option<f32>,
+    /// Environments stepped side by side (PPO; the preset's by default). A PPO run stores the resolved
+    /// value, so its manifest says how its steps interleave (storage/README.md).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub n_envs: Option<usize>,
 }
 
 /// The fast learner a config resolves to.
@@ -134,6 +139,7 @@ impl Default for LearnerConfig {
             epsilon: None,
             hidden: None,
             reward_scale: None,
+            n_envs: None,
         }
     }
 }
@@ -144,8 +150,13 @@ impl LearnerConfig {
         match self.algo.as_str() {
             "dqn" => self.dqn().map(LearnerKind::Dqn),
             "sac" => self.sac().map(LearnerKind::Sac),
+            "ppo" => Err(PipelineError::Config(
+                "learner.algo = `ppo`: the continual loop runs `dqn` (MinAtar) or `sac` (Meta-World); PPO is not in the loop yet \
+                 (it trains one task with its vectorised environments: `fame train --algo ppo`)"
+                    .into(),
+            )),
             other => Err(PipelineError::Config(format!(
-                "learner.algo = `{other}`: the continual loop runs `dqn` (MinAtar) or `sac` (Meta-World); PPO is not in the loop yet"
+                "learner.algo = `{other}`: the continual loop runs `dqn` (MinAtar) or `sac` (Meta-World), `fame train` also `ppo`"
             ))),
         }
     }
@@ -162,11 +173,58 @@ impl LearnerConfig {
         }
     }
 
+    /// PPO's settings: the preset (`paper`: Nature CNN for ALE; `cartpole`: MLP) with `lr`, `gamma`,
+    /// `hidden` (MLP widths) and `n_envs` applied; `total_steps` is the preset's (a run sets its budget).
+    pub fn ppo(&self) -> Result<PpoConfig> {
+        if self.algo != "ppo" {
+            return Err(PipelineError::Config(format!("learner.algo = `{}`, not `ppo`", self.algo)));
+        }
+        self.refuse(
+            "ppo",
+            &[
+                ("batch_size", self.batch_size.is_some()),
+                ("replay_capacity", self.replay_capacity.is_some()),
+                ("learning_starts", self.learning_starts.is_some()),
+                ("update_every", self.update_every.is_some()),
+                ("target_update_every", self.target_update_every.is_some()),
+                ("epsilon", self.epsilon.is_some()),
+            ],
+        )?;
+        let mut c = PpoConfig::preset(&self.preset).map_err(|e| PipelineError::Config(format!("learner.preset: {e}")))?;
+        if let Some(v) = self.lr {
+            c.learning_rate = v;
+        }
+        if let Some(v) = self.gamma {
+            c.gamma = v;
+        }
+        if let Some(v) = self.n_envs {
+            c.n_envs = v;
+        }
+        if let Some(v) = self.hidden {
+            match &mut c.network {
+                PpoNetwork::Mlp { hidden } => hidden.iter_mut().for_each(|h| *h = v),
+                PpoNetwork::NatureCnn => {
+                    return Err(PipelineError::Config(format!("learner.hidden: preset `{}` is the Nature CNN, whose widths are fixed", self.preset)))
+                }
+            }
+        }
+        if c.n_envs == 0 || c.learning_rate <= 0.0 || !c.batch_size().is_multiple_of(c.n_minibatches) || matches!(&c.network, PpoNetwork::Mlp { hidden } if hidden.contains(&0)) {
+            return Err(PipelineError::Config(format!(
+                "learner: n_envs ({}) and hidden must be > 0, lr ({}) positive, and n_envs x {} rollout steps a multiple of the {} minibatches",
+                c.n_envs, c.learning_rate, c.n_steps, c.n_minibatches
+            )));
+        }
+        Ok(c)
+    }
+
     pub fn sac(&self) -> Result<SacConfig> {
         if self.algo != "sac" {
             return Err(PipelineError::Config(format!("learner.algo = `{}`, not `sac`", self.algo)));
         }
-        self.refuse("sac", &[("target_update_every", self.target_update_every.is_some()), ("epsilon", self.epsilon.is_some())])?;
+        self.refuse(
+            "sac",
+            &[("target_update_every", self.target_update_every.is_some()), ("epsilon", self.epsilon.is_some()), ("n_envs", self.n_envs.is_some())],
+        )?;
         let mut c = SacConfig::preset(&self.preset).map_err(|e| PipelineError::Config(format!("learner.preset: {e}")))?;
         if let Some(v) = self.lr {
             (c.actor_lr, c.critic_lr, c.alpha_lr) = (v, v, v);
@@ -202,7 +260,7 @@ impl LearnerConfig {
         if self.algo != "dqn" {
             return Err(PipelineError::Config(format!("learner.algo = `{}`, not `dqn`", self.algo)));
         }
-        self.refuse("dqn", &[("hidden", self.hidden.is_some())])?;
+        self.refuse("dqn", &[("hidden", self.hidden.is_some()), ("n_envs", self.n_envs.is_some())])?;
         let mut c = DqnConfig::preset(&self.preset).map_err(|e| PipelineError::Config(format!("learner.preset: {e}")))?;
         if let Some(v) = self.lr {
             c.lr = v;
@@ -419,12 +477,28 @@ impl RunConfig {
             PipelineError::Config(m) => m,
             other => other.to_string(),
         };
-        let kind = self.learner.kind().map_err(inner)?;
-        self.warmup.rule(0).map_err(inner)?;
-        self.meta.divergence_for(&kind).map_err(inner)?;
-        if matches!(kind, LearnerKind::Sac(_)) && self.method == Method::LargeBuffer {
-            return Err("method = largebuffer runs DQN only so far (its replay is rebuilt from byte observations)".into());
+        if self.learner.algo == "ppo" {
+            // PPO trains one task with vectorised environments (`crate::train_ppo`), outside the loop.
+            self.learner.ppo().map_err(inner)?;
+            if self.method != Method::Reset {
+                return Err(format!(
+                    "learner.algo = `ppo` with method = {}: PPO is not in the continual loop yet; it trains one task with \
+                     method = reset (`fame train --algo ppo`)",
+                    self.method.as_str()
+                ));
+            }
+            let n = self.task_ids()?.len();
+            if n != 1 {
+                return Err(format!("learner.algo = `ppo` trains one task; the sequence has {n} (PPO is not in the continual loop yet)"));
+            }
+        } else {
+            let kind = self.learner.kind().map_err(inner)?;
+            self.meta.divergence_for(&kind).map_err(inner)?;
+            if matches!(kind, LearnerKind::Sac(_)) && self.method == Method::LargeBuffer {
+                return Err("method = largebuffer runs DQN only so far (its replay is rebuilt from byte observations)".into());
+            }
         }
+        self.warmup.rule(0).map_err(inner)?;
         if !(self.learner.reward_scale() > 0.0 && self.learner.reward_scale().is_finite()) {
             return Err(format!("learner.reward_scale = {}: must be a positive number", self.learner.reward_scale()));
         }
@@ -459,6 +533,16 @@ impl RunConfig {
                 return Err(format!("tasks = {n}: the sequence has {} tasks", ids.len()));
             }
             ids.truncate(n);
+        }
+        // A Meta-World task's goal is hidden from the observation, so it must stay the same for the whole
+        // run (training, warm-up, evaluation), fixed by the run's seed as in the paper: without
+        // `goal_seed`, every reset seed would draw another goal.
+        for id in ids.iter_mut() {
+            if id.starts_with("metaworld/") && !id.contains("goal_seed=") {
+                let sep = if id.contains('?') { '&' } else { '?' };
+                let with_goal = format!("{id}{sep}goal_seed={}", self.seed % (1 << 32));
+                *id = fame_envs::check_id(&with_goal).map_err(|e| format!("sequence: {e}"))?;
+            }
         }
         Ok(ids)
     }
@@ -514,6 +598,15 @@ mod tests {
         let paper = RunConfig::load(&dir.join("minatar-paper.toml")).unwrap();
         let defaults = RunConfig::parse("sequence = \"minatar-1\"", "defaults").unwrap();
         assert_eq!((paper.learner.dqn().unwrap(), &paper.warmup, &paper.meta, &paper.eval), (defaults.learner.dqn().unwrap(), &defaults.warmup, &defaults.meta, &defaults.eval), "the paper preset spells out the defaults");
+    }
+
+    #[test]
+    fn metaworld_goals_are_fixed_by_the_run_seed() {
+        let c = RunConfig::parse("seed = 7\nsequence = [\"metaworld/reach-v2\", \"metaworld/door-close?goal_seed=3\", \"minatar/breakout\"]\n[learner]\nalgo = \"sac\"", "x.toml").unwrap();
+        let ids = c.task_ids().unwrap();
+        assert_eq!(ids[0], "metaworld/reach?goal_seed=7");
+        assert_eq!(ids[1], "metaworld/door-close?goal_seed=3", "an explicit goal is kept");
+        assert_eq!(ids[2], "minatar/breakout");
     }
 
     #[test]

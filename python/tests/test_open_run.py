@@ -116,42 +116,11 @@ def test_hidden_parts_checkpoints_and_warmup(run_dir, tmp_path):
     assert run.warmup() == [{"task": 0, "choice": "reset"}]
 
 
-TINY = """
-name = "tiny"
-seed = 3
-sequence = ["minatar/breakout?obs=shared7", "minatar/freeway?obs=shared7"]
-steps_per_task = 1200
-
-[learner]
-preset = "minatar"
-learning_starts = 200
-epsilon = 0.1
-lr = 0.001
-
-[warmup]
-steps = 150
-bc_steps = 400
-
-[meta]
-last_n = 500
-epochs = 3
-
-[eval]
-episodes = 3
-episode_cap = 60
-"""
-
-
 @pytest.fixture(scope="module")
-def continual_run(tmp_path_factory):
-    """A two-task FAME run (a few seconds): warm-up, checkpoints, meta buffers, integration, evaluations."""
-    root = tmp_path_factory.mktemp("continual")
-    (root / "tiny.toml").write_text(TINY)
-    out = root / "run"
-    done = subprocess.run([str(_binary()), "run", str(root / "tiny.toml"), "--out", str(out)],
-                          capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr
-    return out
+def continual_run(minatar_run):
+    """A two-task FAME run (conftest.py's TINY_MINATAR): warm-up, checkpoints, meta buffers, integration,
+    evaluations. Read only here."""
+    return minatar_run
 
 
 def test_continual_run_tables(continual_run):

@@ -3,13 +3,44 @@
 - ``fame.envs.make(id, **options)``: fame's native environments (MinAtar) as ``gymnasium.Env`` objects,
   stepped in Rust (the same environments the trainers step and the pipeline records).
 - ``fame.open_run(path)``: a run directory (see storage/README.md) as polars LazyFrames and plain records.
+- ``fame.curate``, ``fame.integrate``, ``fame.export``, ``fame.evaluate``: the batch jobs over a run directory
+  (``fame curate``/``integrate``/``export``/``eval``), run by the ``fame`` binary as a subprocess (the GIL is
+  released while one runs); each returns a ``fame.JobResult`` with the ``Run`` written and the text summary.
 
 The native part is ``fame._native`` (python/src/lib.rs).
 """
 
-from . import envs
+from . import envs, jobs
 from .envs import make
+from .jobs import (
+    JobError,
+    JobNotFoundError,
+    JobResult,
+    JobRuntimeError,
+    JobValueError,
+    curate,
+    evaluate,
+    export,
+    integrate,
+)
 from .runs import Run, metrics, observations, open_run
 
-__all__ = ["envs", "make", "open_run", "Run", "metrics", "observations"]
+__all__ = [
+    "envs",
+    "jobs",
+    "make",
+    "open_run",
+    "Run",
+    "metrics",
+    "observations",
+    "curate",
+    "integrate",
+    "export",
+    "evaluate",
+    "JobResult",
+    "JobError",
+    "JobValueError",
+    "JobNotFoundError",
+    "JobRuntimeError",
+]
 __version__ = "0.1.0"

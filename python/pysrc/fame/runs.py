@@ -6,8 +6,9 @@ The layout is storage/README.md's: ``manifest.json``, Hive-partitioned Parquet t
 come back as polars LazyFrames (``pl.scan_parquet(..., hive_partitioning=True)``), with the partition column
 (``task`` or ``after_task``) as an integer; files being written (``.part-NNNNN.parquet.tmp``) are never read.
 
-Observations are ``fixed_size_binary`` columns, one byte per element in C order of the space's shape:
-:func:`observations` turns a column of them into one ``numpy`` array.
+Observations are ``fixed_size_binary`` columns (bool and u8 boxes: one byte per element in C order of the
+space's shape) or ``fixed_size_list<float32>`` columns (f32 boxes, e.g. Meta-World): :func:`observations`
+turns a column of either (or of discrete actions) into one ``numpy`` array.
 
 ``fame.metrics(runs)`` runs the ``fame`` binary (``fame metrics --format json``): ``$FAME_BIN``, else
 ``$CARGO_TARGET_DIR/release/fame``, else ``target/release/fame`` of the workspace, else ``fame`` on ``PATH``.
@@ -57,10 +58,17 @@ class Run:
         if not self.path.is_dir():
             raise FileNotFoundError(f"no run directory at {self.path}")
         manifest = self.path / "manifest.json"
-        # A variant directory (variants/<name>/) has no manifest of its own: its variant.json describes it.
+        # A variant directory (variants/<name>/) has no manifest of its own: its variant.json (written by
+        # `fame integrate`) or curate.json (by `fame curate`) describes it, and it sits in its run's variants/.
         self.manifest: dict[str, Any] = json.loads(manifest.read_text()) if manifest.exists() else {}
-        if not manifest.exists() and not (self.path / "variant.json").exists():
-            raise FileNotFoundError(f"{self.path} is not a run directory: it has no manifest.json")
+        #: The run a variant belongs to (``variants/<name>/`` of it), or None for a run.
+        self.parent: Run | None = None
+        if not manifest.exists():
+            in_run = self.path.parent.name == "variants" and (self.path.parent.parent / "manifest.json").exists()
+            if in_run:
+                self.parent = Run(self.path.parent.parent)
+            elif not (self.path / "variant.json").exists():
+                raise FileNotFoundError(f"{self.path} is not a run directory: it has no manifest.json")
 
     def __repr__(self) -> str:
         return f"Run({str(self.path)!r})"
@@ -156,7 +164,10 @@ class Run:
         return Run(path)
 
     def spaces(self) -> dict[str, Any]:
-        """The run's spaces from the manifest, e.g. ``{"observation": {"kind": "box", ...}, "action": ...}``."""
+        """The run's spaces from the manifest, e.g. ``{"observation": {"kind": "box", ...}, "action": ...}``
+        (a variant's are its run's)."""
+        if "spaces" not in self.manifest and self.parent is not None:
+            return self.parent.spaces()
         return self.manifest.get("spaces", {})
 
 
@@ -165,17 +176,58 @@ def open_run(path: str | os.PathLike) -> Run:
     return Run(path)
 
 
-def observations(column: Iterable[bytes], space: dict[str, Any]) -> np.ndarray:
-    """A column of stored observations (``fixed_size_binary``, e.g. ``df["observation"]``) as one array of
-    shape ``(rows, *space["shape"])`` and the space's dtype (bool for MinAtar planes)."""
+def observations(column: Iterable[Any], space: dict[str, Any]) -> np.ndarray:
+    """A stored column of a space (e.g. ``df["observation"]`` with ``run.spaces()["observation"]``, or
+    ``df["action"]`` with ``run.spaces()["action"]``) as one array of shape ``(rows, *space["shape"])``.
+
+    - box of ``bool`` or ``u8`` (MinAtar planes, Atari frames): the ``fixed_size_binary`` values, one byte per
+      element in C order, as that dtype (bool for MinAtar planes);
+    - box of ``f32`` (Meta-World's 39 floats, continuous actions): the ``fixed_size_list<float32>`` values
+      (polars ``Array(Float32, n)``) as float32;
+    - discrete: the ``int64`` actions, shape ``(rows,)``.
+
+    ``column`` is a polars Series, a pyarrow (chunked) array, or a sequence of the values (bytes, or float
+    sequences). Raises ``ValueError`` for another space or a value of the wrong size."""
+    if space.get("kind") == "discrete":
+        values = column.to_numpy() if hasattr(column, "to_numpy") else list(column)
+        return np.asarray(values, dtype=np.int64)
+    if space.get("kind") != "box" or "shape" not in space:
+        raise ValueError(f"observations() reads box or discrete spaces, not {space}")
     shape = tuple(space["shape"])
-    dtype = {"bool": np.bool_, "u8": np.uint8}.get(space.get("dtype"))
-    if dtype is None:
-        raise ValueError(f"observations() reads byte observations (bool or u8 boxes), not {space}")
-    if hasattr(column, "to_list"):
-        column = column.to_list()
-    raw = b"".join(column)
-    return np.frombuffer(raw, dtype=np.uint8).reshape((-1, *shape)).astype(dtype)
+    size = int(np.prod(shape, dtype=np.int64))
+    dtype = space.get("dtype")
+    if dtype in ("bool", "u8"):
+        if _is_arrow(column):
+            values = column.to_pylist()
+        else:
+            values = column.to_list() if hasattr(column, "to_list") else list(column)
+        raw = b"".join(values)
+        if len(raw) != size * len(values):
+            raise ValueError(f"observations() of {space}: {len(raw)} bytes in {len(values)} values, "
+                             f"expected {size} bytes each")
+        out = np.frombuffer(raw, dtype=np.uint8).reshape((-1, *shape))
+        return out.astype(np.bool_ if dtype == "bool" else np.uint8)
+    if dtype == "f32":
+        if _is_arrow(column):
+            arr = column.combine_chunks() if hasattr(column, "combine_chunks") else column
+            flat = arr.flatten().to_numpy(zero_copy_only=False)  # fixed-size lists: the values, in row order
+            rows = len(arr)
+        else:
+            flat = column.to_numpy() if hasattr(column, "to_numpy") else list(column)
+            if isinstance(flat, np.ndarray) and flat.dtype == object:
+                flat = list(flat)  # e.g. a polars List column: one array per row
+            flat = np.asarray(flat, dtype=np.float32)
+            rows = len(flat)
+        flat = np.asarray(flat, dtype=np.float32)
+        if flat.size != size * rows:
+            raise ValueError(f"observations() of {space}: {flat.size} floats in {rows} values, "
+                             f"expected {size} each")
+        return np.ascontiguousarray(flat.reshape((rows, *shape)))
+    raise ValueError(f"observations() reads boxes of bool, u8 or f32, not {space}")
+
+
+def _is_arrow(column: Any) -> bool:
+    return type(column).__module__.startswith("pyarrow")
 
 
 def fame_binary(path: str | os.PathLike | None = None) -> Path:

@@ -261,6 +261,8 @@ struct Recorder<'a> {
     frame: u32,
     episode_start: u64,
     ret: f64,
+    /// Whether the episode has been solved at any step so far (tasks that define success).
+    success: Option<bool>,
     reset_seed: Option<u64>,
     /// The observation the last step acted on.
     obs: ObsBuf,
@@ -278,6 +280,9 @@ impl Recorder<'_> {
         self.obs.set(env.observation());
         let step = env.step(action)?;
         self.ret += step.reward;
+        if let Some(s) = step.success {
+            self.success = Some(self.success.unwrap_or(false) || s);
+        }
         let capped = cap.is_some_and(|c| self.frame + 1 >= c);
         let truncated = step.truncated || ((capped || last) && !step.terminated);
         self.steps.push(&StepRow {
@@ -314,7 +319,7 @@ impl Recorder<'_> {
                 start_index: self.episode_start,
                 length: self.frame,
                 episode_return: self.ret,
-                success: step.success,
+                success: self.success,
                 terminated: step.terminated,
                 truncated,
                 final_observation: value(env.observation()),
@@ -334,6 +339,7 @@ impl Recorder<'_> {
         env.reset(seed)?;
         self.frame = 0;
         self.ret = 0.0;
+        self.success = None;
         self.episode_start = self.index;
         self.reset_seed = seed;
         Ok(())
@@ -450,6 +456,7 @@ fn run_task(cfg: &RunConfig, run: &RunDir, manifest: &Manifest, spaces: &Spaces,
         frame: 0,
         episode_start: 0,
         ret: 0.0,
+        success: None,
         reset_seed: None,
         obs: ObsBuf::like(env.observation()),
         train_returns: Vec::new(),

@@ -189,7 +189,7 @@ pub const EPISODES: &[Column] = &[
     col("start_index", U64, "`steps.index` of the episode's first step"),
     col("length", U32, "number of steps"),
     col("return", F64, "undiscounted sum of rewards"),
-    nullable("success", Bool, "whether the task was solved (Meta-World); null where the task defines none"),
+    nullable("success", Bool, "whether the task was solved at some step of the episode (Meta-World); null where the task defines none"),
     col("terminated", Bool, "the episode ended in a terminal state"),
     col("truncated", Bool, "the episode was cut (time limit or end of the task's budget)"),
     col("final_observation", Observation, "the observation after the last step"),
@@ -206,7 +206,7 @@ pub const EVALS: &[Column] = &[
     col("seed", U64, "seed of the evaluation episode's reset"),
     col("return", F64, "undiscounted return of the episode"),
     col("length", U32, "number of steps"),
-    nullable("success", Bool, "whether the task was solved; null where the task defines none"),
+    nullable("success", Bool, "whether the task was solved at some step of the episode; null where the task defines none"),
 ];
 
 pub const META_BUFFER: &[Column] = &[

@@ -8,7 +8,7 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use fame_evaluators::aggregate::{linspace, performance_profile, ProfileCompare, ScoreMatrix};
+use fame_evaluators::aggregate::{linspace, performance_profile, probability_of_improvement_ci, BootstrapOptions, ProfileCompare, ScoreMatrix};
 use fame_plot::{BarChart, LineChart, Series};
 use fame_storage::{Manifest, RunDir};
 
@@ -160,19 +160,38 @@ pub fn report(runs: &[RunDir], reference: Option<&RunDir>, out: &Path) -> Result
     }
     let hi = metrics.iter().flat_map(|m| m.performance.iter()).copied().fold(0.0f64, f64::max);
     let taus = linspace(0.0, hi.max(1e-9), 50);
-    let profiles = by
+    let bad = |e: fame_evaluators::MetricsError| PipelineError::Invalid(e.to_string());
+    let matrices = by
         .into_iter()
         .filter(|(_, rows)| rows.iter().all(|r| r.len() == rows[0].len()))
-        .map(|(method, rows)| {
-            let bad = |e: fame_evaluators::MetricsError| PipelineError::Invalid(e.to_string());
-            let m = ScoreMatrix::new(&rows).map_err(bad)?;
-            let p = performance_profile(&m, &taus, ProfileCompare::Greater).map_err(bad)?;
-            Ok(Series::new(method, taus.iter().copied().zip(p).collect()))
+        .map(|(method, rows)| Ok((method, ScoreMatrix::new(&rows).map_err(bad)?)))
+        .collect::<Result<Vec<_>>>()?;
+    let profiles = matrices
+        .iter()
+        .map(|(method, m)| {
+            let p = performance_profile(m, &taus, ProfileCompare::Greater).map_err(bad)?;
+            Ok(Series::new(method.clone(), taus.iter().copied().zip(p).collect()))
         })
         .collect::<Result<Vec<_>>>()?;
     let mut chart = LineChart::new("Performance profile of the final evaluation", "return threshold tau", "share of run x task scores > tau");
     chart.series = profiles;
     figures.line("performance_profile", chart)?;
+
+    // Probability of improvement between every two methods on the same tasks (rliable's P(X > Y)).
+    let pairs: Vec<(&(String, ScoreMatrix), &(String, ScoreMatrix))> = matrices
+        .iter()
+        .enumerate()
+        .flat_map(|(i, a)| matrices[i + 1..].iter().map(move |b| (a, b)))
+        .filter(|(a, b)| a.1.tasks() == b.1.tasks())
+        .collect();
+    if !pairs.is_empty() {
+        md += "\n## Probability of improvement\n\nP(X > Y) on the final evaluation, per task over pairs of runs, averaged over \
+               tasks, with a 95% stratified bootstrap interval (2,000 resamples).\n\n| X | Y | P(X > Y) [95% CI] |\n| --- | --- | --- |\n";
+        for ((x, mx), (y, my)) in pairs {
+            let ci = probability_of_improvement_ci(mx, my, BootstrapOptions::default()).map_err(bad)?;
+            md += &format!("| {x} | {y} | {:.2} [{:.2}, {:.2}] |\n", ci.point, ci.lower, ci.upper);
+        }
+    }
 
     md += &figures.md;
     let mut files = vec![write(out.join("report.md"), &md)?];

@@ -163,6 +163,8 @@ fn report_writes_the_tables_and_figures() {
     assert!(md.contains("| reset | 0 | fast | 1.000 |"), "{md}");
     assert!(md.contains("| fame | 2 | 4.000 (0.000) |"), "{md}");
     assert!(md.contains("| 1 minatar/freeway?obs=shared7 | 3.00 | 6.00 | 3.00 |"), "{md}");
+    // FAME's meta learner beats Reset on every task in both runs: P(FAME > Reset) = 1.
+    assert!(md.contains("## Probability of improvement") && md.contains("| fame | reset | 1.00 [1.00, 1.00] |"), "{md}");
     for f in files.iter().filter(|f| f.extension().is_some_and(|e| e == "svg")) {
         let svg = std::fs::read_to_string(f).unwrap();
         assert!(svg.starts_with("<svg xmlns=\"http://www.w3.org/2000/svg\"") && svg.trim_end().ends_with("</svg>"), "{}", f.display());

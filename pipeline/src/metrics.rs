@@ -10,6 +10,9 @@
 //!   formula; `fame-code` and `continual-world` as options),
 //!   the curves being the mean training-episode return in `CURVE_BINS` equal windows of each task. A window
 //!   where neither curve rises above zero has no defined FT and is reported as such.
+//! - Scores: the evaluation return (default), or the success rate (`Score::Success`, Meta-World: an
+//!   episode succeeds if the task was solved at some step; the training curves then use the training
+//!   episodes' success too), as the paper's Meta-World tables and Continual World report.
 //! - Over several runs of one method (seeds, sequences): mean with standard error, IQM and stratified
 //!   bootstrap confidence intervals (rliable), per method; with several methods, forgetting normalised by
 //!   the standard deviation across methods per task (the paper's MinAtar tables).
@@ -24,6 +27,66 @@ use serde::Serialize;
 use crate::continual::eval_means;
 use crate::{for_each_batch, PipelineError, Result};
 
+/// What the metrics are computed on.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Score {
+    /// The episode return.
+    #[default]
+    Return,
+    /// 1 if the episode solved the task at some step, else 0 (tasks that define success).
+    Success,
+}
+
+impl Score {
+    pub fn parse(name: &str) -> Result<Score> {
+        match name {
+            "return" => Ok(Score::Return),
+            "success" => Ok(Score::Success),
+            other => Err(PipelineError::Config(format!("score `{other}`: use return or success"))),
+        }
+    }
+
+    /// The score of one episode; None for success where the task defines none.
+    fn of(self, episode_return: f64, success: Option<bool>) -> Option<f64> {
+        match self {
+            Score::Return => Some(episode_return),
+            Score::Success => success.map(|s| if s { 1.0 } else { 0.0 }),
+        }
+    }
+}
+
+/// Mean scores `(role, checkpoint task, eval task) -> mean` from the `evals` table. An episode without a
+/// success value makes `Score::Success` an error naming the run.
+fn eval_scores(run: &RunDir, score: Score) -> Result<BTreeMap<(String, u16, u16), f64>> {
+    if score == Score::Return {
+        return eval_means(run);
+    }
+    let mut sums: BTreeMap<(String, u16, u16), (f64, u32)> = BTreeMap::new();
+    let mut missing = false;
+    for_each_batch(run, Table::Evals, None, |rows: &BatchRows<'_>| {
+        for r in rows.iter::<fame_storage::EvalRow>() {
+            let r = r?;
+            match score.of(r.episode_return, r.success) {
+                Some(v) => {
+                    let e = sums.entry((r.checkpoint_role.as_str().to_string(), r.checkpoint_task_position, r.eval_task_position)).or_default();
+                    e.0 += v;
+                    e.1 += 1;
+                }
+                None => missing = true,
+            }
+        }
+        Ok(())
+    })?;
+    if missing {
+        return Err(PipelineError::Invalid(format!(
+            "{}: its tasks define no success (evaluation episodes without a success value): use the return score",
+            run.root().display()
+        )));
+    }
+    Ok(sums.into_iter().map(|(k, (s, n))| (k, s / n as f64)).collect())
+}
+
 /// Windows per task of the training curves behind forward transfer.
 pub const CURVE_BINS: usize = 20;
 
@@ -35,6 +98,8 @@ pub struct RunMetrics {
     pub seed: u64,
     /// Which learner's evaluations the numbers are of (`meta` or `fast`).
     pub learner: String,
+    /// The evaluation score the numbers are of (return or success rate).
+    pub score: Score,
     pub tasks: Vec<String>,
     /// Per task: final evaluation return, forgetting, forward transfer (None: undefined or no reference).
     pub average_performance: f64,
@@ -54,6 +119,11 @@ fn game_of(id: &str) -> String {
 /// The training curve of every task position: mean return of the training episodes ending in each of
 /// `bins` equal windows of the task's steps (a window without an episode end carries the previous value).
 pub fn training_curves(run: &RunDir, manifest: &Manifest, bins: usize) -> Result<Vec<Vec<f64>>> {
+    training_curves_of(run, manifest, bins, Score::Return)
+}
+
+/// [`training_curves`] of a chosen score (episodes without a success value are left out of success curves).
+pub fn training_curves_of(run: &RunDir, manifest: &Manifest, bins: usize, score: Score) -> Result<Vec<Vec<f64>>> {
     let starts: Vec<u64> = manifest.sequence.iter().scan(0u64, |s, t| { let here = *s; *s += t.steps; Some(here) }).collect();
     let mut sums = vec![vec![(0.0f64, 0u32); bins]; manifest.sequence.len()];
     for_each_batch(run, Table::Episodes, None, |rows: &BatchRows<'_>| {
@@ -64,9 +134,10 @@ pub fn training_curves(run: &RunDir, manifest: &Manifest, bins: usize) -> Result
             }
             let k = r.task_position as usize;
             let Some(task) = manifest.sequence.get(k) else { continue };
+            let Some(value) = score.of(r.episode_return, r.success) else { continue };
             let end = (r.start_index + r.length as u64).saturating_sub(starts[k]);
             let bin = ((end.saturating_sub(1) * bins as u64) / task.steps.max(1)).min(bins as u64 - 1) as usize;
-            sums[k][bin].0 += r.episode_return;
+            sums[k][bin].0 += value;
             sums[k][bin].1 += 1;
         }
         Ok(())
@@ -105,12 +176,17 @@ pub fn run_metrics(run: &RunDir, variant: Option<&str>, reference: Option<&RunDi
 
 /// [`run_metrics`] with a chosen forward-transfer definition.
 pub fn run_metrics_with(run: &RunDir, variant: Option<&str>, reference: Option<&RunDir>, ft: FtOptions) -> Result<RunMetrics> {
+    run_metrics_scored(run, variant, reference, ft, Score::Return)
+}
+
+/// [`run_metrics_with`] on a chosen score (return or success rate).
+pub fn run_metrics_scored(run: &RunDir, variant: Option<&str>, reference: Option<&RunDir>, ft: FtOptions, score: Score) -> Result<RunMetrics> {
     let manifest = Manifest::load(run)?;
     let dir = match variant {
         Some(v) => run.variant(v),
         None => run.clone(),
     };
-    let means = eval_means(&dir)?;
+    let means = eval_scores(&dir, score)?;
     let learner = if means.keys().any(|k| k.0 == "meta") { "meta" } else { "fast" };
     let k = manifest.sequence.len();
     let matrix: Vec<Vec<Option<f64>>> =
@@ -134,8 +210,8 @@ pub fn run_metrics_with(run: &RunDir, variant: Option<&str>, reference: Option<&
                 run.root().display()
             )));
         }
-        let mine = training_curves(run, &manifest, CURVE_BINS)?;
-        let theirs = training_curves(reference, &ref_manifest, CURVE_BINS)?;
+        let mine = training_curves_of(run, &manifest, CURVE_BINS, score)?;
+        let theirs = training_curves_of(reference, &ref_manifest, CURVE_BINS, score)?;
         for i in 0..k {
             let one = Sequence::new(vec![seq.slots()[i].clone()]).expect("one slot");
             ft_per_task[i] = forward_transfer(&one, &mine[i..=i], &theirs[i..=i], ft).ok().map(|b| b.overall);
@@ -150,6 +226,7 @@ pub fn run_metrics_with(run: &RunDir, variant: Option<&str>, reference: Option<&
         },
         seed: manifest.seed,
         learner: learner.into(),
+        score,
         tasks: manifest.sequence.iter().map(|t| t.name.clone()).collect(),
         average_performance: ap.overall,
         performance: ap.units.iter().map(|u| u.value).collect(),

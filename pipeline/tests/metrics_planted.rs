@@ -2,7 +2,7 @@
 //! re-encountered), a meta learner's evaluation matrix, and training curves of the run and of a Reset
 //! reference for forward transfer.
 
-use fame_pipeline::metrics::{aggregate, run_metrics, training_curves, CURVE_BINS};
+use fame_pipeline::metrics::{aggregate, ft_options, run_metrics, run_metrics_scored, training_curves, Score, CURVE_BINS};
 use fame_storage::{
     Dtype, EpisodeRow, EvalMode, EvalRow, Learner, Manifest, Phase, RunDir, Space, Spaces, Table, TableWriter, Value,
     WriterOptions,
@@ -15,8 +15,9 @@ fn spaces() -> Spaces {
     Spaces { observation: Space::Box { shape: vec![2], dtype: Dtype::U8, low: 0.into(), high: 1.into() }, action: Space::Discrete { n: 3 } }
 }
 
-/// A run: manifest, evaluations `p[j][i]` (two episodes each, returns p - 1 and p + 1), and per task one
-/// training episode ending in each of the 20 windows with the given return.
+/// A run: manifest, evaluations `p[j][i]` (two episodes each, returns p - 1 and p + 1, successful when the
+/// return is at least 4), and per task one training episode ending in each of the 20 windows with the given
+/// return (successful when it is at least 3).
 fn planted(dir: &std::path::Path, method: &str, seed: u64, p: &[[f64; 3]; 3], curve: [f64; 3]) -> RunDir {
     let run = RunDir::new(dir);
     let tasks = TASKS.iter().enumerate().map(|(i, t)| ((i % 2) as u16, t.to_string(), STEPS)).collect();
@@ -42,7 +43,7 @@ fn planted(dir: &std::path::Path, method: &str, seed: u64, p: &[[f64; 3]; 3], cu
                         seed,
                         episode_return: r,
                         length: 10,
-                        success: None,
+                        success: Some(r >= 4.0),
                     })
                     .unwrap();
             }
@@ -65,7 +66,7 @@ fn planted(dir: &std::path::Path, method: &str, seed: u64, p: &[[f64; 3]; 3], cu
                 start_index: k as u64 * STEPS + b * len as u64,
                 length: len,
                 episode_return: curve[k as usize],
-                success: None,
+                success: Some(curve[k as usize] >= 3.0),
                 terminated: true,
                 truncated: false,
                 final_observation: Value::Bytes(&[0, 1]),
@@ -180,4 +181,25 @@ fn report_writes_the_tables_and_figures() {
     assert_eq!(curves.matches("<polyline").count(), 3, "one training curve per run");
     let profile = std::fs::read_to_string(out.join("performance_profile.svg")).unwrap();
     assert_eq!(profile.matches("<polyline").count(), 2, "one profile per method");
+}
+
+#[test]
+fn success_rate_metrics_by_hand() {
+    let dir = tempfile::tempdir().unwrap();
+    let fame = planted(&dir.path().join("fame"), "fame", 0, &P, [3.0, 2.0, 4.0]);
+    let reset = planted(&dir.path().join("reset"), "reset", 0, &[[1.0; 3]; 3], [2.0, 2.0, 1.0]);
+    let m = run_metrics_scored(&fame, None, Some(&reset), ft_options("paper").unwrap(), Score::Success).unwrap();
+    // Last row [5, 2, 5]: episodes (4, 6), (1, 3), (4, 6) succeed at >= 4: rates 1, 0, 1.
+    assert_eq!(m.performance, vec![1.0, 0.0, 1.0]);
+    assert!((m.average_performance - 2.0 / 3.0).abs() < 1e-12);
+    // Row 1 [3, 6, 3]: freeway's rate at the end of its task is 1 (episodes 5, 7), at the end 0: forgets 1;
+    // breakout from its last occurrence (position 2): 1 - 1 = 0.
+    assert_eq!(m.forgetting_per_task, vec![0.0, 1.0]);
+    // Training success: FAME's curves 1, 0, 1 (returns 3, 2, 4 against the threshold 3), Reset's all 0:
+    // FT 1 on tasks 0 and 2, undefined on task 1 where neither succeeds.
+    assert_eq!(m.forward_transfer_per_task, vec![Some(1.0), None, Some(1.0)]);
+    assert_eq!(serde_json::to_value(m.score).unwrap(), "success");
+    // Returns stay the default.
+    assert_eq!(run_metrics(&fame, None, None).unwrap().performance, vec![5.0, 2.0, 5.0]);
+    assert!(Score::parse("rate").unwrap_err().to_string().contains("return or success"));
 }

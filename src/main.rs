@@ -8,6 +8,7 @@ use fame_pipeline::config::RunConfig;
 use fame_pipeline::continual::{self, RunOptions};
 use fame_pipeline::jobs;
 use fame_pipeline::rollout::{read_actions, rollout, Actions};
+use fame_pipeline::train_ppo::{self, TrainOptions};
 use fame_storage::{Checkpoints, Manifest, RunDir, Table};
 
 #[derive(Parser)]
@@ -47,7 +48,7 @@ enum Command {
         /// Also write the summary as JSON to this file.
         #[arg(long)]
         summary_json: Option<PathBuf>,
-        /// Override the config's method: fame, reset, finetune or largebuffer.
+        /// Override the config's method: fame, reset, finetune, largebuffer, multihead (DQN) or average (SAC).
         #[arg(long)]
         method: Option<String>,
         /// Override the config's seed.
@@ -55,21 +56,33 @@ enum Command {
         seed: Option<u64>,
     },
     /// Train one learner on one task into a run directory (steps, episodes, checkpoint, evaluation): a
-    /// one-task run of the Reset method, so every other command works on it.
+    /// one-task run of the Reset method, so every other command works on it. PPO steps its preset's
+    /// environments side by side (cartpole 4, paper 8) and stores every step of each; its steps interleave
+    /// (index = vector step x environments + environment, storage/README.md).
     Train {
         #[arg(long)]
         env: String,
-        /// dqn (MinAtar) or sac (Meta-World); ppo is not in the pipeline yet.
+        /// dqn (MinAtar), sac (Meta-World) or ppo (ALE with preset paper; vector observations, e.g.
+        /// gym/CartPole-v1, with preset cartpole).
         #[arg(long, default_value = "dqn")]
         algo: String,
-        /// dqn: paper, paper-meta-lr or minatar; sac: paper.
+        /// dqn: paper, paper-meta-lr or minatar; sac: paper; ppo: paper (Nature CNN, 8 envs x 128 steps) or
+        /// cartpole (2x64 tanh MLPs, 4 envs x 128 steps).
         #[arg(long, default_value = "paper")]
         preset: String,
+        /// Environment steps in all (for ppo: all environments together, a multiple of their number).
         #[arg(long)]
         steps: u64,
         /// The learner trains on the reward times this (the paper divides Meta-World rewards by 500).
         #[arg(long)]
         reward_scale: Option<f32>,
+        /// Evaluation episodes of the checkpoint (default 10).
+        #[arg(long)]
+        eval_episodes: Option<u32>,
+        /// Evaluation episodes are cut at this many steps (default 300, the paper's MinAtar cap; for ppo
+        /// 27000, so that the environment's own limit ends them: CartPole's 500 steps, ALE's 108k frames).
+        #[arg(long)]
+        eval_cap: Option<u32>,
         #[arg(long, default_value_t = 0)]
         seed: u64,
         #[arg(long)]
@@ -139,6 +152,9 @@ enum Command {
         /// Forward-transfer definition: paper, fame-code or continual-world.
         #[arg(long, default_value = "paper")]
         ft: String,
+        /// The score: return, or success (the success rate, for tasks that define success: Meta-World).
+        #[arg(long, default_value = "return")]
+        score: String,
     },
     /// The paper's tables (report.md) and figures (PNG and SVG: learning curves, average performance after each
     /// task, warm-up choices, performance profile) for the given runs.
@@ -170,9 +186,22 @@ enum Command {
 
 fn main() {
     if let Err(e) = run(Cli::parse()) {
-        eprintln!("error: {e:#}");
+        eprintln!("error: {}", message(&e));
         std::process::exit(1);
     }
+}
+
+/// The error with its causes, each once: the library errors already end with their source's text (they
+/// name the file and what happened), so a cause the message ends with is not repeated.
+fn message(e: &anyhow::Error) -> String {
+    let mut text = e.to_string();
+    for cause in e.chain().skip(1) {
+        let c = cause.to_string();
+        if !text.ends_with(&c) {
+            text = format!("{text}: {c}");
+        }
+    }
+    text
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -197,7 +226,7 @@ fn run(cli: Cli) -> Result<()> {
             let mut cfg = RunConfig::load(&config)?;
             if let Some(m) = method {
                 cfg.method = serde_json::from_value(serde_json::Value::String(m.clone()))
-                    .map_err(|_| anyhow::anyhow!("--method {m}: use fame, reset, finetune or largebuffer"))?;
+                    .map_err(|_| anyhow::anyhow!("--method {m}: use fame, reset, finetune, largebuffer, multihead or average"))?;
             }
             if let Some(s) = seed {
                 cfg.seed = s;
@@ -207,14 +236,22 @@ fn run(cli: Cli) -> Result<()> {
                 let stamp = humantime::format_rfc3339_seconds(std::time::SystemTime::now()).to_string().replace(':', "");
                 PathBuf::from("runs").join(format!("{stem}-{stamp}"))
             });
-            let opts = RunOptions { out: out.clone(), resume, progress: true };
-            let summary = continual::run(&cfg, &opts).with_context(|| format!("running {} into {}", config.display(), out.display()))?;
+            let summary = if cfg.learner.algo == "ppo" {
+                // A one-task PPO config (method reset) is what `fame train --algo ppo` runs.
+                if resume {
+                    anyhow::bail!("--resume: a PPO run does not resume; start it again into a new directory");
+                }
+                train_ppo::train(&cfg, &TrainOptions { out: out.clone(), progress: true })
+            } else {
+                continual::run(&cfg, &RunOptions { out: out.clone(), resume, progress: true })
+            }
+            .with_context(|| format!("running {} into {}", config.display(), out.display()))?;
             print!("{}", summary.table());
             if let Some(path) = summary_json {
                 std::fs::write(&path, serde_json::to_string_pretty(&summary)?).with_context(|| format!("writing {}", path.display()))?;
             }
         }
-        Command::Train { env, algo, preset, steps, reward_scale, seed, out } => {
+        Command::Train { env, algo, preset, steps, reward_scale, eval_episodes, eval_cap, seed, out } => {
             let mut text = format!(
                 "seed = {seed}\nmethod = \"reset\"\nsequence = [{}]\nsteps_per_task = {steps}\n[learner]\nalgo = {}\npreset = {}\n",
                 serde_json::to_string(&env)?,
@@ -224,9 +261,24 @@ fn run(cli: Cli) -> Result<()> {
             if let Some(r) = reward_scale {
                 text += &format!("reward_scale = {r:?}\n");
             }
+            text += "[eval]\n";
+            if let Some(e) = eval_episodes {
+                text += &format!("episodes = {e}\n");
+            }
+            match (eval_cap, algo.as_str()) {
+                (Some(c), _) => text += &format!("episode_cap = {c}\n"),
+                (None, "ppo") => text += "episode_cap = 27000\n",
+                (None, _) => {}
+            }
             let cfg = RunConfig::parse(&text, "fame train")?;
-            let opts = RunOptions { out: out.clone(), resume: false, progress: true };
-            let summary = continual::run(&cfg, &opts).with_context(|| format!("training on `{env}` into {}", out.display()))?;
+            let summary = if algo == "ppo" {
+                let opts = TrainOptions { out: out.clone(), progress: true };
+                train_ppo::train(&cfg, &opts)
+            } else {
+                let opts = RunOptions { out: out.clone(), resume: false, progress: true };
+                continual::run(&cfg, &opts)
+            }
+            .with_context(|| format!("training {algo} on `{env}` into {}", out.display()))?;
             print!("{}", summary.table());
         }
         Command::Curate { run, last_n, capacity, policy, variant } => {
@@ -278,13 +330,14 @@ fn run(cli: Cli) -> Result<()> {
             println!("mean evaluation return (ONNX Runtime), per checkpoint (role, after task) and evaluated task:");
             print!("{}", report.table(&tasks));
         }
-        Command::Metrics { runs, variant, reference, format, ft } => {
+        Command::Metrics { runs, variant, reference, format, ft, score } => {
             let reference = reference.map(RunDir::new);
             let ft = fame_pipeline::metrics::ft_options(&ft)?;
+            let score = fame_pipeline::metrics::Score::parse(&score)?;
             let metrics = runs
                 .iter()
                 .map(|r| {
-                    fame_pipeline::metrics::run_metrics_with(&RunDir::new(r), variant.as_deref(), reference.as_ref(), ft)
+                    fame_pipeline::metrics::run_metrics_scored(&RunDir::new(r), variant.as_deref(), reference.as_ref(), ft, score)
                         .with_context(|| format!("metrics of {}", r.display()))
                 })
                 .collect::<Result<Vec<_>>>()?;

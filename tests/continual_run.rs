@@ -165,7 +165,7 @@ fn largebuffer_and_finetune_baselines_run_on_the_same_pipeline() {
     let dir = tempfile::tempdir().unwrap();
     let config = dir.path().join("tiny.toml");
     std::fs::write(&config, CONFIG.replace("steps_per_task = 2500", "steps_per_task = 1200\ntasks = 2").replace("lr = 0.001", "lr = 0.001\nreplay_capacity = 5000")).unwrap();
-    for method in ["largebuffer", "finetune"] {
+    for method in ["largebuffer", "finetune", "multihead"] {
         let out = dir.path().join(method);
         let r = fame(&["run", config.to_str().unwrap(), "--method", method, "--out", out.to_str().unwrap()]);
         assert!(r.status.success(), "{method}: {}", text(&r));
@@ -177,8 +177,24 @@ fn largebuffer_and_finetune_baselines_run_on_the_same_pipeline() {
         assert_eq!(Manifest::load(&run).unwrap().method, method);
         assert!(!run.root().join("meta_buffer").exists());
     }
-    let r = fame(&["run", config.to_str().unwrap(), "--method", "multihead"]);
-    assert!(!r.status.success() && text(&r).contains("multihead"), "{}", text(&r));
+    // MultiHead: the trunk carries over, each task keeps its own head; task 0's head is not trained on task 1.
+    let run = RunDir::new(dir.path().join("multihead"));
+    let tensors = |k: u16| -> std::collections::BTreeMap<String, Vec<u8>> {
+        Checkpoints::new(&run).get(Learner::Fast, k).unwrap().unwrap().load().unwrap().into_iter().map(|t| (t.name, t.data)).collect()
+    };
+    let (t0, t1) = (tensors(0), tensors(1));
+    assert!(t0.contains_key("heads.0.weight") && !t0.contains_key("heads.1.weight"));
+    assert_eq!(t0["heads.0.weight"], t0["head.weight"]);
+    assert_eq!(t1["heads.0.weight"], t0["head.weight"], "head 0 untouched while task 1 trains");
+    assert_eq!(t1["heads.1.weight"], t1["head.weight"]);
+    assert_ne!(t1["heads.1.weight"], t0["head.weight"]);
+    assert_ne!(t1["fc.weight"], t0["fc.weight"], "the shared trunk trains on");
+    let r = fame(&["eval", run.root().to_str().unwrap()]);
+    assert!(!r.status.success() && text(&r).contains("MultiHead"), "{}", text(&r));
+    let r = fame(&["run", config.to_str().unwrap(), "--method", "average"]);
+    assert!(!r.status.success() && text(&r).contains("average runs SAC only"), "{}", text(&r));
+    let r = fame(&["run", config.to_str().unwrap(), "--method", "packnet"]);
+    assert!(!r.status.success() && text(&r).contains("packnet"), "{}", text(&r));
 }
 
 #[test]
@@ -210,6 +226,9 @@ fn train_is_a_one_task_run() {
     assert_eq!(eval_rows(&run).len(), 10, "the fast learner evaluated on its task");
     let r = fame(&["train", "--env", "minatar/breakout", "--algo", "sac", "--steps", "10", "--out", dir.path().join("s").to_str().unwrap()]);
     assert!(!r.status.success() && text(&r).contains("SAC needs a 1-D f32 box observation") && !text(&r).contains("config config"), "{}", text(&r));
-    let r = fame(&["train", "--env", "minatar/breakout", "--algo", "ppo", "--steps", "10", "--out", dir.path().join("p").to_str().unwrap()]);
-    assert!(!r.status.success() && text(&r).contains("learner.algo = `ppo`"), "{}", text(&r));
+    // PPO trains through `fame train` (tests/train_ppo.rs), but the Nature CNN of preset paper takes ALE's
+    // u8 (C, H, W) frames, not MinAtar's boolean planes.
+    let r = fame(&["train", "--env", "minatar/breakout", "--algo", "ppo", "--preset", "paper", "--steps", "16", "--out", dir.path().join("p").to_str().unwrap()]);
+    assert!(!r.status.success() && text(&r).contains("Nature CNN needs u8 image observations") && !text(&r).contains("config config"), "{}", text(&r));
+    assert!(!dir.path().join("p").join("manifest.json").exists(), "nothing is written for a learner that cannot take the task");
 }

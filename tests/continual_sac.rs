@@ -102,3 +102,21 @@ fn sac_fame_wd_runs_and_kl_is_one_offline_command() {
         assert!((a.4 - b.4).abs() <= 1e-3 * b.4.abs().max(1.0), "{a:?} vs {b:?}");
     }
 }
+
+#[test]
+fn average_baseline_runs_on_sac_and_the_methods_check_their_learner() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("sac.toml");
+    std::fs::write(&config, CONFIG.replace("steps_per_task = 1200", "steps_per_task = 600").replace("steps = 200\n", "steps = 100\n")).unwrap();
+    let out = dir.path().join("avg");
+    let r = fame(&["run", config.to_str().unwrap(), "--method", "average", "--out", out.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    let run = RunDir::new(&out);
+    let m = Manifest::load(&run).unwrap();
+    assert_eq!((m.method.as_str(), m.status), ("average", Status::Complete));
+    assert_eq!(Checkpoints::new(&run).list().unwrap().len(), 2, "fast checkpoints only");
+    assert!(!out.join("warmup").exists() && !out.join("meta_buffer").exists());
+    assert_eq!(eval_rows(&run).len(), 2 * 2 * 2);
+    let r = fame(&["run", config.to_str().unwrap(), "--method", "multihead", "--out", dir.path().join("mh").to_str().unwrap()]);
+    assert!(!r.status.success() && text(&r).contains("multihead runs DQN only"), "{}", text(&r));
+}

@@ -2,12 +2,14 @@
 //! the network's shape in the checkpoint card, so a checkpoint rebuilds its network alone. A DQN
 //! checkpoint is a Q-network (`minatar-qnet`); a SAC fast checkpoint holds the whole agent (actor, critics,
 //! temperature: `sac`), a SAC meta checkpoint the actor only (`sac-actor`). Both SAC kinds load as the
-//! policy, [`Policy::Gaussian`].
+//! policy, [`Policy::Gaussian`]. A PPO checkpoint holds the policy and value network (`ppo-nature-cnn` or
+//! `ppo-mlp`) and loads as [`Policy::Categorical`], played greedily over its logits.
 
 use candle_core::Device;
 use fame_storage::{CheckpointCard, Checkpoints, Learner, Manifest, RunDir, Tensor};
 use fame_trainers::sac::{Actor, ActorSpec};
-use fame_trainers::{NamedParam, QNet, QNetConfig};
+use fame_trainers::ppo::{PolicyNet, NATURE_HIDDEN};
+use fame_trainers::{NamedParam, PpoNetwork, QNet, QNetConfig};
 
 use crate::{PipelineError, Result};
 
@@ -62,6 +64,55 @@ pub fn save_actor(dir: &RunDir, manifest: &Manifest, role: Learner, k: u16, acto
     save(dir, manifest, "sac", role, k, sac_spec("sac-actor", &actor.spec()), &params)
 }
 
+/// The card's `network` entry of a PPO policy: `ppo-nature-cnn` (`obs_shape` `[C, H, W]`, `hidden` 512) or
+/// `ppo-mlp` (`obs_shape` `[d]`, `hidden` the widths of the actor's and the critic's tanh layers), with
+/// `actions`: enough to rebuild the network ([`ppo_network`]).
+pub fn ppo_spec(net: &PolicyNet) -> serde_json::Value {
+    match net.network() {
+        PpoNetwork::NatureCnn => serde_json::json!({
+            "kind": "ppo-nature-cnn", "obs_shape": net.obs_shape(), "hidden": NATURE_HIDDEN, "actions": net.actions(),
+        }),
+        PpoNetwork::Mlp { hidden } => serde_json::json!({
+            "kind": "ppo-mlp", "activation": "tanh", "obs_shape": net.obs_shape(), "hidden": hidden, "actions": net.actions(),
+        }),
+    }
+}
+
+/// The PPO network a card describes: (network, observation shape, actions).
+pub fn ppo_network(card: &CheckpointCard) -> std::result::Result<(PpoNetwork, Vec<usize>, usize), String> {
+    let n = &card.network;
+    let sizes = |k: &str| -> std::result::Result<Vec<usize>, String> {
+        n.get(k)
+            .and_then(|v| v.as_array())
+            .and_then(|a| a.iter().map(|x| x.as_u64().map(|x| x as usize)).collect::<Option<Vec<_>>>())
+            .ok_or_else(|| format!("card.network.{k} is missing or not a list of sizes"))
+    };
+    let obs_shape = sizes("obs_shape")?;
+    let actions = n.get("actions").and_then(|v| v.as_u64()).ok_or("card.network.actions is missing")? as usize;
+    let network = match n.get("kind").and_then(|v| v.as_str()) {
+        Some("ppo-nature-cnn") => {
+            if n.get("hidden").and_then(|v| v.as_u64()) != Some(NATURE_HIDDEN as u64) {
+                return Err(format!("card.network.hidden is {:?}: the Nature CNN has {NATURE_HIDDEN}", n.get("hidden")));
+            }
+            PpoNetwork::NatureCnn
+        }
+        Some("ppo-mlp") => {
+            if n.get("activation").and_then(|v| v.as_str()) != Some("tanh") {
+                return Err(format!("card.network.activation is {:?}: PPO's MLP uses tanh", n.get("activation")));
+            }
+            PpoNetwork::Mlp { hidden: sizes("hidden")? }
+        }
+        other => return Err(format!("card.network.kind is {other:?}, not ppo-nature-cnn or ppo-mlp")),
+    };
+    Ok((network, obs_shape, actions))
+}
+
+/// Stores a PPO learner's policy and value network as the checkpoint `role`/`task=k` of `dir`.
+pub fn save_ppo(dir: &RunDir, manifest: &Manifest, role: Learner, k: u16, net: &PolicyNet) -> Result<()> {
+    let params = net.named_parameters().map_err(|e| PipelineError::Learner(e.to_string()))?;
+    save(dir, manifest, "ppo", role, k, ppo_spec(net), &params)
+}
+
 fn save(dir: &RunDir, manifest: &Manifest, learner: &str, role: Learner, k: u16, network: serde_json::Value, params: &[NamedParam]) -> Result<()> {
     let card = CheckpointCard {
         learner: learner.into(),
@@ -78,10 +129,12 @@ fn save(dir: &RunDir, manifest: &Manifest, learner: &str, role: Learner, k: u16,
     Ok(())
 }
 
-/// A stored learner's policy: a Q-network (greedy over Q) or a squashed-Gaussian actor.
+/// A stored learner's policy: a Q-network (greedy over Q), a squashed-Gaussian actor, or a PPO policy
+/// network (categorical over its logits; greedy: the argmax).
 pub enum Policy {
     Q(QNet),
     Gaussian(Actor),
+    Categorical(PolicyNet),
 }
 
 impl Policy {
@@ -90,6 +143,7 @@ impl Policy {
         match self {
             Policy::Q(_) => "dqn",
             Policy::Gaussian(_) => "sac",
+            Policy::Categorical(_) => "ppo",
         }
     }
 }
@@ -124,7 +178,15 @@ pub fn load_policy(dir: &RunDir, role: Learner, task: u16) -> Result<Option<Poli
             let spec: ActorSpec = serde_json::from_value(ckpt.card.network.clone()).map_err(|e| bad(format!("card.network: {e}")))?;
             Actor::from_parameters(&spec, &params).map(|a| Some(Policy::Gaussian(a))).map_err(bad)
         }
-        other => Err(bad(format!("card.network.kind is {other:?}: not a network fame knows (minatar-qnet, sac, sac-actor)"))),
+        Some("ppo-nature-cnn" | "ppo-mlp") => {
+            let (network, shape, actions) = ppo_network(&ckpt.card).map_err(bad)?;
+            let net = PolicyNet::new(&network, &shape, actions, &mut fame_trainers::rng::Rng::new(0), &Device::Cpu).map_err(bad)?;
+            net.load_named_parameters(&params).map_err(bad)?;
+            Ok(Some(Policy::Categorical(net)))
+        }
+        other => Err(bad(format!(
+            "card.network.kind is {other:?}: not a network fame knows (minatar-qnet, sac, sac-actor, ppo-nature-cnn, ppo-mlp)"
+        ))),
     }
 }
 

@@ -27,6 +27,12 @@ pub enum Method {
     /// Finetune with a replay buffer that keeps every task's transitions (`replay_capacity` per task).
     #[serde(rename = "largebuffer")]
     LargeBuffer,
+    /// Finetune of a shared trunk with one output head per task identity (DQN; `crate::multihead`).
+    #[serde(rename = "multihead")]
+    MultiHead,
+    /// A fresh SAC learner per task whose TD targets average the earlier tasks' critics (the paper's
+    /// Meta-World baseline; `fame_trainers::Sac::set_past_critics`).
+    Average,
 }
 
 impl Method {
@@ -36,6 +42,8 @@ impl Method {
             Method::Reset => "reset",
             Method::Finetune => "finetune",
             Method::LargeBuffer => "largebuffer",
+            Method::MultiHead => "multihead",
+            Method::Average => "average",
         }
     }
 }
@@ -379,6 +387,23 @@ impl MetaConfig {
         parse_divergence(&self.divergence, self.tau)
     }
 
+    /// Sizes and rates that would make curation or integration a silent no-op are errors.
+    pub fn check(&self) -> Result<()> {
+        let bad = [
+            ("last_n", self.last_n == 0),
+            ("capacity", self.capacity == 0),
+            ("epochs", self.epochs == 0),
+            ("batch_size", self.batch_size == 0),
+            ("decay_every", self.decay_every == 0),
+            ("batches_per_epoch", self.batches_per_epoch == Some(0)),
+            ("lr", !(self.lr > 0.0 && self.lr.is_finite())),
+        ];
+        match bad.iter().find(|(_, b)| *b) {
+            Some((name, _)) => Err(PipelineError::Config(format!("meta.{name} must be > 0 (it would curate or train nothing)"))),
+            None => Ok(()),
+        }
+    }
+
     /// The divergence for a meta learner of the given kind.
     pub fn divergence_for(&self, kind: &LearnerKind) -> Result<Divergence> {
         match kind {
@@ -494,8 +519,15 @@ impl RunConfig {
         } else {
             let kind = self.learner.kind().map_err(inner)?;
             self.meta.divergence_for(&kind).map_err(inner)?;
+            self.meta.check().map_err(inner)?;
             if matches!(kind, LearnerKind::Sac(_)) && self.method == Method::LargeBuffer {
                 return Err("method = largebuffer runs DQN only so far (its replay is rebuilt from byte observations)".into());
+            }
+            if matches!(kind, LearnerKind::Sac(_)) && self.method == Method::MultiHead {
+                return Err("method = multihead runs DQN only (one Q-value head per task)".into());
+            }
+            if matches!(kind, LearnerKind::Dqn(_)) && self.method == Method::Average {
+                return Err("method = average runs SAC only (it averages the TD targets of earlier tasks' critics)".into());
             }
         }
         self.warmup.rule(0).map_err(inner)?;
@@ -607,6 +639,33 @@ mod tests {
         assert_eq!(ids[0], "metaworld/reach?goal_seed=7");
         assert_eq!(ids[1], "metaworld/door-close?goal_seed=3", "an explicit goal is kept");
         assert_eq!(ids[2], "minatar/breakout");
+    }
+
+    #[test]
+    fn ppo_configs_are_one_reset_task() {
+        let c = RunConfig::parse(
+            "method = \"reset\"\nsequence = [\"gym/CartPole-v1\"]\n[learner]\nalgo = \"ppo\"\npreset = \"cartpole\"\nn_envs = 8\nhidden = 32\nlr = 0.001",
+            "p.toml",
+        )
+        .unwrap();
+        let p = c.learner.ppo().unwrap();
+        assert_eq!((p.n_envs, p.network.clone(), p.learning_rate), (8, PpoNetwork::Mlp { hidden: vec![32, 32] }, 0.001));
+        assert!(c.learner.kind().unwrap_err().to_string().contains("fame train --algo ppo"));
+        let e = RunConfig::parse("sequence = [\"gym/CartPole-v1\"]\n[learner]\nalgo = \"ppo\"\npreset = \"cartpole\"", "p.toml").unwrap_err().to_string();
+        assert!(e.contains("p.toml") && e.contains("method = reset"), "{e}");
+        let e = RunConfig::parse("method = \"reset\"\nsequence = [\"gym/CartPole-v1\"]\n[learner]\nalgo = \"ppo\"\nepsilon = 0.1", "p.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("learner.epsilon is not a setting of `ppo`"), "{e}");
+        let e = RunConfig::parse("method = \"reset\"\nsequence = [\"gym/CartPole-v1\"]\n[learner]\nalgo = \"ppo\"\nhidden = 8", "p.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("Nature CNN"), "{e}");
+        let e = RunConfig::parse("sequence = [\"minatar/breakout\"]\n[learner]\nn_envs = 4", "d.toml").unwrap_err().to_string();
+        assert!(e.contains("learner.n_envs is not a setting of `dqn`"), "{e}");
+        // Other runs' stored configs do not change: no `n_envs` key unless set.
+        let d = RunConfig::parse("sequence = [\"minatar/breakout\"]", "d.toml").unwrap();
+        assert!(serde_json::to_value(&d).unwrap()["learner"].get("n_envs").is_none());
     }
 
     #[test]

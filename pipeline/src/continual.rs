@@ -466,8 +466,8 @@ fn run_task(cfg: &RunConfig, run: &RunDir, manifest: &Manifest, spaces: &Spaces,
     // (1) The start of the task: the warm-up decision.
     let mut decision: Option<Decision> = None;
     let choice = match (cfg.method, &previous_fast) {
-        (_, None) | (Method::Reset, _) => Choice::Reset,
-        (Method::Finetune | Method::LargeBuffer, Some(_)) => Choice::Fast,
+        (_, None) | (Method::Reset | Method::Average, _) => Choice::Reset,
+        (Method::Finetune | Method::LargeBuffer | Method::MultiHead, Some(_)) => Choice::Fast,
         (Method::Fame, Some(prev)) => {
             let w = &cfg.warmup;
             let fresh = fast.policy()?;
@@ -490,7 +490,13 @@ fn run_task(cfg: &RunConfig, run: &RunDir, manifest: &Manifest, spaces: &Spaces,
             c
         }
     };
-    fast.adopt(choice, run, k, previous_meta, cfg)?;
+    if cfg.method == Method::MultiHead && k > 0 {
+        fast.adopt_multihead(run, k, entry.task_index)?;
+    } else if cfg.method == Method::Average {
+        fast.average_over_earlier_critics(run, k)?;
+    } else {
+        fast.adopt(choice, run, k, previous_meta, cfg)?;
+    }
 
     // (2) Training for the rest of the budget.
     let train_steps = entry.steps - rec.task_step;
@@ -516,7 +522,11 @@ fn run_task(cfg: &RunConfig, run: &RunDir, manifest: &Manifest, spaces: &Spaces,
     rec.episodes.finish()?;
 
     // (3) The fast learner's checkpoint.
-    fast.save(run, manifest, k)?;
+    if cfg.method == Method::MultiHead {
+        fast.save_multihead(run, manifest, k, entry.task_index)?;
+    } else {
+        fast.save(run, manifest, k)?;
+    }
 
     // (4) Knowledge integration, by the batch jobs.
     let mut integration = None;
@@ -528,9 +538,14 @@ fn run_task(cfg: &RunConfig, run: &RunDir, manifest: &Manifest, spaces: &Spaces,
     }
 
     // (5) Evaluation of this task's checkpoints on every task.
-    let mut learners = vec![(Learner::Fast, require_policy(run, Learner::Fast, k)?)];
+    let mut learners = vec![Evaluated::new(Learner::Fast, require_policy(run, Learner::Fast, k)?)];
+    if cfg.method == Method::MultiHead {
+        if let Policy::Q(net) = &learners[0].policy {
+            learners[0].by_task = crate::multihead::policies_by_task(run, k, net)?;
+        }
+    }
     if cfg.method == Method::Fame {
-        learners.push((Learner::Meta, require_policy(run, Learner::Meta, k)?));
+        learners.push(Evaluated::new(Learner::Meta, require_policy(run, Learner::Meta, k)?));
     }
     let scores = evaluate_checkpoints(run, manifest, spaces, k, &learners, &cfg.eval, cfg.seed)?;
     let own = |role: Learner| scores.iter().find(|s| s.0 == role && s.1 == k).map(|s| s.2);
@@ -550,6 +565,24 @@ fn fmt(v: Option<f64>) -> String {
     v.map_or("-".into(), |v| format!("{v:.2}"))
 }
 
+/// A checkpoint to evaluate: its role and policy, and (MultiHead) the policy of each task index it has a
+/// head for, which plays that task instead.
+pub(crate) struct Evaluated {
+    pub role: Learner,
+    pub policy: Policy,
+    pub by_task: std::collections::BTreeMap<u16, Policy>,
+}
+
+impl Evaluated {
+    pub(crate) fn new(role: Learner, policy: Policy) -> Self {
+        Evaluated { role, policy, by_task: Default::default() }
+    }
+
+    fn for_task(&self, task_index: u16) -> &Policy {
+        self.by_task.get(&task_index).unwrap_or(&self.policy)
+    }
+}
+
 /// Evaluates the given checkpoints of task k on every task of the sequence, writing the `evals` rows (one
 /// part for task k). Returns (role, eval task, mean return).
 pub(crate) fn evaluate_checkpoints(
@@ -557,14 +590,14 @@ pub(crate) fn evaluate_checkpoints(
     manifest: &Manifest,
     spaces: &Spaces,
     k: u16,
-    learners: &[(Learner, Policy)],
+    learners: &[Evaluated],
     e: &crate::config::EvalConfig,
     run_seed: u64,
 ) -> Result<Vec<(Learner, u16, f64)>> {
     // Every (checkpoint, task) pair is independent: two workers (this project's machines have 2 cores,
     // candle runs single-threaded), results written in a fixed order.
     let jobs: Vec<(&Learner, &Policy, &fame_storage::TaskEntry)> =
-        learners.iter().flat_map(|(role, net)| manifest.sequence.iter().map(move |t| (role, net, t))).collect();
+        learners.iter().flat_map(|e| manifest.sequence.iter().map(move |t| (&e.role, e.for_task(t.task_index), t))).collect();
     let next = std::sync::atomic::AtomicUsize::new(0);
     let results: Vec<std::sync::Mutex<Option<Result<Vec<crate::evaluate::EpisodeResult>>>>> =
         jobs.iter().map(|_| std::sync::Mutex::new(None)).collect();

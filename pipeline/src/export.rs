@@ -1,7 +1,8 @@
 //! `fame export`: every checkpoint of a run (or of a variant, which holds meta checkpoints only) as an
 //! ONNX model, `model.onnx` beside its `model.safetensors`, so that it runs in ONNX Runtime without this
 //! project's code (`fame eval`, `onnxruntime` in Python). The graph and the network's own metadata come
-//! from `fame_trainers::export` (`qnet_onnx` for DQN, `sac_actor_onnx` for a SAC checkpoint's actor); this
+//! from `fame_trainers::export` (`qnet_onnx` for DQN, `sac_actor_onnx` for a SAC checkpoint's actor,
+//! `ppo_policy_onnx` for a PPO policy: logits, value and the greedy action); this
 //! job adds where the checkpoint comes from (keys below).
 
 use std::path::{Path, PathBuf};
@@ -76,6 +77,7 @@ pub fn export_checkpoint(dir: &RunDir, manifest: &Manifest, ckpt: &Checkpoint) -
     let model = match &policy {
         Policy::Q(net) => fame_trainers::export::qnet_onnx(net, &metadata),
         Policy::Gaussian(actor) => fame_trainers::export::sac_actor_onnx(actor, &metadata),
+        Policy::Categorical(net) => fame_trainers::export::ppo_policy_onnx(net, &metadata),
     }
     .map_err(|e| bad(e.to_string()))?;
     model.write(&path).map_err(|e| bad(e.to_string()))?;

@@ -10,6 +10,7 @@ use fame_trainers::{BcRegulariser, Dqn, Sac};
 
 use crate::checkpoints::{load_sac_agent, require_qnet, save_qnet, save_sac_agent, Policy};
 use crate::config::{LearnerKind, RunConfig};
+use crate::multihead;
 use crate::{PipelineError, Result};
 
 /// An owned action.
@@ -154,6 +155,53 @@ impl Fast {
                 sac.set_actor(&actor).map_err(PipelineError::Learner)
             }
         }
+    }
+
+    /// MultiHead at the start of task k > 0 (`crate::multihead`): the previous task's trunk, and the stored
+    /// head of task index `task` or, for a task met for the first time, this learner's fresh head.
+    pub(crate) fn adopt_multihead(&mut self, run: &RunDir, k: u16, task: u16) -> Result<()> {
+        let Fast::Dqn(d) = self else { return Err(PipelineError::Config("method = multihead runs DQN only".into())) };
+        let fresh = d.parameters().map_err(learn)?;
+        let previous = require_qnet(run, Learner::Fast, k - 1)?.named_parameters().map_err(learn)?;
+        let heads = multihead::stored_heads(run, k - 1)?;
+        let mut params = multihead::with_head(&previous, &heads, task);
+        if !heads.contains_key(&task) {
+            for p in params.iter_mut().filter(|p| p.name.starts_with("head.")) {
+                *p = fresh.iter().find(|f| f.name == p.name).expect("the same network").clone();
+            }
+        }
+        d.load_parameters(&params).map_err(PipelineError::Learner)
+    }
+
+    /// Stores a MultiHead learner trained on task index `task` as the fast checkpoint of task k, with every
+    /// head so far.
+    pub(crate) fn save_multihead(&self, run: &RunDir, manifest: &Manifest, k: u16, task: u16) -> Result<()> {
+        let Fast::Dqn(d) = self else { return Err(PipelineError::Config("method = multihead runs DQN only".into())) };
+        let heads = if k > 0 { multihead::stored_heads(run, k - 1)? } else { Default::default() };
+        let params = multihead::checkpoint_params(d.parameters().map_err(learn)?, heads, task);
+        save_qnet(run, manifest, Learner::Fast, k, d.net_config(), &params)
+    }
+
+    /// The Average baseline at task k: the TD targets also average the critics of the fast checkpoints of
+    /// tasks `0..k`.
+    pub(crate) fn average_over_earlier_critics(&mut self, run: &RunDir, k: u16) -> Result<()> {
+        let Fast::Sac { sac, .. } = self else { return Err(PipelineError::Config("method = average runs SAC only".into())) };
+        let store = fame_storage::Checkpoints::new(run);
+        let mut agents = Vec::with_capacity(k as usize);
+        for j in 0..k {
+            let ckpt = store.get(Learner::Fast, j)?.ok_or_else(|| PipelineError::Invalid(format!("{}: no fast checkpoint", store.dir(Learner::Fast, j).display())))?;
+            let bad = |detail: String| PipelineError::Invalid(format!("checkpoint {}: {detail}", ckpt.dir.display()));
+            let params = ckpt
+                .load()?
+                .into_iter()
+                .map(|t| {
+                    let data = t.to_f32().ok_or_else(|| bad(format!("tensor `{}` is not f32", t.name)))?;
+                    Ok(fame_trainers::NamedParam { name: t.name, shape: t.shape, data })
+                })
+                .collect::<Result<Vec<_>>>()?;
+            agents.push(params);
+        }
+        sac.set_past_critics(&agents).map_err(PipelineError::Invalid)
     }
 
     /// Stores the learner as the fast checkpoint of task k.

@@ -51,6 +51,12 @@ pub fn integrate_task(source: &RunDir, target: &RunDir, manifest: &Manifest, k: 
             let div = parse_policy_divergence(&meta.divergence)?;
             (Divergence::Policy(div), integrate_gaussian(source, target, manifest, k, meta, div, fast_k, &buf)?)
         }
+        Policy::Categorical(_) => {
+            return Err(PipelineError::Config(format!(
+                "{}: a PPO checkpoint; meta integration of PPO policies is not built yet (it integrates DQN and SAC learners)",
+                fame_storage::Checkpoints::new(source).dir(Learner::Fast, k).display()
+            )))
+        }
     };
     let record = IntegrationRecord { after_task: k, divergence, actions: meta.actions, buffer_from: buffer_dir.root().display().to_string(), report };
     let path = target.root().join("integration").join(format!("after_task={k:02}.json"));

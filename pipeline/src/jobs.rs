@@ -7,7 +7,7 @@ use fame_storage::{Learner, Manifest, RunDir, Table};
 
 use crate::checkpoints::require_policy;
 use crate::config::{MetaActions, RunConfig};
-use crate::continual::{eval_means, evaluate_checkpoints};
+use crate::continual::{eval_means, evaluate_checkpoints, Evaluated};
 use crate::curate::{curate_task, CapacityPolicy, CurateOptions, CurateReport};
 use crate::integrate::{integrate_task, write_json};
 use crate::{PipelineError, Result};
@@ -50,6 +50,12 @@ pub fn curate(run: &RunDir, variant: Option<&str>, last_n: Option<u64>, capacity
         capacity: capacity.unwrap_or(m.capacity),
         policy: CapacityPolicy::parse(policy.unwrap_or(&m.capacity_policy))?,
     };
+    if opts.last_n == 0 || opts.capacity == 0 {
+        return Err(PipelineError::Config(format!(
+            "--last-n {} --capacity {}: both must be > 0 (an empty meta buffer trains nothing)",
+            opts.last_n, opts.capacity
+        )));
+    }
     let reports = (0..done).map(|k| curate_task(run, &out, k, &opts)).collect::<Result<Vec<_>>>()?;
     if variant.is_some() {
         write_json(&out.root().join("curate.json"), &serde_json::json!({ "options": opts, "after_tasks": done }))?;
@@ -76,6 +82,11 @@ pub fn integrate(run: &RunDir, variant: Option<&str>, divergence: &str, actions:
     if let Some(e) = epochs {
         meta.epochs = e;
     }
+    meta.check().map_err(|e| match e {
+        PipelineError::Config(m) => PipelineError::Config(m.replace("meta.epochs", "--epochs")),
+        other => other,
+    })?;
+    let replaced = out != *run && out.checkpoints_dir().join("meta").exists();
     if out != *run {
         // A variant's meta learners are rebuilt whole: its earlier ones, their integration records and
         // evaluations go (a buffer it curated stays: the integration reads it).
@@ -85,15 +96,28 @@ pub fn integrate(run: &RunDir, variant: Option<&str>, divergence: &str, actions:
             }
         }
     }
-    let mut text = format!("{} -> {}: divergence {divergence}, actions {:?}, {} epochs\n", run.root().display(), out.root().display(), meta.actions, meta.epochs);
+    let actions = serde_json::to_value(meta.actions).expect("serialises");
+    let mut text = format!(
+        "{} -> {}: divergence {divergence}, actions {}, {} epochs{}\n",
+        run.root().display(),
+        out.root().display(),
+        actions.as_str().unwrap_or("?"),
+        meta.epochs,
+        if replaced { " (the variant's earlier meta learners replaced)" } else { "" }
+    );
     let spaces = manifest.spaces.clone();
     for k in 0..done {
         let r = integrate_task(run, &out, &manifest, k, &meta)?;
         let policy = require_policy(&out, Learner::Meta, k)?;
-        evaluate_checkpoints(&out, &manifest, &spaces, k, &[(Learner::Meta, policy)], &cfg.eval, cfg.seed)?;
+        evaluate_checkpoints(&out, &manifest, &spaces, k, &[Evaluated::new(Learner::Meta, policy)], &cfg.eval, cfg.seed)?;
         text += &format!(
-            "after task {k}: {} samples from {} tasks, loss {:.4} -> {:.4} ({:.1} s)\n",
-            r.report.samples, r.report.tasks, r.report.loss_before, r.report.loss_after, r.report.seconds
+            "after task {k}: {} samples from {} task{}, loss {:.4} -> {:.4} ({:.1} s)\n",
+            r.report.samples,
+            r.report.tasks,
+            if r.report.tasks == 1 { "" } else { "s" },
+            r.report.loss_before,
+            r.report.loss_after,
+            r.report.seconds
         );
     }
     write_json(&out.root().join("variant.json"), &serde_json::json!({

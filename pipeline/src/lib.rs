@@ -1,7 +1,8 @@
 //! The jobs of fame, each reading and writing only a run directory: the rollout that plays an environment
 //! into the `steps` and `episodes` tables; the continual loop (`fame run`) with adaptive meta warm-up; and
 //! the batch stages it calls, which also run on their own over a finished run (curate, integrate,
-//! evaluate). It joins the environments (`fame-envs`), the learners (`fame-trainers`) and the store
+//! evaluate); and `fame train --algo ppo` (`train_ppo`), one task of PPO with vectorised environments into
+//! the same run directory. It joins the environments (`fame-envs`), the learners (`fame-trainers`) and the store
 //! (`fame-storage`), converting between their plain data at the boundary.
 
 pub mod checkpoints;
@@ -11,6 +12,7 @@ pub mod curate;
 pub mod evaluate;
 pub mod export;
 mod fast;
+mod multihead;
 pub mod integrate;
 pub mod jobs;
 pub mod metrics;
@@ -19,6 +21,7 @@ pub mod policy;
 mod progress;
 pub mod report;
 pub mod rollout;
+pub mod train_ppo;
 
 use std::path::PathBuf;
 

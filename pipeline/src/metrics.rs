@@ -125,6 +125,9 @@ pub fn training_curves(run: &RunDir, manifest: &Manifest, bins: usize) -> Result
 /// [`training_curves`] of a chosen score (episodes without a success value are left out of success curves).
 pub fn training_curves_of(run: &RunDir, manifest: &Manifest, bins: usize, score: Score) -> Result<Vec<Vec<f64>>> {
     let starts: Vec<u64> = manifest.sequence.iter().scan(0u64, |s, t| { let here = *s; *s += t.steps; Some(here) }).collect();
+    // A vectorised run (`fame train --algo ppo`) interleaves its environments' steps: an episode's rows are
+    // `n_envs` apart (storage/README.md, "Vectorised runs").
+    let stride = manifest.config["learner"]["n_envs"].as_u64().unwrap_or(1).max(1);
     let mut sums = vec![vec![(0.0f64, 0u32); bins]; manifest.sequence.len()];
     for_each_batch(run, Table::Episodes, None, |rows: &BatchRows<'_>| {
         for r in rows.iter::<EpisodeRow>() {
@@ -135,7 +138,8 @@ pub fn training_curves_of(run: &RunDir, manifest: &Manifest, bins: usize, score:
             let k = r.task_position as usize;
             let Some(task) = manifest.sequence.get(k) else { continue };
             let Some(value) = score.of(r.episode_return, r.success) else { continue };
-            let end = (r.start_index + r.length as u64).saturating_sub(starts[k]);
+            let last = r.start_index + (r.length as u64).saturating_sub(1) * stride;
+            let end = (last + 1).saturating_sub(starts[k]);
             let bin = ((end.saturating_sub(1) * bins as u64) / task.steps.max(1)).min(bins as u64 - 1) as usize;
             sums[k][bin].0 += value;
             sums[k][bin].1 += 1;

@@ -24,8 +24,9 @@ use crate::{for_each_batch, PipelineError, Result};
 pub const EVAL_THREADS: usize = 2;
 
 /// The greedy policy of an exported checkpoint: a Q-network's `greedy_action` output (ArgMax of
-/// `q_values`, lowest index on ties, as [`crate::evaluate::GreedyQ`]) or a SAC actor's deterministic
-/// `action` output (`tanh(mean)`, as [`crate::policy::DeterministicActor`]).
+/// `q_values`, lowest index on ties, as [`crate::evaluate::GreedyQ`]), a PPO policy's `greedy_action`
+/// (ArgMax of `logits`, as [`crate::policy::GreedyCategorical`]; uint8 images or float vectors in) or a
+/// SAC actor's deterministic `action` output (`tanh(mean)`, as [`crate::policy::DeterministicActor`]).
 pub struct OrtGreedy {
     policy: OnnxPolicy,
     /// The model gives continuous actions (`SAC_ACTION`) rather than a greedy index.
@@ -33,9 +34,9 @@ pub struct OrtGreedy {
 }
 
 impl OrtGreedy {
-    /// Loads an exported model; it must have the uint8 observation input and the int64 `greedy_action`
-    /// output of `fame_trainers::export::qnet_onnx`, or the float input and `action` output of
-    /// `sac_actor_onnx`.
+    /// Loads an exported model; it must have the int64 `greedy_action` output of
+    /// `fame_trainers::export::qnet_onnx` or `ppo_policy_onnx` (observations as the environment gives them),
+    /// or the float input and `action` output of `sac_actor_onnx`.
     pub fn load(path: impl AsRef<Path>) -> Result<Self> {
         let policy = OnnxPolicy::load(path)?;
         let has = |name: &str| policy.output_names().iter().any(|n| n == name);
@@ -217,6 +218,13 @@ pub fn eval_run(run: &RunDir, variant: Option<&str>, episodes: Option<u32>, role
     let episodes = episodes.unwrap_or(cfg.eval.episodes);
     if episodes == 0 {
         return Err(PipelineError::Config("--episodes 0: evaluate at least one episode".into()));
+    }
+    if cfg.method == crate::config::Method::MultiHead && variant.is_none() && (roles.is_empty() || roles.contains(&Learner::Fast)) {
+        return Err(PipelineError::Config(format!(
+            "{}: a MultiHead run's fast checkpoints hold one head per task, and model.onnx exports only the current \
+             task's head; their evaluation stays the loop's (candle, with each task's own head)",
+            run.root().display()
+        )));
     }
     recover_swap(&dir)?;
 

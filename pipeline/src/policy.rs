@@ -1,6 +1,6 @@
 //! Policies as the loop and the evaluators play them: batches of observations in, one action per
 //! observation out, whatever the learner (a Q-network's greedy action on byte observations, a SAC
-//! actor's deterministic action on float observations, an ONNX model).
+//! actor's deterministic action on float observations, a PPO policy's most likely action, an ONNX model).
 
 use fame_envs::{ActionRef, ObsRef};
 use fame_trainers::sac::Actor;
@@ -113,7 +113,25 @@ impl BatchPolicy for DeterministicActor<'_> {
     }
 }
 
-/// A stored policy played greedily (Q-network) or deterministically (actor).
+/// The greedy policy of a PPO network in candle: the argmax of its logits, lowest index on ties (as the
+/// ONNX export's `greedy_action`). Byte observations for the Nature CNN, floats for the MLP.
+pub struct GreedyCategorical<'a>(pub &'a fame_trainers::ppo::PolicyNet);
+
+impl BatchPolicy for GreedyCategorical<'_> {
+    fn actions(&mut self, obs: ObsRef<'_>, n: usize, out: &mut ActionBatch) -> Result<()> {
+        let (logits, _) = self.0.forward(obs, n).map_err(learner_err)?;
+        let logits: Vec<f32> = logits.flatten_all().and_then(|l| l.to_vec1()).map_err(learner_err)?;
+        let a = self.0.actions();
+        let greedy = logits
+            .chunks_exact(a)
+            .map(|row| row.iter().enumerate().fold(0, |best, (i, &v)| if v > row[best] { i } else { best }))
+            .collect();
+        *out = ActionBatch::Discrete(greedy);
+        Ok(())
+    }
+}
+
+/// A stored policy played greedily (Q-network, PPO policy) or deterministically (actor).
 pub struct Greedy<'a>(pub &'a Policy);
 
 impl BatchPolicy for Greedy<'_> {
@@ -121,6 +139,7 @@ impl BatchPolicy for Greedy<'_> {
         match self.0 {
             Policy::Q(q) => GreedyQ(q).actions(obs, n, out),
             Policy::Gaussian(a) => DeterministicActor(a).actions(obs, n, out),
+            Policy::Categorical(p) => GreedyCategorical(p).actions(obs, n, out),
         }
     }
 }

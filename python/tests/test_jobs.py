@@ -115,7 +115,7 @@ def test_curate_then_integrate_the_variant(mini_run):
     integrated = fame.integrate(curated.run, "kl", epochs=1)
     assert integrated.command[2:] == [str(mini_run), "--divergence=kl", "--epochs=1", "--variant=n300"]
     assert integrated.run.path == curated.run.path
-    assert "300 samples from 1 tasks" in integrated.summary
+    assert "300 samples from 1 task," in integrated.summary
     assert integrated.run.evals().collect().height == 2 * 2 * 3
 
 

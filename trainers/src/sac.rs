@@ -632,6 +632,8 @@ pub struct Sac {
     critic_opt: Adam,
     alpha_opt: Adam,
     replay: ContinuousReplay,
+    /// Frozen critic pairs of earlier tasks whose targets the TD target averages (the Average baseline).
+    past_critics: Vec<(Critic, Critic)>,
     rng: Rng,
     env_steps: u64,
     updates: u64,
@@ -700,6 +702,7 @@ impl Sac {
             critic_opt,
             alpha_opt,
             replay,
+            past_critics: Vec::new(),
             rng,
             env_steps: 0,
             updates: 0,
@@ -941,8 +944,23 @@ impl Sac {
         let u = (&mu + (log_std.exp()? * eps)?)?;
         let log_prob: Vec<f32> = squashed_gaussian_log_prob(&mu, &log_std, &u)?.to_vec1()?;
         let x = Tensor::cat(&[&next, &u.tanh()?], 1)?;
-        let q1: Vec<f32> = self.q1_target.forward_with(&x, true)?.to_vec1()?;
-        let q2: Vec<f32> = self.q2_target.forward_with(&x, true)?.to_vec1()?;
+        let mut q1: Vec<f32> = self.q1_target.forward_with(&x, true)?.to_vec1()?;
+        let mut q2: Vec<f32> = self.q2_target.forward_with(&x, true)?.to_vec1()?;
+        if !self.past_critics.is_empty() {
+            // Average: min(Q1', Q2') averaged over the current targets and every earlier task's critics.
+            let mut avg: Vec<f32> = q1.iter().zip(&q2).map(|(a, b)| a.min(*b)).collect();
+            for (p1, p2) in &self.past_critics {
+                let a: Vec<f32> = p1.forward_with(&x, true)?.to_vec1()?;
+                let b: Vec<f32> = p2.forward_with(&x, true)?.to_vec1()?;
+                for ((m, a), b) in avg.iter_mut().zip(a).zip(b) {
+                    *m += a.min(b);
+                }
+            }
+            let sets = (1 + self.past_critics.len()) as f32;
+            avg.iter_mut().for_each(|m| *m /= sets);
+            q1.copy_from_slice(&avg);
+            q2 = avg;
+        }
         sac_td_targets(&self.rewards_b[..n], &self.term_b[..n], &q1, &q2, &log_prob, alpha, self.cfg.gamma, &mut self.targets_b[..n]);
         Ok(())
     }
@@ -1055,6 +1073,23 @@ impl Sac {
         let t = Tensor::from_slice(&la.data, 1, &self.device).map_err(|e| e.to_string())?;
         self.log_alpha.set(&t).map_err(|e| e.to_string())?;
         self.sync_targets().map_err(|e| e.to_string())
+    }
+
+    /// The Average baseline: every TD target averages `min(Q1', Q2')` at `(s', a')` over this learner's
+    /// target critics and the given earlier tasks' critics (each the `q1.*`, `q2.*` parameters of a stored
+    /// agent, [`Sac::parameters`]), held frozen. An empty list restores the plain target.
+    pub fn set_past_critics(&mut self, agents: &[Vec<NamedParam>]) -> std::result::Result<(), String> {
+        let mut past = Vec::with_capacity(agents.len());
+        for params in agents {
+            let make = |prefix: &str| -> std::result::Result<Critic, String> {
+                let c = Critic::new(&self.cfg, self.obs_dim, self.act_dim, &mut Rng::new(0), &self.device).map_err(|e| e.to_string())?;
+                load_named(prefix, &c.layers(), params)?;
+                Ok(c)
+            };
+            past.push((make("q1")?, make("q2")?));
+        }
+        self.past_critics = past;
+        Ok(())
     }
 
     /// Loads only the actor (`actor.*`; other names are ignored): the FAME warm-up copies the meta

@@ -494,3 +494,29 @@ fn bench_update_paper_size() {
     let act_us = t.elapsed().as_secs_f64() * 1e6 / n as f64;
     println!("SAC paper update (batch 256, obs 39, act 4): {ms:.2} ms per update; sampled action {act_us:.0} us");
 }
+
+#[test]
+fn average_baseline_averages_min_q_over_earlier_critics() {
+    // Bias-only critics: min(Q1', Q2') = min(0.7, 0.4) = 0.4 now; an earlier task's pair min(0.1, 0.9) = 0.1.
+    let mut sac = bias_only_learner(small_cfg());
+    let past = bias_only(&sac, &[("q1.fc3.bias", &[0.1]), ("q2.fc3.bias", &[0.9])]);
+    sac.set_past_critics(&[past]).unwrap();
+    let (obs, act, next, rew, term) = batch_data();
+    let batch: Vec<SacTransition> = (0..3)
+        .map(|k| SacTransition { obs: &obs[k], action: &act[k], reward: rew[k], next_obs: &next[k], terminated: term[k] })
+        .collect();
+    let eps_next = [0.5f32, -1.2, 0.0, 2.0, -0.3, 0.8];
+    let got = sac.targets_on(&batch, &eps_next).unwrap();
+    for k in 0..3 {
+        let lp = hand_log_prob(&eps_next[2 * k..2 * k + 2]);
+        let want = rew[k] as f64 + if term[k] { 0.0 } else { 0.99 * ((0.4 + 0.1) / 2.0 - 0.1 * lp) };
+        assert!((got[k] as f64 - want).abs() < 1e-5, "target {k}: {} vs {want}", got[k]);
+    }
+    // A stored agent without critics is refused; an empty list restores the plain target.
+    let e = sac.set_past_critics(&[sac.actor_parameters().unwrap()]).unwrap_err();
+    assert!(e.contains("q1.fc1.weight"), "{e}");
+    sac.set_past_critics(&[]).unwrap();
+    let plain = sac.targets_on(&batch, &eps_next).unwrap();
+    let lp = hand_log_prob(&eps_next[0..2]);
+    assert!((plain[0] as f64 - (1.0 + 0.99 * (0.4 - 0.1 * lp))).abs() < 1e-5);
+}

@@ -1,0 +1,118 @@
+//! The MultiHead baseline of the paper's MinAtar table (DQN "with multi-heads that knows the task
+//! identity"): the trunk (convolution and hidden layer) is shared and keeps training from task to task, as
+//! Finetune's whole network does; every distinct task (`task_index`) has its own output head, trained while
+//! that task is on and chosen by the known task identity when the learner acts or is evaluated. A task met
+//! for the first time starts with a fresh head.
+//!
+//! A fast checkpoint holds the network with the current task's head as `head.*` (so it loads as a plain
+//! Q-network) and every head so far as `heads.<task_index>.{weight,bias}`. Evaluated on a task whose head
+//! it has, a checkpoint plays with that head; on a task it has not met yet, with its current head.
+
+use std::collections::BTreeMap;
+
+use fame_storage::{Checkpoints, Learner, RunDir};
+use fame_trainers::{NamedParam, QNet};
+
+use crate::checkpoints::Policy;
+use crate::{PipelineError, Result};
+
+/// The stored heads: task index -> `[weight, bias]` named as the network's `head.weight`, `head.bias`.
+pub(crate) type Heads = BTreeMap<u16, [NamedParam; 2]>;
+
+fn stored_name(task: u16, field: &str) -> String {
+    format!("heads.{task}.{field}")
+}
+
+/// The heads stored with the fast checkpoint of task position k (empty for a checkpoint without heads).
+pub(crate) fn stored_heads(run: &RunDir, k: u16) -> Result<Heads> {
+    let ckpt = Checkpoints::new(run)
+        .get(Learner::Fast, k)?
+        .ok_or_else(|| PipelineError::Invalid(format!("{}: no fast checkpoint for task {k}", Checkpoints::new(run).dir(Learner::Fast, k).display())))?;
+    let mut heads: BTreeMap<u16, [Option<NamedParam>; 2]> = BTreeMap::new();
+    for t in ckpt.load()? {
+        let Some(rest) = t.name.strip_prefix("heads.") else { continue };
+        let bad = || PipelineError::Invalid(format!("checkpoint {}: tensor `{}` is not a head", ckpt.dir.display(), t.name));
+        let (task, field) = rest.split_once('.').ok_or_else(bad)?;
+        let task: u16 = task.parse().map_err(|_| bad())?;
+        let slot = match field {
+            "weight" => 0,
+            "bias" => 1,
+            _ => return Err(bad()),
+        };
+        let data = t.to_f32().ok_or_else(bad)?;
+        heads.entry(task).or_default()[slot] = Some(NamedParam { name: format!("head.{field}"), shape: t.shape, data });
+    }
+    heads
+        .into_iter()
+        .map(|(task, [w, b])| match (w, b) {
+            (Some(w), Some(b)) => Ok((task, [w, b])),
+            _ => Err(PipelineError::Invalid(format!("checkpoint {}: head {task} lacks its weight or bias", ckpt.dir.display()))),
+        })
+        .collect()
+}
+
+/// `params` (a Q-network's) with the head of `task` from `heads`, if there is one.
+pub(crate) fn with_head(params: &[NamedParam], heads: &Heads, task: u16) -> Vec<NamedParam> {
+    let mut out: Vec<NamedParam> = params.iter().filter(|p| !p.name.starts_with("heads.")).cloned().collect();
+    if let Some(head) = heads.get(&task) {
+        for h in head {
+            if let Some(p) = out.iter_mut().find(|p| p.name == h.name) {
+                *p = h.clone();
+            }
+        }
+    }
+    out
+}
+
+/// The checkpoint tensors of a network trained on `task`: its parameters, and every head (its own as
+/// `task`'s).
+pub(crate) fn checkpoint_params(params: Vec<NamedParam>, mut heads: Heads, task: u16) -> Vec<NamedParam> {
+    let own = |field: &str| params.iter().find(|p| p.name == format!("head.{field}")).cloned().expect("a Q-network has a head");
+    heads.insert(task, [own("weight"), own("bias")]);
+    let mut out = params;
+    for (t, [w, b]) in heads {
+        out.push(NamedParam { name: stored_name(t, "weight"), ..w });
+        out.push(NamedParam { name: stored_name(t, "bias"), ..b });
+    }
+    out
+}
+
+/// The policy of fast checkpoint k for every task index it has a head for.
+pub(crate) fn policies_by_task(run: &RunDir, k: u16, net: &QNet) -> Result<BTreeMap<u16, Policy>> {
+    let heads = stored_heads(run, k)?;
+    let params = net.named_parameters().map_err(|e| PipelineError::Learner(e.to_string()))?;
+    heads
+        .keys()
+        .map(|&t| {
+            let q = QNet::from_parameters(*net.config(), &with_head(&params, &heads, t), &candle_core::Device::Cpu).map_err(PipelineError::Learner)?;
+            Ok((t, Policy::Q(q)))
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn p(name: &str, v: f32) -> NamedParam {
+        NamedParam { name: name.into(), shape: vec![1], data: vec![v] }
+    }
+
+    #[test]
+    fn heads_are_stored_beside_the_network_and_swapped_by_task() {
+        let net = vec![p("fc.weight", 1.0), p("head.weight", 2.0), p("head.bias", 3.0)];
+        let stored = checkpoint_params(net.clone(), Heads::new(), 4);
+        let names: Vec<&str> = stored.iter().map(|p| p.name.as_str()).collect();
+        assert_eq!(names, ["fc.weight", "head.weight", "head.bias", "heads.4.weight", "heads.4.bias"]);
+        // A later task 7 keeps head 4 and adds its own.
+        let mut heads = Heads::new();
+        heads.insert(4, [p("head.weight", 2.0), p("head.bias", 3.0)]);
+        let later = vec![p("fc.weight", 5.0), p("head.weight", 6.0), p("head.bias", 7.0)];
+        let stored = checkpoint_params(later.clone(), heads.clone(), 7);
+        assert_eq!(stored.len(), 3 + 4);
+        // Task 4's network: the shared trunk (fc 5.0) with head 4; an unknown task keeps the current head.
+        let four = with_head(&later, &heads, 4);
+        assert_eq!(four.iter().map(|p| p.data[0]).collect::<Vec<_>>(), [5.0, 2.0, 3.0]);
+        assert_eq!(with_head(&stored, &heads, 9).iter().map(|p| p.data[0]).collect::<Vec<_>>(), [5.0, 6.0, 7.0]);
+    }
+}

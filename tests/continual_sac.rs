@@ -7,32 +7,7 @@ mod common;
 use common::{eval_rows, fame, text};
 use fame_storage::{Checkpoints, Learner, Manifest, RunDir, Status};
 
-const CONFIG: &str = r#"
-seed = 1
-sequence = ["metaworld/reach", "metaworld/button-press"]
-steps_per_task = 1200
-
-[learner]
-algo = "sac"
-hidden = 32
-batch_size = 32
-learning_starts = 200
-reward_scale = 0.002
-
-[warmup]
-steps = 200
-episode_cap = 200
-
-[meta]
-divergence = "wd"
-last_n = 400
-epochs = 3
-lr = 0.001
-
-[eval]
-episodes = 2
-episode_cap = 200
-"#;
+const CONFIG: &str = include_str!("fixtures/sac-tiny.toml");
 
 fn json(path: std::path::PathBuf) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))).unwrap()

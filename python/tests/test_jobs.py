@@ -15,28 +15,7 @@ import fame
 
 pl = pytest.importorskip("polars")
 
-SAC = """
-seed = 1
-sequence = ["metaworld/reach", "metaworld/button-press"]
-steps_per_task = 1200
-[learner]
-algo = "sac"
-hidden = 32
-batch_size = 32
-learning_starts = 200
-reward_scale = 0.002
-[warmup]
-steps = 200
-episode_cap = 200
-[meta]
-divergence = "wd"
-last_n = 400
-epochs = 3
-lr = 0.001
-[eval]
-episodes = 2
-episode_cap = 200
-"""
+SAC = (Path(__file__).resolve().parents[2] / "tests" / "fixtures" / "sac-tiny.toml").read_text()
 
 
 @pytest.fixture(scope="module")

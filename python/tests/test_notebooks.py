@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from fame.runs import fame_binary
+from conftest import find_binary
 
 # Pinned in scripts/requirements.txt: a missing one is a failure, not a skip. matplotlib is imported by the
 # notebooks' own kernel (test_envs.py keeps it out of this process).
@@ -43,17 +43,6 @@ episode_cap = 60
 """
 
 
-def _binary():
-    # $FAME_BIN, $CARGO_TARGET_DIR/release/fame, target/release/fame, then the shared build cache.
-    try:
-        return fame_binary()
-    except FileNotFoundError:
-        fallback = Path("/root/.cache/fame-target/release/fame")
-        if fallback.is_file():
-            return fallback
-        pytest.skip("no fame binary: build it (cargo build --release) or set FAME_BIN to run these tests")
-
-
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
     """A two-task FAME run with the variant `ql2` (meta integration under the Q-value L2 distance)."""
@@ -62,7 +51,7 @@ def run_dir(tmp_path_factory):
     out = root / "run"
     for args in (["run", str(root / "tiny.toml"), "--out", str(out)],
                  ["integrate", str(out), "--divergence", "q-l2", "--variant", "ql2"]):
-        done = subprocess.run([str(_binary()), *args], capture_output=True, text=True)
+        done = subprocess.run([str(find_binary()), *args], capture_output=True, text=True)
         assert done.returncode == 0, f"fame {' '.join(args)}: {done.stderr}"
     return out
 

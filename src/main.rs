@@ -164,6 +164,9 @@ enum Command {
         /// A Reset run of the same sequence and budget, for forward transfer.
         #[arg(long)]
         reference: Option<PathBuf>,
+        /// The score of the tables and the performance profile: return, or success (Meta-World).
+        #[arg(long, default_value = "return")]
+        score: String,
         #[arg(long)]
         out: PathBuf,
     },
@@ -185,9 +188,27 @@ enum Command {
 }
 
 fn main() {
+    restore_sigpipe();
     if let Err(e) = run(Cli::parse()) {
         eprintln!("error: {}", message(&e));
         std::process::exit(1);
+    }
+}
+
+/// Output piped into a reader that stops early (`fame inspect RUN | head`) ends the program quietly, as for
+/// other command-line tools, instead of a panic on the failed write: Rust ignores SIGPIPE by default.
+fn restore_sigpipe() {
+    #[cfg(target_os = "linux")]
+    {
+        extern "C" {
+            fn signal(signum: i32, handler: usize) -> usize;
+        }
+        const SIGPIPE: i32 = 13;
+        const SIG_DFL: usize = 0;
+        // SAFETY: called first thing in main, before any thread exists; SIG_DFL is a valid disposition.
+        unsafe {
+            signal(SIGPIPE, SIG_DFL);
+        }
     }
 }
 
@@ -354,9 +375,10 @@ fn run(cli: Cli) -> Result<()> {
                     .with_context(|| format!("writing {}", dir.metrics_path().display()))?;
             }
         }
-        Command::Report { runs, reference, out } => {
+        Command::Report { runs, reference, out, score } => {
             let dirs: Vec<RunDir> = runs.iter().map(RunDir::new).collect();
-            let files = fame_pipeline::report::report(&dirs, reference.map(RunDir::new).as_ref(), &out)
+            let score = fame_pipeline::metrics::Score::parse(&score)?;
+            let files = fame_pipeline::report::report_scored(&dirs, reference.map(RunDir::new).as_ref(), &out, score)
                 .with_context(|| format!("report into {}", out.display()))?;
             for f in files {
                 println!("{}", f.display());

@@ -12,7 +12,8 @@ use fame_evaluators::aggregate::{linspace, performance_profile, probability_of_i
 use fame_plot::{BarChart, LineChart, Series};
 use fame_storage::{Manifest, RunDir};
 
-use crate::metrics::{aggregate, run_metrics, training_curves, RunMetrics, CURVE_BINS};
+use crate::metrics::{aggregate, run_metrics_scored, training_curves, RunMetrics, Score, CURVE_BINS};
+use fame_evaluators::metrics::FtOptions;
 use crate::{PipelineError, Result};
 
 fn write(path: PathBuf, bytes: impl AsRef<[u8]>) -> Result<PathBuf> {
@@ -45,13 +46,21 @@ impl Figures<'_> {
 /// Writes the report of `runs` into `out`: `report.md` (tables, then the figures) and the figures as SVG and
 /// PNG. Returns the files, `report.md` first.
 pub fn report(runs: &[RunDir], reference: Option<&RunDir>, out: &Path) -> Result<Vec<PathBuf>> {
+    report_scored(runs, reference, out, Score::Return)
+}
+
+/// [`report`] with the tables and the performance profile on a chosen score (return or success rate;
+/// the training curves stay returns).
+pub fn report_scored(runs: &[RunDir], reference: Option<&RunDir>, out: &Path, score: Score) -> Result<Vec<PathBuf>> {
     std::fs::create_dir_all(out).map_err(|source| PipelineError::Io { path: out.into(), source })?;
-    let metrics: Vec<RunMetrics> = runs.iter().map(|r| run_metrics(r, None, reference)).collect::<Result<_>>()?;
+    let metrics: Vec<RunMetrics> =
+        runs.iter().map(|r| run_metrics_scored(r, None, reference, FtOptions::paper(), score)).collect::<Result<_>>()?;
     let label = |m: &RunMetrics| format!("{} s{}", m.method, m.seed);
     let mut figures = Figures { out, files: Vec::new(), md: String::from("\n## Figures\n") };
 
     // Tables.
-    let mut md = String::from("# fame report\n\n## Per run\n\n| run | method | seed | learner | average performance | forgetting | forward transfer |\n| --- | --- | --- | --- | --- | --- | --- |\n");
+    let mut md = format!("# fame report\n\nScore: {}.\n\n## Per run\n\n", if score == Score::Success { "success rate" } else { "evaluation return" });
+    md += "| run | method | seed | learner | average performance | forgetting | forward transfer |\n| --- | --- | --- | --- | --- | --- | --- |\n";
     for m in &metrics {
         let ft = m.forward_transfer.map_or("-".into(), |v| format!("{v:.3}"));
         let _ = writeln!(md, "| {} | {} | {} | {} | {:.3} | {:.3} | {ft} |", m.run, m.method, m.seed, m.learner, m.average_performance, m.forgetting);

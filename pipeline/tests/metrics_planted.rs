@@ -181,6 +181,12 @@ fn report_writes_the_tables_and_figures() {
     assert_eq!(curves.matches("<polyline").count(), 3, "one training curve per run");
     let profile = std::fs::read_to_string(out.join("performance_profile.svg")).unwrap();
     assert_eq!(profile.matches("<polyline").count(), 2, "one profile per method");
+    // On the success rate: FAME's last row succeeds on tasks 0 and 2 (rate 2/3), Reset never.
+    let out = dir.path().join("report-success");
+    let runs = [planted(&dir.path().join("f"), "fame", 0, &P, [3.0, 2.0, 4.0]), reset.clone()];
+    fame_pipeline::report::report_scored(&runs, Some(&reset), &out, Score::Success).unwrap();
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("Score: success rate.") && md.contains("| fame | 0 | meta | 0.667 |") && md.contains("| reset | 0 | fast | 0.000 |"), "{md}");
 }
 
 #[test]

@@ -95,3 +95,55 @@ fn average_baseline_runs_on_sac_and_the_methods_check_their_learner() {
     let r = fame(&["run", config.to_str().unwrap(), "--method", "multihead", "--out", dir.path().join("mh").to_str().unwrap()]);
     assert!(!r.status.success() && text(&r).contains("multihead runs DQN only"), "{}", text(&r));
 }
+
+/// Steps (index, episode, phase, learner, action and observation sums, reward), evaluations and checkpoint
+/// tensors of a run: what a resumed run must reproduce.
+fn outcome(run: &RunDir) -> (Vec<(u64, u64, String, String, f64, f64, f32)>, Vec<(String, u16, u16, u32, f64, u32)>, Vec<Vec<(String, Vec<u8>)>>) {
+    let mut steps = Vec::new();
+    for b in fame_storage::batches(run, fame_storage::Table::Steps).unwrap() {
+        let b = b.unwrap();
+        for r in fame_storage::BatchRows::new(fame_storage::Table::Steps, &b).unwrap().iter::<fame_storage::StepRow>() {
+            let r = r.unwrap();
+            let (fame_storage::Action::Continuous(a), fame_storage::Value::Floats(o)) = (r.action, r.observation) else { panic!("floats") };
+            let sum = |v: &[f32]| v.iter().map(|&x| x as f64).sum::<f64>();
+            steps.push((r.index, r.episode_index, r.phase.to_string(), r.learner.to_string(), sum(a), sum(o), r.reward));
+        }
+    }
+    let mut evals = eval_rows(run);
+    evals.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    let ckpts = Checkpoints::new(run).list().unwrap().into_iter().map(|c| c.load().unwrap().into_iter().map(|t| (t.name, t.data)).collect()).collect();
+    (steps, evals, ckpts)
+}
+
+#[test]
+fn a_killed_sac_run_resumes_to_the_same_result() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("sac.toml");
+    std::fs::write(&config, CONFIG.replace("steps_per_task = 1200", "steps_per_task = 900")).unwrap();
+    let whole = dir.path().join("whole");
+    let r = fame(&["run", config.to_str().unwrap(), "--out", whole.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    let stopped = dir.path().join("stopped");
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_fame"))
+        .args(["run", config.to_str().unwrap(), "--out", stopped.to_str().unwrap()])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let t = std::time::Instant::now();
+    while !stopped.join("warmup/task=01.json").exists() {
+        assert!(child.try_wait().unwrap().is_none(), "the run ended before task 1's warm-up record");
+        assert!(t.elapsed() < std::time::Duration::from_secs(300));
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert_ne!(Manifest::load(&RunDir::new(&stopped)).unwrap().sequence[1].status, Status::Complete);
+    let r = fame(&["run", config.to_str().unwrap(), "--out", stopped.to_str().unwrap(), "--resume"]);
+    assert!(r.status.success(), "{}", text(&r));
+    let (a, b) = (outcome(&RunDir::new(&whole)), outcome(&RunDir::new(&stopped)));
+    assert_eq!(a.0.len(), 2 * 900);
+    assert!(a.0 == b.0, "steps differ after resume");
+    assert!(a.1 == b.1, "evaluations differ after resume");
+    assert!(a.2 == b.2, "checkpoints differ after resume");
+}

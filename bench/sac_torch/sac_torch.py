@@ -10,7 +10,8 @@ Modes:
   update N   fills a replay of 10,000 random transitions and times N updates after 20 warm-up updates;
              prints ms per update.
   env STEPS  steps Meta-World reach-v3 (goal hidden) with one update per step after 1,000 random steps;
-             prints env steps/s incl. updates (needs metaworld in this venv: pip install metaworld==3.1.1).
+             prints env steps/s incl. updates of the updating phase (steps after the first 1,000; needs
+             metaworld in this venv: pip install metaworld==3.1.1 "gymnasium[mujoco]==1.4.0" mujoco==3.3.0).
 
   python sac_torch.py MODE COUNT [--threads T] [--hidden H] [--batch B]
 """
@@ -144,7 +145,7 @@ def main():
     else:
         import metaworld
 
-        env = metaworld.envs.ALL_V3_ENVIRONMENTS_GOAL_HIDDEN["reach-v3-goal-hidden"](seed=0)
+        env = metaworld.ALL_V3_ENVIRONMENTS_GOAL_HIDDEN["reach-v3-goal-hidden"](seed=0)
         rb = Replay(max(args.count, 1000))
         obs, _ = env.reset()
         steps_in_ep = 0
@@ -162,9 +163,12 @@ def main():
             if term or trunc or steps_in_ep >= 200:
                 obs, _ = env.reset()
                 steps_in_ep = 0
+            if step == 999:
+                t = time.perf_counter()
             if step >= 1000:
                 sac.update(*rb.sample(rng, args.batch))
-        print(f"torch SAC on reach-v3 ({args.threads} thread(s)): {args.count / (time.perf_counter() - t):.1f} env steps/s incl. updates")
+        rate = (args.count - 1000) / (time.perf_counter() - t)
+        print(f"torch SAC on reach-v3 ({args.threads} thread(s)): {rate:.1f} env steps/s incl. updates (after 1,000 random steps)")
 
 
 if __name__ == "__main__":

@@ -189,8 +189,15 @@ fn largebuffer_and_finetune_baselines_run_on_the_same_pipeline() {
     assert_eq!(t1["heads.1.weight"], t1["head.weight"]);
     assert_ne!(t1["heads.1.weight"], t0["head.weight"]);
     assert_ne!(t1["fc.weight"], t0["fc.weight"], "the shared trunk trains on");
+    // Through ONNX Runtime each task plays with its own head (`model-task=NN.onnx`), as in the loop.
+    let mut before = eval_rows(&run);
     let r = fame(&["eval", run.root().to_str().unwrap()]);
-    assert!(!r.status.success() && text(&r).contains("MultiHead"), "{}", text(&r));
+    assert!(r.status.success(), "{}", text(&r));
+    assert!(Checkpoints::new(&run).dir(Learner::Fast, 1).join("model-task=00.onnx").exists());
+    let mut after = eval_rows(&run);
+    before.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    after.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    assert_eq!(before, after, "ort evaluation of the MultiHead checkpoints equals the loop's");
     let r = fame(&["run", config.to_str().unwrap(), "--method", "average"]);
     assert!(!r.status.success() && text(&r).contains("average runs SAC only"), "{}", text(&r));
     let r = fame(&["run", config.to_str().unwrap(), "--method", "packnet"]);

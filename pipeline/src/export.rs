@@ -48,6 +48,12 @@ pub fn model_path(ckpt: &Checkpoint) -> PathBuf {
     ckpt.dir.join(MODEL_ONNX)
 }
 
+/// The path of a MultiHead checkpoint's model with the head of task index `task` (`crate::multihead`):
+/// `model-task=NN.onnx` beside `model.onnx`, which holds the current task's head.
+pub fn head_model_path(ckpt: &Checkpoint, task: u16) -> PathBuf {
+    ckpt.dir.join(format!("model-task={task:02}.onnx"))
+}
+
 /// The role a checkpoint's card names.
 pub(crate) fn card_role(ckpt: &Checkpoint) -> Result<Learner> {
     Learner::parse(&ckpt.card.role).ok_or_else(|| {
@@ -81,6 +87,17 @@ pub fn export_checkpoint(dir: &RunDir, manifest: &Manifest, ckpt: &Checkpoint) -
     }
     .map_err(|e| bad(e.to_string()))?;
     model.write(&path).map_err(|e| bad(e.to_string()))?;
+    // A MultiHead fast checkpoint: one more model per stored head.
+    if let (Policy::Q(net), Learner::Fast) = (&policy, role) {
+        for (task, head) in crate::multihead::policies_by_task(dir, ckpt.card.task_position, net)? {
+            let Policy::Q(q) = head else { continue };
+            let mut meta = metadata.clone();
+            meta.push(("fame:head_task_index".into(), task.to_string()));
+            let file = head_model_path(ckpt, task);
+            let bad = |detail: String| PipelineError::Invalid(format!("{}: {detail}", file.display()));
+            fame_trainers::export::qnet_onnx(&q, &meta).map_err(|e| bad(e.to_string()))?.write(&file).map_err(|e| bad(e.to_string()))?;
+        }
+    }
     Ok(path)
 }
 

@@ -17,7 +17,7 @@ use crate::config::RunConfig;
 use crate::continual::eval_seed;
 pub use crate::evaluate::EvalRecord;
 use crate::evaluate::{eval_mode, evaluate, ActionBatch, BatchPolicy};
-use crate::export::{card_role, export_missing, model_path, run_manifest, target_dir};
+use crate::export::{card_role, export_checkpoint, export_missing, head_model_path, model_path, run_manifest, target_dir};
 use crate::{for_each_batch, PipelineError, Result};
 
 /// Checkpoints evaluated at once (each ONNX Runtime session runs on one thread).
@@ -192,13 +192,23 @@ fn eval_checkpoint(
     let role = card_role(ckpt)?;
     let path = model_path(ckpt);
     let mut policy = OrtGreedy::load(&path)?;
+    // MultiHead: a task whose head the checkpoint has plays with it (`model-task=NN.onnx`).
+    let mut heads: std::collections::BTreeMap<u16, OrtGreedy> = Default::default();
     let e = &cfg.eval;
     let mode = eval_mode(e.epsilon);
     let mut rows = Vec::new();
     let mut means = Vec::new();
     for task in &manifest.sequence {
         let seed = eval_seed(cfg.seed, task.position);
-        let results = evaluate(&task.name, &mut policy, episodes, e.episode_cap, e.epsilon, seed)?;
+        let head = head_model_path(ckpt, task.task_index);
+        if head.exists() && !heads.contains_key(&task.task_index) {
+            heads.insert(task.task_index, OrtGreedy::load(&head)?);
+        }
+        let player = match heads.get_mut(&task.task_index) {
+            Some(h) => h,
+            None => &mut policy,
+        };
+        let results = evaluate(&task.name, player, episodes, e.episode_cap, e.epsilon, seed)?;
         rows.extend(EvalRecord::episodes(role, ckpt.card.task_position, task, mode, seed, &results));
         means.push((task.position, results.iter().map(|r| r.episode_return).sum::<f64>() / results.len().max(1) as f64));
     }
@@ -219,13 +229,6 @@ pub fn eval_run(run: &RunDir, variant: Option<&str>, episodes: Option<u32>, role
     if episodes == 0 {
         return Err(PipelineError::Config("--episodes 0: evaluate at least one episode".into()));
     }
-    if cfg.method == crate::config::Method::MultiHead && variant.is_none() && (roles.is_empty() || roles.contains(&Learner::Fast)) {
-        return Err(PipelineError::Config(format!(
-            "{}: a MultiHead run's fast checkpoints hold one head per task, and model.onnx exports only the current \
-             task's head; their evaluation stays the loop's (candle, with each task's own head)",
-            run.root().display()
-        )));
-    }
     recover_swap(&dir)?;
 
     let all = Checkpoints::new(&dir).list()?;
@@ -240,7 +243,16 @@ pub fn eval_run(run: &RunDir, variant: Option<&str>, episodes: Option<u32>, role
         let which = if roles.is_empty() { "any".to_string() } else { roles.iter().map(|r| r.as_str()).collect::<Vec<_>>().join(",") };
         return Err(PipelineError::Invalid(format!("{}: no {which} checkpoints to evaluate", dir.checkpoints_dir().display())));
     }
-    let exported = export_missing(&dir, &manifest, &chosen)?;
+    let mut exported = export_missing(&dir, &manifest, &chosen)?;
+    if cfg.method == crate::config::Method::MultiHead && variant.is_none() {
+        // Its per-head models must match the checkpoints: export the fast ones again (cheap).
+        for c in chosen.iter().filter(|c| c.card.role == Learner::Fast.as_str()) {
+            let path = export_checkpoint(&dir, &manifest, c)?;
+            if !exported.contains(&path) {
+                exported.push(path);
+            }
+        }
+    }
     fame_evaluators::init_runtime()?;
 
     // The checkpoints, spread over the threads as they free up.

@@ -149,7 +149,7 @@ impl Policy {
 }
 
 /// The checkpoint `role`/`task=NN` of `dir`, its card read and its tensors loaded as plain parameters.
-fn load_params(dir: &RunDir, role: Learner, task: u16) -> Result<Option<(fame_storage::Checkpoint, Vec<NamedParam>)>> {
+pub(crate) fn load_params(dir: &RunDir, role: Learner, task: u16) -> Result<Option<(fame_storage::Checkpoint, Vec<NamedParam>)>> {
     let Some(ckpt) = Checkpoints::new(dir).get(role, task)? else { return Ok(None) };
     let params = ckpt
         .load()?
@@ -190,7 +190,7 @@ pub fn load_policy(dir: &RunDir, role: Learner, task: u16) -> Result<Option<Poli
     }
 }
 
-fn missing(dir: &RunDir, role: Learner, task: u16) -> PipelineError {
+pub(crate) fn missing(dir: &RunDir, role: Learner, task: u16) -> PipelineError {
     PipelineError::Invalid(format!("{}: no {role} checkpoint for task {task}", Checkpoints::new(dir).dir(role, task).display()))
 }
 

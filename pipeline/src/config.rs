@@ -152,6 +152,13 @@ impl Default for LearnerConfig {
     }
 }
 
+/// `target = value` where the config sets the value.
+fn set<T>(target: &mut T, value: Option<T>) {
+    if let Some(v) = value {
+        *target = v;
+    }
+}
+
 impl LearnerConfig {
     /// The learner's settings: `dqn` (MinAtar) or `sac` (Meta-World).
     pub fn kind(&self) -> Result<LearnerKind> {
@@ -174,7 +181,11 @@ impl LearnerConfig {
         self.reward_scale.unwrap_or(1.0)
     }
 
+    /// Checks that the config is for `algo` and sets none of the `fields` that are not its settings.
     fn refuse(&self, algo: &str, fields: &[(&str, bool)]) -> Result<()> {
+        if self.algo != algo {
+            return Err(PipelineError::Config(format!("learner.algo = `{}`, not `{algo}`", self.algo)));
+        }
         match fields.iter().find(|(_, set)| *set) {
             Some((name, _)) => Err(PipelineError::Config(format!("learner.{name} is not a setting of `{algo}`"))),
             None => Ok(()),
@@ -184,9 +195,6 @@ impl LearnerConfig {
     /// PPO's settings: the preset (`paper`: Nature CNN for ALE; `cartpole`: MLP) with `lr`, `gamma`,
     /// `hidden` (MLP widths) and `n_envs` applied; `total_steps` is the preset's (a run sets its budget).
     pub fn ppo(&self) -> Result<PpoConfig> {
-        if self.algo != "ppo" {
-            return Err(PipelineError::Config(format!("learner.algo = `{}`, not `ppo`", self.algo)));
-        }
         self.refuse(
             "ppo",
             &[
@@ -199,15 +207,9 @@ impl LearnerConfig {
             ],
         )?;
         let mut c = PpoConfig::preset(&self.preset).map_err(|e| PipelineError::Config(format!("learner.preset: {e}")))?;
-        if let Some(v) = self.lr {
-            c.learning_rate = v;
-        }
-        if let Some(v) = self.gamma {
-            c.gamma = v;
-        }
-        if let Some(v) = self.n_envs {
-            c.n_envs = v;
-        }
+        set(&mut c.learning_rate, self.lr);
+        set(&mut c.gamma, self.gamma);
+        set(&mut c.n_envs, self.n_envs);
         if let Some(v) = self.hidden {
             match &mut c.network {
                 PpoNetwork::Mlp { hidden } => hidden.iter_mut().for_each(|h| *h = v),
@@ -226,9 +228,6 @@ impl LearnerConfig {
     }
 
     pub fn sac(&self) -> Result<SacConfig> {
-        if self.algo != "sac" {
-            return Err(PipelineError::Config(format!("learner.algo = `{}`, not `sac`", self.algo)));
-        }
         self.refuse(
             "sac",
             &[("target_update_every", self.target_update_every.is_some()), ("epsilon", self.epsilon.is_some()), ("n_envs", self.n_envs.is_some())],
@@ -237,24 +236,12 @@ impl LearnerConfig {
         if let Some(v) = self.lr {
             (c.actor_lr, c.critic_lr, c.alpha_lr) = (v, v, v);
         }
-        if let Some(v) = self.batch_size {
-            c.batch_size = v;
-        }
-        if let Some(v) = self.replay_capacity {
-            c.replay_capacity = v;
-        }
-        if let Some(v) = self.learning_starts {
-            c.learning_starts = v;
-        }
-        if let Some(v) = self.update_every {
-            c.update_every = v;
-        }
-        if let Some(v) = self.gamma {
-            c.gamma = v;
-        }
-        if let Some(v) = self.hidden {
-            c.hidden = v;
-        }
+        set(&mut c.batch_size, self.batch_size);
+        set(&mut c.replay_capacity, self.replay_capacity);
+        set(&mut c.learning_starts, self.learning_starts);
+        set(&mut c.update_every, self.update_every);
+        set(&mut c.gamma, self.gamma);
+        set(&mut c.hidden, self.hidden);
         if c.batch_size == 0 || c.update_every == 0 || c.hidden == 0 || c.replay_capacity < c.batch_size {
             return Err(PipelineError::Config(format!(
                 "learner: batch_size ({}), update_every ({}) and hidden ({}) must be > 0 and replay_capacity ({}) at least batch_size",
@@ -265,32 +252,15 @@ impl LearnerConfig {
     }
 
     pub fn dqn(&self) -> Result<DqnConfig> {
-        if self.algo != "dqn" {
-            return Err(PipelineError::Config(format!("learner.algo = `{}`, not `dqn`", self.algo)));
-        }
         self.refuse("dqn", &[("hidden", self.hidden.is_some()), ("n_envs", self.n_envs.is_some())])?;
         let mut c = DqnConfig::preset(&self.preset).map_err(|e| PipelineError::Config(format!("learner.preset: {e}")))?;
-        if let Some(v) = self.lr {
-            c.lr = v;
-        }
-        if let Some(v) = self.batch_size {
-            c.batch_size = v;
-        }
-        if let Some(v) = self.replay_capacity {
-            c.replay_capacity = v;
-        }
-        if let Some(v) = self.learning_starts {
-            c.learning_starts = v;
-        }
-        if let Some(v) = self.update_every {
-            c.update_every = v;
-        }
-        if let Some(v) = self.target_update_every {
-            c.target_update_every = v;
-        }
-        if let Some(v) = self.gamma {
-            c.gamma = v;
-        }
+        set(&mut c.lr, self.lr);
+        set(&mut c.batch_size, self.batch_size);
+        set(&mut c.replay_capacity, self.replay_capacity);
+        set(&mut c.learning_starts, self.learning_starts);
+        set(&mut c.update_every, self.update_every);
+        set(&mut c.target_update_every, self.target_update_every);
+        set(&mut c.gamma, self.gamma);
         if let Some(v) = self.epsilon {
             c.epsilon = Epsilon::Constant(v);
         }

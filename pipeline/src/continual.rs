@@ -632,17 +632,7 @@ const EVAL_WORKERS: usize = 2;
 
 /// Mean evaluation returns `(role, checkpoint task, eval task) -> mean` from the `evals` table.
 pub fn eval_means(run: &RunDir) -> Result<std::collections::BTreeMap<(String, u16, u16), f64>> {
-    let mut sums: std::collections::BTreeMap<(String, u16, u16), (f64, u32)> = Default::default();
-    for_each_batch(run, Table::Evals, None, |rows: &BatchRows<'_>| {
-        for r in rows.iter::<EvalRow>() {
-            let r = r?;
-            let e = sums.entry((r.checkpoint_role.as_str().to_string(), r.checkpoint_task_position, r.eval_task_position)).or_default();
-            e.0 += r.episode_return;
-            e.1 += 1;
-        }
-        Ok(())
-    })?;
-    Ok(sums.into_iter().map(|(k, (s, n))| (k, s / n as f64)).collect())
+    crate::metrics::eval_scores(run, crate::metrics::Score::Return)
 }
 
 fn summarise(run: &RunDir, manifest: &Manifest, seconds: f64) -> Result<RunSummary> {

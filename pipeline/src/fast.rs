@@ -8,7 +8,7 @@ use fame_storage::{Learner, Manifest, RunDir};
 use fame_trainers::warmup::Choice;
 use fame_trainers::{BcRegulariser, Dqn, Sac};
 
-use crate::checkpoints::{load_sac_agent, require_qnet, save_qnet, save_sac_agent, Policy};
+use crate::checkpoints::{load_params, load_sac_agent, missing, require_qnet, save_qnet, save_sac_agent, Policy};
 use crate::config::{LearnerKind, RunConfig};
 use crate::multihead;
 use crate::{PipelineError, Result};
@@ -186,19 +186,9 @@ impl Fast {
     /// tasks `0..k`.
     pub(crate) fn average_over_earlier_critics(&mut self, run: &RunDir, k: u16) -> Result<()> {
         let Fast::Sac { sac, .. } = self else { return Err(PipelineError::Config("method = average runs SAC only".into())) };
-        let store = fame_storage::Checkpoints::new(run);
         let mut agents = Vec::with_capacity(k as usize);
         for j in 0..k {
-            let ckpt = store.get(Learner::Fast, j)?.ok_or_else(|| PipelineError::Invalid(format!("{}: no fast checkpoint", store.dir(Learner::Fast, j).display())))?;
-            let bad = |detail: String| PipelineError::Invalid(format!("checkpoint {}: {detail}", ckpt.dir.display()));
-            let params = ckpt
-                .load()?
-                .into_iter()
-                .map(|t| {
-                    let data = t.to_f32().ok_or_else(|| bad(format!("tensor `{}` is not f32", t.name)))?;
-                    Ok(fame_trainers::NamedParam { name: t.name, shape: t.shape, data })
-                })
-                .collect::<Result<Vec<_>>>()?;
+            let (_, params) = load_params(run, Learner::Fast, j)?.ok_or_else(|| missing(run, Learner::Fast, j))?;
             agents.push(params);
         }
         sac.set_past_critics(&agents).map_err(PipelineError::Invalid)

@@ -24,7 +24,6 @@ use fame_evaluators::metrics::{average_performance, forgetting, forward_transfer
 use fame_storage::{BatchRows, EpisodeRow, Manifest, Phase, RunDir, Table};
 use serde::Serialize;
 
-use crate::continual::eval_means;
 use crate::{for_each_batch, PipelineError, Result};
 
 /// What the metrics are computed on.
@@ -58,10 +57,7 @@ impl Score {
 
 /// Mean scores `(role, checkpoint task, eval task) -> mean` from the `evals` table. An episode without a
 /// success value makes `Score::Success` an error naming the run.
-fn eval_scores(run: &RunDir, score: Score) -> Result<BTreeMap<(String, u16, u16), f64>> {
-    if score == Score::Return {
-        return eval_means(run);
-    }
+pub(crate) fn eval_scores(run: &RunDir, score: Score) -> Result<BTreeMap<(String, u16, u16), f64>> {
     let mut sums: BTreeMap<(String, u16, u16), (f64, u32)> = BTreeMap::new();
     let mut missing = false;
     for_each_batch(run, Table::Evals, None, |rows: &BatchRows<'_>| {

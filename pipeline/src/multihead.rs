@@ -10,10 +10,10 @@
 
 use std::collections::BTreeMap;
 
-use fame_storage::{Checkpoints, Learner, RunDir};
+use fame_storage::{Learner, RunDir};
 use fame_trainers::{NamedParam, QNet};
 
-use crate::checkpoints::Policy;
+use crate::checkpoints::{load_params, missing, Policy};
 use crate::{PipelineError, Result};
 
 /// The stored heads: task index -> `[weight, bias]` named as the network's `head.weight`, `head.bias`.
@@ -25,13 +25,11 @@ fn stored_name(task: u16, field: &str) -> String {
 
 /// The heads stored with the fast checkpoint of task position k (empty for a checkpoint without heads).
 pub(crate) fn stored_heads(run: &RunDir, k: u16) -> Result<Heads> {
-    let ckpt = Checkpoints::new(run)
-        .get(Learner::Fast, k)?
-        .ok_or_else(|| PipelineError::Invalid(format!("{}: no fast checkpoint for task {k}", Checkpoints::new(run).dir(Learner::Fast, k).display())))?;
+    let (ckpt, params) = load_params(run, Learner::Fast, k)?.ok_or_else(|| missing(run, Learner::Fast, k))?;
     let mut heads: BTreeMap<u16, [Option<NamedParam>; 2]> = BTreeMap::new();
-    for t in ckpt.load()? {
-        let Some(rest) = t.name.strip_prefix("heads.") else { continue };
-        let bad = || PipelineError::Invalid(format!("checkpoint {}: tensor `{}` is not a head", ckpt.dir.display(), t.name));
+    for p in params {
+        let Some(rest) = p.name.strip_prefix("heads.") else { continue };
+        let bad = || PipelineError::Invalid(format!("checkpoint {}: tensor `{}` is not a head", ckpt.dir.display(), p.name));
         let (task, field) = rest.split_once('.').ok_or_else(bad)?;
         let task: u16 = task.parse().map_err(|_| bad())?;
         let slot = match field {
@@ -39,8 +37,7 @@ pub(crate) fn stored_heads(run: &RunDir, k: u16) -> Result<Heads> {
             "bias" => 1,
             _ => return Err(bad()),
         };
-        let data = t.to_f32().ok_or_else(bad)?;
-        heads.entry(task).or_default()[slot] = Some(NamedParam { name: format!("head.{field}"), shape: t.shape, data });
+        heads.entry(task).or_default()[slot] = Some(NamedParam { name: format!("head.{field}"), ..p });
     }
     heads
         .into_iter()

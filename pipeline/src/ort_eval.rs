@@ -243,16 +243,14 @@ pub fn eval_run(run: &RunDir, variant: Option<&str>, episodes: Option<u32>, role
         let which = if roles.is_empty() { "any".to_string() } else { roles.iter().map(|r| r.as_str()).collect::<Vec<_>>().join(",") };
         return Err(PipelineError::Invalid(format!("{}: no {which} checkpoints to evaluate", dir.checkpoints_dir().display())));
     }
-    let mut exported = export_missing(&dir, &manifest, &chosen)?;
+    let mut exported = Vec::new();
     if cfg.method == crate::config::Method::MultiHead && variant.is_none() {
         // Its per-head models must match the checkpoints: export the fast ones again (cheap).
         for c in chosen.iter().filter(|c| c.card.role == Learner::Fast.as_str()) {
-            let path = export_checkpoint(&dir, &manifest, c)?;
-            if !exported.contains(&path) {
-                exported.push(path);
-            }
+            exported.push(export_checkpoint(&dir, &manifest, c)?);
         }
     }
+    exported.extend(export_missing(&dir, &manifest, &chosen)?);
     fame_evaluators::init_runtime()?;
 
     // The checkpoints, spread over the threads as they free up.

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import find_binary
+from conftest import TINY_MINATAR, find_binary
 
 # Pinned in scripts/requirements.txt: a missing one is a failure, not a skip. matplotlib is imported by the
 # notebooks' own kernel (test_envs.py keeps it out of this process).
@@ -17,30 +17,9 @@ import ipykernel  # noqa: F401
 
 NOTEBOOKS = Path(__file__).resolve().parents[2] / "notebooks"
 
-TINY = """
-name = "notebooks"
-seed = 5
-sequence = ["minatar/breakout?obs=shared7", "minatar/freeway?obs=shared7"]
-steps_per_task = 1500
-
-[learner]
-preset = "minatar"
-learning_starts = 200
-epsilon = 0.1
-lr = 0.001
-
-[warmup]
-steps = 150
-bc_steps = 400
-
-[meta]
-last_n = 500
-epochs = 3
-
-[eval]
-episodes = 3
-episode_cap = 60
-"""
+# conftest's tiny MinAtar run, with its own name, seed and budget.
+TINY = TINY_MINATAR.replace('name = "tiny"', 'name = "notebooks"').replace("seed = 3", "seed = 5").replace(
+    "steps_per_task = 1200", "steps_per_task = 1500")
 
 
 @pytest.fixture(scope="module")

@@ -9,29 +9,18 @@ import numpy as np
 import pytest
 
 import fame
-from fame.runs import fame_binary
+from conftest import find_binary
 
 pl = pytest.importorskip("polars")
 
 STEPS = 500
 
 
-def _binary():
-    # $FAME_BIN, $CARGO_TARGET_DIR/release/fame, target/release/fame, then the shared build cache.
-    try:
-        return fame_binary()
-    except FileNotFoundError:
-        fallback = Path("/root/.cache/fame-target/release/fame")
-        if fallback.is_file():
-            return fallback
-        pytest.skip("no fame binary: build it (cargo build --release) or set FAME_BIN to run these tests")
-
-
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("runs") / "rollout"
     done = subprocess.run(
-        [str(_binary()), "rollout", "--env", "minatar/breakout?sticky=0", "--steps", str(STEPS), "--seed", "3",
+        [str(find_binary()), "rollout", "--env", "minatar/breakout?sticky=0", "--steps", str(STEPS), "--seed", "3",
          "--out", str(out)],
         capture_output=True, text=True,
     )
@@ -152,9 +141,9 @@ def test_continual_run_records(continual_run):
 
 
 def test_metrics_through_the_binary(continual_run, run_dir):
-    m = fame.metrics([continual_run], binary=_binary())
+    m = fame.metrics([continual_run], binary=find_binary())
     [r] = m["runs"]
     assert r["method"] == "fame" and len(r["performance"]) == 2
     assert m["frame"].height == 1 and "average_performance" in m["frame"].columns
     with pytest.raises(RuntimeError, match="performance matrix"):
-        fame.metrics(run_dir, binary=_binary())  # a rollout has no evaluations
+        fame.metrics(run_dir, binary=find_binary())  # a rollout has no evaluations

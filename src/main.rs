@@ -8,7 +8,6 @@ use fame_pipeline::config::RunConfig;
 use fame_pipeline::continual::{self, RunOptions};
 use fame_pipeline::jobs;
 use fame_pipeline::rollout::{read_actions, rollout, Actions};
-use fame_pipeline::train_ppo::{self, TrainOptions};
 use fame_storage::{Checkpoints, Manifest, RunDir, Table};
 
 #[derive(Parser)]
@@ -257,15 +256,7 @@ fn run(cli: Cli) -> Result<()> {
                 let stamp = humantime::format_rfc3339_seconds(std::time::SystemTime::now()).to_string().replace(':', "");
                 PathBuf::from("runs").join(format!("{stem}-{stamp}"))
             });
-            let summary = if cfg.learner.algo == "ppo" {
-                // A one-task PPO config (method reset) is what `fame train --algo ppo` runs.
-                if resume {
-                    anyhow::bail!("--resume: a PPO run does not resume; start it again into a new directory");
-                }
-                train_ppo::train(&cfg, &TrainOptions { out: out.clone(), progress: true })
-            } else {
-                continual::run(&cfg, &RunOptions { out: out.clone(), resume, progress: true })
-            }
+            let summary = continual::run(&cfg, &RunOptions { out: out.clone(), resume, progress: true })
             .with_context(|| format!("running {} into {}", config.display(), out.display()))?;
             print!("{}", summary.table());
             if let Some(path) = summary_json {
@@ -292,13 +283,8 @@ fn run(cli: Cli) -> Result<()> {
                 (None, _) => {}
             }
             let cfg = RunConfig::parse(&text, "fame train")?;
-            let summary = if algo == "ppo" {
-                let opts = TrainOptions { out: out.clone(), progress: true };
-                train_ppo::train(&cfg, &opts)
-            } else {
-                let opts = RunOptions { out: out.clone(), resume: false, progress: true };
-                continual::run(&cfg, &opts)
-            }
+            let opts = RunOptions { out: out.clone(), resume: false, progress: true };
+            let summary = continual::run(&cfg, &opts)
             .with_context(|| format!("training {algo} on `{env}` into {}", out.display()))?;
             print!("{}", summary.table());
         }

@@ -2,10 +2,6 @@
 //! never stopped; `fame integrate` with another divergence writes a variant and leaves the run untouched;
 //! bad configs fail with a message naming the file and the field.
 
-use std::path::Path;
-use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
-
 mod common;
 
 use common::{eval_rows, fame, text};
@@ -77,15 +73,6 @@ fn outcome(run: &RunDir) -> Outcome {
     Outcome { steps, evals, checkpoints, warmup }
 }
 
-fn wait_for(path: &Path, child: &mut std::process::Child, limit: Duration) {
-    let t = Instant::now();
-    while !path.exists() {
-        assert!(child.try_wait().unwrap().is_none(), "the run ended before {} appeared", path.display());
-        assert!(t.elapsed() < limit, "{} did not appear in {limit:?}", path.display());
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
 #[test]
 fn a_killed_run_resumes_to_the_same_result_and_variants_leave_the_run_alone() {
     let dir = tempfile::tempdir().unwrap();
@@ -99,15 +86,7 @@ fn a_killed_run_resumes_to_the_same_result_and_variants_leave_the_run_alone() {
 
     // The same run, killed while task 1 trains, then resumed.
     let stopped = dir.path().join("stopped");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_fame"))
-        .args(["run", config.to_str().unwrap(), "--out", stopped.to_str().unwrap()])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    wait_for(&stopped.join("warmup/task=01.json"), &mut child, Duration::from_secs(300));
-    child.kill().unwrap();
-    child.wait().unwrap();
+    common::run_killed_at(&config, &stopped, "warmup/task=01.json");
     let m = Manifest::load(&RunDir::new(&stopped)).unwrap();
     assert_eq!(m.sequence[0].status, Status::Complete);
     assert_ne!(m.sequence[1].status, Status::Complete, "killed before task 1 finished");

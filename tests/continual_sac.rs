@@ -124,20 +124,7 @@ fn a_killed_sac_run_resumes_to_the_same_result() {
     let r = fame(&["run", config.to_str().unwrap(), "--out", whole.to_str().unwrap()]);
     assert!(r.status.success(), "{}", text(&r));
     let stopped = dir.path().join("stopped");
-    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_fame"))
-        .args(["run", config.to_str().unwrap(), "--out", stopped.to_str().unwrap()])
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let t = std::time::Instant::now();
-    while !stopped.join("warmup/task=01.json").exists() {
-        assert!(child.try_wait().unwrap().is_none(), "the run ended before task 1's warm-up record");
-        assert!(t.elapsed() < std::time::Duration::from_secs(300));
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
-    child.kill().unwrap();
-    child.wait().unwrap();
+    common::run_killed_at(&config, &stopped, "warmup/task=01.json");
     assert_ne!(Manifest::load(&RunDir::new(&stopped)).unwrap().sequence[1].status, Status::Complete);
     let r = fame(&["run", config.to_str().unwrap(), "--out", stopped.to_str().unwrap(), "--resume"]);
     assert!(r.status.success(), "{}", text(&r));

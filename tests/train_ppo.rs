@@ -1,7 +1,8 @@
 //! `fame train --algo ppo`: PPO on CartPole with its preset's 4 environments side by side writes a complete
 //! run directory (manifest, every step of every environment, episodes, a PPO checkpoint, its evaluation),
 //! and the other commands work on it: `fame inspect`, `fame export` + `fame eval` (ONNX Runtime gives the
-//! same returns as the run's candle evaluation), `fame metrics`, `fame mcap`.
+//! same returns as the run's candle evaluation), `fame metrics`, `fame mcap`, and an offline meta
+//! integration of its stored data into a variant.
 
 mod common;
 
@@ -125,9 +126,16 @@ fn ppo_cartpole_writes_a_complete_run() {
     assert!(r.status.success() && text(&r).contains("average_performance"), "{}", text(&r));
     let r = fame(&["mcap", out.to_str().unwrap()]);
     assert!(r.status.success() && text(&r).contains("4096 steps"), "{}", text(&r));
-    // A PPO run is not a continual run's fast learner for meta integration.
+    // A Reset run's stored data still feeds an offline meta integration (a distilled PPO policy), into a
+    // variant: curate, then integrate.
     let r = fame(&["integrate", out.to_str().unwrap(), "--divergence", "kl", "--variant", "kl"]);
-    assert!(!r.status.success() && text(&r).contains("ppo"), "{}", text(&r));
+    assert!(!r.status.success() && text(&r).contains("run `fame curate` first"), "{}", text(&r));
+    let r = fame(&["curate", out.to_str().unwrap(), "--variant", "kl"]);
+    assert!(r.status.success() && text(&r).contains("4096 samples"), "{}", text(&r));
+    let r = fame(&["integrate", out.to_str().unwrap(), "--divergence", "kl", "--variant", "kl"]);
+    assert!(r.status.success() && text(&r).contains("mean evaluation return"), "{}", text(&r));
+    let meta = Checkpoints::new(&run.variant("kl")).get(Learner::Meta, 0).unwrap().unwrap();
+    assert_eq!(meta.card.learner, "ppo");
 
     // Python: `fame.open_run` reads the run (where the package is installed: scripts/test.sh installs it
     // after the cargo tests, so a fresh machine's first run checks it only with polars).
@@ -149,7 +157,7 @@ fn ppo_cartpole_writes_a_complete_run() {
     // A budget that is not a multiple of the environments is refused before anything is written.
     let bad = dir.path().join("bad");
     let r = fame(&["train", "--env", "gym/CartPole-v1", "--algo", "ppo", "--preset", "cartpole", "--steps", "1001", "--out", bad.to_str().unwrap()]);
-    assert!(!r.status.success() && text(&r).contains("multiple of 4"), "{}", text(&r));
+    assert!(!r.status.success() && text(&r).contains("multiples of 4"), "{}", text(&r));
     assert!(!bad.join("manifest.json").exists());
     // An existing run is not overwritten.
     let r = fame(&["train", "--env", "gym/CartPole-v1", "--algo", "ppo", "--preset", "cartpole", "--steps", "512", "--out", out.to_str().unwrap()]);

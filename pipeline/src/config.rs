@@ -90,7 +90,7 @@ fn default_steps() -> u64 {
 }
 
 /// The fast learner: a DQN preset (`paper`, `paper-meta-lr`, `minatar`), a SAC preset (`paper`) or a PPO
-/// preset (`paper`, `cartpole`; one task through `fame train --algo ppo`), and overrides of its fields.
+/// preset (`paper`, `cartpole`), and overrides of its fields.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LearnerConfig {
@@ -123,6 +123,8 @@ pub struct LearnerConfig {
 pub enum LearnerKind {
     Dqn(DqnConfig),
     Sac(SacConfig),
+    /// PPO steps `n_envs` environments side by side (`crate::continual_ppo`).
+    Ppo(PpoConfig),
 }
 
 fn default_algo() -> String {
@@ -160,18 +162,14 @@ fn set<T>(target: &mut T, value: Option<T>) {
 }
 
 impl LearnerConfig {
-    /// The learner's settings: `dqn` (MinAtar) or `sac` (Meta-World).
+    /// The learner's settings: `dqn` (MinAtar), `sac` (Meta-World) or `ppo` (the ALE modes).
     pub fn kind(&self) -> Result<LearnerKind> {
         match self.algo.as_str() {
             "dqn" => self.dqn().map(LearnerKind::Dqn),
             "sac" => self.sac().map(LearnerKind::Sac),
-            "ppo" => Err(PipelineError::Config(
-                "learner.algo = `ppo`: the continual loop runs `dqn` (MinAtar) or `sac` (Meta-World); PPO is not in the loop yet \
-                 (it trains one task with its vectorised environments: `fame train --algo ppo`)"
-                    .into(),
-            )),
+            "ppo" => self.ppo().map(LearnerKind::Ppo),
             other => Err(PipelineError::Config(format!(
-                "learner.algo = `{other}`: the continual loop runs `dqn` (MinAtar) or `sac` (Meta-World), `fame train` also `ppo`"
+                "learner.algo = `{other}`: use `dqn` (MinAtar), `sac` (Meta-World) or `ppo` (ALE Atari modes)"
             ))),
         }
     }
@@ -379,6 +377,7 @@ impl MetaConfig {
         match kind {
             LearnerKind::Dqn(_) => self.divergence().map(Divergence::Q),
             LearnerKind::Sac(_) => parse_policy_divergence(&self.divergence).map(Divergence::Policy),
+            LearnerKind::Ppo(_) => parse_categorical_divergence(&self.divergence).map(Divergence::Policy),
         }
     }
 
@@ -412,6 +411,21 @@ pub fn parse_policy_divergence(name: &str) -> Result<PolicyDivergence> {
             "divergence `{name}` regresses Q-values of a Q-network meta learner (DQN); a SAC meta learner is an actor: use kl or wd"
         ))),
         other => Err(PipelineError::Config(format!("unknown divergence `{other}`: use kl or wd for SAC"))),
+    }
+}
+
+/// A divergence by name for categorical meta policies (PPO): the forward KL only, the NLL of the stored
+/// actions under the policy's softmax (Proposition 1 with the logits as `Q / tau`).
+pub fn parse_categorical_divergence(name: &str) -> Result<PolicyDivergence> {
+    match name {
+        "kl" => Ok(PolicyDivergence::Kl),
+        "wd" => Err(PipelineError::Config(
+            "divergence `wd` is the closed-form W2 between Gaussian policies (SAC); a PPO meta learner is categorical: use kl".into(),
+        )),
+        "q-l2" | "ql2" | "q-l2-all" => Err(PipelineError::Config(format!(
+            "divergence `{name}` regresses Q-values of a Q-network meta learner (DQN); a PPO meta learner has logits, not Q-values: use kl"
+        ))),
+        other => Err(PipelineError::Config(format!("unknown divergence `{other}`: use kl for PPO"))),
     }
 }
 
@@ -467,38 +481,33 @@ impl RunConfig {
         Self::parse(&text, &path.display().to_string())
     }
 
-    fn validate(&self) -> std::result::Result<(), String> {
+    pub(crate) fn validate(&self) -> std::result::Result<(), String> {
         let inner = |e: PipelineError| match e {
             PipelineError::Config(m) => m,
             other => other.to_string(),
         };
-        if self.learner.algo == "ppo" {
-            // PPO trains one task with vectorised environments (`crate::train_ppo`), outside the loop.
-            self.learner.ppo().map_err(inner)?;
-            if self.method != Method::Reset {
-                return Err(format!(
-                    "learner.algo = `ppo` with method = {}: PPO is not in the continual loop yet; it trains one task with \
-                     method = reset (`fame train --algo ppo`)",
-                    self.method.as_str()
-                ));
+        let kind = self.learner.kind().map_err(inner)?;
+        self.meta.divergence_for(&kind).map_err(inner)?;
+        self.meta.check().map_err(inner)?;
+        let only = |m: Method, what: &str| (self.method == m).then(|| format!("method = {} {what}", m.as_str()));
+        let refused = match kind {
+            LearnerKind::Dqn(_) => only(Method::Average, "runs SAC only (it averages the TD targets of earlier tasks' critics)"),
+            LearnerKind::Sac(_) => only(Method::LargeBuffer, "runs DQN only so far (its replay is rebuilt from byte observations)")
+                .or_else(|| only(Method::MultiHead, "runs DQN only (one Q-value head per task)")),
+            LearnerKind::Ppo(p) => {
+                let n = p.n_envs as u64;
+                if !self.steps_per_task.is_multiple_of(n) || (self.method == Method::Fame && !self.warmup.steps.is_multiple_of(n)) {
+                    return Err(format!(
+                        "steps_per_task = {} and warmup.steps = {}: PPO steps {n} environments side by side, so both must be multiples of {n}",
+                        self.steps_per_task, self.warmup.steps
+                    ));
+                }
+                (!matches!(self.method, Method::Fame | Method::Reset | Method::Finetune))
+                    .then(|| format!("method = {}: PPO runs fame, reset or finetune", self.method.as_str()))
             }
-            let n = self.task_ids()?.len();
-            if n != 1 {
-                return Err(format!("learner.algo = `ppo` trains one task; the sequence has {n} (PPO is not in the continual loop yet)"));
-            }
-        } else {
-            let kind = self.learner.kind().map_err(inner)?;
-            self.meta.divergence_for(&kind).map_err(inner)?;
-            self.meta.check().map_err(inner)?;
-            if matches!(kind, LearnerKind::Sac(_)) && self.method == Method::LargeBuffer {
-                return Err("method = largebuffer runs DQN only so far (its replay is rebuilt from byte observations)".into());
-            }
-            if matches!(kind, LearnerKind::Sac(_)) && self.method == Method::MultiHead {
-                return Err("method = multihead runs DQN only (one Q-value head per task)".into());
-            }
-            if matches!(kind, LearnerKind::Dqn(_)) && self.method == Method::Average {
-                return Err("method = average runs SAC only (it averages the TD targets of earlier tasks' critics)".into());
-            }
+        };
+        if let Some(why) = refused {
+            return Err(why);
         }
         self.warmup.rule(0).map_err(inner)?;
         if !(self.learner.reward_scale() > 0.0 && self.learner.reward_scale().is_finite()) {
@@ -612,7 +621,7 @@ mod tests {
     }
 
     #[test]
-    fn ppo_configs_are_one_reset_task() {
+    fn ppo_configs_and_what_they_refuse() {
         let c = RunConfig::parse(
             "method = \"reset\"\nsequence = [\"gym/CartPole-v1\"]\n[learner]\nalgo = \"ppo\"\npreset = \"cartpole\"\nn_envs = 8\nhidden = 32\nlr = 0.001",
             "p.toml",
@@ -620,9 +629,20 @@ mod tests {
         .unwrap();
         let p = c.learner.ppo().unwrap();
         assert_eq!((p.n_envs, p.network.clone(), p.learning_rate), (8, PpoNetwork::Mlp { hidden: vec![32, 32] }, 0.001));
-        assert!(c.learner.kind().unwrap_err().to_string().contains("fame train --algo ppo"));
-        let e = RunConfig::parse("sequence = [\"gym/CartPole-v1\"]\n[learner]\nalgo = \"ppo\"\npreset = \"cartpole\"", "p.toml").unwrap_err().to_string();
-        assert!(e.contains("p.toml") && e.contains("method = reset"), "{e}");
+        assert_eq!(c.learner.kind().unwrap(), LearnerKind::Ppo(p));
+        let ppo = |extra: &str| RunConfig::parse(&format!("sequence = \"ale-freeway\"\n{extra}\n[learner]\nalgo = \"ppo\"\n"), "p.toml");
+        let fame = ppo("steps_per_task = 1000000\n[warmup]\nsteps = 9600").unwrap();
+        assert_eq!(fame.meta.divergence_for(&fame.learner.kind().unwrap()).unwrap(), Divergence::Policy(PolicyDivergence::Kl));
+        for (extra, want) in [
+            ("method = \"multihead\"", "PPO runs fame, reset or finetune"),
+            ("steps_per_task = 1001", "multiples of 8"),
+            ("[warmup]\nsteps = 1203", "multiples of 8"),
+            ("[meta]\ndivergence = \"wd\"", "use kl"),
+            ("[meta]\ndivergence = \"q-l2\"", "use kl"),
+        ] {
+            let e = ppo(extra).unwrap_err().to_string();
+            assert!(e.contains("p.toml") && e.contains(want), "{extra}: {e}");
+        }
         let e = RunConfig::parse("method = \"reset\"\nsequence = [\"gym/CartPole-v1\"]\n[learner]\nalgo = \"ppo\"\nepsilon = 0.1", "p.toml")
             .unwrap_err()
             .to_string();

@@ -1,4 +1,6 @@
-//! `fame run`: the continual loop over a task sequence (the paper's Algorithm 1 for value-based learners).
+//! `fame run`: the continual loop over a task sequence (the paper's Algorithm 1), for learners stepped one
+//! environment at a time (DQN, SAC); PPO tasks step their environments side by side in
+//! [`crate::continual_ppo`], inside the same loop.
 //!
 //! For every task k: (1) for FAME, the adaptive meta warm-up plays the preceding fast learner, the meta
 //! learner and a fresh learner greedily for `warmup.steps` steps each (episodes cut at `episode_cap`), the
@@ -28,7 +30,7 @@ use fame_trainers::warmup::{decide, Choice, Decision};
 use serde::Serialize;
 
 use crate::checkpoints::{config_hash, load_policy, require_policy, Policy};
-use crate::config::{Method, RunConfig};
+use crate::config::{LearnerKind, Method, RunConfig};
 use crate::curate::{curate_task, CapacityPolicy, CurateOptions};
 use crate::evaluate::{eval_mode, evaluate, BatchPolicy, EvalRecord};
 use crate::fast::Fast;
@@ -71,7 +73,7 @@ pub struct TaskSummary {
 }
 
 /// The seed of everything random in task k (exploration, replay, fresh weights, environment).
-fn task_seed(run_seed: u64, k: u16) -> u64 {
+pub(crate) fn task_seed(run_seed: u64, k: u16) -> u64 {
     Rng::new(run_seed.wrapping_mul(0x9E37_79B9).wrapping_add(k as u64 + 1)).next_u64()
 }
 
@@ -84,7 +86,7 @@ pub(crate) fn eval_seed(run_seed: u64, j: u16) -> u64 {
 /// An environment reset seed from a mixed 64-bit value: its top 31 bits, since some environments take
 /// only 32-bit seeds (Meta-World seeds numpy's legacy generator, ALE an int), with room to add episode
 /// numbers.
-fn reset_seed(mixed: u64) -> u64 {
+pub(crate) fn reset_seed(mixed: u64) -> u64 {
     mixed >> 33
 }
 
@@ -92,9 +94,19 @@ fn reset_seed(mixed: u64) -> u64 {
 pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunSummary> {
     fame_trainers::init_threads();
     let timer = Instant::now();
+    // Checked again here: a command line may have changed the config after it was loaded (`--method`).
+    cfg.validate().map_err(PipelineError::Config)?;
     let ids = cfg.task_ids().map_err(PipelineError::Config)?;
-    cfg.learner.kind()?;
-    let resolved = serde_json::to_value(cfg).expect("a config serialises");
+    // PPO runs store the resolved environment count, so their manifests say how the steps interleave.
+    let mut resolved_cfg = cfg.clone();
+    let vectorised = match cfg.learner.kind()? {
+        LearnerKind::Ppo(p) => {
+            resolved_cfg.learner.n_envs = Some(p.n_envs);
+            true
+        }
+        _ => false,
+    };
+    let resolved = serde_json::to_value(&resolved_cfg).expect("a config serialises");
     let run = RunDir::new(&opts.out);
 
     // One observation and action space for all tasks (the paper's networks need it).
@@ -112,6 +124,10 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunSummary> {
                 first.action_space()
             )));
         }
+    }
+    if let LearnerKind::Ppo(p) = cfg.learner.kind()? {
+        // A network that cannot take the task fails before anything is written.
+        fame_trainers::Ppo::for_env(p, first.as_ref(), 0).map_err(PipelineError::Config)?;
     }
     let spaces = Spaces { observation: storage_space(first.observation_space())?, action: storage_space(first.action_space())? };
     let mut manifest = if opts.resume {
@@ -158,7 +174,11 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunSummary> {
     for k in start..ids.len() as u16 {
         manifest.sequence[k as usize].status = Status::Running;
         manifest.save(&run)?;
-        let steps = run_task(cfg, &run, &manifest, &spaces, k, &mut progress)?;
+        let steps = if vectorised {
+            crate::continual_ppo::run_task(cfg, &run, &manifest, &spaces, k, &mut progress)?
+        } else {
+            run_task(cfg, &run, &manifest, &spaces, k, &mut progress)?
+        };
         let t = &mut manifest.sequence[k as usize];
         t.status = Status::Complete;
         t.steps_done = steps;
@@ -478,13 +498,7 @@ fn run_task(cfg: &RunConfig, run: &RunDir, manifest: &Manifest, spaces: &Spaces,
                 None => None,
             };
             let reset_returns = play_candidate(&mut rec, env.as_mut(), &mut Greedy(&fresh), &mut fast, w.steps, w.episode_cap, Learner::Fresh, s + 2)?;
-            let d = decide(w.rule(seed)?, &fast_returns, meta_returns.as_deref(), &reset_returns);
-            let record = serde_json::json!({
-                "task_position": k, "task_name": entry.name, "decision": d,
-                "returns": { "fast": fast_returns, "meta": meta_returns, "reset": reset_returns },
-                "steps_per_candidate": w.steps, "episode_cap": w.episode_cap,
-            });
-            write_json(&run.root().join("warmup").join(format!("task={k:02}.json")), &record)?;
+            let d = decide_and_record(cfg, run, k, &entry.name, seed, fast_returns, meta_returns, reset_returns)?;
             let c = d.choice;
             decision = Some(d);
             c
@@ -528,7 +542,49 @@ fn run_task(cfg: &RunConfig, run: &RunDir, manifest: &Manifest, spaces: &Spaces,
         fast.save(run, manifest, k)?;
     }
 
-    // (4) Knowledge integration, by the batch jobs.
+    integrate_and_evaluate(cfg, run, manifest, spaces, k, decision.as_ref(), &label, "", progress)?;
+    Ok(entry.steps)
+}
+
+/// The adaptive meta warm-up's decision at the start of task k from the candidates' returns, recorded in
+/// `warmup/task=NN.json` with the returns behind it.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn decide_and_record(
+    cfg: &RunConfig,
+    run: &RunDir,
+    k: u16,
+    name: &str,
+    seed: u64,
+    fast: Vec<f64>,
+    meta: Option<Vec<f64>>,
+    reset: Vec<f64>,
+) -> Result<Decision> {
+    let w = &cfg.warmup;
+    let d = decide(w.rule(seed)?, &fast, meta.as_deref(), &reset);
+    let record = serde_json::json!({
+        "task_position": k, "task_name": name, "decision": d,
+        "returns": { "fast": fast, "meta": meta, "reset": reset },
+        "steps_per_candidate": w.steps, "episode_cap": w.episode_cap,
+    });
+    write_json(&run.root().join("warmup").join(format!("task={k:02}.json")), &record)?;
+    Ok(d)
+}
+
+/// The end of task k once its fast checkpoint is stored: (4) for FAME, the meta buffer is curated and the
+/// meta learner integrated by the batch jobs; (5) the task's checkpoints are evaluated on every task; then
+/// the task's closing progress line (`detail` goes after its step count).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn integrate_and_evaluate(
+    cfg: &RunConfig,
+    run: &RunDir,
+    manifest: &Manifest,
+    spaces: &Spaces,
+    k: u16,
+    decision: Option<&Decision>,
+    label: &str,
+    detail: &str,
+    progress: &mut Progress,
+) -> Result<()> {
     let mut integration = None;
     if cfg.method == Method::Fame {
         let m = &cfg.meta;
@@ -537,7 +593,6 @@ fn run_task(cfg: &RunConfig, run: &RunDir, manifest: &Manifest, spaces: &Spaces,
         integration = Some(integrate_task(run, run, manifest, k, m)?);
     }
 
-    // (5) Evaluation of this task's checkpoints on every task.
     let mut learners = vec![Evaluated::new(Learner::Fast, require_policy(run, Learner::Fast, k)?)];
     if cfg.method == Method::MultiHead {
         if let Policy::Q(net) = &learners[0].policy {
@@ -549,19 +604,21 @@ fn run_task(cfg: &RunConfig, run: &RunDir, manifest: &Manifest, spaces: &Spaces,
     }
     let scores = evaluate_checkpoints(run, manifest, spaces, k, &learners, &cfg.eval, cfg.seed)?;
     let own = |role: Learner| scores.iter().find(|s| s.0 == role && s.1 == k).map(|s| s.2);
-    let chose = decision.as_ref().map_or(String::new(), |d| format!(", warm-up {} ({})", d.choice.as_str(), d.reason));
+    let chose = decision.map_or(String::new(), |d| format!(", warm-up {} ({})", d.choice.as_str(), d.reason));
     let integrated = integration.map_or(String::new(), |r| format!(", meta loss {:.3} -> {:.3}", r.report.loss_before, r.report.loss_after));
+    let run_total: u64 = manifest.sequence.iter().map(|t| t.steps).sum();
+    let run_done: u64 = manifest.sequence[..=k as usize].iter().map(|t| t.steps).sum();
     progress.finish(&format!(
-        "{label}: {} steps ({:.0}% of the run){chose}{integrated}; eval on own task: fast {}{}",
-        entry.steps,
-        100.0 * (run_before + entry.steps) as f64 / run_total as f64,
+        "{label}: {} steps{detail} ({:.0}% of the run){chose}{integrated}; eval on own task: fast {}{}",
+        manifest.sequence[k as usize].steps,
+        100.0 * run_done as f64 / run_total as f64,
         fmt(own(Learner::Fast)),
         if cfg.method == Method::Fame { format!(", meta {}", fmt(own(Learner::Meta))) } else { String::new() }
     ));
-    Ok(entry.steps)
+    Ok(())
 }
 
-fn fmt(v: Option<f64>) -> String {
+pub(crate) fn fmt(v: Option<f64>) -> String {
     v.map_or("-".into(), |v| format!("{v:.2}"))
 }
 

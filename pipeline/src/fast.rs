@@ -56,6 +56,7 @@ impl Fast {
                 c.replay_capacity *= replay_factor;
                 Fast::Sac { sac: Sac::for_env(c, env, seed).map_err(PipelineError::Config)?, reward_scale: cfg.learner.reward_scale() }
             }
+            LearnerKind::Ppo(_) => return Err(PipelineError::Config("PPO steps its environments side by side (crate::continual_ppo), not one by one".into())),
         })
     }
 

@@ -1,21 +1,24 @@
 //! `fame integrate`: trains the chain of meta learners task by task from the stored meta buffers and
 //! fast-learner checkpoints, with no environment. The meta learner after task k starts from the one after
 //! task k-1 and is fitted to the buffer after task k: a Q-network for DQN runs (`fame_trainers::meta`:
-//! kl, q-l2, q-l2-all), a Gaussian actor for SAC runs (`fame_trainers::meta_policy`: kl, wd). Run into a variant
+//! kl, q-l2, q-l2-all), a Gaussian actor for SAC runs (`fame_trainers::meta_policy`: kl, wd), a
+//! categorical policy network for PPO runs (kl). Run into a variant
 //! (`variants/<name>/`), it writes only there and reads the run's files: swapping the divergence of a
 //! finished run is one command.
 
 use candle_core::Device;
+use fame_envs::ObsRef;
 use fame_storage::{Learner, Manifest, RunDir, Table};
 use fame_trainers::meta::{greedy_actions, integrate, q_at, IntegrationReport, MetaBatchSource, QDivergence};
-use fame_trainers::meta_policy::{integrate_actor, PolicyDivergence, PolicyMetaSource};
+use fame_trainers::meta_policy::{integrate_actor, integrate_categorical, CategoricalMetaSource, PolicyDivergence, PolicyMetaSource};
+use fame_trainers::ppo::PolicyNet;
 use fame_trainers::rng::Rng;
 use fame_trainers::sac::Actor;
 use fame_trainers::QNet;
 use serde::Serialize;
 
-use crate::checkpoints::{require_actor, require_policy, require_qnet, save_actor, save_qnet, Policy};
-use crate::config::{parse_policy_divergence, Divergence, MetaActions, MetaConfig};
+use crate::checkpoints::{require_actor, require_policy, require_qnet, save_actor, save_ppo, save_qnet, Policy};
+use crate::config::{parse_categorical_divergence, parse_policy_divergence, Divergence, MetaActions, MetaConfig};
 use crate::curate::{read_meta_buffer, MetaBuffer};
 use crate::policy::{ActionBatch, ObsBuf};
 use crate::{PipelineError, Result};
@@ -51,11 +54,9 @@ pub fn integrate_task(source: &RunDir, target: &RunDir, manifest: &Manifest, k: 
             let div = parse_policy_divergence(&meta.divergence)?;
             (Divergence::Policy(div), integrate_gaussian(source, target, manifest, k, meta, div, fast_k, &buf)?)
         }
-        Policy::Categorical(_) => {
-            return Err(PipelineError::Config(format!(
-                "{}: a PPO checkpoint; meta integration of PPO policies is not built yet (it integrates DQN and SAC learners)",
-                fame_storage::Checkpoints::new(source).dir(Learner::Fast, k).display()
-            )))
+        Policy::Categorical(fast_k) => {
+            let div = parse_categorical_divergence(&meta.divergence)?;
+            (Divergence::Policy(div), integrate_categorical_task(source, target, manifest, k, meta, fast_k, &buf)?)
         }
     };
     let record = IntegrationRecord { after_task: k, divergence, actions: meta.actions, buffer_from: buffer_dir.root().display().to_string(), report };
@@ -213,6 +214,72 @@ fn integrate_gaussian(
     let data = PolicyMetaSource { obs, actions: &actions, tasks: &buf.tasks, targets: targets.as_ref().map(|(m, s)| (m.as_slice(), s.as_slice())) };
     let report = integrate_actor(&actor, &data, div, &meta.integrate(integration_seed(manifest.seed, k))).map_err(PipelineError::Learner)?;
     save_actor(target, manifest, Learner::Meta, k, &actor)?;
+    Ok(report)
+}
+
+/// Loads a PPO policy checkpoint that must exist.
+fn require_categorical(dir: &RunDir, role: Learner, task: u16) -> Result<PolicyNet> {
+    match require_policy(dir, role, task)? {
+        Policy::Categorical(net) => Ok(net),
+        other => Err(PipelineError::Invalid(format!(
+            "{}: a {} checkpoint, not a PPO policy",
+            fame_storage::Checkpoints::new(dir).dir(role, task).display(),
+            other.learner()
+        ))),
+    }
+}
+
+fn integrate_categorical_task(
+    source: &RunDir,
+    target: &RunDir,
+    manifest: &Manifest,
+    k: u16,
+    meta: &MetaConfig,
+    fast_k: PolicyNet,
+    buf: &MetaBuffer,
+) -> Result<IntegrationReport> {
+    let ActionBatch::Discrete(stored) = &buf.actions else {
+        return Err(PipelineError::Invalid(format!("meta buffer after task {k}: a PPO meta policy needs discrete actions")));
+    };
+    if buf.obs_len != fast_k.obs_len() {
+        return Err(PipelineError::Invalid(format!(
+            "meta buffer after task {k}: observations of {} values, the network takes {:?}",
+            buf.obs_len,
+            fast_k.obs_shape()
+        )));
+    }
+    let ol = buf.obs_len;
+    let mut actions: Vec<u32> = stored.iter().map(|&a| a as u32).collect();
+    if meta.actions == MetaActions::Greedy {
+        // Relabel every task's states with its own fast policy's greedy actions.
+        for t in source_tasks(&buf.tasks) {
+            let r = range_of(&buf.tasks, t);
+            let own = if t == k { None } else { Some(require_categorical(source, Learner::Fast, t)?) };
+            let net = own.as_ref().unwrap_or(&fast_k);
+            let obs = match buf.obs.as_ref() {
+                ObsRef::U8(o) => ObsRef::U8(&o[r.start * ol..r.end * ol]),
+                ObsRef::F32(o) => ObsRef::F32(&o[r.start * ol..r.end * ol]),
+            };
+            let mut greedy = ActionBatch::Discrete(Vec::new());
+            crate::policy::BatchPolicy::actions(&mut crate::policy::GreedyCategorical(net), obs, r.len(), &mut greedy)?;
+            let ActionBatch::Discrete(g) = greedy else { unreachable!("a categorical policy gives discrete actions") };
+            actions[r].iter_mut().zip(g).for_each(|(a, g)| *a = g as u32);
+        }
+    }
+    let net = match k {
+        0 => PolicyNet::new(fast_k.network(), fast_k.obs_shape(), fast_k.actions(), &mut Rng::new(integration_seed(manifest.seed, k) ^ 0x17), &Device::Cpu)
+            .map_err(PipelineError::Learner)?,
+        _ => {
+            let previous = require_categorical(target, Learner::Meta, k - 1)?;
+            if previous.parameter_shapes() != fast_k.parameter_shapes() {
+                return Err(PipelineError::Invalid(format!("meta checkpoint of task {}: not the fast learner's network", k - 1)));
+            }
+            previous
+        }
+    };
+    let data = CategoricalMetaSource { obs: buf.obs.as_ref(), actions: &actions, tasks: &buf.tasks };
+    let report = integrate_categorical(&net, &data, &meta.integrate(integration_seed(manifest.seed, k))).map_err(PipelineError::Learner)?;
+    save_ppo(target, manifest, Learner::Meta, k, &net)?;
     Ok(report)
 }
 

@@ -1,13 +1,13 @@
 //! The jobs of fame, each reading and writing only a run directory: the rollout that plays an environment
 //! into the `steps` and `episodes` tables; the continual loop (`fame run`) with adaptive meta warm-up; and
 //! the batch stages it calls, which also run on their own over a finished run (curate, integrate,
-//! evaluate); and `fame train --algo ppo` (`train_ppo`), one task of PPO with vectorised environments into
-//! the same run directory. It joins the environments (`fame-envs`), the learners (`fame-trainers`) and the store
+//! evaluate). PPO tasks step their environments side by side (`continual_ppo`). It joins the environments (`fame-envs`), the learners (`fame-trainers`) and the store
 //! (`fame-storage`), converting between their plain data at the boundary.
 
 pub mod checkpoints;
 pub mod config;
 pub mod continual;
+mod continual_ppo;
 pub mod curate;
 pub mod evaluate;
 pub mod export;
@@ -21,7 +21,6 @@ pub mod policy;
 mod progress;
 pub mod report;
 pub mod rollout;
-pub mod train_ppo;
 
 use std::path::PathBuf;
 

@@ -27,3 +27,23 @@ pub fn eval_rows(run: &RunDir) -> Vec<(String, u16, u16, u32, f64, u32)> {
     }
     evals
 }
+
+/// Starts `fame run CONFIG --out OUT` and kills it as soon as `OUT/marker` exists (a file the run writes
+/// partway: an interrupted run for `--resume` to continue). Fails if the run ends first or takes 5 minutes.
+pub fn run_killed_at(config: &std::path::Path, out: &std::path::Path, marker: &str) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_fame"))
+        .args(["run", config.to_str().unwrap(), "--out", out.to_str().unwrap()])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let path = out.join(marker);
+    let t = std::time::Instant::now();
+    while !path.exists() {
+        assert!(child.try_wait().unwrap().is_none(), "the run ended before {} appeared", path.display());
+        assert!(t.elapsed() < std::time::Duration::from_secs(300), "{} did not appear in 5 minutes", path.display());
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+}

@@ -6,8 +6,8 @@
 //! warm-up; meta integration of Q-networks under KL or Q-value L2 ([`meta`]); the warm-up decision rules
 //! ([`warmup`]); SAC for Meta-World ([`sac`]) and the integration of its Gaussian meta actor under KL or
 //! Wasserstein ([`meta_policy`]); PPO for the ALE Atari modes (Nature CNN) and vector observations (MLP)
-//! ([`ppo`]); ONNX export of the Q-networks, the SAC actor and the PPO policy ([`export`]). PPO is not in
-//! the continual loop yet (issue 4, issue 5).
+//! ([`ppo`], with the BC term of the meta warm-up) and the integration of its categorical meta policy under
+//! KL ([`meta_policy`]); ONNX export of the Q-networks, the SAC actor and the PPO policy ([`export`]).
 //!
 //! Threading: candle's CPU pools read `RAYON_NUM_THREADS` / `CANDLE_NUM_THREADS` once, at their first
 //! use. For these small networks a single thread is 3-5x faster than candle's default pools on this
@@ -35,7 +35,7 @@ pub mod warmup;
 
 pub use dqn::{BcRegulariser, Dqn, DqnConfig, Epsilon, NetPreset, TdLoss, Transition};
 pub use nets::{NamedParam, QNet, QNetConfig};
-pub use ppo::{Act, Ppo, PpoConfig, PpoNetwork, PpoStats, Rollout};
+pub use ppo::{Act, Ppo, PpoBc, PpoConfig, PpoNetwork, PpoStats, Rollout};
 pub use replay::ReplayBuffer;
 pub use sac::{Sac, SacConfig, SacLosses, SacTransition};
 

@@ -10,13 +10,20 @@
 //!   actor's on the new task's (the caller computes them, [`PolicyMetaSource::targets`]); stored actions
 //!   are not used.
 //!
+//! - [`integrate_categorical`]: the categorical policy of a PPO learner ([`crate::ppo::PolicyNet`], the
+//!   Atari modes). Forward KL to every task's policy is again the NLL of the stored actions, now under
+//!   `softmax(logits(s))` (Proposition 1 with the logits in place of `Q / tau`); only the policy's layers
+//!   learn (the critic head gets no gradient).
+//!
 //! Minibatches weigh every task the same and the optimiser is a fresh Adam with a decaying learning rate,
 //! as for the Q-network meta learner ([`crate::meta`]).
 
 use candle_core::{Device, Result, Tensor};
+use fame_envs::ObsRef;
 use serde::Serialize;
 
 use crate::meta::{by_task, fit, IntegrateConfig, IntegrationReport};
+use crate::ppo::{log_softmax, PolicyNet};
 use crate::sac::{squashed_gaussian_log_prob, Actor};
 
 /// Which divergence the meta actor minimises.
@@ -118,4 +125,77 @@ pub fn integrate_actor(
     crate::init_threads();
     check(actor, data, div)?;
     fit(actor.vars(), data.tasks, cfg, || objective(actor, data, div), |idx| batch_loss(actor, data, div, idx))
+}
+
+/// The meta buffer of a categorical meta policy as plain data: `n` observations in the network's dtype
+/// (u8 images for the Nature CNN, f32 vectors for the MLP), the stored action and the task label of each.
+#[derive(Clone, Copy, Debug)]
+pub struct CategoricalMetaSource<'a> {
+    pub obs: ObsRef<'a>,
+    pub actions: &'a [u32],
+    pub tasks: &'a [u16],
+}
+
+fn check_categorical(net: &PolicyNet, data: &CategoricalMetaSource<'_>) -> std::result::Result<(), String> {
+    let n = data.actions.len();
+    if n == 0 {
+        return Err("the meta buffer is empty".into());
+    }
+    let values = match data.obs {
+        ObsRef::U8(o) => o.len(),
+        ObsRef::F32(o) => o.len(),
+    };
+    if data.tasks.len() != n || values != n * net.obs_len() {
+        return Err(format!(
+            "meta buffer: {n} actions, {} task labels and {values} observation values do not fit observations of {:?}",
+            data.tasks.len(),
+            net.obs_shape()
+        ));
+    }
+    if let Some(bad) = data.actions.iter().find(|&&a| a as usize >= net.actions()) {
+        return Err(format!("meta buffer: action {bad} out of range for {} actions", net.actions()));
+    }
+    Ok(())
+}
+
+/// `-mean log softmax(logits(s))[a]` over the samples `idx`.
+fn categorical_batch_loss(net: &PolicyNet, data: &CategoricalMetaSource<'_>, idx: &[usize]) -> Result<Tensor> {
+    let ol = net.obs_len();
+    let (logits, _) = match data.obs {
+        ObsRef::U8(o) => {
+            let x: Vec<u8> = idx.iter().flat_map(|&i| o[i * ol..(i + 1) * ol].iter().copied()).collect();
+            net.forward(ObsRef::U8(&x), idx.len())?
+        }
+        ObsRef::F32(o) => {
+            let x: Vec<f32> = idx.iter().flat_map(|&i| o[i * ol..(i + 1) * ol].iter().copied()).collect();
+            net.forward(ObsRef::F32(&x), idx.len())?
+        }
+    };
+    let actions: Vec<u32> = idx.iter().map(|&i| data.actions[i]).collect();
+    let actions = Tensor::from_vec(actions, (idx.len(), 1), &Device::Cpu)?;
+    log_softmax(&logits)?.gather(&actions, 1)?.mean_all()?.neg()
+}
+
+/// The categorical objective on the whole buffer, each task weighted equally (no gradient).
+pub fn categorical_objective(net: &PolicyNet, data: &CategoricalMetaSource<'_>) -> std::result::Result<f32, String> {
+    check_categorical(net, data)?;
+    let mut total = 0.0f64;
+    let groups = by_task(data.tasks);
+    for g in &groups {
+        let mut sum = 0.0f64;
+        for chunk in g.chunks(256) {
+            let l = categorical_batch_loss(net, data, chunk).and_then(|l| l.to_scalar::<f32>()).map_err(|e| e.to_string())?;
+            sum += l as f64 * chunk.len() as f64;
+        }
+        total += sum / g.len() as f64;
+    }
+    Ok((total / groups.len() as f64) as f32)
+}
+
+/// Trains the policy of `net` (in place) on the meta buffer by the NLL of the stored actions.
+/// Deterministic for a seed.
+pub fn integrate_categorical(net: &PolicyNet, data: &CategoricalMetaSource<'_>, cfg: &IntegrateConfig) -> std::result::Result<IntegrationReport, String> {
+    crate::init_threads();
+    check_categorical(net, data)?;
+    fit(net.vars(), data.tasks, cfg, || categorical_objective(net, data), |idx| categorical_batch_loss(net, data, idx))
 }

@@ -313,6 +313,8 @@ pub struct PpoLoss {
     pub approx_kl: f32,
     /// Share of ratios with `|r - 1| > clip_coef`.
     pub clip_frac: f32,
+    /// The meta warm-up's BC term `mean_s KL(pi_meta || pi)` when it applies (its weight is in `total`).
+    pub bc_kl: Option<f32>,
 }
 
 /// The PPO loss `L_pi - ent_coef H + vf_coef L_v` of new `logits (n, A)` and `values (n,)` for the taken
@@ -341,7 +343,7 @@ pub fn ppo_loss(
     let n = r.len().max(1) as f64;
     let approx_kl = (lr.iter().zip(&r).map(|(&l, &r)| (r as f64 - 1.0) - l as f64).sum::<f64>() / n) as f32;
     let clip_frac = (r.iter().filter(|&&r| (r - 1.0).abs() > coefs.clip_coef).count() as f64 / n) as f32;
-    Ok(PpoLoss { total, policy, value, entropy, approx_kl, clip_frac })
+    Ok(PpoLoss { total, policy, value, entropy, approx_kl, clip_frac, bc_kl: None })
 }
 
 /// Scales the gradients of `vars` in `grads` so that their global L2 norm is at most `max_norm`, as
@@ -886,6 +888,8 @@ pub struct PpoStats {
     pub learning_rate: f64,
     /// `1 - Var(R - V_old) / Var(R)` over the rollout.
     pub explained_variance: f32,
+    /// Mean BC term over the minibatches when the meta warm-up's regulariser applied.
+    pub bc_kl: Option<f32>,
 }
 
 /// Sampled actions with their log-probabilities and values, one per observation.
@@ -896,6 +900,16 @@ pub struct Act {
     pub values: Vec<f32>,
 }
 
+/// The behaviour-cloning term of the meta warm-up for PPO (paper section 3.1.2, with the policy's logits in
+/// place of `Q / tau`): while set, every minibatch loss adds `lambda * mean_s KL(pi_meta(.|s) || pi(.|s))`
+/// on its states, for the updates whose rollout starts before the learner's `until_env_step`-th stored
+/// step ([`Ppo::env_steps`]). The teacher (the meta learner) is fixed.
+pub struct PpoBc {
+    pub teacher: PolicyNet,
+    pub lambda: f32,
+    pub until_env_step: u64,
+}
+
 /// A PPO learner: network, Adam, rollout storage, generator and the learning-rate schedule.
 pub struct Ppo {
     cfg: PpoConfig,
@@ -904,6 +918,9 @@ pub struct Ppo {
     opt: Adam,
     rng: Rng,
     rollout: Rollout,
+    bc: Option<PpoBc>,
+    /// Environment steps stored into rollouts so far (all environments).
+    env_steps: u64,
     /// Updates done in the current learning-rate schedule, and in total.
     schedule_updates: u64,
     updates: u64,
@@ -953,6 +970,8 @@ impl Ppo {
             opt,
             rng,
             rollout,
+            bc: None,
+            env_steps: 0,
             schedule_updates: 0,
             updates: 0,
         })
@@ -997,6 +1016,28 @@ impl Ppo {
     pub fn obs_shape(&self) -> &[usize] {
         &self.net.obs_shape
     }
+    /// Environment steps stored into rollouts so far (all environments together).
+    pub fn env_steps(&self) -> u64 {
+        self.env_steps
+    }
+
+    /// Sets (or clears) the behaviour-cloning term; the teacher must have this learner's network.
+    pub fn set_bc(&mut self, bc: Option<PpoBc>) -> std::result::Result<(), String> {
+        if let Some(b) = &bc {
+            if b.teacher.parameter_shapes() != self.net.parameter_shapes() {
+                return Err("PPO BC teacher: its network differs from the learner's".into());
+            }
+        }
+        self.bc = bc;
+        Ok(())
+    }
+
+    /// Whether the BC term applies to the update of the rollout now stored.
+    fn bc_active(&self) -> bool {
+        let start = self.env_steps - (self.rollout.steps * self.cfg.n_envs) as u64;
+        self.bc.as_ref().is_some_and(|b| start < b.until_env_step)
+    }
+
     /// Updates made in total.
     pub fn updates(&self) -> u64 {
         self.updates
@@ -1078,6 +1119,7 @@ impl Ppo {
         }
         r.steps += 1;
         r.finished = false;
+        self.env_steps += n as u64;
         Ok(())
     }
 
@@ -1135,7 +1177,14 @@ impl Ppo {
         let (logits, values) = self.net.forward_with(obs, m, &mut self.patches.borrow_mut())?;
         let t = |x: &[f32]| Tensor::from_slice(&x[..m], m, &self.device);
         let actions = Tensor::from_slice(&self.mb_actions[..m], m, &self.device)?;
-        ppo_loss(&logits, &values, &actions, &t(&self.mb_lp)?, &t(&self.mb_adv)?, &t(&self.mb_ret)?, &t(&self.mb_val)?, &LossCoefs::from_config(&self.cfg))
+        let mut l = ppo_loss(&logits, &values, &actions, &t(&self.mb_lp)?, &t(&self.mb_adv)?, &t(&self.mb_ret)?, &t(&self.mb_val)?, &LossCoefs::from_config(&self.cfg))?;
+        if let Some(bc) = self.bc.as_ref().filter(|_| self.bc_active()) {
+            let (teacher, _) = bc.teacher.forward_with(obs, m, &mut Vec::new())?;
+            let kl = crate::dqn::softmax_kl(&teacher.detach(), &logits, 1.0)?;
+            l.total = (l.total + (&kl * bc.lambda as f64)?)?;
+            l.bc_kl = Some(kl.to_scalar::<f32>()?);
+        }
+        Ok(l)
     }
 
     /// `update_epochs` passes of shuffled minibatches over the finished rollout, with the annealed learning
@@ -1154,6 +1203,7 @@ impl Ppo {
         let (b, mb) = (self.cfg.batch_size(), self.cfg.minibatch_size());
         let vars = self.net.vars();
         let mut sums = [0f64; 7];
+        let mut bc_sum: Option<f64> = None;
         let mut count = 0usize;
         for _ in 0..self.cfg.update_epochs {
             for i in (1..b).rev() {
@@ -1177,6 +1227,9 @@ impl Ppo {
                 ]) {
                     *s += v;
                 }
+                if let Some(kl) = l.bc_kl {
+                    *bc_sum.get_or_insert(0.0) += kl as f64;
+                }
                 count += 1;
             }
         }
@@ -1193,6 +1246,7 @@ impl Ppo {
             grad_norm: m(6),
             learning_rate: lr,
             explained_variance: explained_variance(&self.rollout.values, &self.rollout.returns),
+            bc_kl: bc_sum.map(|s| (s / count as f64) as f32),
         })
     }
 

@@ -102,3 +102,84 @@ fn integration_fits_a_planted_teacher_and_checks_its_input() {
     let e = objective(&student, &short, PolicyDivergence::Kl).unwrap_err();
     assert!(e.contains("do not fit"), "{e}");
 }
+
+// Categorical meta policies (PPO).
+
+use fame_envs::ObsRef;
+use fame_trainers::meta_policy::{categorical_objective, integrate_categorical, CategoricalMetaSource};
+use fame_trainers::ppo::PolicyNet;
+use fame_trainers::PpoNetwork;
+
+/// An MLP policy of one tanh unit: `h = tanh(x0 + x1)`, logits `(2h, -h, 0.5)`.
+fn hand_policy() -> PolicyNet {
+    let net = PolicyNet::new(&PpoNetwork::Mlp { hidden: vec![1] }, &[2], 3, &mut Rng::new(0), &candle_core::Device::Cpu).unwrap();
+    let q = |name: &str, shape: &[usize], data: &[f32]| NamedParam { name: name.into(), shape: shape.to_vec(), data: data.to_vec() };
+    net.load_named_parameters(&[
+        q("actor_fc1.weight", &[1, 2], &[1.0, 1.0]),
+        q("actor_fc1.bias", &[1], &[0.0]),
+        q("critic_fc1.weight", &[1, 2], &[0.3, -0.2]),
+        q("critic_fc1.bias", &[1], &[0.1]),
+        q("actor.weight", &[3, 1], &[2.0, -1.0, 0.0]),
+        q("actor.bias", &[3], &[0.0, 0.0, 0.5]),
+        q("critic.weight", &[1, 1], &[1.0]),
+        q("critic.bias", &[1], &[0.0]),
+    ])
+    .unwrap();
+    net
+}
+
+fn nll_by_hand(x: [f64; 2], a: usize) -> f64 {
+    let h = (x[0] + x[1]).tanh();
+    let logits = [2.0 * h, -h, 0.5];
+    let z = logits.iter().map(|l| l.exp()).sum::<f64>().ln();
+    z - logits[a]
+}
+
+#[test]
+fn categorical_kl_is_the_nll_of_the_stored_action_with_equal_task_weight() {
+    let net = hand_policy();
+    let obs = [0.3f32, 0.4, -1.0, 0.2, 0.9, 0.9];
+    let one = CategoricalMetaSource { obs: ObsRef::F32(&obs[..2]), actions: &[1], tasks: &[0] };
+    let got = categorical_objective(&net, &one).unwrap() as f64;
+    assert!((got - nll_by_hand([0.3, 0.4], 1)).abs() < 1e-6, "{got}");
+    // Task 0 has two samples, task 1 one: the objective is the mean of the two task means.
+    let three = CategoricalMetaSource { obs: ObsRef::F32(&obs), actions: &[1, 0, 2], tasks: &[0, 0, 1] };
+    let want = ((nll_by_hand([0.3, 0.4], 1) + nll_by_hand([-1.0, 0.2], 0)) / 2.0 + nll_by_hand([0.9, 0.9], 2)) / 2.0;
+    assert!((categorical_objective(&net, &three).unwrap() as f64 - want).abs() < 1e-6);
+    // Bad input is named, not a panic.
+    let bad = CategoricalMetaSource { obs: ObsRef::F32(&obs[..2]), actions: &[3], tasks: &[0] };
+    assert!(categorical_objective(&net, &bad).unwrap_err().contains("out of range"));
+    let bad = CategoricalMetaSource { obs: ObsRef::F32(&obs[..3]), actions: &[0], tasks: &[0] };
+    assert!(categorical_objective(&net, &bad).unwrap_err().contains("do not fit"));
+}
+
+#[test]
+fn categorical_integration_fits_a_planted_teacher_and_leaves_the_critic() {
+    // Two tasks whose teacher takes action 0 when x0 > 0 (task 0) or action 2 when x1 > 0 (task 1), else 1.
+    let mut rng = Rng::new(5);
+    let (mut obs, mut actions, mut tasks) = (Vec::new(), Vec::new(), Vec::new());
+    for i in 0..400 {
+        let x = [rng.uniform() as f32 * 2.0 - 1.0, rng.uniform() as f32 * 2.0 - 1.0];
+        let t = (i % 2) as u16;
+        let a = match t {
+            0 if x[0] > 0.0 => 0,
+            1 if x[1] > 0.0 => 2,
+            _ => 1,
+        };
+        obs.extend_from_slice(&[x[0], x[1], t as f32]);
+        actions.push(a);
+        tasks.push(t);
+    }
+    let net = PolicyNet::new(&PpoNetwork::Mlp { hidden: vec![32] }, &[3], 3, &mut Rng::new(1), &candle_core::Device::Cpu).unwrap();
+    let critic_before: Vec<_> = net.named_parameters().unwrap().into_iter().filter(|p| p.name.starts_with("critic")).collect();
+    let data = CategoricalMetaSource { obs: ObsRef::F32(&obs), actions: &actions, tasks: &tasks };
+    let cfg = IntegrateConfig { epochs: 60, batch_size: 32, batches_per_epoch: None, lr: 1e-2, lr_decay: 0.95, decay_every: 10, seed: 3 };
+    let report = integrate_categorical(&net, &data, &cfg).unwrap();
+    assert!(report.loss_after < 0.3 * report.loss_before, "{} -> {}", report.loss_before, report.loss_after);
+    let (logits, _) = net.forward(ObsRef::F32(&obs), actions.len()).unwrap();
+    let logits: Vec<Vec<f32>> = logits.to_vec2().unwrap();
+    let right = logits.iter().zip(&actions).filter(|(l, &a)| (0..3).max_by(|&i, &j| l[i].total_cmp(&l[j])).unwrap() == a as usize).count();
+    assert!(right as f64 > 0.9 * actions.len() as f64, "{right} of {} right", actions.len());
+    let critic_after: Vec<_> = net.named_parameters().unwrap().into_iter().filter(|p| p.name.starts_with("critic")).collect();
+    assert_eq!(critic_before, critic_after, "the critic is not part of the policy's objective");
+}

@@ -443,3 +443,62 @@ fn for_env_validates_the_spaces() {
     let c = PpoConfig::paper();
     assert_eq!((c.batch_size(), c.minibatch_size(), c.total_updates()), (1024, 256, 976));
 }
+
+/// `mean_s KL(softmax(t_s) || softmax(q_s))` in f64 over rows of `a` logits.
+fn kl_by_hand(teacher: &[f32], student: &[f32], a: usize) -> f64 {
+    let log_softmax = |row: &[f32]| -> Vec<f64> {
+        let m = row.iter().fold(f32::MIN, |m, &x| m.max(x)) as f64;
+        let z = row.iter().map(|&x| (x as f64 - m).exp()).sum::<f64>().ln() + m;
+        row.iter().map(|&x| x as f64 - z).collect()
+    };
+    let rows = teacher.len() / a;
+    let mut sum = 0.0;
+    for r in 0..rows {
+        let (lp, lq) = (log_softmax(&teacher[r * a..(r + 1) * a]), log_softmax(&student[r * a..(r + 1) * a]));
+        sum += lp.iter().zip(&lq).map(|(p, q)| p.exp() * (p - q)).sum::<f64>();
+    }
+    sum / rows as f64
+}
+
+#[test]
+fn the_bc_term_adds_lambda_times_the_kl_to_the_meta_policy_and_stops_after_its_steps() {
+    use fame_trainers::ppo::{PolicyNet, PpoBc};
+    let cfg = PpoConfig { total_steps: 1 << 20, ..cartpole_cfg() };
+    let mut p = Ppo::new(cfg.clone(), &[4], 3, 11).unwrap();
+    let teacher = PolicyNet::new(&cfg.network, &[4], 3, &mut fame_trainers::rng::Rng::new(77), &candle_core::Device::Cpu).unwrap();
+    // A confident teacher: its policy head (initialised with std 0.01) scaled up.
+    let mut tp = teacher.named_parameters().unwrap();
+    tp.iter_mut().filter(|p| p.name == "actor.weight").for_each(|p| p.data.iter_mut().for_each(|w| *w *= 300.0));
+    teacher.load_named_parameters(&tp).unwrap();
+    let obs_at = |t: usize| vec_obs(2, 4, 300 + t as u64);
+    let last = fill_rollout(&mut p, &obs_at);
+    p.finish_rollout(ObsRef::F32(&last), &[false, false]).unwrap();
+    let plain = p.rollout_loss().unwrap();
+    assert_eq!(plain.bc_kl, None);
+    // The whole rollout's states, in storage order (t * n_envs + e).
+    let states: Vec<f32> = (0..cfg.n_steps).flat_map(obs_at).collect();
+    let n = cfg.n_steps * cfg.n_envs;
+    let (tl, _) = teacher.forward(ObsRef::F32(&states), n).unwrap();
+    let want_kl = kl_by_hand(&tl.flatten_all().unwrap().to_vec1().unwrap(), &p.logits(ObsRef::F32(&states), n).unwrap(), 3);
+    assert!(want_kl > 1e-4, "teacher and student should differ: {want_kl}");
+    let lambda = 2.5;
+    p.set_bc(Some(PpoBc { teacher, lambda, until_env_step: n as u64 })).unwrap();
+    let with = p.rollout_loss().unwrap();
+    assert!((with.bc_kl.unwrap() as f64 - want_kl).abs() < 1e-5, "{:?} vs {want_kl}", with.bc_kl);
+    assert!((scalar(&with.total) - scalar(&plain.total) - lambda as f64 * want_kl).abs() < 1e-5);
+    // Training with a strong BC term pulls the policy towards the teacher.
+    let mut kls = Vec::new();
+    for _ in 0..6 {
+        kls.push(p.optimise().unwrap().bc_kl.expect("applies to the first rollout"));
+    }
+    assert!(kls[5] < kls[0] * 0.8, "BC term did not fall: {kls:?}");
+    // The next rollout starts at the regulariser's last step: no BC term any more.
+    p.update(ObsRef::F32(&last), &[false, false]).unwrap();
+    fill_rollout(&mut p, &obs_at);
+    p.finish_rollout(ObsRef::F32(&last), &[false, false]).unwrap();
+    assert_eq!(p.rollout_loss().unwrap().bc_kl, None);
+    assert_eq!(p.optimise().unwrap().bc_kl, None);
+    // A teacher of another network is refused.
+    let other = PolicyNet::new(&PpoNetwork::Mlp { hidden: vec![8] }, &[4], 3, &mut fame_trainers::rng::Rng::new(1), &candle_core::Device::Cpu).unwrap();
+    assert!(p.set_bc(Some(PpoBc { teacher: other, lambda: 1.0, until_env_step: 1 })).is_err());
+}

@@ -1,0 +1,194 @@
+//! End to end, FAME over PPO (the paper's Atari-mode setting, here on CartPole for speed): `fame run` with
+//! vectorised environments, the warm-up candidates played as blocks of vector steps, the categorical meta
+//! policy integrated under KL after every task; a run killed during task 1 and resumed equals the
+//! unstopped one; the same integration offline as a variant reproduces the loop's meta policies; every
+//! checkpoint plays through ONNX Runtime as in the loop.
+
+mod common;
+
+use std::collections::BTreeMap;
+
+use common::{eval_rows, fame, text};
+use fame_storage::{batches, BatchRows, Checkpoints, Learner, Manifest, Phase, RunDir, Status, StepRow, Table};
+
+const CONFIG: &str = include_str!("fixtures/ppo-tiny.toml");
+
+fn json(path: std::path::PathBuf) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))).unwrap()
+}
+
+/// Steps as (index, task, task step, episode, phase, learner, action, observation sum, reward).
+type Step = (u64, u16, u64, u64, Phase, Learner, i64, f64, f32);
+
+fn steps(run: &RunDir) -> Vec<Step> {
+    let mut out = Vec::new();
+    for b in batches(run, Table::Steps).unwrap() {
+        let b = b.unwrap();
+        for r in BatchRows::new(Table::Steps, &b).unwrap().iter::<StepRow>() {
+            let r = r.unwrap();
+            let (fame_storage::Action::Discrete(a), fame_storage::Value::Floats(o)) = (r.action, r.observation) else { panic!("CartPole") };
+            out.push((r.index, r.task_position, r.task_step, r.episode_index, r.phase, r.learner, a, o.iter().map(|&x| x as f64).sum(), r.reward));
+        }
+    }
+    out
+}
+
+fn checkpoints(run: &RunDir) -> Vec<(String, u16, Vec<(String, Vec<u8>)>)> {
+    Checkpoints::new(run)
+        .list()
+        .unwrap()
+        .into_iter()
+        .map(|c| (c.card.role.clone(), c.card.task_position, c.load().unwrap().into_iter().map(|t| (t.name, t.data)).collect()))
+        .collect()
+}
+
+fn sorted<T: PartialOrd>(mut v: Vec<T>) -> Vec<T> {
+    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    v
+}
+
+#[test]
+fn ppo_fame_runs_resumes_and_integrates_offline() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("ppo.toml");
+    std::fs::write(&config, CONFIG).unwrap();
+    let out = dir.path().join("run");
+    let r = fame(&["run", config.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    assert!(text(&r).contains("(PPO, 4 envs)") && text(&r).contains("meta@end"), "{}", text(&r));
+    let run = RunDir::new(&out);
+    let m = Manifest::load(&run).unwrap();
+    assert_eq!((m.status, m.method.as_str(), m.sequence.len()), (Status::Complete, "fame", 3));
+    assert_eq!(m.config["learner"]["n_envs"], 4, "the manifest says how the steps interleave");
+
+    // Every task: 2048 steps; from task 1 on, three warm-up blocks of 256 (previous fast, meta, fresh),
+    // then training; every block a whole number of vector steps, index = offset + task step.
+    let all = steps(&run);
+    assert_eq!(all.len(), 3 * 2048);
+    for (i, s) in all.iter().enumerate() {
+        assert_eq!((s.0, s.1 as u64, s.2), (i as u64, i as u64 / 2048, i as u64 % 2048), "{s:?}");
+        let block = if s.1 == 0 { 3 } else { (s.2 / 256).min(3) };
+        let want = [(Phase::Warmup, Learner::Fast), (Phase::Warmup, Learner::Meta), (Phase::Warmup, Learner::Fresh), (Phase::Train, Learner::Fast)][block as usize];
+        assert_eq!((s.4, s.5), want, "{s:?}");
+    }
+    // An episode is one environment's: its rows are 4 apart and in one block.
+    let mut episodes: BTreeMap<u64, Vec<&Step>> = BTreeMap::new();
+    all.iter().for_each(|s| episodes.entry(s.3).or_default().push(s));
+    for (ep, rows) in &episodes {
+        assert!(rows.windows(2).all(|w| w[1].0 == w[0].0 + 4 && (w[1].4, w[1].5) == (w[0].4, w[0].5)), "episode {ep}");
+    }
+
+    // The warm-up of tasks 1 and 2 played every candidate and decided; the meta policy after each task
+    // is a PPO network fitted by KL to the buffer of the tasks so far.
+    for k in 1..3 {
+        let w = json(out.join(format!("warmup/task={k:02}.json")));
+        for c in ["fast", "meta", "reset"] {
+            assert!(w["returns"][c].as_array().is_some_and(|a| !a.is_empty()), "task {k} {c}: {w}");
+        }
+        assert!(w["decision"]["choice"].is_string(), "{w}");
+    }
+    for k in 0..3 {
+        let i = json(out.join(format!("integration/after_task={k:02}.json")));
+        assert_eq!((i["divergence"]["divergence"].as_str(), i["tasks"].as_u64()), (Some("kl"), Some(k + 1)), "{i}");
+        assert!(i["loss_after"].as_f64().unwrap() < i["loss_before"].as_f64().unwrap(), "{i}");
+        let meta = Checkpoints::new(&run).get(Learner::Meta, k as u16).unwrap().unwrap();
+        assert_eq!((meta.card.learner.as_str(), meta.card.network["kind"].as_str()), ("ppo", Some("ppo-mlp")));
+    }
+    let evals = eval_rows(&run);
+    assert_eq!(evals.len(), 2 * 3 * 3 * 3, "fast and meta x 3 checkpoints x 3 tasks x 3 episodes");
+
+    // Killed during task 1 and resumed: the same steps, evaluations and checkpoints.
+    let stopped = dir.path().join("stopped");
+    common::run_killed_at(&config, &stopped, "warmup/task=01.json");
+    assert_ne!(Manifest::load(&RunDir::new(&stopped)).unwrap().sequence[1].status, Status::Complete);
+    let r = fame(&["run", config.to_str().unwrap(), "--out", stopped.to_str().unwrap(), "--resume"]);
+    assert!(r.status.success(), "{}", text(&r));
+    let resumed = RunDir::new(&stopped);
+    assert!(steps(&resumed) == all, "steps differ after resume");
+    assert!(sorted(eval_rows(&resumed)) == sorted(evals.clone()), "evaluations differ after resume");
+    assert!(checkpoints(&resumed) == checkpoints(&run), "checkpoints differ after resume");
+
+    // The same integration offline, into a variant, gives the loop's meta policies; other divergences
+    // are refused with the reason.
+    let r = fame(&["integrate", out.to_str().unwrap(), "--divergence", "kl", "--variant", "again"]);
+    assert!(r.status.success(), "{}", text(&r));
+    let metas = |run: &RunDir| checkpoints(run).into_iter().filter(|c| c.0 == "meta").collect::<Vec<_>>();
+    assert!(metas(&run.variant("again")) == metas(&run), "offline integration equals the loop's");
+    for (div, why) in [("wd", "categorical"), ("q-l2", "logits, not Q-values")] {
+        let r = fame(&["integrate", out.to_str().unwrap(), "--divergence", div, "--variant", div]);
+        assert!(!r.status.success() && text(&r).contains(why), "{div}: {}", text(&r));
+    }
+
+    // Every checkpoint exports to ONNX and plays through ONNX Runtime as candle did in the loop.
+    let r = fame(&["export", out.to_str().unwrap()]);
+    assert!(r.status.success() && text(&r).contains("6 checkpoints exported"), "{}", text(&r));
+    let r = fame(&["eval", out.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    assert_eq!(sorted(eval_rows(&run)), sorted(evals), "ONNX Runtime plays the PPO policies as candle did");
+}
+
+#[test]
+fn ppo_finetune_and_reset_run_and_other_methods_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("ppo.toml");
+    std::fs::write(&config, CONFIG.replace("steps_per_task = 2048", "steps_per_task = 1024")).unwrap();
+    for method in ["finetune", "reset"] {
+        let out = dir.path().join(method);
+        let r = fame(&["run", config.to_str().unwrap(), "--method", method, "--out", out.to_str().unwrap()]);
+        assert!(r.status.success(), "{method}: {}", text(&r));
+        let run = RunDir::new(&out);
+        assert!(!out.join("warmup").exists() && !out.join("integration").exists(), "{method}");
+        assert!(steps(&run).iter().all(|s| s.4 == Phase::Train), "{method}: no warm-up steps");
+        assert_eq!(eval_rows(&run).len(), 3 * 3 * 3, "{method}: fast x 3 checkpoints x 3 tasks x 3 episodes");
+    }
+    // Finetune's task 1 starts from task 0's network: its first actions are those of the stored policy's
+    // distribution, unlike Reset's fresh one, so the two runs' task-1 steps differ while task 0 is equal.
+    let (f, r) = (steps(&RunDir::new(dir.path().join("finetune"))), steps(&RunDir::new(dir.path().join("reset"))));
+    assert!(f[..1024] == r[..1024], "task 0 is the same learner in both");
+    assert!(f[1024..] != r[1024..], "finetune continues from task 0's learner");
+    // Meta wins task 2's warm-up for this seed (found by trying seeds): the fresh learner trains with the BC
+    // term towards the meta policy.
+    let config2 = dir.path().join("ppo-2048.toml");
+    std::fs::write(&config2, CONFIG).unwrap();
+    let out = dir.path().join("meta-wins");
+    let r = fame(&["run", config2.to_str().unwrap(), "--seed", "4", "--out", out.to_str().unwrap()]);
+    assert!(r.status.success() && text(&r).contains("warm-up meta") && text(&r).contains("BC towards meta for 512 steps"), "{}", text(&r));
+    assert_eq!(json(out.join("warmup/task=02.json"))["decision"]["choice"], "meta");
+    for method in ["multihead", "largebuffer", "average"] {
+        let r = fame(&["run", config.to_str().unwrap(), "--method", method, "--out", dir.path().join(method).to_str().unwrap()]);
+        assert!(!r.status.success() && text(&r).contains("PPO runs fame, reset or finetune"), "{method}: {}", text(&r));
+    }
+}
+
+#[test]
+fn ppo_fame_on_two_freeway_modes_with_the_nature_cnn() {
+    // The paper's network on ALE image observations, at a tiny budget: 2 environments, warm-up blocks of
+    // 64 vector steps, a meta policy integrated on stored frames, exported and played through ONNX Runtime.
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("ale.toml");
+    std::fs::write(
+        &config,
+        "seed = 0\nsequence = [\"ale/Freeway?mode=0\", \"ale/Freeway?mode=1\"]\nsteps_per_task = 1024\n\
+         [learner]\nalgo = \"ppo\"\npreset = \"paper\"\nn_envs = 2\n\
+         [warmup]\nsteps = 128\nepisode_cap = 32\n\
+         [meta]\nlast_n = 128\nepochs = 2\nlr = 0.00025\n\
+         [eval]\nepisodes = 1\nepisode_cap = 100\n",
+    )
+    .unwrap();
+    let out = dir.path().join("run");
+    let r = fame(&["run", config.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    let run = RunDir::new(&out);
+    let w = json(out.join("warmup/task=01.json"));
+    assert!(["fast", "meta", "reset"].iter().all(|c| w["returns"][c].as_array().is_some_and(|a| a.len() == 4)), "two capped episodes per environment: {w}");
+    let meta = Checkpoints::new(&run).get(Learner::Meta, 1).unwrap().unwrap();
+    assert_eq!(meta.card.network["kind"].as_str(), Some("ppo-nature-cnn"));
+    assert_eq!(json(out.join("integration/after_task=01.json"))["tasks"], 2);
+    let evals = sorted(eval_rows(&run));
+    assert_eq!(evals.len(), 2 * 2 * 2);
+    let r = fame(&["export", out.to_str().unwrap()]);
+    assert!(r.status.success() && text(&r).contains("4 checkpoints exported"), "{}", text(&r));
+    let r = fame(&["eval", out.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    assert_eq!(sorted(eval_rows(&run)), evals, "ONNX Runtime plays the CNN policies as candle did");
+}

@@ -133,6 +133,9 @@ enum Command {
         /// Roles to evaluate, comma-separated (fast, meta); all by default. Rows of other roles are kept.
         #[arg(long, value_delimiter = ',')]
         learners: Vec<String>,
+        /// Sample the actions of PPO policies from their logits instead of taking the argmax.
+        #[arg(long)]
+        sample: bool,
     },
     /// The continual-RL metrics of runs (average performance, forgetting, forward transfer against a
     /// Reset run) and, over several runs, per-method aggregates (mean +- SE, IQM with bootstrap CI).
@@ -309,7 +312,7 @@ fn run(cli: Cli) -> Result<()> {
             }
             println!("{} checkpoints exported", files.len());
         }
-        Command::Eval { run, variant, episodes, learners } => {
+        Command::Eval { run, variant, episodes, learners, sample } => {
             let roles = learners
                 .iter()
                 .map(|l| {
@@ -318,7 +321,7 @@ fn run(cli: Cli) -> Result<()> {
                 })
                 .collect::<Result<Vec<_>>>()?;
             let dir = RunDir::new(&run);
-            let report = fame_pipeline::ort_eval::eval_run(&dir, variant.as_deref(), episodes, &roles)
+            let report = fame_pipeline::ort_eval::eval_run(&dir, variant.as_deref(), episodes, &roles, sample)
                 .with_context(|| format!("evaluating {} through ONNX Runtime", run.display()))?;
             for f in &report.exported {
                 println!("exported {}", f.display());

@@ -146,6 +146,34 @@ fn ppo_finetune_and_reset_run_and_other_methods_are_refused() {
     let (f, r) = (steps(&RunDir::new(dir.path().join("finetune"))), steps(&RunDir::new(dir.path().join("reset"))));
     assert!(f[..1024] == r[..1024], "task 0 is the same learner in both");
     assert!(f[1024..] != r[1024..], "finetune continues from task 0's learner");
+    // Sampled evaluation (`eval.sample`): the loop's candle evaluation and ONNX Runtime's draw the same
+    // actions for the same seeds, and they are not the greedy ones.
+    let sampled_cfg = dir.path().join("sampled.toml");
+    std::fs::write(&sampled_cfg, CONFIG.replace("steps_per_task = 2048", "steps_per_task = 1024").replace("[eval]\n", "[eval]\nsample = true\n")).unwrap();
+    let sampled = dir.path().join("sampled");
+    let r = fame(&["run", sampled_cfg.to_str().unwrap(), "--method", "reset", "--out", sampled.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    let in_loop = sorted(eval_rows(&RunDir::new(&sampled)));
+    assert!(checkpoints(&RunDir::new(&sampled)) == checkpoints(&RunDir::new(dir.path().join("reset"))), "the same learners");
+    assert!(in_loop != sorted(eval_rows(&RunDir::new(dir.path().join("reset")))), "sampled episodes differ from greedy ones");
+    let r = fame(&["eval", sampled.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    assert_eq!(sorted(eval_rows(&RunDir::new(&sampled))), in_loop, "ONNX Runtime samples as candle did");
+    // `fame eval --sample` on the greedy run: its rows become the sampled ones.
+    let r = fame(&["eval", dir.path().join("reset").to_str().unwrap(), "--sample"]);
+    assert!(r.status.success(), "{}", text(&r));
+    assert_eq!(sorted(eval_rows(&RunDir::new(dir.path().join("reset")))), in_loop);
+
+    // Warm-up candidates that sample their policies (`warmup.sample`).
+    let warm_cfg = dir.path().join("warm.toml");
+    std::fs::write(&warm_cfg, CONFIG.replace("steps_per_task = 2048", "steps_per_task = 1024").replace("[warmup]\n", "[warmup]\nsample = true\n")).unwrap();
+    let warm = dir.path().join("warm");
+    let r = fame(&["run", warm_cfg.to_str().unwrap(), "--out", warm.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    let w = json(warm.join("warmup/task=01.json"));
+    assert_eq!(w["sampled"], true, "{w}");
+    assert!(["fast", "meta", "reset"].iter().all(|c| w["returns"][c].as_array().is_some_and(|a| !a.is_empty())), "{w}");
+
     // Meta wins task 2's warm-up for this seed (found by trying seeds): the fresh learner trains with the BC
     // term towards the meta policy.
     let config2 = dir.path().join("ppo-2048.toml");

@@ -284,11 +284,15 @@ pub struct WarmupConfig {
     pub bc_steps: u64,
     pub lambda: f32,
     pub tau: f32,
+    /// PPO: play the candidates by sampling their categorical policies rather than by their argmax (as
+    /// `eval.sample`).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub sample: bool,
 }
 
 impl Default for WarmupConfig {
     fn default() -> Self {
-        WarmupConfig { steps: 600, episode_cap: 300, rule: "ranking".into(), alpha: 0.05, bc_steps: 50_000, lambda: 1.0, tau: 1.0 }
+        WarmupConfig { steps: 600, episode_cap: 300, rule: "ranking".into(), alpha: 0.05, bc_steps: 50_000, lambda: 1.0, tau: 1.0, sample: false }
     }
 }
 
@@ -452,11 +456,15 @@ pub struct EvalConfig {
     pub episode_cap: u32,
     /// Exploration rate during evaluation (0: greedy).
     pub epsilon: f64,
+    /// Sample the actions from a categorical policy (PPO) instead of taking its argmax: a PPO policy
+    /// early in training is often greedily one action everywhere, which every episode then plays alike.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub sample: bool,
 }
 
 impl Default for EvalConfig {
     fn default() -> Self {
-        EvalConfig { episodes: 10, episode_cap: 300, epsilon: 0.0 }
+        EvalConfig { episodes: 10, episode_cap: 300, epsilon: 0.0, sample: false }
     }
 }
 
@@ -490,7 +498,7 @@ impl RunConfig {
         self.meta.divergence_for(&kind).map_err(inner)?;
         self.meta.check().map_err(inner)?;
         let only = |m: Method, what: &str| (self.method == m).then(|| format!("method = {} {what}", m.as_str()));
-        let refused = match kind {
+        let refused = match &kind {
             LearnerKind::Dqn(_) => only(Method::Average, "runs SAC only (it averages the TD targets of earlier tasks' critics)"),
             LearnerKind::Sac(_) => only(Method::LargeBuffer, "runs DQN only so far (its replay is rebuilt from byte observations)")
                 .or_else(|| only(Method::MultiHead, "runs DQN only (one Q-value head per task)")),
@@ -508,6 +516,9 @@ impl RunConfig {
         };
         if let Some(why) = refused {
             return Err(why);
+        }
+        if (self.eval.sample || self.warmup.sample) && !matches!(kind, LearnerKind::Ppo(_)) {
+            return Err("eval.sample / warmup.sample: sampling draws from a categorical policy's logits (PPO); use eval.epsilon for DQN".into());
         }
         self.warmup.rule(0).map_err(inner)?;
         if !(self.learner.reward_scale() > 0.0 && self.learner.reward_scale().is_finite()) {
@@ -639,6 +650,7 @@ mod tests {
             ("[warmup]\nsteps = 1203", "multiples of 8"),
             ("[meta]\ndivergence = \"wd\"", "use kl"),
             ("[meta]\ndivergence = \"q-l2\"", "use kl"),
+            ("[eval]\nsample = 1", "invalid type"),
         ] {
             let e = ppo(extra).unwrap_err().to_string();
             assert!(e.contains("p.toml") && e.contains(want), "{extra}: {e}");
@@ -651,6 +663,8 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("Nature CNN"), "{e}");
+        let e = RunConfig::parse("sequence = [\"minatar/breakout\"]\n[eval]\nsample = true", "d.toml").unwrap_err().to_string();
+        assert!(e.contains("eval.sample") && e.contains("PPO"), "{e}");
         let e = RunConfig::parse("sequence = [\"minatar/breakout\"]\n[learner]\nn_envs = 4", "d.toml").unwrap_err().to_string();
         assert!(e.contains("learner.n_envs is not a setting of `dqn`"), "{e}");
         // Other runs' stored configs do not change: no `n_envs` key unless set.

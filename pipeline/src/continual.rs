@@ -564,7 +564,7 @@ pub(crate) fn decide_and_record(
     let record = serde_json::json!({
         "task_position": k, "task_name": name, "decision": d,
         "returns": { "fast": fast, "meta": meta, "reset": reset },
-        "steps_per_candidate": w.steps, "episode_cap": w.episode_cap,
+        "steps_per_candidate": w.steps, "episode_cap": w.episode_cap, "sampled": w.sample,
     });
     write_json(&run.root().join("warmup").join(format!("task={k:02}.json")), &record)?;
     Ok(d)
@@ -663,14 +663,14 @@ pub(crate) fn evaluate_checkpoints(
             scope.spawn(|| loop {
                 let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                 let Some((_, net, task)) = jobs.get(i) else { break };
-                let r = evaluate(&task.name, &mut Greedy(net), e.episodes, e.episode_cap, e.epsilon, eval_seed(run_seed, task.position));
+                let r = evaluate(&task.name, &mut Greedy(net), e.episodes, e, eval_seed(run_seed, task.position));
                 *results[i].lock().unwrap() = Some(r);
             });
         }
     });
     let mut writer = TableWriter::create(run.table_dir(Table::Evals), Table::Evals, spaces, WriterOptions::default())?;
     let mut out = Vec::new();
-    let mode = eval_mode(e.epsilon);
+    let mode = eval_mode(e);
     for ((&role, _, task), slot) in jobs.iter().zip(results) {
         let results = slot.into_inner().unwrap().expect("every job ran")?;
         let seed = eval_seed(run_seed, task.position);

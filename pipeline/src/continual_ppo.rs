@@ -6,8 +6,9 @@
 //! Task k runs in blocks, each a whole number of vector steps on all environments:
 //!
 //! 1. FAME, from the second task on: the warm-up candidates (the previous fast policy, the meta policy when
-//!    there is one, the fresh learner's policy), each played greedily for `warmup.steps` steps (all
-//!    environments together; episodes cut at `warmup.episode_cap`), phase `warmup`. The steps count
+//!    there is one, the fresh learner's policy), each played greedily (or, `warmup.sample`, sampling its
+//!    policy) for `warmup.steps` steps (all environments together; episodes cut at
+//!    `warmup.episode_cap`), phase `warmup`. The steps count
 //!    against the task's budget; PPO learns on-policy, so they train nothing. Decided by the configured
 //!    rule, recorded in `warmup/task=NN.json`. Meta wins: the fresh learner is trained with the BC term
 //!    `lambda * KL(pi_meta || pi)` on every minibatch of its first `bc_steps` steps ([`PpoBc`]); fast wins:
@@ -39,7 +40,8 @@ use fame_trainers::warmup::Choice;
 use fame_trainers::Ppo;
 
 use crate::checkpoints::{load_policy, missing, save_ppo, Policy};
-use crate::config::{Method, RunConfig};
+use crate::config::{Method, RunConfig, WarmupConfig};
+use crate::evaluate::sample_rows;
 use crate::continual::{decide_and_record, integrate_and_evaluate, reset_seed, task_seed};
 use crate::policy::{ActionBatch, BatchPolicy, GreedyCategorical, ObsBuf};
 use crate::progress::Progress;
@@ -225,18 +227,27 @@ impl VecRecorder<'_> {
     }
 }
 
-/// Plays a warm-up candidate greedily on every environment for `steps` steps (a multiple of the
-/// environment count); returns the returns of its episodes that ended on their own or at the cap.
-fn play_candidate(rec: &mut VecRecorder<'_>, envs: &mut [Box<dyn Env>], net: &PolicyNet, steps: u64, cap: u32, learner: Learner, seed: u64) -> Result<Vec<f64>> {
+/// Plays a warm-up candidate on every environment for `warmup.steps` steps (a multiple of the environment
+/// count), greedily or (`warmup.sample`) sampling its policy; returns the returns of its episodes that
+/// ended on their own or at the cap.
+fn play_candidate(rec: &mut VecRecorder<'_>, envs: &mut [Box<dyn Env>], net: &PolicyNet, w: &WarmupConfig, learner: Learner, seed: u64) -> Result<Vec<f64>> {
     let n = envs.len();
     rec.begin(envs, seed)?;
     let mut returns = Vec::new();
     let mut act = ActionBatch::Discrete(Vec::new());
-    let vector_steps = steps / n as u64;
+    let mut rng = Rng::new(seed ^ 0x5A3F_0000_0000_0000);
+    let vector_steps = w.steps / n as u64;
+    let cap = w.episode_cap;
     for t in 0..vector_steps {
-        GreedyCategorical(net).actions(rec.obs.as_ref(), n, &mut act)?;
-        let ActionBatch::Discrete(actions) = &act else { unreachable!("a categorical policy gives discrete actions") };
-        let actions = actions.clone();
+        let mut policy = GreedyCategorical(net);
+        let actions = if w.sample {
+            let logits = policy.logits(rec.obs.as_ref(), n)?.expect("a categorical policy has logits");
+            sample_rows(&logits, n, &mut rng)
+        } else {
+            policy.actions(rec.obs.as_ref(), n, &mut act)?;
+            let ActionBatch::Discrete(actions) = &act else { unreachable!("a categorical policy gives discrete actions") };
+            actions.clone()
+        };
         rec.step(envs, &actions, Phase::Warmup, learner, Some(cap), t + 1 == vector_steps, 1.0, &mut returns)?;
     }
     Ok(returns)
@@ -317,12 +328,12 @@ pub(crate) fn run_task(cfg: &RunConfig, run: &RunDir, manifest: &Manifest, space
             let fresh = copy_net(ppo.net())?;
             let s = reset_seed(seed ^ 0xA5A5);
             let stride = n as u64;
-            let fast_returns = play_candidate(&mut rec, &mut envs, prev, w.steps, w.episode_cap, Learner::Fast, s)?;
+            let fast_returns = play_candidate(&mut rec, &mut envs, prev, w, Learner::Fast, s)?;
             let meta_returns = match &previous_meta {
-                Some(m) => Some(play_candidate(&mut rec, &mut envs, m, w.steps, w.episode_cap, Learner::Meta, s + stride)?),
+                Some(m) => Some(play_candidate(&mut rec, &mut envs, m, w, Learner::Meta, s + stride)?),
                 None => None,
             };
-            let reset_returns = play_candidate(&mut rec, &mut envs, &fresh, w.steps, w.episode_cap, Learner::Fresh, s + 2 * stride)?;
+            let reset_returns = play_candidate(&mut rec, &mut envs, &fresh, w, Learner::Fresh, s + 2 * stride)?;
             let d = decide_and_record(cfg, run, k, &entry.name, seed, fast_returns, meta_returns, reset_returns)?;
             let c = d.choice;
             decision = Some(d);

@@ -7,12 +7,13 @@ use fame_envs::{Env, Space};
 use fame_storage::{EvalMode, EvalRow, Learner, TaskEntry};
 
 pub use crate::policy::{ActionBatch, BatchPolicy, GreedyQ};
+use crate::config::EvalConfig;
 use crate::policy::ObsBuf;
-use crate::Result;
+use crate::{PipelineError, Result};
 
-/// How an evaluation with exploration rate `epsilon` chose its actions.
-pub fn eval_mode(epsilon: f64) -> EvalMode {
-    if epsilon > 0.0 {
+/// How an evaluation with these settings chose its actions.
+pub fn eval_mode(e: &EvalConfig) -> EvalMode {
+    if e.epsilon > 0.0 || e.sample {
         EvalMode::Stochastic
     } else {
         EvalMode::Greedy
@@ -27,17 +28,12 @@ pub struct EpisodeResult {
     pub success: Option<bool>,
 }
 
-/// Plays `episodes` episodes of `env_id` (each reset with `seed + i`) with `policy`, taking a uniformly
-/// random action with probability `epsilon` (for a box action space, uniform within its bounds), cutting
-/// episodes at `cap` steps.
-pub fn evaluate(
-    env_id: &str,
-    policy: &mut dyn BatchPolicy,
-    episodes: u32,
-    cap: u32,
-    epsilon: f64,
-    seed: u64,
-) -> Result<Vec<EpisodeResult>> {
+/// Plays `episodes` episodes of `env_id` (each reset with `seed + i`) with `policy`, cutting them at
+/// `e.episode_cap` steps: its greedy actions, or (`e.sample`) actions sampled from its categorical
+/// logits; then, with probability `e.epsilon`, a uniformly random action instead (for a box action
+/// space, uniform within its bounds). The random draws come from `seed`.
+pub fn evaluate(env_id: &str, policy: &mut dyn BatchPolicy, episodes: u32, e: &EvalConfig, seed: u64) -> Result<Vec<EpisodeResult>> {
+    let (cap, epsilon) = (e.episode_cap, e.epsilon);
     let n = episodes as usize;
     let mut envs: Vec<Box<dyn Env>> = (0..n).map(|_| fame_envs::make(env_id)).collect::<std::result::Result<_, _>>()?;
     let space = envs[0].action_space().clone();
@@ -58,7 +54,14 @@ pub fn evaluate(
         for &i in &running {
             batch.extend(envs[i].observation());
         }
-        policy.actions(batch.as_ref(), running.len(), &mut acts)?;
+        if e.sample {
+            let logits = policy.logits(batch.as_ref(), running.len())?.ok_or_else(|| {
+                PipelineError::Config("eval.sample: sampled evaluation needs a categorical policy (PPO); this one has no logits".into())
+            })?;
+            acts = ActionBatch::Discrete(sample_rows(&logits, running.len(), &mut rng));
+        } else {
+            policy.actions(batch.as_ref(), running.len(), &mut acts)?;
+        }
         length += 1;
         let mut still = Vec::with_capacity(running.len());
         for (k, &i) in running.iter().enumerate() {
@@ -77,6 +80,26 @@ pub fn evaluate(
         running = still;
     }
     Ok(results.into_iter().map(|r| r.expect("every episode finished")).collect())
+}
+
+/// One action per row of `n` rows of logits, drawn from their softmax with one uniform draw each.
+pub(crate) fn sample_rows(logits: &[f32], n: usize, rng: &mut fame_trainers::rng::Rng) -> Vec<usize> {
+    let a = logits.len() / n.max(1);
+    logits
+        .chunks_exact(a)
+        .map(|row| {
+            let max = row.iter().fold(f32::NEG_INFINITY, |m, &x| m.max(x)) as f64;
+            let weights: Vec<f64> = row.iter().map(|&x| (x as f64 - max).exp()).collect();
+            let mut u = rng.uniform() * weights.iter().sum::<f64>();
+            for (i, w) in weights.iter().enumerate() {
+                if u < *w {
+                    return i;
+                }
+                u -= w;
+            }
+            a - 1 // rounding: the last action takes the rest
+        })
+        .collect()
 }
 
 /// A uniformly random action of `space` (its values written into `buf` for a box).

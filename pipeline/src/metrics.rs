@@ -121,7 +121,7 @@ pub fn training_curves(run: &RunDir, manifest: &Manifest, bins: usize) -> Result
 /// [`training_curves`] of a chosen score (episodes without a success value are left out of success curves).
 pub fn training_curves_of(run: &RunDir, manifest: &Manifest, bins: usize, score: Score) -> Result<Vec<Vec<f64>>> {
     let starts: Vec<u64> = manifest.sequence.iter().scan(0u64, |s, t| { let here = *s; *s += t.steps; Some(here) }).collect();
-    // A vectorised run (`fame train --algo ppo`) interleaves its environments' steps: an episode's rows are
+    // A vectorised run (PPO) interleaves its environments' steps: an episode's rows are
     // `n_envs` apart (storage/README.md, "Vectorised runs").
     let stride = manifest.config["learner"]["n_envs"].as_u64().unwrap_or(1).max(1);
     let mut sums = vec![vec![(0.0f64, 0u32); bins]; manifest.sequence.len()];

@@ -11,7 +11,7 @@ use std::time::Instant;
 
 use fame_evaluators::OnnxPolicy;
 use fame_storage::{BatchRows, Checkpoint, Checkpoints, EvalRow, Learner, Manifest, RunDir, Table, TableWriter, WriterOptions};
-use fame_trainers::export::{GREEDY_ACTION, SAC_ACTION};
+use fame_trainers::export::{GREEDY_ACTION, PPO_LOGITS, SAC_ACTION};
 
 use crate::config::RunConfig;
 use crate::continual::eval_seed;
@@ -57,6 +57,20 @@ impl OrtGreedy {
 }
 
 impl BatchPolicy for OrtGreedy {
+    fn logits(&mut self, obs: fame_envs::ObsRef<'_>, n: usize) -> Result<Option<Vec<f32>>> {
+        if !self.policy.output_names().iter().any(|o| o == PPO_LOGITS) {
+            return Ok(None);
+        }
+        let outputs = match obs {
+            fame_envs::ObsRef::U8(o) => self.policy.run_u8(o, n)?,
+            fame_envs::ObsRef::F32(o) => self.policy.run_f32(o, n)?,
+        };
+        let logits = outputs.f32(PPO_LOGITS).ok_or_else(|| {
+            PipelineError::Invalid(format!("ONNX model {}: output `{PPO_LOGITS}` is not float", self.policy.path().display()))
+        })?;
+        Ok(Some(logits.to_vec()))
+    }
+
     fn actions(&mut self, obs: fame_envs::ObsRef<'_>, n: usize, out: &mut ActionBatch) -> Result<()> {
         let outputs = match obs {
             fame_envs::ObsRef::U8(o) => self.policy.run_u8(o, n)?,
@@ -195,7 +209,7 @@ fn eval_checkpoint(
     // MultiHead: a task whose head the checkpoint has plays with it (`model-task=NN.onnx`).
     let mut heads: std::collections::BTreeMap<u16, OrtGreedy> = Default::default();
     let e = &cfg.eval;
-    let mode = eval_mode(e.epsilon);
+    let mode = eval_mode(e);
     let mut rows = Vec::new();
     let mut means = Vec::new();
     for task in &manifest.sequence {
@@ -208,7 +222,7 @@ fn eval_checkpoint(
             Some(h) => h,
             None => &mut policy,
         };
-        let results = evaluate(&task.name, player, episodes, e.episode_cap, e.epsilon, seed)?;
+        let results = evaluate(&task.name, player, episodes, e, seed)?;
         rows.extend(EvalRecord::episodes(role, ckpt.card.task_position, task, mode, seed, &results));
         means.push((task.position, results.iter().map(|r| r.episode_return).sum::<f64>() / results.len().max(1) as f64));
     }
@@ -219,11 +233,14 @@ fn eval_checkpoint(
 /// `fame eval`: evaluates through ONNX Runtime every checkpoint of the chosen `roles` (all when empty) of
 /// the run, or of `run.variant(name)`, on every task of the sequence, `episodes` episodes each (the run's
 /// `eval.episodes` by default) with the run's cap, epsilon and evaluation seeds, and rewrites that
-/// directory's `evals` table with the new rows; rows of roles not evaluated are kept.
-pub fn eval_run(run: &RunDir, variant: Option<&str>, episodes: Option<u32>, roles: &[Learner]) -> Result<EvalReport> {
+/// directory's `evals` table with the new rows; rows of roles not evaluated are kept. `sample` samples
+/// the actions of categorical (PPO) policies whatever the run's `eval.sample` (its rows are marked
+/// stochastic).
+pub fn eval_run(run: &RunDir, variant: Option<&str>, episodes: Option<u32>, roles: &[Learner], sample: bool) -> Result<EvalReport> {
     let timer = Instant::now();
     let manifest = run_manifest(run)?;
-    let cfg = RunConfig::from_manifest(run, &manifest)?;
+    let mut cfg = RunConfig::from_manifest(run, &manifest)?;
+    cfg.eval.sample |= sample;
     let dir = target_dir(run, variant)?;
     let episodes = episodes.unwrap_or(cfg.eval.episodes);
     if episodes == 0 {

@@ -79,6 +79,12 @@ impl ActionBatch {
 /// A policy over batches: `n` observations concatenated in `obs`, their actions written to `out`.
 pub trait BatchPolicy {
     fn actions(&mut self, obs: ObsRef<'_>, n: usize, out: &mut ActionBatch) -> Result<()>;
+
+    /// The logits of a categorical policy (`n * A` values row-major), for sampled evaluation; `None` for
+    /// policies that have none (Q-networks, Gaussian actors).
+    fn logits(&mut self, _obs: ObsRef<'_>, _n: usize) -> Result<Option<Vec<f32>>> {
+        Ok(None)
+    }
 }
 
 fn learner_err(e: candle_core::Error) -> PipelineError {
@@ -118,9 +124,13 @@ impl BatchPolicy for DeterministicActor<'_> {
 pub struct GreedyCategorical<'a>(pub &'a fame_trainers::ppo::PolicyNet);
 
 impl BatchPolicy for GreedyCategorical<'_> {
-    fn actions(&mut self, obs: ObsRef<'_>, n: usize, out: &mut ActionBatch) -> Result<()> {
+    fn logits(&mut self, obs: ObsRef<'_>, n: usize) -> Result<Option<Vec<f32>>> {
         let (logits, _) = self.0.forward(obs, n).map_err(learner_err)?;
-        let logits: Vec<f32> = logits.flatten_all().and_then(|l| l.to_vec1()).map_err(learner_err)?;
+        logits.flatten_all().and_then(|l| l.to_vec1()).map(Some).map_err(learner_err)
+    }
+
+    fn actions(&mut self, obs: ObsRef<'_>, n: usize, out: &mut ActionBatch) -> Result<()> {
+        let logits = self.logits(obs, n)?.expect("a categorical policy has logits");
         let a = self.0.actions();
         let greedy = logits
             .chunks_exact(a)
@@ -140,6 +150,13 @@ impl BatchPolicy for Greedy<'_> {
             Policy::Q(q) => GreedyQ(q).actions(obs, n, out),
             Policy::Gaussian(a) => DeterministicActor(a).actions(obs, n, out),
             Policy::Categorical(p) => GreedyCategorical(p).actions(obs, n, out),
+        }
+    }
+
+    fn logits(&mut self, obs: ObsRef<'_>, n: usize) -> Result<Option<Vec<f32>>> {
+        match self.0 {
+            Policy::Categorical(p) => GreedyCategorical(p).logits(obs, n),
+            _ => Ok(None),
         }
     }
 }

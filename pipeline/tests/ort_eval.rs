@@ -67,7 +67,7 @@ fn ort_evaluation_equals_the_loops_candle_evaluation() {
         assert_eq!(meta["fame:learner"], "dqn");
     }
 
-    let report = eval_run(&run, None, None, &[]).unwrap();
+    let report = eval_run(&run, None, None, &[], false).unwrap();
     assert!(report.exported.is_empty(), "all were exported already: {:?}", report.exported);
     assert_eq!(report.checkpoints.len(), 4);
     assert_eq!(report.rows, candle.len());
@@ -88,7 +88,7 @@ fn ort_evaluation_equals_the_loops_candle_evaluation() {
 
     // One role again: the other role's rows stay as they are; a missing export is redone first.
     std::fs::remove_file(ckpts[0].dir.join(MODEL_ONNX)).unwrap();
-    let report = eval_run(&run, None, Some(2), &[Learner::Fast]).unwrap();
+    let report = eval_run(&run, None, Some(2), &[Learner::Fast], false).unwrap();
     assert_eq!(report.exported, vec![ckpts[0].dir.join(MODEL_ONNX)]);
     assert_eq!(report.checkpoints.len(), 2);
     assert_eq!(report.rows, 2 * 2 * 2);
@@ -110,7 +110,7 @@ fn a_corrupt_model_is_an_error_naming_the_file_and_leaves_the_table() {
     let ckpts = Checkpoints::new(&run).list().unwrap();
     let bad = ckpts[1].dir.join(MODEL_ONNX);
     std::fs::write(&bad, b"this is not an ONNX model").unwrap();
-    let err = eval_run(&run, None, None, &[]).unwrap_err().to_string();
+    let err = eval_run(&run, None, None, &[], false).unwrap_err().to_string();
     assert!(err.contains(&bad.display().to_string()), "{err}");
     assert_eq!(read_evals(&run).unwrap(), before);
     for name in [".evals.new", ".evals.old"] {
@@ -126,7 +126,7 @@ fn a_corrupt_model_is_an_error_naming_the_file_and_leaves_the_table() {
     let written = export_run(&run, Some("ql2")).unwrap();
     assert_eq!(written.len(), 2);
     assert!(written.iter().all(|p| p.starts_with(variant.root().join("checkpoints").join("meta"))), "{written:?}");
-    let report = eval_run(&run, Some("ql2"), None, &[]).unwrap();
+    let report = eval_run(&run, Some("ql2"), None, &[], false).unwrap();
     assert_eq!(report.target, variant.root());
     assert_eq!(read_evals(&variant).unwrap(), candle);
     assert_eq!(read_evals(&run).unwrap(), before, "the run's own table is untouched");

@@ -82,6 +82,9 @@ enum Command {
         /// 27000, so that the environment's own limit ends them: CartPole's 500 steps, ALE's 108k frames).
         #[arg(long)]
         eval_cap: Option<u32>,
+        /// Evaluate a PPO policy by sampling its actions from the logits instead of taking the argmax.
+        #[arg(long)]
+        eval_sample: bool,
         #[arg(long, default_value_t = 0)]
         seed: u64,
         #[arg(long)]
@@ -266,7 +269,7 @@ fn run(cli: Cli) -> Result<()> {
                 std::fs::write(&path, serde_json::to_string_pretty(&summary)?).with_context(|| format!("writing {}", path.display()))?;
             }
         }
-        Command::Train { env, algo, preset, steps, reward_scale, eval_episodes, eval_cap, seed, out } => {
+        Command::Train { env, algo, preset, steps, reward_scale, eval_episodes, eval_cap, eval_sample, seed, out } => {
             let mut text = format!(
                 "seed = {seed}\nmethod = \"reset\"\nsequence = [{}]\nsteps_per_task = {steps}\n[learner]\nalgo = {}\npreset = {}\n",
                 serde_json::to_string(&env)?,
@@ -279,6 +282,9 @@ fn run(cli: Cli) -> Result<()> {
             text += "[eval]\n";
             if let Some(e) = eval_episodes {
                 text += &format!("episodes = {e}\n");
+            }
+            if eval_sample {
+                text += "sample = true\n";
             }
             match (eval_cap, algo.as_str()) {
                 (Some(c), _) => text += &format!("episode_cap = {c}\n"),

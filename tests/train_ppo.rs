@@ -159,6 +159,9 @@ fn ppo_cartpole_writes_a_complete_run() {
     let r = fame(&["train", "--env", "gym/CartPole-v1", "--algo", "ppo", "--preset", "cartpole", "--steps", "1001", "--out", bad.to_str().unwrap()]);
     assert!(!r.status.success() && text(&r).contains("multiples of 4"), "{}", text(&r));
     assert!(!bad.join("manifest.json").exists());
+    // Sampled evaluation is for categorical (PPO) policies.
+    let r = fame(&["train", "--env", "minatar/breakout", "--eval-sample", "--steps", "10", "--out", bad.to_str().unwrap()]);
+    assert!(!r.status.success() && text(&r).contains("eval.sample"), "{}", text(&r));
     // An existing run is not overwritten.
     let r = fame(&["train", "--env", "gym/CartPole-v1", "--algo", "ppo", "--preset", "cartpole", "--steps", "512", "--out", out.to_str().unwrap()]);
     assert!(!r.status.success() && text(&r).contains("already holds a run"), "{}", text(&r));

@@ -123,6 +123,9 @@ def test_errors_carry_fames_message(sac_run, mini_run, tmp_path, monkeypatch):
     with pytest.raises(ValueError, match="already has meta learners"):
         fame.integrate(mini_run, "kl")  # no variant: fame will not replace the run's own meta learners
 
+    with pytest.raises(ValueError, match="sampled evaluation needs a categorical policy"):
+        fame.evaluate(_copy(mini_run, tmp_path / "sampled"), sample=True)  # a DQN run has no logits
+
     monkeypatch.setenv("ORT_DYLIB_PATH", str(tmp_path / "no-libonnxruntime.so"))
     with pytest.raises(RuntimeError, match="ORT_DYLIB_PATH") as ort:
         fame.evaluate(_copy(mini_run, tmp_path))

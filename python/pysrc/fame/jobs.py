@@ -212,16 +212,17 @@ def export(run: str | os.PathLike[str] | Run, *, variant: str | None = None,
 
 
 def evaluate(run: str | os.PathLike[str] | Run, *, variant: str | None = None, episodes: int | None = None,
-             learners: str | Iterable[str] | None = None,
+             learners: str | Iterable[str] | None = None, sample: bool = False,
              binary: str | os.PathLike[str] | None = None) -> JobResult:
     """``fame eval``: evaluates the checkpoints of ``run`` (or of the variant) through ONNX Runtime on every task,
     with the run's evaluation settings and seeds, exporting missing models first, and rewrites its ``evals`` table.
     ``episodes`` per checkpoint and task (the run's ``eval.episodes`` by default); ``learners``: the roles to
-    evaluate (``"fast"``, ``["meta"]``, ...; all by default), the rows of other roles are kept. Returns a
+    evaluate (``"fast"``, ``["meta"]``, ...; all by default), the rows of other roles are kept; ``sample``: draw the
+    actions of PPO policies from their logits instead of taking the argmax (``--sample``). Returns a
     :class:`JobResult` whose ``run`` is the variant's (or the run's) :class:`~fame.runs.Run`; the summary is the
     table of mean returns per checkpoint and task. ONNX Runtime is the ``onnxruntime`` wheel of ``$FAME_PYTHON`` (or
     ``$ORT_DYLIB_PATH``); failing to load it raises :class:`JobRuntimeError` with fame's advice."""
     if learners is not None and not isinstance(learners, str):
         learners = ",".join(learners)
-    options = [*_option("--episodes", episodes), *_option("--learners", learners)]
+    options = [*_option("--episodes", episodes), *_option("--learners", learners), *(["--sample"] if sample else [])]
     return _run_job("eval", run, variant, options, binary)

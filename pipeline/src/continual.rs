@@ -236,8 +236,8 @@ fn clean_from(run: &RunDir, from: u16) -> Result<()> {
     // Evaluation parts hold the evaluations of one task's checkpoints each.
     for part in fame_storage::parts(run, Table::Evals)? {
         let mut stale = false;
-        let open = fame_storage::reader::open_part(&part.path, Table::Evals, Some(1))?;
-        if let Some(batch) = open.reader.into_iter().next() {
+        let mut open = fame_storage::reader::open_part(&part.path, Table::Evals, Some(1))?;
+        if let Some(batch) = open.reader.next() {
             let batch = batch.map_err(|e| PipelineError::Invalid(format!("{}: {e}", part.path.display())))?;
             let batch = batch.with_schema(open.schema.clone()).map_err(|e| PipelineError::Invalid(e.to_string()))?;
             let rows = BatchRows::new(Table::Evals, &batch).map_err(PipelineError::Invalid)?;

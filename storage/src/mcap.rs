@@ -93,7 +93,7 @@ impl CdrWriter {
         CdrWriter { buf: vec![0x00, 0x01, 0x00, 0x00] }
     }
     fn align(&mut self, n: usize) {
-        while (self.buf.len() - 4) % n != 0 {
+        while !(self.buf.len() - 4).is_multiple_of(n) {
             self.buf.push(0);
         }
     }
@@ -152,7 +152,7 @@ impl<'a> CdrReader<'a> {
         }
     }
     fn take(&mut self, n: usize, align: usize) -> Result<&'a [u8], String> {
-        while (self.pos - 4) % align != 0 {
+        while !(self.pos - 4).is_multiple_of(align) {
             self.pos += 1;
         }
         let end = self.pos + n;

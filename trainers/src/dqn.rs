@@ -407,10 +407,10 @@ impl Dqn {
         self.env_steps += 1;
         let mut loss = None;
         let ready = self.replay.len() >= self.cfg.batch_size.max(self.cfg.learning_starts);
-        if ready && self.env_steps % self.cfg.update_every == 0 {
+        if ready && self.env_steps.is_multiple_of(self.cfg.update_every) {
             loss = Some(self.update()?);
         }
-        if self.env_steps % self.cfg.target_update_every == 0 {
+        if self.env_steps.is_multiple_of(self.cfg.target_update_every) {
             self.sync_target()?;
         }
         Ok(loss)

@@ -8,14 +8,10 @@ mod common;
 
 use std::collections::BTreeMap;
 
-use common::{eval_rows, fame, text};
+use common::{eval_rows, fame, json, text};
 use fame_storage::{batches, BatchRows, Checkpoints, Learner, Manifest, Phase, RunDir, Status, StepRow, Table};
 
 const CONFIG: &str = include_str!("fixtures/ppo-tiny.toml");
-
-fn json(path: std::path::PathBuf) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))).unwrap()
-}
 
 /// Steps as (index, task, task step, episode, phase, learner, action, observation sum, reward).
 type Step = (u64, u16, u64, u64, Phase, Learner, i64, f64, f32);

@@ -4,14 +4,10 @@
 
 mod common;
 
-use common::{eval_rows, fame, text};
+use common::{eval_rows, fame, json, text};
 use fame_storage::{Checkpoints, Learner, Manifest, RunDir, Status};
 
 const CONFIG: &str = include_str!("fixtures/sac-tiny.toml");
-
-fn json(path: std::path::PathBuf) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))).unwrap()
-}
 
 #[test]
 fn sac_fame_wd_runs_and_kl_is_one_offline_command() {

@@ -229,6 +229,18 @@ pub fn require_actor(dir: &RunDir, role: Learner, task: u16) -> Result<Actor> {
     }
 }
 
+/// Loads a PPO policy checkpoint (fast or meta) that must exist.
+pub fn require_categorical(dir: &RunDir, role: Learner, task: u16) -> Result<PolicyNet> {
+    match require_policy(dir, role, task)? {
+        Policy::Categorical(net) => Ok(net),
+        other => Err(PipelineError::Invalid(format!(
+            "{}: a {} checkpoint, not a PPO policy",
+            Checkpoints::new(dir).dir(role, task).display(),
+            other.learner()
+        ))),
+    }
+}
+
 /// Loads a SAC fast checkpoint's whole agent into `sac` (the Finetune path: actor, critics, temperature).
 pub fn load_sac_agent(dir: &RunDir, task: u16, sac: &mut fame_trainers::Sac) -> Result<()> {
     let (ckpt, params) = load_params(dir, Learner::Fast, task)?.ok_or_else(|| missing(dir, Learner::Fast, task))?;

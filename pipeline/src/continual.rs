@@ -99,13 +99,13 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunSummary> {
     let ids = cfg.task_ids().map_err(PipelineError::Config)?;
     // PPO runs store the resolved environment count, so their manifests say how the steps interleave.
     let mut resolved_cfg = cfg.clone();
-    let vectorised = match cfg.learner.kind()? {
-        LearnerKind::Ppo(p) => {
-            resolved_cfg.learner.n_envs = Some(p.n_envs);
-            true
-        }
-        _ => false,
+    let ppo = match cfg.learner.kind()? {
+        LearnerKind::Ppo(p) => Some(p),
+        _ => None,
     };
+    if let Some(p) = &ppo {
+        resolved_cfg.learner.n_envs = Some(p.n_envs);
+    }
     let resolved = serde_json::to_value(&resolved_cfg).expect("a config serialises");
     let run = RunDir::new(&opts.out);
 
@@ -125,9 +125,9 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunSummary> {
             )));
         }
     }
-    if let LearnerKind::Ppo(p) = cfg.learner.kind()? {
+    if let Some(p) = &ppo {
         // A network that cannot take the task fails before anything is written.
-        fame_trainers::Ppo::for_env(p, first.as_ref(), 0).map_err(PipelineError::Config)?;
+        fame_trainers::Ppo::for_env(p.clone(), first.as_ref(), 0).map_err(PipelineError::Config)?;
     }
     let spaces = Spaces { observation: storage_space(first.observation_space())?, action: storage_space(first.action_space())? };
     let mut manifest = if opts.resume {
@@ -174,7 +174,7 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunSummary> {
     for k in start..ids.len() as u16 {
         manifest.sequence[k as usize].status = Status::Running;
         manifest.save(&run)?;
-        let steps = if vectorised {
+        let steps = if ppo.is_some() {
             crate::continual_ppo::run_task(cfg, &run, &manifest, &spaces, k, &mut progress)?
         } else {
             run_task(cfg, &run, &manifest, &spaces, k, &mut progress)?

@@ -296,10 +296,6 @@ pub(crate) fn run_task(cfg: &RunConfig, run: &RunDir, manifest: &Manifest, space
     let previous_meta = if k > 0 && fame { stored_net(run, Learner::Meta, k - 1, &ppo, &format!("task {k}: the meta checkpoint of task {}", k - 1))? } else { None };
 
     let options = WriterOptions::default();
-    let obs_len = match envs[0].observation() {
-        ObsRef::U8(o) => o.len(),
-        ObsRef::F32(o) => o.len(),
-    };
     let mut rec = VecRecorder {
         steps: TableWriter::create(run.partition_dir(Table::Steps, k), Table::Steps, spaces, options.clone())?,
         episodes: TableWriter::create(run.partition_dir(Table::Episodes, k), Table::Episodes, spaces, options)?,
@@ -312,7 +308,7 @@ pub(crate) fn run_task(cfg: &RunConfig, run: &RunDir, manifest: &Manifest, space
         states: (0..n).map(|_| EpisodeState { episode_index: 0, frame: 0, start_index: 0, ret: 0.0, reset_seed: None, success: None }).collect(),
         obs: ObsBuf::like(envs[0].observation()),
         acted: ObsBuf::like(envs[0].observation()),
-        obs_len,
+        obs_len: ppo.net().obs_len(),
         rewards: vec![0.0; n],
         starts: vec![true; n],
         recent: VecDeque::with_capacity(21),

@@ -17,7 +17,7 @@ use fame_trainers::sac::Actor;
 use fame_trainers::QNet;
 use serde::Serialize;
 
-use crate::checkpoints::{require_actor, require_policy, require_qnet, save_actor, save_ppo, save_qnet, Policy};
+use crate::checkpoints::{require_actor, require_categorical, require_policy, require_qnet, save_actor, save_ppo, save_qnet, Policy};
 use crate::config::{parse_categorical_divergence, parse_policy_divergence, Divergence, MetaActions, MetaConfig};
 use crate::curate::{read_meta_buffer, MetaBuffer};
 use crate::policy::{ActionBatch, ObsBuf};
@@ -215,18 +215,6 @@ fn integrate_gaussian(
     let report = integrate_actor(&actor, &data, div, &meta.integrate(integration_seed(manifest.seed, k))).map_err(PipelineError::Learner)?;
     save_actor(target, manifest, Learner::Meta, k, &actor)?;
     Ok(report)
-}
-
-/// Loads a PPO policy checkpoint that must exist.
-fn require_categorical(dir: &RunDir, role: Learner, task: u16) -> Result<PolicyNet> {
-    match require_policy(dir, role, task)? {
-        Policy::Categorical(net) => Ok(net),
-        other => Err(PipelineError::Invalid(format!(
-            "{}: a {} checkpoint, not a PPO policy",
-            fame_storage::Checkpoints::new(dir).dir(role, task).display(),
-            other.learner()
-        ))),
-    }
 }
 
 fn integrate_categorical_task(

@@ -10,6 +10,11 @@ pub fn fame(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_fame")).args(args).output().expect("the fame binary runs")
 }
 
+/// A JSON file of a run directory (a warm-up or integration record).
+pub fn json(path: std::path::PathBuf) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))).unwrap()
+}
+
 /// Stdout and stderr together.
 pub fn text(out: &Output) -> String {
     format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr))

@@ -3,8 +3,8 @@
 //! backward, Adam), with a target copy every `target_update_every` updates, as `bench/dqn_torch/dqn_torch.py
 //! update N` does for PyTorch.
 //!
-//! `cargo run --release -p fame-trainers --example dqn_update_bench -- [UPDATES] [PRESET] [FILL] [DENSITY]`
-//! (defaults 500, paper, 10000, 0.1). Prints ms per update and the achieved GFLOP/s of the network maths.
+//! `cargo run --release -p fame-trainers --example dqn_update_bench -- [UPDATES] [PRESET] [FILL] [DENSITY] [THREADS]`
+//! (defaults 500, paper, 10000, 0.1, and the learner's default update threads: 2 on two cores or more). Prints ms per update and the achieved GFLOP/s of the network maths.
 
 use std::time::Instant;
 
@@ -18,9 +18,13 @@ fn main() {
     let preset = args.get(1).map(String::as_str).unwrap_or("paper");
     let fill: usize = args.get(2).map(|s| s.parse().expect("FILL")).unwrap_or(10_000);
     let density: f64 = args.get(3).map(|s| s.parse().expect("DENSITY")).unwrap_or(0.1);
+    let threads: Option<usize> = args.get(4).map(|s| s.parse().expect("THREADS"));
     let cfg = DqnConfig::preset(preset).unwrap_or_else(|e| panic!("{e}"));
     let (obs_shape, actions) = ([10, 10, 7], 6);
     let mut dqn = Dqn::new(cfg.clone(), obs_shape, actions, 0).unwrap();
+    if let Some(t) = threads {
+        dqn.set_update_threads(t);
+    }
     let mut rng = Rng::new(7);
     let ol = 700;
     let (mut o, mut o2) = (vec![0u8; ol], vec![0u8; ol]);
@@ -51,11 +55,10 @@ fn main() {
     let flops = fwd + fwd + 2.0 * fwd;
     println!(
         "fame update: preset {preset}, batch {}, {updates} updates in {secs:.2} s: {ms:.3} ms/update, {:.2} GFLOP/s \
-         ({:.1} MFLOP/update), RAYON_NUM_THREADS={:?} CANDLE_NUM_THREADS={:?}",
+         ({:.1} MFLOP/update), update threads {}",
         cfg.batch_size,
         flops / (ms * 1e-3) / 1e9,
         flops / 1e6,
-        std::env::var("RAYON_NUM_THREADS").ok(),
-        std::env::var("CANDLE_NUM_THREADS").ok()
+        dqn.update_threads()
     );
 }

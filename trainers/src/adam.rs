@@ -21,7 +21,7 @@
 use std::cell::RefCell;
 
 use candle_core::backprop::GradStore;
-use candle_core::{bail, CpuStorage, InplaceOp2, Layout, Result, Tensor, Var};
+use candle_core::{bail, CpuStorage, InplaceOp1, InplaceOp2, Layout, Result, Tensor, Var};
 
 /// Adam's settings (PyTorch's defaults through [`AdamParams::default`], except `lr`, also 1e-3 there).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -54,10 +54,9 @@ pub struct Adam {
     strided_grads: u64,
 }
 
-/// The fused per-parameter update: `dst` is the parameter, the source the gradient.
-struct FusedStep<'a> {
-    m: RefCell<&'a mut [f32]>,
-    v: RefCell<&'a mut [f32]>,
+/// One step's constants, shared by every parameter.
+#[derive(Clone, Copy)]
+struct StepConsts {
     lr: f32,
     b1: f32,
     one_minus_b1: f32,
@@ -69,49 +68,66 @@ struct FusedStep<'a> {
     wd: f32,
 }
 
-impl InplaceOp2 for FusedStep<'_> {
+/// The fused update of one parameter `p` with gradient `g` and moments `m`, `v` (all the same length).
+fn fused_step(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], c: StepConsts) -> Result<()> {
+    if p.len() != g.len() || p.len() != m.len() || p.len() != v.len() {
+        bail!("fame Adam: {} values, gradient {}, moments {}", p.len(), g.len(), m.len());
+    }
+    // Same operation order as candle-nn's AdamW (each product rounded to f32 as its tensor ops do).
+    for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+        let g = if c.wd != 0.0 { g + c.wd * *p } else { g };
+        let nm = *m * c.b1 + g * c.one_minus_b1;
+        let nv = *v * c.b2 + (g * g) * c.one_minus_b2;
+        *m = nm;
+        *v = nv;
+        let step = (nm * c.scale_m) / ((nv * c.scale_v).sqrt() + c.eps);
+        *p -= step * c.lr;
+    }
+    Ok(())
+}
+
+/// The parameter's contiguous `f32` values inside its storage.
+fn param_values<'s>(s: &'s mut CpuStorage, l: &Layout) -> Result<&'s mut [f32]> {
+    let CpuStorage::F32(p) = s else { bail!("fame Adam: parameters must be f32") };
+    let Some((p0, p1)) = l.contiguous_offsets() else { bail!("fame Adam: parameter must be contiguous") };
+    Ok(&mut p[p0..p1])
+}
+
+/// The in-place step with a gradient tensor: `dst` is the parameter, the source the gradient.
+struct TensorGradStep<'a> {
+    m: RefCell<&'a mut [f32]>,
+    v: RefCell<&'a mut [f32]>,
+    consts: StepConsts,
+}
+
+impl InplaceOp2 for TensorGradStep<'_> {
     fn name(&self) -> &'static str {
         "fame-adam-step"
     }
 
     fn cpu_fwd(&self, s1: &mut CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<()> {
-        let (p, g) = match (s1, s2) {
-            (CpuStorage::F32(p), CpuStorage::F32(g)) => (p, g),
-            _ => bail!("fame Adam: parameters and gradients must be f32"),
-        };
-        let (Some((p0, p1)), Some((g0, g1))) = (l1.contiguous_offsets(), l2.contiguous_offsets()) else {
-            bail!("fame Adam: parameter and gradient must be contiguous");
-        };
-        let p = &mut p[p0..p1];
-        let g = &g[g0..g1];
-        let mut m = self.m.borrow_mut();
-        let mut v = self.v.borrow_mut();
-        let (m, v) = (&mut **m, &mut **v);
-        if p.len() != g.len() || p.len() != m.len() || p.len() != v.len() {
-            bail!("fame Adam: {} values, gradient {}, moments {}", p.len(), g.len(), m.len());
-        }
-        let (lr, b1, c1, b2, c2, sm, sv, eps, wd) = (
-            self.lr,
-            self.b1,
-            self.one_minus_b1,
-            self.b2,
-            self.one_minus_b2,
-            self.scale_m,
-            self.scale_v,
-            self.eps,
-            self.wd,
-        );
-        // Same operation order as candle-nn's AdamW (each product rounded to f32 as its tensor ops do).
-        for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
-            let g = if wd != 0.0 { g + wd * *p } else { g };
-            let nm = *m * b1 + g * c1;
-            let nv = *v * b2 + (g * g) * c2;
-            *m = nm;
-            *v = nv;
-            let step = (nm * sm) / ((nv * sv).sqrt() + eps);
-            *p -= step * lr;
-        }
-        Ok(())
+        let p = param_values(s1, l1)?;
+        let CpuStorage::F32(g) = s2 else { bail!("fame Adam: gradients must be f32") };
+        let Some((g0, g1)) = l2.contiguous_offsets() else { bail!("fame Adam: gradient must be contiguous") };
+        fused_step(p, &g[g0..g1], &mut self.m.borrow_mut(), &mut self.v.borrow_mut(), self.consts)
+    }
+}
+
+/// The in-place step with a gradient given as a slice (the hand-written backward of [`crate::qnet_grad`]).
+struct SliceGradStep<'a> {
+    grad: &'a [f32],
+    m: RefCell<&'a mut [f32]>,
+    v: RefCell<&'a mut [f32]>,
+    consts: StepConsts,
+}
+
+impl InplaceOp1 for SliceGradStep<'_> {
+    fn name(&self) -> &'static str {
+        "fame-adam-step-slice"
+    }
+
+    fn cpu_fwd(&self, s: &mut CpuStorage, l: &Layout) -> Result<()> {
+        fused_step(param_values(s, l)?, self.grad, &mut self.m.borrow_mut(), &mut self.v.borrow_mut(), self.consts)
     }
 }
 
@@ -163,11 +179,7 @@ impl Adam {
     /// One step with the gradients in `grads`; variables without a gradient are left alone (their moments
     /// too), as in candle-nn. The step count advances once per call.
     pub fn step(&mut self, grads: &GradStore) -> Result<()> {
-        self.t += 1;
-        let AdamParams { lr, beta1, beta2, eps, weight_decay } = self.params;
-        let t = self.t.min(i32::MAX as u64) as i32;
-        let scale_m = 1.0 / (1.0 - beta1.powi(t));
-        let scale_v = 1.0 / (1.0 - beta2.powi(t));
+        let consts = self.advance();
         for slot in self.slots.iter_mut() {
             let Some(g) = grads.get(slot.var.as_tensor()) else { continue };
             let contiguous;
@@ -178,22 +190,42 @@ impl Adam {
                 contiguous = g.contiguous()?;
                 &contiguous
             };
-            let op = FusedStep {
-                m: RefCell::new(&mut slot.m),
-                v: RefCell::new(&mut slot.v),
-                lr: lr as f32,
-                b1: beta1 as f32,
-                one_minus_b1: (1.0 - beta1) as f32,
-                b2: beta2 as f32,
-                one_minus_b2: (1.0 - beta2) as f32,
-                scale_m: scale_m as f32,
-                scale_v: scale_v as f32,
-                eps: eps as f32,
-                wd: weight_decay as f32,
-            };
+            let op = TensorGradStep { m: RefCell::new(&mut slot.m), v: RefCell::new(&mut slot.v), consts };
             slot.var.as_tensor().inplace_op2(g, &op)?;
         }
         Ok(())
+    }
+
+    /// One step with one gradient slice per variable, in the order the variables were given; the same
+    /// arithmetic as [`Adam::step`].
+    pub fn step_slices(&mut self, grads: &[&[f32]]) -> Result<()> {
+        if grads.len() != self.slots.len() {
+            bail!("fame Adam: {} gradients for {} variables", grads.len(), self.slots.len());
+        }
+        let consts = self.advance();
+        for (slot, &grad) in self.slots.iter_mut().zip(grads) {
+            let op = SliceGradStep { grad, m: RefCell::new(&mut slot.m), v: RefCell::new(&mut slot.v), consts };
+            slot.var.as_tensor().inplace_op1(&op)?;
+        }
+        Ok(())
+    }
+
+    /// Counts a step and gives its constants (bias corrections for the new step count).
+    fn advance(&mut self) -> StepConsts {
+        self.t += 1;
+        let AdamParams { lr, beta1, beta2, eps, weight_decay } = self.params;
+        let t = self.t.min(i32::MAX as u64) as i32;
+        StepConsts {
+            lr: lr as f32,
+            b1: beta1 as f32,
+            one_minus_b1: (1.0 - beta1) as f32,
+            b2: beta2 as f32,
+            one_minus_b2: (1.0 - beta2) as f32,
+            scale_m: (1.0 / (1.0 - beta1.powi(t))) as f32,
+            scale_v: (1.0 / (1.0 - beta2.powi(t))) as f32,
+            eps: eps as f32,
+            wd: weight_decay as f32,
+        }
     }
 
     /// Back-propagates `loss` and takes one step.

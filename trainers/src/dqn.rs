@@ -18,12 +18,16 @@
 //! Meta warm-up by behaviour cloning (paper section 3.1.2): while a [`BcRegulariser`] is set, the loss of a
 //! batch of states `s` is `TD + lambda * mean_s KL(pi_meta(.|s) || softmax(Q(s, .) / tau))`, with
 //! `pi_meta = softmax(Q_meta / tau)` of a fixed teacher network, until a given environment step.
+//!
+//! Gradient steps run through the network's forward and backward passes written out ([`crate::qnet_grad`]);
+//! [`Dqn::loss_on`] computes the same loss with candle's tensor ops, the reference the tests hold them to.
 
 use candle_core::{Device, Result, Tensor};
 use fame_envs::{Env, Space};
 
 use crate::adam::{Adam, AdamParams};
 use crate::nets::{im2col_hwc, NamedParam, QNet, QNetConfig};
+use crate::qnet_grad::{self, Activations, Gradients, ParamsRead};
 use crate::replay::ReplayBuffer;
 use crate::rng::Rng;
 
@@ -203,6 +207,55 @@ pub fn softmax_kl(teacher: &Tensor, student: &Tensor, tau: f32) -> Result<Tensor
     (log_p.exp()? * (log_p - log_q)?)?.sum(1)?.mean_all()
 }
 
+/// The TD loss (mean over the batch) of Q-values `q (n, A)` at the taken `actions` against `targets`, and
+/// its gradient `dL/dQ` written into `d_q` (zero except at the taken actions).
+pub fn td_loss_and_grad(loss: TdLoss, q: &[f32], actions: &[usize], targets: &[f32], d_q: &mut [f32]) -> f32 {
+    let n = actions.len();
+    let a = q.len() / n.max(1);
+    d_q.fill(0.0);
+    let mut total = 0.0f64;
+    for (k, (&action, &y)) in actions.iter().zip(targets).enumerate() {
+        let d = q[k * a + action] - y;
+        let (value, slope) = match loss {
+            TdLoss::Mse => (d * d, 2.0 * d),
+            TdLoss::Huber { delta } if d.abs() <= delta => (0.5 * d * d, d),
+            TdLoss::Huber { delta } => (delta * (d.abs() - 0.5 * delta), delta * d.signum()),
+        };
+        total += value as f64;
+        d_q[k * a + action] = slope / n as f32;
+    }
+    (total / n as f64) as f32
+}
+
+/// [`softmax_kl`] on plain rows (teacher and student Q-values `(n, A)`), adding `weight` times its
+/// gradient with respect to the student, `(softmax(q / tau) - softmax(teacher / tau)) / (tau n)`, into `d_q`.
+pub fn softmax_kl_and_grad(teacher: &[f32], q: &[f32], actions: usize, tau: f32, weight: f32, d_q: &mut [f32]) -> f32 {
+    let n = q.len() / actions;
+    let mut total = 0.0f64;
+    for k in 0..n {
+        let (t, s) = (&teacher[k * actions..(k + 1) * actions], &q[k * actions..(k + 1) * actions]);
+        let (lse_t, lse_s) = (log_sum_exp(t, tau), log_sum_exp(s, tau));
+        for j in 0..actions {
+            let log_p = (t[j] / tau) as f64 - lse_t;
+            let log_q = (s[j] / tau) as f64 - lse_s;
+            let p = log_p.exp();
+            total += p * (log_p - log_q);
+            d_q[k * actions + j] += weight * ((log_q.exp() - p) / (tau as f64 * n as f64)) as f32;
+        }
+    }
+    (total / n as f64) as f32
+}
+
+fn log_sum_exp(row: &[f32], tau: f32) -> f64 {
+    let max = row.iter().map(|&x| (x / tau) as f64).fold(f64::NEG_INFINITY, f64::max);
+    max + row.iter().map(|&x| ((x / tau) as f64 - max).exp()).sum::<f64>().ln()
+}
+
+/// Two update threads where the machine has two cores or more (the update's results do not depend on it).
+fn default_update_threads() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get().min(2))
+}
+
 pub(crate) fn argmax(q: &[f32]) -> usize {
     let mut best = 0;
     for (i, &x) in q.iter().enumerate() {
@@ -249,6 +302,12 @@ pub struct Dqn {
     next_patches: Vec<f32>,
     patch1: Vec<f32>,
     q1: Vec<f32>,
+    online_act: Activations,
+    target_act: Activations,
+    teacher_act: Activations,
+    grads: Gradients,
+    d_q: Vec<f32>,
+    update_threads: usize,
 }
 
 impl Dqn {
@@ -288,6 +347,12 @@ impl Dqn {
             next_patches: vec![0.0; b * pl],
             patch1: vec![0.0; pl],
             q1: vec![0.0; actions],
+            online_act: Activations::new(&net_cfg, b),
+            target_act: Activations::new(&net_cfg, b),
+            teacher_act: Activations::new(&net_cfg, b),
+            grads: Gradients::new(&net_cfg, b),
+            d_q: vec![0.0; b * actions],
+            update_threads: default_update_threads(),
             cfg,
             net_cfg,
             device,
@@ -434,11 +499,56 @@ impl Dqn {
             self.rewards_b[k] = self.replay.reward(i);
             self.term_b[k] = self.replay.terminated(i);
         }
-        let loss = self.scratch_loss(b)?;
-        let value = loss.to_scalar::<f32>()?;
-        self.opt.backward_step(&loss)?;
+        self.gradient_step(b)
+    }
+
+    /// One Adam step on the first `n` transitions in the scratch buffers. Returns the loss before the step.
+    fn gradient_step(&mut self, n: usize) -> Result<f32> {
+        let loss = self.gradients(n)?;
+        self.opt.step_slices(&self.grads.as_slices())?;
         self.updates += 1;
-        Ok(value)
+        Ok(loss)
+    }
+
+    /// The loss of the first `n` transitions in the scratch buffers and its parameter gradients (into
+    /// `self.grads`), through the hand-written forward and backward passes of [`crate::qnet_grad`]: the
+    /// same loss as [`Dqn::loss_on`], which is candle's (the tests compare both).
+    fn gradients(&mut self, n: usize) -> Result<f32> {
+        let cfg = self.net_cfg;
+        let a = cfg.actions;
+        let pl = cfg.positions() * cfg.patch_len();
+        let ol = cfg.obs_len();
+        im2col_hwc(&cfg, &self.obs_b[..n * ol], n, &mut self.patches[..n * pl]);
+        im2col_hwc(&cfg, &self.next_b[..n * ol], n, &mut self.next_patches[..n * pl]);
+        let (patches, next_patches) = (&self.patches[..n * pl], &self.next_patches[..n * pl]);
+        let bc = self.bc.as_ref().filter(|bc| self.env_steps < bc.until_env_step);
+        let (target, online) = (ParamsRead::of(&self.target), ParamsRead::of(&self.online));
+        let teacher = bc.map(|bc| ParamsRead::of(&bc.teacher));
+        let (target_params, params) = (target.params()?, online.params()?);
+        let teacher_params = teacher.as_ref().map(ParamsRead::params).transpose()?;
+        let (target_act, online_act, teacher_act) = (&mut self.target_act, &mut self.online_act, &mut self.teacher_act);
+        // The target network's pass on the next states beside the online (and teacher) passes on the states.
+        qnet_grad::join(
+            self.update_threads > 1,
+            || qnet_grad::forward(&cfg, &target_params, next_patches, n, target_act),
+            || {
+                qnet_grad::forward(&cfg, &params, patches, n, online_act);
+                if let Some(tp) = &teacher_params {
+                    qnet_grad::forward(&cfg, tp, patches, n, teacher_act);
+                }
+            },
+        );
+        let next_q = self.target_act.q(&cfg, n);
+        td_targets(&self.rewards_b[..n], &self.term_b[..n], next_q, a, self.cfg.gamma, &mut self.targets_b[..n]);
+        let q = self.online_act.q(&cfg, n);
+        let d_q = &mut self.d_q[..n * a];
+        let mut loss = td_loss_and_grad(self.cfg.loss, q, &self.actions_b[..n], &self.targets_b[..n], d_q);
+        if let Some(&BcRegulariser { lambda, tau, .. }) = bc {
+            let teacher_q = self.teacher_act.q(&cfg, n);
+            loss += lambda * softmax_kl_and_grad(teacher_q, q, a, tau, lambda, d_q);
+        }
+        qnet_grad::backward(&cfg, &params, patches, n, &self.online_act, d_q, &mut self.grads, self.update_threads > 1);
+        Ok(loss)
     }
 
     /// The loss tensor of the first `n` transitions in the scratch buffers.
@@ -500,6 +610,11 @@ impl Dqn {
             self.one_hot.resize(n * a, 0.0);
             self.patches.resize(n * pl, 0.0);
             self.next_patches.resize(n * pl, 0.0);
+            self.online_act = Activations::new(&self.net_cfg, n);
+            self.target_act = Activations::new(&self.net_cfg, n);
+            self.teacher_act = Activations::new(&self.net_cfg, n);
+            self.grads = Gradients::new(&self.net_cfg, n);
+            self.d_q.resize(n * a, 0.0);
         }
         for (k, t) in batch.iter().enumerate() {
             assert!(t.action < a, "action {} out of range (actions {a})", t.action);
@@ -527,11 +642,7 @@ impl Dqn {
     /// One gradient step on the given transitions (not the replay buffer). Returns the loss before it.
     pub fn update_on(&mut self, batch: &[Transition<'_>]) -> Result<f32> {
         self.fill_scratch(batch);
-        let loss = self.scratch_loss(batch.len())?;
-        let value = loss.to_scalar::<f32>()?;
-        self.opt.backward_step(&loss)?;
-        self.updates += 1;
-        Ok(value)
+        self.gradient_step(batch.len())
     }
 
     /// Hard copy of the online network into the target network.
@@ -592,5 +703,61 @@ impl Dqn {
     /// Empties the replay buffer (memory kept).
     pub fn clear_replay(&mut self) {
         self.replay.clear();
+    }
+
+    /// Threads of a gradient step: 1, or 2 (the default on machines with two cores or more) to run the
+    /// target and online forward passes, and the hidden layer's two backward products, side by side. The
+    /// parameters after a step are the same either way.
+    pub fn set_update_threads(&mut self, threads: usize) {
+        self.update_threads = threads.clamp(1, 2);
+    }
+
+    pub fn update_threads(&self) -> usize {
+        self.update_threads
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The hand-written gradients of the whole update loss (TD under MSE and Huber, with and without the BC
+    /// term) equal candle's autograd of [`Dqn::loss_on`]'s loss on the same batch.
+    #[test]
+    fn hand_written_gradients_equal_candles_autograd_of_the_loss() {
+        let dev = Device::Cpu;
+        for (loss, with_bc) in [(TdLoss::Mse, false), (TdLoss::Huber { delta: 1.0 }, false), (TdLoss::Mse, true)] {
+            let cfg = DqnConfig { loss, ..DqnConfig::paper() };
+            let mut dqn = Dqn::new(cfg, [10, 10, 4], 3, 5).unwrap();
+            if with_bc {
+                let teacher = QNet::new(dqn.net_cfg, &mut Rng::new(9), &dev).unwrap();
+                dqn.set_bc(Some(BcRegulariser { teacher, lambda: 0.7, tau: 0.5, until_env_step: 1 })).unwrap();
+            }
+            let mut rng = Rng::new(3);
+            let obs: Vec<Vec<u8>> = (0..13).map(|_| (0..400).map(|_| (rng.uniform() < 0.3) as u8).collect()).collect();
+            let batch: Vec<Transition<'_>> = (0..12)
+                .map(|i| Transition {
+                    obs: &obs[i],
+                    action: i % 3,
+                    reward: (i % 4) as f32 - 1.0,
+                    next_obs: &obs[i + 1],
+                    terminated: i % 5 == 0,
+                })
+                .collect();
+            dqn.fill_scratch(&batch);
+            let n = batch.len();
+            let candle_loss = dqn.scratch_loss(n).unwrap();
+            let store = candle_loss.backward().unwrap();
+            let loss = dqn.gradients(n).unwrap();
+            let want = candle_loss.to_scalar::<f32>().unwrap();
+            assert!((loss - want).abs() <= 1e-5 * want.abs().max(1.0), "{loss:?}/{with_bc}: loss {loss} vs candle {want}");
+            for (var, got) in dqn.online.vars().iter().zip(dqn.grads.as_slices()) {
+                let want: Vec<f32> = store.get(var.as_tensor()).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+                let scale = want.iter().fold(0f32, |m, x| m.max(x.abs())).max(1e-3);
+                for (g, w) in got.iter().zip(&want) {
+                    assert!((g - w).abs() <= 2e-5 * scale + 1e-7, "{loss:?}/bc {with_bc}: gradient {g} vs candle {w}");
+                }
+            }
+        }
     }
 }

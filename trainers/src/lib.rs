@@ -2,7 +2,8 @@
 //! Q-value L2, adaptive warm-up selection and BC regularisation. It sits between the environments
 //! (`fame-envs`), whose observations it learns from, and the pipeline, which stores what it produces.
 //!
-//! Built so far: DQN for MinAtar ([`dqn`], [`nets`], [`replay`]) with the BC regulariser of the meta
+//! Built so far: DQN for MinAtar ([`dqn`], [`nets`], [`replay`]; its update's forward and backward passes written
+//! out in [`qnet_grad`]) with the BC regulariser of the meta
 //! warm-up; meta integration of Q-networks under KL or Q-value L2 ([`meta`]); the warm-up decision rules
 //! ([`warmup`]); SAC for Meta-World ([`sac`]) and the integration of its Gaussian meta actor under KL or
 //! Wasserstein ([`meta_policy`]); PPO for the ALE Atari modes (Nature CNN) and vector observations (MLP)
@@ -28,6 +29,7 @@ pub mod meta;
 pub mod meta_policy;
 pub mod nets;
 pub mod ppo;
+pub mod qnet_grad;
 pub mod replay;
 pub mod rng;
 pub mod sac;

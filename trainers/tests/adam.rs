@@ -134,3 +134,29 @@ fn variables_without_gradient_are_left_alone() {
     assert_eq!(values(&unused), vec![1.0, 2.0]);
     assert_ne!(values(&b), B0.to_vec());
 }
+
+#[test]
+fn steps_with_gradient_slices_equal_steps_with_the_gradient_store() {
+    let (w1, b1) = vars();
+    let (w2, b2) = vars();
+    let params = AdamParams { lr: 0.05, weight_decay: 0.01, ..AdamParams::default() };
+    let mut store_steps = Adam::new(vec![w1.clone(), b1.clone()], params).unwrap();
+    let mut slice_steps = Adam::new(vec![w2.clone(), b2.clone()], params).unwrap();
+    for _ in 0..3 {
+        store_steps.backward_step(&loss(&w1, &b1)).unwrap();
+        let grads = loss(&w2, &b2).backward().unwrap();
+        let g: Vec<Vec<f32>> =
+            [&w2, &b2].iter().map(|v| grads.get(v.as_tensor()).unwrap().flatten_all().unwrap().to_vec1().unwrap()).collect();
+        slice_steps.step_slices(&[&g[0], &g[1]]).unwrap();
+        for (a, b) in [(&w1, &w2), (&b1, &b2)] {
+            let bits = |v: &Var| values(v).iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(a), bits(b));
+        }
+    }
+    assert_eq!(slice_steps.step_count(), 3);
+    // A gradient list of the wrong length is refused, and nothing moves.
+    let before = values(&w2);
+    assert!(slice_steps.step_slices(&[&[0.0; 12]]).is_err());
+    assert_eq!(values(&w2), before);
+    assert_eq!(slice_steps.step_count(), 3);
+}

@@ -1,0 +1,366 @@
+//! The DQN update's network maths written out: the forward and backward passes of a [`QNet`] as explicit
+//! matrix products (the `gemm` crate, the kernels candle itself calls) into buffers allocated once, reading
+//! the parameters straight from the candle variables' storage.
+//!
+//! Why not candle's autograd: for this fixed three-layer network it allocates every activation and every
+//! gradient afresh at each update, sums gradients into its store element by element (~15% of a paper-network
+//! update in `perf`), and needs a transposed copy for the NCHW flatten. Written out, one update is nine
+//! matrix products and a few elementwise loops; [`Dqn`](crate::Dqn) uses it for every gradient step, and the
+//! tests below check it against candle's autograd on the same network.
+//!
+//! Layouts (all row-major): im2col patches `X (n*P, K)`, `K = C*9` ([`crate::nets::im2col_hwc`]); the
+//! flattened convolution output `flat (n, F*P)` in PyTorch's NCHW order (`f * P + p`); hidden `(n, H)`;
+//! Q-values `(n, A)`. Parameters in [`QNetConfig::parameter_shapes`] order and layout.
+
+use candle_core::{bail, CpuStorage, Layout, Result, Storage, StorageRef};
+
+use crate::nets::{QNet, QNetConfig};
+
+/// A matrix view of a slice: `rows x cols` with element `(i, j)` at `i * rs + j * cs`.
+#[derive(Clone, Copy)]
+struct View<'a> {
+    data: &'a [f32],
+    rows: usize,
+    cols: usize,
+    rs: usize,
+    cs: usize,
+}
+
+impl<'a> View<'a> {
+    /// The first `rows * cols` values of `data`, row-major.
+    fn rows(data: &'a [f32], rows: usize, cols: usize) -> Self {
+        assert!(data.len() >= rows * cols, "matrix view: {} values for {rows}x{cols}", data.len());
+        View { data, rows, cols, rs: cols, cs: 1 }
+    }
+
+    /// The transpose (no copy).
+    fn t(self) -> Self {
+        View { data: self.data, rows: self.cols, cols: self.rows, rs: self.cs, cs: self.rs }
+    }
+}
+
+/// `dst (m x n, row-major) = a (m x k) . b (k x n)`, or `dst += ...` when `accumulate`. One thread.
+fn matmul(dst: &mut [f32], a: View<'_>, b: View<'_>, accumulate: bool) {
+    let (m, k, n) = (a.rows, a.cols, b.cols);
+    assert_eq!(b.rows, k, "matmul: inner dimensions {k} and {}", b.rows);
+    assert!(dst.len() >= m * n, "matmul: destination of {} values for {m}x{n}", dst.len());
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        if !accumulate {
+            dst[..m * n].fill(0.0);
+        }
+        return;
+    }
+    for v in [&a, &b] {
+        assert!((v.rows - 1) * v.rs + (v.cols - 1) * v.cs < v.data.len(), "matmul: view past its slice");
+    }
+    // SAFETY: the asserts above keep every element the strides address inside its slice; `dst` is a unique
+    // borrow that does not alias the shared `a` and `b`.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            accumulate,
+            a.data.as_ptr(),
+            a.cs as isize,
+            a.rs as isize,
+            b.data.as_ptr(),
+            b.cs as isize,
+            b.rs as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        )
+    }
+}
+
+/// A network's parameters as slices, in [`QNetConfig::parameter_shapes`] order and layout.
+#[derive(Clone, Copy)]
+pub struct QParams<'a> {
+    pub conv_w: &'a [f32],
+    pub conv_b: &'a [f32],
+    pub fc_w: &'a [f32],
+    pub fc_b: &'a [f32],
+    pub head_w: &'a [f32],
+    pub head_b: &'a [f32],
+}
+
+/// Read locks on a [`QNet`]'s parameter storages, held while the update reads them (they must be dropped
+/// before the optimiser writes the parameters).
+pub struct ParamsRead<'a> {
+    guards: Vec<(StorageRef<'a>, &'a Layout)>,
+}
+
+impl<'a> ParamsRead<'a> {
+    pub fn of(net: &'a QNet) -> Self {
+        ParamsRead { guards: net.vars().iter().map(|v| v.as_tensor().storage_and_layout()).collect() }
+    }
+
+    pub fn params(&self) -> Result<QParams<'_>> {
+        let slice = |i: usize| -> Result<&[f32]> {
+            let (storage, layout) = &self.guards[i];
+            let Storage::Cpu(CpuStorage::F32(data)) = &**storage else { bail!("Q-network parameters must be f32 on the CPU") };
+            let Some((start, end)) = layout.contiguous_offsets() else { bail!("Q-network parameter {i} is not contiguous") };
+            Ok(&data[start..end])
+        };
+        Ok(QParams {
+            conv_w: slice(0)?,
+            conv_b: slice(1)?,
+            fc_w: slice(2)?,
+            fc_b: slice(3)?,
+            head_w: slice(4)?,
+            head_b: slice(5)?,
+        })
+    }
+}
+
+/// The activations of one forward pass over at most `capacity` samples (kept for the backward pass).
+pub struct Activations {
+    conv_t: Vec<f32>, // (F, n*P): the convolution before its bias, one gemm over all patches
+    flat: Vec<f32>,   // (n, F*P) after bias and ReLU
+    hidden: Vec<f32>, // (n, H) after bias and ReLU
+    q: Vec<f32>,      // (n, A)
+}
+
+impl Activations {
+    pub fn new(cfg: &QNetConfig, capacity: usize) -> Self {
+        Activations {
+            conv_t: vec![0.0; capacity * cfg.flat()],
+            flat: vec![0.0; capacity * cfg.flat()],
+            hidden: vec![0.0; capacity * cfg.hidden],
+            q: vec![0.0; capacity * cfg.actions],
+        }
+    }
+
+    fn capacity(&self, cfg: &QNetConfig) -> usize {
+        self.q.len() / cfg.actions
+    }
+
+    /// The Q-values `(n, A)` of the last forward pass over `n` samples.
+    pub fn q(&self, cfg: &QNetConfig, n: usize) -> &[f32] {
+        &self.q[..n * cfg.actions]
+    }
+}
+
+/// Forward pass over the im2col patches of `n` observations (`patches.len() >= n * P * K`).
+pub fn forward(cfg: &QNetConfig, p: &QParams<'_>, patches: &[f32], n: usize, act: &mut Activations) {
+    assert!(n <= act.capacity(cfg), "forward: {n} samples, activations for {}", act.capacity(cfg));
+    let (f, pos, k, hid, a) = (cfg.conv_channels, cfg.positions(), cfg.patch_len(), cfg.hidden, cfg.actions);
+    let fp = f * pos;
+    let x = View::rows(patches, n * pos, k);
+    matmul(&mut act.conv_t, View::rows(p.conv_w, f, k), x.t(), false);
+    // (F, n, P) -> (n, F, P) with bias and ReLU: the NCHW flatten.
+    for (c, &bias) in p.conv_b.iter().enumerate() {
+        let src = &act.conv_t[c * n * pos..(c + 1) * n * pos];
+        for (b, row) in src.chunks_exact(pos).enumerate() {
+            let dst = &mut act.flat[b * fp + c * pos..][..pos];
+            for (d, &s) in dst.iter_mut().zip(row) {
+                *d = (s + bias).max(0.0);
+            }
+        }
+    }
+    matmul(&mut act.hidden, View::rows(&act.flat, n, fp), View::rows(p.fc_w, hid, fp).t(), false);
+    for row in act.hidden[..n * hid].chunks_exact_mut(hid) {
+        for (h, &bias) in row.iter_mut().zip(p.fc_b) {
+            *h = (*h + bias).max(0.0);
+        }
+    }
+    matmul(&mut act.q, View::rows(&act.hidden, n, hid), View::rows(p.head_w, a, hid).t(), false);
+    for row in act.q[..n * a].chunks_exact_mut(a) {
+        for (q, &bias) in row.iter_mut().zip(p.head_b) {
+            *q += bias;
+        }
+    }
+}
+
+/// Parameter gradients (in [`QNetConfig::parameter_shapes`] order and layout) and the backward pass's scratch.
+pub struct Gradients {
+    pub conv_w: Vec<f32>,
+    pub conv_b: Vec<f32>,
+    pub fc_w: Vec<f32>,
+    pub fc_b: Vec<f32>,
+    pub head_w: Vec<f32>,
+    pub head_b: Vec<f32>,
+    d_hidden: Vec<f32>, // (n, H)
+    d_flat: Vec<f32>,   // (n, F*P)
+    d_conv_t: Vec<f32>, // (F, n*P)
+}
+
+impl Gradients {
+    pub fn new(cfg: &QNetConfig, capacity: usize) -> Self {
+        let sizes: Vec<usize> = cfg.parameter_shapes().iter().map(|(_, s)| s.iter().product()).collect();
+        Gradients {
+            conv_w: vec![0.0; sizes[0]],
+            conv_b: vec![0.0; sizes[1]],
+            fc_w: vec![0.0; sizes[2]],
+            fc_b: vec![0.0; sizes[3]],
+            head_w: vec![0.0; sizes[4]],
+            head_b: vec![0.0; sizes[5]],
+            d_hidden: vec![0.0; capacity * cfg.hidden],
+            d_flat: vec![0.0; capacity * cfg.flat()],
+            d_conv_t: vec![0.0; capacity * cfg.flat()],
+        }
+    }
+
+    /// The six gradients, in parameter order (for [`crate::adam::Adam::step_slices`]).
+    pub fn as_slices(&self) -> [&[f32]; 6] {
+        [&self.conv_w, &self.conv_b, &self.fc_w, &self.fc_b, &self.head_w, &self.head_b]
+    }
+}
+
+/// Runs `a` and `b`, side by side on a scoped thread when `parallel` (they are then joined before returning;
+/// a panic in either is resumed here). Blocking, not spinning: two updates oversubscribing two cores only
+/// take turns.
+pub fn join(parallel: bool, a: impl FnOnce() + Send, b: impl FnOnce()) {
+    if parallel {
+        std::thread::scope(|s| {
+            let handle = s.spawn(a);
+            b();
+            if let Err(panic) = handle.join() {
+                std::panic::resume_unwind(panic);
+            }
+        });
+    } else {
+        a();
+        b();
+    }
+}
+
+/// Back-propagates `d_q = dL/dQ (n, A)` through the network whose forward pass over `patches` left `act`,
+/// overwriting every gradient in `g` (the patches need none). With `parallel`, the hidden layer's two large
+/// products (weight gradient and input gradient) run side by side ([`join`]); the results are the same.
+#[allow(clippy::too_many_arguments)]
+pub fn backward(
+    cfg: &QNetConfig,
+    p: &QParams<'_>,
+    patches: &[f32],
+    n: usize,
+    act: &Activations,
+    d_q: &[f32],
+    g: &mut Gradients,
+    parallel: bool,
+) {
+    let (f, pos, k, hid, a) = (cfg.conv_channels, cfg.positions(), cfg.patch_len(), cfg.hidden, cfg.actions);
+    let fp = f * pos;
+    let d_q = View::rows(d_q, n, a);
+    let hidden = View::rows(&act.hidden, n, hid);
+    // Head: dW = dQ^T h, db = column sums of dQ, dh = dQ W (through the ReLU).
+    matmul(&mut g.head_w, d_q.t(), hidden, false);
+    column_sums(d_q.data, n, a, &mut g.head_b);
+    matmul(&mut g.d_hidden, d_q, View::rows(p.head_w, a, hid), false);
+    relu_mask(&mut g.d_hidden[..n * hid], &act.hidden[..n * hid]);
+    // Hidden layer: dW = dh^T flat, db = column sums of dh, dflat = dh W (through the ReLU).
+    let d_hidden = View::rows(&g.d_hidden, n, hid);
+    let (fc_w, d_flat) = (&mut g.fc_w, &mut g.d_flat);
+    join(
+        parallel,
+        || matmul(fc_w, d_hidden.t(), View::rows(&act.flat, n, fp), false),
+        || {
+            matmul(d_flat, d_hidden, View::rows(p.fc_w, hid, fp), false);
+            relu_mask(&mut d_flat[..n * fp], &act.flat[..n * fp]);
+        },
+    );
+    column_sums(&g.d_hidden, n, hid, &mut g.fc_b);
+    // Convolution: back to the (F, n*P) layout of the forward product, dW = dconv^T-layout . X, db = sums per channel.
+    for c in 0..f {
+        let dst = &mut g.d_conv_t[c * n * pos..(c + 1) * n * pos];
+        for (b, chunk) in dst.chunks_exact_mut(pos).enumerate() {
+            chunk.copy_from_slice(&g.d_flat[b * fp + c * pos..][..pos]);
+        }
+        g.conv_b[c] = dst.iter().sum();
+    }
+    matmul(&mut g.conv_w, View::rows(&g.d_conv_t, f, n * pos), View::rows(patches, n * pos, k), false);
+}
+
+fn column_sums(m: &[f32], rows: usize, cols: usize, out: &mut [f32]) {
+    out.fill(0.0);
+    for row in m[..rows * cols].chunks_exact(cols) {
+        for (o, &x) in out.iter_mut().zip(row) {
+            *o += x;
+        }
+    }
+}
+
+/// Zeroes the gradient where the ReLU's output was 0.
+fn relu_mask(grad: &mut [f32], out: &[f32]) {
+    for (g, &y) in grad.iter_mut().zip(out) {
+        if y <= 0.0 {
+            *g = 0.0;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use candle_core::{Device, Tensor};
+
+    use super::*;
+    use crate::nets::im2col_hwc;
+    use crate::rng::Rng;
+
+    fn close(got: &[f32], want: &[f32], what: &str) {
+        assert_eq!(got.len(), want.len(), "{what}: lengths");
+        let scale = want.iter().fold(0f32, |m, x| m.max(x.abs())).max(1e-3);
+        for (i, (g, w)) in got.iter().zip(want).enumerate() {
+            assert!((g - w).abs() <= 2e-5 * scale + 1e-6, "{what}[{i}]: {g} vs candle {w} (scale {scale})");
+        }
+    }
+
+    #[test]
+    fn forward_and_backward_equal_candles_autograd() {
+        let dev = Device::Cpu;
+        for (cfg, n) in [(QNetConfig::paper(10, 10, 7, 6), 9), (QNetConfig::minatar(10, 10, 4, 3), 5)] {
+            let mut rng = Rng::new(11);
+            let net = QNet::new(cfg, &mut rng, &dev).unwrap();
+            let obs: Vec<u8> = (0..n * cfg.obs_len()).map(|_| (rng.uniform() < 0.3) as u8).collect();
+            let mut patches = vec![0f32; n * cfg.positions() * cfg.patch_len()];
+            im2col_hwc(&cfg, &obs, n, &mut patches);
+            let d_q: Vec<f32> = (0..n * cfg.actions).map(|_| rng.normal() as f32).collect();
+
+            // candle: L = sum(Q * dQ), so dL/dQ = dQ.
+            let pt = Tensor::from_slice(&patches, (n * cfg.positions(), cfg.patch_len()), &dev).unwrap();
+            let q = net.forward_patches(&pt).unwrap();
+            let loss = (&q * Tensor::from_slice(&d_q, (n, cfg.actions), &dev).unwrap()).unwrap().sum_all().unwrap();
+            let store = loss.backward().unwrap();
+
+            let mut act = Activations::new(&cfg, n + 3); // capacity above n: only the first n rows count
+            let mut g = Gradients::new(&cfg, n + 3);
+            let read = ParamsRead::of(&net);
+            let p = read.params().unwrap();
+            forward(&cfg, &p, &patches, n, &mut act);
+            close(act.q(&cfg, n), &q.flatten_all().unwrap().to_vec1::<f32>().unwrap(), "Q");
+            backward(&cfg, &p, &patches, n, &act, &d_q, &mut g, false);
+            let single = g.as_slices().map(<[f32]>::to_vec);
+            backward(&cfg, &p, &patches, n, &act, &d_q, &mut g, true);
+            assert_eq!(single, g.as_slices().map(<[f32]>::to_vec), "two threads change the gradients");
+            for ((name, _), (var, got)) in cfg.parameter_shapes().iter().zip(net.vars().iter().zip(g.as_slices())) {
+                let want: Vec<f32> = store.get(var.as_tensor()).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+                close(got, &want, name);
+            }
+        }
+    }
+
+    #[test]
+    fn matmul_views_transpose_and_accumulate() {
+        // a = [[1, 2, 3], [4, 5, 6]], b = a^T: a a^T = [[14, 32], [32, 77]].
+        let a = [1.0f32, 2.0, 3.0, 4.0, 5.0, 6.0];
+        let mut dst = [1.0f32; 4];
+        matmul(&mut dst, View::rows(&a, 2, 3), View::rows(&a, 2, 3).t(), false);
+        assert_eq!(dst, [14.0, 32.0, 32.0, 77.0]);
+        matmul(&mut dst, View::rows(&a, 2, 3), View::rows(&a, 2, 3).t(), true);
+        assert_eq!(dst, [28.0, 64.0, 64.0, 154.0]);
+        // a^T a (3x3), first row [17, 22, 27].
+        let mut dst = [0.0f32; 9];
+        matmul(&mut dst, View::rows(&a, 2, 3).t(), View::rows(&a, 2, 3), false);
+        assert_eq!(dst[..3], [17.0, 22.0, 27.0]);
+    }
+}

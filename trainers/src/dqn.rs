@@ -251,11 +251,6 @@ fn log_sum_exp(row: &[f32], tau: f32) -> f64 {
     max + row.iter().map(|&x| ((x / tau) as f64 - max).exp()).sum::<f64>().ln()
 }
 
-/// Two update threads where the machine has two cores or more (the update's results do not depend on it).
-fn default_update_threads() -> usize {
-    std::thread::available_parallelism().map_or(1, |n| n.get().min(2))
-}
-
 pub(crate) fn argmax(q: &[f32]) -> usize {
     let mut best = 0;
     for (i, &x) in q.iter().enumerate() {
@@ -352,7 +347,7 @@ impl Dqn {
             teacher_act: Activations::new(&net_cfg, b),
             grads: Gradients::new(&net_cfg, b),
             d_q: vec![0.0; b * actions],
-            update_threads: default_update_threads(),
+            update_threads: crate::linalg::default_update_threads(),
             cfg,
             net_cfg,
             device,
@@ -528,7 +523,7 @@ impl Dqn {
         let teacher_params = teacher.as_ref().map(ParamsRead::params).transpose()?;
         let (target_act, online_act, teacher_act) = (&mut self.target_act, &mut self.online_act, &mut self.teacher_act);
         // The target network's pass on the next states beside the online (and teacher) passes on the states.
-        qnet_grad::join(
+        crate::linalg::join(
             self.update_threads > 1,
             || qnet_grad::forward(&cfg, &target_params, next_patches, n, target_act),
             || {

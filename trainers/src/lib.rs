@@ -24,6 +24,7 @@
 
 pub mod adam;
 pub mod dqn;
+pub(crate) mod linalg;
 pub mod export;
 pub mod meta;
 pub mod meta_policy;
@@ -33,6 +34,7 @@ pub mod qnet_grad;
 pub mod replay;
 pub mod rng;
 pub mod sac;
+pub(crate) mod sac_grad;
 pub mod warmup;
 
 pub use dqn::{BcRegulariser, Dqn, DqnConfig, Epsilon, NetPreset, TdLoss, Transition};

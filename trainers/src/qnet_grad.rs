@@ -12,76 +12,10 @@
 //! flattened convolution output `flat (n, F*P)` in PyTorch's NCHW order (`f * P + p`); hidden `(n, H)`;
 //! Q-values `(n, A)`. Parameters in [`QNetConfig::parameter_shapes`] order and layout.
 
-use candle_core::{bail, CpuStorage, Layout, Result, Storage, StorageRef};
+use candle_core::Result;
 
+use crate::linalg::{column_sums, join, matmul, relu_mask, VarsRead, View};
 use crate::nets::{QNet, QNetConfig};
-
-/// A matrix view of a slice: `rows x cols` with element `(i, j)` at `i * rs + j * cs`.
-#[derive(Clone, Copy)]
-struct View<'a> {
-    data: &'a [f32],
-    rows: usize,
-    cols: usize,
-    rs: usize,
-    cs: usize,
-}
-
-impl<'a> View<'a> {
-    /// The first `rows * cols` values of `data`, row-major.
-    fn rows(data: &'a [f32], rows: usize, cols: usize) -> Self {
-        assert!(data.len() >= rows * cols, "matrix view: {} values for {rows}x{cols}", data.len());
-        View { data, rows, cols, rs: cols, cs: 1 }
-    }
-
-    /// The transpose (no copy).
-    fn t(self) -> Self {
-        View { data: self.data, rows: self.cols, cols: self.rows, rs: self.cs, cs: self.rs }
-    }
-}
-
-/// `dst (m x n, row-major) = a (m x k) . b (k x n)`, or `dst += ...` when `accumulate`. One thread.
-fn matmul(dst: &mut [f32], a: View<'_>, b: View<'_>, accumulate: bool) {
-    let (m, k, n) = (a.rows, a.cols, b.cols);
-    assert_eq!(b.rows, k, "matmul: inner dimensions {k} and {}", b.rows);
-    assert!(dst.len() >= m * n, "matmul: destination of {} values for {m}x{n}", dst.len());
-    if m == 0 || n == 0 {
-        return;
-    }
-    if k == 0 {
-        if !accumulate {
-            dst[..m * n].fill(0.0);
-        }
-        return;
-    }
-    for v in [&a, &b] {
-        assert!((v.rows - 1) * v.rs + (v.cols - 1) * v.cs < v.data.len(), "matmul: view past its slice");
-    }
-    // SAFETY: the asserts above keep every element the strides address inside its slice; `dst` is a unique
-    // borrow that does not alias the shared `a` and `b`.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            1,
-            n as isize,
-            accumulate,
-            a.data.as_ptr(),
-            a.cs as isize,
-            a.rs as isize,
-            b.data.as_ptr(),
-            b.cs as isize,
-            b.rs as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        )
-    }
-}
 
 /// A network's parameters as slices, in [`QNetConfig::parameter_shapes`] order and layout.
 #[derive(Clone, Copy)]
@@ -96,30 +30,16 @@ pub struct QParams<'a> {
 
 /// Read locks on a [`QNet`]'s parameter storages, held while the update reads them (they must be dropped
 /// before the optimiser writes the parameters).
-pub struct ParamsRead<'a> {
-    guards: Vec<(StorageRef<'a>, &'a Layout)>,
-}
+pub struct ParamsRead<'a>(VarsRead<'a>);
 
 impl<'a> ParamsRead<'a> {
     pub fn of(net: &'a QNet) -> Self {
-        ParamsRead { guards: net.vars().iter().map(|v| v.as_tensor().storage_and_layout()).collect() }
+        ParamsRead(VarsRead::of(net.vars()))
     }
 
     pub fn params(&self) -> Result<QParams<'_>> {
-        let slice = |i: usize| -> Result<&[f32]> {
-            let (storage, layout) = &self.guards[i];
-            let Storage::Cpu(CpuStorage::F32(data)) = &**storage else { bail!("Q-network parameters must be f32 on the CPU") };
-            let Some((start, end)) = layout.contiguous_offsets() else { bail!("Q-network parameter {i} is not contiguous") };
-            Ok(&data[start..end])
-        };
-        Ok(QParams {
-            conv_w: slice(0)?,
-            conv_b: slice(1)?,
-            fc_w: slice(2)?,
-            fc_b: slice(3)?,
-            head_w: slice(4)?,
-            head_b: slice(5)?,
-        })
+        let s = |i| self.0.slice(i);
+        Ok(QParams { conv_w: s(0)?, conv_b: s(1)?, fc_w: s(2)?, fc_b: s(3)?, head_w: s(4)?, head_b: s(5)? })
     }
 }
 
@@ -217,27 +137,9 @@ impl Gradients {
     }
 }
 
-/// Runs `a` and `b`, side by side on a scoped thread when `parallel` (they are then joined before returning;
-/// a panic in either is resumed here). Blocking, not spinning: two updates oversubscribing two cores only
-/// take turns.
-pub fn join(parallel: bool, a: impl FnOnce() + Send, b: impl FnOnce()) {
-    if parallel {
-        std::thread::scope(|s| {
-            let handle = s.spawn(a);
-            b();
-            if let Err(panic) = handle.join() {
-                std::panic::resume_unwind(panic);
-            }
-        });
-    } else {
-        a();
-        b();
-    }
-}
-
 /// Back-propagates `d_q = dL/dQ (n, A)` through the network whose forward pass over `patches` left `act`,
 /// overwriting every gradient in `g` (the patches need none). With `parallel`, the hidden layer's two large
-/// products (weight gradient and input gradient) run side by side ([`join`]); the results are the same.
+/// products (weight gradient and input gradient) run side by side on two threads; the results are the same.
 #[allow(clippy::too_many_arguments)]
 pub fn backward(
     cfg: &QNetConfig,
@@ -251,11 +153,11 @@ pub fn backward(
 ) {
     let (f, pos, k, hid, a) = (cfg.conv_channels, cfg.positions(), cfg.patch_len(), cfg.hidden, cfg.actions);
     let fp = f * pos;
-    let d_q = View::rows(d_q, n, a);
     let hidden = View::rows(&act.hidden, n, hid);
     // Head: dW = dQ^T h, db = column sums of dQ, dh = dQ W (through the ReLU).
+    column_sums(d_q, n, a, &mut g.head_b);
+    let d_q = View::rows(d_q, n, a);
     matmul(&mut g.head_w, d_q.t(), hidden, false);
-    column_sums(d_q.data, n, a, &mut g.head_b);
     matmul(&mut g.d_hidden, d_q, View::rows(p.head_w, a, hid), false);
     relu_mask(&mut g.d_hidden[..n * hid], &act.hidden[..n * hid]);
     // Hidden layer: dW = dh^T flat, db = column sums of dh, dflat = dh W (through the ReLU).
@@ -279,24 +181,6 @@ pub fn backward(
         g.conv_b[c] = dst.iter().sum();
     }
     matmul(&mut g.conv_w, View::rows(&g.d_conv_t, f, n * pos), View::rows(patches, n * pos, k), false);
-}
-
-fn column_sums(m: &[f32], rows: usize, cols: usize, out: &mut [f32]) {
-    out.fill(0.0);
-    for row in m[..rows * cols].chunks_exact(cols) {
-        for (o, &x) in out.iter_mut().zip(row) {
-            *o += x;
-        }
-    }
-}
-
-/// Zeroes the gradient where the ReLU's output was 0.
-fn relu_mask(grad: &mut [f32], out: &[f32]) {
-    for (g, &y) in grad.iter_mut().zip(out) {
-        if y <= 0.0 {
-            *g = 0.0;
-        }
-    }
 }
 
 #[cfg(test)]
@@ -347,20 +231,5 @@ mod tests {
                 close(got, &want, name);
             }
         }
-    }
-
-    #[test]
-    fn matmul_views_transpose_and_accumulate() {
-        // a = [[1, 2, 3], [4, 5, 6]], b = a^T: a a^T = [[14, 32], [32, 77]].
-        let a = [1.0f32, 2.0, 3.0, 4.0, 5.0, 6.0];
-        let mut dst = [1.0f32; 4];
-        matmul(&mut dst, View::rows(&a, 2, 3), View::rows(&a, 2, 3).t(), false);
-        assert_eq!(dst, [14.0, 32.0, 32.0, 77.0]);
-        matmul(&mut dst, View::rows(&a, 2, 3), View::rows(&a, 2, 3).t(), true);
-        assert_eq!(dst, [28.0, 64.0, 64.0, 154.0]);
-        // a^T a (3x3), first row [17, 22, 27].
-        let mut dst = [0.0f32; 9];
-        matmul(&mut dst, View::rows(&a, 2, 3).t(), View::rows(&a, 2, 3), false);
-        assert_eq!(dst[..3], [17.0, 22.0, 27.0]);
     }
 }

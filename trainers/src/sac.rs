@@ -47,8 +47,10 @@ use fame_envs::{Env, Space};
 use serde::{Deserialize, Serialize};
 
 use crate::adam::{Adam, AdamParams};
+use crate::linalg::{join, Dense, VarsRead};
 use crate::nets::NamedParam;
 use crate::rng::Rng;
+use crate::sac_grad::{concat_rows, ActorLayers, CriticLayers, SacTapes};
 
 /// `0.5 * ln(2 pi)`.
 const HALF_LN_2PI: f64 = 0.918_938_533_204_672_7;
@@ -295,6 +297,31 @@ impl Linear {
     }
 }
 
+/// The layers as slices of the variables `read` holds (weight and bias of each layer, in order).
+fn dense_layers<'a, const K: usize>(layers: [&Linear; K], read: &'a VarsRead<'_>) -> Result<[Dense<'a>; K]> {
+    let mut out = Vec::with_capacity(K);
+    for (i, l) in layers.iter().enumerate() {
+        out.push(Dense { w: read.slice(2 * i)?, b: read.slice(2 * i + 1)?, inputs: l.inputs, outputs: l.outputs });
+    }
+    Ok(out.try_into().unwrap_or_else(|_| unreachable!("K layers")))
+}
+
+fn actor_layers<'a>(actor: &Actor, read: &'a VarsRead<'_>) -> Result<ActorLayers<'a>> {
+    dense_layers(actor.layers(), read)
+}
+
+fn critic_layers<'a>(critic: &Critic, read: &'a VarsRead<'_>) -> Result<CriticLayers<'a>> {
+    dense_layers(critic.layers(), read)
+}
+
+/// The written-out update's buffers, with one gradient per parameter of the critics and the actor.
+fn new_tapes(nets: &Nets) -> SacTapes {
+    let zeros = |vars: Vec<Var>| vars.iter().map(|v| vec![0.0; v.elem_count()]).collect::<Vec<_>>();
+    let mut critic_grads = zeros(nets.q1.vars());
+    critic_grads.extend(zeros(nets.q2.vars()));
+    SacTapes { critic_grads, actor_grads: zeros(nets.actor.vars()), ..SacTapes::default() }
+}
+
 fn named(prefix: &str, layers: &[&Linear]) -> Result<Vec<NamedParam>> {
     let mut out = Vec::new();
     for l in layers {
@@ -417,7 +444,11 @@ impl Actor {
 
     /// The variables, for an optimiser.
     pub fn vars(&self) -> Vec<Var> {
-        self.layers().iter().flat_map(|l| l.vars()).cloned().collect()
+        self.all_vars().cloned().collect()
+    }
+
+    fn all_vars(&self) -> impl Iterator<Item = &Var> {
+        self.layers().into_iter().flat_map(|l| l.vars())
     }
 
     /// `(mean, log_std)`, both `(n, A)`, of observations `(n, obs_dim)`; differentiable in the parameters.
@@ -465,7 +496,11 @@ impl Critic {
 
     /// The variables, for an optimiser.
     pub fn vars(&self) -> Vec<Var> {
-        self.layers().iter().flat_map(|l| l.vars()).cloned().collect()
+        self.all_vars().cloned().collect()
+    }
+
+    fn all_vars(&self) -> impl Iterator<Item = &Var> {
+        self.layers().into_iter().flat_map(|l| l.vars())
     }
 
     /// `Q(s, a)` as `(n,)` from `concat(obs, action)` rows `(n, obs_dim + act_dim)`.
@@ -486,14 +521,28 @@ impl Critic {
         Ok(())
     }
 
-    /// `self <- tau * online + (1 - tau) * self` ([`polyak_update`]).
+    /// `self <- tau * online + (1 - tau) * self` ([`polyak_update`]), in place.
     fn soft_update_from(&self, online: &Critic, tau: f32) -> Result<()> {
-        for (d, s) in self.layers().iter().flat_map(|l| l.vars()).zip(online.layers().iter().flat_map(|l| l.vars())) {
-            let mut t: Vec<f32> = d.as_tensor().flatten_all()?.to_vec1()?;
-            let o: Vec<f32> = s.as_tensor().flatten_all()?.to_vec1()?;
-            polyak_update(&mut t, &o, tau);
-            d.set(&Tensor::from_vec(t, d.as_tensor().shape(), d.device())?)?;
+        for (d, s) in self.all_vars().zip(online.all_vars()) {
+            d.as_tensor().inplace_op2(s.as_tensor(), &Polyak(tau))?;
         }
+        Ok(())
+    }
+}
+
+/// [`polyak_update`] of a variable's storage (the destination) towards another's (the source).
+struct Polyak(f32);
+
+impl candle_core::InplaceOp2 for Polyak {
+    fn name(&self) -> &'static str {
+        "fame-polyak"
+    }
+
+    fn cpu_fwd(&self, s1: &mut candle_core::CpuStorage, l1: &candle_core::Layout, s2: &candle_core::CpuStorage, l2: &candle_core::Layout) -> Result<()> {
+        use candle_core::{bail, CpuStorage};
+        let (CpuStorage::F32(t), CpuStorage::F32(o)) = (s1, s2) else { bail!("polyak: f32 only") };
+        let (Some((t0, t1)), Some((o0, o1))) = (l1.contiguous_offsets(), l2.contiguous_offsets()) else { bail!("polyak: contiguous only") };
+        polyak_update(&mut t[t0..t1], &o[o0..o1], self.0);
         Ok(())
     }
 }
@@ -648,6 +697,8 @@ pub struct Sac {
     eps_next: Vec<f32>,
     eps_cur: Vec<f32>,
     eps1: Vec<f32>,
+    tapes: SacTapes,
+    update_threads: usize,
 }
 
 struct Nets {
@@ -688,6 +739,8 @@ impl Sac {
             eps_next: vec![0.0; b * act_dim],
             eps_cur: vec![0.0; b * act_dim],
             eps1: vec![0.0; act_dim],
+            tapes: new_tapes(&nets),
+            update_threads: crate::linalg::default_update_threads(),
             cfg,
             obs_dim,
             act_dim,
@@ -853,6 +906,12 @@ impl Sac {
         self.replay.clear();
     }
 
+    /// Threads of an update: 1, or 2 (the default on two cores or more) to run the twin critics' passes side
+    /// by side. The parameters after an update are the same either way.
+    pub fn set_update_threads(&mut self, threads: usize) {
+        self.update_threads = threads.clamp(1, 2);
+    }
+
     fn fill_noise(&mut self, n: usize) {
         let k = n * self.act_dim;
         for e in self.eps_next[..k].iter_mut() {
@@ -875,7 +934,7 @@ impl Sac {
             self.term_b[k] = self.replay.terminated(i);
         }
         self.fill_noise(b);
-        self.scratch_update(b, true)
+        self.written_out_update(b)
     }
 
     fn fill_scratch(&mut self, batch: &[SacTransition<'_>]) {
@@ -911,7 +970,7 @@ impl Sac {
     pub fn update_on(&mut self, batch: &[SacTransition<'_>]) -> Result<SacLosses> {
         self.fill_scratch(batch);
         self.fill_noise(batch.len());
-        self.scratch_update(batch.len(), true)
+        self.written_out_update(batch.len())
     }
 
     /// The losses of the given transitions under the current networks, without any step, with the given
@@ -963,6 +1022,113 @@ impl Sac {
         }
         sac_td_targets(&self.rewards_b[..n], &self.term_b[..n], &q1, &q2, &log_prob, alpha, self.cfg.gamma, &mut self.targets_b[..n]);
         Ok(())
+    }
+
+    /// The update on the first `n` scratch transitions and noise, through the written-out passes of
+    /// [`crate::sac_grad`]: the same losses and steps as [`Sac::losses_on`]'s candle graph (critics, then
+    /// the actor against the updated critics, then the temperature, then the Polyak step).
+    fn written_out_update(&mut self, n: usize) -> Result<SacLosses> {
+        let (od, ad) = (self.obs_dim, self.act_dim);
+        let alpha = self.alpha()?;
+        let (lmin, lmax) = (self.actor.log_std_min, self.actor.log_std_max);
+        let parallel = self.update_threads > 1;
+        let t = &mut self.tapes;
+        t.grow_batch(n, od, ad);
+        let (obs, next_obs) = (&self.obs_b[..n * od], &self.next_b[..n * od]);
+        let (eps_next, eps_cur) = (&self.eps_next[..n * ad], &self.eps_cur[..n * ad]);
+        // TD targets: a' ~ pi(s'), the target critics' min at (s', a') (averaged with earlier tasks' critics).
+        {
+            let read = VarsRead::of(self.actor.all_vars());
+            t.actor.forward(&actor_layers(&self.actor, &read)?, next_obs, n, eps_next, lmin, lmax);
+        }
+        concat_rows(next_obs, od, &t.actor.action, ad, n, &mut t.next_x);
+        let mut sets = 0;
+        for (p1, p2) in std::iter::once((&self.q1_target, &self.q2_target)).chain(self.past_critics.iter().map(|(a, b)| (a, b))) {
+            let (r1, r2) = (VarsRead::of(p1.all_vars()), VarsRead::of(p2.all_vars()));
+            let (c1, c2) = (critic_layers(p1, &r1)?, critic_layers(p2, &r2)?);
+            let (tape1, tape2, x) = (&mut t.c1, &mut t.c2, &t.next_x);
+            join(parallel, || tape1.forward(&c1, x, n), || tape2.forward(&c2, x, n));
+            for (i, v) in t.next_v[..n].iter_mut().enumerate() {
+                let m = t.c1.q[i].min(t.c2.q[i]);
+                *v = if sets == 0 { m } else { *v + m };
+            }
+            sets += 1;
+        }
+        if sets > 1 {
+            t.next_v[..n].iter_mut().for_each(|v| *v /= sets as f32);
+        }
+        let v = &t.next_v[..n];
+        sac_td_targets(&self.rewards_b[..n], &self.term_b[..n], v, v, &t.actor.log_prob[..n], alpha, self.cfg.gamma, &mut self.targets_b[..n]);
+        // Critics: mean (Q_k(s, a) - y)^2 each.
+        concat_rows(obs, od, &self.act_b[..n * ad], ad, n, &mut t.x);
+        let critic = {
+            let (r1, r2) = (VarsRead::of(self.q1.all_vars()), VarsRead::of(self.q2.all_vars()));
+            let (c1, c2) = (critic_layers(&self.q1, &r1)?, critic_layers(&self.q2, &r2)?);
+            let (tape1, tape2, x) = (&mut t.c1, &mut t.c2, &t.x);
+            join(parallel, || tape1.forward(&c1, x, n), || tape2.forward(&c2, x, n));
+            let y = &self.targets_b[..n];
+            let mut loss = 0.0f64;
+            for (tape, d_q) in [(&t.c1, &mut t.d_q1), (&t.c2, &mut t.d_q2)] {
+                let mut sum = 0.0f64;
+                for i in 0..n {
+                    let d = tape.q[i] - y[i];
+                    sum += (d * d) as f64;
+                    d_q[i] = 2.0 * d / n as f32;
+                }
+                loss += sum / n as f64;
+            }
+            let (g1, g2) = t.critic_grads.split_at_mut(6);
+            let (tape1, tape2, x, d1, d2) = (&mut t.c1, &mut t.c2, &t.x, &t.d_q1, &t.d_q2);
+            join(parallel, || tape1.backward(&c1, x, n, d1, Some(g1), None), || tape2.backward(&c2, x, n, d2, Some(g2), None));
+            loss as f32
+        };
+        self.critic_opt.step_slices(&t.critic_grads.iter().map(Vec::as_slice).collect::<Vec<_>>())?;
+        // Actor: mean(alpha log pi(a|s) - min(Q1, Q2)(s, a)), a ~ pi(s), against the updated critics.
+        let (actor, mean_log_prob, mean_q) = {
+            let read = VarsRead::of(self.actor.all_vars());
+            let layers = actor_layers(&self.actor, &read)?;
+            t.actor.forward(&layers, obs, n, eps_cur, lmin, lmax);
+            concat_rows(obs, od, &t.actor.action, ad, n, &mut t.xa);
+            let (r1, r2) = (VarsRead::of(self.q1.all_vars()), VarsRead::of(self.q2.all_vars()));
+            let (c1, c2) = (critic_layers(&self.q1, &r1)?, critic_layers(&self.q2, &r2)?);
+            let (tape1, tape2, x) = (&mut t.c1, &mut t.c2, &t.xa);
+            join(parallel, || tape1.forward(&c1, x, n), || tape2.forward(&c2, x, n));
+            let (mut loss, mut sum_lp, mut sum_q) = (0.0f64, 0.0f64, 0.0f64);
+            let share = 1.0 / n as f32;
+            for i in 0..n {
+                let (q1, q2) = (t.c1.q[i], t.c2.q[i]);
+                let q = q1.min(q2);
+                let lp = t.actor.log_prob[i];
+                loss += (lp * alpha - q) as f64;
+                sum_lp += lp as f64;
+                sum_q += q as f64;
+                // dL/dq = -1/n to the critic that gave the minimum (half each on a tie, as candle's `minimum`).
+                let (w1, w2) = if q1 < q2 { (1.0, 0.0) } else if q2 < q1 { (0.0, 1.0) } else { (0.5, 0.5) };
+                t.d_q1[i] = -share * w1;
+                t.d_q2[i] = -share * w2;
+            }
+            let (tape1, tape2, x, d1, d2, dx1, dx2) = (&mut t.c1, &mut t.c2, &t.xa, &t.d_q1, &t.d_q2, &mut t.d_x1, &mut t.d_x2);
+            join(parallel, || tape1.backward(&c1, x, n, d1, None, Some(&mut dx1[..])), || tape2.backward(&c2, x, n, d2, None, Some(&mut dx2[..])));
+            let w = od + ad;
+            for i in 0..n {
+                for j in 0..ad {
+                    t.d_action[i * ad + j] = t.d_x1[i * w + od + j] + t.d_x2[i * w + od + j];
+                }
+            }
+            t.actor.backward(&layers, obs, n, eps_cur, &t.d_action, alpha * share, lmin, lmax, &mut t.actor_grads);
+            ((loss / n as f64) as f32, (sum_lp / n as f64) as f32, (sum_q / n as f64) as f32)
+        };
+        self.actor_opt.step_slices(&t.actor_grads.iter().map(Vec::as_slice).collect::<Vec<_>>())?;
+        // Temperature: -log_alpha (mean log pi + H), whose gradient is the constant c.
+        let c = -(mean_log_prob as f64 + self.target_entropy);
+        let log_alpha = self.log_alpha.as_tensor().to_vec1::<f32>()?[0];
+        let alpha_loss = log_alpha * c as f32;
+        if self.cfg.learn_alpha {
+            self.alpha_opt.step_slices(&[&[c as f32]])?;
+        }
+        self.soft_update_targets()?;
+        self.updates += 1;
+        Ok(SacLosses { critic, actor, alpha_loss, alpha, log_prob: mean_log_prob, q: mean_q })
     }
 
     /// The update (or, without `step`, only its losses) on the first `n` scratch transitions and noise.
@@ -1131,5 +1297,74 @@ impl Sac {
         self.q2_target = nets.q2_target;
         self.log_alpha.set(&Tensor::new(&[self.cfg.initial_alpha.ln() as f32], &self.device)?)?;
         self.reset_optimizers()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn batch_data(n: usize, od: usize, ad: usize, seed: u64) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        let mut rng = Rng::new(seed);
+        let obs = (0..(n + 1) * od).map(|_| rng.normal() as f32).collect();
+        let act = (0..n * ad).map(|_| (rng.uniform() * 2.0 - 1.0) as f32).collect();
+        let rew = (0..n).map(|_| rng.normal() as f32).collect();
+        (obs, act, rew)
+    }
+
+    fn all_values(sac: &Sac) -> Vec<(String, Vec<f32>)> {
+        let mut p = sac.parameters().unwrap();
+        p.extend(sac.target_parameters().unwrap());
+        p.into_iter().map(|p| (p.name, p.data)).collect()
+    }
+
+    /// Three updates through the written-out passes leave every parameter (actor, critics, targets,
+    /// temperature) where three updates through candle's autograd graph leave them, with the same losses;
+    /// with the Average baseline's earlier critics too, and with one or two update threads.
+    #[test]
+    fn written_out_update_equals_candles_autograd_update() {
+        let (od, ad, n) = (7, 3, 10);
+        let cfg = SacConfig { hidden: 16, batch_size: n, ..SacConfig::paper() };
+        let (obs, act, rew) = batch_data(n, od, ad, 4);
+        let batch: Vec<SacTransition<'_>> = (0..n)
+            .map(|i| SacTransition {
+                obs: &obs[i * od..(i + 1) * od],
+                action: &act[i * ad..(i + 1) * ad],
+                reward: rew[i],
+                next_obs: &obs[(i + 1) * od..(i + 2) * od],
+                terminated: i % 4 == 0,
+            })
+            .collect();
+        for (past, threads) in [(false, 1), (true, 2)] {
+            let (mut ours, mut theirs) = (Sac::new(cfg.clone(), od, ad, 3).unwrap(), Sac::new(cfg.clone(), od, ad, 3).unwrap());
+            ours.set_update_threads(threads);
+            if past {
+                let earlier = Sac::new(cfg.clone(), od, ad, 8).unwrap().parameters().unwrap();
+                ours.set_past_critics(std::slice::from_ref(&earlier)).unwrap();
+                theirs.set_past_critics(&[earlier]).unwrap();
+            }
+            for step in 0..3 {
+                let a = ours.update_on(&batch).unwrap();
+                theirs.fill_scratch(&batch);
+                theirs.fill_noise(n);
+                let b = theirs.scratch_update(n, true).unwrap();
+                for (x, y, what) in [
+                    (a.critic, b.critic, "critic"),
+                    (a.actor, b.actor, "actor"),
+                    (a.alpha_loss, b.alpha_loss, "alpha loss"),
+                    (a.alpha, b.alpha, "alpha"),
+                    (a.log_prob, b.log_prob, "log prob"),
+                    (a.q, b.q, "q"),
+                ] {
+                    assert!((x - y).abs() <= 1e-4 * y.abs().max(1.0), "step {step} {what}: {x} vs candle {y}");
+                }
+                for ((name, x), (_, y)) in all_values(&ours).iter().zip(all_values(&theirs)) {
+                    for (u, v) in x.iter().zip(&y) {
+                        assert!((u - v).abs() <= 1e-5 * v.abs().max(1.0), "past {past}, step {step}, {name}: {u} vs candle {v}");
+                    }
+                }
+            }
+            assert!(all_values(&ours) != all_values(&Sac::new(cfg.clone(), od, ad, 3).unwrap()), "the updates moved nothing");
+        }
     }
 }

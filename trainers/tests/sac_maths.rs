@@ -471,8 +471,15 @@ fn eval_toy(sac: &Sac) -> f32 {
 #[test]
 #[ignore]
 fn bench_update_paper_size() {
+    for threads in [1, 2] {
+        bench_update_with_threads(threads);
+    }
+}
+
+fn bench_update_with_threads(threads: usize) {
     let cfg = SacConfig { replay_capacity: 2_000, learning_starts: 256, ..SacConfig::paper() };
     let mut sac = Sac::new(cfg, 39, 4, 0).unwrap();
+    sac.set_update_threads(threads);
     let mut rng = Rng::new(1);
     let mut o: Vec<f32> = (0..39).map(|_| rng.normal() as f32).collect();
     for _ in 0..300 {
@@ -492,7 +499,7 @@ fn bench_update_paper_size() {
         sac.sample_action(&o).unwrap();
     }
     let act_us = t.elapsed().as_secs_f64() * 1e6 / n as f64;
-    println!("SAC paper update (batch 256, obs 39, act 4): {ms:.2} ms per update; sampled action {act_us:.0} us");
+    println!("SAC paper update (batch 256, obs 39, act 4), {threads} update thread(s): {ms:.2} ms per update; sampled action {act_us:.0} us");
 }
 
 #[test]

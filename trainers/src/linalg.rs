@@ -1,0 +1,186 @@
+//! The few dense-algebra pieces the written-out backward passes share ([`crate::qnet_grad`] for DQN,
+//! [`crate::sac_grad`] for SAC): a strided matrix view, one-thread `gemm` products into given buffers, and a
+//! two-way join on scoped threads.
+
+use candle_core::{bail, CpuStorage, Layout, Result, Storage, StorageRef, Var};
+
+/// Read locks on variables' storages, held while a written-out pass reads the parameters as slices (drop them
+/// before an optimiser writes the parameters).
+pub(crate) struct VarsRead<'a> {
+    guards: Vec<(StorageRef<'a>, &'a Layout)>,
+}
+
+impl<'a> VarsRead<'a> {
+    pub(crate) fn of(vars: impl IntoIterator<Item = &'a Var>) -> Self {
+        VarsRead { guards: vars.into_iter().map(|v| v.as_tensor().storage_and_layout()).collect() }
+    }
+
+    /// The contiguous `f32` values of the `i`-th variable.
+    pub(crate) fn slice(&self, i: usize) -> Result<&[f32]> {
+        let (storage, layout) = &self.guards[i];
+        let Storage::Cpu(CpuStorage::F32(data)) = &**storage else { bail!("parameters must be f32 on the CPU") };
+        let Some((start, end)) = layout.contiguous_offsets() else { bail!("parameter {i} is not contiguous") };
+        Ok(&data[start..end])
+    }
+}
+
+/// A matrix view of a slice: `rows x cols` with element `(i, j)` at `i * rs + j * cs`.
+#[derive(Clone, Copy)]
+pub(crate) struct View<'a> {
+    data: &'a [f32],
+    rows: usize,
+    cols: usize,
+    rs: usize,
+    cs: usize,
+}
+
+impl<'a> View<'a> {
+    /// The first `rows * cols` values of `data`, row-major.
+    pub(crate) fn rows(data: &'a [f32], rows: usize, cols: usize) -> Self {
+        assert!(data.len() >= rows * cols, "matrix view: {} values for {rows}x{cols}", data.len());
+        View { data, rows, cols, rs: cols, cs: 1 }
+    }
+
+    /// The transpose (no copy).
+    pub(crate) fn t(self) -> Self {
+        View { data: self.data, rows: self.cols, cols: self.rows, rs: self.cs, cs: self.rs }
+    }
+}
+
+/// `dst (m x n, row-major) = a (m x k) . b (k x n)`, or `dst += ...` when `accumulate`. One thread.
+pub(crate) fn matmul(dst: &mut [f32], a: View<'_>, b: View<'_>, accumulate: bool) {
+    let (m, k, n) = (a.rows, a.cols, b.cols);
+    assert_eq!(b.rows, k, "matmul: inner dimensions {k} and {}", b.rows);
+    assert!(dst.len() >= m * n, "matmul: destination of {} values for {m}x{n}", dst.len());
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        if !accumulate {
+            dst[..m * n].fill(0.0);
+        }
+        return;
+    }
+    for v in [&a, &b] {
+        assert!((v.rows - 1) * v.rs + (v.cols - 1) * v.cs < v.data.len(), "matmul: view past its slice");
+    }
+    // SAFETY: the asserts above keep every element the strides address inside its slice; `dst` is a unique
+    // borrow that does not alias the shared `a` and `b`.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            accumulate,
+            a.data.as_ptr(),
+            a.cs as isize,
+            a.rs as isize,
+            b.data.as_ptr(),
+            b.cs as isize,
+            b.rs as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        )
+    }
+}
+
+/// Runs `a` and `b`, side by side on a scoped thread when `parallel` (they are then joined before returning;
+/// a panic in either is resumed here). Blocking, not spinning: two updates oversubscribing two cores only
+/// take turns.
+pub(crate) fn join(parallel: bool, a: impl FnOnce() + Send, b: impl FnOnce()) {
+    if parallel {
+        std::thread::scope(|s| {
+            let handle = s.spawn(a);
+            b();
+            if let Err(panic) = handle.join() {
+                std::panic::resume_unwind(panic);
+            }
+        });
+    } else {
+        a();
+        b();
+    }
+}
+
+pub(crate) fn column_sums(m: &[f32], rows: usize, cols: usize, out: &mut [f32]) {
+    out.fill(0.0);
+    for row in m[..rows * cols].chunks_exact(cols) {
+        for (o, &x) in out.iter_mut().zip(row) {
+            *o += x;
+        }
+    }
+}
+
+/// Zeroes the gradient where the ReLU's output was 0.
+pub(crate) fn relu_mask(grad: &mut [f32], out: &[f32]) {
+    for (g, &y) in grad.iter_mut().zip(out) {
+        if y <= 0.0 {
+            *g = 0.0;
+        }
+    }
+}
+
+/// Two update threads where the machine has two cores or more (no update's result depends on it).
+pub(crate) fn default_update_threads() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get().min(2))
+}
+
+/// A dense layer's parameters as slices: the weight `(outputs, inputs)` row-major (PyTorch's layout) and the bias.
+#[derive(Clone, Copy)]
+pub(crate) struct Dense<'a> {
+    pub w: &'a [f32],
+    pub b: &'a [f32],
+    pub inputs: usize,
+    pub outputs: usize,
+}
+
+impl Dense<'_> {
+    /// `y (n, outputs) = x (n, inputs) W^T + b`, then the ReLU when `relu`.
+    pub(crate) fn forward(&self, x: &[f32], n: usize, y: &mut [f32], relu: bool) {
+        matmul(y, View::rows(x, n, self.inputs), View::rows(self.w, self.outputs, self.inputs).t(), false);
+        for row in y[..n * self.outputs].chunks_exact_mut(self.outputs) {
+            for (v, &b) in row.iter_mut().zip(self.b) {
+                *v = if relu { (*v + b).max(0.0) } else { *v + b };
+            }
+        }
+    }
+
+    /// The parameter gradients from `dy = dL/dy (n, outputs)` and the layer's input `x`: `dW = dy^T x`,
+    /// `db` the column sums of `dy`.
+    pub(crate) fn param_grads(&self, x: &[f32], n: usize, dy: &[f32], dw: &mut [f32], db: &mut [f32]) {
+        matmul(dw, View::rows(dy, n, self.outputs).t(), View::rows(x, n, self.inputs), false);
+        column_sums(dy, n, self.outputs, db);
+    }
+
+    /// The input gradient `dx = dy W (n, inputs)`, added to `dx` when `accumulate`.
+    pub(crate) fn input_grad(&self, n: usize, dy: &[f32], dx: &mut [f32], accumulate: bool) {
+        matmul(dx, View::rows(dy, n, self.outputs), View::rows(self.w, self.outputs, self.inputs), accumulate);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn matmul_views_transpose_and_accumulate() {
+        // a = [[1, 2, 3], [4, 5, 6]], b = a^T: a a^T = [[14, 32], [32, 77]].
+        let a = [1.0f32, 2.0, 3.0, 4.0, 5.0, 6.0];
+        let mut dst = [1.0f32; 4];
+        matmul(&mut dst, View::rows(&a, 2, 3), View::rows(&a, 2, 3).t(), false);
+        assert_eq!(dst, [14.0, 32.0, 32.0, 77.0]);
+        matmul(&mut dst, View::rows(&a, 2, 3), View::rows(&a, 2, 3).t(), true);
+        assert_eq!(dst, [28.0, 64.0, 64.0, 154.0]);
+        // a^T a (3x3), first row [17, 22, 27].
+        let mut dst = [0.0f32; 9];
+        matmul(&mut dst, View::rows(&a, 2, 3).t(), View::rows(&a, 2, 3), false);
+        assert_eq!(dst[..3], [17.0, 22.0, 27.0]);
+    }
+}

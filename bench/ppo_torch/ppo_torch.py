@@ -1,0 +1,101 @@
+"""PyTorch side of the PPO update-speed comparison (docs/BENCHMARKS.md): CleanRL's ppo_atari update with the
+paper's settings (Nature CNN, 8 envs x 128 steps, 4 epochs x 4 minibatches of 256, clip 0.1, clipped value
+loss, entropy 0.01, value 0.5, Adam lr 2.5e-4 eps 1e-5, gradient norm 0.5) on random (4, 84, 84) byte frames,
+timed the way `cargo run --release -p fame-trainers --example ppo_update_bench` times fame's.
+
+    bench/.venv-torch/bin/python bench/ppo_torch/ppo_torch.py [UPDATES] [--threads T]
+"""
+import argparse
+import time
+
+import numpy as np
+import torch
+import torch.nn as nn
+from torch.distributions.categorical import Categorical
+
+
+def layer_init(layer, std=np.sqrt(2), bias_const=0.0):
+    torch.nn.init.orthogonal_(layer.weight, std)
+    torch.nn.init.constant_(layer.bias, bias_const)
+    return layer
+
+
+class Agent(nn.Module):
+    def __init__(self, actions):
+        super().__init__()
+        self.network = nn.Sequential(
+            layer_init(nn.Conv2d(4, 32, 8, stride=4)), nn.ReLU(),
+            layer_init(nn.Conv2d(32, 64, 4, stride=2)), nn.ReLU(),
+            layer_init(nn.Conv2d(64, 64, 3, stride=1)), nn.ReLU(),
+            nn.Flatten(), layer_init(nn.Linear(64 * 7 * 7, 512)), nn.ReLU(),
+        )
+        self.actor = layer_init(nn.Linear(512, actions), std=0.01)
+        self.critic = layer_init(nn.Linear(512, 1), std=1)
+
+    def get_action_and_value(self, x, action=None):
+        hidden = self.network(x / 255.0)
+        probs = Categorical(logits=self.actor(hidden))
+        if action is None:
+            action = probs.sample()
+        return action, probs.log_prob(action), probs.entropy(), self.critic(hidden)
+
+
+def main():
+    p = argparse.ArgumentParser()
+    p.add_argument("updates", type=int, nargs="?", default=3)
+    p.add_argument("--threads", type=int, default=1)
+    a = p.parse_args()
+    torch.set_num_threads(a.threads)
+    torch.manual_seed(0)
+    rng = np.random.default_rng(1)
+    n_envs, n_steps, epochs, minibatch = 8, 128, 4, 256
+    batch = n_envs * n_steps
+    agent = Agent(3)
+    opt = torch.optim.Adam(agent.parameters(), lr=2.5e-4, eps=1e-5)
+    total = 0.0
+    for u in range(a.updates + 1):
+        obs = torch.from_numpy(rng.integers(0, 256, (batch, 4, 84, 84), dtype=np.uint8)).float()
+        with torch.no_grad():
+            actions, logprobs, _, values = agent.get_action_and_value(obs)
+        values = values.flatten()
+        rewards = torch.from_numpy((rng.random(batch) < 0.05).astype(np.float32))
+        t = time.perf_counter()
+        # GAE over (n_steps, n_envs), no episode ends, bootstrap 0 (as cheap as CleanRL's loop)
+        r, v = rewards.view(n_steps, n_envs), values.view(n_steps, n_envs)
+        adv = torch.zeros_like(r)
+        last = torch.zeros(n_envs)
+        for s in reversed(range(n_steps)):
+            nv = v[s + 1] if s + 1 < n_steps else torch.zeros(n_envs)
+            delta = r[s] + 0.99 * nv - v[s]
+            last = delta + 0.99 * 0.95 * last
+            adv[s] = last
+        b_adv, b_ret = adv.flatten(), (adv + v).flatten()
+        inds = np.arange(batch)
+        for _ in range(epochs):
+            rng.shuffle(inds)
+            for start in range(0, batch, minibatch):
+                mb = inds[start:start + minibatch]
+                _, newlogprob, entropy, newvalue = agent.get_action_and_value(obs[mb], actions[mb])
+                ratio = (newlogprob - logprobs[mb]).exp()
+                mb_adv = b_adv[mb]
+                mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std() + 1e-8)
+                pg_loss = torch.max(-mb_adv * ratio, -mb_adv * torch.clamp(ratio, 0.9, 1.1)).mean()
+                newvalue = newvalue.view(-1)
+                v_unclipped = (newvalue - b_ret[mb]) ** 2
+                v_clipped = values[mb] + torch.clamp(newvalue - values[mb], -0.1, 0.1)
+                v_loss = 0.5 * torch.max(v_unclipped, (v_clipped - b_ret[mb]) ** 2).mean()
+                loss = pg_loss - 0.01 * entropy.mean() + 0.5 * v_loss
+                opt.zero_grad()
+                loss.backward()
+                nn.utils.clip_grad_norm_(agent.parameters(), 0.5)
+                opt.step()
+        s = time.perf_counter() - t
+        if u > 0:
+            total += s
+    per = total / a.updates
+    gflop = 2 * 9.34e6 * 3 * 4 * 1024 / 1e9
+    print(f"torch PPO update (Nature CNN, 8x128 steps, 4 epochs x 4 minibatches, {a.threads} thread(s)): {per:.2f} s per update, {gflop / per:.1f} GFLOP/s")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,42 @@
+//! Update-only speed of PPO with the paper's Atari settings (not part of the test run): fills each rollout
+//! (8 environments x 128 steps) with random (4, 84, 84) byte frames, actions sampled by the policy and random
+//! rewards, and times `Ppo::update` (GAE, then 4 epochs x 4 minibatches of 256 through the Nature CNN, Adam,
+//! gradient clipping), as `bench/ppo_torch/ppo_torch.py UPDATES` does for PyTorch (CleanRL's update).
+//!
+//! `cargo run --release -p fame-trainers --example ppo_update_bench -- [UPDATES]` (default 3).
+
+use std::time::Instant;
+
+use fame_envs::ObsRef;
+use fame_trainers::rng::Rng;
+use fame_trainers::{Ppo, PpoConfig};
+
+fn main() {
+    fame_trainers::init_threads();
+    let updates: usize = std::env::args().nth(1).map(|s| s.parse().expect("UPDATES")).unwrap_or(3);
+    let cfg = PpoConfig::paper();
+    let (n, frame) = (cfg.n_envs, 4 * 84 * 84);
+    let mut ppo = Ppo::new(cfg.clone(), &[4, 84, 84], 3, 0).unwrap();
+    let mut rng = Rng::new(1);
+    let mut obs = vec![0u8; n * frame];
+    let starts = vec![false; n];
+    let mut total = 0.0;
+    for u in 0..=updates {
+        for _ in 0..cfg.n_steps {
+            obs.iter_mut().for_each(|x| *x = (rng.below(256)) as u8);
+            let act = ppo.act(ObsRef::U8(&obs), n).unwrap();
+            let rewards: Vec<f32> = (0..n).map(|_| (rng.uniform() < 0.05) as u8 as f32).collect();
+            ppo.store(ObsRef::U8(&obs), &starts, &act, &rewards).unwrap();
+        }
+        let t = Instant::now();
+        ppo.update(ObsRef::U8(&obs), &starts).unwrap();
+        let s = t.elapsed().as_secs_f64();
+        if u > 0 {
+            total += s; // the first update is a warm-up
+        }
+    }
+    let per = total / updates as f64;
+    // Nature CNN forward on (4, 84, 84): 9.34M multiply-adds; backward counted as 2x forward; 4 epochs x 1,024 samples.
+    let gflop = 2.0 * 9.34e6 * 3.0 * 4.0 * 1024.0 / 1e9;
+    println!("fame PPO update (Nature CNN, 8x128 steps, 4 epochs x 4 minibatches): {per:.2} s per update, {:.1} GFLOP/s ({gflop:.0} GFLOP)", gflop / per);
+}

@@ -14,7 +14,7 @@
 
 use candle_core::Result;
 
-use crate::linalg::{column_sums, join, matmul, relu_mask, VarsRead, View};
+use crate::linalg::{join, matmul, relu_mask, Dense, VarsRead, View};
 use crate::nets::{QNet, QNetConfig};
 
 /// A network's parameters as slices, in [`QNetConfig::parameter_shapes`] order and layout.
@@ -26,6 +26,16 @@ pub struct QParams<'a> {
     pub fc_b: &'a [f32],
     pub head_w: &'a [f32],
     pub head_b: &'a [f32],
+}
+
+impl QParams<'_> {
+    /// The hidden and head layers as dense layers.
+    fn dense(&self, cfg: &QNetConfig) -> (Dense<'_>, Dense<'_>) {
+        (
+            Dense { w: self.fc_w, b: self.fc_b, inputs: cfg.flat(), outputs: cfg.hidden },
+            Dense { w: self.head_w, b: self.head_b, inputs: cfg.hidden, outputs: cfg.actions },
+        )
+    }
 }
 
 /// Read locks on a [`QNet`]'s parameter storages, held while the update reads them (they must be dropped
@@ -74,7 +84,7 @@ impl Activations {
 /// Forward pass over the im2col patches of `n` observations (`patches.len() >= n * P * K`).
 pub fn forward(cfg: &QNetConfig, p: &QParams<'_>, patches: &[f32], n: usize, act: &mut Activations) {
     assert!(n <= act.capacity(cfg), "forward: {n} samples, activations for {}", act.capacity(cfg));
-    let (f, pos, k, hid, a) = (cfg.conv_channels, cfg.positions(), cfg.patch_len(), cfg.hidden, cfg.actions);
+    let (f, pos, k) = (cfg.conv_channels, cfg.positions(), cfg.patch_len());
     let fp = f * pos;
     let x = View::rows(patches, n * pos, k);
     matmul(&mut act.conv_t, View::rows(p.conv_w, f, k), x.t(), false);
@@ -88,18 +98,9 @@ pub fn forward(cfg: &QNetConfig, p: &QParams<'_>, patches: &[f32], n: usize, act
             }
         }
     }
-    matmul(&mut act.hidden, View::rows(&act.flat, n, fp), View::rows(p.fc_w, hid, fp).t(), false);
-    for row in act.hidden[..n * hid].chunks_exact_mut(hid) {
-        for (h, &bias) in row.iter_mut().zip(p.fc_b) {
-            *h = (*h + bias).max(0.0);
-        }
-    }
-    matmul(&mut act.q, View::rows(&act.hidden, n, hid), View::rows(p.head_w, a, hid).t(), false);
-    for row in act.q[..n * a].chunks_exact_mut(a) {
-        for (q, &bias) in row.iter_mut().zip(p.head_b) {
-            *q += bias;
-        }
-    }
+    let (fc, head) = p.dense(cfg);
+    fc.forward(&act.flat, n, &mut act.hidden, true);
+    head.forward(&act.hidden, n, &mut act.q, false);
 }
 
 /// Parameter gradients (in [`QNetConfig::parameter_shapes`] order and layout) and the backward pass's scratch.
@@ -151,27 +152,22 @@ pub fn backward(
     g: &mut Gradients,
     parallel: bool,
 ) {
-    let (f, pos, k, hid, a) = (cfg.conv_channels, cfg.positions(), cfg.patch_len(), cfg.hidden, cfg.actions);
+    let (f, pos, k, hid) = (cfg.conv_channels, cfg.positions(), cfg.patch_len(), cfg.hidden);
     let fp = f * pos;
-    let hidden = View::rows(&act.hidden, n, hid);
-    // Head: dW = dQ^T h, db = column sums of dQ, dh = dQ W (through the ReLU).
-    column_sums(d_q, n, a, &mut g.head_b);
-    let d_q = View::rows(d_q, n, a);
-    matmul(&mut g.head_w, d_q.t(), hidden, false);
-    matmul(&mut g.d_hidden, d_q, View::rows(p.head_w, a, hid), false);
+    let (fc, head) = p.dense(cfg);
+    // Head, then the hidden layer (its weight and input gradients side by side), each through its ReLU.
+    head.param_grads(&act.hidden, n, d_q, &mut g.head_w, &mut g.head_b);
+    head.input_grad(n, d_q, &mut g.d_hidden, false);
     relu_mask(&mut g.d_hidden[..n * hid], &act.hidden[..n * hid]);
-    // Hidden layer: dW = dh^T flat, db = column sums of dh, dflat = dh W (through the ReLU).
-    let d_hidden = View::rows(&g.d_hidden, n, hid);
-    let (fc_w, d_flat) = (&mut g.fc_w, &mut g.d_flat);
+    let (d_hidden, fc_w, fc_b, d_flat) = (&g.d_hidden, &mut g.fc_w, &mut g.fc_b, &mut g.d_flat);
     join(
         parallel,
-        || matmul(fc_w, d_hidden.t(), View::rows(&act.flat, n, fp), false),
+        || fc.param_grads(&act.flat, n, d_hidden, fc_w, fc_b),
         || {
-            matmul(d_flat, d_hidden, View::rows(p.fc_w, hid, fp), false);
+            fc.input_grad(n, d_hidden, d_flat, false);
             relu_mask(&mut d_flat[..n * fp], &act.flat[..n * fp]);
         },
     );
-    column_sums(&g.d_hidden, n, hid, &mut g.fc_b);
     // Convolution: back to the (F, n*P) layout of the forward product, dW = dconv^T-layout . X, db = sums per channel.
     for c in 0..f {
         let dst = &mut g.d_conv_t[c * n * pos..(c + 1) * n * pos];

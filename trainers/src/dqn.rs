@@ -324,7 +324,7 @@ impl Dqn {
         let target = QNet::new(net_cfg, &mut init_rng, &device)?;
         target.copy_from(&online)?;
         let opt = Self::make_optimizer(&cfg, &online)?;
-        let replay = ReplayBuffer::new(cfg.replay_capacity, net_cfg.obs_len(), seeds.next_u64());
+        let replay = ReplayBuffer::new(cfg.replay_capacity, net_cfg.obs_len(), 1, seeds.next_u64());
         let rng = Rng::new(seeds.next_u64());
         let b = cfg.batch_size;
         let ol = net_cfg.obs_len();
@@ -463,7 +463,7 @@ impl Dqn {
     /// `terminated` is the environment's `terminated` only (never `truncated`). Returns the loss of
     /// the update made at this step, if any.
     pub fn observe(&mut self, obs: &[u8], action: usize, reward: f32, next_obs: &[u8], terminated: bool) -> Result<Option<f32>> {
-        self.replay.push(obs, action as u32, reward, next_obs, terminated);
+        self.replay.push(obs, &[action as u32], reward, next_obs, terminated);
         self.env_steps += 1;
         let mut loss = None;
         let ready = self.replay.len() >= self.cfg.batch_size.max(self.cfg.learning_starts);
@@ -479,7 +479,7 @@ impl Dqn {
     /// Stores a transition in the replay buffer without counting an environment step or updating (the
     /// warm-up's evaluation steps, which go into the new task's buffer).
     pub fn remember(&mut self, obs: &[u8], action: usize, reward: f32, next_obs: &[u8], terminated: bool) {
-        self.replay.push(obs, action as u32, reward, next_obs, terminated);
+        self.replay.push(obs, &[action as u32], reward, next_obs, terminated);
     }
 
     /// One gradient step on a batch drawn from the replay buffer. Returns the loss before the step.
@@ -490,7 +490,7 @@ impl Dqn {
         for (k, &i) in self.idx.iter().enumerate() {
             self.obs_b[k * ol..(k + 1) * ol].copy_from_slice(self.replay.obs(i));
             self.next_b[k * ol..(k + 1) * ol].copy_from_slice(self.replay.next_obs(i));
-            self.actions_b[k] = self.replay.action(i) as usize;
+            self.actions_b[k] = self.replay.action(i)[0] as usize;
             self.rewards_b[k] = self.replay.reward(i);
             self.term_b[k] = self.replay.terminated(i);
         }

@@ -40,7 +40,7 @@ pub mod warmup;
 pub use dqn::{BcRegulariser, Dqn, DqnConfig, Epsilon, NetPreset, TdLoss, Transition};
 pub use nets::{NamedParam, QNet, QNetConfig};
 pub use ppo::{Act, Ppo, PpoBc, PpoConfig, PpoNetwork, PpoStats, Rollout};
-pub use replay::ReplayBuffer;
+pub use replay::{ContinuousReplay, Replay, ReplayBuffer};
 pub use sac::{Sac, SacConfig, SacLosses, SacTransition};
 
 /// Sets `RAYON_NUM_THREADS=1` and `CANDLE_NUM_THREADS=1` for the variables that are unset, once per

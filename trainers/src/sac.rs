@@ -49,6 +49,7 @@ use serde::{Deserialize, Serialize};
 use crate::adam::{Adam, AdamParams};
 use crate::linalg::{join, Dense, VarsRead};
 use crate::nets::NamedParam;
+pub use crate::replay::ContinuousReplay;
 use crate::rng::Rng;
 use crate::sac_grad::{concat_rows, ActorLayers, CriticLayers, SacTapes};
 
@@ -544,93 +545,6 @@ impl candle_core::InplaceOp2 for Polyak {
         let (Some((t0, t1)), Some((o0, o1))) = (l1.contiguous_offsets(), l2.contiguous_offsets()) else { bail!("polyak: contiguous only") };
         polyak_update(&mut t[t0..t1], &o[o0..o1], self.0);
         Ok(())
-    }
-}
-
-// ---------------------------------------------------------------------------------------------------
-// Replay.
-
-/// A preallocated replay buffer of f32 observations and actions (all memory allocated by `new`; `push`
-/// and `sample_indices` allocate nothing; the oldest transition is overwritten when full).
-#[derive(Clone, Debug)]
-pub struct ContinuousReplay {
-    capacity: usize,
-    obs_dim: usize,
-    act_dim: usize,
-    obs: Vec<f32>,
-    next_obs: Vec<f32>,
-    actions: Vec<f32>,
-    rewards: Vec<f32>,
-    terminated: Vec<u8>,
-    len: usize,
-    pos: usize,
-    rng: Rng,
-}
-
-impl ContinuousReplay {
-    pub fn new(capacity: usize, obs_dim: usize, act_dim: usize, seed: u64) -> Self {
-        assert!(capacity > 0 && obs_dim > 0 && act_dim > 0, "replay buffer: capacity and dimensions must be > 0");
-        ContinuousReplay {
-            capacity,
-            obs_dim,
-            act_dim,
-            obs: vec![0.0; capacity * obs_dim],
-            next_obs: vec![0.0; capacity * obs_dim],
-            actions: vec![0.0; capacity * act_dim],
-            rewards: vec![0.0; capacity],
-            terminated: vec![0; capacity],
-            len: 0,
-            pos: 0,
-            rng: Rng::new(seed),
-        }
-    }
-    pub fn capacity(&self) -> usize {
-        self.capacity
-    }
-    pub fn len(&self) -> usize {
-        self.len
-    }
-    pub fn is_empty(&self) -> bool {
-        self.len == 0
-    }
-    /// Stores one transition; `terminated` is the environment's `terminated` only.
-    pub fn push(&mut self, obs: &[f32], action: &[f32], reward: f32, next_obs: &[f32], terminated: bool) {
-        let (od, ad, i) = (self.obs_dim, self.act_dim, self.pos);
-        assert_eq!(obs.len(), od, "replay push: observation length");
-        assert_eq!(next_obs.len(), od, "replay push: next observation length");
-        assert_eq!(action.len(), ad, "replay push: action length");
-        self.obs[i * od..(i + 1) * od].copy_from_slice(obs);
-        self.next_obs[i * od..(i + 1) * od].copy_from_slice(next_obs);
-        self.actions[i * ad..(i + 1) * ad].copy_from_slice(action);
-        self.rewards[i] = reward;
-        self.terminated[i] = terminated as u8;
-        self.pos = (self.pos + 1) % self.capacity;
-        self.len = (self.len + 1).min(self.capacity);
-    }
-    /// Fills `out` with indices drawn uniformly with replacement from the stored transitions.
-    pub fn sample_indices(&mut self, out: &mut [usize]) {
-        assert!(self.len > 0, "sampling an empty replay buffer");
-        self.rng.fill_below(self.len, out);
-    }
-    pub fn obs(&self, i: usize) -> &[f32] {
-        &self.obs[i * self.obs_dim..(i + 1) * self.obs_dim]
-    }
-    pub fn next_obs(&self, i: usize) -> &[f32] {
-        &self.next_obs[i * self.obs_dim..(i + 1) * self.obs_dim]
-    }
-    pub fn action(&self, i: usize) -> &[f32] {
-        &self.actions[i * self.act_dim..(i + 1) * self.act_dim]
-    }
-    pub fn reward(&self, i: usize) -> f32 {
-        self.rewards[i]
-    }
-    pub fn terminated(&self, i: usize) -> bool {
-        self.terminated[i] != 0
-    }
-    /// Forgets every transition (memory kept).
-    pub fn clear(&mut self) {
-        self.len = 0;
-        self.pos = 0;
     }
 }
 

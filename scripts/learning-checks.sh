@@ -8,9 +8,9 @@
 #               ~20 s on 2 cores; seeds 0, 1 and 2 all reached 500): the greedy evaluation of the final
 #               checkpoint (the run's 10 episodes, evals table) must average at least 450 (the maximum is 500;
 #               a random policy scores ~22).
-#   sac-reach   configs/metaworld-reach-sac.toml: SAC (2x64) on Meta-World reach, seed 0, 40k steps (~3 min): the
+#   sac-reach   configs/metaworld-reach-sac.toml: SAC (2x64) on Meta-World reach, seed 0, 40k steps (~2 min): the
 #               deterministic evaluation (10 episodes of 200 steps) must succeed in at least 8 of 10 episodes
-#               and return at least 1500 on average (measured 1809 and 10/10; a random policy ~280 and 0/10).
+#               and return at least 1500 on average (measured 1815 and 10/10; a random policy ~280 and 0/10).
 #   sac-button-press  configs/metaworld-button-press-sac.toml: the same SAC on Meta-World button-press, seed 0,
 #               60k steps (~4 min): success in at least 8 of 10 episodes, return at least 300 (measured 511 and
 #               10/10; a uniformly random policy returns 67 and never succeeds).
@@ -20,6 +20,10 @@
 #               Measured with seed 0: success 0.5 vs 0.0, return 1271 vs 431; seed 1: 1.0 vs 0.5, 1493 vs 1036.
 #               (Before 2026-12-14 the check asked for success on reach as well, which the run through candle's
 #               autograd met, 1793 vs 539; the written-out SAC update's seed 0 loses reach, seed 1 keeps it.)
+#   ppo-freeway  `fame train --env "ale/Freeway?mode=0" --algo ppo --preset paper --eval-sample`: the paper's PPO
+#               (Nature CNN, 8 envs x 128 steps), seed 0, 500k steps (~1 h 10 min on a free core, ~140 steps/s):
+#               the sampled evaluation (10 whole episodes) must average at least 15.0 (measured 21.5; a uniformly
+#               random policy 0.0, always pressing up 21-22).
 #   dqn-breakout, dqn-space-invaders  `fame train --preset minatar` (MinAtar's own DQN: conv 16, 128 hidden,
 #               epsilon 1.0 -> 0.1 over 100k steps after 5k), seed 0, 60k steps (~2-5 min each): the greedy
 #               evaluation (10 episodes, the paper's 300-step cap) must average at least 2.0 on breakout and 12.0
@@ -34,7 +38,7 @@ bash scripts/setup.sh
 export PYO3_PYTHON="$root/.venv/bin/python" FAME_PYTHON="$root/.venv/bin/python"
 cargo build --release --bin fame
 fame="${CARGO_TARGET_DIR:-$root/target}/release/fame"
-checks="${*:-fame-demo ppo-cartpole sac-reach sac-button-press metaworld-demo dqn-breakout dqn-space-invaders dqn-freeway}"
+checks="${*:-fame-demo ppo-cartpole sac-reach sac-button-press metaworld-demo dqn-breakout dqn-space-invaders dqn-freeway ppo-freeway}"
 out="runs/checks-$(date +%Y%m%d-%H%M%S)"
 for check in $checks; do
   case "$check" in
@@ -76,6 +80,18 @@ print(f"SAC on {task}: deterministic return {mean:.0f}, success {wins}/{n}")
 assert n == 10 and wins >= 8, f"success {wins}/{n} < 8/10"
 assert mean >= min_return, f"return {mean:.0f} < {min_return:.0f}"
 print(f"sac-{task}: PASS")
+PY
+      ;;
+    ppo-freeway)
+      "$fame" train --env "ale/Freeway?mode=0" --algo ppo --preset paper --steps 500000 --seed 0 --eval-sample --out "$out/ppo-freeway"
+      "$root/.venv/bin/python" - "$out/ppo-freeway" <<'PY'
+import sys, polars as pl
+evals = pl.read_parquet(f"{sys.argv[1]}/evals/*.parquet")
+mean, n = evals["return"].mean(), evals.height
+print(f"PPO on ALE Freeway mode 0 after 500k steps: sampled evaluation {mean:.2f} over {n} episodes")
+assert n == 10, f"expected the run's 10 evaluation episodes, found {n}"
+assert mean >= 15.0, f"the PPO policy averages {mean:.2f} < 15.0 on Freeway"
+print("ppo-freeway: PASS")
 PY
       ;;
     dqn-breakout|dqn-space-invaders|dqn-freeway)

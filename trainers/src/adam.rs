@@ -5,7 +5,8 @@
 //! layer that is 2 MB per tensor, 20+ MB of fresh memory written and read at every update. This optimiser
 //! keeps the first and second moments as plain `Vec<f32>`, reads each gradient's storage without copying
 //! it (when the gradient is contiguous, which it is for every parameter of [`crate::nets::QNet`]) and
-//! rewrites the parameter's storage in place with one fused loop per parameter (a candle [`InplaceOp2`]):
+//! rewrites the parameter's storage in place with one fused loop per parameter (a candle
+//! [`candle_core::InplaceOp1`]):
 //!
 //! ```text
 //! t += 1;  g += weight_decay * p   (PyTorch's L2 form, only when weight_decay != 0)
@@ -21,7 +22,9 @@
 use std::cell::RefCell;
 
 use candle_core::backprop::GradStore;
-use candle_core::{bail, CpuStorage, InplaceOp1, InplaceOp2, Layout, Result, Tensor, Var};
+use candle_core::{bail, CpuStorage, InplaceOp1, Layout, Result, Storage, Tensor, Var};
+
+use crate::linalg::{cpu_f32, cpu_f32_mut};
 
 /// Adam's settings (PyTorch's defaults through [`AdamParams::default`], except `lr`, also 1e-3 there).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -86,48 +89,21 @@ fn fused_step(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], c: StepCon
     Ok(())
 }
 
-/// The parameter's contiguous `f32` values inside its storage.
-fn param_values<'s>(s: &'s mut CpuStorage, l: &Layout) -> Result<&'s mut [f32]> {
-    let CpuStorage::F32(p) = s else { bail!("fame Adam: parameters must be f32") };
-    let Some((p0, p1)) = l.contiguous_offsets() else { bail!("fame Adam: parameter must be contiguous") };
-    Ok(&mut p[p0..p1])
-}
-
-/// The in-place step with a gradient tensor: `dst` is the parameter, the source the gradient.
-struct TensorGradStep<'a> {
-    m: RefCell<&'a mut [f32]>,
-    v: RefCell<&'a mut [f32]>,
-    consts: StepConsts,
-}
-
-impl InplaceOp2 for TensorGradStep<'_> {
-    fn name(&self) -> &'static str {
-        "fame-adam-step"
-    }
-
-    fn cpu_fwd(&self, s1: &mut CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<()> {
-        let p = param_values(s1, l1)?;
-        let CpuStorage::F32(g) = s2 else { bail!("fame Adam: gradients must be f32") };
-        let Some((g0, g1)) = l2.contiguous_offsets() else { bail!("fame Adam: gradient must be contiguous") };
-        fused_step(p, &g[g0..g1], &mut self.m.borrow_mut(), &mut self.v.borrow_mut(), self.consts)
-    }
-}
-
-/// The in-place step with a gradient given as a slice (the hand-written backward of [`crate::qnet_grad`]).
-struct SliceGradStep<'a> {
+/// The in-place step of one parameter (the op's storage) with its gradient.
+struct GradStep<'a> {
     grad: &'a [f32],
     m: RefCell<&'a mut [f32]>,
     v: RefCell<&'a mut [f32]>,
     consts: StepConsts,
 }
 
-impl InplaceOp1 for SliceGradStep<'_> {
+impl InplaceOp1 for GradStep<'_> {
     fn name(&self) -> &'static str {
-        "fame-adam-step-slice"
+        "fame-adam-step"
     }
 
     fn cpu_fwd(&self, s: &mut CpuStorage, l: &Layout) -> Result<()> {
-        fused_step(param_values(s, l)?, self.grad, &mut self.m.borrow_mut(), &mut self.v.borrow_mut(), self.consts)
+        fused_step(cpu_f32_mut(s, l)?, self.grad, &mut self.m.borrow_mut(), &mut self.v.borrow_mut(), self.consts)
     }
 }
 
@@ -190,21 +166,23 @@ impl Adam {
                 contiguous = g.contiguous()?;
                 &contiguous
             };
-            let op = TensorGradStep { m: RefCell::new(&mut slot.m), v: RefCell::new(&mut slot.v), consts };
-            slot.var.as_tensor().inplace_op2(g, &op)?;
+            let (storage, layout) = g.storage_and_layout();
+            let Storage::Cpu(cpu) = &*storage else { bail!("fame Adam: gradients must be on the CPU") };
+            let op = GradStep { grad: cpu_f32(cpu, layout)?, m: RefCell::new(&mut slot.m), v: RefCell::new(&mut slot.v), consts };
+            slot.var.as_tensor().inplace_op1(&op)?;
         }
         Ok(())
     }
 
     /// One step with one gradient slice per variable, in the order the variables were given; the same
     /// arithmetic as [`Adam::step`].
-    pub fn step_slices(&mut self, grads: &[&[f32]]) -> Result<()> {
+    pub fn step_slices<G: AsRef<[f32]>>(&mut self, grads: &[G]) -> Result<()> {
         if grads.len() != self.slots.len() {
             bail!("fame Adam: {} gradients for {} variables", grads.len(), self.slots.len());
         }
         let consts = self.advance();
-        for (slot, &grad) in self.slots.iter_mut().zip(grads) {
-            let op = SliceGradStep { grad, m: RefCell::new(&mut slot.m), v: RefCell::new(&mut slot.v), consts };
+        for (slot, grad) in self.slots.iter_mut().zip(grads) {
+            let op = GradStep { grad: grad.as_ref(), m: RefCell::new(&mut slot.m), v: RefCell::new(&mut slot.v), consts };
             slot.var.as_tensor().inplace_op1(&op)?;
         }
         Ok(())

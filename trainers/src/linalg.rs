@@ -2,6 +2,7 @@
 //! [`crate::sac_grad`] for SAC): a strided matrix view, one-thread `gemm` products into given buffers, and a
 //! two-way join on scoped threads.
 
+use candle_core::backend::BackendStorage;
 use candle_core::{bail, CpuStorage, Layout, Result, Storage, StorageRef, Var};
 
 /// Read locks on variables' storages, held while a written-out pass reads the parameters as slices (drop them
@@ -18,10 +19,24 @@ impl<'a> VarsRead<'a> {
     /// The contiguous `f32` values of the `i`-th variable.
     pub(crate) fn slice(&self, i: usize) -> Result<&[f32]> {
         let (storage, layout) = &self.guards[i];
-        let Storage::Cpu(CpuStorage::F32(data)) = &**storage else { bail!("parameters must be f32 on the CPU") };
-        let Some((start, end)) = layout.contiguous_offsets() else { bail!("parameter {i} is not contiguous") };
-        Ok(&data[start..end])
+        let Storage::Cpu(cpu) = &**storage else { bail!("parameter {i} is not on the CPU") };
+        cpu_f32(cpu, layout)
     }
+}
+
+/// The contiguous `f32` values a CPU storage holds under `layout`.
+pub(crate) fn cpu_f32<'s>(storage: &'s CpuStorage, layout: &Layout) -> Result<&'s [f32]> {
+    let CpuStorage::F32(data) = storage else { bail!("expected f32 values, got {:?}", storage.dtype()) };
+    let Some((start, end)) = layout.contiguous_offsets() else { bail!("expected contiguous values") };
+    Ok(&data[start..end])
+}
+
+/// [`cpu_f32`], writable (for in-place ops).
+pub(crate) fn cpu_f32_mut<'s>(storage: &'s mut CpuStorage, layout: &Layout) -> Result<&'s mut [f32]> {
+    let dtype = storage.dtype();
+    let CpuStorage::F32(data) = storage else { bail!("expected f32 values, got {dtype:?}") };
+    let Some((start, end)) = layout.contiguous_offsets() else { bail!("expected contiguous values") };
+    Ok(&mut data[start..end])
 }
 
 /// A matrix view of a slice: `rows x cols` with element `(i, j)` at `i * rs + j * cs`.

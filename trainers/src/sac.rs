@@ -47,7 +47,7 @@ use fame_envs::{Env, Space};
 use serde::{Deserialize, Serialize};
 
 use crate::adam::{Adam, AdamParams};
-use crate::linalg::{join, Dense, VarsRead};
+use crate::linalg::{cpu_f32, cpu_f32_mut, join, Dense, VarsRead};
 use crate::nets::NamedParam;
 pub use crate::replay::ContinuousReplay;
 use crate::rng::Rng;
@@ -540,10 +540,7 @@ impl candle_core::InplaceOp2 for Polyak {
     }
 
     fn cpu_fwd(&self, s1: &mut candle_core::CpuStorage, l1: &candle_core::Layout, s2: &candle_core::CpuStorage, l2: &candle_core::Layout) -> Result<()> {
-        use candle_core::{bail, CpuStorage};
-        let (CpuStorage::F32(t), CpuStorage::F32(o)) = (s1, s2) else { bail!("polyak: f32 only") };
-        let (Some((t0, t1)), Some((o0, o1))) = (l1.contiguous_offsets(), l2.contiguous_offsets()) else { bail!("polyak: contiguous only") };
-        polyak_update(&mut t[t0..t1], &o[o0..o1], self.0);
+        polyak_update(cpu_f32_mut(s1, l1)?, cpu_f32(s2, l2)?, self.0);
         Ok(())
     }
 }
@@ -943,7 +940,8 @@ impl Sac {
     /// the actor against the updated critics, then the temperature, then the Polyak step).
     fn written_out_update(&mut self, n: usize) -> Result<SacLosses> {
         let (od, ad) = (self.obs_dim, self.act_dim);
-        let alpha = self.alpha()?;
+        let log_alpha = self.log_alpha.as_tensor().to_vec1::<f32>()?[0];
+        let alpha = log_alpha.exp(); // as Sac::alpha
         let (lmin, lmax) = (self.actor.log_std_min, self.actor.log_std_max);
         let parallel = self.update_threads > 1;
         let t = &mut self.tapes;
@@ -996,7 +994,7 @@ impl Sac {
             join(parallel, || tape1.backward(&c1, x, n, d1, Some(g1), None), || tape2.backward(&c2, x, n, d2, Some(g2), None));
             loss as f32
         };
-        self.critic_opt.step_slices(&t.critic_grads.iter().map(Vec::as_slice).collect::<Vec<_>>())?;
+        self.critic_opt.step_slices(&t.critic_grads)?;
         // Actor: mean(alpha log pi(a|s) - min(Q1, Q2)(s, a)), a ~ pi(s), against the updated critics.
         let (actor, mean_log_prob, mean_q) = {
             let read = VarsRead::of(self.actor.all_vars());
@@ -1032,13 +1030,12 @@ impl Sac {
             t.actor.backward(&layers, obs, n, eps_cur, &t.d_action, alpha * share, lmin, lmax, &mut t.actor_grads);
             ((loss / n as f64) as f32, (sum_lp / n as f64) as f32, (sum_q / n as f64) as f32)
         };
-        self.actor_opt.step_slices(&t.actor_grads.iter().map(Vec::as_slice).collect::<Vec<_>>())?;
+        self.actor_opt.step_slices(&t.actor_grads)?;
         // Temperature: -log_alpha (mean log pi + H), whose gradient is the constant c.
         let c = -(mean_log_prob as f64 + self.target_entropy);
-        let log_alpha = self.log_alpha.as_tensor().to_vec1::<f32>()?[0];
         let alpha_loss = log_alpha * c as f32;
         if self.cfg.learn_alpha {
-            self.alpha_opt.step_slices(&[&[c as f32]])?;
+            self.alpha_opt.step_slices(&[[c as f32]])?;
         }
         self.soft_update_targets()?;
         self.updates += 1;

@@ -194,6 +194,11 @@ pub(crate) fn missing(dir: &RunDir, role: Learner, task: u16) -> PipelineError {
     PipelineError::Invalid(format!("{}: no {role} checkpoint for task {task}", Checkpoints::new(dir).dir(role, task).display()))
 }
 
+/// The error for a checkpoint of another kind than the caller needs (`wanted`, e.g. "a SAC actor").
+fn wrong_kind(dir: &RunDir, role: Learner, task: u16, found: &Policy, wanted: &str) -> PipelineError {
+    PipelineError::Invalid(format!("{}: a {} checkpoint, not {wanted}", Checkpoints::new(dir).dir(role, task).display(), found.learner()))
+}
+
 /// Loads a policy checkpoint that must exist.
 pub fn require_policy(dir: &RunDir, role: Learner, task: u16) -> Result<Policy> {
     load_policy(dir, role, task)?.ok_or_else(|| missing(dir, role, task))
@@ -204,11 +209,7 @@ pub fn load_qnet(dir: &RunDir, role: Learner, task: u16) -> Result<Option<QNet>>
     match load_policy(dir, role, task)? {
         None => Ok(None),
         Some(Policy::Q(q)) => Ok(Some(q)),
-        Some(other) => Err(PipelineError::Invalid(format!(
-            "{}: a {} checkpoint, not a Q-network",
-            Checkpoints::new(dir).dir(role, task).display(),
-            other.learner()
-        ))),
+        Some(other) => Err(wrong_kind(dir, role, task, &other, "a Q-network")),
     }
 }
 
@@ -221,11 +222,7 @@ pub fn require_qnet(dir: &RunDir, role: Learner, task: u16) -> Result<QNet> {
 pub fn require_actor(dir: &RunDir, role: Learner, task: u16) -> Result<Actor> {
     match require_policy(dir, role, task)? {
         Policy::Gaussian(a) => Ok(a),
-        other => Err(PipelineError::Invalid(format!(
-            "{}: a {} checkpoint, not a SAC actor",
-            Checkpoints::new(dir).dir(role, task).display(),
-            other.learner()
-        ))),
+        other => Err(wrong_kind(dir, role, task, &other, "a SAC actor")),
     }
 }
 
@@ -233,11 +230,7 @@ pub fn require_actor(dir: &RunDir, role: Learner, task: u16) -> Result<Actor> {
 pub fn require_categorical(dir: &RunDir, role: Learner, task: u16) -> Result<PolicyNet> {
     match require_policy(dir, role, task)? {
         Policy::Categorical(net) => Ok(net),
-        other => Err(PipelineError::Invalid(format!(
-            "{}: a {} checkpoint, not a PPO policy",
-            Checkpoints::new(dir).dir(role, task).display(),
-            other.learner()
-        ))),
+        other => Err(wrong_kind(dir, role, task, &other, "a PPO policy")),
     }
 }
 

@@ -56,15 +56,21 @@ impl OrtGreedy {
     }
 }
 
+impl OrtGreedy {
+    fn run(&mut self, obs: fame_envs::ObsRef<'_>, n: usize) -> Result<fame_evaluators::PolicyOutputs> {
+        Ok(match obs {
+            fame_envs::ObsRef::U8(o) => self.policy.run_u8(o, n)?,
+            fame_envs::ObsRef::F32(o) => self.policy.run_f32(o, n)?,
+        })
+    }
+}
+
 impl BatchPolicy for OrtGreedy {
     fn logits(&mut self, obs: fame_envs::ObsRef<'_>, n: usize) -> Result<Option<Vec<f32>>> {
         if !self.policy.output_names().iter().any(|o| o == PPO_LOGITS) {
             return Ok(None);
         }
-        let outputs = match obs {
-            fame_envs::ObsRef::U8(o) => self.policy.run_u8(o, n)?,
-            fame_envs::ObsRef::F32(o) => self.policy.run_f32(o, n)?,
-        };
+        let outputs = self.run(obs, n)?;
         let logits = outputs.f32(PPO_LOGITS).ok_or_else(|| {
             PipelineError::Invalid(format!("ONNX model {}: output `{PPO_LOGITS}` is not float", self.policy.path().display()))
         })?;
@@ -72,10 +78,7 @@ impl BatchPolicy for OrtGreedy {
     }
 
     fn actions(&mut self, obs: fame_envs::ObsRef<'_>, n: usize, out: &mut ActionBatch) -> Result<()> {
-        let outputs = match obs {
-            fame_envs::ObsRef::U8(o) => self.policy.run_u8(o, n)?,
-            fame_envs::ObsRef::F32(o) => self.policy.run_f32(o, n)?,
-        };
+        let outputs = self.run(obs, n)?;
         let path = self.policy.path();
         let bad = |detail: String| PipelineError::Invalid(format!("ONNX model {}: {detail}", path.display()));
         if self.continuous {

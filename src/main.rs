@@ -262,7 +262,7 @@ fn run(cli: Cli) -> Result<()> {
                 let stamp = humantime::format_rfc3339_seconds(std::time::SystemTime::now()).to_string().replace(':', "");
                 PathBuf::from("runs").join(format!("{stem}-{stamp}"))
             });
-            let summary = continual::run(&cfg, &RunOptions { out: out.clone(), resume, progress: true })
+            let summary = continual::run(&cfg, &RunOptions::new(out.clone(), resume, true))
             .with_context(|| format!("running {} into {}", config.display(), out.display()))?;
             print!("{}", summary.table());
             if let Some(path) = summary_json {
@@ -292,7 +292,10 @@ fn run(cli: Cli) -> Result<()> {
                 (None, _) => {}
             }
             let cfg = RunConfig::parse(&text, "fame train")?;
-            let opts = RunOptions { out: out.clone(), resume: false, progress: true };
+            let opts = RunOptions {
+                resume_hint: "fame train starts a new run and does not resume one: choose a new --out directory",
+                ..RunOptions::new(out.clone(), false, true)
+            };
             let summary = continual::run(&cfg, &opts)
             .with_context(|| format!("training {algo} on `{env}` into {}", out.display()))?;
             print!("{}", summary.table());
@@ -300,8 +303,11 @@ fn run(cli: Cli) -> Result<()> {
         Command::Curate { run, last_n, capacity, policy, variant } => {
             let s = jobs::curate(&RunDir::new(&run), variant.as_deref(), last_n, capacity, policy.as_deref())
                 .with_context(|| format!("curating {}", run.display()))?;
-            for r in s {
+            for r in &s.reports {
                 println!("meta buffer after task {}: {} samples {:?}", r.after_task, r.total, r.per_task);
+            }
+            if s.dropped_meta {
+                println!("{}: its meta learners were fitted to the old buffers and are gone; run fame integrate --variant again", s.target.display());
             }
         }
         Command::Integrate { run, divergence, variant, actions, epochs } => {
@@ -365,9 +371,8 @@ fn run(cli: Cli) -> Result<()> {
                 other => anyhow::bail!("--format {other}: use table, json or csv"),
             }
             for (r, m) in runs.iter().zip(&metrics) {
-                let dir = match &variant { Some(v) => RunDir::new(r).variant(v), None => RunDir::new(r) };
-                std::fs::write(dir.metrics_path(), serde_json::to_string_pretty(m)?)
-                    .with_context(|| format!("writing {}", dir.metrics_path().display()))?;
+                fame_pipeline::metrics::write_metrics(&RunDir::new(r), variant.as_deref(), m)
+                    .with_context(|| format!("writing the metrics of {}", r.display()))?;
             }
         }
         Command::Report { runs, reference, out, score } => {
@@ -422,6 +427,10 @@ fn inspect(run: &RunDir) -> Result<()> {
         let s = fame_storage::reader::stats(run, table)?;
         if s.parts > 0 {
             println!("{:<12} {:>10} rows {:>4} parts {:>10.1} MB", table.name(), s.rows, s.parts, s.bytes as f64 / 1e6);
+        }
+        let recorded: u64 = m.sequence.iter().map(|t| t.steps_done).sum();
+        if table == Table::Steps && m.status == fame_storage::Status::Complete && s.rows != recorded {
+            println!("warning: the steps table holds {} rows but the manifest records {recorded} steps done", s.rows);
         }
     }
     for c in Checkpoints::new(run).list()? {

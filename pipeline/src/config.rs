@@ -478,10 +478,24 @@ impl RunConfig {
     }
 
     /// The resolved config a run stored in its manifest.
+    /// Checked as a config read from a file is, and against the manifest's own method and sequence.
     pub fn from_manifest(run: &fame_storage::RunDir, manifest: &fame_storage::Manifest) -> Result<RunConfig> {
-        serde_json::from_value(manifest.config.clone()).map_err(|e| {
-            PipelineError::Invalid(format!("{}: the manifest's config is not a `fame run` config: {e}", run.manifest_path().display()))
-        })
+        let bad = |detail: String| PipelineError::Invalid(format!("{}: {detail}", run.manifest_path().display()));
+        let cfg: RunConfig = serde_json::from_value(manifest.config.clone())
+            .map_err(|e| bad(format!("the manifest's config is not a `fame run` config: {e}")))?;
+        cfg.validate().map_err(|e| bad(format!("the manifest's config: {e}")))?;
+        if manifest.method != cfg.method.as_str() {
+            return Err(bad(format!(
+                "method `{}` is not the method of its config (`{}`); fame knows fame, reset, finetune, largebuffer, multihead and average",
+                manifest.method,
+                cfg.method.as_str()
+            )));
+        }
+        let ids = cfg.task_ids().map_err(|e| bad(format!("the manifest's config: {e}")))?;
+        if !ids.iter().eq(manifest.sequence.iter().map(|t| &t.name)) {
+            return Err(bad(format!("its sequence ({} tasks) is not the one its config names ({} tasks)", manifest.sequence.len(), ids.len())));
+        }
+        Ok(cfg)
     }
 
     pub fn load(path: &Path) -> Result<RunConfig> {
@@ -530,14 +544,23 @@ impl RunConfig {
         if self.steps_per_task == 0 {
             return Err("steps_per_task must be > 0".into());
         }
-        if self.method == Method::Fame && 3 * self.warmup.steps >= self.steps_per_task {
+        if self.steps_per_task > MAX_TASK_STEPS {
             return Err(format!(
-                "warmup.steps = {} leaves no training steps: the three candidates take {} of the {} steps of a task",
-                self.warmup.steps,
-                3 * self.warmup.steps,
+                "steps_per_task = {}: at most {MAX_TASK_STEPS} (10^12) steps per task, far beyond any published budget",
                 self.steps_per_task
             ));
         }
+        // Overflow-safe: a warm-up near 2^64 / 3 must not wrap around to a small number.
+        let candidates = self.warmup.steps.checked_mul(3).unwrap_or(u64::MAX);
+        if self.method == Method::Fame && candidates >= self.steps_per_task {
+            return Err(format!(
+                "warmup.steps = {} leaves no training steps: the three candidates take {} of the {} steps of a task",
+                self.warmup.steps,
+                candidates,
+                self.steps_per_task
+            ));
+        }
+        check_ranges(self, &kind)?;
         if self.eval.episodes == 0 || self.eval.episode_cap == 0 {
             return Err("eval.episodes and eval.episode_cap must be > 0".into());
         }
@@ -567,6 +590,51 @@ impl RunConfig {
             }
         }
         Ok(ids)
+    }
+}
+
+/// The most environment steps a task may have (a bound that keeps every step index and sum in range).
+pub const MAX_TASK_STEPS: u64 = 1_000_000_000_000;
+
+/// Every rate, probability and scale of the resolved config is a finite number in its range: a NaN or a
+/// negative learning rate would train broken checkpoints and exit 0.
+fn check_ranges(cfg: &RunConfig, kind: &LearnerKind) -> std::result::Result<(), String> {
+    let positive = |v: f64| v.is_finite() && v > 0.0;
+    let unit = |v: f64| v.is_finite() && (0.0..=1.0).contains(&v);
+    let mut checks: Vec<(&str, f64, bool, &str)> = Vec::new();
+    let mut add = |name: &'static str, v: f64, ok: bool, range: &'static str| checks.push((name, v, ok, range));
+    match kind {
+        LearnerKind::Dqn(c) => {
+            add("learner.lr", c.lr, positive(c.lr), "a positive number");
+            add("learner.gamma", c.gamma as f64, unit(c.gamma as f64), "in [0, 1]");
+            match c.epsilon {
+                Epsilon::Constant(e) => add("learner.epsilon", e, unit(e), "in [0, 1]"),
+                Epsilon::Linear { start, end, .. } => {
+                    add("learner.epsilon (start)", start, unit(start), "in [0, 1]");
+                    add("learner.epsilon (end)", end, unit(end), "in [0, 1]");
+                }
+            }
+        }
+        LearnerKind::Sac(c) => {
+            add("learner.lr", c.actor_lr, positive(c.actor_lr) && positive(c.critic_lr) && positive(c.alpha_lr), "a positive number");
+            add("learner.gamma", c.gamma as f64, unit(c.gamma as f64), "in [0, 1]");
+        }
+        LearnerKind::Ppo(c) => {
+            add("learner.lr", c.learning_rate, positive(c.learning_rate), "a positive number");
+            add("learner.gamma", c.gamma as f64, unit(c.gamma as f64), "in [0, 1]");
+        }
+    }
+    let (w, m, e) = (&cfg.warmup, &cfg.meta, &cfg.eval);
+    add("warmup.alpha", w.alpha, w.alpha.is_finite() && w.alpha > 0.0 && w.alpha < 1.0, "in (0, 1)");
+    add("warmup.lambda", w.lambda as f64, w.lambda.is_finite() && w.lambda >= 0.0, "a number >= 0");
+    add("warmup.tau", w.tau as f64, positive(w.tau as f64), "a positive number");
+    add("warmup.episode_cap", w.episode_cap as f64, w.episode_cap > 0, "> 0");
+    add("meta.tau", m.tau as f64, positive(m.tau as f64), "a positive number");
+    add("meta.lr_decay", m.lr_decay, m.lr_decay.is_finite() && m.lr_decay > 0.0 && m.lr_decay <= 1.0, "in (0, 1]");
+    add("eval.epsilon", e.epsilon, unit(e.epsilon), "in [0, 1]");
+    match checks.into_iter().find(|c| !c.2) {
+        Some((name, v, _, range)) => Err(format!("{name} = {v}: must be {range}")),
+        None => Ok(()),
     }
 }
 
@@ -603,6 +671,32 @@ mod tests {
         assert!(e.contains("tasks = 3"), "{e}");
         let e = RunConfig::parse("sequence = [\"minatar/breakout\"\n", "x.toml").unwrap_err().to_string();
         assert!(e.contains("x.toml") && e.contains("line"), "{e}");
+    }
+
+    #[test]
+    fn out_of_range_settings_are_refused_with_the_field() {
+        let base = "sequence = [\"minatar/breakout\"]\nsteps_per_task = 10000\n";
+        for (extra, want) in [
+            ("[learner]\nlr = nan", "learner.lr = NaN"),
+            ("[learner]\nlr = -1.0", "learner.lr = -1"),
+            ("[learner]\nlr = inf", "learner.lr = inf"),
+            ("[learner]\nepsilon = 2.0", "learner.epsilon = 2"),
+            ("[learner]\ngamma = 1.5", "learner.gamma"),
+            ("[eval]\nepsilon = -0.1", "eval.epsilon"),
+            ("[warmup]\nalpha = 1.0", "warmup.alpha"),
+            ("[warmup]\nlambda = nan", "warmup.lambda"),
+            ("[meta]\nlr_decay = 0.0", "meta.lr_decay"),
+            ("[meta]\ntau = 0.0", "meta.tau"),
+            // 3 x this wraps around u64 to a small number.
+            ("[warmup]\nsteps = 6148914691236517206", "leaves no training steps"),
+        ] {
+            let e = RunConfig::parse(&format!("{base}{extra}"), "r.toml").unwrap_err().to_string();
+            assert!(e.contains("r.toml") && e.contains(want), "{extra}: {e}");
+        }
+        let e = RunConfig::parse("sequence = [\"minatar/breakout\"]\nsteps_per_task = 1000000000000000000", "r.toml").unwrap_err().to_string();
+        assert!(e.contains("steps_per_task") && e.contains("at most"), "{e}");
+        let sac = "sequence = [\"metaworld/reach-v2\"]\nsteps_per_task = 10000\n[learner]\nalgo = \"sac\"\nlr = -0.5";
+        assert!(RunConfig::parse(sac, "s.toml").unwrap_err().to_string().contains("learner.lr"));
     }
 
     #[test]

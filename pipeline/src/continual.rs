@@ -47,6 +47,16 @@ pub struct RunOptions {
     pub resume: bool,
     /// Draw progress lines on a terminal.
     pub progress: bool,
+    /// How a stopped run in `out` is continued, for the message when `out` already holds one (`fame train`
+    /// has no `--resume`).
+    pub resume_hint: &'static str,
+}
+
+impl RunOptions {
+    /// `fame run --out OUT [--resume]`.
+    pub fn new(out: impl Into<PathBuf>, resume: bool, progress: bool) -> Self {
+        RunOptions { out: out.into(), resume, progress, resume_hint: "pass --resume to continue it, or choose a new directory" }
+    }
 }
 
 /// The one-screen summary of a run.
@@ -130,6 +140,17 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunSummary> {
         fame_trainers::Ppo::for_env(p.clone(), first.as_ref(), 0).map_err(PipelineError::Config)?;
     }
     let spaces = Spaces { observation: storage_space(first.observation_space())?, action: storage_space(first.action_space())? };
+    // One writer per run, for the whole run (released when the process ends, however it ends); a new run
+    // only into a new or empty directory.
+    let _lock = if opts.resume {
+        if !run.manifest_path().exists() {
+            return Err(fame_storage::StorageError::ManifestMissing { path: run.manifest_path() }.into());
+        }
+        fame_storage::WriteLock::run(&run)?
+    } else {
+        fame_storage::guard::new_run(&run, opts.resume_hint)?
+    };
+    fame_storage::guard::check_no_links(run.root(), &["variants"])?;
     let mut manifest = if opts.resume {
         let m = Manifest::load(&run)?;
         if config_hash(&m.config) != config_hash(&resolved) {
@@ -140,12 +161,6 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunSummary> {
         }
         m
     } else {
-        if run.manifest_path().exists() {
-            return Err(PipelineError::Invalid(format!(
-                "{} already holds a run: pass --resume to continue it, or choose a new directory",
-                opts.out.display()
-            )));
-        }
         let mut distinct: Vec<&String> = Vec::new();
         let tasks = ids
             .iter()

@@ -8,20 +8,20 @@ use std::collections::BTreeMap;
 
 use fame_storage::{Action, BatchRows, MetaRow, Phase, RunDir, StepRow, Table, TableWriter, WriterOptions};
 use polars::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::policy::{ActionBatch, ObsBuf};
 use crate::{for_each_batch, PipelineError, Result};
 
 /// What a curation keeps.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CurateOptions {
     pub last_n: u64,
     pub capacity: u64,
     pub policy: CapacityPolicy,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum CapacityPolicy {
     Balanced,
@@ -50,7 +50,13 @@ pub struct CurateReport {
 /// The first and last step index of task `position`'s training phase (a polars query over `steps`).
 fn train_range(run: &RunDir, position: u16) -> Result<Option<(u64, u64)>> {
     let dir = run.table_dir(Table::Steps);
-    let polars_err = |source: PolarsError| PipelineError::Storage(fame_storage::StorageError::Polars { path: dir.clone(), source });
+    // polars names the directory only: the failing part is found and named where it can be.
+    let polars_err = |source: PolarsError| {
+        PipelineError::Storage(
+            fame_storage::reader::first_unreadable(run, Table::Steps)
+                .unwrap_or(fame_storage::StorageError::Polars { path: dir.clone(), source }),
+        )
+    };
     let df = fame_storage::scan(run, Table::Steps)?
         .filter(col("task").cast(DataType::Int64).eq(lit(position as i64)).and(col("phase").cast(DataType::String).eq(lit(Phase::Train.as_str()))))
         .select([col("index").min().alias("first"), col("index").max().alias("last"), col("index").count().alias("n")])

@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 use fame_storage::{Checkpoint, Checkpoints, Learner, Manifest, RunDir};
 
 use crate::checkpoints::{require_policy, Policy};
+use crate::target::{remove_stale_temporaries, Target};
 use crate::{PipelineError, Result};
 
 /// The file name of an exported checkpoint, inside the checkpoint's directory.
@@ -25,23 +26,6 @@ pub const RUN_METADATA_KEYS: [&str; 7] = [
     "fame:observation_space",
     "fame:action_space",
 ];
-
-/// The directory a job over `run` works in: the run, or its variant `name`.
-pub(crate) fn target_dir(run: &RunDir, variant: Option<&str>) -> Result<RunDir> {
-    match variant {
-        None => Ok(run.clone()),
-        Some(name) => {
-            if name.is_empty() || name.contains(['/', '\\']) || name.starts_with('.') {
-                return Err(PipelineError::Config(format!("variant name `{name}`: use a plain directory name")));
-            }
-            let dir = run.variant(name);
-            if !dir.root().is_dir() {
-                return Err(PipelineError::Invalid(format!("{}: no such variant of the run", dir.root().display())));
-            }
-            Ok(dir)
-        }
-    }
-}
 
 /// The path of a checkpoint's exported model.
 pub fn model_path(ckpt: &Checkpoint) -> PathBuf {
@@ -112,19 +96,29 @@ pub(crate) fn run_manifest(run: &RunDir) -> Result<Manifest> {
 }
 
 /// `fame export`: writes `model.onnx` for every checkpoint of the run, or of `run.variant(name)`, replacing
-/// any earlier export. Returns the files written, in the order of `Checkpoints::list`.
+/// any earlier export, under the directory's write lock. Every model is written whole under a temporary
+/// name (a killed export leaves each checkpoint with its old model or its new one, both made from the same
+/// weights); temporaries a killed export left are removed first. Returns the files written, in the order of
+/// `Checkpoints::list`.
 pub fn export_run(run: &RunDir, variant: Option<&str>) -> Result<Vec<PathBuf>> {
     let manifest = run_manifest(run)?;
-    let dir = target_dir(run, variant)?;
-    let ckpts = Checkpoints::new(&dir).list()?;
+    let target = Target::existing(run, variant)?;
+    let dir = &target.dir;
+    let ckpts = Checkpoints::new(dir).list()?;
     if ckpts.is_empty() {
         return Err(PipelineError::Invalid(format!("{}: no checkpoints to export", dir.checkpoints_dir().display())));
     }
-    ckpts.iter().map(|c| export_checkpoint(&dir, &manifest, c)).collect()
+    for c in &ckpts {
+        remove_stale_temporaries(&c.dir)?;
+    }
+    ckpts.iter().map(|c| export_checkpoint(dir, &manifest, c)).collect()
 }
 
 /// Exports the checkpoints among `ckpts` that have no `model.onnx` yet; returns the files written.
 pub(crate) fn export_missing(dir: &RunDir, manifest: &Manifest, ckpts: &[Checkpoint]) -> Result<Vec<PathBuf>> {
+    for c in ckpts {
+        remove_stale_temporaries(&c.dir)?;
+    }
     ckpts
         .iter()
         .filter(|c| !Path::new(&model_path(c)).exists())

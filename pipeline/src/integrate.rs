@@ -29,6 +29,7 @@ pub struct IntegrationRecord {
     pub after_task: u16,
     pub divergence: Divergence,
     pub actions: MetaActions,
+    /// Whose meta buffer it was fitted to: `run` (the run's own) or `variant` (the variant's, `fame curate --variant`).
     pub buffer_from: String,
     #[serde(flatten)]
     pub report: IntegrationReport,
@@ -43,7 +44,8 @@ pub fn integration_seed(run_seed: u64, k: u16) -> u64 {
 /// The kind of meta learner follows the run's fast checkpoints.
 pub fn integrate_task(source: &RunDir, target: &RunDir, manifest: &Manifest, k: u16, meta: &MetaConfig) -> Result<IntegrationRecord> {
     // The variant's own buffer if it curated one, else the run's.
-    let buffer_dir = if target.partition_dir(Table::MetaBuffer, k).exists() { target } else { source };
+    let own = target != source && target.partition_dir(Table::MetaBuffer, k).exists();
+    let buffer_dir = if own { target } else { source };
     let buf = read_meta_buffer(buffer_dir, k)?;
     let (divergence, report) = match require_policy(source, Learner::Fast, k)? {
         Policy::Q(fast_k) => {
@@ -59,7 +61,7 @@ pub fn integrate_task(source: &RunDir, target: &RunDir, manifest: &Manifest, k: 
             (Divergence::Policy(div), integrate_categorical_task(source, target, manifest, k, meta, fast_k, &buf)?)
         }
     };
-    let record = IntegrationRecord { after_task: k, divergence, actions: meta.actions, buffer_from: buffer_dir.root().display().to_string(), report };
+    let record = IntegrationRecord { after_task: k, divergence, actions: meta.actions, buffer_from: if own { "variant" } else { "run" }.into(), report };
     let path = target.root().join("integration").join(format!("after_task={k:02}.json"));
     write_json(&path, &record)?;
     Ok(record)
@@ -275,8 +277,6 @@ fn integrate_categorical_task(
 pub(crate) fn write_json(path: &std::path::Path, value: &impl Serialize) -> Result<()> {
     let dir = path.parent().expect("a file in a directory");
     std::fs::create_dir_all(dir).map_err(|source| PipelineError::Io { path: dir.into(), source })?;
-    let tmp = dir.join(format!(".{}.tmp", path.file_name().unwrap().to_string_lossy()));
     let text = serde_json::to_string_pretty(value).expect("serialises");
-    std::fs::write(&tmp, text).map_err(|source| PipelineError::Io { path: tmp.clone(), source })?;
-    std::fs::rename(&tmp, path).map_err(|source| PipelineError::Io { path: path.into(), source })
+    Ok(fame_storage::atomic::write_file(path, text.as_bytes())?)
 }

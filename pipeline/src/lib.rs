@@ -21,6 +21,7 @@ pub mod policy;
 mod progress;
 pub mod report;
 pub mod rollout;
+mod target;
 
 use std::path::PathBuf;
 

@@ -179,11 +179,20 @@ pub fn run_metrics_with(run: &RunDir, variant: Option<&str>, reference: Option<&
     run_metrics_scored(run, variant, reference, ft, Score::Return)
 }
 
+/// Writes `metrics.json` of the run (or of its variant) atomically under its write lock: the rename
+/// replaces a link at that name, never writes through it.
+pub fn write_metrics(run: &RunDir, variant: Option<&str>, metrics: &RunMetrics) -> Result<std::path::PathBuf> {
+    let target = crate::target::Target::existing(run, variant)?;
+    let path = target.dir.metrics_path();
+    crate::integrate::write_json(&path, metrics)?;
+    Ok(path)
+}
+
 /// [`run_metrics_with`] on a chosen score (return or success rate).
 pub fn run_metrics_scored(run: &RunDir, variant: Option<&str>, reference: Option<&RunDir>, ft: FtOptions, score: Score) -> Result<RunMetrics> {
     let manifest = Manifest::load(run)?;
     let dir = match variant {
-        Some(v) => run.variant(v),
+        Some(v) => fame_storage::guard::existing_variant(run, v)?,
         None => run.clone(),
     };
     let means = eval_scores(&dir, score)?;

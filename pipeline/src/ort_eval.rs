@@ -1,8 +1,9 @@
 //! `fame eval`: the evaluation of a run's checkpoints through ONNX Runtime, from their exported
 //! `model.onnx` (written first where missing, `crate::export`), on every task of the sequence with the
 //! run's evaluation settings and the same episode seeds as the evaluation inside the loop, so that its
-//! rows replace the loop's (candle) rows one for one. The new `evals` table is written beside the old one
-//! under a hidden name and swapped in by renames: a failure leaves the old table as it was.
+//! rows replace the loop's (candle) rows one for one. The new `evals` table is written in a hidden sibling
+//! and put in place of the old one whole (`fame_storage::atomic::replace_dir`), under the directory's write
+//! lock: a failure or a kill leaves the old table as it was.
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -17,7 +18,8 @@ use crate::config::RunConfig;
 use crate::continual::eval_seed;
 pub use crate::evaluate::EvalRecord;
 use crate::evaluate::{eval_mode, evaluate, ActionBatch, BatchPolicy};
-use crate::export::{card_role, export_checkpoint, export_missing, head_model_path, model_path, run_manifest, target_dir};
+use crate::export::{card_role, export_checkpoint, export_missing, head_model_path, model_path, run_manifest};
+use crate::target::Target;
 use crate::{for_each_batch, PipelineError, Result};
 
 /// Checkpoints evaluated at once (each ONNX Runtime session runs on one thread).
@@ -167,33 +169,6 @@ impl EvalReport {
     }
 }
 
-fn io(path: &Path) -> impl FnOnce(std::io::Error) -> PipelineError + '_ {
-    move |source| PipelineError::Io { path: path.to_path_buf(), source }
-}
-
-/// The hidden names the table is rebuilt and swapped under.
-fn swap_paths(dir: &RunDir) -> (PathBuf, PathBuf, PathBuf) {
-    let evals = dir.table_dir(Table::Evals);
-    let name = Table::Evals.name();
-    (evals.clone(), dir.root().join(format!(".{name}.new")), dir.root().join(format!(".{name}.old")))
-}
-
-/// Finishes or undoes a swap an earlier `fame eval` was interrupted in: an old table without a current one
-/// is put back; a half-built new one is removed.
-fn recover_swap(dir: &RunDir) -> Result<()> {
-    let (evals, new, old) = swap_paths(dir);
-    if old.exists() {
-        if evals.exists() {
-            std::fs::remove_dir_all(&old).map_err(io(&old))?;
-        } else {
-            std::fs::rename(&old, &evals).map_err(io(&evals))?;
-        }
-    }
-    if new.exists() {
-        std::fs::remove_dir_all(&new).map_err(io(&new))?;
-    }
-    Ok(())
-}
 
 /// One checkpoint's report and rows.
 type Evaluated = (CheckpointEval, Vec<EvalRecord>);
@@ -244,12 +219,13 @@ pub fn eval_run(run: &RunDir, variant: Option<&str>, episodes: Option<u32>, role
     let manifest = run_manifest(run)?;
     let mut cfg = RunConfig::from_manifest(run, &manifest)?;
     cfg.eval.sample |= sample;
-    let dir = target_dir(run, variant)?;
+    let target = Target::existing(run, variant)?;
+    let dir = target.dir.clone();
     let episodes = episodes.unwrap_or(cfg.eval.episodes);
     if episodes == 0 {
         return Err(PipelineError::Config("--episodes 0: evaluate at least one episode".into()));
     }
-    recover_swap(&dir)?;
+    fame_storage::atomic::recover_replace(&dir.table_dir(Table::Evals))?;
 
     let all = Checkpoints::new(&dir).list()?;
     let mut chosen = Vec::new();
@@ -326,23 +302,15 @@ pub fn eval_run(run: &RunDir, variant: Option<&str>, episodes: Option<u32>, role
     let mut rows = kept;
     rows.sort_by_key(EvalRecord::key);
 
-    // The new table under a hidden name, then swapped in.
-    let (evals, new, old) = swap_paths(&dir);
+    // The new table in a hidden sibling, then put in place of the old one whole.
+    let evals = dir.table_dir(Table::Evals);
+    let new = fame_storage::atomic::fresh_staging(&evals)?;
     let mut writer = TableWriter::create(&new, Table::Evals, &manifest.spaces, WriterOptions::default())?;
     for r in &rows {
         writer.push(&r.row())?;
     }
     writer.finish()?;
-    if evals.exists() {
-        std::fs::rename(&evals, &old).map_err(io(&evals))?;
-    }
-    std::fs::rename(&new, &evals).map_err(io(&evals))?;
-    if let Ok(d) = std::fs::File::open(dir.root()) {
-        let _ = d.sync_all();
-    }
-    if old.exists() {
-        std::fs::remove_dir_all(&old).map_err(io(&old))?;
-    }
+    fame_storage::atomic::replace_dir(&new, &evals)?;
 
     Ok(EvalReport {
         target: dir.root().to_path_buf(),

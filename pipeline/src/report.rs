@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 
 use fame_evaluators::aggregate::{linspace, performance_profile, probability_of_improvement_ci, BootstrapOptions, ProfileCompare, ScoreMatrix};
 use fame_plot::{BarChart, LineChart, Series};
+use fame_storage::guard::OutputDir;
 use fame_storage::{Manifest, RunDir};
 
 use crate::metrics::{aggregate, run_metrics_scored, training_curves, RunMetrics, Score, CURVE_BINS};
@@ -51,8 +52,31 @@ pub fn report(runs: &[RunDir], reference: Option<&RunDir>, out: &Path) -> Result
 
 /// [`report`] with the tables and the performance profile on a chosen score (return or success rate;
 /// the training curves stay returns).
+///
+/// The report is built in a hidden sibling of `out` and put in place whole when complete; `out` must be new,
+/// empty, or an earlier report (`fame_storage::guard::OutputDir`). The returned paths are the final ones.
 pub fn report_scored(runs: &[RunDir], reference: Option<&RunDir>, out: &Path, score: Score) -> Result<Vec<PathBuf>> {
-    std::fs::create_dir_all(out).map_err(|source| PipelineError::Io { path: out.into(), source })?;
+    let output = OutputDir::claim(out, "report", &LEGACY_FILES, true)?;
+    let staged = output.staged().to_path_buf();
+    let files = write_report(runs, reference, &staged, score)?;
+    let dir = output.commit()?;
+    Ok(files.iter().map(|f| dir.join(f.file_name().expect("a file"))).collect())
+}
+
+/// What a report held before reports recorded their files.
+const LEGACY_FILES: [&str; 9] = [
+    "report.md",
+    "learning_curves.svg",
+    "learning_curves.png",
+    "average_performance.svg",
+    "average_performance.png",
+    "warmup_choices.svg",
+    "warmup_choices.png",
+    "performance_profile.svg",
+    "performance_profile.png",
+];
+
+fn write_report(runs: &[RunDir], reference: Option<&RunDir>, out: &Path, score: Score) -> Result<Vec<PathBuf>> {
     let metrics: Vec<RunMetrics> =
         runs.iter().map(|r| run_metrics_scored(r, None, reference, FtOptions::paper(), score)).collect::<Result<_>>()?;
     let label = |m: &RunMetrics| format!("{} s{}", m.method, m.seed);

@@ -90,6 +90,9 @@ fn bound(b: &Bound, i: usize) -> f32 {
 /// Plays `env_id` for `steps` steps from `seed` and writes the steps (and, for a run directory, the episodes
 /// and a manifest) to `out`: a path ending in `.parquet` is one steps file, anything else a run directory.
 pub fn rollout(env_id: &str, seed: u64, steps: u64, actions: &Actions, out: &Path) -> Result<RolloutSummary> {
+    if steps == 0 {
+        return Err(PipelineError::Config("--steps 0: a rollout plays at least one step".into()));
+    }
     let mut env = fame_envs::make(env_id)?;
     if let Actions::Listed(list) = actions {
         if (list.len() as u64) < steps {
@@ -115,15 +118,25 @@ pub fn rollout(env_id: &str, seed: u64, steps: u64, actions: &Actions, out: &Pat
         m.sequence[0].status = Status::Running;
         m
     });
-    if let Some(m) = manifest.as_mut() {
-        if run.manifest_path().exists() {
-            return Err(PipelineError::Invalid(format!(
-                "{} already holds a run: choose a new directory",
-                out.display()
-            )));
+    // A new file, or a new run directory, never one that exists (the file is linked into place only if its
+    // name is still free when it is complete).
+    let _lock = match manifest.as_mut() {
+        Some(m) => {
+            let lock = fame_storage::guard::new_run(&run, "choose a new directory")?;
+            m.save(&run)?;
+            Some(lock)
         }
-        m.save(&run)?;
-    }
+        None => {
+            if out.exists() {
+                return Err(fame_storage::StorageError::NotOwned {
+                    path: out.to_path_buf(),
+                    detail: "exists already; fame rollout writes a new file and never replaces one: choose a new path".into(),
+                }
+                .into());
+            }
+            None
+        }
+    };
     let options = WriterOptions::default();
     let mut step_writer = if single_file {
         TableWriter::create_file(out, Table::Steps, &spaces, options.clone())?

@@ -27,7 +27,7 @@ episode_cap = 50
 
 fn tiny_run(out: &std::path::Path) -> RunDir {
     let cfg = RunConfig::parse(TOML, "test").unwrap();
-    continual::run(&cfg, &RunOptions { out: out.to_path_buf(), resume: false, progress: false }).unwrap();
+    continual::run(&cfg, &RunOptions::new(out, false, false)).unwrap();
     RunDir::new(out)
 }
 

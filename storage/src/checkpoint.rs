@@ -180,7 +180,7 @@ impl Checkpoints {
         if !dir.join(CARD).exists() {
             return Ok(None);
         }
-        Ok(Some(Checkpoint { card: read_card(&dir)?, dir }))
+        Ok(Some(Checkpoint { card: read_card(&dir, role, task_position)?, dir }))
     }
 
     /// Every complete checkpoint, ordered by role and task position.
@@ -206,16 +206,31 @@ impl Checkpoints {
                 }
             }
             found.sort();
-            for (_, dir) in found {
-                out.push(Checkpoint { card: read_card(&dir)?, dir });
+            for (position, dir) in found {
+                out.push(Checkpoint { card: read_card(&dir, *role, position)?, dir });
             }
         }
         Ok(out)
     }
 }
 
-fn read_card(dir: &Path) -> Result<CheckpointCard> {
+/// Reads a checkpoint's card and checks it against its directory (`<role>/task=NN`): a card that says it is
+/// another checkpoint would make export and evaluation act on the wrong weights.
+fn read_card(dir: &Path, role: Learner, task_position: u16) -> Result<CheckpointCard> {
     let path = dir.join(CARD);
     let text = fs::read_to_string(&path).at(&path)?;
-    serde_json::from_str(&text).map_err(|e| StorageError::Checkpoint { path, detail: format!("card.json: {e}") })
+    let card: CheckpointCard =
+        serde_json::from_str(&text).map_err(|e| StorageError::Checkpoint { path: path.clone(), detail: format!("card.json: {e}") })?;
+    if card.role != role.as_str() || card.task_position != task_position {
+        return Err(StorageError::Checkpoint {
+            path,
+            detail: format!(
+                "the card says role `{}` task {}, but it lies in {}/task={task_position:02}: a checkpoint directory holds its own card",
+                card.role,
+                card.task_position,
+                role.as_str()
+            ),
+        });
+    }
+    Ok(card)
 }

@@ -30,6 +30,26 @@ pub enum StorageError {
     #[error("{}: {source}", path.display())]
     Polars { path: PathBuf, source: polars::error::PolarsError },
 
+    /// Another process holds the write lock (`crate::lock`).
+    #[error("{}: another fame job is writing here ({holder}); wait for it to finish (readers need no lock)", path.display())]
+    Locked { path: PathBuf, holder: String },
+
+    /// A file whose bytes the decoders cannot make sense of (they gave up without an error of their own).
+    #[error("{}: malformed file ({detail}); it may be damaged or not what its name says", path.display())]
+    Corrupt { path: PathBuf, detail: String },
+
+    /// A symbolic link where fame would write: it never writes through a link out of a run.
+    #[error("{} is a symbolic link: fame does not write through links (it could reach files outside the run); replace it with a real directory or file", path.display())]
+    Symlink { path: PathBuf },
+
+    /// A path a command would delete or replace that it did not write.
+    #[error("{}: {detail}", path.display())]
+    NotOwned { path: PathBuf, detail: String },
+
+    /// A variant name that is not a plain directory name, or a variant that does not exist.
+    #[error("variant `{name}`: {detail}")]
+    Variant { name: String, detail: String },
+
     /// A row handed to a writer does not fit the table's schema (wrong observation width, say).
     #[error("row does not fit the `{table}` table: {detail}")]
     Row { table: String, detail: String },

@@ -4,10 +4,12 @@
 //! It knows nothing of learning or environments: collection writes into it, every batch job reads from it.
 //! `storage/README.md` documents every file and column.
 
-mod atomic;
+pub mod atomic;
 pub mod checkpoint;
 pub mod error;
+pub mod guard;
 pub mod layout;
+pub mod lock;
 pub mod manifest;
 pub mod mcap;
 pub mod reader;
@@ -19,6 +21,7 @@ pub mod writer;
 pub use checkpoint::{Checkpoint, CheckpointCard, Checkpoints, Tensor, TensorDtype};
 pub use error::{Result, StorageError};
 pub use layout::RunDir;
+pub use lock::WriteLock;
 pub use manifest::{Manifest, Status, TaskEntry};
 pub use reader::{batches, parts, scan};
 pub use rows::{BatchRows, EpisodeRow, EvalMode, EvalRow, FieldValue, Learner, MetaRow, Phase, Row, RowBuffer, StepRow};

@@ -48,6 +48,10 @@ pub struct Artifact {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub rows: Option<u64>,
     pub updated: String,
+    /// The files and directories (paths in the run) a job outside the loop is writing or wrote: a job killed
+    /// while it was `running` is repaired by removing exactly these.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub files: Vec<String>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -125,9 +129,28 @@ impl Manifest {
                 manifest.format_version
             )));
         }
+        if manifest.sequence.is_empty() {
+            return Err(invalid("the sequence is empty: a run has at least one task".into()));
+        }
+        if manifest.method.trim().is_empty() {
+            return Err(invalid("no method".into()));
+        }
+        let distinct = manifest.sequence.len();
         for (i, task) in manifest.sequence.iter().enumerate() {
             if task.position as usize != i {
                 return Err(invalid(format!("sequence[{i}] has position {}, expected {i}", task.position)));
+            }
+            if task.task_index as usize >= distinct {
+                return Err(invalid(format!("sequence[{i}] has task_index {}, but the run has {distinct} tasks", task.task_index)));
+            }
+            if task.name.trim().is_empty() {
+                return Err(invalid(format!("sequence[{i}] has no environment id")));
+            }
+            if task.steps == 0 || task.steps_done > task.steps {
+                return Err(invalid(format!(
+                    "sequence[{i}] has {} of {} steps done: a task has a positive budget and never more steps done",
+                    task.steps_done, task.steps
+                )));
             }
         }
         Ok(manifest)
@@ -144,6 +167,6 @@ impl Manifest {
 
     /// Records the status of an artifact (a path relative to the run directory).
     pub fn set_artifact(&mut self, key: &str, status: Status, rows: Option<u64>) {
-        self.artifacts.insert(key.to_string(), Artifact { status, rows, updated: now() });
+        self.artifacts.insert(key.to_string(), Artifact { status, rows, updated: now(), files: Vec::new() });
     }
 }

@@ -20,7 +20,9 @@ use arrow_array::RecordBatch;
 
 use crate::atomic;
 use crate::error::{IoContext, Result, StorageError};
+use crate::guard::{self, OutputDir};
 use crate::layout::RunDir;
+use crate::lock::WriteLock;
 use crate::reader;
 use crate::rows::{BatchRows, FieldValue, RowBuffer};
 use crate::schema::{Column, ColumnKind, Table, META_SPACES, META_TABLE};
@@ -227,19 +229,26 @@ fn mcap_error(path: &Path) -> impl Fn(mcap::McapError) -> StorageError + '_ {
 }
 
 /// Writes the run's steps and episodes (from its Parquet store) as a rosbag2 bag in `out_dir` (by default
-/// the run's `mcap/`). Episodes are interleaved at the time of their last step. The bag directory is
-/// written under a temporary name and renamed when complete.
+/// the run's `mcap/`). Episodes are interleaved at the time of their last step. The bag is built in a hidden
+/// staging directory and put in place whole when complete (`guard::OutputDir`): a directory that is not a
+/// bag this command wrote is refused, never removed. Into the run it holds the run's write lock; into
+/// another directory, that directory's lock.
 pub fn export(run: &RunDir, out_dir: Option<&Path>) -> Result<BagSummary> {
+    let _lock = match out_dir {
+        None => Some(WriteLock::run(run)?),
+        Some(_) => None,
+    };
+    let into_run = out_dir.is_none();
     let out_dir = out_dir.map(Path::to_path_buf).unwrap_or_else(|| run.mcap_dir());
+    if into_run {
+        guard::check_no_links(run.root(), &["variants"])?;
+    }
     let spaces = reader::table_spaces(run, Table::Steps)?.ok_or_else(|| StorageError::Mcap {
         path: run.table_dir(Table::Steps),
         detail: "the run has no steps to export".into(),
     })?;
-    let tmp_dir = atomic::temporary_path(&out_dir);
-    if tmp_dir.exists() {
-        fs::remove_dir_all(&tmp_dir).at(&tmp_dir)?;
-    }
-    fs::create_dir_all(&tmp_dir).at(&tmp_dir)?;
+    let output = OutputDir::claim(&out_dir, "mcap", &[BAG_FILE, "metadata.yaml"], !into_run)?;
+    let tmp_dir = output.staged().to_path_buf();
     let file_path = tmp_dir.join(BAG_FILE);
     let err = mcap_error(&file_path);
     let file = File::create(&file_path).at(&file_path)?;
@@ -320,10 +329,7 @@ pub fn export(run: &RunDir, out_dir: Option<&Path>) -> Result<BagSummary> {
     }
     let yaml = metadata_yaml(&summary);
     atomic::write_file(&tmp_dir.join("metadata.yaml"), yaml.as_bytes())?;
-    if out_dir.exists() {
-        fs::remove_dir_all(&out_dir).at(&out_dir)?;
-    }
-    atomic::commit(&tmp_dir, &out_dir)?;
+    output.commit()?;
     Ok(summary)
 }
 

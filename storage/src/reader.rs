@@ -22,9 +22,17 @@ pub struct Part {
     pub path: PathBuf,
 }
 
-/// The finished parts of a table, ordered by partition and part number. Temporary files of unfinished parts
-/// are not listed. A table that was never written has no parts.
+/// The finished parts of a table, ordered by partition and part number, each checked against the run (see
+/// [`check_parts`]). Temporary files of unfinished parts are not listed. A table that was never written has
+/// no parts.
 pub fn parts(run: &RunDir, table: Table) -> Result<Vec<Part>> {
+    let out = list_parts(run, table)?;
+    check_parts(run, table, &out)?;
+    Ok(out)
+}
+
+/// The finished part files of a table, unchecked.
+fn list_parts(run: &RunDir, table: Table) -> Result<Vec<Part>> {
     let dir = run.table_dir(table);
     if !dir.exists() {
         return Ok(Vec::new());
@@ -44,6 +52,113 @@ pub fn parts(run: &RunDir, table: Table) -> Result<Vec<Part>> {
     }
     out.sort();
     Ok(out)
+}
+
+/// The column whose values identify a table's rows (global step index, episode index, source step index),
+/// so that two parts holding the same rows can be told apart.
+fn row_key(table: Table) -> Option<&'static str> {
+    match table {
+        Table::Steps => Some("index"),
+        Table::Episodes => Some("episode_index"),
+        Table::MetaBuffer => Some("source_index"),
+        Table::Evals => None,
+    }
+}
+
+/// Checks the parts of a table from their footers alone (no data is read): each has the table's schema;
+/// all record the same spaces, the run's own when the directory has a manifest; and no two hold the same
+/// rows (their ranges of the row key overlap: a copied or duplicated part), which would otherwise be read
+/// as data twice. Every error names the file.
+pub fn check_parts(run: &RunDir, table: Table, parts: &[Part]) -> Result<()> {
+    if parts.is_empty() {
+        return Ok(());
+    }
+    let expected = if run.manifest_path().exists() { Some(crate::manifest::Manifest::load(run)?.spaces) } else { None };
+    let mut first: Option<(&Path, Spaces)> = None;
+    // (partition scope, min, max, path) of each part's row keys.
+    let mut ranges: Vec<(Option<u16>, u64, u64, &Path)> = Vec::new();
+    for part in parts {
+        let path = part.path.as_path();
+        let file = File::open(path).at(path)?;
+        let builder = guarded(path, || ParquetRecordBatchReaderBuilder::try_new(file))?
+            .map_err(|source| StorageError::Parquet { path: path.to_path_buf(), source })?;
+        let spaces = check_schema(table, builder.schema())
+            .map_err(|detail| StorageError::Schema { path: path.to_path_buf(), table: table.name().into(), detail })?;
+        let mismatch = |other: &Spaces, whose: String| StorageError::Schema {
+            path: path.to_path_buf(),
+            table: table.name().into(),
+            detail: format!(
+                "its spaces ({}) are not {whose} ({}): a part of another run? move it out of this one",
+                serde_json::to_string(&spaces).unwrap_or_default(),
+                serde_json::to_string(other).unwrap_or_default()
+            ),
+        };
+        if let Some(m) = &expected {
+            if &spaces != m {
+                return Err(mismatch(m, "the run's".into()));
+            }
+        }
+        match &first {
+            Some((p, s)) if s != &spaces => return Err(mismatch(s, format!("those of {}", p.display()))),
+            Some(_) => {}
+            None => first = Some((path, spaces)),
+        }
+        if let Some(key) = row_key(table) {
+            if let Some((lo, hi)) = key_range(builder.metadata(), key) {
+                // Steps and episodes number their rows across the whole run; a meta buffer within its partition.
+                let scope = if table == Table::MetaBuffer { part.partition } else { None };
+                ranges.push((scope, lo, hi, path));
+            }
+        }
+    }
+    ranges.sort();
+    for w in ranges.windows(2) {
+        let ((sa, _, hi_a, pa), (sb, lo_b, _, pb)) = (w[0], w[1]);
+        if sa == sb && lo_b <= hi_a {
+            return Err(StorageError::Schema {
+                path: pb.to_path_buf(),
+                table: table.name().into(),
+                detail: format!(
+                    "holds rows of {} {lo_b}..={hi_a} that {} holds too: a copied or duplicated part; remove the one this                      run did not write",
+                    row_key(table).unwrap_or("key"),
+                    pa.display()
+                ),
+            });
+        }
+    }
+    Ok(())
+}
+
+/// The smallest and largest value of an unsigned integer column over a file's row groups, from the footer's
+/// statistics (None when a row group has none).
+fn key_range(meta: &parquet::file::metadata::ParquetMetaData, column: &str) -> Option<(u64, u64)> {
+    let schema = meta.file_metadata().schema_descr();
+    let c = (0..schema.num_columns()).find(|&i| schema.column(i).path().string() == column)?;
+    let mut range: Option<(u64, u64)> = None;
+    for rg in meta.row_groups() {
+        if rg.num_rows() == 0 {
+            continue;
+        }
+        let (lo, hi) = match rg.column(c).statistics()? {
+            parquet::file::statistics::Statistics::Int64(s) => (*s.min_opt()? as u64, *s.max_opt()? as u64),
+            parquet::file::statistics::Statistics::Int32(s) => (*s.min_opt()? as u32 as u64, *s.max_opt()? as u32 as u64),
+            _ => return None,
+        };
+        range = Some(match range {
+            Some((a, b)) => (a.min(lo), b.max(hi)),
+            None => (lo, hi),
+        });
+    }
+    range
+}
+
+/// Runs a decoder over bytes from outside: a panic in it (a malformed file the decoder did not expect)
+/// becomes an error naming the file instead of ending the program.
+pub fn guarded<T>(path: &Path, f: impl FnOnce() -> T) -> Result<T> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).map_err(|p| {
+        let why = p.downcast_ref::<&str>().map(|s| s.to_string()).or_else(|| p.downcast_ref::<String>().cloned()).unwrap_or_default();
+        StorageError::Corrupt { path: path.to_path_buf(), detail: why }
+    })
 }
 
 fn parts_in(dir: &Path, partition: Option<u16>, out: &mut Vec<Part>) -> Result<()> {
@@ -68,7 +183,7 @@ pub struct OpenPart {
 pub fn open_part(path: &Path, table: Table, batch_rows: Option<usize>) -> Result<OpenPart> {
     let file = File::open(path).at(path)?;
     let parquet = |source| StorageError::Parquet { path: path.to_path_buf(), source };
-    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(parquet)?;
+    let builder = guarded(path, || ParquetRecordBatchReaderBuilder::try_new(file))?.map_err(parquet)?;
     let spaces = check_schema(table, builder.schema()).map_err(|detail| StorageError::Schema {
         path: path.to_path_buf(),
         table: table.name().into(),
@@ -176,4 +291,25 @@ pub fn stats(run: &RunDir, table: Table) -> Result<TableStats> {
         s.parts += 1;
     }
     Ok(s)
+}
+
+/// After a query over a whole table failed (polars names only the table's directory): reads every part in
+/// full and returns the first error, which names its file; None when every part reads.
+pub fn first_unreadable(run: &RunDir, table: Table) -> Option<StorageError> {
+    let parts = match parts(run, table) {
+        Ok(p) => p,
+        Err(e) => return Some(e),
+    };
+    for part in parts {
+        let open = match open_part(&part.path, table, None) {
+            Ok(o) => o,
+            Err(e) => return Some(e),
+        };
+        for batch in open.reader {
+            if let Err(source) = batch {
+                return Some(StorageError::Arrow { path: part.path, source });
+            }
+        }
+    }
+    None
 }

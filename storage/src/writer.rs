@@ -165,7 +165,11 @@ impl TableWriter {
             }
             Target::File(path) => path.clone(),
         };
-        let tmp = atomic::temporary_path(&path);
+        let tmp = match self.target {
+            Target::Parts(_) => atomic::temporary_path(&path),
+            // A lone file has no directory lock: its temporary name is this process's own.
+            Target::File(_) => atomic::temporary_path(&path).with_extension(format!("tmp-{}", std::process::id())),
+        };
         let file = File::create(&tmp).at(&tmp)?;
         let writer = ArrowWriter::try_new(
             BufWriter::with_capacity(1 << 20, file),
@@ -188,7 +192,11 @@ impl TableWriter {
             .into_inner()
             .map_err(|e| StorageError::Io { path: tmp.clone(), source: e.into_error() })?;
         file.sync_all().at(&tmp)?;
-        atomic::commit(&tmp, &path)?;
+        match self.target {
+            Target::Parts(_) => atomic::commit(&tmp, &path)?,
+            // Never over a file that appeared meanwhile.
+            Target::File(_) => atomic::commit_new(&tmp, &path)?,
+        }
         self.finished.push(path);
         Ok(())
     }

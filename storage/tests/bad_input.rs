@@ -8,8 +8,14 @@ use common::*;
 use fame_storage::checkpoint::Checkpoints;
 use fame_storage::{batches, Action, Manifest, RunDir, StepRow, StorageError, Table, TableWriter, Value, WriterOptions};
 
+/// The first error of reading a table: from listing its parts (their footers are checked against the run
+/// there) or from a batch.
 fn collect_err(run: &RunDir, table: Table) -> StorageError {
-    for b in batches(run, table).unwrap() {
+    let all = match batches(run, table) {
+        Ok(b) => b,
+        Err(e) => return e,
+    };
+    for b in all {
         if let Err(e) = b {
             return e;
         }

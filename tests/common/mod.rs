@@ -52,3 +52,25 @@ pub fn run_killed_at(config: &std::path::Path, out: &std::path::Path, marker: &s
     child.kill().unwrap();
     child.wait().unwrap();
 }
+
+/// Starts `fame ARGS` and kills it (SIGKILL) as soon as `marker` exists. Returns whether it was killed
+/// (false: the job finished before the marker appeared, which a fast job on a tiny run may do).
+pub fn spawn_killed_at(args: &[&str], marker: &std::path::Path) -> bool {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_fame"))
+        .args(args)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let t = std::time::Instant::now();
+    while !marker.exists() {
+        if child.try_wait().unwrap().is_some() {
+            return false;
+        }
+        assert!(t.elapsed() < std::time::Duration::from_secs(300), "{} did not appear in 5 minutes", marker.display());
+        std::thread::sleep(std::time::Duration::from_millis(2));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    true
+}

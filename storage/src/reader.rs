@@ -175,7 +175,33 @@ fn parts_in(dir: &Path, partition: Option<u16>, out: &mut Vec<Part>) -> Result<(
 pub struct OpenPart {
     pub schema: SchemaRef,
     pub spaces: Spaces,
-    pub reader: ParquetRecordBatchReader,
+    pub reader: PartReader,
+}
+
+/// The batches of one part. A decoder panic on malformed bytes ends the stream with an error naming the
+/// file instead of ending the program.
+pub struct PartReader {
+    inner: ParquetRecordBatchReader,
+    path: PathBuf,
+    failed: bool,
+}
+
+impl Iterator for PartReader {
+    type Item = std::result::Result<RecordBatch, arrow_schema::ArrowError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.failed {
+            return None;
+        }
+        let inner = &mut self.inner;
+        match guarded(&self.path, || inner.next()) {
+            Ok(item) => item,
+            Err(e) => {
+                self.failed = true;
+                Some(Err(arrow_schema::ArrowError::ExternalError(Box::new(e))))
+            }
+        }
+    }
 }
 
 /// Opens one part file of `table` and checks its schema. Batches have `batch_rows` rows, or by default about
@@ -191,8 +217,8 @@ pub fn open_part(path: &Path, table: Table, batch_rows: Option<usize>) -> Result
     })?;
     let schema = builder.schema().clone();
     let rows = batch_rows.unwrap_or_else(|| (BATCH_BYTES / table.row_width(&spaces)).clamp(1024, 65_536));
-    let reader = builder.with_batch_size(rows).build().map_err(parquet)?;
-    Ok(OpenPart { schema, spaces, reader })
+    let inner = guarded(path, || builder.with_batch_size(rows).build())?.map_err(parquet)?;
+    Ok(OpenPart { schema, spaces, reader: PartReader { inner, path: path.to_path_buf(), failed: false } })
 }
 
 /// A stream of the record batches of a table, part after part. Each item names its file when it fails.
@@ -285,7 +311,7 @@ pub fn stats(run: &RunDir, table: Table) -> Result<TableStats> {
     for p in parts(run, table)? {
         let file = File::open(&p.path).at(&p.path)?;
         s.bytes += file.metadata().at(&p.path)?.len();
-        let meta = ParquetRecordBatchReaderBuilder::try_new(file)
+        let meta = guarded(&p.path, || ParquetRecordBatchReaderBuilder::try_new(file))?
             .map_err(|source| StorageError::Parquet { path: p.path.clone(), source })?;
         s.rows += meta.metadata().file_metadata().num_rows() as u64;
         s.parts += 1;

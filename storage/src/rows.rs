@@ -650,7 +650,8 @@ impl<'a, 'b> RowRead<'a, 'b> {
                 non_null(name, *list, row)?;
                 Ok(Value::Floats(float_row(list, values, row)))
             }
-            _ => unreachable!("observation columns are bytes or floats"),
+            // A space whose storage is neither (a file made elsewhere): an error, not a panic.
+            _ => Err(format!("column `{name}`: observations are stored as bytes or floats, not this column's type")),
         }
     }
 

@@ -50,18 +50,11 @@ pub struct CurateReport {
 /// The first and last step index of task `position`'s training phase (a polars query over `steps`).
 fn train_range(run: &RunDir, position: u16) -> Result<Option<(u64, u64)>> {
     let dir = run.table_dir(Table::Steps);
-    // polars names the directory only: the failing part is found and named where it can be.
-    let polars_err = |source: PolarsError| {
-        PipelineError::Storage(
-            fame_storage::reader::first_unreadable(run, Table::Steps)
-                .unwrap_or(fame_storage::StorageError::Polars { path: dir.clone(), source }),
-        )
-    };
-    let df = fame_storage::scan(run, Table::Steps)?
+    let polars_err = |source: PolarsError| PipelineError::Storage(fame_storage::StorageError::Polars { path: dir.clone(), source });
+    let query = fame_storage::scan(run, Table::Steps)?
         .filter(col("task").cast(DataType::Int64).eq(lit(position as i64)).and(col("phase").cast(DataType::String).eq(lit(Phase::Train.as_str()))))
-        .select([col("index").min().alias("first"), col("index").max().alias("last"), col("index").count().alias("n")])
-        .collect()
-        .map_err(polars_err)?;
+        .select([col("index").min().alias("first"), col("index").max().alias("last"), col("index").count().alias("n")]);
+    let df = fame_storage::reader::collect(run, Table::Steps, query)?;
     let get = |name: &str| -> Result<Option<u64>> {
         let s = df.column(name).map_err(polars_err)?.cast(&DataType::UInt64).map_err(polars_err)?;
         Ok(s.u64().map_err(polars_err)?.get(0))

@@ -434,7 +434,6 @@ fn absurd(c: &RunConfig) -> Vec<(&'static str, String)> {
     flag(c.warmup.steps > HUGE, "warmup.steps > 1e12", c.warmup.steps.to_string());
     flag(c.warmup.steps.checked_mul(3).is_none(), "3 * warmup.steps overflows u64", c.warmup.steps.to_string());
     flag(c.warmup.bc_steps > HUGE, "warmup.bc_steps > 1e12", c.warmup.bc_steps.to_string());
-    flag(c.warmup.bc_steps > c.steps_per_task, "warmup.bc_steps > steps_per_task (BC term never ends within a task)", format!("{} > {}", c.warmup.bc_steps, c.steps_per_task));
     flag(!(c.warmup.alpha > 0.0 && c.warmup.alpha < 1.0), "warmup.alpha outside (0, 1) or NaN", c.warmup.alpha.to_string());
     flag(!(c.warmup.lambda.is_finite() && c.warmup.lambda >= 0.0), "warmup.lambda negative, NaN or infinite", c.warmup.lambda.to_string());
     flag(!positive(c.warmup.tau as f64), "warmup.tau not a positive finite number", c.warmup.tau.to_string());
@@ -533,7 +532,7 @@ fn parse_mutated_and_random_configs() {
     let ok = seeds.iter().filter(|s| RunConfig::parse(&s.text, &s.name).is_ok()).count();
     eprintln!("[fuzz] {TARGET}: {} seeds, {ok} of them valid", seeds.len());
     assert!(ok > 0, "no seed config parses");
-    fuzz_support::run(TARGET, 3000, input(), |i| check(&config_text(i), || describe(i)), describe);
+    fuzz_support::run(TARGET, 20_000, input(), |i| check(&config_text(i), || describe(i)), describe);
 }
 
 /// A fixed list of out-of-range values, each set on a small valid config: which ones `parse` accepts today

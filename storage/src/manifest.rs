@@ -129,6 +129,7 @@ impl Manifest {
                 manifest.format_version
             )));
         }
+        manifest.spaces.check().map_err(|e| invalid(format!("spaces: {e}")))?;
         if manifest.sequence.is_empty() {
             return Err(invalid("the sequence is empty: a run has at least one task".into()));
         }

@@ -9,7 +9,7 @@
 //! a step is logged at `index * 10 ms`, an episode at the time of its last step.
 
 use std::borrow::Cow;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::fs::{self, File};
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
@@ -369,6 +369,59 @@ fn metadata_yaml(s: &BagSummary) -> String {
     )
 }
 
+/// The largest chunk a bag may ask to be decompressed into (fame writes 4 MiB chunks).
+const MAX_CHUNK_BYTES: u64 = 1 << 30;
+
+/// Calls `f(channel, sequence, data)` for every message of an MCAP file, in file order, with every size
+/// read from the file bounded before anything is allocated from it: the `mcap` crate's message stream
+/// reserves a chunk's declared size before checking it, so a damaged bag could ask for petabytes and end
+/// the process. Records are read raw (chunks not opened by the crate); a chunk is decompressed here into at
+/// most its declared size (itself at most [`MAX_CHUNK_BYTES`]) and its records read from that buffer.
+fn for_each_message(bytes: &[u8], path: &Path, mut f: impl FnMut(&mcap::records::Channel, u32, &[u8]) -> Result<()>) -> Result<()> {
+    use mcap::records::Record;
+    let bad = |detail: String| StorageError::Mcap { path: path.to_path_buf(), detail };
+    let mut channels: HashMap<u16, mcap::records::Channel> = HashMap::new();
+    let mut on_record = |record: Record<'_>, channels: &mut HashMap<u16, mcap::records::Channel>| -> Result<()> {
+        match record {
+            Record::Channel(c) => {
+                channels.insert(c.id, c);
+            }
+            Record::Message { header, data } => {
+                let channel = channels
+                    .get(&header.channel_id)
+                    .ok_or_else(|| bad(format!("message {} names channel {}, which is not defined before it", header.sequence, header.channel_id)))?;
+                f(channel, header.sequence, &data)?;
+            }
+            _ => {}
+        }
+        Ok(())
+    };
+    let reader = mcap::read::LinearReader::new(bytes).map_err(|e| bad(e.to_string()))?;
+    for record in reader {
+        match record.map_err(|e| bad(e.to_string()))? {
+            Record::Chunk { header, data } => {
+                if header.uncompressed_size > MAX_CHUNK_BYTES {
+                    return Err(bad(format!("a chunk declares {} uncompressed bytes, more than a bag of fame holds", header.uncompressed_size)));
+                }
+                let size = header.uncompressed_size as usize;
+                let inner: Cow<'_, [u8]> = match header.compression.as_str() {
+                    "" => data,
+                    "zstd" => Cow::Owned(zstd::bulk::decompress(&data, size).map_err(|e| bad(format!("a zstd chunk does not decompress: {e}")))?),
+                    other => return Err(bad(format!("chunks compressed with `{other}` are not read (fame writes zstd)"))),
+                };
+                if inner.len() != size {
+                    return Err(bad(format!("a chunk holds {} bytes but declares {size}", inner.len())));
+                }
+                for record in mcap::read::LinearReader::sans_magic(&inner) {
+                    on_record(record.map_err(|e| bad(e.to_string()))?, &mut channels)?;
+                }
+            }
+            other => on_record(other, &mut channels)?,
+        }
+    }
+    Ok(())
+}
+
 /// The tables read back from a bag of ours.
 #[derive(Debug)]
 pub struct BagTables {
@@ -382,7 +435,6 @@ pub struct BagTables {
 pub fn read(path: &Path) -> Result<BagTables> {
     let path = if path.is_dir() { path.join(BAG_FILE) } else { path.to_path_buf() };
     let bytes = fs::read(&path).at(&path)?;
-    let err = mcap_error(&path);
     let bad = |detail: String| StorageError::Mcap { path: path.clone(), detail };
     let mut spaces: Option<Spaces> = None;
     let mut buffers: Vec<(Table, RowBuffer)> = Vec::new();
@@ -393,19 +445,19 @@ pub fn read(path: &Path) -> Result<BagTables> {
         _ => {}
     };
     const BATCH: usize = 8192;
-    for message in mcap::MessageStream::new(&bytes).map_err(&err)? {
-        let message = message.map_err(&err)?;
-        let meta = &message.channel.metadata;
+    for_each_message(&bytes, &path, |channel, sequence, data| {
+        let meta = &channel.metadata;
         let Some(table) = meta.get(META_TABLE).and_then(|t| Table::from_name(t)) else {
-            return Err(bad(format!("channel `{}` was not written by fame (no `{META_TABLE}` metadata)", message.channel.topic)));
+            return Err(bad(format!("channel `{}` was not written by fame (no `{META_TABLE}` metadata)", channel.topic)));
         };
-        if message.channel.message_encoding != "cdr" {
-            return Err(bad(format!("channel `{}` is not CDR-encoded", message.channel.topic)));
+        if channel.message_encoding != "cdr" {
+            return Err(bad(format!("channel `{}` is not CDR-encoded", channel.topic)));
         }
         let channel_spaces: Spaces = meta
             .get(META_SPACES)
             .and_then(|s| serde_json::from_str(s).ok())
-            .ok_or_else(|| bad(format!("channel `{}` has no readable `{META_SPACES}` metadata", message.channel.topic)))?;
+            .ok_or_else(|| bad(format!("channel `{}` has no readable `{META_SPACES}` metadata", channel.topic)))?;
+        channel_spaces.check().map_err(|e| bad(format!("channel `{}`: `{META_SPACES}`: {e}", channel.topic)))?;
         let spaces = spaces.get_or_insert_with(|| channel_spaces.clone());
         if *spaces != channel_spaces {
             return Err(bad("channels disagree on the spaces".into()));
@@ -417,19 +469,20 @@ pub fn read(path: &Path) -> Result<BagTables> {
                 buffers.len() - 1
             }
         };
-        let mut cdr = CdrReader::new(&message.data).map_err(&bad)?;
+        let mut cdr = CdrReader::new(data).map_err(&bad)?;
         let fields = table
             .columns()
             .iter()
             .map(|c| cdr.field(c, storage_of(c, spaces)))
             .collect::<Result<Vec<_>, String>>()
-            .map_err(|e| bad(format!("message {} on `{}`: {e}", message.sequence, message.channel.topic)))?;
+            .map_err(|e| bad(format!("message {sequence} on `{}`: {e}", channel.topic)))?;
         let buffer = &mut buffers[slot].1;
         buffer.push_fields(&fields)?;
         if buffer.len() >= BATCH {
             keep(table, buffer.finish());
         }
-    }
+        Ok(())
+    })?;
     for (table, mut buffer) in buffers {
         if !buffer.is_empty() {
             keep(table, buffer.finish());

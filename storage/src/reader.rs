@@ -339,3 +339,18 @@ pub fn first_unreadable(run: &RunDir, table: Table) -> Option<StorageError> {
     }
     None
 }
+
+/// Runs a query over a table's [`scan`]: polars' decoders panic on some malformed parts (on its worker
+/// threads, the panic resurfacing here), so the query is guarded and a panic or a failure becomes an error
+/// naming the failing part where one is found by reading every part ([`first_unreadable`]), else the table.
+pub fn collect(run: &RunDir, table: Table, query: LazyFrame) -> Result<polars::prelude::DataFrame> {
+    let dir = run.table_dir(table);
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| query.collect())) {
+        Ok(Ok(df)) => Ok(df),
+        Ok(Err(source)) => Err(first_unreadable(run, table).unwrap_or(StorageError::Polars { path: dir, source })),
+        Err(p) => Err(first_unreadable(run, table).unwrap_or_else(|| {
+            let why = p.downcast_ref::<&str>().map(|s| s.to_string()).or_else(|| p.downcast_ref::<String>().cloned()).unwrap_or_default();
+            StorageError::Corrupt { path: dir, detail: format!("polars failed on it: {why}") }
+        })),
+    }
+}

@@ -287,11 +287,16 @@ enum ColumnBuffer {
 
 impl ColumnBuffer {
     fn new(kind: ColumnKind, spaces: &Spaces, capacity: usize) -> Self {
+        const RESERVE_BYTES: usize = 256 << 20;
         let value = |storage: ValueStorage| match storage {
             ValueStorage::Discrete => ColumnBuffer::Discrete(Int64Builder::with_capacity(capacity)),
-            ValueStorage::Bytes(width) => ColumnBuffer::Bytes { width, data: Vec::with_capacity(capacity * width) },
+            // Reserved up front only up to a budget (the buffer still grows past it): a wide space read
+            // from a file must not size a huge allocation before any row arrives.
+            ValueStorage::Bytes(width) => {
+                ColumnBuffer::Bytes { width, data: Vec::with_capacity(capacity.min(RESERVE_BYTES / width.max(1)) * width) }
+            }
             ValueStorage::Floats(width) => {
-                ColumnBuffer::Floats { width, data: Vec::with_capacity(capacity * width) }
+                ColumnBuffer::Floats { width, data: Vec::with_capacity(capacity.min(RESERVE_BYTES / (4 * width.max(1))) * width) }
             }
         };
         match kind {

@@ -236,6 +236,7 @@ pub fn check_schema(table: Table, found: &Schema) -> Result<Spaces, String> {
         .get(META_SPACES)
         .ok_or_else(|| format!("no `{META_SPACES}` metadata"))
         .and_then(|s| serde_json::from_str(s).map_err(|e| format!("bad `{META_SPACES}` metadata: {e}")))?;
+    spaces.check().map_err(|e| format!("`{META_SPACES}` metadata: {e}"))?;
     let expected = table.schema(&spaces);
     if found.fields().len() != expected.fields().len() {
         let names: Vec<&str> = found.fields().iter().map(|f| f.name().as_str()).collect();

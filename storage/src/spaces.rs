@@ -29,7 +29,28 @@ pub enum Space {
     },
 }
 
+/// The most scalar elements one value of a space may have (2^24: an ALE frame stack has 28,224, a MinAtar
+/// observation 700): a bound that keeps every row width, buffer size and column width in range, so a file
+/// or a bag whose recorded spaces are damaged is refused instead of sizing buffers from them.
+pub const MAX_SPACE_ELEMENTS: usize = 1 << 24;
+
 impl Space {
+    /// Checks that the space can be stored: every dimension > 0, at most [`MAX_SPACE_ELEMENTS`] elements
+    /// (computed without overflow), at least one action.
+    pub fn check(&self) -> Result<(), String> {
+        match self {
+            Space::Discrete { n } if *n == 0 || *n > i64::MAX as u64 => Err(format!("a discrete space of {n} actions")),
+            Space::Discrete { .. } => Ok(()),
+            Space::Box { shape, .. } => {
+                let elements = shape.iter().try_fold(1usize, |acc, &d| if d == 0 { None } else { acc.checked_mul(d) });
+                match elements {
+                    Some(e) if e <= MAX_SPACE_ELEMENTS => Ok(()),
+                    _ => Err(format!("a box of shape {shape:?}: every dimension must be > 0 and the product at most {MAX_SPACE_ELEMENTS}")),
+                }
+            }
+        }
+    }
+
     /// Number of scalar elements of one value of the space (1 for discrete).
     pub fn len(&self) -> usize {
         match self {
@@ -64,6 +85,14 @@ pub enum ValueStorage {
 pub struct Spaces {
     pub observation: Space,
     pub action: Space,
+}
+
+impl Spaces {
+    /// Both spaces checked ([`Space::check`]), the error naming which.
+    pub fn check(&self) -> Result<(), String> {
+        self.observation.check().map_err(|e| format!("observation space: {e}"))?;
+        self.action.check().map_err(|e| format!("action space: {e}"))
+    }
 }
 
 /// A borrowed observation or continuous action value, as it goes into or comes out of a column.

@@ -92,6 +92,7 @@ impl TableWriter {
     }
 
     fn new(target: Target, next_part: u32, table: Table, spaces: &Spaces, options: WriterOptions) -> Result<Self> {
+        spaces.check().map_err(|detail| StorageError::Row { table: table.name().into(), detail })?;
         let group_rows = (options.row_group_bytes / table.row_width(spaces)).clamp(1024, 1 << 20);
         let properties = properties(table, spaces, &options, group_rows)?;
         Ok(TableWriter {

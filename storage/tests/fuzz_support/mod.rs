@@ -11,7 +11,12 @@
 //! - `FAME_FUZZ_CASES`: cases per property instead of each property's own count;
 //! - `FAME_FUZZ_SEED`: the seed of the generator (a fixed one by default, so a run is reproducible);
 //! - `FAME_FUZZ_KEEP_GOING=1`: do not stop and shrink at the first panic; run every case, list every
-//!   distinct panic, then fail if there was any (to find all of them in one run).
+//!   distinct panic, then fail if there was any (to find all of them in one run);
+//! - `FAME_FUZZ_TRACE=FILE`: write each input's description to FILE before running it (what was running
+//!   when the process died, for a reader that aborts instead of panicking);
+//! - `FAME_FUZZ_SKIP_CASES=N`: generate but do not run the first N cases (to go on past one that aborted);
+//! - `FAME_FUZZ_FINDINGS=FILE`: append each new distinct panic to FILE as it is met (kept when the process
+//!   dies later).
 #![allow(dead_code)]
 
 use std::backtrace::Backtrace;
@@ -40,6 +45,12 @@ thread_local! {
     static RECORDS: RefCell<Vec<PanicRecord>> = const { RefCell::new(Vec::new()) };
 }
 
+/// Panics on other threads (a reader's worker pool, polars') while some [`catch`] runs: printed as usual
+/// and kept, so that a panic resumed on the calling thread (`resume_unwind` does not run the hook) still
+/// has its location.
+static CATCHING: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+static FOREIGN: Mutex<Vec<PanicRecord>> = Mutex::new(Vec::new());
+
 fn install_hook() {
     static ONCE: Once = Once::new();
     ONCE.call_once(|| {
@@ -54,6 +65,19 @@ fn install_hook() {
                 let backtrace = Some(Backtrace::force_capture());
                 RECORDS.with(|r| r.borrow_mut().push(PanicRecord { message, location, backtrace }));
             } else {
+                if CATCHING.load(std::sync::atomic::Ordering::SeqCst) > 0 {
+                    let message = format!(
+                        "{} (on thread `{}`)",
+                        info.payload_as_str().unwrap_or("<non-string panic payload>"),
+                        std::thread::current().name().unwrap_or("<unnamed>")
+                    );
+                    let location = info
+                        .location()
+                        .map(|l| format!("{}:{}:{}", l.file(), l.line(), l.column()))
+                        .unwrap_or_else(|| "<unknown>".into());
+                    let record = PanicRecord { message, location, backtrace: Some(Backtrace::force_capture()) };
+                    FOREIGN.lock().unwrap_or_else(|e| e.into_inner()).push(record);
+                }
                 previous(info)
             }
         }));
@@ -73,13 +97,21 @@ pub fn catch<T>(f: impl FnOnce() -> T) -> Caught<T> {
     install_hook();
     RECORDS.with(|r| r.borrow_mut().clear());
     let was = ACTIVE.with(|a| a.replace(true));
+    CATCHING.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
     let result = catch_unwind(AssertUnwindSafe(f));
+    CATCHING.fetch_sub(1, std::sync::atomic::Ordering::SeqCst);
     ACTIVE.with(|a| a.set(was));
     let mut records = RECORDS.with(|r| std::mem::take(&mut *r.borrow_mut()));
+    let foreign = std::mem::take(&mut *FOREIGN.lock().unwrap_or_else(|e| e.into_inner()));
     match result {
-        Ok(v) => Caught { value: Ok(v), contained: records },
+        Ok(v) => {
+            records.extend(foreign);
+            Caught { value: Ok(v), contained: records }
+        }
         Err(payload) => {
-            let last = records.pop().unwrap_or_else(|| PanicRecord {
+            // The escaping panic is the last raised on this thread, or else one resumed from another thread.
+            let mut foreign = foreign;
+            let last = records.pop().or_else(|| foreign.pop()).unwrap_or_else(|| PanicRecord {
                 message: payload
                     .downcast_ref::<&str>()
                     .map(|s| s.to_string())
@@ -88,6 +120,7 @@ pub fn catch<T>(f: impl FnOnce() -> T) -> Caught<T> {
                 location: "<unknown>".into(),
                 backtrace: None,
             });
+            records.extend(foreign);
             Caught { value: Err(last), contained: records }
         }
     }
@@ -174,6 +207,19 @@ fn record(target: &str, escaped: bool, p: &PanicRecord, example: &dyn Fn() -> St
         return;
     }
     let frames = p.backtrace.as_ref().map(frames).unwrap_or_default();
+    if let Some(file) = std::env::var_os("FAME_FUZZ_FINDINGS") {
+        use std::io::Write;
+        if let Ok(mut f) = std::fs::OpenOptions::new().create(true).append(true).open(file) {
+            let _ = writeln!(
+                f,
+                "[{target}] {} {} at {}\n    frames: {}\n    input: {ex}",
+                if escaped { "PANIC" } else { "contained panic" },
+                p.message,
+                p.location,
+                frames
+            );
+        }
+    }
     all.push(Finding {
         target: target.into(),
         escaped,
@@ -216,7 +262,11 @@ pub fn report(target: &str) -> (usize, String) {
             out.push_str(&format!(
                 "\n  [{}] {} x{}\n    message:  {}\n    location: {}\n    frames:   {}\n    input:    {}\n",
                 target,
-                if esc { "PANIC (escaped the reader)" } else { "panic contained by the reader (became an error)" },
+                match (esc, f.message.contains("(on thread `")) {
+                    (true, _) => "PANIC (escaped the reader)",
+                    (false, true) => "panic on a worker thread (what the caller's panic or error came from)",
+                    (false, false) => "panic contained by the reader (became an error)",
+                },
                 f.count,
                 f.message.replace('\n', "\n              "),
                 f.location,
@@ -273,8 +323,17 @@ where
     let calls = Cell::new(0usize);
     let tally: RefCell<BTreeMap<&'static str, usize>> = RefCell::new(BTreeMap::new());
     let started = std::time::Instant::now();
+    let trace = std::env::var_os("FAME_FUZZ_TRACE").map(std::path::PathBuf::from);
+    let skip = env_u64("FAME_FUZZ_SKIP_CASES").unwrap_or(0) as usize;
     let result = runner.run(&strategy, |value| {
         calls.set(calls.get() + 1);
+        if calls.get() <= skip {
+            *tally.borrow_mut().entry("skipped (FAME_FUZZ_SKIP_CASES)").or_default() += 1;
+            return Ok(());
+        }
+        if let Some(t) = &trace {
+            let _ = std::fs::write(t, format!("[{target}] case {}: {}\n", calls.get(), describe(&value)));
+        }
         let caught = catch(|| body(&value));
         for c in &caught.contained {
             record(target, false, c, &|| describe(&value));
@@ -309,6 +368,15 @@ where
         panic!("{target}: {e}\n{text}");
     }
     assert!(escaped == 0, "{target}: {escaped} distinct panics escaped the readers (FAME_FUZZ_KEEP_GOING run)\n{text}");
+}
+
+/// Puts `bytes` at `path` as a new file (written beside it, renamed over it): a reader that still maps the
+/// previous file (polars does, from worker tasks that outlive a failed query) keeps its old pages instead of
+/// faulting on a file truncated under it.
+pub fn replace_file(path: &std::path::Path, bytes: &[u8]) {
+    let tmp = path.with_file_name(format!(".{}.fuzz-tmp", path.file_name().unwrap().to_string_lossy()));
+    std::fs::write(&tmp, bytes).unwrap();
+    std::fs::rename(&tmp, path).unwrap();
 }
 
 // ---------------------------------------------------------------------------------------------------------

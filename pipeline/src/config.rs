@@ -626,17 +626,82 @@ fn check_ranges(cfg: &RunConfig, kind: &LearnerKind) -> std::result::Result<(), 
     }
     let (w, m, e) = (&cfg.warmup, &cfg.meta, &cfg.eval);
     add("warmup.alpha", w.alpha, w.alpha.is_finite() && w.alpha > 0.0 && w.alpha < 1.0, "in (0, 1)");
-    add("warmup.lambda", w.lambda as f64, w.lambda.is_finite() && w.lambda >= 0.0, "a number >= 0");
+    add("warmup.lambda", w.lambda as f64, w.lambda.is_finite() && (0.0..=1e6).contains(&w.lambda), "in [0, 1e6]");
     add("warmup.tau", w.tau as f64, positive(w.tau as f64), "a positive number");
     add("warmup.episode_cap", w.episode_cap as f64, w.episode_cap > 0, "> 0");
     add("meta.tau", m.tau as f64, positive(m.tau as f64), "a positive number");
     add("meta.lr_decay", m.lr_decay, m.lr_decay.is_finite() && m.lr_decay > 0.0 && m.lr_decay <= 1.0, "in (0, 1]");
     add("eval.epsilon", e.epsilon, unit(e.epsilon), "in [0, 1]");
-    match checks.into_iter().find(|c| !c.2) {
-        Some((name, v, _, range)) => Err(format!("{name} = {v}: must be {range}")),
-        None => Ok(()),
+    add("learner.lr (at most 1)", checks_lr(kind), checks_lr(kind) <= 1.0, "at most 1");
+    add("meta.lr", m.lr, m.lr <= 1.0, "at most 1");
+    let scale = cfg.learner.reward_scale() as f64;
+    add("learner.reward_scale", scale, (1e-9..=1e6).contains(&scale), "in [1e-9, 1e6]");
+    if let Some((name, v, _, range)) = checks.into_iter().find(|c| !c.2) {
+        return Err(format!("{name} = {v}: must be {range}"));
+    }
+    // Counts: bounded so that no buffer is sized and no schedule is set beyond what any run can use.
+    let steps = MAX_TASK_STEPS;
+    let mut counts: Vec<(&str, u64, u64)> = vec![
+        ("warmup.steps", w.steps, steps),
+        ("warmup.bc_steps", w.bc_steps, steps),
+        ("meta.last_n", m.last_n, steps),
+        ("meta.capacity", m.capacity, MAX_BUFFER),
+        ("meta.epochs", m.epochs as u64, 1_000_000),
+        ("meta.batch_size", m.batch_size as u64, MAX_BATCH),
+        ("meta.batches_per_epoch", m.batches_per_epoch.unwrap_or(1) as u64, MAX_BUFFER),
+        ("meta.decay_every", m.decay_every as u64, 1_000_000),
+        ("eval.episodes", e.episodes as u64, 1_000_000),
+        ("eval.episode_cap", e.episode_cap as u64, 100_000_000),
+        ("warmup.episode_cap", w.episode_cap as u64, 100_000_000),
+    ];
+    match kind {
+        LearnerKind::Dqn(c) => counts.extend([
+            ("learner.batch_size", c.batch_size as u64, MAX_BATCH),
+            ("learner.replay_capacity", c.replay_capacity as u64, MAX_BUFFER),
+            ("learner.learning_starts", c.learning_starts as u64, steps),
+            ("learner.update_every", c.update_every, steps),
+            ("learner.target_update_every", c.target_update_every, steps),
+        ]),
+        LearnerKind::Sac(c) => counts.extend([
+            ("learner.batch_size", c.batch_size as u64, MAX_BATCH),
+            ("learner.replay_capacity", c.replay_capacity as u64, MAX_BUFFER),
+            ("learner.learning_starts", c.learning_starts as u64, steps),
+            ("learner.update_every", c.update_every, steps),
+            ("learner.hidden", c.hidden as u64, MAX_WIDTH),
+        ]),
+        LearnerKind::Ppo(c) => {
+            counts.push(("learner.n_envs", c.n_envs as u64, 4096));
+            if let PpoNetwork::Mlp { hidden } = &c.network {
+                counts.push(("learner.hidden", hidden.iter().copied().max().unwrap_or(0) as u64, MAX_WIDTH));
+            }
+        }
+    }
+    if let Some((name, v, max)) = counts.into_iter().find(|(_, v, max)| v > max) {
+        return Err(format!("{name} = {v}: at most {max}"));
+    }
+    if let Some(name) = &cfg.name {
+        if name.trim().is_empty() || name.chars().any(|c| c.is_control()) || name.len() > 200 {
+            return Err(format!("name = {name:?}: a label of 1 to 200 printable characters"));
+        }
+    }
+    Ok(())
+}
+
+/// The learner's learning rate (the actor's for SAC).
+fn checks_lr(kind: &LearnerKind) -> f64 {
+    match kind {
+        LearnerKind::Dqn(c) => c.lr,
+        LearnerKind::Sac(c) => c.actor_lr.max(c.critic_lr).max(c.alpha_lr),
+        LearnerKind::Ppo(c) => c.learning_rate,
     }
 }
+
+/// The most samples a replay or meta buffer may hold (10^9; the paper's are 10^5 to 10^6).
+const MAX_BUFFER: u64 = 1_000_000_000;
+/// The largest minibatch (2^20; the paper's are 64 to 256).
+const MAX_BATCH: u64 = 1 << 20;
+/// The widest hidden layer (2^16; the paper's are 256 to 512).
+const MAX_WIDTH: u64 = 1 << 16;
 
 #[cfg(test)]
 mod tests {
@@ -687,6 +752,13 @@ mod tests {
             ("[warmup]\nlambda = nan", "warmup.lambda"),
             ("[meta]\nlr_decay = 0.0", "meta.lr_decay"),
             ("[meta]\ntau = 0.0", "meta.tau"),
+            ("[learner]\nlr = 1e308", "at most 1"),
+            ("[learner]\nreward_scale = 1e300", "learner.reward_scale"),
+            ("[learner]\nreplay_capacity = 9223372036854775807", "learner.replay_capacity"),
+            ("[learner]\nupdate_every = 9223372036854775807", "learner.update_every"),
+            ("[warmup]\nbc_steps = 9223372036854775807", "warmup.bc_steps"),
+            ("[meta]\nepochs = 9223372036854775807", "meta.epochs"),
+            ("[eval]\nepisodes = 4294967295", "eval.episodes"),
             // 3 x this wraps around u64 to a small number.
             ("[warmup]\nsteps = 6148914691236517206", "leaves no training steps"),
         ] {
@@ -695,6 +767,8 @@ mod tests {
         }
         let e = RunConfig::parse("sequence = [\"minatar/breakout\"]\nsteps_per_task = 1000000000000000000", "r.toml").unwrap_err().to_string();
         assert!(e.contains("steps_per_task") && e.contains("at most"), "{e}");
+        let e = RunConfig::parse("name = \"\"\nsequence = [\"minatar/breakout\"]", "r.toml").unwrap_err().to_string();
+        assert!(e.contains("name"), "{e}");
         let sac = "sequence = [\"metaworld/reach-v2\"]\nsteps_per_task = 10000\n[learner]\nalgo = \"sac\"\nlr = -0.5";
         assert!(RunConfig::parse(sac, "s.toml").unwrap_err().to_string().contains("learner.lr"));
     }

@@ -7,31 +7,10 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-use common::{eval_rows, fame, text};
+use common::{copy_tree, eval_rows, fame, text};
 use fame_storage::{Checkpoints, Learner, Manifest, RunDir};
 
-const CONFIG: &str = r#"
-seed = 5
-sequence = ["minatar/breakout?obs=shared7", "minatar/freeway?obs=shared7"]
-steps_per_task = 900
-
-[learner]
-preset = "minatar"
-learning_starts = 200
-epsilon = 0.1
-
-[warmup]
-steps = 60
-bc_steps = 100
-
-[meta]
-last_n = 300
-epochs = 1
-
-[eval]
-episodes = 1
-episode_cap = 30
-"#;
+use common::TINY_TWO_TASKS as CONFIG;
 
 /// The shared finished run and the config it was made from (made once per test binary).
 fn base() -> &'static (tempfile::TempDir, PathBuf, PathBuf) {
@@ -58,17 +37,6 @@ fn copy_run(into: &Path) -> PathBuf {
     to
 }
 
-fn copy_tree(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for e in std::fs::read_dir(from).unwrap() {
-        let e = e.unwrap();
-        if e.file_type().unwrap().is_dir() {
-            copy_tree(&e.path(), &to.join(e.file_name()));
-        } else {
-            std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
-        }
-    }
-}
 
 /// Every file below `dir` with its bytes.
 fn snapshot(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {

@@ -8,31 +8,10 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
-use common::{eval_rows, fame, spawn_killed_at, text};
+use common::{copy_tree, eval_rows, fame, spawn_killed_at, text};
 use fame_storage::{batches, BatchRows, Checkpoints, RunDir, StepRow, Table};
 
-const CONFIG: &str = r#"
-seed = 9
-sequence = ["minatar/breakout?obs=shared7", "minatar/space_invaders?obs=shared7"]
-steps_per_task = 900
-
-[learner]
-preset = "minatar"
-learning_starts = 200
-epsilon = 0.1
-
-[warmup]
-steps = 60
-bc_steps = 100
-
-[meta]
-last_n = 300
-epochs = 2
-
-[eval]
-episodes = 2
-episode_cap = 40
-"#;
+use common::TINY_TWO_TASKS as CONFIG;
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
@@ -43,17 +22,6 @@ fn ok(args: &[&str]) {
     assert!(out.status.success(), "{args:?}: {}", text(&out));
 }
 
-fn copy_tree(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for e in std::fs::read_dir(from).unwrap() {
-        let e = e.unwrap();
-        if e.file_type().unwrap().is_dir() {
-            copy_tree(&e.path(), &to.join(e.file_name()));
-        } else {
-            std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
-        }
-    }
-}
 
 /// Files below `dir` with their bytes, hidden ones (locks, records with times) left out; `skip` drops more
 /// by name (files that hold times, such as records).
@@ -111,7 +79,7 @@ fn every_job_killed_and_run_again_equals_the_job_never_stopped() {
     let mut killed = Vec::new();
 
     // `fame run`, killed at the start of task 1's warm-up, during the integration after task 1, and during
-    // the evaluation after task 1; each resumed.
+    // the evaluation after task 1; each resumed (task 1 of the shared tiny config).
     for (name, marker) in [
         ("warm-up", "evals/part-00000.parquet"),
         ("integration", "meta_buffer/after_task=01"),

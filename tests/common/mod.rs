@@ -74,3 +74,40 @@ pub fn spawn_killed_at(args: &[&str], marker: &std::path::Path) -> bool {
     child.wait().unwrap();
     true
 }
+
+/// A two-task FAME run on native MinAtar that finishes in a few seconds (tests/data_safety.rs, tests/kill_matrix.rs).
+pub const TINY_TWO_TASKS: &str = r#"
+seed = 5
+sequence = ["minatar/breakout?obs=shared7", "minatar/freeway?obs=shared7"]
+steps_per_task = 900
+
+[learner]
+preset = "minatar"
+learning_starts = 200
+epsilon = 0.1
+
+[warmup]
+steps = 60
+bc_steps = 100
+
+[meta]
+last_n = 300
+epochs = 1
+
+[eval]
+episodes = 1
+episode_cap = 30
+"#;
+
+/// Copies a directory tree (a run, for a test that changes its copy).
+pub fn copy_tree(from: &std::path::Path, to: &std::path::Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        if e.file_type().unwrap().is_dir() {
+            copy_tree(&e.path(), &to.join(e.file_name()));
+        } else {
+            std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+        }
+    }
+}

@@ -3,4 +3,45 @@ fn main() {
     if let Ok(dir) = std::env::var("DEP_FAME_PYTHON_LIB_DIR") {
         println!("cargo:rustc-link-arg=-Wl,-rpath,{dir}");
     }
+    // What a run records of the code that computed it (`crate::versions`): the versions Cargo.lock pins for
+    // the crates that compute, and the commit the program was built at.
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("pipeline/ sits in the workspace").to_path_buf();
+    let lock = root.join("Cargo.lock");
+    println!("cargo:rerun-if-changed={}", lock.display());
+    let text = std::fs::read_to_string(&lock).unwrap_or_default();
+    let mut found: Vec<(String, String)> = Vec::new();
+    let mut name: Option<String> = None;
+    for line in text.lines() {
+        if line == "[[package]]" {
+            name = None;
+        } else if let Some(n) = line.strip_prefix("name = ") {
+            name = Some(n.trim_matches('"').to_string());
+        } else if let (Some(v), Some(n)) = (line.strip_prefix("version = "), name.as_ref()) {
+            if COMPUTE_CRATES.contains(&n.as_str()) {
+                found.push((n.clone(), v.trim_matches('"').to_string()));
+            }
+        }
+    }
+    found.sort();
+    let listed: Vec<String> = found.iter().map(|(n, v)| format!("{n}={v}")).collect();
+    println!("cargo:rustc-env=FAME_LOCKED_VERSIONS={}", listed.join(","));
+    // Only paths that exist: cargo reruns a build script every time for a missing one.
+    for p in [".git/HEAD", ".git/refs/heads", ".git/packed-refs"] {
+        if root.join(p).exists() {
+            println!("cargo:rerun-if-changed={}", root.join(p).display());
+        }
+    }
+    let commit = std::process::Command::new("git")
+        .args(["rev-parse", "HEAD"])
+        .current_dir(&root)
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+        .unwrap_or_default();
+    println!("cargo:rustc-env=FAME_GIT_COMMIT={commit}");
 }
+
+/// The crates whose arithmetic or formats a run's results depend on.
+const COMPUTE_CRATES: &[&str] =
+    &["candle-core", "candle-nn", "gemm", "arrow-array", "parquet", "polars", "mcap", "safetensors", "ort", "pyo3"];

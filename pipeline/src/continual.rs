@@ -175,7 +175,7 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunSummary> {
         let name = opts.out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "run".into());
         let mut m = Manifest::new(&name, cfg.method.as_str(), cfg.seed, spaces.clone(), tasks);
         m.config = resolved;
-        m.versions.insert("candle".into(), "0.11".into());
+        m.versions = crate::versions::of_run(&ids)?;
         m.save(&run)?;
         m
     };

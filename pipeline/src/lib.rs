@@ -22,6 +22,7 @@ mod progress;
 pub mod report;
 pub mod rollout;
 mod target;
+pub mod versions;
 
 use std::path::PathBuf;
 

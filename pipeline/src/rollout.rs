@@ -116,6 +116,7 @@ pub fn rollout(env_id: &str, seed: u64, steps: u64, actions: &Actions, out: &Pat
         });
         m.status = Status::Running;
         m.sequence[0].status = Status::Running;
+        m.versions = crate::versions::built();
         m
     });
     // A new file, or a new run directory, never one that exists (the file is linked into place only if its

@@ -219,3 +219,21 @@ fn describe(py: Python<'_>, err: &PyErr) -> String {
     }
     message
 }
+
+/// The installed version of each Python package (`importlib.metadata`), `not installed` for one that is
+/// not, in the project's Python environment.
+pub fn package_versions(names: &[&str]) -> Result<Vec<(String, String)>, EnvError> {
+    ensure_started()?;
+    attach(|py| {
+        let metadata = import(py, "importlib.metadata", "importlib.metadata")?;
+        let mut out = Vec::new();
+        for &name in names {
+            let version = match metadata.call_method1("version", (name,)) {
+                Ok(v) => v.extract::<String>().unwrap_or_else(|_| "?".into()),
+                Err(_) => "not installed".into(),
+            };
+            out.push((name.to_string(), version));
+        }
+        Ok(out)
+    })
+}

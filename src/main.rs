@@ -438,11 +438,8 @@ fn inspect(run: &RunDir) -> Result<()> {
         println!("checkpoint {} task {} ({}{onnx})", c.card.role, c.card.task_position, c.card.learner);
     }
     for t in &m.sequence {
-        let path = run.root().join("warmup").join(format!("task={:02}.json", t.position));
-        if let Ok(text) = std::fs::read_to_string(&path) {
-            let v: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("reading {}", path.display()))?;
-            let d = &v["decision"];
-            println!("warm-up task {}: {} ({})", t.position, d["choice"].as_str().unwrap_or("?"), d["reason"].as_str().unwrap_or(""));
+        if let Some((choice, reason)) = continual::warmup_choice(run, t.position) {
+            println!("warm-up task {}: {} ({reason})", t.position, choice.as_str());
         }
     }
     let variants = run.root().join("variants");
@@ -450,10 +447,12 @@ fn inspect(run: &RunDir) -> Result<()> {
         let mut names: Vec<String> = entries.flatten().map(|e| e.file_name().to_string_lossy().into_owned()).filter(|n| !n.starts_with('.')).collect();
         names.sort();
         for name in names {
-            let about = std::fs::read_to_string(variants.join(&name).join("variant.json"))
+            let about = std::fs::read_to_string(run.variant(&name).variant_record())
                 .ok()
-                .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-                .map_or("curated only".to_string(), |v| format!("divergence {}, actions {}", v["divergence"], v["actions"]));
+                .and_then(|t| serde_json::from_str::<jobs::VariantRecord>(&t).ok())
+                .map_or("curated only".to_string(), |v| {
+                    format!("divergence {:?}, actions {}", v.divergence, serde_json::to_value(v.actions).unwrap_or_default())
+                });
             println!("variant {name}: {about}");
         }
     }

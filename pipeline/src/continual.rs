@@ -242,10 +242,10 @@ fn clean_from(run: &RunDir, from: u16) -> Result<()> {
             remove_dir(p)?;
         }
     }
-    for p in later(&run.root().join("warmup"), "task") {
+    for p in later(&run.root().join(fame_storage::layout::WARMUP_DIR), "task") {
         remove_file(p)?;
     }
-    for p in later(&run.root().join("integration"), "after_task") {
+    for p in later(&run.root().join(fame_storage::layout::INTEGRATION_DIR), "after_task") {
         remove_file(p)?;
     }
     // Evaluation parts hold the evaluations of one task's checkpoints each.
@@ -561,6 +561,24 @@ fn run_task(cfg: &RunConfig, run: &RunDir, manifest: &Manifest, spaces: &Spaces,
     Ok(entry.steps)
 }
 
+/// The choice of the warm-up at the start of task k and its reason, from its record (None when the task had
+/// no warm-up, or its record does not say).
+pub fn warmup_choice(run: &RunDir, k: u16) -> Option<(Choice, String)> {
+    #[derive(serde::Deserialize)]
+    struct Record {
+        decision: Chosen,
+    }
+    #[derive(serde::Deserialize)]
+    struct Chosen {
+        choice: Choice,
+        #[serde(default)]
+        reason: String,
+    }
+    let text = std::fs::read_to_string(run.warmup_record(k)).ok()?;
+    let r: Record = serde_json::from_str(&text).ok()?;
+    Some((r.decision.choice, r.decision.reason))
+}
+
 /// The adaptive meta warm-up's decision at the start of task k from the candidates' returns, recorded in
 /// `warmup/task=NN.json` with the returns behind it.
 #[allow(clippy::too_many_arguments)]
@@ -581,7 +599,7 @@ pub(crate) fn decide_and_record(
         "returns": { "fast": fast, "meta": meta, "reset": reset },
         "steps_per_candidate": w.steps, "episode_cap": w.episode_cap, "sampled": w.sample,
     });
-    write_json(&run.root().join("warmup").join(format!("task={k:02}.json")), &record)?;
+    write_json(&run.warmup_record(k), &record)?;
     Ok(d)
 }
 
@@ -715,10 +733,7 @@ fn summarise(run: &RunDir, manifest: &Manifest, seconds: f64) -> Result<RunSumma
         .sequence
         .iter()
         .map(|t| {
-            let warmup = std::fs::read_to_string(run.root().join("warmup").join(format!("task={:02}.json", t.position)))
-                .ok()
-                .and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok())
-                .and_then(|v| serde_json::from_value(v["decision"]["choice"].clone()).ok());
+            let warmup = warmup_choice(run, t.position).map(|(c, _)| c);
             TaskSummary {
                 position: t.position,
                 name: t.name.clone(),

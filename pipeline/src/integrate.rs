@@ -62,7 +62,7 @@ pub fn integrate_task(source: &RunDir, target: &RunDir, manifest: &Manifest, k: 
         }
     };
     let record = IntegrationRecord { after_task: k, divergence, actions: meta.actions, buffer_from: if own { "variant" } else { "run" }.into(), report };
-    let path = target.root().join("integration").join(format!("after_task={k:02}.json"));
+    let path = target.integration_record(k);
     write_json(&path, &record)?;
     Ok(record)
 }

@@ -45,8 +45,17 @@ pub struct CurateRecord {
     pub after_tasks: u16,
 }
 
-pub const CURATE_RECORD: &str = "curate.json";
-pub const VARIANT_RECORD: &str = "variant.json";
+/// `variants/NAME/variant.json`: the integration that made a variant's meta learners, written inside the
+/// variant when it is complete.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct VariantRecord {
+    pub source: PathBuf,
+    pub divergence: String,
+    pub actions: MetaActions,
+    pub epochs: usize,
+    pub tasks: u16,
+    pub created: String,
+}
 
 /// `fame curate`: the meta buffer after every completed task, into the run (when it has none) or into a
 /// variant. Atomic as a whole: the buffers are built in a hidden staging directory and put in place in one
@@ -70,7 +79,7 @@ pub fn curate(run: &RunDir, variant: Option<&str>, last_n: Option<u64>, capacity
     if target.is_variant(run) {
         let staged = RunDir::new(atomic::fresh_staging(out.root())?);
         let reports = (0..done).map(|k| curate_task(run, &staged, k, &opts)).collect::<Result<Vec<_>>>()?;
-        write_json(&staged.root().join(CURATE_RECORD), &CurateRecord { options: opts, after_tasks: done })?;
+        write_json(&staged.curate_record(), &CurateRecord { options: opts, after_tasks: done })?;
         let dropped_meta = out.checkpoints_dir().join("meta").exists();
         atomic::replace_dir(staged.root(), out.root())?;
         return Ok(CurateSummary { target: out.root().to_path_buf(), reports, dropped_meta });
@@ -124,9 +133,9 @@ pub fn integrate(run: &RunDir, variant: Option<&str>, divergence: &str, actions:
     let target = Target::lock(run, variant)?;
     let out = &target.dir;
     let staged = if target.is_variant(run) {
-        if out.table_dir(Table::MetaBuffer).exists() && !out.root().join(CURATE_RECORD).exists() {
+        if out.table_dir(Table::MetaBuffer).exists() && !out.curate_record().exists() {
             return Err(PipelineError::Invalid(format!(
-                "{}: its meta buffers have no {CURATE_RECORD}, so their curation never finished (an earlier fame was \
+                "{}: its meta buffers have no curate.json, so their curation never finished (an earlier fame was \
                  stopped during `fame curate`); run `fame curate {} --variant {}` again first",
                 out.root().display(),
                 run.root().display(),
@@ -135,9 +144,9 @@ pub fn integrate(run: &RunDir, variant: Option<&str>, divergence: &str, actions:
         }
         let staged = RunDir::new(atomic::fresh_staging(out.root())?);
         // The variant's own buffers (and their record) carry over into its new state.
-        if out.root().join(CURATE_RECORD).exists() {
+        if out.curate_record().exists() {
             link_tree(&out.table_dir(Table::MetaBuffer), &staged.table_dir(Table::MetaBuffer))?;
-            link_tree(&out.root().join(CURATE_RECORD), &staged.root().join(CURATE_RECORD))?;
+            link_tree(&out.curate_record(), &staged.curate_record())?;
         }
         staged
     } else {
@@ -177,10 +186,15 @@ pub fn integrate(run: &RunDir, variant: Option<&str>, divergence: &str, actions:
         );
     }
     if target.is_variant(run) {
-        write_json(&staged.root().join(VARIANT_RECORD), &serde_json::json!({
-            "source": run.root(), "divergence": divergence, "actions": meta.actions, "epochs": meta.epochs, "tasks": done,
-            "created": fame_storage::manifest::now(),
-        }))?;
+        let record = VariantRecord {
+            source: run.root().to_path_buf(),
+            divergence: divergence.into(),
+            actions: meta.actions,
+            epochs: meta.epochs,
+            tasks: done,
+            created: fame_storage::manifest::now(),
+        };
+        write_json(&staged.variant_record(), &record)?;
         atomic::replace_dir(staged.root(), out.root())?;
     } else {
         move_into_run(run, &mut manifest, &staged)?;
@@ -206,8 +220,9 @@ fn move_into_run(run: &RunDir, manifest: &mut Manifest, staged: &RunDir) -> Resu
         let name = c.dir.file_name().expect("task=NN").to_owned();
         moves.push((c.dir.clone(), run.checkpoints_dir().join(Learner::Meta.as_str()).join(name)));
     }
-    for entry in std::fs::read_dir(staged.root().join("integration")).into_iter().flatten().flatten() {
-        moves.push((entry.path(), run.root().join("integration").join(entry.file_name())));
+    let records = fame_storage::layout::INTEGRATION_DIR;
+    for entry in std::fs::read_dir(staged.root().join(records)).into_iter().flatten().flatten() {
+        moves.push((entry.path(), run.root().join(records).join(entry.file_name())));
     }
     let mut next = fame_storage::parts(run, Table::Evals)?.iter().map(|p| p.number + 1).max().unwrap_or(0);
     for part in fame_storage::parts(staged, Table::Evals)? {

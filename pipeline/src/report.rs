@@ -170,10 +170,8 @@ fn write_report(runs: &[RunDir], reference: Option<&RunDir>, out: &Path, score: 
         .map(|(run, m)| {
             let mut c = [0.0; 3];
             for k in 0..m.tasks.len() {
-                let path = run.root().join("warmup").join(format!("task={k:02}.json"));
-                if let Ok(text) = std::fs::read_to_string(&path) {
-                    let v: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
-                    if let Some(i) = choices.iter().position(|c| v["decision"]["choice"] == *c) {
+                if let Some((choice, _)) = crate::continual::warmup_choice(run, k as u16) {
+                    if let Some(i) = choices.iter().position(|c| *c == choice.as_str()) {
                         c[i] += 1.0;
                     }
                 }

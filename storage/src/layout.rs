@@ -5,6 +5,9 @@ use std::path::{Path, PathBuf};
 use crate::schema::Table;
 
 pub const MANIFEST: &str = "manifest.json";
+/// The directories of the warm-up and integration records.
+pub const WARMUP_DIR: &str = "warmup";
+pub const INTEGRATION_DIR: &str = "integration";
 
 /// A run directory (or a variant directory under `variants/`, which has the same shape for what it holds).
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -49,6 +52,26 @@ impl RunDir {
 
     pub fn metrics_path(&self) -> PathBuf {
         self.root.join("metrics.json")
+    }
+
+    /// `warmup/task=NN.json`: the adaptive warm-up at the start of task k (candidates' returns, rule, choice).
+    pub fn warmup_record(&self, k: u16) -> PathBuf {
+        self.root.join(WARMUP_DIR).join(format!("task={k:02}.json"))
+    }
+
+    /// `integration/after_task=NN.json`: the meta integration after task k.
+    pub fn integration_record(&self, k: u16) -> PathBuf {
+        self.root.join(INTEGRATION_DIR).join(format!("after_task={k:02}.json"))
+    }
+
+    /// `variant.json` of a variant: the integration that made its meta learners.
+    pub fn variant_record(&self) -> PathBuf {
+        self.root.join("variant.json")
+    }
+
+    /// `curate.json` of a variant: the options its own meta buffers were curated with.
+    pub fn curate_record(&self) -> PathBuf {
+        self.root.join("curate.json")
     }
 
     /// An offline reprocessing of this run (another divergence, another N), kept apart from its files.

@@ -600,12 +600,15 @@ pub const MAX_TASK_STEPS: u64 = 1_000_000_000_000;
 /// negative learning rate would train broken checkpoints and exit 0.
 fn check_ranges(cfg: &RunConfig, kind: &LearnerKind) -> std::result::Result<(), String> {
     let positive = |v: f64| v.is_finite() && v > 0.0;
+    // A learning rate of Adam or SGD above 1 is a typo, not a setting.
+    let rate = |v: f64| positive(v) && v <= 1.0;
+    const RATE: &str = "a positive number at most 1";
     let unit = |v: f64| v.is_finite() && (0.0..=1.0).contains(&v);
     let mut checks: Vec<(&str, f64, bool, &str)> = Vec::new();
     let mut add = |name: &'static str, v: f64, ok: bool, range: &'static str| checks.push((name, v, ok, range));
     match kind {
         LearnerKind::Dqn(c) => {
-            add("learner.lr", c.lr, positive(c.lr), "a positive number");
+            add("learner.lr", c.lr, rate(c.lr), RATE);
             add("learner.gamma", c.gamma as f64, unit(c.gamma as f64), "in [0, 1]");
             match c.epsilon {
                 Epsilon::Constant(e) => add("learner.epsilon", e, unit(e), "in [0, 1]"),
@@ -616,11 +619,13 @@ fn check_ranges(cfg: &RunConfig, kind: &LearnerKind) -> std::result::Result<(), 
             }
         }
         LearnerKind::Sac(c) => {
-            add("learner.lr", c.actor_lr, positive(c.actor_lr) && positive(c.critic_lr) && positive(c.alpha_lr), "a positive number");
+            for lr in [c.actor_lr, c.critic_lr, c.alpha_lr] {
+                add("learner.lr", lr, rate(lr), RATE);
+            }
             add("learner.gamma", c.gamma as f64, unit(c.gamma as f64), "in [0, 1]");
         }
         LearnerKind::Ppo(c) => {
-            add("learner.lr", c.learning_rate, positive(c.learning_rate), "a positive number");
+            add("learner.lr", c.learning_rate, rate(c.learning_rate), RATE);
             add("learner.gamma", c.gamma as f64, unit(c.gamma as f64), "in [0, 1]");
         }
     }
@@ -632,8 +637,7 @@ fn check_ranges(cfg: &RunConfig, kind: &LearnerKind) -> std::result::Result<(), 
     add("meta.tau", m.tau as f64, positive(m.tau as f64), "a positive number");
     add("meta.lr_decay", m.lr_decay, m.lr_decay.is_finite() && m.lr_decay > 0.0 && m.lr_decay <= 1.0, "in (0, 1]");
     add("eval.epsilon", e.epsilon, unit(e.epsilon), "in [0, 1]");
-    add("learner.lr (at most 1)", checks_lr(kind), checks_lr(kind) <= 1.0, "at most 1");
-    add("meta.lr", m.lr, m.lr <= 1.0, "at most 1");
+    add("meta.lr", m.lr, rate(m.lr), RATE);
     let scale = cfg.learner.reward_scale() as f64;
     add("learner.reward_scale", scale, (1e-9..=1e6).contains(&scale), "in [1e-9, 1e6]");
     if let Some((name, v, _, range)) = checks.into_iter().find(|c| !c.2) {
@@ -685,15 +689,6 @@ fn check_ranges(cfg: &RunConfig, kind: &LearnerKind) -> std::result::Result<(), 
         }
     }
     Ok(())
-}
-
-/// The learner's learning rate (the actor's for SAC).
-fn checks_lr(kind: &LearnerKind) -> f64 {
-    match kind {
-        LearnerKind::Dqn(c) => c.lr,
-        LearnerKind::Sac(c) => c.actor_lr.max(c.critic_lr).max(c.alpha_lr),
-        LearnerKind::Ppo(c) => c.learning_rate,
-    }
 }
 
 /// The most samples a replay or meta buffer may hold (10^9; the paper's are 10^5 to 10^6).

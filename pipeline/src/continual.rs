@@ -146,11 +146,11 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunSummary> {
         if !run.manifest_path().exists() {
             return Err(fame_storage::StorageError::ManifestMissing { path: run.manifest_path() }.into());
         }
-        fame_storage::WriteLock::run(&run)?
+        fame_storage::guard::lock_run(&run)?
     } else {
+        // An empty directory: nothing in it to be a link.
         fame_storage::guard::new_run(&run, opts.resume_hint)?
     };
-    fame_storage::guard::check_no_links(run.root(), &["variants"])?;
     let mut manifest = if opts.resume {
         let m = Manifest::load(&run)?;
         if config_hash(&m.config) != config_hash(&resolved) {

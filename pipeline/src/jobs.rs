@@ -31,7 +31,7 @@ fn completed(run: &RunDir) -> Result<(Manifest, RunConfig, u16)> {
 /// What `fame curate` did.
 #[derive(Clone, Debug)]
 pub struct CurateSummary {
-    pub target: std::path::PathBuf,
+    pub target: PathBuf,
     pub reports: Vec<CurateReport>,
     /// The variant held meta learners trained on its earlier buffers; they are gone with them.
     pub dropped_meta: bool,
@@ -233,17 +233,15 @@ fn move_into_run(run: &RunDir, manifest: &mut Manifest, staged: &RunDir) -> Resu
     if let Some((_, to)) = moves.iter().find(|(_, to)| to.exists()) {
         return Err(PipelineError::Invalid(format!("{} exists already: the run changed while it was integrated", to.display())));
     }
-    manifest.set_artifact(INTEGRATION_ARTIFACT, Status::Running, None);
-    manifest.artifacts.get_mut(INTEGRATION_ARTIFACT).expect("set above").files = moves.iter().map(|(_, to)| relative(to)).collect();
+    let files: Vec<String> = moves.iter().map(|(_, to)| relative(to)).collect();
+    manifest.set_artifact_files(INTEGRATION_ARTIFACT, Status::Running, files.clone());
     manifest.save(run)?;
     for (from, to) in &moves {
         let parent = to.parent().expect("inside the run");
         std::fs::create_dir_all(parent).map_err(|source| PipelineError::Io { path: parent.to_path_buf(), source })?;
         atomic::commit(from, to)?;
     }
-    let files = std::mem::take(&mut manifest.artifacts.get_mut(INTEGRATION_ARTIFACT).expect("set above").files);
-    manifest.set_artifact(INTEGRATION_ARTIFACT, Status::Complete, None);
-    manifest.artifacts.get_mut(INTEGRATION_ARTIFACT).expect("set above").files = files;
+    manifest.set_artifact_files(INTEGRATION_ARTIFACT, Status::Complete, files);
     manifest.save(run)?;
     remove_dir(staged.root())
 }

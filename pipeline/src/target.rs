@@ -26,21 +26,11 @@ impl Target {
     }
 
     fn open(run: &RunDir, variant: Option<&str>, must_exist: bool) -> Result<Target> {
-        match variant {
-            None => {
-                let lock = WriteLock::run(run)?;
-                guard::check_no_links(run.root(), &["variants"])?;
-                Ok(Target { dir: run.clone(), _lock: lock })
-            }
-            Some(name) => {
-                let dir = if must_exist { guard::existing_variant(run, name)? } else { guard::variant(run, name)? };
-                guard::check_not_link(&run.root().join("variants"))?;
-                let lock = WriteLock::variant(run, name)?;
-                guard::check_not_link(dir.root())?;
-                guard::check_no_links(dir.root(), &[])?;
-                Ok(Target { dir, _lock: lock })
-            }
-        }
+        let (dir, lock) = match variant {
+            None => (run.clone(), guard::lock_run(run)?),
+            Some(name) => guard::lock_variant(run, name, must_exist)?,
+        };
+        Ok(Target { dir, _lock: lock })
     }
 
     pub fn is_variant(&self, run: &RunDir) -> bool {
@@ -53,8 +43,7 @@ impl Target {
 /// writer owns them.
 pub(crate) fn remove_stale_temporaries(dir: &Path) -> Result<()> {
     for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
-        let name = entry.file_name().to_string_lossy().into_owned();
-        let ours = name.starts_with('.') && (name.ends_with(".tmp") || name.contains(".tmp-"));
+        let ours = fame_storage::layout::is_temporary(&entry.file_name().to_string_lossy());
         if ours && entry.file_type().is_ok_and(|t| t.is_file()) {
             std::fs::remove_file(entry.path()).map_err(|source| crate::PipelineError::Io { path: entry.path(), source })?;
         }

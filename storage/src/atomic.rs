@@ -7,7 +7,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use crate::error::{IoContext, Result};
-use crate::layout::temporary_name;
+use crate::layout::hidden_sibling;
 
 /// Writes `bytes` to `path` atomically (replacing any previous file only once the new one is complete).
 pub fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
@@ -22,8 +22,7 @@ pub fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
 
 /// The temporary sibling of a final path.
 pub fn temporary_path(path: &Path) -> PathBuf {
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    path.with_file_name(temporary_name(&name))
+    hidden_sibling(path, "tmp")
 }
 
 /// Renames a complete temporary file or directory to its final name and syncs the parent directory.
@@ -35,14 +34,12 @@ pub fn commit(tmp: &Path, path: &Path) -> Result<()> {
 
 /// The hidden sibling a whole-directory replacement of `dir` is built in: `.NAME.new`.
 pub fn staging_path(dir: &Path) -> PathBuf {
-    let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    dir.with_file_name(format!(".{name}.new"))
+    hidden_sibling(dir, "new")
 }
 
 /// Where the fallback of [`replace_dir`] parks the old directory for an instant: `.NAME.old`.
 fn parked_path(dir: &Path) -> PathBuf {
-    let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    dir.with_file_name(format!(".{name}.old"))
+    hidden_sibling(dir, "old")
 }
 
 /// A fresh, empty staging directory for `dir` (what an interrupted replacement left there is removed:

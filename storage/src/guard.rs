@@ -99,6 +99,25 @@ pub fn existing_variant(run: &RunDir, name: &str) -> Result<RunDir> {
     Ok(dir)
 }
 
+/// Takes a run's write lock for a job that writes the run's own files, and checks that nothing in the run
+/// (but inside its variants, which their own jobs check) is a symbolic link.
+pub fn lock_run(run: &RunDir) -> Result<WriteLock> {
+    let lock = WriteLock::run(run)?;
+    check_no_links(run.root(), &["variants"])?;
+    Ok(lock)
+}
+
+/// Takes the write lock of the variant `name` of `run` (which must exist when `must_exist`: the jobs that
+/// rewrite one), checking its name and that no link lies on the way or inside it.
+pub fn lock_variant(run: &RunDir, name: &str, must_exist: bool) -> Result<(RunDir, WriteLock)> {
+    let dir = if must_exist { existing_variant(run, name)? } else { variant(run, name)? };
+    check_not_link(&run.root().join("variants"))?;
+    let lock = WriteLock::variant(run, name)?;
+    check_not_link(dir.root())?;
+    check_no_links(dir.root(), &[])?;
+    Ok((dir, lock))
+}
+
 /// Claims a directory for a new run and takes its write lock: it must not exist, or be empty but for the
 /// run's lock file; a directory that holds a run is refused with `resume_hint`, any other non-empty one
 /// because fame does not mix a run with files it did not write (or delete them).

@@ -101,6 +101,14 @@ pub fn temporary_name(final_name: &str) -> String {
     format!(".{final_name}.tmp")
 }
 
+/// Whether a name is one of fame's temporary names: `.NAME.tmp`, or a writer's own `.NAME.tmp-PID[-N]`
+/// (a lone file, an ONNX model). Only a writer holding the directory's lock removes them.
 pub fn is_temporary(file_name: &str) -> bool {
-    file_name.starts_with('.') && file_name.ends_with(".tmp")
+    file_name.starts_with('.') && (file_name.ends_with(".tmp") || file_name.contains(".tmp-"))
+}
+
+/// The hidden sibling `.NAME.SUFFIX` of a path (a temporary file, a staging directory, a lock).
+pub fn hidden_sibling(path: &Path, suffix: &str) -> PathBuf {
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    path.with_file_name(format!(".{name}.{suffix}"))
 }

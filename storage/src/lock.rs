@@ -50,7 +50,7 @@ impl WriteLock {
         let variants = run.root().join("variants");
         std::fs::create_dir_all(&variants).at(&variants)?;
         let shared = take(&run.root().join(RUN_LOCK), Mode::Shared, || holder(&run.root().join(RUN_LOCK)))?;
-        let own = variant_lock_path(run, name);
+        let own = sibling_lock_path(run.variant(name).root());
         let exclusive = take(&own, Mode::Exclusive, || holder(&own))?;
         Ok(WriteLock { _files: vec![shared, exclusive] })
     }
@@ -67,15 +67,9 @@ impl WriteLock {
     }
 }
 
-/// `RUN/variants/.NAME.lock`.
-pub fn variant_lock_path(run: &RunDir, name: &str) -> PathBuf {
-    run.root().join("variants").join(format!(".{name}.lock"))
-}
-
-/// `.NAME.lock` beside `path`.
+/// `.NAME.lock` beside `path` (for a variant, `RUN/variants/.NAME.lock`).
 pub fn sibling_lock_path(path: &Path) -> PathBuf {
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    path.with_file_name(format!(".{name}.lock"))
+    crate::layout::hidden_sibling(path, "lock")
 }
 
 /// Opens (creating) and locks `path` without waiting; `who` describes the holder when it is taken.

@@ -170,4 +170,9 @@ impl Manifest {
     pub fn set_artifact(&mut self, key: &str, status: Status, rows: Option<u64>) {
         self.artifacts.insert(key.to_string(), Artifact { status, rows, updated: now(), files: Vec::new() });
     }
+
+    /// Records the status of an artifact made of the given files (paths relative to the run directory).
+    pub fn set_artifact_files(&mut self, key: &str, status: Status, files: Vec<String>) {
+        self.artifacts.insert(key.to_string(), Artifact { status, rows: None, updated: now(), files });
+    }
 }

@@ -22,7 +22,6 @@ use crate::atomic;
 use crate::error::{IoContext, Result, StorageError};
 use crate::guard::{self, OutputDir};
 use crate::layout::RunDir;
-use crate::lock::WriteLock;
 use crate::reader;
 use crate::rows::{BatchRows, FieldValue, RowBuffer};
 use crate::schema::{Column, ColumnKind, Table, META_SPACES, META_TABLE};
@@ -234,15 +233,9 @@ fn mcap_error(path: &Path) -> impl Fn(mcap::McapError) -> StorageError + '_ {
 /// bag this command wrote is refused, never removed. Into the run it holds the run's write lock; into
 /// another directory, that directory's lock.
 pub fn export(run: &RunDir, out_dir: Option<&Path>) -> Result<BagSummary> {
-    let _lock = match out_dir {
-        None => Some(WriteLock::run(run)?),
-        Some(_) => None,
-    };
     let into_run = out_dir.is_none();
+    let _lock = if into_run { Some(guard::lock_run(run)?) } else { None };
     let out_dir = out_dir.map(Path::to_path_buf).unwrap_or_else(|| run.mcap_dir());
-    if into_run {
-        guard::check_no_links(run.root(), &["variants"])?;
-    }
     let spaces = reader::table_spaces(run, Table::Steps)?.ok_or_else(|| StorageError::Mcap {
         path: run.table_dir(Table::Steps),
         detail: "the run has no steps to export".into(),

@@ -119,7 +119,8 @@ pub fn check_parts(run: &RunDir, table: Table, parts: &[Part]) -> Result<()> {
                 path: pb.to_path_buf(),
                 table: table.name().into(),
                 detail: format!(
-                    "holds rows of {} {lo_b}..={hi_a} that {} holds too: a copied or duplicated part; remove the one this                      run did not write",
+                    "holds rows of {} {lo_b}..={hi_a} that {} holds too: a copied or duplicated part; remove the one this \
+                     run did not write",
                     row_key(table).unwrap_or("key"),
                     pa.display()
                 ),
@@ -155,10 +156,13 @@ fn key_range(meta: &parquet::file::metadata::ParquetMetaData, column: &str) -> O
 /// Runs a decoder over bytes from outside: a panic in it (a malformed file the decoder did not expect)
 /// becomes an error naming the file instead of ending the program.
 pub fn guarded<T>(path: &Path, f: impl FnOnce() -> T) -> Result<T> {
-    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).map_err(|p| {
-        let why = p.downcast_ref::<&str>().map(|s| s.to_string()).or_else(|| p.downcast_ref::<String>().cloned()).unwrap_or_default();
-        StorageError::Corrupt { path: path.to_path_buf(), detail: why }
-    })
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f))
+        .map_err(|p| StorageError::Corrupt { path: path.to_path_buf(), detail: panic_message(p.as_ref()) })
+}
+
+/// The message a panic carried (empty when it carried another type).
+fn panic_message(p: &(dyn std::any::Any + Send)) -> String {
+    p.downcast_ref::<&str>().map(|s| s.to_string()).or_else(|| p.downcast_ref::<String>().cloned()).unwrap_or_default()
 }
 
 fn parts_in(dir: &Path, partition: Option<u16>, out: &mut Vec<Part>) -> Result<()> {
@@ -345,12 +349,9 @@ pub fn first_unreadable(run: &RunDir, table: Table) -> Option<StorageError> {
 /// naming the failing part where one is found by reading every part ([`first_unreadable`]), else the table.
 pub fn collect(run: &RunDir, table: Table, query: LazyFrame) -> Result<polars::prelude::DataFrame> {
     let dir = run.table_dir(table);
-    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| query.collect())) {
+    match guarded(&dir, || query.collect()) {
         Ok(Ok(df)) => Ok(df),
         Ok(Err(source)) => Err(first_unreadable(run, table).unwrap_or(StorageError::Polars { path: dir, source })),
-        Err(p) => Err(first_unreadable(run, table).unwrap_or_else(|| {
-            let why = p.downcast_ref::<&str>().map(|s| s.to_string()).or_else(|| p.downcast_ref::<String>().cloned()).unwrap_or_default();
-            StorageError::Corrupt { path: dir, detail: format!("polars failed on it: {why}") }
-        })),
+        Err(panicked) => Err(first_unreadable(run, table).unwrap_or(panicked)),
     }
 }

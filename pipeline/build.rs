@@ -5,7 +5,10 @@ fn main() {
     }
     // What a run records of the code that computed it (`crate::versions`): the versions Cargo.lock pins for
     // the crates that compute, and the commit the program was built at.
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("pipeline/ sits in the workspace").to_path_buf();
+    // Cargo's variable when the script runs, not `env!` when it was compiled: a build script compiled in
+    // another checkout that shares the target directory (CI's) is reused here, and must read this one.
+    let manifest_dir = std::env::var("CARGO_MANIFEST_DIR").expect("cargo sets CARGO_MANIFEST_DIR for build scripts");
+    let root = std::path::Path::new(&manifest_dir).parent().expect("pipeline/ sits in the workspace").to_path_buf();
     let lock = root.join("Cargo.lock");
     println!("cargo:rerun-if-changed={}", lock.display());
     let text = std::fs::read_to_string(&lock).unwrap_or_default();

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
-use fame_pipeline::config::RunConfig;
+use fame_pipeline::config::{EvalConfig, LearnerConfig, RunConfig};
 use fame_pipeline::continual::{self, RunOptions};
 use fame_pipeline::jobs;
 use fame_pipeline::rollout::{read_actions, rollout, Actions};
@@ -270,28 +270,12 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Train { env, algo, preset, steps, reward_scale, eval_episodes, eval_cap, eval_sample, seed, out } => {
-            let mut text = format!(
-                "seed = {seed}\nmethod = \"reset\"\nsequence = [{}]\nsteps_per_task = {steps}\n[learner]\nalgo = {}\npreset = {}\n",
-                serde_json::to_string(&env)?,
-                serde_json::to_string(&algo)?,
-                serde_json::to_string(&preset)?
-            );
-            if let Some(r) = reward_scale {
-                text += &format!("reward_scale = {r:?}\n");
-            }
-            text += "[eval]\n";
-            if let Some(e) = eval_episodes {
-                text += &format!("episodes = {e}\n");
-            }
-            if eval_sample {
-                text += "sample = true\n";
-            }
-            match (eval_cap, algo.as_str()) {
-                (Some(c), _) => text += &format!("episode_cap = {c}\n"),
-                (None, "ppo") => text += "episode_cap = 27000\n",
-                (None, _) => {}
-            }
-            let cfg = RunConfig::parse(&text, "fame train")?;
+            let learner = LearnerConfig { algo: algo.clone(), preset, reward_scale, ..LearnerConfig::default() };
+            let mut eval = EvalConfig { sample: eval_sample, ..EvalConfig::default() };
+            eval.episodes = eval_episodes.unwrap_or(eval.episodes);
+            // ALE's own limit of 108,000 frames (27,000 steps at frame skip 4) for PPO's Atari games.
+            eval.episode_cap = eval_cap.unwrap_or(if algo == "ppo" { 27_000 } else { eval.episode_cap });
+            let cfg = RunConfig::one_task(&env, seed, steps, learner, eval).map_err(|e| anyhow::anyhow!("fame train: {e}"))?;
             let opts = RunOptions {
                 resume_hint: "fame train starts a new run and does not resume one: choose a new --out directory",
                 ..RunOptions::new(out.clone(), false, true)

@@ -13,6 +13,7 @@
 //! the project's Python environment through the gymnasium bridge ([`gym`], feature `gymnasium`, on by
 //! default). [`sequences`] names the paper's task sequences.
 
+mod batch;
 mod error;
 #[cfg(feature = "gymnasium")]
 pub mod gym;
@@ -22,6 +23,7 @@ pub mod sequences;
 mod space;
 mod time_limit;
 
+pub use batch::{ActionBatch, ObsBuf};
 pub use error::EnvError;
 pub use registry::{make, MINATAR_IDS};
 pub use sequences::{check_id, parse_sequence, sequence, sequence_names};
@@ -34,6 +36,29 @@ pub use time_limit::TimeLimit;
 pub enum ObsRef<'a> {
     U8(&'a [u8]),
     F32(&'a [f32]),
+}
+
+impl<'a> ObsRef<'a> {
+    /// The number of elements.
+    pub fn len(self) -> usize {
+        match self {
+            ObsRef::U8(o) => o.len(),
+            ObsRef::F32(o) => o.len(),
+        }
+    }
+
+    pub fn is_empty(self) -> bool {
+        self.len() == 0
+    }
+
+    /// The `i`-th of `n` equal observations of a batch.
+    pub fn row(self, i: usize, n: usize) -> ObsRef<'a> {
+        let l = self.len() / n;
+        match self {
+            ObsRef::U8(o) => ObsRef::U8(&o[i * l..(i + 1) * l]),
+            ObsRef::F32(o) => ObsRef::F32(&o[i * l..(i + 1) * l]),
+        }
+    }
 }
 
 /// An action: an index into a discrete action space, or a vector for a box action space.

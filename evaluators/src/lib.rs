@@ -1,20 +1,18 @@
-//! Evaluation of stored checkpoints and the metrics of continual RL.
+//! The continual-RL numbers of fame over plain data, and the runtime that plays exported policies: no
+//! run directory, no environment (the pipeline reads the `evals` table and plays the episodes).
 //!
-//! Built: the metrics half of issue 6. [`metrics`] turns a run's performance matrix (`p[j][i]`, performance on
-//! the task at position `i` after training on position `j`, built from the `evals` table) and its training
-//! curves into average performance, forward transfer (against the Reset run of the same sequence and seed)
-//! and forgetting, per position, per task, per game and overall, with the Continual World definitions and
-//! the FAME code's variants as options. [`aggregate`] gives rliable's statistics over runs (seeds x
-//! sequences): mean with standard error, IQM, optimality gap, stratified bootstrap confidence intervals,
-//! probability of improvement and performance profiles. Both take plain data (DESIGN.md): the pipeline
-//! converts `fame-storage` rows into these inputs. README.md states every definition.
+//! - [`metrics`] turns a run's performance matrix (`p[j][i]`, performance on the task at position `i` after
+//!   training on position `j`) and its training curves into average performance, forward transfer (against
+//!   the Reset run of the same sequence and seed) and forgetting, per position, per task, per game and
+//!   overall, with the Continual World definitions and the FAME code's variants as options;
+//! - [`aggregate`] gives rliable's statistics over runs (seeds x sequences): mean with standard error, IQM,
+//!   optimality gap, stratified bootstrap confidence intervals, probability of improvement and
+//!   performance profiles;
+//! - [`onnx_runtime`] runs exported policies (`model.onnx`) through ONNX Runtime (`ort`, the library of the
+//!   `onnxruntime` wheel loaded at run time): locating and checking the library, loading a policy with its
+//!   metadata, running batches of uint8 or float observations.
 //!
-//! [`onnx_runtime`] runs exported policies (`model.onnx`) through ONNX Runtime (`ort`, the library of the
-//! `onnxruntime` wheel loaded at run time): locating and checking the library, loading a policy with its
-//! metadata, running batches of uint8 or float observations.
-//!
-//! Not built yet: running the policies on every task of a sequence and writing the `evals` table (it will
-//! depend on `fame-envs` and `fame-storage` again).
+//! README.md states every definition. It depends on no other crate of the workspace.
 
 pub mod aggregate;
 pub mod error;

@@ -6,7 +6,7 @@
 use fame_envs::{Env, Space};
 use fame_storage::{EvalMode, EvalRow, Learner, TaskEntry};
 
-pub use crate::policy::{ActionBatch, BatchPolicy, GreedyQ};
+pub use crate::policy::{ActionBatch, BatchPolicy, Greedy};
 use crate::config::EvalConfig;
 use crate::policy::ObsBuf;
 use crate::{PipelineError, Result};

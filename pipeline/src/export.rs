@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 
 use fame_storage::{Checkpoint, Checkpoints, Learner, Manifest, RunDir};
 
-use crate::checkpoints::{require_policy, Policy};
+use crate::checkpoints::require_policy;
 use crate::target::{remove_stale_temporaries, Target};
 use crate::{PipelineError, Result};
 
@@ -64,22 +64,16 @@ pub fn export_checkpoint(dir: &RunDir, manifest: &Manifest, ckpt: &Checkpoint) -
         .collect();
     let path = model_path(ckpt);
     let bad = |detail: String| PipelineError::Invalid(format!("{}: {detail}", path.display()));
-    let model = match &policy {
-        Policy::Q(net) => fame_trainers::export::qnet_onnx(net, &metadata),
-        Policy::Gaussian(actor) => fame_trainers::export::sac_actor_onnx(actor, &metadata),
-        Policy::Categorical(net) => fame_trainers::export::ppo_policy_onnx(net, &metadata),
-    }
-    .map_err(|e| bad(e.to_string()))?;
+    let model = policy.onnx(&metadata).map_err(|e| bad(e.to_string()))?;
     model.write(&path).map_err(|e| bad(e.to_string()))?;
-    // A MultiHead fast checkpoint: one more model per stored head.
-    if let (Policy::Q(net), Learner::Fast) = (&policy, role) {
-        for (task, head) in crate::multihead::policies_by_task(dir, ckpt.card.task_position, net)? {
-            let Policy::Q(q) = head else { continue };
+    // One more model per task the method keeps a policy for (MultiHead's heads).
+    if role == Learner::Fast {
+        for (task, head) in run_method(manifest)?.policies_by_task(dir, ckpt.card.task_position, policy.as_ref())? {
             let mut meta = metadata.clone();
             meta.push(("fame:head_task_index".into(), task.to_string()));
             let file = head_model_path(ckpt, task);
             let bad = |detail: String| PipelineError::Invalid(format!("{}: {detail}", file.display()));
-            fame_trainers::export::qnet_onnx(&q, &meta).map_err(|e| bad(e.to_string()))?.write(&file).map_err(|e| bad(e.to_string()))?;
+            head.onnx(&meta).map_err(|e| bad(e.to_string()))?.write(&file).map_err(|e| bad(e.to_string()))?;
         }
     }
     Ok(path)
@@ -88,6 +82,13 @@ pub fn export_checkpoint(dir: &RunDir, manifest: &Manifest, ckpt: &Checkpoint) -
 /// A value as compact JSON, for the ONNX metadata.
 fn json<T: serde::Serialize + ?Sized>(v: &T) -> String {
     serde_json::to_string(v).expect("metadata values serialise")
+}
+
+/// The method of the run a manifest describes.
+pub(crate) fn run_method(manifest: &Manifest) -> Result<&'static dyn crate::task::ContinualMethod> {
+    let method = crate::config::Method::parse(&manifest.method)
+        .ok_or_else(|| PipelineError::Invalid(format!("manifest: method `{}` is not one fame knows", manifest.method)))?;
+    Ok(crate::methods::of(method))
 }
 
 /// The run's manifest (a variant has none of its own: its checkpoints come from the run's sequence).

@@ -14,10 +14,10 @@ use fame_trainers::meta_policy::{integrate_actor, integrate_categorical, Categor
 use fame_trainers::ppo::PolicyNet;
 use fame_trainers::rng::Rng;
 use fame_trainers::sac::Actor;
-use fame_trainers::QNet;
+use fame_trainers::{NetSpec, Policy, QNet};
 use serde::Serialize;
 
-use crate::checkpoints::{require_actor, require_categorical, require_policy, require_qnet, save_actor, save_ppo, save_qnet, Policy};
+use crate::checkpoints::{require, require_policy, save_policy};
 use crate::config::{parse_categorical_divergence, parse_policy_divergence, Divergence, MetaActions, MetaConfig};
 use crate::curate::{read_meta_buffer, MetaBuffer};
 use crate::policy::{ActionBatch, ObsBuf};
@@ -47,24 +47,32 @@ pub fn integrate_task(source: &RunDir, target: &RunDir, manifest: &Manifest, k: 
     let own = target != source && target.partition_dir(Table::MetaBuffer, k).exists();
     let buffer_dir = if own { target } else { source };
     let buf = read_meta_buffer(buffer_dir, k)?;
-    let (divergence, report) = match require_policy(source, Learner::Fast, k)? {
-        Policy::Q(fast_k) => {
+    // The meta learner is of the fast learner's network family: a Q-network, an actor or a categorical
+    // policy (meta integration is per family, so this match is its registry).
+    let fast_k = require_policy(source, Learner::Fast, k)?;
+    let (divergence, report) = match fast_k.spec() {
+        NetSpec::QNet(_) => {
             let div = meta.divergence()?;
-            (Divergence::Q(div), integrate_q(source, target, manifest, k, meta, div, fast_k, &buf)?)
+            (Divergence::Q(div), integrate_q(source, target, manifest, k, meta, div, concrete(fast_k), &buf)?)
         }
-        Policy::Gaussian(fast_k) => {
-            let div = parse_policy_divergence(&meta.divergence)?;
-            (Divergence::Policy(div), integrate_gaussian(source, target, manifest, k, meta, div, fast_k, &buf)?)
+        NetSpec::SacAgent(_) | NetSpec::SacActor(_) => {
+            let div = parse_policy_divergence(meta.divergence)?;
+            (Divergence::Policy(div), integrate_gaussian(source, target, manifest, k, meta, div, concrete(fast_k), &buf)?)
         }
-        Policy::Categorical(fast_k) => {
-            let div = parse_categorical_divergence(&meta.divergence)?;
-            (Divergence::Policy(div), integrate_categorical_task(source, target, manifest, k, meta, fast_k, &buf)?)
+        NetSpec::PpoNatureCnn { .. } | NetSpec::PpoMlp { .. } => {
+            let div = parse_categorical_divergence(meta.divergence)?;
+            (Divergence::Policy(div), integrate_categorical_task(source, target, manifest, k, meta, concrete(fast_k), &buf)?)
         }
     };
     let record = IntegrationRecord { after_task: k, divergence, actions: meta.actions, buffer_from: if own { "variant" } else { "run" }.into(), report };
     let path = target.integration_record(k);
     write_json(&path, &record)?;
     Ok(record)
+}
+
+/// The network a policy of the given spec is.
+fn concrete<T: 'static>(policy: Box<dyn Policy>) -> T {
+    *policy.into_any().downcast::<T>().expect("a policy is the network its spec names")
 }
 
 fn learn(e: candle_core::Error) -> PipelineError {
@@ -115,12 +123,12 @@ fn integrate_q(
         // Relabel every task's states with its own fast learner's greedy actions.
         for &t in &tasks {
             let r = range_of(&buf.tasks, t);
-            let net = if t == k { None } else { Some(require_qnet(source, Learner::Fast, t)?) };
+            let net = if t == k { None } else { Some(require::<QNet>(source, Learner::Fast, t, "a Q-network")?) };
             let net = net.as_ref().unwrap_or(&fast_k);
             actions[r.clone()].copy_from_slice(&greedy_actions(net, &obs[r.start * ol..r.end * ol], r.len()).map_err(learn)?);
         }
     }
-    let previous = if k > 0 { Some(require_qnet(target, Learner::Meta, k - 1)?) } else { None };
+    let previous = if k > 0 { Some(require::<QNet>(target, Learner::Meta, k - 1, "a Q-network")?) } else { None };
     // The teacher of each sample: the previous meta learner on earlier tasks' states, Q_k on task k's.
     let teacher = |t: u16| if t == k { &fast_k } else { previous.as_ref().unwrap_or(&fast_k) };
     let targets = match div {
@@ -153,7 +161,7 @@ fn integrate_q(
     };
     let data = MetaBatchSource { obs, actions: &actions, tasks: &buf.tasks, targets: targets.as_deref() };
     let report = integrate(&net, &data, div, &meta.integrate(integration_seed(manifest.seed, k))).map_err(PipelineError::Learner)?;
-    save_qnet(target, manifest, Learner::Meta, k, &cfg, &net.named_parameters().map_err(learn)?)?;
+    save_policy(target, manifest, Learner::Meta, k, &net)?;
     Ok(report)
 }
 
@@ -188,12 +196,12 @@ fn integrate_gaussian(
         // Relabel every task's states with its own fast actor's deterministic actions.
         for &t in &tasks {
             let r = range_of(&buf.tasks, t);
-            let own = if t == k { None } else { Some(require_actor(source, Learner::Fast, t)?) };
+            let own = if t == k { None } else { Some(require::<Actor>(source, Learner::Fast, t, "a SAC actor")?) };
             let actor = own.as_ref().unwrap_or(&fast_k);
             actions[r.start * ad..r.end * ad].copy_from_slice(&actor.deterministic_actions(&obs[r.start * ol..r.end * ol], r.len()).map_err(learn)?);
         }
     }
-    let previous = if k > 0 { Some(require_actor(target, Learner::Meta, k - 1)?) } else { None };
+    let previous = if k > 0 { Some(require::<Actor>(target, Learner::Meta, k - 1, "a SAC actor")?) } else { None };
     let targets = match div {
         PolicyDivergence::Wd => {
             // The previous meta actor's (mean, std) on earlier tasks' states, the fast actor's on task k's.
@@ -215,7 +223,7 @@ fn integrate_gaussian(
     };
     let data = PolicyMetaSource { obs, actions: &actions, tasks: &buf.tasks, targets: targets.as_ref().map(|(m, s)| (m.as_slice(), s.as_slice())) };
     let report = integrate_actor(&actor, &data, div, &meta.integrate(integration_seed(manifest.seed, k))).map_err(PipelineError::Learner)?;
-    save_actor(target, manifest, Learner::Meta, k, &actor)?;
+    save_policy(target, manifest, Learner::Meta, k, &actor)?;
     Ok(report)
 }
 
@@ -244,14 +252,14 @@ fn integrate_categorical_task(
         // Relabel every task's states with its own fast policy's greedy actions.
         for t in source_tasks(&buf.tasks) {
             let r = range_of(&buf.tasks, t);
-            let own = if t == k { None } else { Some(require_categorical(source, Learner::Fast, t)?) };
+            let own = if t == k { None } else { Some(require::<PolicyNet>(source, Learner::Fast, t, "a PPO policy")?) };
             let net = own.as_ref().unwrap_or(&fast_k);
             let obs = match buf.obs.as_ref() {
                 ObsRef::U8(o) => ObsRef::U8(&o[r.start * ol..r.end * ol]),
                 ObsRef::F32(o) => ObsRef::F32(&o[r.start * ol..r.end * ol]),
             };
             let mut greedy = ActionBatch::Discrete(Vec::new());
-            crate::policy::BatchPolicy::actions(&mut crate::policy::GreedyCategorical(net), obs, r.len(), &mut greedy)?;
+            Policy::actions(net, obs, r.len(), &mut greedy).map_err(PipelineError::Learner)?;
             let ActionBatch::Discrete(g) = greedy else { unreachable!("a categorical policy gives discrete actions") };
             actions[r].iter_mut().zip(g).for_each(|(a, g)| *a = g as u32);
         }
@@ -260,7 +268,7 @@ fn integrate_categorical_task(
         0 => PolicyNet::new(fast_k.network(), fast_k.obs_shape(), fast_k.actions(), &mut Rng::new(integration_seed(manifest.seed, k) ^ 0x17), &Device::Cpu)
             .map_err(PipelineError::Learner)?,
         _ => {
-            let previous = require_categorical(target, Learner::Meta, k - 1)?;
+            let previous = require::<PolicyNet>(target, Learner::Meta, k - 1, "a PPO policy")?;
             if previous.parameter_shapes() != fast_k.parameter_shapes() {
                 return Err(PipelineError::Invalid(format!("meta checkpoint of task {}: not the fast learner's network", k - 1)));
             }
@@ -269,7 +277,7 @@ fn integrate_categorical_task(
     };
     let data = CategoricalMetaSource { obs: buf.obs.as_ref(), actions: &actions, tasks: &buf.tasks };
     let report = integrate_categorical(&net, &data, &meta.integrate(integration_seed(manifest.seed, k))).map_err(PipelineError::Learner)?;
-    save_ppo(target, manifest, Learner::Meta, k, &net)?;
+    save_policy(target, manifest, Learner::Meta, k, &net)?;
     Ok(report)
 }
 

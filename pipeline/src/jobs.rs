@@ -11,7 +11,8 @@ use fame_storage::{Learner, Manifest, RunDir, Table};
 
 use crate::checkpoints::require_policy;
 use crate::config::{MetaActions, RunConfig};
-use crate::continual::{eval_means, evaluate_checkpoints, Evaluated};
+use crate::continual::eval_means;
+use crate::task::{evaluate_checkpoints, Evaluated};
 use crate::curate::{curate_task, CapacityPolicy, CurateOptions, CurateReport};
 use crate::integrate::{integrate_task, write_json};
 use crate::target::Target;
@@ -66,7 +67,7 @@ pub fn curate(run: &RunDir, variant: Option<&str>, last_n: Option<u64>, capacity
     let opts = CurateOptions {
         last_n: last_n.unwrap_or(m.last_n),
         capacity: capacity.unwrap_or(m.capacity),
-        policy: CapacityPolicy::parse(policy.unwrap_or(&m.capacity_policy))?,
+        policy: policy.map(CapacityPolicy::parse).transpose()?.unwrap_or(m.capacity_policy),
     };
     if opts.last_n == 0 || opts.capacity == 0 {
         return Err(PipelineError::Config(format!(
@@ -114,7 +115,7 @@ const INTEGRATION_ARTIFACT: &str = "integration";
 pub fn integrate(run: &RunDir, variant: Option<&str>, divergence: &str, actions: Option<&str>, epochs: Option<usize>) -> Result<String> {
     let (mut manifest, cfg, done) = completed(run)?;
     let mut meta = cfg.meta.clone();
-    meta.divergence = divergence.to_string();
+    meta.divergence = crate::config::DivergenceName::parse(divergence)?;
     meta.divergence_for(&cfg.learner.kind()?)?;
     if let Some(a) = actions {
         meta.actions = match a {

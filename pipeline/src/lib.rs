@@ -1,20 +1,19 @@
 //! The jobs of fame, each reading and writing only a run directory: the rollout that plays an environment
-//! into the `steps` and `episodes` tables; the continual loop (`fame run`) with adaptive meta warm-up; and
-//! the batch stages it calls, which also run on their own over a finished run (curate, integrate,
-//! evaluate). PPO tasks step their environments side by side (`continual_ppo`). It joins the environments (`fame-envs`), the learners (`fame-trainers`) and the store
-//! (`fame-storage`), converting between their plain data at the boundary.
+//! into the `steps` and `episodes` tables; the continual loop (`fame run`: [`continual`] sequences the
+//! tasks, `task` drives one for every learner, `methods` holds one file per continual-learning method);
+//! and the batch stages it calls, which also run on their own over a finished run (curate, integrate,
+//! export, eval, metrics, report). It joins the environments (`fame-envs`), the learners (`fame-trainers`)
+//! and the store (`fame-storage`), converting between their plain data at the boundary.
 
 pub mod checkpoints;
 pub mod config;
 pub mod continual;
-mod continual_ppo;
 pub mod curate;
 pub mod evaluate;
 pub mod export;
-mod fast;
-mod multihead;
 pub mod integrate;
 pub mod jobs;
+mod methods;
 pub mod metrics;
 pub mod ort_eval;
 pub mod policy;
@@ -22,6 +21,7 @@ mod progress;
 pub mod report;
 pub mod rollout;
 mod target;
+mod task;
 pub mod versions;
 
 use std::path::PathBuf;

@@ -15,10 +15,10 @@ use fame_storage::{BatchRows, Checkpoint, Checkpoints, EvalRow, Learner, Manifes
 use fame_trainers::export::{GREEDY_ACTION, PPO_LOGITS, SAC_ACTION};
 
 use crate::config::RunConfig;
-use crate::continual::eval_seed;
+use crate::task::eval_seed;
 pub use crate::evaluate::EvalRecord;
 use crate::evaluate::{eval_mode, evaluate, ActionBatch, BatchPolicy};
-use crate::export::{card_role, export_checkpoint, export_missing, head_model_path, model_path, run_manifest};
+use crate::export::{card_role, export_checkpoint, export_missing, head_model_path, model_path, run_manifest, run_method};
 use crate::target::Target;
 use crate::{for_each_batch, PipelineError, Result};
 
@@ -26,9 +26,9 @@ use crate::{for_each_batch, PipelineError, Result};
 pub const EVAL_THREADS: usize = 2;
 
 /// The greedy policy of an exported checkpoint: a Q-network's `greedy_action` output (ArgMax of
-/// `q_values`, lowest index on ties, as [`crate::evaluate::GreedyQ`]), a PPO policy's `greedy_action`
-/// (ArgMax of `logits`, as [`crate::policy::GreedyCategorical`]; uint8 images or float vectors in) or a
-/// SAC actor's deterministic `action` output (`tanh(mean)`, as [`crate::policy::DeterministicActor`]).
+/// `q_values`, lowest index on ties, as [`crate::policy::Greedy`] plays a Q-network), a PPO policy's `greedy_action`
+/// (ArgMax of `logits`, as a candle PPO policy; uint8 images or float vectors in) or a
+/// SAC actor's deterministic `action` output (`tanh(mean)`, as a candle actor).
 pub struct OrtGreedy {
     policy: OnnxPolicy,
     /// The model gives continuous actions (`SAC_ACTION`) rather than a greedy index.
@@ -240,8 +240,8 @@ pub fn eval_run(run: &RunDir, variant: Option<&str>, episodes: Option<u32>, role
         return Err(PipelineError::Invalid(format!("{}: no {which} checkpoints to evaluate", dir.checkpoints_dir().display())));
     }
     let mut exported = Vec::new();
-    if cfg.method == crate::config::Method::MultiHead && variant.is_none() {
-        // Its per-head models must match the checkpoints: export the fast ones again (cheap).
+    if variant.is_none() && run_method(&manifest)?.has_models_by_task() {
+        // Its per-task models must match the checkpoints: export the fast ones again (cheap).
         for c in chosen.iter().filter(|c| c.card.role == Learner::Fast.as_str()) {
             exported.push(export_checkpoint(&dir, &manifest, c)?);
         }

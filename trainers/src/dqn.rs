@@ -23,9 +23,10 @@
 //! [`Dqn::loss_on`] computes the same loss with candle's tensor ops, the reference the tests hold them to.
 
 use candle_core::{Device, Result, Tensor};
-use fame_envs::{Env, Space};
+use fame_envs::{ActionBatch, Env, ObsRef, Space};
 
 use crate::adam::{Adam, AdamParams};
+use crate::learner::{self, Bc, Learner, NetSpec, Policy, Transitions};
 use crate::nets::{im2col_hwc, NamedParam, QNet, QNetConfig};
 use crate::qnet_grad::{self, Activations, Gradients, ParamsRead};
 use crate::replay::ReplayBuffer;
@@ -754,5 +755,107 @@ mod tests {
                 }
             }
         }
+    }
+}
+
+impl Policy for QNet {
+    fn spec(&self) -> NetSpec {
+        NetSpec::QNet(*self.config())
+    }
+
+    fn actions(&self, obs: ObsRef<'_>, n: usize, out: &mut ActionBatch) -> std::result::Result<(), String> {
+        let ObsRef::U8(obs) = obs else {
+            return Err("a Q-network policy takes byte observations; the task gives floats".into());
+        };
+        let greedy = crate::meta::greedy_actions(self, obs, n).map_err(learner::err)?;
+        *out = ActionBatch::Discrete(greedy.into_iter().map(|a| a as usize).collect());
+        Ok(())
+    }
+
+    fn parameters(&self) -> std::result::Result<Vec<NamedParam>, String> {
+        self.named_parameters().map_err(learner::err)
+    }
+
+    fn onnx(&self, metadata: &[(String, String)]) -> std::result::Result<fame_onnx::Model, crate::export::ExportError> {
+        crate::export::qnet_onnx(self, metadata)
+    }
+
+    fn into_any(self: Box<Self>) -> Box<dyn std::any::Any> {
+        self
+    }
+}
+
+/// DQN steps one environment; the meta policy that wins the warm-up becomes its BC teacher.
+impl Learner for Dqn {
+    fn n_envs(&self) -> usize {
+        1
+    }
+
+    fn policy_spec(&self) -> NetSpec {
+        NetSpec::QNet(self.net_cfg)
+    }
+
+    fn policy(&self) -> std::result::Result<Box<dyn Policy>, String> {
+        let q = QNet::new(self.net_cfg, &mut Rng::new(0), &self.device).map_err(learner::err)?;
+        q.copy_from(&self.online).map_err(learner::err)?;
+        Ok(Box::new(q))
+    }
+
+    fn act(&mut self, obs: ObsRef<'_>, n: usize) -> std::result::Result<ActionBatch, String> {
+        let mut actions = Vec::with_capacity(n);
+        for i in 0..n {
+            let ObsRef::U8(o) = obs.row(i, n) else { return Err(learner::mismatch("behaviour action", "DQN")) };
+            actions.push(self.behaviour_action(o).map_err(learner::err)?);
+        }
+        Ok(ActionBatch::Discrete(actions))
+    }
+
+    fn observe(&mut self, step: &Transitions<'_>, _now: ObsRef<'_>, _starts: &[bool]) -> std::result::Result<(), String> {
+        self.each(step, "training step", |d, o, a, r, next, term| d.observe(o, a, r, next, term).map(|_| ()))
+    }
+
+    fn remember(&mut self, step: &Transitions<'_>) -> std::result::Result<(), String> {
+        self.each(step, "stored transition", |d, o, a, r, next, term| {
+            d.remember(o, a, r, next, term);
+            Ok(())
+        })
+    }
+
+    fn continue_from(&mut self, params: &[NamedParam]) -> std::result::Result<(), String> {
+        self.load_parameters(params)
+    }
+
+    fn start_from_meta(&mut self, meta: Box<dyn Policy>, bc: Bc) -> std::result::Result<(), String> {
+        let teacher = *meta.into_any().downcast::<QNet>().map_err(|_| "the meta policy is not a Q-network".to_string())?;
+        let until_env_step = self.env_steps + bc.steps;
+        self.set_bc(Some(BcRegulariser { teacher, lambda: bc.lambda, tau: bc.tau, until_env_step }))
+    }
+
+    fn checkpoint(&self) -> std::result::Result<(NetSpec, Vec<NamedParam>), String> {
+        Ok((NetSpec::QNet(self.net_cfg), self.parameters().map_err(learner::err)?))
+    }
+
+    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
+        self
+    }
+}
+
+impl Dqn {
+    /// Calls `f` on every transition of a vector step (byte observations, discrete actions).
+    fn each(
+        &mut self,
+        step: &Transitions<'_>,
+        what: &str,
+        mut f: impl FnMut(&mut Dqn, &[u8], usize, f32, &[u8], bool) -> Result<()>,
+    ) -> std::result::Result<(), String> {
+        let n = step.n();
+        let ActionBatch::Discrete(actions) = step.actions else { return Err(learner::mismatch(what, "DQN")) };
+        for (i, &a) in actions.iter().enumerate().take(n) {
+            let (ObsRef::U8(o), ObsRef::U8(next)) = (step.obs.row(i, n), step.next_obs.row(i, n)) else {
+                return Err(learner::mismatch(what, "DQN"));
+            };
+            f(self, o, a, step.rewards[i], next, step.terminated[i]).map_err(learner::err)?;
+        }
+        Ok(())
     }
 }

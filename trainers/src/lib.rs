@@ -1,14 +1,16 @@
-//! Fast and meta learners of fame: the networks, DQN / SAC / PPO, meta integration under KL, Wasserstein or
-//! Q-value L2, adaptive warm-up selection and BC regularisation. It sits between the environments
-//! (`fame-envs`), whose observations it learns from, and the pipeline, which stores what it produces.
+//! The learners of fame: everything that turns observations into weights, with no storage and no run
+//! directory. The pipeline drives every algorithm through two interfaces ([`learner`]): a [`Learner`] in
+//! training and a [`Policy`] as stored networks act, with [`NetSpec`] the shape a checkpoint card records.
 //!
-//! Built so far: DQN for MinAtar ([`dqn`], [`nets`], [`replay`]; its update's forward and backward passes written
-//! out in [`qnet_grad`]) with the BC regulariser of the meta
-//! warm-up; meta integration of Q-networks under KL or Q-value L2 ([`meta`]); the warm-up decision rules
-//! ([`warmup`]); SAC for Meta-World ([`sac`]) and the integration of its Gaussian meta actor under KL or
-//! Wasserstein ([`meta_policy`]); PPO for the ALE Atari modes (Nature CNN) and vector observations (MLP)
-//! ([`ppo`], with the BC term of the meta warm-up) and the integration of its categorical meta policy under
-//! KL ([`meta_policy`]); ONNX export of the Q-networks, the SAC actor and the PPO policy ([`export`]).
+//! - fast learners, each in its own file with the algorithm in a screenful at its top: DQN for MinAtar
+//!   ([`dqn`], [`nets`], [`replay`]; its update's passes written out in [`qnet_grad`]), SAC for Meta-World
+//!   ([`sac`]), PPO for the ALE Atari modes and vector observations ([`ppo`]);
+//! - FAME's meta integration under KL, Wasserstein or Q-value L2 ([`meta`] for Q-networks, [`meta_policy`]
+//!   for Gaussian and categorical policies), the warm-up decision rules ([`warmup`]) and the BC terms of
+//!   the meta warm-up (in each learner);
+//! - the policies' ONNX graphs ([`export`], over `fame-onnx`).
+//!
+//! It depends on `fame-envs` (observations, spaces) and `fame-onnx` only.
 //!
 //! Threading: candle's CPU pools read `RAYON_NUM_THREADS` / `CANDLE_NUM_THREADS` once, at their first
 //! use. For these small networks a single thread is 3-5x faster than candle's default pools on this
@@ -26,6 +28,7 @@ pub mod adam;
 pub mod dqn;
 pub(crate) mod linalg;
 pub mod export;
+pub mod learner;
 pub mod meta;
 pub mod meta_policy;
 pub mod nets;
@@ -37,9 +40,10 @@ pub mod sac;
 pub(crate) mod sac_grad;
 pub mod warmup;
 
+pub use learner::{Bc, Learner, LearnerSettings, NetSpec, Policy, Transitions};
 pub use dqn::{BcRegulariser, Dqn, DqnConfig, Epsilon, NetPreset, TdLoss, Transition};
 pub use nets::{NamedParam, QNet, QNetConfig};
-pub use ppo::{Act, Ppo, PpoBc, PpoConfig, PpoNetwork, PpoStats, Rollout};
+pub use ppo::{Act, Ppo, PpoBc, PpoLearner, PpoConfig, PpoNetwork, PpoStats, Rollout};
 pub use replay::{ContinuousReplay, Replay, ReplayBuffer};
 pub use sac::{Sac, SacConfig, SacLosses, SacTransition};
 

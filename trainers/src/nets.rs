@@ -13,7 +13,7 @@ use candle_core::{bail, CpuStorage, CustomOp1, DType, Device, Layout, Result, Sh
 use crate::rng::Rng;
 
 /// Shape of a MinAtar Q-network.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct QNetConfig {
     /// Observation height, width and channels (HWC, as the environment gives it).
     pub height: usize,

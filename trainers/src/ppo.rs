@@ -41,9 +41,10 @@ use std::cell::RefCell;
 
 use candle_core::backprop::GradStore;
 use candle_core::{bail, CpuStorage, CustomOp1, DType, Device, Layout, Result, Shape, Tensor, Var, D};
-use fame_envs::{Dtype, Env, ObsRef, Space};
+use fame_envs::{ActionBatch, Dtype, Env, ObsRef, Space};
 
 use crate::adam::{Adam, AdamParams};
+use crate::learner::{self, Bc, Learner, NetSpec, Policy, Transitions};
 use crate::nets::NamedParam;
 use crate::rng::Rng;
 use crate::sac::orthogonal;
@@ -633,6 +634,13 @@ impl PolicyNet {
         let actor = Layer::new("actor", &[actions, feat], 0.01, rng, dev).map_err(e)?;
         let critic = Layer::new("critic", &[1, feat], 1.0, rng, dev).map_err(e)?;
         Ok(PolicyNet { network: network.clone(), obs_shape: obs_shape.to_vec(), actions, trunk, critic_trunk, actor, critic })
+    }
+
+    /// A network of the given shape with the given parameters (names of [`PolicyNet::parameter_shapes`]).
+    pub fn from_parameters(network: &PpoNetwork, obs_shape: &[usize], actions: usize, params: &[NamedParam]) -> std::result::Result<Self, String> {
+        let net = PolicyNet::new(network, obs_shape, actions, &mut Rng::new(0), &Device::Cpu)?;
+        net.load_named_parameters(params)?;
+        Ok(net)
     }
 
     pub fn network(&self) -> &PpoNetwork {
@@ -1324,4 +1332,134 @@ pub fn explained_variance(values: &[f32], returns: &[f32]) -> f32 {
     }
     let vd = var(&mut returns.iter().zip(values).map(|(&r, &v)| (r - v) as f64));
     (1.0 - vd / vr) as f32
+}
+
+impl Policy for PolicyNet {
+    fn spec(&self) -> NetSpec {
+        NetSpec::of_ppo(self)
+    }
+
+    /// The argmax of the logits, lowest index on ties (as the ONNX export's `greedy_action`).
+    fn actions(&self, obs: ObsRef<'_>, n: usize, out: &mut ActionBatch) -> std::result::Result<(), String> {
+        let logits = self.logits(obs, n)?.expect("a categorical policy has logits");
+        *out = ActionBatch::Discrete(logits.chunks_exact(self.actions).map(argmax).collect());
+        Ok(())
+    }
+
+    fn logits(&self, obs: ObsRef<'_>, n: usize) -> std::result::Result<Option<Vec<f32>>, String> {
+        let (logits, _) = self.forward(obs, n).map_err(learner::err)?;
+        logits.flatten_all().and_then(|l| l.to_vec1()).map(Some).map_err(learner::err)
+    }
+
+    fn parameters(&self) -> std::result::Result<Vec<NamedParam>, String> {
+        self.named_parameters().map_err(learner::err)
+    }
+
+    fn onnx(&self, metadata: &[(String, String)]) -> std::result::Result<fame_onnx::Model, crate::export::ExportError> {
+        crate::export::ppo_policy_onnx(self, metadata)
+    }
+
+    fn into_any(self: Box<Self>) -> Box<dyn std::any::Any> {
+        self
+    }
+}
+
+/// [`Ppo`] as the pipeline drives it: the last [`Ppo::act`] and which observations begin an episode are
+/// kept between acting and storing, an update runs when the rollout is full, and its statistics (and the
+/// BC term's KL at the first and last update) are kept for the progress lines.
+pub struct PpoLearner {
+    ppo: Ppo,
+    act: Act,
+    starts: Vec<bool>,
+    stats: Option<PpoStats>,
+    bc_kl: Option<(f32, f32)>,
+}
+
+impl PpoLearner {
+    pub fn new(ppo: Ppo) -> Self {
+        let n = ppo.cfg.n_envs;
+        PpoLearner { ppo, act: Act::default(), starts: vec![true; n], stats: None, bc_kl: None }
+    }
+
+    pub fn ppo(&self) -> &Ppo {
+        &self.ppo
+    }
+}
+
+impl Learner for PpoLearner {
+    fn n_envs(&self) -> usize {
+        self.ppo.cfg.n_envs
+    }
+
+    fn policy_spec(&self) -> NetSpec {
+        NetSpec::of_ppo(&self.ppo.net)
+    }
+
+    fn policy(&self) -> std::result::Result<Box<dyn Policy>, String> {
+        let net = &self.ppo.net;
+        let copy = PolicyNet::new(net.network(), net.obs_shape(), net.actions(), &mut Rng::new(0), &Device::Cpu)?;
+        copy.copy_from(net).map_err(learner::err)?;
+        Ok(Box::new(copy))
+    }
+
+    fn act(&mut self, obs: ObsRef<'_>, n: usize) -> std::result::Result<ActionBatch, String> {
+        self.act = self.ppo.act(obs, n).map_err(learner::err)?;
+        Ok(ActionBatch::Discrete(self.act.actions.clone()))
+    }
+
+    fn observe(&mut self, step: &Transitions<'_>, now: ObsRef<'_>, starts: &[bool]) -> std::result::Result<(), String> {
+        self.ppo.store(step.obs, &self.starts, &self.act, step.rewards)?;
+        self.starts.copy_from_slice(starts);
+        if self.ppo.rollout().is_full() {
+            let stats = self.ppo.update(now, starts).map_err(learner::err)?;
+            if let Some(kl) = stats.bc_kl {
+                self.bc_kl.get_or_insert((kl, kl)).1 = kl;
+            }
+            self.stats = Some(stats);
+        }
+        Ok(())
+    }
+
+    /// PPO learns on-policy: the warm-up candidates' steps train nothing.
+    fn remember(&mut self, _step: &Transitions<'_>) -> std::result::Result<(), String> {
+        Ok(())
+    }
+
+    fn begin_training(&mut self, steps: u64) {
+        self.ppo.restart_schedule(steps);
+        self.starts.iter_mut().for_each(|s| *s = true);
+    }
+
+    fn continue_from(&mut self, params: &[NamedParam]) -> std::result::Result<(), String> {
+        self.ppo.load_parameters(params)
+    }
+
+    fn start_from_meta(&mut self, meta: Box<dyn Policy>, bc: Bc) -> std::result::Result<(), String> {
+        let teacher = *meta.into_any().downcast::<PolicyNet>().map_err(|_| "the meta policy is not a PPO policy".to_string())?;
+        self.ppo.set_bc(Some(PpoBc { teacher, lambda: bc.lambda, until_env_step: bc.steps }))
+    }
+
+    fn checkpoint(&self) -> std::result::Result<(NetSpec, Vec<NamedParam>), String> {
+        Ok((NetSpec::of_ppo(&self.ppo.net), self.ppo.parameters().map_err(learner::err)?))
+    }
+
+    fn status(&self) -> String {
+        let upd = self.stats.as_ref().map_or(String::new(), |s| {
+            let bc = s.bc_kl.map_or(String::new(), |kl| format!(", BC {kl:.3}"));
+            format!(", entropy {:.3}, kl {:.4}{bc}", s.entropy, s.approx_kl)
+        });
+        format!(", {} updates{upd}", self.ppo.updates())
+    }
+
+    fn summary(&self) -> String {
+        let bc = self.bc_kl.map_or(String::new(), |(a, b)| {
+            let steps = self.ppo.bc.as_ref().map_or(0, |b| b.until_env_step);
+            format!(", BC towards meta for {steps} steps: KL {a:.3} -> {b:.3}")
+        });
+        format!(", {} updates{bc}", self.ppo.updates())
+    }
+
+    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
+        self
+    }
 }

@@ -43,10 +43,11 @@
 //! sampling), so a seed fixes a run (candle single-threaded, [`crate::init_threads`]).
 
 use candle_core::{Device, Result, Tensor, Var};
-use fame_envs::{Env, Space};
+use fame_envs::{ActionBatch, Env, ObsRef, Space};
 use serde::{Deserialize, Serialize};
 
 use crate::adam::{Adam, AdamParams};
+use crate::learner::{self, Bc, Learner, NetSpec, Policy, Transitions};
 use crate::linalg::{cpu_f32, cpu_f32_mut, join, Dense, VarsRead};
 use crate::nets::NamedParam;
 pub use crate::replay::ContinuousReplay;
@@ -1277,5 +1278,106 @@ mod tests {
             }
             assert!(all_values(&ours) != all_values(&Sac::new(cfg.clone(), od, ad, 3).unwrap()), "the updates moved nothing");
         }
+    }
+}
+
+impl Policy for Actor {
+    fn spec(&self) -> NetSpec {
+        NetSpec::SacActor(Actor::spec(self))
+    }
+
+    fn actions(&self, obs: ObsRef<'_>, n: usize, out: &mut ActionBatch) -> std::result::Result<(), String> {
+        let ObsRef::F32(obs) = obs else {
+            return Err("a SAC actor takes float observations; the task gives bytes".into());
+        };
+        let values = self.deterministic_actions(obs, n).map_err(learner::err)?;
+        *out = ActionBatch::Continuous { dim: self.fc_mean.outputs, values };
+        Ok(())
+    }
+
+    fn parameters(&self) -> std::result::Result<Vec<NamedParam>, String> {
+        self.named_parameters().map_err(learner::err)
+    }
+
+    fn onnx(&self, metadata: &[(String, String)]) -> std::result::Result<fame_onnx::Model, crate::export::ExportError> {
+        crate::export::sac_actor_onnx(self, metadata)
+    }
+
+    fn into_any(self: Box<Self>) -> Box<dyn std::any::Any> {
+        self
+    }
+}
+
+/// SAC steps one environment; its fast checkpoint is the whole agent, and a winning meta actor is copied
+/// into it (paper section 3.2).
+impl Learner for Sac {
+    fn n_envs(&self) -> usize {
+        1
+    }
+
+    fn policy_spec(&self) -> NetSpec {
+        NetSpec::SacActor(self.actor.spec())
+    }
+
+    fn policy(&self) -> std::result::Result<Box<dyn Policy>, String> {
+        let params = self.actor.named_parameters().map_err(learner::err)?;
+        Ok(Box::new(Actor::from_parameters(&self.actor.spec(), &params)?))
+    }
+
+    fn act(&mut self, obs: ObsRef<'_>, n: usize) -> std::result::Result<ActionBatch, String> {
+        let mut values = Vec::with_capacity(n * self.act_dim);
+        for i in 0..n {
+            let ObsRef::F32(o) = obs.row(i, n) else { return Err(learner::mismatch("behaviour action", "SAC")) };
+            values.extend(self.behaviour_action(o).map_err(learner::err)?);
+        }
+        Ok(ActionBatch::Continuous { dim: self.act_dim, values })
+    }
+
+    fn observe(&mut self, step: &Transitions<'_>, _now: ObsRef<'_>, _starts: &[bool]) -> std::result::Result<(), String> {
+        self.each(step, "training step", |s, o, a, r, next, term| s.observe(o, a, r, next, term).map(|_| ()))
+    }
+
+    fn remember(&mut self, step: &Transitions<'_>) -> std::result::Result<(), String> {
+        self.each(step, "stored transition", |s, o, a, r, next, term| {
+            s.remember(o, a, r, next, term);
+            Ok(())
+        })
+    }
+
+    fn continue_from(&mut self, params: &[NamedParam]) -> std::result::Result<(), String> {
+        self.load_parameters(params)
+    }
+
+    fn start_from_meta(&mut self, meta: Box<dyn Policy>, _bc: Bc) -> std::result::Result<(), String> {
+        let actor = meta.into_any().downcast::<Actor>().map_err(|_| "the meta policy is not a SAC actor".to_string())?;
+        self.set_actor(&actor)
+    }
+
+    fn checkpoint(&self) -> std::result::Result<(NetSpec, Vec<NamedParam>), String> {
+        Ok((NetSpec::SacAgent(self.actor.spec()), self.parameters().map_err(learner::err)?))
+    }
+
+    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
+        self
+    }
+}
+
+impl Sac {
+    /// Calls `f` on every transition of a vector step (float observations, box actions).
+    fn each(
+        &mut self,
+        step: &Transitions<'_>,
+        what: &str,
+        mut f: impl FnMut(&mut Sac, &[f32], &[f32], f32, &[f32], bool) -> Result<()>,
+    ) -> std::result::Result<(), String> {
+        let n = step.n();
+        let ActionBatch::Continuous { dim, values } = step.actions else { return Err(learner::mismatch(what, "SAC")) };
+        for i in 0..n {
+            let (ObsRef::F32(o), ObsRef::F32(next)) = (step.obs.row(i, n), step.next_obs.row(i, n)) else {
+                return Err(learner::mismatch(what, "SAC"));
+            };
+            f(self, o, &values[i * dim..(i + 1) * dim], step.rewards[i], next, step.terminated[i]).map_err(learner::err)?;
+        }
+        Ok(())
     }
 }

@@ -51,18 +51,6 @@ pub enum Rule {
     Bootstrap { alpha: f64, resamples: usize, seed: u64 },
 }
 
-impl Rule {
-    /// A rule by name (`ranking`, `welch`, `bootstrap`), with the level for the tests.
-    pub fn parse(name: &str, alpha: f64, seed: u64) -> Result<Rule, String> {
-        match name {
-            "ranking" => Ok(Rule::Ranking),
-            "welch" | "t-test" => Ok(Rule::Welch { alpha }),
-            "bootstrap" => Ok(Rule::Bootstrap { alpha, resamples: 2000, seed }),
-            other => Err(format!("unknown warm-up rule `{other}`: use ranking, welch or bootstrap")),
-        }
-    }
-}
-
 /// What the warm-up decided, and why: recorded in the run directory.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Decision {

@@ -11,20 +11,62 @@
 use std::collections::BTreeMap;
 
 use fame_storage::{Learner, RunDir};
-use fame_trainers::{NamedParam, QNet};
+use fame_trainers::warmup::Decision;
+use fame_trainers::{NamedParam, Policy};
 
-use crate::checkpoints::{load_params, missing, Policy};
+use crate::checkpoints::{load_params, missing, require_params, save};
+use crate::task::{ContinualMethod, TaskContext, TaskRun};
 use crate::{PipelineError, Result};
 
+pub(crate) struct MultiHead;
+
+impl ContinualMethod for MultiHead {
+    fn learners(&self) -> Option<(&'static [&'static str], &'static str)> {
+        Some((&["dqn"], "one Q-value head per task"))
+    }
+
+    /// The previous task's trunk, and the stored head of this task's index or, for a task met for the
+    /// first time, this learner's fresh head.
+    fn start_task(&self, task: &mut TaskRun<'_>) -> Result<Option<Decision>> {
+        let (run, k, index) = (task.ctx.run, task.ctx.k, task.ctx.entry().task_index);
+        let learn = PipelineError::Learner;
+        let fresh = task.learner.checkpoint().map_err(learn)?.1;
+        let heads = stored_heads(run, k - 1)?;
+        let mut params = with_head(&require_params(run, Learner::Fast, k - 1)?, &heads, index);
+        if !heads.contains_key(&index) {
+            for p in params.iter_mut().filter(|p| p.name.starts_with("head.")) {
+                *p = fresh.iter().find(|f| f.name == p.name).expect("the same network").clone();
+            }
+        }
+        task.learner.continue_from(&params).map_err(learn)?;
+        Ok(None)
+    }
+
+    /// The network trained on this task's index, with every head so far.
+    fn save(&self, ctx: &TaskContext<'_>, learner: &dyn fame_trainers::Learner) -> Result<()> {
+        let (spec, params) = learner.checkpoint().map_err(PipelineError::Learner)?;
+        let heads = if ctx.k > 0 { stored_heads(ctx.run, ctx.k - 1)? } else { Default::default() };
+        save(ctx.run, ctx.manifest, Learner::Fast, ctx.k, &spec, &checkpoint_params(params, heads, ctx.entry().task_index))
+    }
+
+    fn policies_by_task(&self, dir: &RunDir, k: u16, policy: &dyn Policy) -> Result<BTreeMap<u16, Box<dyn Policy>>> {
+        policies_by_task(dir, k, policy)
+    }
+
+    fn has_models_by_task(&self) -> bool {
+        true
+    }
+}
+
 /// The stored heads: task index -> `[weight, bias]` named as the network's `head.weight`, `head.bias`.
-pub(crate) type Heads = BTreeMap<u16, [NamedParam; 2]>;
+type Heads = BTreeMap<u16, [NamedParam; 2]>;
 
 fn stored_name(task: u16, field: &str) -> String {
     format!("heads.{task}.{field}")
 }
 
 /// The heads stored with the fast checkpoint of task position k (empty for a checkpoint without heads).
-pub(crate) fn stored_heads(run: &RunDir, k: u16) -> Result<Heads> {
+fn stored_heads(run: &RunDir, k: u16) -> Result<Heads> {
     let (ckpt, params) = load_params(run, Learner::Fast, k)?.ok_or_else(|| missing(run, Learner::Fast, k))?;
     let mut heads: BTreeMap<u16, [Option<NamedParam>; 2]> = BTreeMap::new();
     for p in params {
@@ -49,7 +91,7 @@ pub(crate) fn stored_heads(run: &RunDir, k: u16) -> Result<Heads> {
 }
 
 /// `params` (a Q-network's) with the head of `task` from `heads`, if there is one.
-pub(crate) fn with_head(params: &[NamedParam], heads: &Heads, task: u16) -> Vec<NamedParam> {
+fn with_head(params: &[NamedParam], heads: &Heads, task: u16) -> Vec<NamedParam> {
     let mut out: Vec<NamedParam> = params.iter().filter(|p| !p.name.starts_with("heads.")).cloned().collect();
     if let Some(head) = heads.get(&task) {
         for h in head {
@@ -63,7 +105,7 @@ pub(crate) fn with_head(params: &[NamedParam], heads: &Heads, task: u16) -> Vec<
 
 /// The checkpoint tensors of a network trained on `task`: its parameters, and every head (its own as
 /// `task`'s).
-pub(crate) fn checkpoint_params(params: Vec<NamedParam>, mut heads: Heads, task: u16) -> Vec<NamedParam> {
+fn checkpoint_params(params: Vec<NamedParam>, mut heads: Heads, task: u16) -> Vec<NamedParam> {
     let own = |field: &str| params.iter().find(|p| p.name == format!("head.{field}")).cloned().expect("a Q-network has a head");
     heads.insert(task, [own("weight"), own("bias")]);
     let mut out = params;
@@ -75,15 +117,13 @@ pub(crate) fn checkpoint_params(params: Vec<NamedParam>, mut heads: Heads, task:
 }
 
 /// The policy of fast checkpoint k for every task index it has a head for.
-pub(crate) fn policies_by_task(run: &RunDir, k: u16, net: &QNet) -> Result<BTreeMap<u16, Policy>> {
+fn policies_by_task(run: &RunDir, k: u16, policy: &dyn Policy) -> Result<BTreeMap<u16, Box<dyn Policy>>> {
     let heads = stored_heads(run, k)?;
-    let params = net.named_parameters().map_err(|e| PipelineError::Learner(e.to_string()))?;
+    let params = policy.parameters().map_err(PipelineError::Learner)?;
+    let spec = policy.spec();
     heads
         .keys()
-        .map(|&t| {
-            let q = QNet::from_parameters(*net.config(), &with_head(&params, &heads, t), &candle_core::Device::Cpu).map_err(PipelineError::Learner)?;
-            Ok((t, Policy::Q(q)))
-        })
+        .map(|&t| Ok((t, fame_trainers::learner::load_policy(&spec, &with_head(&params, &heads, t)).map_err(PipelineError::Learner)?)))
         .collect()
 }
 

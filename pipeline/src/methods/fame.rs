@@ -1,0 +1,99 @@
+//! FAME (the paper's Algorithm 1): at the start of every task after the first, the adaptive meta warm-up
+//! plays the preceding fast learner, the meta learner and the fresh learner for `warmup.steps` steps each
+//! (episodes cut at `warmup.episode_cap`; the steps count against the task's budget and go into the new
+//! replay buffer of an off-policy learner) and decides by the configured rule, recorded in
+//! `warmup/task=NN.json`. Fast wins: the previous fast learner continues; meta wins: the learner is warmed
+//! up from the meta policy (BC towards it for `bc_steps` steps for DQN and PPO, its actor copied for SAC);
+//! reset wins: the fresh learner as it is. At the end of every task the meta buffer is curated and the meta
+//! learner integrated by the batch jobs `fame curate` and `fame integrate` run.
+
+use fame_storage::Learner;
+use fame_trainers::warmup::{decide, Decision};
+use fame_trainers::Bc;
+
+use crate::checkpoints::load_policy;
+use crate::config::RunConfig;
+use crate::curate::{curate_task, CurateOptions};
+use crate::integrate::{integrate_task, write_json, IntegrationRecord};
+use crate::task::{reset_seed, ContinualMethod, TaskContext, TaskRun};
+use crate::{PipelineError, Result};
+
+pub(crate) struct Fame;
+
+impl ContinualMethod for Fame {
+    fn check(&self, cfg: &RunConfig, n_envs: usize) -> std::result::Result<(), String> {
+        let w = &cfg.warmup;
+        let n = n_envs as u64;
+        if !w.steps.is_multiple_of(n) {
+            return Err(format!(
+                "steps_per_task = {} and warmup.steps = {}: {} steps {n} environments side by side, so both must be multiples of {n}",
+                cfg.steps_per_task,
+                w.steps,
+                cfg.learner.algo.to_uppercase()
+            ));
+        }
+        // Overflow-safe: a warm-up near 2^64 / 3 must not wrap around to a small number.
+        let candidates = w.steps.saturating_mul(3);
+        if candidates >= cfg.steps_per_task {
+            return Err(format!(
+                "warmup.steps = {} leaves no training steps: the three candidates take {} of the {} steps of a task",
+                w.steps, candidates, cfg.steps_per_task
+            ));
+        }
+        Ok(())
+    }
+
+    fn start_task(&self, task: &mut TaskRun<'_>) -> Result<Option<Decision>> {
+        let ctx = task.ctx;
+        let (run, k, n) = (ctx.run, ctx.k, task.envs.len() as u64);
+        let meta = load_policy(run, Learner::Meta, k - 1)?;
+        if let Some(m) = &meta {
+            ctx.check_fits(task.learner.as_ref(), m.as_ref(), &format!("task {k}: the meta checkpoint of task {}", k - 1))?;
+        }
+        let previous = task.previous_fast.take().expect("a task after the first has a previous fast learner");
+        let fresh = task.learner.policy().map_err(PipelineError::Learner)?;
+        let s = reset_seed(ctx.seed() ^ 0xA5A5);
+        let fast_returns = task.play_candidate(previous.as_ref(), Learner::Fast, s)?;
+        let meta_returns = match &meta {
+            Some(m) => Some(task.play_candidate(m.as_ref(), Learner::Meta, s + n)?),
+            None => None,
+        };
+        let reset_returns = task.play_candidate(fresh.as_ref(), Learner::Fresh, s + 2 * n)?;
+        let d = decide_and_record(ctx, fast_returns, meta_returns, reset_returns)?;
+        match d.choice {
+            fame_trainers::warmup::Choice::Reset => {}
+            fame_trainers::warmup::Choice::Fast => task.continue_previous()?,
+            fame_trainers::warmup::Choice::Meta => {
+                let meta = meta.ok_or_else(|| PipelineError::Invalid(format!("task {k}: meta won without a meta policy")))?;
+                let w = &ctx.cfg.warmup;
+                task.learner.start_from_meta(meta, Bc { lambda: w.lambda, tau: w.tau, steps: w.bc_steps }).map_err(PipelineError::Learner)?;
+            }
+        }
+        Ok(Some(d))
+    }
+
+    fn end_task(&self, ctx: &TaskContext<'_>) -> Result<Option<IntegrationRecord>> {
+        let m = &ctx.cfg.meta;
+        let curate = CurateOptions { last_n: m.last_n, capacity: m.capacity, policy: m.capacity_policy };
+        curate_task(ctx.run, ctx.run, ctx.k, &curate)?;
+        Ok(Some(integrate_task(ctx.run, ctx.run, ctx.manifest, ctx.k, m)?))
+    }
+
+    fn has_meta(&self) -> bool {
+        true
+    }
+}
+
+/// The warm-up's decision at the start of task k from the candidates' returns, recorded in
+/// `warmup/task=NN.json` with the returns behind it.
+fn decide_and_record(ctx: &TaskContext<'_>, fast: Vec<f64>, meta: Option<Vec<f64>>, reset: Vec<f64>) -> Result<Decision> {
+    let w = &ctx.cfg.warmup;
+    let d = decide(w.rule(ctx.seed()), &fast, meta.as_deref(), &reset);
+    let record = serde_json::json!({
+        "task_position": ctx.k, "task_name": ctx.entry().name, "decision": d,
+        "returns": { "fast": fast, "meta": meta, "reset": reset },
+        "steps_per_candidate": w.steps, "episode_cap": w.episode_cap, "sampled": w.sample,
+    });
+    write_json(&ctx.run.warmup_record(ctx.k), &record)?;
+    Ok(d)
+}

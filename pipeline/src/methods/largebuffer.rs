@@ -1,0 +1,84 @@
+//! LargeBuffer: Finetune with a replay buffer that keeps every task's transitions (`replay_capacity` per
+//! task). The buffer is rebuilt at the start of each task from the run's own `steps` table, so a run needs
+//! no state beyond its directory.
+
+use fame_storage::{BatchRows, EpisodeRow, StepRow, Table, Value};
+use fame_trainers::warmup::Decision;
+use fame_trainers::{LearnerSettings, Transitions};
+
+use crate::task::{ContinualMethod, TaskRun};
+use crate::{for_each_batch, PipelineError, Result};
+
+pub(crate) struct LargeBuffer;
+
+impl ContinualMethod for LargeBuffer {
+    fn learners(&self) -> Option<(&'static [&'static str], &'static str)> {
+        Some((&["dqn"], "its replay is rebuilt from byte observations"))
+    }
+
+    fn settings(&self, mut settings: LearnerSettings, tasks: usize) -> Result<LearnerSettings> {
+        settings.scale_replay(tasks).map_err(PipelineError::Config)?;
+        Ok(settings)
+    }
+
+    fn start_task(&self, task: &mut TaskRun<'_>) -> Result<Option<Decision>> {
+        refill_replay(task)?;
+        task.continue_previous()?;
+        Ok(None)
+    }
+}
+
+/// Puts every stored transition of tasks `0..k` into the learner's replay buffer, in the order they were
+/// taken: the steps table holds them all (the next observation is the next row's, or the episode's final
+/// observation at its end).
+fn refill_replay(task: &mut TaskRun<'_>) -> Result<()> {
+    let (run, k) = (task.ctx.run, task.ctx.k);
+    let scale = task.ctx.cfg.learner.reward_scale();
+    let learner = &mut task.learner;
+    let mut finals: std::collections::HashMap<u64, Vec<u8>> = Default::default();
+    for j in 0..k {
+        for_each_batch(run, Table::Episodes, Some(j), |rows: &BatchRows<'_>| {
+            for r in rows.iter::<EpisodeRow>() {
+                let r = r?;
+                if let Value::Bytes(o) = r.final_observation {
+                    finals.insert(r.episode_index, o.to_vec());
+                }
+            }
+            Ok(())
+        })?;
+    }
+    let mut remember = |o: &[u8], a: usize, r: f32, next: &[u8], terminated: bool| -> std::result::Result<(), String> {
+        let actions = fame_envs::ActionBatch::Discrete(vec![a]);
+        let step = Transitions {
+            obs: fame_envs::ObsRef::U8(o),
+            actions: &actions,
+            rewards: &[r * scale],
+            next_obs: fame_envs::ObsRef::U8(next),
+            terminated: &[terminated],
+        };
+        learner.remember(&step)
+    };
+    // (obs, action, reward, terminated, ends the episode, episode index) of the row waiting for its next.
+    let mut pending: Option<(Vec<u8>, usize, f32, bool, bool, u64)> = None;
+    for j in 0..k {
+        for_each_batch(run, Table::Steps, Some(j), |rows: &BatchRows<'_>| {
+            for r in rows.iter::<StepRow>() {
+                let r = r?;
+                let (Value::Bytes(obs), fame_storage::Action::Discrete(a)) = (r.observation, r.action) else {
+                    return Err("a LargeBuffer run needs byte observations and discrete actions".into());
+                };
+                if let Some((o, pa, pr, term, ends, ep)) = pending.take() {
+                    let next = if ends { finals.get(&ep).ok_or(format!("episode {ep} has no final observation"))?.as_slice() } else { obs };
+                    remember(&o, pa, pr, next, term)?;
+                }
+                pending = Some((obs.to_vec(), a as usize, r.reward, r.terminated, r.terminated || r.truncated, r.episode_index));
+            }
+            Ok(())
+        })?;
+        if let Some((o, pa, pr, term, _, ep)) = pending.take() {
+            let next = finals.get(&ep).ok_or_else(|| PipelineError::Invalid(format!("task {j}: episode {ep} has no final observation")))?;
+            remember(&o, pa, pr, next, term).map_err(PipelineError::Learner)?;
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,549 @@
+//! One task of the continual loop, for every learner and every method: the learner's `n_envs`
+//! environments stepped side by side (DQN and SAC are the case `n_envs = 1`, PPO steps its preset's), one
+//! recorder of steps and episodes, and the task's parts in order:
+//!
+//! 1. the method starts the task (`crate::methods`): a fresh learner, the previous fast learner continued,
+//!    a MultiHead head swapped in, or FAME's warm-up, whose candidates [`TaskRun::play_candidate`] plays;
+//! 2. training for the rest of the budget, phase `train`;
+//! 3. the method stores the fast checkpoint and ends the task (FAME: curation and integration, the batch
+//!    jobs `fame curate` and `fame integrate` run);
+//! 4. the task's checkpoints are evaluated on every task of the sequence.
+//!
+//! The steps table (storage/README.md, *Vectorised runs*): within a block (a warm-up candidate, or the
+//! training), vector step `t` of environment `e` has `task_step = block start + t * n_envs + e` (and
+//! `index` the run's offset plus that), so the next step of an episode is the row `index + n_envs`. Each
+//! block starts a new episode in every environment (environment `e` from reset seed `s + e`) and its last
+//! vector step ends them all (truncated unless terminal), so every step belongs to a stored episode;
+//! episodes are numbered in the order they start, environments in order at the same step, and written as
+//! they end.
+//!
+//! Every random draw comes from the run's seed and the task position (candle single-threaded), so a task
+//! replayed by `--resume` equals the one that was interrupted.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::time::Instant;
+
+use fame_envs::{ActionBatch, Env, ObsBuf, ObsRef};
+use fame_storage::{EpisodeRow, Learner, Manifest, Phase, RunDir, Spaces, StepRow, Table, TableWriter, TaskEntry, Value, WriterOptions};
+use fame_trainers::rng::Rng;
+use fame_trainers::warmup::Decision;
+use fame_trainers::{LearnerSettings, Policy, Transitions};
+
+use crate::checkpoints::{require_params, require_policy, save};
+use crate::config::RunConfig;
+use crate::evaluate::{eval_mode, evaluate, sample_rows, EvalRecord};
+use crate::integrate::IntegrationRecord;
+use crate::policy::Greedy;
+use crate::progress::Progress;
+use crate::{PipelineError, Result};
+
+/// A continual-learning method: what it does at the start and end of every task of the loop.
+pub(crate) trait ContinualMethod: Sync {
+    /// The learners (`learner.algo`) it runs with and why only those; `None`: every learner.
+    fn learners(&self) -> Option<(&'static [&'static str], &'static str)> {
+        None
+    }
+
+    /// Settings it needs beyond the learner's (checked with the config).
+    fn check(&self, _cfg: &RunConfig, _n_envs: usize) -> std::result::Result<(), String> {
+        Ok(())
+    }
+
+    /// The learner's settings in a run of `tasks` tasks (LargeBuffer: a replay for every task).
+    fn settings(&self, settings: LearnerSettings, _tasks: usize) -> Result<LearnerSettings> {
+        Ok(settings)
+    }
+
+    /// The start of task k > 0: how the fresh learner takes over what came before. Returns the warm-up's
+    /// decision when the method plays one.
+    fn start_task(&self, task: &mut TaskRun<'_>) -> Result<Option<Decision>>;
+
+    /// Stores the trained learner as the fast checkpoint of the task.
+    fn save(&self, ctx: &TaskContext<'_>, learner: &dyn fame_trainers::Learner) -> Result<()> {
+        let (spec, params) = learner.checkpoint().map_err(PipelineError::Learner)?;
+        save(ctx.run, ctx.manifest, Learner::Fast, ctx.k, &spec, &params)
+    }
+
+    /// After the fast checkpoint is stored (FAME: curation and integration of the meta learner).
+    fn end_task(&self, _ctx: &TaskContext<'_>) -> Result<Option<IntegrationRecord>> {
+        Ok(None)
+    }
+
+    /// Whether it has a meta learner, whose checkpoints are evaluated beside the fast learner's.
+    fn has_meta(&self) -> bool {
+        false
+    }
+
+    /// The policy of fast checkpoint k for each task index it holds one for (MultiHead's heads), which plays
+    /// that task instead of `policy`; exported as `model-task=NN.onnx`.
+    fn policies_by_task(&self, _dir: &RunDir, _k: u16, _policy: &dyn Policy) -> Result<BTreeMap<u16, Box<dyn Policy>>> {
+        Ok(BTreeMap::new())
+    }
+
+    /// Whether fast checkpoints have models by task beside `model.onnx` ([`ContinualMethod::policies_by_task`]).
+    fn has_models_by_task(&self) -> bool {
+        false
+    }
+}
+
+/// What every part of task k reads: the run, its config and manifest, and the method.
+pub(crate) struct TaskContext<'a> {
+    pub cfg: &'a RunConfig,
+    pub run: &'a RunDir,
+    pub manifest: &'a Manifest,
+    pub spaces: &'a Spaces,
+    pub k: u16,
+    pub method: &'static dyn ContinualMethod,
+}
+
+impl TaskContext<'_> {
+    pub fn entry(&self) -> &TaskEntry {
+        &self.manifest.sequence[self.k as usize]
+    }
+
+    /// The seed of everything random in the task.
+    pub fn seed(&self) -> u64 {
+        task_seed(self.cfg.seed, self.k)
+    }
+
+    /// Checks that a stored policy has the learner's network (a run's checkpoints all share one).
+    pub fn check_fits(&self, learner: &dyn fame_trainers::Learner, policy: &dyn Policy, what: &str) -> Result<()> {
+        if policy.spec() == learner.policy_spec() {
+            return Ok(());
+        }
+        Err(PipelineError::Invalid(format!(
+            "{what}: the stored {} network is not the configured {} learner's ({:?})",
+            policy.spec().algo(),
+            self.cfg.learner.algo,
+            learner.policy_spec()
+        )))
+    }
+}
+
+/// The seed of everything random in task k (exploration, replay, fresh weights, environment).
+pub(crate) fn task_seed(run_seed: u64, k: u16) -> u64 {
+    Rng::new(run_seed.wrapping_mul(0x9E37_79B9).wrapping_add(k as u64 + 1)).next_u64()
+}
+
+/// The seed of the evaluation episodes on task j (the same for every checkpoint, so they compare on the
+/// same starts; episode i adds i).
+pub(crate) fn eval_seed(run_seed: u64, j: u16) -> u64 {
+    reset_seed(Rng::new(run_seed ^ 0xE7A1_5EED_0000_0000 ^ j as u64).next_u64())
+}
+
+/// An environment reset seed from a mixed 64-bit value: its top 31 bits, since some environments take
+/// only 32-bit seeds (Meta-World seeds numpy's legacy generator, ALE an int), with room to add episode
+/// numbers.
+pub(crate) fn reset_seed(mixed: u64) -> u64 {
+    mixed >> 33
+}
+
+/// Runs task k from its start; returns the environment steps taken.
+pub(crate) fn run_task(ctx: &TaskContext<'_>, progress: &mut Progress) -> Result<u64> {
+    let mut task = TaskRun::new(ctx)?;
+    let label = task.label.clone();
+    let decision = if ctx.k > 0 { ctx.method.start_task(&mut task)? } else { None };
+    let (detail, learner) = task.train(progress)?;
+    ctx.method.save(ctx, learner.as_ref())?;
+    let integration = ctx.method.end_task(ctx)?;
+
+    let mut roles = vec![Learner::Fast];
+    if ctx.method.has_meta() {
+        roles.push(Learner::Meta);
+    }
+    let mut learners = Vec::new();
+    for role in roles {
+        let policy = require_policy(ctx.run, role, ctx.k)?;
+        let by_task = if role == Learner::Fast { ctx.method.policies_by_task(ctx.run, ctx.k, policy.as_ref())? } else { Default::default() };
+        learners.push(Evaluated { role, policy, by_task });
+    }
+    let scores = evaluate_checkpoints(ctx.run, ctx.manifest, ctx.spaces, ctx.k, &learners, &ctx.cfg.eval, ctx.cfg.seed)?;
+    let own = |role: Learner| scores.iter().find(|s| s.0 == role && s.1 == ctx.k).map(|s| s.2);
+    let chose = decision.as_ref().map_or(String::new(), |d| format!(", warm-up {} ({})", d.choice.as_str(), d.reason));
+    let integrated = integration.map_or(String::new(), |r| format!(", meta loss {:.3} -> {:.3}", r.report.loss_before, r.report.loss_after));
+    let run_total: u64 = ctx.manifest.sequence.iter().map(|t| t.steps).sum();
+    let run_done: u64 = ctx.manifest.sequence[..=ctx.k as usize].iter().map(|t| t.steps).sum();
+    progress.finish(&format!(
+        "{label}: {} steps{detail} ({:.0}% of the run){chose}{integrated}; eval on own task: fast {}{}",
+        ctx.entry().steps,
+        100.0 * run_done as f64 / run_total as f64,
+        fmt(own(Learner::Fast)),
+        if ctx.method.has_meta() { format!(", meta {}", fmt(own(Learner::Meta))) } else { String::new() }
+    ));
+    Ok(ctx.entry().steps)
+}
+
+pub(crate) fn fmt(v: Option<f64>) -> String {
+    v.map_or("-".into(), |v| format!("{v:.2}"))
+}
+
+/// A task in progress: its environments, its learner and its recorder.
+pub(crate) struct TaskRun<'a> {
+    pub ctx: &'a TaskContext<'a>,
+    pub envs: Vec<Box<dyn Env>>,
+    pub learner: Box<dyn fame_trainers::Learner>,
+    /// The fast learner of the previous task (k > 0), checked against the learner.
+    pub previous_fast: Option<Box<dyn Policy>>,
+    rec: Recorder<'a>,
+    label: String,
+}
+
+impl<'a> TaskRun<'a> {
+    fn new(ctx: &'a TaskContext<'a>) -> Result<Self> {
+        let entry = ctx.entry();
+        let settings = ctx.method.settings(ctx.cfg.learner.kind()?, ctx.manifest.sequence.len())?;
+        let n = settings.n_envs();
+        // The learner first: a preset that cannot take the task fails before the other environments are made.
+        let mut envs: Vec<Box<dyn Env>> = vec![fame_envs::make(&entry.name)?];
+        let learner = settings.build(envs[0].as_ref(), ctx.seed()).map_err(PipelineError::Config)?;
+        for _ in 1..n {
+            envs.push(fame_envs::make(&entry.name)?);
+        }
+        let previous_fast = if ctx.k > 0 {
+            let p = require_policy(ctx.run, Learner::Fast, ctx.k - 1)?;
+            ctx.check_fits(learner.as_ref(), p.as_ref(), &format!("task {}: the fast checkpoint of task {}", ctx.k, ctx.k - 1))?;
+            Some(p)
+        } else {
+            None
+        };
+        let options = WriterOptions::default();
+        let (run, k) = (ctx.run, ctx.k);
+        let rec = Recorder {
+            steps: TableWriter::create(run.partition_dir(Table::Steps, k), Table::Steps, ctx.spaces, options.clone())?,
+            episodes: TableWriter::create(run.partition_dir(Table::Episodes, k), Table::Episodes, ctx.spaces, options)?,
+            entry,
+            position: k,
+            seed: ctx.cfg.seed,
+            base: ctx.manifest.sequence[..k as usize].iter().map(|t| t.steps).sum(),
+            task_step: 0,
+            next_episode: fame_storage::reader::stats(run, Table::Episodes)?.rows,
+            states: vec![EpisodeState::default(); n],
+            obs: ObsBuf::like(envs[0].observation()),
+            acted: ObsBuf::like(envs[0].observation()),
+            next: ObsBuf::like(envs[0].observation()),
+            rewards: vec![0.0; n],
+            terminated: vec![false; n],
+            starts: vec![true; n],
+            reward_scale: ctx.cfg.learner.reward_scale(),
+            recent: VecDeque::with_capacity(21),
+            returns: Vec::new(),
+        };
+        let envs_note = if n > 1 { format!(" ({}, {n} envs)", settings.name().to_uppercase()) } else { String::new() };
+        let label = format!("task {}/{} {}{envs_note}", k + 1, ctx.manifest.sequence.len(), entry.name);
+        Ok(TaskRun { ctx, envs, learner, previous_fast, rec, label })
+    }
+
+    /// Continues from the fast checkpoint of the previous task (Finetune, LargeBuffer, FAME when fast wins).
+    pub fn continue_previous(&mut self) -> Result<()> {
+        let k = self.ctx.k;
+        let params = require_params(self.ctx.run, Learner::Fast, k - 1)?;
+        self.learner.continue_from(&params).map_err(|e| PipelineError::Invalid(format!("task {k}: the fast checkpoint of task {}: {e}", k - 1)))
+    }
+
+    /// Plays a warm-up candidate on every environment for `warmup.steps` steps (a multiple of the
+    /// environment count), greedily or (`warmup.sample`) sampling its policy, from reset seeds `seed + e`;
+    /// the learner keeps the transitions if it learns off-policy. Returns the returns of its episodes that
+    /// ended on their own or at the cap.
+    pub fn play_candidate(&mut self, policy: &dyn Policy, role: Learner, seed: u64) -> Result<Vec<f64>> {
+        let w = &self.ctx.cfg.warmup;
+        let n = self.envs.len();
+        self.rec.begin(&mut self.envs, seed)?;
+        let mut rng = Rng::new(seed ^ 0x5A3F_0000_0000_0000);
+        let mut actions = ActionBatch::Discrete(Vec::new());
+        let mut greedy = Greedy(policy);
+        let before = self.rec.returns.len();
+        let vector_steps = w.steps / n as u64;
+        for t in 0..vector_steps {
+            if w.sample {
+                let logits = crate::policy::BatchPolicy::logits(&mut greedy, self.rec.obs.as_ref(), n)?
+                    .ok_or_else(|| PipelineError::Config("warmup.sample: sampling needs a categorical policy (PPO)".into()))?;
+                actions = ActionBatch::Discrete(sample_rows(&logits, n, &mut rng));
+            } else {
+                crate::policy::BatchPolicy::actions(&mut greedy, self.rec.obs.as_ref(), n, &mut actions)?;
+            }
+            self.rec.step(&mut self.envs, &actions, Phase::Warmup, role, Some(w.episode_cap), t + 1 == vector_steps)?;
+            self.learner.remember(&self.rec.transitions(&actions)).map_err(PipelineError::Learner)?;
+        }
+        Ok(self.rec.returns.split_off(before))
+    }
+
+    /// Trains for the rest of the task's budget; returns the detail of the task's closing line and the
+    /// trained learner.
+    fn train(mut self, progress: &mut Progress) -> Result<(String, Box<dyn fame_trainers::Learner>)> {
+        let ctx = self.ctx;
+        let n = self.envs.len();
+        let train_steps = ctx.entry().steps - self.rec.task_step;
+        self.learner.begin_training(train_steps);
+        let vector_steps = train_steps / n as u64;
+        let run_total: u64 = ctx.manifest.sequence.iter().map(|t| t.steps).sum();
+        let before = self.rec.returns.len();
+        self.rec.begin(&mut self.envs, reset_seed(ctx.seed()))?;
+        progress.restart();
+        let timer = Instant::now();
+        for t in 0..vector_steps {
+            let actions = self.learner.act(self.rec.obs.as_ref(), n).map_err(PipelineError::Learner)?;
+            self.rec.step(&mut self.envs, &actions, Phase::Train, Learner::Fast, None, t + 1 == vector_steps)?;
+            let step = self.rec.transitions(&actions);
+            self.learner.observe(&step, self.rec.obs.as_ref(), &self.rec.starts).map_err(PipelineError::Learner)?;
+            let done = (t + 1) * n as u64;
+            let (rec, learner, label) = (&self.rec, &self.learner, &self.label);
+            progress.update(rec.base + rec.task_step, run_total, |secs| {
+                format!("{label}: {done}/{train_steps} steps, {:.0} steps/s, return (last 20) {}{}", done as f64 / secs, rec.recent_mean(), learner.status())
+            });
+        }
+        let seconds = timer.elapsed().as_secs_f64();
+        let detail = format!(
+            " ({:.0} training steps/s, {} training episodes, return (last 20) {}{})",
+            train_steps as f64 / seconds.max(1e-9),
+            self.rec.returns.len() - before,
+            self.rec.recent_mean(),
+            self.learner.summary()
+        );
+        self.rec.steps.finish()?;
+        self.rec.episodes.finish()?;
+        Ok((detail, self.learner))
+    }
+}
+
+/// One environment's episode in progress.
+#[derive(Clone, Default)]
+struct EpisodeState {
+    episode_index: u64,
+    frame: u32,
+    start_index: u64,
+    ret: f64,
+    reset_seed: Option<u64>,
+    /// Whether the episode has been solved at any step so far (tasks that define success).
+    success: Option<bool>,
+}
+
+/// Writes the steps and episodes of one task's vector steps.
+struct Recorder<'a> {
+    steps: TableWriter,
+    episodes: TableWriter,
+    entry: &'a TaskEntry,
+    position: u16,
+    seed: u64,
+    /// The run index of the task's first step.
+    base: u64,
+    task_step: u64,
+    next_episode: u64,
+    states: Vec<EpisodeState>,
+    /// The environments' current observations, those the last vector step acted on, and the true next
+    /// observations of that step (an ended episode's final one, before the reset).
+    obs: ObsBuf,
+    acted: ObsBuf,
+    next: ObsBuf,
+    /// The last vector step's rewards times the reward scale, which of its transitions terminated, and
+    /// which environments start an episode at the current observation.
+    rewards: Vec<f32>,
+    terminated: Vec<bool>,
+    starts: Vec<bool>,
+    reward_scale: f32,
+    /// The last 20 training returns.
+    recent: VecDeque<f64>,
+    /// The returns of the episodes that ended by the environment or at a cap (not cut by a block's end).
+    returns: Vec<f64>,
+}
+
+impl Recorder<'_> {
+    fn gather(&mut self, envs: &[Box<dyn Env>]) {
+        self.obs.clear();
+        for env in envs {
+            self.obs.extend(env.observation());
+        }
+    }
+
+    /// Starts a new episode in every environment, environment `e` from reset seed `seed + e`.
+    fn begin(&mut self, envs: &mut [Box<dyn Env>], seed: u64) -> Result<()> {
+        for (e, env) in envs.iter_mut().enumerate() {
+            env.reset(Some(seed + e as u64))?;
+            self.states[e] = EpisodeState {
+                episode_index: self.next_episode,
+                start_index: self.base + self.task_step + e as u64,
+                reset_seed: Some(seed + e as u64),
+                ..EpisodeState::default()
+            };
+            self.next_episode += 1;
+        }
+        self.starts.iter_mut().for_each(|s| *s = true);
+        self.gather(envs);
+        Ok(())
+    }
+
+    /// The last vector step as the learner sees it.
+    fn transitions<'b>(&'b self, actions: &'b ActionBatch) -> Transitions<'b> {
+        Transitions { obs: self.acted.as_ref(), actions, rewards: &self.rewards, next_obs: self.next.as_ref(), terminated: &self.terminated }
+    }
+
+    /// Steps every environment with its action and writes the steps as `learner`'s (and the episodes
+    /// that end, by the environment, by `cap`, or at the block's `last` step). Afterwards `acted` holds the
+    /// observations acted on, `next` the true next ones and `obs` the current ones (an ended episode's
+    /// environment already reset, unless `last`).
+    fn step(&mut self, envs: &mut [Box<dyn Env>], actions: &ActionBatch, phase: Phase, learner: Learner, cap: Option<u32>, last: bool) -> Result<()> {
+        let n = envs.len();
+        std::mem::swap(&mut self.obs, &mut self.acted);
+        self.next.clear();
+        for (e, env) in envs.iter_mut().enumerate() {
+            let index = self.base + self.task_step + e as u64;
+            let action = actions.get(e);
+            let step = env.step(action)?;
+            let st = &mut self.states[e];
+            st.ret += step.reward;
+            if let Some(ok) = step.success {
+                st.success = Some(st.success.unwrap_or(false) || ok);
+            }
+            self.rewards[e] = step.reward as f32 * self.reward_scale;
+            self.terminated[e] = step.terminated;
+            let capped = cap.is_some_and(|c| st.frame + 1 >= c);
+            let truncated = step.truncated || ((capped || last) && !step.terminated);
+            self.steps.push(&StepRow {
+                index,
+                episode_index: st.episode_index,
+                frame_index: st.frame,
+                task_index: self.entry.task_index,
+                task_position: self.position,
+                task_name: &self.entry.name,
+                task_step: self.task_step + e as u64,
+                phase,
+                learner,
+                seed: self.seed,
+                observation: value(self.acted.as_ref().row(e, n)),
+                action: stored_action(action),
+                reward: step.reward as f32,
+                terminated: step.terminated,
+                truncated,
+            })?;
+            st.frame += 1;
+            self.starts[e] = false;
+            self.next.extend(env.observation());
+            if step.terminated || truncated {
+                self.episodes.push(&EpisodeRow {
+                    episode_index: st.episode_index,
+                    task_index: self.entry.task_index,
+                    task_position: self.position,
+                    task_name: &self.entry.name,
+                    phase,
+                    learner,
+                    seed: self.seed,
+                    reset_seed: st.reset_seed,
+                    start_index: st.start_index,
+                    length: st.frame,
+                    episode_return: st.ret,
+                    success: st.success,
+                    terminated: step.terminated,
+                    truncated,
+                    final_observation: value(env.observation()),
+                })?;
+                // The block's end cuts an episode short: not a return unless it ended on its own.
+                if !last || step.terminated || capped || step.truncated {
+                    self.returns.push(st.ret);
+                }
+                if phase == Phase::Train {
+                    if self.recent.len() == 20 {
+                        self.recent.pop_front();
+                    }
+                    self.recent.push_back(st.ret);
+                }
+                if !last {
+                    env.reset(None)?;
+                    *st = EpisodeState { episode_index: self.next_episode, start_index: index + n as u64, ..EpisodeState::default() };
+                    self.next_episode += 1;
+                    self.starts[e] = true;
+                }
+            }
+        }
+        self.task_step += n as u64;
+        self.gather(envs);
+        Ok(())
+    }
+
+    fn recent_mean(&self) -> String {
+        if self.recent.is_empty() {
+            "-".into()
+        } else {
+            format!("{:.2}", self.recent.iter().sum::<f64>() / self.recent.len() as f64)
+        }
+    }
+}
+
+/// An observation as a stored value.
+fn value(obs: ObsRef<'_>) -> Value<'_> {
+    match obs {
+        ObsRef::U8(o) => Value::Bytes(o),
+        ObsRef::F32(o) => Value::Floats(o),
+    }
+}
+
+/// An action as a stored value.
+fn stored_action(a: fame_envs::ActionRef<'_>) -> fame_storage::Action<'_> {
+    match a {
+        fame_envs::ActionRef::Discrete(a) => fame_storage::Action::Discrete(a),
+        fame_envs::ActionRef::Continuous(v) => fame_storage::Action::Continuous(v),
+    }
+}
+
+/// A checkpoint to evaluate: its role and policy, and (MultiHead) the policy of each task index it has a
+/// head for, which plays that task instead.
+pub(crate) struct Evaluated {
+    pub role: Learner,
+    pub policy: Box<dyn Policy>,
+    pub by_task: BTreeMap<u16, Box<dyn Policy>>,
+}
+
+impl Evaluated {
+    pub(crate) fn new(role: Learner, policy: Box<dyn Policy>) -> Self {
+        Evaluated { role, policy, by_task: Default::default() }
+    }
+
+    fn for_task(&self, task_index: u16) -> &dyn Policy {
+        self.by_task.get(&task_index).unwrap_or(&self.policy).as_ref()
+    }
+}
+
+/// Threads of the in-loop evaluation.
+const EVAL_WORKERS: usize = 2;
+
+/// Evaluates the given checkpoints of task k on every task of the sequence, writing the `evals` rows (one
+/// part for task k). Returns (role, eval task, mean return).
+pub(crate) fn evaluate_checkpoints(
+    run: &RunDir,
+    manifest: &Manifest,
+    spaces: &Spaces,
+    k: u16,
+    learners: &[Evaluated],
+    e: &crate::config::EvalConfig,
+    run_seed: u64,
+) -> Result<Vec<(Learner, u16, f64)>> {
+    // Every (checkpoint, task) pair is independent: two workers (this project's machines have 2 cores,
+    // candle runs single-threaded), results written in a fixed order.
+    let jobs: Vec<(Learner, &dyn Policy, &TaskEntry)> =
+        learners.iter().flat_map(|l| manifest.sequence.iter().map(move |t| (l.role, l.for_task(t.task_index), t))).collect();
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let results: Vec<std::sync::Mutex<Option<Result<Vec<crate::evaluate::EpisodeResult>>>>> =
+        jobs.iter().map(|_| std::sync::Mutex::new(None)).collect();
+    std::thread::scope(|scope| {
+        for _ in 0..EVAL_WORKERS.min(jobs.len()) {
+            scope.spawn(|| loop {
+                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let Some((_, policy, task)) = jobs.get(i) else { break };
+                let r = evaluate(&task.name, &mut Greedy(*policy), e.episodes, e, eval_seed(run_seed, task.position));
+                *results[i].lock().unwrap() = Some(r);
+            });
+        }
+    });
+    let mut writer = TableWriter::create(run.table_dir(Table::Evals), Table::Evals, spaces, WriterOptions::default())?;
+    let mut out = Vec::new();
+    let mode = eval_mode(e);
+    for ((role, _, task), slot) in jobs.iter().zip(results) {
+        let results = slot.into_inner().unwrap().expect("every job ran")?;
+        let seed = eval_seed(run_seed, task.position);
+        for r in EvalRecord::episodes(*role, k, task, mode, seed, &results) {
+            writer.push(&r.row())?;
+        }
+        let mean = results.iter().map(|r| r.episode_return).sum::<f64>() / results.len() as f64;
+        out.push((*role, task.position, mean));
+    }
+    writer.finish()?;
+    Ok(out)
+}

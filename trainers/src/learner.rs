@@ -1,0 +1,290 @@
+//! The two interfaces through which the pipeline drives every algorithm, so that it never names one:
+//!
+//! - a [`Policy`] is a stored network as it acts: greedy (or deterministic) actions for a batch of
+//!   observations, its logits when it is categorical, its parameters, its ONNX graph and its [`NetSpec`];
+//! - a [`Learner`] is an algorithm in training: behaviour actions for `n_envs` environments stepped side by
+//!   side, the transitions they produce, how it takes over a stored fast checkpoint or a winning meta policy
+//!   at the start of a task, and what its checkpoint holds.
+//!
+//! DQN, SAC and PPO implement both in their own files ([`crate::dqn`], [`crate::sac`], [`crate::ppo`]);
+//! this file is the one place that lists them: [`LearnerSettings::build`] makes a learner and
+//! [`load_policy`] rebuilds a stored policy from its spec. Adding a learner is one file plus an arm in each.
+
+use std::any::Any;
+
+use fame_envs::{ActionBatch, Env, ObsRef};
+use serde::{Deserialize, Serialize};
+
+use crate::export::ExportError;
+use crate::nets::{NamedParam, QNet, QNetConfig};
+use crate::ppo::{PolicyNet, PpoNetwork, NATURE_HIDDEN};
+use crate::sac::{Actor, ActorSpec};
+use crate::{DqnConfig, PpoConfig, SacConfig};
+
+/// What a checkpoint's network is, enough to rebuild it from its parameters: the `network` entry of its
+/// card, tagged by `kind`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind")]
+pub enum NetSpec {
+    /// A DQN Q-network for MinAtar.
+    #[serde(rename = "minatar-qnet")]
+    QNet(QNetConfig),
+    /// A whole SAC agent (actor, critics, temperature): a SAC fast checkpoint.
+    #[serde(rename = "sac")]
+    SacAgent(ActorSpec),
+    /// A SAC actor alone: a SAC meta checkpoint.
+    #[serde(rename = "sac-actor")]
+    SacActor(ActorSpec),
+    /// PPO's Nature CNN over `[C, H, W]` byte images (`hidden` is always [`NATURE_HIDDEN`]).
+    #[serde(rename = "ppo-nature-cnn")]
+    PpoNatureCnn { obs_shape: Vec<usize>, hidden: usize, actions: usize },
+    /// PPO's actor and critic MLPs over `[d]` float vectors (`activation` is always `tanh`).
+    #[serde(rename = "ppo-mlp")]
+    PpoMlp { activation: String, obs_shape: Vec<usize>, hidden: Vec<usize>, actions: usize },
+}
+
+impl NetSpec {
+    /// Every `kind` a card may name.
+    pub const KINDS: [&'static str; 5] = ["minatar-qnet", "sac", "sac-actor", "ppo-nature-cnn", "ppo-mlp"];
+
+    /// The algorithm whose checkpoint this is (the card's `learner`).
+    pub fn algo(&self) -> &'static str {
+        match self {
+            NetSpec::QNet(_) => "dqn",
+            NetSpec::SacAgent(_) | NetSpec::SacActor(_) => "sac",
+            NetSpec::PpoNatureCnn { .. } | NetSpec::PpoMlp { .. } => "ppo",
+        }
+    }
+
+    /// The spec of a PPO network.
+    pub fn of_ppo(net: &PolicyNet) -> NetSpec {
+        let (obs_shape, actions) = (net.obs_shape().to_vec(), net.actions());
+        match net.network() {
+            PpoNetwork::NatureCnn => NetSpec::PpoNatureCnn { obs_shape, hidden: NATURE_HIDDEN, actions },
+            PpoNetwork::Mlp { hidden } => NetSpec::PpoMlp { activation: "tanh".into(), obs_shape, hidden: hidden.clone(), actions },
+        }
+    }
+}
+
+/// Rebuilds a stored policy from its spec and parameters (a SAC agent's loads as its actor). Parameters of
+/// other names are ignored; a missing or misshapen one is an error naming it.
+pub fn load_policy(spec: &NetSpec, params: &[NamedParam]) -> Result<Box<dyn Policy>, String> {
+    Ok(match spec {
+        NetSpec::QNet(cfg) => Box::new(QNet::from_parameters(*cfg, params, &candle_core::Device::Cpu)?),
+        NetSpec::SacAgent(spec) | NetSpec::SacActor(spec) => Box::new(Actor::from_parameters(spec, params)?),
+        NetSpec::PpoNatureCnn { obs_shape, hidden, actions } => {
+            if *hidden != NATURE_HIDDEN {
+                return Err(format!("card.network.hidden is {hidden}: the Nature CNN has {NATURE_HIDDEN}"));
+            }
+            Box::new(PolicyNet::from_parameters(&PpoNetwork::NatureCnn, obs_shape, *actions, params)?)
+        }
+        NetSpec::PpoMlp { activation, obs_shape, hidden, actions } => {
+            if activation != "tanh" {
+                return Err(format!("card.network.activation is {activation:?}: PPO's MLP uses tanh"));
+            }
+            Box::new(PolicyNet::from_parameters(&PpoNetwork::Mlp { hidden: hidden.clone() }, obs_shape, *actions, params)?)
+        }
+    })
+}
+
+/// A network as it acts, whatever the algorithm that trained it.
+pub trait Policy: Send + Sync + Any {
+    /// What the network is (the card's `network` entry of its checkpoint; a SAC agent's policy is its actor).
+    fn spec(&self) -> NetSpec;
+
+    /// The greedy (Q-network, categorical) or deterministic (Gaussian actor) actions of `n` observations.
+    fn actions(&self, obs: ObsRef<'_>, n: usize, out: &mut ActionBatch) -> Result<(), String>;
+
+    /// The logits of a categorical policy (`n * A` values row-major); `None` for policies that have none.
+    fn logits(&self, _obs: ObsRef<'_>, _n: usize) -> Result<Option<Vec<f32>>, String> {
+        Ok(None)
+    }
+
+    /// The parameters as plain data, named as the checkpoint stores them.
+    fn parameters(&self) -> Result<Vec<NamedParam>, String>;
+
+    /// The ONNX model of the policy with the network's metadata, then the caller's `metadata` pairs.
+    fn onnx(&self, metadata: &[(String, String)]) -> Result<fame_onnx::Model, ExportError>;
+
+    /// The concrete network, for a learner that takes it over (a BC teacher, a copied actor).
+    fn into_any(self: Box<Self>) -> Box<dyn Any>;
+}
+
+/// The BC term of the meta warm-up (paper section 3.1.2) for a learner whose meta policy won.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Bc {
+    pub lambda: f32,
+    /// The softmax temperature of Q-network policies.
+    pub tau: f32,
+    /// Environment steps of training the term applies to.
+    pub steps: u64,
+}
+
+/// One vector step of `n` environments: the observations acted on, the actions, the rewards the learner
+/// trains on (the environment's times the run's reward scale), the true next observations (before any
+/// reset) and which transitions ended by the rules of the task.
+pub struct Transitions<'a> {
+    pub obs: ObsRef<'a>,
+    pub actions: &'a ActionBatch,
+    pub rewards: &'a [f32],
+    pub next_obs: ObsRef<'a>,
+    pub terminated: &'a [bool],
+}
+
+impl Transitions<'_> {
+    /// Environments in the step.
+    pub fn n(&self) -> usize {
+        self.rewards.len()
+    }
+}
+
+/// An algorithm in training, stepping [`Learner::n_envs`] environments side by side.
+pub trait Learner: Any {
+    /// Environments it steps side by side (1 for DQN and SAC).
+    fn n_envs(&self) -> usize;
+
+    /// The spec a stored policy must have to be played, continued or taken over by this learner.
+    fn policy_spec(&self) -> NetSpec;
+
+    /// A stand-alone copy of its current policy (the warm-up's fresh candidate).
+    fn policy(&self) -> Result<Box<dyn Policy>, String>;
+
+    /// Behaviour actions (with exploration) at `n` observations.
+    fn act(&mut self, obs: ObsRef<'_>, n: usize) -> Result<ActionBatch, String>;
+
+    /// Learns from a training step (updating when due). `now` holds the observations the next actions are
+    /// taken at (an ended episode's environment already reset) and `starts` which of them begin an episode.
+    fn observe(&mut self, step: &Transitions<'_>, now: ObsRef<'_>, starts: &[bool]) -> Result<(), String>;
+
+    /// Keeps transitions it did not choose (the warm-up candidates', a refilled replay): off-policy learners
+    /// put them in their replay buffer without counting or updating; on-policy learners ignore them.
+    fn remember(&mut self, step: &Transitions<'_>) -> Result<(), String>;
+
+    /// Training of `steps` environment steps begins (PPO restarts its learning-rate schedule).
+    fn begin_training(&mut self, _steps: u64) {}
+
+    /// Continues from the parameters of a stored fast checkpoint of the same learner.
+    fn continue_from(&mut self, params: &[NamedParam]) -> Result<(), String>;
+
+    /// Takes over the meta policy that won the warm-up: DQN and PPO are regularised towards it for
+    /// `bc.steps` steps; SAC copies the actor (paper section 3.2).
+    fn start_from_meta(&mut self, meta: Box<dyn Policy>, bc: Bc) -> Result<(), String>;
+
+    /// What its fast checkpoint holds: the network's spec and the parameters.
+    fn checkpoint(&self) -> Result<(NetSpec, Vec<NamedParam>), String>;
+
+    /// Extra text for a progress line while training (PPO: updates, entropy, KL).
+    fn status(&self) -> String {
+        String::new()
+    }
+
+    /// Extra text for the line closing a task.
+    fn summary(&self) -> String {
+        String::new()
+    }
+
+    fn as_any_mut(&mut self) -> &mut dyn Any;
+}
+
+/// The settings of a fast learner, one variant per algorithm.
+#[derive(Clone, Debug, PartialEq)]
+pub enum LearnerSettings {
+    Dqn(DqnConfig),
+    Sac(SacConfig),
+    Ppo(PpoConfig),
+}
+
+impl LearnerSettings {
+    /// The algorithm's name (`learner.algo`, the card's `learner`).
+    pub fn name(&self) -> &'static str {
+        match self {
+            LearnerSettings::Dqn(_) => "dqn",
+            LearnerSettings::Sac(_) => "sac",
+            LearnerSettings::Ppo(_) => "ppo",
+        }
+    }
+
+    /// Environments the learner steps side by side.
+    pub fn n_envs(&self) -> usize {
+        match self {
+            LearnerSettings::Ppo(c) => c.n_envs,
+            LearnerSettings::Dqn(_) | LearnerSettings::Sac(_) => 1,
+        }
+    }
+
+    /// Multiplies the replay capacity (LargeBuffer keeps every task's transitions).
+    pub fn scale_replay(&mut self, factor: usize) -> Result<(), String> {
+        match self {
+            LearnerSettings::Dqn(c) => c.replay_capacity *= factor,
+            LearnerSettings::Sac(c) => c.replay_capacity *= factor,
+            LearnerSettings::Ppo(_) => return Err("PPO learns on-policy: it has no replay buffer".into()),
+        }
+        Ok(())
+    }
+
+    /// A fresh learner for `env`, its weights and random draws fixed by `seed`.
+    pub fn build(&self, env: &dyn Env, seed: u64) -> Result<Box<dyn Learner>, String> {
+        Ok(match self {
+            LearnerSettings::Dqn(c) => Box::new(crate::Dqn::for_env(c.clone(), env, seed)?),
+            LearnerSettings::Sac(c) => Box::new(crate::Sac::for_env(c.clone(), env, seed)?),
+            LearnerSettings::Ppo(c) => Box::new(crate::ppo::PpoLearner::new(crate::Ppo::for_env(c.clone(), env, seed)?)),
+        })
+    }
+}
+
+pub(crate) fn mismatch(what: &str, algo: &str) -> String {
+    format!("{what}: the observation or action does not fit the {algo} learner")
+}
+
+pub(crate) fn err(e: candle_core::Error) -> String {
+    e.to_string()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The card's `network` entry is the JSON object a checkpoint of every earlier version holds: the kind
+    /// and the shape, nothing else; and it reads back as the same spec.
+    #[test]
+    fn net_specs_are_the_cards_network_entries() {
+        let q = QNetConfig { height: 10, width: 10, channels: 7, conv_channels: 16, hidden: 128, actions: 6 };
+        let actor = ActorSpec { obs_dim: 39, act_dim: 4, hidden: 256, log_std_min: -5.0, log_std_max: 2.0 };
+        let cases = [
+            (NetSpec::QNet(q), r#"{"actions":6,"channels":7,"conv_channels":16,"height":10,"hidden":128,"kind":"minatar-qnet","width":10}"#),
+            (NetSpec::SacAgent(actor), r#"{"act_dim":4,"hidden":256,"kind":"sac","log_std_max":2.0,"log_std_min":-5.0,"obs_dim":39}"#),
+            (NetSpec::SacActor(actor), r#"{"act_dim":4,"hidden":256,"kind":"sac-actor","log_std_max":2.0,"log_std_min":-5.0,"obs_dim":39}"#),
+            (
+                NetSpec::PpoNatureCnn { obs_shape: vec![4, 84, 84], hidden: 512, actions: 6 },
+                r#"{"actions":6,"hidden":512,"kind":"ppo-nature-cnn","obs_shape":[4,84,84]}"#,
+            ),
+            (
+                NetSpec::PpoMlp { activation: "tanh".into(), obs_shape: vec![4], hidden: vec![64, 64], actions: 2 },
+                r#"{"actions":2,"activation":"tanh","hidden":[64,64],"kind":"ppo-mlp","obs_shape":[4]}"#,
+            ),
+        ];
+        for (spec, json) in cases {
+            let value: serde_json::Value = serde_json::from_str(json).unwrap();
+            assert_eq!(serde_json::to_value(&spec).unwrap(), value, "{spec:?}");
+            assert_eq!(serde_json::from_value::<NetSpec>(value).unwrap(), spec);
+            assert!(NetSpec::KINDS.contains(&serde_json::to_value(&spec).unwrap()["kind"].as_str().unwrap()));
+        }
+    }
+
+    /// A stored policy rebuilds from its spec and parameters as the same network.
+    #[test]
+    fn policies_load_from_their_spec() {
+        let q = QNet::new(QNetConfig::minatar(10, 10, 7, 6), &mut crate::rng::Rng::new(3), &candle_core::Device::Cpu).unwrap();
+        let params = Policy::parameters(&q).unwrap();
+        let loaded = load_policy(&Policy::spec(&q), &params).unwrap();
+        assert_eq!(loaded.spec(), Policy::spec(&q));
+        assert_eq!(loaded.parameters().unwrap(), params);
+        let obs = vec![1u8; 700 * 3];
+        let (mut a, mut b) = (ActionBatch::Discrete(vec![]), ActionBatch::Discrete(vec![]));
+        q.actions(ObsRef::U8(&obs), 3, &mut a).unwrap();
+        loaded.actions(ObsRef::U8(&obs), 3, &mut b).unwrap();
+        assert_eq!(a, b);
+        let bad = NetSpec::PpoNatureCnn { obs_shape: vec![4, 84, 84], hidden: 256, actions: 6 };
+        assert!(load_policy(&bad, &[]).err().unwrap().contains("the Nature CNN has 512"));
+    }
+}

@@ -1,6 +1,6 @@
 //! Checkpoints in the run directory: the trainers' plain parameters to the store's tensors and back, and
 //! the network's [`NetSpec`] as the card's `network`, so a checkpoint rebuilds its network alone
-//! ([`fame_trainers::learner::load_policy`]). A DQN checkpoint is a Q-network (`minatar-qnet`); a SAC fast
+//! ([`fame_trainers::load_policy`]). A DQN checkpoint is a Q-network (`minatar-qnet`); a SAC fast
 //! checkpoint holds the whole agent (actor, critics, temperature: `sac`), a SAC meta checkpoint the actor
 //! only (`sac-actor`), and both load as the actor; a PPO checkpoint holds the policy and value network
 //! (`ppo-nature-cnn` or `ppo-mlp`).
@@ -69,7 +69,7 @@ pub fn load_policy(dir: &RunDir, role: Learner, task: u16) -> Result<Option<Box<
     let Some((ckpt, params)) = load_params(dir, role, task)? else { return Ok(None) };
     let bad = |detail: String| PipelineError::Invalid(format!("checkpoint {}: {detail}", ckpt.dir.display()));
     let spec = card_spec(&ckpt.card).map_err(bad)?;
-    fame_trainers::learner::load_policy(&spec, &params).map(Some).map_err(bad)
+    fame_trainers::load_policy(&spec, &params).map(Some).map_err(bad)
 }
 
 pub(crate) fn missing(dir: &RunDir, role: Learner, task: u16) -> PipelineError {

@@ -230,19 +230,7 @@ fn clean_from(run: &RunDir, from: u16) -> Result<()> {
 /// The choice of the warm-up at the start of task k and its reason, from its record (None when the task had
 /// no warm-up, or its record does not say).
 pub fn warmup_choice(run: &RunDir, k: u16) -> Option<(Choice, String)> {
-    #[derive(serde::Deserialize)]
-    struct Record {
-        decision: Chosen,
-    }
-    #[derive(serde::Deserialize)]
-    struct Chosen {
-        choice: Choice,
-        #[serde(default)]
-        reason: String,
-    }
-    let text = std::fs::read_to_string(run.warmup_record(k)).ok()?;
-    let r: Record = serde_json::from_str(&text).ok()?;
-    Some((r.decision.choice, r.decision.reason))
+    crate::methods::WarmupRecord::read(run, k).map(|r| (r.decision.choice, r.decision.reason))
 }
 
 /// Mean evaluation returns `(role, checkpoint task, eval task) -> mean` from the `evals` table.

@@ -35,6 +35,18 @@ pub struct IntegrationRecord {
     pub report: IntegrationReport,
 }
 
+/// What one integration reads and where it writes: the run, the target (the run or a variant), the task,
+/// the settings and the meta buffer.
+#[derive(Clone, Copy)]
+struct Integration<'a> {
+    source: &'a RunDir,
+    target: &'a RunDir,
+    manifest: &'a Manifest,
+    k: u16,
+    meta: &'a MetaConfig,
+    buf: &'a MetaBuffer,
+}
+
 /// Seeds of the integration after task k: fixed by the run's seed and k.
 pub fn integration_seed(run_seed: u64, k: u16) -> u64 {
     Rng::new(run_seed ^ 0x1A7E_0000_0000_0000 ^ k as u64).next_u64()
@@ -50,18 +62,19 @@ pub fn integrate_task(source: &RunDir, target: &RunDir, manifest: &Manifest, k: 
     // The meta learner is of the fast learner's network family: a Q-network, an actor or a categorical
     // policy (meta integration is per family, so this match is its registry).
     let fast_k = require_policy(source, Learner::Fast, k)?;
+    let job = Integration { source, target, manifest, k, meta, buf: &buf };
     let (divergence, report) = match fast_k.spec() {
         NetSpec::QNet(_) => {
             let div = meta.divergence()?;
-            (Divergence::Q(div), integrate_q(source, target, manifest, k, meta, div, concrete(fast_k), &buf)?)
+            (Divergence::Q(div), integrate_q(&job, div, concrete(fast_k))?)
         }
         NetSpec::SacAgent(_) | NetSpec::SacActor(_) => {
             let div = parse_policy_divergence(meta.divergence)?;
-            (Divergence::Policy(div), integrate_gaussian(source, target, manifest, k, meta, div, concrete(fast_k), &buf)?)
+            (Divergence::Policy(div), integrate_gaussian(&job, div, concrete(fast_k))?)
         }
         NetSpec::PpoNatureCnn { .. } | NetSpec::PpoMlp { .. } => {
             let div = parse_categorical_divergence(meta.divergence)?;
-            (Divergence::Policy(div), integrate_categorical_task(source, target, manifest, k, meta, concrete(fast_k), &buf)?)
+            (Divergence::Policy(div), integrate_categorical_task(&job, concrete(fast_k))?)
         }
     };
     let record = IntegrationRecord { after_task: k, divergence, actions: meta.actions, buffer_from: if own { "variant" } else { "run" }.into(), report };
@@ -93,17 +106,8 @@ fn source_tasks(tasks: &[u16]) -> Vec<u16> {
     v
 }
 
-#[allow(clippy::too_many_arguments)]
-fn integrate_q(
-    source: &RunDir,
-    target: &RunDir,
-    manifest: &Manifest,
-    k: u16,
-    meta: &MetaConfig,
-    div: QDivergence,
-    fast_k: QNet,
-    buf: &MetaBuffer,
-) -> Result<IntegrationReport> {
+fn integrate_q(job: &Integration<'_>, div: QDivergence, fast_k: QNet) -> Result<IntegrationReport> {
+    let Integration { source, target, manifest, k, meta, buf } = *job;
     let cfg = *fast_k.config();
     let (ObsBuf::U8(obs), ActionBatch::Discrete(stored)) = (&buf.obs, &buf.actions) else {
         return Err(PipelineError::Invalid(format!("meta buffer after task {k}: a Q-network meta learner needs byte observations and discrete actions")));
@@ -165,17 +169,8 @@ fn integrate_q(
     Ok(report)
 }
 
-#[allow(clippy::too_many_arguments)]
-fn integrate_gaussian(
-    source: &RunDir,
-    target: &RunDir,
-    manifest: &Manifest,
-    k: u16,
-    meta: &MetaConfig,
-    div: PolicyDivergence,
-    fast_k: Actor,
-    buf: &MetaBuffer,
-) -> Result<IntegrationReport> {
+fn integrate_gaussian(job: &Integration<'_>, div: PolicyDivergence, fast_k: Actor) -> Result<IntegrationReport> {
+    let Integration { source, target, manifest, k, meta, buf } = *job;
     let spec = fast_k.spec();
     let (ObsBuf::F32(obs), ActionBatch::Continuous { values: stored, .. }) = (&buf.obs, &buf.actions) else {
         return Err(PipelineError::Invalid(format!("meta buffer after task {k}: a SAC meta actor needs float observations and box actions")));
@@ -227,15 +222,8 @@ fn integrate_gaussian(
     Ok(report)
 }
 
-fn integrate_categorical_task(
-    source: &RunDir,
-    target: &RunDir,
-    manifest: &Manifest,
-    k: u16,
-    meta: &MetaConfig,
-    fast_k: PolicyNet,
-    buf: &MetaBuffer,
-) -> Result<IntegrationReport> {
+fn integrate_categorical_task(job: &Integration<'_>, fast_k: PolicyNet) -> Result<IntegrationReport> {
+    let Integration { source, target, manifest, k, meta, buf } = *job;
     let ActionBatch::Discrete(stored) = &buf.actions else {
         return Err(PipelineError::Invalid(format!("meta buffer after task {k}: a PPO meta policy needs discrete actions")));
     };

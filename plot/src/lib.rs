@@ -8,31 +8,15 @@
 //! show the same picture; the PNG uses a built-in 5 x 7 bitmap font ([`font`]) instead of sans-serif.
 
 pub mod font;
+mod paint;
 pub mod png;
 pub mod raster;
 
 use std::fmt::Write as _;
 
 pub use png::{adler32, crc32, deflate, encode_png, zlib};
+pub use paint::{Anchor, Colour};
 pub use raster::Image;
-
-/// An RGB colour.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Colour(pub u8, pub u8, pub u8);
-
-impl Colour {
-    pub const WHITE: Colour = Colour(255, 255, 255);
-    pub const BLACK: Colour = Colour(0, 0, 0);
-    /// Grid lines.
-    pub const GRID: Colour = Colour(0xee, 0xee, 0xee);
-    /// Vertical markers (task boundaries).
-    pub const MARKER: Colour = Colour(0x99, 0x99, 0x99);
-
-    /// `#rrggbb`.
-    pub fn hex(self) -> String {
-        format!("#{:02x}{:02x}{:02x}", self.0, self.1, self.2)
-    }
-}
 
 /// The series colours, in order: matplotlib's tab10 with red second (so two runs contrast) and its grey
 /// and olive left out; the same as the SVG figures of `fame report` always had.
@@ -55,14 +39,6 @@ pub fn series_colour(i: usize) -> Colour {
 /// PNG pixels per SVG unit of [`LineChart::to_png`] and [`BarChart::to_png`]: 2, so a 720 x 420 chart
 /// is a 1440 x 840 PNG, sharp on high-density screens and in papers.
 pub const PNG_SCALE: u32 = 2;
-
-/// Where a text's `x` lies: its start, middle or end.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Anchor {
-    Start,
-    Middle,
-    End,
-}
 
 /// One thing drawn on a [`Scene`], in SVG units (y down).
 #[derive(Clone, Debug, PartialEq)]

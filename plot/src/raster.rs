@@ -3,7 +3,7 @@
 //! [`crate::font`]. Coordinates are device pixels (`f64`), pixel `(i, j)` covering `[i, i+1] x [j, j+1]`.
 
 use crate::font;
-use crate::{Anchor, Colour};
+use crate::paint::{Anchor, Colour};
 
 /// An RGB picture, row by row, 3 bytes a pixel.
 #[derive(Clone, Debug, PartialEq, Eq)]

@@ -767,8 +767,8 @@ impl Policy for QNet {
         let ObsRef::U8(obs) = obs else {
             return Err("a Q-network policy takes byte observations; the task gives floats".into());
         };
-        let greedy = crate::meta::greedy_actions(self, obs, n).map_err(learner::err)?;
-        *out = ActionBatch::Discrete(greedy.into_iter().map(|a| a as usize).collect());
+        let q = self.q_values(obs, n).map_err(learner::err)?;
+        *out = ActionBatch::Discrete(q.chunks(self.config().actions).map(argmax).collect());
         Ok(())
     }
 
@@ -777,7 +777,7 @@ impl Policy for QNet {
     }
 
     fn onnx(&self, metadata: &[(String, String)]) -> std::result::Result<fame_onnx::Model, crate::export::ExportError> {
-        crate::export::qnet_onnx(self, metadata)
+        crate::nets::qnet_onnx(self, metadata)
     }
 
     fn into_any(self: Box<Self>) -> Box<dyn std::any::Any> {

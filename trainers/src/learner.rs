@@ -7,19 +7,25 @@
 //!   at the start of a task, and what its checkpoint holds.
 //!
 //! DQN, SAC and PPO implement both in their own files ([`crate::dqn`], [`crate::sac`], [`crate::ppo`]);
-//! this file is the one place that lists them: [`LearnerSettings::build`] makes a learner and
-//! [`load_policy`] rebuilds a stored policy from its spec. Adding a learner is one file plus an arm in each.
+//! [`crate::registry`] is the one place that lists them. This file names none of them.
 
 use std::any::Any;
 
-use fame_envs::{ActionBatch, Env, ObsRef};
+use fame_envs::{ActionBatch, ObsRef};
 use serde::{Deserialize, Serialize};
 
 use crate::export::ExportError;
-use crate::nets::{NamedParam, QNet, QNetConfig};
-use crate::ppo::{PolicyNet, PpoNetwork, NATURE_HIDDEN};
-use crate::sac::{Actor, ActorSpec};
-use crate::{DqnConfig, PpoConfig, SacConfig};
+use crate::nets::{NamedParam, QNetConfig};
+
+/// The shape of an actor: enough to rebuild it from its parameters (checkpoint cards store it).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ActorSpec {
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    pub hidden: usize,
+    pub log_std_min: f32,
+    pub log_std_max: f32,
+}
 
 /// What a checkpoint's network is, enough to rebuild it from its parameters: the `network` entry of its
 /// card, tagged by `kind`.
@@ -35,7 +41,7 @@ pub enum NetSpec {
     /// A SAC actor alone: a SAC meta checkpoint.
     #[serde(rename = "sac-actor")]
     SacActor(ActorSpec),
-    /// PPO's Nature CNN over `[C, H, W]` byte images (`hidden` is always [`NATURE_HIDDEN`]).
+    /// PPO's Nature CNN over `[C, H, W]` byte images (`hidden` is always [`crate::ppo::NATURE_HIDDEN`]).
     #[serde(rename = "ppo-nature-cnn")]
     PpoNatureCnn { obs_shape: Vec<usize>, hidden: usize, actions: usize },
     /// PPO's actor and critic MLPs over `[d]` float vectors (`activation` is always `tanh`).
@@ -55,36 +61,6 @@ impl NetSpec {
             NetSpec::PpoNatureCnn { .. } | NetSpec::PpoMlp { .. } => "ppo",
         }
     }
-
-    /// The spec of a PPO network.
-    pub fn of_ppo(net: &PolicyNet) -> NetSpec {
-        let (obs_shape, actions) = (net.obs_shape().to_vec(), net.actions());
-        match net.network() {
-            PpoNetwork::NatureCnn => NetSpec::PpoNatureCnn { obs_shape, hidden: NATURE_HIDDEN, actions },
-            PpoNetwork::Mlp { hidden } => NetSpec::PpoMlp { activation: "tanh".into(), obs_shape, hidden: hidden.clone(), actions },
-        }
-    }
-}
-
-/// Rebuilds a stored policy from its spec and parameters (a SAC agent's loads as its actor). Parameters of
-/// other names are ignored; a missing or misshapen one is an error naming it.
-pub fn load_policy(spec: &NetSpec, params: &[NamedParam]) -> Result<Box<dyn Policy>, String> {
-    Ok(match spec {
-        NetSpec::QNet(cfg) => Box::new(QNet::from_parameters(*cfg, params, &candle_core::Device::Cpu)?),
-        NetSpec::SacAgent(spec) | NetSpec::SacActor(spec) => Box::new(Actor::from_parameters(spec, params)?),
-        NetSpec::PpoNatureCnn { obs_shape, hidden, actions } => {
-            if *hidden != NATURE_HIDDEN {
-                return Err(format!("card.network.hidden is {hidden}: the Nature CNN has {NATURE_HIDDEN}"));
-            }
-            Box::new(PolicyNet::from_parameters(&PpoNetwork::NatureCnn, obs_shape, *actions, params)?)
-        }
-        NetSpec::PpoMlp { activation, obs_shape, hidden, actions } => {
-            if activation != "tanh" {
-                return Err(format!("card.network.activation is {activation:?}: PPO's MLP uses tanh"));
-            }
-            Box::new(PolicyNet::from_parameters(&PpoNetwork::Mlp { hidden: hidden.clone() }, obs_shape, *actions, params)?)
-        }
-    })
 }
 
 /// A network as it acts, whatever the algorithm that trained it.
@@ -186,52 +162,6 @@ pub trait Learner: Any {
     fn as_any_mut(&mut self) -> &mut dyn Any;
 }
 
-/// The settings of a fast learner, one variant per algorithm.
-#[derive(Clone, Debug, PartialEq)]
-pub enum LearnerSettings {
-    Dqn(DqnConfig),
-    Sac(SacConfig),
-    Ppo(PpoConfig),
-}
-
-impl LearnerSettings {
-    /// The algorithm's name (`learner.algo`, the card's `learner`).
-    pub fn name(&self) -> &'static str {
-        match self {
-            LearnerSettings::Dqn(_) => "dqn",
-            LearnerSettings::Sac(_) => "sac",
-            LearnerSettings::Ppo(_) => "ppo",
-        }
-    }
-
-    /// Environments the learner steps side by side.
-    pub fn n_envs(&self) -> usize {
-        match self {
-            LearnerSettings::Ppo(c) => c.n_envs,
-            LearnerSettings::Dqn(_) | LearnerSettings::Sac(_) => 1,
-        }
-    }
-
-    /// Multiplies the replay capacity (LargeBuffer keeps every task's transitions).
-    pub fn scale_replay(&mut self, factor: usize) -> Result<(), String> {
-        match self {
-            LearnerSettings::Dqn(c) => c.replay_capacity *= factor,
-            LearnerSettings::Sac(c) => c.replay_capacity *= factor,
-            LearnerSettings::Ppo(_) => return Err("PPO learns on-policy: it has no replay buffer".into()),
-        }
-        Ok(())
-    }
-
-    /// A fresh learner for `env`, its weights and random draws fixed by `seed`.
-    pub fn build(&self, env: &dyn Env, seed: u64) -> Result<Box<dyn Learner>, String> {
-        Ok(match self {
-            LearnerSettings::Dqn(c) => Box::new(crate::Dqn::for_env(c.clone(), env, seed)?),
-            LearnerSettings::Sac(c) => Box::new(crate::Sac::for_env(c.clone(), env, seed)?),
-            LearnerSettings::Ppo(c) => Box::new(crate::ppo::PpoLearner::new(crate::Ppo::for_env(c.clone(), env, seed)?)),
-        })
-    }
-}
-
 pub(crate) fn mismatch(what: &str, algo: &str) -> String {
     format!("{what}: the observation or action does not fit the {algo} learner")
 }
@@ -243,6 +173,8 @@ pub(crate) fn err(e: candle_core::Error) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nets::QNet;
+    use crate::registry::load_policy;
 
     /// The card's `network` entry is the JSON object a checkpoint of every earlier version holds: the kind
     /// and the shape, nothing else; and it reads back as the same spec.

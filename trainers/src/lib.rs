@@ -34,13 +34,15 @@ pub mod meta_policy;
 pub mod nets;
 pub mod ppo;
 pub mod qnet_grad;
+pub mod registry;
 pub mod replay;
 pub mod rng;
 pub mod sac;
 pub(crate) mod sac_grad;
 pub mod warmup;
 
-pub use learner::{Bc, Learner, LearnerSettings, NetSpec, Policy, Transitions};
+pub use learner::{Bc, Learner, NetSpec, Policy, Transitions};
+pub use registry::{load_policy, LearnerSettings};
 pub use dqn::{BcRegulariser, Dqn, DqnConfig, Epsilon, NetPreset, TdLoss, Transition};
 pub use nets::{NamedParam, QNet, QNetConfig};
 pub use ppo::{Act, Ppo, PpoBc, PpoLearner, PpoConfig, PpoNetwork, PpoStats, Rollout};

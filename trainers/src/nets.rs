@@ -352,3 +352,115 @@ mod tests {
         assert!(p[3].data.iter().all(|b| b.abs() <= bound));
     }
 }
+
+/// The Q-network's ONNX graph (the names and metadata keys every policy export shares: [`crate::export`]).
+mod onnx_graph {
+    use fame_onnx::{Attribute, Dim, ElemType, Graph, Model, Node, Tensor, ValueInfo};
+
+    use super::{QNet, QNetConfig};
+    use crate::export::{merged, ExportError, BATCH, GREEDY_ACTION, METADATA_KEYS, OBSERVATION, Q_VALUES};
+
+    /// The network's shape as a JSON object of the [`QNetConfig`] fields (the value of `fame:network`).
+    pub fn qnet_config_json(cfg: &QNetConfig) -> String {
+        format!(
+            "{{\"height\":{},\"width\":{},\"channels\":{},\"conv_channels\":{},\"hidden\":{},\"actions\":{}}}",
+            cfg.height, cfg.width, cfg.channels, cfg.conv_channels, cfg.hidden, cfg.actions
+        )
+    }
+
+    /// The metadata pairs [`qnet_onnx`] writes for a network of shape `cfg` (keys [`METADATA_KEYS`]).
+    pub fn qnet_metadata(cfg: &QNetConfig) -> Vec<(String, String)> {
+        let values = [
+            "dqn".to_string(),
+            qnet_config_json(cfg),
+            OBSERVATION.to_string(),
+            format!("[{},{},{}]", cfg.height, cfg.width, cfg.channels),
+            "uint8".to_string(),
+            cfg.actions.to_string(),
+            format!(
+                "{{\"{Q_VALUES}\":\"float32 [batch, {a}]: Q(s, a) of every action\",\
+                 \"{GREEDY_ACTION}\":\"int64 [batch]: argmax over actions of {Q_VALUES}, lowest index on ties\"}}",
+                a = cfg.actions
+            ),
+        ];
+        METADATA_KEYS.iter().zip(values).map(|(k, v)| (k.to_string(), v)).collect()
+    }
+
+    /// The Q-network's graph takes HWC bytes, as the environment gives them:
+    ///
+    /// ```text
+    /// observation uint8 [batch, H, W, C]
+    ///   -> Cast(float) -> Transpose(perm 0,3,1,2)        NHWC bytes to the NCHW floats the weights expect
+    ///   -> Conv(3x3, stride 1, no padding) + bias -> Relu
+    ///   -> Flatten(axis 1)                               NCHW order f * P + p, as the hidden layer's weight
+    ///   -> Gemm(transB) -> Relu -> Gemm(transB)          linear weights are (out, in), PyTorch's layout
+    ///   -> q_values float [batch, A]
+    ///   -> ArgMax(axis 1, keepdims 0) -> greedy_action int64 [batch]   (lowest index on ties)
+    /// ```
+    ///
+    ///
+    /// The ONNX model of `net` (see the module documentation for the graph), with [`qnet_metadata`] followed
+    /// by the caller's `metadata` pairs. Write it with [`Model::write`] (crash-safe) or take
+    /// [`Model::to_bytes`].
+    pub fn qnet_onnx(net: &QNet, metadata: &[(String, String)]) -> Result<Model, ExportError> {
+        let cfg = *net.config();
+        let pairs = merged(qnet_metadata(&cfg), metadata)?;
+
+        let mut g = Graph::new("fame_dqn_qnet");
+        g.doc_string = format!(
+            "DQN Q-network: Conv 3x3 ({} -> {}) ReLU, Linear ({} -> {}) ReLU, Linear ({} -> {}); input HWC bytes",
+            cfg.channels,
+            cfg.conv_channels,
+            cfg.flat(),
+            cfg.hidden,
+            cfg.hidden,
+            cfg.actions
+        );
+        for p in net.named_parameters()? {
+            g.initializers.push(Tensor::float(&p.name, &p.shape, p.data)?);
+        }
+        let batch = || Dim::symbolic(BATCH);
+        let fixed = |n: usize| Dim::Fixed(n as u64);
+        g.inputs.push(
+            ValueInfo::new(
+                OBSERVATION,
+                ElemType::Uint8,
+                vec![batch(), fixed(cfg.height), fixed(cfg.width), fixed(cfg.channels)],
+            )
+            .with_doc_string("observations as the environment gives them: HWC bytes (0/1 per channel for MinAtar)"),
+        );
+        g.nodes = vec![
+            Node::new("Cast", "cast", &[OBSERVATION], &["obs_f32"]).with_attr(Attribute::int("to", ElemType::Float.code())),
+            Node::new("Transpose", "to_nchw", &["obs_f32"], &["obs_nchw"]).with_attr(Attribute::ints("perm", &[0, 3, 1, 2])),
+            Node::new("Conv", "conv", &["obs_nchw", "conv.weight", "conv.bias"], &["conv_out"])
+                .with_attr(Attribute::ints("kernel_shape", &[3, 3]))
+                .with_attr(Attribute::ints("strides", &[1, 1]))
+                .with_attr(Attribute::ints("pads", &[0, 0, 0, 0]))
+                .with_attr(Attribute::ints("dilations", &[1, 1]))
+                .with_attr(Attribute::int("group", 1)),
+            Node::new("Relu", "conv_relu", &["conv_out"], &["conv_act"]),
+            Node::new("Flatten", "flatten", &["conv_act"], &["flat"]).with_attr(Attribute::int("axis", 1)),
+            Node::new("Gemm", "fc", &["flat", "fc.weight", "fc.bias"], &["fc_out"]).with_attr(Attribute::int("transB", 1)),
+            Node::new("Relu", "fc_relu", &["fc_out"], &["hidden"]),
+            Node::new("Gemm", "head", &["hidden", "head.weight", "head.bias"], &[Q_VALUES])
+                .with_attr(Attribute::int("transB", 1)),
+            Node::new("ArgMax", "greedy", &[Q_VALUES], &[GREEDY_ACTION])
+                .with_attr(Attribute::int("axis", 1))
+                .with_attr(Attribute::int("keepdims", 0))
+                .with_attr(Attribute::int("select_last_index", 0)),
+        ];
+        g.outputs.push(
+            ValueInfo::new(Q_VALUES, ElemType::Float, vec![batch(), fixed(cfg.actions)])
+                .with_doc_string("Q(s, a) of every action"),
+        );
+        g.outputs.push(
+            ValueInfo::new(GREEDY_ACTION, ElemType::Int64, vec![batch()])
+                .with_doc_string("argmax over actions of q_values, lowest index on ties"),
+        );
+
+        let mut model = Model::new(g).with_doc_string("fame DQN Q-network (fame-trainers, fame-onnx)");
+        model.metadata = pairs;
+        Ok(model)
+    }
+}
+pub use onnx_graph::{qnet_config_json, qnet_metadata, qnet_onnx};

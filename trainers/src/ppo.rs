@@ -636,6 +636,15 @@ impl PolicyNet {
         Ok(PolicyNet { network: network.clone(), obs_shape: obs_shape.to_vec(), actions, trunk, critic_trunk, actor, critic })
     }
 
+    /// What the network is, as its checkpoint card records it.
+    pub fn net_spec(&self) -> NetSpec {
+        let (obs_shape, actions) = (self.obs_shape.clone(), self.actions);
+        match &self.network {
+            PpoNetwork::NatureCnn => NetSpec::PpoNatureCnn { obs_shape, hidden: NATURE_HIDDEN, actions },
+            PpoNetwork::Mlp { hidden } => NetSpec::PpoMlp { activation: "tanh".into(), obs_shape, hidden: hidden.clone(), actions },
+        }
+    }
+
     /// A network of the given shape with the given parameters (names of [`PolicyNet::parameter_shapes`]).
     pub fn from_parameters(network: &PpoNetwork, obs_shape: &[usize], actions: usize, params: &[NamedParam]) -> std::result::Result<Self, String> {
         let net = PolicyNet::new(network, obs_shape, actions, &mut Rng::new(0), &Device::Cpu)?;
@@ -1336,7 +1345,7 @@ pub fn explained_variance(values: &[f32], returns: &[f32]) -> f32 {
 
 impl Policy for PolicyNet {
     fn spec(&self) -> NetSpec {
-        NetSpec::of_ppo(self)
+        self.net_spec()
     }
 
     /// The argmax of the logits, lowest index on ties (as the ONNX export's `greedy_action`).
@@ -1356,7 +1365,7 @@ impl Policy for PolicyNet {
     }
 
     fn onnx(&self, metadata: &[(String, String)]) -> std::result::Result<fame_onnx::Model, crate::export::ExportError> {
-        crate::export::ppo_policy_onnx(self, metadata)
+        ppo_policy_onnx(self, metadata)
     }
 
     fn into_any(self: Box<Self>) -> Box<dyn std::any::Any> {
@@ -1392,7 +1401,7 @@ impl Learner for PpoLearner {
     }
 
     fn policy_spec(&self) -> NetSpec {
-        NetSpec::of_ppo(&self.ppo.net)
+        self.ppo.net.net_spec()
     }
 
     fn policy(&self) -> std::result::Result<Box<dyn Policy>, String> {
@@ -1440,7 +1449,7 @@ impl Learner for PpoLearner {
     }
 
     fn checkpoint(&self) -> std::result::Result<(NetSpec, Vec<NamedParam>), String> {
-        Ok((NetSpec::of_ppo(&self.ppo.net), self.ppo.parameters().map_err(learner::err)?))
+        Ok((self.ppo.net.net_spec(), self.ppo.parameters().map_err(learner::err)?))
     }
 
     fn status(&self) -> String {
@@ -1463,3 +1472,139 @@ impl Learner for PpoLearner {
         self
     }
 }
+
+/// The policy's ONNX graph (the names and metadata keys every policy export shares: [`crate::export`]).
+mod onnx_graph {
+    use fame_onnx::{Attribute, Dim, ElemType, Graph, Model, Node, Tensor, ValueInfo};
+
+    use super::{PolicyNet, PpoNetwork, NATURE_CONVS, NATURE_HIDDEN};
+    use crate::export::{merged, ExportError, BATCH, GREEDY_ACTION, OBSERVATION, PPO_LOGITS, PPO_VALUE};
+
+    /// The value of `fame:network` for a PPO network: its kind, observation shape, actions (and MLP widths).
+    pub fn ppo_network_json(net: &PolicyNet) -> String {
+        let shape = net.obs_shape().iter().map(|d| d.to_string()).collect::<Vec<_>>().join(",");
+        match net.network() {
+            PpoNetwork::NatureCnn => {
+                format!("{{\"kind\":\"nature-cnn\",\"obs_shape\":[{shape}],\"hidden\":{},\"actions\":{}}}", NATURE_HIDDEN, net.actions())
+            }
+            PpoNetwork::Mlp { hidden } => {
+                let h = hidden.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(",");
+                format!("{{\"kind\":\"mlp\",\"activation\":\"tanh\",\"obs_shape\":[{shape}],\"hidden\":[{h}],\"actions\":{}}}", net.actions())
+            }
+        }
+    }
+
+    /// ONNX graph of a PPO policy (`crate::ppo`), with the same conventions as [`qnet_onnx`] (observation as the
+    /// environment gives it, symbolic batch axis, initializers named as the checkpoint, [`METADATA_KEYS`] then
+    /// the caller's pairs):
+    ///
+    /// ```text
+    /// Nature CNN: observation uint8 [batch, C, H, W] -> Cast(float) -> Div(255)
+    ///   -> Conv(conv1, 8x8/4) -> Relu -> Conv(conv2, 4x4/2) -> Relu -> Conv(conv3, 3x3/1) -> Relu
+    ///   -> Flatten(axis 1) -> Gemm(fc) -> Relu -> Gemm(actor)                 -> logits float [batch, A]
+    ///                                          -> Gemm(critic) -> Squeeze(1)  -> value float [batch]
+    /// MLP: observation float [batch, d] -> [Gemm -> Tanh] x k -> Gemm(actor)  -> logits
+    ///                                   -> [Gemm -> Tanh] x k -> Gemm(critic) -> Squeeze(1) -> value
+    /// logits -> ArgMax(axis 1, keepdims 0) -> greedy_action int64 [batch]   (lowest index on ties)
+    /// ```
+    pub fn ppo_policy_onnx(net: &PolicyNet, metadata: &[(String, String)]) -> Result<Model, ExportError> {
+        let a = net.actions();
+        let images = matches!(net.network(), PpoNetwork::NatureCnn);
+        let shape = net.obs_shape().to_vec();
+        let pairs = merged(
+            vec![
+                ("fame:learner".into(), "ppo".into()),
+                ("fame:network".into(), ppo_network_json(net)),
+                ("fame:input".into(), OBSERVATION.into()),
+                ("fame:observation_shape".into(), format!("[{}]", shape.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(","))),
+                ("fame:observation_dtype".into(), if images { "uint8" } else { "float32" }.into()),
+                ("fame:actions".into(), a.to_string()),
+                (
+                    "fame:outputs".into(),
+                    format!(
+                        "{{\"{PPO_LOGITS}\":\"float32 [batch, {a}]: logits of the categorical policy\",\
+                         \"{PPO_VALUE}\":\"float32 [batch]: the critic's state value\",\
+                         \"{GREEDY_ACTION}\":\"int64 [batch]: argmax over actions of {PPO_LOGITS}, lowest index on ties\"}}"
+                    ),
+                ),
+            ],
+            metadata,
+        )?;
+        let mut g = Graph::new("fame_ppo_policy");
+        g.doc_string = format!("PPO policy and value: {}", ppo_network_json(net));
+        for p in net.named_parameters()? {
+            g.initializers.push(Tensor::float(&p.name, &p.shape, p.data)?);
+        }
+        g.initializers.push(Tensor::int64("squeeze_axes", &[1], vec![1])?);
+        let batch = || Dim::symbolic(BATCH);
+        let fixed = |n: usize| Dim::Fixed(n as u64);
+        let mut dims = vec![batch()];
+        dims.extend(shape.iter().map(|&d| fixed(d)));
+        let gemm = |layer: &str, x: &str, out: &str| {
+            Node::new("Gemm", layer, &[x, &format!("{layer}.weight"), &format!("{layer}.bias")], &[out]).with_attr(Attribute::int("transB", 1))
+        };
+        let mut nodes = Vec::new();
+        let features: String;
+        let critic_features: String;
+        if images {
+            g.inputs.push(
+                ValueInfo::new(OBSERVATION, ElemType::Uint8, dims)
+                    .with_doc_string("observations as the environment gives them: CHW bytes (ALE: 4 stacked 84x84 grey frames)"),
+            );
+            g.initializers.push(Tensor::float("pixel_scale", &[], vec![255.0])?);
+            nodes.push(Node::new("Cast", "cast", &[OBSERVATION], &["obs_f32"]).with_attr(Attribute::int("to", ElemType::Float.code())));
+            nodes.push(Node::new("Div", "scale", &["obs_f32", "pixel_scale"], &["x0"]));
+            for (i, &(_, k, s)) in NATURE_CONVS.iter().enumerate() {
+                let (l, x, y) = (format!("conv{}", i + 1), format!("x{i}"), format!("c{}", i + 1));
+                nodes.push(
+                    Node::new("Conv", &l, &[&x, &format!("{l}.weight"), &format!("{l}.bias")], &[&y])
+                        .with_attr(Attribute::ints("kernel_shape", &[k as i64, k as i64]))
+                        .with_attr(Attribute::ints("strides", &[s as i64, s as i64]))
+                        .with_attr(Attribute::ints("pads", &[0, 0, 0, 0]))
+                        .with_attr(Attribute::ints("dilations", &[1, 1]))
+                        .with_attr(Attribute::int("group", 1)),
+                );
+                nodes.push(Node::new("Relu", &format!("{l}_relu"), &[&y], &[&format!("x{}", i + 1)]));
+            }
+            nodes.push(Node::new("Flatten", "flatten", &["x3"], &["flat"]).with_attr(Attribute::int("axis", 1)));
+            nodes.push(gemm("fc", "flat", "fc_out"));
+            nodes.push(Node::new("Relu", "fc_relu", &["fc_out"], &["hidden"]));
+            features = "hidden".into();
+            critic_features = "hidden".into();
+        } else {
+            g.inputs.push(ValueInfo::new(OBSERVATION, ElemType::Float, dims).with_doc_string("observation vectors as the environment gives them"));
+            let PpoNetwork::Mlp { hidden } = net.network() else { unreachable!() };
+            let mut last = [OBSERVATION.to_string(), OBSERVATION.to_string()];
+            for (j, prefix) in ["actor", "critic"].iter().enumerate() {
+                for i in 1..=hidden.len() {
+                    let l = format!("{prefix}_fc{i}");
+                    nodes.push(gemm(&l, &last[j].clone(), &format!("{l}_out")));
+                    nodes.push(Node::new("Tanh", &format!("{l}_tanh"), &[&format!("{l}_out")], &[&format!("{l}_act")]));
+                    last[j] = format!("{l}_act");
+                }
+            }
+            let [f, cf] = last;
+            features = f;
+            critic_features = cf;
+        }
+        nodes.push(gemm("actor", &features, PPO_LOGITS));
+        nodes.push(gemm("critic", &critic_features, "value_2d"));
+        nodes.push(Node::new("Squeeze", "value_squeeze", &["value_2d", "squeeze_axes"], &[PPO_VALUE]));
+        nodes.push(
+            Node::new("ArgMax", "greedy", &[PPO_LOGITS], &[GREEDY_ACTION])
+                .with_attr(Attribute::int("axis", 1))
+                .with_attr(Attribute::int("keepdims", 0))
+                .with_attr(Attribute::int("select_last_index", 0)),
+        );
+        g.nodes = nodes;
+        g.outputs.push(ValueInfo::new(PPO_LOGITS, ElemType::Float, vec![batch(), fixed(a)]).with_doc_string("logits of the categorical policy"));
+        g.outputs.push(ValueInfo::new(PPO_VALUE, ElemType::Float, vec![batch()]).with_doc_string("the critic's state value"));
+        g.outputs.push(
+            ValueInfo::new(GREEDY_ACTION, ElemType::Int64, vec![batch()]).with_doc_string("argmax over actions of logits, lowest index on ties"),
+        );
+        let mut model = Model::new(g).with_doc_string("fame PPO policy (fame-trainers, fame-onnx)");
+        model.metadata = pairs;
+        Ok(model)
+    }
+}
+pub use onnx_graph::{ppo_network_json, ppo_policy_onnx};

@@ -44,7 +44,6 @@
 
 use candle_core::{Device, Result, Tensor, Var};
 use fame_envs::{ActionBatch, Env, ObsRef, Space};
-use serde::{Deserialize, Serialize};
 
 use crate::adam::{Adam, AdamParams};
 use crate::learner::{self, Bc, Learner, NetSpec, Policy, Transitions};
@@ -355,15 +354,7 @@ fn load_named(prefix: &str, layers: &[&Linear], params: &[NamedParam]) -> std::r
     Ok(())
 }
 
-/// The shape of an actor: enough to rebuild it from its parameters (checkpoint cards store it).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct ActorSpec {
-    pub obs_dim: usize,
-    pub act_dim: usize,
-    pub hidden: usize,
-    pub log_std_min: f32,
-    pub log_std_max: f32,
-}
+pub use crate::learner::ActorSpec;
 
 /// The squashed-Gaussian actor: its `forward` gives the pre-tanh mean and the bounded log-std.
 #[derive(Debug)]
@@ -1300,7 +1291,7 @@ impl Policy for Actor {
     }
 
     fn onnx(&self, metadata: &[(String, String)]) -> std::result::Result<fame_onnx::Model, crate::export::ExportError> {
-        crate::export::sac_actor_onnx(self, metadata)
+        sac_actor_onnx(self, metadata)
     }
 
     fn into_any(self: Box<Self>) -> Box<dyn std::any::Any> {
@@ -1381,3 +1372,80 @@ impl Sac {
         Ok(())
     }
 }
+
+/// The actor's ONNX graph (the names and metadata keys every policy export shares: [`crate::export`]).
+mod onnx_graph {
+    use fame_onnx::{Attribute, Dim, ElemType, Graph, Model, Node, Tensor, ValueInfo};
+
+    use super::Actor;
+    use crate::export::{merged, ExportError, BATCH, OBSERVATION, SAC_ACTION, SAC_MEAN, SAC_STD};
+
+    /// ONNX graph of a SAC actor (`crate::sac`):
+    ///
+    /// ```text
+    /// observation float [batch, obs_dim]
+    ///   -> Gemm(fc1) -> Relu -> Gemm(fc2) -> Relu
+    ///   -> Gemm(fc_mean)                                   -> mean float [batch, A]   (pre-tanh)
+    ///   -> Gemm(fc_logstd) -> Tanh -> +1 -> *half -> +min  -> Exp -> std float [batch, A]
+    ///   mean -> Tanh                                       -> action float [batch, A] (deterministic)
+    /// ```
+    /// with `log_std = min + (max - min) / 2 * (tanh(x) + 1)`, the actor's bounded log-std.
+    pub fn sac_actor_onnx(actor: &Actor, metadata: &[(String, String)]) -> Result<Model, ExportError> {
+        let cfg = actor.spec();
+        let (obs_dim, act_dim, hidden) = (cfg.obs_dim, cfg.act_dim, cfg.hidden);
+        let params = actor.named_parameters()?;
+        let network = format!(
+            "{{\"kind\":\"sac-actor\",\"obs_dim\":{obs_dim},\"act_dim\":{act_dim},\"hidden\":{hidden},\"log_std_min\":{},\"log_std_max\":{}}}",
+            cfg.log_std_min, cfg.log_std_max
+        );
+        let pairs = merged(
+            vec![
+                ("fame:learner".into(), "sac".into()),
+                ("fame:network".into(), network),
+                ("fame:input".into(), OBSERVATION.into()),
+                ("fame:observation_shape".into(), format!("[{obs_dim}]")),
+                ("fame:observation_dtype".into(), "float32".into()),
+                ("fame:actions".into(), act_dim.to_string()),
+                ("fame:outputs".into(), format!("[\"{SAC_MEAN}\",\"{SAC_STD}\",\"{SAC_ACTION}\"]")),
+            ],
+            metadata,
+        )?;
+        let mut g = Graph::new("fame_sac_actor");
+        g.doc_string = format!("SAC actor: {obs_dim} -> {hidden} -> {hidden} -> (mean, bounded log-std) x {act_dim}");
+        for p in params {
+            g.initializers.push(Tensor::float(&p.name, &p.shape, p.data)?);
+        }
+        let half = 0.5 * (cfg.log_std_max - cfg.log_std_min);
+        g.initializers.push(Tensor::float("one", &[], vec![1.0])?);
+        g.initializers.push(Tensor::float("log_std_half_range", &[], vec![half])?);
+        g.initializers.push(Tensor::float("log_std_min", &[], vec![cfg.log_std_min])?);
+        let batch = || Dim::symbolic(BATCH);
+        let fixed = |n: usize| Dim::Fixed(n as u64);
+        g.inputs.push(ValueInfo::new(OBSERVATION, ElemType::Float, vec![batch(), fixed(obs_dim)]));
+        let gemm = |name: &str, x: &str, out: &str| {
+            Node::new("Gemm", name, &[x, &format!("actor.{name}.weight"), &format!("actor.{name}.bias")], &[out])
+                .with_attr(Attribute::int("transB", 1))
+        };
+        g.nodes = vec![
+            gemm("fc1", OBSERVATION, "h1_pre"),
+            Node::new("Relu", "relu1", &["h1_pre"], &["h1"]),
+            gemm("fc2", "h1", "h2_pre"),
+            Node::new("Relu", "relu2", &["h2_pre"], &["h2"]),
+            gemm("fc_mean", "h2", SAC_MEAN),
+            gemm("fc_logstd", "h2", "raw_log_std"),
+            Node::new("Tanh", "log_std_tanh", &["raw_log_std"], &["t"]),
+            Node::new("Add", "log_std_plus_one", &["t", "one"], &["t1"]),
+            Node::new("Mul", "log_std_scale", &["t1", "log_std_half_range"], &["t2"]),
+            Node::new("Add", "log_std_shift", &["t2", "log_std_min"], &["log_std"]),
+            Node::new("Exp", "std", &["log_std"], &[SAC_STD]),
+            Node::new("Tanh", "action", &[SAC_MEAN], &[SAC_ACTION]),
+        ];
+        for (name, doc) in [(SAC_MEAN, "pre-tanh mean"), (SAC_STD, "std of the pre-tanh Gaussian"), (SAC_ACTION, "tanh(mean), the deterministic action")] {
+            g.outputs.push(ValueInfo::new(name, ElemType::Float, vec![batch(), fixed(act_dim)]).with_doc_string(doc));
+        }
+        let mut model = Model::new(g).with_doc_string("fame SAC actor (fame-trainers, fame-onnx)");
+        model.metadata = pairs;
+        Ok(model)
+    }
+}
+pub use onnx_graph::sac_actor_onnx;

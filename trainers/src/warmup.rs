@@ -40,7 +40,7 @@ impl Choice {
 }
 
 /// How the returns of the candidates are compared.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "rule", rename_all = "lowercase")]
 pub enum Rule {
     /// Empirical means.
@@ -52,7 +52,7 @@ pub enum Rule {
 }
 
 /// What the warm-up decided, and why: recorded in the run directory.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Decision {
     pub choice: Choice,
     pub rule: Rule,

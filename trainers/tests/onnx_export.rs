@@ -8,7 +8,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use fame_envs::{make, ActionRef, ObsRef, MINATAR_IDS};
-use fame_trainers::export::{qnet_metadata, qnet_onnx, ExportError, METADATA_KEYS};
+use fame_trainers::export::{ExportError, METADATA_KEYS};
+use fame_trainers::nets::{qnet_metadata, qnet_onnx};
 use fame_trainers::{Dqn, DqnConfig};
 
 fn python() -> PathBuf {
@@ -261,7 +262,7 @@ fn the_outside_check_rejects_q_values_that_differ() {
 /// The SAC actor's graph gives candle's (mean, std) and tanh(mean) in ONNX Runtime.
 #[test]
 fn sac_actor_matches_onnx_runtime() {
-    use fame_trainers::export::sac_actor_onnx;
+    use fame_trainers::sac::sac_actor_onnx;
     use fame_trainers::{Sac, SacConfig};
     let sac = Sac::new(SacConfig::paper(), 39, 4, 3).unwrap();
     let n = 9;

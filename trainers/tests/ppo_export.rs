@@ -7,7 +7,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use fame_envs::{ActionRef, ObsRef};
-use fame_trainers::export::{ppo_policy_onnx, ExportError, METADATA_KEYS};
+use fame_trainers::export::{ExportError, METADATA_KEYS};
+use fame_trainers::ppo::ppo_policy_onnx;
 use fame_trainers::rng::Rng;
 use fame_trainers::{Ppo, PpoConfig};
 

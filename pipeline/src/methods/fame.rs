@@ -7,7 +7,8 @@
 //! reset wins: the fresh learner as it is. At the end of every task the meta buffer is curated and the meta
 //! learner integrated by the batch jobs `fame curate` and `fame integrate` run.
 
-use fame_storage::Learner;
+use fame_storage::{Learner, RunDir};
+use serde::{Deserialize, Serialize};
 use fame_trainers::warmup::{decide, Decision};
 use fame_trainers::Bc;
 
@@ -88,12 +89,46 @@ impl ContinualMethod for Fame {
 /// `warmup/task=NN.json` with the returns behind it.
 fn decide_and_record(ctx: &TaskContext<'_>, fast: Vec<f64>, meta: Option<Vec<f64>>, reset: Vec<f64>) -> Result<Decision> {
     let w = &ctx.cfg.warmup;
-    let d = decide(w.rule(ctx.seed()), &fast, meta.as_deref(), &reset);
-    let record = serde_json::json!({
-        "task_position": ctx.k, "task_name": ctx.entry().name, "decision": d,
-        "returns": { "fast": fast, "meta": meta, "reset": reset },
-        "steps_per_candidate": w.steps, "episode_cap": w.episode_cap, "sampled": w.sample,
-    });
-    write_json(&ctx.run.warmup_record(ctx.k), &record)?;
-    Ok(d)
+    let decision = decide(w.rule(ctx.seed()), &fast, meta.as_deref(), &reset);
+    let record = WarmupRecord {
+        task_position: ctx.k,
+        task_name: ctx.entry().name.clone(),
+        decision,
+        returns: CandidateReturns { fast, meta, reset },
+        steps_per_candidate: w.steps,
+        episode_cap: w.episode_cap,
+        sampled: w.sample,
+    };
+    // Through a JSON value, whose keys are sorted: the file reads as it always did.
+    write_json(&ctx.run.warmup_record(ctx.k), &serde_json::to_value(&record).expect("a record serialises"))?;
+    Ok(record.decision)
+}
+
+/// What a warm-up decided and why (`warmup/task=NN.json`, `RunDir::warmup_record`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WarmupRecord {
+    pub task_position: u16,
+    pub task_name: String,
+    pub decision: Decision,
+    /// The returns of each candidate's episodes that ended on their own or at the cap.
+    pub returns: CandidateReturns,
+    pub steps_per_candidate: u64,
+    pub episode_cap: u32,
+    /// The candidates sampled their policies (PPO's `warmup.sample`) instead of acting greedily.
+    #[serde(default)]
+    pub sampled: bool,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CandidateReturns {
+    pub fast: Vec<f64>,
+    pub meta: Option<Vec<f64>>,
+    pub reset: Vec<f64>,
+}
+
+impl WarmupRecord {
+    /// The record of the warm-up at the start of task k, if it had one and it reads.
+    pub fn read(run: &RunDir, k: u16) -> Option<WarmupRecord> {
+        serde_json::from_str(&std::fs::read_to_string(run.warmup_record(k)).ok()?).ok()
+    }
 }

@@ -14,6 +14,8 @@ mod largebuffer;
 pub(crate) mod multihead;
 mod reset;
 
+pub(crate) use fame::WarmupRecord;
+
 use crate::config::{Method, RunConfig};
 use crate::task::ContinualMethod;
 

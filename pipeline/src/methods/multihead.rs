@@ -123,7 +123,7 @@ fn policies_by_task(run: &RunDir, k: u16, policy: &dyn Policy) -> Result<BTreeMa
     let spec = policy.spec();
     heads
         .keys()
-        .map(|&t| Ok((t, fame_trainers::learner::load_policy(&spec, &with_head(&params, &heads, t)).map_err(PipelineError::Learner)?)))
+        .map(|&t| Ok((t, fame_trainers::load_policy(&spec, &with_head(&params, &heads, t)).map_err(PipelineError::Learner)?)))
         .collect()
 }
 

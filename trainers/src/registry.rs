@@ -1,0 +1,78 @@
+//! The one place that lists the learners: [`LearnerSettings`] (a learner's settings, one variant per
+//! algorithm) builds a fresh [`Learner`], and [`load_policy`] rebuilds a stored [`Policy`] from its
+//! [`NetSpec`]. Adding a learner: its file, then an arm in each here and in [`NetSpec`].
+
+use fame_envs::Env;
+
+use crate::dqn::{Dqn, DqnConfig};
+use crate::learner::{Learner, NetSpec, Policy};
+use crate::nets::{NamedParam, QNet};
+use crate::ppo::{PolicyNet, Ppo, PpoConfig, PpoLearner, PpoNetwork, NATURE_HIDDEN};
+use crate::sac::{Actor, Sac, SacConfig};
+
+/// Rebuilds a stored policy from its spec and parameters (a SAC agent's loads as its actor). Parameters of
+/// other names are ignored; a missing or misshapen one is an error naming it.
+pub fn load_policy(spec: &NetSpec, params: &[NamedParam]) -> Result<Box<dyn Policy>, String> {
+    Ok(match spec {
+        NetSpec::QNet(cfg) => Box::new(QNet::from_parameters(*cfg, params, &candle_core::Device::Cpu)?),
+        NetSpec::SacAgent(spec) | NetSpec::SacActor(spec) => Box::new(Actor::from_parameters(spec, params)?),
+        NetSpec::PpoNatureCnn { obs_shape, hidden, actions } => {
+            if *hidden != NATURE_HIDDEN {
+                return Err(format!("card.network.hidden is {hidden}: the Nature CNN has {NATURE_HIDDEN}"));
+            }
+            Box::new(PolicyNet::from_parameters(&PpoNetwork::NatureCnn, obs_shape, *actions, params)?)
+        }
+        NetSpec::PpoMlp { activation, obs_shape, hidden, actions } => {
+            if activation != "tanh" {
+                return Err(format!("card.network.activation is {activation:?}: PPO's MLP uses tanh"));
+            }
+            Box::new(PolicyNet::from_parameters(&PpoNetwork::Mlp { hidden: hidden.clone() }, obs_shape, *actions, params)?)
+        }
+    })
+}
+
+/// The settings of a fast learner, one variant per algorithm.
+#[derive(Clone, Debug, PartialEq)]
+pub enum LearnerSettings {
+    Dqn(DqnConfig),
+    Sac(SacConfig),
+    Ppo(PpoConfig),
+}
+
+impl LearnerSettings {
+    /// The algorithm's name (`learner.algo`, the card's `learner`).
+    pub fn name(&self) -> &'static str {
+        match self {
+            LearnerSettings::Dqn(_) => "dqn",
+            LearnerSettings::Sac(_) => "sac",
+            LearnerSettings::Ppo(_) => "ppo",
+        }
+    }
+
+    /// Environments the learner steps side by side.
+    pub fn n_envs(&self) -> usize {
+        match self {
+            LearnerSettings::Ppo(c) => c.n_envs,
+            LearnerSettings::Dqn(_) | LearnerSettings::Sac(_) => 1,
+        }
+    }
+
+    /// Multiplies the replay capacity (LargeBuffer keeps every task's transitions).
+    pub fn scale_replay(&mut self, factor: usize) -> Result<(), String> {
+        match self {
+            LearnerSettings::Dqn(c) => c.replay_capacity *= factor,
+            LearnerSettings::Sac(c) => c.replay_capacity *= factor,
+            LearnerSettings::Ppo(_) => return Err("PPO learns on-policy: it has no replay buffer".into()),
+        }
+        Ok(())
+    }
+
+    /// A fresh learner for `env`, its weights and random draws fixed by `seed`.
+    pub fn build(&self, env: &dyn Env, seed: u64) -> Result<Box<dyn Learner>, String> {
+        Ok(match self {
+            LearnerSettings::Dqn(c) => Box::new(Dqn::for_env(c.clone(), env, seed)?),
+            LearnerSettings::Sac(c) => Box::new(Sac::for_env(c.clone(), env, seed)?),
+            LearnerSettings::Ppo(c) => Box::new(PpoLearner::new(Ppo::for_env(c.clone(), env, seed)?)),
+        })
+    }
+}

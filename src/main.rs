@@ -190,6 +190,36 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Share a run as a dataset other tools load: `dataset export RUN --format hf --out DIR`
+    #[command(subcommand)]
+    Dataset(DatasetCommand),
+}
+
+#[derive(Subcommand)]
+enum DatasetCommand {
+    /// Write the run's steps and episodes as a Hugging Face dataset directory (Parquet per task split and a
+    /// dataset card, README.md), which `datasets.load_dataset(DIR, "steps", split="task_00")` opens. Minari and
+    /// LeRobot exports are not built yet.
+    Export {
+        run: PathBuf,
+        /// The format: hf (Hugging Face datasets).
+        #[arg(long, value_enum)]
+        format: DatasetFormat,
+        /// A new or empty directory, or an earlier export (replaced whole).
+        #[arg(long)]
+        out: PathBuf,
+        /// Only these task positions, e.g. 0,2.
+        #[arg(long, value_delimiter = ',')]
+        tasks: Option<Vec<u16>>,
+        /// Only the steps and episodes of one phase: train, warmup, or all.
+        #[arg(long, default_value = "all")]
+        phase: String,
+    },
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum DatasetFormat {
+    Hf,
 }
 
 fn main() {
@@ -390,6 +420,20 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Inspect { run } => inspect(&RunDir::new(run))?,
+        Command::Dataset(DatasetCommand::Export { run, format: DatasetFormat::Hf, out, tasks, phase }) => {
+            let phase = match phase.as_str() {
+                "all" => None,
+                p => Some(fame_storage::Phase::parse(p).ok_or_else(|| anyhow::anyhow!("--phase {p}: use train, warmup or all"))?),
+            };
+            let opts = fame_pipeline::dataset::ExportOptions { tasks, phase };
+            let s = fame_pipeline::dataset::export_hf(&RunDir::new(&run), &out, &opts)
+                .with_context(|| format!("exporting {} as a Hugging Face dataset", run.display()))?;
+            for (table, splits) in &s.rows {
+                let listed: Vec<String> = splits.iter().map(|(split, n)| format!("{split} {n}")).collect();
+                println!("{table}: {}", listed.join(", "));
+            }
+            println!("{}: {} files, {:.1} MB, {:.1} s", s.out.display(), s.files, s.bytes as f64 / 1e6, s.seconds);
+        }
         Command::Mcap { run, out } => {
             let dir = RunDir::new(&run);
             let s = fame_storage::mcap::export(&dir, out.as_deref())

@@ -9,6 +9,7 @@ pub mod checkpoints;
 pub mod config;
 pub mod continual;
 pub mod curate;
+pub mod dataset;
 pub mod evaluate;
 pub mod export;
 pub mod integrate;

@@ -233,3 +233,98 @@ fn properties(table: Table, spaces: &Spaces, options: &WriterOptions, group_rows
     }
     Ok(builder.build())
 }
+
+/// How [`copy_part`] copies.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct CopyOptions {
+    /// Only the rows of this phase.
+    pub phase: Option<crate::rows::Phase>,
+    /// Byte observations as fixed-size lists of uint8 instead of fixed-size binary (Hugging Face `datasets`
+    /// has no type for the latter; a list of `n` bytes reads as an array of `n` numbers).
+    pub bytes_as_lists: bool,
+}
+
+/// Copies the finished part `src` of `table` to `dest` (a dataset export outside the run), a batch at a
+/// time, with the store's Parquet settings and its schema metadata. Returns the rows written; a copy with no
+/// rows writes no file.
+pub fn copy_part(src: &Path, table: Table, dest: &Path, opts: CopyOptions) -> Result<u64> {
+    let phase = opts.phase;
+    let open = crate::reader::open_part(src, table, None)?;
+    let parquet = |source| StorageError::Parquet { path: dest.to_path_buf(), source };
+    let schema = if opts.bytes_as_lists { bytes_as_lists_schema(&open.schema) } else { open.schema.clone() };
+    let props = properties(table, &open.spaces, &WriterOptions::default(), 1 << 20)?;
+    let mut writer: Option<ArrowWriter<BufWriter<File>>> = None;
+    let mut rows = 0u64;
+    for batch in open.reader {
+        let bad = |e: arrow_schema::ArrowError| StorageError::Row { table: table.name().into(), detail: format!("{}: {e}", src.display()) };
+        let batch = batch.and_then(|b| b.with_schema(open.schema.clone())).map_err(bad)?;
+        let batch = match phase {
+            None => batch,
+            Some(p) => {
+                let column = batch.column_by_name("phase").and_then(|c| c.as_any().downcast_ref::<arrow_array::StringArray>()).ok_or_else(|| {
+                    StorageError::Row { table: table.name().into(), detail: format!("{}: no utf8 column `phase`", src.display()) }
+                })?;
+                let keep: arrow_array::BooleanArray = column.iter().map(|v| Some(v == Some(p.as_str()))).collect();
+                arrow_select::filter::filter_record_batch(&batch, &keep).map_err(bad)?
+            }
+        };
+        if batch.num_rows() == 0 {
+            continue;
+        }
+        let batch = if opts.bytes_as_lists { bytes_as_lists(&batch, &schema).map_err(bad)? } else { batch };
+        if writer.is_none() {
+            let file = BufWriter::new(File::create(dest).at(dest)?);
+            writer = Some(ArrowWriter::try_new(file, schema.clone(), Some(props.clone())).map_err(parquet)?);
+        }
+        writer.as_mut().expect("created above").write(&batch).map_err(parquet)?;
+        rows += batch.num_rows() as u64;
+    }
+    if let Some(w) = writer {
+        w.close().map_err(parquet)?;
+    }
+    Ok(rows)
+}
+
+/// `schema` with every fixed-size binary column a fixed-size list of uint8 of the same width.
+fn bytes_as_lists_schema(schema: &arrow_schema::SchemaRef) -> arrow_schema::SchemaRef {
+    use arrow_schema::{DataType, Field};
+    let fields: Vec<Field> = schema
+        .fields()
+        .iter()
+        .map(|f| match f.data_type() {
+            DataType::FixedSizeBinary(n) => {
+                let item = std::sync::Arc::new(Field::new("item", DataType::UInt8, false));
+                Field::new(f.name(), DataType::FixedSizeList(item, *n), f.is_nullable()).with_metadata(f.metadata().clone())
+            }
+            _ => f.as_ref().clone(),
+        })
+        .collect();
+    std::sync::Arc::new(arrow_schema::Schema::new_with_metadata(fields, schema.metadata().clone()))
+}
+
+/// `batch` with its fixed-size binary columns as the fixed-size uint8 lists of `schema`.
+fn bytes_as_lists(batch: &RecordBatch, schema: &arrow_schema::SchemaRef) -> std::result::Result<RecordBatch, arrow_schema::ArrowError> {
+    use arrow_array::{Array, ArrayRef, FixedSizeBinaryArray, FixedSizeListArray, UInt8Array};
+    let columns: Vec<ArrayRef> = batch
+        .columns()
+        .iter()
+        .zip(schema.fields())
+        .map(|(c, f)| match (c.as_any().downcast_ref::<FixedSizeBinaryArray>(), f.data_type()) {
+            (Some(bin), arrow_schema::DataType::FixedSizeList(item, n)) => {
+                let width = *n as usize;
+                let mut bytes = Vec::with_capacity(bin.len() * width);
+                for i in 0..bin.len() {
+                    if bin.is_valid(i) {
+                        bytes.extend_from_slice(bin.value(i));
+                    } else {
+                        bytes.resize(bytes.len() + width, 0);
+                    }
+                }
+                let values = std::sync::Arc::new(UInt8Array::from(bytes));
+                Ok(std::sync::Arc::new(FixedSizeListArray::try_new(item.clone(), *n, values, bin.nulls().cloned())?) as ArrayRef)
+            }
+            _ => Ok(c.clone()),
+        })
+        .collect::<std::result::Result<_, arrow_schema::ArrowError>>()?;
+    RecordBatch::try_new(schema.clone(), columns)
+}

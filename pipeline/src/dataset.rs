@@ -1,0 +1,174 @@
+//! `fame dataset export --format hf`: a run's `steps` and `episodes` as a Hugging Face dataset directory,
+//! which `datasets.load_dataset(DIR, "steps", split="task_00")` opens with no code of fame's: the Parquet
+//! parts under `data/<table>/task_NN/` (one split per task position; the partition values are real
+//! columns of every row), and a dataset card, `README.md`, whose YAML `configs` name the files of each
+//! split, with a table of the features and how the run was produced (method, sequence, seed, fame's
+//! version and the crates and packages behind it).
+//!
+//! The export streams a batch at a time (bounded memory whatever the run's size), can keep one phase
+//! (`train` or `warmup`) and some tasks, and writes nothing into the run: it is built in a hidden sibling
+//! of `out` and put in place whole (`fame_storage::guard::OutputDir`: `out` must be new, empty or an earlier
+//! export).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use fame_storage::guard::OutputDir;
+use fame_storage::{Manifest, Phase, RunDir, Table};
+use serde::Serialize;
+
+use crate::{PipelineError, Result};
+
+/// What `fame dataset export` keeps of a run.
+#[derive(Clone, Debug, Default)]
+pub struct ExportOptions {
+    /// Only these task positions (all when `None`).
+    pub tasks: Option<Vec<u16>>,
+    /// Only the rows of this phase (all when `None`).
+    pub phase: Option<Phase>,
+}
+
+/// What an export wrote.
+#[derive(Clone, Debug, Serialize)]
+pub struct DatasetSummary {
+    pub out: PathBuf,
+    /// Rows per table and split.
+    pub rows: BTreeMap<String, BTreeMap<String, u64>>,
+    pub files: usize,
+    pub bytes: u64,
+    pub seconds: f64,
+}
+
+/// The tables a dataset holds, as configs of the card.
+const TABLES: [Table; 2] = [Table::Steps, Table::Episodes];
+
+/// The split of task position k.
+fn split_name(k: u16) -> String {
+    format!("task_{k:02}")
+}
+
+/// Exports `run` as a Hugging Face dataset directory at `out`.
+pub fn export_hf(run: &RunDir, out: &Path, opts: &ExportOptions) -> Result<DatasetSummary> {
+    let timer = Instant::now();
+    let manifest = Manifest::load(run)?;
+    if let (Ok(r), Some(parent)) = (run.root().canonicalize(), out.parent()) {
+        let parent = if parent.as_os_str().is_empty() { Path::new(".") } else { parent };
+        if parent.canonicalize().is_ok_and(|p| p.starts_with(&r)) {
+            return Err(PipelineError::Invalid(format!(
+                "{}: a dataset export goes outside the run {} (it writes nothing into a run)",
+                out.display(),
+                r.display()
+            )));
+        }
+    }
+    if let Some(tasks) = &opts.tasks {
+        if let Some(bad) = tasks.iter().find(|&&k| k as usize >= manifest.sequence.len()) {
+            return Err(PipelineError::Invalid(format!("--tasks {bad}: the run has tasks 0..{}", manifest.sequence.len())));
+        }
+    }
+    let wanted = |k: u16| opts.tasks.as_ref().is_none_or(|t| t.contains(&k));
+    let output = OutputDir::claim(out, "dataset export", &[], true)?;
+    let staged = output.staged().to_path_buf();
+    let mut rows: BTreeMap<String, BTreeMap<String, u64>> = BTreeMap::new();
+    let mut files = Vec::new();
+    for table in TABLES {
+        for part in fame_storage::parts(run, table)? {
+            let k = part.partition.ok_or_else(|| PipelineError::Invalid(format!("{}: a part outside a task partition", part.path.display())))?;
+            if !wanted(k) {
+                continue;
+            }
+            let split = split_name(k);
+            let dir = staged.join("data").join(table.name()).join(&split);
+            std::fs::create_dir_all(&dir).map_err(|source| PipelineError::Io { path: dir.clone(), source })?;
+            let dest = dir.join(part.path.file_name().expect("a part file"));
+            let copy = fame_storage::writer::CopyOptions { phase: opts.phase, bytes_as_lists: true };
+            let n = fame_storage::writer::copy_part(&part.path, table, &dest, copy)?;
+            if n > 0 {
+                *rows.entry(table.name().into()).or_default().entry(split).or_default() += n;
+                files.push(dest);
+            }
+        }
+    }
+    if rows.is_empty() {
+        return Err(PipelineError::Invalid(format!("{}: no rows to export with these --tasks and --phase", run.root().display())));
+    }
+    let card = dataset_card(&manifest, &rows, opts);
+    let readme = staged.join("README.md");
+    fame_storage::atomic::write_file(&readme, card.as_bytes())?;
+    let bytes = files.iter().chain([&readme]).map(|f| f.metadata().map(|m| m.len()).unwrap_or(0)).sum();
+    let dir = output.commit()?;
+    Ok(DatasetSummary { out: dir, rows, files: files.len() + 1, bytes, seconds: timer.elapsed().as_secs_f64() })
+}
+
+/// A value as a YAML scalar (JSON strings are YAML strings).
+fn yaml(s: &str) -> String {
+    serde_json::to_string(s).expect("a string serialises")
+}
+
+/// The dataset card: the YAML header `datasets` reads (configs, splits, files), then what the data is.
+fn dataset_card(manifest: &Manifest, rows: &BTreeMap<String, BTreeMap<String, u64>>, opts: &ExportOptions) -> String {
+    let mut s = String::from("---\n");
+    s += &format!("pretty_name: {}\n", yaml(&format!("fame run {}", manifest.run_id)));
+    s += "tags:\n- reinforcement-learning\n- continual-learning\n- fame\nconfigs:\n";
+    for (i, table) in TABLES.iter().enumerate() {
+        let Some(splits) = rows.get(table.name()) else { continue };
+        s += &format!("- config_name: {}\n", table.name());
+        if i == 0 {
+            s += "  default: true\n";
+        }
+        s += "  data_files:\n";
+        for split in splits.keys() {
+            s += &format!("  - split: {split}\n    path: data/{}/{split}/*.parquet\n", table.name());
+        }
+    }
+    s += "---\n\n";
+    let name = manifest.config.get("name").and_then(|v| v.as_str()).unwrap_or(&manifest.run_id);
+    s += &format!("# {name}: a fame continual-RL run\n\n");
+    let phase = opts.phase.map_or("every phase (warm-up and training)".to_string(), |p| format!("the `{}` phase only", p.as_str()));
+    s += &format!(
+        "The `{}` method on a sequence of {} tasks, seed {}: every environment step and episode of {phase}, as the run \
+         directory `{}` stored them. Exported by `fame dataset export` (fame {}{}).\n\n",
+        manifest.method,
+        manifest.sequence.len(),
+        manifest.seed,
+        manifest.run_id,
+        manifest.versions.get("fame").map_or("?", |v| v.as_str()),
+        manifest.versions.get("fame_git_commit").map_or(String::new(), |c| format!(", commit {c}")),
+    );
+    s += "| split | task | environment | steps | episodes |\n| --- | --- | --- | ---: | ---: |\n";
+    for t in &manifest.sequence {
+        let split = split_name(t.position);
+        let count = |table: Table| rows.get(table.name()).and_then(|r| r.get(&split)).copied();
+        let (Some(steps), episodes) = (count(Table::Steps), count(Table::Episodes)) else { continue };
+        s += &format!("| `{split}` | {} (index {}) | `{}` | {steps} | {} |\n", t.position, t.task_index, t.name, episodes.unwrap_or(0));
+    }
+    s += "\n## Loading\n\n```python\nfrom datasets import load_dataset\n\n";
+    s += "steps = load_dataset(\"path/to/this/directory\", \"steps\", split=\"task_00\")\n";
+    s += "episodes = load_dataset(\"path/to/this/directory\", \"episodes\", split=\"task_00\")\n```\n\n";
+    s += "The files are plain Parquet: pyarrow, polars and DuckDB read `data/<table>/<split>/*.parquet` as they are. \
+          Observations are flattened in C order of the observation space (below); byte observations are lists of \
+          uint8 here (fixed-size binary in the run, which `datasets` has no type for). `index` orders the steps of \
+          the whole run, `episode_index` and `frame_index` place a step in its episode.\n\n";
+    s += &format!(
+        "Observation space: `{}`. Action space: `{}`.\n\n",
+        serde_json::to_string(&manifest.spaces.observation).unwrap_or_default(),
+        serde_json::to_string(&manifest.spaces.action).unwrap_or_default()
+    );
+    s += "## Features\n\n";
+    for table in TABLES {
+        if rows.contains_key(table.name()) {
+            s += &format!("### `{}`\n\n{}\n", table.name(), fame_storage::schema::markdown(table));
+        }
+    }
+    s += "## How it was produced\n\n";
+    s += &format!("- method: `{}`; seed: {}; run id: `{}`\n", manifest.method, manifest.seed, manifest.run_id);
+    s += &format!("- sequence: {}\n", manifest.sequence.iter().map(|t| format!("`{}`", t.name)).collect::<Vec<_>>().join(", "));
+    s += &format!("- config (resolved, as the run's manifest holds it): `{}`\n", manifest.config);
+    s += "- versions:";
+    for (k, v) in &manifest.versions {
+        s += &format!(" {k} {v};");
+    }
+    s += "\n";
+    s
+}

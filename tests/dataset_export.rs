@@ -1,0 +1,95 @@
+//! `fame dataset export --format hf`: a run as a Hugging Face dataset directory that `datasets.load_dataset`
+//! opens with the run's every value, kept to a phase or some tasks, and written like every fame output
+//! (never into a run, never over what fame did not write).
+
+mod common;
+
+use common::{fame, text, TINY_TWO_TASKS};
+
+/// Loads the export at `dir` with Hugging Face `datasets` (offline, a cache of its own) and compares every
+/// column of every split of both tables with the run's own Parquet parts read by pyarrow (byte observations
+/// as numbers), keeping the rows of `phase` (or all). Prints the splits it checked.
+const CHECK: &str = r#"
+import glob, os, sys
+import datasets, pyarrow as pa, pyarrow.compute as pc, pyarrow.parquet as pq
+run, out, phase = sys.argv[1], sys.argv[2], sys.argv[3]
+checked = []
+for table in ["steps", "episodes"]:
+    loaded = datasets.load_dataset(out, table)
+    for split, ds in sorted(loaded.items()):
+        k = int(split.split("_")[1])
+        t = pa.concat_tables([pq.read_table(p) for p in sorted(glob.glob(f"{run}/{table}/task={k:02}/*.parquet"))])
+        if phase != "all":
+            t = t.filter(pc.equal(t.column("phase"), phase))
+        assert ds.num_rows == t.num_rows > 0, (table, split, ds.num_rows, t.num_rows)
+        assert ds.column_names == t.column_names, (ds.column_names, t.column_names)
+        for name in t.column_names:
+            want = t.column(name).to_pylist()
+            got = ds[name]
+            if want and isinstance(want[0], bytes):
+                want = [list(v) for v in want]
+            assert got == want, (table, split, name)
+        checked.append(f"{table}/{split}")
+print("checked", " ".join(checked))
+"#;
+
+fn python() -> String {
+    std::env::var("FAME_PYTHON").unwrap_or_else(|_| concat!(env!("CARGO_MANIFEST_DIR"), "/.venv/bin/python").into())
+}
+
+fn check(run: &std::path::Path, out: &std::path::Path, phase: &str, cache: &std::path::Path) -> String {
+    let r = std::process::Command::new(python())
+        .args(["-c", CHECK, run.to_str().unwrap(), out.to_str().unwrap(), phase])
+        .env("HF_HOME", cache)
+        .env("HF_DATASETS_OFFLINE", "1")
+        .env("HF_HUB_OFFLINE", "1")
+        .output()
+        .expect("the project's Python runs");
+    assert!(r.status.success(), "{}", text(&r));
+    String::from_utf8_lossy(&r.stdout).into_owned()
+}
+
+#[test]
+fn a_run_exports_as_a_hugging_face_dataset_with_every_value() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("tiny.toml");
+    std::fs::write(&config, TINY_TWO_TASKS).unwrap();
+    let run = dir.path().join("run");
+    let r = fame(&["run", config.to_str().unwrap(), "--out", run.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    let cache = dir.path().join("hf-cache");
+    let s = |p: &std::path::Path| p.to_str().unwrap().to_string();
+
+    // Everything: both tasks, both phases; every value as the run holds it.
+    let all = dir.path().join("all");
+    let r = fame(&["dataset", "export", &s(&run), "--format", "hf", "--out", &s(&all)]);
+    assert!(r.status.success() && text(&r).contains("steps: task_00 900, task_01 900"), "{}", text(&r));
+    let checked = check(&run, &all, "all", &cache);
+    assert!(checked.contains("steps/task_00 steps/task_01 episodes/task_00 episodes/task_01"), "{checked}");
+    let card = std::fs::read_to_string(all.join("README.md")).unwrap();
+    for want in ["config_name: steps", "split: task_01", "path: data/steps/task_01/*.parquet", "`fame` method", "minatar/freeway", "| `observation` |"] {
+        assert!(card.contains(want), "the card lacks {want:?}:\n{card}");
+    }
+
+    // The training phase of the second task alone (its warm-up steps left out).
+    let train = dir.path().join("train");
+    let r = fame(&["dataset", "export", &s(&run), "--format", "hf", "--out", &s(&train), "--tasks", "1", "--phase", "train"]);
+    assert!(r.status.success() && text(&r).contains("steps: task_01 720"), "{}", text(&r));
+    assert!(!train.join("data/steps/task_00").exists());
+    assert!(check(&run, &train, "train", &cache).contains("steps/task_01 episodes/task_01"));
+
+    // Again into its own export: replaced whole. Into a directory of other files, or into the run: refused.
+    let r = fame(&["dataset", "export", &s(&run), "--format", "hf", "--out", &s(&train), "--tasks", "0"]);
+    assert!(r.status.success(), "{}", text(&r));
+    assert!(train.join("data/steps/task_00").exists() && !train.join("data/steps/task_01").exists());
+    let foreign = dir.path().join("foreign");
+    std::fs::create_dir(&foreign).unwrap();
+    std::fs::write(foreign.join("notes.txt"), "mine").unwrap();
+    let r = fame(&["dataset", "export", &s(&run), "--format", "hf", "--out", &s(&foreign)]);
+    assert!(!r.status.success() && std::fs::read_to_string(foreign.join("notes.txt")).unwrap() == "mine", "{}", text(&r));
+    let inside = run.join("hf");
+    let r = fame(&["dataset", "export", &s(&run), "--format", "hf", "--out", &s(&inside)]);
+    assert!(!r.status.success() && text(&r).contains("outside the run") && !inside.exists(), "{}", text(&r));
+    let r = fame(&["dataset", "export", &s(&run), "--format", "hf", "--out", &s(&dir.path().join("x")), "--tasks", "7"]);
+    assert!(!r.status.success() && text(&r).contains("--tasks 7"), "{}", text(&r));
+}

@@ -197,14 +197,21 @@ enum Command {
 
 #[derive(Subcommand)]
 enum DatasetCommand {
-    /// Write the run's steps and episodes as a Hugging Face dataset directory (Parquet per task split and a
-    /// dataset card, README.md), which `datasets.load_dataset(DIR, "steps", split="task_00")` opens. Minari and
-    /// LeRobot exports are not built yet.
+    /// Write the run's steps and episodes as a dataset: `hf`, a Hugging Face dataset directory (Parquet per
+    /// task split and a dataset card, README.md) that `datasets.load_dataset(DIR, "steps", split="task_00")`
+    /// opens; `minari`, a Minari dataset under DIR (MINARI_DATASETS_PATH=DIR, then
+    /// `minari.load_dataset("fame/<run>-v0")`). LeRobot is not built yet.
     Export {
         run: PathBuf,
-        /// The format: hf (Hugging Face datasets).
+        /// The format: hf (Hugging Face datasets) or minari.
         #[arg(long, value_enum)]
         format: DatasetFormat,
+        /// Minari: the dataset id (default fame/<run id>-v0).
+        #[arg(long)]
+        dataset_id: Option<String>,
+        /// Minari: its data format, parquet or arrow.
+        #[arg(long, default_value = "parquet")]
+        data_format: String,
         /// A new or empty directory, or an earlier export (replaced whole).
         #[arg(long)]
         out: PathBuf,
@@ -220,6 +227,7 @@ enum DatasetCommand {
 #[derive(Clone, Copy, clap::ValueEnum)]
 enum DatasetFormat {
     Hf,
+    Minari,
 }
 
 fn main() {
@@ -420,14 +428,18 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Inspect { run } => inspect(&RunDir::new(run))?,
-        Command::Dataset(DatasetCommand::Export { run, format: DatasetFormat::Hf, out, tasks, phase }) => {
+        Command::Dataset(DatasetCommand::Export { run, format, dataset_id, data_format, out, tasks, phase }) => {
             let phase = match phase.as_str() {
                 "all" => None,
                 p => Some(fame_storage::Phase::parse(p).ok_or_else(|| anyhow::anyhow!("--phase {p}: use train, warmup or all"))?),
             };
             let opts = fame_pipeline::dataset::ExportOptions { tasks, phase };
-            let s = fame_pipeline::dataset::export_hf(&RunDir::new(&run), &out, &opts)
-                .with_context(|| format!("exporting {} as a Hugging Face dataset", run.display()))?;
+            let dir = RunDir::new(&run);
+            let s = match format {
+                DatasetFormat::Hf => fame_pipeline::dataset::export_hf(&dir, &out, &opts),
+                DatasetFormat::Minari => fame_pipeline::dataset::export_minari(&dir, &out, dataset_id.as_deref(), &data_format, &opts),
+            }
+            .with_context(|| format!("exporting {} as a dataset", run.display()))?;
             for (table, splits) in &s.rows {
                 let listed: Vec<String> = splits.iter().map(|(split, n)| format!("{split} {n}")).collect();
                 println!("{table}: {}", listed.join(", "));

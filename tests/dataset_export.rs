@@ -93,3 +93,57 @@ fn a_run_exports_as_a_hugging_face_dataset_with_every_value() {
     let r = fame(&["dataset", "export", &s(&run), "--format", "hf", "--out", &s(&dir.path().join("x")), "--tasks", "7"]);
     assert!(!r.status.success() && text(&r).contains("--tasks 7"), "{}", text(&r));
 }
+
+/// Loads the Minari dataset `id` under `root` with minari and compares every episode with the run's own
+/// steps and episodes (pyarrow): observations (the final one included), actions, rewards, terminations,
+/// truncations, the reset seed and the task in the episode's options.
+const CHECK_MINARI: &str = r#"
+import glob, os, sys
+import numpy as np, pyarrow as pa, pyarrow.parquet as pq
+run, root, id = sys.argv[1], sys.argv[2], sys.argv[3]
+os.environ["MINARI_DATASETS_PATH"] = root
+import minari
+d = minari.load_dataset(id)
+read = lambda t: pa.concat_tables([pq.read_table(p) for p in sorted(glob.glob(f"{run}/{t}/*/*.parquet"))])
+steps, eps = read("steps").to_pylist(), read("episodes").to_pylist()
+assert d.total_episodes == len(eps) and d.total_steps == len(steps), (d.total_episodes, len(eps), d.total_steps, len(steps))
+by_episode = {}
+for r in steps:
+    by_episode.setdefault(r["episode_index"], []).append(r)
+finals = {e["episode_index"]: e for e in eps}
+meta = {m["id"]: m for m in d.storage.get_episode_metadata(d.episode_indices)}
+for e in d.iterate_episodes():
+    o = meta[e.id]["options"]
+    rows = sorted(by_episode[o["fame_episode_index"]], key=lambda r: r["frame_index"])
+    ep = finals[o["fame_episode_index"]]
+    assert o["task_position"] == ep["task_position"] and meta[e.id].get("seed") == ep["reset_seed"], (o, ep)
+    obs = [np.frombuffer(r["observation"], dtype=np.uint8) for r in rows] + [np.frombuffer(ep["final_observation"], dtype=np.uint8)]
+    assert np.array_equal(e.observations.reshape(len(obs), -1), np.stack(obs)), e.id
+    assert e.actions.tolist() == [r["action"] for r in rows], e.id
+    assert e.rewards.tolist() == [r["reward"] for r in rows], e.id
+    assert e.terminations.tolist() == [r["terminated"] for r in rows] and e.truncations.tolist() == [r["truncated"] for r in rows], e.id
+print("minari episodes", d.total_episodes, "steps", d.total_steps)
+"#;
+
+#[test]
+fn a_run_exports_as_a_minari_dataset_that_minari_loads() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("tiny.toml");
+    std::fs::write(&config, TINY_TWO_TASKS).unwrap();
+    let run = dir.path().join("run");
+    let r = fame(&["run", config.to_str().unwrap(), "--out", run.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    let root = dir.path().join("minari");
+    let r = fame(&["dataset", "export", run.to_str().unwrap(), "--format", "minari", "--out", root.to_str().unwrap()]);
+    assert!(r.status.success() && text(&r).contains("fame/run-v0: episodes"), "{}", text(&r));
+    let r = std::process::Command::new(python())
+        .args(["-c", CHECK_MINARI, run.to_str().unwrap(), root.to_str().unwrap(), "fame/run-v0"])
+        .output()
+        .expect("the project's Python runs");
+    assert!(r.status.success() && text(&r).contains("minari episodes"), "{}", text(&r));
+    // Its own export is replaced whole; a bad data format is refused before anything is written.
+    let r = fame(&["dataset", "export", run.to_str().unwrap(), "--format", "minari", "--out", root.to_str().unwrap(), "--tasks", "1"]);
+    assert!(r.status.success(), "{}", text(&r));
+    let r = fame(&["dataset", "export", run.to_str().unwrap(), "--format", "minari", "--out", dir.path().join("m2").to_str().unwrap(), "--data-format", "csv"]);
+    assert!(!r.status.success() && text(&r).contains("--data-format csv") && !dir.path().join("m2").exists(), "{}", text(&r));
+}

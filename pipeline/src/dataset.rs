@@ -1,11 +1,18 @@
-//! `fame dataset export --format hf`: a run's `steps` and `episodes` as a Hugging Face dataset directory,
+//! `fame dataset export`: a run as the datasets other tools load.
+//!
+//! `--format hf`: a run's `steps` and `episodes` as a Hugging Face dataset directory,
 //! which `datasets.load_dataset(DIR, "steps", split="task_00")` opens with no code of fame's: the Parquet
 //! parts under `data/<table>/task_NN/` (one split per task position; the partition values are real
 //! columns of every row), and a dataset card, `README.md`, whose YAML `configs` name the files of each
 //! split, with a table of the features and how the run was produced (method, sequence, seed, fame's
 //! version and the crates and packages behind it).
 //!
-//! The export streams a batch at a time (bounded memory whatever the run's size), can keep one phase
+//! `--format minari`: a Minari dataset under `out` (the `MINARI_DATASETS_PATH` root), written by Minari
+//! itself through the project's Python (`minari_export.py`, one task's steps in memory at a time): one
+//! Minari episode per stored episode, T+1 observations with the final one, the reset seed, and the task and
+//! phase in the episode's `options`; `minari.load_dataset(id)` opens it.
+//!
+//! The Hugging Face export streams a batch at a time (bounded memory whatever the run's size), can keep one phase
 //! (`train` or `warmup`) and some tasks, and writes nothing into the run: it is built in a hidden sibling
 //! of `out` and put in place whole (`fame_storage::guard::OutputDir`: `out` must be new, empty or an earlier
 //! export).
@@ -52,21 +59,7 @@ fn split_name(k: u16) -> String {
 pub fn export_hf(run: &RunDir, out: &Path, opts: &ExportOptions) -> Result<DatasetSummary> {
     let timer = Instant::now();
     let manifest = Manifest::load(run)?;
-    if let (Ok(r), Some(parent)) = (run.root().canonicalize(), out.parent()) {
-        let parent = if parent.as_os_str().is_empty() { Path::new(".") } else { parent };
-        if parent.canonicalize().is_ok_and(|p| p.starts_with(&r)) {
-            return Err(PipelineError::Invalid(format!(
-                "{}: a dataset export goes outside the run {} (it writes nothing into a run)",
-                out.display(),
-                r.display()
-            )));
-        }
-    }
-    if let Some(tasks) = &opts.tasks {
-        if let Some(bad) = tasks.iter().find(|&&k| k as usize >= manifest.sequence.len()) {
-            return Err(PipelineError::Invalid(format!("--tasks {bad}: the run has tasks 0..{}", manifest.sequence.len())));
-        }
-    }
+    check_target(run, out, &manifest, opts)?;
     let wanted = |k: u16| opts.tasks.as_ref().is_none_or(|t| t.contains(&k));
     let output = OutputDir::claim(out, "dataset export", &[], true)?;
     let staged = output.staged().to_path_buf();
@@ -99,6 +92,101 @@ pub fn export_hf(run: &RunDir, out: &Path, opts: &ExportOptions) -> Result<Datas
     let bytes = files.iter().chain([&readme]).map(|f| f.metadata().map(|m| m.len()).unwrap_or(0)).sum();
     let dir = output.commit()?;
     Ok(DatasetSummary { out: dir, rows, files: files.len() + 1, bytes, seconds: timer.elapsed().as_secs_f64() })
+}
+
+/// The Minari dataset id of a run: `fame/<run id>-v0`, the run id in the letters Minari's ids take.
+pub fn minari_id(manifest: &Manifest) -> String {
+    let name: String = manifest.run_id.chars().map(|c| if c.is_ascii_alphanumeric() || c == '_' { c } else { '_' }).collect();
+    format!("fame/{name}-v0")
+}
+
+/// Exports `run` as the Minari dataset `dataset_id` (default [`minari_id`]) under `out`, in Minari's
+/// `parquet` or `arrow` data format.
+pub fn export_minari(run: &RunDir, out: &Path, dataset_id: Option<&str>, data_format: &str, opts: &ExportOptions) -> Result<DatasetSummary> {
+    let timer = Instant::now();
+    let manifest = Manifest::load(run)?;
+    check_target(run, out, &manifest, opts)?;
+    if !matches!(data_format, "parquet" | "arrow") {
+        return Err(PipelineError::Invalid(format!("--data-format {data_format}: use parquet or arrow (Minari 0.5.3 and later)")));
+    }
+    let id = dataset_id.map_or_else(|| minari_id(&manifest), str::to_string);
+    let output = OutputDir::claim(out, "dataset export", &[], true)?;
+    let staged = output.staged().to_path_buf();
+    std::fs::create_dir_all(&staged).map_err(|source| PipelineError::Io { path: staged.clone(), source })?;
+    let tasks = opts.tasks.as_ref().map_or("all".to_string(), |t| t.iter().map(|k| k.to_string()).collect::<Vec<_>>().join(","));
+    let phase = opts.phase.map_or("all", |p| p.as_str());
+    let python = fame_envs::gym::python::python_path();
+    let arg = |p: &Path| p.to_string_lossy().into_owned();
+    let result = std::process::Command::new(&python)
+        .args(["-c", MINARI_EXPORT, &arg(run.root()), &arg(&staged), &id, data_format, &tasks, phase])
+        .output()
+        .map_err(|source| PipelineError::Io { path: python.clone(), source })?;
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    if !result.status.success() {
+        let last = stderr.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("").trim();
+        let hint = if stderr.contains("No module named 'minari'") { " (install the project's environment: scripts/setup.sh)" } else { "" };
+        return Err(PipelineError::Invalid(format!("the Minari export ({}) failed: {last}{hint}", python.display())));
+    }
+    #[derive(serde::Deserialize)]
+    struct Written {
+        episodes: u64,
+        steps: u64,
+    }
+    let stdout = String::from_utf8_lossy(&result.stdout);
+    let written: Written = stdout
+        .lines()
+        .rev()
+        .find_map(|l| serde_json::from_str(l).ok())
+        .ok_or_else(|| PipelineError::Invalid(format!("the Minari export printed no summary: {stdout}")))?;
+    if written.episodes == 0 {
+        return Err(PipelineError::Invalid(format!("{}: no episodes to export with these --tasks and --phase", run.root().display())));
+    }
+    let (files, bytes) = files_and_bytes(&staged);
+    let dir = output.commit()?;
+    let rows = BTreeMap::from([(id.clone(), BTreeMap::from([("episodes".to_string(), written.episodes), ("steps".to_string(), written.steps)]))]);
+    Ok(DatasetSummary { out: dir, rows, files, bytes, seconds: timer.elapsed().as_secs_f64() })
+}
+
+/// The script that writes a Minari dataset (run with the project's Python).
+const MINARI_EXPORT: &str = include_str!("minari_export.py");
+
+/// The files below `dir` and their bytes.
+fn files_and_bytes(dir: &Path) -> (usize, u64) {
+    let mut stack = vec![dir.to_path_buf()];
+    let (mut files, mut bytes) = (0, 0);
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+            match e.file_type() {
+                Ok(t) if t.is_dir() => stack.push(e.path()),
+                Ok(_) => {
+                    files += 1;
+                    bytes += e.metadata().map(|m| m.len()).unwrap_or(0);
+                }
+                Err(_) => {}
+            }
+        }
+    }
+    (files, bytes)
+}
+
+/// An export goes outside the run, and names tasks the run has.
+fn check_target(run: &RunDir, out: &Path, manifest: &Manifest, opts: &ExportOptions) -> Result<()> {
+    if let (Ok(r), Some(parent)) = (run.root().canonicalize(), out.parent()) {
+        let parent = if parent.as_os_str().is_empty() { Path::new(".") } else { parent };
+        if parent.canonicalize().is_ok_and(|p| p.starts_with(&r)) {
+            return Err(PipelineError::Invalid(format!(
+                "{}: a dataset export goes outside the run {} (it writes nothing into a run)",
+                out.display(),
+                r.display()
+            )));
+        }
+    }
+    if let Some(tasks) = &opts.tasks {
+        if let Some(bad) = tasks.iter().find(|&&k| k as usize >= manifest.sequence.len()) {
+            return Err(PipelineError::Invalid(format!("--tasks {bad}: the run has tasks 0..{}", manifest.sequence.len())));
+        }
+    }
+    Ok(())
 }
 
 /// A value as a YAML scalar (JSON strings are YAML strings).

@@ -1,0 +1,142 @@
+"""`fame dataset export --format minari`: a fame run as a Minari dataset, written by Minari itself
+(`minari.create_dataset_from_buffers`, then `update_dataset_from_buffer` task by task, so at most one task's
+steps are in memory). fame runs this with the project's Python:
+
+    python minari_export.py RUN DATASETS_PATH DATASET_ID DATA_FORMAT TASKS PHASE
+
+RUN is the run directory; the dataset goes to DATASETS_PATH/DATASET_ID (what `minari.load_dataset(DATASET_ID)`
+opens with MINARI_DATASETS_PATH=DATASETS_PATH). TASKS is a comma-separated list of task positions or `all`;
+PHASE is `train`, `warmup` or `all`. One Minari episode per stored episode: its T+1 observations (the final
+one included), T actions, rewards, terminations and truncations, its reset seed, and in `options` the task
+(position, index, environment id) and phase it belongs to. Prints one JSON line: episodes and steps written.
+"""
+
+import glob
+import json
+import os
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+
+def gym_space(space: dict) -> gym.Space:
+    """A fame space (manifest.json `spaces`) as the gymnasium space Minari serialises."""
+    if space["kind"] == "discrete":
+        return gym.spaces.Discrete(space["n"])
+    dtype = {"bool": np.bool_, "u8": np.uint8, "f32": np.float32}[space["dtype"]]
+    shape = tuple(space["shape"])
+
+    def bound(v, default):
+        if isinstance(v, list):
+            return np.array([float(x) for x in v], dtype=np.float64).reshape(shape)
+        return np.full(shape, float(v) if v is not None else default)
+
+    if dtype == np.bool_:
+        # gymnasium has no boolean Box: MultiBinary holds 0/1 values of this shape.
+        return gym.spaces.MultiBinary(list(shape))
+    low, high = bound(space.get("low"), -np.inf), bound(space.get("high"), np.inf)
+    return gym.spaces.Box(low=low.astype(dtype), high=high.astype(dtype), shape=shape, dtype=dtype)
+
+
+def values(column: pa.ChunkedArray, space: dict, n: int) -> np.ndarray:
+    """A stored observation or action column as an array of `n` values of the space."""
+    if space["kind"] == "discrete":
+        return np.asarray(column.to_numpy(), dtype=np.int64)
+    shape = tuple(space["shape"])
+    combined = column.combine_chunks()
+    if pa.types.is_fixed_size_binary(combined.type):
+        flat = np.frombuffer(combined.buffers()[1], dtype=np.uint8)[combined.offset * combined.type.byte_width :]
+        flat = flat[: n * combined.type.byte_width]
+        return flat.reshape((n,) + shape).astype(np.int8 if space["dtype"] == "bool" else np.uint8)
+    flat = combined.flatten().to_numpy(zero_copy_only=False)
+    return np.asarray(flat, dtype=np.float32).reshape((n,) + shape)
+
+
+def main() -> None:
+    run, root, dataset_id, data_format, tasks, phase = sys.argv[1:7]
+    os.environ["MINARI_DATASETS_PATH"] = root
+    import minari
+    from minari.data_collector.episode_buffer import EpisodeBuffer
+
+    manifest = json.load(open(os.path.join(run, "manifest.json")))
+    spaces = manifest["spaces"]
+    positions = [t["position"] for t in manifest["sequence"]]
+    if tasks != "all":
+        positions = [int(k) for k in tasks.split(",")]
+    dataset = None
+    episodes = steps_total = 0
+    for k in positions:
+        task = manifest["sequence"][k]
+        step_parts = sorted(glob.glob(os.path.join(run, "steps", f"task={k:02}", "*.parquet")))
+        episode_parts = sorted(glob.glob(os.path.join(run, "episodes", f"task={k:02}", "*.parquet")))
+        if not step_parts:
+            continue
+        steps = pa.concat_tables([pq.read_table(p) for p in step_parts])
+        eps = pa.concat_tables([pq.read_table(p) for p in episode_parts])
+        if phase != "all":
+            steps = steps.filter(pc.equal(steps.column("phase"), phase))
+            eps = eps.filter(pc.equal(eps.column("phase"), phase))
+        # The steps of an episode in order (a vectorised run interleaves its environments' episodes).
+        steps = steps.sort_by([("episode_index", "ascending"), ("frame_index", "ascending")])
+        eps = eps.sort_by([("episode_index", "ascending")])
+        n = steps.num_rows
+        obs = values(steps.column("observation"), spaces["observation"], n)
+        act = values(steps.column("action"), spaces["action"], n)
+        finals = values(eps.column("final_observation"), spaces["observation"], eps.num_rows)
+        rewards = steps.column("reward").to_numpy()
+        term = steps.column("terminated").to_numpy(zero_copy_only=False)
+        trunc = steps.column("truncated").to_numpy(zero_copy_only=False)
+        index = steps.column("episode_index").to_numpy()
+        starts = np.flatnonzero(np.r_[True, index[1:] != index[:-1]])
+        ends = np.r_[starts[1:], n]
+        by_id = {int(e): i for i, e in enumerate(eps.column("episode_index").to_numpy())}
+        seeds = eps.column("reset_seed").to_pylist()
+        buffers = []
+        for a, b in zip(starts, ends):
+            e = by_id[int(index[a])]
+            buffers.append(
+                EpisodeBuffer(
+                    id=episodes + len(buffers),
+                    seed=seeds[e],
+                    options={
+                        "fame_episode_index": int(index[a]),
+                        "task_position": k,
+                        "task_index": task["task_index"],
+                        "task_name": task["name"],
+                        "phase": phase,
+                    },
+                    observations=np.concatenate([obs[a:b], finals[e : e + 1]]),
+                    actions=act[a:b],
+                    rewards=list(rewards[a:b].astype(np.float64)),
+                    terminations=list(term[a:b]),
+                    truncations=list(trunc[a:b]),
+                )
+            )
+        if dataset is None:
+            dataset = minari.create_dataset_from_buffers(
+                dataset_id,
+                buffers,
+                observation_space=gym_space(spaces["observation"]),
+                action_space=gym_space(spaces["action"]),
+                algorithm_name=f"fame {manifest['method']}",
+                description=(
+                    f"fame run {manifest['run_id']}: method {manifest['method']}, seed {manifest['seed']}, tasks "
+                    + ", ".join(t["name"] for t in manifest["sequence"])
+                    + " (fame environment ids; MinAtar is fame's native implementation of the minatar package's rules)"
+                ),
+                data_format=data_format,
+            )
+        else:
+            dataset.update_dataset_from_buffer(buffers)
+        episodes += len(buffers)
+        steps_total += n
+        del steps, obs, act, buffers
+    print(json.dumps({"episodes": episodes, "steps": steps_total}))
+
+
+if __name__ == "__main__":
+    main()

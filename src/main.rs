@@ -123,6 +123,10 @@ enum Command {
         run: PathBuf,
         #[arg(long)]
         variant: Option<String>,
+        /// Also write a model card, checkpoints/README.md: what each file is, its inputs and outputs, the
+        /// task it was taken at and its evaluation scores.
+        #[arg(long)]
+        card: bool,
     },
     /// Evaluate the checkpoints of a run (or of a variant) through ONNX Runtime on every task, with the
     /// run's evaluation settings and seeds, and rewrite its `evals` table (exporting missing models first).
@@ -338,13 +342,18 @@ fn run(cli: Cli) -> Result<()> {
                 .with_context(|| format!("integrating {}", run.display()))?;
             print!("{s}");
         }
-        Command::Export { run, variant } => {
+        Command::Export { run, variant, card } => {
             let files = fame_pipeline::export::export_run(&RunDir::new(&run), variant.as_deref())
                 .with_context(|| format!("exporting the checkpoints of {} to ONNX", run.display()))?;
             for f in &files {
                 println!("{}", f.display());
             }
             println!("{} checkpoints exported", files.len());
+            if card {
+                let path = fame_pipeline::export::write_model_card(&RunDir::new(&run), variant.as_deref())
+                    .with_context(|| format!("writing the model card of {}", run.display()))?;
+                println!("model card {}", path.display());
+            }
         }
         Command::Eval { run, variant, episodes, learners, sample } => {
             let roles = learners

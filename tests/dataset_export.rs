@@ -147,3 +147,40 @@ fn a_run_exports_as_a_minari_dataset_that_minari_loads() {
     let r = fame(&["dataset", "export", run.to_str().unwrap(), "--format", "minari", "--out", dir.path().join("m2").to_str().unwrap(), "--data-format", "csv"]);
     assert!(!r.status.success() && text(&r).contains("--data-format csv") && !dir.path().join("m2").exists(), "{}", text(&r));
 }
+
+#[test]
+fn checkpoints_travel_with_a_model_card() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("tiny.toml");
+    std::fs::write(&config, TINY_TWO_TASKS).unwrap();
+    let run = dir.path().join("run");
+    let r = fame(&["run", config.to_str().unwrap(), "--out", run.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    let r = fame(&["export", run.to_str().unwrap(), "--card"]);
+    assert!(r.status.success() && text(&r).contains("model card"), "{}", text(&r));
+    let card = std::fs::read_to_string(run.join("checkpoints/README.md")).unwrap();
+    // Every checkpoint, its files, its ONNX input and outputs and its scores on both tasks, as the evals hold them.
+    for want in [
+        "## `fast/task=00`: the fast learner after task 0",
+        "## `meta/task=01`: the meta learner after task 1",
+        "`model.onnx`",
+        "`model.safetensors`",
+        "ONNX input `observation`: uint8 [batch, 10, 10, 7]",
+        "ONNX output `greedy_action`",
+        "mean evaluation return on tasks 0..2:",
+        "minatar/freeway",
+    ] {
+        assert!(card.contains(want), "the model card lacks {want:?}:\n{card}");
+    }
+    let means = common::eval_rows(&fame_storage::RunDir::new(&run));
+    let fast0: Vec<f64> = means.iter().filter(|e| e.0 == "fast" && e.1 == 0 && e.2 == 0).map(|e| e.4).collect();
+    let mean = fast0.iter().sum::<f64>() / fast0.len() as f64;
+    assert!(card.contains(&format!("tasks 0..2: {mean:.2}, ")), "fast/task=00's own-task mean {mean:.2}:\n{card}");
+    // Its own card is replaced; a README.md someone else wrote is not.
+    let r = fame(&["export", run.to_str().unwrap(), "--card"]);
+    assert!(r.status.success(), "{}", text(&r));
+    std::fs::write(run.join("checkpoints/README.md"), "my notes").unwrap();
+    let r = fame(&["export", run.to_str().unwrap(), "--card"]);
+    assert!(!r.status.success() && text(&r).contains("did not write"), "{}", text(&r));
+    assert_eq!(std::fs::read_to_string(run.join("checkpoints/README.md")).unwrap(), "my notes");
+}

@@ -126,3 +126,77 @@ pub(crate) fn export_missing(dir: &RunDir, manifest: &Manifest, ckpts: &[Checkpo
         .map(|c| export_checkpoint(dir, manifest, c))
         .collect()
 }
+
+/// The model card's file, in the checkpoints directory.
+pub const MODEL_CARD: &str = "README.md";
+
+/// The line that marks a model card fame wrote, after its YAML header (a README.md without it is not replaced).
+const CARD_MARK: &str = "<!-- model card written by `fame export --card`; the next one replaces it -->";
+
+/// `fame export --card`: a model card, `checkpoints/README.md` of the run (or of a variant), saying what
+/// every exported file is: the checkpoint's role and task, its network, its ONNX input and outputs, its
+/// files, and its mean evaluation return on every task from the `evals` table. Written under the
+/// directory's write lock; a README.md fame did not write is never replaced.
+pub fn write_model_card(run: &RunDir, variant: Option<&str>) -> Result<PathBuf> {
+    let manifest = run_manifest(run)?;
+    let target = Target::existing(run, variant)?;
+    let dir = &target.dir;
+    let path = dir.checkpoints_dir().join(MODEL_CARD);
+    fame_storage::guard::check_not_link(&path)?;
+    if let Ok(old) = std::fs::read_to_string(&path) {
+        if !old.contains(CARD_MARK) {
+            return Err(PipelineError::Invalid(format!("{}: a README.md fame did not write; move it away first", path.display())));
+        }
+    }
+    let scores = crate::metrics::eval_scores(dir, crate::metrics::Score::Return)?;
+    // The YAML header first: the Hugging Face Hub reads a model card's metadata only there.
+    let mut s = format!("---\nlibrary_name: onnx\ntags:\n- reinforcement-learning\n- continual-learning\n- fame\n---\n\n{CARD_MARK}\n\n");
+    s += &format!(
+        "# Checkpoints of the fame run `{}`\n\nThe `{}` method on {} tasks, seed {} ({}). Each checkpoint directory holds \
+         `model.safetensors` (the parameters, named as below) and `card.json` (what the network is); `model.onnx` \
+         runs the policy in ONNX Runtime with no code of fame's.\n\n",
+        manifest.run_id,
+        manifest.method,
+        manifest.sequence.len(),
+        manifest.seed,
+        manifest.versions.get("fame").map_or("fame".to_string(), |v| format!("fame {v}"))
+    );
+    s += "| task | environment |\n| --- | --- |\n";
+    for t in &manifest.sequence {
+        s += &format!("| {} | `{}` |\n", t.position, t.name);
+    }
+    for ckpt in Checkpoints::new(dir).list()? {
+        let card = &ckpt.card;
+        let spec = crate::checkpoints::card_spec(card).map_err(|e| PipelineError::Invalid(format!("checkpoint {}: {e}", ckpt.dir.display())))?;
+        let rel = ckpt.dir.strip_prefix(dir.checkpoints_dir()).unwrap_or(&ckpt.dir).display().to_string();
+        s += &format!("\n## `{rel}`: the {} learner after task {} (`{}`)\n\n", card.role, card.task_position, card.task_name);
+        s += &format!("- network: `{}`\n", card.network);
+        let files: Vec<String> = std::fs::read_dir(&ckpt.dir)
+            .into_iter()
+            .flatten()
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|f| !f.starts_with('.'))
+            .collect::<std::collections::BTreeSet<_>>()
+            .into_iter()
+            .collect();
+        s += &format!("- files: {}\n", files.iter().map(|f| format!("`{f}`")).collect::<Vec<_>>().join(", "));
+        if files.iter().any(|f| f.starts_with("model-task=")) {
+            s += "- `model-task=NN.onnx`: the model that plays task index NN (with that task's own head); `model.onnx` plays the \
+                  task it was taken at\n";
+        }
+        let ((input, what), outputs) = spec.onnx_io();
+        s += &format!("- ONNX input `{input}`: {what}\n");
+        for (name, what) in outputs {
+            s += &format!("- ONNX output `{name}`: {what}\n");
+        }
+        let row: Vec<String> = manifest
+            .sequence
+            .iter()
+            .map(|t| scores.get(&(card.role.clone(), card.task_position, t.position)).map_or("-".into(), |v| format!("{v:.2}")))
+            .collect();
+        s += &format!("- mean evaluation return on tasks 0..{}: {}\n", manifest.sequence.len(), row.join(", "));
+    }
+    fame_storage::atomic::write_file(&path, s.as_bytes())?;
+    Ok(path)
+}

@@ -53,6 +53,41 @@ impl NetSpec {
     /// Every `kind` a card may name.
     pub const KINDS: [&'static str; 5] = ["minatar-qnet", "sac", "sac-actor", "ppo-nature-cnn", "ppo-mlp"];
 
+    /// The input and the outputs of the network's ONNX graph, each `(name, "type [shape]: meaning")`.
+    pub fn onnx_io(&self) -> ((String, String), Vec<(String, String)>) {
+        use crate::export::{GREEDY_ACTION, OBSERVATION, PPO_LOGITS, PPO_VALUE, Q_VALUES, SAC_ACTION, SAC_MEAN, SAC_STD};
+        let io = |name: &str, what: String| (name.to_string(), what);
+        let dims = |s: &[usize]| s.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(", ");
+        match self {
+            NetSpec::QNet(c) => (
+                io(OBSERVATION, format!("uint8 [batch, {}, {}, {}]: observations as the environment gives them (HWC)", c.height, c.width, c.channels)),
+                vec![
+                    io(Q_VALUES, format!("float32 [batch, {}]: Q(s, a) of every action", c.actions)),
+                    io(GREEDY_ACTION, "int64 [batch]: argmax of q_values, lowest index on ties".into()),
+                ],
+            ),
+            NetSpec::SacAgent(a) | NetSpec::SacActor(a) => (
+                io(OBSERVATION, format!("float32 [batch, {}]: observations", a.obs_dim)),
+                vec![
+                    io(SAC_MEAN, format!("float32 [batch, {}]: the pre-tanh Gaussian's mean", a.act_dim)),
+                    io(SAC_STD, format!("float32 [batch, {}]: its standard deviation", a.act_dim)),
+                    io(SAC_ACTION, format!("float32 [batch, {}]: the deterministic action tanh(mean)", a.act_dim)),
+                ],
+            ),
+            NetSpec::PpoNatureCnn { obs_shape, actions, .. } | NetSpec::PpoMlp { obs_shape, actions, .. } => {
+                let ty = if matches!(self, NetSpec::PpoNatureCnn { .. }) { "uint8" } else { "float32" };
+                (
+                    io(OBSERVATION, format!("{ty} [batch, {}]: observations as the environment gives them", dims(obs_shape))),
+                    vec![
+                        io(PPO_LOGITS, format!("float32 [batch, {actions}]: logits of the categorical policy")),
+                        io(PPO_VALUE, "float32 [batch]: the critic's state value".into()),
+                        io(GREEDY_ACTION, "int64 [batch]: argmax of logits, lowest index on ties".into()),
+                    ],
+                )
+            }
+        }
+    }
+
     /// The algorithm whose checkpoint this is (the card's `learner`).
     pub fn algo(&self) -> &'static str {
         match self {

@@ -238,6 +238,7 @@ fn main() {
     restore_sigpipe();
     if let Err(e) = run(Cli::parse()) {
         eprintln!("error: {}", message(&e));
+        eprintln!("fame-error: {}", error_kind(&e));
         std::process::exit(1);
     }
 }
@@ -261,6 +262,41 @@ fn restore_sigpipe() {
 
 /// The error with its causes, each once: the library errors already end with their source's text (they
 /// name the file and what happened), so a cause the message ends with is not repeated.
+/// What a failure was, printed as the last line of stderr, `fame-error: KIND` (README.md, "Errors"): `config`
+/// a bad setting or argument, `not-found` no such run, variant or file, `refused` refused to protect data
+/// (another job writes there, a link, a directory fame did not write), `damaged` a file that is not what it
+/// should be, `failed` anything else. Scripts and the Python package tell them apart without reading the
+/// message; the exit status of every failure stays 1 (clap's usage errors: 2).
+fn error_kind(e: &anyhow::Error) -> &'static str {
+    use fame_pipeline::PipelineError as P;
+    use fame_storage::StorageError as S;
+    let storage = |s: &S| match s {
+        S::ManifestMissing { .. } => "not-found",
+        S::Variant { detail, .. } if detail.starts_with("no such variant") => "not-found",
+        S::Variant { .. } => "config",
+        S::Io { source, .. } if source.kind() == std::io::ErrorKind::NotFound => "not-found",
+        S::Locked { .. } | S::Symlink { .. } | S::NotOwned { .. } => "refused",
+        S::Parquet { .. } | S::Arrow { .. } | S::Schema { .. } | S::ManifestInvalid { .. } | S::Mcap { .. } | S::Checkpoint { .. } | S::Corrupt { .. } => {
+            "damaged"
+        }
+        _ => "failed",
+    };
+    for cause in e.chain() {
+        if let Some(p) = cause.downcast_ref::<P>() {
+            return match p {
+                P::Config(_) => "config",
+                P::Storage(s) => storage(s),
+                P::Io { source, .. } if source.kind() == std::io::ErrorKind::NotFound => "not-found",
+                _ => "failed",
+            };
+        }
+        if let Some(s) = cause.downcast_ref::<S>() {
+            return storage(s);
+        }
+    }
+    "failed"
+}
+
 fn message(e: &anyhow::Error) -> String {
     let mut text = e.to_string();
     for cause in e.chain().skip(1) {

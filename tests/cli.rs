@@ -160,3 +160,39 @@ fn sequences_lists_the_papers_sequences() {
     assert_eq!(o.status.code(), Some(1));
     assert!(text(&o).contains("nope") && text(&o).contains("cw10"), "{}", text(&o));
 }
+
+/// A failure's last line says what it was (README.md, "Errors"), so scripts and the Python package need not
+/// read the message: `fame-error: config` a bad setting, `not-found` nothing there, `refused` refused to
+/// protect data, `damaged` a damaged file; the exit status stays 1.
+#[test]
+fn failures_say_what_they_were_on_their_last_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let kind = |args: &[&str]| {
+        let r = fame(args);
+        assert_eq!(r.status.code(), Some(1), "{}", text(&r));
+        let err = String::from_utf8_lossy(&r.stderr).into_owned();
+        let last = err.lines().last().unwrap_or("").to_string();
+        (last, err)
+    };
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(&bad, "sequence = [\"minatar/breakout\"]\n[learner]\nlr = -1.0\n").unwrap();
+    let (k, t) = kind(&["run", &s(&bad), "--out", &s(&dir.path().join("never"))]);
+    assert!(k == "fame-error: config" && t.contains("learner.lr"), "{t}");
+    let (k, t) = kind(&["metrics", &s(&dir.path().join("nowhere"))]);
+    assert!(k == "fame-error: not-found" && t.contains("manifest is missing"), "{t}");
+
+    let run = dir.path().join("run");
+    let r = fame(&["rollout", "--env", "minatar/breakout", "--steps", "50", "--out", &s(&run)]);
+    assert!(r.status.success(), "{}", text(&r));
+    let (k, t) = kind(&["metrics", &s(&run), "--variant", "nope"]);
+    assert!(k == "fame-error: not-found" && t.contains("no such variant"), "{t}");
+    {
+        let _held = fame_storage::WriteLock::run(&RunDir::new(&run)).unwrap();
+        let (k, t) = kind(&["mcap", &s(&run)]);
+        assert!(k == "fame-error: refused" && t.contains("another fame job is writing here"), "{t}");
+    }
+    std::fs::write(run.join("manifest.json"), "{ not json").unwrap();
+    let (k, t) = kind(&["inspect", &s(&run)]);
+    assert!(k == "fame-error: damaged" && t.contains("manifest is malformed"), "{t}");
+}

@@ -193,3 +193,32 @@ def test_two_integrate_jobs_in_threads(sac_run):
     assert a0 < b1 and b0 < a1, spans  # they overlapped
     assert longest_gap < 1.0, longest_gap  # this thread was never blocked while they ran
     assert _digests(sac_run / "checkpoints" / "meta") == before
+
+
+def test_a_run_exports_as_a_dataset_and_failures_come_typed(mini_run, tmp_path):
+    """fame.export_dataset writes a Hugging Face dataset that `datasets` loads with the run's steps; a failure's
+    class comes from fame's `fame-error:` line: refused (a directory of other files), damaged (a manifest that is
+    not JSON), not found (no run)."""
+    datasets = pytest.importorskip("datasets")
+    out = tmp_path / "hf"
+    result = fame.export_dataset(mini_run, out, format="hf", phase="train")
+    assert "steps: task_00" in result.summary
+    loaded = datasets.load_dataset(str(out), "steps", split="task_00", cache_dir=str(tmp_path / "cache"))
+    steps = fame.open_run(mini_run).steps().filter((pl.col("task_position") == 0) & (pl.col("phase") == "train")).collect()
+    assert loaded.num_rows == steps.height and loaded["index"] == steps["index"].to_list()
+
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("mine")
+    with pytest.raises(fame.JobRefusedError) as refused:
+        fame.export_dataset(mini_run, foreign)
+    assert refused.value.kind == "refused" and str(refused.value).endswith("fame-error: refused")
+    assert (foreign / "notes.txt").read_text() == "mine"
+
+    broken = _copy(mini_run, tmp_path / "broken")
+    (broken / "manifest.json").write_text("{ not json")
+    with pytest.raises(fame.JobDataError) as damaged:
+        fame.curate(broken)
+    assert damaged.value.kind == "damaged" and "manifest is malformed" in str(damaged.value)
+    with pytest.raises(fame.JobNotFoundError):
+        fame.export(tmp_path / "nowhere")

@@ -6,6 +6,7 @@
 - ``fame.curate``, ``fame.integrate``, ``fame.export``, ``fame.evaluate``: the batch jobs over a run directory
   (``fame curate``/``integrate``/``export``/``eval``), run by the ``fame`` binary as a subprocess (the GIL is
   released while one runs); each returns a ``fame.JobResult`` with the ``Run`` written and the text summary.
+- ``fame.export_dataset(run, out, format="hf" | "minari")``: the run as a Hugging Face or Minari dataset.
 
 The native part is ``fame._native`` (python/src/lib.rs).
 """
@@ -13,14 +14,17 @@ The native part is ``fame._native`` (python/src/lib.rs).
 from . import envs, jobs
 from .envs import make
 from .jobs import (
+    JobDataError,
     JobError,
     JobNotFoundError,
+    JobRefusedError,
     JobResult,
     JobRuntimeError,
     JobValueError,
     curate,
     evaluate,
     export,
+    export_dataset,
     integrate,
 )
 from .runs import Run, metrics, observations, open_run
@@ -37,10 +41,13 @@ __all__ = [
     "integrate",
     "export",
     "evaluate",
+    "export_dataset",
     "JobResult",
     "JobError",
     "JobValueError",
     "JobNotFoundError",
     "JobRuntimeError",
+    "JobRefusedError",
+    "JobDataError",
 ]
 __version__ = "0.1.0"

@@ -9,15 +9,20 @@ thread waits without holding the GIL, so a notebook can run several jobs at once
 ``concurrent.futures.ThreadPoolExecutor`` over divergences, each into its own variant). Interrupting the
 wait (Ctrl-C, a notebook's stop button) kills the subprocess.
 
-Failures raise with fame's own message (its stderr, ``error: ...``) as the exception text, unchanged:
+Failures raise with fame's own message (its stderr, ``error: ...``) as the exception text, unchanged. The
+class comes from the kind fame prints as its last line, ``fame-error: KIND`` (also the exception's ``kind``),
+not from the message:
 
-- :class:`JobValueError` (a ``ValueError``): a bad argument, i.e. fame reports a configuration error
-  (``error: integrating RUN: config unknown divergence ...``), names one of the options given
-  (``error: --learners foo: ...``), or rejects the command line (exit status 2);
-- :class:`JobNotFoundError` (a ``FileNotFoundError``): no run directory there (``manifest is missing``),
-  no such variant, or another missing file (``os error 2``);
-- :class:`JobRuntimeError` (a ``RuntimeError``): anything else (ONNX Runtime or the gymnasium bridge cannot
-  be loaded, a learner failed, ...).
+- :class:`JobValueError` (a ``ValueError``): ``config``, a bad setting or argument
+  (``error: integrating RUN: config unknown divergence ...``), or a command line fame rejects (exit status 2);
+- :class:`JobNotFoundError` (a ``FileNotFoundError``): ``not-found``, no run directory there, no such variant,
+  or another missing file;
+- :class:`JobRefusedError` (a ``JobRuntimeError``): ``refused``, fame would not write there to keep data safe
+  (another job is writing the run, a symbolic link, a directory fame did not write);
+- :class:`JobDataError` (a ``JobRuntimeError``): ``damaged``, a file of the run is not what it should be;
+- :class:`JobRuntimeError` (a ``RuntimeError``): anything else (``failed``: ONNX Runtime or the gymnasium
+  bridge cannot be loaded, a learner failed, ...). An older fame that prints no kind is classified from its
+  message as before.
 
 ``run`` may be a path or a :class:`~fame.runs.Run`; a variant's Run (``variants/<name>/``) stands for its run
 with ``variant=<name>`` (a different ``variant=`` with it is a plain ``ValueError``, raised before running).
@@ -45,10 +50,13 @@ __all__ = [
     "JobValueError",
     "JobNotFoundError",
     "JobRuntimeError",
+    "JobRefusedError",
+    "JobDataError",
     "curate",
     "integrate",
     "export",
     "evaluate",
+    "export_dataset",
 ]
 
 
@@ -89,13 +97,16 @@ class JobError(Exception):
     returncode: int
     stdout: str
     stderr: str
+    kind: str | None
 
-    def __init__(self, message: str, *, command: list[str], returncode: int, stdout: str, stderr: str) -> None:
+    def __init__(self, message: str, *, command: list[str], returncode: int, stdout: str, stderr: str,
+                 kind: str | None = None) -> None:
         super().__init__(message)
         self.command = command
         self.returncode = returncode
         self.stdout = stdout
         self.stderr = stderr
+        self.kind = kind
 
 
 class JobValueError(JobError, ValueError):
@@ -111,13 +122,29 @@ class JobRuntimeError(JobError, RuntimeError):
     """Any other failure of the job."""
 
 
+class JobRefusedError(JobRuntimeError):
+    """fame refused to write, to keep data safe: another job is writing there, a symbolic link, or a directory it
+    did not write."""
+
+
+class JobDataError(JobRuntimeError):
+    """A file of the run is damaged or not what it should be."""
+
+
+# The kind of a failure, fame's last line on stderr.
+_KIND = re.compile(r"^fame-error: ([a-z-]+)\s*$", re.MULTILINE)
+_BY_KIND = {"config": JobValueError, "not-found": JobNotFoundError, "refused": JobRefusedError, "damaged": JobDataError}
+
+
 # fame prints `error: {context}: {cause}: ...` (anyhow's chain). A configuration error's cause starts with
 # `config ` (PipelineError::Config); clap's usage errors exit with 2.
 _CONFIG = re.compile(r"(?:^error: |: )config ")
 _NOT_FOUND = ("manifest is missing", "no such variant of the run", "(os error 2)")
 
 
-def _error_class(returncode: int, message: str, options: Iterable[str]) -> type[JobError]:
+def _error_class(returncode: int, message: str, options: Iterable[str], kind: str | None = None) -> type[JobError]:
+    if kind in _BY_KIND:
+        return _BY_KIND[kind]
     first = message.splitlines()[0] if message else ""
     if returncode == 2 or _CONFIG.search(first):
         return JobValueError
@@ -151,17 +178,19 @@ def _run_job(job: str, run: str | os.PathLike[str] | Run, variant: str | None, o
              binary: str | os.PathLike[str] | None, *, result_variant: bool = True) -> JobResult:
     path, variant = _target(run, variant)
     options = [*options, *_option("--variant", variant)]
-    cmd = [str(fame_binary(binary)), job, str(path), *options]
+    cmd = [str(fame_binary(binary)), *job.split(), str(path), *options]
     start = time.perf_counter()
     # subprocess.run waits in communicate() (poll/read), which releases the GIL; on an exception while
     # waiting (KeyboardInterrupt) it kills the child.
     done = subprocess.run(cmd, capture_output=True, text=True, stdin=subprocess.DEVNULL)
     seconds = time.perf_counter() - start
     if done.returncode != 0:
+        kinds = _KIND.findall(done.stderr)
+        kind = kinds[-1] if kinds else None
         message = done.stderr.strip() or f"{' '.join(cmd)} exited with status {done.returncode}"
         flags = [o.split("=", 1)[0] for o in options]
-        cls = _error_class(done.returncode, message, flags)
-        raise cls(message, command=cmd, returncode=done.returncode, stdout=done.stdout, stderr=done.stderr)
+        cls = _error_class(done.returncode, message, flags, kind)
+        raise cls(message, command=cmd, returncode=done.returncode, stdout=done.stdout, stderr=done.stderr, kind=kind)
     source = Run(path)
     target = source.variant(variant) if variant is not None and result_variant else source
     return JobResult(job=job, run=target, source=source, summary=done.stdout, log=done.stderr, command=cmd,
@@ -226,3 +255,20 @@ def evaluate(run: str | os.PathLike[str] | Run, *, variant: str | None = None, e
         learners = ",".join(learners)
     options = [*_option("--episodes", episodes), *_option("--learners", learners), *(["--sample"] if sample else [])]
     return _run_job("eval", run, variant, options, binary)
+
+
+def export_dataset(run: str | os.PathLike[str] | Run, out: str | os.PathLike[str], *,
+                   format: Literal["hf", "minari"] = "hf", tasks: Iterable[int] | None = None,
+                   phase: Literal["train", "warmup", "all"] | None = None, dataset_id: str | None = None,
+                   binary: str | os.PathLike[str] | None = None) -> JobResult:
+    """``fame dataset export``: the run's steps and episodes as a dataset other tools load: ``format="hf"``, a
+    Hugging Face dataset directory at ``out`` (``datasets.load_dataset(out, "steps", split="task_00")``);
+    ``format="minari"``, a Minari dataset under ``out`` (``MINARI_DATASETS_PATH=out``, then
+    ``minari.load_dataset(dataset_id)``, by default ``fame/<run id>-v0``). ``tasks``: only these task positions;
+    ``phase``: only the ``train`` or ``warmup`` steps. ``out`` must be new, empty or an earlier export
+    (:class:`JobRefusedError` otherwise). Returns a :class:`JobResult` whose ``run`` is the run read."""
+    options = ["--format", format, *_option("--out", os.fspath(out)), *_option("--phase", phase),
+               *_option("--dataset-id", dataset_id)]
+    if tasks is not None:
+        options += ["--tasks", ",".join(str(int(k)) for k in tasks)]
+    return _run_job("dataset export", run, None, options, binary)

@@ -260,8 +260,6 @@ fn restore_sigpipe() {
     }
 }
 
-/// The error with its causes, each once: the library errors already end with their source's text (they
-/// name the file and what happened), so a cause the message ends with is not repeated.
 /// What a failure was, printed as the last line of stderr, `fame-error: KIND` (README.md, "Errors"): `config`
 /// a bad setting or argument, `not-found` no such run, variant or file, `refused` refused to protect data
 /// (another job writes there, a link, a directory fame did not write), `damaged` a file that is not what it
@@ -297,6 +295,8 @@ fn error_kind(e: &anyhow::Error) -> &'static str {
     "failed"
 }
 
+/// The error with its causes, each once: the library errors already end with their source's text (they
+/// name the file and what happened), so a cause the message ends with is not repeated.
 fn message(e: &anyhow::Error) -> String {
     let mut text = e.to_string();
     for cause in e.chain().skip(1) {
@@ -353,7 +353,7 @@ fn run(cli: Cli) -> Result<()> {
             eval.episodes = eval_episodes.unwrap_or(eval.episodes);
             // ALE's own limit of 108,000 frames (27,000 steps at frame skip 4) for PPO's Atari games.
             eval.episode_cap = eval_cap.unwrap_or(if algo == "ppo" { 27_000 } else { eval.episode_cap });
-            let cfg = RunConfig::one_task(&env, seed, steps, learner, eval).map_err(|e| anyhow::anyhow!("fame train: {e}"))?;
+            let cfg = RunConfig::one_task(&env, seed, steps, learner, eval).context("fame train")?;
             let opts = RunOptions {
                 resume_hint: "fame train starts a new run and does not resume one: choose a new --out directory",
                 ..RunOptions::new(out.clone(), false, true)
@@ -476,7 +476,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Dataset(DatasetCommand::Export { run, format, dataset_id, data_format, out, tasks, phase }) => {
             let phase = match phase.as_str() {
                 "all" => None,
-                p => Some(fame_storage::Phase::parse(p).ok_or_else(|| anyhow::anyhow!("--phase {p}: use train, warmup or all"))?),
+                p => Some(fame_storage::Phase::parse(p).ok_or_else(|| fame_pipeline::PipelineError::Config(format!("--phase {p}: use train, warmup or all")))?),
             };
             let opts = fame_pipeline::dataset::ExportOptions { tasks, phase };
             let dir = RunDir::new(&run);

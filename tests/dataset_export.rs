@@ -87,9 +87,12 @@ fn a_run_exports_as_a_hugging_face_dataset_with_every_value() {
     std::fs::write(foreign.join("notes.txt"), "mine").unwrap();
     let r = fame(&["dataset", "export", &s(&run), "--format", "hf", "--out", &s(&foreign)]);
     assert!(!r.status.success() && std::fs::read_to_string(foreign.join("notes.txt")).unwrap() == "mine", "{}", text(&r));
-    let inside = run.join("hf");
-    let r = fame(&["dataset", "export", &s(&run), "--format", "hf", "--out", &s(&inside)]);
-    assert!(!r.status.success() && text(&r).contains("outside the run") && !inside.exists(), "{}", text(&r));
+    for inside in [run.join("hf"), run.join("new").join("hf")] {
+        let r = fame(&["dataset", "export", &s(&run), "--format", "hf", "--out", &s(&inside)]);
+        assert!(!r.status.success() && text(&r).contains("outside the run") && !inside.exists(), "{}", text(&r));
+        assert!(text(&r).ends_with("fame-error: refused\n"), "{}", text(&r));
+    }
+    assert!(!run.join("new").exists(), "nothing written into the run");
     let r = fame(&["dataset", "export", &s(&run), "--format", "hf", "--out", &s(&dir.path().join("x")), "--tasks", "7"]);
     assert!(!r.status.success() && text(&r).contains("--tasks 7"), "{}", text(&r));
 }
@@ -117,6 +120,7 @@ for e in d.iterate_episodes():
     rows = sorted(by_episode[o["fame_episode_index"]], key=lambda r: r["frame_index"])
     ep = finals[o["fame_episode_index"]]
     assert o["task_position"] == ep["task_position"] and meta[e.id].get("seed") == ep["reset_seed"], (o, ep)
+    assert o["phase"] == ep["phase"] and o["learner"] == ep["learner"], (o, ep)
     obs = [np.frombuffer(r["observation"], dtype=np.uint8) for r in rows] + [np.frombuffer(ep["final_observation"], dtype=np.uint8)]
     assert np.array_equal(e.observations.reshape(len(obs), -1), np.stack(obs)), e.id
     assert e.actions.tolist() == [r["action"] for r in rows], e.id
@@ -141,9 +145,10 @@ fn a_run_exports_as_a_minari_dataset_that_minari_loads() {
         .output()
         .expect("the project's Python runs");
     assert!(r.status.success() && text(&r).contains("minari episodes"), "{}", text(&r));
-    // Its own export is replaced whole; a bad data format is refused before anything is written.
-    let r = fame(&["dataset", "export", run.to_str().unwrap(), "--format", "minari", "--out", root.to_str().unwrap(), "--tasks", "1"]);
-    assert!(r.status.success(), "{}", text(&r));
+    // Its own export is replaced whole (here by the warm-up episodes alone: task 0 has none); a bad data format
+    // is refused before anything is written.
+    let r = fame(&["dataset", "export", run.to_str().unwrap(), "--format", "minari", "--out", root.to_str().unwrap(), "--phase", "warmup"]);
+    assert!(r.status.success() && text(&r).contains("steps 180"), "{}", text(&r));
     let r = fame(&["dataset", "export", run.to_str().unwrap(), "--format", "minari", "--out", dir.path().join("m2").to_str().unwrap(), "--data-format", "csv"]);
     assert!(!r.status.success() && text(&r).contains("--data-format csv") && !dir.path().join("m2").exists(), "{}", text(&r));
 }

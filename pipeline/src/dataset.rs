@@ -77,6 +77,10 @@ pub fn export_hf(run: &RunDir, out: &Path, opts: &ExportOptions) -> Result<Datas
             let dest = dir.join(part.path.file_name().expect("a part file"));
             let copy = fame_storage::writer::CopyOptions { phase: opts.phase, bytes_as_lists: true };
             let n = fame_storage::writer::copy_part(&part.path, table, &dest, copy)?;
+            if n == 0 {
+                // No rows of this part kept: no file, and no empty split directory.
+                let _ = std::fs::remove_dir(&dir);
+            }
             if n > 0 {
                 *rows.entry(table.name().into()).or_default().entry(split).or_default() += n;
                 files.push(dest);
@@ -107,7 +111,7 @@ pub fn export_minari(run: &RunDir, out: &Path, dataset_id: Option<&str>, data_fo
     let manifest = Manifest::load(run)?;
     check_target(run, out, &manifest, opts)?;
     if !matches!(data_format, "parquet" | "arrow") {
-        return Err(PipelineError::Invalid(format!("--data-format {data_format}: use parquet or arrow (Minari 0.5.3 and later)")));
+        return Err(PipelineError::Config(format!("--data-format {data_format}: use parquet or arrow (Minari 0.5.3 and later)")));
     }
     let id = dataset_id.map_or_else(|| minari_id(&manifest), str::to_string);
     let output = OutputDir::claim(out, "dataset export", &[], true)?;
@@ -171,19 +175,20 @@ fn files_and_bytes(dir: &Path) -> (usize, u64) {
 
 /// An export goes outside the run, and names tasks the run has.
 fn check_target(run: &RunDir, out: &Path, manifest: &Manifest, opts: &ExportOptions) -> Result<()> {
-    if let (Ok(r), Some(parent)) = (run.root().canonicalize(), out.parent()) {
-        let parent = if parent.as_os_str().is_empty() { Path::new(".") } else { parent };
-        if parent.canonicalize().is_ok_and(|p| p.starts_with(&r)) {
-            return Err(PipelineError::Invalid(format!(
-                "{}: a dataset export goes outside the run {} (it writes nothing into a run)",
-                out.display(),
-                r.display()
-            )));
+    let root = run.root().canonicalize().map_err(|source| PipelineError::Io { path: run.root().to_path_buf(), source })?;
+    // The nearest part of `out` that exists, resolved: `out` and the directories above it may not exist yet.
+    let absolute = if out.is_absolute() { out.to_path_buf() } else { std::env::current_dir().map(|d| d.join(out)).unwrap_or_else(|_| out.to_path_buf()) };
+    let existing = absolute.ancestors().find(|a| a.exists()).and_then(|a| a.canonicalize().ok());
+    if existing.is_none_or(|e| e.starts_with(&root)) {
+        return Err(fame_storage::StorageError::NotOwned {
+            path: out.to_path_buf(),
+            detail: format!("a dataset export goes outside the run {} (it writes nothing into a run)", root.display()),
         }
+        .into());
     }
     if let Some(tasks) = &opts.tasks {
         if let Some(bad) = tasks.iter().find(|&&k| k as usize >= manifest.sequence.len()) {
-            return Err(PipelineError::Invalid(format!("--tasks {bad}: the run has tasks 0..{}", manifest.sequence.len())));
+            return Err(PipelineError::Config(format!("--tasks {bad}: the run has tasks 0..{}", manifest.sequence.len())));
         }
     }
     Ok(())

@@ -1,9 +1,9 @@
 //! `fame export`: every checkpoint of a run (or of a variant, which holds meta checkpoints only) as an
 //! ONNX model, `model.onnx` beside its `model.safetensors`, so that it runs in ONNX Runtime without this
 //! project's code (`fame eval`, `onnxruntime` in Python). The graph and the network's own metadata come
-//! from `fame_trainers::export` (`qnet_onnx` for DQN, `sac_actor_onnx` for a SAC checkpoint's actor,
-//! `ppo_policy_onnx` for a PPO policy: logits, value and the greedy action); this
-//! job adds where the checkpoint comes from (keys below).
+//! from the policy (`fame_trainers::Policy::onnx`: the Q-network's Q-values and greedy action, a SAC actor's
+//! mean, std and action, a PPO policy's logits, value and greedy action); this job adds where the checkpoint
+//! comes from (keys below). `fame export --card` also writes a model card ([`write_model_card`]).
 
 use std::path::{Path, PathBuf};
 
@@ -32,7 +32,7 @@ pub fn model_path(ckpt: &Checkpoint) -> PathBuf {
     ckpt.dir.join(MODEL_ONNX)
 }
 
-/// The path of a MultiHead checkpoint's model with the head of task index `task` (`crate::multihead`):
+/// The path of a MultiHead checkpoint's model with the head of task index `task` (`crate::methods::multihead`):
 /// `model-task=NN.onnx` beside `model.onnx`, which holds the current task's head.
 pub fn head_model_path(ckpt: &Checkpoint, task: u16) -> PathBuf {
     ckpt.dir.join(format!("model-task={task:02}.onnx"))
@@ -143,9 +143,16 @@ pub fn write_model_card(run: &RunDir, variant: Option<&str>) -> Result<PathBuf> 
     let dir = &target.dir;
     let path = dir.checkpoints_dir().join(MODEL_CARD);
     fame_storage::guard::check_not_link(&path)?;
-    if let Ok(old) = std::fs::read_to_string(&path) {
-        if !old.contains(CARD_MARK) {
-            return Err(PipelineError::Invalid(format!("{}: a README.md fame did not write; move it away first", path.display())));
+    // Only a card fame wrote is replaced: any README.md that cannot be read, or lacks the mark, is someone's.
+    match std::fs::read(&path) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+        Ok(old) if old.windows(CARD_MARK.len()).any(|w| w == CARD_MARK.as_bytes()) => {}
+        _ => {
+            return Err(fame_storage::StorageError::NotOwned {
+                path: path.clone(),
+                detail: "a README.md fame did not write (or cannot read); move it away first".into(),
+            }
+            .into())
         }
     }
     let scores = crate::metrics::eval_scores(dir, crate::metrics::Score::Return)?;

@@ -66,15 +66,15 @@ pub fn integrate_task(source: &RunDir, target: &RunDir, manifest: &Manifest, k: 
     let (divergence, report) = match fast_k.spec() {
         NetSpec::QNet(_) => {
             let div = meta.divergence()?;
-            (Divergence::Q(div), integrate_q(&job, div, concrete(fast_k))?)
+            (Divergence::Q(div), integrate_q(&job, div, concrete(fast_k)?)?)
         }
         NetSpec::SacAgent(_) | NetSpec::SacActor(_) => {
             let div = parse_policy_divergence(meta.divergence)?;
-            (Divergence::Policy(div), integrate_gaussian(&job, div, concrete(fast_k))?)
+            (Divergence::Policy(div), integrate_gaussian(&job, div, concrete(fast_k)?)?)
         }
         NetSpec::PpoNatureCnn { .. } | NetSpec::PpoMlp { .. } => {
             let div = parse_categorical_divergence(meta.divergence)?;
-            (Divergence::Policy(div), integrate_categorical_task(&job, concrete(fast_k))?)
+            (Divergence::Policy(div), integrate_categorical_task(&job, concrete(fast_k)?)?)
         }
     };
     let record = IntegrationRecord { after_task: k, divergence, actions: meta.actions, buffer_from: if own { "variant" } else { "run" }.into(), report };
@@ -84,8 +84,9 @@ pub fn integrate_task(source: &RunDir, target: &RunDir, manifest: &Manifest, k: 
 }
 
 /// The network a policy of the given spec is.
-fn concrete<T: 'static>(policy: Box<dyn Policy>) -> T {
-    *policy.into_any().downcast::<T>().expect("a policy is the network its spec names")
+fn concrete<T: 'static>(policy: Box<dyn Policy>) -> Result<T> {
+    let spec = policy.spec();
+    policy.into_any().downcast::<T>().map(|t| *t).map_err(|_| PipelineError::Invalid(format!("a policy of {spec:?} is not the network its spec names")))
 }
 
 fn learn(e: candle_core::Error) -> PipelineError {

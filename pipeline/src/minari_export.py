@@ -8,7 +8,7 @@ RUN is the run directory; the dataset goes to DATASETS_PATH/DATASET_ID (what `mi
 opens with MINARI_DATASETS_PATH=DATASETS_PATH). TASKS is a comma-separated list of task positions or `all`;
 PHASE is `train`, `warmup` or `all`. One Minari episode per stored episode: its T+1 observations (the final
 one included), T actions, rewards, terminations and truncations, its reset seed, and in `options` the task
-(position, index, environment id) and phase it belongs to. Prints one JSON line: episodes and steps written.
+(position, index, environment id), the phase and who acted (the learner, or the warm-up candidate). Prints one JSON line: episodes and steps written.
 """
 
 import glob
@@ -84,6 +84,8 @@ def main() -> None:
         steps = steps.sort_by([("episode_index", "ascending"), ("frame_index", "ascending")])
         eps = eps.sort_by([("episode_index", "ascending")])
         n = steps.num_rows
+        if n == 0:
+            continue
         obs = values(steps.column("observation"), spaces["observation"], n)
         act = values(steps.column("action"), spaces["action"], n)
         finals = values(eps.column("final_observation"), spaces["observation"], eps.num_rows)
@@ -95,6 +97,7 @@ def main() -> None:
         ends = np.r_[starts[1:], n]
         by_id = {int(e): i for i, e in enumerate(eps.column("episode_index").to_numpy())}
         seeds = eps.column("reset_seed").to_pylist()
+        phases, learners = eps.column("phase").to_pylist(), eps.column("learner").to_pylist()
         buffers = []
         for a, b in zip(starts, ends):
             e = by_id[int(index[a])]
@@ -107,7 +110,8 @@ def main() -> None:
                         "task_position": k,
                         "task_index": task["task_index"],
                         "task_name": task["name"],
-                        "phase": phase,
+                        "phase": phases[e],
+                        "learner": learners[e],
                     },
                     observations=np.concatenate([obs[a:b], finals[e : e + 1]]),
                     actions=act[a:b],

@@ -8,7 +8,8 @@
 //! - FAME's meta integration under KL, Wasserstein or Q-value L2 ([`meta`] for Q-networks, [`meta_policy`]
 //!   for Gaussian and categorical policies), the warm-up decision rules ([`warmup`]) and the BC terms of
 //!   the meta warm-up (in each learner);
-//! - the policies' ONNX graphs ([`export`], over `fame-onnx`).
+//! - the policies' ONNX graphs, each beside its network (`nets`, `sac`, `ppo`; [`export`] holds the names and
+//!   metadata keys they share), over `fame-onnx`.
 //!
 //! It depends on `fame-envs` (observations, spaces) and `fame-onnx` only.
 //!

@@ -1390,9 +1390,6 @@ impl PpoLearner {
         PpoLearner { ppo, act: Act::default(), starts: vec![true; n], stats: None, bc_kl: None }
     }
 
-    pub fn ppo(&self) -> &Ppo {
-        &self.ppo
-    }
 }
 
 impl Learner for PpoLearner {
@@ -1494,8 +1491,8 @@ mod onnx_graph {
         }
     }
 
-    /// ONNX graph of a PPO policy (`crate::ppo`), with the same conventions as [`qnet_onnx`] (observation as the
-    /// environment gives it, symbolic batch axis, initializers named as the checkpoint, [`METADATA_KEYS`] then
+    /// ONNX graph of a PPO policy (`crate::ppo`), with the same conventions as [`crate::nets::qnet_onnx`] (observation as the
+    /// environment gives it, symbolic batch axis, initializers named as the checkpoint, [`crate::export::METADATA_KEYS`] then
     /// the caller's pairs):
     ///
     /// ```text

@@ -30,7 +30,7 @@ pub enum Method {
     /// Finetune with a replay buffer that keeps every task's transitions (`replay_capacity` per task).
     #[serde(rename = "largebuffer")]
     LargeBuffer,
-    /// Finetune of a shared trunk with one output head per task identity (DQN; `crate::multihead`).
+    /// Finetune of a shared trunk with one output head per task identity (DQN; `crate::methods::multihead`).
     #[serde(rename = "multihead")]
     MultiHead,
     /// A fresh SAC learner per task whose TD targets average the earlier tasks' critics (the paper's

@@ -74,9 +74,8 @@ impl RunConfig {
         let n = kind.n_envs() as u64;
         if !self.steps_per_task.is_multiple_of(n) {
             return Err(format!(
-                "steps_per_task = {} and warmup.steps = {}: {} steps {n} environments side by side, so both must be multiples of {n}",
+                "steps_per_task = {}: {} steps {n} environments side by side, so a task's steps must be multiples of {n}",
                 self.steps_per_task,
-                self.warmup.steps,
                 kind.name().to_uppercase()
             ));
         }

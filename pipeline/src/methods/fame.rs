@@ -27,8 +27,7 @@ impl ContinualMethod for Fame {
         let n = n_envs as u64;
         if !w.steps.is_multiple_of(n) {
             return Err(format!(
-                "steps_per_task = {} and warmup.steps = {}: {} steps {n} environments side by side, so both must be multiples of {n}",
-                cfg.steps_per_task,
+                "warmup.steps = {}: {} steps {n} environments side by side, so each warm-up candidate's steps must be multiples of {n}",
                 w.steps,
                 cfg.learner.algo.to_uppercase()
             ));

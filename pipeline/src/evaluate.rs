@@ -1,15 +1,34 @@
 //! Policy evaluation on a task: E episodes played in lockstep, one batched forward pass per step for all
 //! episodes still running, so evaluating is not the slow part. Episodes are cut at a cap (the paper's 300
 //! steps on MinAtar). Each episode's environment is reset with its own seed, so an evaluation is fixed
-//! by its seed whatever the policy.
+//! by its seed whatever the policy. [`evaluate_checkpoints`] plays a task's checkpoints on every task of the
+//! sequence and writes their `evals` part (the loop after each task, `fame integrate` for new meta learners).
+
+use std::collections::BTreeMap;
 
 use fame_envs::{Env, Space};
-use fame_storage::{EvalMode, EvalRow, Learner, TaskEntry};
+
+use fame_storage::{EvalMode, EvalRow, Learner, Manifest, RunDir, Spaces, Table, TableWriter, TaskEntry, WriterOptions};
+use fame_trainers::rng::Rng;
+use fame_trainers::Policy;
 
 pub use crate::policy::{ActionBatch, BatchPolicy, Greedy};
 use crate::config::EvalConfig;
 use crate::policy::ObsBuf;
 use crate::{PipelineError, Result};
+
+/// The seed of the evaluation episodes on task j (the same for every checkpoint, so they compare on the
+/// same starts; episode i adds i).
+pub fn eval_seed(run_seed: u64, j: u16) -> u64 {
+    reset_seed(Rng::new(run_seed ^ 0xE7A1_5EED_0000_0000 ^ j as u64).next_u64())
+}
+
+/// An environment reset seed from a mixed 64-bit value: its top 31 bits, since some environments take
+/// only 32-bit seeds (Meta-World seeds numpy's legacy generator, ALE an int), with room to add episode
+/// numbers.
+pub fn reset_seed(mixed: u64) -> u64 {
+    mixed >> 33
+}
 
 /// How an evaluation with these settings chose its actions.
 pub fn eval_mode(e: &EvalConfig) -> EvalMode {
@@ -208,4 +227,69 @@ impl EvalRecord {
         let role = Learner::ALL.iter().position(|l| *l == self.checkpoint_role).unwrap_or(usize::MAX);
         (role, self.checkpoint_task_position, self.eval_task_position, self.episode)
     }
+}
+
+/// A checkpoint to evaluate: its role and policy, and (MultiHead) the policy of each task index it has a
+/// head for, which plays that task instead.
+pub(crate) struct Evaluated {
+    pub role: Learner,
+    pub policy: Box<dyn Policy>,
+    pub by_task: BTreeMap<u16, Box<dyn Policy>>,
+}
+
+impl Evaluated {
+    pub(crate) fn new(role: Learner, policy: Box<dyn Policy>) -> Self {
+        Evaluated { role, policy, by_task: Default::default() }
+    }
+
+    fn for_task(&self, task_index: u16) -> &dyn Policy {
+        self.by_task.get(&task_index).unwrap_or(&self.policy).as_ref()
+    }
+}
+
+/// Threads of the in-loop evaluation.
+const EVAL_WORKERS: usize = 2;
+
+/// Evaluates the given checkpoints of task k on every task of the sequence, writing the `evals` rows (one
+/// part for task k). Returns (role, eval task, mean return).
+pub(crate) fn evaluate_checkpoints(
+    run: &RunDir,
+    manifest: &Manifest,
+    spaces: &Spaces,
+    k: u16,
+    learners: &[Evaluated],
+    e: &crate::config::EvalConfig,
+    run_seed: u64,
+) -> Result<Vec<(Learner, u16, f64)>> {
+    // Every (checkpoint, task) pair is independent: two workers (this project's machines have 2 cores,
+    // candle runs single-threaded), results written in a fixed order.
+    let jobs: Vec<(Learner, &dyn Policy, &TaskEntry)> =
+        learners.iter().flat_map(|l| manifest.sequence.iter().map(move |t| (l.role, l.for_task(t.task_index), t))).collect();
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let results: Vec<std::sync::Mutex<Option<Result<Vec<crate::evaluate::EpisodeResult>>>>> =
+        jobs.iter().map(|_| std::sync::Mutex::new(None)).collect();
+    std::thread::scope(|scope| {
+        for _ in 0..EVAL_WORKERS.min(jobs.len()) {
+            scope.spawn(|| loop {
+                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let Some((_, policy, task)) = jobs.get(i) else { break };
+                let r = evaluate(&task.name, &mut Greedy(*policy), e.episodes, e, eval_seed(run_seed, task.position));
+                *results[i].lock().unwrap() = Some(r);
+            });
+        }
+    });
+    let mut writer = TableWriter::create(run.table_dir(Table::Evals), Table::Evals, spaces, WriterOptions::default())?;
+    let mut out = Vec::new();
+    let mode = eval_mode(e);
+    for ((role, _, task), slot) in jobs.iter().zip(results) {
+        let results = slot.into_inner().unwrap().expect("every job ran")?;
+        let seed = eval_seed(run_seed, task.position);
+        for r in EvalRecord::episodes(*role, k, task, mode, seed, &results) {
+            writer.push(&r.row())?;
+        }
+        let mean = results.iter().map(|r| r.episode_return).sum::<f64>() / results.len() as f64;
+        out.push((*role, task.position, mean));
+    }
+    writer.finish()?;
+    Ok(out)
 }

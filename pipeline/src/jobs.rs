@@ -12,7 +12,7 @@ use fame_storage::{Learner, Manifest, RunDir, Table};
 use crate::checkpoints::require_policy;
 use crate::config::{MetaActions, RunConfig};
 use crate::continual::eval_means;
-use crate::task::{evaluate_checkpoints, Evaluated};
+use crate::evaluate::{evaluate_checkpoints, Evaluated};
 use crate::curate::{curate_task, CapacityPolicy, CurateOptions, CurateReport};
 use crate::integrate::{integrate_task, write_json};
 use crate::target::Target;

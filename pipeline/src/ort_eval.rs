@@ -15,7 +15,7 @@ use fame_storage::{BatchRows, Checkpoint, Checkpoints, EvalRow, Learner, Manifes
 use fame_trainers::export::{GREEDY_ACTION, PPO_LOGITS, SAC_ACTION};
 
 use crate::config::RunConfig;
-use crate::task::eval_seed;
+use crate::evaluate::eval_seed;
 pub use crate::evaluate::EvalRecord;
 use crate::evaluate::{eval_mode, evaluate, ActionBatch, BatchPolicy};
 use crate::export::{card_role, export_checkpoint, export_missing, head_model_path, model_path, run_manifest, run_method};

@@ -24,14 +24,15 @@ use std::collections::{BTreeMap, VecDeque};
 use std::time::Instant;
 
 use fame_envs::{ActionBatch, Env, ObsBuf, ObsRef};
-use fame_storage::{EpisodeRow, Learner, Manifest, Phase, RunDir, Spaces, StepRow, Table, TableWriter, TaskEntry, Value, WriterOptions};
+use fame_storage::Learner as Role;
+use fame_storage::{EpisodeRow, Manifest, Phase, RunDir, Spaces, StepRow, Table, TableWriter, TaskEntry, Value, WriterOptions};
 use fame_trainers::rng::Rng;
 use fame_trainers::warmup::Decision;
-use fame_trainers::{LearnerSettings, Policy, Transitions};
+use fame_trainers::{Learner, LearnerSettings, Policy, Transitions};
 
 use crate::checkpoints::{require_params, require_policy, save};
 use crate::config::RunConfig;
-use crate::evaluate::{eval_mode, evaluate, sample_rows, EvalRecord};
+use crate::evaluate::{evaluate_checkpoints, reset_seed, sample_rows, Evaluated};
 use crate::integrate::IntegrationRecord;
 use crate::policy::Greedy;
 use crate::progress::Progress;
@@ -59,9 +60,9 @@ pub(crate) trait ContinualMethod: Sync {
     fn start_task(&self, task: &mut TaskRun<'_>) -> Result<Option<Decision>>;
 
     /// Stores the trained learner as the fast checkpoint of the task.
-    fn save(&self, ctx: &TaskContext<'_>, learner: &dyn fame_trainers::Learner) -> Result<()> {
+    fn save(&self, ctx: &TaskContext<'_>, learner: &dyn Learner) -> Result<()> {
         let (spec, params) = learner.checkpoint().map_err(PipelineError::Learner)?;
-        save(ctx.run, ctx.manifest, Learner::Fast, ctx.k, &spec, &params)
+        save(ctx.run, ctx.manifest, Role::Fast, ctx.k, &spec, &params)
     }
 
     /// After the fast checkpoint is stored (FAME: curation and integration of the meta learner).
@@ -107,7 +108,7 @@ impl TaskContext<'_> {
     }
 
     /// Checks that a stored policy has the learner's network (a run's checkpoints all share one).
-    pub fn check_fits(&self, learner: &dyn fame_trainers::Learner, policy: &dyn Policy, what: &str) -> Result<()> {
+    pub fn check_fits(&self, learner: &dyn Learner, policy: &dyn Policy, what: &str) -> Result<()> {
         if policy.spec() == learner.policy_spec() {
             return Ok(());
         }
@@ -125,19 +126,6 @@ pub(crate) fn task_seed(run_seed: u64, k: u16) -> u64 {
     Rng::new(run_seed.wrapping_mul(0x9E37_79B9).wrapping_add(k as u64 + 1)).next_u64()
 }
 
-/// The seed of the evaluation episodes on task j (the same for every checkpoint, so they compare on the
-/// same starts; episode i adds i).
-pub(crate) fn eval_seed(run_seed: u64, j: u16) -> u64 {
-    reset_seed(Rng::new(run_seed ^ 0xE7A1_5EED_0000_0000 ^ j as u64).next_u64())
-}
-
-/// An environment reset seed from a mixed 64-bit value: its top 31 bits, since some environments take
-/// only 32-bit seeds (Meta-World seeds numpy's legacy generator, ALE an int), with room to add episode
-/// numbers.
-pub(crate) fn reset_seed(mixed: u64) -> u64 {
-    mixed >> 33
-}
-
 /// Runs task k from its start; returns the environment steps taken.
 pub(crate) fn run_task(ctx: &TaskContext<'_>, progress: &mut Progress) -> Result<u64> {
     let mut task = TaskRun::new(ctx)?;
@@ -147,18 +135,18 @@ pub(crate) fn run_task(ctx: &TaskContext<'_>, progress: &mut Progress) -> Result
     ctx.method.save(ctx, learner.as_ref())?;
     let integration = ctx.method.end_task(ctx)?;
 
-    let mut roles = vec![Learner::Fast];
+    let mut roles = vec![Role::Fast];
     if ctx.method.has_meta() {
-        roles.push(Learner::Meta);
+        roles.push(Role::Meta);
     }
     let mut learners = Vec::new();
     for role in roles {
         let policy = require_policy(ctx.run, role, ctx.k)?;
-        let by_task = if role == Learner::Fast { ctx.method.policies_by_task(ctx.run, ctx.k, policy.as_ref())? } else { Default::default() };
+        let by_task = if role == Role::Fast { ctx.method.policies_by_task(ctx.run, ctx.k, policy.as_ref())? } else { Default::default() };
         learners.push(Evaluated { role, policy, by_task });
     }
     let scores = evaluate_checkpoints(ctx.run, ctx.manifest, ctx.spaces, ctx.k, &learners, &ctx.cfg.eval, ctx.cfg.seed)?;
-    let own = |role: Learner| scores.iter().find(|s| s.0 == role && s.1 == ctx.k).map(|s| s.2);
+    let own = |role: Role| scores.iter().find(|s| s.0 == role && s.1 == ctx.k).map(|s| s.2);
     let chose = decision.as_ref().map_or(String::new(), |d| format!(", warm-up {} ({})", d.choice.as_str(), d.reason));
     let integrated = integration.map_or(String::new(), |r| format!(", meta loss {:.3} -> {:.3}", r.report.loss_before, r.report.loss_after));
     let run_total: u64 = ctx.manifest.sequence.iter().map(|t| t.steps).sum();
@@ -167,8 +155,8 @@ pub(crate) fn run_task(ctx: &TaskContext<'_>, progress: &mut Progress) -> Result
         "{label}: {} steps{detail} ({:.0}% of the run){chose}{integrated}; eval on own task: fast {}{}",
         ctx.entry().steps,
         100.0 * run_done as f64 / run_total as f64,
-        fmt(own(Learner::Fast)),
-        if ctx.method.has_meta() { format!(", meta {}", fmt(own(Learner::Meta))) } else { String::new() }
+        fmt(own(Role::Fast)),
+        if ctx.method.has_meta() { format!(", meta {}", fmt(own(Role::Meta))) } else { String::new() }
     ));
     Ok(ctx.entry().steps)
 }
@@ -181,7 +169,7 @@ pub(crate) fn fmt(v: Option<f64>) -> String {
 pub(crate) struct TaskRun<'a> {
     pub ctx: &'a TaskContext<'a>,
     pub envs: Vec<Box<dyn Env>>,
-    pub learner: Box<dyn fame_trainers::Learner>,
+    pub learner: Box<dyn Learner>,
     /// The fast learner of the previous task (k > 0), checked against the learner.
     pub previous_fast: Option<Box<dyn Policy>>,
     rec: Recorder<'a>,
@@ -200,7 +188,7 @@ impl<'a> TaskRun<'a> {
             envs.push(fame_envs::make(&entry.name)?);
         }
         let previous_fast = if ctx.k > 0 {
-            let p = require_policy(ctx.run, Learner::Fast, ctx.k - 1)?;
+            let p = require_policy(ctx.run, Role::Fast, ctx.k - 1)?;
             ctx.check_fits(learner.as_ref(), p.as_ref(), &format!("task {}: the fast checkpoint of task {}", ctx.k, ctx.k - 1))?;
             Some(p)
         } else {
@@ -236,7 +224,7 @@ impl<'a> TaskRun<'a> {
     /// Continues from the fast checkpoint of the previous task (Finetune, LargeBuffer, FAME when fast wins).
     pub fn continue_previous(&mut self) -> Result<()> {
         let k = self.ctx.k;
-        let params = require_params(self.ctx.run, Learner::Fast, k - 1)?;
+        let params = require_params(self.ctx.run, Role::Fast, k - 1)?;
         self.learner.continue_from(&params).map_err(|e| PipelineError::Invalid(format!("task {k}: the fast checkpoint of task {}: {e}", k - 1)))
     }
 
@@ -244,7 +232,7 @@ impl<'a> TaskRun<'a> {
     /// environment count), greedily or (`warmup.sample`) sampling its policy, from reset seeds `seed + e`;
     /// the learner keeps the transitions if it learns off-policy. Returns the returns of its episodes that
     /// ended on their own or at the cap.
-    pub fn play_candidate(&mut self, policy: &dyn Policy, role: Learner, seed: u64) -> Result<Vec<f64>> {
+    pub fn play_candidate(&mut self, policy: &dyn Policy, role: Role, seed: u64) -> Result<Vec<f64>> {
         let w = &self.ctx.cfg.warmup;
         let n = self.envs.len();
         self.rec.begin(&mut self.envs, seed)?;
@@ -269,7 +257,7 @@ impl<'a> TaskRun<'a> {
 
     /// Trains for the rest of the task's budget; returns the detail of the task's closing line and the
     /// trained learner.
-    fn train(mut self, progress: &mut Progress) -> Result<(String, Box<dyn fame_trainers::Learner>)> {
+    fn train(mut self, progress: &mut Progress) -> Result<(String, Box<dyn Learner>)> {
         let ctx = self.ctx;
         let n = self.envs.len();
         let train_steps = ctx.entry().steps - self.rec.task_step;
@@ -282,7 +270,7 @@ impl<'a> TaskRun<'a> {
         let timer = Instant::now();
         for t in 0..vector_steps {
             let actions = self.learner.act(self.rec.obs.as_ref(), n).map_err(PipelineError::Learner)?;
-            self.rec.step(&mut self.envs, &actions, Phase::Train, Learner::Fast, None, t + 1 == vector_steps)?;
+            self.rec.step(&mut self.envs, &actions, Phase::Train, Role::Fast, None, t + 1 == vector_steps)?;
             let step = self.rec.transitions(&actions);
             self.learner.observe(&step, self.rec.obs.as_ref(), &self.rec.starts).map_err(PipelineError::Learner)?;
             let done = (t + 1) * n as u64;
@@ -380,7 +368,7 @@ impl Recorder<'_> {
     /// that end, by the environment, by `cap`, or at the block's `last` step). Afterwards `acted` holds the
     /// observations acted on, `next` the true next ones and `obs` the current ones (an ended episode's
     /// environment already reset, unless `last`).
-    fn step(&mut self, envs: &mut [Box<dyn Env>], actions: &ActionBatch, phase: Phase, learner: Learner, cap: Option<u32>, last: bool) -> Result<()> {
+    fn step(&mut self, envs: &mut [Box<dyn Env>], actions: &ActionBatch, phase: Phase, learner: Role, cap: Option<u32>, last: bool) -> Result<()> {
         let n = envs.len();
         std::mem::swap(&mut self.obs, &mut self.acted);
         self.next.clear();
@@ -481,69 +469,4 @@ fn stored_action(a: fame_envs::ActionRef<'_>) -> fame_storage::Action<'_> {
         fame_envs::ActionRef::Discrete(a) => fame_storage::Action::Discrete(a),
         fame_envs::ActionRef::Continuous(v) => fame_storage::Action::Continuous(v),
     }
-}
-
-/// A checkpoint to evaluate: its role and policy, and (MultiHead) the policy of each task index it has a
-/// head for, which plays that task instead.
-pub(crate) struct Evaluated {
-    pub role: Learner,
-    pub policy: Box<dyn Policy>,
-    pub by_task: BTreeMap<u16, Box<dyn Policy>>,
-}
-
-impl Evaluated {
-    pub(crate) fn new(role: Learner, policy: Box<dyn Policy>) -> Self {
-        Evaluated { role, policy, by_task: Default::default() }
-    }
-
-    fn for_task(&self, task_index: u16) -> &dyn Policy {
-        self.by_task.get(&task_index).unwrap_or(&self.policy).as_ref()
-    }
-}
-
-/// Threads of the in-loop evaluation.
-const EVAL_WORKERS: usize = 2;
-
-/// Evaluates the given checkpoints of task k on every task of the sequence, writing the `evals` rows (one
-/// part for task k). Returns (role, eval task, mean return).
-pub(crate) fn evaluate_checkpoints(
-    run: &RunDir,
-    manifest: &Manifest,
-    spaces: &Spaces,
-    k: u16,
-    learners: &[Evaluated],
-    e: &crate::config::EvalConfig,
-    run_seed: u64,
-) -> Result<Vec<(Learner, u16, f64)>> {
-    // Every (checkpoint, task) pair is independent: two workers (this project's machines have 2 cores,
-    // candle runs single-threaded), results written in a fixed order.
-    let jobs: Vec<(Learner, &dyn Policy, &TaskEntry)> =
-        learners.iter().flat_map(|l| manifest.sequence.iter().map(move |t| (l.role, l.for_task(t.task_index), t))).collect();
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let results: Vec<std::sync::Mutex<Option<Result<Vec<crate::evaluate::EpisodeResult>>>>> =
-        jobs.iter().map(|_| std::sync::Mutex::new(None)).collect();
-    std::thread::scope(|scope| {
-        for _ in 0..EVAL_WORKERS.min(jobs.len()) {
-            scope.spawn(|| loop {
-                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                let Some((_, policy, task)) = jobs.get(i) else { break };
-                let r = evaluate(&task.name, &mut Greedy(*policy), e.episodes, e, eval_seed(run_seed, task.position));
-                *results[i].lock().unwrap() = Some(r);
-            });
-        }
-    });
-    let mut writer = TableWriter::create(run.table_dir(Table::Evals), Table::Evals, spaces, WriterOptions::default())?;
-    let mut out = Vec::new();
-    let mode = eval_mode(e);
-    for ((role, _, task), slot) in jobs.iter().zip(results) {
-        let results = slot.into_inner().unwrap().expect("every job ran")?;
-        let seed = eval_seed(run_seed, task.position);
-        for r in EvalRecord::episodes(*role, k, task, mode, seed, &results) {
-            writer.push(&r.row())?;
-        }
-        let mean = results.iter().map(|r| r.episode_return).sum::<f64>() / results.len() as f64;
-        out.push((*role, task.position, mean));
-    }
-    writer.finish()?;
-    Ok(out)
 }

@@ -16,7 +16,8 @@ use crate::checkpoints::load_policy;
 use crate::config::RunConfig;
 use crate::curate::{curate_task, CurateOptions};
 use crate::integrate::{integrate_task, write_json, IntegrationRecord};
-use crate::task::{reset_seed, ContinualMethod, TaskContext, TaskRun};
+use crate::evaluate::reset_seed;
+use crate::task::{ContinualMethod, TaskContext, TaskRun};
 use crate::{PipelineError, Result};
 
 pub(crate) struct Fame;

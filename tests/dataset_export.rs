@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{fame, text, TINY_TWO_TASKS};
+use common::{fame, python, text, tiny_run};
 
 /// Loads the export at `dir` with Hugging Face `datasets` (offline, a cache of its own) and compares every
 /// column of every split of both tables with the run's own Parquet parts read by pyarrow (byte observations
@@ -33,10 +33,6 @@ for table in ["steps", "episodes"]:
 print("checked", " ".join(checked))
 "#;
 
-fn python() -> String {
-    std::env::var("FAME_PYTHON").unwrap_or_else(|_| concat!(env!("CARGO_MANIFEST_DIR"), "/.venv/bin/python").into())
-}
-
 fn check(run: &std::path::Path, out: &std::path::Path, phase: &str, cache: &std::path::Path) -> String {
     let r = std::process::Command::new(python())
         .args(["-c", CHECK, run.to_str().unwrap(), out.to_str().unwrap(), phase])
@@ -52,11 +48,7 @@ fn check(run: &std::path::Path, out: &std::path::Path, phase: &str, cache: &std:
 #[test]
 fn a_run_exports_as_a_hugging_face_dataset_with_every_value() {
     let dir = tempfile::tempdir().unwrap();
-    let config = dir.path().join("tiny.toml");
-    std::fs::write(&config, TINY_TWO_TASKS).unwrap();
-    let run = dir.path().join("run");
-    let r = fame(&["run", config.to_str().unwrap(), "--out", run.to_str().unwrap()]);
-    assert!(r.status.success(), "{}", text(&r));
+    let run = tiny_run(dir.path());
     let cache = dir.path().join("hf-cache");
     let s = |p: &std::path::Path| p.to_str().unwrap().to_string();
 
@@ -132,11 +124,7 @@ print("minari episodes", d.total_episodes, "steps", d.total_steps)
 #[test]
 fn a_run_exports_as_a_minari_dataset_that_minari_loads() {
     let dir = tempfile::tempdir().unwrap();
-    let config = dir.path().join("tiny.toml");
-    std::fs::write(&config, TINY_TWO_TASKS).unwrap();
-    let run = dir.path().join("run");
-    let r = fame(&["run", config.to_str().unwrap(), "--out", run.to_str().unwrap()]);
-    assert!(r.status.success(), "{}", text(&r));
+    let run = tiny_run(dir.path());
     let root = dir.path().join("minari");
     let r = fame(&["dataset", "export", run.to_str().unwrap(), "--format", "minari", "--out", root.to_str().unwrap()]);
     assert!(r.status.success() && text(&r).contains("fame/run-v0: episodes"), "{}", text(&r));
@@ -156,11 +144,7 @@ fn a_run_exports_as_a_minari_dataset_that_minari_loads() {
 #[test]
 fn checkpoints_travel_with_a_model_card() {
     let dir = tempfile::tempdir().unwrap();
-    let config = dir.path().join("tiny.toml");
-    std::fs::write(&config, TINY_TWO_TASKS).unwrap();
-    let run = dir.path().join("run");
-    let r = fame(&["run", config.to_str().unwrap(), "--out", run.to_str().unwrap()]);
-    assert!(r.status.success(), "{}", text(&r));
+    let run = tiny_run(dir.path());
     let r = fame(&["export", run.to_str().unwrap(), "--card"]);
     assert!(r.status.success() && text(&r).contains("model card"), "{}", text(&r));
     let card = std::fs::read_to_string(run.join("checkpoints/README.md")).unwrap();

@@ -139,7 +139,7 @@ fn ppo_cartpole_writes_a_complete_run() {
 
     // Python: `fame.open_run` reads the run (where the package is installed: scripts/test.sh installs it
     // after the cargo tests, so a fresh machine's first run checks it only with polars).
-    let python = std::env::var("FAME_PYTHON").unwrap_or_else(|_| concat!(env!("CARGO_MANIFEST_DIR"), "/.venv/bin/python").into());
+    let python = common::python();
     let has_fame = std::process::Command::new(&python).args(["-c", "import fame"]).output().is_ok_and(|o| o.status.success());
     let script = if has_fame {
         "import sys, fame\nr = fame.open_run(sys.argv[1])\nsteps, eps = r.steps().collect(), r.episodes().collect()\n\

@@ -64,7 +64,6 @@ pub fn export_hf(run: &RunDir, out: &Path, opts: &ExportOptions) -> Result<Datas
     let output = OutputDir::claim(out, "dataset export", &[], true)?;
     let staged = output.staged().to_path_buf();
     let mut rows: BTreeMap<String, BTreeMap<String, u64>> = BTreeMap::new();
-    let mut files = Vec::new();
     for table in TABLES {
         for part in fame_storage::parts(run, table)? {
             let k = part.partition.ok_or_else(|| PipelineError::Invalid(format!("{}: a part outside a task partition", part.path.display())))?;
@@ -77,13 +76,11 @@ pub fn export_hf(run: &RunDir, out: &Path, opts: &ExportOptions) -> Result<Datas
             let dest = dir.join(part.path.file_name().expect("a part file"));
             let copy = fame_storage::writer::CopyOptions { phase: opts.phase, bytes_as_lists: true };
             let n = fame_storage::writer::copy_part(&part.path, table, &dest, copy)?;
-            if n == 0 {
-                // No rows of this part kept: no file, and no empty split directory.
-                let _ = std::fs::remove_dir(&dir);
-            }
             if n > 0 {
                 *rows.entry(table.name().into()).or_default().entry(split).or_default() += n;
-                files.push(dest);
+            } else {
+                // No rows of this part kept: no file, and no empty split directory (removed only if empty).
+                let _ = std::fs::remove_dir(&dir);
             }
         }
     }
@@ -93,9 +90,9 @@ pub fn export_hf(run: &RunDir, out: &Path, opts: &ExportOptions) -> Result<Datas
     let card = dataset_card(&manifest, &rows, opts);
     let readme = staged.join("README.md");
     fame_storage::atomic::write_file(&readme, card.as_bytes())?;
-    let bytes = files.iter().chain([&readme]).map(|f| f.metadata().map(|m| m.len()).unwrap_or(0)).sum();
+    let (files, bytes) = files_and_bytes(&staged)?;
     let dir = output.commit()?;
-    Ok(DatasetSummary { out: dir, rows, files: files.len() + 1, bytes, seconds: timer.elapsed().as_secs_f64() })
+    Ok(DatasetSummary { out: dir, rows, files, bytes, seconds: timer.elapsed().as_secs_f64() })
 }
 
 /// The Minari dataset id of a run: `fame/<run id>-v0`, the run id in the letters Minari's ids take.
@@ -145,7 +142,7 @@ pub fn export_minari(run: &RunDir, out: &Path, dataset_id: Option<&str>, data_fo
     if written.episodes == 0 {
         return Err(PipelineError::Invalid(format!("{}: no episodes to export with these --tasks and --phase", run.root().display())));
     }
-    let (files, bytes) = files_and_bytes(&staged);
+    let (files, bytes) = files_and_bytes(&staged)?;
     let dir = output.commit()?;
     let rows = BTreeMap::from([(id.clone(), BTreeMap::from([("episodes".to_string(), written.episodes), ("steps".to_string(), written.steps)]))]);
     Ok(DatasetSummary { out: dir, rows, files, bytes, seconds: timer.elapsed().as_secs_f64() })
@@ -154,23 +151,11 @@ pub fn export_minari(run: &RunDir, out: &Path, dataset_id: Option<&str>, data_fo
 /// The script that writes a Minari dataset (run with the project's Python).
 const MINARI_EXPORT: &str = include_str!("minari_export.py");
 
-/// The files below `dir` and their bytes.
-fn files_and_bytes(dir: &Path) -> (usize, u64) {
-    let mut stack = vec![dir.to_path_buf()];
-    let (mut files, mut bytes) = (0, 0);
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
-            match e.file_type() {
-                Ok(t) if t.is_dir() => stack.push(e.path()),
-                Ok(_) => {
-                    files += 1;
-                    bytes += e.metadata().map(|m| m.len()).unwrap_or(0);
-                }
-                Err(_) => {}
-            }
-        }
-    }
-    (files, bytes)
+/// The files below `dir` (a staged export) and their bytes.
+fn files_and_bytes(dir: &Path) -> Result<(usize, u64)> {
+    let files = fame_storage::guard::files_below(dir)?;
+    let bytes = files.iter().map(|f| dir.join(f).metadata().map(|m| m.len()).unwrap_or(0)).sum();
+    Ok((files.len(), bytes))
 }
 
 /// An export goes outside the run, and names tasks the run has.

@@ -160,8 +160,8 @@ fn check_new_run(run: &RunDir, resume_hint: &str) -> Result<()> {
     })
 }
 
-/// Every file below `dir`, as paths relative to it, sorted.
-fn files_below(dir: &Path) -> Result<BTreeSet<String>> {
+/// Every file below `dir`, as paths relative to it, sorted; a symbolic link below it is an error.
+pub fn files_below(dir: &Path) -> Result<BTreeSet<String>> {
     let mut out = BTreeSet::new();
     let mut stack = vec![dir.to_path_buf()];
     while let Some(d) = stack.pop() {

@@ -15,6 +15,21 @@ pub fn json(path: std::path::PathBuf) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))).unwrap()
 }
 
+/// The project's Python (`$FAME_PYTHON`, else the repository's `.venv`), for checks with outside readers.
+pub fn python() -> String {
+    std::env::var("FAME_PYTHON").unwrap_or_else(|_| concat!(env!("CARGO_MANIFEST_DIR"), "/.venv/bin/python").into())
+}
+
+/// `fame run` of [`TINY_TWO_TASKS`] into `dir/run`; returns the run.
+pub fn tiny_run(dir: &std::path::Path) -> std::path::PathBuf {
+    let config = dir.join("tiny.toml");
+    std::fs::write(&config, TINY_TWO_TASKS).unwrap();
+    let run = dir.join("run");
+    let r = fame(&["run", config.to_str().unwrap(), "--out", run.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    run
+}
+
 /// Stdout and stderr together.
 pub fn text(out: &Output) -> String {
     format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr))

@@ -19,6 +19,9 @@
 //! batch of states `s` is `TD + lambda * mean_s KL(pi_meta(.|s) || softmax(Q(s, .) / tau))`, with
 //! `pi_meta = softmax(Q_meta / tau)` of a fixed teacher network, until a given environment step.
 //!
+//! With a prior network set ([`Dqn::set_prior`], PT-DQN's permanent network), every `Q` above is `prior +
+//! online` and every `Q_target` is `prior + target`; only the online network learns.
+//!
 //! Gradient steps run through the network's forward and backward passes written out ([`crate::qnet_grad`]);
 //! [`Dqn::loss_on`] computes the same loss with candle's tensor ops, the reference the tests hold them to.
 
@@ -39,6 +42,25 @@ pub enum NetPreset {
     Paper,
     /// Conv 3x3 16 channels, 128 hidden ([`QNetConfig::minatar`]).
     MinAtar,
+    /// Conv 3x3 `conv_channels`, `hidden` units (PT-DQN's half-size networks).
+    Sized { conv_channels: usize, hidden: usize },
+}
+
+impl NetPreset {
+    /// The network of this preset for `(h, w, c)` byte observations and `actions` actions.
+    pub fn qnet(&self, h: usize, w: usize, c: usize, actions: usize) -> QNetConfig {
+        match *self {
+            NetPreset::Paper => QNetConfig::paper(h, w, c, actions),
+            NetPreset::MinAtar => QNetConfig::minatar(h, w, c, actions),
+            NetPreset::Sized { conv_channels, hidden } => QNetConfig { conv_channels, hidden, ..QNetConfig::paper(h, w, c, actions) },
+        }
+    }
+
+    /// The preset's network with half its convolution channels and hidden units.
+    pub fn halved(&self) -> NetPreset {
+        let full = self.qnet(10, 10, 1, 1);
+        NetPreset::Sized { conv_channels: (full.conv_channels / 2).max(1), hidden: (full.hidden / 2).max(1) }
+    }
 }
 
 /// Exploration rate as a function of the environment steps taken so far.
@@ -271,6 +293,32 @@ pub struct BcRegulariser {
     pub until_env_step: u64,
 }
 
+/// A fixed network whose Q-values are added to the online and the target network's: the learner then
+/// trains a correction `Q = prior + online` (PT-DQN's transient network over its permanent one,
+/// [`crate::ptdqn`]). The prior gets no gradient; its owner changes it between updates.
+struct Prior {
+    net: QNet,
+    act: Activations,
+    next_act: Activations,
+    // prior + online on the states, prior + target on the next states: (n, A) each.
+    q: Vec<f32>,
+    next_q: Vec<f32>,
+}
+
+impl Prior {
+    fn new(net: QNet, capacity: usize) -> Self {
+        let cfg = *net.config();
+        Prior { act: Activations::new(&cfg, capacity), next_act: Activations::new(&cfg, capacity), q: vec![0.0; capacity * cfg.actions], next_q: vec![0.0; capacity * cfg.actions], net }
+    }
+}
+
+/// `a + b` elementwise into `out` (resized to their length), returned.
+fn sum_into<'a>(a: &[f32], b: &[f32], out: &'a mut Vec<f32>) -> &'a [f32] {
+    out.clear();
+    out.extend(a.iter().zip(b).map(|(x, y)| x + y));
+    out
+}
+
 /// A DQN learner: online and target networks, Adam, replay buffer, exploration.
 pub struct Dqn {
     cfg: DqnConfig,
@@ -284,6 +332,7 @@ pub struct Dqn {
     env_steps: u64,
     updates: u64,
     bc: Option<BcRegulariser>,
+    prior: Option<Prior>,
     // Scratch, sized at construction (no allocation per step on the Rust side; candle allocates its
     // tensors).
     idx: Vec<usize>,
@@ -314,10 +363,7 @@ impl Dqn {
         crate::init_threads();
         assert!(cfg.batch_size > 0 && cfg.update_every > 0 && cfg.target_update_every > 0, "DqnConfig: zero batch, update_every or target_update_every");
         let [h, w, c] = obs_shape;
-        let net_cfg = match cfg.net {
-            NetPreset::Paper => QNetConfig::paper(h, w, c, actions),
-            NetPreset::MinAtar => QNetConfig::minatar(h, w, c, actions),
-        };
+        let net_cfg = cfg.net.qnet(h, w, c, actions);
         let device = Device::Cpu;
         let mut seeds = Rng::new(seed);
         let mut init_rng = Rng::new(seeds.next_u64());
@@ -360,6 +406,7 @@ impl Dqn {
             env_steps: 0,
             updates: 0,
             bc: None,
+            prior: None,
         })
     }
 
@@ -432,7 +479,11 @@ impl Dqn {
     fn q1(&mut self, obs: &[u8]) -> Result<()> {
         im2col_hwc(&self.net_cfg, obs, 1, &mut self.patch1);
         let t = self.patches_tensor(&self.patch1, 1)?;
-        let v: Vec<f32> = self.online.forward_patches(&t)?.flatten_all()?.to_vec1()?;
+        let mut q = self.online.forward_patches(&t)?;
+        if let Some(prior) = &self.prior {
+            q = (q + prior.net.forward_patches(&t)?)?;
+        }
+        let v: Vec<f32> = q.flatten_all()?.to_vec1()?;
         self.q1.copy_from_slice(&v);
         Ok(())
     }
@@ -522,21 +573,38 @@ impl Dqn {
         let teacher = bc.map(|bc| ParamsRead::of(&bc.teacher));
         let (target_params, params) = (target.params()?, online.params()?);
         let teacher_params = teacher.as_ref().map(ParamsRead::params).transpose()?;
+        let (prior_read, mut prior_act, mut prior_next_act, mut prior_sums) = match self.prior.as_mut() {
+            Some(Prior { net, act, next_act, q, next_q }) => (Some(ParamsRead::of(net)), Some(act), Some(next_act), Some((q, next_q))),
+            None => (None, None, None, None),
+        };
+        let prior_params = prior_read.as_ref().map(ParamsRead::params).transpose()?;
         let (target_act, online_act, teacher_act) = (&mut self.target_act, &mut self.online_act, &mut self.teacher_act);
-        // The target network's pass on the next states beside the online (and teacher) passes on the states.
+        // The target network's pass on the next states beside the online (and teacher) passes on the states;
+        // a prior's passes on each side.
         crate::linalg::join(
             self.update_threads > 1,
-            || qnet_grad::forward(&cfg, &target_params, next_patches, n, target_act),
+            || {
+                qnet_grad::forward(&cfg, &target_params, next_patches, n, target_act);
+                if let (Some(pp), Some(act)) = (&prior_params, prior_next_act.as_deref_mut()) {
+                    qnet_grad::forward(&cfg, pp, next_patches, n, act);
+                }
+            },
             || {
                 qnet_grad::forward(&cfg, &params, patches, n, online_act);
                 if let Some(tp) = &teacher_params {
                     qnet_grad::forward(&cfg, tp, patches, n, teacher_act);
                 }
+                if let (Some(pp), Some(act)) = (&prior_params, prior_act.as_deref_mut()) {
+                    qnet_grad::forward(&cfg, pp, patches, n, act);
+                }
             },
         );
-        let next_q = self.target_act.q(&cfg, n);
+        let (mut next_q, mut q) = (self.target_act.q(&cfg, n), self.online_act.q(&cfg, n));
+        if let (Some(act), Some(next_act), Some((sum, next_sum))) = (prior_act, prior_next_act, prior_sums.take()) {
+            next_q = sum_into(next_q, next_act.q(&cfg, n), next_sum);
+            q = sum_into(q, act.q(&cfg, n), sum);
+        }
         td_targets(&self.rewards_b[..n], &self.term_b[..n], next_q, a, self.cfg.gamma, &mut self.targets_b[..n]);
-        let q = self.online_act.q(&cfg, n);
         let d_q = &mut self.d_q[..n * a];
         let mut loss = td_loss_and_grad(self.cfg.loss, q, &self.actions_b[..n], &self.targets_b[..n], d_q);
         if let Some(&BcRegulariser { lambda, tau, .. }) = bc {
@@ -555,19 +623,22 @@ impl Dqn {
         im2col_hwc(&self.net_cfg, &self.obs_b[..n * ol], n, &mut self.patches[..n * pl]);
         im2col_hwc(&self.net_cfg, &self.next_b[..n * ol], n, &mut self.next_patches[..n * pl]);
         // Targets from the target network, without gradient.
-        let next_q: Vec<f32> = self
-            .target
-            .forward_patches(&self.patches_tensor(&self.next_patches[..n * pl], n)?)?
-            .detach()
-            .flatten_all()?
-            .to_vec1()?;
+        let next_patches = self.patches_tensor(&self.next_patches[..n * pl], n)?;
+        let mut next_q = self.target.forward_patches(&next_patches)?.detach();
+        if let Some(prior) = &self.prior {
+            next_q = (next_q + prior.net.forward_patches(&next_patches)?.detach())?;
+        }
+        let next_q: Vec<f32> = next_q.flatten_all()?.to_vec1()?;
         td_targets(&self.rewards_b[..n], &self.term_b[..n], &next_q, a, self.cfg.gamma, &mut self.targets_b[..n]);
         self.one_hot[..n * a].fill(0.0);
         for k in 0..n {
             self.one_hot[k * a + self.actions_b[k]] = 1.0;
         }
         let patches = self.patches_tensor(&self.patches[..n * pl], n)?;
-        let q = self.online.forward_patches(&patches)?;
+        let mut q = self.online.forward_patches(&patches)?;
+        if let Some(prior) = &self.prior {
+            q = (q + prior.net.forward_patches(&patches)?.detach())?;
+        }
         let mask = Tensor::from_slice(&self.one_hot[..n * a], (n, a), &self.device)?;
         let q_sa = (&q * mask)?.sum(1)?;
         let y = Tensor::from_slice(&self.targets_b[..n], n, &self.device)?;
@@ -611,6 +682,9 @@ impl Dqn {
             self.teacher_act = Activations::new(&self.net_cfg, n);
             self.grads = Gradients::new(&self.net_cfg, n);
             self.d_q.resize(n * a, 0.0);
+            if let Some(prior) = self.prior.take() {
+                self.prior = Some(Prior::new(prior.net, n));
+            }
         }
         for (k, t) in batch.iter().enumerate() {
             assert!(t.action < a, "action {} out of range (actions {a})", t.action);
@@ -691,6 +765,21 @@ impl Dqn {
         Ok(())
     }
 
+    /// Sets the prior: a fixed network of this learner's shape whose Q-values are added to the online and
+    /// the target network's in acting, in the TD targets and in the loss (see [`Prior`]).
+    pub fn set_prior(&mut self, net: QNet) -> std::result::Result<(), String> {
+        if net.config() != &self.net_cfg {
+            return Err(format!("prior network {:?} differs from the learner's {:?}", net.config(), self.net_cfg));
+        }
+        self.prior = Some(Prior::new(net, self.actions_b.len()));
+        Ok(())
+    }
+
+    /// The prior network, if one is set.
+    pub fn prior(&self) -> Option<&QNet> {
+        self.prior.as_ref().map(|p| &p.net)
+    }
+
     /// Whether the next update adds the behaviour-cloning term.
     pub fn bc_active(&self) -> bool {
         self.bc.as_ref().is_some_and(|b| self.env_steps < b.until_env_step)
@@ -722,12 +811,16 @@ mod tests {
     #[test]
     fn hand_written_gradients_equal_candles_autograd_of_the_loss() {
         let dev = Device::Cpu;
-        for (loss, with_bc) in [(TdLoss::Mse, false), (TdLoss::Huber { delta: 1.0 }, false), (TdLoss::Mse, true)] {
+        let cases = [(TdLoss::Mse, false, false), (TdLoss::Huber { delta: 1.0 }, false, false), (TdLoss::Mse, true, false), (TdLoss::Huber { delta: 1.0 }, false, true)];
+        for (loss, with_bc, with_prior) in cases {
             let cfg = DqnConfig { loss, ..DqnConfig::paper() };
             let mut dqn = Dqn::new(cfg, [10, 10, 4], 3, 5).unwrap();
             if with_bc {
                 let teacher = QNet::new(dqn.net_cfg, &mut Rng::new(9), &dev).unwrap();
                 dqn.set_bc(Some(BcRegulariser { teacher, lambda: 0.7, tau: 0.5, until_env_step: 1 })).unwrap();
+            }
+            if with_prior {
+                dqn.set_prior(QNet::new(dqn.net_cfg, &mut Rng::new(10), &dev).unwrap()).unwrap();
             }
             let mut rng = Rng::new(3);
             let obs: Vec<Vec<u8>> = (0..13).map(|_| (0..400).map(|_| (rng.uniform() < 0.3) as u8).collect()).collect();
@@ -751,7 +844,7 @@ mod tests {
                 let want: Vec<f32> = store.get(var.as_tensor()).unwrap().flatten_all().unwrap().to_vec1().unwrap();
                 let scale = want.iter().fold(0f32, |m, x| m.max(x.abs())).max(1e-3);
                 for (g, w) in got.iter().zip(&want) {
-                    assert!((g - w).abs() <= 2e-5 * scale + 1e-7, "{loss:?}/bc {with_bc}: gradient {g} vs candle {w}");
+                    assert!((g - w).abs() <= 2e-5 * scale + 1e-7, "{loss:?}/bc {with_bc}/prior {with_prior}: gradient {g} vs candle {w}");
                 }
             }
         }

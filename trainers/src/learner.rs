@@ -35,6 +35,9 @@ pub enum NetSpec {
     /// A DQN Q-network for MinAtar.
     #[serde(rename = "minatar-qnet")]
     QNet(QNetConfig),
+    /// PT-DQN's permanent and transient Q-networks, each of this shape, acting on their sum.
+    #[serde(rename = "minatar-pt-qnet")]
+    PtQNet(QNetConfig),
     /// A whole SAC agent (actor, critics, temperature): a SAC fast checkpoint.
     #[serde(rename = "sac")]
     SacAgent(ActorSpec),
@@ -51,7 +54,7 @@ pub enum NetSpec {
 
 impl NetSpec {
     /// Every `kind` a card may name.
-    pub const KINDS: [&'static str; 5] = ["minatar-qnet", "sac", "sac-actor", "ppo-nature-cnn", "ppo-mlp"];
+    pub const KINDS: [&'static str; 6] = ["minatar-qnet", "minatar-pt-qnet", "sac", "sac-actor", "ppo-nature-cnn", "ppo-mlp"];
 
     /// The input and the outputs of the network's ONNX graph, each `(name, "type [shape]: meaning")`.
     pub fn onnx_io(&self) -> ((String, String), Vec<(String, String)>) {
@@ -59,10 +62,10 @@ impl NetSpec {
         let io = |name: &str, what: String| (name.to_string(), what);
         let dims = |s: &[usize]| s.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(", ");
         match self {
-            NetSpec::QNet(c) => (
+            NetSpec::QNet(c) | NetSpec::PtQNet(c) => (
                 io(OBSERVATION, format!("uint8 [batch, {}, {}, {}]: observations as the environment gives them (HWC)", c.height, c.width, c.channels)),
                 vec![
-                    io(Q_VALUES, format!("float32 [batch, {}]: Q(s, a) of every action", c.actions)),
+                    io(Q_VALUES, format!("float32 [batch, {}]: Q(s, a) of every action{}", c.actions, if matches!(self, NetSpec::PtQNet(_)) { " (permanent + transient)" } else { "" })),
                     io(GREEDY_ACTION, "int64 [batch]: argmax of q_values, lowest index on ties".into()),
                 ],
             ),
@@ -92,6 +95,7 @@ impl NetSpec {
     pub fn algo(&self) -> &'static str {
         match self {
             NetSpec::QNet(_) => "dqn",
+            NetSpec::PtQNet(_) => "ptdqn",
             NetSpec::SacAgent(_) | NetSpec::SacActor(_) => "sac",
             NetSpec::PpoNatureCnn { .. } | NetSpec::PpoMlp { .. } => "ppo",
         }
@@ -219,6 +223,7 @@ mod tests {
         let actor = ActorSpec { obs_dim: 39, act_dim: 4, hidden: 256, log_std_min: -5.0, log_std_max: 2.0 };
         let cases = [
             (NetSpec::QNet(q), r#"{"actions":6,"channels":7,"conv_channels":16,"height":10,"hidden":128,"kind":"minatar-qnet","width":10}"#),
+            (NetSpec::PtQNet(q), r#"{"actions":6,"channels":7,"conv_channels":16,"height":10,"hidden":128,"kind":"minatar-pt-qnet","width":10}"#),
             (NetSpec::SacAgent(actor), r#"{"act_dim":4,"hidden":256,"kind":"sac","log_std_max":2.0,"log_std_min":-5.0,"obs_dim":39}"#),
             (NetSpec::SacActor(actor), r#"{"act_dim":4,"hidden":256,"kind":"sac-actor","log_std_max":2.0,"log_std_min":-5.0,"obs_dim":39}"#),
             (

@@ -5,6 +5,8 @@
 //! - fast learners, each in its own file with the algorithm in a screenful at its top: DQN for MinAtar
 //!   ([`dqn`], [`nets`], [`replay`]; its update's passes written out in [`qnet_grad`]), SAC for Meta-World
 //!   ([`sac`]), PPO for the ALE Atari modes and vector observations ([`ppo`]);
+//! - the baselines' learners that are not one of those: PT-DQN's permanent and transient networks
+//!   ([`ptdqn`], over [`dqn`]);
 //! - FAME's meta integration under KL, Wasserstein or Q-value L2 ([`meta`] for Q-networks, [`meta_policy`]
 //!   for Gaussian and categorical policies), the warm-up decision rules ([`warmup`]) and the BC terms of
 //!   the meta warm-up (in each learner);
@@ -34,6 +36,7 @@ pub mod meta;
 pub mod meta_policy;
 pub mod nets;
 pub mod ppo;
+pub mod ptdqn;
 pub mod qnet_grad;
 pub mod registry;
 pub mod replay;
@@ -46,6 +49,7 @@ pub use learner::{Bc, Learner, NetSpec, Policy, Transitions};
 pub use registry::{load_policy, LearnerSettings};
 pub use dqn::{BcRegulariser, Dqn, DqnConfig, Epsilon, NetPreset, TdLoss, Transition};
 pub use nets::{NamedParam, QNet, QNetConfig};
+pub use ptdqn::{Consolidation, PtDqn, PtDqnConfig, PtQNet};
 pub use ppo::{Act, Ppo, PpoBc, PpoLearner, PpoConfig, PpoNetwork, PpoStats, Rollout};
 pub use replay::{ContinuousReplay, Replay, ReplayBuffer};
 pub use sac::{Sac, SacConfig, SacLosses, SacTransition};

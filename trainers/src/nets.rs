@@ -416,9 +416,47 @@ mod onnx_graph {
             cfg.hidden,
             cfg.actions
         );
+        add_network(&mut g, net, "", Q_VALUES)?;
+        finish_q_graph(&mut g, &cfg);
+        let mut model = Model::new(g).with_doc_string("fame DQN Q-network (fame-trainers, fame-onnx)");
+        model.metadata = pairs;
+        Ok(model)
+    }
+
+    /// Adds one Q-network to `g`: its parameters as initializers and its nodes from `obs_nchw` (the NCHW
+    /// floats of the observation; the first network added also adds the nodes that make them) to `q`,
+    /// every other name prefixed with `prefix`.
+    pub fn add_network(g: &mut Graph, net: &QNet, prefix: &str, q: &str) -> Result<(), ExportError> {
         for p in net.named_parameters()? {
-            g.initializers.push(Tensor::float(&p.name, &p.shape, p.data)?);
+            g.initializers.push(Tensor::float(&format!("{prefix}{}", p.name), &p.shape, p.data)?);
         }
+        let n = |name: &str| format!("{prefix}{name}");
+        let node = |op: &str, name: &str, inputs: &[String], outputs: &[String]| {
+            Node::new(op, &n(name), &inputs.iter().map(String::as_str).collect::<Vec<_>>(), &outputs.iter().map(String::as_str).collect::<Vec<_>>())
+        };
+        if g.nodes.is_empty() {
+            g.nodes.push(Node::new("Cast", "cast", &[OBSERVATION], &["obs_f32"]).with_attr(Attribute::int("to", ElemType::Float.code())));
+            g.nodes.push(Node::new("Transpose", "to_nchw", &["obs_f32"], &["obs_nchw"]).with_attr(Attribute::ints("perm", &[0, 3, 1, 2])));
+        }
+        g.nodes.extend([
+            node("Conv", "conv", &["obs_nchw".into(), n("conv.weight"), n("conv.bias")], &[n("conv_out")])
+                .with_attr(Attribute::ints("kernel_shape", &[3, 3]))
+                .with_attr(Attribute::ints("strides", &[1, 1]))
+                .with_attr(Attribute::ints("pads", &[0, 0, 0, 0]))
+                .with_attr(Attribute::ints("dilations", &[1, 1]))
+                .with_attr(Attribute::int("group", 1)),
+            node("Relu", "conv_relu", &[n("conv_out")], &[n("conv_act")]),
+            node("Flatten", "flatten", &[n("conv_act")], &[n("flat")]).with_attr(Attribute::int("axis", 1)),
+            node("Gemm", "fc", &[n("flat"), n("fc.weight"), n("fc.bias")], &[n("fc_out")]).with_attr(Attribute::int("transB", 1)),
+            node("Relu", "fc_relu", &[n("fc_out")], &[n("hidden")]),
+            node("Gemm", "head", &[n("hidden"), n("head.weight"), n("head.bias")], &[q.to_string()]).with_attr(Attribute::int("transB", 1)),
+        ]);
+        Ok(())
+    }
+
+    /// Completes a graph whose nodes compute `q_values`: the byte observation input, `greedy_action`
+    /// (ArgMax, the lowest index on ties), and both as outputs.
+    pub fn finish_q_graph(g: &mut Graph, cfg: &QNetConfig) {
         let batch = || Dim::symbolic(BATCH);
         let fixed = |n: usize| Dim::Fixed(n as u64);
         g.inputs.push(
@@ -429,26 +467,12 @@ mod onnx_graph {
             )
             .with_doc_string("observations as the environment gives them: HWC bytes (0/1 per channel for MinAtar)"),
         );
-        g.nodes = vec![
-            Node::new("Cast", "cast", &[OBSERVATION], &["obs_f32"]).with_attr(Attribute::int("to", ElemType::Float.code())),
-            Node::new("Transpose", "to_nchw", &["obs_f32"], &["obs_nchw"]).with_attr(Attribute::ints("perm", &[0, 3, 1, 2])),
-            Node::new("Conv", "conv", &["obs_nchw", "conv.weight", "conv.bias"], &["conv_out"])
-                .with_attr(Attribute::ints("kernel_shape", &[3, 3]))
-                .with_attr(Attribute::ints("strides", &[1, 1]))
-                .with_attr(Attribute::ints("pads", &[0, 0, 0, 0]))
-                .with_attr(Attribute::ints("dilations", &[1, 1]))
-                .with_attr(Attribute::int("group", 1)),
-            Node::new("Relu", "conv_relu", &["conv_out"], &["conv_act"]),
-            Node::new("Flatten", "flatten", &["conv_act"], &["flat"]).with_attr(Attribute::int("axis", 1)),
-            Node::new("Gemm", "fc", &["flat", "fc.weight", "fc.bias"], &["fc_out"]).with_attr(Attribute::int("transB", 1)),
-            Node::new("Relu", "fc_relu", &["fc_out"], &["hidden"]),
-            Node::new("Gemm", "head", &["hidden", "head.weight", "head.bias"], &[Q_VALUES])
-                .with_attr(Attribute::int("transB", 1)),
+        g.nodes.push(
             Node::new("ArgMax", "greedy", &[Q_VALUES], &[GREEDY_ACTION])
                 .with_attr(Attribute::int("axis", 1))
                 .with_attr(Attribute::int("keepdims", 0))
                 .with_attr(Attribute::int("select_last_index", 0)),
-        ];
+        );
         g.outputs.push(
             ValueInfo::new(Q_VALUES, ElemType::Float, vec![batch(), fixed(cfg.actions)])
                 .with_doc_string("Q(s, a) of every action"),
@@ -457,10 +481,7 @@ mod onnx_graph {
             ValueInfo::new(GREEDY_ACTION, ElemType::Int64, vec![batch()])
                 .with_doc_string("argmax over actions of q_values, lowest index on ties"),
         );
-
-        let mut model = Model::new(g).with_doc_string("fame DQN Q-network (fame-trainers, fame-onnx)");
-        model.metadata = pairs;
-        Ok(model)
     }
 }
 pub use onnx_graph::{qnet_config_json, qnet_metadata, qnet_onnx};
+pub(crate) use onnx_graph::{add_network, finish_q_graph};

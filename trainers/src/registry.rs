@@ -7,6 +7,7 @@ use fame_envs::Env;
 use crate::dqn::{Dqn, DqnConfig};
 use crate::learner::{Learner, NetSpec, Policy};
 use crate::nets::{NamedParam, QNet};
+use crate::ptdqn::{PtDqn, PtDqnConfig, PtQNet};
 use crate::ppo::{PolicyNet, Ppo, PpoConfig, PpoLearner, PpoNetwork, NATURE_HIDDEN};
 use crate::sac::{Actor, Sac, SacConfig};
 
@@ -15,6 +16,7 @@ use crate::sac::{Actor, Sac, SacConfig};
 pub fn load_policy(spec: &NetSpec, params: &[NamedParam]) -> Result<Box<dyn Policy>, String> {
     Ok(match spec {
         NetSpec::QNet(cfg) => Box::new(QNet::from_parameters(*cfg, params, &candle_core::Device::Cpu)?),
+        NetSpec::PtQNet(cfg) => Box::new(PtQNet::from_parameters(*cfg, params)?),
         NetSpec::SacAgent(spec) | NetSpec::SacActor(spec) => Box::new(Actor::from_parameters(spec, params)?),
         NetSpec::PpoNatureCnn { obs_shape, hidden, actions } => {
             if *hidden != NATURE_HIDDEN {
@@ -35,6 +37,8 @@ pub fn load_policy(spec: &NetSpec, params: &[NamedParam]) -> Result<Box<dyn Poli
 #[derive(Clone, Debug, PartialEq)]
 pub enum LearnerSettings {
     Dqn(DqnConfig),
+    /// PT-DQN (the `ptdqn` method's learner).
+    PtDqn(PtDqnConfig),
     Sac(SacConfig),
     Ppo(PpoConfig),
 }
@@ -44,6 +48,7 @@ impl LearnerSettings {
     pub fn name(&self) -> &'static str {
         match self {
             LearnerSettings::Dqn(_) => "dqn",
+            LearnerSettings::PtDqn(_) => "ptdqn",
             LearnerSettings::Sac(_) => "sac",
             LearnerSettings::Ppo(_) => "ppo",
         }
@@ -53,7 +58,7 @@ impl LearnerSettings {
     pub fn n_envs(&self) -> usize {
         match self {
             LearnerSettings::Ppo(c) => c.n_envs,
-            LearnerSettings::Dqn(_) | LearnerSettings::Sac(_) => 1,
+            LearnerSettings::Dqn(_) | LearnerSettings::PtDqn(_) | LearnerSettings::Sac(_) => 1,
         }
     }
 
@@ -61,6 +66,7 @@ impl LearnerSettings {
     pub fn scale_replay(&mut self, factor: usize) -> Result<(), String> {
         match self {
             LearnerSettings::Dqn(c) => c.replay_capacity *= factor,
+            LearnerSettings::PtDqn(c) => c.transient.replay_capacity *= factor,
             LearnerSettings::Sac(c) => c.replay_capacity *= factor,
             LearnerSettings::Ppo(_) => return Err("PPO learns on-policy: it has no replay buffer".into()),
         }
@@ -71,6 +77,7 @@ impl LearnerSettings {
     pub fn build(&self, env: &dyn Env, seed: u64) -> Result<Box<dyn Learner>, String> {
         Ok(match self {
             LearnerSettings::Dqn(c) => Box::new(Dqn::for_env(c.clone(), env, seed)?),
+            LearnerSettings::PtDqn(c) => Box::new(PtDqn::for_env(c.clone(), env, seed)?),
             LearnerSettings::Sac(c) => Box::new(Sac::for_env(c.clone(), env, seed)?),
             LearnerSettings::Ppo(c) => Box::new(PpoLearner::new(Ppo::for_env(c.clone(), env, seed)?)),
         })

@@ -6,7 +6,8 @@ Each case directory holds what the Rust test wrote:
   model.onnx   the exported Q-network
   obs.bin      n observations, uint8, C order [n, H, W, C]
   q.bin        candle's Q-values, float32 little-endian, [n, A]
-  case.json    {"name", "n", "obs_shape": [H, W, C], "actions", "producer_version", "metadata": {k: v}}
+  case.json    {"name", "n", "obs_shape": [H, W, C], "actions", "producer_version", "metadata": {k: v},
+                "networks": 1, or 2 for PT-DQN's sum of two Q-networks}
 
 For every case: onnx's full checker (with shape inference), the model header (IR 8, opset 17, producer),
 the declared inputs/outputs, ONNX Runtime at batch 1 and batch n against candle's values, greedy_action
@@ -53,7 +54,10 @@ def check_case(case_dir: Path) -> str:
     assert g.output[1].type.tensor_type.elem_type == onnx.TensorProto.INT64
     assert dims(g.output[1]) == ["batch"], dims(g.output[1])
     ops = [node.op_type for node in g.node]
-    assert ops == ["Cast", "Transpose", "Conv", "Relu", "Flatten", "Gemm", "Relu", "Gemm", "ArgMax"], ops
+    one_net = ["Conv", "Relu", "Flatten", "Gemm", "Relu", "Gemm"]
+    # A Q-network, or PT-DQN's two on one cast of the observation, added.
+    want_ops = {1: ["Cast", "Transpose"] + one_net + ["ArgMax"], 2: ["Cast", "Transpose"] + one_net * 2 + ["Add", "ArgMax"]}
+    assert ops == want_ops[case.get("networks", 1)], ops
     # Shape inference agrees with the declared output shapes.
     inferred = onnx.shape_inference.infer_shapes(model, strict_mode=True)
     assert dims(inferred.graph.output[0]) == ["batch", a]

@@ -10,7 +10,7 @@ use std::process::Command;
 use fame_envs::{make, ActionRef, ObsRef, MINATAR_IDS};
 use fame_trainers::export::{ExportError, METADATA_KEYS};
 use fame_trainers::nets::{qnet_metadata, qnet_onnx};
-use fame_trainers::{Dqn, DqnConfig};
+use fame_trainers::{Dqn, DqnConfig, Learner, Policy, PtDqn, PtDqnConfig, QNetConfig};
 
 fn python() -> PathBuf {
     if let Ok(p) = std::env::var("FAME_PYTHON") {
@@ -81,14 +81,18 @@ fn learner(cfg: DqnConfig, shape: &[usize], actions: usize, seed: u64) -> Dqn {
 /// Writes one case directory for `onnx_check.py`: the exported model, the observations, candle's
 /// Q-values and what the script must find.
 fn write_case(root: &Path, name: &str, dqn: &Dqn, obs: &[u8], extra: &[(String, String)]) -> PathBuf {
-    let cfg = *dqn.net_config();
+    let n = obs.len() / dqn.net_config().obs_len();
+    write_model_case(root, name, *dqn.net_config(), 1, &qnet_onnx(dqn.online(), extra).unwrap(), &dqn.q_values(obs, n).unwrap(), obs)
+}
+
+/// [`write_case`] of any model of Q-networks of shape `cfg` (`networks` of them, summed), with candle's
+/// Q-values `q`.
+fn write_model_case(root: &Path, name: &str, cfg: QNetConfig, networks: usize, model: &fame_onnx::Model, q: &[f32], obs: &[u8]) -> PathBuf {
     let n = obs.len() / cfg.obs_len();
     assert_eq!(n * cfg.obs_len(), obs.len());
     let dir = root.join(name);
     std::fs::create_dir_all(&dir).unwrap();
-    let model = qnet_onnx(dqn.online(), extra).unwrap();
     model.write(dir.join("model.onnx")).unwrap();
-    let q = dqn.q_values(obs, n).unwrap();
     assert_eq!(q.len(), n * cfg.actions);
     std::fs::write(dir.join("obs.bin"), obs).unwrap();
     std::fs::write(dir.join("q.bin"), q.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>()).unwrap();
@@ -101,6 +105,7 @@ fn write_case(root: &Path, name: &str, dqn: &Dqn, obs: &[u8], extra: &[(String, 
         "actions": cfg.actions,
         "producer_version": fame_onnx::PRODUCER_VERSION,
         "metadata": metadata,
+        "networks": networks,
     });
     std::fs::write(dir.join("case.json"), serde_json::to_vec_pretty(&case).unwrap()).unwrap();
     dir
@@ -163,6 +168,33 @@ fn minatar_network_matches_onnx_runtime_on_every_game() {
         dirs.push(write_case(tmp.path(), &name, &dqn, &obs, &pairs(&[("fame:task", &id)])));
     }
     check_with_python(&dirs);
+}
+
+/// PT-DQN's model (two Q-networks on one cast of the observation, added) gives candle's `P + T` in ONNX
+/// Runtime, after a consolidation has moved P away from its initial weights and decayed T.
+#[test]
+fn pt_dqn_sum_matches_onnx_runtime() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (obs, shape, actions) = recorded_obs("minatar/breakout?obs=shared7", 64, 9);
+    let cfg = PtDqnConfig { permanent_lr: 1e-3, consolidate_every: 64, ..PtDqnConfig::new(DqnConfig { batch_size: 16, learning_starts: 16, ..DqnConfig::paper() }) };
+    let mut pt = PtDqn::new(cfg, [shape[0], shape[1], shape[2]], actions, 3).unwrap();
+    let ol = shape.iter().product::<usize>();
+    for i in 0..63 {
+        pt.observe(&obs[i * ol..(i + 1) * ol], i % actions, 1.0, &obs[(i + 1) * ol..(i + 2) * ol], false).unwrap();
+    }
+    pt.observe(&obs[63 * ol..], 0, 0.0, &obs[63 * ol..], true).unwrap();
+    assert_eq!(pt.consolidations().0, 1);
+    let policy = pt.policy_net().unwrap();
+    let model = policy.onnx(&pairs(&[("fame:task", "minatar/breakout?obs=shared7")])).unwrap();
+    let get = |k: &str| model.metadata.iter().find(|(key, _)| key == k).map(|(_, v)| v.clone()).unwrap();
+    assert_eq!(get("fame:learner"), "ptdqn");
+    let q = policy.q_values(&obs, 64).unwrap();
+    let spec_cfg = match Learner::policy_spec(&pt) {
+        fame_trainers::NetSpec::PtQNet(c) => c,
+        other => panic!("{other:?}"),
+    };
+    assert_eq!((spec_cfg.conv_channels, spec_cfg.hidden), (16, 128));
+    check_with_python(&[write_model_case(tmp.path(), "ptdqn-breakout", spec_cfg, 2, &model, &q, &obs)]);
 }
 
 #[test]

@@ -47,7 +47,7 @@ enum Command {
         /// Also write the summary as JSON to this file.
         #[arg(long)]
         summary_json: Option<PathBuf>,
-        /// Override the config's method: fame, reset, finetune, largebuffer, multihead (DQN) or average (SAC).
+        /// Override the config's method: fame, reset, finetune, largebuffer, multihead (DQN), average (SAC) or ptdqn (DQN).
         #[arg(long)]
         method: Option<String>,
         /// Override the config's seed.
@@ -164,6 +164,10 @@ enum Command {
         /// The score: return, or success (the success rate, for tasks that define success: Meta-World).
         #[arg(long, default_value = "return")]
         score: String,
+        /// Whose evaluations: fast or meta (default: the meta learner where a run has one, FAME's and
+        /// PT-DQN's permanent network, else the fast learner).
+        #[arg(long)]
+        learner: Option<String>,
     },
     /// The paper's tables (report.md) and figures (PNG and SVG: learning curves, average performance after each
     /// task, warm-up choices, performance profile) for the given runs.
@@ -330,7 +334,7 @@ fn run(cli: Cli) -> Result<()> {
             let mut cfg = RunConfig::load(&config)?;
             if let Some(m) = method {
                 cfg.method = serde_json::from_value(serde_json::Value::String(m.clone()))
-                    .map_err(|_| anyhow::anyhow!("--method {m}: use fame, reset, finetune, largebuffer, multihead or average"))?;
+                    .map_err(|_| anyhow::anyhow!("--method {m}: use {}", fame_pipeline::config::Method::names("or")))?;
             }
             if let Some(s) = seed {
                 cfg.seed = s;
@@ -419,14 +423,17 @@ fn run(cli: Cli) -> Result<()> {
             println!("mean evaluation return (ONNX Runtime), per checkpoint (role, after task) and evaluated task:");
             print!("{}", report.table(&tasks));
         }
-        Command::Metrics { runs, variant, reference, format, ft, score } => {
+        Command::Metrics { runs, variant, reference, format, ft, score, learner } => {
             let reference = reference.map(RunDir::new);
-            let ft = fame_pipeline::metrics::ft_options(&ft)?;
-            let score = fame_pipeline::metrics::Score::parse(&score)?;
+            let opts = fame_pipeline::metrics::MetricsOptions {
+                ft: fame_pipeline::metrics::ft_options(&ft)?,
+                score: fame_pipeline::metrics::Score::parse(&score)?,
+                learner: learner.as_deref().map(fame_pipeline::metrics::parse_learner).transpose()?,
+            };
             let metrics = runs
                 .iter()
                 .map(|r| {
-                    fame_pipeline::metrics::run_metrics_scored(&RunDir::new(r), variant.as_deref(), reference.as_ref(), ft, score)
+                    fame_pipeline::metrics::run_metrics_with(&RunDir::new(r), variant.as_deref(), reference.as_ref(), &opts)
                         .with_context(|| format!("metrics of {}", r.display()))
                 })
                 .collect::<Result<Vec<_>>>()?;

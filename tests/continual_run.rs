@@ -183,6 +183,63 @@ fn largebuffer_and_finetune_baselines_run_on_the_same_pipeline() {
     assert!(!r.status.success() && text(&r).contains("packnet"), "{}", text(&r));
 }
 
+/// PT-DQN on the same pipeline: the fast checkpoint holds both networks, the meta checkpoint the permanent
+/// one alone (the same tensors), the permanent network changes only by consolidation and goes on to the next
+/// task, ONNX Runtime's evaluation of both equals the loop's, and a killed run resumes to the same result.
+#[test]
+fn pt_dqn_stores_both_functions_and_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("pt.toml");
+    let text_cfg = CONFIG.replace("steps_per_task = 2500", "steps_per_task = 1200\ntasks = 2\nmethod = \"ptdqn\"")
+        + "\n[ptdqn]\nconsolidate_every = 500\npermanent_lr = 0.001\n";
+    std::fs::write(&config, text_cfg).unwrap();
+    let whole = dir.path().join("whole");
+    let r = fame(&["run", config.to_str().unwrap(), "--out", whole.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    assert!(text(&r).contains("2 consolidations, the last on 500 states"), "{}", text(&r));
+    let run = RunDir::new(&whole);
+    let m = Manifest::load(&run).unwrap();
+    assert_eq!(m.config["ptdqn"], serde_json::json!({"consolidate_every": 500, "decay": 0.75, "permanent_lr": 0.001}));
+    let o = outcome(&run);
+    assert_eq!(o.steps.len(), 2 * 1200, "no warm-up: the whole budget trains");
+    assert_eq!(o.checkpoints.len(), 4, "fast (P + T) and meta (P) after each task");
+    let tensors = |role: Learner, k: u16| -> std::collections::BTreeMap<String, Vec<u8>> {
+        Checkpoints::new(&run).get(role, k).unwrap().unwrap().load().unwrap().into_iter().map(|t| (t.name, t.data)).collect()
+    };
+    for k in 0..2 {
+        let (fast, meta) = (tensors(Learner::Fast, k), tensors(Learner::Meta, k));
+        assert_eq!(fast.len(), 12);
+        assert_eq!(meta.len(), 6);
+        for (name, data) in &meta {
+            assert_eq!(&fast[&format!("permanent.{name}")], data, "task {k}: the meta checkpoint is the permanent network");
+        }
+        let card = Checkpoints::new(&run).get(Learner::Fast, k).unwrap().unwrap().card;
+        assert_eq!((card.learner.as_str(), card.network["kind"].as_str()), ("ptdqn", Some("minatar-pt-qnet")));
+        assert_eq!((card.network["conv_channels"].as_u64(), card.network["hidden"].as_u64()), (Some(8), Some(64)), "half the minatar preset");
+    }
+    assert_ne!(tensors(Learner::Meta, 1), tensors(Learner::Meta, 0), "P consolidates on task 1 too");
+    // Both functions are evaluated on every task, in the loop and through ONNX Runtime alike.
+    let mut before = eval_rows(&run);
+    assert_eq!(before.len(), 4 * 2 * 3);
+    let r = fame(&["eval", whole.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    let mut after = eval_rows(&run);
+    before.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    after.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    assert_eq!(before, after, "ort evaluation of P + T and of P equals the loop's");
+    let fast = fame(&["metrics", whole.to_str().unwrap(), "--learner", "fast", "--format", "json"]);
+    assert!(fast.status.success() && text(&fast).contains("\"learner\": \"fast\""), "{}", text(&fast));
+    let r = fame(&["integrate", whole.to_str().unwrap(), "--divergence", "kl", "--variant", "kl"]);
+    assert!(!r.status.success() && text(&r).contains("PT-DQN"), "{}", text(&r));
+
+    let stopped = dir.path().join("stopped");
+    common::run_killed_at(&config, &stopped, "checkpoints/meta/task=00");
+    let resumed = fame(&["run", config.to_str().unwrap(), "--out", stopped.to_str().unwrap(), "--resume"]);
+    assert!(resumed.status.success(), "{}", text(&resumed));
+    let b = outcome(&RunDir::new(&stopped));
+    assert!(o.steps == b.steps && o.evals == b.evals && o.checkpoints == b.checkpoints, "a resumed PT-DQN run differs");
+}
+
 #[test]
 fn bad_configs_name_the_file_and_the_field() {
     let dir = tempfile::tempdir().unwrap();

@@ -79,6 +79,9 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunSummary> {
     if settings.n_envs() > 1 {
         resolved_cfg.learner.n_envs = Some(settings.n_envs());
     }
+    if cfg.method == crate::config::Method::PtDqn {
+        resolved_cfg.ptdqn.get_or_insert_with(Default::default);
+    }
     let method = crate::methods::of(cfg.method);
     let resolved = serde_json::to_value(&resolved_cfg).expect("a config serialises");
     let run = RunDir::new(&opts.out);
@@ -100,7 +103,7 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunSummary> {
         }
     }
     // A network that cannot take the task fails before anything is written.
-    method.settings(settings, ids.len())?.build(first.as_ref(), 0).map_err(PipelineError::Config)?;
+    method.settings(cfg, settings, ids.len())?.build(first.as_ref(), 0).map_err(PipelineError::Config)?;
     let spaces = Spaces { observation: storage_space(first.observation_space())?, action: storage_space(first.action_space())? };
     // One writer per run, for the whole run (released when the process ends, however it ends); a new run
     // only into a new or empty directory.

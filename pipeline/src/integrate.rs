@@ -58,16 +58,23 @@ pub fn integrate_task(source: &RunDir, target: &RunDir, manifest: &Manifest, k: 
     // The variant's own buffer if it curated one, else the run's.
     let own = target != source && target.partition_dir(Table::MetaBuffer, k).exists();
     let buffer_dir = if own { target } else { source };
-    let buf = read_meta_buffer(buffer_dir, k)?;
     // The meta learner is of the fast learner's network family: a Q-network, an actor or a categorical
     // policy (meta integration is per family, so this match is its registry).
     let fast_k = require_policy(source, Learner::Fast, k)?;
+    if let NetSpec::PtQNet(_) = fast_k.spec() {
+        return Err(PipelineError::Config(format!(
+            "{}: a PT-DQN run; its meta checkpoints are its permanent networks, not a FAME meta learner to integrate",
+            source.root().display()
+        )));
+    }
+    let buf = read_meta_buffer(buffer_dir, k)?;
     let job = Integration { source, target, manifest, k, meta, buf: &buf };
     let (divergence, report) = match fast_k.spec() {
         NetSpec::QNet(_) => {
             let div = meta.divergence()?;
             (Divergence::Q(div), integrate_q(&job, div, concrete(fast_k)?)?)
         }
+        NetSpec::PtQNet(_) => unreachable!("refused above"),
         NetSpec::SacAgent(_) | NetSpec::SacActor(_) => {
             let div = parse_policy_divergence(meta.divergence)?;
             (Divergence::Policy(div), integrate_gaussian(&job, div, concrete(fast_k)?)?)

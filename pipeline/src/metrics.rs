@@ -21,7 +21,7 @@ use std::collections::BTreeMap;
 
 use fame_evaluators::aggregate::{aggregate_ci, mean_se, BootstrapOptions, ScoreMatrix, Statistic};
 use fame_evaluators::metrics::{average_performance, forgetting, forward_transfer, ForgettingOptions, FtOptions, PerfMatrix, Sequence, TaskSlot};
-use fame_storage::{BatchRows, EpisodeRow, Manifest, Phase, RunDir, Table};
+use fame_storage::{BatchRows, EpisodeRow, Learner as Role, Manifest, Phase, RunDir, Table};
 use serde::Serialize;
 
 use crate::{for_each_batch, PipelineError, Result};
@@ -171,12 +171,31 @@ pub fn ft_options(name: &str) -> Result<FtOptions> {
 /// The metrics of `dir` (a run, or a variant of `run`), with forward transfer against `reference`
 /// ([`FtOptions::paper`]).
 pub fn run_metrics(run: &RunDir, variant: Option<&str>, reference: Option<&RunDir>) -> Result<RunMetrics> {
-    run_metrics_with(run, variant, reference, FtOptions::paper())
+    run_metrics_with(run, variant, reference, &MetricsOptions::default())
 }
 
-/// [`run_metrics`] with a chosen forward-transfer definition.
-pub fn run_metrics_with(run: &RunDir, variant: Option<&str>, reference: Option<&RunDir>, ft: FtOptions) -> Result<RunMetrics> {
-    run_metrics_scored(run, variant, reference, ft, Score::Return)
+/// How [`run_metrics_with`] computes: the forward-transfer definition, the score, and whose evaluations
+/// (`None`: the meta learner where the run has one, else the fast learner).
+#[derive(Clone, Copy, Debug)]
+pub struct MetricsOptions {
+    pub ft: FtOptions,
+    pub score: Score,
+    pub learner: Option<Role>,
+}
+
+impl Default for MetricsOptions {
+    fn default() -> Self {
+        MetricsOptions { ft: FtOptions::paper(), score: Score::Return, learner: None }
+    }
+}
+
+/// The learner of a name (`fast`, `meta`), for `fame metrics --learner`.
+pub fn parse_learner(name: &str) -> Result<Role> {
+    match name {
+        "fast" => Ok(Role::Fast),
+        "meta" => Ok(Role::Meta),
+        other => Err(PipelineError::Config(format!("learner `{other}`: use fast or meta"))),
+    }
 }
 
 /// Writes `metrics.json` of the run (or of its variant) atomically under its write lock: the rename
@@ -188,15 +207,23 @@ pub fn write_metrics(run: &RunDir, variant: Option<&str>, metrics: &RunMetrics) 
     Ok(path)
 }
 
-/// [`run_metrics_with`] on a chosen score (return or success rate).
-pub fn run_metrics_scored(run: &RunDir, variant: Option<&str>, reference: Option<&RunDir>, ft: FtOptions, score: Score) -> Result<RunMetrics> {
+/// [`run_metrics`] with a chosen forward-transfer definition, score (return or success rate) and learner.
+pub fn run_metrics_with(run: &RunDir, variant: Option<&str>, reference: Option<&RunDir>, opts: &MetricsOptions) -> Result<RunMetrics> {
+    let MetricsOptions { ft, score, learner } = *opts;
     let manifest = Manifest::load(run)?;
     let dir = match variant {
         Some(v) => fame_storage::guard::existing_variant(run, v)?,
         None => run.clone(),
     };
     let means = eval_scores(&dir, score)?;
-    let learner = if means.keys().any(|k| k.0 == "meta") { "meta" } else { "fast" };
+    let learner = match learner {
+        Some(role) if !means.keys().any(|k| k.0 == role.as_str()) => {
+            return Err(PipelineError::Invalid(format!("{}: no evaluations of a {role} learner", dir.root().display())))
+        }
+        Some(role) => role.as_str(),
+        None if means.keys().any(|k| k.0 == "meta") => "meta",
+        None => "fast",
+    };
     let k = manifest.sequence.len();
     let matrix: Vec<Vec<Option<f64>>> =
         (0..k).map(|j| (0..k).map(|i| means.get(&(learner.to_string(), j as u16, i as u16)).copied()).collect()).collect();

@@ -13,8 +13,7 @@ use fame_plot::{BarChart, LineChart, Series};
 use fame_storage::guard::OutputDir;
 use fame_storage::{Manifest, RunDir};
 
-use crate::metrics::{aggregate, run_metrics_scored, training_curves, RunMetrics, Score, CURVE_BINS};
-use fame_evaluators::metrics::FtOptions;
+use crate::metrics::{aggregate, run_metrics_with, training_curves, MetricsOptions, RunMetrics, Score, CURVE_BINS};
 use crate::{PipelineError, Result};
 
 fn write(path: PathBuf, bytes: impl AsRef<[u8]>) -> Result<PathBuf> {
@@ -78,7 +77,7 @@ const LEGACY_FILES: [&str; 9] = [
 
 fn write_report(runs: &[RunDir], reference: Option<&RunDir>, out: &Path, score: Score) -> Result<Vec<PathBuf>> {
     let metrics: Vec<RunMetrics> =
-        runs.iter().map(|r| run_metrics_scored(r, None, reference, FtOptions::paper(), score)).collect::<Result<_>>()?;
+        runs.iter().map(|r| run_metrics_with(r, None, reference, &MetricsOptions { score, ..Default::default() })).collect::<Result<_>>()?;
     let label = |m: &RunMetrics| format!("{} s{}", m.method, m.seed);
     let mut figures = Figures { out, files: Vec::new(), md: String::from("\n## Figures\n") };
 

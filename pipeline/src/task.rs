@@ -50,8 +50,9 @@ pub(crate) trait ContinualMethod: Sync {
         Ok(())
     }
 
-    /// The learner's settings in a run of `tasks` tasks (LargeBuffer: a replay for every task).
-    fn settings(&self, settings: LearnerSettings, _tasks: usize) -> Result<LearnerSettings> {
+    /// The learner's settings in a run of `cfg` with `tasks` tasks, from the configured learner's
+    /// (LargeBuffer: a replay for every task; PT-DQN: its own learner over the DQN settings).
+    fn settings(&self, _cfg: &RunConfig, settings: LearnerSettings, _tasks: usize) -> Result<LearnerSettings> {
         Ok(settings)
     }
 
@@ -179,7 +180,7 @@ pub(crate) struct TaskRun<'a> {
 impl<'a> TaskRun<'a> {
     fn new(ctx: &'a TaskContext<'a>) -> Result<Self> {
         let entry = ctx.entry();
-        let settings = ctx.method.settings(ctx.cfg.learner.kind()?, ctx.manifest.sequence.len())?;
+        let settings = ctx.method.settings(ctx.cfg, ctx.cfg.learner.kind()?, ctx.manifest.sequence.len())?;
         let n = settings.n_envs();
         // The learner first: a preset that cannot take the task fails before the other environments are made.
         let mut envs: Vec<Box<dyn Env>> = vec![fame_envs::make(&entry.name)?];

@@ -2,7 +2,7 @@
 //! re-encountered), a meta learner's evaluation matrix, and training curves of the run and of a Reset
 //! reference for forward transfer.
 
-use fame_pipeline::metrics::{aggregate, ft_options, run_metrics, run_metrics_scored, training_curves, Score, CURVE_BINS};
+use fame_pipeline::metrics::{aggregate, ft_options, run_metrics, run_metrics_with, training_curves, MetricsOptions, Score, CURVE_BINS};
 use fame_storage::{
     Dtype, EpisodeRow, EvalMode, EvalRow, Learner, Manifest, Phase, RunDir, Space, Spaces, Table, TableWriter, Value,
     WriterOptions,
@@ -194,7 +194,8 @@ fn success_rate_metrics_by_hand() {
     let dir = tempfile::tempdir().unwrap();
     let fame = planted(&dir.path().join("fame"), "fame", 0, &P, [3.0, 2.0, 4.0]);
     let reset = planted(&dir.path().join("reset"), "reset", 0, &[[1.0; 3]; 3], [2.0, 2.0, 1.0]);
-    let m = run_metrics_scored(&fame, None, Some(&reset), ft_options("paper").unwrap(), Score::Success).unwrap();
+    let opts = MetricsOptions { ft: ft_options("paper").unwrap(), score: Score::Success, learner: None };
+    let m = run_metrics_with(&fame, None, Some(&reset), &opts).unwrap();
     // Last row [5, 2, 5]: episodes (4, 6), (1, 3), (4, 6) succeed at >= 4: rates 1, 0, 1.
     assert_eq!(m.performance, vec![1.0, 0.0, 1.0]);
     assert!((m.average_performance - 2.0 / 3.0).abs() < 1e-12);

@@ -36,11 +36,14 @@ pub enum Method {
     /// A fresh SAC learner per task whose TD targets average the earlier tasks' critics (the paper's
     /// Meta-World baseline; `fame_trainers::Sac::set_past_critics`).
     Average,
+    /// PT-DQN (Anand & Precup 2023): permanent and transient networks, `Q = P + T` (`crate::methods::ptdqn`).
+    #[serde(rename = "ptdqn")]
+    PtDqn,
 }
 
 impl Method {
     /// Every method, in the order of `fame run --help`.
-    pub const ALL: [Method; 6] = [Method::Fame, Method::Reset, Method::Finetune, Method::LargeBuffer, Method::MultiHead, Method::Average];
+    pub const ALL: [Method; 7] = [Method::Fame, Method::Reset, Method::Finetune, Method::LargeBuffer, Method::MultiHead, Method::Average, Method::PtDqn];
 
     /// The method of a name (`as_str`).
     pub fn parse(name: &str) -> Option<Method> {
@@ -55,7 +58,15 @@ impl Method {
             Method::LargeBuffer => "largebuffer",
             Method::MultiHead => "multihead",
             Method::Average => "average",
+            Method::PtDqn => "ptdqn",
         }
+    }
+
+    /// Every method's name, as a sentence's list: "a, b or c" (`conjunction` "or" / "and").
+    pub fn names(conjunction: &str) -> String {
+        let names: Vec<&str> = Method::ALL.iter().map(|m| m.as_str()).collect();
+        let (last, rest) = names.split_last().expect("methods");
+        format!("{} {conjunction} {last}", rest.join(", "))
     }
 }
 
@@ -91,6 +102,42 @@ pub struct RunConfig {
     pub meta: MetaConfig,
     #[serde(default)]
     pub eval: EvalConfig,
+    /// PT-DQN's own settings (`method = "ptdqn"`; a PT-DQN run stores them resolved).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ptdqn: Option<PtDqnSection>,
+}
+
+/// PT-DQN's settings beyond the learner's, the paper's MinAtar values by default. The transient network
+/// trains with the learner's settings; its learning rate is `learner.lr` where the config sets it, else
+/// PT-DQN's 1e-4.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PtDqnSection {
+    /// SGD learning rate of the permanent network's distillation.
+    pub permanent_lr: f64,
+    /// Factor on the transient network's parameters after each consolidation.
+    pub decay: f32,
+    /// Environment steps between consolidations, and the stored transitions each distils on.
+    pub consolidate_every: u64,
+}
+
+impl Default for PtDqnSection {
+    fn default() -> Self {
+        let c = fame_trainers::PtDqnConfig::new(DqnConfig::paper());
+        PtDqnSection { permanent_lr: c.permanent_lr, decay: c.decay, consolidate_every: c.consolidate_every }
+    }
+}
+
+impl PtDqnSection {
+    /// The PT-DQN learner over the DQN settings `dqn` (`lr_set`: whether the config set `learner.lr`).
+    pub fn learner(&self, dqn: DqnConfig, lr_set: bool) -> fame_trainers::PtDqnConfig {
+        let lr = dqn.lr;
+        let mut c = fame_trainers::PtDqnConfig::new(dqn);
+        if lr_set {
+            c.transient.lr = lr;
+        }
+        fame_trainers::PtDqnConfig { permanent_lr: self.permanent_lr, decay: self.decay, consolidate_every: self.consolidate_every, ..c }
+    }
 }
 
 fn default_method() -> Method {
@@ -399,7 +446,7 @@ impl MetaConfig {
     /// The divergence for a meta learner of the given kind.
     pub fn divergence_for(&self, kind: &LearnerSettings) -> Result<Divergence> {
         match kind {
-            LearnerSettings::Dqn(_) => self.divergence().map(Divergence::Q),
+            LearnerSettings::Dqn(_) | LearnerSettings::PtDqn(_) => self.divergence().map(Divergence::Q),
             LearnerSettings::Sac(_) => parse_policy_divergence(self.divergence).map(Divergence::Policy),
             LearnerSettings::Ppo(_) => parse_categorical_divergence(self.divergence).map(Divergence::Policy),
         }

@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use fame_trainers::{Epsilon, LearnerSettings, PpoNetwork};
+use fame_trainers::{Epsilon, LearnerSettings, PpoNetwork, PtDqnConfig};
 
 use super::{EvalConfig, MAX_BATCH, MAX_BUFFER, MAX_TASK_STEPS, MAX_WIDTH, LearnerConfig, MetaConfig, Method, RunConfig, SequenceSpec, WarmupConfig};
 use crate::{PipelineError, Result};
@@ -32,6 +32,7 @@ impl RunConfig {
             warmup: WarmupConfig::default(),
             meta: MetaConfig::default(),
             eval,
+            ptdqn: None,
         };
         cfg.validate().map_err(PipelineError::Config)?;
         Ok(cfg)
@@ -46,9 +47,10 @@ impl RunConfig {
         cfg.validate().map_err(|e| bad(format!("the manifest's config: {e}")))?;
         if manifest.method != cfg.method.as_str() {
             return Err(bad(format!(
-                "method `{}` is not the method of its config (`{}`); fame knows fame, reset, finetune, largebuffer, multihead and average",
+                "method `{}` is not the method of its config (`{}`); fame knows {}",
                 manifest.method,
-                cfg.method.as_str()
+                cfg.method.as_str(),
+                Method::names("and")
             )));
         }
         let ids = cfg.task_ids().map_err(|e| bad(format!("the manifest's config: {e}")))?;
@@ -114,7 +116,7 @@ fn check_ranges(cfg: &RunConfig, kind: &LearnerSettings) -> std::result::Result<
     let mut checks: Vec<(&str, f64, bool, &str)> = Vec::new();
     let mut add = |name: &'static str, v: f64, ok: bool, range: &'static str| checks.push((name, v, ok, range));
     match kind {
-        LearnerSettings::Dqn(c) => {
+        LearnerSettings::Dqn(c) | LearnerSettings::PtDqn(PtDqnConfig { transient: c, .. }) => {
             add("learner.lr", c.lr, rate(c.lr), RATE);
             add("learner.gamma", c.gamma as f64, unit(c.gamma as f64), "in [0, 1]");
             match c.epsilon {
@@ -166,7 +168,7 @@ fn check_ranges(cfg: &RunConfig, kind: &LearnerSettings) -> std::result::Result<
         ("warmup.episode_cap", w.episode_cap as u64, 100_000_000),
     ];
     match kind {
-        LearnerSettings::Dqn(c) => counts.extend([
+        LearnerSettings::Dqn(c) | LearnerSettings::PtDqn(PtDqnConfig { transient: c, .. }) => counts.extend([
             ("learner.batch_size", c.batch_size as u64, MAX_BATCH),
             ("learner.replay_capacity", c.replay_capacity as u64, MAX_BUFFER),
             ("learner.learning_starts", c.learning_starts as u64, steps),

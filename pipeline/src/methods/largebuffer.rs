@@ -6,6 +6,7 @@ use fame_storage::{BatchRows, EpisodeRow, StepRow, Table, Value};
 use fame_trainers::warmup::Decision;
 use fame_trainers::{LearnerSettings, Transitions};
 
+use crate::config::RunConfig;
 use crate::task::{ContinualMethod, TaskRun};
 use crate::{for_each_batch, PipelineError, Result};
 
@@ -16,7 +17,7 @@ impl ContinualMethod for LargeBuffer {
         Some((&["dqn"], "its replay is rebuilt from byte observations"))
     }
 
-    fn settings(&self, mut settings: LearnerSettings, tasks: usize) -> Result<LearnerSettings> {
+    fn settings(&self, _cfg: &RunConfig, mut settings: LearnerSettings, tasks: usize) -> Result<LearnerSettings> {
         settings.scale_replay(tasks).map_err(PipelineError::Config)?;
         Ok(settings)
     }

@@ -12,6 +12,7 @@ mod fame;
 mod finetune;
 mod largebuffer;
 pub(crate) mod multihead;
+mod ptdqn;
 mod reset;
 
 pub(crate) use fame::WarmupRecord;
@@ -28,6 +29,7 @@ pub(crate) fn of(method: Method) -> &'static dyn ContinualMethod {
         Method::LargeBuffer => &largebuffer::LargeBuffer,
         Method::MultiHead => &multihead::MultiHead,
         Method::Average => &average::Average,
+        Method::PtDqn => &ptdqn::PtDqn,
     }
 }
 

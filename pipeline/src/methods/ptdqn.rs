@@ -1,0 +1,64 @@
+//! PT-DQN (Anand & Precup, NeurIPS 2023), the paper's MinAtar baseline: `Q = P + T`, a permanent and a
+//! transient network of half the learner's size ([`fame_trainers::ptdqn`] has the algorithm). Both
+//! networks go on from task to task, as in the authors' continual runs; the replay and the transient
+//! network's optimiser are fresh at every task, as every method's here.
+//!
+//! A task's fast checkpoint holds both networks (`minatar-pt-qnet`), and its meta checkpoint the permanent
+//! network alone (a plain `minatar-qnet`): the paper's comparison reports the permanent function, the part
+//! that is meant to keep what was learnt, and the evaluation scores both.
+
+use fame_storage::Learner as Role;
+use fame_trainers::warmup::Decision;
+use fame_trainers::{LearnerSettings, NetSpec, PtQNet};
+
+use crate::checkpoints::{save, save_policy};
+use crate::config::RunConfig;
+use crate::task::{ContinualMethod, TaskContext, TaskRun};
+use crate::{PipelineError, Result};
+
+pub(crate) struct PtDqn;
+
+impl ContinualMethod for PtDqn {
+    fn learners(&self) -> Option<(&'static [&'static str], &'static str)> {
+        Some((&["dqn"], "its permanent and transient networks are Q-networks"))
+    }
+
+    fn check(&self, cfg: &RunConfig, _n_envs: usize) -> std::result::Result<(), String> {
+        let s = cfg.ptdqn.clone().unwrap_or_default();
+        if !(s.permanent_lr.is_finite() && s.permanent_lr > 0.0 && s.permanent_lr <= 1.0) {
+            return Err(format!("ptdqn.permanent_lr = {}: a positive number at most 1", s.permanent_lr));
+        }
+        if !(s.decay.is_finite() && s.decay > 0.0 && s.decay <= 1.0) {
+            return Err(format!("ptdqn.decay = {}: in (0, 1]", s.decay));
+        }
+        if s.consolidate_every == 0 {
+            return Err("ptdqn.consolidate_every must be > 0".into());
+        }
+        Ok(())
+    }
+
+    fn settings(&self, cfg: &RunConfig, settings: LearnerSettings, _tasks: usize) -> Result<LearnerSettings> {
+        match settings {
+            LearnerSettings::Dqn(dqn) => Ok(LearnerSettings::PtDqn(cfg.ptdqn.clone().unwrap_or_default().learner(dqn, cfg.learner.lr.is_some()))),
+            other => Err(PipelineError::Config(format!("method = ptdqn runs DQN only; learner.algo is {}", other.name()))),
+        }
+    }
+
+    fn start_task(&self, task: &mut TaskRun<'_>) -> Result<Option<Decision>> {
+        task.continue_previous()?;
+        Ok(None)
+    }
+
+    /// Both networks as the fast checkpoint, the permanent one alone as the meta checkpoint.
+    fn save(&self, ctx: &TaskContext<'_>, learner: &dyn fame_trainers::Learner) -> Result<()> {
+        let (spec, params) = learner.checkpoint().map_err(PipelineError::Learner)?;
+        save(ctx.run, ctx.manifest, Role::Fast, ctx.k, &spec, &params)?;
+        let NetSpec::PtQNet(cfg) = spec else { return Err(PipelineError::Learner(format!("PT-DQN's learner gave a {spec:?} checkpoint"))) };
+        let nets = PtQNet::from_parameters(cfg, &params).map_err(PipelineError::Learner)?;
+        save_policy(ctx.run, ctx.manifest, Role::Meta, ctx.k, &nets.permanent)
+    }
+
+    fn has_meta(&self) -> bool {
+        true
+    }
+}

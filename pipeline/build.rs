@@ -28,21 +28,22 @@ fn main() {
     found.sort();
     let listed: Vec<String> = found.iter().map(|(n, v)| format!("{n}={v}")).collect();
     println!("cargo:rustc-env=FAME_LOCKED_VERSIONS={}", listed.join(","));
-    // Only paths that exist: cargo reruns a build script every time for a missing one.
-    for p in [".git/HEAD", ".git/refs/heads", ".git/packed-refs"] {
+    // Only paths that exist: cargo reruns a build script every time for a missing one. The sources too, so
+    // that a build from a tree with uncommitted changes says so.
+    let sources = ["src", "pipeline/src", "trainers/src", "envs/src", "storage/src", "evaluators/src", "onnx/src", "plot/src"];
+    for p in [".git/HEAD", ".git/refs/heads", ".git/packed-refs", ".git/index"].iter().chain(&sources) {
         if root.join(p).exists() {
             println!("cargo:rerun-if-changed={}", root.join(p).display());
         }
     }
-    let commit = std::process::Command::new("git")
-        .args(["rev-parse", "HEAD"])
-        .current_dir(&root)
-        .output()
-        .ok()
+    let git = |args: &[&str]| std::process::Command::new("git").args(args).current_dir(&root).output().ok();
+    let commit = git(&["rev-parse", "HEAD"])
         .filter(|o| o.status.success())
         .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
         .unwrap_or_default();
-    println!("cargo:rustc-env=FAME_GIT_COMMIT={commit}");
+    // `git diff --quiet HEAD` exits 1 when a tracked file differs from the commit.
+    let dirty = !commit.is_empty() && git(&["diff", "--quiet", "HEAD", "--"]).is_some_and(|o| o.status.code() == Some(1));
+    println!("cargo:rustc-env=FAME_GIT_COMMIT={commit}{}", if dirty { "-dirty" } else { "" });
 }
 
 /// The crates whose arithmetic or formats a run's results depend on.

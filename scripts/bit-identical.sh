@@ -34,7 +34,10 @@ sed -e 's/^name = "minatar-demo"$/name = "minatar-small"/' \
     -e 's/^steps = 600$/steps = 200/' -e 's/^bc_steps = 5000$/bc_steps = 500/' \
     -e 's/^last_n = 3000$/last_n = 500/' -e 's/^capacity = 100000$/capacity = 5000/' -e 's/^epochs = 20$/epochs = 3/' \
     -e 's/^episodes = 10$/episodes = 3/' -e 's/^episode_cap = 300$/episode_cap = 100/' \
-    "$root/configs/minatar-demo.toml" >"$small"
+    -e '/^# PT-DQN/,$d' "$root/configs/minatar-demo.toml" >"$small"
+# The demo itself without its [ptdqn] section (the last), which a binary from before PT-DQN refuses.
+demo="$work/configs/minatar-demo.toml"
+sed -e '/^# PT-DQN/,$d' "$root/configs/minatar-demo.toml" >"$demo"
 [ "$(grep -cE '^(steps_per_task = 4000|bc_steps = 500|epochs = 3|episodes = 3)$' "$small")" = 4 ] \
   || { echo "configs/minatar-demo.toml changed: update the derivation of $small" >&2; exit 2; }
 
@@ -42,7 +45,7 @@ sed -e 's/^name = "minatar-demo"$/name = "minatar-small"/' \
 run() {
   local side="$1" name="$2" fame="${bin[$1]}" out="$work/$1/$2" t0=$SECONDS args
   case "$name" in
-    demo) args=("$root/configs/minatar-demo.toml") ;;
+    demo) args=("$demo") ;;
     sac) args=("$root/tests/fixtures/sac-tiny.toml") ;;
     ppo) args=("$root/tests/fixtures/ppo-tiny.toml") ;;
     sac-average) args=("$root/tests/fixtures/sac-tiny.toml" --method average) ;;

@@ -22,7 +22,7 @@ fi
 import glob, os, onnxruntime
 libs = glob.glob(os.path.join(os.path.dirname(onnxruntime.__file__), "capi", "libonnxruntime.so*"))
 assert libs, "onnxruntime wheel has no libonnxruntime.so"
-import minatar, gymnasium, metaworld, ale_py, pyarrow, polars, duckdb, mcap, rosbags, datasets, minari  # noqa: F401
+import minatar, gymnasium, metaworld, ale_py, pyarrow, polars, duckdb, mcap, rosbags, datasets, minari, ray  # noqa: F401
 PY
 cp "$req" "$stamp"
 echo "setup: done" >&2

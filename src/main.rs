@@ -54,6 +54,24 @@ enum Command {
         #[arg(long)]
         seed: Option<u64>,
     },
+    /// Run a grid of configs (a sweep file: a base config, a grid over its fields, the resources of a cell)
+    /// on Ray: each cell one `fame run` into `OUT/<cell>/`. Again on the same OUT it continues: complete
+    /// cells are skipped, the others resume.
+    Sweep {
+        sweep: PathBuf,
+        /// The sweep directory; default `runs/<sweep file name>`.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// A Ray cluster to join (`HOST:PORT`, `auto`; default `$RAY_ADDRESS`); none: Ray on this machine.
+        #[arg(long)]
+        address: Option<String>,
+        /// CPUs of the local Ray instance (default: all of this machine's).
+        #[arg(long, conflicts_with = "address")]
+        cpus: Option<usize>,
+        /// Accept cells made by different versions of fame or of the environments' Python packages.
+        #[arg(long)]
+        mixed_versions: bool,
+    },
     /// Train one learner on one task into a run directory (steps, episodes, checkpoint, evaluation): a
     /// one-task run of the Reset method, so every other command works on it. PPO steps its preset's
     /// environments side by side (cartpole 4, paper 8) and stores every step of each; its steps interleave
@@ -423,6 +441,29 @@ fn run(cli: Cli) -> Result<()> {
             println!("mean evaluation return (ONNX Runtime), per checkpoint (role, after task) and evaluated task:");
             print!("{}", report.table(&tasks));
         }
+        Command::Sweep { sweep, out, address, cpus, mixed_versions } => {
+            let s = fame_pipeline::sweep::Sweep::load(&sweep)?;
+            let out = out.unwrap_or_else(|| PathBuf::from("runs").join(sweep.file_stem().map_or("sweep".into(), |s| s.to_string_lossy().into_owned())));
+            let address = address.or_else(|| std::env::var("RAY_ADDRESS").ok().filter(|a| !a.is_empty()));
+            let opts = fame_pipeline::sweep::SweepOptions { out: out.clone(), address, local_cpus: cpus, mixed_versions, fame: None };
+            let summary = fame_pipeline::sweep::run_sweep(&s, &opts).with_context(|| format!("sweep {} into {}", sweep.display(), out.display()))?;
+            println!(
+                "sweep {} ({}): {} of {} cells complete ({} already before), {} failed, {:.0} s",
+                s.name,
+                summary.out.display(),
+                summary.complete,
+                summary.cells,
+                summary.skipped,
+                summary.failed.len(),
+                summary.seconds
+            );
+            for (cell, error) in &summary.failed {
+                println!("  failed: {cell}: {error}");
+            }
+            if !summary.failed.is_empty() {
+                anyhow::bail!("{} cells of the sweep failed after their retries (the others are complete); run the same command again to retry them", summary.failed.len());
+            }
+        }
         Command::Metrics { runs, variant, reference, format, ft, score, learner } => {
             let reference = reference.map(RunDir::new);
             let opts = fame_pipeline::metrics::MetricsOptions {
@@ -430,11 +471,20 @@ fn run(cli: Cli) -> Result<()> {
                 score: fame_pipeline::metrics::Score::parse(&score)?,
                 learner: learner.as_deref().map(fame_pipeline::metrics::parse_learner).transpose()?,
             };
-            let metrics = runs
+            // A sweep directory stands for its complete cells, each against the Reset cell of its other values.
+            let mut pairs: Vec<(RunDir, Option<RunDir>)> = Vec::new();
+            for r in &runs {
+                if fame_pipeline::sweep::is_sweep(r) {
+                    pairs.extend(fame_pipeline::sweep::cells_with_references(r)?);
+                } else {
+                    pairs.push((RunDir::new(r), reference.clone()));
+                }
+            }
+            let metrics = pairs
                 .iter()
-                .map(|r| {
-                    fame_pipeline::metrics::run_metrics_with(&RunDir::new(r), variant.as_deref(), reference.as_ref(), &opts)
-                        .with_context(|| format!("metrics of {}", r.display()))
+                .map(|(r, reference)| {
+                    fame_pipeline::metrics::run_metrics_with(r, variant.as_deref(), reference.as_ref(), &opts)
+                        .with_context(|| format!("metrics of {}", r.root().display()))
                 })
                 .collect::<Result<Vec<_>>>()?;
             let aggregates = if metrics.len() > 1 { fame_pipeline::metrics::aggregate(&metrics)? } else { Vec::new() };
@@ -444,9 +494,9 @@ fn run(cli: Cli) -> Result<()> {
                 "csv" => print!("{}", fame_pipeline::metrics::csv(&metrics)),
                 other => anyhow::bail!("--format {other}: use table, json or csv"),
             }
-            for (r, m) in runs.iter().zip(&metrics) {
-                fame_pipeline::metrics::write_metrics(&RunDir::new(r), variant.as_deref(), m)
-                    .with_context(|| format!("writing the metrics of {}", r.display()))?;
+            for ((r, _), m) in pairs.iter().zip(&metrics) {
+                fame_pipeline::metrics::write_metrics(r, variant.as_deref(), m)
+                    .with_context(|| format!("writing the metrics of {}", r.root().display()))?;
             }
         }
         Command::Report { runs, reference, out, score } => {

@@ -4,8 +4,8 @@
 
 mod common;
 
-use common::{eval_rows, fame, text};
-use fame_storage::{batches, BatchRows, Checkpoints, Learner, Manifest, RunDir, Status, StepRow, Table};
+use common::{eval_rows, fame, outcome, text};
+use fame_storage::{Checkpoints, Learner, Manifest, RunDir, Status};
 
 const CONFIG: &str = r#"
 name = "tiny"
@@ -32,46 +32,6 @@ episodes = 3
 episode_cap = 60
 "#;
 
-
-/// Everything a run's outcome consists of, without timestamps: steps, evaluations, checkpoint tensors.
-#[derive(Debug, PartialEq)]
-struct Outcome {
-    steps: Vec<(u64, u64, u16, String, String, i64, f32, bool, bool, u64)>,
-    evals: Vec<(String, u16, u16, u32, f64, u32)>,
-    checkpoints: Vec<(String, u16, Vec<(String, Vec<u8>)>)>,
-    warmup: Vec<String>,
-}
-
-fn outcome(run: &RunDir) -> Outcome {
-    let mut steps = Vec::new();
-    for b in batches(run, Table::Steps).unwrap() {
-        let b = b.unwrap();
-        for r in BatchRows::new(Table::Steps, &b).unwrap().iter::<StepRow>() {
-            let r = r.unwrap();
-            let fame_storage::Action::Discrete(a) = r.action else { panic!("discrete") };
-            let fame_storage::Value::Bytes(obs) = r.observation else { panic!("bytes") };
-            let obs_sum: u64 = obs.iter().map(|&x| x as u64).sum();
-            steps.push((r.index, r.episode_index, r.task_position, r.phase.to_string(), r.learner.to_string(), a, r.reward, r.terminated, r.truncated, obs_sum));
-        }
-    }
-    let mut evals = eval_rows(run);
-    evals.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    let checkpoints = Checkpoints::new(run)
-        .list()
-        .unwrap()
-        .into_iter()
-        .map(|c| (c.card.role.clone(), c.card.task_position, c.load().unwrap().into_iter().map(|t| (t.name, t.data)).collect()))
-        .collect();
-    let warmup = (1..3)
-        .filter(|k| run.root().join(format!("warmup/task={k:02}.json")).exists())
-        .map(|k| {
-            let v: serde_json::Value =
-                serde_json::from_str(&std::fs::read_to_string(run.root().join(format!("warmup/task={k:02}.json"))).unwrap()).unwrap();
-            v["decision"].to_string()
-        })
-        .collect();
-    Outcome { steps, evals, checkpoints, warmup }
-}
 
 #[test]
 fn a_killed_run_resumes_to_the_same_result_and_variants_leave_the_run_alone() {

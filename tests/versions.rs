@@ -27,7 +27,7 @@ fn a_manifest_names_the_versions_that_produced_the_run() {
         assert_eq!(v[c], locked(c), "{c}");
     }
     assert!(!v.contains_key("candle"), "no hand-written version");
-    assert!(v.get("fame_git_commit").is_none_or(|c| c.len() == 40), "{v:?}");
+    assert!(v.get("fame_git_commit").is_none_or(|c| c.len() == 40 || (c.len() == 46 && c.ends_with("-dirty"))), "{v:?}");
     assert!(!v.keys().any(|k| k.starts_with("python:")), "a native run does not start Python: {v:?}");
 
     let bridged = dir.path().join("bridged");

@@ -79,10 +79,8 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunSummary> {
     if settings.n_envs() > 1 {
         resolved_cfg.learner.n_envs = Some(settings.n_envs());
     }
-    if cfg.method == crate::config::Method::PtDqn {
-        resolved_cfg.ptdqn.get_or_insert_with(Default::default);
-    }
     let method = crate::methods::of(cfg.method);
+    method.resolve(&mut resolved_cfg);
     let resolved = serde_json::to_value(&resolved_cfg).expect("a config serialises");
     let run = RunDir::new(&opts.out);
 

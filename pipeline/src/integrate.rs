@@ -61,11 +61,9 @@ pub fn integrate_task(source: &RunDir, target: &RunDir, manifest: &Manifest, k: 
     // The meta learner is of the fast learner's network family: a Q-network, an actor or a categorical
     // policy (meta integration is per family, so this match is its registry).
     let fast_k = require_policy(source, Learner::Fast, k)?;
+    // Refused before the buffer is read, which a PT-DQN run has none of.
     if let NetSpec::PtQNet(_) = fast_k.spec() {
-        return Err(PipelineError::Config(format!(
-            "{}: a PT-DQN run; its meta checkpoints are its permanent networks, not a FAME meta learner to integrate",
-            source.root().display()
-        )));
+        return Err(not_integrable(source));
     }
     let buf = read_meta_buffer(buffer_dir, k)?;
     let job = Integration { source, target, manifest, k, meta, buf: &buf };
@@ -74,7 +72,7 @@ pub fn integrate_task(source: &RunDir, target: &RunDir, manifest: &Manifest, k: 
             let div = meta.divergence()?;
             (Divergence::Q(div), integrate_q(&job, div, concrete(fast_k)?)?)
         }
-        NetSpec::PtQNet(_) => unreachable!("refused above"),
+        NetSpec::PtQNet(_) => return Err(not_integrable(source)),
         NetSpec::SacAgent(_) | NetSpec::SacActor(_) => {
             let div = parse_policy_divergence(meta.divergence)?;
             (Divergence::Policy(div), integrate_gaussian(&job, div, concrete(fast_k)?)?)
@@ -88,6 +86,10 @@ pub fn integrate_task(source: &RunDir, target: &RunDir, manifest: &Manifest, k: 
     let path = target.integration_record(k);
     write_json(&path, &record)?;
     Ok(record)
+}
+
+fn not_integrable(run: &RunDir) -> PipelineError {
+    PipelineError::Config(format!("{}: a PT-DQN run; its meta checkpoints are its permanent networks, not a FAME meta learner to integrate", run.root().display()))
 }
 
 /// The network a policy of the given spec is.

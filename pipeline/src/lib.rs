@@ -21,6 +21,7 @@ pub mod policy;
 mod progress;
 pub mod report;
 pub mod rollout;
+pub mod sweep;
 mod target;
 mod task;
 pub mod versions;

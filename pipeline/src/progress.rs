@@ -68,18 +68,18 @@ pub(crate) fn run_status(done: u64, total: u64, done_before: u64, secs: f64) -> 
     let filled = (frac * WIDTH as f64).round() as usize;
     let bar: String = "#".repeat(filled) + &"-".repeat(WIDTH - filled);
     let ours = done.saturating_sub(done_before);
-    let eta = if ours == 0 || secs <= 0.0 {
-        "-".to_string()
-    } else {
-        let left = (total.saturating_sub(done)) as f64 * secs / ours as f64;
-        let s = left.round() as u64;
-        if s >= 3600 {
-            format!("{}h{:02}m", s / 3600, s % 3600 / 60)
-        } else {
-            format!("{}m{:02}s", s / 60, s % 60)
-        }
-    };
+    let eta = if ours == 0 || secs <= 0.0 { "-".to_string() } else { duration((total.saturating_sub(done)) as f64 * secs / ours as f64) };
     format!("run [{bar}] {:>3.0}%, ETA {eta}", 100.0 * frac)
+}
+
+/// Seconds as `1h05m` or `3m07s`.
+pub(crate) fn duration(secs: f64) -> String {
+    let s = secs.max(0.0).round() as u64;
+    if s >= 3600 {
+        format!("{}h{:02}m", s / 3600, s % 3600 / 60)
+    } else {
+        format!("{}m{:02}s", s / 60, s % 60)
+    }
 }
 
 #[cfg(test)]

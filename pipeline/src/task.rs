@@ -45,6 +45,9 @@ pub(crate) trait ContinualMethod: Sync {
         None
     }
 
+    /// The config as the run stores it in its manifest, with the method's own defaults filled in.
+    fn resolve(&self, _cfg: &mut RunConfig) {}
+
     /// Settings it needs beyond the learner's (checked with the config).
     fn check(&self, _cfg: &RunConfig, _n_envs: usize) -> std::result::Result<(), String> {
         Ok(())

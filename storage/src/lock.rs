@@ -8,6 +8,7 @@
 //!   `fame metrics RUN`);
 //! - a variant: `RUN/variants/.NAME.lock`, taken exclusively, and the run's lock taken *shared*, so several
 //!   variants of one run may be written at once but the run itself does not change under any of them;
+//! - a sweep: `DIR/.fame-sweep.lock`, taken exclusively by `fame sweep` (its cells' runs have their own);
 //! - any other output (`fame report --out DIR`, `fame mcap --out DIR`, `fame rollout --out FILE`): a hidden
 //!   sibling `.NAME.lock`, since the output itself is replaced whole when complete.
 //!
@@ -23,6 +24,9 @@ use crate::layout::RunDir;
 
 /// The lock file of a run directory.
 pub const RUN_LOCK: &str = ".fame.lock";
+
+/// The lock file of a sweep directory.
+pub const SWEEP_LOCK: &str = ".fame-sweep.lock";
 
 /// A held lock; dropping it (or the process ending) releases it.
 #[derive(Debug)]
@@ -53,6 +57,15 @@ impl WriteLock {
         let own = sibling_lock_path(run.variant(name).root());
         let exclusive = take(&own, Mode::Exclusive, || holder(&own))?;
         Ok(WriteLock { _files: vec![shared, exclusive] })
+    }
+
+    /// The exclusive lock of a sweep directory (`fame sweep`): `DIR/.fame-sweep.lock`. Each cell's run has
+    /// its own lock, taken by its `fame run`.
+    pub fn sweep(dir: &Path) -> Result<WriteLock> {
+        std::fs::create_dir_all(dir).at(dir)?;
+        let lock = dir.join(SWEEP_LOCK);
+        let file = take(&lock, Mode::Exclusive, || holder(&lock))?;
+        Ok(WriteLock { _files: vec![file] })
     }
 
     /// The exclusive lock of an output outside any run (a directory or a file replaced whole): the hidden

@@ -3,7 +3,7 @@
 
 use std::process::{Command, Output};
 
-use fame_storage::{batches, BatchRows, EvalRow, RunDir, Table};
+use fame_storage::{batches, BatchRows, Checkpoints, EvalRow, Manifest, RunDir, StepRow, Table};
 
 /// Runs the `fame` binary built for these tests.
 pub fn fame(args: &[&str]) -> Output {
@@ -46,6 +46,43 @@ pub fn eval_rows(run: &RunDir) -> Vec<(String, u16, u16, u32, f64, u32)> {
         }
     }
     evals
+}
+
+/// Everything a discrete-action run's outcome consists of, without timestamps: steps, evaluations,
+/// checkpoint tensors, warm-up decisions.
+#[derive(Debug, PartialEq)]
+pub struct Outcome {
+    pub steps: Vec<(u64, u64, u16, String, String, i64, f32, bool, bool, u64)>,
+    pub evals: Vec<(String, u16, u16, u32, f64, u32)>,
+    pub checkpoints: Vec<(String, u16, Vec<(String, Vec<u8>)>)>,
+    pub warmup: Vec<String>,
+}
+
+pub fn outcome(run: &RunDir) -> Outcome {
+    let mut steps = Vec::new();
+    for b in batches(run, Table::Steps).unwrap() {
+        let b = b.unwrap();
+        for r in BatchRows::new(Table::Steps, &b).unwrap().iter::<StepRow>() {
+            let r = r.unwrap();
+            let fame_storage::Action::Discrete(a) = r.action else { panic!("discrete") };
+            let fame_storage::Value::Bytes(obs) = r.observation else { panic!("bytes") };
+            let obs_sum: u64 = obs.iter().map(|&x| x as u64).sum();
+            steps.push((r.index, r.episode_index, r.task_position, r.phase.to_string(), r.learner.to_string(), a, r.reward, r.terminated, r.truncated, obs_sum));
+        }
+    }
+    let mut evals = eval_rows(run);
+    evals.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    let checkpoints = Checkpoints::new(run)
+        .list()
+        .unwrap()
+        .into_iter()
+        .map(|c| (c.card.role.clone(), c.card.task_position, c.load().unwrap().into_iter().map(|t| (t.name, t.data)).collect()))
+        .collect();
+    let warmup = (1..=Manifest::load(run).unwrap().sequence.len())
+        .filter(|k| run.root().join(format!("warmup/task={k:02}.json")).exists())
+        .map(|k| json(run.root().join(format!("warmup/task={k:02}.json")))["decision"].to_string())
+        .collect();
+    Outcome { steps, evals, checkpoints, warmup }
 }
 
 /// Starts `fame run CONFIG --out OUT` and kills it as soon as `OUT/marker` exists (a file the run writes

@@ -142,9 +142,13 @@ pub(crate) fn relu_mask(grad: &mut [f32], out: &[f32]) {
     }
 }
 
-/// Two update threads where the machine has two cores or more (no update's result depends on it).
+/// Two update threads where the machine has two cores or more (no update's result depends on it), unless
+/// `FAME_UPDATE_THREADS` says 1 or 2 (`fame sweep` sets it per cell).
 pub(crate) fn default_update_threads() -> usize {
-    std::thread::available_parallelism().map_or(1, |n| n.get().min(2))
+    match std::env::var("FAME_UPDATE_THREADS").ok().and_then(|v| v.parse::<usize>().ok()) {
+        Some(n) => n.clamp(1, 2),
+        None => std::thread::available_parallelism().map_or(1, |n| n.get().min(2)),
+    }
 }
 
 /// A dense layer's parameters as slices: the weight `(outputs, inputs)` row-major (PyTorch's layout) and the bias.

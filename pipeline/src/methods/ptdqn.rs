@@ -23,6 +23,10 @@ impl ContinualMethod for PtDqn {
         Some((&["dqn"], "its permanent and transient networks are Q-networks"))
     }
 
+    fn resolve(&self, cfg: &mut RunConfig) {
+        cfg.ptdqn.get_or_insert_with(Default::default);
+    }
+
     fn check(&self, cfg: &RunConfig, _n_envs: usize) -> std::result::Result<(), String> {
         let s = cfg.ptdqn.clone().unwrap_or_default();
         if !(s.permanent_lr.is_finite() && s.permanent_lr > 0.0 && s.permanent_lr <= 1.0) {

@@ -30,6 +30,12 @@
 #               on space_invaders (measured 6.90 and 19.90; random policies ~0.5 and ~3).
 #   dqn-freeway  the same DQN on freeway, seed 0, 150k steps (~10-25 min), evaluated on whole episodes (2,501
 #               steps): at least 20.0 (measured 28.8; random 0.0, always pressing up 25.6).
+#   ptdqn-breakout  configs/minatar-breakout-ptdqn.toml: PT-DQN (two half-size networks, conv 16 / hidden 128)
+#               on breakout alone, seed 0, 100k steps (~6 min alone on 2 cores, 15 min beside other work): P + T's
+#               greedy evaluation (10 episodes, cap 300) must average at least 3.0 (measured 6.30; random ~0.5)
+#               after both consolidations (every 50k steps), each of which lowered the distillation loss; the
+#               permanent network alone is reported, not held to a level (measured 0.70: at the authors'
+#               permanent rate of 1e-8 it barely moves, the paper's point about PT-DQN).
 # Usage: scripts/learning-checks.sh [CHECK...]   (all when none is named)
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -38,7 +44,7 @@ bash scripts/setup.sh
 export PYO3_PYTHON="$root/.venv/bin/python" FAME_PYTHON="$root/.venv/bin/python"
 cargo build --release --bin fame
 fame="${CARGO_TARGET_DIR:-$root/target}/release/fame"
-checks="${*:-fame-demo ppo-cartpole sac-reach sac-button-press metaworld-demo dqn-breakout dqn-space-invaders dqn-freeway ppo-freeway}"
+checks="${*:-fame-demo ppo-cartpole sac-reach sac-button-press metaworld-demo dqn-breakout dqn-space-invaders dqn-freeway ppo-freeway ptdqn-breakout}"
 out="runs/checks-$(date +%Y%m%d-%H%M%S)"
 for check in $checks; do
   case "$check" in
@@ -92,6 +98,20 @@ print(f"PPO on ALE Freeway mode 0 after 500k steps: sampled evaluation {mean:.2f
 assert n == 10, f"expected the run's 10 evaluation episodes, found {n}"
 assert mean >= 15.0, f"the PPO policy averages {mean:.2f} < 15.0 on Freeway"
 print("ppo-freeway: PASS")
+PY
+      ;;
+    ptdqn-breakout)
+      "$fame" run configs/minatar-breakout-ptdqn.toml --out "$out/$check" --summary-json "$out/$check.json" 2>&1 | tee "$out/$check.log"
+      "$root/.venv/bin/python" - "$out/$check.json" "$out/$check.log" <<'PY'
+import json, re, sys
+s = json.load(open(sys.argv[1]))
+line = next(l for l in open(sys.argv[2]) if "consolidations" in l and "distillation loss" in l)
+count, before, after = re.search(r"(\d+) consolidations, the last on \d+ states: distillation loss ([\d.]+) -> ([\d.]+)", line).groups()
+print(f"PT-DQN on breakout: P + T {s['final_fast'][0]:.2f}, P alone {s['final_meta'][0]:.2f}; {count} consolidations, the last {before} -> {after}")
+assert int(count) == 2, "expected a consolidation every 50,000 of the 100,000 steps"
+assert float(after) < float(before), "the last consolidation did not lower the distillation loss"
+assert s["final_fast"][0] >= 3.0, "P + T does not play breakout well above the random level"
+print("ptdqn-breakout: PASS")
 PY
       ;;
     dqn-breakout|dqn-space-invaders|dqn-freeway)

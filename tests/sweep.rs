@@ -156,3 +156,54 @@ fn a_cell_whose_worker_dies_is_retried_and_resumes() {
     assert_eq!(m.status, fame_storage::Status::Complete);
     assert_cells_equal_runs_by_hand(&out, &dir.path().join("hand"));
 }
+
+/// A cluster of two Ray nodes on this machine (`ray start --head`, then `ray start --address`) runs the
+/// sweep across both; the second node killed while it runs a cell loses nothing: the cell is retried on the
+/// head node and resumes.
+#[test]
+fn a_sweep_runs_on_a_two_node_cluster_and_survives_the_loss_of_a_node() {
+    let dir = tempfile::tempdir().unwrap();
+    let sweep = sweep_file(dir.path(), "name = \"c\"\nbase = \"base.toml\"\n[grid]\nmethod = [\"fame\", \"reset\"]\nsteps_per_task = [3000]\n");
+    let out = dir.path().join("out");
+    let ray = Path::new(&common::python()).with_file_name("ray");
+    // Its own temporary directory, so the test finds (and stops) its cluster's processes alone.
+    let temp = format!("/tmp/fame-ray-{}", std::process::id());
+    let port = (6400 + std::process::id() % 1000).to_string();
+    let address = format!("127.0.0.1:{port}");
+    struct Stop(String);
+    impl Drop for Stop {
+        fn drop(&mut self) {
+            for (pid, _) in processes_with(&self.0) {
+                kill(pid);
+            }
+            std::fs::remove_dir_all(&self.0).ok();
+        }
+    }
+    let _stop = Stop(temp.clone());
+    let start = |args: &[&str]| {
+        let r = Command::new(&ray).arg("start").args(args).args(["--num-cpus", "1", "--disable-usage-stats", "--temp-dir", &temp]).output().unwrap();
+        assert!(r.status.success(), "ray start {args:?}: {}", text(&r));
+    };
+    start(&["--head", "--port", &port, "--node-ip-address", "127.0.0.1", "--include-dashboard", "false"]);
+    start(&["--address", &address, "--node-ip-address", "127.0.0.1"]);
+    let child = Command::new(env!("CARGO_BIN_EXE_fame"))
+        .args(["sweep", sweep.to_str().unwrap(), "--out", out.to_str().unwrap(), "--address", &address])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Both cells run at once, one per node; then the node that is not the head goes.
+    wait_for("a cell on each node", Duration::from_secs(300), || cell_runs(&out).len() == 2);
+    let raylets: Vec<u32> = processes_with(&temp).into_iter().map(|p| p.0).filter(|pid| {
+        std::fs::read(format!("/proc/{pid}/cmdline")).is_ok_and(|c| {
+            let c = String::from_utf8_lossy(&c).into_owned();
+            c.contains("raylet") && c.contains("--static_resource_list") && !c.contains("__internal_head__")
+        })
+    }).collect();
+    assert_eq!(raylets.len(), 1, "the second node's raylet");
+    kill(raylets[0]);
+    let r = child.wait_with_output().unwrap();
+    assert!(r.status.success(), "{}", text(&r));
+    assert!(text(&r).contains("2 node(s)"), "{}", text(&r));
+    assert_cells_equal_runs_by_hand(&out, &dir.path().join("hand"));
+}

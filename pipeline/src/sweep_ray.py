@@ -53,8 +53,15 @@ def run_cell(fame: str, config: str, out: str, env: dict) -> dict:
     )
     if proc.returncode != 0:
         lines = [l for l in proc.stderr.splitlines() if l.strip() and not l.startswith("fame-error:")]
-        raise RuntimeError(f"`fame run` exited {proc.returncode} on {socket.gethostname()}: {lines[-1] if lines else '(no message)'}")
-    return {"node": socket.gethostname(), "seconds": time.time() - start}
+        raise RuntimeError(f"`fame run` exited {proc.returncode} on {node_name()}: {lines[-1] if lines else '(no message)'}")
+    return {"node": node_name(), "seconds": time.time() - start}
+
+
+def node_name() -> str:
+    """The host and the Ray node (several nodes may share a host)."""
+    import ray
+
+    return f"{socket.gethostname()}/{ray.get_runtime_context().get_node_id()[:8]}"
 
 
 def check_node(fame: str, paths: list) -> dict:

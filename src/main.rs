@@ -472,14 +472,7 @@ fn run(cli: Cli) -> Result<()> {
                 learner: learner.as_deref().map(fame_pipeline::metrics::parse_learner).transpose()?,
             };
             // A sweep directory stands for its complete cells, each against the Reset cell of its other values.
-            let mut pairs: Vec<(RunDir, Option<RunDir>)> = Vec::new();
-            for r in &runs {
-                if fame_pipeline::sweep::is_sweep(r) {
-                    pairs.extend(fame_pipeline::sweep::cells_with_references(r)?);
-                } else {
-                    pairs.push((RunDir::new(r), reference.clone()));
-                }
-            }
+            let pairs = fame_pipeline::sweep::runs_and_references(&runs, reference.as_ref())?;
             let metrics = pairs
                 .iter()
                 .map(|(r, reference)| {
@@ -500,9 +493,9 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Report { runs, reference, out, score } => {
-            let dirs: Vec<RunDir> = runs.iter().map(RunDir::new).collect();
+            let pairs = fame_pipeline::sweep::runs_and_references(&runs, reference.map(RunDir::new).as_ref())?;
             let score = fame_pipeline::metrics::Score::parse(&score)?;
-            let files = fame_pipeline::report::report_scored(&dirs, reference.map(RunDir::new).as_ref(), &out, score)
+            let files = fame_pipeline::report::report_pairs(&pairs, &out, score)
                 .with_context(|| format!("report into {}", out.display()))?;
             for f in files {
                 println!("{}", f.display());

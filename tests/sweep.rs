@@ -97,7 +97,15 @@ fn a_sweep_killed_midway_continues_and_equals_its_runs_by_hand() {
     child.wait().unwrap();
     // The driver, Ray and the cells' runs go with it.
     wait_for("the end of the killed sweep's runs", Duration::from_secs(60), || cell_runs(&out).is_empty());
-    let first: Vec<String> = manifest(&out)["cells"].as_array().unwrap().iter().filter(|c| c["status"] == "complete").map(|c| c["name"].as_str().unwrap().to_string()).collect();
+    // Complete are the cells whose runs say so (a run may have ended after the sweep's last record).
+    let first: Vec<String> = manifest(&out)["cells"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["name"].as_str().unwrap().to_string())
+        .filter(|n| out.join(n).join("manifest.json").exists() && common::json(out.join(n).join("manifest.json"))["status"] == "complete")
+        .collect();
+    assert!(!first.is_empty());
     let stamp = |name: &str| std::fs::metadata(out.join(name).join("manifest.json")).unwrap().modified().unwrap();
     let before: Vec<_> = first.iter().map(|n| stamp(n)).collect();
 
@@ -131,6 +139,11 @@ fn a_sweep_killed_midway_continues_and_equals_its_runs_by_hand() {
         assert_eq!(paired, run["method"] == "fame", "{}: FT only against its Reset cell", run["run"]);
     }
     assert_eq!(json["methods"].as_array().unwrap().len(), 2);
+    let report = dir.path().join("report");
+    let r = fame(&["report", out.to_str().unwrap(), "--out", report.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    let md = std::fs::read_to_string(report.join("report.md")).unwrap();
+    assert!(md.contains("method=fame,seed=5 | fame | 5 | meta |") && md.contains("## Per method"), "{md}");
 }
 
 #[test]

@@ -55,9 +55,16 @@ pub fn report(runs: &[RunDir], reference: Option<&RunDir>, out: &Path) -> Result
 /// The report is built in a hidden sibling of `out` and put in place whole when complete; `out` must be new,
 /// empty, or an earlier report (`fame_storage::guard::OutputDir`). The returned paths are the final ones.
 pub fn report_scored(runs: &[RunDir], reference: Option<&RunDir>, out: &Path, score: Score) -> Result<Vec<PathBuf>> {
+    let pairs: Vec<(RunDir, Option<RunDir>)> = runs.iter().map(|r| (r.clone(), reference.cloned())).collect();
+    report_pairs(&pairs, out, score)
+}
+
+/// [`report_scored`] of runs each with its own forward-transfer reference (a sweep's cells with their Reset
+/// cells: `crate::sweep::runs_and_references`).
+pub fn report_pairs(pairs: &[(RunDir, Option<RunDir>)], out: &Path, score: Score) -> Result<Vec<PathBuf>> {
     let output = OutputDir::claim(out, "report", &LEGACY_FILES, true)?;
     let staged = output.staged().to_path_buf();
-    let files = write_report(runs, reference, &staged, score)?;
+    let files = write_report(pairs, &staged, score)?;
     let dir = output.commit()?;
     Ok(files.iter().map(|f| dir.join(f.file_name().expect("a file"))).collect())
 }
@@ -75,9 +82,12 @@ const LEGACY_FILES: [&str; 9] = [
     "performance_profile.png",
 ];
 
-fn write_report(runs: &[RunDir], reference: Option<&RunDir>, out: &Path, score: Score) -> Result<Vec<PathBuf>> {
-    let metrics: Vec<RunMetrics> =
-        runs.iter().map(|r| run_metrics_with(r, None, reference, &MetricsOptions { score, ..Default::default() })).collect::<Result<_>>()?;
+fn write_report(pairs: &[(RunDir, Option<RunDir>)], out: &Path, score: Score) -> Result<Vec<PathBuf>> {
+    let metrics: Vec<RunMetrics> = pairs
+        .iter()
+        .map(|(r, reference)| run_metrics_with(r, None, reference.as_ref(), &MetricsOptions { score, ..Default::default() }))
+        .collect::<Result<_>>()?;
+    let runs: Vec<RunDir> = pairs.iter().map(|(r, _)| r.clone()).collect();
     let label = |m: &RunMetrics| format!("{} s{}", m.method, m.seed);
     let mut figures = Figures { out, files: Vec::new(), md: String::from("\n## Figures\n") };
 

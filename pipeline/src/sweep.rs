@@ -581,6 +581,20 @@ pub fn is_sweep(dir: &Path) -> bool {
     dir.join(SWEEP_MANIFEST).is_file()
 }
 
+/// The runs of `paths` each with its forward-transfer reference: a sweep directory stands for its complete
+/// cells, each against its Reset cell ([`cells_with_references`]); a run against `reference`.
+pub fn runs_and_references(paths: &[PathBuf], reference: Option<&RunDir>) -> Result<Vec<(RunDir, Option<RunDir>)>> {
+    let mut pairs = Vec::new();
+    for p in paths {
+        if is_sweep(p) {
+            pairs.extend(cells_with_references(p)?);
+        } else {
+            pairs.push((RunDir::new(p), reference.cloned()));
+        }
+    }
+    Ok(pairs)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

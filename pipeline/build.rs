@@ -28,10 +28,12 @@ fn main() {
     found.sort();
     let listed: Vec<String> = found.iter().map(|(n, v)| format!("{n}={v}")).collect();
     println!("cargo:rustc-env=FAME_LOCKED_VERSIONS={}", listed.join(","));
-    // Only paths that exist: cargo reruns a build script every time for a missing one. The sources too, so
-    // that a build from a tree with uncommitted changes says so.
-    let sources = ["src", "pipeline/src", "trainers/src", "envs/src", "storage/src", "evaluators/src", "onnx/src", "plot/src"];
-    for p in [".git/HEAD", ".git/refs/heads", ".git/packed-refs", ".git/index"].iter().chain(&sources) {
+    // What the binary is built from: a change there, committed or not, makes the commit `-dirty`. Only
+    // paths that exist are watched (cargo reruns a build script every time for a missing one).
+    let sources = [
+        "Cargo.toml", "Cargo.lock", "src", "pipeline", "trainers", "envs", "storage", "evaluators", "onnx", "plot",
+    ];
+    for p in [".git/HEAD", ".git/refs/heads", ".git/packed-refs"].iter().chain(&sources) {
         if root.join(p).exists() {
             println!("cargo:rerun-if-changed={}", root.join(p).display());
         }
@@ -41,8 +43,9 @@ fn main() {
         .filter(|o| o.status.success())
         .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
         .unwrap_or_default();
-    // `git diff --quiet HEAD` exits 1 when a tracked file differs from the commit.
-    let dirty = !commit.is_empty() && git(&["diff", "--quiet", "HEAD", "--"]).is_some_and(|o| o.status.code() == Some(1));
+    // Modified, staged or new (untracked, not ignored) files among the sources.
+    let status = git(&[&["status", "--porcelain", "--"][..], &sources].concat());
+    let dirty = !commit.is_empty() && status.is_some_and(|o| o.status.success() && !o.stdout.is_empty());
     println!("cargo:rustc-env=FAME_GIT_COMMIT={commit}{}", if dirty { "-dirty" } else { "" });
 }
 

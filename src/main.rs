@@ -170,7 +170,8 @@ enum Command {
         /// Metrics of this variant of every run (its meta learners).
         #[arg(long)]
         variant: Option<String>,
-        /// A Reset run of the same sequence and budget, for forward transfer.
+        /// A Reset run of the same sequence and budget, for forward transfer (a sweep directory's cells are
+        /// paired with its own Reset cells instead).
         #[arg(long)]
         reference: Option<PathBuf>,
         /// table, json or csv.
@@ -457,6 +458,9 @@ fn run(cli: Cli) -> Result<()> {
                 summary.failed.len(),
                 summary.seconds
             );
+            for (node, versions) in &summary.nodes {
+                println!("  {node}: {}", versions.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", "));
+            }
             for (cell, error) in &summary.failed {
                 println!("  failed: {cell}: {error}");
             }

@@ -73,15 +73,9 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunSummary> {
     // Checked again here: a command line may have changed the config after it was loaded (`--method`).
     cfg.validate().map_err(PipelineError::Config)?;
     let ids = cfg.task_ids().map_err(PipelineError::Config)?;
-    // PPO runs store the resolved environment count, so their manifests say how the steps interleave.
-    let mut resolved_cfg = cfg.clone();
     let settings = cfg.learner.kind()?;
-    if settings.n_envs() > 1 {
-        resolved_cfg.learner.n_envs = Some(settings.n_envs());
-    }
     let method = crate::methods::of(cfg.method);
-    method.resolve(&mut resolved_cfg);
-    let resolved = serde_json::to_value(&resolved_cfg).expect("a config serialises");
+    let resolved = serde_json::to_value(cfg.resolved()?).expect("a config serialises");
     let run = RunDir::new(&opts.out);
 
     // One observation and action space for all tasks (the paper's networks need it).

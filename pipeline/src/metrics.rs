@@ -19,7 +19,7 @@
 
 use std::collections::BTreeMap;
 
-use fame_evaluators::aggregate::{aggregate_ci, mean_se, BootstrapOptions, ScoreMatrix, Statistic};
+use fame_evaluators::aggregate::{aggregate_ci, mean_se, BootstrapOptions, MeanSe, ScoreMatrix, Statistic};
 use fame_evaluators::metrics::{average_performance, forgetting, forward_transfer, ForgettingOptions, FtOptions, PerfMatrix, Sequence, TaskSlot};
 use fame_storage::{BatchRows, EpisodeRow, Learner as Role, Manifest, Phase, RunDir, Table};
 use serde::Serialize;
@@ -280,6 +280,11 @@ pub struct MethodAggregate {
     pub method: String,
     pub runs: usize,
     pub average_performance: Summary,
+    /// Per game (the environment id without its options, as the paper's table columns): the mean over runs
+    /// of each run's mean final performance on that game's tasks, with its standard error.
+    pub per_game: BTreeMap<String, MeanSe>,
+    /// Mean (SE) over the runs that have a forward transfer (a reference).
+    pub forward_transfer: Option<MeanSe>,
     pub forgetting: Summary,
     /// The paper's MinAtar normalisation: each task's forgetting (mean over this method's runs) divided by
     /// the standard deviation of that task's value across the methods compared, then averaged over tasks;
@@ -317,10 +322,26 @@ pub fn aggregate(metrics: &[RunMetrics]) -> Result<Vec<MethodAggregate>> {
         .map(|(method, runs)| {
             let ap: Vec<Vec<f64>> = runs.iter().map(|r| r.performance.clone()).collect();
             let f: Vec<Vec<f64>> = runs.iter().map(|r| r.forgetting_per_task.clone()).collect();
+            let mut games: BTreeMap<String, Vec<f64>> = BTreeMap::new();
+            for r in runs {
+                let mut mine: BTreeMap<String, Vec<f64>> = BTreeMap::new();
+                for (t, p) in r.tasks.iter().zip(&r.performance) {
+                    mine.entry(game_of(t)).or_default().push(*p);
+                }
+                for (g, ps) in mine {
+                    games.entry(g).or_default().push(ps.iter().sum::<f64>() / ps.len() as f64);
+                }
+            }
+            let bad = |e: fame_evaluators::MetricsError| PipelineError::Invalid(e.to_string());
+            let per_game = games.into_iter().map(|(g, v)| Ok((g, mean_se(&v).map_err(bad)?))).collect::<Result<_>>()?;
+            let fts: Vec<f64> = runs.iter().filter_map(|r| r.forward_transfer).collect();
+            let forward_transfer = if fts.is_empty() { None } else { Some(mean_se(&fts).map_err(bad)?) };
             Ok(MethodAggregate {
                 method: method.to_string(),
                 runs: runs.len(),
                 average_performance: summary(&ap)?,
+                per_game,
+                forward_transfer,
                 forgetting: summary(&f)?,
                 normalised_forgetting: None,
             })
@@ -404,6 +425,30 @@ pub fn table(metrics: &[RunMetrics], aggregates: &[MethodAggregate]) -> String {
                 opt(a.normalised_forgetting)
             );
         }
+        s += "\n";
+        s += &paper_table(aggregates);
+    }
+    s
+}
+
+/// The paper's table (Markdown): per method, the average performance of each game, forward transfer and
+/// normalised forgetting, each as mean (SE) over the runs.
+pub fn paper_table(aggregates: &[MethodAggregate]) -> String {
+    let games: Vec<&String> = aggregates.iter().flat_map(|a| a.per_game.keys()).collect::<std::collections::BTreeSet<_>>().into_iter().collect();
+    let cell = |v: Option<&MeanSe>| v.map_or("-".into(), |v| format!("{:.2} ± {}", v.mean, v.se.map_or("-".into(), |se| format!("{se:.2}"))));
+    let mut s = String::from("| method | runs |");
+    for g in &games {
+        s += &format!(" {g} |");
+    }
+    s += " FT | forgetting / sd |\n| --- | ---: |";
+    s += &" ---: |".repeat(games.len() + 2);
+    s.push('\n');
+    for a in aggregates {
+        s += &format!("| {} | {} |", a.method, a.runs);
+        for g in &games {
+            s += &format!(" {} |", cell(a.per_game.get(*g)));
+        }
+        s += &format!(" {} | {} |\n", cell(a.forward_transfer.as_ref()), opt(a.normalised_forgetting));
     }
     s
 }

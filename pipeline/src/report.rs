@@ -98,9 +98,11 @@ fn write_report(pairs: &[(RunDir, Option<RunDir>)], out: &Path, score: Score) ->
         let ft = m.forward_transfer.map_or("-".into(), |v| format!("{v:.3}"));
         let _ = writeln!(md, "| {} | {} | {} | {} | {:.3} | {:.3} | {ft} |", m.run, m.method, m.seed, m.learner, m.average_performance, m.forgetting);
     }
-    if metrics.len() > 1 && metrics.iter().all(|m| m.tasks.len() == metrics[0].tasks.len()) {
+    let comparable = metrics.len() > 1 && metrics.iter().all(|m| m.tasks.len() == metrics[0].tasks.len());
+    let aggregates = if comparable { aggregate(&metrics)? } else { Vec::new() };
+    if comparable {
         md += "\n## Per method (over runs)\n\n| method | runs | average performance mean (SE) | IQM [95% CI] | forgetting mean (SE) | forgetting / sd across methods |\n| --- | --- | --- | --- | --- | --- |\n";
-        for a in aggregate(&metrics)? {
+        for a in &aggregates {
             let se = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.3}"));
             let p = &a.average_performance;
             let _ = writeln!(
@@ -110,6 +112,10 @@ fn write_report(pairs: &[(RunDir, Option<RunDir>)], out: &Path, score: Score) ->
                 se(a.normalised_forgetting)
             );
         }
+    }
+    if comparable {
+        md += "\n## The paper's table: per game, forward transfer and forgetting, mean ± SE over runs\n\n";
+        md += &crate::metrics::paper_table(&aggregates);
     }
     for m in &metrics {
         let _ = write!(md, "\n## {} ({}): evaluation return of the {} learner after each task (rows) on each task (columns)\n\n| after \\ on |", m.run, m.method, m.learner);

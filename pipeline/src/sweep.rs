@@ -137,6 +137,9 @@ impl Sweep {
             }
             let name = label.join(",");
             let toml = toml::to_string(&table).map_err(|e| bad(format!("cell {name}: {e}")))?;
+            if name.len() > 200 {
+                return Err(bad(format!("cell {name}: a name of {} bytes (at most 200: a directory's name); fewer or shorter grid values", name.len())));
+            }
             let config = RunConfig::parse(&toml, &format!("{origin}, cell {name}"))?;
             cells.push(Cell { name, values, config, toml });
         }
@@ -146,9 +149,14 @@ impl Sweep {
             return Err(bad(format!("two cells are named {}: their values differ only in characters a directory name cannot hold", w[0])));
         }
         let name = file.name.unwrap_or_else(|| path.file_stem().map_or("sweep".into(), |s| s.to_string_lossy().into_owned()));
-        let base_hash = config_hash(&serde_json::to_value(&base_cfg).expect("a config serialises"));
+        let base_hash = resolved_hash(&base_cfg)?;
         Ok(Sweep { name, base, base_hash, grid, resources: file.resources, cells })
     }
+}
+
+/// The hash of a config as a run stores it (sections of other methods do not count).
+fn resolved_hash(cfg: &RunConfig) -> Result<String> {
+    Ok(config_hash(&serde_json::to_value(cfg.resolved()?).expect("a config serialises")))
 }
 
 /// Every choice of one value index per grid key, keys in order, the last key varying fastest.
@@ -274,6 +282,8 @@ pub struct SweepSummary {
     pub complete: usize,
     /// Cells that failed after their retries, with the error.
     pub failed: Vec<(String, String)>,
+    /// Per node, the versions of fame and of the Python packages its complete cells were made with.
+    pub nodes: BTreeMap<String, BTreeMap<String, String>>,
     pub seconds: f64,
 }
 
@@ -287,18 +297,20 @@ pub fn run_sweep(sweep: &Sweep, opts: &SweepOptions) -> Result<SweepSummary> {
     let records: Vec<CellRecord> = sweep
         .cells
         .iter()
-        .map(|c| CellRecord {
-            name: c.name.clone(),
-            values: c.values.clone(),
-            config_hash: config_hash(&serde_json::to_value(&c.config).expect("a config serialises")),
-            status: CellStatus::Waiting,
-            node: None,
-            seconds: None,
-            finished: None,
-            error: None,
-            versions: BTreeMap::new(),
+        .map(|c| {
+            Ok(CellRecord {
+                name: c.name.clone(),
+                values: c.values.clone(),
+                config_hash: resolved_hash(&c.config)?,
+                status: CellStatus::Waiting,
+                node: None,
+                seconds: None,
+                finished: None,
+                error: None,
+                versions: BTreeMap::new(),
+            })
         })
-        .collect();
+        .collect::<Result<_>>()?;
     let mut manifest = match SweepManifest::load(out)? {
         Some(m) => {
             let same = m.grid == sweep.grid && m.base_hash == sweep.base_hash && m.cells.iter().map(|c| (&c.name, &c.config_hash)).eq(records.iter().map(|c| (&c.name, &c.config_hash)));
@@ -334,9 +346,7 @@ pub fn run_sweep(sweep: &Sweep, opts: &SweepOptions) -> Result<SweepSummary> {
     let mut skipped = 0;
     for rec in &mut manifest.cells {
         if let Some(versions) = complete_run(&out.join(&rec.name))? {
-            if rec.status != CellStatus::Complete {
-                rec.status = CellStatus::Complete;
-            }
+            rec.status = CellStatus::Complete;
             rec.versions = versions;
             rec.error = None;
             skipped += 1;
@@ -345,6 +355,9 @@ pub fn run_sweep(sweep: &Sweep, opts: &SweepOptions) -> Result<SweepSummary> {
         }
     }
     manifest.save(out)?;
+    if !opts.mixed_versions {
+        check_versions(&manifest)?;
+    }
     let pending: Vec<String> = manifest.cells.iter().filter(|c| c.status == CellStatus::Waiting).map(|c| c.name.clone()).collect();
     if !pending.is_empty() {
         drive(out, &mut manifest, &pending, opts)?;
@@ -360,7 +373,19 @@ pub fn run_sweep(sweep: &Sweep, opts: &SweepOptions) -> Result<SweepSummary> {
     }
     let failed = manifest.cells.iter().filter(|c| c.status == CellStatus::Failed).map(|c| (c.name.clone(), c.error.clone().unwrap_or_default())).collect();
     let complete = manifest.cells.iter().filter(|c| c.status == CellStatus::Complete).count();
-    Ok(SweepSummary { out: out.to_path_buf(), cells: manifest.cells.len(), skipped, complete, failed, seconds: timer.elapsed().as_secs_f64() })
+    let nodes = versions_by_node(&manifest);
+    Ok(SweepSummary { out: out.to_path_buf(), cells: manifest.cells.len(), skipped, complete, failed, nodes, seconds: timer.elapsed().as_secs_f64() })
+}
+
+/// What produced the complete cells, per node they ran on: fame, its commit and the Python packages (the
+/// locked crates are fame's own). A cell found complete from an earlier invocation keeps its node.
+fn versions_by_node(manifest: &SweepManifest) -> BTreeMap<String, BTreeMap<String, String>> {
+    let mut out: BTreeMap<String, BTreeMap<String, String>> = BTreeMap::new();
+    for c in manifest.cells.iter().filter(|c| c.status == CellStatus::Complete) {
+        let shown = c.versions.iter().filter(|(k, _)| k.starts_with("fame") || k.starts_with("python:"));
+        out.entry(c.node.clone().unwrap_or_else(|| "?".into())).or_default().extend(shown.map(|(k, v)| (k.clone(), v.clone())));
+    }
+    out
 }
 
 /// A sweep goes into a new or empty directory, or one that holds a sweep (whose lock file alone may be there).
@@ -395,21 +420,20 @@ fn complete_run(dir: &Path) -> Result<Option<BTreeMap<String, String>>> {
 }
 
 /// Complete cells made by different versions are refused (numbers from different Meta-World or ALE
-/// versions do not compare), naming the cells and what differs.
+/// versions do not compare), naming the cells and what differs. Only what both cells record is compared: a
+/// run of native environments records no Python packages.
 fn check_versions(manifest: &SweepManifest) -> Result<()> {
     let complete: Vec<&CellRecord> = manifest.cells.iter().filter(|c| c.status == CellStatus::Complete && !c.versions.is_empty()).collect();
     let Some(first) = complete.first() else { return Ok(()) };
     let differs: Vec<String> = complete
         .iter()
-        .filter(|c| c.versions != first.versions)
-        .map(|c| {
+        .filter_map(|c| {
             let keys: Vec<String> = c
                 .versions
                 .iter()
-                .filter(|(k, v)| first.versions.get(*k) != Some(*v))
-                .map(|(k, v)| format!("{k} {v} vs {}", first.versions.get(k).map_or("none", String::as_str)))
+                .filter_map(|(k, v)| first.versions.get(k).filter(|f| *f != v).map(|f| format!("{k} {v} vs {f}")))
                 .collect();
-            format!("{} (node {}: {})", c.name, c.node.as_deref().unwrap_or("?"), keys.join(", "))
+            (!keys.is_empty()).then(|| format!("{} (node {}: {})", c.name, c.node.as_deref().unwrap_or("?"), keys.join(", ")))
         })
         .collect();
     if differs.is_empty() {
@@ -440,12 +464,14 @@ fn drive(out: &Path, manifest: &mut SweepManifest, pending: &[String], opts: &Sw
     };
     let python = fame_envs::gym::python::python_path();
     let abs = |p: &Path| std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf()).to_string_lossy().into_owned();
+    // A bare interpreter name (`FAME_PYTHON=python3`) is looked up on each node's PATH, as here.
+    let python_for_cells = if python.components().count() > 1 { abs(&python) } else { python.to_string_lossy().into_owned() };
     let threads = manifest.resources.threads.to_string();
     let mut env = BTreeMap::from([
         ("FAME_UPDATE_THREADS".to_string(), threads.clone()),
         ("CANDLE_NUM_THREADS".to_string(), threads.clone()),
         ("RAYON_NUM_THREADS".to_string(), threads),
-        ("FAME_PYTHON".to_string(), abs(&python)),
+        ("FAME_PYTHON".to_string(), python_for_cells),
     ]);
     if let Ok(ort) = std::env::var("ORT_DYLIB_PATH") {
         env.insert("ORT_DYLIB_PATH".into(), ort);
@@ -462,15 +488,20 @@ fn drive(out: &Path, manifest: &mut SweepManifest, pending: &[String], opts: &Sw
         "gpus": manifest.resources.gpus,
         "retries": manifest.resources.retries,
         "env": env,
+        "sweep": abs(out),
+        "created": manifest.created,
         "cells": cells,
     });
-    let mut child = Command::new(&python)
+    let child = Command::new(&python)
         .args(["-c", SWEEP_RAY])
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .map_err(|source| PipelineError::Io { path: python.clone(), source })?;
+    // Killed on every way out of here but its own end (the driver's Ray then stops its workers' runs).
+    let mut child = Driver(Some(child));
+    let child = child.0.as_mut().expect("just spawned");
     child.stdin.take().expect("piped").write_all(spec.to_string().as_bytes()).map_err(|source| PipelineError::Io { path: python.clone(), source })?;
     let stderr = child.stderr.take().expect("piped");
     let errors = std::thread::spawn(move || std::io::read_to_string(stderr).unwrap_or_default());
@@ -488,10 +519,18 @@ fn drive(out: &Path, manifest: &mut SweepManifest, pending: &[String], opts: &Sw
                 eprintln!("sweep {}: {} cells to run on Ray, {} node(s), {cpus} CPUs ({} cells at once)", manifest.name, pending.len(), nodes.len(), progress.slots);
             }
             Event::Done { cell, node, seconds } => {
+                // Complete only if this node sees the run complete: a cluster without a shared file system
+                // would leave the runs on other nodes' disks.
+                let visible = complete_run(&out.join(&cell))?.is_some();
                 let rec = record(manifest, &cell)?;
-                (rec.status, rec.node, rec.seconds, rec.finished, rec.error) = (CellStatus::Complete, Some(node), Some(seconds), Some(fame_storage::manifest::now()), None);
-                progress.done_here += 1;
-                progress.seconds += seconds;
+                (rec.node, rec.seconds, rec.finished) = (Some(node), Some(seconds), Some(fame_storage::manifest::now()));
+                if visible {
+                    (rec.status, rec.error) = (CellStatus::Complete, None);
+                    progress.done_here += 1;
+                    progress.seconds += seconds;
+                } else {
+                    (rec.status, rec.error) = (CellStatus::Failed, Some(format!("its run ended on {}, but {} holds no complete run: is the sweep directory on a file system every node shares?", rec.node.as_deref().unwrap_or("?"), out.join(&cell).display())));
+                }
             }
             Event::Failed { cell, error } => {
                 let rec = record(manifest, &cell)?;
@@ -507,6 +546,12 @@ fn drive(out: &Path, manifest: &mut SweepManifest, pending: &[String], opts: &Sw
     }
     let status = child.wait().map_err(|source| PipelineError::Io { path: python.clone(), source })?;
     let stderr = errors.join().unwrap_or_default();
+    if status.success() && ended {
+        // A cell the driver never reported on is failed, not left running.
+        for rec in manifest.cells.iter_mut().filter(|c| c.status == CellStatus::Running) {
+            (rec.status, rec.error) = (CellStatus::Failed, Some("the Ray driver ended without a report of this cell".into()));
+        }
+    }
     if !status.success() || !ended {
         // Cells the driver did not report on are waiting again (their runs resume next time).
         for rec in manifest.cells.iter_mut().filter(|c| c.status == CellStatus::Running) {
@@ -517,6 +562,20 @@ fn drive(out: &Path, manifest: &mut SweepManifest, pending: &[String], opts: &Sw
         return Err(PipelineError::Invalid(format!("the Ray driver ({}) stopped ({status}): {last}", python.display())));
     }
     Ok(())
+}
+
+/// The driver's process, killed when dropped before it ended.
+struct Driver(Option<std::process::Child>);
+
+impl Drop for Driver {
+    fn drop(&mut self) {
+        if let Some(child) = &mut self.0 {
+            if child.try_wait().ok().flatten().is_none() {
+                let _ = child.kill();
+                let _ = child.wait();
+            }
+        }
+    }
 }
 
 fn record<'a>(manifest: &'a mut SweepManifest, cell: &str) -> Result<&'a mut CellRecord> {

@@ -45,8 +45,11 @@ pub(crate) trait ContinualMethod: Sync {
         None
     }
 
-    /// The config as the run stores it in its manifest, with the method's own defaults filled in.
-    fn resolve(&self, _cfg: &mut RunConfig) {}
+    /// The config as the run stores it in its manifest: the method's own section (only PT-DQN has one)
+    /// filled in with its defaults, every other method's left out.
+    fn resolve(&self, cfg: &mut RunConfig) {
+        cfg.ptdqn = None;
+    }
 
     /// Settings it needs beyond the learner's (checked with the config).
     fn check(&self, _cfg: &RunConfig, _n_envs: usize) -> std::result::Result<(), String> {

@@ -20,7 +20,9 @@
 //! `pi_meta = softmax(Q_meta / tau)` of a fixed teacher network, until a given environment step.
 //!
 //! With a prior network set ([`Dqn::set_prior`], PT-DQN's permanent network), every `Q` above is `prior +
-//! online` and every `Q_target` is `prior + target`; only the online network learns.
+//! online` and every `Q_target` is `prior + target` (in the loss, the targets and the behaviour actions;
+//! [`Dqn::q_values`] and [`Dqn::target_q_values`] stay the online and target networks' own); only the online
+//! network learns.
 //!
 //! Gradient steps run through the network's forward and backward passes written out ([`crate::qnet_grad`]);
 //! [`Dqn::loss_on`] computes the same loss with candle's tensor ops, the reference the tests hold them to.

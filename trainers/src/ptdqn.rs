@@ -1,7 +1,8 @@
 //! PT-DQN (Anand & Precup, "Prediction and Control in Continual Reinforcement Learning", NeurIPS 2023),
 //! implemented from the paper: the action values are the sum of a permanent and a transient network,
-//! `Q(s, a) = P(s, a) + T(s, a)`, two networks of half the learner's size (so the pair has about one DQN's
-//! parameters).
+//! `Q(s, a) = P(s, a) + T(s, a)`, each with half the learner's convolution channels and hidden units (the
+//! paper network's halves are PT-DQN's own MinAtar size, conv 16 / hidden 128; the pair then has about half
+//! the paper network's parameters, its hidden layer being a quarter as wide in both directions).
 //!
 //! - T learns by DQN ([`Dqn`] with P as its prior, [`Dqn::set_prior`]): Adam on the TD loss of `P + T`
 //!   against `r + gamma * max_a' (P + T')(s', a')`, `T'` T's target network, copied every
@@ -72,7 +73,9 @@ impl PtDqn {
     /// A learner for HWC byte observations of `obs_shape` and `actions` actions; `seed` fixes both
     /// networks' initial weights and every random draw.
     pub fn new(cfg: PtDqnConfig, obs_shape: [usize; 3], actions: usize, seed: u64) -> candle_core::Result<Self> {
-        assert!(cfg.consolidate_every > 0, "PtDqnConfig: consolidate_every must be > 0");
+        if cfg.consolidate_every == 0 {
+            candle_core::bail!("PT-DQN: consolidate_every must be > 0");
+        }
         let mut seeds = Rng::new(seed);
         let mut transient = Dqn::new(cfg.transient.clone(), obs_shape, actions, seeds.next_u64())?;
         let net_cfg = *transient.net_config();
@@ -211,6 +214,9 @@ const TRANSIENT: &str = "transient.";
 impl PtQNet {
     /// The two networks of shape `cfg` from parameters named `permanent.*` and `transient.*`.
     pub fn from_parameters(cfg: QNetConfig, params: &[NamedParam]) -> Result<Self, String> {
+        if let Some(p) = params.iter().find(|p| !p.name.starts_with(PERMANENT) && !p.name.starts_with(TRANSIENT)) {
+            return Err(format!("parameter `{}` is of neither PT-DQN network ({PERMANENT}* or {TRANSIENT}*)", p.name));
+        }
         let part = |prefix: &str| -> Result<QNet, String> {
             let own: Vec<NamedParam> = params
                 .iter()
@@ -252,7 +258,11 @@ impl Policy for PtQNet {
     fn onnx(&self, metadata: &[(String, String)]) -> Result<fame_onnx::Model, ExportError> {
         let cfg = *self.permanent.config();
         let mut pairs = crate::nets::qnet_metadata(&cfg);
-        pairs[0].1 = "ptdqn".into();
+        for (key, value) in &mut pairs {
+            if key == "fame:learner" {
+                *value = "ptdqn".into();
+            }
+        }
         let mut g = fame_onnx::Graph::new("fame_ptdqn_qnet");
         g.doc_string = format!("PT-DQN: Q = permanent + transient, two Q-networks of conv {} and hidden {}", cfg.conv_channels, cfg.hidden);
         crate::nets::add_network(&mut g, &self.permanent, PERMANENT, "permanent.q")?;

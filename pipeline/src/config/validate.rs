@@ -60,6 +60,19 @@ impl RunConfig {
         Ok(cfg)
     }
 
+    /// The config as a run stores it in its manifest: PPO's environment count filled in (so the manifest
+    /// says how the steps interleave), and the method's own section resolved (PT-DQN's `[ptdqn]`, left out
+    /// for every other method, whose results it does not change).
+    pub fn resolved(&self) -> Result<RunConfig> {
+        let mut cfg = self.clone();
+        let settings = self.learner.kind()?;
+        if settings.n_envs() > 1 {
+            cfg.learner.n_envs = Some(settings.n_envs());
+        }
+        crate::methods::of(self.method).resolve(&mut cfg);
+        Ok(cfg)
+    }
+
     pub fn load(path: &Path) -> Result<RunConfig> {
         let text = std::fs::read_to_string(path).map_err(|source| PipelineError::Io { path: path.into(), source })?;
         Self::parse(&text, &path.display().to_string())

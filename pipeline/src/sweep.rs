@@ -659,7 +659,7 @@ mod tests {
     use super::*;
 
     fn sweep_in(dir: &Path, grid: &str) -> Result<Sweep> {
-        std::fs::write(dir.join("base.toml"), "sequence = [\"minatar/breakout?obs=shared7\"]\nsteps_per_task = 1000\n[learner]\npreset = \"minatar\"\n").unwrap();
+        std::fs::write(dir.join("base.toml"), "sequence = [\"minatar/breakout?obs=shared7\"]\nsteps_per_task = 3000\n[learner]\npreset = \"minatar\"\n").unwrap();
         std::fs::write(dir.join("s.toml"), format!("base = \"base.toml\"\n[grid]\n{grid}")).unwrap();
         Sweep::load(&dir.join("s.toml"))
     }
@@ -667,14 +667,14 @@ mod tests {
     #[test]
     fn cells_are_the_product_named_by_their_values() {
         let dir = tempfile::tempdir().unwrap();
-        let s = sweep_in(dir.path(), "method = [\"fame\", \"reset\"]\nseed = [0, 1]\n\"learner.lr\" = [0.001]\nsequence = [[\"minatar/freeway?obs=shared7\"], \"minatar-s1\"]\n").unwrap();
+        let s = sweep_in(dir.path(), "method = [\"fame\", \"reset\"]\nseed = [0, 1]\n\"learner.lr\" = [0.001]\nsequence = [[\"minatar/freeway?obs=shared7\"], \"minatar-1\"]\n").unwrap();
         let names: Vec<&str> = s.cells.iter().map(|c| c.name.as_str()).collect();
         assert_eq!(names.len(), 8);
         assert_eq!(names[0], "learner.lr=0.001,method=fame,seed=0,sequence=0");
-        assert_eq!(names[1], "learner.lr=0.001,method=fame,seed=0,sequence=minatar-s1");
-        assert_eq!(names[7], "learner.lr=0.001,method=reset,seed=1,sequence=minatar-s1");
+        assert_eq!(names[1], "learner.lr=0.001,method=fame,seed=0,sequence=minatar-1");
+        assert_eq!(names[7], "learner.lr=0.001,method=reset,seed=1,sequence=minatar-1");
         let c = &s.cells[2];
-        assert_eq!((c.config.method.as_str(), c.config.seed, c.config.learner.lr, c.config.steps_per_task), ("fame", 1, Some(0.001), 1000));
+        assert_eq!((c.config.method.as_str(), c.config.seed, c.config.learner.lr, c.config.steps_per_task), ("fame", 1, Some(0.001), 3000));
         assert_eq!(c.values["seed"], serde_json::json!(1));
         // A cell's config reads back as the same config.
         assert_eq!(RunConfig::parse(&c.toml, "cell").unwrap(), c.config);

@@ -906,12 +906,12 @@ impl Learner for Dqn {
     }
 
     fn observe(&mut self, step: &Transitions<'_>, _now: ObsRef<'_>, _starts: &[bool]) -> std::result::Result<(), String> {
-        self.each(step, "training step", |d, o, a, r, next, term| d.observe(o, a, r, next, term).map(|_| ()))
+        byte_transitions(step, "training step", "DQN", |o, a, r, next, term| self.observe(o, a, r, next, term).map(|_| ()))
     }
 
     fn remember(&mut self, step: &Transitions<'_>) -> std::result::Result<(), String> {
-        self.each(step, "stored transition", |d, o, a, r, next, term| {
-            d.remember(o, a, r, next, term);
+        byte_transitions(step, "stored transition", "DQN", |o, a, r, next, term| {
+            self.remember(o, a, r, next, term);
             Ok(())
         })
     }
@@ -935,22 +935,21 @@ impl Learner for Dqn {
     }
 }
 
-impl Dqn {
-    /// Calls `f` on every transition of a vector step (byte observations, discrete actions).
-    fn each(
-        &mut self,
-        step: &Transitions<'_>,
-        what: &str,
-        mut f: impl FnMut(&mut Dqn, &[u8], usize, f32, &[u8], bool) -> Result<()>,
-    ) -> std::result::Result<(), String> {
-        let n = step.n();
-        let ActionBatch::Discrete(actions) = step.actions else { return Err(learner::mismatch(what, "DQN")) };
-        for (i, &a) in actions.iter().enumerate().take(n) {
-            let (ObsRef::U8(o), ObsRef::U8(next)) = (step.obs.row(i, n), step.next_obs.row(i, n)) else {
-                return Err(learner::mismatch(what, "DQN"));
-            };
-            f(self, o, a, step.rewards[i], next, step.terminated[i]).map_err(learner::err)?;
-        }
-        Ok(())
+/// Calls `f` on every transition of a vector step of byte observations and discrete actions (the steps DQN
+/// and PT-DQN learn from); `what` and `algo` name them in the error of a step of another kind.
+pub(crate) fn byte_transitions(
+    step: &Transitions<'_>,
+    what: &str,
+    algo: &str,
+    mut f: impl FnMut(&[u8], usize, f32, &[u8], bool) -> Result<()>,
+) -> std::result::Result<(), String> {
+    let n = step.n();
+    let ActionBatch::Discrete(actions) = step.actions else { return Err(learner::mismatch(what, algo)) };
+    for (i, &a) in actions.iter().enumerate().take(n) {
+        let (ObsRef::U8(o), ObsRef::U8(next)) = (step.obs.row(i, n), step.next_obs.row(i, n)) else {
+            return Err(learner::mismatch(what, algo));
+        };
+        f(o, a, step.rewards[i], next, step.terminated[i]).map_err(learner::err)?;
     }
+    Ok(())
 }

@@ -20,7 +20,7 @@
 use candle_core::{Device, Tensor};
 use fame_envs::{ActionBatch, Env, ObsRef, Space};
 
-use crate::dqn::{argmax, Dqn, DqnConfig};
+use crate::dqn::{argmax, byte_transitions, Dqn, DqnConfig};
 use crate::export::{merged, ExportError, Q_VALUES};
 use crate::learner::{self, Bc, Learner, NetSpec, Policy, Transitions};
 use crate::nets::{im2col_hwc, NamedParam, QNet, QNetConfig};
@@ -298,15 +298,7 @@ impl Learner for PtDqn {
     }
 
     fn observe(&mut self, step: &Transitions<'_>, _now: ObsRef<'_>, _starts: &[bool]) -> Result<(), String> {
-        let n = step.n();
-        let ActionBatch::Discrete(actions) = step.actions else { return Err(learner::mismatch("training step", "PT-DQN")) };
-        for (i, &a) in actions.iter().enumerate().take(n) {
-            let (ObsRef::U8(o), ObsRef::U8(next)) = (step.obs.row(i, n), step.next_obs.row(i, n)) else {
-                return Err(learner::mismatch("training step", "PT-DQN"));
-            };
-            self.observe(o, a, step.rewards[i], next, step.terminated[i]).map_err(learner::err)?;
-        }
-        Ok(())
+        byte_transitions(step, "training step", "PT-DQN", |o, a, r, next, term| self.observe(o, a, r, next, term))
     }
 
     fn remember(&mut self, step: &Transitions<'_>) -> Result<(), String> {

@@ -38,11 +38,6 @@ fn checkpoints(run: &RunDir) -> Vec<(String, u16, Vec<(String, Vec<u8>)>)> {
         .collect()
 }
 
-fn sorted<T: PartialOrd>(mut v: Vec<T>) -> Vec<T> {
-    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    v
-}
-
 #[test]
 fn ppo_fame_runs_resumes_and_integrates_offline() {
     let dir = tempfile::tempdir().unwrap();
@@ -101,7 +96,7 @@ fn ppo_fame_runs_resumes_and_integrates_offline() {
     assert!(r.status.success(), "{}", text(&r));
     let resumed = RunDir::new(&stopped);
     assert!(steps(&resumed) == all, "steps differ after resume");
-    assert!(sorted(eval_rows(&resumed)) == sorted(evals.clone()), "evaluations differ after resume");
+    assert!(eval_rows(&resumed) == evals, "evaluations differ after resume");
     assert!(checkpoints(&resumed) == checkpoints(&run), "checkpoints differ after resume");
 
     // The same integration offline, into a variant, gives the loop's meta policies; other divergences
@@ -120,7 +115,7 @@ fn ppo_fame_runs_resumes_and_integrates_offline() {
     assert!(r.status.success() && text(&r).contains("6 checkpoints exported"), "{}", text(&r));
     let r = fame(&["eval", out.to_str().unwrap()]);
     assert!(r.status.success(), "{}", text(&r));
-    assert_eq!(sorted(eval_rows(&run)), sorted(evals), "ONNX Runtime plays the PPO policies as candle did");
+    assert_eq!(eval_rows(&run), evals, "ONNX Runtime plays the PPO policies as candle did");
 }
 
 #[test]
@@ -149,16 +144,16 @@ fn ppo_finetune_and_reset_run_and_other_methods_are_refused() {
     let sampled = dir.path().join("sampled");
     let r = fame(&["run", sampled_cfg.to_str().unwrap(), "--method", "reset", "--out", sampled.to_str().unwrap()]);
     assert!(r.status.success(), "{}", text(&r));
-    let in_loop = sorted(eval_rows(&RunDir::new(&sampled)));
+    let in_loop = eval_rows(&RunDir::new(&sampled));
     assert!(checkpoints(&RunDir::new(&sampled)) == checkpoints(&RunDir::new(dir.path().join("reset"))), "the same learners");
-    assert!(in_loop != sorted(eval_rows(&RunDir::new(dir.path().join("reset")))), "sampled episodes differ from greedy ones");
+    assert!(in_loop != eval_rows(&RunDir::new(dir.path().join("reset"))), "sampled episodes differ from greedy ones");
     let r = fame(&["eval", sampled.to_str().unwrap()]);
     assert!(r.status.success(), "{}", text(&r));
-    assert_eq!(sorted(eval_rows(&RunDir::new(&sampled))), in_loop, "ONNX Runtime samples as candle did");
+    assert_eq!(eval_rows(&RunDir::new(&sampled)), in_loop, "ONNX Runtime samples as candle did");
     // `fame eval --sample` on the greedy run: its rows become the sampled ones.
     let r = fame(&["eval", dir.path().join("reset").to_str().unwrap(), "--sample"]);
     assert!(r.status.success(), "{}", text(&r));
-    assert_eq!(sorted(eval_rows(&RunDir::new(dir.path().join("reset")))), in_loop);
+    assert_eq!(eval_rows(&RunDir::new(dir.path().join("reset"))), in_loop);
 
     // Warm-up candidates that sample their policies (`warmup.sample`).
     let warm_cfg = dir.path().join("warm.toml");
@@ -208,11 +203,11 @@ fn ppo_fame_on_two_freeway_modes_with_the_nature_cnn() {
     let meta = Checkpoints::new(&run).get(Learner::Meta, 1).unwrap().unwrap();
     assert_eq!(meta.card.network["kind"].as_str(), Some("ppo-nature-cnn"));
     assert_eq!(json(out.join("integration/after_task=01.json"))["tasks"], 2);
-    let evals = sorted(eval_rows(&run));
+    let evals = eval_rows(&run);
     assert_eq!(evals.len(), 2 * 2 * 2);
     let r = fame(&["export", out.to_str().unwrap()]);
     assert!(r.status.success() && text(&r).contains("4 checkpoints exported"), "{}", text(&r));
     let r = fame(&["eval", out.to_str().unwrap()]);
     assert!(r.status.success(), "{}", text(&r));
-    assert_eq!(sorted(eval_rows(&run)), evals, "ONNX Runtime plays the CNN policies as candle did");
+    assert_eq!(eval_rows(&run), evals, "ONNX Runtime plays the CNN policies as candle did");
 }

@@ -129,13 +129,11 @@ fn largebuffer_and_finetune_baselines_run_on_the_same_pipeline() {
     assert_ne!(t1["heads.1.weight"], t0["head.weight"]);
     assert_ne!(t1["fc.weight"], t0["fc.weight"], "the shared trunk trains on");
     // Through ONNX Runtime each task plays with its own head (`model-task=NN.onnx`), as in the loop.
-    let mut before = eval_rows(&run);
+    let before = eval_rows(&run);
     let r = fame(&["eval", run.root().to_str().unwrap()]);
     assert!(r.status.success(), "{}", text(&r));
     assert!(Checkpoints::new(&run).dir(Learner::Fast, 1).join("model-task=00.onnx").exists());
-    let mut after = eval_rows(&run);
-    before.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    after.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    let after = eval_rows(&run);
     assert_eq!(before, after, "ort evaluation of the MultiHead checkpoints equals the loop's");
     let r = fame(&["run", config.to_str().unwrap(), "--method", "average"]);
     assert!(!r.status.success() && text(&r).contains("average runs SAC only"), "{}", text(&r));
@@ -179,13 +177,11 @@ fn pt_dqn_stores_both_functions_and_resumes() {
     }
     assert_ne!(tensors(Learner::Meta, 1), tensors(Learner::Meta, 0), "P consolidates on task 1 too");
     // Both functions are evaluated on every task, in the loop and through ONNX Runtime alike.
-    let mut before = eval_rows(&run);
+    let before = eval_rows(&run);
     assert_eq!(before.len(), 4 * 2 * 3);
     let r = fame(&["eval", whole.to_str().unwrap()]);
     assert!(r.status.success(), "{}", text(&r));
-    let mut after = eval_rows(&run);
-    before.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    after.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    let after = eval_rows(&run);
     assert_eq!(before, after, "ort evaluation of P + T and of P equals the loop's");
     let fast = fame(&["metrics", whole.to_str().unwrap(), "--learner", "fast", "--format", "json"]);
     assert!(fast.status.success() && text(&fast).contains("\"learner\": \"fast\""), "{}", text(&fast));

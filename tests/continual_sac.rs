@@ -62,10 +62,8 @@ fn sac_fame_wd_runs_and_kl_is_one_offline_command() {
     assert!(r.status.success() && text(&r).contains("4 checkpoints exported"), "{}", text(&r));
     let r = fame(&["eval", out.to_str().unwrap()]);
     assert!(r.status.success(), "{}", text(&r));
-    let mut again = eval_rows(&run);
-    let mut before = evals;
-    again.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    before.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    let again = eval_rows(&run);
+    let before = evals;
     assert_eq!(again.len(), before.len());
     for (a, b) in again.iter().zip(&before) {
         assert_eq!((&a.0, a.1, a.2, a.3, a.5), (&b.0, b.1, b.2, b.3, b.5), "same episodes");
@@ -105,8 +103,7 @@ fn outcome(run: &RunDir) -> (Vec<(u64, u64, String, String, f64, f64, f32)>, Vec
             steps.push((r.index, r.episode_index, r.phase.to_string(), r.learner.to_string(), sum(a), sum(o), r.reward));
         }
     }
-    let mut evals = eval_rows(run);
-    evals.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    let evals = eval_rows(run);
     let ckpts = Checkpoints::new(run).list().unwrap().into_iter().map(|c| c.load().unwrap().into_iter().map(|t| (t.name, t.data)).collect()).collect();
     (steps, evals, ckpts)
 }

@@ -218,10 +218,8 @@ fn case_7_a_killed_integrate_into_the_run_is_repaired_by_running_it_again() {
     for target in [&run, &half] {
         let out = fame(&["integrate", s(target), "--divergence", "kl"]);
         assert!(out.status.success(), "{}", text(&out));
-        let mut a = eval_rows(&RunDir::new(target));
-        let mut b = eval_rows(&RunDir::new(&clean));
-        a.sort_by(|x, y| x.partial_cmp(y).unwrap());
-        b.sort_by(|x, y| x.partial_cmp(y).unwrap());
+        let a = eval_rows(&RunDir::new(target));
+        let b = eval_rows(&RunDir::new(&clean));
         assert_eq!(a, b, "{}: the same evaluations as an uninterrupted integration", target.display());
         let out = fame(&["metrics", s(target)]);
         assert!(out.status.success(), "{}", text(&out));

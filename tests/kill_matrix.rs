@@ -58,8 +58,7 @@ fn outcome(run: &Path) -> (Vec<(u64, String, i64, f32)>, Vec<(String, u16, u16, 
             steps.push((r.index, r.learner.to_string(), a, r.reward));
         }
     }
-    let mut evals = eval_rows(&run);
-    evals.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    let evals = eval_rows(&run);
     let ckpts = Checkpoints::new(&run)
         .list()
         .unwrap()

@@ -104,7 +104,7 @@ fn ppo_cartpole_writes_a_complete_run() {
     assert_eq!(policy.spec().algo(), "ppo");
 
     // The evaluation of the checkpoint on its task: the run's 10 episodes.
-    let mut before = eval_rows(&run);
+    let before = eval_rows(&run);
     assert_eq!(before.len(), 10, "{before:?}");
     assert!(before.iter().all(|e| e.0 == "fast" && e.1 == 0 && e.2 == 0));
     assert!(before.iter().all(|e| e.4 > 0.0 && e.4 <= 500.0));
@@ -117,9 +117,7 @@ fn ppo_cartpole_writes_a_complete_run() {
     assert!(r.status.success() && text(&r).contains("1 checkpoints exported"), "{}", text(&r));
     let r = fame(&["eval", out.to_str().unwrap()]);
     assert!(r.status.success(), "{}", text(&r));
-    let mut again = eval_rows(&run);
-    before.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    again.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    let again = eval_rows(&run);
     assert_eq!(again, before, "ONNX Runtime plays the PPO policy as candle did");
 
     let r = fame(&["metrics", out.to_str().unwrap(), "--format", "json"]);

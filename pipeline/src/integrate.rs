@@ -166,11 +166,7 @@ fn integrate_q(job: &Integration<'_>, div: QDivergence, fast_k: QNet) -> Result<
         QDivergence::Kl { .. } => None,
     };
     let net = match &previous {
-        Some(p) => {
-            let net = QNet::new(cfg, &mut Rng::new(0), &Device::Cpu).map_err(learn)?;
-            net.copy_from(p).map_err(learn)?;
-            net
-        }
+        Some(p) => p.duplicate().map_err(learn)?,
         None => QNet::new(cfg, &mut Rng::new(integration_seed(manifest.seed, k) ^ 0x17), &Device::Cpu).map_err(learn)?,
     };
     let data = MetaBatchSource { obs, actions: &actions, tasks: &buf.tasks, targets: targets.as_deref() };

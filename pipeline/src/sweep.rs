@@ -362,11 +362,6 @@ pub fn run_sweep(sweep: &Sweep, opts: &SweepOptions) -> Result<SweepSummary> {
     if !pending.is_empty() {
         drive(out, &mut manifest, &pending, opts)?;
     }
-    for rec in &mut manifest.cells {
-        if rec.status == CellStatus::Complete && rec.versions.is_empty() {
-            rec.versions = complete_run(&out.join(&rec.name))?.unwrap_or_default();
-        }
-    }
     manifest.save(out)?;
     if !opts.mixed_versions {
         check_versions(&manifest)?;
@@ -393,13 +388,7 @@ fn check_sweep_dir(out: &Path) -> Result<()> {
     if out.join(SWEEP_MANIFEST).exists() {
         return Ok(());
     }
-    let entries = match std::fs::read_dir(out) {
-        Ok(e) => e,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
-        Err(source) => return Err(PipelineError::Io { path: out.into(), source }),
-    };
-    let foreign: Vec<String> =
-        entries.flatten().map(|e| e.file_name().to_string_lossy().into_owned()).filter(|n| n != fame_storage::lock::SWEEP_LOCK).collect();
+    let foreign = fame_storage::guard::entries_except(out, &[fame_storage::lock::SWEEP_LOCK])?;
     if foreign.is_empty() {
         return Ok(());
     }
@@ -500,14 +489,14 @@ fn drive(out: &Path, manifest: &mut SweepManifest, pending: &[String], opts: &Sw
         .spawn()
         .map_err(|source| PipelineError::Io { path: python.clone(), source })?;
     // Killed on every way out of here but its own end (the driver's Ray then stops its workers' runs).
-    let mut child = Driver(Some(child));
-    let child = child.0.as_mut().expect("just spawned");
+    let mut driver = Driver(child);
+    let child = &mut driver.0;
     child.stdin.take().expect("piped").write_all(spec.to_string().as_bytes()).map_err(|source| PipelineError::Io { path: python.clone(), source })?;
     let stderr = child.stderr.take().expect("piped");
     let errors = std::thread::spawn(move || std::io::read_to_string(stderr).unwrap_or_default());
     let mut progress = SweepProgress { seconds: 0.0, done_here: 0, slots: 1 };
-    for name in pending {
-        set_status(manifest, name, CellStatus::Running);
+    for rec in manifest.cells.iter_mut().filter(|c| c.status == CellStatus::Waiting) {
+        rec.status = CellStatus::Running;
     }
     let mut ended = false;
     for line in BufReader::new(child.stdout.take().expect("piped")).lines() {
@@ -521,11 +510,11 @@ fn drive(out: &Path, manifest: &mut SweepManifest, pending: &[String], opts: &Sw
             Event::Done { cell, node, seconds } => {
                 // Complete only if this node sees the run complete: a cluster without a shared file system
                 // would leave the runs on other nodes' disks.
-                let visible = complete_run(&out.join(&cell))?.is_some();
+                let versions = complete_run(&out.join(&cell))?;
                 let rec = record(manifest, &cell)?;
                 (rec.node, rec.seconds, rec.finished) = (Some(node), Some(seconds), Some(fame_storage::manifest::now()));
-                if visible {
-                    (rec.status, rec.error) = (CellStatus::Complete, None);
+                if let Some(versions) = versions {
+                    (rec.status, rec.error, rec.versions) = (CellStatus::Complete, None, versions);
                     progress.done_here += 1;
                     progress.seconds += seconds;
                 } else {
@@ -565,27 +554,19 @@ fn drive(out: &Path, manifest: &mut SweepManifest, pending: &[String], opts: &Sw
 }
 
 /// The driver's process, killed when dropped before it ended.
-struct Driver(Option<std::process::Child>);
+struct Driver(std::process::Child);
 
 impl Drop for Driver {
     fn drop(&mut self) {
-        if let Some(child) = &mut self.0 {
-            if child.try_wait().ok().flatten().is_none() {
-                let _ = child.kill();
-                let _ = child.wait();
-            }
+        if self.0.try_wait().ok().flatten().is_none() {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
         }
     }
 }
 
 fn record<'a>(manifest: &'a mut SweepManifest, cell: &str) -> Result<&'a mut CellRecord> {
     manifest.cells.iter_mut().find(|c| c.name == cell).ok_or_else(|| PipelineError::Invalid(format!("the Ray driver reported an unknown cell `{cell}`")))
-}
-
-fn set_status(manifest: &mut SweepManifest, cell: &str, status: CellStatus) {
-    if let Some(rec) = manifest.cells.iter_mut().find(|c| c.name == cell) {
-        rec.status = status;
-    }
 }
 
 /// The one-line progress of a sweep.

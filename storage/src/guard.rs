@@ -134,19 +134,10 @@ fn check_new_run(run: &RunDir, resume_hint: &str) -> Result<()> {
     if run.manifest_path().exists() {
         return Err(StorageError::NotOwned { path: dir.to_path_buf(), detail: format!("already holds a run: {resume_hint}") });
     }
-    let mut found: Vec<String> = match fs::read_dir(dir) {
-        Ok(entries) => entries
-            .flatten()
-            .map(|e| e.file_name().to_string_lossy().into_owned())
-            .filter(|n| n != crate::lock::RUN_LOCK)
-            .collect(),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
-        Err(source) => return Err(StorageError::Io { path: dir.to_path_buf(), source }),
-    };
+    let mut found = entries_except(dir, &[crate::lock::RUN_LOCK])?;
     if found.is_empty() {
         return Ok(());
     }
-    found.sort();
     let more = found.len() > 5;
     found.truncate(5);
     Err(StorageError::NotOwned {
@@ -158,6 +149,18 @@ fn check_new_run(run: &RunDir, resume_hint: &str) -> Result<()> {
             if more { ", ..." } else { "" }
         ),
     })
+}
+
+/// The names of the entries of `dir` but `own` (its writer's lock file), sorted; none when `dir` does not
+/// exist. What a writer that takes only a new or empty directory finds there that is not its own.
+pub fn entries_except(dir: &Path, own: &[&str]) -> Result<Vec<String>> {
+    let mut found: Vec<String> = match fs::read_dir(dir) {
+        Ok(entries) => entries.flatten().map(|e| e.file_name().to_string_lossy().into_owned()).filter(|n| !own.contains(&n.as_str())).collect(),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(source) => return Err(StorageError::Io { path: dir.to_path_buf(), source }),
+    };
+    found.sort();
+    Ok(found)
 }
 
 /// Every file below `dir`, as paths relative to it, sorted; a symbolic link below it is an error.

@@ -35,7 +35,8 @@ pub fn text(out: &Output) -> String {
     format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr))
 }
 
-/// Every `evals` row as (role, checkpoint task, eval task, episode, return, length).
+/// Every `evals` row as (role, checkpoint task, eval task, episode, return, length), sorted: the rows of
+/// two evaluations compare as sets, whatever order their parts were written in.
 pub fn eval_rows(run: &RunDir) -> Vec<(String, u16, u16, u32, f64, u32)> {
     let mut evals = Vec::new();
     for b in batches(run, Table::Evals).unwrap() {
@@ -45,6 +46,7 @@ pub fn eval_rows(run: &RunDir) -> Vec<(String, u16, u16, u32, f64, u32)> {
             evals.push((r.checkpoint_role.to_string(), r.checkpoint_task_position, r.eval_task_position, r.episode, r.episode_return, r.length));
         }
     }
+    evals.sort_by(|a, b| a.partial_cmp(b).unwrap());
     evals
 }
 
@@ -70,8 +72,7 @@ pub fn outcome(run: &RunDir) -> Outcome {
             steps.push((r.index, r.episode_index, r.task_position, r.phase.to_string(), r.learner.to_string(), a, r.reward, r.terminated, r.truncated, obs_sum));
         }
     }
-    let mut evals = eval_rows(run);
-    evals.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    let evals = eval_rows(run);
     let checkpoints = Checkpoints::new(run)
         .list()
         .unwrap()

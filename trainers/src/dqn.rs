@@ -891,9 +891,7 @@ impl Learner for Dqn {
     }
 
     fn policy(&self) -> std::result::Result<Box<dyn Policy>, String> {
-        let q = QNet::new(self.net_cfg, &mut Rng::new(0), &self.device).map_err(learner::err)?;
-        q.copy_from(&self.online).map_err(learner::err)?;
-        Ok(Box::new(q))
+        Ok(Box::new(self.online.duplicate().map_err(learner::err)?))
     }
 
     fn act(&mut self, obs: ObsRef<'_>, n: usize) -> std::result::Result<ActionBatch, String> {

@@ -251,6 +251,13 @@ impl QNet {
         Ok(net)
     }
 
+    /// An independent copy: new variables holding this network's values.
+    pub fn duplicate(&self) -> Result<QNet> {
+        let copy = QNet::new(self.cfg, &mut Rng::new(0), self.vars[0].device())?;
+        copy.copy_from(self)?;
+        Ok(copy)
+    }
+
     /// Copies every parameter of `other` into this network (same configuration).
     pub fn copy_from(&self, other: &QNet) -> Result<()> {
         assert_eq!(self.cfg, other.cfg, "copy_from: different network shapes");

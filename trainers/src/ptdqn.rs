@@ -136,8 +136,9 @@ impl PtDqn {
         }
         let p = self.transient.prior().expect("PT-DQN's transient DQN has the permanent network as its prior");
         let t = self.transient.online();
-        let targets: Vec<f32> = p.q_values(&obs, m)?.iter().zip(t.q_values(&obs, m)?).map(|(x, y)| x + y).collect();
-        let loss_before = distillation_loss(p, &obs, m, &targets)?;
+        let p_old = p.q_values(&obs, m)?;
+        let targets: Vec<f32> = p_old.iter().zip(t.q_values(&obs, m)?).map(|(x, y)| x + y).collect();
+        let loss_before = distillation_loss(&p_old, &targets, m);
 
         // One pass over the states in a random order (Fisher-Yates), SGD per minibatch.
         let mut order: Vec<usize> = (0..m).collect();
@@ -173,7 +174,7 @@ impl PtDqn {
                 var.set(&(var.as_tensor() - (g * lr as f64)?)?)?;
             }
         }
-        let loss_after = distillation_loss(p, &obs, m, &targets)?;
+        let loss_after = distillation_loss(&p.q_values(&obs, m)?, &targets, m);
 
         for var in t.vars() {
             var.set(&(var.as_tensor() * self.cfg.decay as f64)?)?;
@@ -186,20 +187,14 @@ impl PtDqn {
 
     /// The policy of both networks as they are now.
     pub fn policy_net(&self) -> candle_core::Result<PtQNet> {
-        let copy = |net: &QNet| -> candle_core::Result<QNet> {
-            let q = QNet::new(self.net_cfg, &mut Rng::new(0), &Device::Cpu)?;
-            q.copy_from(net)?;
-            Ok(q)
-        };
-        Ok(PtQNet { permanent: copy(self.permanent())?, transient: copy(self.transient.online())? })
+        Ok(PtQNet { permanent: self.permanent().duplicate()?, transient: self.transient.online().duplicate()? })
     }
 }
 
-/// The mean over `n` states of `1/2 sum_a (P(s, a) - y(s, a))^2`.
-fn distillation_loss(p: &QNet, obs: &[u8], n: usize, targets: &[f32]) -> candle_core::Result<f32> {
-    let q = p.q_values(obs, n)?;
+/// The mean over `n` states of `1/2 sum_a (P(s, a) - y(s, a))^2`, from P's values `q`.
+fn distillation_loss(q: &[f32], targets: &[f32], n: usize) -> f32 {
     let sum: f64 = q.iter().zip(targets).map(|(q, y)| 0.5 * ((q - y) as f64).powi(2)).sum();
-    Ok((sum / n as f64) as f32)
+    (sum / n as f64) as f32
 }
 
 /// PT-DQN's two networks as a policy: greedy in `P + T`.

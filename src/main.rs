@@ -47,7 +47,7 @@ enum Command {
         /// Also write the summary as JSON to this file.
         #[arg(long)]
         summary_json: Option<PathBuf>,
-        /// Override the config's method: fame, reset, finetune, largebuffer, multihead (DQN), average (SAC) or ptdqn (DQN).
+        /// Override the config's method: fame, reset, finetune, largebuffer, multihead (DQN), average (SAC), ptdqn (DQN) or packnet.
         #[arg(long)]
         method: Option<String>,
         /// Override the config's seed.
@@ -350,14 +350,7 @@ fn run(cli: Cli) -> Result<()> {
             );
         }
         Command::Run { config, out, resume, summary_json, method, seed } => {
-            let mut cfg = RunConfig::load(&config)?;
-            if let Some(m) = method {
-                cfg.method = serde_json::from_value(serde_json::Value::String(m.clone()))
-                    .map_err(|_| anyhow::anyhow!("--method {m}: use {}", fame_pipeline::config::Method::names("or")))?;
-            }
-            if let Some(s) = seed {
-                cfg.seed = s;
-            }
+            let cfg = RunConfig::load_with(&config, method.as_deref(), seed)?;
             let out = out.unwrap_or_else(|| {
                 let stem = config.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "run".into());
                 let stamp = humantime::format_rfc3339_seconds(std::time::SystemTime::now()).to_string().replace(':', "");

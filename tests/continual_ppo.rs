@@ -175,7 +175,7 @@ fn ppo_finetune_and_reset_run_and_other_methods_are_refused() {
     assert_eq!(json(out.join("warmup/task=02.json"))["decision"]["choice"], "meta");
     for method in ["multihead", "largebuffer", "average"] {
         let r = fame(&["run", config.to_str().unwrap(), "--method", method, "--out", dir.path().join(method).to_str().unwrap()]);
-        assert!(!r.status.success() && text(&r).contains("PPO runs fame, reset or finetune"), "{method}: {}", text(&r));
+        assert!(!r.status.success() && text(&r).contains("PPO runs fame, reset, finetune or packnet"), "{method}: {}", text(&r));
     }
 }
 
@@ -210,4 +210,37 @@ fn ppo_fame_on_two_freeway_modes_with_the_nature_cnn() {
     let r = fame(&["eval", out.to_str().unwrap()]);
     assert!(r.status.success(), "{}", text(&r));
     assert_eq!(eval_rows(&run), evals, "ONNX Runtime plays the CNN policies as candle did");
+}
+
+/// PackNet over PPO (CartPole-v1, CartPole-v0, CartPole-v1: two task identities): the actor and critic
+/// heads are kept per task position, and each checkpoint plays an earlier task's evaluation episodes
+/// exactly as that task's own checkpoint did until the task trains again (zero forgetting, measured), in
+/// the loop and through ONNX Runtime alike.
+#[test]
+fn ppo_packnet_holds_each_tasks_network() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("packnet.toml");
+    let cfg = "seed = 2\nmethod = \"packnet\"\nsequence = [\"gym/CartPole-v1\", \"gym/CartPole-v0\", \"gym/CartPole-v1\"]\nsteps_per_task = 2048\n\
+               [learner]\nalgo = \"ppo\"\npreset = \"cartpole\"\n[eval]\nepisodes = 3\nepisode_cap = 200\n";
+    std::fs::write(&config, cfg).unwrap();
+    let out = dir.path().join("run");
+    let r = fame(&["run", config.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    let run = RunDir::new(&out);
+    let tensors: BTreeMap<String, Vec<u8>> = checkpoints(&run).pop().unwrap().2.into_iter().collect();
+    for p in 0..3 {
+        for name in ["actor.weight", "actor.bias", "critic.weight", "critic.bias"] {
+            assert!(tensors.contains_key(&format!("packnet.head.{p}.{name}")), "head {p}: {name}");
+        }
+    }
+    for w in ["actor_fc1.weight", "actor_fc2.weight", "critic_fc1.weight", "critic_fc2.weight"] {
+        assert!(tensors.contains_key(&format!("packnet.owner.{w}")), "{w} has owners");
+    }
+    let evals = eval_rows(&run);
+    let rows = |ckpt: u16, task: u16| -> Vec<(u32, f64, u32)> { evals.iter().filter(|r| r.1 == ckpt && r.2 == task).map(|r| (r.3, r.4, r.5)).collect() };
+    assert_eq!(rows(1, 0), rows(0, 0), "CartPole-v1 after CartPole-v0");
+    assert_eq!(rows(2, 1), rows(1, 1), "CartPole-v0 after CartPole-v1 again");
+    let r = fame(&["eval", out.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    assert_eq!(eval_rows(&run), evals, "ort evaluation of every task's PackNet model equals the loop's");
 }

@@ -137,8 +137,79 @@ fn largebuffer_and_finetune_baselines_run_on_the_same_pipeline() {
     assert_eq!(before, after, "ort evaluation of the MultiHead checkpoints equals the loop's");
     let r = fame(&["run", config.to_str().unwrap(), "--method", "average"]);
     assert!(!r.status.success() && text(&r).contains("average runs SAC only"), "{}", text(&r));
-    let r = fame(&["run", config.to_str().unwrap(), "--method", "packnet"]);
-    assert!(!r.status.success() && text(&r).contains("packnet"), "{}", text(&r));
+}
+
+/// PackNet on the same pipeline, over DQN, on breakout, space_invaders and breakout again: each task owns
+/// a third of every weight tensor, the tensors of a checkpoint are the network, the owners and one head per
+/// task position; what the loop's evaluation measures of task i after later tasks equals what it measured
+/// at the end of task i (zero forgetting, measured: the same episodes, return for return), until the task
+/// comes back and trains again; ONNX Runtime plays every task's model as the loop does; a killed run
+/// resumes to the same result.
+#[test]
+fn packnet_holds_each_tasks_network_and_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("packnet.toml");
+    let text_cfg = CONFIG
+        .replace("steps_per_task = 2500", "steps_per_task = 1000\nmethod = \"packnet\"")
+        .replace("\"minatar/freeway?obs=shared7\"", "\"minatar/breakout?obs=shared7\"")
+        + "\n[packnet]\nretrain_fraction = 0.3\n";
+    std::fs::write(&config, text_cfg).unwrap();
+    let whole = dir.path().join("whole");
+    let r = fame(&["run", config.to_str().unwrap(), "--out", whole.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    assert!(text(&r).contains("PackNet kept 33.3% of the weights for this task"), "{}", text(&r));
+    let run = RunDir::new(&whole);
+    let m = Manifest::load(&run).unwrap();
+    assert_eq!(m.config["packnet"], serde_json::json!({"retrain_fraction": 0.3, "share": 1.0 / 3.0}));
+    assert_eq!(m.sequence.iter().map(|t| t.task_index).collect::<Vec<_>>(), [0, 1, 0]);
+    let o = outcome(&run);
+    assert_eq!(o.steps.len(), 3 * 1000, "no warm-up: the whole budget trains");
+    assert_eq!(o.checkpoints.len(), 3, "fast checkpoints only");
+    let tensors = |k: u16| -> std::collections::BTreeMap<String, Vec<f32>> {
+        let ckpt = Checkpoints::new(&run).get(Learner::Fast, k).unwrap().unwrap();
+        ckpt.load().unwrap().into_iter().map(|t| (t.name.clone(), t.to_f32().unwrap())).collect()
+    };
+    let last = tensors(2);
+    let mut names: Vec<&str> = last.keys().map(String::as_str).collect();
+    names.sort();
+    let heads = |p: u16| [format!("packnet.head.{p}.head.bias"), format!("packnet.head.{p}.head.weight")];
+    let mut want: Vec<String> = ["conv.bias", "conv.weight", "fc.bias", "fc.weight", "head.bias", "head.weight"].map(String::from).to_vec();
+    want.extend((0..3).flat_map(heads));
+    want.extend(["packnet.owner.conv.weight", "packnet.owner.fc.weight"].map(String::from));
+    want.sort();
+    assert_eq!(names, want);
+    for w in ["conv.weight", "fc.weight"] {
+        let owners = &last[&format!("packnet.owner.{w}")];
+        let third = (owners.len() as f64 / 3.0).round() as usize;
+        let own = |task: f32| owners.iter().filter(|&&o| o == task).count();
+        // A third each, as far as the weights go: the last task keeps what is left.
+        assert_eq!([own(1.0), own(2.0), own(3.0)], [third, third, (owners.len() - 2 * third).min(third)], "{w}");
+    }
+    assert_eq!(last["packnet.head.2.head.weight"], last["head.weight"], "the checkpoint plays its own task's head");
+    assert_eq!(tensors(1)["packnet.head.0.head.weight"], tensors(0)["head.weight"], "head 0 held while task 1 trains");
+
+    // Zero forgetting, measured: each checkpoint plays an earlier task's episodes exactly as that task's own
+    // checkpoint did, until the task trains again (breakout at position 2).
+    let rows = |ckpt: u16, task: u16| -> Vec<(u32, f64, u32)> {
+        o.evals.iter().filter(|r| r.0 == "fast" && r.1 == ckpt && r.2 == task).map(|r| (r.3, r.4, r.5)).collect()
+    };
+    assert_eq!(rows(1, 0), rows(0, 0), "breakout after space_invaders");
+    assert_eq!(rows(2, 1), rows(1, 1), "space_invaders after breakout again");
+    // Through ONNX Runtime each task plays its own model (`model-task=NN.onnx`), as in the loop.
+    let r = fame(&["eval", whole.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    for task in ["model-task=00.onnx", "model-task=01.onnx"] {
+        assert!(Checkpoints::new(&run).dir(Learner::Fast, 2).join(task).exists(), "{task}");
+    }
+    assert_eq!(eval_rows(&run), o.evals, "ort evaluation of every task's PackNet model equals the loop's");
+    let r = fame(&["integrate", whole.to_str().unwrap(), "--divergence", "kl", "--variant", "kl"]);
+    assert!(!r.status.success(), "{}", text(&r));
+
+    let stopped = dir.path().join("stopped");
+    common::run_killed_at(&config, &stopped, "checkpoints/fast/task=01");
+    let resumed = fame(&["run", config.to_str().unwrap(), "--out", stopped.to_str().unwrap(), "--resume"]);
+    assert!(resumed.status.success(), "{}", text(&resumed));
+    assert_eq!(outcome(&RunDir::new(&stopped)), o, "a resumed PackNet run differs");
 }
 
 /// PT-DQN on the same pipeline: the fast checkpoint holds both networks, the meta checkpoint the permanent

@@ -90,6 +90,39 @@ fn average_baseline_runs_on_sac_and_the_methods_check_their_learner() {
     assert!(!r.status.success() && text(&r).contains("multihead runs DQN only"), "{}", text(&r));
 }
 
+/// PackNet over SAC (the paper's Meta-World baseline): the actor's and the critics' output layers are kept
+/// per task, the other weights owned and held, so the actor of task 0 after task 1 plays task 0's
+/// evaluation episodes exactly as at the end of task 0 (zero forgetting, measured), in the loop and
+/// through ONNX Runtime alike.
+#[test]
+fn sac_packnet_holds_the_first_tasks_actor() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("sac.toml");
+    std::fs::write(&config, CONFIG.replace("steps_per_task = 1200", "steps_per_task = 600")).unwrap();
+    let out = dir.path().join("packnet");
+    let r = fame(&["run", config.to_str().unwrap(), "--method", "packnet", "--out", out.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    let run = RunDir::new(&out);
+    let names: Vec<String> = Checkpoints::new(&run).get(Learner::Fast, 1).unwrap().unwrap().load().unwrap().into_iter().map(|t| t.name).collect();
+    for head in ["actor.fc_mean.weight", "actor.fc_logstd.bias", "q1.fc3.weight", "q2.fc3.bias"] {
+        assert!(names.contains(&format!("packnet.head.0.{head}")) && names.contains(&format!("packnet.head.1.{head}")), "{head}");
+    }
+    assert!(names.contains(&"packnet.owner.actor.fc1.weight".to_string()) && names.contains(&"packnet.owner.q2.fc2.weight".to_string()));
+    let evals = eval_rows(&run);
+    let rows = |ckpt: u16, task: u16| -> Vec<(u32, f64, u32)> { evals.iter().filter(|r| r.1 == ckpt && r.2 == task).map(|r| (r.3, r.4, r.5)).collect() };
+    assert_eq!(rows(1, 0), rows(0, 0), "reach after button-press");
+    let r = fame(&["eval", out.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    let again = eval_rows(&run);
+    assert_eq!(again.len(), evals.len());
+    for (a, b) in again.iter().zip(&evals) {
+        // float32 graph vs candle: tiny differences in actions may move the return a little.
+        assert!((a.0 == b.0 && a.1 == b.1 && a.2 == b.2 && a.5 == b.5) && (a.4 - b.4).abs() <= 1e-3 * b.4.abs().max(1.0), "{a:?} vs {b:?}");
+    }
+    let ort = |ckpt: u16| -> Vec<f64> { again.iter().filter(|r| r.1 == ckpt && r.2 == 0).map(|r| r.4).collect() };
+    assert_eq!(ort(1), ort(0), "task 0's ONNX model after task 1 plays as task 0's own checkpoint");
+}
+
 /// Steps (index, episode, phase, learner, action and observation sums, reward), evaluations and checkpoint
 /// tensors of a run: what a resumed run must reproduce.
 fn outcome(run: &RunDir) -> (Vec<(u64, u64, String, String, f64, f64, f32)>, Vec<(String, u16, u16, u32, f64, u32)>, Vec<Vec<(String, Vec<u8>)>>) {

@@ -95,7 +95,7 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunSummary> {
         }
     }
     // A network that cannot take the task fails before anything is written.
-    method.settings(cfg, settings, ids.len())?.build(first.as_ref(), 0).map_err(PipelineError::Config)?;
+    method.settings(cfg, settings, 0, ids.len())?.build(first.as_ref(), 0).map_err(PipelineError::Config)?;
     let spaces = Spaces { observation: storage_space(first.observation_space())?, action: storage_space(first.action_space())? };
     // One writer per run, for the whole run (released when the process ends, however it ends); a new run
     // only into a new or empty directory.

@@ -68,7 +68,7 @@ pub fn export_checkpoint(dir: &RunDir, manifest: &Manifest, ckpt: &Checkpoint) -
     model.write(&path).map_err(|e| bad(e.to_string()))?;
     // One more model per task the method keeps a policy for (MultiHead's heads).
     if role == Learner::Fast {
-        for (task, head) in run_method(manifest)?.policies_by_task(dir, ckpt.card.task_position, policy.as_ref())? {
+        for (task, head) in run_method(manifest)?.policies_by_task(dir, manifest, ckpt.card.task_position, policy.as_ref())? {
             let mut meta = metadata.clone();
             meta.push(("fame:head_task_index".into(), task.to_string()));
             let file = head_model_path(ckpt, task);

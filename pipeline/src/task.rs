@@ -45,10 +45,10 @@ pub(crate) trait ContinualMethod: Sync {
         None
     }
 
-    /// The config as the run stores it in its manifest: the method's own section (only PT-DQN has one)
-    /// filled in with its defaults, every other method's left out.
-    fn resolve(&self, cfg: &mut RunConfig) {
-        cfg.ptdqn = None;
+    /// The config of a run of `tasks` tasks as the run stores it in its manifest: the method's own
+    /// section (PT-DQN's, PackNet's) filled in with its defaults, every other method's left out.
+    fn resolve(&self, cfg: &mut RunConfig, _tasks: usize) {
+        cfg.clear_method_sections();
     }
 
     /// Settings it needs beyond the learner's (checked with the config).
@@ -56,9 +56,10 @@ pub(crate) trait ContinualMethod: Sync {
         Ok(())
     }
 
-    /// The learner's settings in a run of `cfg` with `tasks` tasks, from the configured learner's
-    /// (LargeBuffer: a replay for every task; PT-DQN: its own learner over the DQN settings).
-    fn settings(&self, _cfg: &RunConfig, settings: LearnerSettings, _tasks: usize) -> Result<LearnerSettings> {
+    /// The learner's settings for task position `position` in a run of `cfg` with `tasks` tasks, from the
+    /// configured learner's (LargeBuffer: a replay for every task; PT-DQN: its own learner over the DQN
+    /// settings; PackNet: the learner as the task's PackNet).
+    fn settings(&self, _cfg: &RunConfig, settings: LearnerSettings, _position: u16, _tasks: usize) -> Result<LearnerSettings> {
         Ok(settings)
     }
 
@@ -82,9 +83,9 @@ pub(crate) trait ContinualMethod: Sync {
         false
     }
 
-    /// The policy of fast checkpoint k for each task index it holds one for (MultiHead's heads), which plays
-    /// that task instead of `policy`; exported as `model-task=NN.onnx`.
-    fn policies_by_task(&self, _dir: &RunDir, _k: u16, _policy: &dyn Policy) -> Result<BTreeMap<u16, Box<dyn Policy>>> {
+    /// The policy of fast checkpoint k for each task index it holds one for (MultiHead's heads, PackNet's
+    /// tasks), which plays that task instead of `policy`; exported as `model-task=NN.onnx`.
+    fn policies_by_task(&self, _dir: &RunDir, _manifest: &Manifest, _k: u16, _policy: &dyn Policy) -> Result<BTreeMap<u16, Box<dyn Policy>>> {
         Ok(BTreeMap::new())
     }
 
@@ -149,7 +150,7 @@ pub(crate) fn run_task(ctx: &TaskContext<'_>, progress: &mut Progress) -> Result
     let mut learners = Vec::new();
     for role in roles {
         let policy = require_policy(ctx.run, role, ctx.k)?;
-        let by_task = if role == Role::Fast { ctx.method.policies_by_task(ctx.run, ctx.k, policy.as_ref())? } else { Default::default() };
+        let by_task = if role == Role::Fast { ctx.method.policies_by_task(ctx.run, ctx.manifest, ctx.k, policy.as_ref())? } else { Default::default() };
         learners.push(Evaluated { role, policy, by_task });
     }
     let scores = evaluate_checkpoints(ctx.run, ctx.manifest, ctx.spaces, ctx.k, &learners, &ctx.cfg.eval, ctx.cfg.seed)?;
@@ -186,7 +187,7 @@ pub(crate) struct TaskRun<'a> {
 impl<'a> TaskRun<'a> {
     fn new(ctx: &'a TaskContext<'a>) -> Result<Self> {
         let entry = ctx.entry();
-        let settings = ctx.method.settings(ctx.cfg, ctx.cfg.learner.kind()?, ctx.manifest.sequence.len())?;
+        let settings = ctx.method.settings(ctx.cfg, ctx.cfg.learner.kind()?, ctx.k, ctx.manifest.sequence.len())?;
         let n = settings.n_envs();
         // The learner first: a preset that cannot take the task fails before the other environments are made.
         let mut envs: Vec<Box<dyn Env>> = vec![fame_envs::make(&entry.name)?];

@@ -18,6 +18,10 @@
 //! both give bit-identical parameters (tested in `tests/adam.rs`); PyTorch computes the same formula with
 //! a different grouping of the scalings (`step_size = lr / bc1`, `denom = sqrt(v) / sqrt(bc2) + eps`), a
 //! rounding-level difference.
+//!
+//! A parameter may carry a mask ([`Adam::set_masks`]: PackNet's frozen and pruned weights): its gradient
+//! is multiplied by the mask and the moments of the masked-out elements are zeroed when the mask is set,
+//! so those elements take steps of exactly `0 / (0 + eps) = 0` and keep their values bit for bit.
 
 use std::cell::RefCell;
 
@@ -47,6 +51,8 @@ struct Slot {
     var: Var,
     m: Vec<f32>,
     v: Vec<f32>,
+    /// 1.0 where the element may change, 0.0 where it is held (none: all may change).
+    mask: Option<Vec<f32>>,
 }
 
 /// Adam over a fixed list of `f32` CPU variables, updated in place.
@@ -71,14 +77,26 @@ struct StepConsts {
     wd: f32,
 }
 
-/// The fused update of one parameter `p` with gradient `g` and moments `m`, `v` (all the same length).
-fn fused_step(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], c: StepConsts) -> Result<()> {
-    if p.len() != g.len() || p.len() != m.len() || p.len() != v.len() {
+/// The fused update of one parameter `p` with gradient `g` (times `mask` where there is one) and moments
+/// `m`, `v` (all the same length).
+fn fused_step(p: &mut [f32], g: &[f32], mask: Option<&[f32]>, m: &mut [f32], v: &mut [f32], c: StepConsts) -> Result<()> {
+    if p.len() != g.len() || p.len() != m.len() || p.len() != v.len() || mask.is_some_and(|k| k.len() != p.len()) {
         bail!("fame Adam: {} values, gradient {}, moments {}", p.len(), g.len(), m.len());
     }
-    // Same operation order as candle-nn's AdamW (each product rounded to f32 as its tensor ops do).
-    for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
-        let g = if c.wd != 0.0 { g + c.wd * *p } else { g };
+    match mask {
+        None => update(p.iter_mut().zip(g).zip(std::iter::repeat(&1.0)), m, v, c),
+        Some(k) => update(p.iter_mut().zip(g).zip(k), m, v, c),
+    }
+    Ok(())
+}
+
+/// Adam's update of each parameter with its gradient and mask value, and its moments.
+#[inline(always)]
+fn update<'a>(pgk: impl Iterator<Item = ((&'a mut f32, &'a f32), &'a f32)>, m: &mut [f32], v: &mut [f32], c: StepConsts) {
+    // Same operation order as candle-nn's AdamW (each product rounded to f32 as its tensor ops do); the
+    // mask after the weight decay, which would otherwise move held elements.
+    for ((((p, &g), &k), m), v) in pgk.zip(m.iter_mut()).zip(v.iter_mut()) {
+        let g = (if c.wd != 0.0 { g + c.wd * *p } else { g }) * k;
         let nm = *m * c.b1 + g * c.one_minus_b1;
         let nv = *v * c.b2 + (g * g) * c.one_minus_b2;
         *m = nm;
@@ -86,12 +104,12 @@ fn fused_step(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], c: StepCon
         let step = (nm * c.scale_m) / ((nv * c.scale_v).sqrt() + c.eps);
         *p -= step * c.lr;
     }
-    Ok(())
 }
 
 /// The in-place step of one parameter (the op's storage) with its gradient.
 struct GradStep<'a> {
     grad: &'a [f32],
+    mask: Option<&'a [f32]>,
     m: RefCell<&'a mut [f32]>,
     v: RefCell<&'a mut [f32]>,
     consts: StepConsts,
@@ -103,7 +121,7 @@ impl InplaceOp1 for GradStep<'_> {
     }
 
     fn cpu_fwd(&self, s: &mut CpuStorage, l: &Layout) -> Result<()> {
-        fused_step(cpu_f32_mut(s, l)?, self.grad, &mut self.m.borrow_mut(), &mut self.v.borrow_mut(), self.consts)
+        fused_step(cpu_f32_mut(s, l)?, self.grad, self.mask, &mut self.m.borrow_mut(), &mut self.v.borrow_mut(), self.consts)
     }
 }
 
@@ -116,7 +134,7 @@ impl Adam {
                 bail!("fame Adam supports f32 CPU variables only, got {:?} on {:?}", var.dtype(), var.device());
             }
             let n = var.elem_count();
-            slots.push(Slot { var, m: vec![0.0; n], v: vec![0.0; n] });
+            slots.push(Slot { var, m: vec![0.0; n], v: vec![0.0; n], mask: None });
         }
         Ok(Adam { slots, params, t: 0, strided_grads: 0 })
     }
@@ -152,6 +170,44 @@ impl Adam {
         }
     }
 
+    /// Sets the mask of each variable (in the order they were given; `None`: every element trains) and
+    /// zeroes the moments of the elements it holds, so that they keep their values from now on.
+    pub fn set_masks(&mut self, masks: Vec<Option<Vec<f32>>>) -> Result<()> {
+        if masks.len() != self.slots.len() {
+            bail!("fame Adam: {} masks for {} variables", masks.len(), self.slots.len());
+        }
+        for (slot, mask) in self.slots.iter_mut().zip(masks) {
+            if let Some(k) = &mask {
+                if k.len() != slot.m.len() {
+                    bail!("fame Adam: a mask of {} values for a variable of {}", k.len(), slot.m.len());
+                }
+                for ((m, v), &k) in slot.m.iter_mut().zip(slot.v.iter_mut()).zip(k) {
+                    if k == 0.0 {
+                        (*m, *v) = (0.0, 0.0);
+                    }
+                }
+            }
+            slot.mask = mask;
+        }
+        Ok(())
+    }
+
+    /// Whether some variable has a mask.
+    pub fn has_masks(&self) -> bool {
+        self.slots.iter().any(|s| s.mask.is_some())
+    }
+
+    /// Multiplies the gradients in `grads` by the masks, so that what is computed from them before the
+    /// step (PPO's global gradient norm) sees only the elements that train, as PackNet's authors do.
+    pub fn mask_gradients(&self, grads: &mut GradStore) -> Result<()> {
+        for slot in &self.slots {
+            let (Some(mask), Some(g)) = (&slot.mask, grads.get(slot.var.as_tensor())) else { continue };
+            let masked = g.mul(&Tensor::from_slice(mask, g.shape(), g.device())?)?;
+            grads.insert(slot.var.as_tensor(), masked);
+        }
+        Ok(())
+    }
+
     /// One step with the gradients in `grads`; variables without a gradient are left alone (their moments
     /// too), as in candle-nn. The step count advances once per call.
     pub fn step(&mut self, grads: &GradStore) -> Result<()> {
@@ -168,7 +224,7 @@ impl Adam {
             };
             let (storage, layout) = g.storage_and_layout();
             let Storage::Cpu(cpu) = &*storage else { bail!("fame Adam: gradients must be on the CPU") };
-            let op = GradStep { grad: cpu_f32(cpu, layout)?, m: RefCell::new(&mut slot.m), v: RefCell::new(&mut slot.v), consts };
+            let op = GradStep { grad: cpu_f32(cpu, layout)?, mask: slot.mask.as_deref(), m: RefCell::new(&mut slot.m), v: RefCell::new(&mut slot.v), consts };
             slot.var.as_tensor().inplace_op1(&op)?;
         }
         Ok(())
@@ -182,7 +238,7 @@ impl Adam {
         }
         let consts = self.advance();
         for (slot, grad) in self.slots.iter_mut().zip(grads) {
-            let op = GradStep { grad: grad.as_ref(), m: RefCell::new(&mut slot.m), v: RefCell::new(&mut slot.v), consts };
+            let op = GradStep { grad: grad.as_ref(), mask: slot.mask.as_deref(), m: RefCell::new(&mut slot.m), v: RefCell::new(&mut slot.v), consts };
             slot.var.as_tensor().inplace_op1(&op)?;
         }
         Ok(())

@@ -918,6 +918,11 @@ impl Learner for Dqn {
         self.load_parameters(params)
     }
 
+    fn set_train_masks(&mut self, masks: &learner::TrainMasks) -> std::result::Result<(), String> {
+        let names = self.net_cfg.parameter_shapes().into_iter().map(|(n, _)| n.to_string()).collect();
+        learner::set_train_masks(&mut [(&mut self.opt, names)], masks)
+    }
+
     fn start_from_meta(&mut self, meta: Box<dyn Policy>, bc: Bc) -> std::result::Result<(), String> {
         let teacher = *meta.into_any().downcast::<QNet>().map_err(|_| "the meta policy is not a Q-network".to_string())?;
         let until_env_step = self.env_steps + bc.steps;

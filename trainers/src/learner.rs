@@ -10,10 +10,12 @@
 //! [`crate::registry`] is the one place that lists them. This file names none of them.
 
 use std::any::Any;
+use std::collections::BTreeMap;
 
 use fame_envs::{ActionBatch, ObsRef};
 use serde::{Deserialize, Serialize};
 
+use crate::adam::Adam;
 use crate::export::ExportError;
 use crate::nets::{NamedParam, QNetConfig};
 
@@ -91,6 +93,19 @@ impl NetSpec {
         }
     }
 
+    /// The parameters of the network's output layers, which PackNet keeps one of per task: a Q-network's
+    /// `head`, PPO's `actor` and `critic`, SAC's actor mean and log-std layers and each critic's last layer.
+    pub fn head_parameters(&self) -> Vec<String> {
+        let layers: &[&str] = match self {
+            NetSpec::QNet(_) => &["head"],
+            NetSpec::PpoNatureCnn { .. } | NetSpec::PpoMlp { .. } => &["actor", "critic"],
+            NetSpec::SacAgent(_) => &["actor.fc_mean", "actor.fc_logstd", "q1.fc3", "q2.fc3"],
+            NetSpec::SacActor(_) => &["actor.fc_mean", "actor.fc_logstd"],
+            NetSpec::PtQNet(_) => &["permanent.head", "transient.head"],
+        };
+        layers.iter().flat_map(|l| [format!("{l}.weight"), format!("{l}.bias")]).collect()
+    }
+
     /// The algorithm whose checkpoint this is (the card's `learner`).
     pub fn algo(&self) -> &'static str {
         match self {
@@ -153,6 +168,11 @@ impl Transitions<'_> {
     }
 }
 
+/// Which elements of a learner's parameters its optimisers may change: a parameter's name (as its
+/// checkpoint names it) -> 1.0 where an element trains, 0.0 where it is held. Parameters not named train
+/// whole.
+pub type TrainMasks = BTreeMap<String, Vec<f32>>;
+
 /// An algorithm in training, stepping [`Learner::n_envs`] environments side by side.
 pub trait Learner: Any {
     /// Environments it steps side by side (1 for DQN and SAC).
@@ -185,6 +205,12 @@ pub trait Learner: Any {
     /// `bc.steps` steps; SAC copies the actor (paper section 3.2).
     fn start_from_meta(&mut self, meta: Box<dyn Policy>, bc: Bc) -> Result<(), String>;
 
+    /// Holds elements of its parameters from now on (PackNet's weights of earlier tasks and its pruned
+    /// ones): they keep their values bit for bit. The masks replace any set before.
+    fn set_train_masks(&mut self, _masks: &TrainMasks) -> Result<(), String> {
+        Err(format!("the {} learner cannot hold parts of its parameters", self.policy_spec().algo()))
+    }
+
     /// What its fast checkpoint holds: the network's spec and the parameters.
     fn checkpoint(&self) -> Result<(NetSpec, Vec<NamedParam>), String>;
 
@@ -199,6 +225,18 @@ pub trait Learner: Any {
     }
 
     fn as_any_mut(&mut self) -> &mut dyn Any;
+}
+
+/// Sets `masks` on optimisers, each given with the names of its variables in order; a mask naming no
+/// trained parameter is an error.
+pub(crate) fn set_train_masks(optimisers: &mut [(&mut Adam, Vec<String>)], masks: &TrainMasks) -> Result<(), String> {
+    if let Some(name) = masks.keys().find(|n| !optimisers.iter().any(|(_, names)| names.contains(n))) {
+        return Err(format!("a train mask for `{name}`: the learner trains no such parameter"));
+    }
+    for (opt, names) in optimisers.iter_mut() {
+        opt.set_masks(names.iter().map(|n| masks.get(n).cloned()).collect()).map_err(err)?;
+    }
+    Ok(())
 }
 
 pub(crate) fn mismatch(what: &str, algo: &str) -> String {

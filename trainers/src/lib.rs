@@ -6,7 +6,8 @@
 //!   ([`dqn`], [`nets`], [`replay`]; its update's passes written out in [`qnet_grad`]), SAC for Meta-World
 //!   ([`sac`]), PPO for the ALE Atari modes and vector observations ([`ppo`]);
 //! - the baselines' learners that are not one of those: PT-DQN's permanent and transient networks
-//!   ([`ptdqn`], over [`dqn`]);
+//!   ([`ptdqn`], over [`dqn`]) and PackNet's owned, pruned and held weights ([`packnet`], over any of the
+//!   three);
 //! - FAME's meta integration under KL, Wasserstein or Q-value L2 ([`meta`] for Q-networks, [`meta_policy`]
 //!   for Gaussian and categorical policies), the warm-up decision rules ([`warmup`]) and the BC terms of
 //!   the meta warm-up (in each learner);
@@ -35,6 +36,7 @@ pub mod learner;
 pub mod meta;
 pub mod meta_policy;
 pub mod nets;
+pub mod packnet;
 pub mod ppo;
 pub mod ptdqn;
 pub mod qnet_grad;
@@ -45,10 +47,11 @@ pub mod sac;
 pub(crate) mod sac_grad;
 pub mod warmup;
 
-pub use learner::{Bc, Learner, NetSpec, Policy, Transitions};
+pub use learner::{Bc, Learner, NetSpec, Policy, TrainMasks, Transitions};
 pub use registry::{load_policy, LearnerSettings};
 pub use dqn::{BcRegulariser, Dqn, DqnConfig, Epsilon, NetPreset, TdLoss, Transition};
 pub use nets::{NamedParam, QNet, QNetConfig};
+pub use packnet::{PackNet, PackNetConfig};
 pub use ptdqn::{Consolidation, PtDqn, PtDqnConfig, PtQNet};
 pub use ppo::{Act, Ppo, PpoBc, PpoLearner, PpoConfig, PpoNetwork, PpoStats, Rollout};
 pub use replay::{ContinuousReplay, Replay, ReplayBuffer};

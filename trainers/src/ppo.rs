@@ -1231,6 +1231,9 @@ impl Ppo {
                 self.gather(start, mb);
                 let l = self.scratch_loss(mb)?;
                 let mut grads = l.total.backward()?;
+                if self.opt.has_masks() {
+                    self.opt.mask_gradients(&mut grads)?;
+                }
                 let norm = clip_grad_norm(&mut grads, &vars, self.cfg.max_grad_norm)?;
                 self.opt.step(&grads)?;
                 for (s, v) in sums.iter_mut().zip([
@@ -1438,6 +1441,11 @@ impl Learner for PpoLearner {
 
     fn continue_from(&mut self, params: &[NamedParam]) -> std::result::Result<(), String> {
         self.ppo.load_parameters(params)
+    }
+
+    fn set_train_masks(&mut self, masks: &learner::TrainMasks) -> std::result::Result<(), String> {
+        let names = self.ppo.net.parameter_shapes().into_iter().map(|(n, _)| n).collect();
+        learner::set_train_masks(&mut [(&mut self.ppo.opt, names)], masks)
     }
 
     fn start_from_meta(&mut self, meta: Box<dyn Policy>, bc: Bc) -> std::result::Result<(), String> {

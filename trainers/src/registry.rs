@@ -7,6 +7,7 @@ use fame_envs::Env;
 use crate::dqn::{Dqn, DqnConfig};
 use crate::learner::{Learner, NetSpec, Policy};
 use crate::nets::{NamedParam, QNet};
+use crate::packnet::{PackNet, PackNetConfig};
 use crate::ptdqn::{PtDqn, PtDqnConfig, PtQNet};
 use crate::ppo::{PolicyNet, Ppo, PpoConfig, PpoLearner, PpoNetwork, NATURE_HIDDEN};
 use crate::sac::{Actor, Sac, SacConfig};
@@ -41,6 +42,8 @@ pub enum LearnerSettings {
     PtDqn(PtDqnConfig),
     Sac(SacConfig),
     Ppo(PpoConfig),
+    /// A learner trained as PackNet's task of a sequence (the `packnet` method's).
+    PackNet(Box<LearnerSettings>, PackNetConfig),
 }
 
 impl LearnerSettings {
@@ -51,6 +54,7 @@ impl LearnerSettings {
             LearnerSettings::PtDqn(_) => "ptdqn",
             LearnerSettings::Sac(_) => "sac",
             LearnerSettings::Ppo(_) => "ppo",
+            LearnerSettings::PackNet(inner, _) => inner.name(),
         }
     }
 
@@ -58,6 +62,7 @@ impl LearnerSettings {
     pub fn n_envs(&self) -> usize {
         match self {
             LearnerSettings::Ppo(c) => c.n_envs,
+            LearnerSettings::PackNet(inner, _) => inner.n_envs(),
             LearnerSettings::Dqn(_) | LearnerSettings::PtDqn(_) | LearnerSettings::Sac(_) => 1,
         }
     }
@@ -69,6 +74,7 @@ impl LearnerSettings {
             LearnerSettings::PtDqn(c) => c.transient.replay_capacity *= factor,
             LearnerSettings::Sac(c) => c.replay_capacity *= factor,
             LearnerSettings::Ppo(_) => return Err("PPO learns on-policy: it has no replay buffer".into()),
+            LearnerSettings::PackNet(inner, _) => inner.scale_replay(factor)?,
         }
         Ok(())
     }
@@ -80,6 +86,7 @@ impl LearnerSettings {
             LearnerSettings::PtDqn(c) => Box::new(PtDqn::for_env(c.clone(), env, seed)?),
             LearnerSettings::Sac(c) => Box::new(Sac::for_env(c.clone(), env, seed)?),
             LearnerSettings::Ppo(c) => Box::new(PpoLearner::new(Ppo::for_env(c.clone(), env, seed)?)),
+            LearnerSettings::PackNet(inner, c) => Box::new(PackNet::new(inner.build(env, seed)?, c.clone())?),
         })
     }
 }

@@ -1339,6 +1339,14 @@ impl Learner for Sac {
         self.load_parameters(params)
     }
 
+    fn set_train_masks(&mut self, masks: &learner::TrainMasks) -> std::result::Result<(), String> {
+        let names = |prefix: &str, shapes: Vec<(String, Vec<usize>)>| shapes.into_iter().map(|(n, _)| format!("{prefix}.{n}")).collect::<Vec<_>>();
+        let actor = names("actor", self.actor.layers().iter().flat_map(|l| l.shapes()).collect());
+        let mut critics = names("q1", self.q1.layers().iter().flat_map(|l| l.shapes()).collect());
+        critics.extend(names("q2", self.q2.layers().iter().flat_map(|l| l.shapes()).collect()));
+        learner::set_train_masks(&mut [(&mut self.actor_opt, actor), (&mut self.critic_opt, critics)], masks)
+    }
+
     fn start_from_meta(&mut self, meta: Box<dyn Policy>, _bc: Bc) -> std::result::Result<(), String> {
         let actor = meta.into_any().downcast::<Actor>().map_err(|_| "the meta policy is not a SAC actor".to_string())?;
         self.set_actor(&actor)

@@ -39,11 +39,15 @@ pub enum Method {
     /// PT-DQN (Anand & Precup 2023): permanent and transient networks, `Q = P + T` (`crate::methods::ptdqn`).
     #[serde(rename = "ptdqn")]
     PtDqn,
+    /// PackNet (Mallya & Lazebnik 2018): weights owned, pruned and held task by task, a head per task
+    /// (`crate::methods::packnet`).
+    #[serde(rename = "packnet")]
+    PackNet,
 }
 
 impl Method {
     /// Every method, in the order of `fame run --help`.
-    pub const ALL: [Method; 7] = [Method::Fame, Method::Reset, Method::Finetune, Method::LargeBuffer, Method::MultiHead, Method::Average, Method::PtDqn];
+    pub const ALL: [Method; 8] = [Method::Fame, Method::Reset, Method::Finetune, Method::LargeBuffer, Method::MultiHead, Method::Average, Method::PtDqn, Method::PackNet];
 
     /// The method of a name (`as_str`).
     pub fn parse(name: &str) -> Option<Method> {
@@ -59,6 +63,7 @@ impl Method {
             Method::MultiHead => "multihead",
             Method::Average => "average",
             Method::PtDqn => "ptdqn",
+            Method::PackNet => "packnet",
         }
     }
 
@@ -105,6 +110,28 @@ pub struct RunConfig {
     /// PT-DQN's own settings (`method = "ptdqn"`; a PT-DQN run stores them resolved).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ptdqn: Option<PtDqnSection>,
+    /// PackNet's own settings (`method = "packnet"`; a PackNet run stores them resolved).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub packnet: Option<PackNetSection>,
+}
+
+/// PackNet's settings beyond the learner's.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PackNetSection {
+    /// The share of each weight tensor a task keeps at its pruning; by default 1 / the number of tasks,
+    /// the paper's equal shares (a run stores the value it used).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub share: Option<f64>,
+    /// The share of a task's training steps after its pruning, retraining the kept weights (the last fifth,
+    /// as CompoNet's PackNet runs).
+    pub retrain_fraction: f64,
+}
+
+impl Default for PackNetSection {
+    fn default() -> Self {
+        PackNetSection { share: None, retrain_fraction: 0.2 }
+    }
 }
 
 /// PT-DQN's settings beyond the learner's, the paper's MinAtar values by default. The transient network
@@ -449,6 +476,7 @@ impl MetaConfig {
             LearnerSettings::Dqn(_) | LearnerSettings::PtDqn(_) => self.divergence().map(Divergence::Q),
             LearnerSettings::Sac(_) => parse_policy_divergence(self.divergence).map(Divergence::Policy),
             LearnerSettings::Ppo(_) => parse_categorical_divergence(self.divergence).map(Divergence::Policy),
+            LearnerSettings::PackNet(inner, _) => self.divergence_for(inner),
         }
     }
 
@@ -714,7 +742,7 @@ mod tests {
         let fame = ppo("steps_per_task = 1000000\n[warmup]\nsteps = 9600").unwrap();
         assert_eq!(fame.meta.divergence_for(&fame.learner.kind().unwrap()).unwrap(), Divergence::Policy(PolicyDivergence::Kl));
         for (extra, want) in [
-            ("method = \"multihead\"", "PPO runs fame, reset or finetune"),
+            ("method = \"multihead\"", "PPO runs fame, reset, finetune or packnet"),
             ("steps_per_task = 1001", "multiples of 8"),
             ("[warmup]\nsteps = 1203", "multiples of 8"),
             ("[meta]\ndivergence = \"wd\"", "use kl"),

@@ -12,8 +12,20 @@ use crate::{PipelineError, Result};
 impl RunConfig {
     /// Parses a TOML config; `origin` names it in errors.
     pub fn parse(text: &str, origin: &str) -> Result<RunConfig> {
-        let cfg: RunConfig =
+        Self::parse_with(text, origin, None, None)
+    }
+
+    /// [`RunConfig::parse`] with `fame run`'s `--method` and `--seed` in place of the text's, checked as a
+    /// whole after them (a warm-up that only FAME plays is not held against `--method packnet`).
+    pub fn parse_with(text: &str, origin: &str, method: Option<&str>, seed: Option<u64>) -> Result<RunConfig> {
+        let mut cfg: RunConfig =
             toml::from_str(text).map_err(|e| PipelineError::Config(format!("{origin}: {}", e.to_string().trim_end())))?;
+        if let Some(m) = method {
+            cfg.method = Method::parse(m).ok_or_else(|| PipelineError::Config(format!("--method {m}: use {}", Method::names("or"))))?;
+        }
+        if let Some(s) = seed {
+            cfg.seed = s;
+        }
         cfg.validate().map_err(|e| PipelineError::Config(format!("{origin}: {e}")))?;
         Ok(cfg)
     }
@@ -33,9 +45,16 @@ impl RunConfig {
             meta: MetaConfig::default(),
             eval,
             ptdqn: None,
+            packnet: None,
         };
         cfg.validate().map_err(PipelineError::Config)?;
         Ok(cfg)
+    }
+
+    /// Leaves out every method's own section (`[ptdqn]`, `[packnet]`).
+    pub fn clear_method_sections(&mut self) {
+        self.ptdqn = None;
+        self.packnet = None;
     }
 
     /// The resolved config a run stored in its manifest.
@@ -61,21 +80,27 @@ impl RunConfig {
     }
 
     /// The config as a run stores it in its manifest: PPO's environment count filled in (so the manifest
-    /// says how the steps interleave), and the method's own section resolved (PT-DQN's `[ptdqn]`, left out
-    /// for every other method, whose results it does not change).
+    /// says how the steps interleave), and the method's own section resolved (PT-DQN's `[ptdqn]`, PackNet's
+    /// `[packnet]`; left out for every other method, whose results they do not change).
     pub fn resolved(&self) -> Result<RunConfig> {
         let mut cfg = self.clone();
         let settings = self.learner.kind()?;
         if settings.n_envs() > 1 {
             cfg.learner.n_envs = Some(settings.n_envs());
         }
-        crate::methods::of(self.method).resolve(&mut cfg);
+        let tasks = self.task_ids().map_err(PipelineError::Config)?.len();
+        crate::methods::of(self.method).resolve(&mut cfg, tasks);
         Ok(cfg)
     }
 
     pub fn load(path: &Path) -> Result<RunConfig> {
+        Self::load_with(path, None, None)
+    }
+
+    /// [`RunConfig::load`] with `fame run`'s `--method` and `--seed` ([`RunConfig::parse_with`]).
+    pub fn load_with(path: &Path, method: Option<&str>, seed: Option<u64>) -> Result<RunConfig> {
         let text = std::fs::read_to_string(path).map_err(|source| PipelineError::Io { path: path.into(), source })?;
-        Self::parse(&text, &path.display().to_string())
+        Self::parse_with(&text, &path.display().to_string(), method, seed)
     }
 
     pub(crate) fn validate(&self) -> std::result::Result<(), String> {
@@ -128,7 +153,12 @@ fn check_ranges(cfg: &RunConfig, kind: &LearnerSettings) -> std::result::Result<
     let unit = |v: f64| v.is_finite() && (0.0..=1.0).contains(&v);
     let mut checks: Vec<(&str, f64, bool, &str)> = Vec::new();
     let mut add = |name: &'static str, v: f64, ok: bool, range: &'static str| checks.push((name, v, ok, range));
+    // A method's wrapper of the configured learner is checked as that learner (configs name the latter).
+    if let LearnerSettings::PackNet(inner, _) = kind {
+        return check_ranges(cfg, inner);
+    }
     match kind {
+        LearnerSettings::PackNet(..) => {}
         LearnerSettings::Dqn(c) | LearnerSettings::PtDqn(PtDqnConfig { transient: c, .. }) => {
             add("learner.lr", c.lr, rate(c.lr), RATE);
             add("learner.gamma", c.gamma as f64, unit(c.gamma as f64), "in [0, 1]");
@@ -181,6 +211,7 @@ fn check_ranges(cfg: &RunConfig, kind: &LearnerSettings) -> std::result::Result<
         ("warmup.episode_cap", w.episode_cap as u64, 100_000_000),
     ];
     match kind {
+        LearnerSettings::PackNet(..) => {}
         LearnerSettings::Dqn(c) | LearnerSettings::PtDqn(PtDqnConfig { transient: c, .. }) => counts.extend([
             ("learner.batch_size", c.batch_size as u64, MAX_BATCH),
             ("learner.replay_capacity", c.replay_capacity as u64, MAX_BUFFER),

@@ -17,7 +17,7 @@ impl ContinualMethod for LargeBuffer {
         Some((&["dqn"], "its replay is rebuilt from byte observations"))
     }
 
-    fn settings(&self, _cfg: &RunConfig, mut settings: LearnerSettings, tasks: usize) -> Result<LearnerSettings> {
+    fn settings(&self, _cfg: &RunConfig, mut settings: LearnerSettings, _position: u16, tasks: usize) -> Result<LearnerSettings> {
         settings.scale_replay(tasks).map_err(PipelineError::Config)?;
         Ok(settings)
     }

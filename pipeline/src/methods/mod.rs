@@ -12,6 +12,7 @@ mod fame;
 mod finetune;
 mod largebuffer;
 pub(crate) mod multihead;
+mod packnet;
 mod ptdqn;
 mod reset;
 
@@ -30,6 +31,7 @@ pub(crate) fn of(method: Method) -> &'static dyn ContinualMethod {
         Method::MultiHead => &multihead::MultiHead,
         Method::Average => &average::Average,
         Method::PtDqn => &ptdqn::PtDqn,
+        Method::PackNet => &packnet::PackNet,
     }
 }
 

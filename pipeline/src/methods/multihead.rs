@@ -10,7 +10,7 @@
 
 use std::collections::BTreeMap;
 
-use fame_storage::{Learner, RunDir};
+use fame_storage::{Learner, Manifest, RunDir};
 use fame_trainers::warmup::Decision;
 use fame_trainers::{NamedParam, Policy};
 
@@ -49,7 +49,7 @@ impl ContinualMethod for MultiHead {
         save(ctx.run, ctx.manifest, Learner::Fast, ctx.k, &spec, &checkpoint_params(params, heads, ctx.entry().task_index))
     }
 
-    fn policies_by_task(&self, dir: &RunDir, k: u16, policy: &dyn Policy) -> Result<BTreeMap<u16, Box<dyn Policy>>> {
+    fn policies_by_task(&self, dir: &RunDir, _manifest: &Manifest, k: u16, policy: &dyn Policy) -> Result<BTreeMap<u16, Box<dyn Policy>>> {
         policies_by_task(dir, k, policy)
     }
 

@@ -23,8 +23,10 @@ impl ContinualMethod for PtDqn {
         Some((&["dqn"], "its permanent and transient networks are Q-networks"))
     }
 
-    fn resolve(&self, cfg: &mut RunConfig) {
-        cfg.ptdqn.get_or_insert_with(Default::default);
+    fn resolve(&self, cfg: &mut RunConfig, _tasks: usize) {
+        let own = cfg.ptdqn.take().unwrap_or_default();
+        cfg.clear_method_sections();
+        cfg.ptdqn = Some(own);
     }
 
     fn check(&self, cfg: &RunConfig, _n_envs: usize) -> std::result::Result<(), String> {
@@ -41,7 +43,7 @@ impl ContinualMethod for PtDqn {
         Ok(())
     }
 
-    fn settings(&self, cfg: &RunConfig, settings: LearnerSettings, _tasks: usize) -> Result<LearnerSettings> {
+    fn settings(&self, cfg: &RunConfig, settings: LearnerSettings, _position: u16, _tasks: usize) -> Result<LearnerSettings> {
         match settings {
             LearnerSettings::Dqn(dqn) => Ok(LearnerSettings::PtDqn(cfg.ptdqn.clone().unwrap_or_default().learner(dqn, cfg.learner.lr.is_some()))),
             other => Err(PipelineError::Config(format!("method = ptdqn runs DQN only; learner.algo is {}", other.name()))),

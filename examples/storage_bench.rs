@@ -116,6 +116,7 @@ fn main() -> anyhow::Result<()> {
     let python = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python");
     anyhow::ensure!(python.exists(), "{} is missing: run scripts/setup.sh", python.display());
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("bench/pyarrow_storage.py");
+    println!("{}", fame_envs::machine::Machine::this().line());
     println!("{rows} rows per shape; one thread writing; zstd level 1; default row groups\n");
     println!(
         "| shape | fame write steps/s | fame read steps/s | fame bytes/step | pyarrow write steps/s | pyarrow read steps/s | pyarrow bytes/step | write ratio | read ratio |"

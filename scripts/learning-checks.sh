@@ -36,6 +36,12 @@
 #               after both consolidations (every 50k steps), each of which lowered the distillation loss; the
 #               permanent network alone is reported, not held to a level (measured 0.70: at the authors'
 #               permanent rate of 1e-8 it barely moves, the paper's point about PT-DQN).
+#   packnet-minatar  configs/minatar-packnet.toml: PackNet over MinAtar's own DQN on breakout then space_invaders,
+#               seed 0, 60k steps each (~8 min on 2 cores), half of every weight tensor per task: after
+#               space_invaders, breakout must play its 10 evaluation episodes exactly as at the end of breakout
+#               (zero forgetting, return for return) and average at least 2.0 (measured 5.10; random ~0.5),
+#               and space_invaders, learnt on the free half, at least 12.0 (measured 20.70; random ~3;
+#               DQN alone on the whole network 19.90, the dqn-space-invaders check).
 # Usage: scripts/learning-checks.sh [CHECK...]   (all when none is named)
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -44,7 +50,7 @@ bash scripts/setup.sh
 export PYO3_PYTHON="$root/.venv/bin/python" FAME_PYTHON="$root/.venv/bin/python"
 cargo build --release --bin fame
 fame="${CARGO_TARGET_DIR:-$root/target}/release/fame"
-checks="${*:-fame-demo ppo-cartpole sac-reach sac-button-press metaworld-demo dqn-breakout dqn-space-invaders dqn-freeway ppo-freeway ptdqn-breakout}"
+checks="${*:-fame-demo ppo-cartpole sac-reach sac-button-press metaworld-demo dqn-breakout dqn-space-invaders dqn-freeway ppo-freeway ptdqn-breakout packnet-minatar}"
 out="runs/checks-$(date +%Y%m%d-%H%M%S)"
 for check in $checks; do
   case "$check" in
@@ -114,6 +120,23 @@ assert s["final_fast"][0] >= 3.0, "P + T does not play breakout well above the r
 print("ptdqn-breakout: PASS")
 PY
       ;;
+    packnet-minatar)
+      "$fame" run configs/minatar-packnet.toml --out "$out/$check"
+      "$root/.venv/bin/python" - "$out/$check" <<'PY'
+import sys, polars as pl
+evals = pl.read_parquet(f"{sys.argv[1]}/evals/*.parquet").sort("episode")
+def rows(ckpt, task):
+    e = evals.filter((pl.col("checkpoint_task_position") == ckpt) & (pl.col("eval_task_position") == task))
+    return e.select("episode", "return", "length").rows()
+b0, b1, s1 = rows(0, 0), rows(1, 0), rows(1, 1)
+mean = lambda r: sum(x[1] for x in r) / len(r)
+print(f"PackNet: breakout {mean(b0):.2f} at its end, {mean(b1):.2f} after space_invaders; space_invaders {mean(s1):.2f}")
+assert len(b0) == 10 and b1 == b0, "breakout's episodes changed after space_invaders: PackNet forgot"
+assert mean(b0) >= 2.0, "breakout's network does not play above the random level"
+assert mean(s1) >= 12.0, "space_invaders on the free weights does not play well above the random level"
+print("packnet-minatar: PASS")
+PY
+      ;;
     dqn-breakout|dqn-space-invaders|dqn-freeway)
       case "$check" in
         dqn-breakout) game=breakout steps=60000 cap=300 min=2.0 ;;
@@ -154,6 +177,6 @@ assert meta_s[1] >= 0.8, "the meta actor does not succeed on drawer-close"
 print("metaworld-demo: PASS")
 PY
       ;;
-    *) echo "unknown check $check (fame-demo, ppo-cartpole, sac-reach, metaworld-demo)"; exit 2 ;;
+    *) echo "unknown check $check (see the list at the top of this file)"; exit 2 ;;
   esac
 done

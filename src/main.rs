@@ -469,7 +469,24 @@ fn run(cli: Cli) -> Result<()> {
                 learner: learner.as_deref().map(fame_pipeline::metrics::parse_learner).transpose()?,
             };
             // A sweep directory stands for its complete cells, each against the Reset cell of its other values.
-            let pairs = fame_pipeline::sweep::runs_and_references(&runs, reference.as_ref())?;
+            let mut pairs = fame_pipeline::sweep::runs_and_references(&runs, reference.as_ref())?;
+            // `--learner meta` over many runs (a sweep): the runs without that learner are left out, and said.
+            if let (Some(role), true) = (opts.learner, pairs.len() > 1) {
+                let mut without = Vec::new();
+                let mut kept = Vec::new();
+                for (r, reference) in pairs {
+                    if fame_pipeline::metrics::has_learner(&r, variant.as_deref(), role)? {
+                        kept.push((r, reference));
+                    } else {
+                        without.push(r.root().display().to_string());
+                    }
+                }
+                anyhow::ensure!(!kept.is_empty(), "none of the {} runs has a {role} learner", without.len());
+                if !without.is_empty() {
+                    eprintln!("left out {} runs without a {role} learner: {}", without.len(), without.join(", "));
+                }
+                pairs = kept;
+            }
             let metrics = pairs
                 .iter()
                 .map(|(r, reference)| {

@@ -139,6 +139,11 @@ fn a_sweep_killed_midway_continues_and_equals_its_runs_by_hand() {
         assert_eq!(paired, run["method"] == "fame", "{}: FT only against its Reset cell", run["run"]);
     }
     assert_eq!(json["methods"].as_array().unwrap().len(), 2);
+    // `--learner meta`: the Reset cells have none, so they are left out and said to be.
+    let r = fame(&["metrics", out.to_str().unwrap(), "--format", "json", "--learner", "meta"]);
+    assert!(r.status.success() && text(&r).contains("left out 2 runs without a meta learner"), "{}", text(&r));
+    let json: serde_json::Value = serde_json::from_slice(&r.stdout).unwrap();
+    assert!(json["runs"].as_array().unwrap().iter().all(|r| r["method"] == "fame" && r["learner"] == "meta"), "{json}");
     let report = dir.path().join("report");
     let r = fame(&["report", out.to_str().unwrap(), "--out", report.to_str().unwrap()]);
     assert!(r.status.success(), "{}", text(&r));

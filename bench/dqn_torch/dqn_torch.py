@@ -15,12 +15,17 @@ Modes:
 """
 
 import argparse
+import os
+import sys
 import time
 
 import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+from machine import machine_line  # noqa: E402
 
 H, W, C, A = 10, 10, 7, 6
 BATCH, CAPACITY, TARGET_EVERY, GAMMA, EPS, LR = 64, 100_000, 1_000, 0.99, 0.1, 1e-5
@@ -165,6 +170,7 @@ def main():
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args()
+    print(machine_line())
     torch.set_num_threads(args.threads)
     torch.set_num_interop_threads(1)
     (run_env if args.mode == "env" else run_update)(args.count, args.seed)

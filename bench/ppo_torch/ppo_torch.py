@@ -6,12 +6,17 @@ timed the way `cargo run --release -p fame-trainers --example ppo_update_bench` 
     bench/.venv-torch/bin/python bench/ppo_torch/ppo_torch.py [UPDATES] [--threads T]
 """
 import argparse
+import os
+import sys
 import time
 
 import numpy as np
 import torch
 import torch.nn as nn
 from torch.distributions.categorical import Categorical
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+from machine import machine_line  # noqa: E402
 
 
 def layer_init(layer, std=np.sqrt(2), bias_const=0.0):
@@ -45,6 +50,7 @@ def main():
     p.add_argument("updates", type=int, nargs="?", default=3)
     p.add_argument("--threads", type=int, default=1)
     a = p.parse_args()
+    print(machine_line())
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
     rng = np.random.default_rng(1)

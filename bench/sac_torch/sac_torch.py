@@ -17,12 +17,17 @@ Modes:
 """
 
 import argparse
+import os
+import sys
 import time
 
 import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+from machine import machine_line  # noqa: E402
 
 OBS, ACT = 39, 4
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
@@ -127,6 +132,7 @@ def main():
     p.add_argument("--hidden", type=int, default=256)
     p.add_argument("--batch", type=int, default=256)
     args = p.parse_args()
+    print(machine_line())
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     rng = np.random.default_rng(0)

@@ -87,6 +87,7 @@ fn python_us(name: &str, budget: Duration) -> Result<(f64, Option<f64>), String>
 }
 
 fn main() -> ExitCode {
+    println!("{}", fame_envs::machine::Machine::this().line());
     let mut args = std::env::args().skip(1);
     let seconds: f64 = args.next().and_then(|s| s.parse().ok()).unwrap_or(3.0);
     let rounds: usize = args.next().and_then(|s| s.parse().ok()).unwrap_or(2);

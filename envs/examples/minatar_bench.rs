@@ -104,6 +104,7 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
+    println!("{}", fame_envs::machine::Machine::this().line());
     let budget = Duration::from_secs_f64(seconds);
     let native: Vec<f64> = MINATAR_IDS
         .iter()

@@ -11,10 +11,12 @@
 //! every id takes `max_steps=N` ([`TimeLimit`]). The native MinAtar games ([`minatar`]) reproduce the
 //! Python `minatar` 1.0.15 package step for step; Meta-World, ALE and any gymnasium environment run in
 //! the project's Python environment through the gymnasium bridge ([`gym`], feature `gymnasium`, on by
-//! default). [`sequences`] names the paper's task sequences.
+//! default). [`sequences`] names the paper's task sequences. ([`machine`] describes the CPU every
+//! benchmark ran on.)
 
 mod batch;
 mod error;
+pub mod machine;
 #[cfg(feature = "gymnasium")]
 pub mod gym;
 pub mod minatar;

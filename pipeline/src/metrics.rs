@@ -207,6 +207,15 @@ pub fn write_metrics(run: &RunDir, variant: Option<&str>, metrics: &RunMetrics) 
     Ok(path)
 }
 
+/// Whether `run` (or its variant) has evaluations of the `role` learner (a Reset run has no meta learner).
+pub fn has_learner(run: &RunDir, variant: Option<&str>, role: Role) -> Result<bool> {
+    let dir = match variant {
+        Some(v) => fame_storage::guard::existing_variant(run, v)?,
+        None => run.clone(),
+    };
+    Ok(eval_scores(&dir, Score::Return)?.keys().any(|k| k.0 == role.as_str()))
+}
+
 /// [`run_metrics`] with a chosen forward-transfer definition, score (return or success rate) and learner.
 pub fn run_metrics_with(run: &RunDir, variant: Option<&str>, reference: Option<&RunDir>, opts: &MetricsOptions) -> Result<RunMetrics> {
     let MetricsOptions { ft, score, learner } = *opts;

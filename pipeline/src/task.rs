@@ -21,7 +21,7 @@
 //! replayed by `--resume` equals the one that was interrupted.
 
 use std::collections::{BTreeMap, VecDeque};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use fame_envs::{ActionBatch, Env, ObsBuf, ObsRef};
 use fame_storage::Learner as Role;
@@ -223,6 +223,7 @@ impl<'a> TaskRun<'a> {
             reward_scale: ctx.cfg.learner.reward_scale(),
             recent: VecDeque::with_capacity(21),
             returns: Vec::new(),
+            storage: Duration::ZERO,
         };
         let envs_note = if n > 1 { format!(" ({}, {n} envs)", settings.name().to_uppercase()) } else { String::new() };
         let label = format!("task {}/{} {}{envs_note}", k + 1, ctx.manifest.sequence.len(), entry.name);
@@ -276,6 +277,7 @@ impl<'a> TaskRun<'a> {
         self.rec.begin(&mut self.envs, reset_seed(ctx.seed()))?;
         progress.restart();
         let timer = Instant::now();
+        self.rec.storage = Duration::ZERO;
         for t in 0..vector_steps {
             let actions = self.learner.act(self.rec.obs.as_ref(), n).map_err(PipelineError::Learner)?;
             self.rec.step(&mut self.envs, &actions, Phase::Train, Role::Fast, None, t + 1 == vector_steps)?;
@@ -287,16 +289,19 @@ impl<'a> TaskRun<'a> {
                 format!("{label}: {done}/{train_steps} steps, {:.0} steps/s, return (last 20) {}{}", done as f64 / secs, rec.recent_mean(), learner.status())
             });
         }
-        let seconds = timer.elapsed().as_secs_f64();
-        let detail = format!(
-            " ({:.0} training steps/s, {} training episodes, return (last 20) {}{})",
-            train_steps as f64 / seconds.max(1e-9),
-            self.rec.returns.len() - before,
-            self.rec.recent_mean(),
-            self.learner.summary()
-        );
+        let (episodes, recent) = (self.rec.returns.len() - before, self.rec.recent_mean());
+        let written = Instant::now();
         self.rec.steps.finish()?;
         self.rec.episodes.finish()?;
+        let storage = self.rec.storage + written.elapsed();
+        let seconds = timer.elapsed().as_secs_f64();
+        // The share of the training time spent writing the steps and episodes, the last parts' flush included.
+        let share = 100.0 * storage.as_secs_f64() / seconds.max(1e-9);
+        let detail = format!(
+            " ({:.0} training steps/s, {share:.1}% of it writing the steps, {episodes} training episodes, return (last 20) {recent}{})",
+            train_steps as f64 / seconds.max(1e-9),
+            self.learner.summary()
+        );
         Ok((detail, self.learner))
     }
 }
@@ -340,6 +345,8 @@ struct Recorder<'a> {
     recent: VecDeque<f64>,
     /// The returns of the episodes that ended by the environment or at a cap (not cut by a block's end).
     returns: Vec<f64>,
+    /// Time spent writing steps and episodes (encoding and compressing the Parquet parts included).
+    storage: Duration,
 }
 
 impl Recorder<'_> {
@@ -393,6 +400,7 @@ impl Recorder<'_> {
             self.terminated[e] = step.terminated;
             let capped = cap.is_some_and(|c| st.frame + 1 >= c);
             let truncated = step.truncated || ((capped || last) && !step.terminated);
+            let written = Instant::now();
             self.steps.push(&StepRow {
                 index,
                 episode_index: st.episode_index,
@@ -410,10 +418,12 @@ impl Recorder<'_> {
                 terminated: step.terminated,
                 truncated,
             })?;
+            self.storage += written.elapsed();
             st.frame += 1;
             self.starts[e] = false;
             self.next.extend(env.observation());
             if step.terminated || truncated {
+                let written = Instant::now();
                 self.episodes.push(&EpisodeRow {
                     episode_index: st.episode_index,
                     task_index: self.entry.task_index,
@@ -431,6 +441,7 @@ impl Recorder<'_> {
                     truncated,
                     final_observation: value(env.observation()),
                 })?;
+                self.storage += written.elapsed();
                 // The block's end cuts an episode short: not a return unless it ended on its own.
                 if !last || step.terminated || capped || step.truncated {
                     self.returns.push(st.ret);

@@ -13,6 +13,8 @@ use fame_trainers::{Dqn, DqnConfig};
 
 fn main() {
     fame_trainers::init_threads();
+    let machine = fame_envs::machine::Machine::this();
+    println!("{}", machine.line());
     let args: Vec<String> = std::env::args().skip(1).collect();
     let updates: u64 = args.first().map(|s| s.parse().expect("UPDATES")).unwrap_or(500);
     let preset = args.get(1).map(String::as_str).unwrap_or("paper");
@@ -55,10 +57,11 @@ fn main() {
     let flops = fwd + fwd + 2.0 * fwd;
     println!(
         "fame update: preset {preset}, batch {}, {updates} updates in {secs:.2} s: {ms:.3} ms/update, {:.2} GFLOP/s \
-         ({:.1} MFLOP/update), update threads {}",
+         ({:.1} MFLOP/update), update threads {} ({})",
         cfg.batch_size,
         flops / (ms * 1e-3) / 1e9,
         flops / 1e6,
-        dqn.update_threads()
+        dqn.update_threads(),
+        machine.share_of_peak(flops / (ms * 1e-3) / 1e9, dqn.update_threads())
     );
 }

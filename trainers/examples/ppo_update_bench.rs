@@ -13,6 +13,8 @@ use fame_trainers::{Ppo, PpoConfig};
 
 fn main() {
     fame_trainers::init_threads();
+    let machine = fame_envs::machine::Machine::this();
+    println!("{}", machine.line());
     let updates: usize = std::env::args().nth(1).map(|s| s.parse().expect("UPDATES")).unwrap_or(3);
     let cfg = PpoConfig::paper();
     let (n, frame) = (cfg.n_envs, 4 * 84 * 84);
@@ -38,5 +40,9 @@ fn main() {
     let per = total / updates as f64;
     // Nature CNN forward on (4, 84, 84): 9.34M multiply-adds; backward counted as 2x forward; 4 epochs x 1,024 samples.
     let gflop = 2.0 * 9.34e6 * 3.0 * 4.0 * 1024.0 / 1e9;
-    println!("fame PPO update (Nature CNN, 8x128 steps, 4 epochs x 4 minibatches): {per:.2} s per update, {:.1} GFLOP/s ({gflop:.0} GFLOP)", gflop / per);
+    println!(
+        "fame PPO update (Nature CNN, 8x128 steps, 4 epochs x 4 minibatches): {per:.2} s per update, {:.1} GFLOP/s ({gflop:.0} GFLOP; {})",
+        gflop / per,
+        machine.share_of_peak(gflop / per, 1)
+    );
 }

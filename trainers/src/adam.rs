@@ -84,26 +84,33 @@ fn fused_step(p: &mut [f32], g: &[f32], mask: Option<&[f32]>, m: &mut [f32], v: 
         bail!("fame Adam: {} values, gradient {}, moments {}", p.len(), g.len(), m.len());
     }
     match mask {
-        None => update(p.iter_mut().zip(g).zip(std::iter::repeat(&1.0)), m, v, c),
-        Some(k) => update(p.iter_mut().zip(g).zip(k), m, v, c),
+        None => {
+            // Same operation order as candle-nn's AdamW (each product rounded to f32 as its tensor ops do).
+            for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+                let g = if c.wd != 0.0 { g + c.wd * *p } else { g };
+                update(p, g, m, v, c);
+            }
+        }
+        Some(k) => {
+            // The mask after the weight decay, which would otherwise move held elements.
+            for ((((p, &g), &k), m), v) in p.iter_mut().zip(g).zip(k).zip(m.iter_mut()).zip(v.iter_mut()) {
+                let g = (if c.wd != 0.0 { g + c.wd * *p } else { g }) * k;
+                update(p, g, m, v, c);
+            }
+        }
     }
     Ok(())
 }
 
-/// Adam's update of each parameter with its gradient and mask value, and its moments.
+/// Adam's update of one element `p` with its gradient and moments.
 #[inline(always)]
-fn update<'a>(pgk: impl Iterator<Item = ((&'a mut f32, &'a f32), &'a f32)>, m: &mut [f32], v: &mut [f32], c: StepConsts) {
-    // Same operation order as candle-nn's AdamW (each product rounded to f32 as its tensor ops do); the
-    // mask after the weight decay, which would otherwise move held elements.
-    for ((((p, &g), &k), m), v) in pgk.zip(m.iter_mut()).zip(v.iter_mut()) {
-        let g = (if c.wd != 0.0 { g + c.wd * *p } else { g }) * k;
-        let nm = *m * c.b1 + g * c.one_minus_b1;
-        let nv = *v * c.b2 + (g * g) * c.one_minus_b2;
-        *m = nm;
-        *v = nv;
-        let step = (nm * c.scale_m) / ((nv * c.scale_v).sqrt() + c.eps);
-        *p -= step * c.lr;
-    }
+fn update(p: &mut f32, g: f32, m: &mut f32, v: &mut f32, c: StepConsts) {
+    let nm = *m * c.b1 + g * c.one_minus_b1;
+    let nv = *v * c.b2 + (g * g) * c.one_minus_b2;
+    *m = nm;
+    *v = nv;
+    let step = (nm * c.scale_m) / ((nv * c.scale_v).sqrt() + c.eps);
+    *p -= step * c.lr;
 }
 
 /// The in-place step of one parameter (the op's storage) with its gradient.

@@ -143,11 +143,20 @@ pub(crate) fn relu_mask(grad: &mut [f32], out: &[f32]) {
 }
 
 /// Two update threads where the machine has two cores or more (no update's result depends on it), unless
-/// `FAME_UPDATE_THREADS` says 1 or 2 (`fame sweep` sets it per cell).
+/// `FAME_UPDATE_THREADS` says 1 or 2 (`fame sweep` sets it per cell). Any other value is said once on
+/// stderr and the default taken.
 pub(crate) fn default_update_threads() -> usize {
-    match std::env::var("FAME_UPDATE_THREADS").ok().and_then(|v| v.parse::<usize>().ok()) {
-        Some(n) => n.clamp(1, 2),
-        None => std::thread::available_parallelism().map_or(1, |n| n.get().min(2)),
+    let default = || std::thread::available_parallelism().map_or(1, |n| n.get().min(2));
+    match std::env::var("FAME_UPDATE_THREADS") {
+        Err(_) => default(),
+        Ok(v) => match v.trim().parse::<usize>() {
+            Ok(n @ (1 | 2)) => n,
+            _ => {
+                static SAID: std::sync::Once = std::sync::Once::new();
+                SAID.call_once(|| eprintln!("warning: FAME_UPDATE_THREADS={v:?} is not 1 or 2; using {} update threads", default()));
+                default()
+            }
+        },
     }
 }
 

@@ -160,3 +160,34 @@ fn steps_with_gradient_slices_equal_steps_with_the_gradient_store() {
     assert_eq!(values(&w2), before);
     assert_eq!(slice_steps.step_count(), 3);
 }
+
+/// A mask set after some steps (PackNet's pruning): the held elements keep their bits from then on, even
+/// with weight decay and momentum from the earlier steps; the others and a variable without a mask keep
+/// training; masks of the wrong size or count are refused.
+#[test]
+fn masked_elements_keep_their_bits_and_the_rest_step_as_before() {
+    let params = AdamParams { lr: 0.05, weight_decay: 0.01, ..AdamParams::default() };
+    let (w1, b1) = vars();
+    let mut masked = Adam::new(vec![w1.clone(), b1.clone()], params).unwrap();
+    for _ in 0..2 {
+        masked.backward_step(&loss(&w1, &b1)).unwrap();
+    }
+    let keep: Vec<f32> = (0..12).map(|i| (i % 3 != 0) as u8 as f32).collect();
+    masked.set_masks(vec![Some(keep.clone()), None]).unwrap();
+    assert!(masked.has_masks());
+    let held = values(&w1);
+    for _ in 0..3 {
+        masked.backward_step(&loss(&w1, &b1)).unwrap();
+    }
+    let after = values(&w1);
+    for i in 0..12 {
+        if keep[i] == 0.0 {
+            assert_eq!(after[i].to_bits(), held[i].to_bits(), "held element {i} moved");
+        } else {
+            assert_ne!(after[i], held[i], "element {i} did not train");
+        }
+    }
+    assert_ne!(values(&b1), B0.to_vec(), "the unmasked bias trains");
+    assert!(masked.set_masks(vec![Some(vec![1.0; 5]), None]).is_err(), "a mask of the wrong size is refused");
+    assert!(masked.set_masks(vec![None]).is_err(), "a mask per variable");
+}

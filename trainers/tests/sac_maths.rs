@@ -471,6 +471,7 @@ fn eval_toy(sac: &Sac) -> f32 {
 #[test]
 #[ignore]
 fn bench_update_paper_size() {
+    println!("{}", fame_envs::machine::Machine::this().line());
     for threads in [1, 2] {
         bench_update_with_threads(threads);
     }

@@ -42,6 +42,11 @@
 #               (zero forgetting, return for return) and average at least 2.0 (measured 5.10; random ~0.5),
 #               and space_invaders, learnt on the free half, at least 12.0 (measured 20.70; random ~3;
 #               DQN alone on the whole network 19.90, the dqn-space-invaders check).
+#   progressivenet-cartpole  configs/cartpole-progressivenet.toml: ProgressiveNet over CleanRL's CartPole PPO on
+#               CartPole-v1 then CartPole-v0, seed 0, 200k steps each (~45 s): after the second task, the first
+#               column must play CartPole-v1's 10 evaluation episodes exactly as at the end of the first task and
+#               average at least 450 (measured 500.0, the maximum), and the two-column network at least 180 on
+#               CartPole-v0 (measured 200.0, the maximum; a random policy ~22 on both).
 # Usage: scripts/learning-checks.sh [CHECK...]   (all when none is named)
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -50,7 +55,7 @@ bash scripts/setup.sh
 export PYO3_PYTHON="$root/.venv/bin/python" FAME_PYTHON="$root/.venv/bin/python"
 cargo build --release --bin fame
 fame="${CARGO_TARGET_DIR:-$root/target}/release/fame"
-checks="${*:-fame-demo ppo-cartpole sac-reach sac-button-press metaworld-demo dqn-breakout dqn-space-invaders dqn-freeway ppo-freeway ptdqn-breakout packnet-minatar}"
+checks="${*:-fame-demo ppo-cartpole sac-reach sac-button-press metaworld-demo dqn-breakout dqn-space-invaders dqn-freeway ppo-freeway ptdqn-breakout packnet-minatar progressivenet-cartpole}"
 out="runs/checks-$(date +%Y%m%d-%H%M%S)"
 for check in $checks; do
   case "$check" in
@@ -120,21 +125,26 @@ assert s["final_fast"][0] >= 3.0, "P + T does not play breakout well above the r
 print("ptdqn-breakout: PASS")
 PY
       ;;
-    packnet-minatar)
-      "$fame" run configs/minatar-packnet.toml --out "$out/$check"
-      "$root/.venv/bin/python" - "$out/$check" <<'PY'
+    packnet-minatar|progressivenet-cartpole)
+      case "$check" in
+        packnet-minatar) config=configs/minatar-packnet.toml first=2.0 second=12.0 ;;
+        progressivenet-cartpole) config=configs/cartpole-progressivenet.toml first=450.0 second=180.0 ;;
+      esac
+      "$fame" run "$config" --out "$out/$check"
+      "$root/.venv/bin/python" - "$out/$check" "$check" "$first" "$second" <<'PY'
 import sys, polars as pl
+check, first, second = sys.argv[2], float(sys.argv[3]), float(sys.argv[4])
 evals = pl.read_parquet(f"{sys.argv[1]}/evals/*.parquet").sort("episode")
 def rows(ckpt, task):
     e = evals.filter((pl.col("checkpoint_task_position") == ckpt) & (pl.col("eval_task_position") == task))
     return e.select("episode", "return", "length").rows()
-b0, b1, s1 = rows(0, 0), rows(1, 0), rows(1, 1)
+a0, a1, b1 = rows(0, 0), rows(1, 0), rows(1, 1)
 mean = lambda r: sum(x[1] for x in r) / len(r)
-print(f"PackNet: breakout {mean(b0):.2f} at its end, {mean(b1):.2f} after space_invaders; space_invaders {mean(s1):.2f}")
-assert len(b0) == 10 and b1 == b0, "breakout's episodes changed after space_invaders: PackNet forgot"
-assert mean(b0) >= 2.0, "breakout's network does not play above the random level"
-assert mean(s1) >= 12.0, "space_invaders on the free weights does not play well above the random level"
-print("packnet-minatar: PASS")
+print(f"{check}: first task {mean(a0):.2f} at its end, {mean(a1):.2f} after the second; second task {mean(b1):.2f}")
+assert len(a0) == 10 and a1 == a0, "the first task's episodes changed after the second task: it was forgotten"
+assert mean(a0) >= first, f"the first task's network averages {mean(a0):.2f} < {first}"
+assert mean(b1) >= second, f"the second task averages {mean(b1):.2f} < {second}"
+print(f"{check}: PASS")
 PY
       ;;
     dqn-breakout|dqn-space-invaders|dqn-freeway)

@@ -175,7 +175,7 @@ fn ppo_finetune_and_reset_run_and_other_methods_are_refused() {
     assert_eq!(json(out.join("warmup/task=02.json"))["decision"]["choice"], "meta");
     for method in ["multihead", "largebuffer", "average"] {
         let r = fame(&["run", config.to_str().unwrap(), "--method", method, "--out", dir.path().join(method).to_str().unwrap()]);
-        assert!(!r.status.success() && text(&r).contains("PPO runs fame, reset, finetune or packnet"), "{method}: {}", text(&r));
+        assert!(!r.status.success() && text(&r).contains("PPO runs fame, reset, finetune, packnet or progressivenet"), "{method}: {}", text(&r));
     }
 }
 
@@ -212,35 +212,57 @@ fn ppo_fame_on_two_freeway_modes_with_the_nature_cnn() {
     assert_eq!(eval_rows(&run), evals, "ONNX Runtime plays the CNN policies as candle did");
 }
 
-/// PackNet over PPO (CartPole-v1, CartPole-v0, CartPole-v1: two task identities): the actor and critic
-/// heads are kept per task position, and each checkpoint plays an earlier task's evaluation episodes
-/// exactly as that task's own checkpoint did until the task trains again (zero forgetting, measured), in
-/// the loop and through ONNX Runtime alike.
+/// PackNet and ProgressiveNet over PPO (CartPole-v1, CartPole-v0, CartPole-v1: two task identities):
+/// PackNet keeps the actor and critic heads per task position and owns the other weights; ProgressiveNet
+/// grows a column per task, the earlier ones held bit for bit. Each checkpoint plays an earlier task's
+/// evaluation episodes exactly as that task's own checkpoint did until the task trains again (zero
+/// forgetting, measured), in the loop and through ONNX Runtime alike.
 #[test]
-fn ppo_packnet_holds_each_tasks_network() {
+fn ppo_packnet_and_progressivenet_hold_each_tasks_network() {
     let dir = tempfile::tempdir().unwrap();
-    let config = dir.path().join("packnet.toml");
-    let cfg = "seed = 2\nmethod = \"packnet\"\nsequence = [\"gym/CartPole-v1\", \"gym/CartPole-v0\", \"gym/CartPole-v1\"]\nsteps_per_task = 2048\n\
-               [learner]\nalgo = \"ppo\"\npreset = \"cartpole\"\n[eval]\nepisodes = 3\nepisode_cap = 200\n";
-    std::fs::write(&config, cfg).unwrap();
-    let out = dir.path().join("run");
-    let r = fame(&["run", config.to_str().unwrap(), "--out", out.to_str().unwrap()]);
-    assert!(r.status.success(), "{}", text(&r));
-    let run = RunDir::new(&out);
-    let tensors: BTreeMap<String, Vec<u8>> = checkpoints(&run).pop().unwrap().2.into_iter().collect();
-    for p in 0..3 {
-        for name in ["actor.weight", "actor.bias", "critic.weight", "critic.bias"] {
-            assert!(tensors.contains_key(&format!("packnet.head.{p}.{name}")), "head {p}: {name}");
+    for method in ["packnet", "progressivenet"] {
+        let config = dir.path().join(format!("{method}.toml"));
+        let cfg = format!(
+            "seed = 2\nmethod = \"{method}\"\nsequence = [\"gym/CartPole-v1\", \"gym/CartPole-v0\", \"gym/CartPole-v1\"]\n\
+             steps_per_task = 2048\n[learner]\nalgo = \"ppo\"\npreset = \"cartpole\"\n[eval]\nepisodes = 3\nepisode_cap = 200\n"
+        );
+        std::fs::write(&config, cfg).unwrap();
+        let out = dir.path().join(method);
+        let r = fame(&["run", config.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+        assert!(r.status.success(), "{method}: {}", text(&r));
+        let run = RunDir::new(&out);
+        let ckpts = checkpoints(&run);
+        let tensors = |k: usize| -> BTreeMap<String, Vec<u8>> { ckpts[k].2.iter().cloned().collect() };
+        if method == "packnet" {
+            let last = tensors(2);
+            for p in 0..3 {
+                for name in ["actor.weight", "actor.bias", "critic.weight", "critic.bias"] {
+                    assert!(last.contains_key(&format!("packnet.head.{p}.{name}")), "head {p}: {name}");
+                }
+            }
+            for w in ["actor_fc1.weight", "actor_fc2.weight", "critic_fc1.weight", "critic_fc2.weight"] {
+                assert!(last.contains_key(&format!("packnet.owner.{w}")), "{w} has owners");
+            }
+        } else {
+            for k in 0..3u16 {
+                let card = Checkpoints::new(&run).get(Learner::Fast, k).unwrap().unwrap().card;
+                assert_eq!(card.network["columns"].as_u64().unwrap_or(1), k as u64 + 1, "a column per task so far");
+            }
+            // Task 0's column, held through tasks 1 and 2 under its new name.
+            let (t0, t2) = (tensors(0), tensors(2));
+            for (name, data) in &t0 {
+                assert_eq!(&t2[&format!("col0.{name}")], data, "{name} of task 0's column changed");
+            }
+            assert_eq!(tensors(1)["actor.weight"], t2["col1.actor.weight"]);
+            assert!(t2.contains_key("lateral1.actor_fc2.weight") && t2.contains_key("col1.lateral0.critic.weight"));
         }
+        let evals = eval_rows(&run);
+        let rows = |ckpt: u16, task: u16| -> Vec<(u32, f64, u32)> { evals.iter().filter(|r| r.1 == ckpt && r.2 == task).map(|r| (r.3, r.4, r.5)).collect() };
+        assert_eq!(rows(1, 0), rows(0, 0), "{method}: CartPole-v1 after CartPole-v0");
+        assert_eq!(rows(2, 1), rows(1, 1), "{method}: CartPole-v0 after CartPole-v1 again");
+        let r = fame(&["eval", out.to_str().unwrap()]);
+        assert!(r.status.success(), "{method}: {}", text(&r));
+        assert!(Checkpoints::new(&run).dir(Learner::Fast, 2).join("model-task=01.onnx").exists());
+        assert_eq!(eval_rows(&run), evals, "{method}: ort evaluation of every task's model equals the loop's");
     }
-    for w in ["actor_fc1.weight", "actor_fc2.weight", "critic_fc1.weight", "critic_fc2.weight"] {
-        assert!(tensors.contains_key(&format!("packnet.owner.{w}")), "{w} has owners");
-    }
-    let evals = eval_rows(&run);
-    let rows = |ckpt: u16, task: u16| -> Vec<(u32, f64, u32)> { evals.iter().filter(|r| r.1 == ckpt && r.2 == task).map(|r| (r.3, r.4, r.5)).collect() };
-    assert_eq!(rows(1, 0), rows(0, 0), "CartPole-v1 after CartPole-v0");
-    assert_eq!(rows(2, 1), rows(1, 1), "CartPole-v0 after CartPole-v1 again");
-    let r = fame(&["eval", out.to_str().unwrap()]);
-    assert!(r.status.success(), "{}", text(&r));
-    assert_eq!(eval_rows(&run), evals, "ort evaluation of every task's PackNet model equals the loop's");
 }

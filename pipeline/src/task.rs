@@ -115,9 +115,10 @@ impl TaskContext<'_> {
         task_seed(self.cfg.seed, self.k)
     }
 
-    /// Checks that a stored policy has the learner's network (a run's checkpoints all share one).
+    /// Checks that a stored policy has the learner's network (a run's checkpoints all share one; a
+    /// progressive network's grow a column per task).
     pub fn check_fits(&self, learner: &dyn Learner, policy: &dyn Policy, what: &str) -> Result<()> {
-        if policy.spec() == learner.policy_spec() {
+        if policy.spec().with_columns(1) == learner.policy_spec().with_columns(1) {
             return Ok(());
         }
         Err(PipelineError::Invalid(format!(

@@ -3,7 +3,8 @@
 //! rewards, and times `Ppo::update` (GAE, then 4 epochs x 4 minibatches of 256 through the Nature CNN, Adam,
 //! gradient clipping), as `bench/ppo_torch/ppo_torch.py UPDATES` does for PyTorch (CleanRL's update).
 //!
-//! `cargo run --release -p fame-trainers --example ppo_update_bench -- [UPDATES]` (default 3).
+//! `cargo run --release -p fame-trainers --example ppo_update_bench -- [UPDATES] [COLUMNS]` (defaults 3 and
+//! 1; COLUMNS > 1: a ProgressiveNet network of that many columns, the last one training).
 
 use std::time::Instant;
 
@@ -16,7 +17,8 @@ fn main() {
     let machine = fame_envs::machine::Machine::this();
     println!("{}", machine.line());
     let updates: usize = std::env::args().nth(1).map(|s| s.parse().expect("UPDATES")).unwrap_or(3);
-    let cfg = PpoConfig::paper();
+    let columns: usize = std::env::args().nth(2).map(|s| s.parse().expect("COLUMNS")).unwrap_or(1);
+    let cfg = PpoConfig { columns, ..PpoConfig::paper() };
     let (n, frame) = (cfg.n_envs, 4 * 84 * 84);
     let mut ppo = Ppo::new(cfg.clone(), &[4, 84, 84], 3, 0).unwrap();
     let mut rng = Rng::new(1);
@@ -40,8 +42,18 @@ fn main() {
     let per = total / updates as f64;
     // Nature CNN forward on (4, 84, 84): 9.34M multiply-adds; backward counted as 2x forward; 4 epochs x 1,024 samples.
     let gflop = 2.0 * 9.34e6 * 3.0 * 4.0 * 1024.0 / 1e9;
+    if columns > 1 {
+        // Each column's forward and the laterals cost more than one network: no FLOP count is claimed.
+        println!(
+            "fame PPO update, ProgressiveNet of {columns} columns ({} parameters, {} training): {per:.2} s per update",
+            ppo.net().parameter_count(),
+            ppo.net().vars().iter().map(|v| v.elem_count()).sum::<usize>()
+        );
+        return;
+    }
     println!(
-        "fame PPO update (Nature CNN, 8x128 steps, 4 epochs x 4 minibatches): {per:.2} s per update, {:.1} GFLOP/s ({gflop:.0} GFLOP; {})",
+        "fame PPO update (Nature CNN, 8x128 steps, 4 epochs x 4 minibatches, {} parameters): {per:.2} s per update, {:.1} GFLOP/s ({gflop:.0} GFLOP; {})",
+        ppo.net().parameter_count(),
         gflop / per,
         machine.share_of_peak(gflop / per, 1)
     );

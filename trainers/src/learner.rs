@@ -46,12 +46,36 @@ pub enum NetSpec {
     /// A SAC actor alone: a SAC meta checkpoint.
     #[serde(rename = "sac-actor")]
     SacActor(ActorSpec),
-    /// PPO's Nature CNN over `[C, H, W]` byte images (`hidden` is always [`crate::ppo::NATURE_HIDDEN`]).
+    /// PPO's Nature CNN over `[C, H, W]` byte images (`hidden` is always [`crate::ppo::NATURE_HIDDEN`]);
+    /// `columns` > 1: a progressive network of that many ([`crate::ppo::PolicyNet::progressive`]; left out
+    /// of the card when 1).
     #[serde(rename = "ppo-nature-cnn")]
-    PpoNatureCnn { obs_shape: Vec<usize>, hidden: usize, actions: usize },
-    /// PPO's actor and critic MLPs over `[d]` float vectors (`activation` is always `tanh`).
+    PpoNatureCnn {
+        obs_shape: Vec<usize>,
+        hidden: usize,
+        actions: usize,
+        #[serde(default = "one", skip_serializing_if = "is_one")]
+        columns: usize,
+    },
+    /// PPO's actor and critic MLPs over `[d]` float vectors (`activation` is always `tanh`); `columns` as
+    /// for the CNN.
     #[serde(rename = "ppo-mlp")]
-    PpoMlp { activation: String, obs_shape: Vec<usize>, hidden: Vec<usize>, actions: usize },
+    PpoMlp {
+        activation: String,
+        obs_shape: Vec<usize>,
+        hidden: Vec<usize>,
+        actions: usize,
+        #[serde(default = "one", skip_serializing_if = "is_one")]
+        columns: usize,
+    },
+}
+
+fn one() -> usize {
+    1
+}
+
+fn is_one(n: &usize) -> bool {
+    *n == 1
 }
 
 impl NetSpec {
@@ -104,6 +128,24 @@ impl NetSpec {
             NetSpec::PtQNet(_) => &["permanent.head", "transient.head"],
         };
         layers.iter().flat_map(|l| [format!("{l}.weight"), format!("{l}.bias")]).collect()
+    }
+
+    /// The same network with `columns` columns (a progressive PPO network's first `columns`; other
+    /// networks have one).
+    pub fn with_columns(&self, n: usize) -> NetSpec {
+        let mut spec = self.clone();
+        if let NetSpec::PpoNatureCnn { columns, .. } | NetSpec::PpoMlp { columns, .. } = &mut spec {
+            *columns = n;
+        }
+        spec
+    }
+
+    /// Columns of the network: a progressive PPO network's, else 1.
+    pub fn columns(&self) -> usize {
+        match self {
+            NetSpec::PpoNatureCnn { columns, .. } | NetSpec::PpoMlp { columns, .. } => *columns,
+            _ => 1,
+        }
     }
 
     /// The algorithm whose checkpoint this is (the card's `learner`).
@@ -265,11 +307,15 @@ mod tests {
             (NetSpec::SacAgent(actor), r#"{"act_dim":4,"hidden":256,"kind":"sac","log_std_max":2.0,"log_std_min":-5.0,"obs_dim":39}"#),
             (NetSpec::SacActor(actor), r#"{"act_dim":4,"hidden":256,"kind":"sac-actor","log_std_max":2.0,"log_std_min":-5.0,"obs_dim":39}"#),
             (
-                NetSpec::PpoNatureCnn { obs_shape: vec![4, 84, 84], hidden: 512, actions: 6 },
+                NetSpec::PpoNatureCnn { obs_shape: vec![4, 84, 84], hidden: 512, actions: 6, columns: 1 },
                 r#"{"actions":6,"hidden":512,"kind":"ppo-nature-cnn","obs_shape":[4,84,84]}"#,
             ),
             (
-                NetSpec::PpoMlp { activation: "tanh".into(), obs_shape: vec![4], hidden: vec![64, 64], actions: 2 },
+                NetSpec::PpoNatureCnn { obs_shape: vec![4, 84, 84], hidden: 512, actions: 6, columns: 3 },
+                r#"{"actions":6,"columns":3,"hidden":512,"kind":"ppo-nature-cnn","obs_shape":[4,84,84]}"#,
+            ),
+            (
+                NetSpec::PpoMlp { activation: "tanh".into(), obs_shape: vec![4], hidden: vec![64, 64], actions: 2, columns: 1 },
                 r#"{"actions":2,"activation":"tanh","hidden":[64,64],"kind":"ppo-mlp","obs_shape":[4]}"#,
             ),
         ];
@@ -294,7 +340,7 @@ mod tests {
         q.actions(ObsRef::U8(&obs), 3, &mut a).unwrap();
         loaded.actions(ObsRef::U8(&obs), 3, &mut b).unwrap();
         assert_eq!(a, b);
-        let bad = NetSpec::PpoNatureCnn { obs_shape: vec![4, 84, 84], hidden: 256, actions: 6 };
+        let bad = NetSpec::PpoNatureCnn { obs_shape: vec![4, 84, 84], hidden: 256, actions: 6, columns: 1 };
         assert!(load_policy(&bad, &[]).err().unwrap().contains("the Nature CNN has 512"));
     }
 }

@@ -83,6 +83,9 @@ pub struct PpoConfig {
     pub norm_adv: bool,
     /// Environment steps of the whole run (all envs together): fixes the annealing horizon.
     pub total_steps: u64,
+    /// Columns of a progressive network ([`PolicyNet::progressive`]; the ProgressiveNet baseline's task
+    /// position + 1), else 1.
+    pub columns: usize,
 }
 
 impl PpoConfig {
@@ -108,6 +111,7 @@ impl PpoConfig {
             gae_lambda: 0.95,
             norm_adv: true,
             total_steps: 1_000_000,
+            columns: 1,
         }
     }
 
@@ -510,30 +514,41 @@ impl CustomOp1 for ConstPatchesMatmul {
 // ---------------------------------------------------------------------------------------------------
 // Networks.
 
+/// A layer: a weight in PyTorch's layout and, but for a progressive network's lateral adapters, a bias.
 #[derive(Debug)]
 struct Layer {
     name: String,
     shape: Vec<usize>, // weight shape
     w: Var,
-    b: Var,
+    b: Option<Var>,
 }
 
 impl Layer {
-    /// A weight of `shape` (`(out, in)` or `(out, in, k, k)`), orthogonal over `(out, prod(rest))`.
+    /// A weight of `shape` (`(out, in)` or `(out, in, k, k)`), orthogonal over `(out, prod(rest))`, and a
+    /// zero bias.
     fn new(name: &str, shape: &[usize], gain: f64, rng: &mut Rng, dev: &Device) -> Result<Self> {
-        let out = shape[0];
+        let mut l = Self::lateral(name, shape, gain, rng, dev)?;
+        l.b = Some(Var::from_tensor(&Tensor::zeros(shape[0], DType::F32, dev)?)?);
+        Ok(l)
+    }
+
+    /// The same weight without a bias (a lateral adapter).
+    fn lateral(name: &str, shape: &[usize], gain: f64, rng: &mut Rng, dev: &Device) -> Result<Self> {
         let fan: usize = shape[1..].iter().product();
-        let w = orthogonal(out, fan, gain, rng);
-        Ok(Layer {
-            name: name.to_string(),
-            shape: shape.to_vec(),
-            w: Var::from_tensor(&Tensor::from_vec(w, shape, dev)?)?,
-            b: Var::from_tensor(&Tensor::zeros(out, DType::F32, dev)?)?,
-        })
+        let w = orthogonal(shape[0], fan, gain, rng);
+        Ok(Layer { name: name.to_string(), shape: shape.to_vec(), w: Var::from_tensor(&Tensor::from_vec(w, shape, dev)?)?, b: None })
+    }
+
+    /// `x + b` (`x` unchanged without a bias).
+    fn add_bias(&self, x: Tensor) -> Result<Tensor> {
+        match &self.b {
+            Some(b) => x.broadcast_add(b.as_tensor()),
+            None => Ok(x),
+        }
     }
 
     fn linear(&self, x: &Tensor) -> Result<Tensor> {
-        x.matmul(&self.w.as_tensor().t()?)?.broadcast_add(self.b.as_tensor())
+        self.add_bias(x.matmul(&self.w.as_tensor().t()?)?)
     }
 
     /// The weight as `(F, C * k * k)`.
@@ -547,12 +562,16 @@ impl Layer {
         self.w.as_tensor().permute((0, 2, 3, 1))?.contiguous()?.reshape((f, self.shape[1..].iter().product::<usize>()))
     }
 
-    fn shapes(&self) -> [(String, Vec<usize>); 2] {
-        [(format!("{}.weight", self.name), self.shape.clone()), (format!("{}.bias", self.name), vec![self.shape[0]])]
+    fn shapes(&self) -> Vec<(String, Vec<usize>)> {
+        let mut s = vec![(format!("{}.weight", self.name), self.shape.clone())];
+        if self.b.is_some() {
+            s.push((format!("{}.bias", self.name), vec![self.shape[0]]));
+        }
+        s
     }
 
-    fn vars(&self) -> [&Var; 2] {
-        [&self.w, &self.b]
+    fn vars(&self) -> Vec<&Var> {
+        std::iter::once(&self.w).chain(&self.b).collect()
     }
 }
 
@@ -576,30 +595,40 @@ pub fn nature_sizes(h: usize, w: usize) -> Option<[(usize, usize); 3]> {
     Some(out)
 }
 
-/// The policy and value network of a PPO learner.
+/// One column of the network: the whole PPO network of one task. A progressive network (Rusu et al. 2016,
+/// [`PolicyNet::progressive`]) has one per task, each with lateral adapters from the earlier columns.
 #[derive(Debug)]
-pub struct PolicyNet {
-    network: PpoNetwork,
-    obs_shape: Vec<usize>,
-    actions: usize,
+struct Column {
     /// CNN: conv1, conv2, conv3, fc; MLP: the actor's hidden layers.
     trunk: Vec<Layer>,
     /// MLP only: the critic's hidden layers.
     critic_trunk: Vec<Layer>,
     actor: Layer,
     critic: Layer,
+    /// `laterals[j]`: the adapters from column j, one into every layer but each trunk's first.
+    laterals: Vec<Laterals>,
 }
 
-impl PolicyNet {
-    /// A fresh network for observations of `obs_shape` (`[C, H, W]` for the CNN, `[d]` for the MLP) and
-    /// `actions` discrete actions.
-    pub fn new(network: &PpoNetwork, obs_shape: &[usize], actions: usize, rng: &mut Rng, dev: &Device) -> std::result::Result<Self, String> {
+/// A column's lateral adapters from one earlier column (weights without bias): `trunk[i]` reads that
+/// column's input of trunk layer i + 1 and adds into this column's (for the CNN's conv2 and conv3 a
+/// convolution of the layer's kernel and stride over its activations, for fc its flattened conv3), the
+/// heads read its features.
+#[derive(Debug)]
+struct Laterals {
+    trunk: Vec<Layer>,
+    critic_trunk: Vec<Layer>,
+    actor: Layer,
+    critic: Layer,
+}
+
+impl Column {
+    /// A fresh column whose parameter names start with `prefix` (`""` for the network's last column,
+    /// `col{c}.` for an earlier one), with laterals from `earlier` columns.
+    fn new(network: &PpoNetwork, obs_shape: &[usize], actions: usize, prefix: &str, earlier: usize, rng: &mut Rng, dev: &Device) -> std::result::Result<Self, String> {
         let e = |e: candle_core::Error| e.to_string();
         let sqrt2 = std::f64::consts::SQRT_2;
-        if actions == 0 {
-            return Err("PPO network: zero actions".into());
-        }
-        let (trunk, critic_trunk, feat) = match network {
+        // (name, weight shape, gain) of the trunks' layers, then the features' width.
+        let (trunk, critic_trunk, feat): (Vec<(String, Vec<usize>)>, Vec<(String, Vec<usize>)>, usize) = match network {
             PpoNetwork::NatureCnn => {
                 let [c, h, w] = obs_shape else {
                     return Err(format!("Nature CNN needs image observations (C, H, W), got shape {obs_shape:?}"));
@@ -608,46 +637,131 @@ impl PolicyNet {
                 let mut layers = Vec::new();
                 let mut cin = *c;
                 for (i, &(f, k, _)) in NATURE_CONVS.iter().enumerate() {
-                    layers.push(Layer::new(&format!("conv{}", i + 1), &[f, cin, k, k], sqrt2, rng, dev).map_err(e)?);
+                    layers.push((format!("conv{}", i + 1), vec![f, cin, k, k]));
                     cin = f;
                 }
-                let flat = cin * sizes[2].0 * sizes[2].1;
-                layers.push(Layer::new("fc", &[NATURE_HIDDEN, flat], sqrt2, rng, dev).map_err(e)?);
+                layers.push(("fc".into(), vec![NATURE_HIDDEN, cin * sizes[2].0 * sizes[2].1]));
                 (layers, Vec::new(), NATURE_HIDDEN)
             }
             PpoNetwork::Mlp { hidden } => {
                 let [d] = obs_shape else { return Err(format!("the MLP needs vector observations (d,), got shape {obs_shape:?}")) };
-                let mut make = |prefix: &str| -> std::result::Result<Vec<Layer>, String> {
-                    let mut layers = Vec::new();
-                    let mut inp = *d;
-                    for (i, &hd) in hidden.iter().enumerate() {
-                        layers.push(Layer::new(&format!("{prefix}_fc{}", i + 1), &[hd, inp], sqrt2, rng, dev).map_err(e)?);
-                        inp = hd;
-                    }
-                    Ok(layers)
+                let make = |prefix: &str| {
+                    let ins = std::iter::once(*d).chain(hidden.iter().copied());
+                    hidden.iter().zip(ins).enumerate().map(|(i, (&hd, inp))| (format!("{prefix}_fc{}", i + 1), vec![hd, inp])).collect::<Vec<_>>()
                 };
-                let a = make("actor")?;
-                let c = make("critic")?;
-                (a, c, *hidden.last().unwrap())
+                (make("actor"), make("critic"), *hidden.last().unwrap())
             }
         };
-        let actor = Layer::new("actor", &[actions, feat], 0.01, rng, dev).map_err(e)?;
-        let critic = Layer::new("critic", &[1, feat], 1.0, rng, dev).map_err(e)?;
-        Ok(PolicyNet { network: network.clone(), obs_shape: obs_shape.to_vec(), actions, trunk, critic_trunk, actor, critic })
+        let layers = |spec: &[(String, Vec<usize>)], rng: &mut Rng| -> std::result::Result<Vec<Layer>, String> {
+            spec.iter().map(|(n, s)| Layer::new(&format!("{prefix}{n}"), s, sqrt2, rng, dev).map_err(e)).collect()
+        };
+        let trunk_layers = layers(&trunk, rng)?;
+        let critic_layers = layers(&critic_trunk, rng)?;
+        let actor = Layer::new(&format!("{prefix}actor"), &[actions, feat], 0.01, rng, dev).map_err(e)?;
+        let critic = Layer::new(&format!("{prefix}critic"), &[1, feat], 1.0, rng, dev).map_err(e)?;
+        // Each adapter as the layer it adds into: its input width, its gain.
+        let mut laterals = Vec::with_capacity(earlier);
+        for j in 0..earlier {
+            let lat = |spec: &[(String, Vec<usize>)], rng: &mut Rng| -> std::result::Result<Vec<Layer>, String> {
+                spec[spec.len().min(1)..].iter().map(|(n, s)| Layer::lateral(&format!("{prefix}lateral{j}.{n}"), s, sqrt2, rng, dev).map_err(e)).collect()
+            };
+            let (t, c) = (lat(&trunk, rng)?, lat(&critic_trunk, rng)?);
+            let actor = Layer::lateral(&format!("{prefix}lateral{j}.actor"), &[actions, feat], 0.01, rng, dev).map_err(e)?;
+            let critic = Layer::lateral(&format!("{prefix}lateral{j}.critic"), &[1, feat], 1.0, rng, dev).map_err(e)?;
+            laterals.push(Laterals { trunk: t, critic_trunk: c, actor, critic });
+        }
+        Ok(Column { trunk: trunk_layers, critic_trunk: critic_layers, actor, critic, laterals })
+    }
+
+    /// Its layers, then its laterals' (the order of the parameters).
+    fn layers(&self) -> impl Iterator<Item = &Layer> {
+        let own = self.trunk.iter().chain(&self.critic_trunk).chain([&self.actor, &self.critic]);
+        own.chain(self.laterals.iter().flat_map(|l| l.trunk.iter().chain(&l.critic_trunk).chain([&l.actor, &l.critic])))
+    }
+}
+
+/// What a column's forward pass leaves for the laterals of later columns: the input of every trunk layer
+/// but the first (CNN: conv2's and conv3's patches, fc's flattened conv3), and the features the heads read.
+struct ColumnActs {
+    trunk_in: Vec<Tensor>,
+    critic_in: Vec<Tensor>,
+    features: Tensor,
+    critic_features: Tensor,
+}
+
+impl ColumnActs {
+    /// The same values cut from the graph: an earlier column is held, so nothing flows back into it.
+    fn detach(self) -> ColumnActs {
+        let d = |v: Vec<Tensor>| v.into_iter().map(|t| t.detach()).collect();
+        ColumnActs { trunk_in: d(self.trunk_in), critic_in: d(self.critic_in), features: self.features.detach(), critic_features: self.critic_features.detach() }
+    }
+}
+
+/// The policy and value network of a PPO learner; a progressive network when it has several columns.
+#[derive(Debug)]
+pub struct PolicyNet {
+    network: PpoNetwork,
+    obs_shape: Vec<usize>,
+    actions: usize,
+    /// One column per task of a progressive network (else one); the last is the one that trains, the
+    /// earlier ones are held.
+    columns: Vec<Column>,
+}
+
+impl PolicyNet {
+    /// A fresh network for observations of `obs_shape` (`[C, H, W]` for the CNN, `[d]` for the MLP) and
+    /// `actions` discrete actions.
+    pub fn new(network: &PpoNetwork, obs_shape: &[usize], actions: usize, rng: &mut Rng, dev: &Device) -> std::result::Result<Self, String> {
+        Self::progressive(network, obs_shape, actions, 1, rng, dev)
+    }
+
+    /// A progressive network (Rusu et al., "Progressive Neural Networks", 2016) of `columns` columns, each
+    /// the network of [`PolicyNet::new`], column k with lateral adapters from columns 0..k into each of its
+    /// layers but each trunk's first:
+    ///
+    /// ```text
+    /// h_i^(k) = f(W_i^(k) h_{i-1}^(k) + b_i^(k) + sum_{j<k} U_i^(k:j) h_{i-1}^(j))      (heads: f = identity)
+    /// ```
+    ///
+    /// The last column trains ([`PolicyNet::vars`]); the earlier ones are held, their activations cut from
+    /// the graph. Parameters of column k < last are named `col{k}.<name>`, its adapters from column j
+    /// `col{k}.lateral{j}.<layer>.weight`; the last column's are the plain network's names and
+    /// `lateral{j}.<layer>.weight`. Adapters start as the layer they add into (orthogonal, the layer's gain).
+    /// One column is exactly [`PolicyNet::new`]'s network (the same draws).
+    pub fn progressive(network: &PpoNetwork, obs_shape: &[usize], actions: usize, columns: usize, rng: &mut Rng, dev: &Device) -> std::result::Result<Self, String> {
+        if actions == 0 {
+            return Err("PPO network: zero actions".into());
+        }
+        if columns == 0 {
+            return Err("PPO network: zero columns".into());
+        }
+        let cols = (0..columns)
+            .map(|k| Column::new(network, obs_shape, actions, &column_prefix(k, columns), k, rng, dev))
+            .collect::<std::result::Result<Vec<_>, String>>()?;
+        Ok(PolicyNet { network: network.clone(), obs_shape: obs_shape.to_vec(), actions, columns: cols })
+    }
+
+    /// A fresh network of this one's shape (weights drawn from `rng`).
+    pub fn like(&self, rng: &mut Rng) -> std::result::Result<Self, String> {
+        Self::progressive(&self.network, &self.obs_shape, self.actions, self.columns.len(), rng, self.current().actor.w.device())
+    }
+
+    fn current(&self) -> &Column {
+        self.columns.last().expect("a network has a column")
     }
 
     /// What the network is, as its checkpoint card records it.
     pub fn net_spec(&self) -> NetSpec {
-        let (obs_shape, actions) = (self.obs_shape.clone(), self.actions);
+        let (obs_shape, actions, columns) = (self.obs_shape.clone(), self.actions, self.columns.len());
         match &self.network {
-            PpoNetwork::NatureCnn => NetSpec::PpoNatureCnn { obs_shape, hidden: NATURE_HIDDEN, actions },
-            PpoNetwork::Mlp { hidden } => NetSpec::PpoMlp { activation: "tanh".into(), obs_shape, hidden: hidden.clone(), actions },
+            PpoNetwork::NatureCnn => NetSpec::PpoNatureCnn { obs_shape, hidden: NATURE_HIDDEN, actions, columns },
+            PpoNetwork::Mlp { hidden } => NetSpec::PpoMlp { activation: "tanh".into(), obs_shape, hidden: hidden.clone(), actions, columns },
         }
     }
 
     /// A network of the given shape with the given parameters (names of [`PolicyNet::parameter_shapes`]).
-    pub fn from_parameters(network: &PpoNetwork, obs_shape: &[usize], actions: usize, params: &[NamedParam]) -> std::result::Result<Self, String> {
-        let net = PolicyNet::new(network, obs_shape, actions, &mut Rng::new(0), &Device::Cpu)?;
+    pub fn from_parameters(network: &PpoNetwork, obs_shape: &[usize], actions: usize, columns: usize, params: &[NamedParam]) -> std::result::Result<Self, String> {
+        let net = PolicyNet::progressive(network, obs_shape, actions, columns, &mut Rng::new(0), &Device::Cpu)?;
         net.load_named_parameters(params)?;
         Ok(net)
     }
@@ -664,18 +778,26 @@ impl PolicyNet {
     pub fn actions(&self) -> usize {
         self.actions
     }
-
-    fn layers(&self) -> impl Iterator<Item = &Layer> {
-        self.trunk.iter().chain(&self.critic_trunk).chain([&self.actor, &self.critic])
+    /// Columns: 1, or a progressive network's tasks so far.
+    pub fn columns(&self) -> usize {
+        self.columns.len()
     }
 
-    /// The variables, for an optimiser (in the order of [`PolicyNet::named_parameters`]).
+    /// Every layer: the last column's (with its laterals) first, then the earlier columns' in order.
+    fn layers(&self) -> impl Iterator<Item = &Layer> {
+        let (last, earlier) = self.columns.split_last().expect("a network has a column");
+        last.layers().chain(earlier.iter().flat_map(|c| c.layers()))
+    }
+
+    /// The variables that train, for an optimiser: the last column's and its laterals' (in the order of
+    /// [`PolicyNet::named_parameters`], whose first they are).
     pub fn vars(&self) -> Vec<Var> {
-        self.layers().flat_map(|l| l.vars()).cloned().collect()
+        self.current().layers().flat_map(|l| l.vars()).cloned().collect()
     }
 
     /// Names and shapes of the parameters: CNN `conv1..3`, `fc`, `actor`, `critic`; MLP `actor_fc1..`,
-    /// `critic_fc1..`, `actor`, `critic`; each `.weight` then `.bias`.
+    /// `critic_fc1..`, `actor`, `critic`; each `.weight` then `.bias` (see [`PolicyNet::progressive`] for
+    /// the laterals and earlier columns).
     pub fn parameter_shapes(&self) -> Vec<(String, Vec<usize>)> {
         self.layers().flat_map(|l| l.shapes()).collect()
     }
@@ -694,6 +816,11 @@ impl PolicyNet {
         Ok(out)
     }
 
+    /// Every variable, in the order of [`PolicyNet::named_parameters`].
+    fn all_vars(&self) -> Vec<&Var> {
+        self.layers().flat_map(|l| l.vars()).collect()
+    }
+
     /// Loads every parameter of this network from `params` (all names required with their shapes; checked
     /// before anything changes).
     pub fn load_named_parameters(&self, params: &[NamedParam]) -> std::result::Result<(), String> {
@@ -705,7 +832,7 @@ impl PolicyNet {
             }
             found.push(p);
         }
-        for (p, var) in found.into_iter().zip(self.vars()) {
+        for (p, var) in found.into_iter().zip(self.all_vars()) {
             let t = Tensor::from_slice(&p.data, p.shape.as_slice(), var.device()).map_err(|e| e.to_string())?;
             var.set(&t).map_err(|e| e.to_string())?;
         }
@@ -715,7 +842,7 @@ impl PolicyNet {
     /// Copies every parameter of `other` (same shapes).
     pub fn copy_from(&self, other: &PolicyNet) -> Result<()> {
         assert_eq!(self.parameter_shapes(), other.parameter_shapes(), "copy_from: different networks");
-        for (d, s) in self.vars().iter().zip(other.vars()) {
+        for (d, s) in self.all_vars().iter().zip(other.all_vars()) {
             d.set(&s.as_tensor().copy()?)?;
         }
         Ok(())
@@ -738,11 +865,12 @@ impl PolicyNet {
     }
 
     /// `(logits (n, A), values (n,))` of `n` observations; differentiable in the parameters. `scratch`
-    /// holds the first layer's patches (CNN).
+    /// holds the first layer's patches (CNN). The columns run in order, each reading the earlier ones'
+    /// activations through its laterals; only the last one's heads are computed.
     fn forward_with(&self, obs: ObsRef<'_>, n: usize, scratch: &mut Vec<f32>) -> Result<(Tensor, Tensor)> {
         self.check_obs(obs, n)?;
-        let dev = self.actor.w.device();
-        match obs {
+        let dev = self.current().actor.w.device();
+        let input = match obs {
             ObsRef::U8(x) => {
                 let [c, h, w] = self.obs_shape[..] else { unreachable!() };
                 let (_, k1, s1) = NATURE_CONVS[0];
@@ -750,33 +878,79 @@ impl PolicyNet {
                 let rows = n * sizes[0].0 * sizes[0].1;
                 scratch.resize(rows * c * k1 * k1, 0.0);
                 im2col_chw_u8(x, n, c, h, w, k1, s1, scratch);
-                let patches = Tensor::from_slice(scratch.as_slice(), (rows, c * k1 * k1), dev)?;
-                let l1 = &self.trunk[0];
-                let mut a = l1.w2()?.apply_op1(ConstPatchesMatmul { patches })?.broadcast_add(l1.b.as_tensor())?.relu()?;
-                for (i, l) in self.trunk[1..3].iter().enumerate() {
+                Tensor::from_slice(scratch.as_slice(), (rows, c * k1 * k1), dev)?
+            }
+            ObsRef::F32(x) => Tensor::from_slice(x, (n, self.obs_len()), dev)?,
+        };
+        let mut earlier: Vec<ColumnActs> = Vec::with_capacity(self.columns.len() - 1);
+        for col in &self.columns[..self.columns.len() - 1] {
+            earlier.push(self.column_forward(col, &input, n, &earlier)?.detach());
+        }
+        let last = self.column_forward(self.current(), &input, n, &earlier)?;
+        let head = |layer: &Layer, features: &Tensor, pick: fn(&Laterals) -> &Layer, read: fn(&ColumnActs) -> &Tensor| -> Result<Tensor> {
+            let mut z = layer.linear(features)?;
+            for (lat, acts) in self.current().laterals.iter().zip(&earlier) {
+                z = (z + read(acts).matmul(&pick(lat).w.as_tensor().t()?)?)?;
+            }
+            Ok(z)
+        };
+        let logits = head(&self.current().actor, &last.features, |l| &l.actor, |a| &a.features)?;
+        let values = head(&self.current().critic, &last.critic_features, |l| &l.critic, |a| &a.critic_features)?;
+        Ok((logits, values.squeeze(1)?))
+    }
+
+    /// One column's trunks on `input` (the first layer's patches, or the observation vectors), with the
+    /// laterals from the `earlier` columns' activations.
+    fn column_forward(&self, col: &Column, input: &Tensor, n: usize, earlier: &[ColumnActs]) -> Result<ColumnActs> {
+        // z + the laterals into trunk layer i (i >= 1) from every earlier column's input of that layer.
+        let lateral = |mut z: Tensor, i: usize, critic: bool, hwc: bool| -> Result<Tensor> {
+            for (lat, acts) in col.laterals.iter().zip(earlier) {
+                let (u, x) = if critic { (&lat.critic_trunk[i - 1], &acts.critic_in[i - 1]) } else { (&lat.trunk[i - 1], &acts.trunk_in[i - 1]) };
+                let w = if hwc { u.w2_hwc()? } else { u.w.as_tensor().clone() };
+                z = (z + x.matmul(&w.t()?)?)?;
+            }
+            Ok(z)
+        };
+        match self.network {
+            PpoNetwork::NatureCnn => {
+                let [_, h, w] = self.obs_shape[..] else { unreachable!() };
+                let sizes = nature_sizes(h, w).expect("checked at construction");
+                let l1 = &col.trunk[0];
+                let mut a = l1.add_bias(l1.w2()?.apply_op1(ConstPatchesMatmul { patches: input.clone() })?)?.relu()?;
+                let mut trunk_in = Vec::with_capacity(3);
+                for (i, l) in col.trunk[1..3].iter().enumerate() {
                     let (f_prev, _, _) = NATURE_CONVS[i];
                     let (hh, ww) = sizes[i];
                     let (_, k, s) = NATURE_CONVS[i + 1];
                     let p = a.reshape((n, hh, ww, f_prev))?.apply_op1(Im2ColNhwc { k, s })?;
-                    a = p.matmul(&l.w2_hwc()?.t()?)?.broadcast_add(l.b.as_tensor())?.relu()?;
+                    let z = l.add_bias(p.matmul(&l.w2_hwc()?.t()?)?)?;
+                    a = lateral(z, i + 1, false, true)?.relu()?;
+                    trunk_in.push(p);
                 }
                 // (n * P, F) NHWC -> (n, F * P) in PyTorch's NCHW flatten order.
                 let (f3, p3) = (NATURE_CONVS[2].0, sizes[2].0 * sizes[2].1);
                 let flat = a.reshape((n, p3, f3))?.transpose(1, 2)?.contiguous()?.reshape((n, f3 * p3))?;
-                let hid = self.trunk[3].linear(&flat)?.relu()?;
-                Ok((self.actor.linear(&hid)?, self.critic.linear(&hid)?.squeeze(1)?))
+                let hid = lateral(col.trunk[3].linear(&flat)?, 3, false, false)?.relu()?;
+                trunk_in.push(flat);
+                Ok(ColumnActs { trunk_in, critic_in: Vec::new(), features: hid.clone(), critic_features: hid })
             }
-            ObsRef::F32(x) => {
-                let x = Tensor::from_slice(x, (n, self.obs_len()), dev)?;
-                let mut a = x.clone();
-                for l in &self.trunk {
-                    a = l.linear(&a)?.tanh()?;
-                }
-                let mut v = x;
-                for l in &self.critic_trunk {
-                    v = l.linear(&v)?.tanh()?;
-                }
-                Ok((self.actor.linear(&a)?, self.critic.linear(&v)?.squeeze(1)?))
+            PpoNetwork::Mlp { .. } => {
+                let run = |layers: &[Layer], critic: bool| -> Result<(Vec<Tensor>, Tensor)> {
+                    let mut a = input.clone();
+                    let mut ins = Vec::new();
+                    for (i, l) in layers.iter().enumerate() {
+                        let z = l.linear(&a)?;
+                        let z = if i == 0 { z } else { lateral(z, i, critic, false)? };
+                        if i > 0 {
+                            ins.push(a);
+                        }
+                        a = z.tanh()?;
+                    }
+                    Ok((ins, a))
+                };
+                let (trunk_in, features) = run(&col.trunk, false)?;
+                let (critic_in, critic_features) = run(&col.critic_trunk, true)?;
+                Ok(ColumnActs { trunk_in, critic_in, features, critic_features })
             }
         }
     }
@@ -786,20 +960,69 @@ impl PolicyNet {
         self.forward_with(obs, n, &mut Vec::new())
     }
 
-    /// The same as [`PolicyNet::forward`] through candle's `conv2d` on the NCHW float tensor (CNN; the MLP
-    /// path is the same): the reference the patch path is tested against.
+    /// The same as [`PolicyNet::forward`] through candle's `conv2d` on the NCHW float tensor (CNN of one
+    /// column; the MLP path is the same): the reference the patch path is tested against.
     pub fn forward_reference(&self, obs: ObsRef<'_>, n: usize) -> Result<(Tensor, Tensor)> {
         let ObsRef::U8(x) = obs else { return self.forward(obs, n) };
+        if self.columns.len() > 1 {
+            bail!("PPO network: the conv2d reference is of a one-column network");
+        }
         self.check_obs(obs, n)?;
-        let dev = self.actor.w.device();
+        let col = self.current();
+        let dev = col.actor.w.device();
         let [c, h, w] = self.obs_shape[..] else { unreachable!() };
         let mut a = (Tensor::from_slice(x, (n, c, h, w), dev)?.to_dtype(DType::F32)? / 255.0)?;
-        for (l, &(f, _, s)) in self.trunk[..3].iter().zip(&NATURE_CONVS) {
-            a = a.conv2d(l.w.as_tensor(), 0, s, 1, 1)?.broadcast_add(&l.b.as_tensor().reshape((1, f, 1, 1))?)?.relu()?;
+        for (l, &(f, _, s)) in col.trunk[..3].iter().zip(&NATURE_CONVS) {
+            let b = l.b.as_ref().expect("a trunk layer has a bias");
+            a = a.conv2d(l.w.as_tensor(), 0, s, 1, 1)?.broadcast_add(&b.as_tensor().reshape((1, f, 1, 1))?)?.relu()?;
         }
-        let hid = self.trunk[3].linear(&a.flatten_from(1)?)?.relu()?;
-        Ok((self.actor.linear(&hid)?, self.critic.linear(&hid)?.squeeze(1)?))
+        let hid = col.trunk[3].linear(&a.flatten_from(1)?)?.relu()?;
+        Ok((col.actor.linear(&hid)?, col.critic.linear(&hid)?.squeeze(1)?))
     }
+}
+
+/// The name prefix of column `k` of a network of `columns` columns (the last one's names are plain).
+pub fn column_prefix(k: usize, columns: usize) -> String {
+    if k + 1 == columns {
+        String::new()
+    } else {
+        format!("col{k}.")
+    }
+}
+
+/// The earlier column a parameter of a progressive network is of (`col{k}.*`); `None`: the last column's
+/// (plain names and `lateral{j}.*`).
+fn earlier_column(name: &str) -> Option<usize> {
+    name.strip_prefix("col")?.split_once('.')?.0.parse().ok()
+}
+
+/// The parameters of a network of `stored_columns + 1` columns that goes on from a stored one of
+/// `stored_columns` (ProgressiveNet's next task): the stored network's columns, its last one now named as
+/// column `stored_columns - 1` (held from now on), and the last column of `fresh` (a fresh network of the
+/// new size) with its adapters from all of them.
+pub fn grow_columns(stored: &[NamedParam], fresh: &[NamedParam], stored_columns: usize) -> Vec<NamedParam> {
+    let prefix = column_prefix(stored_columns - 1, stored_columns + 1);
+    let held = stored.iter().map(|p| match earlier_column(&p.name) {
+        None => NamedParam { name: format!("{prefix}{}", p.name), ..p.clone() },
+        Some(_) => p.clone(),
+    });
+    held.chain(fresh.iter().filter(|p| earlier_column(&p.name).is_none()).cloned()).collect()
+}
+
+/// The parameters of the network made of columns `0..=p` of a progressive network of `columns` columns
+/// (the network of the task that column `p` learnt): column `p`'s under the plain names.
+pub fn column_view(params: &[NamedParam], columns: usize, p: usize) -> Vec<NamedParam> {
+    let own = column_prefix(p, columns);
+    params
+        .iter()
+        .filter_map(|q| {
+            match earlier_column(&q.name).unwrap_or(columns - 1).cmp(&p) {
+                std::cmp::Ordering::Less => Some(q.clone()),
+                std::cmp::Ordering::Equal => Some(NamedParam { name: q.name[own.len()..].to_string(), ..q.clone() }),
+                std::cmp::Ordering::Greater => None,
+            }
+        })
+        .collect()
 }
 
 // ---------------------------------------------------------------------------------------------------
@@ -963,7 +1186,7 @@ impl Ppo {
         cfg.validate()?;
         let device = Device::Cpu;
         let mut seeds = Rng::new(seed);
-        let net = PolicyNet::new(&cfg.network, obs_shape, actions, &mut Rng::new(seeds.next_u64()), &device)?;
+        let net = PolicyNet::progressive(&cfg.network, obs_shape, actions, cfg.columns, &mut Rng::new(seeds.next_u64()), &device)?;
         let rng = Rng::new(seeds.next_u64());
         let opt = Self::make_adam(&cfg, &net).map_err(|e| e.to_string())?;
         let images = matches!(cfg.network, PpoNetwork::NatureCnn);
@@ -1325,7 +1548,7 @@ impl Ppo {
     /// the counters and the learning-rate schedule are kept.
     pub fn reinitialize(&mut self, seed: u64) -> std::result::Result<(), String> {
         let mut seeds = Rng::new(seed);
-        self.net = PolicyNet::new(&self.cfg.network, &self.net.obs_shape, self.net.actions, &mut Rng::new(seeds.next_u64()), &self.device)?;
+        self.net = self.net.like(&mut Rng::new(seeds.next_u64()))?;
         self.reset_optimizer().map_err(|e| e.to_string())
     }
 }
@@ -1406,7 +1629,7 @@ impl Learner for PpoLearner {
 
     fn policy(&self) -> std::result::Result<Box<dyn Policy>, String> {
         let net = &self.ppo.net;
-        let copy = PolicyNet::new(net.network(), net.obs_shape(), net.actions(), &mut Rng::new(0), &Device::Cpu)?;
+        let copy = net.like(&mut Rng::new(0))?;
         copy.copy_from(net).map_err(learner::err)?;
         Ok(Box::new(copy))
     }
@@ -1548,9 +1771,35 @@ mod onnx_graph {
         let gemm = |layer: &str, x: &str, out: &str| {
             Node::new("Gemm", layer, &[x, &format!("{layer}.weight"), &format!("{layer}.bias")], &[out]).with_attr(Attribute::int("transB", 1))
         };
+        // A progressive network's lateral adapter (no bias): a Gemm, or a convolution of the layer's kernel.
+        let lateral_gemm = |weight: &str, x: &str, out: &str| Node::new("Gemm", out, &[x, weight], &[out]).with_attr(Attribute::int("transB", 1));
+        let conv = |name: &str, inputs: &[&str], out: &str, k: usize, s: usize| {
+            Node::new("Conv", name, inputs, &[out])
+                .with_attr(Attribute::ints("kernel_shape", &[k as i64, k as i64]))
+                .with_attr(Attribute::ints("strides", &[s as i64, s as i64]))
+                .with_attr(Attribute::ints("pads", &[0, 0, 0, 0]))
+                .with_attr(Attribute::ints("dilations", &[1, 1]))
+                .with_attr(Attribute::int("group", 1))
+        };
+        // `own` plus the `laterals` outputs, into `out` (no Sum node without laterals: a one-column graph is
+        // the plain network's, node for node).
+        let sum = |nodes: &mut Vec<Node>, own: String, laterals: Vec<String>, out: &str| {
+            if laterals.is_empty() {
+                own
+            } else {
+                let inputs: Vec<&str> = std::iter::once(own.as_str()).chain(laterals.iter().map(String::as_str)).collect();
+                nodes.push(Node::new("Sum", out, &inputs, &[out]));
+                out.to_string()
+            }
+        };
+        let columns = net.columns();
+        let pre = |k: usize| super::column_prefix(k, columns);
         let mut nodes = Vec::new();
-        let features: String;
-        let critic_features: String;
+        // Per column: the names of its trunk activations (`acts[k][i]`: the input of trunk layer i + 1), its
+        // features and its critic's.
+        let mut acts: Vec<Vec<String>> = Vec::new();
+        let mut critic_acts: Vec<Vec<String>> = Vec::new();
+        let mut feats: Vec<(String, String)> = Vec::new();
         if images {
             g.inputs.push(
                 ValueInfo::new(OBSERVATION, ElemType::Uint8, dims)
@@ -1559,41 +1808,102 @@ mod onnx_graph {
             g.initializers.push(Tensor::float("pixel_scale", &[], vec![255.0])?);
             nodes.push(Node::new("Cast", "cast", &[OBSERVATION], &["obs_f32"]).with_attr(Attribute::int("to", ElemType::Float.code())));
             nodes.push(Node::new("Div", "scale", &["obs_f32", "pixel_scale"], &["x0"]));
-            for (i, &(_, k, s)) in NATURE_CONVS.iter().enumerate() {
-                let (l, x, y) = (format!("conv{}", i + 1), format!("x{i}"), format!("c{}", i + 1));
-                nodes.push(
-                    Node::new("Conv", &l, &[&x, &format!("{l}.weight"), &format!("{l}.bias")], &[&y])
-                        .with_attr(Attribute::ints("kernel_shape", &[k as i64, k as i64]))
-                        .with_attr(Attribute::ints("strides", &[s as i64, s as i64]))
-                        .with_attr(Attribute::ints("pads", &[0, 0, 0, 0]))
-                        .with_attr(Attribute::ints("dilations", &[1, 1]))
-                        .with_attr(Attribute::int("group", 1)),
-                );
-                nodes.push(Node::new("Relu", &format!("{l}_relu"), &[&y], &[&format!("x{}", i + 1)]));
+            for k in 0..columns {
+                let p = pre(k);
+                let mut x = "x0".to_string();
+                let mut mine = Vec::new();
+                for (i, &(_, kk, s)) in NATURE_CONVS.iter().enumerate() {
+                    let l = format!("{p}conv{}", i + 1);
+                    let y = format!("{p}c{}", i + 1);
+                    nodes.push(conv(&l, &[&x, &format!("{l}.weight"), &format!("{l}.bias")], &y, kk, s));
+                    let mut lats = Vec::new();
+                    if i > 0 {
+                        for (j, earlier) in acts.iter().enumerate() {
+                            let out = format!("{p}lateral{j}.conv{}_out", i + 1);
+                            nodes.push(conv(&out, &[&earlier[i - 1], &format!("{p}lateral{j}.conv{}.weight", i + 1)], &out, kk, s));
+                            lats.push(out);
+                        }
+                    }
+                    let z = sum(&mut nodes, y, lats, &format!("{p}s{}", i + 1));
+                    let a = format!("{p}x{}", i + 1);
+                    nodes.push(Node::new("Relu", &format!("{l}_relu"), &[&z], &[&a]));
+                    if i > 0 {
+                        mine.push(x.clone());
+                    }
+                    x = a;
+                }
+                let flat = format!("{p}flat");
+                nodes.push(Node::new("Flatten", &format!("{p}flatten"), &[&x], &[&flat]).with_attr(Attribute::int("axis", 1)));
+                nodes.push(gemm(&format!("{p}fc"), &flat, &format!("{p}fc_out")));
+                let lats: Vec<String> = acts
+                    .iter()
+                    .enumerate()
+                    .map(|(j, _)| {
+                        let out = format!("{p}lateral{j}.fc_out");
+                        nodes.push(lateral_gemm(&format!("{p}lateral{j}.fc.weight"), &format!("{}flat", pre(j)), &out));
+                        out
+                    })
+                    .collect();
+                let z = sum(&mut nodes, format!("{p}fc_out"), lats, &format!("{p}fc_sum"));
+                let hidden = format!("{p}hidden");
+                nodes.push(Node::new("Relu", &format!("{p}fc_relu"), &[&z], &[&hidden]));
+                // Later columns' laterals convolve conv2's and conv3's inputs (`mine`) and read fc's as `flat`.
+                acts.push(mine);
+                critic_acts.push(Vec::new());
+                feats.push((hidden.clone(), hidden));
             }
-            nodes.push(Node::new("Flatten", "flatten", &["x3"], &["flat"]).with_attr(Attribute::int("axis", 1)));
-            nodes.push(gemm("fc", "flat", "fc_out"));
-            nodes.push(Node::new("Relu", "fc_relu", &["fc_out"], &["hidden"]));
-            features = "hidden".into();
-            critic_features = "hidden".into();
         } else {
             g.inputs.push(ValueInfo::new(OBSERVATION, ElemType::Float, dims).with_doc_string("observation vectors as the environment gives them"));
             let PpoNetwork::Mlp { hidden } = net.network() else { unreachable!() };
-            let mut last = [OBSERVATION.to_string(), OBSERVATION.to_string()];
-            for (j, prefix) in ["actor", "critic"].iter().enumerate() {
-                for i in 1..=hidden.len() {
-                    let l = format!("{prefix}_fc{i}");
-                    nodes.push(gemm(&l, &last[j].clone(), &format!("{l}_out")));
-                    nodes.push(Node::new("Tanh", &format!("{l}_tanh"), &[&format!("{l}_out")], &[&format!("{l}_act")]));
-                    last[j] = format!("{l}_act");
+            for k in 0..columns {
+                let p = pre(k);
+                let mut last = [OBSERVATION.to_string(), OBSERVATION.to_string()];
+                let mut ins: [Vec<String>; 2] = [Vec::new(), Vec::new()];
+                for (side, prefix) in ["actor", "critic"].iter().enumerate() {
+                    for i in 1..=hidden.len() {
+                        let l = format!("{p}{prefix}_fc{i}");
+                        nodes.push(gemm(&l, &last[side].clone(), &format!("{l}_out")));
+                        let mut lats = Vec::new();
+                        if i > 1 {
+                            let earlier = if side == 0 { &acts } else { &critic_acts };
+                            for (j, e) in earlier.iter().enumerate() {
+                                let out = format!("{p}lateral{j}.{prefix}_fc{i}_out");
+                                nodes.push(lateral_gemm(&format!("{p}lateral{j}.{prefix}_fc{i}.weight"), &e[i - 2], &out));
+                                lats.push(out);
+                            }
+                            ins[side].push(last[side].clone());
+                        }
+                        let z = sum(&mut nodes, format!("{l}_out"), lats, &format!("{l}_sum"));
+                        nodes.push(Node::new("Tanh", &format!("{l}_tanh"), &[&z], &[&format!("{l}_act")]));
+                        last[side] = format!("{l}_act");
+                    }
                 }
+                let [a_ins, c_ins] = ins;
+                acts.push(a_ins);
+                critic_acts.push(c_ins);
+                let [f, cf] = last;
+                feats.push((f, cf));
             }
-            let [f, cf] = last;
-            features = f;
-            critic_features = cf;
         }
-        nodes.push(gemm("actor", &features, PPO_LOGITS));
-        nodes.push(gemm("critic", &critic_features, "value_2d"));
+        // The heads of the last column, with its laterals from every earlier column's features (one column:
+        // each head's Gemm writes its output itself, as the plain network's graph does).
+        let (features, critic_features) = feats.last().cloned().expect("a network has a column");
+        let earlier = &feats[..columns - 1];
+        for (head, input, out) in [("actor", &features, PPO_LOGITS), ("critic", &critic_features, "value_2d")] {
+            if earlier.is_empty() {
+                nodes.push(gemm(head, input, out));
+                continue;
+            }
+            let own = format!("{head}_out");
+            nodes.push(gemm(head, input, &own));
+            let mut inputs = vec![own];
+            for (j, (f, cf)) in earlier.iter().enumerate() {
+                let lat = format!("lateral{j}.{head}_out");
+                nodes.push(lateral_gemm(&format!("lateral{j}.{head}.weight"), if head == "actor" { f } else { cf }, &lat));
+                inputs.push(lat);
+            }
+            nodes.push(Node::new("Sum", &format!("{head}_sum"), &inputs.iter().map(String::as_str).collect::<Vec<_>>(), &[out]));
+        }
         nodes.push(Node::new("Squeeze", "value_squeeze", &["value_2d", "squeeze_axes"], &[PPO_VALUE]));
         nodes.push(
             Node::new("ArgMax", "greedy", &[PPO_LOGITS], &[GREEDY_ACTION])

@@ -41,8 +41,11 @@ for d in sys.argv[1:]:
     assert [o.name for o in g.output] == ["logits", "value", "greedy_action"]
     assert g.output[2].type.tensor_type.elem_type == onnx.TensorProto.INT64
     ops = [x.op_type for x in g.node]
+    k = case["columns"]
     if images:
-        assert ops[:2] == ["Cast", "Div"] and ops.count("Conv") == 3, ops
+        # Three convolutions per column, and a lateral one into conv2 and conv3 from every earlier column.
+        assert ops[:2] == ["Cast", "Div"] and ops.count("Conv") == 3 * k + k * (k - 1), ops
+    assert ops.count("Sum") == (0 if k == 1 else (k - 1) * (3 if images else 2 * (len(case["hidden"]) - 1)) + 2), ops
     assert ops[-2:] == ["Squeeze", "ArgMax"], ops
     obs = np.fromfile(d + "/obs.bin", dtype=np.uint8 if images else "<f4").reshape([n] + shape)
     want = np.fromfile(d + "/expected.f32", dtype="<f4")
@@ -104,7 +107,8 @@ fn write_case(root: &Path, name: &str, ppo: &Ppo, obs: &Obs, n: usize, extra: &[
     let meta: serde_json::Map<String, serde_json::Value> = model.metadata.iter().map(|(k, v)| (k.clone(), v.clone().into())).collect();
     let case = serde_json::json!({
         "name": name, "n": n, "obs_shape": ppo.obs_shape(), "actions": ppo.actions(),
-        "images": matches!(obs, Obs::U8(_)), "metadata": meta,
+        "images": matches!(obs, Obs::U8(_)), "metadata": meta, "columns": ppo.net().columns(),
+        "hidden": match &ppo.config().network { fame_trainers::PpoNetwork::Mlp { hidden } => hidden.clone(), _ => vec![] },
     });
     std::fs::write(dir.join("case.json"), case.to_string()).unwrap();
     dir
@@ -182,8 +186,18 @@ fn ppo_policies_match_onnx_runtime() {
     let obs: Vec<f32> = (0..9 * 39).map(|_| (r.normal() * 3.0) as f32).collect();
     dirs.push(write_case(tmp.path(), "mlp-wide", &ppo, &Obs::F32(obs), 9, &pairs(&[("run", "test")])));
 
+    // Progressive networks (ProgressiveNet) of three columns: the laterals from the earlier columns in the
+    // graph as in candle.
+    let mut ppo = Ppo::new(PpoConfig { columns: 3, ..PpoConfig::paper() }, &[4, 84, 84], 6, 8).unwrap();
+    spread_logits(&mut ppo);
+    dirs.push(write_case(tmp.path(), "cnn-progressive-3", &ppo, &Obs::U8(random_bytes(4 * ol, 9)), 4, &[]));
+    let mut ppo = Ppo::new(PpoConfig { columns: 3, ..PpoConfig::cartpole() }, &[4], 2, 10).unwrap();
+    spread_logits(&mut ppo);
+    let obs: Vec<f32> = (0..16 * 4).map(|_| (r.normal() * 2.0) as f32).collect();
+    dirs.push(write_case(tmp.path(), "mlp-progressive-3", &ppo, &Obs::F32(obs), 16, &[]));
+
     let (ok, text) = run_check(&dirs);
-    assert!(ok && text.contains("PPO_ONNX_OK 4"), "{text}");
+    assert!(ok && text.contains("PPO_ONNX_OK 6"), "{text}");
     eprint!("{text}");
 }
 

@@ -502,3 +502,66 @@ fn the_bc_term_adds_lambda_times_the_kl_to_the_meta_policy_and_stops_after_its_s
     let other = PolicyNet::new(&PpoNetwork::Mlp { hidden: vec![8] }, &[4], 3, &mut fame_trainers::rng::Rng::new(1), &candle_core::Device::Cpu).unwrap();
     assert!(p.set_bc(Some(PpoBc { teacher: other, lambda: 1.0, until_env_step: 1 })).is_err());
 }
+
+/// A progressive network (ProgressiveNet): one column is the plain network, draw for draw; K columns have
+/// K networks' parameters plus a lateral adapter from every earlier column into every layer but each
+/// trunk's first; PPO updates change the last column and its adapters only, the earlier columns keep their
+/// bits; and the earlier columns' activations reach the output through the adapters.
+#[test]
+fn a_progressive_network_trains_its_last_column_only() {
+    let plain = Ppo::new(cartpole_cfg(), &[4], 2, 3).unwrap();
+    let one = Ppo::new(PpoConfig { columns: 1, ..cartpole_cfg() }, &[4], 2, 3).unwrap();
+    assert_eq!(plain.parameters().unwrap(), one.parameters().unwrap());
+    let mut p = Ppo::new(PpoConfig { columns: 3, ..cartpole_cfg() }, &[4], 2, 3).unwrap();
+    let base = plain.net().parameter_count();
+    // Laterals from one earlier column: actor_fc2 and critic_fc2 (64 x 64), the actor (2 x 64) and critic (1 x 64) heads.
+    let lateral = 2 * 64 * 64 + 2 * 64 + 64;
+    assert_eq!(p.net().parameter_count(), 3 * base + (1 + 2) * lateral, "columns 0, 1, 2 have 0, 1, 2 laterals");
+    let names: Vec<String> = p.parameters().unwrap().into_iter().map(|q| q.name).collect();
+    for want in ["actor_fc1.weight", "lateral1.actor_fc2.weight", "col0.critic.bias", "col1.lateral0.critic_fc2.weight"] {
+        assert!(names.iter().any(|n| n == want), "{want} in {names:?}");
+    }
+    let before = p.parameters().unwrap();
+    let last = fill_rollout(&mut p, &|t| vec_obs(2, 4, 200 + t as u64));
+    p.finish_rollout(ObsRef::F32(&last), &[false, false]).unwrap();
+    for _ in 0..3 {
+        p.optimise().unwrap();
+    }
+    let after = p.parameters().unwrap();
+    for (b, a) in before.iter().zip(&after) {
+        let held = b.name.starts_with("col");
+        let same = b.data.iter().zip(&a.data).all(|(x, y)| x.to_bits() == y.to_bits());
+        assert_eq!(same, held, "{}: {}", b.name, if held { "an earlier column moved" } else { "the last column did not train" });
+    }
+    // The earlier columns matter: zeroing column 0's features' adapters into column 2's heads changes its output.
+    let obs = vec_obs(3, 4, 9);
+    let (l0, _) = p.logits_values(ObsRef::F32(&obs), 3).unwrap();
+    let mut cut = p.parameters().unwrap();
+    cut.iter_mut().filter(|q| q.name == "lateral0.actor.weight").for_each(|q| q.data.iter_mut().for_each(|w| *w = 0.0));
+    p.load_parameters(&cut).unwrap();
+    let (l1, _) = p.logits_values(ObsRef::F32(&obs), 3).unwrap();
+    assert_ne!(l0, l1);
+}
+
+/// ProgressiveNet's task switch and task views by name: a stored network's last column becomes the held
+/// `col{k}.*` of the grown one, whose fresh last column comes from a fresh network; the view of column p
+/// is the network at the end of task p, which plays as that stored network did.
+#[test]
+fn growing_columns_and_viewing_one_keep_the_stored_networks() {
+    use fame_trainers::ppo::{column_view, grow_columns};
+    let two = Ppo::new(PpoConfig { columns: 2, ..cartpole_cfg() }, &[4], 2, 5).unwrap();
+    let three = Ppo::new(PpoConfig { columns: 3, ..cartpole_cfg() }, &[4], 2, 6).unwrap();
+    let grown = grow_columns(&two.parameters().unwrap(), &three.parameters().unwrap(), 2);
+    let net = PolicyNet::from_parameters(&cartpole_cfg().network, &[4], 2, 3, &grown).unwrap();
+    let obs = vec_obs(4, 4, 1);
+    let view = column_view(&net.named_parameters().unwrap(), 3, 1);
+    let back = PolicyNet::from_parameters(&cartpole_cfg().network, &[4], 2, 2, &view).unwrap();
+    assert_eq!(back.named_parameters().unwrap(), two.parameters().unwrap(), "the view of column 1 is the stored network");
+    assert_eq!(back.forward(ObsRef::F32(&obs), 4).unwrap().0.to_vec2::<f32>().unwrap(), two.logits_values(ObsRef::F32(&obs), 4).unwrap().0.chunks(2).map(|c| c.to_vec()).collect::<Vec<_>>());
+    let first = column_view(&grown, 3, 0);
+    assert!(first.iter().all(|p| !p.name.starts_with("col") && !p.name.starts_with("lateral")), "column 0 alone is a plain network");
+    let last = column_view(&grown, 3, 2);
+    assert_eq!(last.len(), grown.len());
+    // The last column's adapters from each of the two earlier ones: actor_fc2, critic_fc2, actor, critic.
+    assert_eq!(grown.iter().filter(|p| p.name.starts_with("lateral")).count(), 2 * 4);
+}

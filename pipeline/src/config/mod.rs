@@ -43,11 +43,25 @@ pub enum Method {
     /// (`crate::methods::packnet`).
     #[serde(rename = "packnet")]
     PackNet,
+    /// ProgressiveNet (Rusu et al. 2016): a new PPO column per task with lateral adapters from the earlier,
+    /// held ones (`crate::methods::progressivenet`).
+    #[serde(rename = "progressivenet")]
+    ProgressiveNet,
 }
 
 impl Method {
     /// Every method, in the order of `fame run --help`.
-    pub const ALL: [Method; 8] = [Method::Fame, Method::Reset, Method::Finetune, Method::LargeBuffer, Method::MultiHead, Method::Average, Method::PtDqn, Method::PackNet];
+    pub const ALL: [Method; 9] = [
+        Method::Fame,
+        Method::Reset,
+        Method::Finetune,
+        Method::LargeBuffer,
+        Method::MultiHead,
+        Method::Average,
+        Method::PtDqn,
+        Method::PackNet,
+        Method::ProgressiveNet,
+    ];
 
     /// The method of a name (`as_str`).
     pub fn parse(name: &str) -> Option<Method> {
@@ -64,6 +78,7 @@ impl Method {
             Method::Average => "average",
             Method::PtDqn => "ptdqn",
             Method::PackNet => "packnet",
+            Method::ProgressiveNet => "progressivenet",
         }
     }
 
@@ -742,7 +757,7 @@ mod tests {
         let fame = ppo("steps_per_task = 1000000\n[warmup]\nsteps = 9600").unwrap();
         assert_eq!(fame.meta.divergence_for(&fame.learner.kind().unwrap()).unwrap(), Divergence::Policy(PolicyDivergence::Kl));
         for (extra, want) in [
-            ("method = \"multihead\"", "PPO runs fame, reset, finetune or packnet"),
+            ("method = \"multihead\"", "PPO runs fame, reset, finetune, packnet or progressivenet"),
             ("steps_per_task = 1001", "multiples of 8"),
             ("[warmup]\nsteps = 1203", "multiples of 8"),
             ("[meta]\ndivergence = \"wd\"", "use kl"),

@@ -13,6 +13,7 @@ mod finetune;
 mod largebuffer;
 pub(crate) mod multihead;
 mod packnet;
+mod progressivenet;
 mod ptdqn;
 mod reset;
 
@@ -32,6 +33,7 @@ pub(crate) fn of(method: Method) -> &'static dyn ContinualMethod {
         Method::Average => &average::Average,
         Method::PtDqn => &ptdqn::PtDqn,
         Method::PackNet => &packnet::PackNet,
+        Method::ProgressiveNet => &progressivenet::ProgressiveNet,
     }
 }
 

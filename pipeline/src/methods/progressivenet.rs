@@ -1,0 +1,70 @@
+//! ProgressiveNet (Rusu et al., "Progressive Neural Networks", 2016), the paper's baseline on the Atari
+//! modes, for PPO: a new column per task, a whole PPO network with lateral adapters from every earlier
+//! column into each of its layers but the first, the earlier columns held
+//! ([`fame_trainers::ppo::PolicyNet::progressive`] has the network). Task position k trains a network of
+//! k + 1 columns, its last one fresh, with a fresh optimiser, as every method here.
+//!
+//! A fast checkpoint is the whole network (`columns` in its card), its last column under the plain PPO
+//! names, so the checkpoint plays the task it ended. The policy of task index i at checkpoint k is the
+//! network of columns `0..=p`, p the last position <= k that trained i ([`fame_trainers::ppo::column_view`]):
+//! exactly the network at the end of position p, since later tasks never change those columns. A task not
+//! met yet plays the checkpoint as it is. Parameters and compute grow with every task, the method's known cost.
+
+use std::collections::BTreeMap;
+
+use fame_storage::{Learner as Role, Manifest, RunDir};
+use fame_trainers::ppo::{column_view, grow_columns};
+use fame_trainers::warmup::Decision;
+use fame_trainers::{LearnerSettings, Policy, PpoConfig};
+
+use crate::checkpoints::{load_params, missing, require_params};
+use crate::config::RunConfig;
+use crate::task::{ContinualMethod, TaskRun};
+use crate::{PipelineError, Result};
+
+pub(crate) struct ProgressiveNet;
+
+impl ContinualMethod for ProgressiveNet {
+    fn learners(&self) -> Option<(&'static [&'static str], &'static str)> {
+        Some((&["ppo"], "its columns are PPO networks"))
+    }
+
+    /// The learner's PPO with one column per task so far.
+    fn settings(&self, _cfg: &RunConfig, settings: LearnerSettings, position: u16, _tasks: usize) -> Result<LearnerSettings> {
+        match settings {
+            LearnerSettings::Ppo(c) => Ok(LearnerSettings::Ppo(PpoConfig { columns: position as usize + 1, ..c })),
+            other => Err(PipelineError::Config(format!("method = progressivenet runs PPO only; learner.algo is {}", other.name()))),
+        }
+    }
+
+    /// The previous task's columns, held, and this learner's fresh last column.
+    fn start_task(&self, task: &mut TaskRun<'_>) -> Result<Option<Decision>> {
+        let k = task.ctx.k;
+        let (_, fresh) = task.learner.checkpoint().map_err(PipelineError::Learner)?;
+        let stored = require_params(task.ctx.run, Role::Fast, k - 1)?;
+        let params = grow_columns(&stored, &fresh, k as usize);
+        task.learner.continue_from(&params).map_err(|e| PipelineError::Invalid(format!("task {k}: the fast checkpoint of task {}: {e}", k - 1)))?;
+        Ok(None)
+    }
+
+    fn policies_by_task(&self, dir: &RunDir, manifest: &Manifest, k: u16, policy: &dyn Policy) -> Result<BTreeMap<u16, Box<dyn Policy>>> {
+        let spec = policy.spec();
+        let (ckpt, params) = load_params(dir, Role::Fast, k)?.ok_or_else(|| missing(dir, Role::Fast, k))?;
+        let columns = spec.columns();
+        if columns != k as usize + 1 {
+            return Err(PipelineError::Invalid(format!("checkpoint {}: {columns} columns at task position {k}, not {}", ckpt.dir.display(), k + 1)));
+        }
+        let mut by_task = BTreeMap::new();
+        for index in manifest.sequence[..=k as usize].iter().map(|t| t.task_index) {
+            let p = (0..=k).rev().find(|&p| manifest.sequence[p as usize].task_index == index).expect("a task of the sequence so far");
+            let view = column_view(&params, columns, p as usize);
+            let net = fame_trainers::load_policy(&spec.with_columns(p as usize + 1), &view).map_err(PipelineError::Learner)?;
+            by_task.insert(index, net);
+        }
+        Ok(by_task)
+    }
+
+    fn has_models_by_task(&self) -> bool {
+        true
+    }
+}

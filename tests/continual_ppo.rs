@@ -210,6 +210,22 @@ fn ppo_fame_on_two_freeway_modes_with_the_nature_cnn() {
     let r = fame(&["eval", out.to_str().unwrap()]);
     assert!(r.status.success(), "{}", text(&r));
     assert_eq!(eval_rows(&run), evals, "ONNX Runtime plays the CNN policies as candle did");
+
+    // ProgressiveNet on the same two modes: the second task's network is two Nature CNN columns, the first
+    // held, and the per-task models play through ONNX Runtime as candle's columns did.
+    let out = dir.path().join("progressivenet");
+    let r = fame(&["run", config.to_str().unwrap(), "--method", "progressivenet", "--out", out.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    let run = RunDir::new(&out);
+    let card = Checkpoints::new(&run).get(Learner::Fast, 1).unwrap().unwrap().card;
+    assert_eq!((card.network["kind"].as_str(), card.network["columns"].as_u64()), (Some("ppo-nature-cnn"), Some(2)));
+    let evals = eval_rows(&run);
+    let rows = |ckpt: u16| -> Vec<(u32, f64, u32)> { evals.iter().filter(|r| r.1 == ckpt && r.2 == 0).map(|r| (r.3, r.4, r.5)).collect() };
+    assert_eq!(rows(1), rows(0), "mode 0's column plays as at the end of mode 0");
+    let r = fame(&["eval", out.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    assert!(Checkpoints::new(&run).dir(Learner::Fast, 1).join("model-task=00.onnx").exists());
+    assert_eq!(eval_rows(&run), evals, "ONNX Runtime plays both columns as candle did");
 }
 
 /// PackNet and ProgressiveNet over PPO (CartPole-v1, CartPole-v0, CartPole-v1: two task identities):

@@ -149,6 +149,14 @@ impl Default for PackNetSection {
     }
 }
 
+impl PackNetSection {
+    /// The share of each weight tensor a task keeps in a run of `tasks` tasks: the configured one, else
+    /// equal shares.
+    pub fn share_for(&self, tasks: usize) -> f64 {
+        self.share.unwrap_or(1.0 / tasks.max(1) as f64)
+    }
+}
+
 /// PT-DQN's settings beyond the learner's, the paper's MinAtar values by default. The transient network
 /// trains with the learner's settings; its learning rate is `learner.lr` where the config sets it, else
 /// PT-DQN's 1e-4.

@@ -27,7 +27,7 @@ impl ContinualMethod for PackNet {
     fn resolve(&self, cfg: &mut RunConfig, tasks: usize) {
         let own = cfg.packnet.take().unwrap_or_default();
         cfg.clear_method_sections();
-        cfg.packnet = Some(PackNetSection { share: Some(own.share.unwrap_or(1.0 / tasks.max(1) as f64)), ..own });
+        cfg.packnet = Some(PackNetSection { share: Some(own.share_for(tasks)), ..own });
     }
 
     fn check(&self, cfg: &RunConfig, _n_envs: usize) -> std::result::Result<(), String> {
@@ -49,8 +49,7 @@ impl ContinualMethod for PackNet {
 
     fn settings(&self, cfg: &RunConfig, settings: LearnerSettings, position: u16, tasks: usize) -> Result<LearnerSettings> {
         let s = cfg.packnet.clone().unwrap_or_default();
-        let share = s.share.unwrap_or(1.0 / tasks.max(1) as f64);
-        Ok(LearnerSettings::PackNet(Box::new(settings), PackNetConfig { position, share, retrain_fraction: s.retrain_fraction }))
+        Ok(LearnerSettings::PackNet(Box::new(settings), PackNetConfig { position, share: s.share_for(tasks), retrain_fraction: s.retrain_fraction }))
     }
 
     /// The previous task's network and owners, with the head last trained on this task's index or, for
@@ -60,8 +59,8 @@ impl ContinualMethod for PackNet {
         let learn = PipelineError::Learner;
         let (spec, fresh) = task.learner.checkpoint().map_err(learn)?;
         let stored = Stored::load(ctx.run, k - 1)?;
-        let head = match last_position_of(ctx.manifest, k - 1, ctx.entry().task_index) {
-            Some(p) => stored.head(p)?.to_vec(),
+        let head = match super::last_positions(ctx.manifest, k - 1).get(&ctx.entry().task_index) {
+            Some(&p) => stored.head(p)?.to_vec(),
             None => fresh.into_iter().filter(|p| is_head(&spec, &p.name)).collect(),
         };
         let params = with_head(&stored.params, &head);
@@ -88,8 +87,7 @@ impl ContinualMethod for PackNet {
         let spec = policy.spec();
         let stored = Stored::load(dir, k)?;
         let mut by_task = BTreeMap::new();
-        for index in manifest.sequence[..=k as usize].iter().map(|t| t.task_index) {
-            let p = last_position_of(manifest, k, index).expect("a task of the sequence so far");
+        for (index, p) in super::last_positions(manifest, k) {
             let params = task_view(&with_head(&stored.params, stored.head(p)?), &stored.owners, p);
             by_task.insert(index, fame_trainers::load_policy(&spec, &params).map_err(PipelineError::Learner)?);
         }
@@ -140,11 +138,6 @@ fn is_head(spec: &NetSpec, name: &str) -> bool {
 
 fn stored_head_name(position: u16, name: &str) -> String {
     format!("{STORED_PREFIX}head.{position}.{name}")
-}
-
-/// The last task position <= k whose task index is `index`.
-fn last_position_of(manifest: &Manifest, k: u16, index: u16) -> Option<u16> {
-    (0..=k).rev().find(|&p| manifest.sequence[p as usize].task_index == index)
 }
 
 /// `params` with the head tensors of `head` in place of theirs.

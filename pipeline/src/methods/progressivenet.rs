@@ -55,8 +55,7 @@ impl ContinualMethod for ProgressiveNet {
             return Err(PipelineError::Invalid(format!("checkpoint {}: {columns} columns at task position {k}, not {}", ckpt.dir.display(), k + 1)));
         }
         let mut by_task = BTreeMap::new();
-        for index in manifest.sequence[..=k as usize].iter().map(|t| t.task_index) {
-            let p = (0..=k).rev().find(|&p| manifest.sequence[p as usize].task_index == index).expect("a task of the sequence so far");
+        for (index, p) in super::last_positions(manifest, k) {
             let view = column_view(&params, columns, p as usize);
             let net = fame_trainers::load_policy(&spec.with_columns(p as usize + 1), &view).map_err(PipelineError::Learner)?;
             by_task.insert(index, net);

@@ -187,6 +187,11 @@ enum Command {
         /// PT-DQN's permanent network, else the fast learner).
         #[arg(long)]
         learner: Option<String>,
+        /// The curves forward transfer comes from: training (the training episodes' returns) or eval (the
+        /// fast learner's evaluations at its checkpoints within each task, `eval.checkpoint_every`). The
+        /// JSON names both.
+        #[arg(long, default_value = "training")]
+        curves: String,
     },
     /// The paper's tables (report.md) and figures (PNG and SVG: learning curves, average performance after each
     /// task, warm-up choices, performance profile) for the given runs.
@@ -461,12 +466,13 @@ fn run(cli: Cli) -> Result<()> {
                 anyhow::bail!("{} cells of the sweep failed after their retries (the others are complete); run the same command again to retry them", summary.failed.len());
             }
         }
-        Command::Metrics { runs, variant, reference, format, ft, score, learner } => {
+        Command::Metrics { runs, variant, reference, format, ft, score, learner, curves } => {
             let reference = reference.map(RunDir::new);
             let opts = fame_pipeline::metrics::MetricsOptions {
                 ft: fame_pipeline::metrics::ft_options(&ft)?,
                 score: fame_pipeline::metrics::Score::parse(&score)?,
                 learner: learner.as_deref().map(fame_pipeline::metrics::parse_learner).transpose()?,
+                curves: fame_pipeline::metrics::Curves::parse(&curves)?,
             };
             // A sweep directory stands for its complete cells, each against the Reset cell of its other values.
             let mut pairs = fame_pipeline::sweep::runs_and_references(&runs, reference.as_ref())?;

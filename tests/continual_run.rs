@@ -302,3 +302,81 @@ fn train_is_a_one_task_run() {
     assert!(!r.status.success() && text(&r).contains("Nature CNN needs u8 image observations") && !text(&r).contains("config config"), "{}", text(&r));
     assert!(!dir.path().join("p").join("manifest.json").exists(), "nothing is written for a learner that cannot take the task");
 }
+
+/// Every `evals` row with its checkpoint's step, sorted.
+fn eval_rows_with_steps(run: &RunDir) -> Vec<(String, u16, Option<u64>, u16, u32, f64)> {
+    let mut rows = Vec::new();
+    for b in fame_storage::batches(run, fame_storage::Table::Evals).unwrap() {
+        let b = b.unwrap();
+        for r in fame_storage::BatchRows::new(fame_storage::Table::Evals, &b).unwrap().iter::<fame_storage::EvalRow>() {
+            let r = r.unwrap();
+            rows.push((r.checkpoint_role.to_string(), r.checkpoint_task_position, r.checkpoint_step, r.eval_task_position, r.episode, r.episode_return));
+        }
+    }
+    rows.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    rows
+}
+
+/// `eval.checkpoint_every`: intermediate fast checkpoints within each task, evaluated on every task by the
+/// loop and by ONNX Runtime alike, exported, the evaluation curves and their forward transfer from them,
+/// and a run killed between two of them resumes to the same result.
+#[test]
+fn intermediate_checkpoints_give_evaluation_curves() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("every.toml");
+    let cfg = CONFIG.replace("steps_per_task = 2500", "steps_per_task = 1000\ntasks = 2").replace("episode_cap = 60", "episode_cap = 60\ncheckpoint_every = 400");
+    std::fs::write(&config, &cfg).unwrap();
+    let whole = dir.path().join("whole");
+    let r = fame(&["run", config.to_str().unwrap(), "--out", whole.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    let run = RunDir::new(&whole);
+    let listed: Vec<(String, u16, Option<u64>)> =
+        Checkpoints::new(&run).list().unwrap().iter().map(|c| (c.card.role.clone(), c.card.task_position, c.card.step)).collect();
+    let f = |k: u16, s: Option<u64>| ("fast".to_string(), k, s);
+    let m = |k: u16| ("meta".to_string(), k, None);
+    // Steps 400 and 800 of each task (warm-up included): the meta learner changes only at a task's end.
+    assert_eq!(listed, vec![f(0, Some(400)), f(0, Some(800)), f(0, None), f(1, Some(400)), f(1, Some(800)), f(1, None), m(0), m(1)]);
+    assert!(whole.join("checkpoints/fast/task=01/step=0000800/model.safetensors").exists());
+    let rows = eval_rows_with_steps(&run);
+    assert_eq!(rows.len(), 8 * 2 * 3, "8 checkpoints x 2 tasks x 3 episodes");
+    assert_eq!(rows.iter().filter(|r| r.2 == Some(400)).count(), 2 * 2 * 3);
+
+    // Through ONNX Runtime: every checkpoint exported, intermediate ones included, and evaluated as in the loop.
+    let r = fame(&["eval", whole.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    assert!(whole.join("checkpoints/fast/task=00/step=0000400/model.onnx").exists());
+    assert_eq!(eval_rows_with_steps(&run), rows, "ONNX Runtime's evaluation of every checkpoint equals the loop's");
+
+    // The curves: the fast learner's average performance at each of its 6 checkpoints, and forward transfer
+    // from its evaluation curves against a Reset run sampled alike, beside the training-curve one.
+    let reset_cfg = dir.path().join("reset.toml");
+    std::fs::write(&reset_cfg, cfg.replace("name = \"tiny\"", "name = \"tiny\"\nmethod = \"reset\"")).unwrap();
+    let reset = dir.path().join("reset");
+    let r = fame(&["run", reset_cfg.to_str().unwrap(), "--out", reset.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    let args = ["metrics", whole.to_str().unwrap(), "--reference", reset.to_str().unwrap(), "--learner", "fast", "--curves", "eval", "--format", "json"];
+    let r = fame(&args);
+    assert!(r.status.success(), "{}", text(&r));
+    let json: serde_json::Value = serde_json::from_slice(&r.stdout).unwrap();
+    let m = &json["runs"][0];
+    assert_eq!(m["forward_transfer_curves"], "eval");
+    assert_eq!(m["forward_transfer"], m["forward_transfer_eval"]);
+    assert_eq!(m["forward_transfer_eval_per_task"].as_array().unwrap().len(), 2);
+    let steps: Vec<u64> = m["performance_curve"].as_array().unwrap().iter().map(|p| p["run_step"].as_u64().unwrap()).collect();
+    assert_eq!(steps, vec![400, 800, 1000, 1400, 1800, 2000]);
+    // The curve's point at task 0's end is the mean of the fast learner's end-of-task row.
+    let p00 = |eval: u16| rows.iter().filter(|r| r.0 == "fast" && r.1 == 0 && r.2.is_none() && r.3 == eval).map(|r| r.5).sum::<f64>() / 3.0;
+    let want = (p00(0) + p00(1)) / 2.0;
+    assert!((m["performance_curve"][2]["all_tasks"].as_f64().unwrap() - want).abs() < 1e-9);
+    assert!((m["performance_curve"][2]["seen_tasks"].as_f64().unwrap() - p00(0)).abs() < 1e-9);
+
+    // Killed after task 1's first intermediate checkpoint, resumed: the same checkpoints and evaluations.
+    let stopped = dir.path().join("stopped");
+    common::run_killed_at(&config, &stopped, "checkpoints/fast/task=01/step=0000400");
+    let resumed = fame(&["run", config.to_str().unwrap(), "--out", stopped.to_str().unwrap(), "--resume"]);
+    assert!(resumed.status.success(), "{}", text(&resumed));
+    let stopped = RunDir::new(&stopped);
+    assert_eq!(eval_rows_with_steps(&stopped).len(), rows.len());
+    let (a, b) = (outcome(&run), outcome(&stopped));
+    assert!(a.steps == b.steps && a.checkpoints == b.checkpoints, "a resumed run with intermediate checkpoints differs");
+}

@@ -13,11 +13,17 @@ use crate::{PipelineError, Result};
 /// Stores parameters of a network of `spec` as the checkpoint `role`/`task=k` of `dir` (a run or a variant
 /// of the run whose manifest is given), with its card: the learner and the network from `spec`.
 pub fn save(dir: &RunDir, manifest: &Manifest, role: Learner, k: u16, spec: &NetSpec, params: &[NamedParam]) -> Result<()> {
+    save_at(dir, manifest, role, k, None, spec, params)
+}
+
+/// [`save`] of the checkpoint at the end of task k (`step` None) or of an intermediate one within it.
+pub fn save_at(dir: &RunDir, manifest: &Manifest, role: Learner, k: u16, step: Option<u64>, spec: &NetSpec, params: &[NamedParam]) -> Result<()> {
     let card = CheckpointCard {
         learner: spec.algo().into(),
         role: role.as_str().into(),
         network: serde_json::to_value(spec).expect("a network spec serialises"),
         task_position: k,
+        step,
         task_name: manifest.sequence[k as usize].name.clone(),
         sequence: manifest.sequence.iter().map(|t| t.name.clone()).collect(),
         config_hash: config_hash(&manifest.config),
@@ -44,7 +50,17 @@ pub fn card_spec(card: &CheckpointCard) -> std::result::Result<NetSpec, String> 
 
 /// The checkpoint `role`/`task=NN` of `dir`, its card read and its tensors loaded as plain parameters.
 pub(crate) fn load_params(dir: &RunDir, role: Learner, task: u16) -> Result<Option<(fame_storage::Checkpoint, Vec<NamedParam>)>> {
-    let Some(ckpt) = Checkpoints::new(dir).get(role, task)? else { return Ok(None) };
+    load_params_at(dir, role, task, None)
+}
+
+/// [`load_params`] of the checkpoint at the end of a task (`step` None) or of an intermediate one.
+pub(crate) fn load_params_at(dir: &RunDir, role: Learner, task: u16, step: Option<u64>) -> Result<Option<(fame_storage::Checkpoint, Vec<NamedParam>)>> {
+    let Some(ckpt) = Checkpoints::new(dir).get_at(role, task, step)? else { return Ok(None) };
+    Ok(Some(params_of(ckpt)?))
+}
+
+/// A stored checkpoint's tensors as plain parameters.
+pub(crate) fn params_of(ckpt: fame_storage::Checkpoint) -> Result<(fame_storage::Checkpoint, Vec<NamedParam>)> {
     let params = ckpt
         .load()?
         .into_iter()
@@ -55,7 +71,7 @@ pub(crate) fn load_params(dir: &RunDir, role: Learner, task: u16) -> Result<Opti
             Ok(NamedParam { name: t.name, shape: t.shape, data })
         })
         .collect::<Result<Vec<_>>>()?;
-    Ok(Some((ckpt, params)))
+    Ok((ckpt, params))
 }
 
 /// The parameters of a checkpoint that must exist.
@@ -66,10 +82,15 @@ pub(crate) fn require_params(dir: &RunDir, role: Learner, task: u16) -> Result<V
 /// Loads the checkpoint `role`/`task=NN` of `dir` as a policy, if it exists. A checkpoint whose card
 /// names no known network, or whose tensors do not fit it, is an error naming it.
 pub fn load_policy(dir: &RunDir, role: Learner, task: u16) -> Result<Option<Box<dyn Policy>>> {
-    let Some((ckpt, params)) = load_params(dir, role, task)? else { return Ok(None) };
+    Checkpoints::new(dir).get(role, task)?.map(policy_of).transpose()
+}
+
+/// A stored checkpoint as a policy.
+pub fn policy_of(ckpt: fame_storage::Checkpoint) -> Result<Box<dyn Policy>> {
+    let (ckpt, params) = params_of(ckpt)?;
     let bad = |detail: String| PipelineError::Invalid(format!("checkpoint {}: {detail}", ckpt.dir.display()));
     let spec = card_spec(&ckpt.card).map_err(bad)?;
-    fame_trainers::load_policy(&spec, &params).map(Some).map_err(bad)
+    fame_trainers::load_policy(&spec, &params).map_err(bad)
 }
 
 pub(crate) fn missing(dir: &RunDir, role: Learner, task: u16) -> PipelineError {

@@ -163,13 +163,17 @@ pub struct EvalRecord {
     pub episode_return: f64,
     pub length: u32,
     pub success: Option<bool>,
+    /// An intermediate checkpoint's step within its task; None for the checkpoint at the task's end.
+    pub checkpoint_step: Option<u64>,
 }
 
 impl EvalRecord {
-    /// The rows of one evaluation: checkpoint `role` after task `checkpoint_task`, on `task`, one per episode.
+    /// The rows of one evaluation: checkpoint `role` of task `checkpoint_task` (at its end, or at
+    /// `checkpoint_step`), on `task`, one per episode.
     pub(crate) fn episodes<'a>(
         role: Learner,
         checkpoint_task: u16,
+        checkpoint_step: Option<u64>,
         task: &'a TaskEntry,
         mode: EvalMode,
         seed: u64,
@@ -187,6 +191,7 @@ impl EvalRecord {
             episode_return: r.episode_return,
             length: r.length,
             success: r.success,
+            checkpoint_step,
         })
     }
 
@@ -203,6 +208,7 @@ impl EvalRecord {
             episode_return: r.episode_return,
             length: r.length,
             success: r.success,
+            checkpoint_step: r.checkpoint_step,
         }
     }
 
@@ -219,27 +225,31 @@ impl EvalRecord {
             episode_return: self.episode_return,
             length: self.length,
             success: self.success,
+            checkpoint_step: self.checkpoint_step,
         }
     }
 
-    /// The order `fame eval` writes rows in: role (as `Learner::ALL`), checkpoint task, eval task, episode.
-    pub fn key(&self) -> (usize, u16, u16, u32) {
+    /// The order `fame eval` writes rows in: role (as `Learner::ALL`), checkpoint task, checkpoint step
+    /// (the task's end last), eval task, episode.
+    pub fn key(&self) -> (usize, u16, u64, u16, u32) {
         let role = Learner::ALL.iter().position(|l| *l == self.checkpoint_role).unwrap_or(usize::MAX);
-        (role, self.checkpoint_task_position, self.eval_task_position, self.episode)
+        (role, self.checkpoint_task_position, self.checkpoint_step.unwrap_or(u64::MAX), self.eval_task_position, self.episode)
     }
 }
 
-/// A checkpoint to evaluate: its role and policy, and (MultiHead) the policy of each task index it has a
-/// head for, which plays that task instead.
+/// A checkpoint to evaluate: its role, its step (an intermediate checkpoint) and its policy, and
+/// (MultiHead, PackNet, ProgressiveNet) the policy of each task index it holds one for, which plays that
+/// task instead.
 pub(crate) struct Evaluated {
     pub role: Learner,
+    pub step: Option<u64>,
     pub policy: Box<dyn Policy>,
     pub by_task: BTreeMap<u16, Box<dyn Policy>>,
 }
 
 impl Evaluated {
     pub(crate) fn new(role: Learner, policy: Box<dyn Policy>) -> Self {
-        Evaluated { role, policy, by_task: Default::default() }
+        Evaluated { role, step: None, policy, by_task: Default::default() }
     }
 
     fn for_task(&self, task_index: u16) -> &dyn Policy {
@@ -251,7 +261,7 @@ impl Evaluated {
 const EVAL_WORKERS: usize = 2;
 
 /// Evaluates the given checkpoints of task k on every task of the sequence, writing the `evals` rows (one
-/// part for task k). Returns (role, eval task, mean return).
+/// part for task k). Returns (role, eval task, mean return) of the checkpoints at the task's end.
 pub(crate) fn evaluate_checkpoints(
     run: &RunDir,
     manifest: &Manifest,
@@ -263,8 +273,8 @@ pub(crate) fn evaluate_checkpoints(
 ) -> Result<Vec<(Learner, u16, f64)>> {
     // Every (checkpoint, task) pair is independent: two workers (this project's machines have 2 cores,
     // candle runs single-threaded), results written in a fixed order.
-    let jobs: Vec<(Learner, &dyn Policy, &TaskEntry)> =
-        learners.iter().flat_map(|l| manifest.sequence.iter().map(move |t| (l.role, l.for_task(t.task_index), t))).collect();
+    let jobs: Vec<(&Evaluated, &dyn Policy, &TaskEntry)> =
+        learners.iter().flat_map(|l| manifest.sequence.iter().map(move |t| (l, l.for_task(t.task_index), t))).collect();
     let next = std::sync::atomic::AtomicUsize::new(0);
     let results: Vec<std::sync::Mutex<Option<Result<Vec<crate::evaluate::EpisodeResult>>>>> =
         jobs.iter().map(|_| std::sync::Mutex::new(None)).collect();
@@ -281,14 +291,16 @@ pub(crate) fn evaluate_checkpoints(
     let mut writer = TableWriter::create(run.table_dir(Table::Evals), Table::Evals, spaces, WriterOptions::default())?;
     let mut out = Vec::new();
     let mode = eval_mode(e);
-    for ((role, _, task), slot) in jobs.iter().zip(results) {
+    for ((l, _, task), slot) in jobs.iter().zip(results) {
         let results = slot.into_inner().unwrap().expect("every job ran")?;
         let seed = eval_seed(run_seed, task.position);
-        for r in EvalRecord::episodes(*role, k, task, mode, seed, &results) {
+        for r in EvalRecord::episodes(l.role, k, l.step, task, mode, seed, &results) {
             writer.push(&r.row())?;
         }
-        let mean = results.iter().map(|r| r.episode_return).sum::<f64>() / results.len() as f64;
-        out.push((*role, task.position, mean));
+        if l.step.is_none() {
+            let mean = results.iter().map(|r| r.episode_return).sum::<f64>() / results.len() as f64;
+            out.push((l.role, task.position, mean));
+        }
     }
     writer.finish()?;
     Ok(out)

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 
 use fame_storage::{Checkpoint, Checkpoints, Learner, Manifest, RunDir};
 
-use crate::checkpoints::require_policy;
+use crate::checkpoints::policy_of;
 use crate::target::{remove_stale_temporaries, Target};
 use crate::{PipelineError, Result};
 
@@ -17,9 +17,10 @@ use crate::{PipelineError, Result};
 pub const MODEL_ONNX: &str = "model.onnx";
 
 /// The metadata keys [`export_checkpoint`] adds to the network's own (`fame_trainers::export::METADATA_KEYS`).
-pub const RUN_METADATA_KEYS: [&str; 7] = [
+pub const RUN_METADATA_KEYS: [&str; 8] = [
     "fame:role",
     "fame:task_position",
+    "fame:checkpoint_step",
     "fame:task_name",
     "fame:sequence",
     "fame:run_id",
@@ -48,13 +49,15 @@ pub(crate) fn card_role(ckpt: &Checkpoint) -> Result<Learner> {
 /// Writes `model.onnx` of one checkpoint of `dir` (the run or a variant; `manifest` is the run's).
 pub fn export_checkpoint(dir: &RunDir, manifest: &Manifest, ckpt: &Checkpoint) -> Result<PathBuf> {
     let role = card_role(ckpt)?;
-    let policy = require_policy(dir, role, ckpt.card.task_position)?;
+    let policy = policy_of(ckpt.clone())?;
     let metadata: Vec<(String, String)> = RUN_METADATA_KEYS
         .iter()
         .map(|k| k.to_string())
         .zip([
             ckpt.card.role.clone(),
             ckpt.card.task_position.to_string(),
+            // An intermediate checkpoint's step within its task; `end` for the one at the task's end.
+            ckpt.card.step.map_or("end".into(), |s| s.to_string()),
             ckpt.card.task_name.clone(),
             json(&ckpt.card.sequence),
             manifest.run_id.clone(),
@@ -68,7 +71,7 @@ pub fn export_checkpoint(dir: &RunDir, manifest: &Manifest, ckpt: &Checkpoint) -
     model.write(&path).map_err(|e| bad(e.to_string()))?;
     // One more model per task the method keeps a policy for (MultiHead's heads).
     if role == Learner::Fast {
-        for (task, head) in run_method(manifest)?.policies_by_task(dir, manifest, ckpt.card.task_position, policy.as_ref())? {
+        for (task, head) in run_method(manifest)?.policies_by_task(dir, manifest, ckpt.card.task_position, ckpt.card.step, policy.as_ref())? {
             let mut meta = metadata.clone();
             meta.push(("fame:head_task_index".into(), task.to_string()));
             let file = head_model_path(ckpt, task);
@@ -155,7 +158,7 @@ pub fn write_model_card(run: &RunDir, variant: Option<&str>) -> Result<PathBuf> 
             .into())
         }
     }
-    let scores = crate::metrics::eval_scores(dir, crate::metrics::Score::Return)?;
+    let scores = crate::metrics::eval_means(dir, crate::metrics::Score::Return)?;
     // The YAML header first: the Hugging Face Hub reads a model card's metadata only there.
     let mut s = format!("---\nlibrary_name: onnx\ntags:\n- reinforcement-learning\n- continual-learning\n- fame\n---\n\n{CARD_MARK}\n\n");
     s += &format!(
@@ -176,7 +179,8 @@ pub fn write_model_card(run: &RunDir, variant: Option<&str>) -> Result<PathBuf> 
         let card = &ckpt.card;
         let spec = crate::checkpoints::card_spec(card).map_err(|e| PipelineError::Invalid(format!("checkpoint {}: {e}", ckpt.dir.display())))?;
         let rel = ckpt.dir.strip_prefix(dir.checkpoints_dir()).unwrap_or(&ckpt.dir).display().to_string();
-        s += &format!("\n## `{rel}`: the {} learner after task {} (`{}`)\n\n", card.role, card.task_position, card.task_name);
+        let when = card.step.map_or("after task".to_string(), |s| format!("{s} steps into task"));
+        s += &format!("\n## `{rel}`: the {} learner {when} {} (`{}`)\n\n", card.role, card.task_position, card.task_name);
         s += &format!("- network: `{}`\n", card.network);
         let files: Vec<String> = std::fs::read_dir(&ckpt.dir)
             .into_iter()
@@ -200,7 +204,7 @@ pub fn write_model_card(run: &RunDir, variant: Option<&str>) -> Result<PathBuf> 
         let row: Vec<String> = manifest
             .sequence
             .iter()
-            .map(|t| scores.get(&(card.role.clone(), card.task_position, t.position)).map_or("-".into(), |v| format!("{v:.2}")))
+            .map(|t| scores.get(&(card.role.clone(), card.task_position, card.step, t.position)).map_or("-".into(), |v| format!("{v:.2}")))
             .collect();
         s += &format!("- mean evaluation return on tasks 0..{}: {}\n", manifest.sequence.len(), row.join(", "));
     }

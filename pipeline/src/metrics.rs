@@ -20,7 +20,9 @@
 use std::collections::BTreeMap;
 
 use fame_evaluators::aggregate::{aggregate_ci, mean_se, BootstrapOptions, MeanSe, ScoreMatrix, Statistic};
-use fame_evaluators::metrics::{average_performance, forgetting, forward_transfer, ForgettingOptions, FtOptions, PerfMatrix, Sequence, TaskSlot};
+use fame_evaluators::metrics::{
+    average_performance, forgetting, forward_transfer, forward_transfer_window, ForgettingOptions, FtOptions, PerfMatrix, Sequence, TaskSlot,
+};
 use fame_storage::{BatchRows, EpisodeRow, Learner as Role, Manifest, Phase, RunDir, Table};
 use serde::Serialize;
 
@@ -55,17 +57,26 @@ impl Score {
     }
 }
 
-/// Mean scores `(role, checkpoint task, eval task) -> mean` from the `evals` table. An episode without a
-/// success value makes `Score::Success` an error naming the run.
+/// Mean scores `(role, checkpoint task, eval task) -> mean` of the checkpoints at the tasks' ends.
 pub(crate) fn eval_scores(run: &RunDir, score: Score) -> Result<BTreeMap<(String, u16, u16), f64>> {
-    let mut sums: BTreeMap<(String, u16, u16), (f64, u32)> = BTreeMap::new();
+    Ok(eval_means(run, score)?.into_iter().filter(|((_, _, step, _), _)| step.is_none()).map(|((r, k, _, i), v)| ((r, k, i), v)).collect())
+}
+
+/// A checkpoint's evaluations: (role, checkpoint task, checkpoint step (None: at the task's end), eval task).
+pub(crate) type EvalKey = (String, u16, Option<u64>, u16);
+
+/// Mean scores of every checkpoint, the intermediate ones too, from the `evals` table. An episode without
+/// a success value makes `Score::Success` an error naming the run.
+pub(crate) fn eval_means(run: &RunDir, score: Score) -> Result<BTreeMap<EvalKey, f64>> {
+    let mut sums: BTreeMap<EvalKey, (f64, u32)> = BTreeMap::new();
     let mut missing = false;
     for_each_batch(run, Table::Evals, None, |rows: &BatchRows<'_>| {
         for r in rows.iter::<fame_storage::EvalRow>() {
             let r = r?;
             match score.of(r.episode_return, r.success) {
                 Some(v) => {
-                    let e = sums.entry((r.checkpoint_role.as_str().to_string(), r.checkpoint_task_position, r.eval_task_position)).or_default();
+                    let key = (r.checkpoint_role.as_str().to_string(), r.checkpoint_task_position, r.checkpoint_step, r.eval_task_position);
+                    let e = sums.entry(key).or_default();
                     e.0 += v;
                     e.1 += 1;
                 }
@@ -102,10 +113,20 @@ pub struct RunMetrics {
     pub performance: Vec<f64>,
     pub forgetting: f64,
     pub forgetting_per_task: Vec<f64>,
+    /// The headline forward transfer: from the curves `forward_transfer_curves` names.
     pub forward_transfer: Option<f64>,
     pub forward_transfer_per_task: Vec<Option<f64>>,
+    pub forward_transfer_curves: Curves,
+    /// Forward transfer from the training episodes' curves, and from the fast learner's evaluation curves
+    /// (intermediate checkpoints, `eval.checkpoint_every`; None without them), whichever is the headline.
+    pub forward_transfer_training: Option<f64>,
+    pub forward_transfer_eval: Option<f64>,
+    pub forward_transfer_eval_per_task: Vec<Option<f64>>,
     /// `p[j][i]`: mean evaluation return on task i of the learner after task j.
     pub matrix: Vec<Vec<Option<f64>>>,
+    /// The learner's average performance at each of its checkpoints, over all tasks and over the tasks
+    /// met so far (the paper's curves of average performance after each task).
+    pub performance_curve: Vec<CurvePoint>,
 }
 
 fn game_of(id: &str) -> String {
@@ -181,12 +202,121 @@ pub struct MetricsOptions {
     pub ft: FtOptions,
     pub score: Score,
     pub learner: Option<Role>,
+    /// The curves the headline forward transfer comes from (both are reported).
+    pub curves: Curves,
 }
 
 impl Default for MetricsOptions {
     fn default() -> Self {
-        MetricsOptions { ft: FtOptions::paper(), score: Score::Return, learner: None }
+        MetricsOptions { ft: FtOptions::paper(), score: Score::Return, learner: None, curves: Curves::Training }
     }
+}
+
+/// The curves forward transfer is computed from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Curves {
+    /// The training episodes' scores in `CURVE_BINS` windows of each task (exploring, BC-shaped).
+    #[default]
+    Training,
+    /// The fast learner's evaluations `p_i(t)` at its checkpoints within task i (`eval.checkpoint_every`)
+    /// and at its end, as Continual World computes it.
+    Eval,
+}
+
+impl Curves {
+    pub fn parse(name: &str) -> Result<Curves> {
+        match name {
+            "training" => Ok(Curves::Training),
+            "eval" => Ok(Curves::Eval),
+            other => Err(PipelineError::Config(format!("curves `{other}`: use training or eval"))),
+        }
+    }
+}
+
+/// One point of a run's evaluation curves: a checkpoint of the learner and the mean of its evaluations,
+/// the paper's average performance `P(t)` at the time it was taken.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct CurvePoint {
+    pub task_position: u16,
+    /// Steps into the task: an intermediate checkpoint's step, or the task's budget at its end.
+    pub task_step: u64,
+    /// Steps into the run: the earlier tasks' budgets plus `task_step`.
+    pub run_step: u64,
+    /// Mean of `p_i(t)` over every task of the sequence (the paper's "average performance after each task").
+    pub all_tasks: f64,
+    /// Mean of `p_i(t)` over the tasks met so far, positions `0..=task_position` ("over past tasks").
+    pub seen_tasks: f64,
+}
+
+/// The checkpoints of `role` in the run's order, each with its scores on every task: (task position,
+/// task step, scores by eval position). A checkpoint not evaluated on every task is left out.
+fn checkpoint_rows(means: &BTreeMap<EvalKey, f64>, manifest: &Manifest, role: &str) -> Vec<(u16, u64, Vec<f64>)> {
+    let k = manifest.sequence.len();
+    let mut at: BTreeMap<(u16, u64), Vec<Option<f64>>> = BTreeMap::new();
+    for ((r, task, step, eval), v) in means {
+        let (Some(entry), true) = (manifest.sequence.get(*task as usize), r == role) else { continue };
+        let slot = at.entry((*task, step.unwrap_or(entry.steps))).or_insert_with(|| vec![None; k]);
+        if let Some(s) = slot.get_mut(*eval as usize) {
+            *s = Some(*v);
+        }
+    }
+    at.into_iter().filter_map(|((task, step), scores)| Some((task, step, scores.into_iter().collect::<Option<Vec<f64>>>()?))).collect()
+}
+
+/// The average-performance curves of `role`: one point per checkpoint (intermediate ones included).
+pub(crate) fn performance_curve(means: &BTreeMap<EvalKey, f64>, manifest: &Manifest, role: &str) -> Vec<CurvePoint> {
+    let starts: Vec<u64> = manifest.sequence.iter().scan(0u64, |s, t| { let here = *s; *s += t.steps; Some(here) }).collect();
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    checkpoint_rows(means, manifest, role)
+        .into_iter()
+        .map(|(task, step, scores)| CurvePoint {
+            task_position: task,
+            task_step: step,
+            run_step: starts[task as usize] + step,
+            all_tasks: mean(&scores),
+            seen_tasks: mean(&scores[..=task as usize]),
+        })
+        .collect()
+}
+
+/// The evaluation curve of the fast learner on task i within task i: (task step, `p_i`) at each of its
+/// checkpoints there, the one at the task's end last. One point only when the run stored no
+/// intermediate checkpoints.
+fn own_task_curves(means: &BTreeMap<EvalKey, f64>, manifest: &Manifest) -> Vec<Vec<(u64, f64)>> {
+    let mut curves = vec![Vec::new(); manifest.sequence.len()];
+    for (task, step, scores) in checkpoint_rows(means, manifest, Role::Fast.as_str()) {
+        curves[task as usize].push((step, scores[task as usize]));
+    }
+    curves
+}
+
+/// Forward transfer per task from the evaluation curves of the run and of its reference, which must have
+/// taken their checkpoints at the same steps. None for a task whose curve has fewer than two points (no
+/// intermediate checkpoints) or where FT is undefined.
+fn eval_curve_ft(mine: &[Vec<(u64, f64)>], theirs: &[Vec<(u64, f64)>], run: &RunDir, reference: &RunDir, ft: FtOptions) -> Result<Vec<Option<f64>>> {
+    mine.iter()
+        .zip(theirs)
+        .enumerate()
+        .map(|(i, (a, b))| {
+            if a.len() < 2 && b.len() < 2 {
+                return Ok(None);
+            }
+            let steps = |c: &[(u64, f64)]| c.iter().map(|p| p.0).collect::<Vec<_>>();
+            if steps(a) != steps(b) {
+                return Err(PipelineError::Invalid(format!(
+                    "task {i}: {} has checkpoints at steps {:?} and the reference {} at {:?}: evaluation-curve forward transfer \
+                     compares curves sampled alike (the same eval.checkpoint_every)",
+                    run.root().display(),
+                    steps(a),
+                    reference.root().display(),
+                    steps(b)
+                )));
+            }
+            let values = |c: &[(u64, f64)]| c.iter().map(|p| p.1).collect::<Vec<_>>();
+            Ok(forward_transfer_window(&values(a), &values(b), ft).ok())
+        })
+        .collect()
 }
 
 /// The learner of a name (`fast`, `meta`), for `fame metrics --learner`.
@@ -218,13 +348,15 @@ pub fn has_learner(run: &RunDir, variant: Option<&str>, role: Role) -> Result<bo
 
 /// [`run_metrics`] with a chosen forward-transfer definition, score (return or success rate) and learner.
 pub fn run_metrics_with(run: &RunDir, variant: Option<&str>, reference: Option<&RunDir>, opts: &MetricsOptions) -> Result<RunMetrics> {
-    let MetricsOptions { ft, score, learner } = *opts;
+    let MetricsOptions { ft, score, learner, curves } = *opts;
     let manifest = Manifest::load(run)?;
     let dir = match variant {
         Some(v) => fame_storage::guard::existing_variant(run, v)?,
         None => run.clone(),
     };
-    let means = eval_scores(&dir, score)?;
+    let all_means = eval_means(&dir, score)?;
+    let means: BTreeMap<(String, u16, u16), f64> =
+        all_means.iter().filter(|((_, _, step, _), _)| step.is_none()).map(|((r, k, _, i), v)| ((r.clone(), *k, *i), *v)).collect();
     let learner = match learner {
         Some(role) if !means.keys().any(|k| k.0 == role.as_str()) => {
             return Err(PipelineError::Invalid(format!("{}: no evaluations of a {role} learner", dir.root().display())))
@@ -245,6 +377,7 @@ pub fn run_metrics_with(run: &RunDir, variant: Option<&str>, reference: Option<&
     let ap = average_performance(&seq, &p).map_err(incomplete)?;
     let f = forgetting(&seq, &p, &ForgettingOptions::default()).map_err(incomplete)?;
     let mut ft_per_task = vec![None; k];
+    let mut ft_eval_per_task = vec![None; k];
     if let Some(reference) = reference {
         let ref_manifest = Manifest::load(reference)?;
         let same = ref_manifest.sequence.iter().map(|t| (&t.name, t.steps)).eq(manifest.sequence.iter().map(|t| (&t.name, t.steps)));
@@ -261,8 +394,21 @@ pub fn run_metrics_with(run: &RunDir, variant: Option<&str>, reference: Option<&
             let one = Sequence::new(vec![seq.slots()[i].clone()]).expect("one slot");
             ft_per_task[i] = forward_transfer(&one, &mine[i..=i], &theirs[i..=i], ft).ok().map(|b| b.overall);
         }
+        let theirs_eval = own_task_curves(&eval_means(reference, score)?, &ref_manifest);
+        ft_eval_per_task = eval_curve_ft(&own_task_curves(&all_means, &manifest), &theirs_eval, run, reference, ft)?;
     }
-    let defined: Vec<f64> = ft_per_task.iter().flatten().copied().collect();
+    let mean_defined = |per_task: &[Option<f64>]| {
+        let defined: Vec<f64> = per_task.iter().flatten().copied().collect();
+        (!defined.is_empty()).then(|| defined.iter().sum::<f64>() / defined.len() as f64)
+    };
+    let (ft_training, ft_eval) = (mean_defined(&ft_per_task), mean_defined(&ft_eval_per_task));
+    if curves == Curves::Eval && reference.is_some() && ft_eval_per_task.iter().all(Option::is_none) {
+        return Err(PipelineError::Invalid(format!(
+            "{}: no evaluation-curve forward transfer: the run and its reference need intermediate checkpoints (eval.checkpoint_every) \
+             with a defined FT on some task",
+            dir.root().display()
+        )));
+    }
     Ok(RunMetrics {
         run: dir.root().display().to_string(),
         method: match variant {
@@ -277,9 +423,14 @@ pub fn run_metrics_with(run: &RunDir, variant: Option<&str>, reference: Option<&
         performance: ap.units.iter().map(|u| u.value).collect(),
         forgetting: f.overall,
         forgetting_per_task: f.units.iter().map(|u| u.value).collect(),
-        forward_transfer: (!defined.is_empty()).then(|| defined.iter().sum::<f64>() / defined.len() as f64),
-        forward_transfer_per_task: ft_per_task,
+        forward_transfer: if curves == Curves::Eval { ft_eval } else { ft_training },
+        forward_transfer_per_task: if curves == Curves::Eval { ft_eval_per_task.clone() } else { ft_per_task },
+        forward_transfer_curves: curves,
+        forward_transfer_training: ft_training,
+        forward_transfer_eval: ft_eval,
+        forward_transfer_eval_per_task: ft_eval_per_task,
         matrix,
+        performance_curve: performance_curve(&all_means, &manifest, learner),
     })
 }
 

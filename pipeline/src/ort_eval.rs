@@ -119,6 +119,8 @@ pub fn read_evals(dir: &RunDir) -> Result<Vec<EvalRecord>> {
 pub struct CheckpointEval {
     pub role: Learner,
     pub task_position: u16,
+    /// An intermediate checkpoint's step within its task; None at the task's end.
+    pub step: Option<u64>,
     pub model: PathBuf,
     /// Mean return on every task of the sequence: (eval task position, mean).
     pub means: Vec<(u16, f64)>,
@@ -146,13 +148,13 @@ pub struct EvalReport {
 impl EvalReport {
     /// The per-checkpoint table of mean returns (one column per eval task).
     pub fn table(&self, manifest_tasks: &[(u16, String)]) -> String {
-        let mut s = format!("{:<6} {:>5}", "role", "after");
+        let mut s = format!("{:<6} {:>5} {:>9}", "role", "task", "step");
         for (p, _) in manifest_tasks {
             s += &format!(" {:>9}", format!("task {p}"));
         }
         s += &format!(" {:>9} {:>8}\n", "mean", "seconds");
         for c in &self.checkpoints {
-            s += &format!("{:<6} {:>5}", c.role.as_str(), c.task_position);
+            s += &format!("{:<6} {:>5} {:>9}", c.role.as_str(), c.task_position, c.step.map_or("end".into(), |s| s.to_string()));
             for (p, _) in manifest_tasks {
                 match c.means.iter().find(|(t, _)| t == p) {
                     Some((_, m)) => s += &format!(" {m:>9.3}"),
@@ -201,10 +203,11 @@ fn eval_checkpoint(
             None => &mut policy,
         };
         let results = evaluate(&task.name, player, episodes, e, seed)?;
-        rows.extend(EvalRecord::episodes(role, ckpt.card.task_position, task, mode, seed, &results));
+        rows.extend(EvalRecord::episodes(role, ckpt.card.task_position, ckpt.card.step, task, mode, seed, &results));
         means.push((task.position, results.iter().map(|r| r.episode_return).sum::<f64>() / results.len().max(1) as f64));
     }
-    let report = CheckpointEval { role, task_position: ckpt.card.task_position, model: path, means, seconds: timer.elapsed().as_secs_f64() };
+    let report =
+        CheckpointEval { role, task_position: ckpt.card.task_position, step: ckpt.card.step, model: path, means, seconds: timer.elapsed().as_secs_f64() };
     Ok((report, rows))
 }
 

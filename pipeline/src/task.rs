@@ -25,12 +25,12 @@ use std::time::{Duration, Instant};
 
 use fame_envs::{ActionBatch, Env, ObsBuf, ObsRef};
 use fame_storage::Learner as Role;
-use fame_storage::{EpisodeRow, Manifest, Phase, RunDir, Spaces, StepRow, Table, TableWriter, TaskEntry, Value, WriterOptions};
+use fame_storage::{Checkpoints, EpisodeRow, Manifest, Phase, RunDir, Spaces, StepRow, Table, TableWriter, TaskEntry, Value, WriterOptions};
 use fame_trainers::rng::Rng;
 use fame_trainers::warmup::Decision;
 use fame_trainers::{Learner, LearnerSettings, Policy, Transitions};
 
-use crate::checkpoints::{require_params, require_policy, save};
+use crate::checkpoints::{policy_of, require_params, require_policy, save_at};
 use crate::config::RunConfig;
 use crate::evaluate::{evaluate_checkpoints, reset_seed, sample_rows, Evaluated};
 use crate::integrate::IntegrationRecord;
@@ -67,10 +67,11 @@ pub(crate) trait ContinualMethod: Sync {
     /// decision when the method plays one.
     fn start_task(&self, task: &mut TaskRun<'_>) -> Result<Option<Decision>>;
 
-    /// Stores the trained learner as the fast checkpoint of the task.
-    fn save(&self, ctx: &TaskContext<'_>, learner: &dyn Learner) -> Result<()> {
+    /// Stores the learner as the fast checkpoint of the task: at its end (`step` None), or an
+    /// intermediate one after `step` of its steps (`eval.checkpoint_every`).
+    fn save(&self, ctx: &TaskContext<'_>, learner: &dyn Learner, step: Option<u64>) -> Result<()> {
         let (spec, params) = learner.checkpoint().map_err(PipelineError::Learner)?;
-        save(ctx.run, ctx.manifest, Role::Fast, ctx.k, &spec, &params)
+        save_at(ctx.run, ctx.manifest, Role::Fast, ctx.k, step, &spec, &params)
     }
 
     /// After the fast checkpoint is stored (FAME: curation and integration of the meta learner).
@@ -83,9 +84,10 @@ pub(crate) trait ContinualMethod: Sync {
         false
     }
 
-    /// The policy of fast checkpoint k for each task index it holds one for (MultiHead's heads, PackNet's
-    /// tasks), which plays that task instead of `policy`; exported as `model-task=NN.onnx`.
-    fn policies_by_task(&self, _dir: &RunDir, _manifest: &Manifest, _k: u16, _policy: &dyn Policy) -> Result<BTreeMap<u16, Box<dyn Policy>>> {
+    /// The policy of fast checkpoint k (at its end, or the intermediate one at `step`) for each task index
+    /// it holds one for (MultiHead's heads, PackNet's tasks, ProgressiveNet's columns), which plays that
+    /// task instead of `policy`; exported as `model-task=NN.onnx`.
+    fn policies_by_task(&self, _dir: &RunDir, _manifest: &Manifest, _k: u16, _step: Option<u64>, _policy: &dyn Policy) -> Result<BTreeMap<u16, Box<dyn Policy>>> {
         Ok(BTreeMap::new())
     }
 
@@ -141,18 +143,25 @@ pub(crate) fn run_task(ctx: &TaskContext<'_>, progress: &mut Progress) -> Result
     let label = task.label.clone();
     let decision = if ctx.k > 0 { ctx.method.start_task(&mut task)? } else { None };
     let (detail, learner) = task.train(progress)?;
-    ctx.method.save(ctx, learner.as_ref())?;
+    ctx.method.save(ctx, learner.as_ref(), None)?;
     let integration = ctx.method.end_task(ctx)?;
 
     let mut roles = vec![Role::Fast];
     if ctx.method.has_meta() {
         roles.push(Role::Meta);
     }
+    // The task's checkpoints of those roles: its intermediate ones, then those at its end.
     let mut learners = Vec::new();
-    for role in roles {
-        let policy = require_policy(ctx.run, role, ctx.k)?;
-        let by_task = if role == Role::Fast { ctx.method.policies_by_task(ctx.run, ctx.manifest, ctx.k, policy.as_ref())? } else { Default::default() };
-        learners.push(Evaluated { role, policy, by_task });
+    for ckpt in Checkpoints::new(ctx.run).list()? {
+        let Some(role) = Role::parse(&ckpt.card.role).filter(|r| roles.contains(r)) else { continue };
+        if ckpt.card.task_position != ctx.k {
+            continue;
+        }
+        let step = ckpt.card.step;
+        let policy = policy_of(ckpt)?;
+        let by_task =
+            if role == Role::Fast { ctx.method.policies_by_task(ctx.run, ctx.manifest, ctx.k, step, policy.as_ref())? } else { Default::default() };
+        learners.push(Evaluated { role, step, policy, by_task });
     }
     let scores = evaluate_checkpoints(ctx.run, ctx.manifest, ctx.spaces, ctx.k, &learners, &ctx.cfg.eval, ctx.cfg.seed)?;
     let own = |role: Role| scores.iter().find(|s| s.0 == role && s.1 == ctx.k).map(|s| s.2);
@@ -265,6 +274,19 @@ impl<'a> TaskRun<'a> {
         Ok(self.rec.returns.split_off(before))
     }
 
+    /// Stores the intermediate checkpoints due (`eval.checkpoint_every`): one for each multiple of it below the
+    /// task's budget that the task's steps have reached, named by that multiple, so that runs with and
+    /// without a warm-up (or with any number of environments) take them at the same steps. `next` is the
+    /// next multiple due; the checkpoint at the task's end is stored after the training.
+    fn checkpoints_due(&self, next: &mut u64) -> Result<()> {
+        let Some(every) = self.ctx.cfg.eval.checkpoint_every else { return Ok(()) };
+        while *next <= self.rec.task_step && *next < self.ctx.entry().steps {
+            self.ctx.method.save(self.ctx, self.learner.as_ref(), Some(*next))?;
+            *next += every;
+        }
+        Ok(())
+    }
+
     /// Trains for the rest of the task's budget; returns the detail of the task's closing line and the
     /// trained learner.
     fn train(mut self, progress: &mut Progress) -> Result<(String, Box<dyn Learner>)> {
@@ -275,6 +297,9 @@ impl<'a> TaskRun<'a> {
         let vector_steps = train_steps / n as u64;
         let run_total: u64 = ctx.manifest.sequence.iter().map(|t| t.steps).sum();
         let before = self.rec.returns.len();
+        // The multiples of `checkpoint_every` a warm-up passed are taken as training starts: the learner it chose.
+        let mut next_checkpoint = ctx.cfg.eval.checkpoint_every.unwrap_or(u64::MAX);
+        self.checkpoints_due(&mut next_checkpoint)?;
         self.rec.begin(&mut self.envs, reset_seed(ctx.seed()))?;
         progress.restart();
         let timer = Instant::now();
@@ -284,6 +309,7 @@ impl<'a> TaskRun<'a> {
             self.rec.step(&mut self.envs, &actions, Phase::Train, Role::Fast, None, t + 1 == vector_steps)?;
             let step = self.rec.transitions(&actions);
             self.learner.observe(&step, self.rec.obs.as_ref(), &self.rec.starts).map_err(PipelineError::Learner)?;
+            self.checkpoints_due(&mut next_checkpoint)?;
             let done = (t + 1) * n as u64;
             let (rec, learner, label) = (&self.rec, &self.learner, &self.label);
             progress.update(rec.base + rec.task_step, run_total, |secs| {

@@ -44,6 +44,7 @@ fn planted(dir: &std::path::Path, method: &str, seed: u64, p: &[[f64; 3]; 3], cu
                         episode_return: r,
                         length: 10,
                         success: Some(r >= 4.0),
+                        checkpoint_step: None,
                     })
                     .unwrap();
             }
@@ -194,7 +195,7 @@ fn success_rate_metrics_by_hand() {
     let dir = tempfile::tempdir().unwrap();
     let fame = planted(&dir.path().join("fame"), "fame", 0, &P, [3.0, 2.0, 4.0]);
     let reset = planted(&dir.path().join("reset"), "reset", 0, &[[1.0; 3]; 3], [2.0, 2.0, 1.0]);
-    let opts = MetricsOptions { ft: ft_options("paper").unwrap(), score: Score::Success, learner: None };
+    let opts = MetricsOptions { ft: ft_options("paper").unwrap(), score: Score::Success, learner: None, ..Default::default() };
     let m = run_metrics_with(&fame, None, Some(&reset), &opts).unwrap();
     // Last row [5, 2, 5]: episodes (4, 6), (1, 3), (4, 6) succeed at >= 4: rates 1, 0, 1.
     assert_eq!(m.performance, vec![1.0, 0.0, 1.0]);
@@ -209,4 +210,77 @@ fn success_rate_metrics_by_hand() {
     // Returns stay the default.
     assert_eq!(run_metrics(&fame, None, None).unwrap().performance, vec![5.0, 2.0, 5.0]);
     assert!(Score::parse("rate").unwrap_err().to_string().contains("return or success"));
+}
+
+/// Adds the fast learner's evaluations at an intermediate checkpoint (step 50 of each task's 100) and at
+/// each task's end: on its own task `curves[j] = [p at 50, p at the end]`, 0 on the others.
+fn plant_fast_curves(run: &RunDir, curves: [[f64; 2]; 3]) {
+    let mut evals = TableWriter::create(run.table_dir(Table::Evals), Table::Evals, &spaces(), WriterOptions::default()).unwrap();
+    for (j, curve) in curves.iter().enumerate() {
+        for (step, own) in [(Some(50), curve[0]), (None, curve[1])] {
+            for (i, task) in TASKS.iter().enumerate() {
+                let v = if i == j { own } else { 0.0 };
+                for (e, r) in [v - 1.0, v + 1.0].into_iter().enumerate() {
+                    let row = EvalRow {
+                        checkpoint_role: Learner::Fast,
+                        checkpoint_task_position: j as u16,
+                        eval_task_position: i as u16,
+                        eval_task_index: (i % 2) as u16,
+                        eval_task_name: task,
+                        episode: e as u32,
+                        mode: EvalMode::Greedy,
+                        seed: 0,
+                        episode_return: r,
+                        length: 10,
+                        success: Some(r >= 4.0),
+                        checkpoint_step: step,
+                    };
+                    evals.push(&row).unwrap();
+                }
+            }
+        }
+    }
+    evals.finish().unwrap();
+}
+
+#[test]
+fn evaluation_curve_forward_transfer_and_performance_curves_by_hand() {
+    let dir = tempfile::tempdir().unwrap();
+    let fame = planted(&dir.path().join("fame"), "fame", 0, &P, [3.0, 2.0, 4.0]);
+    let reset = planted(&dir.path().join("reset"), "fame", 0, &[[1.0; 3]; 3], [2.0, 2.0, 1.0]);
+    plant_fast_curves(&fame, [[2.0, 4.0], [0.0, 6.0], [5.0, 5.0]]);
+    plant_fast_curves(&reset, [[1.0, 2.0], [3.0, 3.0], [5.0, 5.0]]);
+    let eval = MetricsOptions { curves: fame_pipeline::metrics::Curves::Eval, ..Default::default() };
+    let m = run_metrics_with(&fame, None, Some(&reset), &eval).unwrap();
+    // Best-value normalisation and (AUC - AUC_b) / (1 - AUC_b) over the points at steps 50 and 100:
+    // task 0: [2, 4] vs [1, 2], best 4: a = 0.75, b = 0.375, FT = 0.375 / 0.625 = 0.6;
+    // task 1: [0, 6] vs [3, 3], best 6: a = b = 0.5, FT = 0;
+    // task 2: [5, 5] vs [5, 5]: b = 1, undefined.
+    let ft = m.forward_transfer_eval_per_task.clone();
+    assert!((ft[0].unwrap() - 0.6).abs() < 1e-12 && ft[1] == Some(0.0) && ft[2].is_none(), "{ft:?}");
+    assert!((m.forward_transfer_eval.unwrap() - 0.3).abs() < 1e-12);
+    assert_eq!((m.forward_transfer, m.forward_transfer_per_task.clone()), (m.forward_transfer_eval, ft));
+    // The training-curve FT is still there, named (as in the test above: 1 on tasks 0 and 2).
+    assert!((m.forward_transfer_training.unwrap() - 1.0).abs() < 1e-9);
+    let json = serde_json::to_value(&m).unwrap();
+    assert_eq!(json["forward_transfer_curves"], "eval");
+    // The intermediate checkpoints leave the end-of-task numbers alone: the meta learner's matrix P.
+    assert_eq!(m.performance, vec![5.0, 2.0, 5.0]);
+    // The meta learner's curve has a point per task end: P(t) over all tasks and over those met so far.
+    let points: Vec<(u16, u64, u64, f64, f64)> =
+        m.performance_curve.iter().map(|p| (p.task_position, p.task_step, p.run_step, p.all_tasks, p.seen_tasks)).collect();
+    assert_eq!(points, vec![(0, 100, 100, 8.0 / 3.0, 4.0), (1, 100, 200, 4.0, 4.5), (2, 100, 300, 4.0, 4.0)]);
+    // The fast learner's has the intermediate points too.
+    let fast = run_metrics_with(&fame, None, None, &MetricsOptions { learner: Some(Learner::Fast), ..Default::default() }).unwrap();
+    let steps: Vec<u64> = fast.performance_curve.iter().map(|p| p.run_step).collect();
+    assert_eq!(steps, vec![50, 100, 150, 200, 250, 300]);
+    assert!((fast.performance_curve[2].seen_tasks - 0.0).abs() < 1e-12 && (fast.performance_curve[3].seen_tasks - 3.0).abs() < 1e-12);
+    // A reference whose checkpoints lie elsewhere cannot be compared: an error naming both.
+    let other = planted(&dir.path().join("other"), "reset", 0, &[[1.0; 3]; 3], [2.0, 2.0, 1.0]);
+    let e = run_metrics_with(&fame, None, Some(&other), &eval).unwrap_err().to_string();
+    assert!(e.contains("same eval.checkpoint_every") && e.contains("other"), "{e}");
+    // Without intermediate checkpoints on either side, `--curves eval` says what is missing.
+    let plain = planted(&dir.path().join("plain"), "fame", 0, &P, [3.0, 2.0, 4.0]);
+    let e = run_metrics_with(&plain, None, Some(&other), &eval).unwrap_err().to_string();
+    assert!(e.contains("eval.checkpoint_every"), "{e}");
 }

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import fame
-from conftest import find_binary
+from conftest import TINY_MINATAR, find_binary
 
 pl = pytest.importorskip("polars")
 
@@ -147,3 +147,19 @@ def test_metrics_through_the_binary(continual_run, run_dir):
     assert m["frame"].height == 1 and "average_performance" in m["frame"].columns
     with pytest.raises(RuntimeError, match="performance matrix"):
         fame.metrics(run_dir, binary=find_binary())  # a rollout has no evaluations
+
+
+def test_evals_keep_intermediate_checkpoints_apart(make_run, tmp_path):
+    """With ``eval.checkpoint_every``, ``evals()`` is still one row set per end-of-task checkpoint; the
+    intermediate checkpoints' rows come with ``intermediate=True``, marked by ``checkpoint_step``."""
+    config = TINY_MINATAR.replace("episode_cap = 60", "episode_cap = 60\ncheckpoint_every = 500")
+    run = fame.open_run(make_run(config, tmp_path))
+    ends = run.evals().collect()
+    every = run.evals(intermediate=True).collect()
+    # 2 tasks x (fast + meta) at the ends x 2 eval tasks x 3 episodes; fast at steps 500 and 1000 of each task too.
+    assert ends.height == 2 * 2 * 2 * 3 and ends["checkpoint_step"].null_count() == ends.height
+    steps = every.filter(pl.col("checkpoint_step").is_not_null())
+    assert steps.height == 2 * 2 * 2 * 3
+    assert sorted(steps["checkpoint_step"].unique().to_list()) == [500, 1000]
+    assert set(steps["checkpoint_role"].to_list()) == {"fast"}
+    assert (tmp_path / "run/checkpoints/fast/task=01/step=0000500/model.safetensors").is_file()

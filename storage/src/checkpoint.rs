@@ -1,6 +1,7 @@
 //! The checkpoint store: `checkpoints/<role>/task=NN/` holds `model.safetensors` (the weights, with the card
-//! also in its metadata so a lone file describes itself) and `card.json`. A checkpoint directory is written
-//! under a temporary name and renamed when complete.
+//! also in its metadata so a lone file describes itself) and `card.json`; an intermediate checkpoint taken
+//! within the task (`eval.checkpoint_every`) lies in `task=NN/step=SSSSSSS/` the same way. A checkpoint
+//! directory is written under a temporary name and renamed when complete.
 
 use std::collections::HashMap;
 use std::fs;
@@ -11,7 +12,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::atomic;
 use crate::error::{IoContext, Result, StorageError};
-use crate::layout::{is_temporary, partition_value, temporary_name, RunDir};
+use crate::layout::{is_temporary, partition_value, RunDir};
 use crate::rows::Learner;
 
 pub const WEIGHTS: &str = "model.safetensors";
@@ -27,8 +28,12 @@ pub struct CheckpointCard {
     pub role: String,
     /// The network's specification (layers, sizes), as the trainer describes it.
     pub network: serde_json::Value,
-    /// Taken at the end of this task position.
+    /// Taken in this task position: at its end, or after `step` of its steps.
     pub task_position: u16,
+    /// An intermediate checkpoint: the task's steps (warm-up included) taken when it was stored. Absent
+    /// for the checkpoint at the task's end.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub step: Option<u64>,
     pub task_name: String,
     /// The run's sequence of environment ids.
     pub sequence: Vec<String>,
@@ -129,25 +134,34 @@ impl Checkpoints {
         Checkpoints { root: run.checkpoints_dir() }
     }
 
+    /// The directory of the checkpoint at the end of a task position.
     pub fn dir(&self, role: Learner, task_position: u16) -> PathBuf {
         self.root.join(role.as_str()).join(format!("task={task_position:02}"))
     }
 
-    /// Stores a checkpoint, replacing one of the same role and task only once the new one is complete.
+    /// The directory of a checkpoint: at the task's end (`step` None) or an intermediate one.
+    pub fn dir_at(&self, role: Learner, task_position: u16, step: Option<u64>) -> PathBuf {
+        let dir = self.dir(role, task_position);
+        match step {
+            Some(s) => dir.join(format!("step={s:07}")),
+            None => dir,
+        }
+    }
+
+    /// Stores a checkpoint, replacing one of the same role, task and step only once the new one is
+    /// complete. The intermediate checkpoints inside a task's directory stay through the replacement of
+    /// the task's own: the new directory holds hard links to their files before it takes the old one's
+    /// place, so a reader (or a kill) sees the old directory or the new one, both with them.
     pub fn save(&self, card: &CheckpointCard, tensors: &[Tensor]) -> Result<Checkpoint> {
         let role = Learner::parse(&card.role).ok_or_else(|| StorageError::Checkpoint {
             path: self.root.clone(),
             detail: format!("role `{}` is not one of fast, meta, fresh, random", card.role),
         })?;
-        let dir = self.dir(role, card.task_position);
+        let dir = self.dir_at(role, card.task_position, card.step);
         let parent = dir.parent().expect("has a role directory");
         fs::create_dir_all(parent).at(parent)?;
-        let name = dir.file_name().unwrap().to_string_lossy().into_owned();
-        let tmp = parent.join(temporary_name(&name));
-        if tmp.exists() {
-            fs::remove_dir_all(&tmp).at(&tmp)?;
-        }
-        fs::create_dir(&tmp).at(&tmp)?;
+        // What an interrupted save left is put right first (a parked old directory back in place).
+        let tmp = atomic::fresh_staging(&dir)?;
 
         let card_json = serde_json::to_string_pretty(card).expect("a card serialises");
         let views = tensors
@@ -162,28 +176,30 @@ impl Checkpoints {
             .map_err(|e| StorageError::Checkpoint { path: tmp.join(WEIGHTS), detail: e.to_string() })?;
         atomic::write_file(&tmp.join(WEIGHTS), &bytes)?;
         atomic::write_file(&tmp.join(CARD), card_json.as_bytes())?;
-
-        if dir.exists() {
-            let old = parent.join(format!(".{name}.old"));
-            fs::rename(&dir, &old).at(&dir)?;
-            atomic::commit(&tmp, &dir)?;
-            fs::remove_dir_all(&old).at(&old)?;
-        } else {
-            atomic::commit(&tmp, &dir)?;
+        if card.step.is_none() {
+            link_steps(&dir, &tmp)?;
         }
+
+        atomic::replace_dir(&tmp, &dir)?;
         Ok(Checkpoint { dir, card: card.clone() })
     }
 
-    /// One checkpoint, if stored.
+    /// One checkpoint at a task's end, if stored.
     pub fn get(&self, role: Learner, task_position: u16) -> Result<Option<Checkpoint>> {
-        let dir = self.dir(role, task_position);
+        self.get_at(role, task_position, None)
+    }
+
+    /// One checkpoint (at the task's end, or the intermediate one at `step`), if stored.
+    pub fn get_at(&self, role: Learner, task_position: u16, step: Option<u64>) -> Result<Option<Checkpoint>> {
+        let dir = self.dir_at(role, task_position, step);
         if !dir.join(CARD).exists() {
             return Ok(None);
         }
-        Ok(Some(Checkpoint { card: read_card(&dir, role, task_position)?, dir }))
+        Ok(Some(Checkpoint { card: read_card(&dir, role, task_position, step)?, dir }))
     }
 
-    /// Every complete checkpoint, ordered by role and task position.
+    /// Every complete checkpoint, ordered by role, task position and step (a task's intermediate
+    /// checkpoints before the one at its end).
     pub fn list(&self) -> Result<Vec<Checkpoint>> {
         let mut out = Vec::new();
         if !self.root.exists() {
@@ -207,28 +223,76 @@ impl Checkpoints {
             }
             found.sort();
             for (position, dir) in found {
-                out.push(Checkpoint { card: read_card(&dir, *role, position)?, dir });
+                for (step, dir) in steps_in(&dir)? {
+                    out.push(Checkpoint { card: read_card(&dir, *role, position, Some(step))?, dir });
+                }
+                // A task's directory may hold only intermediate checkpoints while the task runs.
+                if dir.join(CARD).exists() {
+                    out.push(Checkpoint { card: read_card(&dir, *role, position, None)?, dir });
+                }
             }
         }
         Ok(out)
     }
 }
 
-/// Reads a checkpoint's card and checks it against its directory (`<role>/task=NN`): a card that says it is
-/// another checkpoint would make export and evaluation act on the wrong weights.
-fn read_card(dir: &Path, role: Learner, task_position: u16) -> Result<CheckpointCard> {
+/// The complete intermediate checkpoints in a task's directory, by step.
+fn steps_in(dir: &Path) -> Result<Vec<(u64, PathBuf)>> {
+    let mut out = Vec::new();
+    for entry in fs::read_dir(dir).at(dir)? {
+        let entry = entry.at(dir)?;
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if is_temporary(&name) || name.starts_with('.') {
+            continue;
+        }
+        if let Some(step) = name.strip_prefix("step=").and_then(|s| s.parse::<u64>().ok()) {
+            if entry.path().join(CARD).exists() {
+                out.push((step, entry.path()));
+            }
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+/// Hard-links the files of every intermediate checkpoint in `dir` (if it exists) into `into`, the new
+/// directory that replaces it. A link is a name, not a copy: the weights are not duplicated.
+fn link_steps(dir: &Path, into: &Path) -> Result<()> {
+    if !dir.exists() {
+        return Ok(());
+    }
+    for (_, step_dir) in steps_in(dir)? {
+        let to = into.join(step_dir.file_name().expect("a step directory has a name"));
+        fs::create_dir(&to).at(&to)?;
+        for entry in fs::read_dir(&step_dir).at(&step_dir)? {
+            let from = entry.at(&step_dir)?.path();
+            if from.is_file() {
+                let target = to.join(from.file_name().expect("a file has a name"));
+                fs::hard_link(&from, &target).or_else(|_| fs::copy(&from, &target).map(|_| ())).at(&target)?;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Reads a checkpoint's card and checks it against its directory (`<role>/task=NN[/step=SSSSSSS]`): a card
+/// that says it is another checkpoint would make export and evaluation act on the wrong weights.
+fn read_card(dir: &Path, role: Learner, task_position: u16, step: Option<u64>) -> Result<CheckpointCard> {
     let path = dir.join(CARD);
     let text = fs::read_to_string(&path).at(&path)?;
     let card: CheckpointCard =
         serde_json::from_str(&text).map_err(|e| StorageError::Checkpoint { path: path.clone(), detail: format!("card.json: {e}") })?;
-    if card.role != role.as_str() || card.task_position != task_position {
+    if card.role != role.as_str() || card.task_position != task_position || card.step != step {
+        let at = |step: Option<u64>| step.map_or(String::new(), |s| format!(" step {s}"));
         return Err(StorageError::Checkpoint {
             path,
             detail: format!(
-                "the card says role `{}` task {}, but it lies in {}/task={task_position:02}: a checkpoint directory holds its own card",
+                "the card says role `{}` task {}{}, but it lies in {}/task={task_position:02}{}: a checkpoint directory holds its own card",
                 card.role,
                 card.task_position,
-                role.as_str()
+                at(card.step),
+                role.as_str(),
+                step.map_or(String::new(), |s| format!("/step={s:07}"))
             ),
         });
     }

@@ -11,7 +11,7 @@ use polars::prelude::{LazyFrame, PlRefPath, ScanArgsParquet};
 
 use crate::error::{IoContext, Result, StorageError};
 use crate::layout::{part_number, partition_value, RunDir};
-use crate::schema::{check_schema, Table};
+use crate::schema::{check_schema_version, Table, FORMAT_VERSION};
 use crate::spaces::Spaces;
 
 /// A finished part file of a table, with the partition it belongs to.
@@ -82,7 +82,7 @@ pub fn check_parts(run: &RunDir, table: Table, parts: &[Part]) -> Result<()> {
         let file = File::open(path).at(path)?;
         let builder = guarded(path, || ParquetRecordBatchReaderBuilder::try_new(file))?
             .map_err(|source| StorageError::Parquet { path: path.to_path_buf(), source })?;
-        let spaces = check_schema(table, builder.schema())
+        let (spaces, _) = check_schema_version(table, builder.schema())
             .map_err(|detail| StorageError::Schema { path: path.to_path_buf(), table: table.name().into(), detail })?;
         let mismatch = |other: &Spaces, whose: String| StorageError::Schema {
             path: path.to_path_buf(),
@@ -182,12 +182,14 @@ pub struct OpenPart {
     pub reader: PartReader,
 }
 
-/// The batches of one part. A decoder panic on malformed bytes ends the stream with an error naming the
-/// file instead of ending the program.
+/// The batches of one part, in the current layout. A decoder panic on malformed bytes ends the stream with
+/// an error naming the file instead of ending the program.
 pub struct PartReader {
     inner: ParquetRecordBatchReader,
     path: PathBuf,
     failed: bool,
+    /// An older part's batches gain the columns added since, null, in this schema.
+    upgrade: Option<SchemaRef>,
 }
 
 impl Iterator for PartReader {
@@ -199,6 +201,7 @@ impl Iterator for PartReader {
         }
         let inner = &mut self.inner;
         match guarded(&self.path, || inner.next()) {
+            Ok(Some(Ok(batch))) if self.upgrade.is_some() => Some(upgraded(batch, self.upgrade.as_ref().unwrap())),
             Ok(item) => item,
             Err(e) => {
                 self.failed = true;
@@ -214,15 +217,30 @@ pub fn open_part(path: &Path, table: Table, batch_rows: Option<usize>) -> Result
     let file = File::open(path).at(path)?;
     let parquet = |source| StorageError::Parquet { path: path.to_path_buf(), source };
     let builder = guarded(path, || ParquetRecordBatchReaderBuilder::try_new(file))?.map_err(parquet)?;
-    let spaces = check_schema(table, builder.schema()).map_err(|detail| StorageError::Schema {
+    let (spaces, version) = check_schema_version(table, builder.schema()).map_err(|detail| StorageError::Schema {
         path: path.to_path_buf(),
         table: table.name().into(),
         detail,
     })?;
-    let schema = builder.schema().clone();
+    // A part of an older version reads as the current layout, the columns added since null.
+    let (schema, missing) = if version == FORMAT_VERSION {
+        (builder.schema().clone(), 0)
+    } else {
+        (table.schema(&spaces), table.columns().iter().filter(|c| c.since > version).count())
+    };
     let rows = batch_rows.unwrap_or_else(|| (BATCH_BYTES / table.row_width(&spaces)).clamp(1024, 65_536));
     let inner = guarded(path, || builder.with_batch_size(rows).build())?.map_err(parquet)?;
-    Ok(OpenPart { schema, spaces, reader: PartReader { inner, path: path.to_path_buf(), failed: false } })
+    let upgrade = (missing > 0).then(|| schema.clone());
+    Ok(OpenPart { schema, spaces, reader: PartReader { inner, path: path.to_path_buf(), failed: false, upgrade } })
+}
+
+/// A batch of an older part with the later columns of `schema` appended, all null.
+fn upgraded(batch: RecordBatch, schema: &SchemaRef) -> std::result::Result<RecordBatch, arrow_schema::ArrowError> {
+    let mut columns = batch.columns().to_vec();
+    for field in &schema.fields()[columns.len()..] {
+        columns.push(arrow_array::new_null_array(field.data_type(), batch.num_rows()));
+    }
+    RecordBatch::try_new(schema.clone(), columns)
 }
 
 /// A stream of the record batches of a table, part after part. Each item names its file when it fails.
@@ -295,6 +313,8 @@ pub fn scan(run: &RunDir, table: Table) -> Result<LazyFrame> {
     }
     let mut args = ScanArgsParquet::default();
     args.hive_options.enabled = Some(table.partition_key().is_some());
+    // A part of an older format version lacks the columns added since: null there.
+    args.allow_missing_columns = true;
     let paths: Vec<PlRefPath> =
         parts.iter().map(|p| PlRefPath::from(p.path.to_string_lossy().as_ref())).collect();
     LazyFrame::scan_parquet_files(paths.into_iter().collect(), args)

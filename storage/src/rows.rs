@@ -103,6 +103,8 @@ pub struct EvalRow<'a> {
     pub episode_return: f64,
     pub length: u32,
     pub success: Option<bool>,
+    /// An intermediate checkpoint's step within its task; None for the checkpoint at the task's end.
+    pub checkpoint_step: Option<u64>,
 }
 
 /// One sample of a meta buffer.
@@ -228,6 +230,7 @@ impl<'a> Row<'a> for EvalRow<'a> {
         o.f64(self.episode_return);
         o.u32(self.length);
         o.bool(self.success);
+        o.opt_u64(self.checkpoint_step);
     }
     fn read(r: &mut RowRead<'a, '_>) -> Result<Self, String> {
         Ok(EvalRow {
@@ -242,6 +245,7 @@ impl<'a> Row<'a> for EvalRow<'a> {
             episode_return: r.f64()?,
             length: r.u32()?,
             success: r.opt_bool()?,
+            checkpoint_step: r.opt_u64()?,
         })
     }
 }

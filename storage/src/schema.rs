@@ -8,8 +8,12 @@ use arrow_schema::{DataType, Field, Schema, SchemaRef};
 
 use crate::spaces::{Space, Spaces, ValueStorage};
 
-/// Version of the table layout written into every file's metadata (`fame:format_version`).
-pub const FORMAT_VERSION: u32 = 1;
+/// Version of the table layout written into every file's metadata (`fame:format_version`). Version 2
+/// added `evals.checkpoint_step`; the reader still opens version 1 parts, the columns they lack read as
+/// null ([`Column::since`]).
+pub const FORMAT_VERSION: u32 = 2;
+/// The oldest layout the reader opens.
+pub const OLDEST_FORMAT_VERSION: u32 = 1;
 /// Schema metadata keys.
 pub const META_TABLE: &str = "fame:table";
 pub const META_FORMAT: &str = "fame:format_version";
@@ -144,14 +148,21 @@ pub struct Column {
     pub kind: ColumnKind,
     pub nullable: bool,
     pub doc: &'static str,
+    /// The format version that added it: a later column is nullable and comes after the older ones, so
+    /// a part of an older version is the newer layout without its last columns.
+    pub since: u32,
 }
 
 const fn col(name: &'static str, kind: ColumnKind, doc: &'static str) -> Column {
-    Column { name, kind, nullable: false, doc }
+    Column { name, kind, nullable: false, doc, since: 1 }
 }
 
 const fn nullable(name: &'static str, kind: ColumnKind, doc: &'static str) -> Column {
-    Column { name, kind, nullable: true, doc }
+    Column { name, kind, nullable: true, doc, since: 1 }
+}
+
+const fn added(since: u32, name: &'static str, kind: ColumnKind, doc: &'static str) -> Column {
+    Column { name, kind, nullable: true, doc, since }
 }
 
 use ColumnKind::*;
@@ -197,7 +208,7 @@ pub const EPISODES: &[Column] = &[
 
 pub const EVALS: &[Column] = &[
     col("checkpoint_role", Utf8, "`fast` or `meta`: which learner's checkpoint was evaluated"),
-    col("checkpoint_task_position", U16, "the checkpoint was taken at the end of this task position"),
+    col("checkpoint_task_position", U16, "the checkpoint was taken in this task position: at its end, or at `checkpoint_step`"),
     col("eval_task_position", U16, "position in the sequence of the task it was evaluated on"),
     col("eval_task_index", U16, TASK_INDEX_DOC),
     col("eval_task_name", Utf8, "environment id of the evaluated task"),
@@ -207,6 +218,12 @@ pub const EVALS: &[Column] = &[
     col("return", F64, "undiscounted return of the episode"),
     col("length", U32, "number of steps"),
     nullable("success", Bool, "whether the task was solved at some step of the episode; null where the task defines none"),
+    added(
+        2,
+        "checkpoint_step",
+        U64,
+        "an intermediate checkpoint (`eval.checkpoint_every`): taken after this many of the task's steps; null for the checkpoint at the task's end",
+    ),
 ];
 
 pub const META_BUFFER: &[Column] = &[
@@ -218,34 +235,39 @@ pub const META_BUFFER: &[Column] = &[
     col("action", Action, "the behaviour action taken in it"),
 ];
 
-/// Checks that `found` is the schema of `table` for the spaces recorded in its own metadata; returns those
-/// spaces. The error says which column or key differs.
+/// Checks that `found` is the schema of `table` for the spaces recorded in its own metadata, in the
+/// current format version; returns those spaces. The error says which column or key differs.
 pub fn check_schema(table: Table, found: &Schema) -> Result<Spaces, String> {
+    match check_schema_version(table, found)? {
+        (spaces, FORMAT_VERSION) => Ok(spaces),
+        (_, v) => Err(format!("format version {v}, not {FORMAT_VERSION}: read it through `fame_storage::reader`, which upgrades older parts")),
+    }
+}
+
+/// [`check_schema`] for any format version the reader opens: the spaces and the part's version, whose
+/// layout is the table's columns of that version ([`Column::since`]).
+pub fn check_schema_version(table: Table, found: &Schema) -> Result<(Spaces, u32), String> {
     let meta = found.metadata();
     match meta.get(META_TABLE) {
         Some(name) if name == table.name() => {}
         Some(name) => return Err(format!("file holds the `{name}` table")),
         None => return Err(format!("no `{META_TABLE}` metadata: not written by fame")),
     }
-    match meta.get(META_FORMAT).map(|v| v.parse::<u32>()) {
-        Some(Ok(FORMAT_VERSION)) => {}
-        Some(Ok(v)) => return Err(format!("format version {v}, this fame reads {FORMAT_VERSION}")),
+    let version = match meta.get(META_FORMAT).map(|v| v.parse::<u32>()) {
+        Some(Ok(v)) if (OLDEST_FORMAT_VERSION..=FORMAT_VERSION).contains(&v) => v,
+        Some(Ok(v)) => return Err(format!("format version {v}, this fame reads {OLDEST_FORMAT_VERSION} to {FORMAT_VERSION}")),
         _ => return Err(format!("missing or bad `{META_FORMAT}` metadata")),
-    }
+    };
     let spaces: Spaces = meta
         .get(META_SPACES)
         .ok_or_else(|| format!("no `{META_SPACES}` metadata"))
         .and_then(|s| serde_json::from_str(s).map_err(|e| format!("bad `{META_SPACES}` metadata: {e}")))?;
     spaces.check().map_err(|e| format!("`{META_SPACES}` metadata: {e}"))?;
     let expected = table.schema(&spaces);
-    if found.fields().len() != expected.fields().len() {
+    let width = table.columns().iter().filter(|c| c.since <= version).count();
+    if found.fields().len() != width {
         let names: Vec<&str> = found.fields().iter().map(|f| f.name().as_str()).collect();
-        return Err(format!(
-            "expected {} columns, found {}: {}",
-            expected.fields().len(),
-            names.len(),
-            names.join(", ")
-        ));
+        return Err(format!("expected {width} columns, found {}: {}", names.len(), names.join(", ")));
     }
     for (e, f) in expected.fields().iter().zip(found.fields()) {
         if e.name() != f.name() {
@@ -258,7 +280,7 @@ pub fn check_schema(table: Table, found: &Schema) -> Result<Spaces, String> {
             return Err(format!("column `{}`: nullability differs", e.name()));
         }
     }
-    Ok(spaces)
+    Ok((spaces, version))
 }
 
 /// The columns of a table as a Markdown table (for `storage/README.md` and `fame schema`).

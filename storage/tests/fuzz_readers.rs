@@ -598,6 +598,7 @@ fn checkpoint_seeds() -> Vec<CheckpointSeed> {
         role: role.into(),
         network: serde_json::json!({"conv": [16, 3], "hidden": [128], "actions": 6}),
         task_position: task,
+        step: None,
         task_name: common::TASK_NAMES[task as usize % 3].into(),
         sequence: common::TASK_NAMES.iter().map(|s| s.to_string()).collect(),
         config_hash: "abc123".into(),

@@ -140,6 +140,7 @@ fn evals_and_meta_buffer_roundtrip() {
             episode_return: i as f64 * 0.5 - 3.0,
             length: 200,
             success: if i % 5 == 0 { None } else { Some(i % 2 == 0) },
+            checkpoint_step: if i % 3 == 0 { Some(i as u64 * 1000) } else { None },
         })
         .collect();
     let mut w = TableWriter::create(run.partition_dir(Table::Evals, 0), Table::Evals, &spaces, small_groups()).unwrap();
@@ -257,6 +258,7 @@ fn checkpoint_roundtrip_and_listing() {
         role: role.into(),
         network: serde_json::json!({"conv": [32, 3], "hidden": [256], "actions": 6}),
         task_position: task,
+        step: None,
         task_name: TASK_NAMES[task as usize % 3].into(),
         sequence: TASK_NAMES.iter().map(|s| s.to_string()).collect(),
         config_hash: "abc123".into(),
@@ -283,6 +285,93 @@ fn checkpoint_roundtrip_and_listing() {
     assert_eq!(store.get(Learner::Meta, 1).unwrap().unwrap().load().unwrap(), replaced);
     assert!(store.get(Learner::Meta, 0).unwrap().is_none());
     assert!(dir.path().join("checkpoints/fast/task=02/model.safetensors").exists());
+}
+
+#[test]
+fn intermediate_checkpoints_live_inside_their_task_and_survive_its_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = RunDir::new(dir.path());
+    let store = Checkpoints::new(&run);
+    let card = |task: u16, step: Option<u64>| CheckpointCard {
+        learner: "dqn".into(),
+        role: "fast".into(),
+        network: serde_json::json!({}),
+        task_position: task,
+        step,
+        task_name: TASK_NAMES[0].into(),
+        sequence: TASK_NAMES.iter().map(|s| s.to_string()).collect(),
+        config_hash: "abc".into(),
+        created: fame_storage::manifest::now(),
+    };
+    let t = |v: f32| vec![Tensor::f32("w", &[2], &[v, v])];
+    // During task 0: intermediate checkpoints only; the task's own is not there yet.
+    store.save(&card(0, Some(500)), &t(1.0)).unwrap();
+    store.save(&card(0, Some(1000)), &t(2.0)).unwrap();
+    assert!(store.get(Learner::Fast, 0).unwrap().is_none());
+    assert!(dir.path().join("checkpoints/fast/task=00/step=0000500/model.safetensors").exists());
+    let keys = |store: &Checkpoints| -> Vec<(u16, Option<u64>)> { store.list().unwrap().iter().map(|c| (c.card.task_position, c.card.step)).collect() };
+    assert_eq!(keys(&store), vec![(0, Some(500)), (0, Some(1000))]);
+    // The task's end, then its replacement: the intermediate ones stay, bit for bit.
+    store.save(&card(0, None), &t(3.0)).unwrap();
+    store.save(&card(0, None), &t(4.0)).unwrap();
+    store.save(&card(1, Some(500)), &t(5.0)).unwrap();
+    assert_eq!(keys(&store), vec![(0, Some(500)), (0, Some(1000)), (0, None), (1, Some(500))]);
+    assert_eq!(store.get_at(Learner::Fast, 0, Some(500)).unwrap().unwrap().load().unwrap(), t(1.0));
+    assert_eq!(store.get_at(Learner::Fast, 0, Some(1000)).unwrap().unwrap().load().unwrap(), t(2.0));
+    assert_eq!(store.get(Learner::Fast, 0).unwrap().unwrap().load().unwrap(), t(4.0));
+    // Nothing of the replacement is left beside them.
+    let names: Vec<String> =
+        std::fs::read_dir(dir.path().join("checkpoints/fast")).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    assert_eq!(names.len(), 2, "{names:?}");
+    // A card that names another step than its directory's is an error naming it.
+    let wrong = dir.path().join("checkpoints/fast/task=00/step=0000500/card.json");
+    let text = std::fs::read_to_string(&wrong).unwrap().replace("\"step\": 500", "\"step\": 501");
+    std::fs::write(&wrong, text).unwrap();
+    let e = store.list().unwrap_err().to_string();
+    assert!(e.contains("step=0000500") && e.contains("step 501"), "{e}");
+}
+
+#[test]
+fn evals_parts_of_format_version_1_read_with_a_null_checkpoint_step() {
+    use arrow_array::{ArrayRef, RecordBatch};
+    let dir = tempfile::tempdir().unwrap();
+    let run = RunDir::new(dir.path());
+    let spaces = minatar_spaces();
+    // A version-1 part: the current layout without `checkpoint_step`, marked version 1.
+    let current = Table::Evals.schema(&spaces);
+    let mut meta = current.metadata().clone();
+    meta.insert("fame:format_version".to_string(), "1".to_string());
+    let fields: Vec<_> = current.fields().iter().filter(|f| f.name() != "checkpoint_step").cloned().collect();
+    let old = std::sync::Arc::new(arrow_schema::Schema::new_with_metadata(fields, meta));
+    let columns: Vec<ArrayRef> = old
+        .fields()
+        .iter()
+        .map(|f| match f.data_type() {
+            arrow_schema::DataType::Utf8 => std::sync::Arc::new(arrow_array::StringArray::from(vec![if f.name() == "mode" { "greedy" } else if f.name() == "checkpoint_role" { "fast" } else { "x" }])) as ArrayRef,
+            arrow_schema::DataType::UInt16 => std::sync::Arc::new(arrow_array::UInt16Array::from(vec![1])) as ArrayRef,
+            arrow_schema::DataType::UInt32 => std::sync::Arc::new(arrow_array::UInt32Array::from(vec![7])) as ArrayRef,
+            arrow_schema::DataType::UInt64 => std::sync::Arc::new(arrow_array::UInt64Array::from(vec![9])) as ArrayRef,
+            arrow_schema::DataType::Float64 => std::sync::Arc::new(arrow_array::Float64Array::from(vec![2.5])) as ArrayRef,
+            arrow_schema::DataType::Boolean => std::sync::Arc::new(arrow_array::BooleanArray::from(vec![None])) as ArrayRef,
+            other => panic!("{other}"),
+        })
+        .collect();
+    let batch = RecordBatch::try_new(old.clone(), columns).unwrap();
+    std::fs::create_dir_all(run.table_dir(Table::Evals)).unwrap();
+    let file = std::fs::File::create(run.table_dir(Table::Evals).join("part-00000.parquet")).unwrap();
+    let mut w = parquet::arrow::ArrowWriter::try_new(file, old, None).unwrap();
+    w.write(&batch).unwrap();
+    w.close().unwrap();
+
+    let batches: Vec<RecordBatch> = fame_storage::reader::batches(&run, Table::Evals).unwrap().collect::<Result<_, _>>().unwrap();
+    let rows = fame_storage::BatchRows::new(Table::Evals, &batches[0]).unwrap();
+    let row: EvalRow = rows.get(0).unwrap();
+    assert_eq!((row.checkpoint_task_position, row.episode, row.episode_return, row.checkpoint_step), (1, 7, 2.5, None));
+    // A version this fame does not know is refused, naming the versions it reads.
+    let mut meta = current.metadata().clone();
+    meta.insert("fame:format_version".to_string(), "3".to_string());
+    let e = fame_storage::schema::check_schema_version(Table::Evals, &arrow_schema::Schema::new_with_metadata(current.fields().clone(), meta)).unwrap_err();
+    assert!(e.contains("reads 1 to 2"), "{e}");
 }
 
 trait WithCreated {

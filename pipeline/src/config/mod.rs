@@ -600,6 +600,12 @@ pub fn parse_divergence(name: DivergenceName, tau: f32) -> Result<QDivergence> {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EvalConfig {
+    /// Also store (and evaluate at the task's end) a fast checkpoint each time a task's steps reach a
+    /// multiple of this, `checkpoints/fast/task=NN/step=SSSSSSS/` (a multiple a warm-up passes is taken as
+    /// training starts): the points of the evaluation curves `p_i(t)` within each task (`fame metrics
+    /// --curves eval`). Off when absent.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub checkpoint_every: Option<u64>,
     pub episodes: u32,
     pub episode_cap: u32,
     /// Exploration rate during evaluation (0: greedy).
@@ -612,7 +618,7 @@ pub struct EvalConfig {
 
 impl Default for EvalConfig {
     fn default() -> Self {
-        EvalConfig { episodes: 10, episode_cap: 300, epsilon: 0.0, sample: false }
+        EvalConfig { checkpoint_every: None, episodes: 10, episode_cap: 300, epsilon: 0.0, sample: false }
     }
 }
 
@@ -739,7 +745,10 @@ mod tests {
         assert!(n >= 2, "configs/ holds the presets");
         let paper = RunConfig::load(&dir.join("minatar-paper.toml")).unwrap();
         let defaults = RunConfig::parse("sequence = \"minatar-1\"", "defaults").unwrap();
-        assert_eq!((paper.learner.dqn().unwrap(), &paper.warmup, &paper.meta, &paper.eval), (defaults.learner.dqn().unwrap(), &defaults.warmup, &defaults.meta, &defaults.eval), "the paper preset spells out the defaults");
+        // Beyond the defaults, the paper preset takes intermediate checkpoints for the evaluation curves.
+        assert_eq!(paper.eval.checkpoint_every, Some(50_000));
+        let eval = EvalConfig { checkpoint_every: None, ..paper.eval.clone() };
+        assert_eq!((paper.learner.dqn().unwrap(), &paper.warmup, &paper.meta, &eval), (defaults.learner.dqn().unwrap(), &defaults.warmup, &defaults.meta, &defaults.eval), "the paper preset spells out the defaults");
     }
 
     #[test]

@@ -139,9 +139,27 @@ impl RunConfig {
         if self.eval.episodes == 0 || self.eval.episode_cap == 0 {
             return Err("eval.episodes and eval.episode_cap must be > 0".into());
         }
+        if let Some(every) = self.eval.checkpoint_every {
+            if every == 0 || every >= self.steps_per_task {
+                return Err(format!(
+                    "eval.checkpoint_every = {every}: must be > 0 and below steps_per_task ({}), or left out for checkpoints at the tasks' ends only",
+                    self.steps_per_task
+                ));
+            }
+            // Bounded so that a typo cannot fill the disk with checkpoints.
+            if self.steps_per_task / every > MAX_CHECKPOINTS_PER_TASK {
+                return Err(format!(
+                    "eval.checkpoint_every = {every}: {} checkpoints per task, more than {MAX_CHECKPOINTS_PER_TASK}; take them less often",
+                    self.steps_per_task / every
+                ));
+            }
+        }
         self.task_ids().map(|_| ())
     }
 }
+
+/// The most intermediate checkpoints a task may store (`eval.checkpoint_every`).
+pub const MAX_CHECKPOINTS_PER_TASK: u64 = 1_000;
 
 /// Every rate, probability and scale of the resolved config is a finite number in its range: a NaN or a
 /// negative learning rate would train broken checkpoints and exit 0.

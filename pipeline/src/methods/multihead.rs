@@ -14,7 +14,7 @@ use fame_storage::{Learner, Manifest, RunDir};
 use fame_trainers::warmup::Decision;
 use fame_trainers::{NamedParam, Policy};
 
-use crate::checkpoints::{load_params, missing, require_params, save};
+use crate::checkpoints::{load_params_at, missing, require_params, save_at};
 use crate::task::{ContinualMethod, TaskContext, TaskRun};
 use crate::{PipelineError, Result};
 
@@ -31,7 +31,7 @@ impl ContinualMethod for MultiHead {
         let (run, k, index) = (task.ctx.run, task.ctx.k, task.ctx.entry().task_index);
         let learn = PipelineError::Learner;
         let fresh = task.learner.checkpoint().map_err(learn)?.1;
-        let heads = stored_heads(run, k - 1)?;
+        let heads = stored_heads(run, k - 1, None)?;
         let mut params = with_head(&require_params(run, Learner::Fast, k - 1)?, &heads, index);
         if !heads.contains_key(&index) {
             for p in params.iter_mut().filter(|p| p.name.starts_with("head.")) {
@@ -43,14 +43,14 @@ impl ContinualMethod for MultiHead {
     }
 
     /// The network trained on this task's index, with every head so far.
-    fn save(&self, ctx: &TaskContext<'_>, learner: &dyn fame_trainers::Learner) -> Result<()> {
+    fn save(&self, ctx: &TaskContext<'_>, learner: &dyn fame_trainers::Learner, step: Option<u64>) -> Result<()> {
         let (spec, params) = learner.checkpoint().map_err(PipelineError::Learner)?;
-        let heads = if ctx.k > 0 { stored_heads(ctx.run, ctx.k - 1)? } else { Default::default() };
-        save(ctx.run, ctx.manifest, Learner::Fast, ctx.k, &spec, &checkpoint_params(params, heads, ctx.entry().task_index))
+        let heads = if ctx.k > 0 { stored_heads(ctx.run, ctx.k - 1, None)? } else { Default::default() };
+        save_at(ctx.run, ctx.manifest, Learner::Fast, ctx.k, step, &spec, &checkpoint_params(params, heads, ctx.entry().task_index))
     }
 
-    fn policies_by_task(&self, dir: &RunDir, _manifest: &Manifest, k: u16, policy: &dyn Policy) -> Result<BTreeMap<u16, Box<dyn Policy>>> {
-        policies_by_task(dir, k, policy)
+    fn policies_by_task(&self, dir: &RunDir, _manifest: &Manifest, k: u16, step: Option<u64>, policy: &dyn Policy) -> Result<BTreeMap<u16, Box<dyn Policy>>> {
+        policies_by_task(dir, k, step, policy)
     }
 
     fn has_models_by_task(&self) -> bool {
@@ -65,9 +65,10 @@ fn stored_name(task: u16, field: &str) -> String {
     format!("heads.{task}.{field}")
 }
 
-/// The heads stored with the fast checkpoint of task position k (empty for a checkpoint without heads).
-fn stored_heads(run: &RunDir, k: u16) -> Result<Heads> {
-    let (ckpt, params) = load_params(run, Learner::Fast, k)?.ok_or_else(|| missing(run, Learner::Fast, k))?;
+/// The heads stored with the fast checkpoint of task position k (at its end, or at `step`; empty for a
+/// checkpoint without heads).
+fn stored_heads(run: &RunDir, k: u16, step: Option<u64>) -> Result<Heads> {
+    let (ckpt, params) = load_params_at(run, Learner::Fast, k, step)?.ok_or_else(|| missing(run, Learner::Fast, k))?;
     let mut heads: BTreeMap<u16, [Option<NamedParam>; 2]> = BTreeMap::new();
     for p in params {
         let Some(rest) = p.name.strip_prefix("heads.") else { continue };
@@ -117,8 +118,8 @@ fn checkpoint_params(params: Vec<NamedParam>, mut heads: Heads, task: u16) -> Ve
 }
 
 /// The policy of fast checkpoint k for every task index it has a head for.
-fn policies_by_task(run: &RunDir, k: u16, policy: &dyn Policy) -> Result<BTreeMap<u16, Box<dyn Policy>>> {
-    let heads = stored_heads(run, k)?;
+fn policies_by_task(run: &RunDir, k: u16, step: Option<u64>, policy: &dyn Policy) -> Result<BTreeMap<u16, Box<dyn Policy>>> {
+    let heads = stored_heads(run, k, step)?;
     let params = policy.parameters().map_err(PipelineError::Learner)?;
     let spec = policy.spec();
     heads

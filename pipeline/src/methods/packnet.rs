@@ -16,7 +16,7 @@ use fame_trainers::packnet::{stored_owners, task_view, Owners, PackNetConfig, ST
 use fame_trainers::warmup::Decision;
 use fame_trainers::{LearnerSettings, NamedParam, NetSpec, Policy};
 
-use crate::checkpoints::{card_spec, load_params, missing, save};
+use crate::checkpoints::{card_spec, load_params_at, missing, save_at};
 use crate::config::{PackNetSection, RunConfig};
 use crate::task::{ContinualMethod, TaskContext, TaskRun};
 use crate::{PipelineError, Result};
@@ -58,7 +58,7 @@ impl ContinualMethod for PackNet {
         let (ctx, k) = (task.ctx, task.ctx.k);
         let learn = PipelineError::Learner;
         let (spec, fresh) = task.learner.checkpoint().map_err(learn)?;
-        let stored = Stored::load(ctx.run, k - 1)?;
+        let stored = Stored::load(ctx.run, k - 1, None)?;
         let head = match super::last_positions(ctx.manifest, k - 1).get(&ctx.entry().task_index) {
             Some(&p) => stored.head(p)?.to_vec(),
             None => fresh.into_iter().filter(|p| is_head(&spec, &p.name)).collect(),
@@ -69,26 +69,29 @@ impl ContinualMethod for PackNet {
     }
 
     /// The network trained on this task, its owners and every task's head (its own as position k's).
-    fn save(&self, ctx: &TaskContext<'_>, learner: &dyn fame_trainers::Learner) -> Result<()> {
+    fn save(&self, ctx: &TaskContext<'_>, learner: &dyn fame_trainers::Learner, step: Option<u64>) -> Result<()> {
         let (spec, mut params) = learner.checkpoint().map_err(PipelineError::Learner)?;
         let owners = stored_owners(&spec, &params).map_err(PipelineError::Learner)?;
-        if !owners.values().flatten().any(|&o| o == ctx.k + 1) {
+        if step.is_none() && !owners.values().flatten().any(|&o| o == ctx.k + 1) {
             return Err(PipelineError::Learner(format!("PackNet: task {} ended before its pruning (too few training steps)", ctx.k)));
         }
-        let mut heads = if ctx.k > 0 { Stored::load(ctx.run, ctx.k - 1)?.heads } else { BTreeMap::new() };
+        let mut heads = if ctx.k > 0 { Stored::load(ctx.run, ctx.k - 1, None)?.heads } else { BTreeMap::new() };
         heads.insert(ctx.k, params.iter().filter(|p| is_head(&spec, &p.name)).cloned().collect());
         for (position, head) in heads {
             params.extend(head.into_iter().map(|p| NamedParam { name: stored_head_name(position, &p.name), ..p }));
         }
-        save(ctx.run, ctx.manifest, Role::Fast, ctx.k, &spec, &params)
+        save_at(ctx.run, ctx.manifest, Role::Fast, ctx.k, step, &spec, &params)
     }
 
-    fn policies_by_task(&self, dir: &RunDir, manifest: &Manifest, k: u16, policy: &dyn Policy) -> Result<BTreeMap<u16, Box<dyn Policy>>> {
+    fn policies_by_task(&self, dir: &RunDir, manifest: &Manifest, k: u16, step: Option<u64>, policy: &dyn Policy) -> Result<BTreeMap<u16, Box<dyn Policy>>> {
         let spec = policy.spec();
-        let stored = Stored::load(dir, k)?;
+        let stored = Stored::load(dir, k, step)?;
         let mut by_task = BTreeMap::new();
         for (index, p) in super::last_positions(manifest, k) {
-            let params = task_view(&with_head(&stored.params, stored.head(p)?), &stored.owners, p);
+            let head = with_head(&stored.params, stored.head(p)?);
+            // Within task k (an intermediate checkpoint) its own network is the one training: the weights
+            // no task owns yet are still its own (before its pruning).
+            let params = if step.is_some() && p == k { task_view(&head, &Owners::new(), p) } else { task_view(&head, &stored.owners, p) };
             by_task.insert(index, fame_trainers::load_policy(&spec, &params).map_err(PipelineError::Learner)?);
         }
         Ok(by_task)
@@ -108,9 +111,9 @@ struct Stored {
 }
 
 impl Stored {
-    /// The fast checkpoint of position k.
-    fn load(run: &RunDir, k: u16) -> Result<Stored> {
-        let (ckpt, params) = load_params(run, Role::Fast, k)?.ok_or_else(|| missing(run, Role::Fast, k))?;
+    /// The fast checkpoint of position k (at its end, or at `step`).
+    fn load(run: &RunDir, k: u16, step: Option<u64>) -> Result<Stored> {
+        let (ckpt, params) = load_params_at(run, Role::Fast, k, step)?.ok_or_else(|| missing(run, Role::Fast, k))?;
         let bad = |detail: String| PipelineError::Invalid(format!("checkpoint {}: {detail}", ckpt.dir.display()));
         let spec = card_spec(&ckpt.card).map_err(bad)?;
         let owners = stored_owners(&spec, &params).map_err(bad)?;

@@ -17,7 +17,7 @@ use fame_trainers::ppo::{column_view, grow_columns};
 use fame_trainers::warmup::Decision;
 use fame_trainers::{LearnerSettings, Policy, PpoConfig};
 
-use crate::checkpoints::{load_params, missing, require_params};
+use crate::checkpoints::{load_params_at, missing, require_params};
 use crate::config::RunConfig;
 use crate::task::{ContinualMethod, TaskRun};
 use crate::{PipelineError, Result};
@@ -47,9 +47,9 @@ impl ContinualMethod for ProgressiveNet {
         Ok(None)
     }
 
-    fn policies_by_task(&self, dir: &RunDir, manifest: &Manifest, k: u16, policy: &dyn Policy) -> Result<BTreeMap<u16, Box<dyn Policy>>> {
+    fn policies_by_task(&self, dir: &RunDir, manifest: &Manifest, k: u16, step: Option<u64>, policy: &dyn Policy) -> Result<BTreeMap<u16, Box<dyn Policy>>> {
         let spec = policy.spec();
-        let (ckpt, params) = load_params(dir, Role::Fast, k)?.ok_or_else(|| missing(dir, Role::Fast, k))?;
+        let (ckpt, params) = load_params_at(dir, Role::Fast, k, step)?.ok_or_else(|| missing(dir, Role::Fast, k))?;
         let columns = spec.columns();
         if columns != k as usize + 1 {
             return Err(PipelineError::Invalid(format!("checkpoint {}: {columns} columns at task position {k}, not {}", ckpt.dir.display(), k + 1)));

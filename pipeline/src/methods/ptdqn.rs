@@ -9,9 +9,9 @@
 
 use fame_storage::Learner as Role;
 use fame_trainers::warmup::Decision;
-use fame_trainers::{LearnerSettings, NetSpec, PtQNet};
+use fame_trainers::{LearnerSettings, NetSpec, Policy, PtQNet};
 
-use crate::checkpoints::{save, save_policy};
+use crate::checkpoints::save_at;
 use crate::config::RunConfig;
 use crate::task::{ContinualMethod, TaskContext, TaskRun};
 use crate::{PipelineError, Result};
@@ -56,12 +56,12 @@ impl ContinualMethod for PtDqn {
     }
 
     /// Both networks as the fast checkpoint, the permanent one alone as the meta checkpoint.
-    fn save(&self, ctx: &TaskContext<'_>, learner: &dyn fame_trainers::Learner) -> Result<()> {
+    fn save(&self, ctx: &TaskContext<'_>, learner: &dyn fame_trainers::Learner, step: Option<u64>) -> Result<()> {
         let (spec, params) = learner.checkpoint().map_err(PipelineError::Learner)?;
-        save(ctx.run, ctx.manifest, Role::Fast, ctx.k, &spec, &params)?;
+        save_at(ctx.run, ctx.manifest, Role::Fast, ctx.k, step, &spec, &params)?;
         let NetSpec::PtQNet(cfg) = spec else { return Err(PipelineError::Learner(format!("PT-DQN's learner gave a {spec:?} checkpoint"))) };
         let nets = PtQNet::from_parameters(cfg, &params).map_err(PipelineError::Learner)?;
-        save_policy(ctx.run, ctx.manifest, Role::Meta, ctx.k, &nets.permanent)
+        save_at(ctx.run, ctx.manifest, Role::Meta, ctx.k, step, &nets.permanent.spec(), &nets.permanent.parameters().map_err(PipelineError::Learner)?)
     }
 
     fn has_meta(&self) -> bool {

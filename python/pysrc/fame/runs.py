@@ -97,9 +97,16 @@ class Run:
         """One row per finished episode, with the partition column ``task``."""
         return self.table("episodes")
 
-    def evals(self):
-        """Checkpoint x evaluated task x episode."""
-        return self.table("evals")
+    def evals(self, intermediate: bool = False):
+        """Checkpoint x evaluated task x episode, of the checkpoints at the tasks' ends; with
+        ``intermediate=True`` also of those taken within tasks (``eval.checkpoint_every``), whose
+        ``checkpoint_step`` is not null.
+        """
+        evals = self.table("evals")
+        # Parts of format version 1 have no `checkpoint_step`: every checkpoint there is a task's end.
+        if intermediate or "checkpoint_step" not in evals.collect_schema().names():
+            return evals
+        return evals.filter(_pl().col("checkpoint_step").is_null())
 
     def meta_buffer(self):
         """What the meta learner is trained on after each task, with the partition column ``after_task``."""

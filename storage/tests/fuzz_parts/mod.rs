@@ -121,6 +121,7 @@ pub fn write_rows(dir: &Path, table: Table, spaces: &Spaces, n: usize) -> Vec<Pa
                     episode_return: -(i as f64),
                     length: 200,
                     success: [None, Some(true)][i % 2],
+                    checkpoint_step: [None, Some(7)][i % 2],
                 })
                 .unwrap(),
             Table::MetaBuffer => w

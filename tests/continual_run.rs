@@ -380,3 +380,40 @@ fn intermediate_checkpoints_give_evaluation_curves() {
     let (a, b) = (outcome(&run), outcome(&stopped));
     assert!(a.steps == b.steps && a.checkpoints == b.checkpoints, "a resumed run with intermediate checkpoints differs");
 }
+
+/// The methods that keep a policy per task (PackNet's owners, MultiHead's heads) store it in their
+/// intermediate checkpoints too: ONNX Runtime's evaluation of every per-task model of every checkpoint,
+/// intermediate ones included (PackNet's before and after its pruning), equals the loop's.
+#[test]
+fn per_task_policies_of_intermediate_checkpoints_play_through_onnx_runtime() {
+    let dir = tempfile::tempdir().unwrap();
+    for method in ["packnet", "multihead"] {
+        let config = dir.path().join(format!("{method}.toml"));
+        let cfg = CONFIG
+            .replace("steps_per_task = 2500", &format!("steps_per_task = 600\ntasks = 2\nmethod = \"{method}\""))
+            .replace("episode_cap = 60", "episode_cap = 60\ncheckpoint_every = 200")
+            + "\n[packnet]\nretrain_fraction = 0.4\n";
+        let cfg = if method == "packnet" { cfg } else { cfg.replace("\n[packnet]\nretrain_fraction = 0.4\n", "") };
+        std::fs::write(&config, cfg).unwrap();
+        let out = dir.path().join(method);
+        let r = fame(&["run", config.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+        assert!(r.status.success(), "{method}: {}", text(&r));
+        let run = RunDir::new(&out);
+        let loop_rows = eval_rows_with_steps(&run);
+        // 2 tasks x (2 intermediate + 1 end) fast checkpoints x 2 eval tasks x 3 episodes.
+        assert_eq!(loop_rows.len(), 2 * 3 * 2 * 3, "{method}");
+        let r = fame(&["eval", out.to_str().unwrap()]);
+        assert!(r.status.success(), "{method}: {}", text(&r));
+        assert!(out.join("checkpoints/fast/task=01/step=0000200/model-task=00.onnx").exists(), "{method}");
+        assert_eq!(eval_rows_with_steps(&run), loop_rows, "{method}: ONNX Runtime's evaluation differs from the loop's");
+        // Task 0's network (PackNet: its owned weights; MultiHead: its head) plays within task 1 as at its end.
+        let on_task_0 = |k: u16, step: Option<u64>| -> Vec<(u32, f64)> {
+            loop_rows.iter().filter(|r| r.1 == k && r.2 == step && r.3 == 0).map(|r| (r.4, r.5)).collect()
+        };
+        if method == "packnet" {
+            for step in [Some(200), Some(400), None] {
+                assert_eq!(on_task_0(1, step), on_task_0(0, None), "packnet: task 0 at task 1's {step:?}");
+            }
+        }
+    }
+}

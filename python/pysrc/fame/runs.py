@@ -21,6 +21,7 @@ import os
 import re
 import shutil
 import subprocess
+import sysconfig
 from pathlib import Path
 from typing import Any, Iterable
 
@@ -238,13 +239,15 @@ def _is_arrow(column: Any) -> bool:
 
 
 def fame_binary(path: str | os.PathLike | None = None) -> Path:
-    """The ``fame`` binary: ``path``, ``$FAME_BIN``, ``$CARGO_TARGET_DIR/release/fame``, the workspace's
+    """The ``fame`` binary: ``path``, ``$FAME_BIN``, the one the wheel installed beside this Python
+    (``scripts/build-wheel.sh``), ``$CARGO_TARGET_DIR/release/fame``, the workspace's
     ``target/release/fame``, or ``fame`` on ``PATH``. Raises ``FileNotFoundError`` naming where it looked."""
     candidates = []
     if path is not None:
         candidates.append(Path(path))
     if os.environ.get("FAME_BIN"):
         candidates.append(Path(os.environ["FAME_BIN"]))
+    candidates.append(Path(sysconfig.get_path("scripts")) / "fame")
     if os.environ.get("CARGO_TARGET_DIR"):
         candidates.append(Path(os.environ["CARGO_TARGET_DIR"]) / "release" / "fame")
     for parent in Path(__file__).resolve().parents:

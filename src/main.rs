@@ -194,7 +194,7 @@ enum Command {
         curves: String,
     },
     /// The paper's tables (report.md) and figures (PNG and SVG: learning curves, average performance after each
-    /// task, warm-up choices, performance profile) for the given runs.
+    /// task and over the tasks met at every checkpoint, warm-up choices, performance profile) for the given runs.
     Report {
         #[arg(required = true)]
         runs: Vec<PathBuf>,

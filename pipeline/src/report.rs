@@ -1,5 +1,6 @@
 //! `fame report`: the paper's tables side by side for several runs (methods as rows) and its pictures, each
-//! as `NAME.svg` and `NAME.png` side by side: training curves, average performance after each task, warm-up
+//! as `NAME.svg` and `NAME.png` side by side: training curves, average performance after each task and over
+//! the tasks met so far at every checkpoint (`eval.checkpoint_every`'s intermediate ones included), warm-up
 //! choices, and the performance profile of the final evaluation scores. Everything comes from the run
 //! directories (and their `metrics`), so a report can be rebuilt at any time. The pictures are drawn by
 //! `fame-plot` (no dependencies; SVG and PNG from one layout); `report.md` shows the PNGs, which every
@@ -153,7 +154,7 @@ fn write_report(pairs: &[(RunDir, Option<RunDir>)], out: &Path, score: Score) ->
         }
         curves.push(Series::new(label(m), points));
     }
-    let mut chart = LineChart::new("Training return of the fast learner", "environment steps", "mean episode return").markers(markers);
+    let mut chart = LineChart::new("Training return of the fast learner", "environment steps", "mean episode return").markers(markers.clone());
     chart.series = curves;
     figures.line("learning_curves", chart)?;
 
@@ -176,6 +177,16 @@ fn write_report(pairs: &[(RunDir, Option<RunDir>)], out: &Path, score: Score) ->
     let mut chart = LineChart::new("Average performance over all tasks after each task", "tasks trained", "mean evaluation return");
     chart.series = ap;
     figures.line("average_performance", chart)?;
+
+    // Average performance over the tasks met so far, at every checkpoint of the learner (the intermediate
+    // ones of `eval.checkpoint_every` too): the paper's "average performance in past tasks" over time.
+    let seen: Vec<Series> = metrics
+        .iter()
+        .map(|m| Series::new(label(m), m.performance_curve.iter().map(|p| (p.run_step as f64, p.seen_tasks)).collect()))
+        .collect();
+    let mut chart = LineChart::new("Average performance over the tasks met so far", "environment steps", "mean evaluation return").markers(markers);
+    chart.series = seen;
+    figures.line("past_tasks_performance", chart)?;
 
     // Warm-up choices.
     let choices = ["fast", "meta", "reset"];

@@ -157,7 +157,7 @@ fn report_writes_the_tables_and_figures() {
     let reset = planted(&dir.path().join("reset"), "reset", 0, &[[1.0; 3]; 3], [2.0, 2.0, 1.0]);
     let out = dir.path().join("report");
     let files = fame_pipeline::report::report(&[fame, fame2, reset.clone()], Some(&reset), &out).unwrap();
-    assert_eq!(files.len(), 9, "report.md, then each figure as SVG and PNG: {files:?}");
+    assert_eq!(files.len(), 11, "report.md, then each figure as SVG and PNG: {files:?}");
     assert_eq!(files[0], out.join("report.md"));
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     // Per-run rows (AP 4 for the FAME runs, 1 for Reset) and the per-method table.
@@ -172,7 +172,7 @@ fn report_writes_the_tables_and_figures() {
         assert!(svg.starts_with("<svg xmlns=\"http://www.w3.org/2000/svg\"") && svg.trim_end().ends_with("</svg>"), "{}", f.display());
         assert!(!svg.contains("NaN") && !svg.contains("inf"), "{}: {svg}", f.display());
     }
-    for name in ["learning_curves", "average_performance", "warmup_choices", "performance_profile"] {
+    for name in ["learning_curves", "average_performance", "past_tasks_performance", "warmup_choices", "performance_profile"] {
         assert!(files.contains(&out.join(format!("{name}.svg"))) && files.contains(&out.join(format!("{name}.png"))), "{name}");
         let png = std::fs::read(out.join(format!("{name}.png"))).unwrap();
         assert!(png.starts_with(b"\x89PNG\r\n\x1a\n") && png.ends_with(b"IEND\xaeB`\x82"), "{name}.png");
@@ -180,6 +180,8 @@ fn report_writes_the_tables_and_figures() {
     }
     let curves = std::fs::read_to_string(out.join("learning_curves.svg")).unwrap();
     assert_eq!(curves.matches("<polyline").count(), 3, "one training curve per run");
+    let past = std::fs::read_to_string(out.join("past_tasks_performance.svg")).unwrap();
+    assert_eq!(past.matches("<polyline").count(), 3, "one curve of the tasks met per run");
     let profile = std::fs::read_to_string(out.join("performance_profile.svg")).unwrap();
     assert_eq!(profile.matches("<polyline").count(), 2, "one profile per method");
     // On the success rate: FAME's last row succeeds on tasks 0 and 2 (rate 2/3), Reset never.

@@ -254,6 +254,31 @@ enum DatasetCommand {
         #[arg(long, default_value = "all")]
         phase: String,
     },
+    /// Read a Minari dataset (one `dataset export --format minari` wrote, or anyone's) as a run directory of
+    /// steps and episodes, for `fame curate` and `fame integrate` (the behaviour KL integration: the meta
+    /// learner is distilled from the stored actions; no fast checkpoints come with the data).
+    Import {
+        /// The format: minari.
+        #[arg(value_enum)]
+        format: ImportFormat,
+        /// The dataset id, e.g. fame/run-v0.
+        dataset_id: String,
+        /// The MINARI_DATASETS_PATH root the dataset lies under (default: Minari's own).
+        #[arg(long)]
+        datasets_path: Option<PathBuf>,
+        /// A run config: the learner whose network the meta learner takes, the meta and evaluation settings
+        /// and the seed (its sequence is replaced by the dataset's tasks).
+        #[arg(long)]
+        config: PathBuf,
+        /// A new or empty directory, or an earlier import (replaced whole).
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum ImportFormat {
+    Minari,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -560,6 +585,11 @@ fn run(cli: Cli) -> Result<()> {
                 println!("{table}: {}", listed.join(", "));
             }
             println!("{}: {} files, {:.1} MB, {:.1} s", s.out.display(), s.files, s.bytes as f64 / 1e6, s.seconds);
+        }
+        Command::Dataset(DatasetCommand::Import { format: ImportFormat::Minari, dataset_id, datasets_path, config, out }) => {
+            let s = fame_pipeline::dataset_import::import_minari(&dataset_id, datasets_path.as_deref(), &out, &config)
+                .with_context(|| format!("importing the Minari dataset {dataset_id}"))?;
+            println!("{}: {} tasks ({}), {} episodes, {} steps, {:.1} s", s.out.display(), s.tasks.len(), s.tasks.join(", "), s.episodes, s.steps, s.seconds);
         }
         Command::Mcap { run, out } => {
             let dir = RunDir::new(&run);

@@ -173,3 +173,57 @@ fn checkpoints_travel_with_a_model_card() {
     assert!(!r.status.success() && text(&r).contains("did not write"), "{}", text(&r));
     assert_eq!(std::fs::read_to_string(run.join("checkpoints/README.md")).unwrap(), "my notes");
 }
+
+/// Every row of a table of a run as text (the rows' Debug form), in storage order: two tables compare value
+/// for value.
+macro_rules! rows_of {
+    ($run:expr, $table:expr, $row:ty) => {{
+        let mut out = Vec::new();
+        for b in fame_storage::batches($run, $table).unwrap() {
+            let b = b.unwrap();
+            for r in fame_storage::BatchRows::new($table, &b).unwrap().iter::<$row>() {
+                out.push(format!("{:?}", r.unwrap()));
+            }
+        }
+        out
+    }};
+}
+
+/// `fame dataset import minari`: the run's Minari export read back is the run's steps and episodes, value for
+/// value; `fame curate` and `fame integrate` over it (no fast checkpoints: the behaviour KL integration) give
+/// the meta buffers and the meta learners the run made itself, tensor for tensor.
+#[test]
+fn a_minari_export_imports_back_and_integrates_to_the_same_meta_learner() {
+    use fame_storage::{Checkpoints, EpisodeRow, Learner, MetaRow, RunDir, StepRow, Table};
+    let dir = tempfile::tempdir().unwrap();
+    let run = tiny_run(dir.path());
+    let root = dir.path().join("minari");
+    let r = fame(&["dataset", "export", run.to_str().unwrap(), "--format", "minari", "--out", root.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    let imported = dir.path().join("imported");
+    let config = dir.path().join("tiny.toml");
+    let args = ["dataset", "import", "minari", "fame/run-v0", "--datasets-path", root.to_str().unwrap(), "--config", config.to_str().unwrap()];
+    let r = fame(&[&args[..], &["--out", imported.to_str().unwrap()]].concat());
+    assert!(r.status.success() && text(&r).contains("2 tasks"), "{}", text(&r));
+    let (a, b) = (RunDir::new(&run), RunDir::new(&imported));
+    let steps = rows_of!(&a, Table::Steps, StepRow);
+    assert!(!steps.is_empty());
+    assert_eq!(rows_of!(&b, Table::Steps, StepRow), steps, "the imported steps");
+    assert_eq!(rows_of!(&b, Table::Episodes, EpisodeRow), rows_of!(&a, Table::Episodes, EpisodeRow), "the imported episodes");
+
+    let r = fame(&["curate", imported.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", text(&r));
+    assert_eq!(rows_of!(&b, Table::MetaBuffer, MetaRow), rows_of!(&a, Table::MetaBuffer, MetaRow), "the curated meta buffers");
+    let r = fame(&["integrate", imported.to_str().unwrap(), "--divergence", "kl"]);
+    assert!(r.status.success(), "{}", text(&r));
+    for k in 0..2 {
+        let load = |run: &RunDir| Checkpoints::new(run).get(Learner::Meta, k).unwrap().unwrap().load().unwrap();
+        assert_eq!(load(&b), load(&a), "the meta learner after task {k}");
+    }
+    // An integration that needs the fast learner as a teacher has none to take in an imported run.
+    let r = fame(&["integrate", imported.to_str().unwrap(), "--divergence", "q-l2", "--variant", "ql2"]);
+    assert!(!r.status.success() && text(&r).contains("behaviour KL"), "{}", text(&r));
+    // Into a directory that is not new or empty, nothing is written.
+    let r = fame(&[&args[..], &["--out", run.to_str().unwrap()]].concat());
+    assert!(!r.status.success(), "{}", text(&r));
+}

@@ -17,7 +17,7 @@ use fame_trainers::sac::Actor;
 use fame_trainers::{NetSpec, Policy, QNet};
 use serde::Serialize;
 
-use crate::checkpoints::{require, require_policy, save_policy};
+use crate::checkpoints::{require, save_policy};
 use crate::config::{parse_categorical_divergence, parse_policy_divergence, Divergence, MetaActions, MetaConfig};
 use crate::curate::{read_meta_buffer, MetaBuffer};
 use crate::policy::{ActionBatch, ObsBuf};
@@ -60,7 +60,7 @@ pub fn integrate_task(source: &RunDir, target: &RunDir, manifest: &Manifest, k: 
     let buffer_dir = if own { target } else { source };
     // The meta learner is of the fast learner's network family: a Q-network, an actor or a categorical
     // policy (meta integration is per family, so this match is its registry).
-    let fast_k = require_policy(source, Learner::Fast, k)?;
+    let fast_k = fast_network(source, manifest, k, meta)?;
     // Refused before the buffer is read, which a PT-DQN run has none of.
     if let NetSpec::PtQNet(_) = fast_k.spec() {
         return Err(not_integrable(source));
@@ -86,6 +86,28 @@ pub fn integrate_task(source: &RunDir, target: &RunDir, manifest: &Manifest, k: 
     let path = target.integration_record(k);
     write_json(&path, &record)?;
     Ok(record)
+}
+
+/// The fast learner's network of task k: its checkpoint, or, in a run imported from a dataset (which has
+/// none), a fresh network of the configured learner for the task's environment. That one only gives the
+/// meta learner its family and shape, so the integrations that need the fast learner as a teacher (Q-value
+/// regression, greedy actions, the Wasserstein distance) are refused there.
+fn fast_network(source: &RunDir, manifest: &Manifest, k: u16, meta: &MetaConfig) -> Result<Box<dyn Policy>> {
+    if let Some(policy) = crate::checkpoints::load_policy(source, Learner::Fast, k)? {
+        return Ok(policy);
+    }
+    if meta.divergence != crate::config::DivergenceName::Kl || meta.actions != MetaActions::Behaviour {
+        return Err(PipelineError::Config(format!(
+            "{}: no fast checkpoint of task {k} (a run imported from a dataset?): only the behaviour KL integration \
+             (--divergence kl --actions behaviour) learns from the stored actions alone",
+            source.root().display()
+        )));
+    }
+    let cfg = crate::config::RunConfig::from_manifest(source, manifest)?;
+    let env = fame_envs::make(&manifest.sequence[k as usize].name)?;
+    let learner = cfg.learner.kind()?.build(env.as_ref(), integration_seed(manifest.seed, k)).map_err(PipelineError::Config)?;
+    let (spec, params) = learner.checkpoint().map_err(PipelineError::Learner)?;
+    fame_trainers::load_policy(&spec, &params).map_err(PipelineError::Learner)
 }
 
 fn not_integrable(run: &RunDir) -> PipelineError {

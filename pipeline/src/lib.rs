@@ -10,6 +10,7 @@ pub mod config;
 pub mod continual;
 pub mod curate;
 pub mod dataset;
+pub mod dataset_import;
 pub mod evaluate;
 pub mod export;
 pub mod integrate;

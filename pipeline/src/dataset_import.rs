@@ -1,0 +1,242 @@
+//! `fame dataset import minari`: a Minari dataset (one fame exported, or anyone's) as a run directory of
+//! steps and episodes, so `fame curate` and `fame integrate` distil a meta learner from data fame did not
+//! collect. Minari itself reads the dataset (`minari_import.py`, through the project's Python) into plain
+//! Parquet chunks; this side writes them as the run's tables, one chunk at a time (bounded memory).
+//!
+//! The run: the config given (`--config`: the learner, meta and evaluation settings and the seed) with the
+//! dataset's tasks as its sequence; every task complete with the steps the dataset holds; no checkpoints
+//! (`fame integrate` then builds the meta learner from the configured learner's network, and takes its
+//! teacher from the stored actions: the `behaviour` KL integration). A task is the episodes'
+//! `options.task_position` and `task_name` (fame's exports carry them), else the one task `gym/<env id>` of
+//! the dataset's environment. Episodes without a phase or learner in their options are `train` and `fast`.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use arrow_array::cast::AsArray;
+use arrow_array::types::{Float32Type, Int64Type, UInt16Type, UInt64Type};
+use arrow_array::{Array, RecordBatch};
+use fame_storage::guard::OutputDir;
+use fame_storage::{Action, EpisodeRow, Learner, Manifest, Phase, RunDir, Spaces, Status, StepRow, Table, TableWriter, Value, WriterOptions};
+use serde::Deserialize;
+
+use crate::config::{RunConfig, SequenceSpec};
+use crate::{PipelineError, Result};
+
+/// What an import wrote.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct ImportSummary {
+    pub out: PathBuf,
+    pub tasks: Vec<String>,
+    pub episodes: u64,
+    pub steps: u64,
+    pub seconds: f64,
+}
+
+/// `info.json` of the interchange files.
+#[derive(Deserialize)]
+struct Info {
+    spaces: Spaces,
+    tasks: Vec<InfoTask>,
+}
+
+#[derive(Deserialize)]
+struct InfoTask {
+    name: String,
+    task_index: u16,
+}
+
+/// The script that reads a Minari dataset (run with the project's Python).
+const MINARI_IMPORT: &str = include_str!("minari_import.py");
+
+/// Imports the Minari dataset `dataset_id` (under `datasets_path`, the `MINARI_DATASETS_PATH` root; Minari's
+/// default when None) as a run at `out` (new or empty), configured by `config`.
+pub fn import_minari(dataset_id: &str, datasets_path: Option<&Path>, out: &Path, config: &Path) -> Result<ImportSummary> {
+    let timer = Instant::now();
+    let mut cfg = RunConfig::load(config)?;
+    let output = OutputDir::claim(out, "dataset import", &[], true)?;
+    let staged = output.staged().to_path_buf();
+    let chunks = staged.join(".minari-import");
+    std::fs::create_dir_all(&chunks).map_err(|source| PipelineError::Io { path: chunks.clone(), source })?;
+    let python = fame_envs::gym::python::python_path();
+    let root = datasets_path.map_or("-".to_string(), |p| p.to_string_lossy().into_owned());
+    let result = std::process::Command::new(&python)
+        .args(["-c", MINARI_IMPORT, dataset_id, &root, &chunks.to_string_lossy()])
+        .output()
+        .map_err(|source| PipelineError::Io { path: python.clone(), source })?;
+    if !result.status.success() {
+        let stderr = String::from_utf8_lossy(&result.stderr);
+        let last = stderr.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("").trim();
+        return Err(PipelineError::Invalid(format!("reading the Minari dataset `{dataset_id}` ({}) failed: {last}", python.display())));
+    }
+    let info_path = chunks.join("info.json");
+    let text = std::fs::read_to_string(&info_path).map_err(|source| PipelineError::Io { path: info_path.clone(), source })?;
+    let info: Info = serde_json::from_str(&text).map_err(|e| PipelineError::Invalid(format!("{}: {e}", info_path.display())))?;
+    info.spaces.check().map_err(|e| PipelineError::Invalid(format!("the dataset's {e}")))?;
+
+    // The config with the dataset's tasks as its sequence; each task id as the config resolves it.
+    let names: Vec<String> = info.tasks.iter().map(|t| t.name.clone()).collect();
+    cfg.sequence = SequenceSpec::Ids(names.clone());
+    cfg.tasks = None;
+    let ids = cfg.task_ids().map_err(|e| PipelineError::Config(format!("{}: the dataset's tasks: {e}", config.display())))?;
+    if ids != names {
+        return Err(PipelineError::Config(format!("the dataset's tasks {names:?} resolve to {ids:?} under {}: name them as fame does", config.display())));
+    }
+
+    let run = RunDir::new(&staged);
+    let (steps_per_task, episodes) = write_tables(&run, &chunks, &info, cfg.seed)?;
+    let steps: u64 = steps_per_task.iter().sum();
+    if steps == 0 {
+        return Err(PipelineError::Invalid(format!("the Minari dataset `{dataset_id}` holds no steps")));
+    }
+    cfg.steps_per_task = *steps_per_task.iter().max().expect("a task");
+    let resolved = cfg.resolved()?;
+    resolved.validate().map_err(|e| PipelineError::Config(format!("{}: {e}", config.display())))?;
+    let tasks = info.tasks.iter().zip(&steps_per_task).map(|(t, &s)| (t.task_index, t.name.clone(), s)).collect();
+    let name = out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "imported".into());
+    let mut manifest = Manifest::new(&name, cfg.method.as_str(), cfg.seed, info.spaces.clone(), tasks);
+    manifest.config = serde_json::to_value(&resolved).expect("a config serialises");
+    manifest.versions.insert("minari-dataset".into(), dataset_id.into());
+    for t in manifest.sequence.iter_mut() {
+        t.status = Status::Complete;
+        t.steps_done = t.steps;
+    }
+    manifest.status = Status::Complete;
+    std::fs::remove_dir_all(&chunks).map_err(|source| PipelineError::Io { path: chunks.clone(), source })?;
+    manifest.save(&run)?;
+    let dir = output.commit()?;
+    Ok(ImportSummary { out: dir, tasks: names, episodes, steps, seconds: timer.elapsed().as_secs_f64() })
+}
+
+/// Writes the steps and episodes of every chunk into `run`'s tables (a part per task and chunk); returns
+/// the steps of each task and the episodes written.
+fn write_tables(run: &RunDir, chunks: &Path, info: &Info, seed: u64) -> Result<(Vec<u64>, u64)> {
+    let spaces = &info.spaces;
+    let mut steps_per_task = vec![0u64; info.tasks.len()];
+    let (mut index, mut episode_index) = (0u64, 0u64);
+    for c in 0.. {
+        let steps_path = chunks.join(format!("steps-{c:05}.parquet"));
+        if !steps_path.exists() {
+            break;
+        }
+        let steps = read(&steps_path)?;
+        let episodes = read(&chunks.join(format!("episodes-{c:05}.parquet")))?;
+        let bad = |what: &str| PipelineError::Invalid(format!("{}: {what}", steps_path.display()));
+        let step_episode = steps.column_by_name("episode").ok_or_else(|| bad("no `episode` column"))?.as_primitive::<UInt64Type>();
+        let rewards = steps.column_by_name("reward").ok_or_else(|| bad("no `reward` column"))?.as_primitive::<Float32Type>();
+        let terminated = steps.column_by_name("terminated").ok_or_else(|| bad("no `terminated` column"))?.as_boolean();
+        let truncated = steps.column_by_name("truncated").ok_or_else(|| bad("no `truncated` column"))?.as_boolean();
+        let obs = steps.column_by_name("observation").ok_or_else(|| bad("no `observation` column"))?;
+        let act = steps.column_by_name("action").ok_or_else(|| bad("no `action` column"))?;
+        let ep_id = episodes.column_by_name("episode").ok_or_else(|| bad("episodes: no `episode`"))?.as_primitive::<UInt64Type>();
+        let position = episodes.column_by_name("task_position").ok_or_else(|| bad("episodes: no `task_position`"))?.as_primitive::<UInt16Type>();
+        let phase = episodes.column_by_name("phase").ok_or_else(|| bad("episodes: no `phase`"))?.as_string::<i32>();
+        let learner = episodes.column_by_name("learner").ok_or_else(|| bad("episodes: no `learner`"))?.as_string::<i32>();
+        let reset_seed = episodes.column_by_name("reset_seed").ok_or_else(|| bad("episodes: no `reset_seed`"))?.as_primitive::<UInt64Type>();
+        let finals = episodes.column_by_name("final_observation").ok_or_else(|| bad("episodes: no `final_observation`"))?;
+        // One writer per task met in this chunk, each a part of its partition.
+        let mut writers: Vec<Option<(TableWriter, TableWriter)>> = (0..info.tasks.len()).map(|_| None).collect();
+        let mut row = 0usize;
+        for e in 0..episodes.num_rows() {
+            let k = position.value(e) as usize;
+            let task = info.tasks.get(k).ok_or_else(|| bad("an episode of a task position the dataset does not list"))?;
+            let phase_e = Phase::parse(phase.value(e)).ok_or_else(|| bad(&format!("phase `{}`", phase.value(e))))?;
+            let learner_e = Learner::parse(learner.value(e)).ok_or_else(|| bad(&format!("learner `{}`", learner.value(e))))?;
+            if writers[k].is_none() {
+                let options = WriterOptions::default();
+                let s = TableWriter::create(run.partition_dir(Table::Steps, k as u16), Table::Steps, spaces, options.clone())?;
+                let ep = TableWriter::create(run.partition_dir(Table::Episodes, k as u16), Table::Episodes, spaces, options)?;
+                writers[k] = Some((s, ep));
+            }
+            let (step_writer, episode_writer) = writers[k].as_mut().expect("made above");
+            let start = row;
+            let mut ret = 0.0f64;
+            while row < steps.num_rows() && step_episode.value(row) == ep_id.value(e) {
+                ret += rewards.value(row) as f64;
+                step_writer.push(&StepRow {
+                    index,
+                    episode_index,
+                    frame_index: (row - start) as u32,
+                    task_index: task.task_index,
+                    task_position: k as u16,
+                    task_name: &task.name,
+                    task_step: steps_per_task[k],
+                    phase: phase_e,
+                    learner: learner_e,
+                    seed,
+                    observation: value(obs.as_ref(), row).map_err(|d| bad(&d))?,
+                    action: action(act.as_ref(), row).map_err(|d| bad(&d))?,
+                    reward: rewards.value(row),
+                    terminated: terminated.value(row),
+                    truncated: truncated.value(row),
+                })?;
+                index += 1;
+                steps_per_task[k] += 1;
+                row += 1;
+            }
+            let length = (row - start) as u32;
+            if length == 0 {
+                continue;
+            }
+            episode_writer.push(&EpisodeRow {
+                episode_index,
+                task_index: task.task_index,
+                task_position: k as u16,
+                task_name: &task.name,
+                phase: phase_e,
+                learner: learner_e,
+                seed,
+                reset_seed: reset_seed.is_valid(e).then(|| reset_seed.value(e)),
+                start_index: index - length as u64,
+                length,
+                episode_return: ret,
+                success: None,
+                terminated: terminated.value(row - 1),
+                truncated: truncated.value(row - 1),
+                final_observation: value(finals.as_ref(), e).map_err(|d| bad(&d))?,
+            })?;
+            episode_index += 1;
+        }
+        if row != steps.num_rows() {
+            return Err(bad("steps of an episode the chunk's episodes do not list"));
+        }
+        for (s, e) in writers.into_iter().flatten() {
+            s.finish()?;
+            e.finish()?;
+        }
+    }
+    Ok((steps_per_task, episode_index))
+}
+
+fn read(path: &Path) -> Result<RecordBatch> {
+    let file = std::fs::File::open(path).map_err(|source| PipelineError::Io { path: path.to_path_buf(), source })?;
+    let bad = |e: String| PipelineError::Invalid(format!("{}: {e}", path.display()));
+    let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| bad(e.to_string()))?.build().map_err(|e| bad(e.to_string()))?;
+    let batches: Vec<RecordBatch> = reader.collect::<std::result::Result<_, _>>().map_err(|e| bad(e.to_string()))?;
+    let schema = batches.first().map(|b| b.schema()).ok_or_else(|| bad("no rows".into()))?;
+    arrow_select::concat::concat_batches(&schema, &batches).map_err(|e| bad(e.to_string()))
+}
+
+/// Row `i` of an observation column: fixed-size bytes or a fixed-size list of float32.
+fn value(a: &dyn Array, i: usize) -> std::result::Result<Value<'_>, String> {
+    if let Some(b) = a.as_fixed_size_binary_opt() {
+        return Ok(Value::Bytes(b.value(i)));
+    }
+    floats(a, i).map(Value::Floats)
+}
+
+/// Row `i` of an action column: int64 (discrete) or a fixed-size list of float32.
+fn action(a: &dyn Array, i: usize) -> std::result::Result<Action<'_>, String> {
+    if let Some(d) = a.as_primitive_opt::<Int64Type>() {
+        return Ok(Action::Discrete(d.value(i)));
+    }
+    floats(a, i).map(Action::Continuous)
+}
+
+fn floats(a: &dyn Array, i: usize) -> std::result::Result<&[f32], String> {
+    let list = a.as_fixed_size_list_opt().ok_or_else(|| format!("a column of {}, not bytes, int64 or float32 lists", a.data_type()))?;
+    let width = list.value_length() as usize;
+    let values = list.values().as_primitive_opt::<Float32Type>().ok_or("a list column of another type than float32")?.values();
+    let start = list.value_offset_at(i);
+    Ok(&values[start..start + width])
+}

@@ -226,4 +226,11 @@ fn a_minari_export_imports_back_and_integrates_to_the_same_meta_learner() {
     // Into a directory that is not new or empty, nothing is written.
     let r = fame(&[&args[..], &["--out", run.to_str().unwrap()]].concat());
     assert!(!r.status.success(), "{}", text(&r));
+    // Relative paths, as typed in a shell, both ways.
+    let here = |args: &[&str]| std::process::Command::new(env!("CARGO_BIN_EXE_fame")).current_dir(dir.path()).args(args).output().unwrap();
+    let r = here(&["dataset", "export", "run", "--format", "minari", "--out", "rel", "--dataset-id", "fame/rel-v0"]);
+    assert!(r.status.success(), "{}", text(&r));
+    let r = here(&["dataset", "import", "minari", "fame/rel-v0", "--datasets-path", "rel", "--config", "tiny.toml", "--out", "rel-run"]);
+    assert!(r.status.success(), "{}", text(&r));
+    assert_eq!(rows_of!(&RunDir::new(dir.path().join("rel-run")), Table::Steps, StepRow), steps);
 }

@@ -114,7 +114,8 @@ pub fn export_minari(run: &RunDir, out: &Path, dataset_id: Option<&str>, data_fo
     }
     let id = dataset_id.map_or_else(|| minari_id(&manifest), str::to_string);
     let output = OutputDir::claim(out, "dataset export", &[], true)?;
-    let staged = output.staged().to_path_buf();
+    // Absolute: Minari resolves a relative MINARI_DATASETS_PATH against its own paths, not the working directory.
+    let staged = std::path::absolute(output.staged()).map_err(|source| PipelineError::Io { path: output.staged().to_path_buf(), source })?;
     std::fs::create_dir_all(&staged).map_err(|source| PipelineError::Io { path: staged.clone(), source })?;
     let tasks = opts.tasks.as_ref().map_or("all".to_string(), |t| t.iter().map(|k| k.to_string()).collect::<Vec<_>>().join(","));
     let phase = opts.phase.map_or("all", |p| p.as_str());

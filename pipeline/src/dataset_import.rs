@@ -55,11 +55,15 @@ pub fn import_minari(dataset_id: &str, datasets_path: Option<&Path>, out: &Path,
     let timer = Instant::now();
     let mut cfg = RunConfig::load(config)?;
     let output = OutputDir::claim(out, "dataset import", &[], true)?;
-    let staged = output.staged().to_path_buf();
+    // Absolute: Minari resolves a relative MINARI_DATASETS_PATH against its own paths, not the working directory.
+    let staged = std::path::absolute(output.staged()).map_err(|source| PipelineError::Io { path: output.staged().to_path_buf(), source })?;
     let chunks = staged.join(".minari-import");
     std::fs::create_dir_all(&chunks).map_err(|source| PipelineError::Io { path: chunks.clone(), source })?;
     let python = fame_envs::gym::python::python_path();
-    let root = datasets_path.map_or("-".to_string(), |p| p.to_string_lossy().into_owned());
+    let root = match datasets_path {
+        Some(p) => std::path::absolute(p).map_err(|source| PipelineError::Io { path: p.to_path_buf(), source })?.to_string_lossy().into_owned(),
+        None => "-".to_string(),
+    };
     let result = std::process::Command::new(&python)
         .args(["-c", MINARI_IMPORT, dataset_id, &root, &chunks.to_string_lossy()])
         .output()

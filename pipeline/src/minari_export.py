@@ -1,6 +1,7 @@
 """`fame dataset export --format minari`: a fame run as a Minari dataset, written by Minari itself
-(`minari.create_dataset_from_buffers`, then `update_dataset_from_buffer` task by task, so at most one task's
-steps are in memory). fame runs this with the project's Python:
+(`minari.create_dataset_from_buffers`, then `update_dataset_from_buffer` every 100,000 steps or so; the steps
+are read a batch at a time, so memory holds a batch and the episodes not yet handed over, whatever the run's
+size). fame runs this with the project's Python:
 
     python minari_export.py RUN DATASETS_PATH DATASET_ID DATA_FORMAT TASKS PHASE
 
@@ -56,6 +57,10 @@ def values(column: pa.ChunkedArray, space: dict, n: int) -> np.ndarray:
     return np.asarray(flat, dtype=np.float32).reshape((n,) + shape)
 
 
+# Episodes handed to Minari at once: about this many steps (bounded memory whatever the run's size).
+FLUSH_STEPS = 100_000
+
+
 def main() -> None:
     run, root, dataset_id, data_format, tasks, phase = sys.argv[1:7]
     os.environ["MINARI_DATASETS_PATH"] = root
@@ -69,57 +74,14 @@ def main() -> None:
         positions = [int(k) for k in tasks.split(",")]
     dataset = None
     episodes = steps_total = 0
-    for k in positions:
-        task = manifest["sequence"][k]
-        step_parts = sorted(glob.glob(os.path.join(run, "steps", f"task={k:02}", "*.parquet")))
-        episode_parts = sorted(glob.glob(os.path.join(run, "episodes", f"task={k:02}", "*.parquet")))
-        if not step_parts:
-            continue
-        steps = pa.concat_tables([pq.read_table(p) for p in step_parts])
-        eps = pa.concat_tables([pq.read_table(p) for p in episode_parts])
-        if phase != "all":
-            steps = steps.filter(pc.equal(steps.column("phase"), phase))
-            eps = eps.filter(pc.equal(eps.column("phase"), phase))
-        # The steps of an episode in order (a vectorised run interleaves its environments' episodes).
-        steps = steps.sort_by([("episode_index", "ascending"), ("frame_index", "ascending")])
-        eps = eps.sort_by([("episode_index", "ascending")])
-        n = steps.num_rows
-        if n == 0:
-            continue
-        obs = values(steps.column("observation"), spaces["observation"], n)
-        act = values(steps.column("action"), spaces["action"], n)
-        finals = values(eps.column("final_observation"), spaces["observation"], eps.num_rows)
-        rewards = steps.column("reward").to_numpy()
-        term = steps.column("terminated").to_numpy(zero_copy_only=False)
-        trunc = steps.column("truncated").to_numpy(zero_copy_only=False)
-        index = steps.column("episode_index").to_numpy()
-        starts = np.flatnonzero(np.r_[True, index[1:] != index[:-1]])
-        ends = np.r_[starts[1:], n]
-        by_id = {int(e): i for i, e in enumerate(eps.column("episode_index").to_numpy())}
-        seeds = eps.column("reset_seed").to_pylist()
-        phases, learners = eps.column("phase").to_pylist(), eps.column("learner").to_pylist()
-        buffers = []
-        for a, b in zip(starts, ends):
-            e = by_id[int(index[a])]
-            buffers.append(
-                EpisodeBuffer(
-                    id=episodes + len(buffers),
-                    seed=seeds[e],
-                    options={
-                        "fame_episode_index": int(index[a]),
-                        "task_position": k,
-                        "task_index": task["task_index"],
-                        "task_name": task["name"],
-                        "phase": phases[e],
-                        "learner": learners[e],
-                    },
-                    observations=np.concatenate([obs[a:b], finals[e : e + 1]]),
-                    actions=act[a:b],
-                    rewards=list(rewards[a:b].astype(np.float64)),
-                    terminations=list(term[a:b]),
-                    truncations=list(trunc[a:b]),
-                )
-            )
+    buffers: list = []
+    buffered = 0
+
+    def hand_over() -> None:
+        """Gives the finished episodes to Minari (the dataset is made with the first ones)."""
+        nonlocal dataset, buffers, buffered
+        if not buffers:
+            return
         if dataset is None:
             dataset = minari.create_dataset_from_buffers(
                 dataset_id,
@@ -136,9 +98,84 @@ def main() -> None:
             )
         else:
             dataset.update_dataset_from_buffer(buffers)
-        episodes += len(buffers)
-        steps_total += n
-        del steps, obs, act, buffers
+        buffers, buffered = [], 0
+
+    for k in positions:
+        task = manifest["sequence"][k]
+        step_parts = sorted(glob.glob(os.path.join(run, "steps", f"task={k:02}", "*.parquet")))
+        episode_parts = sorted(glob.glob(os.path.join(run, "episodes", f"task={k:02}", "*.parquet")))
+        if not step_parts:
+            continue
+        # The task's episodes (one row each) are read whole; its steps a batch at a time.
+        eps = pa.concat_tables([pq.read_table(p) for p in episode_parts])
+        if phase != "all":
+            eps = eps.filter(pc.equal(eps.column("phase"), phase))
+        eps = eps.sort_by([("episode_index", "ascending")])
+        order = [int(e) for e in eps.column("episode_index").to_numpy()]
+        row_of = {e: i for i, e in enumerate(order)}
+        lengths = eps.column("length").to_numpy()
+        finals = values(eps.column("final_observation"), spaces["observation"], eps.num_rows)
+        seeds = eps.column("reset_seed").to_pylist()
+        phases, learners = eps.column("phase").to_pylist(), eps.column("learner").to_pylist()
+        # Steps of episodes not finished yet (a vectorised run interleaves its environments' episodes), and
+        # finished ones waiting for an earlier episode: they go to Minari in episode order.
+        open_steps: dict[int, list] = {}
+        done: dict[int, dict] = {}
+        next_row = 0
+        for part in step_parts:
+            for batch in pq.ParquetFile(part).iter_batches(batch_size=65_536):
+                t = pa.Table.from_batches([batch])
+                if phase != "all":
+                    t = t.filter(pc.equal(t.column("phase"), phase))
+                n = t.num_rows
+                if n == 0:
+                    continue
+                obs = values(t.column("observation"), spaces["observation"], n)
+                act = values(t.column("action"), spaces["action"], n)
+                rewards = t.column("reward").to_numpy()
+                term = t.column("terminated").to_numpy(zero_copy_only=False)
+                trunc = t.column("truncated").to_numpy(zero_copy_only=False)
+                index = t.column("episode_index").to_numpy()
+                # Each episode's rows, in frame order (steps are written as they happen).
+                perm = np.argsort(index, kind="stable")
+                starts = np.flatnonzero(np.r_[True, index[perm][1:] != index[perm][:-1]])
+                for a, b in zip(starts, np.r_[starts[1:], n]):
+                    rows, e = perm[a:b], index[perm[a]]
+                    open_steps.setdefault(int(e), []).append((obs[rows], act[rows], rewards[rows], term[rows], trunc[rows]))
+                    if sum(len(c[2]) for c in open_steps[int(e)]) == lengths[row_of[int(e)]]:
+                        chunks = open_steps.pop(int(e))
+                        done[int(e)] = {name: np.concatenate([c[j] for c in chunks]) for j, name in enumerate(["obs", "act", "rew", "term", "trunc"])}
+                while next_row < len(order) and order[next_row] in done:
+                    e, i = order[next_row], next_row
+                    d = done.pop(e)
+                    buffers.append(
+                        EpisodeBuffer(
+                            id=episodes,
+                            seed=seeds[i],
+                            options={
+                                "fame_episode_index": e,
+                                "task_position": k,
+                                "task_index": task["task_index"],
+                                "task_name": task["name"],
+                                "phase": phases[i],
+                                "learner": learners[i],
+                            },
+                            observations=np.concatenate([d["obs"], finals[i : i + 1]]),
+                            actions=d["act"],
+                            rewards=list(d["rew"].astype(np.float64)),
+                            terminations=list(d["term"]),
+                            truncations=list(d["trunc"]),
+                        )
+                    )
+                    episodes += 1
+                    steps_total += len(d["rew"])
+                    buffered += len(d["rew"])
+                    next_row += 1
+                    if buffered >= FLUSH_STEPS:
+                        hand_over()
+        if open_steps or next_row != len(order):
+            raise SystemExit(f"task {k}: steps of episodes {sorted(open_steps)[:5]} do not add up to their episodes' lengths")
+    hand_over()
     print(json.dumps({"episodes": episodes, "steps": steps_total}))
 
 

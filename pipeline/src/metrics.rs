@@ -120,6 +120,7 @@ pub struct RunMetrics {
     /// Forward transfer from the training episodes' curves, and from the fast learner's evaluation curves
     /// (intermediate checkpoints, `eval.checkpoint_every`; None without them), whichever is the headline.
     pub forward_transfer_training: Option<f64>,
+    pub forward_transfer_training_per_task: Vec<Option<f64>>,
     pub forward_transfer_eval: Option<f64>,
     pub forward_transfer_eval_per_task: Vec<Option<f64>>,
     /// `p[j][i]`: mean evaluation return on task i of the learner after task j.
@@ -424,9 +425,10 @@ pub fn run_metrics_with(run: &RunDir, variant: Option<&str>, reference: Option<&
         forgetting: f.overall,
         forgetting_per_task: f.units.iter().map(|u| u.value).collect(),
         forward_transfer: if curves == Curves::Eval { ft_eval } else { ft_training },
-        forward_transfer_per_task: if curves == Curves::Eval { ft_eval_per_task.clone() } else { ft_per_task },
+        forward_transfer_per_task: if curves == Curves::Eval { ft_eval_per_task.clone() } else { ft_per_task.clone() },
         forward_transfer_curves: curves,
         forward_transfer_training: ft_training,
+        forward_transfer_training_per_task: ft_per_task,
         forward_transfer_eval: ft_eval,
         forward_transfer_eval_per_task: ft_eval_per_task,
         matrix,
@@ -540,26 +542,36 @@ fn opt(v: Option<f64>) -> String {
 
 /// A text table: one row per run, then one per method.
 pub fn table(metrics: &[RunMetrics], aggregates: &[MethodAggregate]) -> String {
-    let mut s = format!("{:<40} {:<16} {:>6} {:>10} {:>10} {:>10}\n", "run", "method", "seed", "avg perf", "forgetting", "FT");
+    // With evaluation curves in some run, forward transfer from both kinds of curves, named.
+    let both = metrics.iter().any(|m| m.forward_transfer_eval.is_some());
+    let fts = |training: Option<f64>, eval: Option<f64>, headline: Option<f64>| {
+        if both {
+            format!("{:>10} {:>10}", opt(training), opt(eval))
+        } else {
+            format!("{:>10}", opt(headline))
+        }
+    };
+    let header = if both { format!("{:>10} {:>10}", "FT train", "FT eval") } else { format!("{:>10}", "FT") };
+    let mut s = format!("{:<40} {:<16} {:>6} {:>10} {:>10} {header}\n", "run", "method", "seed", "avg perf", "forgetting");
     for m in metrics {
         s += &format!(
-            "{:<40} {:<16} {:>6} {:>10.3} {:>10.3} {:>10}\n",
+            "{:<40} {:<16} {:>6} {:>10.3} {:>10.3} {}\n",
             m.run,
             m.method,
             m.seed,
             m.average_performance,
             m.forgetting,
-            opt(m.forward_transfer)
+            fts(m.forward_transfer_training, m.forward_transfer_eval, m.forward_transfer)
         );
         for (i, t) in m.tasks.iter().enumerate() {
             s += &format!(
-                "    {:<36} {:<16} {:>6} {:>10.3} {:>10.3} {:>10}\n",
+                "    {:<36} {:<16} {:>6} {:>10.3} {:>10.3} {}\n",
                 t,
                 "",
                 i,
                 m.performance[i],
                 m.forgetting_per_task.get(i).copied().unwrap_or(f64::NAN),
-                opt(m.forward_transfer_per_task[i])
+                fts(m.forward_transfer_training_per_task[i], m.forward_transfer_eval_per_task[i], m.forward_transfer_per_task[i])
             );
         }
     }
@@ -613,20 +625,23 @@ pub fn paper_table(aggregates: &[MethodAggregate]) -> String {
     s
 }
 
-/// CSV: one row per run and task.
+/// CSV: one row per run and task; `forward_transfer` is the headline (as `--curves` chose), beside both kinds.
 pub fn csv(metrics: &[RunMetrics]) -> String {
-    let mut s = String::from("run,method,seed,learner,position,task,performance,forgetting,forward_transfer\n");
+    let mut s = String::from("run,method,seed,learner,position,task,performance,forgetting,forward_transfer,forward_transfer_training,forward_transfer_eval\n");
+    let cell = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
     for m in metrics {
         for (i, t) in m.tasks.iter().enumerate() {
             s += &format!(
-                "{},{},{},{},{i},{t},{},{},{}\n",
+                "{},{},{},{},{i},{t},{},{},{},{},{}\n",
                 m.run,
                 m.method,
                 m.seed,
                 m.learner,
                 m.performance[i],
-                m.forgetting_per_task.get(i).map_or(String::new(), |v| v.to_string()),
-                m.forward_transfer_per_task[i].map_or(String::new(), |v| v.to_string())
+                cell(m.forgetting_per_task.get(i).copied()),
+                cell(m.forward_transfer_per_task[i]),
+                cell(m.forward_transfer_training_per_task[i]),
+                cell(m.forward_transfer_eval_per_task[i])
             );
         }
     }

@@ -286,3 +286,20 @@ fn evaluation_curve_forward_transfer_and_performance_curves_by_hand() {
     let e = run_metrics_with(&plain, None, Some(&other), &eval).unwrap_err().to_string();
     assert!(e.contains("eval.checkpoint_every"), "{e}");
 }
+
+#[test]
+fn the_table_names_both_forward_transfers_when_a_run_has_evaluation_curves() {
+    let dir = tempfile::tempdir().unwrap();
+    let fame = planted(&dir.path().join("fame"), "fame", 0, &P, [3.0, 2.0, 4.0]);
+    let reset = planted(&dir.path().join("reset"), "fame", 0, &[[1.0; 3]; 3], [2.0, 2.0, 1.0]);
+    let plain = fame_pipeline::metrics::table(&[run_metrics(&fame, None, Some(&reset)).unwrap()], &[]);
+    assert!(plain.lines().next().unwrap().ends_with("FT") && !plain.contains("FT eval"), "{plain}");
+    plant_fast_curves(&fame, [[2.0, 4.0], [0.0, 6.0], [5.0, 5.0]]);
+    plant_fast_curves(&reset, [[1.0, 2.0], [3.0, 3.0], [5.0, 5.0]]);
+    let m = run_metrics(&fame, None, Some(&reset)).unwrap();
+    let t = fame_pipeline::metrics::table(&[m], &[]);
+    assert!(t.lines().next().unwrap().ends_with("FT train    FT eval"), "{t}");
+    // Run row: training FT 1.000, evaluation FT 0.300 (the hand-worked values above); task 0: 1.000 and 0.600.
+    assert!(t.lines().nth(1).unwrap().ends_with("1.000      0.300"), "{t}");
+    assert!(t.lines().nth(2).unwrap().ends_with("1.000      0.600"), "{t}");
+}

@@ -234,3 +234,63 @@ fn a_minari_export_imports_back_and_integrates_to_the_same_meta_learner() {
     assert!(r.status.success(), "{}", text(&r));
     assert_eq!(rows_of!(&RunDir::new(dir.path().join("rel-run")), Table::Steps, StepRow), steps);
 }
+
+/// Someone else's data: a Minari dataset of random CartPole play made with Minari alone (no fame) imports
+/// as the one task `gym/CartPole-v1`, its episodes' returns and lengths those of the dataset, and a PPO
+/// config's meta learner is curated and integrated from it.
+#[test]
+fn a_foreign_minari_dataset_imports_and_integrates() {
+    use fame_storage::{Checkpoints, EpisodeRow, Learner, Manifest, RunDir, Table};
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("minari");
+    let make = r#"
+import os, sys, json
+os.environ["MINARI_DATASETS_PATH"] = sys.argv[1]
+import gymnasium as gym, minari, numpy as np
+from minari.data_collector.episode_buffer import EpisodeBuffer
+env = gym.make("CartPole-v1")
+env.action_space.seed(0)
+buffers, episodes = [], []
+for i in range(20):
+    obs, _ = env.reset(seed=i)
+    o, a, r, te, tr = [obs], [], [], [], []
+    while not (te and (te[-1] or tr[-1])):
+        act = env.action_space.sample()
+        obs, rew, t, u, _ = env.step(act)
+        o.append(obs); a.append(act); r.append(float(rew)); te.append(t); tr.append(u)
+    buffers.append(EpisodeBuffer(id=i, seed=i, observations=np.array(o), actions=np.array(a), rewards=r, terminations=te, truncations=tr))
+    episodes.append([len(r), sum(r)])
+minari.create_dataset_from_buffers("cartpole/random-v0", buffers, env=env, algorithm_name="random", data_format="arrow")
+print(json.dumps(episodes))
+"#;
+    let r = std::process::Command::new(python()).args(["-c", make, root.to_str().unwrap()]).output().unwrap();
+    assert!(r.status.success(), "{}", text(&r));
+    let made: Vec<(u32, f64)> = serde_json::from_str(String::from_utf8_lossy(&r.stdout).lines().last().unwrap()).unwrap();
+    let config = dir.path().join("cartpole.toml");
+    std::fs::write(
+        &config,
+        "sequence = [\"gym/CartPole-v1\"]\nsteps_per_task = 10000\n[learner]\nalgo = \"ppo\"\npreset = \"cartpole\"\n\
+         [warmup]\nsteps = 40\nbc_steps = 0\n[meta]\nlast_n = 200\nepochs = 2\n[eval]\nepisodes = 2\nepisode_cap = 100\n",
+    )
+    .unwrap();
+    let out = dir.path().join("imported");
+    let r = fame(&["dataset", "import", "minari", "cartpole/random-v0", "--datasets-path", root.to_str().unwrap(), "--config", config.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(r.status.success() && text(&r).contains("1 tasks (gym/CartPole-v1), 20 episodes"), "{}", text(&r));
+    let run = RunDir::new(&out);
+    let m = Manifest::load(&run).unwrap();
+    assert_eq!(m.sequence[0].steps, made.iter().map(|e| e.0 as u64).sum::<u64>());
+    let mut got = Vec::new();
+    for b in fame_storage::batches(&run, Table::Episodes).unwrap() {
+        let b = b.unwrap();
+        for e in fame_storage::BatchRows::new(Table::Episodes, &b).unwrap().iter::<EpisodeRow>() {
+            let e = e.unwrap();
+            got.push((e.length, e.episode_return));
+        }
+    }
+    assert_eq!(got, made);
+    for job in [&["curate", out.to_str().unwrap()][..], &["integrate", out.to_str().unwrap(), "--divergence", "kl"][..]] {
+        let r = fame(job);
+        assert!(r.status.success(), "{job:?}: {}", text(&r));
+    }
+    assert!(Checkpoints::new(&run).get(Learner::Meta, 0).unwrap().is_some());
+}

@@ -93,7 +93,10 @@ pub fn import_minari(dataset_id: &str, datasets_path: Option<&Path>, out: &Path,
     if steps == 0 {
         return Err(PipelineError::Invalid(format!("the Minari dataset `{dataset_id}` holds no steps")));
     }
-    cfg.steps_per_task = *steps_per_task.iter().max().expect("a task");
+    // Each task's own count is in the manifest; the config records the largest, rounded up to a whole number
+    // of the learner's vector steps so that it validates as a run's config.
+    let n_envs = cfg.learner.kind()?.n_envs() as u64;
+    cfg.steps_per_task = steps_per_task.iter().max().expect("a task").div_ceil(n_envs) * n_envs;
     let resolved = cfg.resolved()?;
     resolved.validate().map_err(|e| PipelineError::Config(format!("{}: {e}", config.display())))?;
     let tasks = info.tasks.iter().zip(&steps_per_task).map(|(t, &s)| (t.task_index, t.name.clone(), s)).collect();

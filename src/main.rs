@@ -620,7 +620,8 @@ fn inspect(run: &RunDir) -> Result<()> {
     }
     for c in Checkpoints::new(run).list()? {
         let onnx = if c.dir.join("model.onnx").exists() { ", model.onnx" } else { "" };
-        println!("checkpoint {} task {} ({}{onnx})", c.card.role, c.card.task_position, c.card.learner);
+        let at = c.card.step.map_or(String::new(), |s| format!(" step {s}"));
+        println!("checkpoint {} task {}{at} ({}{onnx})", c.card.role, c.card.task_position, c.card.learner);
     }
     for t in &m.sequence {
         if let Some((choice, reason)) = continual::warmup_choice(run, t.position) {

@@ -145,6 +145,10 @@ def test_metrics_through_the_binary(continual_run, run_dir):
     [r] = m["runs"]
     assert r["method"] == "fame" and len(r["performance"]) == 2
     assert m["frame"].height == 1 and "average_performance" in m["frame"].columns
+    # The meta learner's curve: a point at each task's end, the tasks met so far being 1 then 2.
+    curves = m["curves"]
+    assert curves["task_position"].to_list() == [0, 1] and curves["run_step"].to_list() == [1200, 2400]
+    assert curves["seen_tasks"][0] == r["matrix"][0][0]
     with pytest.raises(RuntimeError, match="performance matrix"):
         fame.metrics(run_dir, binary=find_binary())  # a rollout has no evaluations
 

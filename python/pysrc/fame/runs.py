@@ -270,8 +270,11 @@ def fame_binary(path: str | os.PathLike | None = None) -> Path:
 def metrics(runs: Iterable[str | os.PathLike] | str | os.PathLike, *, binary: str | os.PathLike | None = None,
             args: Iterable[str] = ()) -> dict[str, Any]:
     """The continual-RL metrics of ``runs`` from ``fame metrics --format json``: ``{"runs": [...],
-    "methods": [...]}``, with ``"frame"``: a polars DataFrame of the per-run scalar fields. ``args`` are passed
-    on (e.g. ``["--reference", "runs/reset"]``). Raises ``RuntimeError`` with fame's message on failure."""
+    "methods": [...]}``, with ``"frame"``: a polars DataFrame of the per-run scalar fields, and ``"curves"``:
+    one of every run's ``performance_curve`` points (its learner's average performance over all tasks and
+    over those met so far, at each checkpoint, intermediate ones included), with the run's ``run`` and
+    ``method``. ``args`` are passed on (e.g. ``["--reference", "runs/reset", "--curves", "eval"]``). Raises
+    ``RuntimeError`` with fame's message on failure."""
     if isinstance(runs, (str, os.PathLike)):
         runs = [runs]
     cmd = [str(fame_binary(binary)), "metrics", *[str(r) for r in runs], "--format", "json", *args]
@@ -282,4 +285,6 @@ def metrics(runs: Iterable[str | os.PathLike] | str | os.PathLike, *, binary: st
     pl = _pl()
     rows = [{k: v for k, v in r.items() if not isinstance(v, (dict, list))} for r in out.get("runs", [])]
     out["frame"] = pl.DataFrame(rows)
+    points = [{"run": r["run"], "method": r["method"], **p} for r in out.get("runs", []) for p in r.get("performance_curve", [])]
+    out["curves"] = pl.DataFrame(points)
     return out

@@ -226,8 +226,17 @@ fn a_minari_export_imports_back_and_integrates_to_the_same_meta_learner() {
     // Into a directory that is not new or empty, nothing is written.
     let r = fame(&[&args[..], &["--out", run.to_str().unwrap()]].concat());
     assert!(!r.status.success(), "{}", text(&r));
-    // Relative paths, as typed in a shell, both ways.
-    let here = |args: &[&str]| std::process::Command::new(env!("CARGO_BIN_EXE_fame")).current_dir(dir.path()).args(args).output().unwrap();
+    // Relative paths, as typed in a shell, both ways; and many small step batches, hand-overs and chunks
+    // (an episode's steps split across batches), which must give the same steps.
+    let here = |args: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_fame"))
+            .current_dir(dir.path())
+            .env("FAME_MINARI_FLUSH_STEPS", "37")
+            .env("FAME_MINARI_CHUNK_STEPS", "150")
+            .args(args)
+            .output()
+            .unwrap()
+    };
     let r = here(&["dataset", "export", "run", "--format", "minari", "--out", "rel", "--dataset-id", "fame/rel-v0"]);
     assert!(r.status.success(), "{}", text(&r));
     let r = here(&["dataset", "import", "minari", "fame/rel-v0", "--datasets-path", "rel", "--config", "tiny.toml", "--out", "rel-run"]);

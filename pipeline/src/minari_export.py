@@ -57,8 +57,9 @@ def values(column: pa.ChunkedArray, space: dict, n: int) -> np.ndarray:
     return np.asarray(flat, dtype=np.float32).reshape((n,) + shape)
 
 
-# Episodes handed to Minari at once: about this many steps (bounded memory whatever the run's size).
-FLUSH_STEPS = 100_000
+# Episodes handed to Minari at once: about this many steps (bounded memory whatever the run's size);
+# FAME_MINARI_FLUSH_STEPS overrides it, and a step batch is at most as long (the tests make many of both).
+FLUSH_STEPS = int(os.environ.get("FAME_MINARI_FLUSH_STEPS", "100000"))
 
 
 def main() -> None:
@@ -123,7 +124,7 @@ def main() -> None:
         done: dict[int, dict] = {}
         next_row = 0
         for part in step_parts:
-            for batch in pq.ParquetFile(part).iter_batches(batch_size=65_536):
+            for batch in pq.ParquetFile(part).iter_batches(batch_size=min(65_536, FLUSH_STEPS)):
                 t = pa.Table.from_batches([batch])
                 if phase != "all":
                     t = t.filter(pc.equal(t.column("phase"), phase))

@@ -21,7 +21,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-CHUNK_STEPS = 100_000
+# Steps per chunk (whole episodes); FAME_MINARI_CHUNK_STEPS overrides it (the tests make many chunks).
+CHUNK_STEPS = int(os.environ.get("FAME_MINARI_CHUNK_STEPS", "100000"))
 
 
 def bounds(values: np.ndarray):

@@ -3,8 +3,10 @@
 //! rewards, and times `Ppo::update` (GAE, then 4 epochs x 4 minibatches of 256 through the Nature CNN, Adam,
 //! gradient clipping), as `bench/ppo_torch/ppo_torch.py UPDATES` does for PyTorch (CleanRL's update).
 //!
-//! `cargo run --release -p fame-trainers --example ppo_update_bench -- [UPDATES] [COLUMNS]` (defaults 3 and
-//! 1; COLUMNS > 1: a ProgressiveNet network of that many columns, the last one training).
+//! `cargo run --release -p fame-trainers --example ppo_update_bench -- [UPDATES] [COLUMNS] [--threads 1|2]
+//! [--autograd]` (defaults 3 and 1; COLUMNS > 1: a ProgressiveNet network of that many columns, the last one
+//! training; `--threads`: the written-out update's threads, default `FAME_UPDATE_THREADS` or 2 on two cores;
+//! `--autograd`: candle's autograd instead of the written-out update, for comparison).
 
 use std::time::Instant;
 
@@ -16,11 +18,20 @@ fn main() {
     fame_trainers::init_threads();
     let machine = fame_envs::machine::Machine::this();
     println!("{}", machine.line());
-    let updates: usize = std::env::args().nth(1).map(|s| s.parse().expect("UPDATES")).unwrap_or(3);
-    let columns: usize = std::env::args().nth(2).map(|s| s.parse().expect("COLUMNS")).unwrap_or(1);
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let autograd = args.iter().any(|a| a == "--autograd");
+    let threads: Option<usize> = args.iter().position(|a| a == "--threads").map(|i| args.get(i + 1).and_then(|s| s.parse().ok()).expect("--threads 1|2"));
+    let positional: Vec<&String> = args.iter().enumerate().filter(|(i, a)| !a.starts_with("--") && (*i == 0 || args[i - 1] != "--threads")).map(|(_, a)| a).collect();
+    let updates: usize = positional.first().map(|s| s.parse().expect("UPDATES")).unwrap_or(3);
+    let columns: usize = positional.get(1).map(|s| s.parse().expect("COLUMNS")).unwrap_or(1);
     let cfg = PpoConfig { columns, ..PpoConfig::paper() };
     let (n, frame) = (cfg.n_envs, 4 * 84 * 84);
     let mut ppo = Ppo::new(cfg.clone(), &[4, 84, 84], 3, 0).unwrap();
+    ppo.set_autograd(autograd);
+    if let Some(t) = threads {
+        ppo.set_update_threads(t);
+    }
+    let path = if autograd || columns > 1 { "candle autograd".to_string() } else { format!("written out, {} update threads", ppo.update_threads()) };
     let mut rng = Rng::new(1);
     let mut obs = vec![0u8; n * frame];
     let starts = vec![false; n];
@@ -52,9 +63,9 @@ fn main() {
         return;
     }
     println!(
-        "fame PPO update (Nature CNN, 8x128 steps, 4 epochs x 4 minibatches, {} parameters): {per:.2} s per update, {:.1} GFLOP/s ({gflop:.0} GFLOP; {})",
+        "fame PPO update ({path}; Nature CNN, 8x128 steps, 4 epochs x 4 minibatches, {} parameters): {per:.2} s per update, {:.1} GFLOP/s ({gflop:.0} GFLOP; {})",
         ppo.net().parameter_count(),
         gflop / per,
-        machine.share_of_peak(gflop / per, 1)
+        machine.share_of_peak(gflop / per, if autograd { 1 } else { ppo.update_threads() })
     );
 }

@@ -215,6 +215,19 @@ impl Adam {
         Ok(())
     }
 
+    /// [`Adam::mask_gradients`] for gradient slices, one per variable in the order they were given.
+    pub fn mask_slices<G: AsMut<[f32]>>(&self, grads: &mut [G]) -> Result<()> {
+        if grads.len() != self.slots.len() {
+            bail!("fame Adam: {} gradients for {} variables", grads.len(), self.slots.len());
+        }
+        for (slot, g) in self.slots.iter().zip(grads) {
+            if let Some(mask) = &slot.mask {
+                g.as_mut().iter_mut().zip(mask).for_each(|(g, &k)| *g *= k);
+            }
+        }
+        Ok(())
+    }
+
     /// One step with the gradients in `grads`; variables without a gradient are left alone (their moments
     /// too), as in candle-nn. The step count advances once per call.
     pub fn step(&mut self, grads: &GradStore) -> Result<()> {

@@ -4,7 +4,8 @@
 //!
 //! - fast learners, each in its own file with the algorithm in a screenful at its top: DQN for MinAtar
 //!   ([`dqn`], [`nets`], [`replay`]; its update's passes written out in [`qnet_grad`]), SAC for Meta-World
-//!   ([`sac`]), PPO for the ALE Atari modes and vector observations ([`ppo`]);
+//!   ([`sac`]), PPO for the ALE Atari modes and vector observations ([`ppo`]; its Nature CNN update written out in
+//!   `ppo_grad`);
 //! - the baselines' learners that are not one of those: PT-DQN's permanent and transient networks
 //!   ([`ptdqn`], over [`dqn`]) and PackNet's owned, pruned and held weights ([`packnet`], over any of the
 //!   three);
@@ -38,6 +39,7 @@ pub mod meta_policy;
 pub mod nets;
 pub mod packnet;
 pub mod ppo;
+pub(crate) mod ppo_grad;
 pub mod ptdqn;
 pub mod qnet_grad;
 pub mod registry;

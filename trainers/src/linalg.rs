@@ -135,10 +135,9 @@ pub(crate) fn column_sums(m: &[f32], rows: usize, cols: usize, out: &mut [f32]) 
 
 /// Zeroes the gradient where the ReLU's output was 0.
 pub(crate) fn relu_mask(grad: &mut [f32], out: &[f32]) {
+    // A select, not a conditional store, so that it vectorises.
     for (g, &y) in grad.iter_mut().zip(out) {
-        if y <= 0.0 {
-            *g = 0.0;
-        }
+        *g = if y > 0.0 { *g } else { 0.0 };
     }
 }
 

@@ -306,18 +306,28 @@ mod tests {
         Box::new(PpoLearner::new(Ppo::new(cfg, &[4], 2, seed).unwrap()))
     }
 
+    /// The Nature CNN on small frames: its written-out update under PackNet's masks.
+    fn ppo_cnn(seed: u64) -> Box<dyn Learner> {
+        let cfg = PpoConfig { n_envs: 2, n_steps: 16, n_minibatches: 2, update_epochs: 2, ..PpoConfig::paper() };
+        Box::new(PpoLearner::new(Ppo::new(cfg, &[4, 36, 36], 3, seed).unwrap()))
+    }
+
     fn packnet(inner: Box<dyn Learner>, position: u16) -> PackNet {
         PackNet::new(inner, PackNetConfig { position, share: 1.0 / 3.0, retrain_fraction: 0.5 }).unwrap()
     }
 
-    /// `steps` random training steps (byte images for DQN, vectors for PPO).
+    /// `steps` random training steps (byte images for DQN and PPO's CNN, vectors for PPO's MLP).
     fn train(l: &mut PackNet, steps: u64, seed: u64) {
         let n = l.n_envs();
-        let bytes = matches!(l.policy_spec(), NetSpec::QNet(_));
+        let (bytes, len) = match l.policy_spec() {
+            NetSpec::QNet(_) => (true, 400),
+            NetSpec::PpoNatureCnn { obs_shape, .. } => (true, obs_shape.iter().product()),
+            _ => (false, 4),
+        };
         let mut rng = Rng::new(seed);
         let draw = |rng: &mut Rng| -> (Vec<u8>, Vec<f32>) {
             if bytes {
-                ((0..400 * n).map(|_| (rng.uniform() < 0.3) as u8).collect(), vec![])
+                ((0..len * n).map(|_| (rng.uniform() < 0.3) as u8).collect(), vec![])
             } else {
                 (vec![], (0..4 * n).map(|_| rng.uniform() as f32 - 0.5).collect())
             }
@@ -374,11 +384,12 @@ mod tests {
     /// Three tasks in turn, each continuing from the last one's checkpoint: what earlier tasks own and
     /// (after the first task) the biases keep their values bit for bit, each task owns its share, and
     /// the network of task i after later tasks is the one at the end of task i (heads aside, the
-    /// pipeline's to keep): PackNet's zero forgetting, measured. For DQN's written-out update and PPO's
-    /// autograd one (whose gradient norm sees the masked gradients).
+    /// pipeline's to keep): PackNet's zero forgetting, measured. For DQN's written-out update, PPO's MLP
+    /// through candle's autograd and PPO's CNN through its written-out update (whose gradient norms see the
+    /// masked gradients).
     #[test]
     fn earlier_tasks_weights_are_held_bit_for_bit() {
-        for make in [dqn as fn(u64) -> Box<dyn Learner>, ppo] {
+        for make in [dqn as fn(u64) -> Box<dyn Learner>, ppo, ppo_cnn] {
             let mut ckpts: Vec<Vec<NamedParam>> = Vec::new();
             for position in 0..3u16 {
                 let mut l = packnet(make(10 + position as u64), position);
@@ -391,7 +402,9 @@ mod tests {
                 let owners = stored_owners(&spec, &params).unwrap();
                 for (name, o) in &owners {
                     let own = o.iter().filter(|&&x| x == position + 1).count();
-                    assert_eq!(own, (o.len() as f64 / 3.0).round() as usize, "{name}: task {position}'s share");
+                    // A third each, the last task what the others left (8,192 weights: 2,731, 2,731, 2,730).
+                    let third = (o.len() as f64 / 3.0).round() as usize;
+                    assert_eq!(own, third.min(o.len() - position as usize * third), "{name}: task {position}'s share");
                 }
                 for (i, earlier) in ckpts.iter().enumerate() {
                     let (then, now) = (task_view(earlier, &stored_owners(&spec, earlier).unwrap(), i as u16), task_view(&params, &owners, i as u16));

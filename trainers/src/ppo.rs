@@ -45,7 +45,9 @@ use fame_envs::{ActionBatch, Dtype, Env, ObsRef, Space};
 
 use crate::adam::{Adam, AdamParams};
 use crate::learner::{self, Bc, Learner, NetSpec, Policy, Transitions};
+use crate::linalg::VarsRead;
 use crate::nets::NamedParam;
+use crate::ppo_grad::{CnnDims, CnnUpdate, CNN_PARAMS};
 use crate::rng::Rng;
 use crate::sac::orthogonal;
 
@@ -351,6 +353,88 @@ pub fn ppo_loss(
     Ok(PpoLoss { total, policy, value, entropy, approx_kl, clip_frac, bc_kl: None })
 }
 
+/// The values of [`ppo_loss`] (f64 sums, as f32).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LossValues {
+    pub total: f32,
+    pub policy: f32,
+    pub value: f32,
+    pub entropy: f32,
+    pub approx_kl: f32,
+    pub clip_frac: f32,
+}
+
+/// [`ppo_loss`] on plain data, with the gradients of its total written into `d_logits (n, A)` and
+/// `d_values (n,)` (overwritten): what the written-out update ([`crate::ppo_grad`]) back-propagates. At a tie
+/// of the two branches of a `max` each gets half the gradient, as candle's autograd gives it.
+#[allow(clippy::too_many_arguments)]
+pub fn ppo_loss_and_grad(
+    logits: &[f32],
+    values: &[f32],
+    actions: &[u32],
+    old_log_probs: &[f32],
+    advantages: &[f32],
+    returns: &[f32],
+    old_values: &[f32],
+    coefs: &LossCoefs,
+    d_logits: &mut [f32],
+    d_values: &mut [f32],
+) -> LossValues {
+    let n = actions.len();
+    let a = logits.len() / n.max(1);
+    assert_eq!(logits.len(), n * a, "ppo loss: logits for {n} samples");
+    // The gradient of max(x, y) given those of x and y.
+    let pick = |x: f64, y: f64, gx: f64, gy: f64| if x > y { gx } else if x < y { gy } else { 0.5 * (gx + gy) };
+    let inv = 1.0 / n.max(1) as f64;
+    let (c, ent_coef, vf_coef) = (coefs.clip_coef as f64, coefs.ent_coef as f64, coefs.vf_coef as f64);
+    let mut lp = vec![0f64; a];
+    let (mut policy, mut entropy, mut value, mut kl, mut clipped) = (0f64, 0f64, 0f64, 0f64, 0usize);
+    for i in 0..n {
+        log_softmax_row(&logits[i * a..(i + 1) * a], &mut lp);
+        let h: f64 = -lp.iter().map(|&l| l.exp() * l).sum::<f64>();
+        let act = actions[i] as usize;
+        let log_ratio = lp[act] - old_log_probs[i] as f64;
+        let r = log_ratio.exp();
+        let adv = advantages[i] as f64;
+        let (unclipped, clip) = (-adv * r, -adv * r.clamp(1.0 - c, 1.0 + c));
+        let inside = r > 1.0 - c && r < 1.0 + c;
+        let d_r = pick(unclipped, clip, -adv, if inside { -adv } else { 0.0 }) * inv;
+        policy += unclipped.max(clip);
+        entropy += h;
+        kl += (r - 1.0) - log_ratio;
+        clipped += ((r - 1.0).abs() > c) as usize;
+        // d r / d z_j = r (1[j = a] - p_j); d H_i / d z_j = -p_j (log p_j + H_i).
+        for (j, (d, &l)) in d_logits[i * a..(i + 1) * a].iter_mut().zip(&lp).enumerate() {
+            let p = l.exp();
+            let onehot = if j == act { 1.0 } else { 0.0 };
+            *d = (d_r * r * (onehot - p) + ent_coef * inv * p * (l + h)) as f32;
+        }
+        let (v, ret) = (values[i] as f64, returns[i] as f64);
+        let unclipped = (v - ret).powi(2);
+        let (l, g) = match coefs.value_clip {
+            Some(cv) => {
+                let (cv, old) = (cv as f64, old_values[i] as f64);
+                let v_clip = old + (v - old).clamp(-cv, cv);
+                let clip = (v_clip - ret).powi(2);
+                let inside = (v - old).abs() < cv;
+                (unclipped.max(clip), pick(unclipped, clip, v - ret, if inside { v_clip - ret } else { 0.0 }))
+            }
+            None => (unclipped, v - ret),
+        };
+        value += l;
+        d_values[i] = (vf_coef * g * inv) as f32;
+    }
+    let (policy, entropy, value) = (policy * inv, entropy * inv, 0.5 * value * inv);
+    LossValues {
+        total: (policy - ent_coef * entropy + vf_coef * value) as f32,
+        policy: policy as f32,
+        value: value as f32,
+        entropy: entropy as f32,
+        approx_kl: (kl * inv) as f32,
+        clip_frac: (clipped as f64 * inv) as f32,
+    }
+}
+
 /// Scales the gradients of `vars` in `grads` so that their global L2 norm is at most `max_norm`, as
 /// PyTorch's `clip_grad_norm_` (factor `max_norm / (norm + 1e-6)` when below 1). Returns the norm before.
 pub fn clip_grad_norm(grads: &mut GradStore, vars: &[Var], max_norm: f64) -> Result<f64> {
@@ -402,6 +486,49 @@ pub fn im2col_chw_u8(obs: &[u8], n: usize, c: usize, h: usize, w: usize, k: usiz
     }
 }
 
+/// Patches of `n` NHWC images `src (n, H, W, C)` for a `k x k` kernel of stride `s` into `out (n * OH * OW,
+/// k * k * C)`, columns in `(ky, kx, c)` order (each kernel row one contiguous copy). Allocation-free.
+pub(crate) fn im2col_nhwc(src: &[f32], (n, h, w, c): (usize, usize, usize, usize), k: usize, s: usize, out: &mut [f32]) {
+    let (oh, ow) = ((h - k) / s + 1, (w - k) / s + 1);
+    let (kc, kk) = (k * c, k * k * c);
+    assert_eq!(src.len(), n * h * w * c, "im2col: input length");
+    assert!(out.len() >= n * oh * ow * kk, "im2col: output length");
+    for b in 0..n {
+        for oy in 0..oh {
+            for ox in 0..ow {
+                let row = &mut out[((b * oh + oy) * ow + ox) * kk..][..kk];
+                for ky in 0..k {
+                    let base = ((b * h + oy * s + ky) * w + ox * s) * c;
+                    row[ky * kc..(ky + 1) * kc].copy_from_slice(&src[base..base + kc]);
+                }
+            }
+        }
+    }
+}
+
+/// The adjoint of [`im2col_nhwc`]: sums patch gradients `src (n * OH * OW, k * k * C)` into `out (n, H, W,
+/// C)`, which it overwrites. Allocation-free.
+pub(crate) fn col2im_nhwc(src: &[f32], (n, h, w, c): (usize, usize, usize, usize), k: usize, s: usize, out: &mut [f32]) {
+    let (oh, ow) = ((h - k) / s + 1, (w - k) / s + 1);
+    let (kc, kk) = (k * c, k * k * c);
+    assert!(src.len() >= n * oh * ow * kk, "col2im: input length");
+    let out = &mut out[..n * h * w * c];
+    out.fill(0.0);
+    for b in 0..n {
+        for oy in 0..oh {
+            for ox in 0..ow {
+                let row = &src[((b * oh + oy) * ow + ox) * kk..][..kk];
+                for ky in 0..k {
+                    let base = ((b * h + oy * s + ky) * w + ox * s) * c;
+                    for (d, &g) in out[base..base + kc].iter_mut().zip(&row[ky * kc..(ky + 1) * kc]) {
+                        *d += g;
+                    }
+                }
+            }
+        }
+    }
+}
+
 /// Patches of an NHWC f32 tensor `(n, H, W, C)` into `(n * OH * OW, k * k * C)`, columns in `(ky, kx, c)`
 /// order (so each kernel row is one contiguous copy); backward: [`Col2ImNhwc`].
 struct Im2ColNhwc {
@@ -425,22 +552,11 @@ impl CustomOp1 for Im2ColNhwc {
         let (n, h, w, c) = layout.shape().dims4()?;
         let CpuStorage::F32(data) = storage else { bail!("fame-im2col: f32 only") };
         let Some((o0, o1)) = layout.contiguous_offsets() else { bail!("fame-im2col: contiguous input only") };
-        let src = &data[o0..o1];
         let (k, s) = (self.k, self.s);
         let (oh, ow) = ((h - k) / s + 1, (w - k) / s + 1);
-        let (kc, kk) = (k * c, k * k * c);
+        let kk = k * k * c;
         let mut out = vec![0f32; n * oh * ow * kk];
-        for b in 0..n {
-            for oy in 0..oh {
-                for ox in 0..ow {
-                    let row = &mut out[((b * oh + oy) * ow + ox) * kk..][..kk];
-                    for ky in 0..k {
-                        let base = ((b * h + oy * s + ky) * w + ox * s) * c;
-                        row[ky * kc..(ky + 1) * kc].copy_from_slice(&src[base..base + kc]);
-                    }
-                }
-            }
-        }
+        im2col_nhwc(&data[o0..o1], (n, h, w, c), k, s, &mut out);
         Ok((CpuStorage::F32(out), Shape::from((n * oh * ow, kk))))
     }
 
@@ -462,24 +578,12 @@ impl CustomOp1 for Col2ImNhwc {
         let src = &data[o0..o1];
         let (k, s) = (self.k, self.s);
         let (oh, ow) = ((h - k) / s + 1, (w - k) / s + 1);
-        let (kc, kk) = (k * c, k * k * c);
+        let kk = k * k * c;
         if src.len() != n * oh * ow * kk {
             bail!("fame-col2im: {} values for {n}x{oh}x{ow} patches of {kk}", src.len());
         }
         let mut out = vec![0f32; n * h * w * c];
-        for b in 0..n {
-            for oy in 0..oh {
-                for ox in 0..ow {
-                    let row = &src[((b * oh + oy) * ow + ox) * kk..][..kk];
-                    for ky in 0..k {
-                        let base = ((b * h + oy * s + ky) * w + ox * s) * c;
-                        for (d, &g) in out[base..base + kc].iter_mut().zip(&row[ky * kc..(ky + 1) * kc]) {
-                            *d += g;
-                        }
-                    }
-                }
-            }
-        }
+        col2im_nhwc(src, (n, h, w, c), k, s, &mut out);
         Ok((CpuStorage::F32(out), Shape::from((n, h, w, c))))
     }
 }
@@ -1140,6 +1244,13 @@ pub struct Act {
     pub values: Vec<f32>,
 }
 
+/// What one minibatch step reports: its loss, the gradient norm before clipping, the BC term.
+struct MinibatchStep {
+    loss: LossValues,
+    grad_norm: f64,
+    bc_kl: Option<f32>,
+}
+
 /// The behaviour-cloning term of the meta warm-up for PPO (paper section 3.1.2, with the policy's logits in
 /// place of `Q / tau`): while set, every minibatch loss adds `lambda * mean_s KL(pi_meta(.|s) || pi(.|s))`
 /// on its states, for the updates whose rollout starts before the learner's `until_env_step`-th stored
@@ -1165,6 +1276,12 @@ pub struct Ppo {
     schedule_updates: u64,
     updates: u64,
     total_updates: u64,
+    /// Update threads of the written-out CNN update (1 or 2; the result is the same).
+    update_threads: usize,
+    /// Whether minibatches go through candle's autograd even where the written-out CNN update applies.
+    autograd: bool,
+    /// The written-out CNN update's buffers, made at the first update that uses them.
+    cnn: Option<Box<CnnUpdate>>,
     // Scratch.
     patches: RefCell<Vec<f32>>,
     lp_row: Vec<f64>,
@@ -1204,6 +1321,9 @@ impl Ppo {
             mb_val: vec![0.0; mb],
             lp_row: vec![0.0; actions],
             patches: RefCell::new(Vec::new()),
+            update_threads: crate::linalg::default_update_threads(),
+            autograd: false,
+            cnn: None,
             cfg,
             device,
             net,
@@ -1427,6 +1547,90 @@ impl Ppo {
         Ok(l)
     }
 
+    /// Whether minibatches take the written-out CNN update ([`crate::ppo_grad`]): the Nature CNN of one
+    /// column (PackNet's masks included), unless [`Ppo::set_autograd`] asked for candle's autograd.
+    fn written_out(&self) -> bool {
+        !self.autograd && matches!(self.cfg.network, PpoNetwork::NatureCnn) && self.net.columns() == 1
+    }
+
+    /// One minibatch step on the first `m` scratch rows through candle's autograd.
+    fn autograd_step(&mut self, m: usize, vars: &[Var]) -> Result<MinibatchStep> {
+        let l = self.scratch_loss(m)?;
+        let mut grads = l.total.backward()?;
+        if self.opt.has_masks() {
+            self.opt.mask_gradients(&mut grads)?;
+        }
+        let grad_norm = clip_grad_norm(&mut grads, vars, self.cfg.max_grad_norm)?;
+        self.opt.step(&grads)?;
+        let loss = LossValues {
+            total: l.total.to_scalar()?,
+            policy: l.policy.to_scalar()?,
+            value: l.value.to_scalar()?,
+            entropy: l.entropy.to_scalar()?,
+            approx_kl: l.approx_kl,
+            clip_frac: l.clip_frac,
+        };
+        Ok(MinibatchStep { loss, grad_norm, bc_kl: l.bc_kl })
+    }
+
+    /// The same step through the written-out CNN forward and backward passes ([`crate::ppo_grad`]), the
+    /// loss's gradient from [`ppo_loss_and_grad`] (and the BC term's from [`crate::dqn::softmax_kl_and_grad`]).
+    fn written_out_step(&mut self, m: usize) -> Result<MinibatchStep> {
+        let ol = self.net.obs_len();
+        let obs = &self.mb_u8[..m * ol];
+        let dims = CnnDims::new(self.net.obs_shape(), self.net.actions()).expect("a Nature CNN's observation shape");
+        if self.cnn.as_ref().is_none_or(|c| *c.dims() != dims) {
+            self.cnn = Some(Box::new(CnnUpdate::new(dims, self.cfg.minibatch_size().max(m))));
+        }
+        let teacher = match self.bc.as_ref().filter(|_| self.bc_active()) {
+            Some(bc) => Some((bc.teacher.forward_with(ObsRef::U8(obs), m, &mut self.patches.borrow_mut())?.0.flatten_all()?.to_vec1::<f32>()?, bc.lambda)),
+            None => None,
+        };
+        let cnn = self.cnn.as_mut().expect("made above");
+        let vars = self.net.vars();
+        let parallel = self.update_threads > 1;
+        let (mut loss, bc_kl) = {
+            let read = VarsRead::of(&vars);
+            let p = (0..CNN_PARAMS).map(|i| read.slice(i)).collect::<Result<Vec<_>>>()?;
+            cnn.forward(&p, obs, m, parallel);
+            let (logits, values, d_logits, d_values) = cnn.outputs_and_grads(m);
+            let coefs = LossCoefs::from_config(&self.cfg);
+            let (lp, adv, ret, val) = (&self.mb_lp[..m], &self.mb_adv[..m], &self.mb_ret[..m], &self.mb_val[..m]);
+            let loss = ppo_loss_and_grad(logits, values, &self.mb_actions[..m], lp, adv, ret, val, &coefs, d_logits, d_values);
+            let bc_kl = teacher.map(|(t, lambda)| (crate::dqn::softmax_kl_and_grad(&t, logits, self.net.actions(), 1.0, lambda, d_logits), lambda));
+            cnn.backward(&p, m, parallel);
+            (loss, bc_kl)
+        };
+        if let Some((kl, lambda)) = bc_kl {
+            loss.total += lambda * kl;
+        }
+        // PackNet's masks, PyTorch's clip_grad_norm_ over what trains, then Adam (the read locks are dropped).
+        let grads = cnn.grads_mut();
+        self.opt.mask_slices(&mut grads[..])?;
+        let grad_norm = grads.iter().flat_map(|g| g.iter()).map(|&x| x as f64 * x as f64).sum::<f64>().sqrt();
+        let coef = self.cfg.max_grad_norm / (grad_norm + 1e-6);
+        if coef < 1.0 {
+            grads.iter_mut().flat_map(|g| g.iter_mut()).for_each(|x| *x *= coef as f32);
+        }
+        self.opt.step_slices(&grads[..])?;
+        Ok(MinibatchStep { loss, grad_norm, bc_kl: bc_kl.map(|(kl, _)| kl) })
+    }
+
+    /// Minibatches through candle's autograd (`true`) or, where it applies, the written-out CNN update
+    /// (`false`, the default): the reference the written-out update is tested against, and slower.
+    pub fn set_autograd(&mut self, on: bool) {
+        self.autograd = on;
+    }
+
+    /// Threads of the written-out CNN update (clamped to 1..=2; the result does not depend on it).
+    pub fn set_update_threads(&mut self, threads: usize) {
+        self.update_threads = threads.clamp(1, 2);
+    }
+
+    pub fn update_threads(&self) -> usize {
+        self.update_threads
+    }
+
     /// `update_epochs` passes of shuffled minibatches over the finished rollout, with the annealed learning
     /// rate, one Adam step per minibatch after global grad-norm clipping. Keeps the rollout.
     pub fn optimise(&mut self) -> Result<PpoStats> {
@@ -1452,25 +1656,12 @@ impl Ppo {
             }
             for start in (0..b).step_by(mb) {
                 self.gather(start, mb);
-                let l = self.scratch_loss(mb)?;
-                let mut grads = l.total.backward()?;
-                if self.opt.has_masks() {
-                    self.opt.mask_gradients(&mut grads)?;
+                let s = if self.written_out() { self.written_out_step(mb)? } else { self.autograd_step(mb, &vars)? };
+                for (sum, v) in sums.iter_mut().zip([s.loss.total, s.loss.policy, s.loss.value, s.loss.entropy, s.loss.approx_kl, s.loss.clip_frac]) {
+                    *sum += v as f64;
                 }
-                let norm = clip_grad_norm(&mut grads, &vars, self.cfg.max_grad_norm)?;
-                self.opt.step(&grads)?;
-                for (s, v) in sums.iter_mut().zip([
-                    l.total.to_scalar::<f32>()? as f64,
-                    l.policy.to_scalar::<f32>()? as f64,
-                    l.value.to_scalar::<f32>()? as f64,
-                    l.entropy.to_scalar::<f32>()? as f64,
-                    l.approx_kl as f64,
-                    l.clip_frac as f64,
-                    norm,
-                ]) {
-                    *s += v;
-                }
-                if let Some(kl) = l.bc_kl {
+                sums[6] += s.grad_norm;
+                if let Some(kl) = s.bc_kl {
                     *bc_sum.get_or_insert(0.0) += kl as f64;
                 }
                 count += 1;

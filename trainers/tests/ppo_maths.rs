@@ -565,3 +565,63 @@ fn growing_columns_and_viewing_one_keep_the_stored_networks() {
     // The last column's adapters from each of the two earlier ones: actor_fc2, critic_fc2, actor, critic.
     assert_eq!(grown.iter().filter(|p| p.name.starts_with("lateral")).count(), 2 * 4);
 }
+
+/// Two CNN learners of one seed on the same rollouts of random frames, one through the written-out update
+/// and one through candle's autograd (`set_autograd`), with the meta warm-up's BC term on: after two updates
+/// (2 x 2 epochs x 2 minibatches) their statistics and parameters agree; the written-out one on two threads
+/// gives bit-identical parameters to one thread.
+#[test]
+fn the_written_out_cnn_update_equals_candles_autograd_over_whole_updates() {
+    use fame_trainers::ppo::{PolicyNet, PpoBc};
+    let (shape, a) = ([4usize, 44, 52], 4usize);
+    let ol: usize = shape.iter().product();
+    let cfg = PpoConfig { n_envs: 2, n_steps: 10, update_epochs: 2, n_minibatches: 2, total_steps: 1 << 20, ..PpoConfig::paper() };
+    let learner = |autograd: bool, threads: usize| {
+        let mut p = Ppo::new(cfg.clone(), &shape, a, 9).unwrap();
+        p.set_autograd(autograd);
+        p.set_update_threads(threads);
+        let teacher = PolicyNet::new(&cfg.network, &shape, a, &mut Rng::new(31), &Device::Cpu).unwrap();
+        let mut tp = teacher.named_parameters().unwrap();
+        tp.iter_mut().filter(|p| p.name == "actor.weight").for_each(|p| p.data.iter_mut().for_each(|w| *w *= 100.0));
+        teacher.load_named_parameters(&tp).unwrap();
+        p.set_bc(Some(PpoBc { teacher, lambda: 0.5, until_env_step: 20 })).unwrap();
+        let mut stats = Vec::new();
+        for u in 0..2u64 {
+            let mut starts = vec![u == 0; 2];
+            for t in 0..cfg.n_steps as u64 {
+                let obs = random_bytes(2 * ol, 100 * u + t);
+                let act = p.act(ObsRef::U8(&obs), 2).unwrap();
+                let rewards: Vec<f32> = act.actions.iter().map(|&x| (x == 1) as u8 as f32).collect();
+                p.store(ObsRef::U8(&obs), &starts, &act, &rewards).unwrap();
+                starts = vec![false; 2];
+            }
+            stats.push(p.update(ObsRef::U8(&random_bytes(2 * ol, 1000 + u)), &[false; 2]).unwrap());
+        }
+        (p.parameters().unwrap(), stats)
+    };
+    let (reference, ref_stats) = learner(true, 1);
+    let (ours, stats) = learner(false, 1);
+    let (ours2, _) = learner(false, 2);
+    assert_eq!(ours, ours2, "two update threads change the result");
+    assert!(ref_stats[0].bc_kl.is_some() && ref_stats[1].bc_kl.is_none(), "BC applies to the first rollout only");
+    for (s, r) in stats.iter().zip(&ref_stats) {
+        for (name, x, y) in [
+            ("loss", s.loss, r.loss),
+            ("policy", s.policy_loss, r.policy_loss),
+            ("value", s.value_loss, r.value_loss),
+            ("entropy", s.entropy, r.entropy),
+            ("approx_kl", s.approx_kl, r.approx_kl),
+            ("clip_frac", s.clip_frac, r.clip_frac),
+            ("grad_norm", s.grad_norm, r.grad_norm),
+            ("bc_kl", s.bc_kl.unwrap_or(0.0), r.bc_kl.unwrap_or(0.0)),
+        ] {
+            assert!(close(x as f64, y as f64, 1e-3), "{name}: written out {x}, autograd {y}");
+        }
+    }
+    for (p, q) in ours.iter().zip(&reference) {
+        assert_eq!(p.name, q.name);
+        let scale = q.data.iter().fold(0f32, |m, x| m.max(x.abs())).max(1e-3);
+        let diff = p.data.iter().zip(&q.data).fold(0f32, |m, (x, y)| m.max((x - y).abs()));
+        assert!(diff <= 1e-4 * scale, "{}: parameters differ by {diff} (scale {scale})", p.name);
+    }
+}

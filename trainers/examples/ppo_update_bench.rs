@@ -35,11 +35,15 @@ fn main() {
     let mut rng = Rng::new(1);
     let mut obs = vec![0u8; n * frame];
     let starts = vec![false; n];
-    let mut total = 0.0;
+    let (mut total, mut acting) = (0.0, 0.0);
     for u in 0..=updates {
         for _ in 0..cfg.n_steps {
             obs.iter_mut().for_each(|x| *x = (rng.below(256)) as u8);
+            let t = Instant::now();
             let act = ppo.act(ObsRef::U8(&obs), n).unwrap();
+            if u > 0 {
+                acting += t.elapsed().as_secs_f64();
+            }
             let rewards: Vec<f32> = (0..n).map(|_| (rng.uniform() < 0.05) as u8 as f32).collect();
             ppo.store(ObsRef::U8(&obs), &starts, &act, &rewards).unwrap();
         }
@@ -51,6 +55,7 @@ fn main() {
         }
     }
     let per = total / updates as f64;
+    println!("acting (the policy's forward pass on {n} observations and sampling): {:.2} ms per step", 1e3 * acting / (updates * cfg.n_steps) as f64);
     // Nature CNN forward on (4, 84, 84): 9.34M multiply-adds; backward counted as 2x forward; 4 epochs x 1,024 samples.
     let gflop = 2.0 * 9.34e6 * 3.0 * 4.0 * 1024.0 / 1e9;
     if columns > 1 {

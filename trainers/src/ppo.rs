@@ -464,21 +464,46 @@ pub fn clip_grad_norm(grads: &mut GradStore, vars: &[Var], max_norm: f64) -> Res
 #[allow(clippy::too_many_arguments)]
 pub fn im2col_chw_u8(obs: &[u8], n: usize, c: usize, h: usize, w: usize, k: usize, s: usize, out: &mut [f32]) {
     let (oh, ow) = ((h - k) / s + 1, (w - k) / s + 1);
-    let kk = c * k * k;
     assert_eq!(obs.len(), n * c * h * w, "im2col: observation bytes");
-    assert_eq!(out.len(), n * oh * ow * kk, "im2col: output length");
-    for b in 0..n {
-        let img = &obs[b * c * h * w..(b + 1) * c * h * w];
+    assert_eq!(out.len(), n * oh * ow * c * k * k, "im2col: output length");
+    // The Nature CNN's 8-wide kernel rows as fixed-size copies (unrolled and vectorised), others generic.
+    match k {
+        8 => im2col_chw_u8_rows::<8>(obs, (n, c, h, w), s, out),
+        _ => im2col_chw_u8_rows_any(obs, (n, c, h, w), k, s, out),
+    }
+}
+
+fn im2col_chw_u8_rows<const K: usize>(obs: &[u8], (n, c, h, w): (usize, usize, usize, usize), s: usize, out: &mut [f32]) {
+    let (oh, ow) = ((h - K) / s + 1, (w - K) / s + 1);
+    let kk = c * K * K;
+    for (b, img) in obs.chunks_exact(c * h * w).enumerate().take(n) {
         for oy in 0..oh {
             for ox in 0..ow {
                 let row = &mut out[((b * oh + oy) * ow + ox) * kk..][..kk];
-                for ch in 0..c {
-                    for ky in 0..k {
-                        let src = &img[(ch * h + oy * s + ky) * w + ox * s..][..k];
-                        let dst = &mut row[(ch * k + ky) * k..][..k];
-                        for (d, &v) in dst.iter_mut().zip(src) {
-                            *d = v as f32 / 255.0;
-                        }
+                for (r, dst) in row.chunks_exact_mut(K).enumerate() {
+                    let (ch, ky) = (r / K, r % K);
+                    let src: &[u8; K] = img[(ch * h + oy * s + ky) * w + ox * s..][..K].try_into().expect("K bytes");
+                    let dst: &mut [f32; K] = dst.try_into().expect("K values");
+                    for j in 0..K {
+                        dst[j] = src[j] as f32 / 255.0;
+                    }
+                }
+            }
+        }
+    }
+}
+
+fn im2col_chw_u8_rows_any(obs: &[u8], (n, c, h, w): (usize, usize, usize, usize), k: usize, s: usize, out: &mut [f32]) {
+    let (oh, ow) = ((h - k) / s + 1, (w - k) / s + 1);
+    let kk = c * k * k;
+    for (b, img) in obs.chunks_exact(c * h * w).enumerate().take(n) {
+        for oy in 0..oh {
+            for ox in 0..ow {
+                let row = &mut out[((b * oh + oy) * ow + ox) * kk..][..kk];
+                for (r, dst) in row.chunks_exact_mut(k).enumerate() {
+                    let (ch, ky) = (r / k, r % k);
+                    for (d, &v) in dst.iter_mut().zip(&img[(ch * h + oy * s + ky) * w + ox * s..][..k]) {
+                        *d = v as f32 / 255.0;
                     }
                 }
             }
@@ -1244,6 +1269,16 @@ pub struct Act {
     pub values: Vec<f32>,
 }
 
+/// The written-out CNN's buffers in `slot` for `net` and at least `n` samples (made at the first use, remade
+/// when the network's shape or a larger batch asks for it).
+fn cnn_buffers<'a>(slot: &'a mut Option<Box<CnnUpdate>>, net: &PolicyNet, n: usize) -> &'a mut CnnUpdate {
+    let dims = CnnDims::new(net.obs_shape(), net.actions()).expect("a Nature CNN's observation shape");
+    if slot.as_ref().is_none_or(|c| *c.dims() != dims || c.capacity() < n) {
+        *slot = Some(Box::new(CnnUpdate::new(dims, n)));
+    }
+    slot.as_mut().expect("made above")
+}
+
 /// What one minibatch step reports: its loss, the gradient norm before clipping, the BC term.
 struct MinibatchStep {
     loss: LossValues,
@@ -1433,7 +1468,21 @@ impl Ppo {
 
     /// Actions sampled from the policy's categoricals, with their log-probabilities and the values.
     pub fn act(&mut self, obs: ObsRef<'_>, n: usize) -> Result<Act> {
-        let (logits, values) = self.logits_values(obs, n)?;
+        let (logits, values) = match obs {
+            // The written-out forward where the update is written out (faster than candle's on the
+            // environments' few observations; one thread, so that no result depends on the threads).
+            ObsRef::U8(bytes) if self.written_out() => {
+                self.net.check_obs(obs, n)?;
+                let vars = self.net.vars();
+                let cnn = cnn_buffers(&mut self.cnn, &self.net, self.cfg.minibatch_size().max(n));
+                let read = VarsRead::of(&vars);
+                let p = (0..CNN_PARAMS).map(|i| read.slice(i)).collect::<Result<Vec<_>>>()?;
+                cnn.infer(&p, bytes, n);
+                let (logits, values, _, _) = cnn.outputs_and_grads(n);
+                (logits.to_vec(), values.to_vec())
+            }
+            _ => self.logits_values(obs, n)?,
+        };
         let mut out = Act { actions: Vec::with_capacity(n), log_probs: Vec::with_capacity(n), values };
         for row in logits.chunks_exact(self.net.actions) {
             log_softmax_row(row, &mut self.lp_row);
@@ -1578,16 +1627,12 @@ impl Ppo {
     fn written_out_step(&mut self, m: usize) -> Result<MinibatchStep> {
         let ol = self.net.obs_len();
         let obs = &self.mb_u8[..m * ol];
-        let dims = CnnDims::new(self.net.obs_shape(), self.net.actions()).expect("a Nature CNN's observation shape");
-        if self.cnn.as_ref().is_none_or(|c| *c.dims() != dims) {
-            self.cnn = Some(Box::new(CnnUpdate::new(dims, self.cfg.minibatch_size().max(m))));
-        }
         let teacher = match self.bc.as_ref().filter(|_| self.bc_active()) {
             Some(bc) => Some((bc.teacher.forward_with(ObsRef::U8(obs), m, &mut self.patches.borrow_mut())?.0.flatten_all()?.to_vec1::<f32>()?, bc.lambda)),
             None => None,
         };
-        let cnn = self.cnn.as_mut().expect("made above");
         let vars = self.net.vars();
+        let cnn = cnn_buffers(&mut self.cnn, &self.net, self.cfg.minibatch_size().max(m));
         let parallel = self.update_threads > 1;
         let (mut loss, bc_kl) = {
             let read = VarsRead::of(&vars);

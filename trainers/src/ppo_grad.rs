@@ -280,8 +280,13 @@ impl CnnUpdate {
         &self.dims
     }
 
+    /// The most samples one pass takes.
+    pub(crate) fn capacity(&self) -> usize {
+        self.values.len()
+    }
+
     fn split(&self, n: usize) -> (usize, usize) {
-        let capacity = self.values.len();
+        let capacity = self.capacity();
         assert!(n <= capacity, "CNN update: {n} samples, buffers for {capacity}");
         let first = n.div_ceil(2);
         (first, n - first)
@@ -305,6 +310,25 @@ impl CnnUpdate {
             self.logits[at * a..(at + rows) * a].copy_from_slice(&h.logits[..rows * a]);
             self.values[at..at + rows].copy_from_slice(&h.values[..rows]);
         }
+    }
+
+    /// A forward pass that no backward pass follows (acting): the whole batch in one pass on one thread
+    /// where it fits, so that the fc layer's weight is read once, not once per half, and the result does
+    /// not depend on the update threads. (Not bit-identical to [`CnnUpdate::forward`]'s halves: `gemm`
+    /// takes other paths for products of one or two rows.)
+    pub(crate) fn infer(&mut self, p: &[&[f32]], obs: &[u8], n: usize) {
+        if n > self.halves[0].values.len() {
+            return self.forward(p, obs, n, false);
+        }
+        assert_eq!(obs.len(), n * self.dims.obs_len(), "CNN update: observation bytes");
+        for (&(i, outer, a, b), dst) in self.dims.permuted().iter().zip(&mut self.permuted) {
+            swap_inner(p[i], (outer, a, b), dst);
+        }
+        let (d, l) = (&self.dims, Layers::new(&self.dims, p, &self.permuted));
+        let h = &mut self.halves[0];
+        h.forward(d, &l, obs, n);
+        self.logits[..n * d.actions].copy_from_slice(&h.logits[..n * d.actions]);
+        self.values[..n].copy_from_slice(&h.values[..n]);
     }
 
     /// The last forward pass's `(logits, values)` and the buffers for their gradients `(d_logits,
@@ -394,10 +418,14 @@ mod tests {
         let vars = net.vars();
         let read = VarsRead::of(&vars);
         let p: Vec<&[f32]> = (0..CNN_PARAMS).map(|i| read.slice(i).unwrap()).collect();
+        // Acting's one-pass forward gives the same values, but for rounding.
+        cnn.infer(&p, &obs, n);
+        let one_pass = cnn.outputs_and_grads(n).0.to_vec();
         let mut grads_by_threads = Vec::new();
         for parallel in [false, true] {
             cnn.forward(&p, &obs, n, parallel);
             let (logits, values, d_logits, d_values) = cnn.outputs_and_grads(n);
+            close(&one_pass, logits, 1e-5, "one-pass logits");
             close(logits, &logits_ref.flatten_all().unwrap().to_vec1::<f32>().unwrap(), 1e-5, "logits");
             close(values, &values_now, 1e-5, "values");
             let v = ppo_loss_and_grad(logits, values, &actions, &old_lp, &adv, &ret, &old_v, &coefs, d_logits, d_values);

@@ -292,15 +292,20 @@ impl CnnUpdate {
         (first, n - first)
     }
 
+    /// conv2's and conv3's weights of `p` into the patches' column order.
+    fn permute_weights(&mut self, p: &[&[f32]]) {
+        for (&(i, outer, a, b), dst) in self.dims.permuted().iter().zip(&mut self.permuted) {
+            swap_inner(p[i], (outer, a, b), dst);
+        }
+    }
+
     /// Forward pass of `n` observations (`obs`: their bytes) under the parameters `p` (the network's order);
     /// the halves side by side when `parallel`.
     pub(crate) fn forward(&mut self, p: &[&[f32]], obs: &[u8], n: usize, parallel: bool) {
         assert_eq!(p.len(), CNN_PARAMS, "CNN update: parameters");
         assert_eq!(obs.len(), n * self.dims.obs_len(), "CNN update: observation bytes");
         let (n0, n1) = self.split(n);
-        for (&(i, outer, a, b), dst) in self.dims.permuted().iter().zip(&mut self.permuted) {
-            swap_inner(p[i], (outer, a, b), dst);
-        }
+        self.permute_weights(p);
         let (d, l) = (&self.dims, Layers::new(&self.dims, p, &self.permuted));
         let [h0, h1] = &mut self.halves;
         let (obs0, obs1) = obs.split_at(n0 * d.obs_len());
@@ -321,9 +326,7 @@ impl CnnUpdate {
             return self.forward(p, obs, n, false);
         }
         assert_eq!(obs.len(), n * self.dims.obs_len(), "CNN update: observation bytes");
-        for (&(i, outer, a, b), dst) in self.dims.permuted().iter().zip(&mut self.permuted) {
-            swap_inner(p[i], (outer, a, b), dst);
-        }
+        self.permute_weights(p);
         let (d, l) = (&self.dims, Layers::new(&self.dims, p, &self.permuted));
         let h = &mut self.halves[0];
         h.forward(d, &l, obs, n);

@@ -47,7 +47,7 @@ use crate::adam::{Adam, AdamParams};
 use crate::learner::{self, Bc, Learner, NetSpec, Policy, Transitions};
 use crate::linalg::VarsRead;
 use crate::nets::NamedParam;
-use crate::ppo_grad::{CnnDims, CnnUpdate, CNN_PARAMS};
+use crate::ppo_grad::{cnn_params, CnnDims, CnnUpdate};
 use crate::rng::Rng;
 use crate::sac::orthogonal;
 
@@ -445,8 +445,7 @@ pub fn clip_grad_norm(grads: &mut GradStore, vars: &[Var], max_norm: f64) -> Res
         }
     }
     let norm = sq.sqrt();
-    let coef = max_norm / (norm + 1e-6);
-    if coef < 1.0 {
+    if let Some(coef) = clip_factor(norm, max_norm) {
         for v in vars {
             if let Some(g) = grads.remove(v.as_tensor()) {
                 grads.insert(v.as_tensor(), (g * coef)?);
@@ -454,6 +453,21 @@ pub fn clip_grad_norm(grads: &mut GradStore, vars: &[Var], max_norm: f64) -> Res
         }
     }
     Ok(norm)
+}
+
+/// [`clip_grad_norm`] for gradient slices (the written-out update's). Returns the norm before.
+pub fn clip_grad_norm_slices<G: AsMut<[f32]>>(grads: &mut [G], max_norm: f64) -> f64 {
+    let norm = grads.iter_mut().flat_map(|g| g.as_mut().iter()).map(|&x| x as f64 * x as f64).sum::<f64>().sqrt();
+    if let Some(coef) = clip_factor(norm, max_norm) {
+        grads.iter_mut().flat_map(|g| g.as_mut().iter_mut()).for_each(|x| *x *= coef as f32);
+    }
+    norm
+}
+
+/// PyTorch's `clip_grad_norm_` factor `max_norm / (norm + 1e-6)`, where it is below 1.
+fn clip_factor(norm: f64, max_norm: f64) -> Option<f64> {
+    let coef = max_norm / (norm + 1e-6);
+    (coef < 1.0).then_some(coef)
 }
 
 // ---------------------------------------------------------------------------------------------------
@@ -465,27 +479,15 @@ pub fn clip_grad_norm(grads: &mut GradStore, vars: &[Var], max_norm: f64) -> Res
 pub fn im2col_chw_u8(obs: &[u8], n: usize, c: usize, h: usize, w: usize, k: usize, s: usize, out: &mut [f32]) {
     let (oh, ow) = ((h - k) / s + 1, (w - k) / s + 1);
     assert_eq!(obs.len(), n * c * h * w, "im2col: observation bytes");
-    assert_eq!(out.len(), n * oh * ow * c * k * k, "im2col: output length");
-    // The Nature CNN's 8-wide kernel rows as fixed-size copies (unrolled and vectorised), others generic.
-    match k {
-        8 => im2col_chw_u8_rows::<8>(obs, (n, c, h, w), s, out),
-        _ => im2col_chw_u8_rows_any(obs, (n, c, h, w), k, s, out),
-    }
-}
-
-fn im2col_chw_u8_rows<const K: usize>(obs: &[u8], (n, c, h, w): (usize, usize, usize, usize), s: usize, out: &mut [f32]) {
-    let (oh, ow) = ((h - K) / s + 1, (w - K) / s + 1);
-    let kk = c * K * K;
+    let kk = c * k * k;
+    assert_eq!(out.len(), n * oh * ow * kk, "im2col: output length");
     for (b, img) in obs.chunks_exact(c * h * w).enumerate().take(n) {
         for oy in 0..oh {
             for ox in 0..ow {
                 let row = &mut out[((b * oh + oy) * ow + ox) * kk..][..kk];
-                for (r, dst) in row.chunks_exact_mut(K).enumerate() {
-                    let (ch, ky) = (r / K, r % K);
-                    let src: &[u8; K] = img[(ch * h + oy * s + ky) * w + ox * s..][..K].try_into().expect("K bytes");
-                    let dst: &mut [f32; K] = dst.try_into().expect("K values");
-                    for j in 0..K {
-                        dst[j] = src[j] as f32 / 255.0;
+                for ch in 0..c {
+                    for ky in 0..k {
+                        bytes_to_unit(&img[(ch * h + oy * s + ky) * w + ox * s..][..k], &mut row[(ch * k + ky) * k..][..k]);
                     }
                 }
             }
@@ -493,19 +495,18 @@ fn im2col_chw_u8_rows<const K: usize>(obs: &[u8], (n, c, h, w): (usize, usize, u
     }
 }
 
-fn im2col_chw_u8_rows_any(obs: &[u8], (n, c, h, w): (usize, usize, usize, usize), k: usize, s: usize, out: &mut [f32]) {
-    let (oh, ow) = ((h - k) / s + 1, (w - k) / s + 1);
-    let kk = c * k * k;
-    for (b, img) in obs.chunks_exact(c * h * w).enumerate().take(n) {
-        for oy in 0..oh {
-            for ox in 0..ow {
-                let row = &mut out[((b * oh + oy) * ow + ox) * kk..][..kk];
-                for (r, dst) in row.chunks_exact_mut(k).enumerate() {
-                    let (ch, ky) = (r / k, r % k);
-                    for (d, &v) in dst.iter_mut().zip(&img[(ch * h + oy * s + ky) * w + ox * s..][..k]) {
-                        *d = v as f32 / 255.0;
-                    }
-                }
+/// `dst = src / 255`; the Nature CNN's 8-wide kernel rows as fixed-size arrays (unrolled and vectorised).
+#[inline(always)]
+fn bytes_to_unit(src: &[u8], dst: &mut [f32]) {
+    match (<&[u8; 8]>::try_from(src), <&mut [f32; 8]>::try_from(&mut *dst)) {
+        (Ok(src), Ok(dst)) => {
+            for j in 0..8 {
+                dst[j] = src[j] as f32 / 255.0;
+            }
+        }
+        _ => {
+            for (d, &v) in dst.iter_mut().zip(src) {
+                *d = v as f32 / 255.0;
             }
         }
     }
@@ -1476,7 +1477,7 @@ impl Ppo {
                 let vars = self.net.vars();
                 let cnn = cnn_buffers(&mut self.cnn, &self.net, self.cfg.minibatch_size().max(n));
                 let read = VarsRead::of(&vars);
-                let p = (0..CNN_PARAMS).map(|i| read.slice(i)).collect::<Result<Vec<_>>>()?;
+                let p = cnn_params(&read)?;
                 cnn.infer(&p, bytes, n);
                 let (logits, values, _, _) = cnn.outputs_and_grads(n);
                 (logits.to_vec(), values.to_vec())
@@ -1636,7 +1637,7 @@ impl Ppo {
         let parallel = self.update_threads > 1;
         let (mut loss, bc_kl) = {
             let read = VarsRead::of(&vars);
-            let p = (0..CNN_PARAMS).map(|i| read.slice(i)).collect::<Result<Vec<_>>>()?;
+            let p = cnn_params(&read)?;
             cnn.forward(&p, obs, m, parallel);
             let (logits, values, d_logits, d_values) = cnn.outputs_and_grads(m);
             let coefs = LossCoefs::from_config(&self.cfg);
@@ -1652,11 +1653,7 @@ impl Ppo {
         // PackNet's masks, PyTorch's clip_grad_norm_ over what trains, then Adam (the read locks are dropped).
         let grads = cnn.grads_mut();
         self.opt.mask_slices(&mut grads[..])?;
-        let grad_norm = grads.iter().flat_map(|g| g.iter()).map(|&x| x as f64 * x as f64).sum::<f64>().sqrt();
-        let coef = self.cfg.max_grad_norm / (grad_norm + 1e-6);
-        if coef < 1.0 {
-            grads.iter_mut().flat_map(|g| g.iter_mut()).for_each(|x| *x *= coef as f32);
-        }
+        let grad_norm = clip_grad_norm_slices(&mut grads[..], self.cfg.max_grad_norm);
         self.opt.step_slices(&grads[..])?;
         Ok(MinibatchStep { loss, grad_norm, bc_kl: bc_kl.map(|(kl, _)| kl) })
     }

@@ -26,12 +26,17 @@
 //! buffers; the halves' gradients are summed in a fixed order, so one thread and two give the same result.
 //! The tests in `ppo.rs` hold all of it to candle's autograd on the same network.
 
-use crate::linalg::{join, matmul, relu_mask, Dense, View};
+use crate::linalg::{join, matmul, relu_mask, Dense, VarsRead, View};
 use crate::ppo::{col2im_nhwc, im2col_chw_u8, im2col_nhwc, nature_sizes, NATURE_CONVS, NATURE_HIDDEN};
 
 /// Parameters of the one-column CNN, in [`PolicyNet`](crate::ppo::PolicyNet)'s order: conv1, conv2, conv3,
 /// fc, actor, critic, each weight then bias.
 pub(crate) const CNN_PARAMS: usize = 12;
+
+/// The parameters' values as slices, in that order, from read locks on the network's variables.
+pub(crate) fn cnn_params<'a>(read: &'a VarsRead<'_>) -> candle_core::Result<Vec<&'a [f32]>> {
+    (0..CNN_PARAMS).map(|i| read.slice(i)).collect()
+}
 
 /// The sizes of the Nature CNN for one observation shape.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -376,7 +381,6 @@ mod tests {
     use candle_core::{Device, Tensor};
 
     use super::*;
-    use crate::linalg::VarsRead;
     use crate::ppo::{ppo_loss, ppo_loss_and_grad, LossCoefs, PolicyNet, PpoNetwork};
     use crate::rng::Rng;
     use fame_envs::ObsRef;
@@ -420,7 +424,7 @@ mod tests {
         let mut cnn = CnnUpdate::new(CnnDims::new(&shape, a).unwrap(), n + 2);
         let vars = net.vars();
         let read = VarsRead::of(&vars);
-        let p: Vec<&[f32]> = (0..CNN_PARAMS).map(|i| read.slice(i).unwrap()).collect();
+        let p = cnn_params(&read).unwrap();
         // Acting's one-pass forward gives the same values, but for rounding.
         cnn.infer(&p, &obs, n);
         let one_pass = cnn.outputs_and_grads(n).0.to_vec();

@@ -175,7 +175,7 @@ fn ppo_finetune_and_reset_run_and_other_methods_are_refused() {
     assert_eq!(json(out.join("warmup/task=02.json"))["decision"]["choice"], "meta");
     for method in ["multihead", "largebuffer", "average"] {
         let r = fame(&["run", config.to_str().unwrap(), "--method", method, "--out", dir.path().join(method).to_str().unwrap()]);
-        assert!(!r.status.success() && text(&r).contains("PPO runs fame, reset, finetune, packnet or progressivenet"), "{method}: {}", text(&r));
+        assert!(!r.status.success() && text(&r).contains("PPO runs fame, reset, finetune, packnet, progressivenet or componet"), "{method}: {}", text(&r));
     }
 }
 
@@ -228,15 +228,15 @@ fn ppo_fame_on_two_freeway_modes_with_the_nature_cnn() {
     assert_eq!(eval_rows(&run), evals, "ONNX Runtime plays both columns as candle did");
 }
 
-/// PackNet and ProgressiveNet over PPO (CartPole-v1, CartPole-v0, CartPole-v1: two task identities):
-/// PackNet keeps the actor and critic heads per task position and owns the other weights; ProgressiveNet
-/// grows a column per task, the earlier ones held bit for bit. Each checkpoint plays an earlier task's
-/// evaluation episodes exactly as that task's own checkpoint did until the task trains again (zero
-/// forgetting, measured), in the loop and through ONNX Runtime alike.
+/// PackNet, ProgressiveNet and CompoNet over PPO (CartPole-v1, CartPole-v0, CartPole-v1: two task
+/// identities): PackNet keeps the actor and critic heads per task position and owns the other weights;
+/// ProgressiveNet grows a column per task and CompoNet a module, the earlier ones held bit for bit. Each
+/// checkpoint plays an earlier task's evaluation episodes exactly as that task's own checkpoint did until
+/// the task trains again (zero forgetting, measured), in the loop and through ONNX Runtime alike.
 #[test]
-fn ppo_packnet_and_progressivenet_hold_each_tasks_network() {
+fn ppo_packnet_progressivenet_and_componet_hold_each_tasks_network() {
     let dir = tempfile::tempdir().unwrap();
-    for method in ["packnet", "progressivenet"] {
+    for method in ["packnet", "progressivenet", "componet"] {
         let config = dir.path().join(format!("{method}.toml"));
         let cfg = format!(
             "seed = 2\nmethod = \"{method}\"\nsequence = [\"gym/CartPole-v1\", \"gym/CartPole-v0\", \"gym/CartPole-v1\"]\n\
@@ -263,6 +263,7 @@ fn ppo_packnet_and_progressivenet_hold_each_tasks_network() {
             for k in 0..3u16 {
                 let card = Checkpoints::new(&run).get(Learner::Fast, k).unwrap().unwrap().card;
                 assert_eq!(card.network["columns"].as_u64().unwrap_or(1), k as u64 + 1, "a column per task so far");
+                assert_eq!(card.network["composition"].as_str(), (method == "componet").then_some("componet"), "{}", card.network);
             }
             // Task 0's column, held through tasks 1 and 2 under its new name.
             let (t0, t2) = (tensors(0), tensors(2));
@@ -270,7 +271,12 @@ fn ppo_packnet_and_progressivenet_hold_each_tasks_network() {
                 assert_eq!(&t2[&format!("col0.{name}")], data, "{name} of task 0's column changed");
             }
             assert_eq!(tensors(1)["actor.weight"], t2["col1.actor.weight"]);
-            assert!(t2.contains_key("lateral1.actor_fc2.weight") && t2.contains_key("col1.lateral0.critic.weight"));
+            if method == "progressivenet" {
+                assert!(t2.contains_key("lateral1.actor_fc2.weight") && t2.contains_key("col1.lateral0.critic.weight"));
+            } else {
+                assert!(t2.contains_key("att_in.value.weight") && t2.contains_key("col1.att_out.query.weight") && !t2.contains_key("col0.att_out.query.weight"));
+                assert!(!t2.keys().any(|n| n.contains("lateral")));
+            }
         }
         let evals = eval_rows(&run);
         let rows = |ckpt: u16, task: u16| -> Vec<(u32, f64, u32)> { evals.iter().filter(|r| r.1 == ckpt && r.2 == task).map(|r| (r.3, r.4, r.5)).collect() };

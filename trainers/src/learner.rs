@@ -16,6 +16,7 @@ use fame_envs::{ActionBatch, ObsRef};
 use serde::{Deserialize, Serialize};
 
 use crate::adam::Adam;
+use crate::componet::Composition;
 use crate::export::ExportError;
 use crate::nets::{NamedParam, QNetConfig};
 
@@ -48,7 +49,8 @@ pub enum NetSpec {
     SacActor(ActorSpec),
     /// PPO's Nature CNN over `[C, H, W]` byte images (`hidden` is always [`crate::ppo::NATURE_HIDDEN`]);
     /// `columns` > 1: a progressive network of that many ([`crate::ppo::PolicyNet::progressive`]; left out
-    /// of the card when 1).
+    /// of the card when 1); `composition` `componet`: a CompoNet of `columns` modules ([`crate::componet`];
+    /// left out of the card when progressive).
     #[serde(rename = "ppo-nature-cnn")]
     PpoNatureCnn {
         obs_shape: Vec<usize>,
@@ -56,9 +58,11 @@ pub enum NetSpec {
         actions: usize,
         #[serde(default = "one", skip_serializing_if = "is_one")]
         columns: usize,
+        #[serde(default, skip_serializing_if = "Composition::is_progressive")]
+        composition: Composition,
     },
-    /// PPO's actor and critic MLPs over `[d]` float vectors (`activation` is always `tanh`); `columns` as
-    /// for the CNN.
+    /// PPO's actor and critic MLPs over `[d]` float vectors (`activation` is always `tanh`); `columns` and
+    /// `composition` as for the CNN.
     #[serde(rename = "ppo-mlp")]
     PpoMlp {
         activation: String,
@@ -67,6 +71,8 @@ pub enum NetSpec {
         actions: usize,
         #[serde(default = "one", skip_serializing_if = "is_one")]
         columns: usize,
+        #[serde(default, skip_serializing_if = "Composition::is_progressive")]
+        composition: Composition,
     },
 }
 
@@ -130,8 +136,8 @@ impl NetSpec {
         layers.iter().flat_map(|l| [format!("{l}.weight"), format!("{l}.bias")]).collect()
     }
 
-    /// The same network with `columns` columns (a progressive PPO network's first `columns`; other
-    /// networks have one).
+    /// The same network with `columns` columns (a progressive PPO network's or CompoNet's first `columns`;
+    /// other networks have one).
     pub fn with_columns(&self, n: usize) -> NetSpec {
         let mut spec = self.clone();
         if let NetSpec::PpoNatureCnn { columns, .. } | NetSpec::PpoMlp { columns, .. } = &mut spec {
@@ -140,7 +146,7 @@ impl NetSpec {
         spec
     }
 
-    /// Columns of the network: a progressive PPO network's, else 1.
+    /// Columns of the network: a progressive PPO network's or CompoNet's modules, else 1.
     pub fn columns(&self) -> usize {
         match self {
             NetSpec::PpoNatureCnn { columns, .. } | NetSpec::PpoMlp { columns, .. } => *columns,
@@ -307,15 +313,19 @@ mod tests {
             (NetSpec::SacAgent(actor), r#"{"act_dim":4,"hidden":256,"kind":"sac","log_std_max":2.0,"log_std_min":-5.0,"obs_dim":39}"#),
             (NetSpec::SacActor(actor), r#"{"act_dim":4,"hidden":256,"kind":"sac-actor","log_std_max":2.0,"log_std_min":-5.0,"obs_dim":39}"#),
             (
-                NetSpec::PpoNatureCnn { obs_shape: vec![4, 84, 84], hidden: 512, actions: 6, columns: 1 },
+                NetSpec::PpoNatureCnn { obs_shape: vec![4, 84, 84], hidden: 512, actions: 6, columns: 1, composition: Composition::Progressive },
                 r#"{"actions":6,"hidden":512,"kind":"ppo-nature-cnn","obs_shape":[4,84,84]}"#,
             ),
             (
-                NetSpec::PpoNatureCnn { obs_shape: vec![4, 84, 84], hidden: 512, actions: 6, columns: 3 },
+                NetSpec::PpoNatureCnn { obs_shape: vec![4, 84, 84], hidden: 512, actions: 6, columns: 3, composition: Composition::Progressive },
                 r#"{"actions":6,"columns":3,"hidden":512,"kind":"ppo-nature-cnn","obs_shape":[4,84,84]}"#,
             ),
             (
-                NetSpec::PpoMlp { activation: "tanh".into(), obs_shape: vec![4], hidden: vec![64, 64], actions: 2, columns: 1 },
+                NetSpec::PpoNatureCnn { obs_shape: vec![4, 84, 84], hidden: 512, actions: 6, columns: 2, composition: Composition::CompoNet },
+                r#"{"actions":6,"columns":2,"composition":"componet","hidden":512,"kind":"ppo-nature-cnn","obs_shape":[4,84,84]}"#,
+            ),
+            (
+                NetSpec::PpoMlp { activation: "tanh".into(), obs_shape: vec![4], hidden: vec![64, 64], actions: 2, columns: 1, composition: Composition::Progressive },
                 r#"{"actions":2,"activation":"tanh","hidden":[64,64],"kind":"ppo-mlp","obs_shape":[4]}"#,
             ),
         ];
@@ -340,7 +350,7 @@ mod tests {
         q.actions(ObsRef::U8(&obs), 3, &mut a).unwrap();
         loaded.actions(ObsRef::U8(&obs), 3, &mut b).unwrap();
         assert_eq!(a, b);
-        let bad = NetSpec::PpoNatureCnn { obs_shape: vec![4, 84, 84], hidden: 256, actions: 6, columns: 1 };
+        let bad = NetSpec::PpoNatureCnn { obs_shape: vec![4, 84, 84], hidden: 256, actions: 6, columns: 1, composition: Composition::Progressive };
         assert!(load_policy(&bad, &[]).err().unwrap().contains("the Nature CNN has 512"));
     }
 }

@@ -7,8 +7,9 @@
 //!   ([`sac`]), PPO for the ALE Atari modes and vector observations ([`ppo`]; its Nature CNN update written out in
 //!   `ppo_grad`);
 //! - the baselines' learners that are not one of those: PT-DQN's permanent and transient networks
-//!   ([`ptdqn`], over [`dqn`]) and PackNet's owned, pruned and held weights ([`packnet`], over any of the
-//!   three);
+//!   ([`ptdqn`], over [`dqn`]), PackNet's owned, pruned and held weights ([`packnet`], over any of the
+//!   three), and PPO networks of a column per task: ProgressiveNet's ([`ppo`]) and CompoNet's modules
+//!   ([`componet`]);
 //! - FAME's meta integration under KL, Wasserstein or Q-value L2 ([`meta`] for Q-networks, [`meta_policy`]
 //!   for Gaussian and categorical policies), the warm-up decision rules ([`warmup`]) and the BC terms of
 //!   the meta warm-up (in each learner);
@@ -30,6 +31,7 @@
 //! variables, if set, are overridden).
 
 pub mod adam;
+pub mod componet;
 pub mod dqn;
 pub(crate) mod linalg;
 pub mod export;

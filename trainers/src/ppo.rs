@@ -44,6 +44,8 @@ use candle_core::{bail, CpuStorage, CustomOp1, DType, Device, Layout, Result, Sh
 use fame_envs::{ActionBatch, Dtype, Env, ObsRef, Space};
 
 use crate::adam::{Adam, AdamParams};
+pub use crate::componet::Composition;
+use crate::componet::{held_policy, ModuleLayers};
 use crate::learner::{self, Bc, Learner, NetSpec, Policy, Transitions};
 use crate::linalg::VarsRead;
 use crate::nets::NamedParam;
@@ -86,8 +88,11 @@ pub struct PpoConfig {
     /// Environment steps of the whole run (all envs together): fixes the annealing horizon.
     pub total_steps: u64,
     /// Columns of a progressive network ([`PolicyNet::progressive`]; the ProgressiveNet baseline's task
-    /// position + 1), else 1.
+    /// position + 1) or modules of a CompoNet, else 1.
     pub columns: usize,
+    /// How the columns compose: ProgressiveNet's laterals (one column: the plain network) or CompoNet's
+    /// modules.
+    pub composition: Composition,
 }
 
 impl PpoConfig {
@@ -114,6 +119,7 @@ impl PpoConfig {
             norm_adv: true,
             total_steps: 1_000_000,
             columns: 1,
+            composition: Composition::Progressive,
         }
     }
 
@@ -646,7 +652,7 @@ impl CustomOp1 for ConstPatchesMatmul {
 
 /// A layer: a weight in PyTorch's layout and, but for a progressive network's lateral adapters, a bias.
 #[derive(Debug)]
-struct Layer {
+pub(crate) struct Layer {
     name: String,
     shape: Vec<usize>, // weight shape
     w: Var,
@@ -656,7 +662,7 @@ struct Layer {
 impl Layer {
     /// A weight of `shape` (`(out, in)` or `(out, in, k, k)`), orthogonal over `(out, prod(rest))`, and a
     /// zero bias.
-    fn new(name: &str, shape: &[usize], gain: f64, rng: &mut Rng, dev: &Device) -> Result<Self> {
+    pub(crate) fn new(name: &str, shape: &[usize], gain: f64, rng: &mut Rng, dev: &Device) -> Result<Self> {
         let mut l = Self::lateral(name, shape, gain, rng, dev)?;
         l.b = Some(Var::from_tensor(&Tensor::zeros(shape[0], DType::F32, dev)?)?);
         Ok(l)
@@ -669,6 +675,16 @@ impl Layer {
         Ok(Layer { name: name.to_string(), shape: shape.to_vec(), w: Var::from_tensor(&Tensor::from_vec(w, shape, dev)?)?, b: None })
     }
 
+    /// PyTorch's default `nn.Linear` initialisation: weight and bias uniform in +-1/sqrt(fan_in).
+    pub(crate) fn torch_default(name: &str, shape: &[usize], rng: &mut Rng, dev: &Device) -> Result<Self> {
+        let fan: usize = shape[1..].iter().product();
+        let bound = 1.0 / (fan as f64).sqrt();
+        let mut draw = |n: usize| -> Vec<f32> { (0..n).map(|_| ((rng.uniform() * 2.0 - 1.0) * bound) as f32).collect() };
+        let w = Tensor::from_vec(draw(shape.iter().product()), shape, dev)?;
+        let b = Tensor::from_vec(draw(shape[0]), shape[0], dev)?;
+        Ok(Layer { name: name.to_string(), shape: shape.to_vec(), w: Var::from_tensor(&w)?, b: Some(Var::from_tensor(&b)?) })
+    }
+
     /// `x + b` (`x` unchanged without a bias).
     fn add_bias(&self, x: Tensor) -> Result<Tensor> {
         match &self.b {
@@ -677,7 +693,7 @@ impl Layer {
         }
     }
 
-    fn linear(&self, x: &Tensor) -> Result<Tensor> {
+    pub(crate) fn linear(&self, x: &Tensor) -> Result<Tensor> {
         self.add_bias(x.matmul(&self.w.as_tensor().t()?)?)
     }
 
@@ -726,7 +742,8 @@ pub fn nature_sizes(h: usize, w: usize) -> Option<[(usize, usize); 3]> {
 }
 
 /// One column of the network: the whole PPO network of one task. A progressive network (Rusu et al. 2016,
-/// [`PolicyNet::progressive`]) has one per task, each with lateral adapters from the earlier columns.
+/// [`PolicyNet::progressive`]) has one per task, each with lateral adapters from the earlier columns; a
+/// CompoNet ([`crate::componet`]) one module per task, each a column with its module's layers.
 #[derive(Debug)]
 struct Column {
     /// CNN: conv1, conv2, conv3, fc; MLP: the actor's hidden layers.
@@ -737,6 +754,8 @@ struct Column {
     critic: Layer,
     /// `laterals[j]`: the adapters from column j, one into every layer but each trunk's first.
     laterals: Vec<Laterals>,
+    /// A CompoNet module's internal policy and attention heads (its `actor` is the internal policy's output).
+    module: Option<ModuleLayers>,
 }
 
 /// A column's lateral adapters from one earlier column (weights without bias): `trunk[i]` reads that
@@ -752,9 +771,20 @@ struct Laterals {
 }
 
 impl Column {
-    /// A fresh column whose parameter names start with `prefix` (`""` for the network's last column,
-    /// `col{c}.` for an earlier one), with laterals from `earlier` columns.
-    fn new(network: &PpoNetwork, obs_shape: &[usize], actions: usize, prefix: &str, earlier: usize, rng: &mut Rng, dev: &Device) -> std::result::Result<Self, String> {
+    /// Fresh column `k` whose parameter names start with `prefix` (`""` for the network's last column,
+    /// `col{k}.` for an earlier one): with laterals from the `k` earlier columns (progressive), or as
+    /// CompoNet's module k.
+    fn new(
+        network: &PpoNetwork,
+        obs_shape: &[usize],
+        actions: usize,
+        prefix: &str,
+        k: usize,
+        composition: Composition,
+        rng: &mut Rng,
+        dev: &Device,
+    ) -> std::result::Result<Self, String> {
+        let earlier = if composition == Composition::Progressive { k } else { 0 };
         let e = |e: candle_core::Error| e.to_string();
         let sqrt2 = std::f64::consts::SQRT_2;
         // (name, weight shape, gain) of the trunks' layers, then the features' width.
@@ -800,13 +830,18 @@ impl Column {
             let critic = Layer::lateral(&format!("{prefix}lateral{j}.critic"), &[1, feat], 1.0, rng, dev).map_err(e)?;
             laterals.push(Laterals { trunk: t, critic_trunk: c, actor, critic });
         }
-        Ok(Column { trunk: trunk_layers, critic_trunk: critic_layers, actor, critic, laterals })
+        let module = match composition {
+            Composition::Progressive => None,
+            Composition::CompoNet => Some(ModuleLayers::new(prefix, k, feat, actions, rng, dev).map_err(e)?),
+        };
+        Ok(Column { trunk: trunk_layers, critic_trunk: critic_layers, actor, critic, laterals, module })
     }
 
-    /// Its layers, then its laterals' (the order of the parameters).
+    /// Its layers, a CompoNet module's, then its laterals' (the order of the parameters).
     fn layers(&self) -> impl Iterator<Item = &Layer> {
         let own = self.trunk.iter().chain(&self.critic_trunk).chain([&self.actor, &self.critic]);
-        own.chain(self.laterals.iter().flat_map(|l| l.trunk.iter().chain(&l.critic_trunk).chain([&l.actor, &l.critic])))
+        let module = self.module.iter().flat_map(|m| m.layers());
+        own.chain(module).chain(self.laterals.iter().flat_map(|l| l.trunk.iter().chain(&l.critic_trunk).chain([&l.actor, &l.critic])))
     }
 }
 
@@ -833,9 +868,10 @@ pub struct PolicyNet {
     network: PpoNetwork,
     obs_shape: Vec<usize>,
     actions: usize,
-    /// One column per task of a progressive network (else one); the last is the one that trains, the
-    /// earlier ones are held.
+    /// One column per task of a progressive network or CompoNet (else one); the last is the one that
+    /// trains, the earlier ones are held.
     columns: Vec<Column>,
+    composition: Composition,
 }
 
 impl PolicyNet {
@@ -859,6 +895,20 @@ impl PolicyNet {
     /// `lateral{j}.<layer>.weight`. Adapters start as the layer they add into (orthogonal, the layer's gain).
     /// One column is exactly [`PolicyNet::new`]'s network (the same draws).
     pub fn progressive(network: &PpoNetwork, obs_shape: &[usize], actions: usize, columns: usize, rng: &mut Rng, dev: &Device) -> std::result::Result<Self, String> {
+        Self::composed(network, obs_shape, actions, columns, Composition::Progressive, rng, dev)
+    }
+
+    /// A network of `columns` columns composed as `composition`: [`PolicyNet::progressive`], or a CompoNet
+    /// of that many modules ([`crate::componet`]), module k drawn after modules `0..k`.
+    pub fn composed(
+        network: &PpoNetwork,
+        obs_shape: &[usize],
+        actions: usize,
+        columns: usize,
+        composition: Composition,
+        rng: &mut Rng,
+        dev: &Device,
+    ) -> std::result::Result<Self, String> {
         if actions == 0 {
             return Err("PPO network: zero actions".into());
         }
@@ -866,14 +916,23 @@ impl PolicyNet {
             return Err("PPO network: zero columns".into());
         }
         let cols = (0..columns)
-            .map(|k| Column::new(network, obs_shape, actions, &column_prefix(k, columns), k, rng, dev))
+            .map(|k| Column::new(network, obs_shape, actions, &column_prefix(k, columns), k, composition, rng, dev))
             .collect::<std::result::Result<Vec<_>, String>>()?;
-        Ok(PolicyNet { network: network.clone(), obs_shape: obs_shape.to_vec(), actions, columns: cols })
+        Ok(PolicyNet { network: network.clone(), obs_shape: obs_shape.to_vec(), actions, columns: cols, composition })
     }
 
     /// A fresh network of this one's shape (weights drawn from `rng`).
     pub fn like(&self, rng: &mut Rng) -> std::result::Result<Self, String> {
-        Self::progressive(&self.network, &self.obs_shape, self.actions, self.columns.len(), rng, self.current().actor.w.device())
+        Self::composed(&self.network, &self.obs_shape, self.actions, self.columns.len(), self.composition, rng, self.current().actor.w.device())
+    }
+
+    /// Whether it is the plain network: one column, no CompoNet module.
+    pub fn is_plain(&self) -> bool {
+        self.columns.len() == 1 && self.composition == Composition::Progressive
+    }
+
+    pub fn composition(&self) -> Composition {
+        self.composition
     }
 
     fn current(&self) -> &Column {
@@ -882,16 +941,22 @@ impl PolicyNet {
 
     /// What the network is, as its checkpoint card records it.
     pub fn net_spec(&self) -> NetSpec {
-        let (obs_shape, actions, columns) = (self.obs_shape.clone(), self.actions, self.columns.len());
+        let (obs_shape, actions, columns, composition) = (self.obs_shape.clone(), self.actions, self.columns.len(), self.composition);
         match &self.network {
-            PpoNetwork::NatureCnn => NetSpec::PpoNatureCnn { obs_shape, hidden: NATURE_HIDDEN, actions, columns },
-            PpoNetwork::Mlp { hidden } => NetSpec::PpoMlp { activation: "tanh".into(), obs_shape, hidden: hidden.clone(), actions, columns },
+            PpoNetwork::NatureCnn => NetSpec::PpoNatureCnn { obs_shape, hidden: NATURE_HIDDEN, actions, columns, composition },
+            PpoNetwork::Mlp { hidden } => NetSpec::PpoMlp { activation: "tanh".into(), obs_shape, hidden: hidden.clone(), actions, columns, composition },
         }
     }
 
     /// A network of the given shape with the given parameters (names of [`PolicyNet::parameter_shapes`]).
-    pub fn from_parameters(network: &PpoNetwork, obs_shape: &[usize], actions: usize, columns: usize, params: &[NamedParam]) -> std::result::Result<Self, String> {
-        let net = PolicyNet::progressive(network, obs_shape, actions, columns, &mut Rng::new(0), &Device::Cpu)?;
+    pub fn from_parameters(
+        network: &PpoNetwork,
+        obs_shape: &[usize],
+        actions: usize,
+        (columns, composition): (usize, Composition),
+        params: &[NamedParam],
+    ) -> std::result::Result<Self, String> {
+        let net = PolicyNet::composed(network, obs_shape, actions, columns, composition, &mut Rng::new(0), &Device::Cpu)?;
         net.load_named_parameters(params)?;
         Ok(net)
     }
@@ -908,7 +973,15 @@ impl PolicyNet {
     pub fn actions(&self) -> usize {
         self.actions
     }
-    /// Columns: 1, or a progressive network's tasks so far.
+    /// Width of the features the heads read: the Nature CNN's hidden layer, the MLP's last.
+    pub fn feature_width(&self) -> usize {
+        match &self.network {
+            PpoNetwork::NatureCnn => NATURE_HIDDEN,
+            PpoNetwork::Mlp { hidden } => *hidden.last().expect("validated: the MLP has hidden layers"),
+        }
+    }
+
+    /// Columns: 1, or a progressive network's or CompoNet's tasks so far.
     pub fn columns(&self) -> usize {
         self.columns.len()
     }
@@ -1012,6 +1085,9 @@ impl PolicyNet {
             }
             ObsRef::F32(x) => Tensor::from_slice(x, (n, self.obs_len()), dev)?,
         };
+        if self.composition == Composition::CompoNet {
+            return self.componet_forward(&input, n);
+        }
         let mut earlier: Vec<ColumnActs> = Vec::with_capacity(self.columns.len() - 1);
         for col in &self.columns[..self.columns.len() - 1] {
             earlier.push(self.column_forward(col, &input, n, &earlier)?.detach());
@@ -1027,6 +1103,27 @@ impl PolicyNet {
         let logits = head(&self.current().actor, &last.features, |l| &l.actor, |a| &a.features)?;
         let values = head(&self.current().critic, &last.critic_features, |l| &l.critic, |a| &a.critic_features)?;
         Ok((logits, values.squeeze(1)?))
+    }
+
+    /// A CompoNet's `(logits, values)`: the modules in order, each held one's probabilities stacked for
+    /// the later ones (cut from the graph), the last module's logits and its critic's values.
+    fn componet_forward(&self, input: &Tensor, n: usize) -> Result<(Tensor, Tensor)> {
+        let mut phi: Option<Tensor> = None;
+        let (last, earlier) = self.columns.split_last().expect("a network has a column");
+        let logits = |col: &Column, acts: &ColumnActs, phi: Option<&Tensor>| {
+            col.module.as_ref().expect("a CompoNet column is a module").logits(&col.actor, &acts.features, phi)
+        };
+        for col in earlier {
+            let acts = self.column_forward(col, input, n, &[])?;
+            let p = held_policy(&logits(col, &acts, phi.as_ref())?)?;
+            phi = Some(match phi {
+                None => p,
+                Some(phi) => Tensor::cat(&[&phi, &p], 1)?,
+            });
+        }
+        let acts = self.column_forward(last, input, n, &[])?;
+        let values = last.critic.linear(&acts.critic_features)?.squeeze(1)?;
+        Ok((logits(last, &acts, phi.as_ref())?, values))
     }
 
     /// One column's trunks on `input` (the first layer's patches, or the observation vectors), with the
@@ -1094,8 +1191,8 @@ impl PolicyNet {
     /// column; the MLP path is the same): the reference the patch path is tested against.
     pub fn forward_reference(&self, obs: ObsRef<'_>, n: usize) -> Result<(Tensor, Tensor)> {
         let ObsRef::U8(x) = obs else { return self.forward(obs, n) };
-        if self.columns.len() > 1 {
-            bail!("PPO network: the conv2d reference is of a one-column network");
+        if !self.is_plain() {
+            bail!("PPO network: the conv2d reference is of the plain network");
         }
         self.check_obs(obs, n)?;
         let col = self.current();
@@ -1339,7 +1436,7 @@ impl Ppo {
         cfg.validate()?;
         let device = Device::Cpu;
         let mut seeds = Rng::new(seed);
-        let net = PolicyNet::progressive(&cfg.network, obs_shape, actions, cfg.columns, &mut Rng::new(seeds.next_u64()), &device)?;
+        let net = PolicyNet::composed(&cfg.network, obs_shape, actions, cfg.columns, cfg.composition, &mut Rng::new(seeds.next_u64()), &device)?;
         let rng = Rng::new(seeds.next_u64());
         let opt = Self::make_adam(&cfg, &net).map_err(|e| e.to_string())?;
         let images = matches!(cfg.network, PpoNetwork::NatureCnn);
@@ -1600,7 +1697,7 @@ impl Ppo {
     /// Whether minibatches take the written-out CNN update ([`crate::ppo_grad`]): the Nature CNN of one
     /// column (PackNet's masks included), unless [`Ppo::set_autograd`] asked for candle's autograd.
     fn written_out(&self) -> bool {
-        !self.autograd && matches!(self.cfg.network, PpoNetwork::NatureCnn) && self.net.columns() == 1
+        !self.autograd && matches!(self.cfg.network, PpoNetwork::NatureCnn) && self.net.is_plain()
     }
 
     /// One minibatch step on the first `m` scratch rows through candle's autograd.
@@ -1938,13 +2035,13 @@ impl Learner for PpoLearner {
 mod onnx_graph {
     use fame_onnx::{Attribute, Dim, ElemType, Graph, Model, Node, Tensor, ValueInfo};
 
-    use super::{PolicyNet, PpoNetwork, NATURE_CONVS, NATURE_HIDDEN};
+    use super::{Composition, PolicyNet, PpoNetwork, NATURE_CONVS, NATURE_HIDDEN};
     use crate::export::{merged, ExportError, BATCH, GREEDY_ACTION, OBSERVATION, PPO_LOGITS, PPO_VALUE};
 
     /// The value of `fame:network` for a PPO network: its kind, observation shape, actions (and MLP widths).
     pub fn ppo_network_json(net: &PolicyNet) -> String {
         let shape = net.obs_shape().iter().map(|d| d.to_string()).collect::<Vec<_>>().join(",");
-        match net.network() {
+        let plain = match net.network() {
             PpoNetwork::NatureCnn => {
                 format!("{{\"kind\":\"nature-cnn\",\"obs_shape\":[{shape}],\"hidden\":{},\"actions\":{}}}", NATURE_HIDDEN, net.actions())
             }
@@ -1952,6 +2049,11 @@ mod onnx_graph {
                 let h = hidden.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(",");
                 format!("{{\"kind\":\"mlp\",\"activation\":\"tanh\",\"obs_shape\":[{shape}],\"hidden\":[{h}],\"actions\":{}}}", net.actions())
             }
+        };
+        // A CompoNet says so, with its modules (a progressive network's columns are in the initializers' names).
+        match net.composition() {
+            Composition::Progressive => plain,
+            Composition::CompoNet => format!("{},\"composition\":\"componet\",\"modules\":{}}}", &plain[..plain.len() - 1], net.columns()),
         }
     }
 
@@ -2026,6 +2128,7 @@ mod onnx_graph {
             }
         };
         let columns = net.columns();
+        let compo = net.composition() == Composition::CompoNet;
         let pre = |k: usize| super::column_prefix(k, columns);
         let mut nodes = Vec::new();
         // Per column: the names of its trunk activations (`acts[k][i]`: the input of trunk layer i + 1), its
@@ -2043,6 +2146,7 @@ mod onnx_graph {
             nodes.push(Node::new("Div", "scale", &["obs_f32", "pixel_scale"], &["x0"]));
             for k in 0..columns {
                 let p = pre(k);
+                let lateral_cols = if compo { 0 } else { k };
                 let mut x = "x0".to_string();
                 let mut mine = Vec::new();
                 for (i, &(_, kk, s)) in NATURE_CONVS.iter().enumerate() {
@@ -2051,7 +2155,7 @@ mod onnx_graph {
                     nodes.push(conv(&l, &[&x, &format!("{l}.weight"), &format!("{l}.bias")], &y, kk, s));
                     let mut lats = Vec::new();
                     if i > 0 {
-                        for (j, earlier) in acts.iter().enumerate() {
+                        for (j, earlier) in acts.iter().take(lateral_cols).enumerate() {
                             let out = format!("{p}lateral{j}.conv{}_out", i + 1);
                             nodes.push(conv(&out, &[&earlier[i - 1], &format!("{p}lateral{j}.conv{}.weight", i + 1)], &out, kk, s));
                             lats.push(out);
@@ -2070,6 +2174,7 @@ mod onnx_graph {
                 nodes.push(gemm(&format!("{p}fc"), &flat, &format!("{p}fc_out")));
                 let lats: Vec<String> = acts
                     .iter()
+                    .take(lateral_cols)
                     .enumerate()
                     .map(|(j, _)| {
                         let out = format!("{p}lateral{j}.fc_out");
@@ -2090,6 +2195,7 @@ mod onnx_graph {
             let PpoNetwork::Mlp { hidden } = net.network() else { unreachable!() };
             for k in 0..columns {
                 let p = pre(k);
+                let lateral_cols = if compo { 0 } else { k };
                 let mut last = [OBSERVATION.to_string(), OBSERVATION.to_string()];
                 let mut ins: [Vec<String>; 2] = [Vec::new(), Vec::new()];
                 for (side, prefix) in ["actor", "critic"].iter().enumerate() {
@@ -2099,7 +2205,7 @@ mod onnx_graph {
                         let mut lats = Vec::new();
                         if i > 1 {
                             let earlier = if side == 0 { &acts } else { &critic_acts };
-                            for (j, e) in earlier.iter().enumerate() {
+                            for (j, e) in earlier.iter().take(lateral_cols).enumerate() {
                                 let out = format!("{p}lateral{j}.{prefix}_fc{i}_out");
                                 nodes.push(lateral_gemm(&format!("{p}lateral{j}.{prefix}_fc{i}.weight"), &e[i - 2], &out));
                                 lats.push(out);
@@ -2118,11 +2224,43 @@ mod onnx_graph {
                 feats.push((f, cf));
             }
         }
-        // The heads of the last column, with its laterals from every earlier column's features (one column:
-        // each head's Gemm writes its output itself, as the plain network's graph does).
         let (features, critic_features) = feats.last().cloned().expect("a network has a column");
-        let earlier = &feats[..columns - 1];
+        let earlier = if compo { &feats[..0] } else { &feats[..columns - 1] };
+        if compo {
+            // CompoNet: every module's logits in order, each held module's probabilities stacked as the
+            // later ones' Phi [batch, k, A]; the last module's logits are the policy's.
+            let mut consts = Vec::new();
+            let mut phi: Option<String> = None;
+            for (k, (h, _)) in feats.iter().enumerate() {
+                let p = pre(k);
+                let module = net.columns[k].module.as_ref().expect("a CompoNet column is a module");
+                let last = k + 1 == columns;
+                let out = if last { PPO_LOGITS.to_string() } else { format!("{p}logits") };
+                crate::componet::onnx_logits(&mut nodes, &mut consts, &p, module, (k, net.feature_width(), a), h, phi.as_deref(), "squeeze_axes", &out);
+                if !last {
+                    let (probs, p3, stacked) = (format!("{p}probs"), format!("{p}probs3"), format!("phi{}", k + 1));
+                    nodes.push(Node::new("Softmax", &probs, &[&out], &[&probs]).with_attr(Attribute::int("axis", 1)));
+                    nodes.push(Node::new("Unsqueeze", &p3, &[&probs, "squeeze_axes"], &[&p3]));
+                    phi = Some(match phi {
+                        None => p3,
+                        Some(phi) => {
+                            nodes.push(Node::new("Concat", &stacked, &[&phi, &p3], &[&stacked]).with_attr(Attribute::int("axis", 1)));
+                            stacked
+                        }
+                    });
+                }
+            }
+            for (name, dims, data) in consts {
+                g.initializers.push(Tensor::float(&name, &dims, data)?);
+            }
+        }
+        // The heads of the last column, with its laterals from every earlier column's features (one column:
+        // each head's Gemm writes its output itself, as the plain network's graph does); a CompoNet's
+        // critic alone.
         for (head, input, out) in [("actor", &features, PPO_LOGITS), ("critic", &critic_features, "value_2d")] {
+            if compo && head == "actor" {
+                continue;
+            }
             if earlier.is_empty() {
                 nodes.push(gemm(head, input, out));
                 continue;

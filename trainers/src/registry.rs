@@ -19,17 +19,17 @@ pub fn load_policy(spec: &NetSpec, params: &[NamedParam]) -> Result<Box<dyn Poli
         NetSpec::QNet(cfg) => Box::new(QNet::from_parameters(*cfg, params, &candle_core::Device::Cpu)?),
         NetSpec::PtQNet(cfg) => Box::new(PtQNet::from_parameters(*cfg, params)?),
         NetSpec::SacAgent(spec) | NetSpec::SacActor(spec) => Box::new(Actor::from_parameters(spec, params)?),
-        NetSpec::PpoNatureCnn { obs_shape, hidden, actions, columns } => {
+        NetSpec::PpoNatureCnn { obs_shape, hidden, actions, columns, composition } => {
             if *hidden != NATURE_HIDDEN {
                 return Err(format!("card.network.hidden is {hidden}: the Nature CNN has {NATURE_HIDDEN}"));
             }
-            Box::new(PolicyNet::from_parameters(&PpoNetwork::NatureCnn, obs_shape, *actions, *columns, params)?)
+            Box::new(PolicyNet::from_parameters(&PpoNetwork::NatureCnn, obs_shape, *actions, (*columns, *composition), params)?)
         }
-        NetSpec::PpoMlp { activation, obs_shape, hidden, actions, columns } => {
+        NetSpec::PpoMlp { activation, obs_shape, hidden, actions, columns, composition } => {
             if activation != "tanh" {
                 return Err(format!("card.network.activation is {activation:?}: PPO's MLP uses tanh"));
             }
-            Box::new(PolicyNet::from_parameters(&PpoNetwork::Mlp { hidden: hidden.clone() }, obs_shape, *actions, *columns, params)?)
+            Box::new(PolicyNet::from_parameters(&PpoNetwork::Mlp { hidden: hidden.clone() }, obs_shape, *actions, (*columns, *composition), params)?)
         }
     })
 }

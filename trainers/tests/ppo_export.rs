@@ -8,7 +8,7 @@ use std::process::Command;
 
 use fame_envs::{ActionRef, ObsRef};
 use fame_trainers::export::{ExportError, METADATA_KEYS};
-use fame_trainers::ppo::ppo_policy_onnx;
+use fame_trainers::ppo::{ppo_policy_onnx, Composition};
 use fame_trainers::rng::Rng;
 use fame_trainers::{Ppo, PpoConfig};
 
@@ -41,11 +41,18 @@ for d in sys.argv[1:]:
     assert [o.name for o in g.output] == ["logits", "value", "greedy_action"]
     assert g.output[2].type.tensor_type.elem_type == onnx.TensorProto.INT64
     ops = [x.op_type for x in g.node]
-    k = case["columns"]
+    k, compo = case["columns"], case["componet"]
     if images:
-        # Three convolutions per column, and a lateral one into conv2 and conv3 from every earlier column.
-        assert ops[:2] == ["Cast", "Div"] and ops.count("Conv") == 3 * k + k * (k - 1), ops
-    assert ops.count("Sum") == (0 if k == 1 else (k - 1) * (3 if images else 2 * (len(case["hidden"]) - 1)) + 2), ops
+        # Three convolutions per column, and (ProgressiveNet) a lateral one into conv2 and conv3 from every
+        # earlier column.
+        assert ops[:2] == ["Cast", "Div"] and ops.count("Conv") == 3 * k + (0 if compo else k * (k - 1)), ops
+    if compo:
+        # CompoNet: two attention softmaxes per module past the first, one per held module's probabilities.
+        assert ops.count("Sum") == 0 and ops.count("Softmax") == 3 * (k - 1), ops
+        net = json.loads(dict((p.key, p.value) for p in m.metadata_props)["fame:network"])
+        assert (net["composition"], net["modules"]) == ("componet", k), net
+    else:
+        assert ops.count("Sum") == (0 if k == 1 else (k - 1) * (3 if images else 2 * (len(case["hidden"]) - 1)) + 2), ops
     assert ops[-2:] == ["Squeeze", "ArgMax"], ops
     obs = np.fromfile(d + "/obs.bin", dtype=np.uint8 if images else "<f4").reshape([n] + shape)
     want = np.fromfile(d + "/expected.f32", dtype="<f4")
@@ -108,6 +115,7 @@ fn write_case(root: &Path, name: &str, ppo: &Ppo, obs: &Obs, n: usize, extra: &[
     let case = serde_json::json!({
         "name": name, "n": n, "obs_shape": ppo.obs_shape(), "actions": ppo.actions(),
         "images": matches!(obs, Obs::U8(_)), "metadata": meta, "columns": ppo.net().columns(),
+        "componet": ppo.net().composition() == Composition::CompoNet,
         "hidden": match &ppo.config().network { fame_trainers::PpoNetwork::Mlp { hidden } => hidden.clone(), _ => vec![] },
     });
     std::fs::write(dir.join("case.json"), case.to_string()).unwrap();
@@ -119,10 +127,11 @@ fn random_bytes(n: usize, seed: u64) -> Vec<u8> {
     (0..n).map(|_| r.below(256) as u8).collect()
 }
 
-/// Scales the actor head so that logits differ clearly (a fresh head has std 0.01).
+/// Scales the actor head (of every column: CompoNet's held modules' policies feed the last) so that logits
+/// differ clearly (a fresh head has std 0.01).
 fn spread_logits(ppo: &mut Ppo) {
     let mut p = ppo.parameters().unwrap();
-    p.iter_mut().filter(|q| q.name == "actor.weight").for_each(|q| q.data.iter_mut().for_each(|w| *w *= 300.0));
+    p.iter_mut().filter(|q| q.name.ends_with("actor.weight") && !q.name.contains("lateral")).for_each(|q| q.data.iter_mut().for_each(|w| *w *= 300.0));
     ppo.load_parameters(&p).unwrap();
 }
 
@@ -196,8 +205,20 @@ fn ppo_policies_match_onnx_runtime() {
     let obs: Vec<f32> = (0..16 * 4).map(|_| (r.normal() * 2.0) as f32).collect();
     dirs.push(write_case(tmp.path(), "mlp-progressive-3", &ppo, &Obs::F32(obs), 16, &[]));
 
+    // CompoNets of one and three modules: the attention heads over the held modules' probabilities.
+    for (m, seed) in [(1, 11), (3, 12)] {
+        let cfg = PpoConfig { columns: m, composition: Composition::CompoNet, ..PpoConfig::paper() };
+        let mut ppo = Ppo::new(cfg, &[4, 84, 84], 6, seed).unwrap();
+        spread_logits(&mut ppo);
+        dirs.push(write_case(tmp.path(), &format!("cnn-componet-{m}"), &ppo, &Obs::U8(random_bytes(3 * ol, seed)), 3, &[]));
+    }
+    let mut ppo = Ppo::new(PpoConfig { columns: 4, composition: Composition::CompoNet, ..PpoConfig::cartpole() }, &[4], 3, 13).unwrap();
+    spread_logits(&mut ppo);
+    let obs: Vec<f32> = (0..16 * 4).map(|_| (r.normal() * 2.0) as f32).collect();
+    dirs.push(write_case(tmp.path(), "mlp-componet-4", &ppo, &Obs::F32(obs), 16, &[]));
+
     let (ok, text) = run_check(&dirs);
-    assert!(ok && text.contains("PPO_ONNX_OK 6"), "{text}");
+    assert!(ok && text.contains("PPO_ONNX_OK 9"), "{text}");
     eprint!("{text}");
 }
 

@@ -6,7 +6,7 @@ use candle_core::{Device, Tensor, Var};
 use fame_envs::ObsRef;
 use fame_trainers::ppo::{
     categorical_entropy, clip_grad_norm, clipped_surrogate_loss, clipped_value_loss, gae, normalize_advantages, ppo_loss,
-    LossCoefs, PolicyNet,
+    Composition, LossCoefs, PolicyNet,
 };
 use fame_trainers::rng::Rng;
 use fame_trainers::{Ppo, PpoConfig, PpoNetwork};
@@ -552,10 +552,10 @@ fn growing_columns_and_viewing_one_keep_the_stored_networks() {
     let two = Ppo::new(PpoConfig { columns: 2, ..cartpole_cfg() }, &[4], 2, 5).unwrap();
     let three = Ppo::new(PpoConfig { columns: 3, ..cartpole_cfg() }, &[4], 2, 6).unwrap();
     let grown = grow_columns(&two.parameters().unwrap(), &three.parameters().unwrap(), 2);
-    let net = PolicyNet::from_parameters(&cartpole_cfg().network, &[4], 2, 3, &grown).unwrap();
+    let net = PolicyNet::from_parameters(&cartpole_cfg().network, &[4], 2, (3, Composition::Progressive), &grown).unwrap();
     let obs = vec_obs(4, 4, 1);
     let view = column_view(&net.named_parameters().unwrap(), 3, 1);
-    let back = PolicyNet::from_parameters(&cartpole_cfg().network, &[4], 2, 2, &view).unwrap();
+    let back = PolicyNet::from_parameters(&cartpole_cfg().network, &[4], 2, (2, Composition::Progressive), &view).unwrap();
     assert_eq!(back.named_parameters().unwrap(), two.parameters().unwrap(), "the view of column 1 is the stored network");
     assert_eq!(back.forward(ObsRef::F32(&obs), 4).unwrap().0.to_vec2::<f32>().unwrap(), two.logits_values(ObsRef::F32(&obs), 4).unwrap().0.chunks(2).map(|c| c.to_vec()).collect::<Vec<_>>());
     let first = column_view(&grown, 3, 0);

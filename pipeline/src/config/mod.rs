@@ -47,11 +47,15 @@ pub enum Method {
     /// held ones (`crate::methods::progressivenet`).
     #[serde(rename = "progressivenet")]
     ProgressiveNet,
+    /// CompoNet (Malagón et al. 2024): a new PPO module per task attending over the earlier, held modules'
+    /// policies (`crate::methods::componet`).
+    #[serde(rename = "componet")]
+    CompoNet,
 }
 
 impl Method {
     /// Every method, in the order of `fame run --help`.
-    pub const ALL: [Method; 9] = [
+    pub const ALL: [Method; 10] = [
         Method::Fame,
         Method::Reset,
         Method::Finetune,
@@ -61,6 +65,7 @@ impl Method {
         Method::PtDqn,
         Method::PackNet,
         Method::ProgressiveNet,
+        Method::CompoNet,
     ];
 
     /// The method of a name (`as_str`).
@@ -79,6 +84,7 @@ impl Method {
             Method::PtDqn => "ptdqn",
             Method::PackNet => "packnet",
             Method::ProgressiveNet => "progressivenet",
+            Method::CompoNet => "componet",
         }
     }
 
@@ -774,7 +780,7 @@ mod tests {
         let fame = ppo("steps_per_task = 1000000\n[warmup]\nsteps = 9600").unwrap();
         assert_eq!(fame.meta.divergence_for(&fame.learner.kind().unwrap()).unwrap(), Divergence::Policy(PolicyDivergence::Kl));
         for (extra, want) in [
-            ("method = \"multihead\"", "PPO runs fame, reset, finetune, packnet or progressivenet"),
+            ("method = \"multihead\"", "PPO runs fame, reset, finetune, packnet, progressivenet or componet"),
             ("steps_per_task = 1001", "multiples of 8"),
             ("[warmup]\nsteps = 1203", "multiples of 8"),
             ("[meta]\ndivergence = \"wd\"", "use kl"),

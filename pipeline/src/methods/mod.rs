@@ -8,6 +8,7 @@
 //! in configs and manifests) and its arm in [`of`].
 
 mod average;
+mod componet;
 mod fame;
 mod finetune;
 mod largebuffer;
@@ -38,6 +39,7 @@ pub(crate) fn of(method: Method) -> &'static dyn ContinualMethod {
         Method::PtDqn => &ptdqn::PtDqn,
         Method::PackNet => &packnet::PackNet,
         Method::ProgressiveNet => &progressivenet::ProgressiveNet,
+        Method::CompoNet => &componet::CompoNet,
     }
 }
 

@@ -39,31 +39,43 @@ impl ContinualMethod for ProgressiveNet {
 
     /// The previous task's columns, held, and this learner's fresh last column.
     fn start_task(&self, task: &mut TaskRun<'_>) -> Result<Option<Decision>> {
-        let k = task.ctx.k;
-        let (_, fresh) = task.learner.checkpoint().map_err(PipelineError::Learner)?;
-        let stored = require_params(task.ctx.run, Role::Fast, k - 1)?;
-        let params = grow_columns(&stored, &fresh, k as usize);
-        task.learner.continue_from(&params).map_err(|e| PipelineError::Invalid(format!("task {k}: the fast checkpoint of task {}: {e}", k - 1)))?;
-        Ok(None)
+        grow_from_previous(task)
     }
 
     fn policies_by_task(&self, dir: &RunDir, manifest: &Manifest, k: u16, step: Option<u64>, policy: &dyn Policy) -> Result<BTreeMap<u16, Box<dyn Policy>>> {
-        let spec = policy.spec();
-        let (ckpt, params) = load_params_at(dir, Role::Fast, k, step)?.ok_or_else(|| missing(dir, Role::Fast, k))?;
-        let columns = spec.columns();
-        if columns != k as usize + 1 {
-            return Err(PipelineError::Invalid(format!("checkpoint {}: {columns} columns at task position {k}, not {}", ckpt.dir.display(), k + 1)));
-        }
-        let mut by_task = BTreeMap::new();
-        for (index, p) in super::last_positions(manifest, k) {
-            let view = column_view(&params, columns, p as usize);
-            let net = fame_trainers::load_policy(&spec.with_columns(p as usize + 1), &view).map_err(PipelineError::Learner)?;
-            by_task.insert(index, net);
-        }
-        Ok(by_task)
+        column_policies(dir, manifest, k, step, policy)
     }
 
     fn has_models_by_task(&self) -> bool {
         true
     }
+}
+
+/// The start of task k of a network of a column per task (ProgressiveNet's, CompoNet's): the fast
+/// checkpoint of task k - 1, every column held, and the learner's fresh last column.
+pub(super) fn grow_from_previous(task: &mut TaskRun<'_>) -> Result<Option<Decision>> {
+    let k = task.ctx.k;
+    let (_, fresh) = task.learner.checkpoint().map_err(PipelineError::Learner)?;
+    let stored = require_params(task.ctx.run, Role::Fast, k - 1)?;
+    let params = grow_columns(&stored, &fresh, k as usize);
+    task.learner.continue_from(&params).map_err(|e| PipelineError::Invalid(format!("task {k}: the fast checkpoint of task {}: {e}", k - 1)))?;
+    Ok(None)
+}
+
+/// For every task index met by fast checkpoint k, the network of columns `0..=p`, p the last position
+/// that trained it: the network at the end of position p.
+pub(super) fn column_policies(dir: &RunDir, manifest: &Manifest, k: u16, step: Option<u64>, policy: &dyn Policy) -> Result<BTreeMap<u16, Box<dyn Policy>>> {
+    let spec = policy.spec();
+    let (ckpt, params) = load_params_at(dir, Role::Fast, k, step)?.ok_or_else(|| missing(dir, Role::Fast, k))?;
+    let columns = spec.columns();
+    if columns != k as usize + 1 {
+        return Err(PipelineError::Invalid(format!("checkpoint {}: {columns} columns at task position {k}, not {}", ckpt.dir.display(), k + 1)));
+    }
+    let mut by_task = BTreeMap::new();
+    for (index, p) in super::last_positions(manifest, k) {
+        let view = column_view(&params, columns, p as usize);
+        let net = fame_trainers::load_policy(&spec.with_columns(p as usize + 1), &view).map_err(PipelineError::Learner)?;
+        by_task.insert(index, net);
+    }
+    Ok(by_task)
 }

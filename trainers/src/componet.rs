@@ -1,0 +1,243 @@
+//! CompoNet (Mikel Malagón, Josu Ceberio and Jose A. Lozano, "Self-Composing Policies for Scalable
+//! Continual Reinforcement Learning", ICML 2024) over PPO's networks: one module per task, the earlier ones
+//! held, each module reading the policies of the earlier ones on the same state through two attention heads.
+//!
+//! A module is a column of [`crate::ppo::PolicyNet`] (its own encoder, the PPO trunk, and its own critic)
+//! with these layers beside it. Module k of a network of modules `0..=k`, on state s:
+//!
+//! ```text
+//! h      = encoder_k(s)                                       (the trunk's features, width d)
+//! Phi    = [pi_0(s); ...; pi_{k-1}(s)]                        (k x A: the earlier modules' probabilities)
+//! E_r    = positional encoding of row r (width A; sin at even, cos at odd columns, base 10000)
+//! output head:  w = softmax_r((Wq h + bq) . (Wk (Phi_r + E_r) + bk) / sqrt(d));   v = sum_r w_r Phi_r   (A)
+//! Phi'   = [Phi; v]                                           ((k + 1) x A)
+//! input head:   u = softmax_r((Wq' h + bq') . (Wk' (Phi'_r + E_r) + bk') / sqrt(d))
+//!               x = sum_r u_r (Wv' Phi'_r + bv')              (d)
+//! internal policy:  z = actor(relu(policy_fc([x, h])))        (A)
+//! logits = v + z,    pi_k(s) = softmax(logits)
+//! ```
+//!
+//! The first module has neither head: `logits = actor(relu(policy_fc(h)))`. The value is module k's
+//! critic on its own encoder (or critic trunk). As in the authors' Atari and Meta-World code: attention
+//! width and internal-policy width d (the trunk's), projections with biases and PyTorch's default `Linear`
+//! initialisation, the internal policy orthogonal (gain sqrt 2, its output layer 0.01), every module's
+//! encoder fresh. Implemented from the paper and these facts; no code of theirs is used.
+//!
+//! Parameter names: module k < last is `col{k}.*` as a progressive network's columns are, and the layers
+//! here are `policy_fc`, `att_out.{query,key}` and `att_in.{query,key,value}` beside the trunk's, `actor`
+//! and `critic`.
+
+use candle_core::{Device, Result, Tensor, D};
+use fame_onnx::{Attribute, Node};
+use serde::{Deserialize, Serialize};
+
+use crate::ppo::Layer;
+use crate::rng::Rng;
+
+/// How a PPO network of several task columns composes them.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Composition {
+    /// ProgressiveNet's lateral adapters (Rusu et al. 2016; [`crate::ppo::PolicyNet::progressive`]); one
+    /// column is the plain network.
+    #[default]
+    Progressive,
+    /// CompoNet's modules ([`crate::componet`]).
+    CompoNet,
+}
+
+impl Composition {
+    pub fn is_progressive(&self) -> bool {
+        *self == Composition::Progressive
+    }
+
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            Composition::Progressive => "progressive",
+            Composition::CompoNet => "componet",
+        }
+    }
+}
+
+/// A CompoNet module's layers beside its column's trunk, `actor` (the internal policy's output layer) and
+/// `critic`.
+#[derive(Debug)]
+pub(crate) struct ModuleLayers {
+    /// The internal policy's hidden layer, over `[x, h]` (the first module: over `h`).
+    pub policy_fc: Layer,
+    /// The attention heads; `None` for the first module.
+    pub heads: Option<Heads>,
+}
+
+#[derive(Debug)]
+pub(crate) struct Heads {
+    pub out_query: Layer,
+    pub out_key: Layer,
+    pub in_query: Layer,
+    pub in_key: Layer,
+    pub in_value: Layer,
+}
+
+impl ModuleLayers {
+    /// The layers of module `k` (names prefixed by `prefix`) for features of width `d` and `actions`.
+    pub fn new(prefix: &str, k: usize, d: usize, actions: usize, rng: &mut Rng, dev: &Device) -> Result<Self> {
+        let policy_in = if k == 0 { d } else { 2 * d };
+        let policy_fc = Layer::new(&format!("{prefix}policy_fc"), &[d, policy_in], std::f64::consts::SQRT_2, rng, dev)?;
+        let heads = if k == 0 {
+            None
+        } else {
+            let mut l = |name: &str, fan_in: usize| Layer::torch_default(&format!("{prefix}{name}"), &[d, fan_in], rng, dev);
+            Some(Heads {
+                out_query: l("att_out.query", d)?,
+                out_key: l("att_out.key", actions)?,
+                in_query: l("att_in.query", d)?,
+                in_key: l("att_in.key", actions)?,
+                in_value: l("att_in.value", actions)?,
+            })
+        };
+        Ok(ModuleLayers { policy_fc, heads })
+    }
+
+    /// The layers in the order of the parameters.
+    pub fn layers(&self) -> impl Iterator<Item = &Layer> {
+        let heads = self.heads.iter().flat_map(|h| [&h.out_query, &h.out_key, &h.in_query, &h.in_key, &h.in_value]);
+        std::iter::once(&self.policy_fc).chain(heads)
+    }
+
+    /// The module's logits `(n, A)` from its features `h` `(n, d)` and the earlier modules' probabilities
+    /// `phi` `(n, k, A)` (`None` for the first module); `actor` is the column's output layer.
+    pub fn logits(&self, actor: &Layer, h: &Tensor, phi: Option<&Tensor>) -> Result<Tensor> {
+        let (Some(heads), Some(phi)) = (&self.heads, phi) else {
+            return actor.linear(&self.policy_fc.linear(h)?.relu()?);
+        };
+        let (n, k, a) = phi.dims3()?;
+        let d = h.dim(1)?;
+        let pe = Tensor::from_vec(positional_encoding(k + 1, a), (1, k + 1, a), h.device())?;
+        let scale = (d as f64).sqrt();
+        // Rows of `x` `(n, r, A)` through `layer`: `(n, r, d)`.
+        let rows = |layer: &Layer, x: &Tensor| -> Result<Tensor> {
+            let r = x.dim(1)?;
+            layer.linear(&x.reshape((n * r, a))?)?.reshape((n, r, d))
+        };
+        // softmax_r(query(h) . key(x_r + E_r) / sqrt(d)), `(n, 1, r)`.
+        let attend = |query: &Layer, key: &Layer, x: &Tensor| -> Result<Tensor> {
+            let r = x.dim(1)?;
+            let q = query.linear(h)?.unsqueeze(1)?;
+            let keys = rows(key, &x.broadcast_add(&pe.narrow(1, 0, r)?)?)?;
+            candle_nn::ops::softmax(&(q.matmul(&keys.transpose(1, 2)?.contiguous()?)? / scale)?, D::Minus1)
+        };
+        let v = attend(&heads.out_query, &heads.out_key, phi)?.matmul(phi)?;
+        let phi_v = Tensor::cat(&[phi, &v], 1)?;
+        let x = attend(&heads.in_query, &heads.in_key, &phi_v)?.matmul(&rows(&heads.in_value, &phi_v)?)?.squeeze(1)?;
+        let z = actor.linear(&self.policy_fc.linear(&Tensor::cat(&[&x, h], 1)?)?.relu()?)?;
+        debug_assert_eq!(z.dims(), [n, a]);
+        z + v.squeeze(1)?
+    }
+}
+
+/// The sinusoidal positional encoding of "Attention is all you need" (base 10000), `rows x d` row-major:
+/// `E[r, 2i] = sin(r / 10000^(2i/d))`, `E[r, 2i+1] = cos(...)` for `i < d / 2` (an odd `d`'s last column 0).
+pub fn positional_encoding(rows: usize, d: usize) -> Vec<f32> {
+    let mut out = vec![0.0f32; rows * d];
+    for r in 0..rows {
+        for i in 0..d / 2 {
+            let angle = r as f64 / 10_000f64.powf(2.0 * i as f64 / d as f64);
+            out[r * d + 2 * i] = angle.sin() as f32;
+            out[r * d + 2 * i + 1] = angle.cos() as f32;
+        }
+    }
+    out
+}
+
+/// The probabilities of a held module as the later modules read them: `(n, 1, A)`, cut from the graph.
+pub(crate) fn held_policy(logits: &Tensor) -> Result<Tensor> {
+    candle_nn::ops::softmax(&logits.detach(), D::Minus1)?.unsqueeze(1)
+}
+
+/// The ONNX nodes of a module's logits, as [`ModuleLayers::logits`] computes them: from its features `h`
+/// (`[batch, d]`) and the earlier modules' probabilities `phi` (`[batch, k, A]`, `None` for the first
+/// module) into `out`. Constants it needs are pushed to `consts` as `(name, dims, values)`: the positional
+/// encoding `componet.pe{r}` `[1, r, A]` of r = k and k + 1 rows, and `componet.scale` (sqrt d). `axes1` names an int64 `[1]`
+/// initializer (Unsqueeze/Squeeze axis 1).
+pub(crate) fn onnx_logits(
+    nodes: &mut Vec<Node>,
+    consts: &mut Vec<(String, Vec<usize>, Vec<f32>)>,
+    prefix: &str,
+    module: &ModuleLayers,
+    (k, d, a): (usize, usize, usize),
+    h: &str,
+    phi: Option<&str>,
+    axes1: &str,
+    out: &str,
+) {
+    let p = |s: &str| format!("{prefix}{s}");
+    let gemm = |layer: &str, x: &str, y: &str| {
+        Node::new("Gemm", y, &[x, &format!("{layer}.weight"), &format!("{layer}.bias")], &[y]).with_attr(Attribute::int("transB", 1))
+    };
+    let internal_in = match (&module.heads, phi) {
+        (Some(_), Some(phi)) => {
+            // The positional encoding of r rows, `[1, r, A]`, shared by the modules that need it.
+            let mut pe = |r: usize| {
+                let name = format!("componet.pe{r}");
+                if !consts.iter().any(|c| c.0 == name) {
+                    consts.push((name.clone(), vec![1, r, a], positional_encoding(r, a)));
+                }
+                name
+            };
+            let (pe_out, pe_in) = (pe(k), pe(k + 1));
+            if !consts.iter().any(|c| c.0 == "componet.scale") {
+                consts.push(("componet.scale".into(), vec![], vec![(d as f64).sqrt() as f32]));
+            }
+            // Rows `x` [batch, r, A] through a projection: MatMul by the transposed weight, plus the bias.
+            let project = |nodes: &mut Vec<Node>, layer: &str, x: &str, y: &str| {
+                let wt = format!("{y}_wt");
+                nodes.push(Node::new("Transpose", &wt, &[&format!("{layer}.weight")], &[&wt]).with_attr(Attribute::ints("perm", &[1, 0])));
+                let m = format!("{y}_mm");
+                nodes.push(Node::new("MatMul", &m, &[x, &wt], &[&m]));
+                nodes.push(Node::new("Add", y, &[&m, &format!("{layer}.bias")], &[y]));
+            };
+            // softmax_r(query(h) . key(x_r + E_r) / sqrt(d)) into `w` [batch, 1, r].
+            let attend = |nodes: &mut Vec<Node>, head: &str, x: &str, pe: &str, w: &str| {
+                let (q, q3, xe, keys, kt, qk, scaled) =
+                    (p(&format!("{head}_q")), p(&format!("{head}_q3")), p(&format!("{head}_xe")), p(&format!("{head}_keys")), p(&format!("{head}_kt")), p(&format!("{head}_qk")), p(&format!("{head}_scaled")));
+                nodes.push(gemm(&p(&format!("{head}.query")), h, &q));
+                nodes.push(Node::new("Unsqueeze", &q3, &[&q, axes1], &[&q3]));
+                nodes.push(Node::new("Add", &xe, &[x, pe], &[&xe]));
+                project(nodes, &p(&format!("{head}.key")), &xe, &keys);
+                nodes.push(Node::new("Transpose", &kt, &[&keys], &[&kt]).with_attr(Attribute::ints("perm", &[0, 2, 1])));
+                nodes.push(Node::new("MatMul", &qk, &[&q3, &kt], &[&qk]));
+                nodes.push(Node::new("Div", &scaled, &[&qk, "componet.scale"], &[&scaled]));
+                nodes.push(Node::new("Softmax", w, &[&scaled], &[w]).with_attr(Attribute::int("axis", -1)));
+            };
+            let (w_out, v3, phi_v, w_in, values, x3, x) =
+                (p("att_out_w"), p("att_out_v"), p("att_in_phi"), p("att_in_w"), p("att_in_values"), p("att_in_x3"), p("att_in_x"));
+            attend(nodes, "att_out", phi, &pe_out, &w_out);
+            nodes.push(Node::new("MatMul", &v3, &[&w_out, phi], &[&v3]));
+            nodes.push(Node::new("Concat", &phi_v, &[phi, &v3], &[&phi_v]).with_attr(Attribute::int("axis", 1)));
+            attend(nodes, "att_in", &phi_v, &pe_in, &w_in);
+            project(nodes, &p("att_in.value"), &phi_v, &values);
+            nodes.push(Node::new("MatMul", &x3, &[&w_in, &values], &[&x3]));
+            nodes.push(Node::new("Squeeze", &x, &[&x3, axes1], &[&x]));
+            let xh = p("policy_in");
+            nodes.push(Node::new("Concat", &xh, &[&x, h], &[&xh]).with_attr(Attribute::int("axis", 1)));
+            Some((xh, v3))
+        }
+        _ => None,
+    };
+    let (policy_in, v3) = match &internal_in {
+        Some((xh, v3)) => (xh.as_str(), Some(v3.as_str())),
+        None => (h, None),
+    };
+    let (hid, hid_relu, z) = (p("policy_fc_out"), p("policy_hidden"), p("internal_logits"));
+    nodes.push(gemm(&p("policy_fc"), policy_in, &hid));
+    nodes.push(Node::new("Relu", &hid_relu, &[&hid], &[&hid_relu]));
+    match v3 {
+        None => nodes.push(gemm(&p("actor"), &hid_relu, out)),
+        Some(v3) => {
+            nodes.push(gemm(&p("actor"), &hid_relu, &z));
+            let v = p("att_out_v2");
+            nodes.push(Node::new("Squeeze", &v, &[v3, axes1], &[&v]));
+            nodes.push(Node::new("Add", out, &[&z, &v], &[out]));
+        }
+    }
+}

@@ -47,6 +47,9 @@
 #               column must play CartPole-v1's 10 evaluation episodes exactly as at the end of the first task and
 #               average at least 450 (measured 500.0, the maximum), and the two-column network at least 180 on
 #               CartPole-v0 (measured 200.0, the maximum; a random policy ~22 on both).
+#   componet-cartpole  configs/cartpole-componet.toml: CompoNet over the same PPO and tasks (~1 min): the same
+#               targets (measured 500.0 on CartPole-v1 after both tasks, episode for episode as at its end,
+#               and 200.0 on CartPole-v0).
 # Usage: scripts/learning-checks.sh [CHECK...]   (all when none is named)
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -55,7 +58,7 @@ bash scripts/setup.sh
 export PYO3_PYTHON="$root/.venv/bin/python" FAME_PYTHON="$root/.venv/bin/python"
 cargo build --release --bin fame
 fame="${CARGO_TARGET_DIR:-$root/target}/release/fame"
-checks="${*:-fame-demo ppo-cartpole sac-reach sac-button-press metaworld-demo dqn-breakout dqn-space-invaders dqn-freeway ppo-freeway ptdqn-breakout packnet-minatar progressivenet-cartpole}"
+checks="${*:-fame-demo ppo-cartpole sac-reach sac-button-press metaworld-demo dqn-breakout dqn-space-invaders dqn-freeway ppo-freeway ptdqn-breakout packnet-minatar progressivenet-cartpole componet-cartpole}"
 out="runs/checks-$(date +%Y%m%d-%H%M%S)"
 for check in $checks; do
   case "$check" in
@@ -125,10 +128,11 @@ assert s["final_fast"][0] >= 3.0, "P + T does not play breakout well above the r
 print("ptdqn-breakout: PASS")
 PY
       ;;
-    packnet-minatar|progressivenet-cartpole)
+    packnet-minatar|progressivenet-cartpole|componet-cartpole)
       case "$check" in
         packnet-minatar) config=configs/minatar-packnet.toml first=2.0 second=12.0 ;;
         progressivenet-cartpole) config=configs/cartpole-progressivenet.toml first=450.0 second=180.0 ;;
+        componet-cartpole) config=configs/cartpole-componet.toml first=450.0 second=180.0 ;;
       esac
       "$fame" run "$config" --out "$out/$check"
       "$root/.venv/bin/python" - "$out/$check" "$check" "$first" "$second" <<'PY'

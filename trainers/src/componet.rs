@@ -59,12 +59,23 @@ impl Composition {
     }
 }
 
-/// A CompoNet module's layers beside its column's trunk, `actor` (the internal policy's output layer) and
-/// `critic`.
+/// The widths of a CompoNet module: its encoding `h` (the state as its encoder gives it), the attention's
+/// and internal policy's width `d`, the outputs `a` (actions), and the internal policy's hidden layers.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Widths {
+    pub input: usize,
+    pub d: usize,
+    pub a: usize,
+    pub hidden_layers: usize,
+}
+
+/// A CompoNet module's layers beside its encoder and its output layer (PPO: the column's `actor`; SAC: the
+/// actor's `fc_mean`), which the caller owns.
 #[derive(Debug)]
 pub(crate) struct ModuleLayers {
-    /// The internal policy's hidden layer, over `[x, h]` (the first module: over `h`).
-    pub policy_fc: Layer,
+    /// The internal policy's hidden layers, ReLU after each, the first over `[x, h]` (the first module's
+    /// over `h`): `policy_fc`, or `policy_fc1..` when there are several.
+    pub policy: Vec<Layer>,
     /// The attention heads; `None` for the first module.
     pub heads: Option<Heads>,
 }
@@ -78,40 +89,59 @@ pub(crate) struct Heads {
     pub in_value: Layer,
 }
 
+impl Heads {
+    fn layers(&self) -> [&Layer; 5] {
+        [&self.out_query, &self.out_key, &self.in_query, &self.in_key, &self.in_value]
+    }
+}
+
 impl ModuleLayers {
-    /// The layers of module `k` (names prefixed by `prefix`) for features of width `d` and `actions`.
-    pub fn new(prefix: &str, k: usize, d: usize, actions: usize, rng: &mut Rng, dev: &Device) -> Result<Self> {
-        let policy_in = if k == 0 { d } else { 2 * d };
-        let policy_fc = Layer::new(&format!("{prefix}policy_fc"), &[d, policy_in], std::f64::consts::SQRT_2, rng, dev)?;
+    /// The layers of module `k` (names prefixed by `prefix`): the internal policy orthogonal of `gain`
+    /// with zero biases, the attention projections with PyTorch's default initialisation.
+    pub fn new(prefix: &str, k: usize, w: Widths, gain: f64, rng: &mut Rng, dev: &Device) -> Result<Self> {
+        let mut policy = Vec::with_capacity(w.hidden_layers);
+        for i in 0..w.hidden_layers {
+            let name = if w.hidden_layers == 1 { format!("{prefix}policy_fc") } else { format!("{prefix}policy_fc{}", i + 1) };
+            let inputs = match (i, k) {
+                (0, 0) => w.input,
+                (0, _) => w.d + w.input,
+                _ => w.d,
+            };
+            policy.push(Layer::new(&name, &[w.d, inputs], gain, rng, dev)?);
+        }
         let heads = if k == 0 {
             None
         } else {
-            let mut l = |name: &str, fan_in: usize| Layer::torch_default(&format!("{prefix}{name}"), &[d, fan_in], rng, dev);
+            let mut l = |name: &str, fan_in: usize| Layer::torch_default(&format!("{prefix}{name}"), &[w.d, fan_in], rng, dev);
             Some(Heads {
-                out_query: l("att_out.query", d)?,
-                out_key: l("att_out.key", actions)?,
-                in_query: l("att_in.query", d)?,
-                in_key: l("att_in.key", actions)?,
-                in_value: l("att_in.value", actions)?,
+                out_query: l("att_out.query", w.input)?,
+                out_key: l("att_out.key", w.a)?,
+                in_query: l("att_in.query", w.input)?,
+                in_key: l("att_in.key", w.a)?,
+                in_value: l("att_in.value", w.a)?,
             })
         };
-        Ok(ModuleLayers { policy_fc, heads })
+        Ok(ModuleLayers { policy, heads })
     }
 
     /// The layers in the order of the parameters.
     pub fn layers(&self) -> impl Iterator<Item = &Layer> {
-        let heads = self.heads.iter().flat_map(|h| [&h.out_query, &h.out_key, &h.in_query, &h.in_key, &h.in_value]);
-        std::iter::once(&self.policy_fc).chain(heads)
+        self.policy.iter().chain(self.heads.iter().flat_map(|h| h.layers()))
     }
 
-    /// The module's logits `(n, A)` from its features `h` `(n, d)` and the earlier modules' probabilities
-    /// `phi` `(n, k, A)` (`None` for the first module); `actor` is the column's output layer.
-    pub fn logits(&self, actor: &Layer, h: &Tensor, phi: Option<&Tensor>) -> Result<Tensor> {
-        let (Some(heads), Some(phi)) = (&self.heads, phi) else {
-            return actor.linear(&self.policy_fc.linear(h)?.relu()?);
+    /// The module's output `(n, A)` (PPO: logits; SAC: the pre-tanh mean) from its encoding `h` `(n, input)`
+    /// and the earlier modules' outputs `phi` `(n, k, A)` (`None` for the first module), `output` its output
+    /// layer.
+    pub fn output(&self, output: &dyn Fn(&Tensor) -> Result<Tensor>, h: &Tensor, phi: Option<&Tensor>) -> Result<Tensor> {
+        let internal = |mut x: Tensor| -> Result<Tensor> {
+            for l in &self.policy {
+                x = l.linear(&x)?.relu()?;
+            }
+            output(&x)
         };
+        let (Some(heads), Some(phi)) = (&self.heads, phi) else { return internal(h.clone()) };
         let (n, k, a) = phi.dims3()?;
-        let d = h.dim(1)?;
+        let d = heads.out_query.shape[0];
         let pe = Tensor::from_vec(positional_encoding(k + 1, a), (1, k + 1, a), h.device())?;
         let scale = (d as f64).sqrt();
         // Rows of `x` `(n, r, A)` through `layer`: `(n, r, d)`.
@@ -129,7 +159,7 @@ impl ModuleLayers {
         let v = attend(&heads.out_query, &heads.out_key, phi)?.matmul(phi)?;
         let phi_v = Tensor::cat(&[phi, &v], 1)?;
         let x = attend(&heads.in_query, &heads.in_key, &phi_v)?.matmul(&rows(&heads.in_value, &phi_v)?)?.squeeze(1)?;
-        let z = actor.linear(&self.policy_fc.linear(&Tensor::cat(&[&x, h], 1)?)?.relu()?)?;
+        let z = internal(Tensor::cat(&[&x, h], 1)?)?;
         debug_assert_eq!(z.dims(), [n, a]);
         z + v.squeeze(1)?
     }
@@ -154,19 +184,20 @@ pub(crate) fn held_policy(logits: &Tensor) -> Result<Tensor> {
     candle_nn::ops::softmax(&logits.detach(), D::Minus1)?.unsqueeze(1)
 }
 
-/// The ONNX nodes of a module's logits, as [`ModuleLayers::logits`] computes them: from its features `h`
-/// (`[batch, d]`) and the earlier modules' probabilities `phi` (`[batch, k, A]`, `None` for the first
-/// module) into `out`. Constants it needs are pushed to `consts` as `(name, dims, values)`: the positional
-/// encoding `componet.pe{r}` `[1, r, A]` of r = k and k + 1 rows, and `componet.scale` (sqrt d). `axes1` names an int64 `[1]`
-/// initializer (Unsqueeze/Squeeze axis 1).
-pub(crate) fn onnx_logits(
+/// The ONNX nodes of a module's output, as [`ModuleLayers::output`] computes it: from its encoding `h`
+/// (`[batch, input]`) and the earlier modules' outputs `phi` (`[batch, k, A]` and k; `None` for the first
+/// module) into `out`, `output` the name of its output layer (Gemm of `{output}.weight` and `.bias`), the
+/// module's own layers' initializers named as its parameters. Node and value names start with `prefix`.
+/// Constants it needs are pushed to `consts` as `(name, dims, values)`: the positional encodings
+/// `componet.pe{r}` `[1, r, A]` of r = k and k + 1 rows, and `componet.scale` (sqrt d). `axes1` names an
+/// int64 `[1]` initializer (Unsqueeze/Squeeze axis 1).
+pub(crate) fn onnx_output(
     nodes: &mut Vec<Node>,
     consts: &mut Vec<(String, Vec<usize>, Vec<f32>)>,
     prefix: &str,
     module: &ModuleLayers,
-    (k, d, a): (usize, usize, usize),
-    h: &str,
-    phi: Option<&str>,
+    output: &str,
+    (h, phi): (&str, Option<(&str, usize)>),
     axes1: &str,
     out: &str,
 ) {
@@ -174,69 +205,68 @@ pub(crate) fn onnx_logits(
     let gemm = |layer: &str, x: &str, y: &str| {
         Node::new("Gemm", y, &[x, &format!("{layer}.weight"), &format!("{layer}.bias")], &[y]).with_attr(Attribute::int("transB", 1))
     };
-    let internal_in = match (&module.heads, phi) {
-        (Some(_), Some(phi)) => {
-            // The positional encoding of r rows, `[1, r, A]`, shared by the modules that need it.
-            let mut pe = |r: usize| {
-                let name = format!("componet.pe{r}");
-                if !consts.iter().any(|c| c.0 == name) {
-                    consts.push((name.clone(), vec![1, r, a], positional_encoding(r, a)));
-                }
-                name
-            };
-            let (pe_out, pe_in) = (pe(k), pe(k + 1));
-            if !consts.iter().any(|c| c.0 == "componet.scale") {
-                consts.push(("componet.scale".into(), vec![], vec![(d as f64).sqrt() as f32]));
+    let mut x = h.to_string();
+    let mut head_out = None;
+    if let (Some(heads), Some((phi, k))) = (&module.heads, phi) {
+        let (d, a) = (heads.out_query.shape[0], heads.out_key.shape[1]);
+        // The positional encoding of r rows, `[1, r, A]`, shared by the modules that need it.
+        let mut pe = |r: usize| {
+            let name = format!("componet.pe{r}");
+            if !consts.iter().any(|c| c.0 == name) {
+                consts.push((name.clone(), vec![1, r, a], positional_encoding(r, a)));
             }
-            // Rows `x` [batch, r, A] through a projection: MatMul by the transposed weight, plus the bias.
-            let project = |nodes: &mut Vec<Node>, layer: &str, x: &str, y: &str| {
-                let wt = format!("{y}_wt");
-                nodes.push(Node::new("Transpose", &wt, &[&format!("{layer}.weight")], &[&wt]).with_attr(Attribute::ints("perm", &[1, 0])));
-                let m = format!("{y}_mm");
-                nodes.push(Node::new("MatMul", &m, &[x, &wt], &[&m]));
-                nodes.push(Node::new("Add", y, &[&m, &format!("{layer}.bias")], &[y]));
-            };
-            // softmax_r(query(h) . key(x_r + E_r) / sqrt(d)) into `w` [batch, 1, r].
-            let attend = |nodes: &mut Vec<Node>, head: &str, x: &str, pe: &str, w: &str| {
-                let (q, q3, xe, keys, kt, qk, scaled) =
-                    (p(&format!("{head}_q")), p(&format!("{head}_q3")), p(&format!("{head}_xe")), p(&format!("{head}_keys")), p(&format!("{head}_kt")), p(&format!("{head}_qk")), p(&format!("{head}_scaled")));
-                nodes.push(gemm(&p(&format!("{head}.query")), h, &q));
-                nodes.push(Node::new("Unsqueeze", &q3, &[&q, axes1], &[&q3]));
-                nodes.push(Node::new("Add", &xe, &[x, pe], &[&xe]));
-                project(nodes, &p(&format!("{head}.key")), &xe, &keys);
-                nodes.push(Node::new("Transpose", &kt, &[&keys], &[&kt]).with_attr(Attribute::ints("perm", &[0, 2, 1])));
-                nodes.push(Node::new("MatMul", &qk, &[&q3, &kt], &[&qk]));
-                nodes.push(Node::new("Div", &scaled, &[&qk, "componet.scale"], &[&scaled]));
-                nodes.push(Node::new("Softmax", w, &[&scaled], &[w]).with_attr(Attribute::int("axis", -1)));
-            };
-            let (w_out, v3, phi_v, w_in, values, x3, x) =
-                (p("att_out_w"), p("att_out_v"), p("att_in_phi"), p("att_in_w"), p("att_in_values"), p("att_in_x3"), p("att_in_x"));
-            attend(nodes, "att_out", phi, &pe_out, &w_out);
-            nodes.push(Node::new("MatMul", &v3, &[&w_out, phi], &[&v3]));
-            nodes.push(Node::new("Concat", &phi_v, &[phi, &v3], &[&phi_v]).with_attr(Attribute::int("axis", 1)));
-            attend(nodes, "att_in", &phi_v, &pe_in, &w_in);
-            project(nodes, &p("att_in.value"), &phi_v, &values);
-            nodes.push(Node::new("MatMul", &x3, &[&w_in, &values], &[&x3]));
-            nodes.push(Node::new("Squeeze", &x, &[&x3, axes1], &[&x]));
-            let xh = p("policy_in");
-            nodes.push(Node::new("Concat", &xh, &[&x, h], &[&xh]).with_attr(Attribute::int("axis", 1)));
-            Some((xh, v3))
+            name
+        };
+        let (pe_out, pe_in) = (pe(k), pe(k + 1));
+        if !consts.iter().any(|c| c.0 == "componet.scale") {
+            consts.push(("componet.scale".into(), vec![], vec![(d as f64).sqrt() as f32]));
         }
-        _ => None,
-    };
-    let (policy_in, v3) = match &internal_in {
-        Some((xh, v3)) => (xh.as_str(), Some(v3.as_str())),
-        None => (h, None),
-    };
-    let (hid, hid_relu, z) = (p("policy_fc_out"), p("policy_hidden"), p("internal_logits"));
-    nodes.push(gemm(&p("policy_fc"), policy_in, &hid));
-    nodes.push(Node::new("Relu", &hid_relu, &[&hid], &[&hid_relu]));
-    match v3 {
-        None => nodes.push(gemm(&p("actor"), &hid_relu, out)),
+        // Rows `x` [batch, r, A] through a projection: MatMul by the transposed weight, plus the bias.
+        let project = |nodes: &mut Vec<Node>, layer: &Layer, x: &str, y: &str| {
+            let wt = format!("{y}_wt");
+            nodes.push(Node::new("Transpose", &wt, &[&format!("{}.weight", layer.name)], &[&wt]).with_attr(Attribute::ints("perm", &[1, 0])));
+            let m = format!("{y}_mm");
+            nodes.push(Node::new("MatMul", &m, &[x, &wt], &[&m]));
+            nodes.push(Node::new("Add", y, &[&m, &format!("{}.bias", layer.name)], &[y]));
+        };
+        // softmax_r(query(h) . key(x_r + E_r) / sqrt(d)) into `w` [batch, 1, r].
+        let attend = |nodes: &mut Vec<Node>, head: &str, (query, key): (&Layer, &Layer), x: &str, pe: &str, w: &str| {
+            let v = |s: &str| p(&format!("{head}_{s}"));
+            let (q, q3, xe, keys, kt, qk, scaled) = (v("q"), v("q3"), v("xe"), v("keys"), v("kt"), v("qk"), v("scaled"));
+            nodes.push(gemm(&query.name, h, &q));
+            nodes.push(Node::new("Unsqueeze", &q3, &[&q, axes1], &[&q3]));
+            nodes.push(Node::new("Add", &xe, &[x, pe], &[&xe]));
+            project(nodes, key, &xe, &keys);
+            nodes.push(Node::new("Transpose", &kt, &[&keys], &[&kt]).with_attr(Attribute::ints("perm", &[0, 2, 1])));
+            nodes.push(Node::new("MatMul", &qk, &[&q3, &kt], &[&qk]));
+            nodes.push(Node::new("Div", &scaled, &[&qk, "componet.scale"], &[&scaled]));
+            nodes.push(Node::new("Softmax", w, &[&scaled], &[w]).with_attr(Attribute::int("axis", -1)));
+        };
+        let (w_out, v3, phi_v, w_in, values, x3, xin, xh) =
+            (p("att_out_w"), p("att_out_v"), p("att_in_phi"), p("att_in_w"), p("att_in_values"), p("att_in_x3"), p("att_in_x"), p("policy_in"));
+        attend(nodes, "att_out", (&heads.out_query, &heads.out_key), phi, &pe_out, &w_out);
+        nodes.push(Node::new("MatMul", &v3, &[&w_out, phi], &[&v3]));
+        nodes.push(Node::new("Concat", &phi_v, &[phi, &v3], &[&phi_v]).with_attr(Attribute::int("axis", 1)));
+        attend(nodes, "att_in", (&heads.in_query, &heads.in_key), &phi_v, &pe_in, &w_in);
+        project(nodes, &heads.in_value, &phi_v, &values);
+        nodes.push(Node::new("MatMul", &x3, &[&w_in, &values], &[&x3]));
+        nodes.push(Node::new("Squeeze", &xin, &[&x3, axes1], &[&xin]));
+        nodes.push(Node::new("Concat", &xh, &[&xin, h], &[&xh]).with_attr(Attribute::int("axis", 1)));
+        x = xh;
+        head_out = Some(v3);
+    }
+    for (i, l) in module.policy.iter().enumerate() {
+        let (z, a) = (p(&format!("policy{i}_out")), p(&format!("policy{i}_relu")));
+        nodes.push(gemm(&l.name, &x, &z));
+        nodes.push(Node::new("Relu", &a, &[&z], &[&a]));
+        x = a;
+    }
+    match head_out {
+        None => nodes.push(gemm(output, &x, out)),
         Some(v3) => {
-            nodes.push(gemm(&p("actor"), &hid_relu, &z));
-            let v = p("att_out_v2");
-            nodes.push(Node::new("Squeeze", &v, &[v3, axes1], &[&v]));
+            let (z, v) = (p("internal_out"), p("att_out_v2"));
+            nodes.push(gemm(output, &x, &z));
+            nodes.push(Node::new("Squeeze", &v, &[&v3, axes1], &[&v]));
             nodes.push(Node::new("Add", out, &[&z, &v], &[out]));
         }
     }

@@ -45,7 +45,7 @@ use fame_envs::{ActionBatch, Dtype, Env, ObsRef, Space};
 
 use crate::adam::{Adam, AdamParams};
 pub use crate::componet::Composition;
-use crate::componet::{held_policy, ModuleLayers};
+use crate::componet::{held_policy, ModuleLayers, Widths};
 use crate::learner::{self, Bc, Learner, NetSpec, Policy, Transitions};
 use crate::linalg::VarsRead;
 use crate::nets::NamedParam;
@@ -653,8 +653,8 @@ impl CustomOp1 for ConstPatchesMatmul {
 /// A layer: a weight in PyTorch's layout and, but for a progressive network's lateral adapters, a bias.
 #[derive(Debug)]
 pub(crate) struct Layer {
-    name: String,
-    shape: Vec<usize>, // weight shape
+    pub(crate) name: String,
+    pub(crate) shape: Vec<usize>, // weight shape
     w: Var,
     b: Option<Var>,
 }
@@ -832,7 +832,10 @@ impl Column {
         }
         let module = match composition {
             Composition::Progressive => None,
-            Composition::CompoNet => Some(ModuleLayers::new(prefix, k, feat, actions, rng, dev).map_err(e)?),
+            Composition::CompoNet => {
+                let widths = Widths { input: feat, d: feat, a: actions, hidden_layers: 1 };
+                Some(ModuleLayers::new(prefix, k, widths, sqrt2, rng, dev).map_err(e)?)
+            }
         };
         Ok(Column { trunk: trunk_layers, critic_trunk: critic_layers, actor, critic, laterals, module })
     }
@@ -1111,7 +1114,7 @@ impl PolicyNet {
         let mut phi: Option<Tensor> = None;
         let (last, earlier) = self.columns.split_last().expect("a network has a column");
         let logits = |col: &Column, acts: &ColumnActs, phi: Option<&Tensor>| {
-            col.module.as_ref().expect("a CompoNet column is a module").logits(&col.actor, &acts.features, phi)
+            col.module.as_ref().expect("a CompoNet column is a module").output(&|x| col.actor.linear(x), &acts.features, phi)
         };
         for col in earlier {
             let acts = self.column_forward(col, input, n, &[])?;
@@ -2236,7 +2239,8 @@ mod onnx_graph {
                 let module = net.columns[k].module.as_ref().expect("a CompoNet column is a module");
                 let last = k + 1 == columns;
                 let out = if last { PPO_LOGITS.to_string() } else { format!("{p}logits") };
-                crate::componet::onnx_logits(&mut nodes, &mut consts, &p, module, (k, net.feature_width(), a), h, phi.as_deref(), "squeeze_axes", &out);
+                let read = phi.as_deref().map(|phi| (phi, k));
+                crate::componet::onnx_output(&mut nodes, &mut consts, &p, module, &format!("{p}actor"), (h, read), "squeeze_axes", &out);
                 if !last {
                     let (probs, p3, stacked) = (format!("{p}probs"), format!("{p}probs3"), format!("phi{}", k + 1));
                     nodes.push(Node::new("Softmax", &probs, &[&out], &[&probs]).with_attr(Attribute::int("axis", 1)));

@@ -28,6 +28,9 @@ pub struct ActorSpec {
     pub hidden: usize,
     pub log_std_min: f32,
     pub log_std_max: f32,
+    /// Modules of a CompoNet actor (left out of the card when 1: the plain actor).
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub modules: usize,
 }
 
 /// What a checkpoint's network is, enough to rebuild it from its parameters: the `network` entry of its
@@ -136,21 +139,24 @@ impl NetSpec {
         layers.iter().flat_map(|l| [format!("{l}.weight"), format!("{l}.bias")]).collect()
     }
 
-    /// The same network with `columns` columns (a progressive PPO network's or CompoNet's first `columns`;
-    /// other networks have one).
+    /// The same network with `columns` columns (a progressive PPO network's or a CompoNet's first
+    /// `columns`; other networks have one).
     pub fn with_columns(&self, n: usize) -> NetSpec {
         let mut spec = self.clone();
-        if let NetSpec::PpoNatureCnn { columns, .. } | NetSpec::PpoMlp { columns, .. } = &mut spec {
-            *columns = n;
+        match &mut spec {
+            NetSpec::PpoNatureCnn { columns, .. } | NetSpec::PpoMlp { columns, .. } => *columns = n,
+            NetSpec::SacAgent(a) | NetSpec::SacActor(a) => a.modules = n,
+            NetSpec::QNet(_) | NetSpec::PtQNet(_) => {}
         }
         spec
     }
 
-    /// Columns of the network: a progressive PPO network's or CompoNet's modules, else 1.
+    /// Columns of the network: a progressive PPO network's, a PPO or SAC CompoNet's modules, else 1.
     pub fn columns(&self) -> usize {
         match self {
             NetSpec::PpoNatureCnn { columns, .. } | NetSpec::PpoMlp { columns, .. } => *columns,
-            _ => 1,
+            NetSpec::SacAgent(a) | NetSpec::SacActor(a) => a.modules,
+            NetSpec::QNet(_) | NetSpec::PtQNet(_) => 1,
         }
     }
 
@@ -306,7 +312,7 @@ mod tests {
     #[test]
     fn net_specs_are_the_cards_network_entries() {
         let q = QNetConfig { height: 10, width: 10, channels: 7, conv_channels: 16, hidden: 128, actions: 6 };
-        let actor = ActorSpec { obs_dim: 39, act_dim: 4, hidden: 256, log_std_min: -5.0, log_std_max: 2.0 };
+        let actor = ActorSpec { obs_dim: 39, act_dim: 4, hidden: 256, log_std_min: -5.0, log_std_max: 2.0, modules: 1 };
         let cases = [
             (NetSpec::QNet(q), r#"{"actions":6,"channels":7,"conv_channels":16,"height":10,"hidden":128,"kind":"minatar-qnet","width":10}"#),
             (NetSpec::PtQNet(q), r#"{"actions":6,"channels":7,"conv_channels":16,"height":10,"hidden":128,"kind":"minatar-pt-qnet","width":10}"#),

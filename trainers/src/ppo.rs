@@ -708,7 +708,7 @@ impl Layer {
         self.w.as_tensor().permute((0, 2, 3, 1))?.contiguous()?.reshape((f, self.shape[1..].iter().product::<usize>()))
     }
 
-    fn shapes(&self) -> Vec<(String, Vec<usize>)> {
+    pub(crate) fn shapes(&self) -> Vec<(String, Vec<usize>)> {
         let mut s = vec![(format!("{}.weight", self.name), self.shape.clone())];
         if self.b.is_some() {
             s.push((format!("{}.bias", self.name), vec![self.shape[0]]));
@@ -716,7 +716,7 @@ impl Layer {
         s
     }
 
-    fn vars(&self) -> Vec<&Var> {
+    pub(crate) fn vars(&self) -> Vec<&Var> {
         std::iter::once(&self.w).chain(&self.b).collect()
     }
 }

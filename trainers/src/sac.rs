@@ -46,9 +46,11 @@ use candle_core::{Device, Result, Tensor, Var};
 use fame_envs::{ActionBatch, Env, ObsRef, Space};
 
 use crate::adam::{Adam, AdamParams};
+use crate::componet::{ModuleLayers, Widths};
 use crate::learner::{self, Bc, Learner, NetSpec, Policy, Transitions};
 use crate::linalg::{cpu_f32, cpu_f32_mut, join, Dense, VarsRead};
 use crate::nets::NamedParam;
+use crate::ppo::column_prefix;
 pub use crate::replay::ContinuousReplay;
 use crate::rng::Rng;
 use crate::sac_grad::{concat_rows, ActorLayers, CriticLayers, SacTapes};
@@ -87,6 +89,8 @@ pub struct SacConfig {
     pub adam_beta1: f64,
     pub adam_beta2: f64,
     pub adam_eps: f64,
+    /// Modules of a CompoNet actor ([`Actor`]; the CompoNet baseline's task position + 1), else 1.
+    pub modules: usize,
 }
 
 impl SacConfig {
@@ -115,6 +119,7 @@ impl SacConfig {
             adam_beta1: 0.9,
             adam_beta2: 0.999,
             adam_eps: 1e-8,
+            modules: 1,
         }
     }
 
@@ -357,6 +362,13 @@ fn load_named(prefix: &str, layers: &[&Linear], params: &[NamedParam]) -> std::r
 pub use crate::learner::ActorSpec;
 
 /// The squashed-Gaussian actor: its `forward` gives the pre-tanh mean and the bounded log-std.
+///
+/// A CompoNet actor of m > 1 modules (Malagón et al. 2024, [`crate::componet`], as the authors' Meta-World
+/// SAC): its earlier modules are held, module 0 a plain actor's mean; module k > 0's mean is its output head
+/// over the earlier modules' means plus its internal policy (two hidden layers over `[x, obs]`, output
+/// `fc_mean`), attention and internal-policy width `hidden`, no encoder (the observation itself); its
+/// log-std is `fc_logstd` over its own `fc1`, `fc2`, as the authors' separate log-std network. One module is
+/// the plain actor, draw for draw.
 #[derive(Debug)]
 pub struct Actor {
     fc1: Linear,
@@ -365,23 +377,42 @@ pub struct Actor {
     fc_logstd: Linear,
     log_std_min: f32,
     log_std_max: f32,
+    /// The prefix of its parameters' names: `actor`, or `actor.col{j}` for CompoNet's held module j.
+    prefix: String,
+    /// CompoNet's module k > 0: the internal policy and attention heads its mean comes from.
+    module: Option<ModuleLayers>,
+    /// CompoNet's earlier modules, held, in order (none: the plain actor).
+    held: Vec<Actor>,
 }
 
 impl Actor {
     fn new(cfg: &SacConfig, obs_dim: usize, act_dim: usize, rng: &mut Rng, dev: &Device) -> Result<Self> {
-        let (h, g) = (cfg.hidden, cfg.init_gain);
-        Ok(Actor {
-            fc1: Linear::new("fc1", obs_dim, h, g, rng, dev)?,
-            fc2: Linear::new("fc2", h, h, g, rng, dev)?,
-            fc_mean: Linear::new("fc_mean", h, act_dim, g, rng, dev)?,
-            fc_logstd: Linear::new("fc_logstd", h, act_dim, g, rng, dev)?,
-            log_std_min: cfg.log_std_min,
-            log_std_max: cfg.log_std_max,
-        })
+        let m = cfg.modules.max(1);
+        let held = (0..m - 1).map(|j| Self::module(cfg, obs_dim, act_dim, j, format!("actor.{}", column_prefix(j, m).trim_end_matches('.')), rng, dev));
+        let held = held.collect::<Result<Vec<_>>>()?;
+        Ok(Actor { held, ..Self::module(cfg, obs_dim, act_dim, m - 1, "actor".into(), rng, dev)? })
     }
 
+    /// CompoNet's module `k` alone (module 0: the plain actor), its names under `prefix`.
+    fn module(cfg: &SacConfig, obs_dim: usize, act_dim: usize, k: usize, prefix: String, rng: &mut Rng, dev: &Device) -> Result<Self> {
+        let (h, g) = (cfg.hidden, cfg.init_gain);
+        let (fc1, fc2) = (Linear::new("fc1", obs_dim, h, g, rng, dev)?, Linear::new("fc2", h, h, g, rng, dev)?);
+        let (fc_mean, fc_logstd) = (Linear::new("fc_mean", h, act_dim, g, rng, dev)?, Linear::new("fc_logstd", h, act_dim, g, rng, dev)?);
+        let module = match k {
+            0 => None,
+            _ => Some(ModuleLayers::new(&format!("{prefix}."), k, Widths { input: obs_dim, d: h, a: act_dim, hidden_layers: 2 }, g, rng, dev)?),
+        };
+        Ok(Actor { fc1, fc2, fc_mean, fc_logstd, log_std_min: cfg.log_std_min, log_std_max: cfg.log_std_max, prefix, module, held: Vec::new() })
+    }
+
+    /// The plain actor's layers (a CompoNet's last module's own), the written-out update's.
     fn layers(&self) -> [&Linear; 4] {
         [&self.fc1, &self.fc2, &self.fc_mean, &self.fc_logstd]
+    }
+
+    /// Whether it is a CompoNet of more than one module.
+    pub fn is_composed(&self) -> bool {
+        !self.held.is_empty()
     }
 
     pub fn spec(&self) -> ActorSpec {
@@ -391,25 +422,73 @@ impl Actor {
             hidden: self.fc1.outputs,
             log_std_min: self.log_std_min,
             log_std_max: self.log_std_max,
+            modules: self.held.len() + 1,
         }
     }
 
     /// A fresh actor of `spec` (orthogonal weights of `gain`, zero biases), fixed by `seed`.
     pub fn fresh(spec: &ActorSpec, gain: f64, seed: u64) -> Result<Self> {
-        let cfg = SacConfig { hidden: spec.hidden, log_std_min: spec.log_std_min, log_std_max: spec.log_std_max, init_gain: gain, ..SacConfig::paper() };
+        let cfg = SacConfig {
+            hidden: spec.hidden,
+            log_std_min: spec.log_std_min,
+            log_std_max: spec.log_std_max,
+            init_gain: gain,
+            modules: spec.modules,
+            ..SacConfig::paper()
+        };
         Actor::new(&cfg, spec.obs_dim, spec.act_dim, &mut Rng::new(seed), &Device::Cpu)
     }
 
     /// An actor of `spec` with the given parameters (`actor.*`, as [`Actor::named_parameters`] gives).
     pub fn from_parameters(spec: &ActorSpec, params: &[NamedParam]) -> std::result::Result<Self, String> {
         let actor = Actor::fresh(spec, 1.0, 0).map_err(|e| e.to_string())?;
-        load_named("actor", &actor.layers(), params)?;
+        actor.load(params)?;
         Ok(actor)
     }
 
-    /// The parameters as plain data, `actor.{fc1,fc2,fc_mean,fc_logstd}.{weight,bias}`.
+    /// Every parameter as (name, shape, variable): its own layers, a CompoNet module's, then the held
+    /// modules' (the order of [`Actor::named_parameters`]).
+    fn entries(&self) -> Vec<(String, Vec<usize>, &Var)> {
+        let mut out = Vec::new();
+        for l in self.layers() {
+            for ((name, shape), var) in l.shapes().into_iter().zip(l.vars()) {
+                out.push((format!("{}.{name}", self.prefix), shape, var));
+            }
+        }
+        for l in self.module.iter().flat_map(|m| m.layers()) {
+            for ((name, shape), var) in l.shapes().into_iter().zip(l.vars()) {
+                out.push((name, shape, var));
+            }
+        }
+        out.extend(self.held.iter().flat_map(|m| m.entries()));
+        out
+    }
+
+    /// The parameters as plain data, `actor.{fc1,fc2,fc_mean,fc_logstd}.{weight,bias}` (a CompoNet's:
+    /// also `actor.policy_fc{1,2}`, `actor.att_{out,in}.*` and the held modules' `actor.col{j}.*`).
     pub fn named_parameters(&self) -> Result<Vec<NamedParam>> {
-        named("actor", &self.layers())
+        self.entries()
+            .into_iter()
+            .map(|(name, shape, var)| Ok(NamedParam { name, shape, data: var.as_tensor().flatten_all()?.to_vec1()? }))
+            .collect()
+    }
+
+    /// Loads every parameter from `params` (other names ignored; all checked before anything changes).
+    fn load(&self, params: &[NamedParam]) -> std::result::Result<(), String> {
+        let entries = self.entries();
+        let mut found = Vec::with_capacity(entries.len());
+        for (name, shape, _) in &entries {
+            let p = params.iter().find(|p| &p.name == name).ok_or_else(|| format!("parameter `{name}` missing"))?;
+            if &p.shape != shape || p.data.len() != shape.iter().product::<usize>() {
+                return Err(format!("parameter `{name}`: shape {:?} with {} values, the network needs {shape:?}", p.shape, p.data.len()));
+            }
+            found.push(p);
+        }
+        for (p, (_, _, var)) in found.into_iter().zip(entries) {
+            let t = Tensor::from_slice(&p.data, p.shape.as_slice(), var.device()).map_err(|e| e.to_string())?;
+            var.set(&t).map_err(|e| e.to_string())?;
+        }
+        Ok(())
     }
 
     /// Pre-tanh `(mean, std)` of `n` observations (row-major `(n, A)` each, no gradient), in chunks of at
@@ -435,11 +514,14 @@ impl Actor {
         Ok(mean)
     }
 
-    /// The variables, for an optimiser.
+    /// The variables that train, for an optimiser: its own layers and a CompoNet module's (not the held
+    /// modules').
     pub fn vars(&self) -> Vec<Var> {
-        self.all_vars().cloned().collect()
+        let module = self.module.iter().flat_map(|m| m.layers()).flat_map(|l| l.vars());
+        self.all_vars().chain(module).cloned().collect()
     }
 
+    /// The plain layers' variables (the written-out update's).
     fn all_vars(&self) -> impl Iterator<Item = &Var> {
         self.layers().into_iter().flat_map(|l| l.vars())
     }
@@ -449,16 +531,41 @@ impl Actor {
         self.forward_with(obs, false)
     }
 
-    fn forward_with(&self, obs: &Tensor, detach: bool) -> Result<(Tensor, Tensor)> {
+    fn trunk(&self, obs: &Tensor, detach: bool) -> Result<Tensor> {
         let h = self.fc1.forward(obs, detach)?.relu()?;
-        let h = self.fc2.forward(&h, detach)?.relu()?;
-        let mean = self.fc_mean.forward(&h, detach)?;
+        self.fc2.forward(&h, detach)?.relu()
+    }
+
+    /// This module's mean given the earlier modules' means `phi` `(n, k, A)`.
+    fn module_mean(&self, obs: &Tensor, phi: Option<&Tensor>, detach: bool) -> Result<Tensor> {
+        match &self.module {
+            None => self.fc_mean.forward(&self.trunk(obs, detach)?, detach),
+            Some(m) => m.output(&|x| self.fc_mean.forward(x, detach), obs, phi),
+        }
+    }
+
+    fn forward_with(&self, obs: &Tensor, detach: bool) -> Result<(Tensor, Tensor)> {
+        let h = self.trunk(obs, detach)?;
         let raw = self.fc_logstd.forward(&h, detach)?;
+        let mean = if self.module.is_none() {
+            self.fc_mean.forward(&h, detach)?
+        } else {
+            // The held modules' means in order, each reading the earlier ones', cut from the graph.
+            let mut phi: Option<Tensor> = None;
+            for m in &self.held {
+                let mu = m.module_mean(obs, phi.as_ref(), true)?.detach().unsqueeze(1)?;
+                phi = Some(match phi {
+                    None => mu,
+                    Some(p) => Tensor::cat(&[&p, &mu], 1)?,
+                });
+            }
+            self.module_mean(obs, phi.as_ref(), detach)?
+        };
         Ok((mean, bounded_log_std_t(&raw, self.log_std_min, self.log_std_max)?))
     }
 
     fn copy_from(&self, other: &Actor) -> Result<()> {
-        for (d, s) in self.layers().iter().flat_map(|l| l.vars()).zip(other.layers().iter().flat_map(|l| l.vars())) {
+        for ((_, _, d), (_, _, s)) in self.entries().into_iter().zip(other.entries()) {
             d.set(&s.as_tensor().copy()?)?;
         }
         Ok(())
@@ -837,7 +944,17 @@ impl Sac {
             self.term_b[k] = self.replay.terminated(i);
         }
         self.fill_noise(b);
-        self.written_out_update(b)
+        self.step(b)
+    }
+
+    /// The update on the first `n` scratch transitions: written out, or through candle's autograd for a
+    /// CompoNet actor.
+    fn step(&mut self, n: usize) -> Result<SacLosses> {
+        if self.actor.is_composed() {
+            self.scratch_update(n, true)
+        } else {
+            self.written_out_update(n)
+        }
     }
 
     fn fill_scratch(&mut self, batch: &[SacTransition<'_>]) {
@@ -873,7 +990,7 @@ impl Sac {
     pub fn update_on(&mut self, batch: &[SacTransition<'_>]) -> Result<SacLosses> {
         self.fill_scratch(batch);
         self.fill_noise(batch.len());
-        self.written_out_update(batch.len())
+        self.step(batch.len())
     }
 
     /// The losses of the given transitions under the current networks, without any step, with the given
@@ -1103,7 +1220,7 @@ impl Sac {
 
     /// The actor's parameters only (`actor.*`).
     pub fn actor_parameters(&self) -> Result<Vec<NamedParam>> {
-        named("actor", &self.actor.layers())
+        self.actor.named_parameters()
     }
 
     /// The target critics' parameters (`q1_target.*`, `q2_target.*`).
@@ -1133,10 +1250,9 @@ impl Sac {
             }
             Ok(())
         };
-        probe("actor", &self.actor.layers())?;
         probe("q1", &self.q1.layers())?;
         probe("q2", &self.q2.layers())?;
-        load_named("actor", &self.actor.layers(), params)?;
+        self.actor.load(params)?;
         load_named("q1", &self.q1.layers(), params)?;
         load_named("q2", &self.q2.layers(), params)?;
         let t = Tensor::from_slice(&la.data, 1, &self.device).map_err(|e| e.to_string())?;
@@ -1164,7 +1280,7 @@ impl Sac {
     /// Loads only the actor (`actor.*`; other names are ignored): the FAME warm-up copies the meta
     /// actor's weights and nothing else.
     pub fn load_actor_parameters(&mut self, params: &[NamedParam]) -> std::result::Result<(), String> {
-        load_named("actor", &self.actor.layers(), params)
+        self.actor.load(params)
     }
 
     /// Copies another learner's actor (same shapes) into this one.
@@ -1402,8 +1518,9 @@ mod onnx_graph {
         let cfg = actor.spec();
         let (obs_dim, act_dim, hidden) = (cfg.obs_dim, cfg.act_dim, cfg.hidden);
         let params = actor.named_parameters()?;
+        let modules = if cfg.modules > 1 { format!(",\"composition\":\"componet\",\"modules\":{}", cfg.modules) } else { String::new() };
         let network = format!(
-            "{{\"kind\":\"sac-actor\",\"obs_dim\":{obs_dim},\"act_dim\":{act_dim},\"hidden\":{hidden},\"log_std_min\":{},\"log_std_max\":{}}}",
+            "{{\"kind\":\"sac-actor\",\"obs_dim\":{obs_dim},\"act_dim\":{act_dim},\"hidden\":{hidden},\"log_std_min\":{},\"log_std_max\":{}{modules}}}",
             cfg.log_std_min, cfg.log_std_max
         );
         let pairs = merged(
@@ -1431,23 +1548,66 @@ mod onnx_graph {
         let fixed = |n: usize| Dim::Fixed(n as u64);
         g.inputs.push(ValueInfo::new(OBSERVATION, ElemType::Float, vec![batch(), fixed(obs_dim)]));
         let gemm = |name: &str, x: &str, out: &str| {
-            Node::new("Gemm", name, &[x, &format!("actor.{name}.weight"), &format!("actor.{name}.bias")], &[out])
-                .with_attr(Attribute::int("transB", 1))
+            Node::new("Gemm", out, &[x, &format!("{name}.weight"), &format!("{name}.bias")], &[out]).with_attr(Attribute::int("transB", 1))
         };
-        g.nodes = vec![
-            gemm("fc1", OBSERVATION, "h1_pre"),
-            Node::new("Relu", "relu1", &["h1_pre"], &["h1"]),
-            gemm("fc2", "h1", "h2_pre"),
-            Node::new("Relu", "relu2", &["h2_pre"], &["h2"]),
-            gemm("fc_mean", "h2", SAC_MEAN),
-            gemm("fc_logstd", "h2", "raw_log_std"),
+        // A module's trunk: fc1 -> Relu -> fc2 -> Relu, values named `{v}h1`, `{v}h2`.
+        let trunk = |nodes: &mut Vec<Node>, actor: &Actor, v: &str| {
+            let p = &actor.prefix;
+            nodes.push(gemm(&format!("{p}.fc1"), OBSERVATION, &format!("{v}h1_pre")));
+            nodes.push(Node::new("Relu", &format!("{v}relu1"), &[&format!("{v}h1_pre")], &[&format!("{v}h1")]));
+            nodes.push(gemm(&format!("{p}.fc2"), &format!("{v}h1"), &format!("{v}h2_pre")));
+            nodes.push(Node::new("Relu", &format!("{v}relu2"), &[&format!("{v}h2_pre")], &[&format!("{v}h2")]));
+        };
+        let mut nodes = Vec::new();
+        trunk(&mut nodes, actor, "");
+        if actor.is_composed() {
+            // CompoNet: every module's mean in order, the held ones' stacked as the later ones' Phi
+            // [batch, k, A]; the last module's is the actor's.
+            g.initializers.push(Tensor::int64("axes1", &[1], vec![1])?);
+            let mut consts = Vec::new();
+            let mut phi: Option<String> = None;
+            for (k, m) in actor.held.iter().chain(std::iter::once(actor)).enumerate() {
+                let last = k == actor.held.len();
+                let v = format!("m{k}_");
+                let out = if last { SAC_MEAN.to_string() } else { format!("{v}mean") };
+                match &m.module {
+                    None => {
+                        trunk(&mut nodes, m, &v);
+                        nodes.push(gemm(&format!("{}.fc_mean", m.prefix), &format!("{v}h2"), &out));
+                    }
+                    Some(module) => {
+                        let read = phi.as_deref().map(|p| (p, k));
+                        crate::componet::onnx_output(&mut nodes, &mut consts, &v, module, &format!("{}.fc_mean", m.prefix), (OBSERVATION, read), "axes1", &out);
+                    }
+                }
+                if !last {
+                    let (m3, stacked) = (format!("{v}mean3"), format!("phi{}", k + 1));
+                    nodes.push(Node::new("Unsqueeze", &m3, &[&out, "axes1"], &[&m3]));
+                    phi = Some(match phi {
+                        None => m3,
+                        Some(phi) => {
+                            nodes.push(Node::new("Concat", &stacked, &[&phi, &m3], &[&stacked]).with_attr(Attribute::int("axis", 1)));
+                            stacked
+                        }
+                    });
+                }
+            }
+            for (name, dims, data) in consts {
+                g.initializers.push(Tensor::float(&name, &dims, data)?);
+            }
+        } else {
+            nodes.push(gemm("actor.fc_mean", "h2", SAC_MEAN));
+        }
+        nodes.extend([
+            gemm("actor.fc_logstd", "h2", "raw_log_std"),
             Node::new("Tanh", "log_std_tanh", &["raw_log_std"], &["t"]),
             Node::new("Add", "log_std_plus_one", &["t", "one"], &["t1"]),
             Node::new("Mul", "log_std_scale", &["t1", "log_std_half_range"], &["t2"]),
             Node::new("Add", "log_std_shift", &["t2", "log_std_min"], &["log_std"]),
             Node::new("Exp", "std", &["log_std"], &[SAC_STD]),
             Node::new("Tanh", "action", &[SAC_MEAN], &[SAC_ACTION]),
-        ];
+        ]);
+        g.nodes = nodes;
         for (name, doc) in [(SAC_MEAN, "pre-tanh mean"), (SAC_STD, "std of the pre-tanh Gaussian"), (SAC_ACTION, "tanh(mean), the deterministic action")] {
             g.outputs.push(ValueInfo::new(name, ElemType::Float, vec![batch(), fixed(act_dim)]).with_doc_string(doc));
         }

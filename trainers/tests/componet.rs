@@ -163,7 +163,7 @@ fn fill_rollout(p: &mut Ppo, seed: u64) -> Vec<f32> {
 }
 
 /// PPO updates of a 3-module CompoNet change every parameter of the last module (attention heads
-/// included, but the keys' biases, which softmax ignores) and no bit of the held ones; and the held modules matter: their policies reach the output.
+/// included; the keys' biases, which softmax ignores, are not checked) and no bit of the held ones; and the held modules matter: their policies reach the output.
 #[test]
 fn a_componet_trains_its_last_module_only() {
     let mut p = Ppo::new(componet_cfg(3, vec![64, 64]), &[4], 2, 3).unwrap();
@@ -175,8 +175,12 @@ fn a_componet_trains_its_last_module_only() {
     }
     let after = p.parameters().unwrap();
     for (b, a) in before.iter().zip(&after) {
-        // A key's bias adds q . b to every score of a softmax, which does not change it: its gradient is 0.
-        let held = b.name.starts_with("col") || b.name.ends_with(".key.bias");
+        // A key's bias adds q . b to every score of a softmax, which does not change it: its gradient is 0
+        // but for rounding, so it is not checked.
+        if b.name.ends_with(".key.bias") {
+            continue;
+        }
+        let held = b.name.starts_with("col");
         let same = b.data.iter().zip(&a.data).all(|(x, y)| x.to_bits() == y.to_bits());
         assert_eq!(same, held, "{}: {}", b.name, if held { "a held module moved" } else { "the last module did not train" });
     }
@@ -217,4 +221,109 @@ fn growing_a_componet_and_viewing_a_module_keep_the_stored_networks() {
     let progressive = Ppo::new(PpoConfig { composition: Composition::Progressive, ..cfg }, &[4], 2, 5).unwrap();
     let err = PolicyNet::from_parameters(&PpoNetwork::Mlp { hidden: vec![64, 64] }, &[4], 2, (2, Composition::CompoNet), &progressive.parameters().unwrap()).unwrap_err();
     assert!(err.contains("policy_fc"), "{err}");
+}
+
+// ---------------------------------------------------------------------------------------------------
+// SAC: a CompoNet actor (the authors' Meta-World SAC).
+
+use fame_trainers::sac::{bounded_log_std, SacTransition};
+use fame_trainers::{Sac, SacConfig};
+
+/// A CompoNet actor's mean and std of one observation, as the paper's modules over SAC's actor: module 0 the
+/// plain actor's mean; module k > 0 the output head over the earlier means (keys from the means plus the
+/// positional encoding, query from the observation) plus its internal policy (two ReLU layers over `[x,
+/// obs]`, then `fc_mean`); the std from the last module's own `fc1`, `fc2`, `fc_logstd`.
+fn sac_by_hand(p: &BTreeMap<String, NamedParam>, modules: usize, a: usize, obs: &[f64]) -> (Vec<f64>, Vec<f64>) {
+    let relu = |v: Vec<f64>| v.into_iter().map(|x| x.max(0.0)).collect::<Vec<_>>();
+    let trunk = |pre: &str| relu(linear(p, &format!("{pre}fc2"), &relu(linear(p, &format!("{pre}fc1"), obs))));
+    let mut phi: Vec<Vec<f64>> = Vec::new();
+    for k in 0..modules {
+        let pre = format!("actor.{}", column_prefix(k, modules));
+        let mean = if k == 0 {
+            linear(p, &format!("{pre}fc_mean"), &trunk(&pre))
+        } else {
+            let d = p[&format!("{pre}att_out.query.weight")].shape[0];
+            let pe = positional_encoding(k + 1, a);
+            let weights = |head: &str, rows: &[Vec<f64>]| -> Vec<f64> {
+                let q = linear(p, &format!("{pre}{head}.query"), obs);
+                let scores: Vec<f64> = rows
+                    .iter()
+                    .enumerate()
+                    .map(|(r, row)| {
+                        let with_pe: Vec<f64> = row.iter().enumerate().map(|(c, v)| v + pe[r * a + c] as f64).collect();
+                        dot(&q, &linear(p, &format!("{pre}{head}.key"), &with_pe)) / (d as f64).sqrt()
+                    })
+                    .collect();
+                softmax(&scores)
+            };
+            let w = weights("att_out", &phi);
+            let v: Vec<f64> = (0..a).map(|c| (0..k).map(|r| w[r] * phi[r][c]).sum()).collect();
+            let mut phi_v = phi.clone();
+            phi_v.push(v.clone());
+            let u = weights("att_in", &phi_v);
+            let values: Vec<Vec<f64>> = phi_v.iter().map(|r| linear(p, &format!("{pre}att_in.value"), r)).collect();
+            let x: Vec<f64> = (0..d).map(|c| (0..=k).map(|r| u[r] * values[r][c]).sum()).collect();
+            let xo: Vec<f64> = x.iter().chain(obs).copied().collect();
+            let hid = relu(linear(p, &format!("{pre}policy_fc2"), &relu(linear(p, &format!("{pre}policy_fc1"), &xo))));
+            linear(p, &format!("{pre}fc_mean"), &hid).iter().zip(&v).map(|(z, v)| z + v).collect()
+        };
+        if k + 1 == modules {
+            let std = linear(p, &format!("{pre}fc_logstd"), &trunk(&pre)).into_iter().map(|x| bounded_log_std(x, -5.0, 2.0).exp()).collect();
+            return (mean, std);
+        }
+        phi.push(mean);
+    }
+    unreachable!("modules > 0")
+}
+
+#[test]
+fn a_sac_componet_actor_equals_the_papers_modules_by_hand_and_trains_its_last_module_only() {
+    let (od, a) = (5usize, 3usize);
+    let cfg = |modules: usize| SacConfig { hidden: 8, batch_size: 16, modules, ..SacConfig::paper() };
+    // One module is the plain actor, draw for draw.
+    assert_eq!(Sac::new(cfg(1), od, a, 2).unwrap().parameters().unwrap(), Sac::new(SacConfig { hidden: 8, batch_size: 16, ..SacConfig::paper() }, od, a, 2).unwrap().parameters().unwrap());
+    for modules in [2, 3] {
+        let mut sac = Sac::new(cfg(modules), od, a, 2).unwrap();
+        let mut params = sac.parameters().unwrap();
+        let mut r = Rng::new(modules as u64);
+        params.iter_mut().filter(|q| q.name.starts_with("actor.")).for_each(|q| q.data.iter_mut().for_each(|w| *w = (r.normal() * 0.7) as f32));
+        sac.load_parameters(&params).unwrap();
+        let by_name: BTreeMap<String, NamedParam> = params.iter().map(|q| (q.name.clone(), q.clone())).collect();
+        let n = 4;
+        let obs = vec_obs(n, od, 5);
+        let (mean, std) = sac.policy_batch(&obs, n).unwrap();
+        for i in 0..n {
+            let o: Vec<f64> = obs[i * od..(i + 1) * od].iter().map(|&x| x as f64).collect();
+            let (wm, ws) = sac_by_hand(&by_name, modules, a, &o);
+            for (g, w) in mean[i * a..(i + 1) * a].iter().zip(&wm).chain(std[i * a..(i + 1) * a].iter().zip(&ws)) {
+                assert!((*g as f64 - w).abs() <= 1e-4 * (1.0 + w.abs()), "{modules} modules, obs {i}: {g} vs {w}");
+            }
+        }
+        // Updates (through candle's autograd) move the last module, the critics and the temperature, never
+        // a held module's bits.
+        let next = vec_obs(16, od, 6);
+        let acts: Vec<f32> = vec_obs(16, a, 7).iter().map(|x| x.tanh()).collect();
+        let obs = vec_obs(16, od, 8);
+        let batch: Vec<SacTransition> = (0..16)
+            .map(|i| SacTransition { obs: &obs[i * od..(i + 1) * od], action: &acts[i * a..(i + 1) * a], reward: (i % 3) as f32, next_obs: &next[i * od..(i + 1) * od], terminated: i % 5 == 0 })
+            .collect();
+        let before = sac.parameters().unwrap();
+        for _ in 0..3 {
+            sac.update_on(&batch).unwrap();
+        }
+        for (b, q) in before.iter().zip(sac.parameters().unwrap()) {
+            // A key's bias adds the same q . b to every score of a softmax: its gradient is 0 but for
+            // rounding (which Adam's normalisation can turn into steps), so it is not checked; and over one
+            // earlier module the output head's softmax is 1 whatever its query and key.
+            if b.name.ends_with(".key.bias") {
+                continue;
+            }
+            let single = modules == 2 && b.name.starts_with("actor.att_out.");
+            let held = b.name.starts_with("actor.col") || single;
+            let same = b.data.iter().zip(&q.data).all(|(x, y)| x.to_bits() == y.to_bits());
+            assert_eq!(same, held, "{modules} modules, {}: {}", b.name, if held { "a held module moved" } else { "did not train" });
+        }
+        let spec = serde_json::to_value(fame_trainers::Learner::checkpoint(&sac).unwrap().0).unwrap();
+        assert_eq!((spec["kind"].as_str(), spec["modules"].as_u64()), (Some("sac"), Some(modules as u64)), "{spec}");
+    }
 }

@@ -291,12 +291,22 @@ fn the_outside_check_rejects_q_values_that_differ() {
     assert!(stderr.contains("max |q_ort - q_candle|"), "{stderr}");
 }
 
-/// The SAC actor's graph gives candle's (mean, std) and tanh(mean) in ONNX Runtime.
+/// The SAC actor's graph gives candle's (mean, std) and tanh(mean) in ONNX Runtime: the paper's actor, and
+/// a CompoNet actor of three modules (the held modules' means read through the attention heads).
 #[test]
 fn sac_actor_matches_onnx_runtime() {
+    use fame_trainers::{SacConfig, Sac};
+    sac_case(Sac::new(SacConfig::paper(), 39, 4, 3).unwrap(), 0);
+    let mut sac = Sac::new(SacConfig { modules: 3, hidden: 64, ..SacConfig::paper() }, 39, 4, 4).unwrap();
+    // Means well apart, so that the attention weights differ from uniform.
+    let mut p = sac.parameters().unwrap();
+    p.iter_mut().filter(|q| q.name.ends_with("fc_mean.weight")).for_each(|q| q.data.iter_mut().for_each(|w| *w *= 5.0));
+    sac.load_parameters(&p).unwrap();
+    sac_case(sac, 3);
+}
+
+fn sac_case(sac: fame_trainers::Sac, modules: usize) {
     use fame_trainers::sac::sac_actor_onnx;
-    use fame_trainers::{Sac, SacConfig};
-    let sac = Sac::new(SacConfig::paper(), 39, 4, 3).unwrap();
     let n = 9;
     let mut rng = Rng(11);
     // Observations spread wide, so some log-std pre-activations reach the bounds.
@@ -321,10 +331,13 @@ for name, got, want in zip(["mean", "std", "action"], [mean, std, action], exp):
     assert err <= 1e-5 + 1e-5 * np.abs(want).max(), (name, err)
 meta = s.get_modelmeta().custom_metadata_map
 assert meta["fame:learner"] == "sac" and meta["fame:task_name"] == "metaworld/reach", meta
+import json
+assert json.loads(meta["fame:network"]).get("modules", 0) == int(sys.argv[2]), meta
+assert [x.op_type for x in m.graph.node].count("Softmax") == 2 * max(int(sys.argv[2]) - 1, 0)
 assert std.min() >= np.exp(-5) * 0.999 and std.max() <= np.exp(2) * 1.001
 print("SAC_ONNX_OK")
 "#;
-    let out = Command::new(python()).arg("-c").arg(script).arg(dir.path()).output().unwrap();
+    let out = Command::new(python()).arg("-c").arg(script).arg(dir.path()).arg(modules.to_string()).output().unwrap();
     let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    assert!(out.status.success() && text.contains("SAC_ONNX_OK"), "{text}");
+    assert!(out.status.success() && text.contains("SAC_ONNX_OK"), "{modules} modules: {text}");
 }

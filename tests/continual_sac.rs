@@ -4,6 +4,8 @@
 
 mod common;
 
+use std::collections::BTreeMap;
+
 use common::{eval_rows, fame, json, text};
 use fame_storage::{Checkpoints, Learner, Manifest, RunDir, Status};
 
@@ -90,37 +92,54 @@ fn average_baseline_runs_on_sac_and_the_methods_check_their_learner() {
     assert!(!r.status.success() && text(&r).contains("multihead runs DQN only"), "{}", text(&r));
 }
 
-/// PackNet over SAC (the paper's Meta-World baseline): the actor's and the critics' output layers are kept
-/// per task, the other weights owned and held, so the actor of task 0 after task 1 plays task 0's
-/// evaluation episodes exactly as at the end of task 0 (zero forgetting, measured), in the loop and
-/// through ONNX Runtime alike.
+/// PackNet (the paper's Meta-World baseline) and CompoNet over SAC: PackNet keeps the actor's and the
+/// critics' output layers per task and owns and holds the other weights; CompoNet adds an actor module per
+/// task over the held ones. Either way the actor of task 0 after task 1 plays task 0's evaluation episodes
+/// exactly as at the end of task 0 (zero forgetting, measured), in the loop and through ONNX Runtime alike.
 #[test]
-fn sac_packnet_holds_the_first_tasks_actor() {
+fn sac_packnet_and_componet_hold_the_first_tasks_actor() {
     let dir = tempfile::tempdir().unwrap();
     let config = dir.path().join("sac.toml");
     std::fs::write(&config, CONFIG.replace("steps_per_task = 1200", "steps_per_task = 600")).unwrap();
-    let out = dir.path().join("packnet");
-    let r = fame(&["run", config.to_str().unwrap(), "--method", "packnet", "--out", out.to_str().unwrap()]);
-    assert!(r.status.success(), "{}", text(&r));
-    let run = RunDir::new(&out);
-    let names: Vec<String> = Checkpoints::new(&run).get(Learner::Fast, 1).unwrap().unwrap().load().unwrap().into_iter().map(|t| t.name).collect();
-    for head in ["actor.fc_mean.weight", "actor.fc_logstd.bias", "q1.fc3.weight", "q2.fc3.bias"] {
-        assert!(names.contains(&format!("packnet.head.0.{head}")) && names.contains(&format!("packnet.head.1.{head}")), "{head}");
+    for method in ["packnet", "componet"] {
+        let out = dir.path().join(method);
+        let r = fame(&["run", config.to_str().unwrap(), "--method", method, "--out", out.to_str().unwrap()]);
+        assert!(r.status.success(), "{method}: {}", text(&r));
+        let run = RunDir::new(&out);
+        let tensors = |k: u16| -> BTreeMap<String, Vec<u8>> {
+            Checkpoints::new(&run).get(Learner::Fast, k).unwrap().unwrap().load().unwrap().into_iter().map(|t| (t.name, t.data)).collect()
+        };
+        let (first, second) = (tensors(0), tensors(1));
+        if method == "packnet" {
+            for head in ["actor.fc_mean.weight", "actor.fc_logstd.bias", "q1.fc3.weight", "q2.fc3.bias"] {
+                assert!(second.contains_key(&format!("packnet.head.0.{head}")) && second.contains_key(&format!("packnet.head.1.{head}")), "{head}");
+            }
+            assert!(second.contains_key("packnet.owner.actor.fc1.weight") && second.contains_key("packnet.owner.q2.fc2.weight"));
+        } else {
+            let card = Checkpoints::new(&run).get(Learner::Fast, 1).unwrap().unwrap().card;
+            assert_eq!((card.network["kind"].as_str(), card.network["modules"].as_u64()), (Some("sac"), Some(2)), "{}", card.network);
+            // Task 0's actor, held under its module's names; the critics are task 1's own.
+            for (name, data) in first.iter().filter(|(n, _)| n.starts_with("actor.")) {
+                assert_eq!(&second[&name.replacen("actor.", "actor.col0.", 1)], data, "{name} of task 0's module changed");
+            }
+            assert!(second.contains_key("actor.att_in.value.weight") && second.contains_key("actor.policy_fc2.bias"));
+            assert_ne!(first["q1.fc3.weight"], second["q1.fc3.weight"]);
+        }
+        let evals = eval_rows(&run);
+        let rows = |ckpt: u16, task: u16| -> Vec<(u32, f64, u32)> { evals.iter().filter(|r| r.1 == ckpt && r.2 == task).map(|r| (r.3, r.4, r.5)).collect() };
+        assert_eq!(rows(1, 0), rows(0, 0), "{method}: reach after button-press");
+        let r = fame(&["eval", out.to_str().unwrap()]);
+        assert!(r.status.success(), "{method}: {}", text(&r));
+        assert!(Checkpoints::new(&run).dir(Learner::Fast, 1).join("model-task=00.onnx").exists());
+        let again = eval_rows(&run);
+        assert_eq!(again.len(), evals.len());
+        for (a, b) in again.iter().zip(&evals) {
+            // float32 graph vs candle: tiny differences in actions may move the return a little.
+            assert!((a.0 == b.0 && a.1 == b.1 && a.2 == b.2 && a.5 == b.5) && (a.4 - b.4).abs() <= 1e-3 * b.4.abs().max(1.0), "{method}: {a:?} vs {b:?}");
+        }
+        let ort = |ckpt: u16| -> Vec<f64> { again.iter().filter(|r| r.1 == ckpt && r.2 == 0).map(|r| r.4).collect() };
+        assert_eq!(ort(1), ort(0), "{method}: task 0's ONNX model after task 1 plays as task 0's own checkpoint");
     }
-    assert!(names.contains(&"packnet.owner.actor.fc1.weight".to_string()) && names.contains(&"packnet.owner.q2.fc2.weight".to_string()));
-    let evals = eval_rows(&run);
-    let rows = |ckpt: u16, task: u16| -> Vec<(u32, f64, u32)> { evals.iter().filter(|r| r.1 == ckpt && r.2 == task).map(|r| (r.3, r.4, r.5)).collect() };
-    assert_eq!(rows(1, 0), rows(0, 0), "reach after button-press");
-    let r = fame(&["eval", out.to_str().unwrap()]);
-    assert!(r.status.success(), "{}", text(&r));
-    let again = eval_rows(&run);
-    assert_eq!(again.len(), evals.len());
-    for (a, b) in again.iter().zip(&evals) {
-        // float32 graph vs candle: tiny differences in actions may move the return a little.
-        assert!((a.0 == b.0 && a.1 == b.1 && a.2 == b.2 && a.5 == b.5) && (a.4 - b.4).abs() <= 1e-3 * b.4.abs().max(1.0), "{a:?} vs {b:?}");
-    }
-    let ort = |ckpt: u16| -> Vec<f64> { again.iter().filter(|r| r.1 == ckpt && r.2 == 0).map(|r| r.4).collect() };
-    assert_eq!(ort(1), ort(0), "task 0's ONNX model after task 1 plays as task 0's own checkpoint");
 }
 
 /// Steps (index, episode, phase, learner, action and observation sums, reward), evaluations and checkpoint

@@ -160,6 +160,16 @@ impl NetSpec {
         }
     }
 
+    /// The part of the parameter names a network's columns are under ([`crate::ppo::grow_columns_in`]):
+    /// a SAC agent's or actor's CompoNet modules are its actor's, `actor.`; a PPO network's columns are the
+    /// whole network.
+    pub fn column_scope(&self) -> &'static str {
+        match self {
+            NetSpec::SacAgent(_) | NetSpec::SacActor(_) => "actor.",
+            _ => "",
+        }
+    }
+
     /// The algorithm whose checkpoint this is (the card's `learner`).
     pub fn algo(&self) -> &'static str {
         match self {

@@ -1227,28 +1227,46 @@ fn earlier_column(name: &str) -> Option<usize> {
 }
 
 /// The parameters of a network of `stored_columns + 1` columns that goes on from a stored one of
-/// `stored_columns` (ProgressiveNet's next task): the stored network's columns, its last one now named as
-/// column `stored_columns - 1` (held from now on), and the last column of `fresh` (a fresh network of the
-/// new size) with its adapters from all of them.
+/// `stored_columns` (ProgressiveNet's and CompoNet's next task): the stored network's columns, its last one
+/// now named as column `stored_columns - 1` (held from now on), and the last column of `fresh` (a fresh
+/// network of the new size) with its adapters from all of them.
 pub fn grow_columns(stored: &[NamedParam], fresh: &[NamedParam], stored_columns: usize) -> Vec<NamedParam> {
+    grow_columns_in("", stored, fresh, stored_columns)
+}
+
+/// [`grow_columns`] for columns whose names are under `scope` (`""` for a PPO network, `actor.` for a SAC
+/// agent's CompoNet actor); the names outside it (a SAC agent's critics and temperature) are the new
+/// task's, from `fresh`.
+pub fn grow_columns_in(scope: &str, stored: &[NamedParam], fresh: &[NamedParam], stored_columns: usize) -> Vec<NamedParam> {
     let prefix = column_prefix(stored_columns - 1, stored_columns + 1);
-    let held = stored.iter().map(|p| match earlier_column(&p.name) {
-        None => NamedParam { name: format!("{prefix}{}", p.name), ..p.clone() },
-        Some(_) => p.clone(),
+    let held = stored.iter().filter_map(|p| {
+        let rest = p.name.strip_prefix(scope)?;
+        Some(match earlier_column(rest) {
+            None => NamedParam { name: format!("{scope}{prefix}{rest}"), ..p.clone() },
+            Some(_) => p.clone(),
+        })
     });
-    held.chain(fresh.iter().filter(|p| earlier_column(&p.name).is_none()).cloned()).collect()
+    let new = fresh.iter().filter(|p| p.name.strip_prefix(scope).is_none_or(|rest| earlier_column(rest).is_none()));
+    held.chain(new.cloned()).collect()
 }
 
 /// The parameters of the network made of columns `0..=p` of a progressive network of `columns` columns
 /// (the network of the task that column `p` learnt): column `p`'s under the plain names.
 pub fn column_view(params: &[NamedParam], columns: usize, p: usize) -> Vec<NamedParam> {
+    column_view_in("", params, columns, p)
+}
+
+/// [`column_view`] for columns whose names are under `scope` (as [`grow_columns_in`]); the names outside it
+/// are kept.
+pub fn column_view_in(scope: &str, params: &[NamedParam], columns: usize, p: usize) -> Vec<NamedParam> {
     let own = column_prefix(p, columns);
     params
         .iter()
         .filter_map(|q| {
-            match earlier_column(&q.name).unwrap_or(columns - 1).cmp(&p) {
+            let Some(rest) = q.name.strip_prefix(scope) else { return Some(q.clone()) };
+            match earlier_column(rest).unwrap_or(columns - 1).cmp(&p) {
                 std::cmp::Ordering::Less => Some(q.clone()),
-                std::cmp::Ordering::Equal => Some(NamedParam { name: q.name[own.len()..].to_string(), ..q.clone() }),
+                std::cmp::Ordering::Equal => Some(NamedParam { name: format!("{scope}{}", &rest[own.len()..]), ..q.clone() }),
                 std::cmp::Ordering::Greater => None,
             }
         })

@@ -13,7 +13,7 @@
 use std::collections::BTreeMap;
 
 use fame_storage::{Learner as Role, Manifest, RunDir};
-use fame_trainers::ppo::{column_view, grow_columns};
+use fame_trainers::ppo::{column_view_in, grow_columns_in};
 use fame_trainers::warmup::Decision;
 use fame_trainers::{LearnerSettings, Policy, PpoConfig};
 
@@ -52,12 +52,13 @@ impl ContinualMethod for ProgressiveNet {
 }
 
 /// The start of task k of a network of a column per task (ProgressiveNet's, CompoNet's): the fast
-/// checkpoint of task k - 1, every column held, and the learner's fresh last column.
+/// checkpoint of task k - 1, every column held, and the learner's fresh last column (and, for a SAC agent,
+/// its fresh critics and temperature).
 pub(super) fn grow_from_previous(task: &mut TaskRun<'_>) -> Result<Option<Decision>> {
     let k = task.ctx.k;
-    let (_, fresh) = task.learner.checkpoint().map_err(PipelineError::Learner)?;
+    let (spec, fresh) = task.learner.checkpoint().map_err(PipelineError::Learner)?;
     let stored = require_params(task.ctx.run, Role::Fast, k - 1)?;
-    let params = grow_columns(&stored, &fresh, k as usize);
+    let params = grow_columns_in(spec.column_scope(), &stored, &fresh, k as usize);
     task.learner.continue_from(&params).map_err(|e| PipelineError::Invalid(format!("task {k}: the fast checkpoint of task {}: {e}", k - 1)))?;
     Ok(None)
 }
@@ -73,7 +74,7 @@ pub(super) fn column_policies(dir: &RunDir, manifest: &Manifest, k: u16, step: O
     }
     let mut by_task = BTreeMap::new();
     for (index, p) in super::last_positions(manifest, k) {
-        let view = column_view(&params, columns, p as usize);
+        let view = column_view_in(spec.column_scope(), &params, columns, p as usize);
         let net = fame_trainers::load_policy(&spec.with_columns(p as usize + 1), &view).map_err(PipelineError::Learner)?;
         by_task.insert(index, net);
     }

@@ -271,3 +271,17 @@ pub(crate) fn onnx_output(
         }
     }
 }
+
+/// Stacks module k's output `row` (`[batch, A]`) under the earlier modules' `phi` (`[batch, k, A]`; `None`
+/// for k = 0), the next module's Phi: its name, `phi{k+1}`.
+pub(crate) fn onnx_stack(nodes: &mut Vec<Node>, phi: Option<String>, row: &str, k: usize, axes1: &str) -> String {
+    let (row3, stacked) = (format!("{row}_row"), format!("phi{}", k + 1));
+    nodes.push(Node::new("Unsqueeze", &row3, &[row, axes1], &[&row3]));
+    match phi {
+        None => row3,
+        Some(phi) => {
+            nodes.push(Node::new("Concat", &stacked, &[&phi, &row3], &[&stacked]).with_attr(Attribute::int("axis", 1)));
+            stacked
+        }
+    }
+}

@@ -2260,16 +2260,9 @@ mod onnx_graph {
                 let read = phi.as_deref().map(|phi| (phi, k));
                 crate::componet::onnx_output(&mut nodes, &mut consts, &p, module, &format!("{p}actor"), (h, read), "squeeze_axes", &out);
                 if !last {
-                    let (probs, p3, stacked) = (format!("{p}probs"), format!("{p}probs3"), format!("phi{}", k + 1));
+                    let probs = format!("{p}probs");
                     nodes.push(Node::new("Softmax", &probs, &[&out], &[&probs]).with_attr(Attribute::int("axis", 1)));
-                    nodes.push(Node::new("Unsqueeze", &p3, &[&probs, "squeeze_axes"], &[&p3]));
-                    phi = Some(match phi {
-                        None => p3,
-                        Some(phi) => {
-                            nodes.push(Node::new("Concat", &stacked, &[&phi, &p3], &[&stacked]).with_attr(Attribute::int("axis", 1)));
-                            stacked
-                        }
-                    });
+                    phi = Some(crate::componet::onnx_stack(&mut nodes, phi, &probs, k, "squeeze_axes"));
                 }
             }
             for (name, dims, data) in consts {

@@ -1581,15 +1581,7 @@ mod onnx_graph {
                     }
                 }
                 if !last {
-                    let (m3, stacked) = (format!("{v}mean3"), format!("phi{}", k + 1));
-                    nodes.push(Node::new("Unsqueeze", &m3, &[&out, "axes1"], &[&m3]));
-                    phi = Some(match phi {
-                        None => m3,
-                        Some(phi) => {
-                            nodes.push(Node::new("Concat", &stacked, &[&phi, &m3], &[&stacked]).with_attr(Attribute::int("axis", 1)));
-                            stacked
-                        }
-                    });
+                    phi = Some(crate::componet::onnx_stack(&mut nodes, phi, &out, k, "axes1"));
                 }
             }
             for (name, dims, data) in consts {

@@ -46,6 +46,35 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
+/// The two attention heads of module `pre` (k = `phi.len()` earlier modules), as the paper defines them, on
+/// its encoding `h`: the output head's result `v` over `phi` (keys from the rows plus the positional
+/// encoding, query from `h`, values the rows), and the internal policy's input `[x, h]`, `x` the input
+/// head's result over `[phi; v]`.
+fn heads_by_hand(p: &BTreeMap<String, NamedParam>, pre: &str, h: &[f64], phi: &[Vec<f64>], a: usize) -> (Vec<f64>, Vec<f64>) {
+    let (k, d) = (phi.len(), p[&format!("{pre}att_out.query.weight")].shape[0]);
+    let pe = positional_encoding(k + 1, a);
+    let weights = |head: &str, rows: &[Vec<f64>]| -> Vec<f64> {
+        let q = linear(p, &format!("{pre}{head}.query"), h);
+        let scores: Vec<f64> = rows
+            .iter()
+            .enumerate()
+            .map(|(r, row)| {
+                let with_pe: Vec<f64> = row.iter().enumerate().map(|(c, v)| v + pe[r * a + c] as f64).collect();
+                dot(&q, &linear(p, &format!("{pre}{head}.key"), &with_pe)) / (d as f64).sqrt()
+            })
+            .collect();
+        softmax(&scores)
+    };
+    let w = weights("att_out", phi);
+    let v: Vec<f64> = (0..a).map(|c| (0..k).map(|r| w[r] * phi[r][c]).sum()).collect();
+    let mut phi_v = phi.to_vec();
+    phi_v.push(v.clone());
+    let u = weights("att_in", &phi_v);
+    let values: Vec<Vec<f64>> = phi_v.iter().map(|r| linear(p, &format!("{pre}att_in.value"), r)).collect();
+    let x: Vec<f64> = (0..d).map(|c| (0..=k).map(|r| u[r] * values[r][c]).sum()).collect();
+    (v, x.iter().chain(h).copied().collect())
+}
+
 /// Module k's logits and value on one observation, as the paper defines them, from the parameters by name:
 /// every module's encoder (the actor trunk, tanh), the earlier modules' probabilities Phi, the output head's
 /// attention over Phi, the input head's over [Phi; v], the internal policy over [x, h], logits = v + z.
@@ -62,28 +91,11 @@ fn by_hand(p: &BTreeMap<String, NamedParam>, modules: usize, layers: usize, a: u
             h
         };
         let h = trunk("actor");
-        let d = h.len();
         let relu = |v: Vec<f64>| v.into_iter().map(|x| x.max(0.0)).collect::<Vec<_>>();
         let logits = if k == 0 {
             linear(p, &format!("{pre}actor"), &relu(linear(p, &format!("{pre}policy_fc"), &h)))
         } else {
-            let pe = positional_encoding(k + 1, a);
-            let with_pe = |rows: &[Vec<f64>]| -> Vec<Vec<f64>> {
-                rows.iter().enumerate().map(|(r, row)| row.iter().enumerate().map(|(c, v)| v + pe[r * a + c] as f64).collect()).collect()
-            };
-            let weights = |head: &str, rows: &[Vec<f64>]| -> Vec<f64> {
-                let q = linear(p, &format!("{pre}{head}.query"), &h);
-                let scores: Vec<f64> = with_pe(rows).iter().map(|r| dot(&q, &linear(p, &format!("{pre}{head}.key"), r)) / (d as f64).sqrt()).collect();
-                softmax(&scores)
-            };
-            let w = weights("att_out", &phi);
-            let v: Vec<f64> = (0..a).map(|c| (0..k).map(|r| w[r] * phi[r][c]).sum()).collect();
-            let mut phi_v = phi.clone();
-            phi_v.push(v.clone());
-            let u = weights("att_in", &phi_v);
-            let values: Vec<Vec<f64>> = phi_v.iter().map(|r| linear(p, &format!("{pre}att_in.value"), r)).collect();
-            let x: Vec<f64> = (0..d).map(|c| (0..=k).map(|r| u[r] * values[r][c]).sum()).collect();
-            let xh: Vec<f64> = x.iter().chain(&h).copied().collect();
+            let (v, xh) = heads_by_hand(p, &pre, &h, &phi, a);
             let z = linear(p, &format!("{pre}actor"), &relu(linear(p, &format!("{pre}policy_fc"), &xh)));
             z.iter().zip(&v).map(|(z, v)| z + v).collect()
         };
@@ -242,28 +254,7 @@ fn sac_by_hand(p: &BTreeMap<String, NamedParam>, modules: usize, a: usize, obs: 
         let mean = if k == 0 {
             linear(p, &format!("{pre}fc_mean"), &trunk(&pre))
         } else {
-            let d = p[&format!("{pre}att_out.query.weight")].shape[0];
-            let pe = positional_encoding(k + 1, a);
-            let weights = |head: &str, rows: &[Vec<f64>]| -> Vec<f64> {
-                let q = linear(p, &format!("{pre}{head}.query"), obs);
-                let scores: Vec<f64> = rows
-                    .iter()
-                    .enumerate()
-                    .map(|(r, row)| {
-                        let with_pe: Vec<f64> = row.iter().enumerate().map(|(c, v)| v + pe[r * a + c] as f64).collect();
-                        dot(&q, &linear(p, &format!("{pre}{head}.key"), &with_pe)) / (d as f64).sqrt()
-                    })
-                    .collect();
-                softmax(&scores)
-            };
-            let w = weights("att_out", &phi);
-            let v: Vec<f64> = (0..a).map(|c| (0..k).map(|r| w[r] * phi[r][c]).sum()).collect();
-            let mut phi_v = phi.clone();
-            phi_v.push(v.clone());
-            let u = weights("att_in", &phi_v);
-            let values: Vec<Vec<f64>> = phi_v.iter().map(|r| linear(p, &format!("{pre}att_in.value"), r)).collect();
-            let x: Vec<f64> = (0..d).map(|c| (0..=k).map(|r| u[r] * values[r][c]).sum()).collect();
-            let xo: Vec<f64> = x.iter().chain(obs).copied().collect();
+            let (v, xo) = heads_by_hand(p, &pre, obs, &phi, a);
             let hid = relu(linear(p, &format!("{pre}policy_fc2"), &relu(linear(p, &format!("{pre}policy_fc1"), &xo))));
             linear(p, &format!("{pre}fc_mean"), &hid).iter().zip(&v).map(|(z, v)| z + v).collect()
         };

@@ -50,6 +50,10 @@
 #   componet-cartpole  configs/cartpole-componet.toml: CompoNet over the same PPO and tasks (~1 min): the same
 #               targets (measured 500.0 on CartPole-v1 after both tasks, episode for episode as at its end,
 #               and 200.0 on CartPole-v0).
+#   componet-metaworld  configs/metaworld-demo.toml as CompoNet over SAC, seed 0 (~7 min): after the last task,
+#               reach and drawer-close must play their 10 evaluation episodes exactly as at the end of their own
+#               tasks (zero forgetting, return for return), reach must return at least 1000 (measured 1762) and
+#               drawer-close succeed at least 0.8 of the time (measured 1.0).
 # Usage: scripts/learning-checks.sh [CHECK...]   (all when none is named)
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -58,7 +62,7 @@ bash scripts/setup.sh
 export PYO3_PYTHON="$root/.venv/bin/python" FAME_PYTHON="$root/.venv/bin/python"
 cargo build --release --bin fame
 fame="${CARGO_TARGET_DIR:-$root/target}/release/fame"
-checks="${*:-fame-demo ppo-cartpole sac-reach sac-button-press metaworld-demo dqn-breakout dqn-space-invaders dqn-freeway ppo-freeway ptdqn-breakout packnet-minatar progressivenet-cartpole componet-cartpole}"
+checks="${*:-fame-demo ppo-cartpole sac-reach sac-button-press metaworld-demo dqn-breakout dqn-space-invaders dqn-freeway ppo-freeway ptdqn-breakout packnet-minatar progressivenet-cartpole componet-cartpole componet-metaworld}"
 out="runs/checks-$(date +%Y%m%d-%H%M%S)"
 for check in $checks; do
   case "$check" in
@@ -189,6 +193,25 @@ assert sm >= sf + 0.4, "the meta actor does not keep the earlier tasks' success 
 assert mm >= mf + 300, "the meta actor does not retain the earlier tasks' return better than the last fast learner"
 assert meta_s[1] >= 0.8, "the meta actor does not succeed on drawer-close"
 print("metaworld-demo: PASS")
+PY
+      ;;
+    componet-metaworld)
+      "$fame" run configs/metaworld-demo.toml --method componet --seed 0 --out "$out/$check"
+      "$root/.venv/bin/python" - "$out/$check" <<'PY'
+import sys, polars as pl
+evals = pl.read_parquet(f"{sys.argv[1]}/evals/*.parquet").filter(pl.col("checkpoint_step").is_null())
+last = evals["checkpoint_task_position"].max()
+def rows(ckpt, task):
+    e = evals.filter((pl.col("checkpoint_task_position") == ckpt) & (pl.col("eval_task_position") == task)).sort("episode")
+    return e.select("episode", "return", "length", "success").rows()
+for task, name in [(0, "reach"), (1, "drawer-close")]:
+    assert len(rows(task, task)) == 10 and rows(last, task) == rows(task, task), f"{name}'s episodes changed after later tasks: it was forgotten"
+reach = sum(r[1] for r in rows(last, 0)) / 10
+drawer = sum(r[3] for r in rows(last, 1)) / 10
+print(f"componet-metaworld: at the end, reach returns {reach:.0f}, drawer-close succeeds {drawer:.2f}, both as at their own ends")
+assert reach >= 1000, f"reach returns {reach:.0f} < 1000"
+assert drawer >= 0.8, f"drawer-close succeeds {drawer:.2f} < 0.8"
+print("componet-metaworld: PASS")
 PY
       ;;
     *) echo "unknown check $check (see the list at the top of this file)"; exit 2 ;;

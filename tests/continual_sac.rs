@@ -92,16 +92,16 @@ fn average_baseline_runs_on_sac_and_the_methods_check_their_learner() {
     assert!(!r.status.success() && text(&r).contains("multihead runs DQN only"), "{}", text(&r));
 }
 
-/// PackNet (the paper's Meta-World baseline) and CompoNet over SAC: PackNet keeps the actor's and the
-/// critics' output layers per task and owns and holds the other weights; CompoNet adds an actor module per
-/// task over the held ones. Either way the actor of task 0 after task 1 plays task 0's evaluation episodes
+/// PackNet (the paper's Meta-World baseline), CompoNet and ProgressiveNet over SAC: PackNet keeps the
+/// actor's and the critics' output layers per task and owns and holds the other weights; CompoNet adds an
+/// actor module per task over the held ones, ProgressiveNet an actor column with laterals from them. Either way the actor of task 0 after task 1 plays task 0's evaluation episodes
 /// exactly as at the end of task 0 (zero forgetting, measured), in the loop and through ONNX Runtime alike.
 #[test]
-fn sac_packnet_and_componet_hold_the_first_tasks_actor() {
+fn sac_packnet_componet_and_progressivenet_hold_the_first_tasks_actor() {
     let dir = tempfile::tempdir().unwrap();
     let config = dir.path().join("sac.toml");
     std::fs::write(&config, CONFIG.replace("steps_per_task = 1200", "steps_per_task = 600")).unwrap();
-    for method in ["packnet", "componet"] {
+    for method in ["packnet", "componet", "progressivenet"] {
         let out = dir.path().join(method);
         let r = fame(&["run", config.to_str().unwrap(), "--method", method, "--out", out.to_str().unwrap()]);
         assert!(r.status.success(), "{method}: {}", text(&r));
@@ -117,12 +117,14 @@ fn sac_packnet_and_componet_hold_the_first_tasks_actor() {
             assert!(second.contains_key("packnet.owner.actor.fc1.weight") && second.contains_key("packnet.owner.q2.fc2.weight"));
         } else {
             let card = Checkpoints::new(&run).get(Learner::Fast, 1).unwrap().unwrap().card;
-            assert_eq!((card.network["kind"].as_str(), card.network["modules"].as_u64()), (Some("sac"), Some(2)), "{}", card.network);
+            let composition = (method == "componet").then_some("componet");
+            assert_eq!((card.network["kind"].as_str(), card.network["columns"].as_u64(), card.network["composition"].as_str()), (Some("sac"), Some(2), composition), "{}", card.network);
             // Task 0's actor, held under its module's names; the critics are task 1's own.
             for (name, data) in first.iter().filter(|(n, _)| n.starts_with("actor.")) {
                 assert_eq!(&second[&name.replacen("actor.", "actor.col0.", 1)], data, "{name} of task 0's module changed");
             }
-            assert!(second.contains_key("actor.att_in.value.weight") && second.contains_key("actor.policy_fc2.bias"));
+            let own = if method == "componet" { ["actor.att_in.value.weight", "actor.policy_fc2.bias"] } else { ["actor.lateral0.fc2.weight", "actor.fc2.bias"] };
+            assert!(own.iter().all(|n| second.contains_key(*n)), "{own:?}");
             assert_ne!(first["q1.fc3.weight"], second["q1.fc3.weight"]);
         }
         let evals = eval_rows(&run);

@@ -28,9 +28,13 @@ pub struct ActorSpec {
     pub hidden: usize,
     pub log_std_min: f32,
     pub log_std_max: f32,
-    /// Modules of a CompoNet actor (left out of the card when 1: the plain actor).
+    /// Columns of a progressive actor or modules of a CompoNet actor (left out of the card when 1: the
+    /// plain actor).
     #[serde(default = "one", skip_serializing_if = "is_one")]
-    pub modules: usize,
+    pub columns: usize,
+    /// How the columns compose (left out when progressive).
+    #[serde(default, skip_serializing_if = "Composition::is_progressive")]
+    pub composition: Composition,
 }
 
 /// What a checkpoint's network is, enough to rebuild it from its parameters: the `network` entry of its
@@ -145,24 +149,24 @@ impl NetSpec {
         let mut spec = self.clone();
         match &mut spec {
             NetSpec::PpoNatureCnn { columns, .. } | NetSpec::PpoMlp { columns, .. } => *columns = n,
-            NetSpec::SacAgent(a) | NetSpec::SacActor(a) => a.modules = n,
+            NetSpec::SacAgent(a) | NetSpec::SacActor(a) => a.columns = n,
             NetSpec::QNet(_) | NetSpec::PtQNet(_) => {}
         }
         spec
     }
 
-    /// Columns of the network: a progressive PPO network's, a PPO or SAC CompoNet's modules, else 1.
+    /// Columns of the network: a progressive PPO network's or SAC actor's, a CompoNet's modules, else 1.
     pub fn columns(&self) -> usize {
         match self {
             NetSpec::PpoNatureCnn { columns, .. } | NetSpec::PpoMlp { columns, .. } => *columns,
-            NetSpec::SacAgent(a) | NetSpec::SacActor(a) => a.modules,
+            NetSpec::SacAgent(a) | NetSpec::SacActor(a) => a.columns,
             NetSpec::QNet(_) | NetSpec::PtQNet(_) => 1,
         }
     }
 
     /// The part of the parameter names a network's columns are under ([`crate::ppo::grow_columns_in`]):
-    /// a SAC agent's or actor's CompoNet modules are its actor's, `actor.`; a PPO network's columns are the
-    /// whole network.
+    /// a SAC agent's or actor's columns are its actor's, `actor.`; a PPO network's columns are the whole
+    /// network.
     pub fn column_scope(&self) -> &'static str {
         match self {
             NetSpec::SacAgent(_) | NetSpec::SacActor(_) => "actor.",
@@ -322,7 +326,7 @@ mod tests {
     #[test]
     fn net_specs_are_the_cards_network_entries() {
         let q = QNetConfig { height: 10, width: 10, channels: 7, conv_channels: 16, hidden: 128, actions: 6 };
-        let actor = ActorSpec { obs_dim: 39, act_dim: 4, hidden: 256, log_std_min: -5.0, log_std_max: 2.0, modules: 1 };
+        let actor = ActorSpec { obs_dim: 39, act_dim: 4, hidden: 256, log_std_min: -5.0, log_std_max: 2.0, columns: 1, composition: Composition::Progressive };
         let cases = [
             (NetSpec::QNet(q), r#"{"actions":6,"channels":7,"conv_channels":16,"height":10,"hidden":128,"kind":"minatar-qnet","width":10}"#),
             (NetSpec::PtQNet(q), r#"{"actions":6,"channels":7,"conv_channels":16,"height":10,"hidden":128,"kind":"minatar-pt-qnet","width":10}"#),

@@ -669,7 +669,7 @@ impl Layer {
     }
 
     /// The same weight without a bias (a lateral adapter).
-    fn lateral(name: &str, shape: &[usize], gain: f64, rng: &mut Rng, dev: &Device) -> Result<Self> {
+    pub(crate) fn lateral(name: &str, shape: &[usize], gain: f64, rng: &mut Rng, dev: &Device) -> Result<Self> {
         let fan: usize = shape[1..].iter().product();
         let w = orthogonal(shape[0], fan, gain, rng);
         Ok(Layer { name: name.to_string(), shape: shape.to_vec(), w: Var::from_tensor(&Tensor::from_vec(w, shape, dev)?)?, b: None })

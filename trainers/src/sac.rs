@@ -46,11 +46,11 @@ use candle_core::{Device, Result, Tensor, Var};
 use fame_envs::{ActionBatch, Env, ObsRef, Space};
 
 use crate::adam::{Adam, AdamParams};
-use crate::componet::{ModuleLayers, Widths};
+use crate::componet::{Composition, ModuleLayers, Widths};
 use crate::learner::{self, Bc, Learner, NetSpec, Policy, Transitions};
 use crate::linalg::{cpu_f32, cpu_f32_mut, join, Dense, VarsRead};
 use crate::nets::NamedParam;
-use crate::ppo::column_prefix;
+use crate::ppo::{column_prefix, Layer};
 pub use crate::replay::ContinuousReplay;
 use crate::rng::Rng;
 use crate::sac_grad::{concat_rows, ActorLayers, CriticLayers, SacTapes};
@@ -89,8 +89,10 @@ pub struct SacConfig {
     pub adam_beta1: f64,
     pub adam_beta2: f64,
     pub adam_eps: f64,
-    /// Modules of a CompoNet actor ([`Actor`]; the CompoNet baseline's task position + 1), else 1.
-    pub modules: usize,
+    /// Columns of the actor ([`Actor`]; ProgressiveNet's or CompoNet's task position + 1), else 1.
+    pub columns: usize,
+    /// How the actor's columns compose: ProgressiveNet's laterals or CompoNet's modules.
+    pub composition: Composition,
 }
 
 impl SacConfig {
@@ -119,7 +121,8 @@ impl SacConfig {
             adam_beta1: 0.9,
             adam_beta2: 0.999,
             adam_eps: 1e-8,
-            modules: 1,
+            columns: 1,
+            composition: Composition::Progressive,
         }
     }
 
@@ -363,12 +366,17 @@ pub use crate::learner::ActorSpec;
 
 /// The squashed-Gaussian actor: its `forward` gives the pre-tanh mean and the bounded log-std.
 ///
-/// A CompoNet actor of m > 1 modules (Malagón et al. 2024, [`crate::componet`], as the authors' Meta-World
-/// SAC): its earlier modules are held, module 0 a plain actor's mean; module k > 0's mean is its output head
-/// over the earlier modules' means plus its internal policy (two hidden layers over `[x, obs]`, output
-/// `fc_mean`), attention and internal-policy width `hidden`, no encoder (the observation itself); its
-/// log-std is `fc_logstd` over its own `fc1`, `fc2`, as the authors' separate log-std network. One module is
-/// the plain actor, draw for draw.
+/// An actor of m > 1 columns, one per task, the earlier ones held, as in CompoNet's authors' Meta-World SAC:
+/// - progressive (ProgressiveNet, Rusu et al. 2016): column k's `fc2` also reads every earlier column's
+///   `fc1` activations through a lateral adapter (no bias), `h2 = relu(fc2 h1 + sum_j U_j h1^(j))`; its own
+///   heads read its `h2`;
+/// - CompoNet (Malagón et al. 2024, [`crate::componet`]): module 0 a plain actor's mean; module k > 0's mean
+///   is its output head over the earlier modules' means plus its internal policy (two hidden layers over
+///   `[x, obs]`, output `fc_mean`), attention and internal-policy width `hidden`, no encoder (the
+///   observation itself); its log-std `fc_logstd` over its own `fc1`, `fc2`, as the authors' separate
+///   log-std network.
+///
+/// One column is the plain actor, draw for draw.
 #[derive(Debug)]
 pub struct Actor {
     fc1: Linear,
@@ -377,32 +385,44 @@ pub struct Actor {
     fc_logstd: Linear,
     log_std_min: f32,
     log_std_max: f32,
-    /// The prefix of its parameters' names: `actor`, or `actor.col{j}` for CompoNet's held module j.
+    /// The prefix of its parameters' names: `actor`, or `actor.col{j}` for held column j.
     prefix: String,
     /// CompoNet's module k > 0: the internal policy and attention heads its mean comes from.
     module: Option<ModuleLayers>,
-    /// CompoNet's earlier modules, held, in order (none: the plain actor).
+    /// ProgressiveNet's column k: `laterals[j]` from column j's `fc1` activations into its `fc2`.
+    laterals: Vec<Layer>,
+    /// The earlier columns, held, in order (none: the plain actor).
     held: Vec<Actor>,
+    composition: Composition,
 }
 
 impl Actor {
     fn new(cfg: &SacConfig, obs_dim: usize, act_dim: usize, rng: &mut Rng, dev: &Device) -> Result<Self> {
-        let m = cfg.modules.max(1);
-        let held = (0..m - 1).map(|j| Self::module(cfg, obs_dim, act_dim, j, format!("actor.{}", column_prefix(j, m).trim_end_matches('.')), rng, dev));
+        let m = cfg.columns.max(1);
+        let held = (0..m - 1).map(|j| Self::column(cfg, obs_dim, act_dim, j, format!("actor.{}", column_prefix(j, m).trim_end_matches('.')), rng, dev));
         let held = held.collect::<Result<Vec<_>>>()?;
-        Ok(Actor { held, ..Self::module(cfg, obs_dim, act_dim, m - 1, "actor".into(), rng, dev)? })
+        Ok(Actor { held, ..Self::column(cfg, obs_dim, act_dim, m - 1, "actor".into(), rng, dev)? })
     }
 
-    /// CompoNet's module `k` alone (module 0: the plain actor), its names under `prefix`.
-    fn module(cfg: &SacConfig, obs_dim: usize, act_dim: usize, k: usize, prefix: String, rng: &mut Rng, dev: &Device) -> Result<Self> {
+    /// Column `k` alone (column 0: the plain actor), its names under `prefix`: its layers, then CompoNet's
+    /// module layers or ProgressiveNet's laterals.
+    fn column(cfg: &SacConfig, obs_dim: usize, act_dim: usize, k: usize, prefix: String, rng: &mut Rng, dev: &Device) -> Result<Self> {
         let (h, g) = (cfg.hidden, cfg.init_gain);
         let (fc1, fc2) = (Linear::new("fc1", obs_dim, h, g, rng, dev)?, Linear::new("fc2", h, h, g, rng, dev)?);
         let (fc_mean, fc_logstd) = (Linear::new("fc_mean", h, act_dim, g, rng, dev)?, Linear::new("fc_logstd", h, act_dim, g, rng, dev)?);
-        let module = match k {
-            0 => None,
-            _ => Some(ModuleLayers::new(&format!("{prefix}."), k, Widths { input: obs_dim, d: h, a: act_dim, hidden_layers: 2 }, g, rng, dev)?),
-        };
-        Ok(Actor { fc1, fc2, fc_mean, fc_logstd, log_std_min: cfg.log_std_min, log_std_max: cfg.log_std_max, prefix, module, held: Vec::new() })
+        let (mut module, mut laterals) = (None, Vec::new());
+        match cfg.composition {
+            Composition::CompoNet if k > 0 => {
+                let widths = Widths { input: obs_dim, d: h, a: act_dim, hidden_layers: 2 };
+                module = Some(ModuleLayers::new(&format!("{prefix}."), k, widths, g, rng, dev)?);
+            }
+            Composition::CompoNet => {}
+            Composition::Progressive => {
+                laterals = (0..k).map(|j| Layer::lateral(&format!("{prefix}.lateral{j}.fc2"), &[h, h], g, rng, dev)).collect::<Result<_>>()?;
+            }
+        }
+        let (log_std_min, log_std_max, composition) = (cfg.log_std_min, cfg.log_std_max, cfg.composition);
+        Ok(Actor { fc1, fc2, fc_mean, fc_logstd, log_std_min, log_std_max, prefix, module, laterals, held: Vec::new(), composition })
     }
 
     /// The plain actor's layers (a CompoNet's last module's own), the written-out update's.
@@ -410,7 +430,7 @@ impl Actor {
         [&self.fc1, &self.fc2, &self.fc_mean, &self.fc_logstd]
     }
 
-    /// Whether it is a CompoNet of more than one module.
+    /// Whether it has more than one column.
     pub fn is_composed(&self) -> bool {
         !self.held.is_empty()
     }
@@ -422,7 +442,8 @@ impl Actor {
             hidden: self.fc1.outputs,
             log_std_min: self.log_std_min,
             log_std_max: self.log_std_max,
-            modules: self.held.len() + 1,
+            columns: self.held.len() + 1,
+            composition: self.composition,
         }
     }
 
@@ -433,7 +454,8 @@ impl Actor {
             log_std_min: spec.log_std_min,
             log_std_max: spec.log_std_max,
             init_gain: gain,
-            modules: spec.modules,
+            columns: spec.columns,
+            composition: spec.composition,
             ..SacConfig::paper()
         };
         Actor::new(&cfg, spec.obs_dim, spec.act_dim, &mut Rng::new(seed), &Device::Cpu)
@@ -446,8 +468,8 @@ impl Actor {
         Ok(actor)
     }
 
-    /// Every parameter as (name, shape, variable): its own layers, a CompoNet module's, then the held
-    /// modules' (the order of [`Actor::named_parameters`]).
+    /// Every parameter as (name, shape, variable): its own layers, a CompoNet module's or its laterals, then
+    /// the held columns' (the order of [`Actor::named_parameters`]).
     fn entries(&self) -> Vec<(String, Vec<usize>, &Var)> {
         let mut out = Vec::new();
         for l in self.layers() {
@@ -455,7 +477,7 @@ impl Actor {
                 out.push((format!("{}.{name}", self.prefix), shape, var));
             }
         }
-        for l in self.module.iter().flat_map(|m| m.layers()) {
+        for l in self.extra_layers() {
             for ((name, shape), var) in l.shapes().into_iter().zip(l.vars()) {
                 out.push((name, shape, var));
             }
@@ -464,8 +486,14 @@ impl Actor {
         out
     }
 
-    /// The parameters as plain data, `actor.{fc1,fc2,fc_mean,fc_logstd}.{weight,bias}` (a CompoNet's:
-    /// also `actor.policy_fc{1,2}`, `actor.att_{out,in}.*` and the held modules' `actor.col{j}.*`).
+    /// A CompoNet module's layers or ProgressiveNet's laterals.
+    fn extra_layers(&self) -> impl Iterator<Item = &Layer> {
+        self.module.iter().flat_map(|m| m.layers()).chain(&self.laterals)
+    }
+
+    /// The parameters as plain data, `actor.{fc1,fc2,fc_mean,fc_logstd}.{weight,bias}` (of several
+    /// columns: also the held columns' `actor.col{j}.*`, and a CompoNet's `actor.policy_fc{1,2}.*`,
+    /// `actor.att_{out,in}.*` or a progressive actor's `actor.lateral{j}.fc2.weight`).
     pub fn named_parameters(&self) -> Result<Vec<NamedParam>> {
         self.entries()
             .into_iter()
@@ -514,11 +542,11 @@ impl Actor {
         Ok(mean)
     }
 
-    /// The variables that train, for an optimiser: its own layers and a CompoNet module's (not the held
-    /// modules').
+    /// The variables that train, for an optimiser: its own layers and a CompoNet module's or its laterals
+    /// (not the held columns').
     pub fn vars(&self) -> Vec<Var> {
-        let module = self.module.iter().flat_map(|m| m.layers()).flat_map(|l| l.vars());
-        self.all_vars().chain(module).cloned().collect()
+        let extra = self.extra_layers().flat_map(|l| l.vars());
+        self.all_vars().chain(extra).cloned().collect()
     }
 
     /// The plain layers' variables (the written-out update's).
@@ -545,6 +573,17 @@ impl Actor {
     }
 
     fn forward_with(&self, obs: &Tensor, detach: bool) -> Result<(Tensor, Tensor)> {
+        if !self.laterals.is_empty() {
+            // Progressive: every held column's fc1 activations into this column's fc2.
+            let h1 = self.fc1.forward(obs, detach)?.relu()?;
+            let mut z2 = self.fc2.forward(&h1, detach)?;
+            for (u, col) in self.laterals.iter().zip(&self.held) {
+                z2 = (z2 + u.linear(&col.fc1.forward(obs, true)?.relu()?)?)?;
+            }
+            let h2 = z2.relu()?;
+            let raw = self.fc_logstd.forward(&h2, detach)?;
+            return Ok((self.fc_mean.forward(&h2, detach)?, bounded_log_std_t(&raw, self.log_std_min, self.log_std_max)?));
+        }
         let h = self.trunk(obs, detach)?;
         let raw = self.fc_logstd.forward(&h, detach)?;
         let mean = if self.module.is_none() {
@@ -1501,7 +1540,7 @@ impl Sac {
 mod onnx_graph {
     use fame_onnx::{Attribute, Dim, ElemType, Graph, Model, Node, Tensor, ValueInfo};
 
-    use super::Actor;
+    use super::{Actor, Composition};
     use crate::export::{merged, ExportError, BATCH, OBSERVATION, SAC_ACTION, SAC_MEAN, SAC_STD};
 
     /// ONNX graph of a SAC actor (`crate::sac`):
@@ -1518,9 +1557,13 @@ mod onnx_graph {
         let cfg = actor.spec();
         let (obs_dim, act_dim, hidden) = (cfg.obs_dim, cfg.act_dim, cfg.hidden);
         let params = actor.named_parameters()?;
-        let modules = if cfg.modules > 1 { format!(",\"composition\":\"componet\",\"modules\":{}", cfg.modules) } else { String::new() };
+        let columns = match (cfg.columns, cfg.composition) {
+            (1, _) => String::new(),
+            (k, Composition::Progressive) => format!(",\"columns\":{k}"),
+            (k, Composition::CompoNet) => format!(",\"composition\":\"componet\",\"modules\":{k}"),
+        };
         let network = format!(
-            "{{\"kind\":\"sac-actor\",\"obs_dim\":{obs_dim},\"act_dim\":{act_dim},\"hidden\":{hidden},\"log_std_min\":{},\"log_std_max\":{}{modules}}}",
+            "{{\"kind\":\"sac-actor\",\"obs_dim\":{obs_dim},\"act_dim\":{act_dim},\"hidden\":{hidden},\"log_std_min\":{},\"log_std_max\":{}{columns}}}",
             cfg.log_std_min, cfg.log_std_max
         );
         let pairs = merged(
@@ -1559,8 +1602,29 @@ mod onnx_graph {
             nodes.push(Node::new("Relu", &format!("{v}relu2"), &[&format!("{v}h2_pre")], &[&format!("{v}h2")]));
         };
         let mut nodes = Vec::new();
-        trunk(&mut nodes, actor, "");
-        if actor.is_composed() {
+        if actor.laterals.is_empty() {
+            trunk(&mut nodes, actor, "");
+        } else {
+            // Progressive: fc2 of the last column plus a lateral Gemm (no bias) from every held column's fc1
+            // activations, summed.
+            let mut own = vec![];
+            for (j, col) in actor.held.iter().chain(std::iter::once(actor)).enumerate() {
+                let v = if j == actor.held.len() { String::new() } else { format!("c{j}_") };
+                nodes.push(gemm(&format!("{}.fc1", col.prefix), OBSERVATION, &format!("{v}h1_pre")));
+                nodes.push(Node::new("Relu", &format!("{v}relu1"), &[&format!("{v}h1_pre")], &[&format!("{v}h1")]));
+                own.push(format!("{v}h1"));
+            }
+            nodes.push(gemm("actor.fc2", "h1", "fc2_out"));
+            let mut sum = vec!["fc2_out".to_string()];
+            for (j, h1) in own[..actor.held.len()].iter().enumerate() {
+                let out = format!("lateral{j}_out");
+                nodes.push(Node::new("Gemm", &out, &[h1, &format!("actor.lateral{j}.fc2.weight")], &[&out]).with_attr(Attribute::int("transB", 1)));
+                sum.push(out);
+            }
+            nodes.push(Node::new("Sum", "h2_sum", &sum.iter().map(String::as_str).collect::<Vec<_>>(), &["h2_pre"]));
+            nodes.push(Node::new("Relu", "relu2", &["h2_pre"], &["h2"]));
+        }
+        if actor.module.is_some() {
             // CompoNet: every module's mean in order, the held ones' stacked as the later ones' Phi
             // [batch, k, A]; the last module's is the actor's.
             g.initializers.push(Tensor::int64("axes1", &[1], vec![1])?);

@@ -270,7 +270,7 @@ fn sac_by_hand(p: &BTreeMap<String, NamedParam>, modules: usize, a: usize, obs: 
 #[test]
 fn a_sac_componet_actor_equals_the_papers_modules_by_hand_and_trains_its_last_module_only() {
     let (od, a) = (5usize, 3usize);
-    let cfg = |modules: usize| SacConfig { hidden: 8, batch_size: 16, modules, ..SacConfig::paper() };
+    let cfg = |modules: usize| SacConfig { hidden: 8, batch_size: 16, columns: modules, composition: Composition::CompoNet, ..SacConfig::paper() };
     // One module is the plain actor, draw for draw.
     assert_eq!(Sac::new(cfg(1), od, a, 2).unwrap().parameters().unwrap(), Sac::new(SacConfig { hidden: 8, batch_size: 16, ..SacConfig::paper() }, od, a, 2).unwrap().parameters().unwrap());
     for modules in [2, 3] {
@@ -315,6 +315,58 @@ fn a_sac_componet_actor_equals_the_papers_modules_by_hand_and_trains_its_last_mo
             assert_eq!(same, held, "{modules} modules, {}: {}", b.name, if held { "a held module moved" } else { "did not train" });
         }
         let spec = serde_json::to_value(fame_trainers::Learner::checkpoint(&sac).unwrap().0).unwrap();
-        assert_eq!((spec["kind"].as_str(), spec["modules"].as_u64()), (Some("sac"), Some(modules as u64)), "{spec}");
+        assert_eq!((spec["kind"].as_str(), spec["columns"].as_u64(), spec["composition"].as_str()), (Some("sac"), Some(modules as u64), Some("componet")), "{spec}");
+    }
+}
+
+/// ProgressiveNet over SAC's actor (as CompoNet's authors' Meta-World baseline): column k's `fc2` adds a
+/// lateral adapter of every held column's `fc1` activations; by hand, its mean and std; updates move its own
+/// column and adapters only.
+#[test]
+fn a_progressive_sac_actor_equals_its_columns_by_hand_and_trains_its_last_column_only() {
+    let (od, a) = (5usize, 3usize);
+    let cfg = SacConfig { hidden: 8, batch_size: 16, columns: 3, composition: Composition::Progressive, ..SacConfig::paper() };
+    let mut sac = Sac::new(cfg, od, a, 4).unwrap();
+    let mut params = sac.parameters().unwrap();
+    let mut r = Rng::new(9);
+    params.iter_mut().filter(|q| q.name.starts_with("actor.")).for_each(|q| q.data.iter_mut().for_each(|w| *w = (r.normal() * 0.7) as f32));
+    sac.load_parameters(&params).unwrap();
+    let p: BTreeMap<String, NamedParam> = params.iter().map(|q| (q.name.clone(), q.clone())).collect();
+    let relu = |v: Vec<f64>| v.into_iter().map(|x| x.max(0.0)).collect::<Vec<_>>();
+    let n = 4;
+    let obs = vec_obs(n, od, 3);
+    let (mean, std) = sac.policy_batch(&obs, n).unwrap();
+    for i in 0..n {
+        let o: Vec<f64> = obs[i * od..(i + 1) * od].iter().map(|&x| x as f64).collect();
+        let h1 = |pre: &str| relu(linear(&p, &format!("{pre}fc1"), &o));
+        let mut z2 = linear(&p, "actor.fc2", &h1("actor."));
+        for j in 0..2 {
+            let u = &p[&format!("actor.lateral{j}.fc2.weight")];
+            let x = h1(&format!("actor.col{j}."));
+            for (o, z) in z2.iter_mut().enumerate() {
+                *z += (0..8).map(|c| u.data[o * 8 + c] as f64 * x[c]).sum::<f64>();
+            }
+        }
+        let h2 = relu(z2);
+        let wm = linear(&p, "actor.fc_mean", &h2);
+        let ws: Vec<f64> = linear(&p, "actor.fc_logstd", &h2).into_iter().map(|x| bounded_log_std(x, -5.0, 2.0).exp()).collect();
+        for (g, w) in mean[i * a..(i + 1) * a].iter().zip(&wm).chain(std[i * a..(i + 1) * a].iter().zip(&ws)) {
+            assert!((*g as f64 - w).abs() <= 1e-4 * (1.0 + w.abs()), "obs {i}: {g} vs {w}");
+        }
+    }
+    assert!(p.contains_key("actor.col1.lateral0.fc2.weight") && !p.contains_key("actor.col0.lateral0.fc2.weight"));
+    let (next, obs) = (vec_obs(16, od, 6), vec_obs(16, od, 8));
+    let acts: Vec<f32> = vec_obs(16, a, 7).iter().map(|x| x.tanh()).collect();
+    let batch: Vec<SacTransition> = (0..16)
+        .map(|i| SacTransition { obs: &obs[i * od..(i + 1) * od], action: &acts[i * a..(i + 1) * a], reward: (i % 3) as f32, next_obs: &next[i * od..(i + 1) * od], terminated: i % 5 == 0 })
+        .collect();
+    let before = sac.parameters().unwrap();
+    for _ in 0..3 {
+        sac.update_on(&batch).unwrap();
+    }
+    for (b, q) in before.iter().zip(sac.parameters().unwrap()) {
+        let held = b.name.starts_with("actor.col");
+        let same = b.data.iter().zip(&q.data).all(|(x, y)| x.to_bits() == y.to_bits());
+        assert_eq!(same, held, "{}: {}", b.name, if held { "a held column moved" } else { "did not train" });
     }
 }

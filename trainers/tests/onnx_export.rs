@@ -291,18 +291,23 @@ fn the_outside_check_rejects_q_values_that_differ() {
     assert!(stderr.contains("max |q_ort - q_candle|"), "{stderr}");
 }
 
-/// The SAC actor's graph gives candle's (mean, std) and tanh(mean) in ONNX Runtime: the paper's actor, and
-/// a CompoNet actor of three modules (the held modules' means read through the attention heads).
+/// The SAC actor's graph gives candle's (mean, std) and tanh(mean) in ONNX Runtime: the paper's actor, a
+/// CompoNet actor of three modules (the held modules' means read through the attention heads) and a
+/// progressive one of three columns.
 #[test]
 fn sac_actor_matches_onnx_runtime() {
     use fame_trainers::{SacConfig, Sac};
     sac_case(Sac::new(SacConfig::paper(), 39, 4, 3).unwrap(), 0);
-    let mut sac = Sac::new(SacConfig { modules: 3, hidden: 64, ..SacConfig::paper() }, 39, 4, 4).unwrap();
+    let cfg = SacConfig { columns: 3, composition: fame_trainers::componet::Composition::CompoNet, hidden: 64, ..SacConfig::paper() };
+    let mut sac = Sac::new(cfg, 39, 4, 4).unwrap();
     // Means well apart, so that the attention weights differ from uniform.
     let mut p = sac.parameters().unwrap();
     p.iter_mut().filter(|q| q.name.ends_with("fc_mean.weight")).for_each(|q| q.data.iter_mut().for_each(|w| *w *= 5.0));
     sac.load_parameters(&p).unwrap();
     sac_case(sac, 3);
+    // A progressive actor of three columns (ProgressiveNet): the laterals into fc2 as in candle.
+    let cfg = SacConfig { columns: 3, hidden: 64, ..SacConfig::paper() };
+    sac_case(Sac::new(cfg, 39, 4, 5).unwrap(), 0);
 }
 
 fn sac_case(sac: fame_trainers::Sac, modules: usize) {

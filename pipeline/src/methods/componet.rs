@@ -35,7 +35,7 @@ impl ContinualMethod for CompoNet {
         let modules = position as usize + 1;
         match settings {
             LearnerSettings::Ppo(c) => Ok(LearnerSettings::Ppo(PpoConfig { columns: modules, composition: Composition::CompoNet, ..c })),
-            LearnerSettings::Sac(c) => Ok(LearnerSettings::Sac(SacConfig { modules, ..c })),
+            LearnerSettings::Sac(c) => Ok(LearnerSettings::Sac(SacConfig { columns: modules, composition: Composition::CompoNet, ..c })),
             other => Err(PipelineError::Config(format!("method = componet runs PPO or SAC; learner.algo is {}", other.name()))),
         }
     }

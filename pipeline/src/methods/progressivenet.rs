@@ -15,7 +15,8 @@ use std::collections::BTreeMap;
 use fame_storage::{Learner as Role, Manifest, RunDir};
 use fame_trainers::ppo::{column_view_in, grow_columns_in};
 use fame_trainers::warmup::Decision;
-use fame_trainers::{LearnerSettings, Policy, PpoConfig};
+use fame_trainers::componet::Composition;
+use fame_trainers::{LearnerSettings, Policy, PpoConfig, SacConfig};
 
 use crate::checkpoints::{load_params_at, missing, require_params};
 use crate::config::RunConfig;
@@ -26,14 +27,16 @@ pub(crate) struct ProgressiveNet;
 
 impl ContinualMethod for ProgressiveNet {
     fn learners(&self) -> Option<(&'static [&'static str], &'static str)> {
-        Some((&["ppo"], "its columns are PPO networks"))
+        Some((&["ppo", "sac"], "its columns are PPO networks or SAC actors"))
     }
 
-    /// The learner's PPO with one column per task so far.
+    /// The learner's PPO network or SAC actor with one column per task so far.
     fn settings(&self, _cfg: &RunConfig, settings: LearnerSettings, position: u16, _tasks: usize) -> Result<LearnerSettings> {
+        let columns = position as usize + 1;
         match settings {
-            LearnerSettings::Ppo(c) => Ok(LearnerSettings::Ppo(PpoConfig { columns: position as usize + 1, ..c })),
-            other => Err(PipelineError::Config(format!("method = progressivenet runs PPO only; learner.algo is {}", other.name()))),
+            LearnerSettings::Ppo(c) => Ok(LearnerSettings::Ppo(PpoConfig { columns, composition: Composition::Progressive, ..c })),
+            LearnerSettings::Sac(c) => Ok(LearnerSettings::Sac(SacConfig { columns, composition: Composition::Progressive, ..c })),
+            other => Err(PipelineError::Config(format!("method = progressivenet runs PPO or SAC; learner.algo is {}", other.name()))),
         }
     }
 

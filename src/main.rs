@@ -47,7 +47,7 @@ enum Command {
         /// Also write the summary as JSON to this file.
         #[arg(long)]
         summary_json: Option<PathBuf>,
-        /// Override the config's method: fame, reset, finetune, largebuffer, multihead (DQN), average (SAC), ptdqn (DQN), packnet, progressivenet (PPO) or componet (PPO, SAC).
+        /// Override the config's method: fame, reset, finetune, largebuffer, multihead (DQN), average (SAC), ptdqn (DQN), packnet, progressivenet or componet (PPO, SAC).
         #[arg(long)]
         method: Option<String>,
         /// Override the config's seed.

@@ -32,7 +32,7 @@ use fame_onnx::{Attribute, Node};
 use serde::{Deserialize, Serialize};
 
 use crate::ppo::Layer;
-use crate::rng::Rng;
+use crate::ppo::Init;
 
 /// How a PPO network of several task columns composes them.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -98,7 +98,7 @@ impl Heads {
 impl ModuleLayers {
     /// The layers of module `k` (names prefixed by `prefix`): the internal policy orthogonal of `gain`
     /// with zero biases, the attention projections with PyTorch's default initialisation.
-    pub fn new(prefix: &str, k: usize, w: Widths, gain: f64, rng: &mut Rng, dev: &Device) -> Result<Self> {
+    pub fn new(prefix: &str, k: usize, w: Widths, gain: f64, rng: &mut Init, dev: &Device) -> Result<Self> {
         let mut policy = Vec::with_capacity(w.hidden_layers);
         for i in 0..w.hidden_layers {
             let name = if w.hidden_layers == 1 { format!("{prefix}policy_fc") } else { format!("{prefix}policy_fc{}", i + 1) };

@@ -659,29 +659,53 @@ pub(crate) struct Layer {
     b: Option<Var>,
 }
 
+/// Where a fresh layer's weights come from: drawn from a generator, or zeros for a network whose parameters
+/// are loaded next ([`PolicyNet::from_parameters`]: no orthogonalisation of the Nature CNN's 512 x 3136 fc,
+/// ~1.5 s, per column only to overwrite it).
+pub(crate) enum Init<'a> {
+    Draw(&'a mut Rng),
+    Zeros,
+}
+
+impl Init<'_> {
+    fn orthogonal(&mut self, rows: usize, cols: usize, gain: f64) -> Vec<f32> {
+        match self {
+            Init::Draw(rng) => orthogonal(rows, cols, gain, rng),
+            Init::Zeros => vec![0.0; rows * cols],
+        }
+    }
+
+    /// `n` values uniform in +-`bound`.
+    fn uniform(&mut self, n: usize, bound: f64) -> Vec<f32> {
+        match self {
+            Init::Draw(rng) => (0..n).map(|_| ((rng.uniform() * 2.0 - 1.0) * bound) as f32).collect(),
+            Init::Zeros => vec![0.0; n],
+        }
+    }
+}
+
 impl Layer {
     /// A weight of `shape` (`(out, in)` or `(out, in, k, k)`), orthogonal over `(out, prod(rest))`, and a
     /// zero bias.
-    pub(crate) fn new(name: &str, shape: &[usize], gain: f64, rng: &mut Rng, dev: &Device) -> Result<Self> {
-        let mut l = Self::lateral(name, shape, gain, rng, dev)?;
+    pub(crate) fn new(name: &str, shape: &[usize], gain: f64, init: &mut Init, dev: &Device) -> Result<Self> {
+        let mut l = Self::lateral(name, shape, gain, init, dev)?;
         l.b = Some(Var::from_tensor(&Tensor::zeros(shape[0], DType::F32, dev)?)?);
         Ok(l)
     }
 
     /// The same weight without a bias (a lateral adapter).
-    pub(crate) fn lateral(name: &str, shape: &[usize], gain: f64, rng: &mut Rng, dev: &Device) -> Result<Self> {
+    pub(crate) fn lateral(name: &str, shape: &[usize], gain: f64, init: &mut Init, dev: &Device) -> Result<Self> {
         let fan: usize = shape[1..].iter().product();
-        let w = orthogonal(shape[0], fan, gain, rng);
+        let w = init.orthogonal(shape[0], fan, gain);
         Ok(Layer { name: name.to_string(), shape: shape.to_vec(), w: Var::from_tensor(&Tensor::from_vec(w, shape, dev)?)?, b: None })
     }
 
     /// PyTorch's default `nn.Linear` initialisation: weight and bias uniform in +-1/sqrt(fan_in).
-    pub(crate) fn torch_default(name: &str, shape: &[usize], rng: &mut Rng, dev: &Device) -> Result<Self> {
+    pub(crate) fn torch_default(name: &str, shape: &[usize], init: &mut Init, dev: &Device) -> Result<Self> {
         let fan: usize = shape[1..].iter().product();
         let bound = 1.0 / (fan as f64).sqrt();
-        let mut draw = |n: usize| -> Vec<f32> { (0..n).map(|_| ((rng.uniform() * 2.0 - 1.0) * bound) as f32).collect() };
-        let w = Tensor::from_vec(draw(shape.iter().product()), shape, dev)?;
-        let b = Tensor::from_vec(draw(shape[0]), shape[0], dev)?;
+        let w = Tensor::from_vec(init.uniform(shape.iter().product(), bound), shape, dev)?;
+        let b = Tensor::from_vec(init.uniform(shape[0], bound), shape[0], dev)?;
         Ok(Layer { name: name.to_string(), shape: shape.to_vec(), w: Var::from_tensor(&w)?, b: Some(Var::from_tensor(&b)?) })
     }
 
@@ -781,7 +805,7 @@ impl Column {
         prefix: &str,
         k: usize,
         composition: Composition,
-        rng: &mut Rng,
+        rng: &mut Init,
         dev: &Device,
     ) -> std::result::Result<Self, String> {
         let earlier = if composition == Composition::Progressive { k } else { 0 };
@@ -812,7 +836,7 @@ impl Column {
                 (make("actor"), make("critic"), *hidden.last().unwrap())
             }
         };
-        let layers = |spec: &[(String, Vec<usize>)], rng: &mut Rng| -> std::result::Result<Vec<Layer>, String> {
+        let layers = |spec: &[(String, Vec<usize>)], rng: &mut Init| -> std::result::Result<Vec<Layer>, String> {
             spec.iter().map(|(n, s)| Layer::new(&format!("{prefix}{n}"), s, sqrt2, rng, dev).map_err(e)).collect()
         };
         let trunk_layers = layers(&trunk, rng)?;
@@ -822,7 +846,7 @@ impl Column {
         // Each adapter as the layer it adds into: its input width, its gain.
         let mut laterals = Vec::with_capacity(earlier);
         for j in 0..earlier {
-            let lat = |spec: &[(String, Vec<usize>)], rng: &mut Rng| -> std::result::Result<Vec<Layer>, String> {
+            let lat = |spec: &[(String, Vec<usize>)], rng: &mut Init| -> std::result::Result<Vec<Layer>, String> {
                 spec[spec.len().min(1)..].iter().map(|(n, s)| Layer::lateral(&format!("{prefix}lateral{j}.{n}"), s, sqrt2, rng, dev).map_err(e)).collect()
             };
             let (t, c) = (lat(&trunk, rng)?, lat(&critic_trunk, rng)?);
@@ -912,6 +936,18 @@ impl PolicyNet {
         rng: &mut Rng,
         dev: &Device,
     ) -> std::result::Result<Self, String> {
+        Self::build(network, obs_shape, actions, columns, composition, &mut Init::Draw(rng), dev)
+    }
+
+    fn build(
+        network: &PpoNetwork,
+        obs_shape: &[usize],
+        actions: usize,
+        columns: usize,
+        composition: Composition,
+        init: &mut Init,
+        dev: &Device,
+    ) -> std::result::Result<Self, String> {
         if actions == 0 {
             return Err("PPO network: zero actions".into());
         }
@@ -919,7 +955,7 @@ impl PolicyNet {
             return Err("PPO network: zero columns".into());
         }
         let cols = (0..columns)
-            .map(|k| Column::new(network, obs_shape, actions, &column_prefix(k, columns), k, composition, rng, dev))
+            .map(|k| Column::new(network, obs_shape, actions, &column_prefix(k, columns), k, composition, init, dev))
             .collect::<std::result::Result<Vec<_>, String>>()?;
         Ok(PolicyNet { network: network.clone(), obs_shape: obs_shape.to_vec(), actions, columns: cols, composition })
     }
@@ -959,7 +995,7 @@ impl PolicyNet {
         (columns, composition): (usize, Composition),
         params: &[NamedParam],
     ) -> std::result::Result<Self, String> {
-        let net = PolicyNet::composed(network, obs_shape, actions, columns, composition, &mut Rng::new(0), &Device::Cpu)?;
+        let net = PolicyNet::build(network, obs_shape, actions, columns, composition, &mut Init::Zeros, &Device::Cpu)?;
         net.load_named_parameters(params)?;
         Ok(net)
     }

@@ -50,7 +50,7 @@ use crate::componet::{Composition, ModuleLayers, Widths};
 use crate::learner::{self, Bc, Learner, NetSpec, Policy, Transitions};
 use crate::linalg::{cpu_f32, cpu_f32_mut, join, Dense, VarsRead};
 use crate::nets::NamedParam;
-use crate::ppo::{column_prefix, Layer};
+use crate::ppo::{column_prefix, Init, Layer};
 pub use crate::replay::ContinuousReplay;
 use crate::rng::Rng;
 use crate::sac_grad::{concat_rows, ActorLayers, CriticLayers, SacTapes};
@@ -414,11 +414,11 @@ impl Actor {
         match cfg.composition {
             Composition::CompoNet if k > 0 => {
                 let widths = Widths { input: obs_dim, d: h, a: act_dim, hidden_layers: 2 };
-                module = Some(ModuleLayers::new(&format!("{prefix}."), k, widths, g, rng, dev)?);
+                module = Some(ModuleLayers::new(&format!("{prefix}."), k, widths, g, &mut Init::Draw(rng), dev)?);
             }
             Composition::CompoNet => {}
             Composition::Progressive => {
-                laterals = (0..k).map(|j| Layer::lateral(&format!("{prefix}.lateral{j}.fc2"), &[h, h], g, rng, dev)).collect::<Result<_>>()?;
+                laterals = (0..k).map(|j| Layer::lateral(&format!("{prefix}.lateral{j}.fc2"), &[h, h], g, &mut Init::Draw(rng), dev)).collect::<Result<_>>()?;
             }
         }
         let (log_std_min, log_std_max, composition) = (cfg.log_std_min, cfg.log_std_max, cfg.composition);

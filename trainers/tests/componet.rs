@@ -267,6 +267,18 @@ fn sac_by_hand(p: &BTreeMap<String, NamedParam>, modules: usize, a: usize, obs: 
     unreachable!("modules > 0")
 }
 
+/// Three SAC updates on a fixed batch of 16 random transitions.
+fn three_updates(sac: &mut Sac, od: usize, a: usize) {
+    let (next, obs) = (vec_obs(16, od, 6), vec_obs(16, od, 8));
+    let acts: Vec<f32> = vec_obs(16, a, 7).iter().map(|x| x.tanh()).collect();
+    let batch: Vec<SacTransition> = (0..16)
+        .map(|i| SacTransition { obs: &obs[i * od..(i + 1) * od], action: &acts[i * a..(i + 1) * a], reward: (i % 3) as f32, next_obs: &next[i * od..(i + 1) * od], terminated: i % 5 == 0 })
+        .collect();
+    for _ in 0..3 {
+        sac.update_on(&batch).unwrap();
+    }
+}
+
 #[test]
 fn a_sac_componet_actor_equals_the_papers_modules_by_hand_and_trains_its_last_module_only() {
     let (od, a) = (5usize, 3usize);
@@ -292,16 +304,8 @@ fn a_sac_componet_actor_equals_the_papers_modules_by_hand_and_trains_its_last_mo
         }
         // Updates (through candle's autograd) move the last module, the critics and the temperature, never
         // a held module's bits.
-        let next = vec_obs(16, od, 6);
-        let acts: Vec<f32> = vec_obs(16, a, 7).iter().map(|x| x.tanh()).collect();
-        let obs = vec_obs(16, od, 8);
-        let batch: Vec<SacTransition> = (0..16)
-            .map(|i| SacTransition { obs: &obs[i * od..(i + 1) * od], action: &acts[i * a..(i + 1) * a], reward: (i % 3) as f32, next_obs: &next[i * od..(i + 1) * od], terminated: i % 5 == 0 })
-            .collect();
         let before = sac.parameters().unwrap();
-        for _ in 0..3 {
-            sac.update_on(&batch).unwrap();
-        }
+        three_updates(&mut sac, od, a);
         for (b, q) in before.iter().zip(sac.parameters().unwrap()) {
             // A key's bias adds the same q . b to every score of a softmax: its gradient is 0 but for
             // rounding (which Adam's normalisation can turn into steps), so it is not checked; and over one
@@ -355,15 +359,8 @@ fn a_progressive_sac_actor_equals_its_columns_by_hand_and_trains_its_last_column
         }
     }
     assert!(p.contains_key("actor.col1.lateral0.fc2.weight") && !p.contains_key("actor.col0.lateral0.fc2.weight"));
-    let (next, obs) = (vec_obs(16, od, 6), vec_obs(16, od, 8));
-    let acts: Vec<f32> = vec_obs(16, a, 7).iter().map(|x| x.tanh()).collect();
-    let batch: Vec<SacTransition> = (0..16)
-        .map(|i| SacTransition { obs: &obs[i * od..(i + 1) * od], action: &acts[i * a..(i + 1) * a], reward: (i % 3) as f32, next_obs: &next[i * od..(i + 1) * od], terminated: i % 5 == 0 })
-        .collect();
     let before = sac.parameters().unwrap();
-    for _ in 0..3 {
-        sac.update_on(&batch).unwrap();
-    }
+    three_updates(&mut sac, od, a);
     for (b, q) in before.iter().zip(sac.parameters().unwrap()) {
         let held = b.name.starts_with("actor.col");
         let same = b.data.iter().zip(&q.data).all(|(x, y)| x.to_bits() == y.to_bits());

@@ -11,45 +11,8 @@
 //! checkpoint k is the network of modules `0..=p`, p the last position <= k that trained i, exactly the
 //! network at the end of position p. Parameters and compute grow with every task, as the paper states.
 
-use std::collections::BTreeMap;
-
-use fame_storage::{Manifest, RunDir};
 use fame_trainers::componet::Composition;
-use fame_trainers::warmup::Decision;
-use fame_trainers::{LearnerSettings, Policy, PpoConfig, SacConfig};
 
-use super::progressivenet::{column_policies, grow_from_previous};
-use crate::config::RunConfig;
-use crate::task::{ContinualMethod, TaskRun};
-use crate::{PipelineError, Result};
+use super::progressivenet::ColumnPerTask;
 
-pub(crate) struct CompoNet;
-
-impl ContinualMethod for CompoNet {
-    fn learners(&self) -> Option<(&'static [&'static str], &'static str)> {
-        Some((&["ppo", "sac"], "its modules are PPO networks or SAC actors"))
-    }
-
-    /// The learner's PPO network or SAC actor as a CompoNet of one module per task so far.
-    fn settings(&self, _cfg: &RunConfig, settings: LearnerSettings, position: u16, _tasks: usize) -> Result<LearnerSettings> {
-        let modules = position as usize + 1;
-        match settings {
-            LearnerSettings::Ppo(c) => Ok(LearnerSettings::Ppo(PpoConfig { columns: modules, composition: Composition::CompoNet, ..c })),
-            LearnerSettings::Sac(c) => Ok(LearnerSettings::Sac(SacConfig { columns: modules, composition: Composition::CompoNet, ..c })),
-            other => Err(PipelineError::Config(format!("method = componet runs PPO or SAC; learner.algo is {}", other.name()))),
-        }
-    }
-
-    /// The previous task's modules, held, and this learner's fresh last module.
-    fn start_task(&self, task: &mut TaskRun<'_>) -> Result<Option<Decision>> {
-        grow_from_previous(task)
-    }
-
-    fn policies_by_task(&self, dir: &RunDir, manifest: &Manifest, k: u16, step: Option<u64>, policy: &dyn Policy) -> Result<BTreeMap<u16, Box<dyn Policy>>> {
-        column_policies(dir, manifest, k, step, policy)
-    }
-
-    fn has_models_by_task(&self) -> bool {
-        true
-    }
-}
+pub(crate) const COMPONET: ColumnPerTask = ColumnPerTask { method: "componet", composition: Composition::CompoNet };

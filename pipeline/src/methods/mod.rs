@@ -38,8 +38,8 @@ pub(crate) fn of(method: Method) -> &'static dyn ContinualMethod {
         Method::Average => &average::Average,
         Method::PtDqn => &ptdqn::PtDqn,
         Method::PackNet => &packnet::PackNet,
-        Method::ProgressiveNet => &progressivenet::ProgressiveNet,
-        Method::CompoNet => &componet::CompoNet,
+        Method::ProgressiveNet => &progressivenet::PROGRESSIVENET,
+        Method::CompoNet => &componet::COMPONET,
     }
 }
 

@@ -1,10 +1,12 @@
 //! ProgressiveNet (Rusu et al., "Progressive Neural Networks", 2016), the paper's baseline on the Atari
-//! modes, for PPO: a new column per task, a whole PPO network with lateral adapters from every earlier
-//! column into each of its layers but the first, the earlier columns held
-//! ([`fame_trainers::ppo::PolicyNet::progressive`] has the network). Task position k trains a network of
-//! k + 1 columns, its last one fresh, with a fresh optimiser, as every method here.
+//! modes, for PPO and SAC: a new column per task, the earlier columns held; for PPO a whole network with
+//! lateral adapters from every earlier column into each of its layers but the first
+//! ([`fame_trainers::ppo::PolicyNet::progressive`]), for SAC an actor column whose `fc2` reads the earlier
+//! columns' `fc1` ([`fame_trainers::sac::Actor`]), its critics fresh. Task position k trains a network of
+//! k + 1 columns, its last one fresh, with a fresh optimiser, as every method here. The same
+//! [`ColumnPerTask`] is CompoNet's method, composed as its modules.
 //!
-//! A fast checkpoint is the whole network (`columns` in its card), its last column under the plain PPO
+//! A fast checkpoint is the whole network (`columns` in its card), its last column under the plain
 //! names, so the checkpoint plays the task it ended. The policy of task index i at checkpoint k is the
 //! network of columns `0..=p`, p the last position <= k that trained i ([`fame_trainers::ppo::column_view`]):
 //! exactly the network at the end of position p, since later tasks never change those columns. A task not
@@ -23,20 +25,27 @@ use crate::config::RunConfig;
 use crate::task::{ContinualMethod, TaskRun};
 use crate::{PipelineError, Result};
 
-pub(crate) struct ProgressiveNet;
+pub(crate) const PROGRESSIVENET: ColumnPerTask = ColumnPerTask { method: "progressivenet", composition: Composition::Progressive };
 
-impl ContinualMethod for ProgressiveNet {
+/// A method that trains a network of a column per task so far, the earlier columns held, composed as
+/// `composition`: ProgressiveNet's, and CompoNet's (`super::componet`).
+pub(crate) struct ColumnPerTask {
+    pub method: &'static str,
+    pub composition: Composition,
+}
+
+impl ContinualMethod for ColumnPerTask {
     fn learners(&self) -> Option<(&'static [&'static str], &'static str)> {
         Some((&["ppo", "sac"], "its columns are PPO networks or SAC actors"))
     }
 
     /// The learner's PPO network or SAC actor with one column per task so far.
     fn settings(&self, _cfg: &RunConfig, settings: LearnerSettings, position: u16, _tasks: usize) -> Result<LearnerSettings> {
-        let columns = position as usize + 1;
+        let (columns, composition) = (position as usize + 1, self.composition);
         match settings {
-            LearnerSettings::Ppo(c) => Ok(LearnerSettings::Ppo(PpoConfig { columns, composition: Composition::Progressive, ..c })),
-            LearnerSettings::Sac(c) => Ok(LearnerSettings::Sac(SacConfig { columns, composition: Composition::Progressive, ..c })),
-            other => Err(PipelineError::Config(format!("method = progressivenet runs PPO or SAC; learner.algo is {}", other.name()))),
+            LearnerSettings::Ppo(c) => Ok(LearnerSettings::Ppo(PpoConfig { columns, composition, ..c })),
+            LearnerSettings::Sac(c) => Ok(LearnerSettings::Sac(SacConfig { columns, composition, ..c })),
+            other => Err(PipelineError::Config(format!("method = {} runs PPO or SAC; learner.algo is {}", self.method, other.name()))),
         }
     }
 
@@ -57,7 +66,7 @@ impl ContinualMethod for ProgressiveNet {
 /// The start of task k of a network of a column per task (ProgressiveNet's, CompoNet's): the fast
 /// checkpoint of task k - 1, every column held, and the learner's fresh last column (and, for a SAC agent,
 /// its fresh critics and temperature).
-pub(super) fn grow_from_previous(task: &mut TaskRun<'_>) -> Result<Option<Decision>> {
+fn grow_from_previous(task: &mut TaskRun<'_>) -> Result<Option<Decision>> {
     let k = task.ctx.k;
     let (spec, fresh) = task.learner.checkpoint().map_err(PipelineError::Learner)?;
     let stored = require_params(task.ctx.run, Role::Fast, k - 1)?;
@@ -68,7 +77,7 @@ pub(super) fn grow_from_previous(task: &mut TaskRun<'_>) -> Result<Option<Decisi
 
 /// For every task index met by fast checkpoint k, the network of columns `0..=p`, p the last position
 /// that trained it: the network at the end of position p.
-pub(super) fn column_policies(dir: &RunDir, manifest: &Manifest, k: u16, step: Option<u64>, policy: &dyn Policy) -> Result<BTreeMap<u16, Box<dyn Policy>>> {
+fn column_policies(dir: &RunDir, manifest: &Manifest, k: u16, step: Option<u64>, policy: &dyn Policy) -> Result<BTreeMap<u16, Box<dyn Policy>>> {
     let spec = policy.spec();
     let (ckpt, params) = load_params_at(dir, Role::Fast, k, step)?.ok_or_else(|| missing(dir, Role::Fast, k))?;
     let columns = spec.columns();

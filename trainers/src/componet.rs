@@ -31,8 +31,7 @@ use candle_core::{Device, Result, Tensor, D};
 use fame_onnx::{Attribute, Node};
 use serde::{Deserialize, Serialize};
 
-use crate::ppo::Layer;
-use crate::ppo::Init;
+use crate::ppo::{Init, Layer};
 
 /// How a PPO network of several task columns composes them.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -49,13 +48,6 @@ pub enum Composition {
 impl Composition {
     pub fn is_progressive(&self) -> bool {
         *self == Composition::Progressive
-    }
-
-    pub fn as_str(&self) -> &'static str {
-        match self {
-            Composition::Progressive => "progressive",
-            Composition::CompoNet => "componet",
-        }
     }
 }
 
@@ -98,7 +90,7 @@ impl Heads {
 impl ModuleLayers {
     /// The layers of module `k` (names prefixed by `prefix`): the internal policy orthogonal of `gain`
     /// with zero biases, the attention projections with PyTorch's default initialisation.
-    pub fn new(prefix: &str, k: usize, w: Widths, gain: f64, rng: &mut Init, dev: &Device) -> Result<Self> {
+    pub fn new(prefix: &str, k: usize, w: Widths, gain: f64, init: &mut Init, dev: &Device) -> Result<Self> {
         let mut policy = Vec::with_capacity(w.hidden_layers);
         for i in 0..w.hidden_layers {
             let name = if w.hidden_layers == 1 { format!("{prefix}policy_fc") } else { format!("{prefix}policy_fc{}", i + 1) };
@@ -107,12 +99,12 @@ impl ModuleLayers {
                 (0, _) => w.d + w.input,
                 _ => w.d,
             };
-            policy.push(Layer::new(&name, &[w.d, inputs], gain, rng, dev)?);
+            policy.push(Layer::new(&name, &[w.d, inputs], gain, init, dev)?);
         }
         let heads = if k == 0 {
             None
         } else {
-            let mut l = |name: &str, fan_in: usize| Layer::torch_default(&format!("{prefix}{name}"), &[w.d, fan_in], rng, dev);
+            let mut l = |name: &str, fan_in: usize| Layer::torch_default(&format!("{prefix}{name}"), &[w.d, fan_in], init, dev);
             Some(Heads {
                 out_query: l("att_out.query", w.input)?,
                 out_key: l("att_out.key", w.a)?,
@@ -179,9 +171,15 @@ pub fn positional_encoding(rows: usize, d: usize) -> Vec<f32> {
     out
 }
 
-/// The probabilities of a held module as the later modules read them: `(n, 1, A)`, cut from the graph.
-pub(crate) fn held_policy(logits: &Tensor) -> Result<Tensor> {
-    candle_nn::ops::softmax(&logits.detach(), D::Minus1)?.unsqueeze(1)
+/// Stacks a held module's output `row` `(n, A)` (PPO: its probabilities; SAC: its mean) under the earlier
+/// modules' `phi` `(n, k, A)`, cut from the graph: the next module's Phi `(n, k + 1, A)`. [`onnx_stack`] is
+/// its twin in the ONNX graphs.
+pub(crate) fn stack(phi: Option<Tensor>, row: &Tensor) -> Result<Tensor> {
+    let row = row.detach().unsqueeze(1)?;
+    match phi {
+        None => Ok(row),
+        Some(phi) => Tensor::cat(&[&phi, &row], 1),
+    }
 }
 
 /// The ONNX nodes of a module's output, as [`ModuleLayers::output`] computes it: from its encoding `h`

@@ -45,10 +45,10 @@ use fame_envs::{ActionBatch, Dtype, Env, ObsRef, Space};
 
 use crate::adam::{Adam, AdamParams};
 pub use crate::componet::Composition;
-use crate::componet::{held_policy, ModuleLayers, Widths};
+use crate::componet::{stack, ModuleLayers, Widths};
 use crate::learner::{self, Bc, Learner, NetSpec, Policy, Transitions};
 use crate::linalg::VarsRead;
-use crate::nets::NamedParam;
+use crate::nets::{load_params, NamedParam};
 use crate::ppo_grad::{cnn_params, CnnDims, CnnUpdate};
 use crate::rng::Rng;
 use crate::sac::orthogonal;
@@ -805,7 +805,7 @@ impl Column {
         prefix: &str,
         k: usize,
         composition: Composition,
-        rng: &mut Init,
+        init: &mut Init,
         dev: &Device,
     ) -> std::result::Result<Self, String> {
         let earlier = if composition == Composition::Progressive { k } else { 0 };
@@ -836,29 +836,29 @@ impl Column {
                 (make("actor"), make("critic"), *hidden.last().unwrap())
             }
         };
-        let layers = |spec: &[(String, Vec<usize>)], rng: &mut Init| -> std::result::Result<Vec<Layer>, String> {
-            spec.iter().map(|(n, s)| Layer::new(&format!("{prefix}{n}"), s, sqrt2, rng, dev).map_err(e)).collect()
+        let layers = |spec: &[(String, Vec<usize>)], init: &mut Init| -> std::result::Result<Vec<Layer>, String> {
+            spec.iter().map(|(n, s)| Layer::new(&format!("{prefix}{n}"), s, sqrt2, init, dev).map_err(e)).collect()
         };
-        let trunk_layers = layers(&trunk, rng)?;
-        let critic_layers = layers(&critic_trunk, rng)?;
-        let actor = Layer::new(&format!("{prefix}actor"), &[actions, feat], 0.01, rng, dev).map_err(e)?;
-        let critic = Layer::new(&format!("{prefix}critic"), &[1, feat], 1.0, rng, dev).map_err(e)?;
+        let trunk_layers = layers(&trunk, init)?;
+        let critic_layers = layers(&critic_trunk, init)?;
+        let actor = Layer::new(&format!("{prefix}actor"), &[actions, feat], 0.01, init, dev).map_err(e)?;
+        let critic = Layer::new(&format!("{prefix}critic"), &[1, feat], 1.0, init, dev).map_err(e)?;
         // Each adapter as the layer it adds into: its input width, its gain.
         let mut laterals = Vec::with_capacity(earlier);
         for j in 0..earlier {
-            let lat = |spec: &[(String, Vec<usize>)], rng: &mut Init| -> std::result::Result<Vec<Layer>, String> {
-                spec[spec.len().min(1)..].iter().map(|(n, s)| Layer::lateral(&format!("{prefix}lateral{j}.{n}"), s, sqrt2, rng, dev).map_err(e)).collect()
+            let lat = |spec: &[(String, Vec<usize>)], init: &mut Init| -> std::result::Result<Vec<Layer>, String> {
+                spec[spec.len().min(1)..].iter().map(|(n, s)| Layer::lateral(&format!("{prefix}lateral{j}.{n}"), s, sqrt2, init, dev).map_err(e)).collect()
             };
-            let (t, c) = (lat(&trunk, rng)?, lat(&critic_trunk, rng)?);
-            let actor = Layer::lateral(&format!("{prefix}lateral{j}.actor"), &[actions, feat], 0.01, rng, dev).map_err(e)?;
-            let critic = Layer::lateral(&format!("{prefix}lateral{j}.critic"), &[1, feat], 1.0, rng, dev).map_err(e)?;
+            let (t, c) = (lat(&trunk, init)?, lat(&critic_trunk, init)?);
+            let actor = Layer::lateral(&format!("{prefix}lateral{j}.actor"), &[actions, feat], 0.01, init, dev).map_err(e)?;
+            let critic = Layer::lateral(&format!("{prefix}lateral{j}.critic"), &[1, feat], 1.0, init, dev).map_err(e)?;
             laterals.push(Laterals { trunk: t, critic_trunk: c, actor, critic });
         }
         let module = match composition {
             Composition::Progressive => None,
             Composition::CompoNet => {
                 let widths = Widths { input: feat, d: feat, a: actions, hidden_layers: 1 };
-                Some(ModuleLayers::new(prefix, k, widths, sqrt2, rng, dev).map_err(e)?)
+                Some(ModuleLayers::new(prefix, k, widths, sqrt2, init, dev).map_err(e)?)
             }
         };
         Ok(Column { trunk: trunk_layers, critic_trunk: critic_layers, actor, critic, laterals, module })
@@ -1066,19 +1066,8 @@ impl PolicyNet {
     /// Loads every parameter of this network from `params` (all names required with their shapes; checked
     /// before anything changes).
     pub fn load_named_parameters(&self, params: &[NamedParam]) -> std::result::Result<(), String> {
-        let mut found = Vec::new();
-        for (name, shape) in self.parameter_shapes() {
-            let p = params.iter().find(|p| p.name == name).ok_or_else(|| format!("parameter `{name}` missing"))?;
-            if p.shape != shape || p.data.len() != shape.iter().product::<usize>() {
-                return Err(format!("parameter `{name}`: shape {:?} with {} values, the network needs {shape:?}", p.shape, p.data.len()));
-            }
-            found.push(p);
-        }
-        for (p, var) in found.into_iter().zip(self.all_vars()) {
-            let t = Tensor::from_slice(&p.data, p.shape.as_slice(), var.device()).map_err(|e| e.to_string())?;
-            var.set(&t).map_err(|e| e.to_string())?;
-        }
-        Ok(())
+        let targets = self.parameter_shapes().into_iter().zip(self.all_vars()).map(|((name, shape), var)| (name, shape, var)).collect();
+        load_params(targets, params)
     }
 
     /// Copies every parameter of `other` (same shapes).
@@ -1154,11 +1143,8 @@ impl PolicyNet {
         };
         for col in earlier {
             let acts = self.column_forward(col, input, n, &[])?;
-            let p = held_policy(&logits(col, &acts, phi.as_ref())?)?;
-            phi = Some(match phi {
-                None => p,
-                Some(phi) => Tensor::cat(&[&phi, &p], 1)?,
-            });
+            let probs = candle_nn::ops::softmax(&logits(col, &acts, phi.as_ref())?, D::Minus1)?;
+            phi = Some(stack(phi, &probs)?);
         }
         let acts = self.column_forward(last, input, n, &[])?;
         let values = last.critic.linear(&acts.critic_features)?.squeeze(1)?;

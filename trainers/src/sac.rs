@@ -46,10 +46,10 @@ use candle_core::{Device, Result, Tensor, Var};
 use fame_envs::{ActionBatch, Env, ObsRef, Space};
 
 use crate::adam::{Adam, AdamParams};
-use crate::componet::{Composition, ModuleLayers, Widths};
+use crate::componet::{stack, Composition, ModuleLayers, Widths};
 use crate::learner::{self, Bc, Learner, NetSpec, Policy, Transitions};
 use crate::linalg::{cpu_f32, cpu_f32_mut, join, Dense, VarsRead};
-use crate::nets::NamedParam;
+use crate::nets::{load_params, NamedParam};
 use crate::ppo::{column_prefix, Init, Layer};
 pub use crate::replay::ContinuousReplay;
 use crate::rng::Rng;
@@ -328,38 +328,25 @@ fn new_tapes(nets: &Nets) -> SacTapes {
     let zeros = |vars: Vec<Var>| vars.iter().map(|v| vec![0.0; v.elem_count()]).collect::<Vec<_>>();
     let mut critic_grads = zeros(nets.q1.vars());
     critic_grads.extend(zeros(nets.q2.vars()));
-    SacTapes { critic_grads, actor_grads: zeros(nets.actor.vars()), ..SacTapes::default() }
+    SacTapes { critic_grads, actor_grads: zeros(nets.actor.all_vars().cloned().collect()), ..SacTapes::default() }
 }
 
 fn named(prefix: &str, layers: &[&Linear]) -> Result<Vec<NamedParam>> {
-    let mut out = Vec::new();
-    for l in layers {
-        for ((name, shape), var) in l.shapes().into_iter().zip(l.vars()) {
-            out.push(NamedParam { name: format!("{prefix}.{name}"), shape, data: var.as_tensor().flatten_all()?.to_vec1()? });
-        }
-    }
-    Ok(out)
+    read(targets(prefix, layers))
+}
+
+/// The values of the variables as named parameters.
+fn read(targets: Vec<(String, Vec<usize>, &Var)>) -> Result<Vec<NamedParam>> {
+    targets.into_iter().map(|(name, shape, var)| Ok(NamedParam { name, shape, data: var.as_tensor().flatten_all()?.to_vec1()? })).collect()
+}
+
+/// The layers' parameters as [`load_params`] targets, named `{prefix}.<layer>.{weight,bias}`.
+fn targets<'a>(prefix: &str, layers: &[&'a Linear]) -> Vec<(String, Vec<usize>, &'a Var)> {
+    layers.iter().flat_map(|l| l.shapes().into_iter().zip(l.vars()).map(|((name, shape), var)| (format!("{prefix}.{name}"), shape, var))).collect()
 }
 
 fn load_named(prefix: &str, layers: &[&Linear], params: &[NamedParam]) -> std::result::Result<(), String> {
-    // Check everything first, so that a failed load changes nothing.
-    let mut found = Vec::new();
-    for l in layers {
-        for (name, shape) in l.shapes() {
-            let full = format!("{prefix}.{name}");
-            let p = params.iter().find(|p| p.name == full).ok_or_else(|| format!("parameter `{full}` missing"))?;
-            if p.shape != shape || p.data.len() != shape.iter().product::<usize>() {
-                return Err(format!("parameter `{full}`: shape {:?} with {} values, the network needs {shape:?}", p.shape, p.data.len()));
-            }
-            found.push(p);
-        }
-    }
-    let vars = layers.iter().flat_map(|l| l.vars());
-    for (p, var) in found.into_iter().zip(vars) {
-        let t = Tensor::from_slice(&p.data, p.shape.as_slice(), var.device()).map_err(|e| e.to_string())?;
-        var.set(&t).map_err(|e| e.to_string())?;
-    }
-    Ok(())
+    load_params(targets(prefix, layers), params)
 }
 
 pub use crate::learner::ActorSpec;
@@ -471,12 +458,7 @@ impl Actor {
     /// Every parameter as (name, shape, variable): its own layers, a CompoNet module's or its laterals, then
     /// the held columns' (the order of [`Actor::named_parameters`]).
     fn entries(&self) -> Vec<(String, Vec<usize>, &Var)> {
-        let mut out = Vec::new();
-        for l in self.layers() {
-            for ((name, shape), var) in l.shapes().into_iter().zip(l.vars()) {
-                out.push((format!("{}.{name}", self.prefix), shape, var));
-            }
-        }
+        let mut out = targets(&self.prefix, &self.layers());
         for l in self.extra_layers() {
             for ((name, shape), var) in l.shapes().into_iter().zip(l.vars()) {
                 out.push((name, shape, var));
@@ -495,28 +477,12 @@ impl Actor {
     /// columns: also the held columns' `actor.col{j}.*`, and a CompoNet's `actor.policy_fc{1,2}.*`,
     /// `actor.att_{out,in}.*` or a progressive actor's `actor.lateral{j}.fc2.weight`).
     pub fn named_parameters(&self) -> Result<Vec<NamedParam>> {
-        self.entries()
-            .into_iter()
-            .map(|(name, shape, var)| Ok(NamedParam { name, shape, data: var.as_tensor().flatten_all()?.to_vec1()? }))
-            .collect()
+        read(self.entries())
     }
 
     /// Loads every parameter from `params` (other names ignored; all checked before anything changes).
     fn load(&self, params: &[NamedParam]) -> std::result::Result<(), String> {
-        let entries = self.entries();
-        let mut found = Vec::with_capacity(entries.len());
-        for (name, shape, _) in &entries {
-            let p = params.iter().find(|p| &p.name == name).ok_or_else(|| format!("parameter `{name}` missing"))?;
-            if &p.shape != shape || p.data.len() != shape.iter().product::<usize>() {
-                return Err(format!("parameter `{name}`: shape {:?} with {} values, the network needs {shape:?}", p.shape, p.data.len()));
-            }
-            found.push(p);
-        }
-        for (p, (_, _, var)) in found.into_iter().zip(entries) {
-            let t = Tensor::from_slice(&p.data, p.shape.as_slice(), var.device()).map_err(|e| e.to_string())?;
-            var.set(&t).map_err(|e| e.to_string())?;
-        }
-        Ok(())
+        load_params(self.entries(), params)
     }
 
     /// Pre-tanh `(mean, std)` of `n` observations (row-major `(n, A)` each, no gradient), in chunks of at
@@ -592,11 +558,8 @@ impl Actor {
             // The held modules' means in order, each reading the earlier ones', cut from the graph.
             let mut phi: Option<Tensor> = None;
             for m in &self.held {
-                let mu = m.module_mean(obs, phi.as_ref(), true)?.detach().unsqueeze(1)?;
-                phi = Some(match phi {
-                    None => mu,
-                    Some(p) => Tensor::cat(&[&p, &mu], 1)?,
-                });
+                let mean = m.module_mean(obs, phi.as_ref(), true)?;
+                phi = Some(stack(phi, &mean)?);
             }
             self.module_mean(obs, phi.as_ref(), detach)?
         };
@@ -986,8 +949,8 @@ impl Sac {
         self.step(b)
     }
 
-    /// The update on the first `n` scratch transitions: written out, or through candle's autograd for a
-    /// CompoNet actor.
+    /// The update on the first `n` scratch transitions: written out, or through candle's autograd for an
+    /// actor of several columns (ProgressiveNet's, CompoNet's).
     fn step(&mut self, n: usize) -> Result<SacLosses> {
         if self.actor.is_composed() {
             self.scratch_update(n, true)
@@ -1276,24 +1239,11 @@ impl Sac {
         if la.shape != [1] || la.data.len() != 1 {
             return Err(format!("parameter `log_alpha`: shape {:?}, needs [1]", la.shape));
         }
-        // Validate all before changing anything.
-        let probe = |prefix: &str, layers: &[&Linear]| -> std::result::Result<(), String> {
-            for l in layers {
-                for (name, shape) in l.shapes() {
-                    let full = format!("{prefix}.{name}");
-                    let p = params.iter().find(|p| p.name == full).ok_or_else(|| format!("parameter `{full}` missing"))?;
-                    if p.shape != shape || p.data.len() != shape.iter().product::<usize>() {
-                        return Err(format!("parameter `{full}`: shape {:?}, the network needs {shape:?}", p.shape));
-                    }
-                }
-            }
-            Ok(())
-        };
-        probe("q1", &self.q1.layers())?;
-        probe("q2", &self.q2.layers())?;
-        self.actor.load(params)?;
-        load_named("q1", &self.q1.layers(), params)?;
-        load_named("q2", &self.q2.layers(), params)?;
+        // Actor and critics in one load, all checked before anything changes.
+        let mut all = self.actor.entries();
+        all.extend(targets("q1", &self.q1.layers()));
+        all.extend(targets("q2", &self.q2.layers()));
+        load_params(all, params)?;
         let t = Tensor::from_slice(&la.data, 1, &self.device).map_err(|e| e.to_string())?;
         self.log_alpha.set(&t).map_err(|e| e.to_string())?;
         self.sync_targets().map_err(|e| e.to_string())

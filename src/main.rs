@@ -232,10 +232,11 @@ enum DatasetCommand {
     /// Write the run's steps and episodes as a dataset: `hf`, a Hugging Face dataset directory (Parquet per
     /// task split and a dataset card, README.md) that `datasets.load_dataset(DIR, "steps", split="task_00")`
     /// opens; `minari`, a Minari dataset under DIR (MINARI_DATASETS_PATH=DIR, then
-    /// `minari.load_dataset("fame/<run>-v0")`). LeRobot is not built yet.
+    /// `minari.load_dataset("fame/<run>-v0")`); `lerobot`, a LeRobot v3 dataset at DIR
+    /// (`LeRobotDataset("fame/<run>", root=DIR)`).
     Export {
         run: PathBuf,
-        /// The format: hf (Hugging Face datasets) or minari.
+        /// The format: hf (Hugging Face datasets), minari or lerobot.
         #[arg(long, value_enum)]
         format: DatasetFormat,
         /// Minari: the dataset id (default fame/<run id>-v0).
@@ -253,6 +254,15 @@ enum DatasetCommand {
         /// Only the steps and episodes of one phase: train, warmup, or all.
         #[arg(long, default_value = "all")]
         phase: String,
+        /// LeRobot: frames per second (`timestamp` = frame_index / fps; 1 makes it the step number).
+        #[arg(long, default_value_t = 1)]
+        fps: u32,
+        /// LeRobot: a data file ends at the first episode boundary past this many MB.
+        #[arg(long, default_value_t = 100.0)]
+        file_mb: f64,
+        /// LeRobot: data files per chunk directory.
+        #[arg(long, default_value_t = 1000)]
+        chunk_size: u32,
     },
     /// Read a Minari dataset (one `dataset export --format minari` wrote, or anyone's) as a run directory of
     /// steps and episodes, for `fame curate` and `fame integrate` (the behaviour KL integration: the meta
@@ -285,6 +295,7 @@ enum ImportFormat {
 enum DatasetFormat {
     Hf,
     Minari,
+    Lerobot,
 }
 
 fn main() {
@@ -568,7 +579,7 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Inspect { run } => inspect(&RunDir::new(run))?,
-        Command::Dataset(DatasetCommand::Export { run, format, dataset_id, data_format, out, tasks, phase }) => {
+        Command::Dataset(DatasetCommand::Export { run, format, dataset_id, data_format, out, tasks, phase, fps, file_mb, chunk_size }) => {
             let phase = match phase.as_str() {
                 "all" => None,
                 p => Some(fame_storage::Phase::parse(p).ok_or_else(|| fame_pipeline::PipelineError::Config(format!("--phase {p}: use train, warmup or all")))?),
@@ -578,6 +589,10 @@ fn run(cli: Cli) -> Result<()> {
             let s = match format {
                 DatasetFormat::Hf => fame_pipeline::dataset::export_hf(&dir, &out, &opts),
                 DatasetFormat::Minari => fame_pipeline::dataset::export_minari(&dir, &out, dataset_id.as_deref(), &data_format, &opts),
+                DatasetFormat::Lerobot => {
+                    let settings = fame_pipeline::dataset_lerobot::LeRobotSettings { fps, data_files_size_in_mb: file_mb, chunks_size: chunk_size };
+                    fame_pipeline::dataset_lerobot::export_lerobot(&dir, &out, &opts, &settings)
+                }
             }
             .with_context(|| format!("exporting {} as a dataset", run.display()))?;
             for (table, splits) in &s.rows {

@@ -1,6 +1,7 @@
-//! `fame dataset export --format hf`: a run as a Hugging Face dataset directory that `datasets.load_dataset`
-//! opens with the run's every value, kept to a phase or some tasks, and written like every fame output
-//! (never into a run, never over what fame did not write).
+//! `fame dataset export`: a run as a Hugging Face dataset directory that `datasets.load_dataset` opens, a
+//! Minari dataset and a LeRobot v3 dataset, each with the run's every value, kept to a phase or some tasks,
+//! and written like every fame output (never into a run, never over what fame did not write); the Minari
+//! import back; checkpoints' model cards.
 
 mod common;
 
@@ -139,6 +140,73 @@ fn a_run_exports_as_a_minari_dataset_that_minari_loads() {
     assert!(r.status.success() && text(&r).contains("steps 180"), "{}", text(&r));
     let r = fame(&["dataset", "export", run.to_str().unwrap(), "--format", "minari", "--out", dir.path().join("m2").to_str().unwrap(), "--data-format", "csv"]);
     assert!(!r.status.success() && text(&r).contains("--data-format csv") && !dir.path().join("m2").exists(), "{}", text(&r));
+}
+
+/// Runs tests/fixtures/check_lerobot.py on the LeRobot export `out` of `run` (its `files` checks with the
+/// project's Python; and LeRobot's own `LeRobotDataset` with the Python FAME_LEROBOT_PYTHON names, where it is
+/// set: scripts/test-lerobot.sh makes one). Returns what it printed.
+fn check_lerobot(run: &std::path::Path, out: &std::path::Path, phase: &str, tasks: &str, cache: &std::path::Path) -> String {
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/check_lerobot.py");
+    let lerobot = std::env::var("FAME_LEROBOT_PYTHON").ok();
+    let (python, mode) = lerobot.map_or((python(), "files"), |p| (p, "lerobot"));
+    let r = std::process::Command::new(&python)
+        .args([script, run.to_str().unwrap(), out.to_str().unwrap(), phase, tasks, mode])
+        .env("HF_HOME", cache)
+        .env("HF_DATASETS_OFFLINE", "1")
+        .env("HF_HUB_OFFLINE", "1")
+        .output()
+        .expect("the Python runs");
+    assert!(r.status.success(), "{}", text(&r));
+    let said = String::from_utf8_lossy(&r.stdout).into_owned();
+    match mode {
+        "files" => eprintln!("{said}(LeRobotDataset itself not run: set FAME_LEROBOT_PYTHON, or scripts/test-lerobot.sh)"),
+        _ => eprint!("{said}"),
+    }
+    said
+}
+
+#[test]
+fn a_run_exports_as_a_lerobot_dataset_with_every_value() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = tiny_run(dir.path());
+    let cache = dir.path().join("hf-cache");
+    let s = |p: &std::path::Path| p.to_str().unwrap().to_string();
+
+    // Every step, in data files small enough to roll over files and chunk directories.
+    let all = dir.path().join("lerobot");
+    let r = fame(&["dataset", "export", &s(&run), "--format", "lerobot", "--out", &s(&all), "--file-mb", "0.02", "--chunk-size", "2"]);
+    assert!(r.status.success() && text(&r).contains("lerobot: episodes 71, frames 1800"), "{}", text(&r));
+    assert!(all.join("data/chunk-001/file-001.parquet").exists(), "rolled into a second chunk");
+    assert!(check_lerobot(&run, &all, "all", "all", &cache).contains("71 episodes, 1800 frames"));
+    let card = std::fs::read_to_string(all.join("README.md")).unwrap();
+    for want in ["data_files: data/*/*.parquet", "LeRobotDataset(", "| `next.reward` | float32 | [1] |", "minatar/freeway"] {
+        assert!(card.contains(want), "the card lacks {want:?}:\n{card}");
+    }
+
+    // One task's training phase, timestamps at 15 frames a second, replacing the export whole.
+    let r = fame(&["dataset", "export", &s(&run), "--format", "lerobot", "--out", &s(&all), "--tasks", "1", "--phase", "train", "--fps", "15"]);
+    assert!(r.status.success() && text(&r).contains("frames 720"), "{}", text(&r));
+    assert!(!all.join("data/chunk-001").exists());
+    assert!(check_lerobot(&run, &all, "train", "1", &cache).contains("720 frames"));
+    let r = fame(&["dataset", "export", &s(&run), "--format", "lerobot", "--out", &s(&dir.path().join("bad")), "--fps", "0"]);
+    assert!(!r.status.success() && text(&r).contains("must be positive") && !dir.path().join("bad").exists(), "{}", text(&r));
+
+    // PPO's four CartPole environments interleave their episodes' steps in the run; each LeRobot episode
+    // holds its own frames together, in order.
+    let config = dir.path().join("cartpole.toml");
+    std::fs::write(
+        &config,
+        "seed = 3\nmethod = \"reset\"\nsequence = [\"gym/CartPole-v1\", \"gym/CartPole-v0\"]\nsteps_per_task = 1024\n\
+         [learner]\nalgo = \"ppo\"\npreset = \"cartpole\"\n[eval]\nepisodes = 1\nepisode_cap = 50\n",
+    )
+    .unwrap();
+    let cartpole = dir.path().join("cartpole");
+    let r = fame(&["run", &s(&config), "--out", &s(&cartpole)]);
+    assert!(r.status.success(), "{}", text(&r));
+    let out = dir.path().join("cartpole-lerobot");
+    let r = fame(&["dataset", "export", &s(&cartpole), "--format", "lerobot", "--out", &s(&out)]);
+    assert!(r.status.success() && text(&r).contains("frames 2048"), "{}", text(&r));
+    assert!(check_lerobot(&cartpole, &out, "all", "all", &cache).contains("2048 frames"));
 }
 
 #[test]

@@ -155,14 +155,14 @@ pub fn export_minari(run: &RunDir, out: &Path, dataset_id: Option<&str>, data_fo
 const MINARI_EXPORT: &str = include_str!("minari_export.py");
 
 /// The files below `dir` (a staged export) and their bytes.
-fn files_and_bytes(dir: &Path) -> Result<(usize, u64)> {
+pub(crate) fn files_and_bytes(dir: &Path) -> Result<(usize, u64)> {
     let files = fame_storage::guard::files_below(dir)?;
     let bytes = files.iter().map(|f| dir.join(f).metadata().map(|m| m.len()).unwrap_or(0)).sum();
     Ok((files.len(), bytes))
 }
 
 /// An export goes outside the run, and names tasks the run has.
-fn check_target(run: &RunDir, out: &Path, manifest: &Manifest, opts: &ExportOptions) -> Result<()> {
+pub(crate) fn check_target(run: &RunDir, out: &Path, manifest: &Manifest, opts: &ExportOptions) -> Result<()> {
     let root = run.root().canonicalize().map_err(|source| PipelineError::Io { path: run.root().to_path_buf(), source })?;
     // The nearest part of `out` that exists, resolved: `out` and the directories above it may not exist yet.
     let absolute = if out.is_absolute() { out.to_path_buf() } else { std::env::current_dir().map(|d| d.join(out)).unwrap_or_else(|_| out.to_path_buf()) };

@@ -11,6 +11,7 @@ pub mod continual;
 pub mod curate;
 pub mod dataset;
 pub mod dataset_import;
+pub mod dataset_lerobot;
 pub mod evaluate;
 pub mod export;
 pub mod integrate;

@@ -207,6 +207,15 @@ def test_a_run_exports_as_a_dataset_and_failures_come_typed(mini_run, tmp_path):
     steps = fame.open_run(mini_run).steps().filter((pl.col("task_position") == 0) & (pl.col("phase") == "train")).collect()
     assert loaded.num_rows == steps.height and loaded["index"] == steps["index"].to_list()
 
+    # LeRobot v3 at 15 frames a second: its frames are the run's steps, in order, timestamps frame_index / 15.
+    lerobot = tmp_path / "lerobot"
+    result = fame.export_dataset(mini_run, lerobot, format="lerobot", tasks=[0], fps=15)
+    frames = pl.read_parquet(lerobot / "data" / "*" / "*.parquet")
+    task0 = fame.open_run(mini_run).steps().filter(pl.col("task_position") == 0).collect()
+    assert frames.height == task0.height and f"frames {task0.height}" in result.summary
+    assert sorted(frames["fame.index"].to_list()) == task0["index"].to_list()
+    assert frames["timestamp"].to_list() == [float(np.float32(i / 15)) for i in frames["frame_index"].to_list()]
+
     foreign = tmp_path / "foreign"
     foreign.mkdir()
     (foreign / "notes.txt").write_text("mine")

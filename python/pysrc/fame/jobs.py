@@ -258,17 +258,19 @@ def evaluate(run: str | os.PathLike[str] | Run, *, variant: str | None = None, e
 
 
 def export_dataset(run: str | os.PathLike[str] | Run, out: str | os.PathLike[str], *,
-                   format: Literal["hf", "minari"] = "hf", tasks: Iterable[int] | None = None,
+                   format: Literal["hf", "minari", "lerobot"] = "hf", tasks: Iterable[int] | None = None,
                    phase: Literal["train", "warmup", "all"] | None = None, dataset_id: str | None = None,
-                   binary: str | os.PathLike[str] | None = None) -> JobResult:
+                   fps: int | None = None, binary: str | os.PathLike[str] | None = None) -> JobResult:
     """``fame dataset export``: the run's steps and episodes as a dataset other tools load: ``format="hf"``, a
     Hugging Face dataset directory at ``out`` (``datasets.load_dataset(out, "steps", split="task_00")``);
     ``format="minari"``, a Minari dataset under ``out`` (``MINARI_DATASETS_PATH=out``, then
-    ``minari.load_dataset(dataset_id)``, by default ``fame/<run id>-v0``). ``tasks``: only these task positions;
-    ``phase``: only the ``train`` or ``warmup`` steps. ``out`` must be new, empty or an earlier export
-    (:class:`JobRefusedError` otherwise). Returns a :class:`JobResult` whose ``run`` is the run read."""
+    ``minari.load_dataset(dataset_id)``, by default ``fame/<run id>-v0``); ``format="lerobot"``, a LeRobot v3
+    dataset at ``out`` (``LeRobotDataset(repo_id, root=out)``; ``fps`` sets its timestamps, 1 by default).
+    ``tasks``: only these task positions; ``phase``: only the ``train`` or ``warmup`` steps. ``out`` must be
+    new, empty or an earlier export (:class:`JobRefusedError` otherwise). Returns a :class:`JobResult` whose
+    ``run`` is the run read."""
     options = ["--format", format, *_option("--out", os.fspath(out)), *_option("--phase", phase),
-               *_option("--dataset-id", dataset_id)]
+               *_option("--dataset-id", dataset_id), *_option("--fps", None if fps is None else str(int(fps)))]
     if tasks is not None:
         options += ["--tasks", ",".join(str(int(k)) for k in tasks)]
     return _run_job("dataset export", run, None, options, binary)

@@ -4,7 +4,7 @@
 //!
 //! They need `$FAME_PYTHON` or `<workspace>/.venv` (made by `scripts/setup.sh`); without it they fail
 //! with the bridge's message saying so.
-#![cfg(feature = "gymnasium")]
+#![cfg(feature = "embed")]
 
 use std::process::Command;
 

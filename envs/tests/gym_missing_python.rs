@@ -1,7 +1,7 @@
 //! Without the project's Python environment the bridge says which interpreter is missing and how to
 //! make it. (Its own test binary: the interpreter starts once per process, and this one must start
 //! with a bad `FAME_PYTHON`.)
-#![cfg(feature = "gymnasium")]
+#![cfg(feature = "embed")]
 
 #[test]
 fn a_missing_python_environment_says_how_to_make_it() {

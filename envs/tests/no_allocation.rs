@@ -81,7 +81,7 @@ fn stepping_allocates_nothing() {
 
 /// A bridged step allocates nothing on the Rust side (Python's own allocations are not Rust's and are
 /// not counted here).
-#[cfg(feature = "gymnasium")]
+#[cfg(feature = "embed")]
 #[test]
 fn bridged_steps_allocate_nothing_in_rust() {
     for (id, steps) in [

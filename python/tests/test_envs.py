@@ -1,5 +1,7 @@
-"""fame.envs: the native MinAtar games as gymnasium environments, against the Python minatar package."""
+"""fame.envs: the native MinAtar games as gymnasium environments, against the Python minatar package; the
+gymnasium bridge's ids from Python, against what the fame binary records of them."""
 
+import subprocess
 import sys
 import time
 
@@ -44,8 +46,8 @@ def test_errors_are_python_exceptions():
         make("minatar/pong")
     with pytest.raises(ValueError, match="sticky"):
         make("minatar/breakout", sticky=2)
-    with pytest.raises(ValueError, match="bridge"):
-        make("gym/CartPole-v1")
+    with pytest.raises(ValueError, match="unknown"):
+        make("metaworld/no-such-task")
     env = make("minatar/breakout")
     with pytest.raises(ValueError, match="not in the action space"):
         env.step(6)
@@ -151,7 +153,7 @@ def _native_rate(native, actions):
     reset(0)
     start = time.perf_counter()
     for a in actions:
-        _, terminated, truncated = step(a)
+        _, terminated, truncated, _ = step(a)
         if terminated or truncated:
             reset()
     return len(actions) / (time.perf_counter() - start)
@@ -206,3 +208,39 @@ def test_native_module():
         native.attach(ro)
     with pytest.raises(ValueError, match="C-contiguous"):
         native.observation_into(np.zeros((10, 10, 8), np.bool_)[:, :, ::2])
+
+
+@pytest.mark.parametrize("id,steps", [("metaworld/reach", 600), ("ale/Breakout?mode=4", 400), ("gym/CartPole-v1", 300)])
+def test_bridged_ids_play_as_the_fame_binary_records(fame_bin, tmp_path, id, steps):
+    """The gymnasium bridge's ids from Python are the environments fame trains on: the same seed and actions
+    give, step for step, the observations, rewards and flags that `fame rollout` (the bridge embedded in the
+    binary) stores, across episode resets; Meta-World's info carries its success."""
+    pq = pytest.importorskip("pyarrow.parquet")
+    env = make(id)
+    rng = np.random.default_rng(7)
+    actions = [env.action_space.sample() if isinstance(env.action_space, gymnasium.spaces.Discrete) else
+               rng.uniform(-1, 1, env.action_space.shape).astype(np.float32) for _ in range(steps)]
+    listed = tmp_path / "actions.txt"
+    listed.write_text("".join((",".join(f"{v!r}" for v in a.tolist()) if isinstance(a, np.ndarray) else str(int(a))) + "\n"
+                              for a in actions))
+    out = tmp_path / "rollout.parquet"
+    done = subprocess.run([str(fame_bin), "rollout", "--env", id, "--seed", "11", "--steps", str(steps),
+                           "--actions", str(listed), "--out", str(out)], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    stored = pq.read_table(out).to_pylist()
+    assert len(stored) == steps
+    obs, _ = env.reset(seed=11)
+    dtype = env.observation_space.dtype
+    resets = 0
+    for k, (row, action) in enumerate(zip(stored, actions)):
+        want = row["observation"]
+        want = np.frombuffer(want, dtype=np.uint8) if isinstance(want, bytes) else np.asarray(want, dtype=np.float32)
+        assert np.array_equal(obs.reshape(-1).astype(want.dtype), want), (id, k)
+        obs, reward, terminated, truncated, info = env.step(action)
+        assert np.float32(reward) == np.float32(row["reward"]) and terminated == row["terminated"], (id, k)
+        assert truncated == row["truncated"] or k == steps - 1, (id, k)
+        assert ("success" in info) == id.startswith("metaworld/"), info
+        if terminated or truncated:
+            obs, _ = env.reset()
+            resets += 1
+    assert resets > 0 and obs.dtype == dtype, (id, resets)

@@ -127,6 +127,7 @@ fn start() -> Result<(), String> {
     .map_err(|e| format!("could not set up the embedded interpreter: {e}"))
 }
 
+#[cfg(feature = "embed")]
 thread_local! {
     /// Whether this thread has a Python thread state of its own that lives as long as the thread.
     static PINNED: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
@@ -139,11 +140,14 @@ thread_local! {
 /// deadlock or crash when the thread state of a later call is another one, as happens when
 /// environments are made and stepped from several threads (cargo's test threads). So the first call on
 /// a thread takes a thread state with `PyGILState_Ensure` and keeps it (it is released, not deleted).
-/// The interpreter must have been started ([`ensure_started`]).
+/// The interpreter must have been started ([`ensure_started`]). In an extension module (no `embed`) the
+/// callers are Python's own threads, whose thread states Python keeps, so nothing is pinned (nor could be:
+/// `PyGILState_Check` is not in the stable ABI the extension is built for).
 pub(crate) fn attach<F, R>(f: F) -> R
 where
     F: for<'py> FnOnce(Python<'py>) -> R,
 {
+    #[cfg(feature = "embed")]
     PINNED.with(|pinned| {
         // SAFETY: the interpreter is initialised (ensure_started ran); PyGILState_Check tells whether
         // this thread holds the GIL; if not, Ensure takes it with this thread's (new or existing)

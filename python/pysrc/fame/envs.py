@@ -1,4 +1,4 @@
-"""fame's native environments as gymnasium environments.
+"""fame's environments as gymnasium environments.
 
 ``make("minatar/breakout", sticky=0.0)`` builds the native MinAtar game of the fame id
 ``minatar/breakout?sticky=0.0`` (ids and options: envs/README.md) and wraps it in :class:`FameEnv`, a
@@ -12,7 +12,14 @@
 - ``reset(seed=s)`` is ``Environment.seed(s); Environment.reset()``; ``reset()`` continues the random stream.
   A made environment is already reset as by ``reset(seed=0)``.
 - ``step(a)`` returns ``(obs, reward, terminated, truncated, info)``; ``truncated`` comes from the id's
-  ``max_steps=N`` (stepping again without a reset raises ``RuntimeError``); ``info`` is ``{}``.
+  ``max_steps=N`` (stepping again without a reset raises ``RuntimeError``); ``info`` is ``{}``, or
+  ``{"success": bool}`` for tasks that define success (Meta-World).
+
+The gymnasium bridge's ids work too, exactly as fame trains on them: ``make("metaworld/reach")`` (Meta-World
+with fame's seeding, episode length and success), ``make("ale/Freeway?mode=1")`` (ALE with fame's frame
+processing: 4 stacked 84x84 grey frames, uint8), ``make("gym/CartPole-v1")``. They run in this interpreter
+with its packages (``metaworld``, ``ale-py``, ``gymnasium``); a missing one raises ``ImportError`` naming it.
+So a policy exported by ``fame export`` (ONNX) sees in Python the observations it was trained on.
 
 Bad ids, options and actions raise ``ValueError`` with fame's message.
 """
@@ -87,8 +94,12 @@ class FameEnv(gymnasium.Env):
         return self._obs.copy(), {}
 
     def step(self, action: Any) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict]:
-        reward, terminated, truncated = self._native.step(action)
-        return self._obs.copy(), reward, terminated, truncated, {}
+        if isinstance(self.action_space, spaces.Box):
+            action = np.asarray(action, dtype=np.float32).reshape(-1).tolist()
+        elif isinstance(action, np.ndarray):
+            action = int(action)
+        reward, terminated, truncated, success = self._native.step(action)
+        return self._obs.copy(), reward, terminated, truncated, {} if success is None else {"success": success}
 
     def __repr__(self) -> str:
         return f"FameEnv({self.fame_id!r})"
@@ -99,7 +110,8 @@ class FameEnv(gymnasium.Env):
 def make(id: str, **options: Any) -> FameEnv:
     """A fame environment as a ``gymnasium.Env``: ``make("minatar/breakout", sticky=0.0, max_steps=300)``.
 
-    ``id`` is a fame id (``minatar/<game>``, options after ``?``); keyword options are appended to it.
-    Raises ``ValueError`` for an unknown id or a bad option.
+    ``id`` is a fame id (``minatar/<game>``, ``metaworld/<task>``, ``ale/<Game>``, ``gym/<id>``, options
+    after ``?``); keyword options are appended to it. Raises ``ValueError`` for an unknown id or a bad
+    option, ``ImportError`` when a bridged id's Python package is missing.
     """
     return FameEnv(id, **options)

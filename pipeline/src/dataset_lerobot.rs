@@ -211,17 +211,40 @@ impl Moments {
         Moments { min: vec![f64::INFINITY; n], max: vec![f64::NEG_INFINITY; n], sum: vec![0.0; n], sum_sq: vec![0.0; n], count: 0 }
     }
 
-    /// Adds `rows` values of the feature, given flat.
-    fn add(&mut self, flat: impl Iterator<Item = f64>, rows: usize) {
+    /// Adds a column's values, rows after rows (C order within a row).
+    fn add_column(&mut self, column: &ArrayRef) {
+        use arrow_array::cast::AsArray;
+        use arrow_array::types::{Float32Type, Int64Type, UInt8Type};
+        let mut leaf: &dyn arrow_array::Array = column.as_ref();
+        loop {
+            match leaf.data_type() {
+                DataType::List(_) => leaf = leaf.as_list::<i32>().values().as_ref(),
+                DataType::FixedSizeList(..) => leaf = leaf.as_fixed_size_list().values().as_ref(),
+                _ => break,
+            }
+        }
+        match leaf.data_type() {
+            DataType::Boolean => self.add(leaf.as_boolean().iter().map(|v| f64::from(u8::from(v == Some(true))))),
+            DataType::UInt8 => self.add(leaf.as_primitive::<UInt8Type>().values().iter().map(|&v| f64::from(v))),
+            DataType::Float32 => self.add(leaf.as_primitive::<Float32Type>().values().iter().map(|&v| f64::from(v))),
+            _ => self.add(leaf.as_primitive::<Int64Type>().values().iter().map(|&v| v as f64)),
+        }
+    }
+
+    fn add(&mut self, values: impl Iterator<Item = f64>) {
         let n = self.sum.len();
-        for (i, v) in flat.enumerate() {
-            let j = i % n;
+        let (mut j, mut seen) = (0, 0u64);
+        for v in values {
             self.min[j] = self.min[j].min(v);
             self.max[j] = self.max[j].max(v);
             self.sum[j] += v;
             self.sum_sq[j] += v * v;
+            j += 1;
+            if j == n {
+                (j, seen) = (0, seen + 1);
+            }
         }
-        self.count += rows as u64;
+        self.count += seen;
     }
 
     fn json(&self, feature: &Feature) -> serde_json::Value {
@@ -321,12 +344,17 @@ impl DataFiles {
             ("task_index", Arc::new(Int64Array::from(vec![i64::from(facts.task_index); n]))),
         ];
         for (name, column) in &columns {
-            let flat = leaf_values(column);
-            self.stats.get_mut(name).expect("a moment per feature").add(flat.into_iter(), n);
+            self.stats.get_mut(name).expect("a moment per feature").add_column(column);
         }
         let batch = RecordBatch::try_new(self.schema.clone(), columns.into_iter().map(|(_, c)| c).collect())
             .map_err(|e| PipelineError::Invalid(format!("the LeRobot frames of episode {fame_episode}: {e}")))?;
-        self.writer.as_mut().expect("opened above").write(&batch).map_err(self.parquet())?;
+        // A row group's rows at a time: the writer computes the levels of a whole batch at once.
+        let group = self.props.max_row_group_row_count().unwrap_or(n).max(1);
+        let path = self.path();
+        let writer = self.writer.as_mut().expect("opened above");
+        for start in (0..n).step_by(group) {
+            writer.write(&batch.slice(start, group.min(n - start))).map_err(|source| fame_storage::StorageError::Parquet { path: path.clone(), source })?;
+        }
         self.episodes.push(Written { fame_episode, facts, chunk: self.chunk, file: self.file, from: self.frames });
         self.frames += n as u64;
         Ok(())
@@ -337,26 +365,6 @@ impl DataFiles {
             w.close().map_err(self.parquet())?;
         }
         Ok(self)
-    }
-}
-
-/// The leaf values of a column (scalars, or the innermost values of its lists) as numbers.
-fn leaf_values(column: &ArrayRef) -> Vec<f64> {
-    use arrow_array::cast::AsArray;
-    use arrow_array::types::{Float32Type, Int64Type, UInt8Type};
-    let mut leaf: &dyn arrow_array::Array = column.as_ref();
-    loop {
-        match leaf.data_type() {
-            DataType::List(_) => leaf = leaf.as_list::<i32>().values().as_ref(),
-            DataType::FixedSizeList(..) => leaf = leaf.as_fixed_size_list().values().as_ref(),
-            _ => break,
-        }
-    }
-    match leaf.data_type() {
-        DataType::Boolean => leaf.as_boolean().iter().map(|v| f64::from(u8::from(v == Some(true)))).collect(),
-        DataType::UInt8 => leaf.as_primitive::<UInt8Type>().values().iter().map(|&v| f64::from(v)).collect(),
-        DataType::Float32 => leaf.as_primitive::<Float32Type>().values().iter().map(|&v| f64::from(v)).collect(),
-        _ => leaf.as_primitive::<Int64Type>().values().iter().map(|&v| v as f64).collect(),
     }
 }
 
@@ -408,11 +416,12 @@ pub fn export_lerobot(run: &RunDir, out: &Path, opts: &ExportOptions, settings: 
     let schema = Arc::new(Schema::new(all.iter().map(|(name, f)| Field::new(*name, f.data_type(), false)).collect::<Vec<_>>()));
     let output = OutputDir::claim(out, "dataset export", &[], true)?;
     let staged = output.staged().to_path_buf();
-    // Row groups of about 32 MiB, whatever an observation's size.
+    // Row groups of about 8 MiB of values, whatever an observation's size: the writer holds a group with
+    // its nested lists' levels (two per value) until it is flushed.
     let width = Table::Steps.row_width(&manifest.spaces).max(1);
     let props = WriterProperties::builder()
         .set_compression(Compression::ZSTD(ZstdLevel::default()))
-        .set_max_row_group_row_count(Some(((32 << 20) / width).max(1)))
+        .set_max_row_group_row_count(Some(((8 << 20) / width).max(1)))
         .set_created_by(format!("fame {}", env!("CARGO_PKG_VERSION")))
         .build();
     let stats = all.iter().map(|(name, f)| (*name, Moments::new(f.len()))).collect();

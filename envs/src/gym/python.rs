@@ -25,15 +25,20 @@ pub const BUILD_PYTHON: &str = env!("FAME_ENVS_BUILD_PYTHON");
 pub const BUILD_PYTHON_LIB_DIR: &str = env!("FAME_ENVS_BUILD_PYTHON_LIB_DIR");
 const BUILD_PYTHON_VERSION: &str = env!("FAME_ENVS_BUILD_PYTHON_VERSION");
 
-/// The interpreter whose environment (packages) the bridge uses: `$FAME_PYTHON` if set, else
-/// `<workspace>/.venv/bin/python`, the environment `scripts/setup.sh` makes.
+/// The interpreter whose environment (packages) the bridge uses: `$FAME_PYTHON` if set; else the `python`
+/// beside the running program, when there is one (the program installed into a virtual environment by the
+/// Python package's wheel: that environment's packages); else `<workspace>/.venv/bin/python`, the
+/// environment `scripts/setup.sh` makes.
 pub fn python_path() -> PathBuf {
     match std::env::var_os("FAME_PYTHON") {
         Some(p) if !p.is_empty() => PathBuf::from(p),
-        _ => Path::new(env!("CARGO_MANIFEST_DIR"))
-            .parent()
-            .expect("envs/ sits in the workspace")
-            .join(".venv/bin/python"),
+        _ => std::env::current_exe()
+            .ok()
+            .and_then(|exe| exe.parent().map(|dir| dir.join("python")))
+            .filter(|beside| beside.is_file())
+            .unwrap_or_else(|| {
+                Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("envs/ sits in the workspace").join(".venv/bin/python")
+            }),
     }
 }
 

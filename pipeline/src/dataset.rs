@@ -27,6 +27,7 @@ use fame_storage::guard::OutputDir;
 use fame_storage::{Manifest, Phase, RunDir, Table};
 use serde::Serialize;
 
+use crate::progress::Progress;
 use crate::{PipelineError, Result};
 
 /// What `fame dataset export` keeps of a run.
@@ -66,6 +67,9 @@ pub fn export_hf(run: &RunDir, out: &Path, opts: &ExportOptions) -> Result<Datas
     let output = OutputDir::claim(out, "dataset export", &[], true)?;
     let staged = output.staged().to_path_buf();
     let mut rows: BTreeMap<String, BTreeMap<String, u64>> = BTreeMap::new();
+    let total = fame_storage::reader::stats(run, Table::Steps)?.rows;
+    let mut progress = Progress::new(true);
+    progress.begin_run(0);
     for table in TABLES {
         for part in fame_storage::parts(run, table)? {
             let k = part.partition.ok_or_else(|| PipelineError::Invalid(format!("{}: a part outside a task partition", part.path.display())))?;
@@ -78,6 +82,10 @@ pub fn export_hf(run: &RunDir, out: &Path, opts: &ExportOptions) -> Result<Datas
             let dest = dir.join(part.path.file_name().expect("a part file"));
             let copy = fame_storage::writer::CopyOptions { phase: opts.phase, bytes_as_lists: true };
             let n = fame_storage::writer::copy_part(&part.path, table, &dest, copy)?;
+            if table == Table::Steps {
+                let done = rows.get(table.name()).map_or(0, |r| r.values().sum::<u64>()) + n;
+                progress.update(done, total, |_| format!("Hugging Face export: {done} steps"));
+            }
             if n > 0 {
                 *rows.entry(table.name().into()).or_default().entry(split).or_default() += n;
             } else {
@@ -86,6 +94,7 @@ pub fn export_hf(run: &RunDir, out: &Path, opts: &ExportOptions) -> Result<Datas
             }
         }
     }
+    progress.finish(&format!("Hugging Face export: {} steps", rows.get(Table::Steps.name()).map_or(0, |r| r.values().sum::<u64>())));
     if rows.is_empty() {
         return Err(PipelineError::Invalid(format!("{}: no rows to export with these --tasks and --phase", run.root().display())));
     }
@@ -121,27 +130,48 @@ pub fn export_minari(run: &RunDir, out: &Path, dataset_id: Option<&str>, data_fo
     let phase = opts.phase.map_or("all", |p| p.as_str());
     let python = fame_envs::gym::python::python_path();
     let arg = |p: &Path| p.to_string_lossy().into_owned();
-    let result = std::process::Command::new(&python)
+    let io = |source| PipelineError::Io { path: python.clone(), source };
+    let mut child = std::process::Command::new(&python)
         .args(["-c", MINARI_EXPORT, &arg(run.root()), &arg(&staged), &id, data_format, &tasks, phase])
-        .output()
-        .map_err(|source| PipelineError::Io { path: python.clone(), source })?;
-    let stderr = String::from_utf8_lossy(&result.stderr);
-    if !result.status.success() {
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .map_err(io)?;
+    // Stderr read beside stdout, so that neither pipe fills while the other is read.
+    let mut err_pipe = child.stderr.take().expect("piped");
+    let err_reader = std::thread::spawn(move || {
+        let mut text = String::new();
+        let _ = std::io::Read::read_to_string(&mut err_pipe, &mut text);
+        text
+    });
+    #[derive(serde::Deserialize)]
+    struct Handed {
+        progress: Written,
+    }
+    let total = fame_storage::reader::stats(run, Table::Steps)?.rows;
+    let mut progress = Progress::new(true);
+    progress.begin_run(0);
+    let mut stdout = String::new();
+    for line in std::io::BufRead::lines(std::io::BufReader::new(child.stdout.take().expect("piped"))) {
+        let line = line.map_err(io)?;
+        match serde_json::from_str::<Handed>(&line) {
+            Ok(h) => progress.update(h.progress.steps, total, |_| format!("Minari export: {} episodes, {} steps", h.progress.episodes, h.progress.steps)),
+            Err(_) => stdout += &format!("{line}\n"),
+        }
+    }
+    let status = child.wait().map_err(io)?;
+    let stderr = err_reader.join().unwrap_or_default();
+    if !status.success() {
         let last = stderr.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("").trim();
         let hint = if stderr.contains("No module named 'minari'") { " (install the project's environment: scripts/setup.sh)" } else { "" };
         return Err(PipelineError::Invalid(format!("the Minari export ({}) failed: {last}{hint}", python.display())));
     }
-    #[derive(serde::Deserialize)]
-    struct Written {
-        episodes: u64,
-        steps: u64,
-    }
-    let stdout = String::from_utf8_lossy(&result.stdout);
     let written: Written = stdout
         .lines()
         .rev()
         .find_map(|l| serde_json::from_str(l).ok())
         .ok_or_else(|| PipelineError::Invalid(format!("the Minari export printed no summary: {stdout}")))?;
+    progress.finish(&format!("Minari export: {} episodes, {} steps", written.episodes, written.steps));
     if written.episodes == 0 {
         return Err(PipelineError::Invalid(format!("{}: no episodes to export with these --tasks and --phase", run.root().display())));
     }
@@ -149,6 +179,13 @@ pub fn export_minari(run: &RunDir, out: &Path, dataset_id: Option<&str>, data_fo
     let dir = output.commit()?;
     let rows = BTreeMap::from([(id.clone(), BTreeMap::from([("episodes".to_string(), written.episodes), ("steps".to_string(), written.steps)]))]);
     Ok(DatasetSummary { out: dir, rows, files, bytes, seconds: timer.elapsed().as_secs_f64() })
+}
+
+/// What the Minari script handed to Minari (its progress lines and its last line).
+#[derive(serde::Deserialize)]
+struct Written {
+    episodes: u64,
+    steps: u64,
 }
 
 /// The script that writes a Minari dataset (run with the project's Python).

@@ -9,7 +9,8 @@ RUN is the run directory; the dataset goes to DATASETS_PATH/DATASET_ID (what `mi
 opens with MINARI_DATASETS_PATH=DATASETS_PATH). TASKS is a comma-separated list of task positions or `all`;
 PHASE is `train`, `warmup` or `all`. One Minari episode per stored episode: its T+1 observations (the final
 one included), T actions, rewards, terminations and truncations, its reset seed, and in `options` the task
-(position, index, environment id), the phase and who acted (the learner, or the warm-up candidate). Prints one JSON line: episodes and steps written.
+(position, index, environment id), the phase and who acted (the learner, or the warm-up candidate). Prints a
+JSON progress line whenever episodes go to Minari, then one JSON line: episodes and steps written.
 """
 
 import glob
@@ -100,6 +101,8 @@ def main() -> None:
         else:
             dataset.update_dataset_from_buffer(buffers)
         buffers, buffered = [], 0
+        # For fame's progress bar (a line of its own; the summary is the last line).
+        print(json.dumps({"progress": {"episodes": episodes, "steps": steps_total}}), flush=True)
 
     for k in positions:
         task = manifest["sequence"][k]

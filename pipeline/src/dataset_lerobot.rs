@@ -343,6 +343,7 @@ impl DataFiles {
             ("index", Arc::new(Int64Array::from(index))),
             ("task_index", Arc::new(Int64Array::from(vec![i64::from(facts.task_index); n]))),
         ];
+        assert!(columns.iter().map(|(name, _)| *name).eq(self.schema.fields().iter().map(|f| f.name().as_str())), "the frame columns in the features' order");
         for (name, column) in &columns {
             self.stats.get_mut(name).expect("a moment per feature").add_column(column);
         }

@@ -93,7 +93,7 @@ impl TableWriter {
 
     fn new(target: Target, next_part: u32, table: Table, spaces: &Spaces, options: WriterOptions) -> Result<Self> {
         spaces.check().map_err(|detail| StorageError::Row { table: table.name().into(), detail })?;
-        let group_rows = (options.row_group_bytes / table.row_width(spaces)).clamp(1024, 1 << 20);
+        let group_rows = group_rows(table, spaces, &options);
         let properties = properties(table, spaces, &options, group_rows)?;
         Ok(TableWriter {
             table,
@@ -210,6 +210,12 @@ impl TableWriter {
     }
 }
 
+/// The rows of one row group: about `row_group_bytes` of raw values (so a group of Atari frames stays tens of
+/// megabytes, not a million rows), between 1,024 and 2^20 rows.
+fn group_rows(table: Table, spaces: &Spaces, options: &WriterOptions) -> usize {
+    (options.row_group_bytes / table.row_width(spaces)).clamp(1024, 1 << 20)
+}
+
 fn properties(table: Table, spaces: &Spaces, options: &WriterOptions, group_rows: usize) -> Result<WriterProperties> {
     let level = ZstdLevel::try_new(options.zstd_level).map_err(|e| StorageError::Row {
         table: table.name().into(),
@@ -252,7 +258,8 @@ pub fn copy_part(src: &Path, table: Table, dest: &Path, opts: CopyOptions) -> Re
     let open = crate::reader::open_part(src, table, None)?;
     let parquet = |source| StorageError::Parquet { path: dest.to_path_buf(), source };
     let schema = if opts.bytes_as_lists { bytes_as_lists_schema(&open.schema) } else { open.schema.clone() };
-    let props = properties(table, &open.spaces, &WriterOptions::default(), 1 << 20)?;
+    let options = WriterOptions::default();
+    let props = properties(table, &open.spaces, &options, group_rows(table, &open.spaces, &options))?;
     let mut writer: Option<ArrowWriter<BufWriter<File>>> = None;
     let mut rows = 0u64;
     for batch in open.reader {

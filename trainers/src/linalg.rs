@@ -124,6 +124,34 @@ pub(crate) fn join(parallel: bool, a: impl FnOnce() + Send, b: impl FnOnce()) {
     }
 }
 
+/// `dst (cols, rows) = map(src (rows, cols))^T`, both row-major, through 8x8 tiles (whole runs read and written
+/// where a plain loop would stride one of the two by a row per element).
+pub(crate) fn transpose_map(src: &[f32], rows: usize, cols: usize, dst: &mut [f32], map: impl Fn(f32) -> f32) {
+    const T: usize = 8;
+    assert!(src.len() >= rows * cols && dst.len() >= rows * cols, "transpose: {rows}x{cols} past a slice");
+    let (whole_rows, whole_cols) = (rows / T * T, cols / T * T);
+    for i0 in (0..whole_rows).step_by(T) {
+        for j0 in (0..whole_cols).step_by(T) {
+            let mut tile = [[0f32; T]; T];
+            for (di, row) in tile.iter_mut().enumerate() {
+                row.copy_from_slice(&src[(i0 + di) * cols + j0..][..T]);
+            }
+            for dj in 0..T {
+                let out = &mut dst[(j0 + dj) * rows + i0..][..T];
+                for (di, o) in out.iter_mut().enumerate() {
+                    *o = map(tile[di][dj]);
+                }
+            }
+        }
+    }
+    // The edges the tiles leave: the last columns of the tiled rows, then the last rows.
+    for i in 0..rows {
+        for j in if i < whole_rows { whole_cols..cols } else { 0..cols } {
+            dst[j * rows + i] = map(src[i * cols + j]);
+        }
+    }
+}
+
 pub(crate) fn column_sums(m: &[f32], rows: usize, cols: usize, out: &mut [f32]) {
     out.fill(0.0);
     for row in m[..rows * cols].chunks_exact(cols) {
@@ -195,6 +223,20 @@ impl Dense<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn transpose_map_covers_tiles_and_edges() {
+        for (rows, cols) in [(8, 8), (16, 24), (13, 9), (3, 20), (64, 64), (1, 1)] {
+            let src: Vec<f32> = (0..rows * cols).map(|i| i as f32).collect();
+            let mut dst = vec![f32::NAN; rows * cols];
+            transpose_map(&src, rows, cols, &mut dst, |v| 2.0 * v);
+            for i in 0..rows {
+                for j in 0..cols {
+                    assert_eq!(dst[j * rows + i], 2.0 * src[i * cols + j], "{rows}x{cols} at ({i}, {j})");
+                }
+            }
+        }
+    }
 
     #[test]
     fn matmul_views_transpose_and_accumulate() {

@@ -100,28 +100,40 @@ pub(crate) fn load_params(targets: Vec<(String, Vec<usize>, &Var)>, params: &[Na
 }
 
 /// Writes the im2col patches of `n` HWC observations (`obs.len() == n * H * W * C`, values used as
-/// they are: 0/1 bytes become 0.0/1.0) into `out` (`n * P` rows of `C * 9` values, column order
-/// `c * 9 + ky * 3 + kx`, the order of the convolution weight `(F, C, 3, 3)` flattened). Allocation-free.
+/// they are: 0/1 bytes become 0.0/1.0) into `out` (`n * P` rows of `9 * C` values in the observation's own
+/// order, `ky * 3 * C + kx * C + c`: a patch is three runs of `3 * C` contiguous bytes; the convolution
+/// weight `(F, C, 3, 3)` is read in this order through [`conv_weight_hwc`]). Allocation-free.
 pub fn im2col_hwc(cfg: &QNetConfig, obs: &[u8], n: usize, out: &mut [f32]) {
     let (h, w, c) = (cfg.height, cfg.width, cfg.channels);
     let (oh, ow) = (h - 2, w - 2);
     let obs_len = cfg.obs_len();
-    let row = cfg.patch_len();
+    let (row, run) = (cfg.patch_len(), 3 * c);
     assert_eq!(obs.len(), n * obs_len, "im2col: observation bytes");
     assert_eq!(out.len(), n * oh * ow * row, "im2col: output length");
-    for b in 0..n {
-        let o = &obs[b * obs_len..(b + 1) * obs_len];
-        for oy in 0..oh {
-            for ox in 0..ow {
-                let r = &mut out[((b * oh + oy) * ow + ox) * row..][..row];
-                for ky in 0..3 {
-                    for kx in 0..3 {
-                        let base = ((oy + ky) * w + (ox + kx)) * c;
-                        let k = ky * 3 + kx;
-                        for ch in 0..c {
-                            r[ch * 9 + k] = o[base + ch] as f32;
-                        }
-                    }
+    for (o, patches) in obs.chunks_exact(obs_len).zip(out.chunks_exact_mut(oh * ow * row)) {
+        for (pos, r) in patches.chunks_exact_mut(row).enumerate() {
+            let (oy, ox) = (pos / ow, pos % ow);
+            for (ky, dst) in r.chunks_exact_mut(run).enumerate() {
+                let src = &o[((oy + ky) * w + ox) * c..][..run];
+                dst.iter_mut().zip(src).for_each(|(d, &s)| *d = f32::from(s));
+            }
+        }
+    }
+}
+
+/// The convolution weight `(F, C, 3, 3)` (PyTorch's layout, the checkpoints') as `(F, 3, 3, C)`, the column
+/// order of [`im2col_hwc`]'s patches; with `inverse`, a weight (or its gradient) in patch order back.
+pub fn conv_weight_hwc(cfg: &QNetConfig, w: &[f32], out: &mut [f32], inverse: bool) {
+    let c = cfg.channels;
+    assert!(w.len() == cfg.conv_channels * c * 9 && out.len() == w.len(), "conv weight: {} values", w.len());
+    for (src, dst) in w.chunks_exact(9 * c).zip(out.chunks_exact_mut(9 * c)) {
+        for ch in 0..c {
+            for k in 0..9 {
+                let (chw, hwc) = (ch * 9 + k, k * c + ch);
+                if inverse {
+                    dst[chw] = src[hwc];
+                } else {
+                    dst[hwc] = src[chw];
                 }
             }
         }
@@ -218,7 +230,8 @@ impl QNet {
         // biases broadcast along rows. With `x W^T` the 2048x256 weight's gradient came back through a
         // transpose and was summed into the gradient store element by element over strided memory (~2.3 ms
         // of a 12 ms paper-network update).
-        let wconv = self.vars[0].as_tensor().reshape((f, cfg.patch_len()))?;
+        // (F, C, 3, 3) -> (F, 3, 3, C): the patches' column order (see `im2col_hwc`).
+        let wconv = self.vars[0].as_tensor().permute((0, 2, 3, 1))?.contiguous()?.reshape((f, cfg.patch_len()))?;
         let conv_t = wconv
             .matmul(&patches.t()?)?
             .broadcast_add(&self.vars[1].as_tensor().reshape((f, 1))?)?

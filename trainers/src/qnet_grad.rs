@@ -8,14 +8,19 @@
 //! matrix products and a few elementwise loops; [`Dqn`](crate::Dqn) uses it for every gradient step, and the
 //! tests below check it against candle's autograd on the same network.
 //!
-//! Layouts (all row-major): im2col patches `X (n*P, K)`, `K = C*9` ([`crate::nets::im2col_hwc`]); the
-//! flattened convolution output `flat (n, F*P)` in PyTorch's NCHW order (`f * P + p`); hidden `(n, H)`;
+//! Layouts (all row-major): im2col patches `X (n*P, K)`, `K = 9*C` ([`crate::nets::im2col_hwc`]); the
+//! flattened convolution output in PyTorch's NCHW order (`f * P + p`), transposed for the forward pass
+//! (`flat_t (F*P, n)`) and as rows for the backward pass (`flat (n, F*P)`); hidden transposed `(H, n)`;
 //! Q-values `(n, A)`. Parameters in [`QNetConfig::parameter_shapes`] order and layout.
+//!
+//! Why the hidden layer runs transposed: `hidden_t = W . flat_t` reads the `(H, F*P)` weight as it lies, where
+//! `flat . W^T` makes `gemm` repack the whole 2 MB weight at every pass (measured on an AMD EPYC with AVX2,
+//! 64x2048x256: 0.79-0.89 ms against 1.22-1.87 ms).
 
 use candle_core::Result;
 
-use crate::linalg::{join, matmul, relu_mask, Dense, VarsRead, View};
-use crate::nets::{QNet, QNetConfig};
+use crate::linalg::{column_sums, join, matmul, relu_mask, transpose_map, Dense, VarsRead, View};
+use crate::nets::{conv_weight_hwc, QNet, QNetConfig};
 
 /// A network's parameters as slices, in [`QNetConfig::parameter_shapes`] order and layout.
 #[derive(Clone, Copy)]
@@ -55,18 +60,20 @@ impl<'a> ParamsRead<'a> {
 
 /// The activations of one forward pass over at most `capacity` samples (kept for the backward pass).
 pub struct Activations {
-    conv_t: Vec<f32>, // (F, n*P): the convolution before its bias, one gemm over all patches
-    flat: Vec<f32>,   // (n, F*P) after bias and ReLU
-    hidden: Vec<f32>, // (n, H) after bias and ReLU
-    q: Vec<f32>,      // (n, A)
+    conv_w: Vec<f32>,   // (F, 9*C): the convolution weight in the patches' column order
+    conv_t: Vec<f32>,   // (F, n*P): the convolution before its bias, one gemm over all patches
+    flat_t: Vec<f32>,   // (F*P, n) after bias and ReLU
+    hidden_t: Vec<f32>, // (H, n) after bias and ReLU
+    q: Vec<f32>,        // (n, A)
 }
 
 impl Activations {
     pub fn new(cfg: &QNetConfig, capacity: usize) -> Self {
         Activations {
+            conv_w: vec![0.0; cfg.conv_channels * cfg.patch_len()],
             conv_t: vec![0.0; capacity * cfg.flat()],
-            flat: vec![0.0; capacity * cfg.flat()],
-            hidden: vec![0.0; capacity * cfg.hidden],
+            flat_t: vec![0.0; capacity * cfg.flat()],
+            hidden_t: vec![0.0; capacity * cfg.hidden],
             q: vec![0.0; capacity * cfg.actions],
         }
     }
@@ -84,23 +91,25 @@ impl Activations {
 /// Forward pass over the im2col patches of `n` observations (`patches.len() >= n * P * K`).
 pub fn forward(cfg: &QNetConfig, p: &QParams<'_>, patches: &[f32], n: usize, act: &mut Activations) {
     assert!(n <= act.capacity(cfg), "forward: {n} samples, activations for {}", act.capacity(cfg));
-    let (f, pos, k) = (cfg.conv_channels, cfg.positions(), cfg.patch_len());
+    let (f, pos, k, hid, a) = (cfg.conv_channels, cfg.positions(), cfg.patch_len(), cfg.hidden, cfg.actions);
     let fp = f * pos;
     let x = View::rows(patches, n * pos, k);
-    matmul(&mut act.conv_t, View::rows(p.conv_w, f, k), x.t(), false);
-    // (F, n, P) -> (n, F, P) with bias and ReLU: the NCHW flatten.
+    conv_weight_hwc(cfg, p.conv_w, &mut act.conv_w, false);
+    matmul(&mut act.conv_t, View::rows(&act.conv_w, f, k), x.t(), false);
+    // (F, n, P) -> (F, P, n) with bias and ReLU: the NCHW flatten, transposed.
     for (c, &bias) in p.conv_b.iter().enumerate() {
-        let src = &act.conv_t[c * n * pos..(c + 1) * n * pos];
-        for (b, row) in src.chunks_exact(pos).enumerate() {
-            let dst = &mut act.flat[b * fp + c * pos..][..pos];
-            for (d, &s) in dst.iter_mut().zip(row) {
-                *d = (s + bias).max(0.0);
-            }
-        }
+        let block = c * n * pos..(c + 1) * n * pos;
+        transpose_map(&act.conv_t[block.clone()], n, pos, &mut act.flat_t[block], |v| (v + bias).max(0.0));
     }
-    let (fc, head) = p.dense(cfg);
-    fc.forward(&act.flat, n, &mut act.hidden, true);
-    head.forward(&act.hidden, n, &mut act.q, false);
+    // hidden_t (H, n) = W (H, F*P) . flat_t, then bias and ReLU per row; Q = hidden_t^T . W_head^T + b.
+    matmul(&mut act.hidden_t, View::rows(p.fc_w, hid, fp), View::rows(&act.flat_t, fp, n), false);
+    for (row, &bias) in act.hidden_t[..hid * n].chunks_exact_mut(n).zip(p.fc_b) {
+        row.iter_mut().for_each(|v| *v = (*v + bias).max(0.0));
+    }
+    matmul(&mut act.q, View::rows(&act.hidden_t, hid, n).t(), View::rows(p.head_w, a, hid).t(), false);
+    for row in act.q[..n * a].chunks_exact_mut(a) {
+        row.iter_mut().zip(p.head_b).for_each(|(v, &b)| *v += b);
+    }
 }
 
 /// Parameter gradients (in [`QNetConfig::parameter_shapes`] order and layout) and the backward pass's scratch.
@@ -111,9 +120,11 @@ pub struct Gradients {
     pub fc_b: Vec<f32>,
     pub head_w: Vec<f32>,
     pub head_b: Vec<f32>,
-    d_hidden: Vec<f32>, // (n, H)
-    d_flat: Vec<f32>,   // (n, F*P)
-    d_conv_t: Vec<f32>, // (F, n*P)
+    conv_w_hwc: Vec<f32>, // (F, 9*C): the convolution's weight gradient in the patches' column order
+    flat: Vec<f32>,       // (n, F*P): the forward's flat_t as rows, for the hidden layer's weight gradient
+    d_hidden: Vec<f32>,   // (n, H)
+    d_flat: Vec<f32>,     // (n, F*P)
+    d_conv_t: Vec<f32>,   // (F, n*P)
 }
 
 impl Gradients {
@@ -126,6 +137,8 @@ impl Gradients {
             fc_b: vec![0.0; sizes[3]],
             head_w: vec![0.0; sizes[4]],
             head_b: vec![0.0; sizes[5]],
+            conv_w_hwc: vec![0.0; sizes[0]],
+            flat: vec![0.0; capacity * cfg.flat()],
             d_hidden: vec![0.0; capacity * cfg.hidden],
             d_flat: vec![0.0; capacity * cfg.flat()],
             d_conv_t: vec![0.0; capacity * cfg.flat()],
@@ -152,20 +165,33 @@ pub fn backward(
     g: &mut Gradients,
     parallel: bool,
 ) {
-    let (f, pos, k, hid) = (cfg.conv_channels, cfg.positions(), cfg.patch_len(), cfg.hidden);
+    let (f, pos, k, hid, a) = (cfg.conv_channels, cfg.positions(), cfg.patch_len(), cfg.hidden, cfg.actions);
     let fp = f * pos;
     let (fc, head) = p.dense(cfg);
-    // Head, then the hidden layer (its weight and input gradients side by side), each through its ReLU.
-    head.param_grads(&act.hidden, n, d_q, &mut g.head_w, &mut g.head_b);
+    // Head (its input, hidden, is stored transposed), then the hidden layer (its weight and input gradients
+    // side by side), each through its ReLU.
+    matmul(&mut g.head_w, View::rows(d_q, n, a).t(), View::rows(&act.hidden_t, hid, n).t(), false);
+    column_sums(d_q, n, a, &mut g.head_b);
     head.input_grad(n, d_q, &mut g.d_hidden, false);
-    relu_mask(&mut g.d_hidden[..n * hid], &act.hidden[..n * hid]);
-    let (d_hidden, fc_w, fc_b, d_flat) = (&g.d_hidden, &mut g.fc_w, &mut g.fc_b, &mut g.d_flat);
+    for (b, row) in g.d_hidden[..n * hid].chunks_exact_mut(hid).enumerate() {
+        for (j, d) in row.iter_mut().enumerate() {
+            *d = if act.hidden_t[j * n + b] > 0.0 { *d } else { 0.0 };
+        }
+    }
+    // flat (n, F*P) again from the convolution, as rows: contiguous runs, cheaper than transposing flat_t.
+    for (c, &bias) in p.conv_b.iter().enumerate() {
+        for (b, run) in act.conv_t[c * n * pos..(c + 1) * n * pos].chunks_exact(pos).enumerate() {
+            let dst = &mut g.flat[b * fp + c * pos..][..pos];
+            dst.iter_mut().zip(run).for_each(|(d, &v)| *d = (v + bias).max(0.0));
+        }
+    }
+    let (d_hidden, fc_w, fc_b, d_flat, flat) = (&g.d_hidden, &mut g.fc_w, &mut g.fc_b, &mut g.d_flat, &g.flat);
     join(
         parallel,
-        || fc.param_grads(&act.flat, n, d_hidden, fc_w, fc_b),
+        || fc.param_grads(flat, n, d_hidden, fc_w, fc_b),
         || {
             fc.input_grad(n, d_hidden, d_flat, false);
-            relu_mask(&mut d_flat[..n * fp], &act.flat[..n * fp]);
+            relu_mask(&mut d_flat[..n * fp], &flat[..n * fp]);
         },
     );
     // Convolution: back to the (F, n*P) layout of the forward product, dW = dconv^T-layout . X, db = sums per channel.
@@ -176,7 +202,8 @@ pub fn backward(
         }
         g.conv_b[c] = dst.iter().sum();
     }
-    matmul(&mut g.conv_w, View::rows(&g.d_conv_t, f, n * pos), View::rows(patches, n * pos, k), false);
+    matmul(&mut g.conv_w_hwc, View::rows(&g.d_conv_t, f, n * pos), View::rows(patches, n * pos, k), false);
+    conv_weight_hwc(cfg, &g.conv_w_hwc, &mut g.conv_w, true);
 }
 
 #[cfg(test)]

@@ -61,6 +61,7 @@ pub struct Adam {
     params: AdamParams,
     t: u64,
     strided_grads: u64,
+    parallel: bool,
 }
 
 /// One step's constants, shared by every parameter.
@@ -120,7 +121,11 @@ struct GradStep<'a> {
     m: RefCell<&'a mut [f32]>,
     v: RefCell<&'a mut [f32]>,
     consts: StepConsts,
+    parallel: bool,
 }
+
+/// Parameters at least this long are stepped in two halves on two threads when the optimiser is parallel.
+const PARALLEL_MIN_LEN: usize = 1 << 16;
 
 impl InplaceOp1 for GradStep<'_> {
     fn name(&self) -> &'static str {
@@ -128,7 +133,20 @@ impl InplaceOp1 for GradStep<'_> {
     }
 
     fn cpu_fwd(&self, s: &mut CpuStorage, l: &Layout) -> Result<()> {
-        fused_step(cpu_f32_mut(s, l)?, self.grad, self.mask, &mut self.m.borrow_mut(), &mut self.v.borrow_mut(), self.consts)
+        let (p, g, k, c) = (cpu_f32_mut(s, l)?, self.grad, self.mask, self.consts);
+        let (m, v) = (&mut **self.m.borrow_mut(), &mut **self.v.borrow_mut());
+        let n = p.len();
+        let lengths_agree = g.len() == n && m.len() == n && v.len() == n && k.is_none_or(|k| k.len() == n);
+        if !self.parallel || n < PARALLEL_MIN_LEN || !lengths_agree {
+            return fused_step(p, g, k, m, v, c);
+        }
+        // Elementwise, so the two halves give exactly the values of one pass.
+        let half = n / 2;
+        let ((p0, p1), (g0, g1), (m0, m1), (v0, v1)) = (p.split_at_mut(half), g.split_at(half), m.split_at_mut(half), v.split_at_mut(half));
+        let (k0, k1) = k.map(|k| k.split_at(half)).unzip();
+        let (mut first, mut second) = (Ok(()), Ok(()));
+        crate::linalg::join(true, || first = fused_step(p0, g0, k0, m0, v0, c), || second = fused_step(p1, g1, k1, m1, v1, c));
+        first.and(second)
     }
 }
 
@@ -143,7 +161,13 @@ impl Adam {
             let n = var.elem_count();
             slots.push(Slot { var, m: vec![0.0; n], v: vec![0.0; n], mask: None });
         }
-        Ok(Adam { slots, params, t: 0, strided_grads: 0 })
+        Ok(Adam { slots, params, t: 0, strided_grads: 0, parallel: false })
+    }
+
+    /// Steps each large parameter (at least 2^16 values) in two halves on two threads; the values are the
+    /// same as on one.
+    pub fn set_parallel(&mut self, parallel: bool) {
+        self.parallel = parallel;
     }
 
     pub fn learning_rate(&self) -> f64 {
@@ -231,7 +255,7 @@ impl Adam {
     /// One step with the gradients in `grads`; variables without a gradient are left alone (their moments
     /// too), as in candle-nn. The step count advances once per call.
     pub fn step(&mut self, grads: &GradStore) -> Result<()> {
-        let consts = self.advance();
+        let (consts, parallel) = (self.advance(), self.parallel);
         for slot in self.slots.iter_mut() {
             let Some(g) = grads.get(slot.var.as_tensor()) else { continue };
             let contiguous;
@@ -244,7 +268,7 @@ impl Adam {
             };
             let (storage, layout) = g.storage_and_layout();
             let Storage::Cpu(cpu) = &*storage else { bail!("fame Adam: gradients must be on the CPU") };
-            let op = GradStep { grad: cpu_f32(cpu, layout)?, mask: slot.mask.as_deref(), m: RefCell::new(&mut slot.m), v: RefCell::new(&mut slot.v), consts };
+            let op = GradStep { grad: cpu_f32(cpu, layout)?, mask: slot.mask.as_deref(), m: RefCell::new(&mut slot.m), v: RefCell::new(&mut slot.v), consts, parallel };
             slot.var.as_tensor().inplace_op1(&op)?;
         }
         Ok(())
@@ -256,9 +280,9 @@ impl Adam {
         if grads.len() != self.slots.len() {
             bail!("fame Adam: {} gradients for {} variables", grads.len(), self.slots.len());
         }
-        let consts = self.advance();
+        let (consts, parallel) = (self.advance(), self.parallel);
         for (slot, grad) in self.slots.iter_mut().zip(grads) {
-            let op = GradStep { grad: grad.as_ref(), mask: slot.mask.as_deref(), m: RefCell::new(&mut slot.m), v: RefCell::new(&mut slot.v), consts };
+            let op = GradStep { grad: grad.as_ref(), mask: slot.mask.as_deref(), m: RefCell::new(&mut slot.m), v: RefCell::new(&mut slot.v), consts, parallel };
             slot.var.as_tensor().inplace_op1(&op)?;
         }
         Ok(())

@@ -554,6 +554,7 @@ impl Dqn {
     /// One Adam step on the first `n` transitions in the scratch buffers. Returns the loss before the step.
     fn gradient_step(&mut self, n: usize) -> Result<f32> {
         let loss = self.gradients(n)?;
+        self.opt.set_parallel(self.update_threads > 1);
         self.opt.step_slices(&self.grads.as_slices())?;
         self.updates += 1;
         Ok(loss)

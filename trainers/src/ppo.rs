@@ -1794,6 +1794,7 @@ impl Ppo {
         let grads = cnn.grads_mut();
         self.opt.mask_slices(&mut grads[..])?;
         let grad_norm = clip_grad_norm_slices(&mut grads[..], self.cfg.max_grad_norm);
+        self.opt.set_parallel(self.update_threads > 1);
         self.opt.step_slices(&grads[..])?;
         Ok(MinibatchStep { loss, grad_norm, bc_kl: bc_kl.map(|(kl, _)| kl) })
     }

@@ -1105,6 +1105,7 @@ impl Sac {
             join(parallel, || tape1.backward(&c1, x, n, d1, Some(g1), None), || tape2.backward(&c2, x, n, d2, Some(g2), None));
             loss as f32
         };
+        self.critic_opt.set_parallel(parallel);
         self.critic_opt.step_slices(&t.critic_grads)?;
         // Actor: mean(alpha log pi(a|s) - min(Q1, Q2)(s, a)), a ~ pi(s), against the updated critics.
         let (actor, mean_log_prob, mean_q) = {
@@ -1141,6 +1142,7 @@ impl Sac {
             t.actor.backward(&layers, obs, n, eps_cur, &t.d_action, alpha * share, lmin, lmax, &mut t.actor_grads);
             ((loss / n as f64) as f32, (sum_lp / n as f64) as f32, (sum_q / n as f64) as f32)
         };
+        self.actor_opt.set_parallel(parallel);
         self.actor_opt.step_slices(&t.actor_grads)?;
         // Temperature: -log_alpha (mean log pi + H), whose gradient is the constant c.
         let c = -(mean_log_prob as f64 + self.target_entropy);

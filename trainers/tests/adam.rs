@@ -191,3 +191,28 @@ fn masked_elements_keep_their_bits_and_the_rest_step_as_before() {
     assert!(masked.set_masks(vec![Some(vec![1.0; 5]), None]).is_err(), "a mask of the wrong size is refused");
     assert!(masked.set_masks(vec![None]).is_err(), "a mask per variable");
 }
+
+/// Two threads step a large parameter (and its mask) in halves: every bit as one thread does.
+#[test]
+fn a_parallel_step_equals_a_serial_one_bit_for_bit() {
+    let n = (1 << 17) + 3; // odd, and above the size from which the halves go to two threads
+    let start: Vec<f32> = (0..n).map(|i| ((i * 37 % 101) as f32 - 50.0) / 25.0).collect();
+    let mask: Vec<f32> = (0..n).map(|i| (i % 3 != 0) as u8 as f32).collect();
+    let bits = |v: &Var| v.as_tensor().to_vec1::<f32>().unwrap().iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    let mut results = Vec::new();
+    for parallel in [false, true] {
+        let var = Var::from_tensor(&Tensor::from_slice(&start, n, &Device::Cpu).unwrap()).unwrap();
+        let mut opt = Adam::new(vec![var.clone()], AdamParams { lr: 0.01, weight_decay: 0.1, ..AdamParams::default() }).unwrap();
+        opt.set_parallel(parallel);
+        for step in 0..4 {
+            if step == 2 {
+                opt.set_masks(vec![Some(mask.clone())]).unwrap();
+            }
+            let grad: Vec<f32> = (0..n).map(|i| ((i + step) % 17) as f32 * 0.1 - 0.8).collect();
+            opt.step_slices(&[&grad]).unwrap();
+        }
+        results.push(bits(&var));
+    }
+    assert_ne!(results[0], start.iter().map(|x| x.to_bits()).collect::<Vec<_>>(), "the steps moved nothing");
+    assert_eq!(results[0], results[1]);
+}

@@ -14,8 +14,8 @@
 //! Q-values `(n, A)`. Parameters in [`QNetConfig::parameter_shapes`] order and layout.
 //!
 //! Why the hidden layer runs transposed: `hidden_t = W . flat_t` reads the `(H, F*P)` weight as it lies, where
-//! `flat . W^T` makes `gemm` repack the whole 2 MB weight at every pass (measured on an AMD EPYC with AVX2,
-//! 64x2048x256: 0.79-0.89 ms against 1.22-1.87 ms).
+//! `flat . W^T` makes `gemm` repack the whole 2 MB weight at every pass (on an AMD EPYC with AVX2,
+//! 64x2048x256: median 0.91 ms against 1.48 ms, `bench/gemm_kernels -- layouts`).
 
 use candle_core::Result;
 

@@ -1,10 +1,28 @@
 //! Times single-threaded `gemm::gemm` (C = A B, f32, row-major) on the matrix products of fame's learners:
 //! the DQN paper network's hidden layer forward (64x2048 by 2048x256) and its two backward products, a SAC
 //! 2x256 layer at batch 256, and a Nature-CNN-sized product. Run it twice, with and without `--features v4`.
+//!
+//! `-- layouts`: the same products with their operands stored as fame's passes hold them (a weight `(out,
+//! in)` read transposed, an activation or its gradient stored transposed, the product written transposed),
+//! in alternating rounds, to see which layouts make `gemm` repack an operand (docs/BENCHMARKS.md).
 
 use std::time::Instant;
 
 fn time_gemm(label: &str, m: usize, k: usize, n: usize, reps: usize) {
+    time_gemm_t(label, m, k, n, reps, false, false)
+}
+
+/// `time_gemm` with `A` stored transposed (`k x m` row-major) when `a_t`, `B` stored transposed (`n x k`) when `b_t`.
+fn time_gemm_t(label: &str, m: usize, k: usize, n: usize, reps: usize, a_t: bool, b_t: bool) {
+    time_gemm_tc(label, m, k, n, reps, a_t, b_t, false)
+}
+
+/// ... and `C` stored column-major (`n x m` row-major) when `c_t`.
+#[allow(clippy::too_many_arguments)]
+fn time_gemm_tc(label: &str, m: usize, k: usize, n: usize, reps: usize, a_t: bool, b_t: bool, c_t: bool) {
+    let (c_cs, c_rs) = if c_t { (m as isize, 1) } else { (1, n as isize) };
+    let (a_cs, a_rs) = if a_t { (m as isize, 1) } else { (1, k as isize) };
+    let (b_cs, b_rs) = if b_t { (k as isize, 1) } else { (1, n as isize) };
     let a: Vec<f32> = (0..m * k).map(|i| (i % 7) as f32 * 0.1).collect();
     let b: Vec<f32> = (0..k * n).map(|i| (i % 5) as f32 * 0.1).collect();
     let mut c = vec![0f32; m * n];
@@ -12,7 +30,7 @@ fn time_gemm(label: &str, m: usize, k: usize, n: usize, reps: usize) {
         // SAFETY: the pointers and strides describe the three row-major buffers above, which outlive the call.
         unsafe {
             gemm::gemm(
-                m, n, k, c.as_mut_ptr(), 1, n as isize, false, a.as_ptr(), 1, k as isize, b.as_ptr(), 1, n as isize,
+                m, n, k, c.as_mut_ptr(), c_cs, c_rs, false, a.as_ptr(), a_cs, a_rs, b.as_ptr(), b_cs, b_rs,
                 0.0f32, 1.0f32, false, false, false, gemm::Parallelism::None,
             )
         }
@@ -25,10 +43,34 @@ fn time_gemm(label: &str, m: usize, k: usize, n: usize, reps: usize) {
         run();
     }
     let secs = start.elapsed().as_secs_f64() / reps as f64;
-    println!("{label:<28} {m:>5}x{k:<5}x{n:>5}  {:>8.3} ms  {:>6.1} GFLOP/s", secs * 1e3, 2.0 * (m * k * n) as f64 / secs / 1e9);
+    let layout = format!("{}{}", if a_t { "A^T" } else { "A" }, if b_t { " B^T" } else { " B" }) + if c_t { " C^T" } else { "" };
+    println!("{label:<28} {layout:<8} {m:>5}x{k:<5}x{n:>5}  {:>8.3} ms  {:>6.1} GFLOP/s", secs * 1e3, 2.0 * (m * k * n) as f64 / secs / 1e9);
 }
 
 fn main() {
+    if std::env::args().any(|a| a == "layouts") {
+        for _ in 0..6 {
+            // The DQN hidden layer's forward: x W^T (gemm repacks the 2 MB weight), the same written transposed
+            // (hidden_t = W x^T, what qnet_grad does), and x W_io with the weight stored (in, out).
+            time_gemm_t("DQN fwd x W^T", 64, 2048, 256, 200, false, true);
+            time_gemm_tc("DQN fwd x W^T into (H, n)", 64, 2048, 256, 200, false, true, true);
+            time_gemm("DQN fwd x W_io", 64, 2048, 256, 200);
+            // Its backward: the weight gradient from dy stored (n, H) or (H, n); the input gradient.
+            time_gemm_t("DQN weight grad dy^T x", 256, 64, 2048, 200, true, false);
+            time_gemm("DQN weight grad dy_t x", 256, 64, 2048, 200);
+            time_gemm("DQN input grad dy W", 64, 256, 2048, 200);
+            // The convolution over the patches: W X^T (F, n*P) against X W^T (n*P, F).
+            time_gemm_t("DQN conv W X^T", 32, 63, 4096, 200, false, true);
+            time_gemm_t("DQN conv X W^T", 4096, 63, 32, 200, false, true);
+            // The Nature CNN's fc at a minibatch of 256, as x W^T and written transposed.
+            time_gemm_t("PPO fc x W^T", 256, 3136, 512, 20, false, true);
+            time_gemm_tc("PPO fc x W^T into (H, n)", 256, 3136, 512, 20, false, true, true);
+            // A SAC layer, x W^T against x W_io.
+            time_gemm_t("SAC fwd x W^T", 256, 256, 256, 200, false, true);
+            time_gemm("SAC fwd x W_io", 256, 256, 256, 200);
+        }
+        return;
+    }
     println!("gemm kernels: {}", if cfg!(feature = "v4") { "x86-v4 (AVX-512 when the CPU has it)" } else { "default (AVX2)" });
     time_gemm("DQN hidden forward", 64, 2048, 256, 300);
     time_gemm("DQN hidden weight grad", 256, 64, 2048, 300);

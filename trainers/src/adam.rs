@@ -124,8 +124,10 @@ struct GradStep<'a> {
     parallel: bool,
 }
 
-/// Parameters at least this long are stepped in two halves on two threads when the optimiser is parallel.
-const PARALLEL_MIN_LEN: usize = 1 << 16;
+/// Parameters at least this long are stepped in two halves on two threads when the optimiser is parallel:
+/// at ~0.7 ns per element a half of 2^17 saves ~90 us against the ~20 us of starting and joining a thread
+/// (DQN's and the Nature CNN's hidden weights qualify, SAC's 256x256 layers do not).
+const PARALLEL_MIN_LEN: usize = 1 << 18;
 
 impl InplaceOp1 for GradStep<'_> {
     fn name(&self) -> &'static str {
@@ -164,7 +166,7 @@ impl Adam {
         Ok(Adam { slots, params, t: 0, strided_grads: 0, parallel: false })
     }
 
-    /// Steps each large parameter (at least 2^16 values) in two halves on two threads; the values are the
+    /// Steps each large parameter (at least 2^18 values) in two halves on two threads; the values are the
     /// same as on one.
     pub fn set_parallel(&mut self, parallel: bool) {
         self.parallel = parallel;

@@ -195,7 +195,7 @@ fn masked_elements_keep_their_bits_and_the_rest_step_as_before() {
 /// Two threads step a large parameter (and its mask) in halves: every bit as one thread does.
 #[test]
 fn a_parallel_step_equals_a_serial_one_bit_for_bit() {
-    let n = (1 << 17) + 3; // odd, and above the size from which the halves go to two threads
+    let n = (1 << 18) + 3; // odd, and above the size from which the halves go to two threads
     let start: Vec<f32> = (0..n).map(|i| ((i * 37 % 101) as f32 - 50.0) / 25.0).collect();
     let mask: Vec<f32> = (0..n).map(|i| (i % 3 != 0) as u8 as f32).collect();
     let bits = |v: &Var| v.as_tensor().to_vec1::<f32>().unwrap().iter().map(|x| x.to_bits()).collect::<Vec<_>>();

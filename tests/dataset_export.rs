@@ -35,13 +35,19 @@ print("checked", " ".join(checked))
 "#;
 
 fn check(run: &std::path::Path, out: &std::path::Path, phase: &str, cache: &std::path::Path) -> String {
-    let r = std::process::Command::new(python())
-        .args(["-c", CHECK, run.to_str().unwrap(), out.to_str().unwrap(), phase])
+    run_offline(&python(), &["-c", CHECK, run.to_str().unwrap(), out.to_str().unwrap(), phase], cache)
+}
+
+/// Runs `python ARGS` with the Hugging Face libraries offline and their cache under `cache`; asserts it
+/// succeeded and returns what it printed.
+fn run_offline(python: &str, args: &[&str], cache: &std::path::Path) -> String {
+    let r = std::process::Command::new(python)
+        .args(args)
         .env("HF_HOME", cache)
         .env("HF_DATASETS_OFFLINE", "1")
         .env("HF_HUB_OFFLINE", "1")
         .output()
-        .expect("the project's Python runs");
+        .expect("the Python runs");
     assert!(r.status.success(), "{}", text(&r));
     String::from_utf8_lossy(&r.stdout).into_owned()
 }
@@ -149,15 +155,7 @@ fn check_lerobot(run: &std::path::Path, out: &std::path::Path, phase: &str, task
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/check_lerobot.py");
     let lerobot = std::env::var("FAME_LEROBOT_PYTHON").ok();
     let (python, mode) = lerobot.map_or((python(), "files"), |p| (p, "lerobot"));
-    let r = std::process::Command::new(&python)
-        .args([script, run.to_str().unwrap(), out.to_str().unwrap(), phase, tasks, mode])
-        .env("HF_HOME", cache)
-        .env("HF_DATASETS_OFFLINE", "1")
-        .env("HF_HUB_OFFLINE", "1")
-        .output()
-        .expect("the Python runs");
-    assert!(r.status.success(), "{}", text(&r));
-    let said = String::from_utf8_lossy(&r.stdout).into_owned();
+    let said = run_offline(&python, &[script, run.to_str().unwrap(), out.to_str().unwrap(), phase, tasks, mode], cache);
     match mode {
         "files" => eprintln!("{said}(LeRobotDataset itself not run: set FAME_LEROBOT_PYTHON, or scripts/test-lerobot.sh)"),
         _ => eprint!("{said}"),

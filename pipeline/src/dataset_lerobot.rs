@@ -39,6 +39,7 @@ use parquet::file::properties::WriterProperties;
 use serde_json::json;
 
 use crate::dataset::{DatasetSummary, ExportOptions};
+use crate::integrate::write_json;
 use crate::progress::Progress;
 use crate::{PipelineError, Result};
 
@@ -446,9 +447,8 @@ pub fn export_lerobot(run: &RunDir, out: &Path, opts: &ExportOptions, settings: 
     let (mut read, mut unfinished) = (0u64, 0u64);
     let wanted = |k: u16| opts.tasks.as_ref().is_none_or(|t| t.contains(&k));
     let steps = fame_storage::parts(run, Table::Steps)?;
-    let episodes = fame_storage::parts(run, Table::Episodes)?;
     for task in manifest.sequence.iter().filter(|t| wanted(t.position)) {
-        let mut facts = episode_facts(&episodes, task.position, opts)?;
+        let mut facts = episode_facts(run, task.position, opts)?;
         let mut in_progress: HashMap<u64, Frames> = HashMap::new();
         for part in steps.iter().filter(|p| p.partition == Some(task.position)) {
             let open = fame_storage::reader::open_part(&part.path, Table::Steps, None)?;
@@ -514,50 +514,38 @@ pub fn export_lerobot(run: &RunDir, out: &Path, opts: &ExportOptions, settings: 
 }
 
 /// The facts of task position `k`'s episodes of the kept phase, by the run's episode index.
-fn episode_facts(parts: &[fame_storage::reader::Part], k: u16, opts: &ExportOptions) -> Result<HashMap<u64, EpisodeFacts>> {
+fn episode_facts(run: &RunDir, k: u16, opts: &ExportOptions) -> Result<HashMap<u64, EpisodeFacts>> {
     let mut facts = HashMap::new();
-    for part in parts.iter().filter(|p| p.partition == Some(k)) {
-        let open = fame_storage::reader::open_part(&part.path, Table::Episodes, None)?;
-        for batch in open.reader {
-            let bad = |detail: String| PipelineError::Invalid(format!("{}: {detail}", part.path.display()));
-            let batch = batch.and_then(|b| b.with_schema(open.schema.clone())).map_err(|e| bad(e.to_string()))?;
-            for e in BatchRows::new(Table::Episodes, &batch).map_err(bad)?.iter::<EpisodeRow>() {
-                let e = e.map_err(bad)?;
-                if opts.phase.is_some_and(|p| p != e.phase) {
-                    continue;
-                }
-                facts.insert(
-                    e.episode_index,
-                    EpisodeFacts {
-                        length: e.length as usize,
-                        task_index: e.task_index,
-                        task_position: e.task_position,
-                        phase: e.phase.as_str(),
-                        learner: e.learner.as_str(),
-                        reset_seed: e.reset_seed,
-                        episode_return: e.episode_return,
-                        success: e.success,
-                        terminated: e.terminated,
-                        truncated: e.truncated,
-                    },
-                );
+    crate::for_each_batch(run, Table::Episodes, Some(k), |rows| {
+        for e in rows.iter::<EpisodeRow>() {
+            let e = e?;
+            if opts.phase.is_some_and(|p| p != e.phase) {
+                continue;
             }
+            facts.insert(
+                e.episode_index,
+                EpisodeFacts {
+                    length: e.length as usize,
+                    task_index: e.task_index,
+                    task_position: e.task_position,
+                    phase: e.phase.as_str(),
+                    learner: e.learner.as_str(),
+                    reset_seed: e.reset_seed,
+                    episode_return: e.episode_return,
+                    success: e.success,
+                    terminated: e.terminated,
+                    truncated: e.truncated,
+                },
+            );
         }
-    }
+        Ok(())
+    })?;
     Ok(facts)
 }
 
 /// The run's distinct tasks, by task index: their environment ids.
 fn distinct_tasks(manifest: &Manifest) -> BTreeMap<u16, &str> {
     manifest.sequence.iter().map(|t| (t.task_index, t.name.as_str())).collect()
-}
-
-fn write_json(path: &Path, value: &serde_json::Value) -> Result<()> {
-    let dir = path.parent().expect("a meta file has a directory");
-    std::fs::create_dir_all(dir).map_err(|source| PipelineError::Io { path: dir.to_path_buf(), source })?;
-    let text = serde_json::to_string_pretty(value).expect("JSON serialises");
-    fame_storage::atomic::write_file(path, text.as_bytes())?;
-    Ok(())
 }
 
 /// Writes `batch` as the single row group file `path`.

@@ -40,18 +40,25 @@ pub(crate) fn cpu_f32_mut<'s>(storage: &'s mut CpuStorage, layout: &Layout) -> R
 }
 
 /// A matrix view of a slice: `rows x cols` with element `(i, j)` at `i * rs + j * cs`.
-#[derive(Clone, Copy)]
-pub(crate) struct View<'a> {
-    data: &'a [f32],
+pub(crate) struct View<'a, T = f32> {
+    data: &'a [T],
     rows: usize,
     cols: usize,
     rs: usize,
     cs: usize,
 }
 
-impl<'a> View<'a> {
+impl<T> Clone for View<'_, T> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+
+impl<T> Copy for View<'_, T> {}
+
+impl<'a, T> View<'a, T> {
     /// The first `rows * cols` values of `data`, row-major.
-    pub(crate) fn rows(data: &'a [f32], rows: usize, cols: usize) -> Self {
+    pub(crate) fn rows(data: &'a [T], rows: usize, cols: usize) -> Self {
         assert!(data.len() >= rows * cols, "matrix view: {} values for {rows}x{cols}", data.len());
         View { data, rows, cols, rs: cols, cs: 1 }
     }
@@ -62,8 +69,9 @@ impl<'a> View<'a> {
     }
 }
 
-/// `dst (m x n, row-major) = a (m x k) . b (k x n)`, or `dst += ...` when `accumulate`. One thread.
-pub(crate) fn matmul(dst: &mut [f32], a: View<'_>, b: View<'_>, accumulate: bool) {
+/// `dst (m x n, row-major) = a (m x k) . b (k x n)`, or `dst += ...` when `accumulate`. One thread; `f32`
+/// for the learners, `f64` for [`orthonormalise`].
+pub(crate) fn matmul<T: Copy + From<f32> + 'static>(dst: &mut [T], a: View<'_, T>, b: View<'_, T>, accumulate: bool) {
     let (m, k, n) = (a.rows, a.cols, b.cols);
     assert_eq!(b.rows, k, "matmul: inner dimensions {k} and {}", b.rows);
     assert!(dst.len() >= m * n, "matmul: destination of {} values for {m}x{n}", dst.len());
@@ -72,7 +80,7 @@ pub(crate) fn matmul(dst: &mut [f32], a: View<'_>, b: View<'_>, accumulate: bool
     }
     if k == 0 {
         if !accumulate {
-            dst[..m * n].fill(0.0);
+            dst[..m * n].fill(T::from(0.0));
         }
         return;
     }
@@ -96,14 +104,65 @@ pub(crate) fn matmul(dst: &mut [f32], a: View<'_>, b: View<'_>, accumulate: bool
             b.data.as_ptr(),
             b.cs as isize,
             b.rs as isize,
-            1.0,
-            1.0,
+            T::from(1.0),
+            T::from(1.0),
             false,
             false,
             false,
             gemm::Parallelism::None,
         )
     }
+}
+
+/// Orthonormalises, in order, the `n` vectors of length `len` stored one after another in `a` (the rows of an
+/// `(n, len)` matrix, `n <= len`), as Gram-Schmidt does: each vector loses its components along those before
+/// it and is normalised, so the result is the Q factor (R's diagonal positive) of the matrix whose columns
+/// they are. Done as block classical Gram-Schmidt run twice against the blocks before (two `gemm` products a
+/// pass) and modified Gram-Schmidt run twice within each block (BCGS2): the scalar column-by-column loop took
+/// a second for the Nature CNN's 512x3136 weight. Panics on a (numerically) dependent vector.
+pub(crate) fn orthonormalise(a: &mut [f64], n: usize, len: usize) {
+    const BLOCK: usize = 32;
+    assert!(n <= len && a.len() >= n * len, "orthonormalise: {n} vectors of {len} in {} values", a.len());
+    let mut r = vec![0f64; BLOCK * n];
+    for j0 in (0..n).step_by(BLOCK) {
+        let b = BLOCK.min(n - j0);
+        let (done, rest) = a.split_at_mut(j0 * len);
+        let block = &mut rest[..b * len];
+        if j0 > 0 {
+            for _pass in 0..2 {
+                // R (b, j0) = V Q^T, then V -= R Q.
+                matmul(&mut r, View::rows(block, b, len), View::rows(done, j0, len).t(), false);
+                r[..b * j0].iter_mut().for_each(|x| *x = -*x);
+                matmul(block, View::rows(&r, b, j0), View::rows(done, j0, len), true);
+            }
+        }
+        for j in 0..b {
+            let (before, rest) = block.split_at_mut(j * len);
+            let v = &mut rest[..len];
+            for _pass in 0..2 {
+                for q in before.chunks_exact(len) {
+                    let d = dot(q, v);
+                    v.iter_mut().zip(q).for_each(|(y, x)| *y -= d * x);
+                }
+            }
+            let norm = dot(v, v).sqrt();
+            assert!(norm > 1e-12, "orthonormalise: vector {} depends on those before it", j0 + j);
+            v.iter_mut().for_each(|x| *x /= norm);
+        }
+    }
+}
+
+/// `x . y` with eight partial sums (so that it vectorises; a single running sum cannot be reordered).
+fn dot(x: &[f64], y: &[f64]) -> f64 {
+    let (xs, ys) = (x.chunks_exact(8), y.chunks_exact(8));
+    let tail: f64 = xs.remainder().iter().zip(ys.remainder()).map(|(a, b)| a * b).sum();
+    let mut acc = [0f64; 8];
+    for (a, b) in xs.zip(ys) {
+        for k in 0..8 {
+            acc[k] += a[k] * b[k];
+        }
+    }
+    acc.iter().sum::<f64>() + tail
 }
 
 /// Runs `a` and `b`, side by side on a scoped thread when `parallel` (they are then joined before returning;
@@ -236,6 +295,29 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn orthonormalise_gives_gram_schmidts_vectors() {
+        // Against plain modified Gram-Schmidt, vector by vector: 70 vectors are two blocks and a part-block.
+        let (n, len) = (70, 90);
+        let mut rng = crate::rng::Rng::new(5);
+        let a: Vec<f64> = (0..n * len).map(|_| rng.normal()).collect();
+        let mut want = a.clone();
+        for j in 0..n {
+            let (before, rest) = want.split_at_mut(j * len);
+            let v = &mut rest[..len];
+            for q in before.chunks_exact(len) {
+                let d: f64 = q.iter().zip(v.iter()).map(|(x, y)| x * y).sum();
+                v.iter_mut().zip(q).for_each(|(y, x)| *y -= d * x);
+            }
+            let norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+            v.iter_mut().for_each(|x| *x /= norm);
+        }
+        let mut got = a;
+        orthonormalise(&mut got, n, len);
+        let err = got.iter().zip(&want).fold(0f64, |m, (g, w)| m.max((g - w).abs()));
+        assert!(err < 1e-10, "largest difference from modified Gram-Schmidt: {err}");
     }
 
     #[test]

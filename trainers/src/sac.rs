@@ -196,9 +196,9 @@ pub fn polyak_update(target: &mut [f32], online: &[f32], tau: f32) {
 }
 
 /// An orthogonal `(rows, cols)` matrix (row-major) times `gain`, as PyTorch's `orthogonal_` draws it: a
-/// standard-normal `(max, min)` matrix from `rng`, its Q factor with R's diagonal positive (here:
-/// modified Gram-Schmidt on its columns, done twice for accuracy, in f64), transposed when `rows < cols`.
-/// Rows are orthonormal when `rows <= cols` (`W W^T = gain^2 I`), columns when `rows >= cols`.
+/// standard-normal `(max, min)` matrix from `rng`, its Q factor with R's diagonal positive (here: Gram-Schmidt
+/// on its columns in f64, [`crate::linalg::orthonormalise`]), transposed when `rows < cols`. Rows are
+/// orthonormal when `rows <= cols` (`W W^T = gain^2 I`), columns when `rows >= cols`.
 pub fn orthogonal(rows: usize, cols: usize, gain: f64, rng: &mut Rng) -> Vec<f32> {
     assert!(rows > 0 && cols > 0, "orthogonal: empty matrix");
     let (big, small) = (rows.max(cols), rows.min(cols));
@@ -209,23 +209,7 @@ pub fn orthogonal(rows: usize, cols: usize, gain: f64, rng: &mut Rng) -> Vec<f32
             a[c * big + r] = rng.normal();
         }
     }
-    for j in 0..small {
-        for _pass in 0..2 {
-            for k in 0..j {
-                let (done, rest) = a.split_at_mut(j * big);
-                let qk = &done[k * big..(k + 1) * big];
-                let vj = &mut rest[..big];
-                let d: f64 = qk.iter().zip(vj.iter()).map(|(x, y)| x * y).sum();
-                for (y, x) in vj.iter_mut().zip(qk) {
-                    *y -= d * x;
-                }
-            }
-        }
-        let vj = &mut a[j * big..(j + 1) * big];
-        let norm = vj.iter().map(|x| x * x).sum::<f64>().sqrt();
-        assert!(norm > 1e-12, "orthogonal: degenerate draw");
-        vj.iter_mut().for_each(|x| *x /= norm);
-    }
+    crate::linalg::orthonormalise(&mut a, small, big);
     let mut w = vec![0f32; rows * cols];
     for r in 0..rows {
         for c in 0..cols {

@@ -301,7 +301,8 @@ fn max_gram_error(w: &[f32], rows: usize, cols: usize, gain: f64) -> f64 {
 
 #[test]
 fn orthogonal_init_is_orthogonal_and_seeded() {
-    for (r, c) in [(4, 256), (256, 256), (256, 39), (1, 256), (256, 43)] {
+    // (70, 300) and (300, 70): blocks of 32 vectors and a part-block (`linalg::orthonormalise`).
+    for (r, c) in [(4, 256), (256, 256), (256, 39), (1, 256), (256, 43), (70, 300), (300, 70)] {
         let w = orthogonal(r, c, 1.0, &mut Rng::new(3));
         assert_eq!(w.len(), r * c);
         let e = max_gram_error(&w, r, c, 1.0);

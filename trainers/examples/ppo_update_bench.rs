@@ -26,7 +26,9 @@ fn main() {
     let columns: usize = positional.get(1).map(|s| s.parse().expect("COLUMNS")).unwrap_or(1);
     let cfg = PpoConfig { columns, ..PpoConfig::paper() };
     let (n, frame) = (cfg.n_envs, 4 * 84 * 84);
+    let built = Instant::now();
     let mut ppo = Ppo::new(cfg.clone(), &[4, 84, 84], 3, 0).unwrap();
+    println!("network built (drawing the initial weights): {:.2} s", built.elapsed().as_secs_f64());
     ppo.set_autograd(autograd);
     if let Some(t) = threads {
         ppo.set_update_threads(t);

@@ -62,6 +62,9 @@ fn main() {
             // The convolution over the patches: W X^T (F, n*P) against X W^T (n*P, F).
             time_gemm_t("DQN conv W X^T", 32, 63, 4096, 200, false, true);
             time_gemm_t("DQN conv X W^T", 4096, 63, 32, 200, false, true);
+            // Its weight gradient from dconv stored (F, n*P) or (n*P, F), against the patches X (n*P, K).
+            time_gemm("DQN conv grad dconv_t X", 32, 4096, 63, 200);
+            time_gemm_t("DQN conv grad dconv^T X", 32, 4096, 63, 200, true, false);
             // The Nature CNN's fc at a minibatch of 256, as x W^T and written transposed.
             time_gemm_t("PPO fc x W^T", 256, 3136, 512, 20, false, true);
             time_gemm_tc("PPO fc x W^T into (H, n)", 256, 3136, 512, 20, false, true, true);

@@ -1784,7 +1784,7 @@ impl Ppo {
             let (lp, adv, ret, val) = (&self.mb_lp[..m], &self.mb_adv[..m], &self.mb_ret[..m], &self.mb_val[..m]);
             let loss = ppo_loss_and_grad(logits, values, &self.mb_actions[..m], lp, adv, ret, val, &coefs, d_logits, d_values);
             let bc_kl = teacher.map(|(t, lambda)| (crate::dqn::softmax_kl_and_grad(&t, logits, self.net.actions(), 1.0, lambda, d_logits), lambda));
-            cnn.backward(&p, m, parallel);
+            cnn.backward(&p, obs, m, parallel);
             (loss, bc_kl)
         };
         if let Some((kl, lambda)) = bc_kl {

@@ -5,7 +5,9 @@
 //!
 //! Why not candle's autograd: it allocates every activation and gradient afresh at each minibatch, sums
 //! gradients into its store element by element and copies the transposed weights; written out, one
-//! minibatch is six products forward, eleven backward, two im2col and two col2im passes.
+//! minibatch is six products forward and eleven backward (conv1's a chunk of frames at a time), conv1's
+//! patches made twice (for the forward pass and for its weight gradient), two more im2col and two col2im
+//! passes.
 //!
 //! Layouts (row-major; activations NHWC, so no transposes between layers):
 //!
@@ -20,14 +22,28 @@
 //!
 //! `W'` is a convolution weight with its columns in the patches' order (ky, kx, c) where PyTorch has
 //! (c, ky, kx), permuted once per minibatch (small: conv2's and conv3's); their gradients are permuted back.
-//! The first convolution gets no input gradient (nothing needs it).
+//! The first convolution gets no input gradient (nothing needs it), and its patches `x1` are made and used
+//! [`CONV1_CHUNK`] frames at a time, in the forward pass and again for its weight gradient, never whole.
 //!
 //! Two update threads split the minibatch into halves, each with its own forward and backward into its own
 //! buffers; the halves' gradients are summed in a fixed order, so one thread and two give the same result.
 //! The tests in `ppo.rs` hold all of it to candle's autograd on the same network.
 
-use crate::linalg::{join, matmul, relu_mask, Dense, VarsRead, View};
+use crate::linalg::{column_sums, join, matmul, relu_mask, Dense, VarsRead, View};
 use crate::ppo::{col2im_nhwc, im2col_chw_u8, im2col_nhwc, nature_sizes, NATURE_CONVS, NATURE_HIDDEN};
+
+/// Frames whose conv1 patches are made and multiplied at a time. 8 Atari frames' patches are 3.3 MB, still in
+/// the cache when the product reads them; a half-minibatch's whole (128 frames, 52 MB) streamed from memory at
+/// each of its two products and ran them at 40-65 GFLOP/s instead of 75-95 (one core of an AMD EPYC, AVX2:
+/// forward 13.0-13.9 ms against 16 x 0.56, weight gradient 18.9-20.6 ms against 16 x 0.66-0.70; `bench/
+/// gemm_kernels -- ppo-chunks`). conv2's products gain a tenth from chunks, less than making its patches
+/// again would cost, so they stay whole.
+const CONV1_CHUNK: usize = 8;
+
+/// `(first frame, frames)` of each chunk of `n` frames.
+fn conv1_chunks(n: usize) -> impl Iterator<Item = (usize, usize)> {
+    (0..n).step_by(CONV1_CHUNK).map(move |start| (start, CONV1_CHUNK.min(n - start)))
+}
 
 /// Parameters of the one-column CNN, in [`PolicyNet`](crate::ppo::PolicyNet)'s order: conv1, conv2, conv3,
 /// fc, actor, critic, each weight then bias.
@@ -138,7 +154,7 @@ impl<'a> Layers<'a> {
 /// One thread's share of a minibatch: activations, backward scratch and gradients (conv2's and conv3's in
 /// the permuted layout).
 struct Half {
-    x: [Vec<f32>; 3], // patches into each convolution
+    x: [Vec<f32>; 3], // patches into each convolution (conv1's: one chunk of frames)
     a: [Vec<f32>; 3], // each convolution's output after bias and ReLU (conv3's: flat, NCHW)
     t3: Vec<f32>,     // conv3 before its bias, transposed (64, n*P3)
     d_t3: Vec<f32>,
@@ -153,10 +169,10 @@ struct Half {
 
 impl Half {
     fn new(d: &CnnDims, rows: usize) -> Self {
-        let x = |i: usize| vec![0f32; rows * d.positions(i) * d.patch(i)];
+        let x = |i: usize, rows: usize| vec![0f32; rows * d.positions(i) * d.patch(i)];
         let a = |i: usize| vec![0f32; rows * d.out_len(i)];
         Half {
-            x: [x(0), x(1), x(2)],
+            x: [x(0, rows.min(CONV1_CHUNK)), x(1, rows), x(2, rows)],
             a: [a(0), a(1), a(2)],
             t3: a(2),
             d_t3: a(2),
@@ -165,20 +181,21 @@ impl Half {
             values: vec![0.0; rows],
             d_hid: vec![0.0; rows * NATURE_HIDDEN],
             d_a: [a(0), a(1), a(2)],
-            d_x: [Vec::new(), x(1), x(2)],
+            d_x: [Vec::new(), x(1, rows), x(2, rows)],
             grads: d.param_lens().map(|n| vec![0.0; n]),
         }
     }
 
     /// Forward pass over `n` observations' bytes.
     fn forward(&mut self, d: &CnnDims, l: &Layers<'_>, obs: &[u8], n: usize) {
-        let (_, k1, s1) = NATURE_CONVS[0];
-        im2col_chw_u8(obs, n, d.c, d.h, d.w, k1, s1, &mut self.x[0][..n * d.positions(0) * d.patch(0)]);
-        for (i, &(_, k, s)) in NATURE_CONVS.iter().enumerate() {
-            if i > 0 {
-                let (h, w) = d.sizes[i - 1];
-                im2col_nhwc(&self.a[i - 1][..n * d.out_len(i - 1)], (n, h, w, d.channels_in(i)), k, s, &mut self.x[i]);
-            }
+        let rows1 = d.positions(0);
+        for chunk in conv1_chunks(n) {
+            let x = conv1_patches(d, obs, chunk, &mut self.x[0]);
+            l.conv[0].forward(x, chunk.1 * rows1, &mut self.a[0][chunk.0 * d.out_len(0)..], true);
+        }
+        for (i, &(_, k, s)) in NATURE_CONVS.iter().enumerate().skip(1) {
+            let (h, w) = d.sizes[i - 1];
+            im2col_nhwc(&self.a[i - 1][..n * d.out_len(i - 1)], (n, h, w, d.channels_in(i)), k, s, &mut self.x[i]);
             if i < 2 {
                 l.conv[i].forward(&self.x[i], n * d.positions(i), &mut self.a[i], true);
             }
@@ -198,9 +215,9 @@ impl Half {
         l.critic.forward(&self.hid, n, &mut self.values, false);
     }
 
-    /// Back-propagates `d_logits (n, A)` and `d_values (n,)` through the last forward pass, overwriting
-    /// every gradient.
-    fn backward(&mut self, d: &CnnDims, l: &Layers<'_>, n: usize, d_logits: &[f32], d_values: &[f32]) {
+    /// Back-propagates `d_logits (n, A)` and `d_values (n,)` through the last forward pass (of `obs`),
+    /// overwriting every gradient.
+    fn backward(&mut self, d: &CnnDims, l: &Layers<'_>, obs: &[u8], n: usize, d_logits: &[f32], d_values: &[f32]) {
         let hn = n * NATURE_HIDDEN;
         let (w, b) = weight_and_bias(&mut self.grads, 4);
         l.actor.param_grads(&self.hid, n, d_logits, w, b);
@@ -230,11 +247,21 @@ impl Half {
             if i < 2 {
                 let len = n * d.out_len(i);
                 relu_mask(&mut self.d_a[i][..len], &self.a[i][..len]);
+            }
+            if i == 1 {
                 let (w, b) = weight_and_bias(&mut self.grads, i);
                 l.conv[i].param_grads(&self.x[i], rows, &self.d_a[i], w, b);
-                if i > 0 {
-                    l.conv[i].input_grad(rows, &self.d_a[i], &mut self.d_x[i], false);
+                l.conv[i].input_grad(rows, &self.d_a[i], &mut self.d_x[i], false);
+            }
+            if i == 0 {
+                // dW1 = dA1^T x1, summed over the chunks, their patches made again.
+                let (f1, k1) = (NATURE_CONVS[0].0, d.patch(0));
+                for (j, chunk) in conv1_chunks(n).enumerate() {
+                    let x = conv1_patches(d, obs, chunk, &mut self.x[0]);
+                    let d_a = &self.d_a[0][chunk.0 * d.out_len(0)..][..chunk.1 * d.out_len(0)];
+                    matmul(&mut self.grads[0], View::rows(d_a, chunk.1 * d.positions(0), f1).t(), View::rows(x, chunk.1 * d.positions(0), k1), j > 0);
                 }
+                column_sums(&self.d_a[0], rows, f1, &mut self.grads[1]);
             }
             if i > 0 {
                 let (_, k, s) = NATURE_CONVS[i];
@@ -243,6 +270,14 @@ impl Half {
             }
         }
     }
+}
+
+/// conv1's patches of the `m` frames from `start` of `obs`, written into the start of `x`.
+fn conv1_patches<'x>(d: &CnnDims, obs: &[u8], (start, m): (usize, usize), x: &'x mut [f32]) -> &'x [f32] {
+    let (_, k1, s1) = NATURE_CONVS[0];
+    let (ol, x) = (d.obs_len(), &mut x[..m * d.positions(0) * d.patch(0)]);
+    im2col_chw_u8(&obs[start * ol..(start + m) * ol], m, d.c, d.h, d.w, k1, s1, x);
+    x
 }
 
 /// Layer `layer`'s weight and bias gradients (layers: conv1, conv2, conv3, fc, actor, critic).
@@ -347,15 +382,16 @@ impl CnnUpdate {
     }
 
     /// Back-propagates the gradients in [`CnnUpdate::outputs_and_grads`] through the last forward pass of
-    /// `n` samples under the same parameters `p`, overwriting [`CnnUpdate::grads`].
-    pub(crate) fn backward(&mut self, p: &[&[f32]], n: usize, parallel: bool) {
+    /// `n` samples (`obs`, the same bytes) under the same parameters `p`, overwriting [`CnnUpdate::grads`].
+    pub(crate) fn backward(&mut self, p: &[&[f32]], obs: &[u8], n: usize, parallel: bool) {
         let (n0, n1) = self.split(n);
         let (d, l) = (&self.dims, Layers::new(&self.dims, p, &self.permuted));
         let a = d.actions;
         let [h0, h1] = &mut self.halves;
         let (dl0, dl1) = self.d_logits[..n * a].split_at(n0 * a);
         let (dv0, dv1) = self.d_values[..n].split_at(n0);
-        join(parallel, || h0.backward(d, &l, n0, dl0, dv0), || h1.backward(d, &l, n1, dl1, dv1));
+        let (obs0, obs1) = obs[..n * d.obs_len()].split_at(n0 * d.obs_len());
+        join(parallel, || h0.backward(d, &l, obs0, n0, dl0, dv0), || h1.backward(d, &l, obs1, n1, dl1, dv1));
         let permuted = d.permuted();
         for (i, dst) in self.grads.iter_mut().enumerate() {
             for (x, &y) in h0.grads[i].iter_mut().zip(&h1.grads[i]) {
@@ -400,8 +436,9 @@ mod tests {
     #[test]
     fn written_out_cnn_update_equals_candles_conv2d_autograd() {
         let dev = Device::Cpu;
-        // A non-square image, an odd minibatch (halves of 4 and 3) and 5 actions: a mixed-up size shows.
-        let (shape, a, n) = ([4usize, 44, 52], 5usize, 7usize);
+        // A non-square image, an odd minibatch (halves of 11 and 10, each more than one chunk of conv1's
+        // frames) and 5 actions: a mixed-up size shows.
+        let (shape, a, n) = ([4usize, 44, 52], 5usize, 2 * CONV1_CHUNK + 5);
         let mut rng = Rng::new(21);
         let net = PolicyNet::new(&PpoNetwork::NatureCnn, &shape, a, &mut rng, &dev).unwrap();
         let obs: Vec<u8> = (0..n * shape.iter().product::<usize>()).map(|_| rng.below(256) as u8).collect();
@@ -440,7 +477,7 @@ mod tests {
             close(&[v.total, v.policy, v.value, v.entropy], &[s(&l.total), s(&l.policy), s(&l.value), s(&l.entropy)], 1e-5, "loss");
             assert_eq!(v.clip_frac, l.clip_frac);
             assert!((v.approx_kl - l.approx_kl).abs() < 1e-5, "approx kl {} vs {}", v.approx_kl, l.approx_kl);
-            cnn.backward(&p, n, parallel);
+            cnn.backward(&p, &obs, n, parallel);
             grads_by_threads.push(cnn.grads_mut().clone());
         }
         assert_eq!(grads_by_threads[0], grads_by_threads[1], "two threads change the gradients");

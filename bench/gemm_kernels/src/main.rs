@@ -5,6 +5,9 @@
 //! `-- layouts`: the same products with their operands stored as fame's passes hold them (a weight `(out,
 //! in)` read transposed, an activation or its gradient stored transposed, the product written transposed),
 //! in alternating rounds, to see which layouts make `gemm` repack an operand (docs/BENCHMARKS.md).
+//!
+//! `-- ppo-chunks`: PPO's first two convolutions over a half-minibatch whole against in chunks of 8 frames
+//! (why `ppo_grad` makes conv1's patches a chunk at a time).
 
 use std::time::Instant;
 
@@ -48,6 +51,24 @@ fn time_gemm_tc(label: &str, m: usize, k: usize, n: usize, reps: usize, a_t: boo
 }
 
 fn main() {
+    if std::env::args().any(|a| a == "ppo-chunks") {
+        // PPO's conv1 and conv2 over a half-minibatch of 128 frames (conv1's patches 52 MB, conv2's 21 MB)
+        // against the same in chunks of 8 frames, x 16 to compare: forward, weight gradient (the gradient
+        // stored (n*P, F), read transposed) and conv2's input gradient.
+        for _ in 0..4 {
+            time_gemm_t("PPO conv1 fwd, 128 frames", 51200, 256, 32, 5, false, true);
+            time_gemm_t("PPO conv1 fwd, 8 frames", 3200, 256, 32, 80, false, true);
+            time_gemm_t("PPO conv1 grad, 128 frames", 32, 51200, 256, 5, true, false);
+            time_gemm_t("PPO conv1 grad, 8 frames", 32, 3200, 256, 80, true, false);
+            time_gemm_t("PPO conv2 fwd, 128 frames", 10368, 512, 64, 5, false, true);
+            time_gemm_t("PPO conv2 fwd, 8 frames", 648, 512, 64, 80, false, true);
+            time_gemm_t("PPO conv2 grad, 128 frames", 64, 10368, 512, 5, true, false);
+            time_gemm_t("PPO conv2 grad, 8 frames", 64, 648, 512, 80, true, false);
+            time_gemm("PPO conv2 input grad, 128", 10368, 64, 512, 5);
+            time_gemm("PPO conv2 input grad, 8", 648, 64, 512, 80);
+        }
+        return;
+    }
     if std::env::args().any(|a| a == "layouts") {
         for _ in 0..6 {
             // The DQN hidden layer's forward: x W^T (gemm repacks the 2 MB weight), the same written transposed

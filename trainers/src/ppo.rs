@@ -483,17 +483,32 @@ fn clip_factor(norm: f64, max_norm: f64) -> Option<f64> {
 /// (the order of a `(F, C, k, k)` weight flattened). Allocation-free.
 #[allow(clippy::too_many_arguments)]
 pub fn im2col_chw_u8(obs: &[u8], n: usize, c: usize, h: usize, w: usize, k: usize, s: usize, out: &mut [f32]) {
+    im2col_chw(obs, (n, c, h, w), k, s, out, bytes_to_unit)
+}
+
+/// [`im2col_chw_u8`] of images already divided by 255 ([`bytes_to_unit`]): the same values, each pixel
+/// converted once rather than once per patch it falls in.
+pub(crate) fn im2col_chw_f32(frames: &[f32], (n, c, h, w): (usize, usize, usize, usize), k: usize, s: usize, out: &mut [f32]) {
+    // Fixed-size rows for the Nature CNN's 8-wide kernel: a slice copy of a run-time length is a memcpy call.
+    im2col_chw(frames, (n, c, h, w), k, s, out, |src, dst| match (<&[f32; 8]>::try_from(src), <&mut [f32; 8]>::try_from(&mut *dst)) {
+        (Ok(src), Ok(dst)) => *dst = *src,
+        _ => dst.copy_from_slice(src),
+    })
+}
+
+/// The patches of CHW images, each kernel row of `k` values written by `row(src, dst)`.
+fn im2col_chw<T>(src: &[T], (n, c, h, w): (usize, usize, usize, usize), k: usize, s: usize, out: &mut [f32], row: impl Fn(&[T], &mut [f32])) {
     let (oh, ow) = ((h - k) / s + 1, (w - k) / s + 1);
-    assert_eq!(obs.len(), n * c * h * w, "im2col: observation bytes");
+    assert_eq!(src.len(), n * c * h * w, "im2col: image values");
     let kk = c * k * k;
     assert_eq!(out.len(), n * oh * ow * kk, "im2col: output length");
-    for (b, img) in obs.chunks_exact(c * h * w).enumerate().take(n) {
+    for (b, img) in src.chunks_exact(c * h * w).enumerate().take(n) {
         for oy in 0..oh {
             for ox in 0..ow {
-                let row = &mut out[((b * oh + oy) * ow + ox) * kk..][..kk];
+                let patch = &mut out[((b * oh + oy) * ow + ox) * kk..][..kk];
                 for ch in 0..c {
                     for ky in 0..k {
-                        bytes_to_unit(&img[(ch * h + oy * s + ky) * w + ox * s..][..k], &mut row[(ch * k + ky) * k..][..k]);
+                        row(&img[(ch * h + oy * s + ky) * w + ox * s..][..k], &mut patch[(ch * k + ky) * k..][..k]);
                     }
                 }
             }
@@ -503,7 +518,7 @@ pub fn im2col_chw_u8(obs: &[u8], n: usize, c: usize, h: usize, w: usize, k: usiz
 
 /// `dst = src / 255`; the Nature CNN's 8-wide kernel rows as fixed-size arrays (unrolled and vectorised).
 #[inline(always)]
-fn bytes_to_unit(src: &[u8], dst: &mut [f32]) {
+pub(crate) fn bytes_to_unit(src: &[u8], dst: &mut [f32]) {
     match (<&[u8; 8]>::try_from(src), <&mut [f32; 8]>::try_from(&mut *dst)) {
         (Ok(src), Ok(dst)) => {
             for j in 0..8 {

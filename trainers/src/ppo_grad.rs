@@ -30,7 +30,7 @@
 //! The tests in `ppo.rs` hold all of it to candle's autograd on the same network.
 
 use crate::linalg::{column_sums, join, matmul, relu_mask, Dense, VarsRead, View};
-use crate::ppo::{col2im_nhwc, im2col_chw_u8, im2col_nhwc, nature_sizes, NATURE_CONVS, NATURE_HIDDEN};
+use crate::ppo::{bytes_to_unit, col2im_nhwc, im2col_chw_f32, im2col_nhwc, nature_sizes, NATURE_CONVS, NATURE_HIDDEN};
 
 /// Frames whose conv1 patches are made and multiplied at a time. 8 Atari frames' patches are 3.3 MB, still in
 /// the cache when the product reads them; a half-minibatch's whole (128 frames, 52 MB) streamed from memory at
@@ -154,7 +154,8 @@ impl<'a> Layers<'a> {
 /// One thread's share of a minibatch: activations, backward scratch and gradients (conv2's and conv3's in
 /// the permuted layout).
 struct Half {
-    x: [Vec<f32>; 3], // patches into each convolution (conv1's: one chunk of frames)
+    frames: Vec<f32>, // one chunk of frames divided by 255
+    x: [Vec<f32>; 3], // patches into each convolution (conv1's: of one chunk of frames)
     a: [Vec<f32>; 3], // each convolution's output after bias and ReLU (conv3's: flat, NCHW)
     t3: Vec<f32>,     // conv3 before its bias, transposed (64, n*P3)
     d_t3: Vec<f32>,
@@ -172,6 +173,7 @@ impl Half {
         let x = |i: usize, rows: usize| vec![0f32; rows * d.positions(i) * d.patch(i)];
         let a = |i: usize| vec![0f32; rows * d.out_len(i)];
         Half {
+            frames: vec![0.0; rows.min(CONV1_CHUNK) * d.obs_len()],
             x: [x(0, rows.min(CONV1_CHUNK)), x(1, rows), x(2, rows)],
             a: [a(0), a(1), a(2)],
             t3: a(2),
@@ -190,7 +192,7 @@ impl Half {
     fn forward(&mut self, d: &CnnDims, l: &Layers<'_>, obs: &[u8], n: usize) {
         let rows1 = d.positions(0);
         for chunk in conv1_chunks(n) {
-            let x = conv1_patches(d, obs, chunk, &mut self.x[0]);
+            let x = conv1_patches(d, obs, chunk, &mut self.frames, &mut self.x[0]);
             l.conv[0].forward(x, chunk.1 * rows1, &mut self.a[0][chunk.0 * d.out_len(0)..], true);
         }
         for (i, &(_, k, s)) in NATURE_CONVS.iter().enumerate().skip(1) {
@@ -257,7 +259,7 @@ impl Half {
                 // dW1 = dA1^T x1, summed over the chunks, their patches made again.
                 let (f1, k1) = (NATURE_CONVS[0].0, d.patch(0));
                 for (j, chunk) in conv1_chunks(n).enumerate() {
-                    let x = conv1_patches(d, obs, chunk, &mut self.x[0]);
+                    let x = conv1_patches(d, obs, chunk, &mut self.frames, &mut self.x[0]);
                     let d_a = &self.d_a[0][chunk.0 * d.out_len(0)..][..chunk.1 * d.out_len(0)];
                     matmul(&mut self.grads[0], View::rows(d_a, chunk.1 * d.positions(0), f1).t(), View::rows(x, chunk.1 * d.positions(0), k1), j > 0);
                 }
@@ -272,11 +274,13 @@ impl Half {
     }
 }
 
-/// conv1's patches of the `m` frames from `start` of `obs`, written into the start of `x`.
-fn conv1_patches<'x>(d: &CnnDims, obs: &[u8], (start, m): (usize, usize), x: &'x mut [f32]) -> &'x [f32] {
-    let (_, k1, s1) = NATURE_CONVS[0];
-    let (ol, x) = (d.obs_len(), &mut x[..m * d.positions(0) * d.patch(0)]);
-    im2col_chw_u8(&obs[start * ol..(start + m) * ol], m, d.c, d.h, d.w, k1, s1, x);
+/// conv1's patches of the `m` frames from `start` of `obs`, written into the start of `x` (the frames
+/// divided by 255 into `frames` on the way: each pixel is in four patches).
+fn conv1_patches<'x>(d: &CnnDims, obs: &[u8], (start, m): (usize, usize), frames: &mut [f32], x: &'x mut [f32]) -> &'x [f32] {
+    let ((_, k1, s1), ol) = (NATURE_CONVS[0], d.obs_len());
+    let (frames, x) = (&mut frames[..m * ol], &mut x[..m * d.positions(0) * d.patch(0)]);
+    bytes_to_unit(&obs[start * ol..(start + m) * ol], frames);
+    im2col_chw_f32(frames, (m, d.c, d.h, d.w), k1, s1, x);
     x
 }
 
@@ -427,6 +431,22 @@ mod tests {
         assert!(scale > 0.0, "{what}: all zero");
         for (i, (g, w)) in got.iter().zip(want).enumerate() {
             assert!((g - w).abs() <= tol * scale, "{what}[{i}]: {g} vs candle {w} (scale {scale})");
+        }
+    }
+
+    #[test]
+    fn conv1_patches_of_a_chunk_equal_the_patches_of_the_bytes() {
+        let (shape, n) = ([4usize, 44, 52], 11usize);
+        let d = CnnDims::new(&shape, 3).unwrap();
+        let mut rng = Rng::new(4);
+        let obs: Vec<u8> = (0..n * d.obs_len()).map(|_| rng.below(256) as u8).collect();
+        let (_, k1, s1) = NATURE_CONVS[0];
+        let mut want = vec![0f32; n * d.positions(0) * d.patch(0)];
+        crate::ppo::im2col_chw_u8(&obs, n, 4, 44, 52, k1, s1, &mut want);
+        let (mut frames, mut x) = (vec![0f32; CONV1_CHUNK * d.obs_len()], vec![0f32; CONV1_CHUNK * d.positions(0) * d.patch(0)]);
+        for chunk in conv1_chunks(n) {
+            let got = conv1_patches(&d, &obs, chunk, &mut frames, &mut x);
+            assert_eq!(got, &want[chunk.0 * d.positions(0) * d.patch(0)..][..got.len()], "chunk {chunk:?}");
         }
     }
 

@@ -307,6 +307,116 @@ fn critic_layers<'a>(critic: &Critic, read: &'a VarsRead<'_>) -> Result<CriticLa
     dense_layers(critic.layers(), read)
 }
 
+/// What both halves of a written-out update share: the batch's size `n` (means are over the whole batch), the
+/// temperature, the discount, the actor's log-std bounds and the observation and action widths.
+struct UpdateConsts {
+    n: usize,
+    alpha: f32,
+    gamma: f32,
+    log_std: (f32, f32),
+    od: usize,
+    ad: usize,
+}
+
+/// One half of a written-out update's batch: its rows of the scratch buffers.
+#[derive(Clone, Copy)]
+struct HalfBatch<'a> {
+    obs: &'a [f32],
+    next_obs: &'a [f32],
+    act: &'a [f32],
+    rewards: &'a [f32],
+    term: &'a [bool],
+    eps_next: &'a [f32],
+    eps_cur: &'a [f32],
+    rows: usize,
+}
+
+/// The critics' step on one half: its TD targets into `y`, both critics' gradients into `t.critic_grads`.
+/// Returns the half's sum of squared errors of both critics.
+fn critic_half(
+    t: &mut SacTapes,
+    b: HalfBatch<'_>,
+    actor: &ActorLayers<'_>,
+    targets: &[(CriticLayers<'_>, CriticLayers<'_>)],
+    (q1, q2): &(CriticLayers<'_>, CriticLayers<'_>),
+    c: &UpdateConsts,
+    y: &mut [f32],
+) -> f64 {
+    let ((od, ad), rows, (lmin, lmax)) = ((c.od, c.ad), b.rows, c.log_std);
+    t.grow_batch(rows, od, ad);
+    t.actor.forward(actor, b.next_obs, rows, b.eps_next, lmin, lmax);
+    concat_rows(b.next_obs, od, &t.actor.action, ad, rows, &mut t.next_x);
+    for (k, (c1, c2)) in targets.iter().enumerate() {
+        t.c1.forward(c1, &t.next_x, rows);
+        t.c2.forward(c2, &t.next_x, rows);
+        for (i, v) in t.next_v[..rows].iter_mut().enumerate() {
+            let m = t.c1.q[i].min(t.c2.q[i]);
+            *v = if k == 0 { m } else { *v + m };
+        }
+    }
+    if targets.len() > 1 {
+        t.next_v[..rows].iter_mut().for_each(|v| *v /= targets.len() as f32);
+    }
+    let v = &t.next_v[..rows];
+    sac_td_targets(b.rewards, b.term, v, v, &t.actor.log_prob[..rows], c.alpha, c.gamma, y);
+    concat_rows(b.obs, od, b.act, ad, rows, &mut t.x);
+    t.c1.forward(q1, &t.x, rows);
+    t.c2.forward(q2, &t.x, rows);
+    let mut sum = 0.0f64;
+    for (tape, d_q) in [(&t.c1, &mut t.d_q1), (&t.c2, &mut t.d_q2)] {
+        for i in 0..rows {
+            let d = tape.q[i] - y[i];
+            sum += (d * d) as f64;
+            d_q[i] = 2.0 * d / c.n as f32;
+        }
+    }
+    let (g1, g2) = t.critic_grads.split_at_mut(6);
+    t.c1.backward(q1, &t.x, rows, &t.d_q1, Some(g1), None);
+    t.c2.backward(q2, &t.x, rows, &t.d_q2, Some(g2), None);
+    sum
+}
+
+/// The actor's step on one half, against the updated critics: the actor's gradients into `t.actor_grads`.
+/// Returns the half's sums of the loss terms, of `log pi` and of `min(Q1, Q2)`.
+fn actor_half(t: &mut SacTapes, b: HalfBatch<'_>, actor: &ActorLayers<'_>, (q1, q2): &(CriticLayers<'_>, CriticLayers<'_>), c: &UpdateConsts) -> [f64; 3] {
+    let ((od, ad), rows, (lmin, lmax)) = ((c.od, c.ad), b.rows, c.log_std);
+    t.actor.forward(actor, b.obs, rows, b.eps_cur, lmin, lmax);
+    concat_rows(b.obs, od, &t.actor.action, ad, rows, &mut t.xa);
+    t.c1.forward(q1, &t.xa, rows);
+    t.c2.forward(q2, &t.xa, rows);
+    let (mut loss, mut sum_lp, mut sum_q) = (0.0f64, 0.0f64, 0.0f64);
+    let share = 1.0 / c.n as f32;
+    for i in 0..rows {
+        let (a, b) = (t.c1.q[i], t.c2.q[i]);
+        let q = a.min(b);
+        let lp = t.actor.log_prob[i];
+        loss += (lp * c.alpha - q) as f64;
+        sum_lp += lp as f64;
+        sum_q += q as f64;
+        // dL/dq = -1/n to the critic that gave the minimum (half each on a tie, as candle's `minimum`).
+        let (w1, w2) = if a < b { (1.0, 0.0) } else if b < a { (0.0, 1.0) } else { (0.5, 0.5) };
+        t.d_q1[i] = -share * w1;
+        t.d_q2[i] = -share * w2;
+    }
+    t.c1.backward(q1, &t.xa, rows, &t.d_q1, None, Some(&mut t.d_x1[..]));
+    t.c2.backward(q2, &t.xa, rows, &t.d_q2, None, Some(&mut t.d_x2[..]));
+    let w = od + ad;
+    for i in 0..rows {
+        for j in 0..ad {
+            t.d_action[i * ad + j] = t.d_x1[i * w + od + j] + t.d_x2[i * w + od + j];
+        }
+    }
+    t.actor.backward(actor, b.obs, rows, b.eps_cur, &t.d_action, c.alpha * share, lmin, lmax, &mut t.actor_grads);
+    [loss, sum_lp, sum_q]
+}
+
+/// `first[i] += second[i]`, parameter by parameter.
+fn sum_into_first(first: &mut [Vec<f32>], second: &[Vec<f32>]) {
+    for (f, s) in first.iter_mut().zip(second) {
+        f.iter_mut().zip(s).for_each(|(x, y)| *x += y);
+    }
+}
+
 /// The written-out update's buffers, with one gradient per parameter of the critics and the actor.
 fn new_tapes(nets: &Nets) -> SacTapes {
     let zeros = |vars: Vec<Var>| vars.iter().map(|v| vec![0.0; v.elem_count()]).collect::<Vec<_>>();
@@ -693,7 +803,8 @@ pub struct Sac {
     eps_next: Vec<f32>,
     eps_cur: Vec<f32>,
     eps1: Vec<f32>,
-    tapes: SacTapes,
+    /// The written-out update's buffers for each half of a batch.
+    tapes: [SacTapes; 2],
     update_threads: usize,
 }
 
@@ -735,7 +846,7 @@ impl Sac {
             eps_next: vec![0.0; b * act_dim],
             eps_cur: vec![0.0; b * act_dim],
             eps1: vec![0.0; act_dim],
-            tapes: new_tapes(&nets),
+            tapes: [new_tapes(&nets), new_tapes(&nets)],
             update_threads: crate::linalg::default_update_threads(),
             cfg,
             obs_dim,
@@ -1033,101 +1144,65 @@ impl Sac {
     /// The update on the first `n` scratch transitions and noise, through the written-out passes of
     /// [`crate::sac_grad`]: the same losses and steps as [`Sac::losses_on`]'s candle graph (critics, then
     /// the actor against the updated critics, then the temperature, then the Polyak step).
+    ///
+    /// Each step's passes run on the two halves of the batch, side by side on two update threads when there
+    /// are two, each into its own buffers; the halves' gradients are summed in a fixed order, so one thread
+    /// and two give the same update. (Splitting the batch keeps both threads busy through the actor's passes
+    /// too, where splitting by critic leaves the actor on one; two joins per update instead of five.)
     fn written_out_update(&mut self, n: usize) -> Result<SacLosses> {
         let (od, ad) = (self.obs_dim, self.act_dim);
         let log_alpha = self.log_alpha.as_tensor().to_vec1::<f32>()?[0];
         let alpha = log_alpha.exp(); // as Sac::alpha
-        let (lmin, lmax) = (self.actor.log_std_min, self.actor.log_std_max);
         let parallel = self.update_threads > 1;
-        let t = &mut self.tapes;
-        t.grow_batch(n, od, ad);
-        let (obs, next_obs) = (&self.obs_b[..n * od], &self.next_b[..n * od]);
-        let (eps_next, eps_cur) = (&self.eps_next[..n * ad], &self.eps_cur[..n * ad]);
-        // TD targets: a' ~ pi(s'), the target critics' min at (s', a') (averaged with earlier tasks' critics).
-        {
-            let read = VarsRead::of(self.actor.all_vars());
-            t.actor.forward(&actor_layers(&self.actor, &read)?, next_obs, n, eps_next, lmin, lmax);
-        }
-        concat_rows(next_obs, od, &t.actor.action, ad, n, &mut t.next_x);
-        let mut sets = 0;
-        for (p1, p2) in std::iter::once((&self.q1_target, &self.q2_target)).chain(self.past_critics.iter().map(|(a, b)| (a, b))) {
-            let (r1, r2) = (VarsRead::of(p1.all_vars()), VarsRead::of(p2.all_vars()));
-            let (c1, c2) = (critic_layers(p1, &r1)?, critic_layers(p2, &r2)?);
-            let (tape1, tape2, x) = (&mut t.c1, &mut t.c2, &t.next_x);
-            join(parallel, || tape1.forward(&c1, x, n), || tape2.forward(&c2, x, n));
-            for (i, v) in t.next_v[..n].iter_mut().enumerate() {
-                let m = t.c1.q[i].min(t.c2.q[i]);
-                *v = if sets == 0 { m } else { *v + m };
-            }
-            sets += 1;
-        }
-        if sets > 1 {
-            t.next_v[..n].iter_mut().for_each(|v| *v /= sets as f32);
-        }
-        let v = &t.next_v[..n];
-        sac_td_targets(&self.rewards_b[..n], &self.term_b[..n], v, v, &t.actor.log_prob[..n], alpha, self.cfg.gamma, &mut self.targets_b[..n]);
-        // Critics: mean (Q_k(s, a) - y)^2 each.
-        concat_rows(obs, od, &self.act_b[..n * ad], ad, n, &mut t.x);
-        let critic = {
-            let (r1, r2) = (VarsRead::of(self.q1.all_vars()), VarsRead::of(self.q2.all_vars()));
-            let (c1, c2) = (critic_layers(&self.q1, &r1)?, critic_layers(&self.q2, &r2)?);
-            let (tape1, tape2, x) = (&mut t.c1, &mut t.c2, &t.x);
-            join(parallel, || tape1.forward(&c1, x, n), || tape2.forward(&c2, x, n));
-            let y = &self.targets_b[..n];
-            let mut loss = 0.0f64;
-            for (tape, d_q) in [(&t.c1, &mut t.d_q1), (&t.c2, &mut t.d_q2)] {
-                let mut sum = 0.0f64;
-                for i in 0..n {
-                    let d = tape.q[i] - y[i];
-                    sum += (d * d) as f64;
-                    d_q[i] = 2.0 * d / n as f32;
-                }
-                loss += sum / n as f64;
-            }
-            let (g1, g2) = t.critic_grads.split_at_mut(6);
-            let (tape1, tape2, x, d1, d2) = (&mut t.c1, &mut t.c2, &t.x, &t.d_q1, &t.d_q2);
-            join(parallel, || tape1.backward(&c1, x, n, d1, Some(g1), None), || tape2.backward(&c2, x, n, d2, Some(g2), None));
-            loss as f32
+        let consts = UpdateConsts { n, alpha, gamma: self.cfg.gamma, log_std: (self.actor.log_std_min, self.actor.log_std_max), od, ad };
+        let first = n.div_ceil(2);
+        let half = |rows: std::ops::Range<usize>| HalfBatch {
+            obs: &self.obs_b[rows.start * od..rows.end * od],
+            next_obs: &self.next_b[rows.start * od..rows.end * od],
+            act: &self.act_b[rows.start * ad..rows.end * ad],
+            rewards: &self.rewards_b[rows.clone()],
+            term: &self.term_b[rows.clone()],
+            eps_next: &self.eps_next[rows.start * ad..rows.end * ad],
+            eps_cur: &self.eps_cur[rows.start * ad..rows.end * ad],
+            rows: rows.len(),
         };
+        let (b0, b1) = (half(0..first), half(first..n));
+        let [t0, t1] = &mut self.tapes;
+        // Critics: TD targets from a' ~ pi(s') and the target critics' min at (s', a') (averaged with earlier
+        // tasks' critics), then mean (Q_k(s, a) - y)^2 each.
+        let critic = {
+            let read_actor = VarsRead::of(self.actor.all_vars());
+            let actor = actor_layers(&self.actor, &read_actor)?;
+            let target_nets: Vec<(&Critic, &Critic)> =
+                std::iter::once((&self.q1_target, &self.q2_target)).chain(self.past_critics.iter().map(|(a, b)| (a, b))).collect();
+            let reads: Vec<(VarsRead, VarsRead)> = target_nets.iter().map(|(a, b)| (VarsRead::of(a.all_vars()), VarsRead::of(b.all_vars()))).collect();
+            let targets = target_nets.iter().zip(&reads).map(|((a, b), (ra, rb))| Ok((critic_layers(a, ra)?, critic_layers(b, rb)?))).collect::<Result<Vec<_>>>()?;
+            let (r1, r2) = (VarsRead::of(self.q1.all_vars()), VarsRead::of(self.q2.all_vars()));
+            let critics = (critic_layers(&self.q1, &r1)?, critic_layers(&self.q2, &r2)?);
+            let (y0, y1) = self.targets_b[..n].split_at_mut(first);
+            let (mut s0, mut s1) = (0.0, 0.0);
+            let (actor, targets, critics, c) = (&actor, &targets, &critics, &consts);
+            join(parallel, || s0 = critic_half(t0, b0, actor, targets, critics, c, y0), || s1 = critic_half(t1, b1, actor, targets, critics, c, y1));
+            ((s0 + s1) / n as f64) as f32
+        };
+        sum_into_first(&mut t0.critic_grads, &t1.critic_grads);
         self.critic_opt.set_parallel(parallel);
-        self.critic_opt.step_slices(&t.critic_grads)?;
+        self.critic_opt.step_slices(&t0.critic_grads)?;
         // Actor: mean(alpha log pi(a|s) - min(Q1, Q2)(s, a)), a ~ pi(s), against the updated critics.
         let (actor, mean_log_prob, mean_q) = {
-            let read = VarsRead::of(self.actor.all_vars());
-            let layers = actor_layers(&self.actor, &read)?;
-            t.actor.forward(&layers, obs, n, eps_cur, lmin, lmax);
-            concat_rows(obs, od, &t.actor.action, ad, n, &mut t.xa);
+            let read_actor = VarsRead::of(self.actor.all_vars());
+            let actor = actor_layers(&self.actor, &read_actor)?;
             let (r1, r2) = (VarsRead::of(self.q1.all_vars()), VarsRead::of(self.q2.all_vars()));
-            let (c1, c2) = (critic_layers(&self.q1, &r1)?, critic_layers(&self.q2, &r2)?);
-            let (tape1, tape2, x) = (&mut t.c1, &mut t.c2, &t.xa);
-            join(parallel, || tape1.forward(&c1, x, n), || tape2.forward(&c2, x, n));
-            let (mut loss, mut sum_lp, mut sum_q) = (0.0f64, 0.0f64, 0.0f64);
-            let share = 1.0 / n as f32;
-            for i in 0..n {
-                let (q1, q2) = (t.c1.q[i], t.c2.q[i]);
-                let q = q1.min(q2);
-                let lp = t.actor.log_prob[i];
-                loss += (lp * alpha - q) as f64;
-                sum_lp += lp as f64;
-                sum_q += q as f64;
-                // dL/dq = -1/n to the critic that gave the minimum (half each on a tie, as candle's `minimum`).
-                let (w1, w2) = if q1 < q2 { (1.0, 0.0) } else if q2 < q1 { (0.0, 1.0) } else { (0.5, 0.5) };
-                t.d_q1[i] = -share * w1;
-                t.d_q2[i] = -share * w2;
-            }
-            let (tape1, tape2, x, d1, d2, dx1, dx2) = (&mut t.c1, &mut t.c2, &t.xa, &t.d_q1, &t.d_q2, &mut t.d_x1, &mut t.d_x2);
-            join(parallel, || tape1.backward(&c1, x, n, d1, None, Some(&mut dx1[..])), || tape2.backward(&c2, x, n, d2, None, Some(&mut dx2[..])));
-            let w = od + ad;
-            for i in 0..n {
-                for j in 0..ad {
-                    t.d_action[i * ad + j] = t.d_x1[i * w + od + j] + t.d_x2[i * w + od + j];
-                }
-            }
-            t.actor.backward(&layers, obs, n, eps_cur, &t.d_action, alpha * share, lmin, lmax, &mut t.actor_grads);
-            ((loss / n as f64) as f32, (sum_lp / n as f64) as f32, (sum_q / n as f64) as f32)
+            let critics = (critic_layers(&self.q1, &r1)?, critic_layers(&self.q2, &r2)?);
+            let (mut s0, mut s1) = ([0.0; 3], [0.0; 3]);
+            let (actor, critics, c) = (&actor, &critics, &consts);
+            join(parallel, || s0 = actor_half(t0, b0, actor, critics, c), || s1 = actor_half(t1, b1, actor, critics, c));
+            let mean = |k: usize| ((s0[k] + s1[k]) / n as f64) as f32;
+            (mean(0), mean(1), mean(2))
         };
+        sum_into_first(&mut t0.actor_grads, &t1.actor_grads);
         self.actor_opt.set_parallel(parallel);
-        self.actor_opt.step_slices(&t.actor_grads)?;
+        self.actor_opt.step_slices(&t0.actor_grads)?;
         // Temperature: -log_alpha (mean log pi + H), whose gradient is the constant c.
         let c = -(mean_log_prob as f64 + self.target_entropy);
         let alpha_loss = log_alpha * c as f32;
@@ -1360,6 +1435,33 @@ mod tests {
             }
             assert!(all_values(&ours) != all_values(&Sac::new(cfg.clone(), od, ad, 3).unwrap()), "the updates moved nothing");
         }
+    }
+
+    /// The written-out update's halves give the same parameters, bit for bit, on one update thread and on
+    /// two, on an odd batch (halves of 6 and 5) with the Average baseline's earlier critics.
+    #[test]
+    fn one_update_thread_and_two_give_the_same_parameters() {
+        let (od, ad, n) = (7, 3, 11);
+        let cfg = SacConfig { hidden: 16, batch_size: n, ..SacConfig::paper() };
+        let (obs, act, rew) = batch_data(n, od, ad, 5);
+        let batch: Vec<SacTransition<'_>> = (0..n)
+            .map(|i| SacTransition {
+                obs: &obs[i * od..(i + 1) * od],
+                action: &act[i * ad..(i + 1) * ad],
+                reward: rew[i],
+                next_obs: &obs[(i + 1) * od..(i + 2) * od],
+                terminated: i % 3 == 0,
+            })
+            .collect();
+        let earlier = Sac::new(cfg.clone(), od, ad, 8).unwrap().parameters().unwrap();
+        let values = |threads: usize| {
+            let mut sac = Sac::new(cfg.clone(), od, ad, 3).unwrap();
+            sac.set_update_threads(threads);
+            sac.set_past_critics(std::slice::from_ref(&earlier)).unwrap();
+            let losses: Vec<f32> = (0..4).map(|_| sac.update_on(&batch).unwrap().critic).collect();
+            (losses, all_values(&sac))
+        };
+        assert_eq!(values(1), values(2));
     }
 }
 

@@ -256,12 +256,14 @@ impl Half {
                 l.conv[i].input_grad(rows, &self.d_a[i], &mut self.d_x[i], false);
             }
             if i == 0 {
-                // dW1 = dA1^T x1, summed over the chunks, their patches made again.
+                // dW1 = dA1^T x1, summed over the chunks, their patches made again (zero for no frames: a
+                // minibatch of one leaves the second half empty).
                 let (f1, k1) = (NATURE_CONVS[0].0, d.patch(0));
-                for (j, chunk) in conv1_chunks(n).enumerate() {
+                self.grads[0].fill(0.0);
+                for chunk in conv1_chunks(n) {
                     let x = conv1_patches(d, obs, chunk, &mut self.frames, &mut self.x[0]);
                     let d_a = &self.d_a[0][chunk.0 * d.out_len(0)..][..chunk.1 * d.out_len(0)];
-                    matmul(&mut self.grads[0], View::rows(d_a, chunk.1 * d.positions(0), f1).t(), View::rows(x, chunk.1 * d.positions(0), k1), j > 0);
+                    matmul(&mut self.grads[0], View::rows(d_a, chunk.1 * d.positions(0), f1).t(), View::rows(x, chunk.1 * d.positions(0), k1), true);
                 }
                 column_sums(&self.d_a[0], rows, f1, &mut self.grads[1]);
             }
@@ -457,53 +459,56 @@ mod tests {
     fn written_out_cnn_update_equals_candles_conv2d_autograd() {
         let dev = Device::Cpu;
         // A non-square image, an odd minibatch (halves of 11 and 10, each more than one chunk of conv1's
-        // frames) and 5 actions: a mixed-up size shows.
-        let (shape, a, n) = ([4usize, 44, 52], 5usize, 2 * CONV1_CHUNK + 5);
+        // frames) and 5 actions: a mixed-up size shows. Then a minibatch of one through the same buffers (its
+        // second half empty: no gradient of the first may be left in it).
+        let (shape, a) = ([4usize, 44, 52], 5usize);
         let mut rng = Rng::new(21);
         let net = PolicyNet::new(&PpoNetwork::NatureCnn, &shape, a, &mut rng, &dev).unwrap();
-        let obs: Vec<u8> = (0..n * shape.iter().product::<usize>()).map(|_| rng.below(256) as u8).collect();
-        let actions: Vec<u32> = (0..n).map(|_| rng.below(a as u64) as u32).collect();
-        let (logits_ref, values_ref) = net.forward_reference(ObsRef::U8(&obs), n).unwrap();
-        let lp_now: Vec<f32> = crate::ppo::log_softmax(&logits_ref).unwrap().to_vec2::<f32>().unwrap().iter().zip(&actions).map(|(r, &x)| r[x as usize]).collect();
-        // Old log-probs off by up to +-0.4, so that some ratios leave the clip range; old values likewise.
-        let old_lp: Vec<f32> = lp_now.iter().map(|l| l + (rng.uniform() as f32 - 0.5) * 0.8).collect();
-        let adv: Vec<f32> = (0..n).map(|_| rng.normal() as f32).collect();
-        let ret: Vec<f32> = (0..n).map(|_| rng.normal() as f32).collect();
-        let values_now = values_ref.to_vec1::<f32>().unwrap();
-        let old_v: Vec<f32> = values_now.iter().map(|v| v + (rng.uniform() as f32 - 0.5) * 0.6).collect();
-        let coefs = LossCoefs { clip_coef: 0.1, value_clip: Some(0.1), ent_coef: 0.01, vf_coef: 0.5 };
+        let mut cnn = CnnUpdate::new(CnnDims::new(&shape, a).unwrap(), 2 * CONV1_CHUNK + 7);
+        for n in [2 * CONV1_CHUNK + 5, 1] {
+            let obs: Vec<u8> = (0..n * shape.iter().product::<usize>()).map(|_| rng.below(256) as u8).collect();
+            let actions: Vec<u32> = (0..n).map(|_| rng.below(a as u64) as u32).collect();
+            let (logits_ref, values_ref) = net.forward_reference(ObsRef::U8(&obs), n).unwrap();
+            let lp_now: Vec<f32> = crate::ppo::log_softmax(&logits_ref).unwrap().to_vec2::<f32>().unwrap().iter().zip(&actions).map(|(r, &x)| r[x as usize]).collect();
+            // Old log-probs off by up to +-0.4, so that some ratios leave the clip range; old values likewise.
+            let old_lp: Vec<f32> = lp_now.iter().map(|l| l + (rng.uniform() as f32 - 0.5) * 0.8).collect();
+            let adv: Vec<f32> = (0..n).map(|_| rng.normal() as f32).collect();
+            let ret: Vec<f32> = (0..n).map(|_| rng.normal() as f32).collect();
+            let values_now = values_ref.to_vec1::<f32>().unwrap();
+            let old_v: Vec<f32> = values_now.iter().map(|v| v + (rng.uniform() as f32 - 0.5) * 0.6).collect();
+            let coefs = LossCoefs { clip_coef: 0.1, value_clip: Some(0.1), ent_coef: 0.01, vf_coef: 0.5 };
 
-        let t = |x: &[f32]| Tensor::from_slice(x, x.len(), &dev).unwrap();
-        let l = ppo_loss(&logits_ref, &values_ref, &Tensor::from_slice(&actions, n, &dev).unwrap(), &t(&old_lp), &t(&adv), &t(&ret), &t(&old_v), &coefs).unwrap();
-        assert!(l.clip_frac > 0.0 && l.clip_frac < 1.0, "the case should clip some ratios, not all: {}", l.clip_frac);
-        let store = l.total.backward().unwrap();
+            let t = |x: &[f32]| Tensor::from_slice(x, x.len(), &dev).unwrap();
+            let l = ppo_loss(&logits_ref, &values_ref, &Tensor::from_slice(&actions, n, &dev).unwrap(), &t(&old_lp), &t(&adv), &t(&ret), &t(&old_v), &coefs).unwrap();
+            assert!(n == 1 || (l.clip_frac > 0.0 && l.clip_frac < 1.0), "the case should clip some ratios, not all: {}", l.clip_frac);
+            let store = l.total.backward().unwrap();
 
-        let mut cnn = CnnUpdate::new(CnnDims::new(&shape, a).unwrap(), n + 2);
-        let vars = net.vars();
-        let read = VarsRead::of(&vars);
-        let p = cnn_params(&read).unwrap();
-        // Acting's one-pass forward gives the same values, but for rounding.
-        cnn.infer(&p, &obs, n);
-        let one_pass = cnn.outputs_and_grads(n).0.to_vec();
-        let mut grads_by_threads = Vec::new();
-        for parallel in [false, true] {
-            cnn.forward(&p, &obs, n, parallel);
-            let (logits, values, d_logits, d_values) = cnn.outputs_and_grads(n);
-            close(&one_pass, logits, 1e-5, "one-pass logits");
-            close(logits, &logits_ref.flatten_all().unwrap().to_vec1::<f32>().unwrap(), 1e-5, "logits");
-            close(values, &values_now, 1e-5, "values");
-            let v = ppo_loss_and_grad(logits, values, &actions, &old_lp, &adv, &ret, &old_v, &coefs, d_logits, d_values);
-            let s = |x: &Tensor| x.to_scalar::<f32>().unwrap();
-            close(&[v.total, v.policy, v.value, v.entropy], &[s(&l.total), s(&l.policy), s(&l.value), s(&l.entropy)], 1e-5, "loss");
-            assert_eq!(v.clip_frac, l.clip_frac);
-            assert!((v.approx_kl - l.approx_kl).abs() < 1e-5, "approx kl {} vs {}", v.approx_kl, l.approx_kl);
-            cnn.backward(&p, &obs, n, parallel);
-            grads_by_threads.push(cnn.grads_mut().clone());
-        }
-        assert_eq!(grads_by_threads[0], grads_by_threads[1], "two threads change the gradients");
-        for ((name, _), (var, got)) in net.parameter_shapes().iter().zip(vars.iter().zip(&grads_by_threads[0])) {
-            let want: Vec<f32> = store.get(var.as_tensor()).unwrap().flatten_all().unwrap().to_vec1().unwrap();
-            close(got, &want, 1e-4, name);
+            let vars = net.vars();
+            let read = VarsRead::of(&vars);
+            let p = cnn_params(&read).unwrap();
+            // Acting's one-pass forward gives the same values, but for rounding.
+            cnn.infer(&p, &obs, n);
+            let one_pass = cnn.outputs_and_grads(n).0.to_vec();
+            let mut grads_by_threads = Vec::new();
+            for parallel in [false, true] {
+                cnn.forward(&p, &obs, n, parallel);
+                let (logits, values, d_logits, d_values) = cnn.outputs_and_grads(n);
+                close(&one_pass, logits, 1e-5, "one-pass logits");
+                close(logits, &logits_ref.flatten_all().unwrap().to_vec1::<f32>().unwrap(), 1e-5, "logits");
+                close(values, &values_now, 1e-5, "values");
+                let v = ppo_loss_and_grad(logits, values, &actions, &old_lp, &adv, &ret, &old_v, &coefs, d_logits, d_values);
+                let s = |x: &Tensor| x.to_scalar::<f32>().unwrap();
+                close(&[v.total, v.policy, v.value, v.entropy], &[s(&l.total), s(&l.policy), s(&l.value), s(&l.entropy)], 1e-5, "loss");
+                assert_eq!(v.clip_frac, l.clip_frac);
+                assert!((v.approx_kl - l.approx_kl).abs() < 1e-5, "approx kl {} vs {}", v.approx_kl, l.approx_kl);
+                cnn.backward(&p, &obs, n, parallel);
+                grads_by_threads.push(cnn.grads_mut().clone());
+            }
+            assert_eq!(grads_by_threads[0], grads_by_threads[1], "two threads change the gradients");
+            for ((name, _), (var, got)) in net.parameter_shapes().iter().zip(vars.iter().zip(&grads_by_threads[0])) {
+                let want: Vec<f32> = store.get(var.as_tensor()).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+                close(got, &want, 1e-4, name);
+            }
         }
     }
 }

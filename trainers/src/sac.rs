@@ -1389,51 +1389,54 @@ mod tests {
 
     /// Three updates through the written-out passes leave every parameter (actor, critics, targets,
     /// temperature) where three updates through candle's autograd graph leave them, with the same losses;
-    /// with the Average baseline's earlier critics too, and with one or two update threads.
+    /// with the Average baseline's earlier critics too, with one or two update threads, and for a batch of one.
     #[test]
     fn written_out_update_equals_candles_autograd_update() {
-        let (od, ad, n) = (7, 3, 10);
-        let cfg = SacConfig { hidden: 16, batch_size: n, ..SacConfig::paper() };
-        let (obs, act, rew) = batch_data(n, od, ad, 4);
-        let batch: Vec<SacTransition<'_>> = (0..n)
-            .map(|i| SacTransition {
-                obs: &obs[i * od..(i + 1) * od],
-                action: &act[i * ad..(i + 1) * ad],
-                reward: rew[i],
-                next_obs: &obs[(i + 1) * od..(i + 2) * od],
-                terminated: i % 4 == 0,
-            })
-            .collect();
-        for (past, threads) in [(false, 1), (true, 2)] {
-            let (mut ours, mut theirs) = (Sac::new(cfg.clone(), od, ad, 3).unwrap(), Sac::new(cfg.clone(), od, ad, 3).unwrap());
-            ours.set_update_threads(threads);
-            if past {
-                let earlier = Sac::new(cfg.clone(), od, ad, 8).unwrap().parameters().unwrap();
-                ours.set_past_critics(std::slice::from_ref(&earlier)).unwrap();
-                theirs.set_past_critics(&[earlier]).unwrap();
-            }
-            for step in 0..3 {
-                let a = ours.update_on(&batch).unwrap();
-                theirs.fill_scratch(&batch);
-                theirs.fill_noise(n);
-                let b = theirs.scratch_update(n, true).unwrap();
-                for (x, y, what) in [
-                    (a.critic, b.critic, "critic"),
-                    (a.actor, b.actor, "actor"),
-                    (a.alpha_loss, b.alpha_loss, "alpha loss"),
-                    (a.alpha, b.alpha, "alpha"),
-                    (a.log_prob, b.log_prob, "log prob"),
-                    (a.q, b.q, "q"),
-                ] {
-                    assert!((x - y).abs() <= 1e-4 * y.abs().max(1.0), "step {step} {what}: {x} vs candle {y}");
+        // A batch of 10, then of 1 (the second half of the batch empty).
+        for n in [10, 1] {
+            let (od, ad) = (7, 3);
+            let cfg = SacConfig { hidden: 16, batch_size: n, ..SacConfig::paper() };
+            let (obs, act, rew) = batch_data(n, od, ad, 4);
+            let batch: Vec<SacTransition<'_>> = (0..n)
+                .map(|i| SacTransition {
+                    obs: &obs[i * od..(i + 1) * od],
+                    action: &act[i * ad..(i + 1) * ad],
+                    reward: rew[i],
+                    next_obs: &obs[(i + 1) * od..(i + 2) * od],
+                    terminated: i % 4 == 0,
+                })
+                .collect();
+            for (past, threads) in [(false, 1), (true, 2)] {
+                let (mut ours, mut theirs) = (Sac::new(cfg.clone(), od, ad, 3).unwrap(), Sac::new(cfg.clone(), od, ad, 3).unwrap());
+                ours.set_update_threads(threads);
+                if past {
+                    let earlier = Sac::new(cfg.clone(), od, ad, 8).unwrap().parameters().unwrap();
+                    ours.set_past_critics(std::slice::from_ref(&earlier)).unwrap();
+                    theirs.set_past_critics(&[earlier]).unwrap();
                 }
-                for ((name, x), (_, y)) in all_values(&ours).iter().zip(all_values(&theirs)) {
-                    for (u, v) in x.iter().zip(&y) {
-                        assert!((u - v).abs() <= 1e-5 * v.abs().max(1.0), "past {past}, step {step}, {name}: {u} vs candle {v}");
+                for step in 0..3 {
+                    let a = ours.update_on(&batch).unwrap();
+                    theirs.fill_scratch(&batch);
+                    theirs.fill_noise(n);
+                    let b = theirs.scratch_update(n, true).unwrap();
+                    for (x, y, what) in [
+                        (a.critic, b.critic, "critic"),
+                        (a.actor, b.actor, "actor"),
+                        (a.alpha_loss, b.alpha_loss, "alpha loss"),
+                        (a.alpha, b.alpha, "alpha"),
+                        (a.log_prob, b.log_prob, "log prob"),
+                        (a.q, b.q, "q"),
+                    ] {
+                        assert!((x - y).abs() <= 1e-4 * y.abs().max(1.0), "step {step} {what}: {x} vs candle {y}");
+                    }
+                    for ((name, x), (_, y)) in all_values(&ours).iter().zip(all_values(&theirs)) {
+                        for (u, v) in x.iter().zip(&y) {
+                            assert!((u - v).abs() <= 1e-5 * v.abs().max(1.0), "past {past}, step {step}, {name}: {u} vs candle {v}");
+                        }
                     }
                 }
+                assert!(all_values(&ours) != all_values(&Sac::new(cfg.clone(), od, ad, 3).unwrap()), "the updates moved nothing");
             }
-            assert!(all_values(&ours) != all_values(&Sac::new(cfg.clone(), od, ad, 3).unwrap()), "the updates moved nothing");
         }
     }
 

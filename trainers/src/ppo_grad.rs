@@ -244,35 +244,31 @@ impl Half {
         }
         matmul(dw3, View::rows(&self.d_t3, f3, n * p3), View::rows(&self.x[2], n * p3, c3.inputs), false);
         matmul(&mut self.d_x[2], View::rows(&self.d_t3, f3, n * p3).t(), View::rows(c3.w, f3, c3.inputs), false);
-        for i in (0..3).rev() {
-            let rows = n * d.positions(i);
-            if i < 2 {
-                let len = n * d.out_len(i);
-                relu_mask(&mut self.d_a[i][..len], &self.a[i][..len]);
-            }
-            if i == 1 {
-                let (w, b) = weight_and_bias(&mut self.grads, i);
-                l.conv[i].param_grads(&self.x[i], rows, &self.d_a[i], w, b);
-                l.conv[i].input_grad(rows, &self.d_a[i], &mut self.d_x[i], false);
-            }
-            if i == 0 {
-                // dW1 = dA1^T x1, summed over the chunks, their patches made again (zero for no frames: a
-                // minibatch of one leaves the second half empty).
-                let (f1, k1) = (NATURE_CONVS[0].0, d.patch(0));
-                self.grads[0].fill(0.0);
-                for chunk in conv1_chunks(n) {
-                    let x = conv1_patches(d, obs, chunk, &mut self.frames, &mut self.x[0]);
-                    let d_a = &self.d_a[0][chunk.0 * d.out_len(0)..][..chunk.1 * d.out_len(0)];
-                    matmul(&mut self.grads[0], View::rows(d_a, chunk.1 * d.positions(0), f1).t(), View::rows(x, chunk.1 * d.positions(0), k1), true);
-                }
-                column_sums(&self.d_a[0], rows, f1, &mut self.grads[1]);
-            }
-            if i > 0 {
-                let (_, k, s) = NATURE_CONVS[i];
-                let (h, w) = d.sizes[i - 1];
-                col2im_nhwc(&self.d_x[i][..rows * d.patch(i)], (n, h, w, d.channels_in(i)), k, s, &mut self.d_a[i - 1]);
-            }
+        self.patch_grads_back(d, n, 2);
+        // conv2: through its ReLU, dW2' = dA2^T x2, dx2 = dA2 W2', back through its patches to conv1's output.
+        let (rows2, len2) = (n * d.positions(1), n * d.out_len(1));
+        relu_mask(&mut self.d_a[1][..len2], &self.a[1][..len2]);
+        let (w, b) = weight_and_bias(&mut self.grads, 1);
+        l.conv[1].param_grads(&self.x[1], rows2, &self.d_a[1], w, b);
+        l.conv[1].input_grad(rows2, &self.d_a[1], &mut self.d_x[1], false);
+        self.patch_grads_back(d, n, 1);
+        // conv1: through its ReLU, dW1 = dA1^T x1 summed over the chunks, their patches made again (zero for no
+        // frames: a minibatch of one leaves the second half empty); no input gradient.
+        let ((f1, k1), (rows1, len1)) = ((NATURE_CONVS[0].0, d.patch(0)), (n * d.positions(0), n * d.out_len(0)));
+        relu_mask(&mut self.d_a[0][..len1], &self.a[0][..len1]);
+        self.grads[0].fill(0.0);
+        for chunk in conv1_chunks(n) {
+            let x = conv1_patches(d, obs, chunk, &mut self.frames, &mut self.x[0]);
+            let d_a = &self.d_a[0][chunk.0 * d.out_len(0)..][..chunk.1 * d.out_len(0)];
+            matmul(&mut self.grads[0], View::rows(d_a, chunk.1 * d.positions(0), f1).t(), View::rows(x, chunk.1 * d.positions(0), k1), true);
         }
+        column_sums(&self.d_a[0][..len1], rows1, f1, &mut self.grads[1]);
+    }
+
+    /// Sums convolution `i`'s patch gradients `d_x[i]` back into the gradient of its input, `d_a[i - 1]`.
+    fn patch_grads_back(&mut self, d: &CnnDims, n: usize, i: usize) {
+        let ((_, k, s), (h, w)) = (NATURE_CONVS[i], d.sizes[i - 1]);
+        col2im_nhwc(&self.d_x[i][..n * d.positions(i) * d.patch(i)], (n, h, w, d.channels_in(i)), k, s, &mut self.d_a[i - 1]);
     }
 }
 

@@ -1381,6 +1381,20 @@ mod tests {
         (obs, act, rew)
     }
 
+    /// [`batch_data`]'s values as transitions: each one's next observation is the following one's, and every
+    /// `terminal_every`-th ends its episode.
+    fn transitions<'a>(obs: &'a [f32], act: &'a [f32], rew: &[f32], (od, ad): (usize, usize), terminal_every: usize) -> Vec<SacTransition<'a>> {
+        (0..rew.len())
+            .map(|i| SacTransition {
+                obs: &obs[i * od..(i + 1) * od],
+                action: &act[i * ad..(i + 1) * ad],
+                reward: rew[i],
+                next_obs: &obs[(i + 1) * od..(i + 2) * od],
+                terminated: i % terminal_every == 0,
+            })
+            .collect()
+    }
+
     fn all_values(sac: &Sac) -> Vec<(String, Vec<f32>)> {
         let mut p = sac.parameters().unwrap();
         p.extend(sac.target_parameters().unwrap());
@@ -1397,15 +1411,7 @@ mod tests {
             let (od, ad) = (7, 3);
             let cfg = SacConfig { hidden: 16, batch_size: n, ..SacConfig::paper() };
             let (obs, act, rew) = batch_data(n, od, ad, 4);
-            let batch: Vec<SacTransition<'_>> = (0..n)
-                .map(|i| SacTransition {
-                    obs: &obs[i * od..(i + 1) * od],
-                    action: &act[i * ad..(i + 1) * ad],
-                    reward: rew[i],
-                    next_obs: &obs[(i + 1) * od..(i + 2) * od],
-                    terminated: i % 4 == 0,
-                })
-                .collect();
+            let batch = transitions(&obs, &act, &rew, (od, ad), 4);
             for (past, threads) in [(false, 1), (true, 2)] {
                 let (mut ours, mut theirs) = (Sac::new(cfg.clone(), od, ad, 3).unwrap(), Sac::new(cfg.clone(), od, ad, 3).unwrap());
                 ours.set_update_threads(threads);
@@ -1447,15 +1453,7 @@ mod tests {
         let (od, ad, n) = (7, 3, 11);
         let cfg = SacConfig { hidden: 16, batch_size: n, ..SacConfig::paper() };
         let (obs, act, rew) = batch_data(n, od, ad, 5);
-        let batch: Vec<SacTransition<'_>> = (0..n)
-            .map(|i| SacTransition {
-                obs: &obs[i * od..(i + 1) * od],
-                action: &act[i * ad..(i + 1) * ad],
-                reward: rew[i],
-                next_obs: &obs[(i + 1) * od..(i + 2) * od],
-                terminated: i % 3 == 0,
-            })
-            .collect();
+        let batch = transitions(&obs, &act, &rew, (od, ad), 3);
         let earlier = Sac::new(cfg.clone(), od, ad, 8).unwrap().parameters().unwrap();
         let values = |threads: usize| {
             let mut sac = Sac::new(cfg.clone(), od, ad, 3).unwrap();

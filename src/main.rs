@@ -192,6 +192,10 @@ enum Command {
         /// JSON names both.
         #[arg(long, default_value = "training")]
         curves: String,
+        /// Forgetting's units: position (the paper's F = 1/K sum_i p_i(iT) - p_i(KT), every task position),
+        /// last or first (each distinct task once, from its last or first occurrence).
+        #[arg(long, default_value = "position")]
+        forgetting: String,
     },
     /// The paper's tables (report.md) and figures (PNG and SVG: learning curves, average performance after each
     /// task and over the tasks met at every checkpoint, warm-up choices, performance profile) for the given runs.
@@ -502,13 +506,14 @@ fn run(cli: Cli) -> Result<()> {
                 anyhow::bail!("{} cells of the sweep failed after their retries (the others are complete); run the same command again to retry them", summary.failed.len());
             }
         }
-        Command::Metrics { runs, variant, reference, format, ft, score, learner, curves } => {
+        Command::Metrics { runs, variant, reference, format, ft, score, learner, curves, forgetting } => {
             let reference = reference.map(RunDir::new);
             let opts = fame_pipeline::metrics::MetricsOptions {
                 ft: fame_pipeline::metrics::ft_options(&ft)?,
                 score: fame_pipeline::metrics::Score::parse(&score)?,
                 learner: learner.as_deref().map(fame_pipeline::metrics::parse_learner).transpose()?,
                 curves: fame_pipeline::metrics::Curves::parse(&curves)?,
+                forgetting: fame_pipeline::metrics::forgetting_occurrence(&forgetting)?,
             };
             // A sweep directory stands for its complete cells, each against the Reset cell of its other values.
             let mut pairs = fame_pipeline::sweep::runs_and_references(&runs, reference.as_ref())?;

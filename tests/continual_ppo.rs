@@ -137,6 +137,30 @@ fn ppo_finetune_and_reset_run_and_other_methods_are_refused() {
     let (f, r) = (steps(&RunDir::new(dir.path().join("finetune"))), steps(&RunDir::new(dir.path().join("reset"))));
     assert!(f[..1024] == r[..1024], "task 0 is the same learner in both");
     assert!(f[1024..] != r[1024..], "finetune continues from task 0's learner");
+    // Finetune over PPO carries the encoder and starts the actor and critic heads fresh (the authors'
+    // Atari fine-tune; `finetune.carry`): read off the checkpoints after 256 steps of task 1, before its
+    // first update (a rollout is 4 x 128 steps).
+    let early = dir.path().join("early.toml");
+    std::fs::write(&early, CONFIG.replace("steps_per_task = 2048", "steps_per_task = 1024
+tasks = 2").replace("[eval]
+", "[eval]
+checkpoint_every = 256
+")).unwrap();
+    let at = |name: &str, k: u16, step: Option<u64>| -> BTreeMap<String, Vec<u8>> {
+        let run = RunDir::new(dir.path().join(name));
+        Checkpoints::new(&run).get_at(Learner::Fast, k, step).unwrap().unwrap().load().unwrap().into_iter().map(|t| (t.name, t.data)).collect()
+    };
+    for method in ["finetune", "reset"] {
+        let out = dir.path().join(format!("early-{method}"));
+        let r = fame(&["run", early.to_str().unwrap(), "--method", method, "--out", out.to_str().unwrap()]);
+        assert!(r.status.success(), "{method}: {}", text(&r));
+    }
+    assert_eq!(Manifest::load(&RunDir::new(dir.path().join("early-finetune"))).unwrap().config["finetune"]["carry"], "encoder");
+    let (start, end0, fresh) = (at("early-finetune", 1, Some(256)), at("early-finetune", 0, None), at("early-reset", 1, Some(256)));
+    for (name, data) in &start {
+        let head = name.starts_with("actor.") || name.starts_with("critic.");
+        assert_eq!(data, if head { &fresh[name] } else { &end0[name] }, "{name}: {}", if head { "a fresh head" } else { "task 0's encoder" });
+    }
     // Sampled evaluation (`eval.sample`): the loop's candle evaluation and ONNX Runtime's draw the same
     // actions for the same seeds, and they are not the greedy ones.
     let sampled_cfg = dir.path().join("sampled.toml");
@@ -171,7 +195,8 @@ fn ppo_finetune_and_reset_run_and_other_methods_are_refused() {
     std::fs::write(&config2, CONFIG).unwrap();
     let out = dir.path().join("meta-wins");
     let r = fame(&["run", config2.to_str().unwrap(), "--seed", "4", "--out", out.to_str().unwrap()]);
-    assert!(r.status.success() && text(&r).contains("warm-up meta") && text(&r).contains("BC towards meta for 512 steps"), "{}", text(&r));
+    // The BC term weighs lambda x vf_coef (0.5), as the authors' code adds it inside the value loss.
+    assert!(r.status.success() && text(&r).contains("warm-up meta") && text(&r).contains("BC towards meta for 512 steps at weight 0.5"), "{}", text(&r));
     assert_eq!(json(out.join("warmup/task=02.json"))["decision"]["choice"], "meta");
     for method in ["multihead", "largebuffer", "average"] {
         let r = fame(&["run", config.to_str().unwrap(), "--method", method, "--out", dir.path().join(method).to_str().unwrap()]);

@@ -103,7 +103,11 @@ fn a_killed_run_resumes_to_the_same_result_and_variants_leave_the_run_alone() {
 fn largebuffer_and_finetune_baselines_run_on_the_same_pipeline() {
     let dir = tempfile::tempdir().unwrap();
     let config = dir.path().join("tiny.toml");
-    std::fs::write(&config, CONFIG.replace("steps_per_task = 2500", "steps_per_task = 1200\ntasks = 2").replace("lr = 0.001", "lr = 0.001\nreplay_capacity = 5000")).unwrap();
+    // MultiHead with its trunk and heads carried from task to task (`start = "previous"`; the default
+    // re-creates the network at every task: tests/fidelity.rs).
+    let text_cfg = CONFIG.replace("steps_per_task = 2500", "steps_per_task = 1200\ntasks = 2").replace("lr = 0.001", "lr = 0.001\nreplay_capacity = 5000")
+        + "\n[multihead]\nstart = \"previous\"\n";
+    std::fs::write(&config, text_cfg).unwrap();
     for method in ["largebuffer", "finetune", "multihead"] {
         let out = dir.path().join(method);
         let r = fame(&["run", config.to_str().unwrap(), "--method", method, "--out", out.to_str().unwrap()]);
@@ -160,7 +164,7 @@ fn packnet_holds_each_tasks_network_and_resumes() {
     assert!(text(&r).contains("PackNet kept 33.3% of the weights for this task"), "{}", text(&r));
     let run = RunDir::new(&whole);
     let m = Manifest::load(&run).unwrap();
-    assert_eq!(m.config["packnet"], serde_json::json!({"retrain_fraction": 0.3, "share": 1.0 / 3.0}));
+    assert_eq!(m.config["packnet"], serde_json::json!({"critics": "fresh", "retrain_fraction": 0.3, "share": 1.0 / 3.0}));
     assert_eq!(m.sequence.iter().map(|t| t.task_index).collect::<Vec<_>>(), [0, 1, 0]);
     let o = outcome(&run);
     assert_eq!(o.steps.len(), 3 * 1000, "no warm-up: the whole budget trains");
@@ -228,7 +232,10 @@ fn pt_dqn_stores_both_functions_and_resumes() {
     assert!(text(&r).contains("2 consolidations, the last on 500 states"), "{}", text(&r));
     let run = RunDir::new(&whole);
     let m = Manifest::load(&run).unwrap();
-    assert_eq!(m.config["ptdqn"], serde_json::json!({"consolidate_every": 500, "decay": 0.75, "permanent_lr": 0.001}));
+    assert_eq!(
+        m.config["ptdqn"],
+        serde_json::json!({"consolidate_every": 500, "decay": 0.75, "distillation": "taken-action", "permanent_lr": 0.001, "reset_transient": true})
+    );
     let o = outcome(&run);
     assert_eq!(o.steps.len(), 2 * 1200, "no warm-up: the whole budget trains");
     assert_eq!(o.checkpoints.len(), 4, "fast (P + T) and meta (P) after each task");
@@ -393,7 +400,8 @@ fn per_task_policies_of_intermediate_checkpoints_play_through_onnx_runtime() {
             .replace("steps_per_task = 2500", &format!("steps_per_task = 600\ntasks = 2\nmethod = \"{method}\""))
             .replace("episode_cap = 60", "episode_cap = 60\ncheckpoint_every = 200")
             + "\n[packnet]\nretrain_fraction = 0.4\n";
-        let cfg = if method == "packnet" { cfg } else { cfg.replace("\n[packnet]\nretrain_fraction = 0.4\n", "") };
+        // MultiHead with its heads carried (`start = "previous"`), so task 1's checkpoints hold task 0's head.
+        let cfg = if method == "packnet" { cfg } else { cfg.replace("\n[packnet]\nretrain_fraction = 0.4\n", "\n[multihead]\nstart = \"previous\"\n") };
         std::fs::write(&config, cfg).unwrap();
         let out = dir.path().join(method);
         let r = fame(&["run", config.to_str().unwrap(), "--out", out.to_str().unwrap()]);

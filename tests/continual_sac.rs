@@ -33,12 +33,14 @@ fn sac_fame_wd_runs_and_kl_is_one_offline_command() {
     assert!(names(&fast).iter().any(|n| n.starts_with("q1.")) && names(&fast).contains(&"log_alpha".to_string()));
     assert!(names(&meta).iter().all(|n| n.starts_with("actor.")), "{:?}", names(&meta));
 
-    // The warm-up of task 1 played all three candidates, one 200-step episode each, and decided.
+    // The warm-up of task 1 played the meta actor and a fresh agent (SAC's candidates in the authors'
+    // code), one 200-step episode each, and decided; the previous fast agent did not play.
     let w = json(out.join("warmup/task=01.json"));
-    for c in ["fast", "meta", "reset"] {
-        assert_eq!(w["returns"][c].as_array().map(|a| a.len()), Some(1), "{c}: {w}");
+    for (c, n) in [("fast", 0), ("meta", 1), ("reset", 1)] {
+        assert_eq!(w["returns"][c].as_array().map(|a| a.len()), Some(n), "{c}: {w}");
     }
-    assert!(w["decision"]["choice"].is_string(), "{w}");
+    assert!(w["decision"]["choice"] != "fast" && w["decision"]["reason"].as_str().unwrap().contains("not a candidate"), "{w}");
+    assert_eq!(m.config["warmup"]["candidates"], "meta-fresh");
     // WD integration: targets from teachers, both tasks in the buffer after task 1.
     let i = json(out.join("integration/after_task=01.json"));
     assert_eq!(i["divergence"]["divergence"], "wd", "{i}");
@@ -111,10 +113,12 @@ fn sac_packnet_componet_and_progressivenet_hold_the_first_tasks_actor() {
         };
         let (first, second) = (tensors(0), tensors(1));
         if method == "packnet" {
-            for head in ["actor.fc_mean.weight", "actor.fc_logstd.bias", "q1.fc3.weight", "q2.fc3.bias"] {
+            // The actor alone is packed (the authors' Meta-World PackNet): its heads kept per task, its
+            // weights owned; the critics are each task's own.
+            for head in ["actor.fc_mean.weight", "actor.fc_logstd.bias"] {
                 assert!(second.contains_key(&format!("packnet.head.0.{head}")) && second.contains_key(&format!("packnet.head.1.{head}")), "{head}");
             }
-            assert!(second.contains_key("packnet.owner.actor.fc1.weight") && second.contains_key("packnet.owner.q2.fc2.weight"));
+            assert!(second.contains_key("packnet.owner.actor.fc1.weight") && !second.keys().any(|n| n.starts_with("packnet.owner.q") || n.starts_with("packnet.head.0.q")));
         } else {
             let card = Checkpoints::new(&run).get(Learner::Fast, 1).unwrap().unwrap().card;
             let composition = (method == "componet").then_some("componet");
@@ -180,4 +184,37 @@ fn a_killed_sac_run_resumes_to_the_same_result() {
     assert!(a.0 == b.0, "steps differ after resume");
     assert!(a.1 == b.1, "evaluations differ after resume");
     assert!(a.2 == b.2, "checkpoints differ after resume");
+}
+
+/// PackNet over SAC builds fresh critics at every task, as the authors' Meta-World code (one process per
+/// task): after 100 steps of task 1, before the first update (`learning_starts` 200), its critics and
+/// temperature are a Reset run's (the seed's fresh agent) and its actor is task 0's; `critics = "owned"`
+/// (fame before definitions 2) carries the critics instead.
+#[test]
+fn sac_packnet_starts_the_critics_fresh() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("sac.toml");
+    std::fs::write(&config, CONFIG.replace("steps_per_task = 1200", "steps_per_task = 600").replace("[eval]\n", "[eval]\ncheckpoint_every = 100\n")).unwrap();
+    let owned = dir.path().join("owned.toml");
+    std::fs::write(&owned, std::fs::read_to_string(&config).unwrap() + "\n[packnet]\ncritics = \"owned\"\n").unwrap();
+    let tensors = |out: &std::path::Path, k: u16, step: Option<u64>| -> BTreeMap<String, Vec<u8>> {
+        Checkpoints::new(&RunDir::new(out)).get_at(Learner::Fast, k, step).unwrap().unwrap().load().unwrap().into_iter().map(|t| (t.name, t.data)).collect()
+    };
+    let mut outs = BTreeMap::new();
+    for (name, cfg, method) in [("packnet", &config, "packnet"), ("reset", &config, "reset"), ("owned", &owned, "packnet")] {
+        let out = dir.path().join(name);
+        let r = fame(&["run", cfg.to_str().unwrap(), "--method", method, "--out", out.to_str().unwrap()]);
+        assert!(r.status.success(), "{name}: {}", text(&r));
+        outs.insert(name, out);
+    }
+    let part = |t: &BTreeMap<String, Vec<u8>>, critic: bool| -> Vec<(String, Vec<u8>)> {
+        t.iter().filter(|(n, _)| !n.starts_with("packnet.") && n.starts_with("actor.") != critic).map(|(n, v)| (n.clone(), v.clone())).collect()
+    };
+    let (packnet, reset) = (tensors(&outs["packnet"], 1, Some(100)), tensors(&outs["reset"], 1, Some(100)));
+    assert_eq!(part(&packnet, true), part(&reset, true), "PackNet's critics and temperature at task 1 are the fresh agent's");
+    assert_ne!(part(&packnet, false), part(&reset, false), "its actor is task 0's");
+    let (owned1, owned0) = (tensors(&outs["owned"], 1, Some(100)), tensors(&outs["owned"], 0, None));
+    // The critics' hidden layers (their output layers are per-task heads there).
+    let q = |t: &BTreeMap<String, Vec<u8>>| t.iter().filter(|(n, _)| n.starts_with("q1.fc1") || n.starts_with("q1.fc2")).map(|(_, v)| v.clone()).collect::<Vec<_>>();
+    assert_eq!(q(&owned1), q(&owned0), "critics = \"owned\" carries them");
 }

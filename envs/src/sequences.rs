@@ -8,11 +8,12 @@
 //! | `ale-spaceinvaders` | 10 | `ALE/SpaceInvaders-v5` modes 0-9 in order |
 //! | `ale-freeway` | 7 | `ALE/Freeway-v5` modes 0-6 in order |
 //!
-//! MinAtar tasks are `minatar/<game>?obs=shared7`: the three games share the 10x10x7 observation and the
-//! full 6-action set, as the paper's networks need one state and action space for all tasks (its code
-//! does the same); sticky actions and ramping are the package's defaults (0.1, on; the paper's code turns
-//! ramping off, which `ramping=false` in a user-defined sequence reproduces). The paper lists the 10
-//! sequences it drew at random and fixed; they are reproduced here as printed, not regenerated.
+//! MinAtar tasks are `minatar/<game>?ramping=false&obs=shared7`: the three games share the 10x10x7
+//! observation and the full 6-action set, as the paper's networks need one state and action space for all
+//! tasks (its code does the same); sticky actions are the package's default (0.1) and difficulty ramping
+//! is off, as the authors' `environment.py` sets it (it changes space_invaders only: no speed-up from
+//! wave to wave). The paper lists the 10 sequences it drew at random and fixed; they are reproduced here
+//! as printed, not regenerated.
 
 use crate::registry::parse_id;
 use crate::EnvError;
@@ -41,7 +42,7 @@ impl SequenceInfo {
             Kind::MinAtar => self
                 .tasks
                 .iter()
-                .map(|g| format!("minatar/{g}?obs=shared7"))
+                .map(|g| format!("minatar/{g}?ramping=false&obs=shared7"))
                 .collect(),
             Kind::MetaWorld => self
                 .tasks
@@ -312,8 +313,8 @@ mod tests {
         assert_eq!(
             sequence("minatar-1").unwrap()[..2],
             [
-                "minatar/breakout?obs=shared7",
-                "minatar/space_invaders?obs=shared7"
+                "minatar/breakout?ramping=false&obs=shared7",
+                "minatar/space_invaders?ramping=false&obs=shared7"
             ]
         );
         assert_eq!(sequence("ale-freeway").unwrap()[6], "ale/Freeway?mode=6");
@@ -339,7 +340,7 @@ mod tests {
             .collect();
         assert!(games.iter().flatten().all(|id| [B, S, F]
             .iter()
-            .any(|g| id == &format!("minatar/{g}?obs=shared7"))));
+            .any(|g| id == &format!("minatar/{g}?ramping=false&obs=shared7"))));
         assert!(!games[1].iter().any(|id| id.contains(F)));
         assert_eq!(
             games[9].iter().filter(|id| id.contains(F)).count(),

@@ -304,16 +304,17 @@ pub fn average_performance_curve(
 /// How forgetting treats a task met at several positions.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
 pub enum Occurrence {
-    /// One unit per distinct task, measured from the end of its last occurrence (default): what the agent
-    /// knew last about the task versus what it keeps at the end. A task whose last occurrence is the final
-    /// position has forgetting 0, as the paper's `F_K`.
+    /// One unit per position, the paper's formula (section 4): `F = 1/K sum_i F_i`, `F_i = p_i(iT) -
+    /// p_i(KT)` for every position `i`, a re-encountered task counting once per position (default; the
+    /// authors' MinAtar code too).
     #[default]
+    EachPosition,
+    /// One unit per distinct task, measured from the end of its last occurrence: what the agent knew last
+    /// about the task versus what it keeps at the end. A task whose last occurrence is the final position
+    /// has forgetting 0, as the paper's `F_K`.
     Last,
     /// One unit per distinct task, measured from the end of its first occurrence.
     First,
-    /// One unit per position, the paper's formula read literally: `F_i = p_i(iT) - p_i(KT)` for every `i`, a
-    /// re-encountered task counting once per position.
-    EachPosition,
 }
 
 /// Options of [`forgetting`].
@@ -677,10 +678,10 @@ mod tests {
     #[test]
     fn forgetting_with_reencountered_task() {
         let (s, p) = (aba(), aba_matrix());
-        // Last occurrence (default): A last at position 2: p[2][2] - p[2][2] = 9 - 9 = 0;
+        // Last occurrence: A last at position 2: p[2][2] - p[2][2] = 9 - 9 = 0;
         // B at position 1: p[1][1] - p[2][1] = 8 - 5 = 3. Units in first-appearance order [A: 0, B: 3],
         // overall 1.5.
-        let last = forgetting(&s, &p, &ForgettingOptions::default()).unwrap();
+        let last = forgetting(&s, &p, &ForgettingOptions { occurrence: Occurrence::Last, end_of_task: None }).unwrap();
         assert_eq!(last.units.len(), 2);
         assert_eq!(last.task("A"), Some(0.0));
         assert_eq!(last.units[0].position, 2);
@@ -698,16 +699,10 @@ mod tests {
         .unwrap();
         assert_eq!(first.task("A"), Some(1.0));
         assert!(close(first.overall, 2.0));
-        // Each position (paper literal): [10-9, 8-5, 9-9] = [1, 3, 0], overall 4/3; task A = (1+0)/2 = 0.5.
-        let each = forgetting(
-            &s,
-            &p,
-            &ForgettingOptions {
-                occurrence: Occurrence::EachPosition,
-                end_of_task: None,
-            },
-        )
-        .unwrap();
+        // Each position (the paper's formula, default): [10-9, 8-5, 9-9] = [1, 3, 0], overall 4/3; task A =
+        // (1+0)/2 = 0.5.
+        let each = forgetting(&s, &p, &ForgettingOptions::default()).unwrap();
+        assert_eq!(each.units.iter().map(|u| u.value).collect::<Vec<_>>(), [1.0, 3.0, 0.0]);
         assert!(close(each.overall, 4.0 / 3.0));
         assert_eq!(each.task("A"), Some(0.5));
         // End-of-task values from the training curve (FAME code), last occurrence:

@@ -113,8 +113,18 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunSummary> {
         // Compared as resolved now: a config an older fame stored in other words (`ql2`, `t-test`) is the same.
         let stored = RunConfig::from_manifest(&run, &m)?;
         if config_hash(&serde_json::to_value(&stored).expect("a config serialises")) != config_hash(&resolved) {
+            let definitions = if m.definitions == fame_storage::DEFINITIONS {
+                String::new()
+            } else {
+                format!(
+                    " (it was made with fame's method definitions {}, where this fame's are {}: docs/FIDELITY.md names the options that \
+                     resume it as it was made)",
+                    m.definitions,
+                    fame_storage::DEFINITIONS
+                )
+            };
             return Err(PipelineError::Config(format!(
-                "{}: the run was started with another config; resume it with the config in its manifest, or start a new run",
+                "{}: the run was started with another config{definitions}; resume it with the config in its manifest, or start a new run",
                 run.manifest_path().display()
             )));
         }

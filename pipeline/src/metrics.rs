@@ -3,8 +3,9 @@
 //!
 //! - Average performance (paper section 4): the mean over tasks of the final learner's evaluation return;
 //!   the learner is the meta learner for FAME (it is what FAME deploys) and the fast learner otherwise.
-//! - Forgetting: `p_i` at the end of task i minus `p_i` at the end, of the same learner (a re-encountered
-//!   task is measured from its last occurrence).
+//! - Forgetting: `F = 1/K sum_i p_i(iT) - p_i(KT)` over the positions i, of the same learner (the paper's
+//!   formula: a re-encountered task counts at each of its positions; `--forgetting last|first` measures
+//!   each distinct task once, from its last or first occurrence).
 //! - Forward transfer (with `--reference RUN`, a Reset run of the same sequence and seed): the normalised
 //!   area between the training curves (`FtOptions::paper` by default: best-value normalisation and the ratio
 //!   formula; `fame-code` and `continual-world` as options),
@@ -15,13 +16,14 @@
 //!   episodes' success too), as the paper's Meta-World tables and Continual World report.
 //! - Over several runs of one method (seeds, sequences): mean with standard error, IQM and stratified
 //!   bootstrap confidence intervals (rliable), per method; with several methods, forgetting normalised by
-//!   the standard deviation across methods per task (the paper's MinAtar tables).
+//!   the standard deviation across methods per game (the paper's MinAtar tables), runs of different
+//!   sequences pooled by game.
 
 use std::collections::BTreeMap;
 
 use fame_evaluators::aggregate::{aggregate_ci, mean_se, BootstrapOptions, MeanSe, ScoreMatrix, Statistic};
 use fame_evaluators::metrics::{
-    average_performance, forgetting, forward_transfer, forward_transfer_window, ForgettingOptions, FtOptions, PerfMatrix, Sequence, TaskSlot,
+    average_performance, forgetting, forward_transfer, forward_transfer_window, ForgettingOptions, FtOptions, Occurrence, PerfMatrix, Sequence, TaskSlot,
 };
 use fame_storage::{BatchRows, EpisodeRow, Learner as Role, Manifest, Phase, RunDir, Table};
 use serde::Serialize;
@@ -112,7 +114,15 @@ pub struct RunMetrics {
     pub average_performance: f64,
     pub performance: Vec<f64>,
     pub forgetting: f64,
+    /// Forgetting's units ([`MetricsOptions::forgetting`]) and their values in order: one per position by
+    /// default, one per distinct task otherwise.
+    pub forgetting_units: Occurrence,
     pub forgetting_per_task: Vec<f64>,
+    /// Per position, its unit's forgetting (None: the task is measured at another of its positions).
+    pub forgetting_per_position: Vec<Option<f64>>,
+    /// Per game (the environment id without its options), the mean of its units: what the paper's
+    /// normalised forgetting divides by the spread across methods.
+    pub forgetting_per_game: BTreeMap<String, f64>,
     /// The headline forward transfer: from the curves `forward_transfer_curves` names.
     pub forward_transfer: Option<f64>,
     pub forward_transfer_per_task: Vec<Option<f64>>,
@@ -205,11 +215,24 @@ pub struct MetricsOptions {
     pub learner: Option<Role>,
     /// The curves the headline forward transfer comes from (both are reported).
     pub curves: Curves,
+    /// Forgetting's units: every position (the paper's `F = 1/K sum_i p_i(iT) - p_i(KT)`, default), or
+    /// each distinct task from its last or first occurrence.
+    pub forgetting: Occurrence,
 }
 
 impl Default for MetricsOptions {
     fn default() -> Self {
-        MetricsOptions { ft: FtOptions::paper(), score: Score::Return, learner: None, curves: Curves::Training }
+        MetricsOptions { ft: FtOptions::paper(), score: Score::Return, learner: None, curves: Curves::Training, forgetting: Occurrence::EachPosition }
+    }
+}
+
+/// Forgetting's units by name (`fame metrics --forgetting`): `position` (default), `last`, `first`.
+pub fn forgetting_occurrence(name: &str) -> Result<Occurrence> {
+    match name {
+        "position" => Ok(Occurrence::EachPosition),
+        "last" => Ok(Occurrence::Last),
+        "first" => Ok(Occurrence::First),
+        other => Err(PipelineError::Config(format!("--forgetting {other}: use position (the paper's, per task position), last or first (per distinct task)"))),
     }
 }
 
@@ -349,7 +372,7 @@ pub fn has_learner(run: &RunDir, variant: Option<&str>, role: Role) -> Result<bo
 
 /// [`run_metrics`] with a chosen forward-transfer definition, score (return or success rate) and learner.
 pub fn run_metrics_with(run: &RunDir, variant: Option<&str>, reference: Option<&RunDir>, opts: &MetricsOptions) -> Result<RunMetrics> {
-    let MetricsOptions { ft, score, learner, curves } = *opts;
+    let MetricsOptions { ft, score, learner, curves, forgetting: occurrence } = *opts;
     let manifest = Manifest::load(run)?;
     let dir = match variant {
         Some(v) => fame_storage::guard::existing_variant(run, v)?,
@@ -376,7 +399,11 @@ pub fn run_metrics_with(run: &RunDir, variant: Option<&str>, reference: Option<&
     };
     let p = PerfMatrix::new(matrix.clone()).map_err(incomplete)?;
     let ap = average_performance(&seq, &p).map_err(incomplete)?;
-    let f = forgetting(&seq, &p, &ForgettingOptions::default()).map_err(incomplete)?;
+    let f = forgetting(&seq, &p, &ForgettingOptions { occurrence, end_of_task: None }).map_err(incomplete)?;
+    let mut forgetting_per_position = vec![None; k];
+    for u in &f.units {
+        forgetting_per_position[u.position] = Some(u.value);
+    }
     let mut ft_per_task = vec![None; k];
     let mut ft_eval_per_task = vec![None; k];
     if let Some(reference) = reference {
@@ -423,7 +450,10 @@ pub fn run_metrics_with(run: &RunDir, variant: Option<&str>, reference: Option<&
         average_performance: ap.overall,
         performance: ap.units.iter().map(|u| u.value).collect(),
         forgetting: f.overall,
+        forgetting_units: occurrence,
         forgetting_per_task: f.units.iter().map(|u| u.value).collect(),
+        forgetting_per_position,
+        forgetting_per_game: f.per_game.iter().map(|g| (g.key.clone(), g.value)).collect(),
         forward_transfer: if curves == Curves::Eval { ft_eval } else { ft_training },
         forward_transfer_per_task: if curves == Curves::Eval { ft_eval_per_task.clone() } else { ft_per_task.clone() },
         forward_transfer_curves: curves,
@@ -448,9 +478,13 @@ pub struct MethodAggregate {
     /// Mean (SE) over the runs that have a forward transfer (a reference).
     pub forward_transfer: Option<MeanSe>,
     pub forgetting: Summary,
-    /// The paper's MinAtar normalisation: each task's forgetting (mean over this method's runs) divided by
-    /// the standard deviation of that task's value across the methods compared, then averaged over tasks;
-    /// tasks where all methods forget the same are left out. None with a single method.
+    /// The paper's MinAtar normalisation (appendix, "Metric Calculation": "calculate the metric scores for
+    /// each environment and then normalize them by their standard deviation across all methods in each
+    /// environment"): per game, this method's forgetting (the mean over its runs of each run's mean over
+    /// the game's units) divided by the population standard deviation of that game's value across the
+    /// methods compared, then averaged over the games. Runs of different sequences pool by game; games
+    /// some method never met, and games where all methods forget the same, are left out. None with a
+    /// single method.
     pub normalised_forgetting: Option<f64>,
 }
 
@@ -509,27 +543,35 @@ pub fn aggregate(metrics: &[RunMetrics]) -> Result<Vec<MethodAggregate>> {
             })
         })
         .collect::<Result<Vec<_>>>()?;
-    // Per method, per task: mean forgetting over its runs.
-    let per_task: Vec<Vec<f64>> = by
+    // Per method, per game: the mean over its runs of each run's forgetting on that game.
+    let per_game: Vec<BTreeMap<&str, f64>> = by
         .values()
         .map(|runs| {
-            let t = runs[0].forgetting_per_task.len();
-            (0..t).map(|i| runs.iter().map(|r| r.forgetting_per_task.get(i).copied().unwrap_or(0.0)).sum::<f64>() / runs.len() as f64).collect()
+            let mut sums: BTreeMap<&str, (f64, usize)> = BTreeMap::new();
+            for r in runs {
+                for (g, v) in &r.forgetting_per_game {
+                    let e = sums.entry(g.as_str()).or_default();
+                    e.0 += v;
+                    e.1 += 1;
+                }
+            }
+            sums.into_iter().map(|(g, (s, n))| (g, s / n as f64)).collect()
         })
         .collect();
-    let same_tasks = per_task.iter().all(|r| r.len() == per_task[0].len());
-    if per_task.len() >= 2 && same_tasks {
-        let columns: Vec<(usize, f64)> = (0..per_task[0].len())
-            .filter_map(|c| {
-                let col: Vec<f64> = per_task.iter().map(|r| r[c]).collect();
+    if per_game.len() >= 2 {
+        let games: Vec<(&str, f64)> = per_game[0]
+            .keys()
+            .filter(|g| per_game.iter().all(|m| m.contains_key(*g)))
+            .filter_map(|&g| {
+                let col: Vec<f64> = per_game.iter().map(|m| m[g]).collect();
                 let mean = col.iter().sum::<f64>() / col.len() as f64;
                 let sd = (col.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / col.len() as f64).sqrt();
-                (sd > 0.0).then_some((c, sd))
+                (sd > 0.0).then_some((g, sd))
             })
             .collect();
-        if !columns.is_empty() {
-            for (agg, row) in out.iter_mut().zip(&per_task) {
-                agg.normalised_forgetting = Some(columns.iter().map(|&(c, sd)| row[c] / sd).sum::<f64>() / columns.len() as f64);
+        if !games.is_empty() {
+            for (agg, row) in out.iter_mut().zip(&per_game) {
+                agg.normalised_forgetting = Some(games.iter().map(|&(g, sd)| row[g] / sd).sum::<f64>() / games.len() as f64);
             }
         }
     }
@@ -570,7 +612,7 @@ pub fn table(metrics: &[RunMetrics], aggregates: &[MethodAggregate]) -> String {
                 "",
                 i,
                 m.performance[i],
-                m.forgetting_per_task.get(i).copied().unwrap_or(f64::NAN),
+                m.forgetting_per_position[i].unwrap_or(f64::NAN),
                 fts(m.forward_transfer_training_per_task[i], m.forward_transfer_eval_per_task[i], m.forward_transfer_per_task[i])
             );
         }
@@ -638,7 +680,7 @@ pub fn csv(metrics: &[RunMetrics]) -> String {
                 m.seed,
                 m.learner,
                 m.performance[i],
-                cell(m.forgetting_per_task.get(i).copied()),
+                cell(m.forgetting_per_position[i]),
                 cell(m.forward_transfer_per_task[i]),
                 cell(m.forward_transfer_training_per_task[i]),
                 cell(m.forward_transfer_eval_per_task[i])

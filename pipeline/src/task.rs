@@ -240,11 +240,24 @@ impl<'a> TaskRun<'a> {
         Ok(TaskRun { ctx, envs, learner, previous_fast, rec, label })
     }
 
-    /// Continues from the fast checkpoint of the previous task (Finetune, LargeBuffer, FAME when fast wins).
+    /// Continues from the fast checkpoint of the previous task (Finetune, FAME when fast or meta wins).
     pub fn continue_previous(&mut self) -> Result<()> {
+        self.continue_previous_but(|_| false)
+    }
+
+    /// Continues from the fast checkpoint of the previous task but for the parameters `fresh` names, which
+    /// keep this task's fresh learner's values (PT-DQN's transient network, PPO Finetune's heads).
+    pub fn continue_previous_but(&mut self, fresh: impl Fn(&str) -> bool) -> Result<()> {
         let k = self.ctx.k;
-        let params = require_params(self.ctx.run, Role::Fast, k - 1)?;
-        self.learner.continue_from(&params).map_err(|e| PipelineError::Invalid(format!("task {k}: the fast checkpoint of task {}: {e}", k - 1)))
+        let mut params = require_params(self.ctx.run, Role::Fast, k - 1)?;
+        let at = |e: String| PipelineError::Invalid(format!("task {k}: the fast checkpoint of task {}: {e}", k - 1));
+        if params.iter().any(|p| fresh(&p.name)) {
+            let own = self.learner.checkpoint().map_err(PipelineError::Learner)?.1;
+            for p in params.iter_mut().filter(|p| fresh(&p.name)) {
+                *p = own.iter().find(|o| o.name == p.name).cloned().ok_or_else(|| at(format!("`{}` is not a parameter of the learner", p.name)))?;
+            }
+        }
+        self.learner.continue_from(&params).map_err(at)
     }
 
     /// Plays a warm-up candidate on every environment for `warmup.steps` steps (a multiple of the

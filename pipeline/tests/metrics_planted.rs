@@ -2,7 +2,11 @@
 //! re-encountered), a meta learner's evaluation matrix, and training curves of the run and of a Reset
 //! reference for forward transfer.
 
-use fame_pipeline::metrics::{aggregate, ft_options, run_metrics, run_metrics_with, training_curves, MetricsOptions, Score, CURVE_BINS};
+use std::collections::BTreeMap;
+
+use fame_pipeline::metrics::{
+    aggregate, forgetting_occurrence, ft_options, run_metrics, run_metrics_with, training_curves, MetricsOptions, Score, CURVE_BINS,
+};
 use fame_storage::{
     Dtype, EpisodeRow, EvalMode, EvalRow, Learner, Manifest, Phase, RunDir, Space, Spaces, Table, TableWriter, Value,
     WriterOptions,
@@ -19,8 +23,15 @@ fn spaces() -> Spaces {
 /// return is at least 4), and per task one training episode ending in each of the 20 windows with the given
 /// return (successful when it is at least 3).
 fn planted(dir: &std::path::Path, method: &str, seed: u64, p: &[[f64; 3]; 3], curve: [f64; 3]) -> RunDir {
+    planted_on(dir, method, seed, TASKS, p, curve)
+}
+
+/// [`planted`] on another sequence of three tasks, the first and the last the same task.
+fn planted_on(dir: &std::path::Path, method: &str, seed: u64, tasks: [&str; 3], p: &[[f64; 3]; 3], curve: [f64; 3]) -> RunDir {
+    assert_eq!(tasks[0], tasks[2]);
     let run = RunDir::new(dir);
-    let tasks = TASKS.iter().enumerate().map(|(i, t)| ((i % 2) as u16, t.to_string(), STEPS)).collect();
+    let tasks_of = tasks;
+    let tasks = tasks_of.iter().enumerate().map(|(i, t)| ((i % 2) as u16, t.to_string(), STEPS)).collect();
     let mut m = Manifest::new("planted", method, seed, spaces(), tasks);
     for t in m.sequence.iter_mut() {
         t.status = fame_storage::Status::Complete;
@@ -37,7 +48,7 @@ fn planted(dir: &std::path::Path, method: &str, seed: u64, p: &[[f64; 3]; 3], cu
                         checkpoint_task_position: j as u16,
                         eval_task_position: i as u16,
                         eval_task_index: (i % 2) as u16,
-                        eval_task_name: TASKS[i],
+                        eval_task_name: tasks_of[i],
                         episode: e as u32,
                         mode: EvalMode::Greedy,
                         seed,
@@ -59,7 +70,7 @@ fn planted(dir: &std::path::Path, method: &str, seed: u64, p: &[[f64; 3]; 3], cu
                 episode_index: k as u64 * 100 + b,
                 task_index: k % 2,
                 task_position: k,
-                task_name: TASKS[k as usize],
+                task_name: tasks_of[k as usize],
                 phase: Phase::Train,
                 learner: Learner::Fast,
                 seed,
@@ -92,10 +103,19 @@ fn average_performance_forgetting_and_forward_transfer_by_hand() {
     // AP = mean of the last row: (5 + 2 + 5) / 3.
     assert!((m.average_performance - 4.0).abs() < 1e-12, "{m:?}");
     assert_eq!(m.performance, vec![5.0, 2.0, 5.0]);
-    // Forgetting, one unit per distinct task from its last occurrence: breakout (position 2) 5 - 5 = 0,
+    // Forgetting, the paper's F = 1/K sum_i p_i(iT) - p_i(KT) over the positions: breakout at 0: 4 - 5 = -1,
+    // freeway at 1: 6 - 2 = 4, breakout at 2: 5 - 5 = 0; mean 1. Per game: breakout -0.5, freeway 4.
+    assert_eq!(m.forgetting_per_task, vec![-1.0, 4.0, 0.0]);
+    assert_eq!(m.forgetting_per_position, vec![Some(-1.0), Some(4.0), Some(0.0)]);
+    assert!((m.forgetting - 1.0).abs() < 1e-12);
+    assert_eq!(m.forgetting_per_game.values().copied().collect::<Vec<_>>(), vec![-0.5, 4.0]);
+    // One unit per distinct task, from its last occurrence (an option): breakout (position 2) 5 - 5 = 0,
     // freeway (position 1) 6 - 2 = 4; mean 2.
-    assert_eq!(m.forgetting_per_task, vec![0.0, 4.0]);
-    assert!((m.forgetting - 2.0).abs() < 1e-12);
+    let opts = MetricsOptions { forgetting: forgetting_occurrence("last").unwrap(), ..Default::default() };
+    let last = run_metrics_with(&fame, None, Some(&reset), &opts).unwrap();
+    assert_eq!(last.forgetting_per_task, vec![0.0, 4.0]);
+    assert_eq!(last.forgetting_per_position, vec![None, Some(4.0), Some(0.0)]);
+    assert!((last.forgetting - 2.0).abs() < 1e-12);
     // FT per window, constant curves, best-value normalisation and (AUC - AUC_b) / (1 - AUC_b):
     // task 0: 3 vs 2 -> a = 1, b = 2/3, FT = 1; task 2: 4 vs 1 -> a = 1, b = 1/4, FT = 1; task 1: equal
     // curves -> b = 1, the ratio is undefined and reported as such, not as a number.
@@ -114,11 +134,12 @@ fn average_performance_forgetting_and_forward_transfer_by_hand() {
     let r = run_metrics(&reset, None, None).unwrap();
     assert_eq!((r.learner.as_str(), r.average_performance, r.forward_transfer), ("fast", 1.0, None));
 
-    // Forgetting normalised by the spread across methods (the paper's MinAtar tables): per task, FAME
-    // [0, 4] and Reset [0, 0]; breakout has no spread (left out), freeway's sd is 2: FAME 2, Reset 0.
+    // Forgetting normalised by the spread across methods per game (the paper's MinAtar tables): FAME
+    // breakout -0.5, freeway 4; Reset 0 and 0. Breakout's sd (population) is 0.25, freeway's 2: FAME
+    // (-0.5 / 0.25 + 4 / 2) / 2 = 0, Reset 0.
     let both = aggregate(&[m.clone(), r.clone()]).unwrap();
     let norm: Vec<(String, Option<f64>)> = both.iter().map(|a| (a.method.clone(), a.normalised_forgetting)).collect();
-    assert_eq!(norm, vec![("fame".to_string(), Some(2.0)), ("reset".to_string(), Some(0.0))]);
+    assert_eq!(norm, vec![("fame".to_string(), Some(0.0)), ("reset".to_string(), Some(0.0))]);
 
     // Two seeds of one method: mean of the per-run means with its standard error.
     let fame2 = planted(&dir.path().join("fame2"), "fame", 1, &[[4.0, 0.0, 4.0], [3.0, 6.0, 3.0], [7.0, 4.0, 7.0]], [3.0, 2.0, 4.0]);
@@ -160,8 +181,8 @@ fn report_writes_the_tables_and_figures() {
     assert_eq!(files.len(), 11, "report.md, then each figure as SVG and PNG: {files:?}");
     assert_eq!(files[0], out.join("report.md"));
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
-    // Per-run rows (AP 4 for the FAME runs, 1 for Reset) and the per-method table.
-    assert!(md.contains("| fame | 0 | meta | 4.000 | 2.000 | 1.000 |"), "{md}");
+    // Per-run rows (AP 4 and forgetting 1 for the FAME runs, 1 for Reset) and the per-method table.
+    assert!(md.contains("| fame | 0 | meta | 4.000 | 1.000 | 1.000 |"), "{md}");
     assert!(md.contains("| reset | 0 | fast | 1.000 |"), "{md}");
     assert!(md.contains("| fame | 2 | 4.000 (0.000) |"), "{md}");
     assert!(md.contains("| 1 minatar/freeway?obs=shared7 | 3.00 | 6.00 | 3.00 |"), "{md}");
@@ -202,9 +223,9 @@ fn success_rate_metrics_by_hand() {
     // Last row [5, 2, 5]: episodes (4, 6), (1, 3), (4, 6) succeed at >= 4: rates 1, 0, 1.
     assert_eq!(m.performance, vec![1.0, 0.0, 1.0]);
     assert!((m.average_performance - 2.0 / 3.0).abs() < 1e-12);
-    // Row 1 [3, 6, 3]: freeway's rate at the end of its task is 1 (episodes 5, 7), at the end 0: forgets 1;
-    // breakout from its last occurrence (position 2): 1 - 1 = 0.
-    assert_eq!(m.forgetting_per_task, vec![0.0, 1.0]);
+    // Success rates (returns p - 1 and p + 1, success at >= 4): row 0 [0.5, 0, 0.5], row 1 [0.5, 1, 0.5],
+    // row 2 [1, 0, 1]. Per position: breakout 0.5 - 1, freeway 1 - 0, breakout 1 - 1.
+    assert_eq!(m.forgetting_per_task, vec![-0.5, 1.0, 0.0]);
     // Training success: FAME's curves 1, 0, 1 (returns 3, 2, 4 against the threshold 3), Reset's all 0:
     // FT 1 on tasks 0 and 2, undefined on task 1 where neither succeeds.
     assert_eq!(m.forward_transfer_per_task, vec![Some(1.0), None, Some(1.0)]);
@@ -302,4 +323,50 @@ fn the_table_names_both_forward_transfers_when_a_run_has_evaluation_curves() {
     // Run row: training FT 1.000, evaluation FT 0.300 (the hand-worked values above); task 0: 1.000 and 0.600.
     assert!(t.lines().nth(1).unwrap().ends_with("1.000      0.300"), "{t}");
     assert!(t.lines().nth(2).unwrap().ends_with("1.000      0.600"), "{t}");
+}
+
+/// Table 1's normalised forgetting from one `fame metrics` over FAME, Reset and Finetune runs of two
+/// sequences (breakout, freeway, breakout and freeway, space_invaders, freeway), worked by hand: per run
+/// and position `F_i = p[i][i] - p[2][i]`, per run the mean over each game's positions, per method the
+/// mean over its runs that met the game, then per game divided by the population standard deviation across
+/// the three methods, and the mean over the games.
+#[test]
+fn normalised_forgetting_pools_sequences_by_game() {
+    const Y: [&str; 3] = ["minatar/freeway?obs=shared7", "minatar/space_invaders?obs=shared7", "minatar/freeway?obs=shared7"];
+    let dir = tempfile::tempdir().unwrap();
+    let c = [1.0; 3];
+    let runs = [
+        // Sequence B, F, B.  FAME: F = [4-5, 6-2, 5-5] = [-1, 4, 0] -> breakout -0.5, freeway 4.
+        planted(&dir.path().join("fame-x"), "fame", 0, &P, c),
+        // Reset: constant -> 0 everywhere.
+        planted(&dir.path().join("reset-x"), "reset", 0, &[[1.0; 3]; 3], c),
+        // Finetune: F = [6-2, 4-1, 3-3] = [4, 3, 0] -> breakout 2, freeway 3.
+        planted(&dir.path().join("finetune-x"), "finetune", 0, &[[6.0, 0.0, 0.0], [1.0, 4.0, 0.0], [2.0, 1.0, 3.0]], c),
+        // Sequence F, S, F.  FAME: F = [2-2, 3-1, 2-2] = [0, 2, 0] -> freeway 0, space_invaders 2.
+        planted_on(&dir.path().join("fame-y"), "fame", 1, Y, &[[2.0, 0.0, 2.0], [1.0, 3.0, 1.0], [2.0, 1.0, 2.0]], c),
+        // Reset: F = [3-1, 5-0, 4-4] = [2, 5, 0] -> freeway 1, space_invaders 5.
+        planted_on(&dir.path().join("reset-y"), "reset", 1, Y, &[[3.0, 0.0, 0.0], [0.0, 5.0, 0.0], [1.0, 0.0, 4.0]], c),
+        // Finetune: constant -> 0.
+        planted_on(&dir.path().join("finetune-y"), "finetune", 1, Y, &[[2.0; 3]; 3], c),
+    ];
+    let metrics: Vec<_> = runs.iter().map(|r| run_metrics(r, None, None).unwrap()).collect();
+    let agg = aggregate(&metrics).unwrap();
+    // Per method and game (breakout, freeway, space_invaders), the means over the runs that met it.
+    let fame = [-0.5, (4.0 + 0.0) / 2.0, 2.0];
+    let reset = [0.0, (0.0 + 1.0) / 2.0, 5.0];
+    let finetune = [2.0, (3.0 + 0.0) / 2.0, 0.0];
+    let sd = |g: usize| {
+        let col = [fame[g], reset[g], finetune[g]];
+        let mean = col.iter().sum::<f64>() / 3.0;
+        (col.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / 3.0).sqrt()
+    };
+    let normalised = |row: [f64; 3]| (0..3).map(|g| row[g] / sd(g)).sum::<f64>() / 3.0;
+    let got: BTreeMap<&str, f64> = agg.iter().map(|a| (a.method.as_str(), a.normalised_forgetting.unwrap())).collect();
+    for (method, row) in [("fame", fame), ("reset", reset), ("finetune", finetune)] {
+        assert!((got[method] - normalised(row)).abs() < 1e-12, "{method}: {} vs {}", got[method], normalised(row));
+    }
+    // FAME's by the numbers: sd breakout sqrt(3.5 / 3), freeway sqrt(3.5 / 9), space_invaders sqrt(38 / 9).
+    let by_hand = (-0.5 / (3.5f64 / 3.0).sqrt() + 2.0 / (3.5f64 / 9.0).sqrt() + 2.0 / (38.0f64 / 9.0).sqrt()) / 3.0;
+    assert!((got["fame"] - by_hand).abs() < 1e-12);
+    assert_eq!(agg.iter().map(|a| a.runs).collect::<Vec<_>>(), [2, 2, 2]);
 }

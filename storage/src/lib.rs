@@ -22,7 +22,7 @@ pub use checkpoint::{Checkpoint, CheckpointCard, Checkpoints, Tensor, TensorDtyp
 pub use error::{Result, StorageError};
 pub use layout::RunDir;
 pub use lock::WriteLock;
-pub use manifest::{Manifest, Status, TaskEntry};
+pub use manifest::{Manifest, Status, TaskEntry, DEFINITIONS};
 pub use reader::{batches, parts, scan};
 pub use rows::{BatchRows, EpisodeRow, EvalMode, EvalRow, FieldValue, Learner, MetaRow, Phase, Row, RowBuffer, StepRow};
 pub use schema::Table;

@@ -13,6 +13,15 @@ use crate::spaces::Spaces;
 
 pub const MANIFEST_VERSION: u32 = 1;
 
+/// The definitions of the methods and settings a run made now uses ([`Manifest::definitions`]):
+/// docs/FIDELITY.md says what each revision changed.
+pub const DEFINITIONS: u32 = 2;
+
+/// The definitions of a run whose manifest names none: one made before revision 2.
+fn first_definitions() -> u32 {
+    1
+}
+
 /// Progress of a task or an artifact.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -70,6 +79,12 @@ pub struct Manifest {
     pub config: serde_json::Value,
     /// Versions of fame and of what it ran against (crates, Python packages).
     pub versions: BTreeMap<String, String>,
+    /// Which definitions of the methods (what LargeBuffer, MultiHead, FAME's meta start, PT-DQN's loss
+    /// are) the run was made with: [`DEFINITIONS`] for a new run, 1 for a manifest written before the
+    /// field existed. A reader of the config fills in what that revision meant for every option the
+    /// stored config does not name (`fame_pipeline::config`), so an old run is read as what it was.
+    #[serde(default = "first_definitions")]
+    pub definitions: u32,
     #[serde(default)]
     pub artifacts: BTreeMap<String, Artifact>,
 }
@@ -107,6 +122,7 @@ impl Manifest {
             status: Status::Pending,
             config: serde_json::Value::Null,
             versions: BTreeMap::from([("fame".to_string(), env!("CARGO_PKG_VERSION").to_string())]),
+            definitions: DEFINITIONS,
             artifacts: BTreeMap::new(),
         }
     }

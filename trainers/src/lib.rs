@@ -56,7 +56,7 @@ pub use registry::{load_policy, LearnerSettings};
 pub use dqn::{BcRegulariser, Dqn, DqnConfig, Epsilon, NetPreset, TdLoss, Transition};
 pub use nets::{NamedParam, QNet, QNetConfig};
 pub use packnet::{PackNet, PackNetConfig};
-pub use ptdqn::{Consolidation, PtDqn, PtDqnConfig, PtQNet};
+pub use ptdqn::{Consolidation, Distillation, PtDqn, PtDqnConfig, PtQNet};
 pub use ppo::{Act, Ppo, PpoBc, PpoLearner, PpoConfig, PpoNetwork, PpoStats, Rollout};
 pub use replay::{ContinuousReplay, Replay, ReplayBuffer};
 pub use sac::{Sac, SacConfig, SacLosses, SacTransition};

@@ -42,6 +42,11 @@ pub struct PackNetConfig {
     pub share: f64,
     /// The share of a task's training steps after its pruning, retraining the kept weights.
     pub retrain_fraction: f64,
+    /// Only the parameters whose names start with this are PackNet's (owned, pruned, held, one head per
+    /// task); the others train as the inner learner's do. SAC's `actor.`: the authors' Meta-World PackNet
+    /// packs the actor and builds fresh critics at every task (the pipeline's part). `None`: the whole
+    /// network.
+    pub scope: Option<String>,
 }
 
 /// Each weight tensor's owner per element (0 free, `p + 1` task position `p`).
@@ -61,9 +66,10 @@ pub enum Part {
     Other,
 }
 
-/// The part of parameter `name` of a network of `spec`.
-pub fn part(spec: &NetSpec, name: &str) -> Part {
-    if name.starts_with(STORED_PREFIX) {
+/// The part of parameter `name` of a network of `spec` whose PackNet parameters are those under `scope`
+/// (all with `None`, [`PackNetConfig::scope`]).
+pub fn part(spec: &NetSpec, scope: Option<&str>, name: &str) -> Part {
+    if name.starts_with(STORED_PREFIX) || scope.is_some_and(|s| !name.starts_with(s)) {
         Part::Other
     } else if spec.head_parameters().iter().any(|h| h == name) {
         Part::Head
@@ -76,17 +82,22 @@ pub fn part(spec: &NetSpec, name: &str) -> Part {
     }
 }
 
-/// The owners stored among a checkpoint's parameters: one tensor for every weight of `spec`'s network.
+/// The owners stored among a checkpoint's parameters: one tensor for every weight of `spec`'s network that
+/// PackNet packs (the weights with an owner tensor; at least one). [`Learner::continue_from`] holds them to
+/// the learner's own [`PackNetConfig::scope`].
 pub fn stored_owners(spec: &NetSpec, params: &[NamedParam]) -> Result<Owners, String> {
     let mut owners = Owners::new();
-    for p in params.iter().filter(|p| part(spec, &p.name) == Part::Weight) {
+    for p in params.iter().filter(|p| part(spec, None, &p.name) == Part::Weight) {
         let name = format!("{OWNER_PREFIX}{}", p.name);
-        let o = params.iter().find(|o| o.name == name).ok_or_else(|| format!("`{name}` missing: not a PackNet checkpoint"))?;
+        let Some(o) = params.iter().find(|o| o.name == name) else { continue };
         if o.data.len() != p.data.len() {
             return Err(format!("`{name}`: {} owners for {} weights", o.data.len(), p.data.len()));
         }
         let ids = o.data.iter().map(|&v| (v >= 0.0 && v.fract() == 0.0 && v <= u16::MAX as f32).then_some(v as u16)).collect::<Option<Vec<u16>>>();
         owners.insert(p.name.clone(), ids.ok_or_else(|| format!("`{name}`: an owner that is not a task number"))?);
+    }
+    if owners.is_empty() {
+        return Err(format!("no `{OWNER_PREFIX}*` tensors: not a PackNet checkpoint"));
     }
     Ok(owners)
 }
@@ -156,8 +167,8 @@ impl PackNet {
             return Err(format!("PackNet: share {} must be in (0, 1] and retrain_fraction {} in (0, 1)", cfg.share, cfg.retrain_fraction));
         }
         let (spec, params) = inner.checkpoint()?;
-        let spec_ref = &spec;
-        let of = |kind: Part| params.iter().filter(move |p| part(spec_ref, &p.name) == kind).map(|p| (p.name.clone(), p.data.len()));
+        let (spec_ref, scope) = (&spec, cfg.scope.as_deref());
+        let of = |kind: Part| params.iter().filter(move |p| part(spec_ref, scope, &p.name) == kind).map(|p| (p.name.clone(), p.data.len()));
         let owners = of(Part::Weight).map(|(n, len)| (n, vec![0; len])).collect();
         let biases = of(Part::Bias).collect();
         Ok(PackNet { inner, cfg, spec, owners, biases, seen: 0, prune_at: 0, pruning: None })
@@ -255,6 +266,10 @@ impl Learner for PackNet {
     /// owners), training the free weights and holding the rest.
     fn continue_from(&mut self, params: &[NamedParam]) -> Result<(), String> {
         let owners = stored_owners(&self.spec, params)?;
+        if !owners.keys().eq(self.owners.keys()) {
+            let names = |o: &Owners| o.keys().cloned().collect::<Vec<_>>().join(", ");
+            return Err(format!("the checkpoint's PackNet weights ({}) are not this learner's ({})", names(&owners), names(&self.owners)));
+        }
         self.inner.continue_from(params)?;
         self.owners = owners;
         self.pruning = None;
@@ -313,7 +328,7 @@ mod tests {
     }
 
     fn packnet(inner: Box<dyn Learner>, position: u16) -> PackNet {
-        PackNet::new(inner, PackNetConfig { position, share: 1.0 / 3.0, retrain_fraction: 0.5 }).unwrap()
+        PackNet::new(inner, PackNetConfig { position, share: 1.0 / 3.0, retrain_fraction: 0.5, scope: None }).unwrap()
     }
 
     /// `steps` random training steps (byte images for DQN and PPO's CNN, vectors for PPO's MLP).
@@ -356,7 +371,7 @@ mod tests {
     /// magnitude, and sets the others to 0.
     #[test]
     fn pruning_keeps_the_share_of_largest_weights() {
-        let mut l = PackNet::new(dqn(1), PackNetConfig { position: 0, share: 0.25, retrain_fraction: 0.2 }).unwrap();
+        let mut l = PackNet::new(dqn(1), PackNetConfig { position: 0, share: 0.25, retrain_fraction: 0.2, scope: None }).unwrap();
         let before = l.inner.checkpoint().unwrap().1;
         let p = l.prune().unwrap();
         let (spec, after) = l.checkpoint().unwrap();
@@ -408,7 +423,7 @@ mod tests {
                 }
                 for (i, earlier) in ckpts.iter().enumerate() {
                     let (then, now) = (task_view(earlier, &stored_owners(&spec, earlier).unwrap(), i as u16), task_view(&params, &owners, i as u16));
-                    for (a, b) in then.iter().zip(&now).filter(|(a, _)| part(&spec, &a.name) != Part::Head) {
+                    for (a, b) in then.iter().zip(&now).filter(|(a, _)| part(&spec, None, &a.name) != Part::Head) {
                         let changed = a.data.iter().zip(&b.data).position(|(x, y)| x.to_bits() != y.to_bits());
                         assert_eq!(changed, None, "{}: task {i}'s network changed in task {position}", a.name);
                     }
@@ -431,8 +446,13 @@ mod tests {
         let mut l = packnet(dqn(1), 1);
         let plain = l.inner.checkpoint().unwrap().1;
         let e = l.continue_from(&plain).unwrap_err();
-        assert!(e.contains("packnet.owner.conv.weight") && e.contains("not a PackNet checkpoint"), "{e}");
-        let mut bad = l.checkpoint().unwrap().1;
+        assert!(e.contains("packnet.owner.") && e.contains("not a PackNet checkpoint"), "{e}");
+        // One weight's owners missing: not the learner's packed weights.
+        let full = l.checkpoint().unwrap().1;
+        let partial: Vec<NamedParam> = full.iter().filter(|p| p.name != "packnet.owner.conv.weight").cloned().collect();
+        let e = l.continue_from(&partial).unwrap_err();
+        assert!(e.contains("are not this learner's") && e.contains("conv.weight"), "{e}");
+        let mut bad = full;
         bad.iter_mut().find(|p| p.name == "packnet.owner.fc.weight").unwrap().data[3] = 0.5;
         assert!(l.continue_from(&bad).unwrap_err().contains("`packnet.owner.fc.weight`: an owner that is not a task number"));
     }

@@ -2079,8 +2079,8 @@ impl Learner for PpoLearner {
 
     fn summary(&self) -> String {
         let bc = self.bc_kl.map_or(String::new(), |(a, b)| {
-            let steps = self.ppo.bc.as_ref().map_or(0, |b| b.until_env_step);
-            format!(", BC towards meta for {steps} steps: KL {a:.3} -> {b:.3}")
+            let (steps, weight) = self.ppo.bc.as_ref().map_or((0, 0.0), |b| (b.until_env_step, b.lambda));
+            format!(", BC towards meta for {steps} steps at weight {weight}: KL {a:.3} -> {b:.3}")
         });
         format!(", {} updates{bc}", self.ppo.updates())
     }

@@ -9,9 +9,11 @@
 //!   `target_update_every` steps. P is left fixed between consolidations, so the targets use P itself.
 //! - Every `consolidate_every` environment steps P is distilled towards `P_old + T` on the states of the
 //!   last `consolidate_every` stored transitions: one pass in a random order, minibatches of `batch_size`,
-//!   plain SGD at `permanent_lr` on `1/2 sum_{s, a} (P(s, a) - P_old(s, a) - T(s, a))^2` (summed over the
-//!   minibatch, as the paper writes its update). Then every parameter of T is multiplied by `decay` and
-//!   T's target network copied, so that `P + T'` is the consolidated function.
+//!   plain SGD at `permanent_lr` on the [`Distillation`] loss: by default the mean over the minibatch of
+//!   `(P(s, a) - P_old(s, a) - T(s, a))^2` at the stored action `a`, as both public codes (Anand &
+//!   Precup's and FAME's `PT_DQN_half.py`: `MSELoss` of the gathered values); or `1/2 sum_{s, a}` over the
+//!   minibatch and every action (fame before definitions 2). Then every parameter of T is multiplied by
+//!   `decay` and T's target network copied, so that `P + T'` is the consolidated function.
 //!
 //! The fast checkpoint holds both networks (`permanent.*`, `transient.*`; [`NetSpec::PtQNet`]); the
 //! permanent network alone is a plain Q-network ([`PtQNet::permanent`]), what the paper calls the
@@ -38,6 +40,16 @@ pub struct PtDqnConfig {
     pub decay: f32,
     /// Environment steps between consolidations (and the stored transitions they distil on).
     pub consolidate_every: u64,
+    pub distillation: Distillation,
+}
+
+/// The loss P is distilled on towards `y = P_old + T`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Distillation {
+    /// The mean over the minibatch of `(P(s, a) - y(s, a))^2` at the stored action (both public codes).
+    TakenAction,
+    /// `1/2 sum` over the minibatch and every action of `(P(s, a) - y(s, a))^2`.
+    AllActions,
 }
 
 impl PtDqnConfig {
@@ -46,12 +58,12 @@ impl PtDqnConfig {
     /// 50,000 steps.
     pub fn new(dqn: DqnConfig) -> Self {
         let transient = DqnConfig { net: dqn.net.halved(), lr: 1e-4, ..dqn };
-        PtDqnConfig { transient, permanent_lr: 1e-8, decay: 0.75, consolidate_every: 50_000 }
+        PtDqnConfig { transient, permanent_lr: 1e-8, decay: 0.75, consolidate_every: 50_000, distillation: Distillation::TakenAction }
     }
 }
 
-/// What one consolidation did: the states it distilled on and the mean distillation loss per state
-/// (`1/2 sum_a (P - P_old - T)^2`) before and after.
+/// What one consolidation did: the states it distilled on and the distillation loss per state (its
+/// [`Distillation`]'s, over every state) before and after.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Consolidation {
     pub states: usize,
@@ -130,15 +142,17 @@ impl PtDqn {
         if m == 0 {
             return Ok(None);
         }
-        let mut obs = Vec::with_capacity(m * ol);
+        let (mut obs, mut taken) = (Vec::with_capacity(m * ol), Vec::with_capacity(m));
         for k in 0..m {
             obs.extend_from_slice(replay.obs(replay.recent(k)));
+            taken.push(replay.action(replay.recent(k))[0] as usize);
         }
+        let loss = self.cfg.distillation;
         let p = self.transient.prior().expect("PT-DQN's transient DQN has the permanent network as its prior");
         let t = self.transient.online();
         let p_old = p.q_values(&obs, m)?;
         let targets: Vec<f32> = p_old.iter().zip(t.q_values(&obs, m)?).map(|(x, y)| x + y).collect();
-        let loss_before = distillation_loss(&p_old, &targets, m);
+        let loss_before = distillation_loss(loss, &p_old, &targets, &taken, a);
 
         // One pass over the states in a random order (Fisher-Yates), SGD per minibatch.
         let mut order: Vec<usize> = (0..m).collect();
@@ -160,11 +174,16 @@ impl PtDqn {
                 let read = ParamsRead::of(p);
                 let params = read.params()?;
                 qnet_grad::forward(&cfg, &params, &patches, n, &mut act);
-                // d/dP of 1/2 sum (P - y)^2 is P - y.
                 for (k, &i) in chunk.iter().enumerate() {
                     let (q, y) = (&act.q(&cfg, n)[k * a..(k + 1) * a], &targets[i * a..(i + 1) * a]);
                     for j in 0..a {
-                        d_q[k * a + j] = q[j] - y[j];
+                        d_q[k * a + j] = match loss {
+                            // d/dP(s, a) of 1/n sum_s (P(s, a) - y(s, a))^2, at the stored action only.
+                            Distillation::TakenAction if j == taken[i] => 2.0 * (q[j] - y[j]) / n as f32,
+                            Distillation::TakenAction => 0.0,
+                            // d/dP of 1/2 sum (P - y)^2 is P - y.
+                            Distillation::AllActions => q[j] - y[j],
+                        };
                     }
                 }
                 qnet_grad::backward(&cfg, &params, &patches, n, &act, &d_q[..n * a], &mut grads, false);
@@ -174,7 +193,7 @@ impl PtDqn {
                 var.set(&(var.as_tensor() - (g * lr as f64)?)?)?;
             }
         }
-        let loss_after = distillation_loss(&p.q_values(&obs, m)?, &targets, m);
+        let loss_after = distillation_loss(loss, &p.q_values(&obs, m)?, &targets, &taken, a);
 
         for var in t.vars() {
             var.set(&(var.as_tensor() * self.cfg.decay as f64)?)?;
@@ -191,9 +210,15 @@ impl PtDqn {
     }
 }
 
-/// The mean over `n` states of `1/2 sum_a (P(s, a) - y(s, a))^2`, from P's values `q`.
-fn distillation_loss(q: &[f32], targets: &[f32], n: usize) -> f32 {
-    let sum: f64 = q.iter().zip(targets).map(|(q, y)| 0.5 * ((q - y) as f64).powi(2)).sum();
+/// The distillation loss over every state, from P's values `q` (`n x a` row-major, as `targets`) and the
+/// stored actions `taken`: the mean of `(P(s, a) - y(s, a))^2` at the stored actions, or the mean over
+/// states of `1/2 sum_a (P(s, a) - y(s, a))^2`.
+fn distillation_loss(loss: Distillation, q: &[f32], targets: &[f32], taken: &[usize], a: usize) -> f32 {
+    let n = taken.len();
+    let sum: f64 = match loss {
+        Distillation::TakenAction => taken.iter().enumerate().map(|(i, &t)| ((q[i * a + t] - targets[i * a + t]) as f64).powi(2)).sum(),
+        Distillation::AllActions => q.iter().zip(targets).map(|(q, y)| 0.5 * ((q - y) as f64).powi(2)).sum(),
+    };
     (sum / n as f64) as f32
 }
 
@@ -398,6 +423,65 @@ mod tests {
         for j in 0..3 {
             assert_eq!(q[j], p[j] + t[j]);
         }
+    }
+
+    /// One consolidation over one minibatch is one SGD step on the configured distillation loss, held to
+    /// candle's autograd of that loss written as the public codes write it: `MSELoss(P(s).gather(a), y)`,
+    /// the mean over the minibatch at the stored actions (or half the sum over every state and action).
+    #[test]
+    fn distillation_is_one_sgd_step_on_the_authors_loss() {
+        use crate::nets::obs_to_nchw;
+        for distillation in [Distillation::TakenAction, Distillation::AllActions] {
+            let dqn = DqnConfig { batch_size: 16, learning_starts: 1000, ..DqnConfig::paper() };
+            let cfg = PtDqnConfig { permanent_lr: 0.05, consolidate_every: 16, distillation, ..PtDqnConfig::new(dqn) };
+            let mut pt = learner(cfg, 9);
+            let mut rng = Rng::new(4);
+            for i in 0..16 {
+                let (o, next) = (random_obs(&mut rng), random_obs(&mut rng));
+                pt.transient.remember(&o, i % 3, 0.0, &next, false);
+            }
+            // y = P_old + T at the stored states, and the expected step from candle's gradient of the loss.
+            let replay = pt.transient().replay();
+            let states: Vec<u8> = (0..16).flat_map(|k| replay.obs(replay.recent(k)).to_vec()).collect();
+            let taken: Vec<u32> = (0..16).map(|k| replay.action(replay.recent(k))[0]).collect();
+            let net_cfg = *pt.permanent().config();
+            let x = obs_to_nchw(&net_cfg, &states, 16, &Device::Cpu).unwrap();
+            let y = (pt.permanent().forward_nchw(&x).unwrap() + pt.transient().online().forward_nchw(&x).unwrap()).unwrap().detach();
+            let q = pt.permanent().forward_nchw(&x).unwrap();
+            let loss = match distillation {
+                Distillation::TakenAction => {
+                    let idx = Tensor::from_slice(&taken, (16, 1), &Device::Cpu).unwrap();
+                    let d = (q.gather(&idx, 1).unwrap() - y.gather(&idx, 1).unwrap()).unwrap();
+                    d.sqr().unwrap().mean_all().unwrap()
+                }
+                Distillation::AllActions => ((q - &y).unwrap().sqr().unwrap().sum_all().unwrap() * 0.5).unwrap(),
+            };
+            let grads = loss.backward().unwrap();
+            let expected: Vec<f32> = pt
+                .permanent()
+                .vars()
+                .iter()
+                .flat_map(|v| (v.as_tensor() - (grads.get(v).unwrap() * 0.05).unwrap()).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap())
+                .collect();
+            let before = params(pt.permanent());
+            pt.consolidate().unwrap().unwrap();
+            let after = params(pt.permanent());
+            let moved: f32 = after.iter().zip(&before).map(|(a, b)| (a - b).abs()).sum();
+            assert!(moved > 0.0, "{distillation:?}: P did not move");
+            for (i, (got, want)) in after.iter().zip(&expected).enumerate() {
+                assert!((got - want).abs() <= 1e-5 * want.abs().max(1e-2), "{distillation:?}: parameter {i}: {got} vs {want}");
+            }
+        }
+    }
+
+    /// The loss a consolidation reports, by hand: two states, two actions.
+    #[test]
+    fn distillation_loss_by_hand() {
+        let (q, y, taken) = ([1.0, 2.0, 3.0, 4.0], [0.0, 0.0, 0.0, 1.0], [1, 0]);
+        // Taken: state 0 at action 1 (2 - 0)^2 = 4, state 1 at action 0 (3 - 0)^2 = 9: mean 6.5.
+        assert_eq!(distillation_loss(Distillation::TakenAction, &q, &y, &taken, 2), 6.5);
+        // All: 1/2 (1 + 4 + 9 + 9) = 11.5 over two states: 5.75.
+        assert_eq!(distillation_loss(Distillation::AllActions, &q, &y, &taken, 2), 5.75);
     }
 
     /// The checkpoint holds both networks under their prefixes and a fresh learner continues from it

@@ -67,18 +67,6 @@ impl LearnerSettings {
         }
     }
 
-    /// Multiplies the replay capacity (LargeBuffer keeps every task's transitions).
-    pub fn scale_replay(&mut self, factor: usize) -> Result<(), String> {
-        match self {
-            LearnerSettings::Dqn(c) => c.replay_capacity *= factor,
-            LearnerSettings::PtDqn(c) => c.transient.replay_capacity *= factor,
-            LearnerSettings::Sac(c) => c.replay_capacity *= factor,
-            LearnerSettings::Ppo(_) => return Err("PPO learns on-policy: it has no replay buffer".into()),
-            LearnerSettings::PackNet(inner, _) => inner.scale_replay(factor)?,
-        }
-        Ok(())
-    }
-
     /// A fresh learner for `env`, its weights and random draws fixed by `seed`.
     pub fn build(&self, env: &dyn Env, seed: u64) -> Result<Box<dyn Learner>, String> {
         Ok(match self {

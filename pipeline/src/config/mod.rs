@@ -15,7 +15,10 @@ use fame_trainers::{DqnConfig, Epsilon, LearnerSettings, PpoConfig, PpoNetwork, 
 pub use crate::curate::CapacityPolicy;
 use crate::{PipelineError, Result};
 
+mod definitions;
 mod validate;
+
+pub use definitions::{as_made, Carry, FinetuneSection, LargeBufferSection, LargeReplay, MultiHeadSection, Start, LARGEBUFFER_LR};
 
 /// How the run treats a new task.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -134,6 +137,15 @@ pub struct RunConfig {
     /// PackNet's own settings (`method = "packnet"`; a PackNet run stores them resolved).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub packnet: Option<PackNetSection>,
+    /// LargeBuffer's (`method = "largebuffer"`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub largebuffer: Option<LargeBufferSection>,
+    /// MultiHead's (`method = "multihead"`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub multihead: Option<MultiHeadSection>,
+    /// Finetune's (`method = "finetune"`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub finetune: Option<FinetuneSection>,
 }
 
 /// PackNet's settings beyond the learner's.
@@ -147,11 +159,23 @@ pub struct PackNetSection {
     /// The share of a task's training steps after its pruning, retraining the kept weights (the last fifth,
     /// as CompoNet's PackNet runs).
     pub retrain_fraction: f64,
+    /// SAC: `fresh` (default) packs the actor alone and starts the critics and the temperature fresh at
+    /// every task, as the authors' Meta-World PackNet (CompoNet's `run_sac.py`, one process per task);
+    /// `owned` packs the critics' hidden weights too and carries them (fame before definitions 2).
+    pub critics: PackNetCritics,
+}
+
+/// What PackNet over SAC does with the critics.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PackNetCritics {
+    Fresh,
+    Owned,
 }
 
 impl Default for PackNetSection {
     fn default() -> Self {
-        PackNetSection { share: None, retrain_fraction: 0.2 }
+        PackNetSection { share: None, retrain_fraction: 0.2, critics: PackNetCritics::Fresh }
     }
 }
 
@@ -160,6 +184,12 @@ impl PackNetSection {
     /// equal shares.
     pub fn share_for(&self, tasks: usize) -> f64 {
         self.share.unwrap_or(1.0 / tasks.max(1) as f64)
+    }
+
+    /// The parameters PackNet packs for learner `algo` ([`fame_trainers::packnet::PackNetConfig::scope`]):
+    /// SAC's actor alone when its critics are fresh, else the whole network.
+    pub fn scope_for(&self, algo: &str) -> Option<&'static str> {
+        (algo == "sac" && self.critics == PackNetCritics::Fresh).then_some("actor.")
     }
 }
 
@@ -175,12 +205,33 @@ pub struct PtDqnSection {
     pub decay: f32,
     /// Environment steps between consolidations, and the stored transitions each distils on.
     pub consolidate_every: u64,
+    /// P's distillation loss: `taken-action` (the mean squared error over the minibatch at the stored
+    /// actions, both public codes) or `all-actions` (half the sum over the minibatch and every action).
+    pub distillation: DistillationName,
+    /// A fresh transient network (and its Adam) at every task, the permanent one going on: FAME's
+    /// `PT_DQN_half.py` (`--reset 1`, the code of the paper's table); `false`: both go on, as Anand &
+    /// Precup's own code.
+    pub reset_transient: bool,
+}
+
+/// [`fame_trainers::Distillation`] by its name in configs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DistillationName {
+    TakenAction,
+    AllActions,
 }
 
 impl Default for PtDqnSection {
     fn default() -> Self {
         let c = fame_trainers::PtDqnConfig::new(DqnConfig::paper());
-        PtDqnSection { permanent_lr: c.permanent_lr, decay: c.decay, consolidate_every: c.consolidate_every }
+        PtDqnSection {
+            permanent_lr: c.permanent_lr,
+            decay: c.decay,
+            consolidate_every: c.consolidate_every,
+            distillation: DistillationName::TakenAction,
+            reset_transient: true,
+        }
     }
 }
 
@@ -192,7 +243,11 @@ impl PtDqnSection {
         if lr_set {
             c.transient.lr = lr;
         }
-        fame_trainers::PtDqnConfig { permanent_lr: self.permanent_lr, decay: self.decay, consolidate_every: self.consolidate_every, ..c }
+        let distillation = match self.distillation {
+            DistillationName::TakenAction => fame_trainers::Distillation::TakenAction,
+            DistillationName::AllActions => fame_trainers::Distillation::AllActions,
+        };
+        fame_trainers::PtDqnConfig { permanent_lr: self.permanent_lr, decay: self.decay, consolidate_every: self.consolidate_every, distillation, ..c }
     }
 }
 
@@ -393,11 +448,79 @@ pub struct WarmupConfig {
     /// `eval.sample`).
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub sample: bool,
+    /// Which learner trains with the BC term when the meta learner wins (DQN and PPO; SAC copies the
+    /// meta actor into the fresh agent whatever this says).
+    pub meta_start: MetaStart,
+    /// The BC term's weight as a factor on `lambda`; by default `lambda` for DQN and `vf-coef` for PPO,
+    /// as the authors' code of each table (a run stores the value it used).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub bc_scale: Option<BcScale>,
+    /// The candidates the warm-up plays; by default `all` for DQN and PPO and `meta-fresh` for SAC, as the
+    /// authors' code of each table (a run stores the value it used).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub candidates: Option<Candidates>,
+}
+
+/// Which learners the warm-up plays.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Candidates {
+    /// The preceding fast learner, the meta learner and a fresh learner: the paper's three (section 3.1.2,
+    /// and its Meta-World setup "among a random policy, the preceding fast policy, and the meta policy").
+    All,
+    /// The meta learner and a fresh learner only: the authors' Meta-World code
+    /// (`initial_agent_collect(..., [agent, meta_agent], ...)`), where the fast learner never continues.
+    MetaFresh,
+}
+
+impl Candidates {
+    /// How many candidates play.
+    pub fn count(self) -> u64 {
+        match self {
+            Candidates::All => 3,
+            Candidates::MetaFresh => 2,
+        }
+    }
+}
+
+/// The learner the BC term regularises when the meta learner wins the warm-up.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MetaStart {
+    /// The preceding fast learner goes on, with BC towards the meta policy: the appendix's "initialization
+    /// from the preceding fast learner with ... an additional behavior cloning regularization term", and
+    /// the authors' MinAtar and Atari code (the meta branch keeps `Fast_Learner`).
+    PreviousFast,
+    /// The fresh learner, with BC towards the meta policy (fame before definitions 2).
+    Fresh,
+}
+
+/// How the BC term's `lambda` is weighted in the learner's loss.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum BcScale {
+    /// `lambda * KL`, as the paper writes the loss (and the authors' MinAtar code).
+    Lambda,
+    /// PPO: `vf_coef * lambda * KL`, as the authors' Atari code, which adds the term inside the value loss
+    /// before it is multiplied by `vf_coef` (0.5: an effective weight of 0.5 lambda).
+    VfCoef,
 }
 
 impl Default for WarmupConfig {
     fn default() -> Self {
-        WarmupConfig { steps: 600, episode_cap: 300, rule: RuleName::Ranking, alpha: 0.05, bc_steps: 50_000, lambda: 1.0, tau: 1.0, sample: false }
+        WarmupConfig {
+            steps: 600,
+            episode_cap: 300,
+            rule: RuleName::Ranking,
+            alpha: 0.05,
+            bc_steps: 50_000,
+            lambda: 1.0,
+            tau: 1.0,
+            sample: false,
+            meta_start: MetaStart::PreviousFast,
+            bc_scale: None,
+            candidates: None,
+        }
     }
 }
 
@@ -415,6 +538,16 @@ pub enum RuleName {
 }
 
 impl WarmupConfig {
+    /// The BC term's factor on `lambda` for learner `algo` ([`BcScale`]).
+    pub fn bc_scale_for(&self, algo: &str) -> BcScale {
+        self.bc_scale.unwrap_or(if algo == "ppo" { BcScale::VfCoef } else { BcScale::Lambda })
+    }
+
+    /// The candidates the warm-up of learner `algo` plays ([`Candidates`]).
+    pub fn candidates_for(&self, algo: &str) -> Candidates {
+        self.candidates.unwrap_or(if algo == "sac" { Candidates::MetaFresh } else { Candidates::All })
+    }
+
     /// The decision rule, its tests at level `alpha`, a bootstrap's resamples drawn from `seed`.
     pub fn rule(&self, seed: u64) -> Rule {
         match self.rule {

@@ -46,22 +46,29 @@ impl RunConfig {
             eval,
             ptdqn: None,
             packnet: None,
+            largebuffer: None,
+            multihead: None,
+            finetune: None,
         };
         cfg.validate().map_err(PipelineError::Config)?;
         Ok(cfg)
     }
 
-    /// Leaves out every method's own section (`[ptdqn]`, `[packnet]`).
+    /// Leaves out every method's own section (`[ptdqn]`, `[packnet]`, `[largebuffer]`, ...).
     pub fn clear_method_sections(&mut self) {
         self.ptdqn = None;
         self.packnet = None;
+        self.largebuffer = None;
+        self.multihead = None;
+        self.finetune = None;
     }
 
     /// The resolved config a run stored in its manifest.
     /// Checked as a config read from a file is, and against the manifest's own method and sequence.
     pub fn from_manifest(run: &fame_storage::RunDir, manifest: &fame_storage::Manifest) -> Result<RunConfig> {
         let bad = |detail: String| PipelineError::Invalid(format!("{}: {detail}", run.manifest_path().display()));
-        let cfg: RunConfig = serde_json::from_value(manifest.config.clone())
+        let names: Vec<String> = manifest.sequence.iter().map(|t| t.name.clone()).collect();
+        let cfg: RunConfig = serde_json::from_value(super::as_made(manifest.config.clone(), manifest.definitions, &names))
             .map_err(|e| bad(format!("the manifest's config is not a `fame run` config: {e}")))?;
         cfg.validate().map_err(|e| bad(format!("the manifest's config: {e}")))?;
         if manifest.method != cfg.method.as_str() {
@@ -88,6 +95,8 @@ impl RunConfig {
         if settings.n_envs() > 1 {
             cfg.learner.n_envs = Some(settings.n_envs());
         }
+        cfg.warmup.bc_scale = Some(self.warmup.bc_scale_for(&self.learner.algo));
+        cfg.warmup.candidates = Some(self.warmup.candidates_for(&self.learner.algo));
         let tasks = self.task_ids().map_err(PipelineError::Config)?.len();
         crate::methods::of(self.method).resolve(&mut cfg, tasks);
         Ok(cfg)
@@ -121,6 +130,9 @@ impl RunConfig {
         }
         if (self.eval.sample || self.warmup.sample) && !matches!(kind, LearnerSettings::Ppo(_)) {
             return Err("eval.sample / warmup.sample: sampling draws from a categorical policy's logits (PPO); use eval.epsilon for DQN".into());
+        }
+        if self.warmup.bc_scale == Some(super::BcScale::VfCoef) && !matches!(kind, LearnerSettings::Ppo(_)) {
+            return Err("warmup.bc_scale = \"vf-coef\" weights the BC term by PPO's value coefficient; use \"lambda\" for other learners".into());
         }
         if !(self.learner.reward_scale() > 0.0 && self.learner.reward_scale().is_finite()) {
             return Err(format!("learner.reward_scale = {}: must be a positive number", self.learner.reward_scale()));

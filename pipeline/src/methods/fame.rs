@@ -1,10 +1,13 @@
 //! FAME (the paper's Algorithm 1): at the start of every task after the first, the adaptive meta warm-up
-//! plays the preceding fast learner, the meta learner and the fresh learner for `warmup.steps` steps each
+//! plays the preceding fast learner (unless `warmup.candidates = "meta-fresh"`, SAC's default as the
+//! authors' Meta-World code), the meta learner and the fresh learner for `warmup.steps` steps each
 //! (episodes cut at `warmup.episode_cap`; the steps count against the task's budget and go into the new
 //! replay buffer of an off-policy learner) and decides by the configured rule, recorded in
-//! `warmup/task=NN.json`. Fast wins: the previous fast learner continues; meta wins: the learner is warmed
-//! up from the meta policy (BC towards it for `bc_steps` steps for DQN and PPO, its actor copied for SAC);
-//! reset wins: the fresh learner as it is. At the end of every task the meta buffer is curated and the meta
+//! `warmup/task=NN.json`. Fast wins: the previous fast learner continues; meta wins: for DQN and PPO the
+//! previous fast learner continues with BC towards the meta policy for `bc_steps` steps (the appendix's
+//! "initialization from the preceding fast learner with ... behavior cloning", the authors' code;
+//! `warmup.meta_start = "fresh"` regularises the fresh learner instead), for SAC the fresh agent takes the
+//! meta actor; reset wins: the fresh learner as it is. At the end of every task the meta buffer is curated and the meta
 //! learner integrated by the batch jobs `fame curate` and `fame integrate` run.
 
 use fame_storage::{Learner, RunDir};
@@ -13,7 +16,7 @@ use fame_trainers::warmup::{decide, Decision};
 use fame_trainers::Bc;
 
 use crate::checkpoints::load_policy;
-use crate::config::RunConfig;
+use crate::config::{BcScale, Candidates, MetaStart, RunConfig};
 use crate::curate::{curate_task, CurateOptions};
 use crate::integrate::{integrate_task, write_json, IntegrationRecord};
 use crate::evaluate::reset_seed;
@@ -34,10 +37,11 @@ impl ContinualMethod for Fame {
             ));
         }
         // Overflow-safe: a warm-up near 2^64 / 3 must not wrap around to a small number.
-        let candidates = w.steps.saturating_mul(3);
+        let count = w.candidates_for(&cfg.learner.algo).count();
+        let candidates = w.steps.saturating_mul(count);
         if candidates >= cfg.steps_per_task {
             return Err(format!(
-                "warmup.steps = {} leaves no training steps: the three candidates take {} of the {} steps of a task",
+                "warmup.steps = {} leaves no training steps: the {count} candidates take {} of the {} steps of a task",
                 w.steps, candidates, cfg.steps_per_task
             ));
         }
@@ -54,7 +58,11 @@ impl ContinualMethod for Fame {
         let previous = task.previous_fast.take().expect("a task after the first has a previous fast learner");
         let fresh = task.learner.policy().map_err(PipelineError::Learner)?;
         let s = reset_seed(ctx.seed() ^ 0xA5A5);
-        let fast_returns = task.play_candidate(previous.as_ref(), Learner::Fast, s)?;
+        // Without the previous fast learner among the candidates it has no returns, so it cannot win.
+        let fast_returns = match ctx.cfg.warmup.candidates_for(&ctx.cfg.learner.algo) {
+            Candidates::All => task.play_candidate(previous.as_ref(), Learner::Fast, s)?,
+            Candidates::MetaFresh => Vec::new(),
+        };
         let meta_returns = match &meta {
             Some(m) => Some(task.play_candidate(m.as_ref(), Learner::Meta, s + n)?),
             None => None,
@@ -66,8 +74,16 @@ impl ContinualMethod for Fame {
             fame_trainers::warmup::Choice::Fast => task.continue_previous()?,
             fame_trainers::warmup::Choice::Meta => {
                 let meta = meta.ok_or_else(|| PipelineError::Invalid(format!("task {k}: meta won without a meta policy")))?;
-                let w = &ctx.cfg.warmup;
-                task.learner.start_from_meta(meta, Bc { lambda: w.lambda, tau: w.tau, steps: w.bc_steps }).map_err(PipelineError::Learner)?;
+                let (w, algo) = (&ctx.cfg.warmup, ctx.cfg.learner.algo.as_str());
+                // SAC has no BC term: its fresh agent takes the meta actor (section 3.2).
+                if algo != "sac" && w.meta_start == MetaStart::PreviousFast {
+                    task.continue_previous()?;
+                }
+                let lambda = match w.bc_scale_for(algo) {
+                    BcScale::Lambda => w.lambda,
+                    BcScale::VfCoef => w.lambda * ctx.cfg.learner.ppo()?.vf_coef,
+                };
+                task.learner.start_from_meta(meta, Bc { lambda, tau: w.tau, steps: w.bc_steps }).map_err(PipelineError::Learner)?;
             }
         }
         Ok(Some(d))
@@ -89,7 +105,12 @@ impl ContinualMethod for Fame {
 /// `warmup/task=NN.json` with the returns behind it.
 fn decide_and_record(ctx: &TaskContext<'_>, fast: Vec<f64>, meta: Option<Vec<f64>>, reset: Vec<f64>) -> Result<Decision> {
     let w = &ctx.cfg.warmup;
-    let decision = decide(w.rule(ctx.seed()), &fast, meta.as_deref(), &reset);
+    let mut decision = decide(w.rule(ctx.seed()), &fast, meta.as_deref(), &reset);
+    if w.candidates_for(&ctx.cfg.learner.algo) == Candidates::MetaFresh {
+        // The fast learner did not play: its empty returns are no shortfall.
+        let reason = decision.reason.replace("too few finished episodes: fast, ", "too few finished episodes: ").replace(" (too few finished episodes: fast)", "");
+        decision.reason = format!("{reason}; the previous fast learner is not a candidate (warmup.candidates = \"meta-fresh\")");
+    }
     let record = WarmupRecord {
         task_position: ctx.k,
         task_name: ctx.entry().name.clone(),

@@ -1,30 +1,68 @@
-//! LargeBuffer: Finetune with a replay buffer that keeps every task's transitions (`replay_capacity` per
-//! task). The buffer is rebuilt at the start of each task from the run's own `steps` table, so a run needs
-//! no state beyond its directory.
+//! LargeBuffer, the paper's MinAtar baseline "DQN with a large buffer": by default (definitions 2) the
+//! authors' `DQN_large_buffer.py`: a fresh network and Adam at every task, as the appendix resets every
+//! learner but Finetune's, and a replay that holds one whole task (`steps_per_task` transitions, emptied at
+//! the switch, as every method's here), trained at `largebuffer.lr` (their run script's 1e-4). The other
+//! readings (`[largebuffer]`, docs/FIDELITY.md): `start = "previous"` continues the previous weights, and
+//! `replay = "all-tasks"` keeps every earlier task's transitions, `learner.replay_capacity` per task,
+//! refilled at the start of each task from the run's own `steps` table (so a run needs no state beyond its
+//! directory): Anand & Precup's LargeBuffer, and fame's before definitions 2 with both.
 
 use fame_storage::{BatchRows, EpisodeRow, StepRow, Table, Value};
 use fame_trainers::warmup::Decision;
 use fame_trainers::{LearnerSettings, Transitions};
 
-use crate::config::RunConfig;
+use crate::config::{LargeBufferSection, LargeReplay, RunConfig, Start, LARGEBUFFER_LR};
 use crate::task::{ContinualMethod, TaskRun};
 use crate::{for_each_batch, PipelineError, Result};
 
 pub(crate) struct LargeBuffer;
+
+fn section(cfg: &RunConfig) -> LargeBufferSection {
+    cfg.largebuffer.clone().unwrap_or_default()
+}
 
 impl ContinualMethod for LargeBuffer {
     fn learners(&self) -> Option<(&'static [&'static str], &'static str)> {
         Some((&["dqn"], "its replay is rebuilt from byte observations"))
     }
 
-    fn settings(&self, _cfg: &RunConfig, mut settings: LearnerSettings, _position: u16, tasks: usize) -> Result<LearnerSettings> {
-        settings.scale_replay(tasks).map_err(PipelineError::Config)?;
-        Ok(settings)
+    fn resolve(&self, cfg: &mut RunConfig, _tasks: usize) {
+        let own = section(cfg);
+        let lr = own.lr.or(cfg.learner.lr).unwrap_or(LARGEBUFFER_LR);
+        cfg.clear_method_sections();
+        cfg.largebuffer = Some(LargeBufferSection { lr: Some(lr), ..own });
+    }
+
+    fn check(&self, cfg: &RunConfig, _n_envs: usize) -> std::result::Result<(), String> {
+        match section(cfg).lr {
+            Some(lr) if !(lr.is_finite() && lr > 0.0) => Err(format!("largebuffer.lr = {lr}: a positive number")),
+            _ => Ok(()),
+        }
+    }
+
+    fn settings(&self, cfg: &RunConfig, settings: LearnerSettings, _position: u16, tasks: usize) -> Result<LearnerSettings> {
+        let own = section(cfg);
+        let LearnerSettings::Dqn(mut dqn) = settings else {
+            return Err(PipelineError::Config(format!("method = largebuffer runs DQN only; learner.algo is {}", settings.name())));
+        };
+        dqn.lr = own.lr.or(cfg.learner.lr).unwrap_or(LARGEBUFFER_LR);
+        match own.replay {
+            LargeReplay::OneTask => {
+                dqn.replay_capacity = usize::try_from(cfg.steps_per_task).map_err(|_| PipelineError::Config("steps_per_task is too large for a replay".into()))?
+            }
+            LargeReplay::AllTasks => dqn.replay_capacity *= tasks,
+        }
+        Ok(LearnerSettings::Dqn(dqn))
     }
 
     fn start_task(&self, task: &mut TaskRun<'_>) -> Result<Option<Decision>> {
-        refill_replay(task)?;
-        task.continue_previous()?;
+        let own = section(task.ctx.cfg);
+        if own.replay == LargeReplay::AllTasks {
+            refill_replay(task)?;
+        }
+        if own.start == Start::Previous {
+            task.continue_previous()?;
+        }
         Ok(None)
     }
 }

@@ -1,8 +1,14 @@
 //! The MultiHead baseline of the paper's MinAtar table (DQN "with multi-heads that knows the task
-//! identity"): the trunk (convolution and hidden layer) is shared and keeps training from task to task, as
-//! Finetune's whole network does; every distinct task (`task_index`) has its own output head, trained while
-//! that task is on and chosen by the known task identity when the learner acts or is evaluated. A task met
-//! for the first time starts with a fresh head.
+//! identity"): one output head per distinct task (`task_index`: per game, as the authors' `envs_to_id`),
+//! over a shared trunk (convolution and hidden layer); the head of the task on is trained and chosen by
+//! the known task identity when the learner acts or is evaluated.
+//!
+//! `multihead.start` (docs/FIDELITY.md): `fresh` (default) re-creates the whole network at every task, as
+//! the authors' `DQN_multi_task.py` (`--reset 1`) and the appendix's reset of every learner but Finetune's;
+//! the heads of earlier tasks start again with it, so a checkpoint holds the head of its own task only and
+//! plays every other task with it. `previous` carries the trunk and every head from task to task (fame
+//! before definitions 2): a task met again continues its stored head, one met for the first time a fresh
+//! head.
 //!
 //! A fast checkpoint holds the network with the current task's head as `head.*` (so it loads as a plain
 //! Q-network) and every head so far as `heads.<task_index>.{weight,bias}`. Evaluated on a task whose head
@@ -15,19 +21,33 @@ use fame_trainers::warmup::Decision;
 use fame_trainers::{NamedParam, Policy};
 
 use crate::checkpoints::{load_params_at, missing, require_params, save_at};
+use crate::config::{RunConfig, Start};
 use crate::task::{ContinualMethod, TaskContext, TaskRun};
 use crate::{PipelineError, Result};
 
 pub(crate) struct MultiHead;
+
+fn start(cfg: &RunConfig) -> Start {
+    cfg.multihead.clone().unwrap_or_default().start
+}
 
 impl ContinualMethod for MultiHead {
     fn learners(&self) -> Option<(&'static [&'static str], &'static str)> {
         Some((&["dqn"], "one Q-value head per task"))
     }
 
-    /// The previous task's trunk, and the stored head of this task's index or, for a task met for the
-    /// first time, this learner's fresh head.
+    fn resolve(&self, cfg: &mut RunConfig, _tasks: usize) {
+        let own = cfg.multihead.take().unwrap_or_default();
+        cfg.clear_method_sections();
+        cfg.multihead = Some(own);
+    }
+
+    /// `fresh`: the fresh network. `previous`: the previous task's trunk, and the stored head of this
+    /// task's index or, for a task met for the first time, this learner's fresh head.
     fn start_task(&self, task: &mut TaskRun<'_>) -> Result<Option<Decision>> {
+        if start(task.ctx.cfg) == Start::Fresh {
+            return Ok(None);
+        }
         let (run, k, index) = (task.ctx.run, task.ctx.k, task.ctx.entry().task_index);
         let learn = PipelineError::Learner;
         let fresh = task.learner.checkpoint().map_err(learn)?.1;
@@ -42,10 +62,12 @@ impl ContinualMethod for MultiHead {
         Ok(None)
     }
 
-    /// The network trained on this task's index, with every head so far.
+    /// The network trained on this task's index, with every head so far (`previous`) or its own alone
+    /// (`fresh`: the others were re-created with the network).
     fn save(&self, ctx: &TaskContext<'_>, learner: &dyn fame_trainers::Learner, step: Option<u64>) -> Result<()> {
         let (spec, params) = learner.checkpoint().map_err(PipelineError::Learner)?;
-        let heads = if ctx.k > 0 { stored_heads(ctx.run, ctx.k - 1, None)? } else { Default::default() };
+        let carried = ctx.k > 0 && start(ctx.cfg) == Start::Previous;
+        let heads = if carried { stored_heads(ctx.run, ctx.k - 1, None)? } else { Default::default() };
         save_at(ctx.run, ctx.manifest, Learner::Fast, ctx.k, step, &spec, &checkpoint_params(params, heads, ctx.entry().task_index))
     }
 

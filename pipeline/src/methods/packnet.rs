@@ -1,7 +1,9 @@
 //! PackNet (Mallya & Lazebnik 2018), the paper's baseline on the Atari modes and Meta-World: one network
 //! whose weights are owned task by task, pruned and held ([`fame_trainers::packnet`] has the algorithm),
 //! with one output head per task, for DQN, SAC and PPO. The previous task's network and owners go on to
-//! the next task, whose optimiser is fresh, as every method's here.
+//! the next task, whose optimiser is fresh, as every method's here. Over SAC PackNet packs the actor alone
+//! and the critics start fresh at every task (`packnet.critics`, the authors' Meta-World code; `owned`
+//! packs and carries them as the rest of the network).
 //!
 //! A fast checkpoint holds the network with the current task's head (so it loads as a plain policy of its
 //! learner), the owners (`packnet.owner.<weight>`) and the head of every task position so far
@@ -49,21 +51,31 @@ impl ContinualMethod for PackNet {
 
     fn settings(&self, cfg: &RunConfig, settings: LearnerSettings, position: u16, tasks: usize) -> Result<LearnerSettings> {
         let s = cfg.packnet.clone().unwrap_or_default();
-        Ok(LearnerSettings::PackNet(Box::new(settings), PackNetConfig { position, share: s.share_for(tasks), retrain_fraction: s.retrain_fraction }))
+        let scope = s.scope_for(&cfg.learner.algo).map(String::from);
+        Ok(LearnerSettings::PackNet(Box::new(settings), PackNetConfig { position, share: s.share_for(tasks), retrain_fraction: s.retrain_fraction, scope }))
     }
 
     /// The previous task's network and owners, with the head last trained on this task's index or, for
-    /// an index met for the first time, this learner's fresh head.
+    /// an index met for the first time, this learner's fresh head; what PackNet does not pack (SAC's
+    /// critics and temperature with `critics = "fresh"`) this learner's fresh values.
     fn start_task(&self, task: &mut TaskRun<'_>) -> Result<Option<Decision>> {
         let (ctx, k) = (task.ctx, task.ctx.k);
         let learn = PipelineError::Learner;
+        let scope = scope(ctx.cfg);
         let (spec, fresh) = task.learner.checkpoint().map_err(learn)?;
         let stored = Stored::load(ctx.run, k - 1, None)?;
         let head = match super::last_positions(ctx.manifest, k - 1).get(&ctx.entry().task_index) {
             Some(&p) => stored.head(p)?.to_vec(),
-            None => fresh.into_iter().filter(|p| is_head(&spec, &p.name)).collect(),
+            None => fresh.iter().filter(|p| is_head(&spec, scope, &p.name)).cloned().collect(),
         };
-        let params = with_head(&stored.params, &head);
+        let mut params = with_head(&stored.params, &head);
+        if let Some(scope) = scope {
+            for p in params.iter_mut().filter(|p| !p.name.starts_with(scope) && !p.name.starts_with(STORED_PREFIX)) {
+                if let Some(f) = fresh.iter().find(|f| f.name == p.name) {
+                    *p = f.clone();
+                }
+            }
+        }
         task.learner.continue_from(&params).map_err(|e| PipelineError::Invalid(format!("task {k}: the fast checkpoint of task {}: {e}", k - 1)))?;
         Ok(None)
     }
@@ -76,7 +88,7 @@ impl ContinualMethod for PackNet {
             return Err(PipelineError::Learner(format!("PackNet: task {} ended before its pruning (too few training steps)", ctx.k)));
         }
         let mut heads = if ctx.k > 0 { Stored::load(ctx.run, ctx.k - 1, None)?.heads } else { BTreeMap::new() };
-        heads.insert(ctx.k, params.iter().filter(|p| is_head(&spec, &p.name)).cloned().collect());
+        heads.insert(ctx.k, params.iter().filter(|p| is_head(&spec, scope(ctx.cfg), &p.name)).cloned().collect());
         for (position, head) in heads {
             params.extend(head.into_iter().map(|p| NamedParam { name: stored_head_name(position, &p.name), ..p }));
         }
@@ -135,8 +147,13 @@ impl Stored {
     }
 }
 
-fn is_head(spec: &NetSpec, name: &str) -> bool {
-    fame_trainers::packnet::part(spec, name) == fame_trainers::packnet::Part::Head
+fn is_head(spec: &NetSpec, scope: Option<&str>, name: &str) -> bool {
+    fame_trainers::packnet::part(spec, scope, name) == fame_trainers::packnet::Part::Head
+}
+
+/// The parameters the run's PackNet packs ([`PackNetSection::scope_for`]).
+fn scope(cfg: &RunConfig) -> Option<&'static str> {
+    cfg.packnet.clone().unwrap_or_default().scope_for(&cfg.learner.algo)
 }
 
 fn stored_head_name(position: u16, name: &str) -> String {

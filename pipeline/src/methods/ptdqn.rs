@@ -1,7 +1,9 @@
 //! PT-DQN (Anand & Precup, NeurIPS 2023), the paper's MinAtar baseline: `Q = P + T`, a permanent and a
-//! transient network of half the learner's size ([`fame_trainers::ptdqn`] has the algorithm). Both
-//! networks go on from task to task, as in the authors' continual runs; the replay and the transient
-//! network's optimiser are fresh at every task, as every method's here.
+//! transient network of half the learner's size ([`fame_trainers::ptdqn`] has the algorithm). The
+//! permanent network goes on from task to task; the transient one starts fresh at every task
+//! (`ptdqn.reset_transient`, FAME's `PT_DQN_half.py` with its default `--reset 1`) or goes on too (Anand &
+//! Precup's code). The replay and the transient network's optimiser are fresh at every task, as every
+//! method's here.
 //!
 //! A task's fast checkpoint holds both networks (`minatar-pt-qnet`), and its meta checkpoint the permanent
 //! network alone (a plain `minatar-qnet`): the paper's comparison reports the permanent function, the part
@@ -51,7 +53,8 @@ impl ContinualMethod for PtDqn {
     }
 
     fn start_task(&self, task: &mut TaskRun<'_>) -> Result<Option<Decision>> {
-        task.continue_previous()?;
+        let reset_transient = task.ctx.cfg.ptdqn.clone().unwrap_or_default().reset_transient;
+        task.continue_previous_but(|name| reset_transient && name.starts_with("transient."))?;
         Ok(None)
     }
 

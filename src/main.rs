@@ -196,6 +196,10 @@ enum Command {
         /// last or first (each distinct task once, from its last or first occurrence).
         #[arg(long, default_value = "position")]
         forgetting: String,
+        /// Where forgetting's p_i(iT) comes from: evaluation (the learner's evaluation at the end of task i,
+        /// the paper's) or training (the training curve's last window of task i, the authors' MinAtar code).
+        #[arg(long, default_value = "evaluation")]
+        forgetting_from: String,
     },
     /// The paper's tables (report.md) and figures (PNG and SVG: learning curves, average performance after each
     /// task and over the tasks met at every checkpoint, warm-up choices, performance profile) for the given runs.
@@ -506,7 +510,7 @@ fn run(cli: Cli) -> Result<()> {
                 anyhow::bail!("{} cells of the sweep failed after their retries (the others are complete); run the same command again to retry them", summary.failed.len());
             }
         }
-        Command::Metrics { runs, variant, reference, format, ft, score, learner, curves, forgetting } => {
+        Command::Metrics { runs, variant, reference, format, ft, score, learner, curves, forgetting, forgetting_from } => {
             let reference = reference.map(RunDir::new);
             let opts = fame_pipeline::metrics::MetricsOptions {
                 ft: fame_pipeline::metrics::ft_options(&ft)?,
@@ -514,6 +518,7 @@ fn run(cli: Cli) -> Result<()> {
                 learner: learner.as_deref().map(fame_pipeline::metrics::parse_learner).transpose()?,
                 curves: fame_pipeline::metrics::Curves::parse(&curves)?,
                 forgetting: fame_pipeline::metrics::forgetting_occurrence(&forgetting)?,
+                forgetting_from: fame_pipeline::metrics::ForgettingFrom::parse(&forgetting_from)?,
             };
             // A sweep directory stands for its complete cells, each against the Reset cell of its other values.
             let mut pairs = fame_pipeline::sweep::runs_and_references(&runs, reference.as_ref())?;

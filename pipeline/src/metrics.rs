@@ -115,8 +115,9 @@ pub struct RunMetrics {
     pub performance: Vec<f64>,
     pub forgetting: f64,
     /// Forgetting's units ([`MetricsOptions::forgetting`]) and their values in order: one per position by
-    /// default, one per distinct task otherwise.
+    /// default, one per distinct task otherwise; and where `p_i(iT)` came from.
     pub forgetting_units: Occurrence,
+    pub forgetting_from: ForgettingFrom,
     pub forgetting_per_task: Vec<f64>,
     /// Per position, its unit's forgetting (None: the task is measured at another of its positions).
     pub forgetting_per_position: Vec<Option<f64>>,
@@ -218,11 +219,43 @@ pub struct MetricsOptions {
     /// Forgetting's units: every position (the paper's `F = 1/K sum_i p_i(iT) - p_i(KT)`, default), or
     /// each distinct task from its last or first occurrence.
     pub forgetting: Occurrence,
+    /// Where `p_i(iT)` of forgetting comes from: the learner's evaluation at the end of task i (the
+    /// paper's definition, default) or the training curve's last window there (the authors' MinAtar code).
+    pub forgetting_from: ForgettingFrom,
 }
 
 impl Default for MetricsOptions {
     fn default() -> Self {
-        MetricsOptions { ft: FtOptions::paper(), score: Score::Return, learner: None, curves: Curves::Training, forgetting: Occurrence::EachPosition }
+        MetricsOptions {
+            ft: FtOptions::paper(),
+            score: Score::Return,
+            learner: None,
+            curves: Curves::Training,
+            forgetting: Occurrence::EachPosition,
+            forgetting_from: ForgettingFrom::Evaluation,
+        }
+    }
+}
+
+/// The source of forgetting's `p_i(iT)` ([`MetricsOptions::forgetting_from`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ForgettingFrom {
+    #[default]
+    Evaluation,
+    /// The mean training-episode score in the last of the task's `CURVE_BINS` windows (the authors' code
+    /// reads its smoothed training curve at the task's end); `p_i(KT)` stays the final evaluation.
+    Training,
+}
+
+impl ForgettingFrom {
+    /// `evaluation` or `training` (`fame metrics --forgetting-from`).
+    pub fn parse(name: &str) -> Result<Self> {
+        match name {
+            "evaluation" => Ok(ForgettingFrom::Evaluation),
+            "training" => Ok(ForgettingFrom::Training),
+            other => Err(PipelineError::Config(format!("--forgetting-from {other}: use evaluation (the paper's) or training (the authors' MinAtar code)"))),
+        }
     }
 }
 
@@ -372,7 +405,7 @@ pub fn has_learner(run: &RunDir, variant: Option<&str>, role: Role) -> Result<bo
 
 /// [`run_metrics`] with a chosen forward-transfer definition, score (return or success rate) and learner.
 pub fn run_metrics_with(run: &RunDir, variant: Option<&str>, reference: Option<&RunDir>, opts: &MetricsOptions) -> Result<RunMetrics> {
-    let MetricsOptions { ft, score, learner, curves, forgetting: occurrence } = *opts;
+    let MetricsOptions { ft, score, learner, curves, forgetting: occurrence, forgetting_from } = *opts;
     let manifest = Manifest::load(run)?;
     let dir = match variant {
         Some(v) => fame_storage::guard::existing_variant(run, v)?,
@@ -399,7 +432,11 @@ pub fn run_metrics_with(run: &RunDir, variant: Option<&str>, reference: Option<&
     };
     let p = PerfMatrix::new(matrix.clone()).map_err(incomplete)?;
     let ap = average_performance(&seq, &p).map_err(incomplete)?;
-    let f = forgetting(&seq, &p, &ForgettingOptions { occurrence, end_of_task: None }).map_err(incomplete)?;
+    let end_of_task = match forgetting_from {
+        ForgettingFrom::Evaluation => None,
+        ForgettingFrom::Training => Some(training_curves_of(run, &manifest, CURVE_BINS, score)?.iter().map(|c| c[CURVE_BINS - 1]).collect()),
+    };
+    let f = forgetting(&seq, &p, &ForgettingOptions { occurrence, end_of_task }).map_err(incomplete)?;
     let mut forgetting_per_position = vec![None; k];
     for u in &f.units {
         forgetting_per_position[u.position] = Some(u.value);
@@ -451,6 +488,7 @@ pub fn run_metrics_with(run: &RunDir, variant: Option<&str>, reference: Option<&
         performance: ap.units.iter().map(|u| u.value).collect(),
         forgetting: f.overall,
         forgetting_units: occurrence,
+        forgetting_from,
         forgetting_per_task: f.units.iter().map(|u| u.value).collect(),
         forgetting_per_position,
         forgetting_per_game: f.per_game.iter().map(|g| (g.key.clone(), g.value)).collect(),

@@ -5,7 +5,7 @@
 use std::collections::BTreeMap;
 
 use fame_pipeline::metrics::{
-    aggregate, forgetting_occurrence, ft_options, run_metrics, run_metrics_with, training_curves, MetricsOptions, Score, CURVE_BINS,
+    aggregate, forgetting_occurrence, ft_options, ForgettingFrom, run_metrics, run_metrics_with, training_curves, MetricsOptions, Score, CURVE_BINS,
 };
 use fame_storage::{
     Dtype, EpisodeRow, EvalMode, EvalRow, Learner, Manifest, Phase, RunDir, Space, Spaces, Table, TableWriter, Value,
@@ -116,6 +116,12 @@ fn average_performance_forgetting_and_forward_transfer_by_hand() {
     assert_eq!(last.forgetting_per_task, vec![0.0, 4.0]);
     assert_eq!(last.forgetting_per_position, vec![None, Some(4.0), Some(0.0)]);
     assert!((last.forgetting - 2.0).abs() < 1e-12);
+    // p_i(iT) from the training curves' last windows (the authors' MinAtar code): curves 3, 2, 4 against
+    // the final evaluations 5, 2, 5: [-2, 0, -1], mean -1.
+    let opts = MetricsOptions { forgetting_from: ForgettingFrom::parse("training").unwrap(), ..Default::default() };
+    let training = run_metrics_with(&fame, None, None, &opts).unwrap();
+    assert_eq!(training.forgetting_per_task, vec![-2.0, 0.0, -1.0]);
+    assert!((training.forgetting + 1.0).abs() < 1e-12);
     // FT per window, constant curves, best-value normalisation and (AUC - AUC_b) / (1 - AUC_b):
     // task 0: 3 vs 2 -> a = 1, b = 2/3, FT = 1; task 2: 4 vs 1 -> a = 1, b = 1/4, FT = 1; task 1: equal
     // curves -> b = 1, the ratio is undefined and reported as such, not as a number.

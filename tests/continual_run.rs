@@ -164,7 +164,10 @@ fn packnet_holds_each_tasks_network_and_resumes() {
     assert!(text(&r).contains("PackNet kept 33.3% of the weights for this task"), "{}", text(&r));
     let run = RunDir::new(&whole);
     let m = Manifest::load(&run).unwrap();
-    assert_eq!(m.config["packnet"], serde_json::json!({"critics": "fresh", "retrain_fraction": 0.3, "share": 1.0 / 3.0}));
+    assert_eq!(
+        m.config["packnet"],
+        serde_json::json!({"critics": "fresh", "free_weights": "restore", "masks": "after-clip", "retrain_fraction": 0.3, "share": 1.0 / 3.0})
+    );
     assert_eq!(m.sequence.iter().map(|t| t.task_index).collect::<Vec<_>>(), [0, 1, 0]);
     let o = outcome(&run);
     assert_eq!(o.steps.len(), 3 * 1000, "no warm-up: the whole budget trains");

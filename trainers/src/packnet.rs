@@ -14,7 +14,9 @@
 //! retrain: the rest of the task, training only the weights p + 1 owns and the heads
 //! ```
 //!
-//! So at the end of task `p` every free weight is 0, and the network for task `i <= p` ([`task_view`]) is
+//! So at the end of task `p` every free weight is 0 in the network (its checkpoint holds their values
+//! from before the pruning with [`PackNetConfig::restore_free`]), and the network for task `i <= p`
+//! ([`task_view`]) is
 //! the weights owned by tasks `<= i` with task `i`'s head: exactly the network at the end of task `i`,
 //! which is PackNet's zero forgetting. The heads of the tasks are the pipeline's to keep (one per task, as
 //! its MultiHead baseline keeps them); the owners travel in the fast checkpoint as tensors named
@@ -47,6 +49,10 @@ pub struct PackNetConfig {
     /// packs the actor and builds fresh critics at every task (the pipeline's part). `None`: the whole
     /// network.
     pub scope: Option<String>,
+    /// The free weights the pruning set to 0 get their values from before it back in the task's checkpoint
+    /// (so the next task trains from them), as CompoNet's PackNet (`set_view(None)` at save); `false`: they
+    /// stay 0 (the PackNet paper). Either way they are 0 while the task retrains and in every task's view.
+    pub restore_free: bool,
 }
 
 /// Each weight tensor's owner per element (0 free, `p + 1` task position `p`).
@@ -157,6 +163,8 @@ pub struct PackNet {
     seen: u64,
     prune_at: u64,
     pruning: Option<Pruning>,
+    /// The weight tensors as they were before the pruning (with `restore_free`).
+    before_pruning: BTreeMap<String, Vec<f32>>,
 }
 
 impl PackNet {
@@ -171,7 +179,7 @@ impl PackNet {
         let of = |kind: Part| params.iter().filter(move |p| part(spec_ref, scope, &p.name) == kind).map(|p| (p.name.clone(), p.data.len()));
         let owners = of(Part::Weight).map(|(n, len)| (n, vec![0; len])).collect();
         let biases = of(Part::Bias).collect();
-        Ok(PackNet { inner, cfg, spec, owners, biases, seen: 0, prune_at: 0, pruning: None })
+        Ok(PackNet { inner, cfg, spec, owners, biases, seen: 0, prune_at: 0, pruning: None, before_pruning: BTreeMap::new() })
     }
 
     pub fn owners(&self) -> &Owners {
@@ -201,6 +209,9 @@ impl PackNet {
         let (mut kept, mut weights, mut free) = (0, 0, 0);
         for p in params.iter_mut() {
             let Some(owners) = self.owners.get_mut(&p.name) else { continue };
+            if self.cfg.restore_free {
+                self.before_pruning.insert(p.name.clone(), p.data.clone());
+            }
             let keep = (self.cfg.share * p.data.len() as f64).round() as usize;
             for i in largest_free(&p.data, owners, keep) {
                 owners[i] = own;
@@ -273,6 +284,7 @@ impl Learner for PackNet {
         self.inner.continue_from(params)?;
         self.owners = owners;
         self.pruning = None;
+        self.before_pruning.clear();
         self.inner.set_train_masks(&self.masks())
     }
 
@@ -280,9 +292,18 @@ impl Learner for PackNet {
         Err("PackNet has no meta policy to start from".into())
     }
 
-    /// The network with the owners (before the pruning, the task owns none yet).
+    /// The network with the owners (before the pruning, the task owns none yet); after it, with
+    /// `restore_free`, the free weights hold their values from before it.
     fn checkpoint(&self) -> Result<(NetSpec, Vec<NamedParam>), String> {
         let (spec, mut params) = self.inner.checkpoint()?;
+        for p in params.iter_mut() {
+            let (Some(before), Some(owners)) = (self.before_pruning.get(&p.name), self.owners.get(&p.name)) else { continue };
+            for ((w, &b), &o) in p.data.iter_mut().zip(before).zip(owners) {
+                if o == 0 {
+                    *w = b;
+                }
+            }
+        }
         params.extend(owner_params(&self.owners, &params));
         Ok((spec, params))
     }
@@ -327,8 +348,19 @@ mod tests {
         Box::new(PpoLearner::new(Ppo::new(cfg, &[4, 36, 36], 3, seed).unwrap()))
     }
 
+    /// Both PPO networks with the norm clipped before the masks (CompoNet's order): Adam's masks still hold.
+    fn ppo_clip_first(seed: u64) -> Box<dyn Learner> {
+        let cfg = PpoConfig { n_envs: 2, n_steps: 16, n_minibatches: 2, update_epochs: 2, clip_before_masks: true, ..PpoConfig::cartpole() };
+        Box::new(PpoLearner::new(Ppo::new(cfg, &[4], 2, seed).unwrap()))
+    }
+
+    fn ppo_cnn_clip_first(seed: u64) -> Box<dyn Learner> {
+        let cfg = PpoConfig { n_envs: 2, n_steps: 16, n_minibatches: 2, update_epochs: 2, clip_before_masks: true, ..PpoConfig::paper() };
+        Box::new(PpoLearner::new(Ppo::new(cfg, &[4, 36, 36], 3, seed).unwrap()))
+    }
+
     fn packnet(inner: Box<dyn Learner>, position: u16) -> PackNet {
-        PackNet::new(inner, PackNetConfig { position, share: 1.0 / 3.0, retrain_fraction: 0.5, scope: None }).unwrap()
+        PackNet::new(inner, PackNetConfig { position, share: 1.0 / 3.0, retrain_fraction: 0.5, scope: None, restore_free: false }).unwrap()
     }
 
     /// `steps` random training steps (byte images for DQN and PPO's CNN, vectors for PPO's MLP).
@@ -371,7 +403,7 @@ mod tests {
     /// magnitude, and sets the others to 0.
     #[test]
     fn pruning_keeps_the_share_of_largest_weights() {
-        let mut l = PackNet::new(dqn(1), PackNetConfig { position: 0, share: 0.25, retrain_fraction: 0.2, scope: None }).unwrap();
+        let mut l = PackNet::new(dqn(1), PackNetConfig { position: 0, share: 0.25, retrain_fraction: 0.2, scope: None, restore_free: false }).unwrap();
         let before = l.inner.checkpoint().unwrap().1;
         let p = l.prune().unwrap();
         let (spec, after) = l.checkpoint().unwrap();
@@ -396,6 +428,32 @@ mod tests {
         }
     }
 
+    /// With `restore_free` (CompoNet's PackNet) the pruning still zeroes the free weights in the network
+    /// and in the task's view, but the checkpoint gives them their values from before it back, and the next
+    /// task trains from them.
+    #[test]
+    fn restored_free_weights_are_in_the_checkpoint_not_the_view() {
+        let cfg = PackNetConfig { position: 0, share: 0.25, retrain_fraction: 0.2, scope: None, restore_free: true };
+        let mut l = PackNet::new(dqn(1), cfg.clone()).unwrap();
+        let before = l.inner.checkpoint().unwrap().1;
+        l.prune().unwrap();
+        let live = l.inner.checkpoint().unwrap().1;
+        let (_, stored) = l.checkpoint().unwrap();
+        let view = task_view(&stored, l.owners(), 0);
+        for (name, owners) in l.owners() {
+            let (w0, live, stored, view) = (param(&before, name), param(&live, name), param(&stored, name), param(&view, name));
+            for i in 0..w0.len() {
+                let kept = owners[i] == 1;
+                assert_eq!(live[i], if kept { w0[i] } else { 0.0 }, "{name}[{i}]: the network");
+                assert_eq!(stored[i].to_bits(), w0[i].to_bits(), "{name}[{i}]: the checkpoint");
+                assert_eq!(view[i], live[i], "{name}[{i}]: task 0's view");
+            }
+        }
+        let mut next = PackNet::new(dqn(2), PackNetConfig { position: 1, ..cfg }).unwrap();
+        next.continue_from(&l.checkpoint().unwrap().1).unwrap();
+        assert_eq!(next.inner.checkpoint().unwrap().1.iter().find(|p| p.name == "fc.weight").unwrap().data, param(&before, "fc.weight"));
+    }
+
     /// Three tasks in turn, each continuing from the last one's checkpoint: what earlier tasks own and
     /// (after the first task) the biases keep their values bit for bit, each task owns its share, and
     /// the network of task i after later tasks is the one at the end of task i (heads aside, the
@@ -404,7 +462,7 @@ mod tests {
     /// masked gradients).
     #[test]
     fn earlier_tasks_weights_are_held_bit_for_bit() {
-        for make in [dqn as fn(u64) -> Box<dyn Learner>, ppo, ppo_cnn] {
+        for make in [dqn as fn(u64) -> Box<dyn Learner>, ppo, ppo_cnn, ppo_clip_first, ppo_cnn_clip_first] {
             let mut ckpts: Vec<Vec<NamedParam>> = Vec::new();
             for position in 0..3u16 {
                 let mut l = packnet(make(10 + position as u64), position);

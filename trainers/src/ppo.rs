@@ -93,6 +93,10 @@ pub struct PpoConfig {
     /// How the columns compose: ProgressiveNet's laterals (one column: the plain network) or CompoNet's
     /// modules.
     pub composition: Composition,
+    /// With optimiser masks (PackNet's held weights): clip the gradient norm over every gradient and mask
+    /// after, so the held weights' gradients count in the norm, as CompoNet's Atari PackNet
+    /// (`clip_grad_norm_` then the mask); `false`: mask first, the norm over what trains.
+    pub clip_before_masks: bool,
 }
 
 impl PpoConfig {
@@ -120,6 +124,7 @@ impl PpoConfig {
             total_steps: 1_000_000,
             columns: 1,
             composition: Composition::Progressive,
+            clip_before_masks: false,
         }
     }
 
@@ -1762,7 +1767,9 @@ impl Ppo {
     fn autograd_step(&mut self, m: usize, vars: &[Var]) -> Result<MinibatchStep> {
         let l = self.scratch_loss(m)?;
         let mut grads = l.total.backward()?;
-        if self.opt.has_masks() {
+        // Adam multiplies every gradient by its mask too: masking first only keeps the held weights out of
+        // the norm.
+        if self.opt.has_masks() && !self.cfg.clip_before_masks {
             self.opt.mask_gradients(&mut grads)?;
         }
         let grad_norm = clip_grad_norm(&mut grads, vars, self.cfg.max_grad_norm)?;
@@ -1805,9 +1812,12 @@ impl Ppo {
         if let Some((kl, lambda)) = bc_kl {
             loss.total += lambda * kl;
         }
-        // PackNet's masks, PyTorch's clip_grad_norm_ over what trains, then Adam (the read locks are dropped).
+        // PackNet's masks, PyTorch's clip_grad_norm_ over what trains (or over everything, masks after:
+        // `clip_before_masks`; Adam applies them), then Adam (the read locks are dropped).
         let grads = cnn.grads_mut();
-        self.opt.mask_slices(&mut grads[..])?;
+        if !self.cfg.clip_before_masks {
+            self.opt.mask_slices(&mut grads[..])?;
+        }
         let grad_norm = clip_grad_norm_slices(&mut grads[..], self.cfg.max_grad_norm);
         self.opt.set_parallel(self.update_threads > 1);
         self.opt.step_slices(&grads[..])?;

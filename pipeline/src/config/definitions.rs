@@ -115,7 +115,7 @@ pub fn as_made(mut config: Value, definitions: u32, tasks: &[String]) -> Value {
         "multihead" => fill(c, "multihead", json!({ "start": "previous" })),
         "finetune" => fill(c, "finetune", json!({ "carry": "all" })),
         "ptdqn" => fill(c, "ptdqn", json!({ "distillation": "all-actions", "reset_transient": false })),
-        "packnet" => fill(c, "packnet", json!({ "critics": "owned" })),
+        "packnet" => fill(c, "packnet", json!({ "critics": "owned", "free_weights": "zero", "masks": "before-clip" })),
         _ => {}
     }
     if c.get("sequence").is_some_and(Value::is_string) {

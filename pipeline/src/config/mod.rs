@@ -163,6 +163,29 @@ pub struct PackNetSection {
     /// every task, as the authors' Meta-World PackNet (CompoNet's `run_sac.py`, one process per task);
     /// `owned` packs the critics' hidden weights too and carries them (fame before definitions 2).
     pub critics: PackNetCritics,
+    /// `restore` (default): the free weights the pruning zeroed are stored with their values from before
+    /// it, and the next task trains from them, as CompoNet's PackNet (`set_view(None)` at save); `zero`:
+    /// they stay 0 (the PackNet paper, fame before definitions 2).
+    pub free_weights: FreeWeights,
+    /// PPO: `after-clip` (default) masks the gradients after the gradient-norm clip, so the held weights'
+    /// gradients count in the norm, as CompoNet's Atari code; `before-clip`: the norm over what trains.
+    pub masks: MaskOrder,
+}
+
+/// What PackNet's checkpoint holds of the free weights its pruning zeroed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FreeWeights {
+    Restore,
+    Zero,
+}
+
+/// Whether PackNet's masks apply to PPO's gradients after or before the gradient-norm clip.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MaskOrder {
+    AfterClip,
+    BeforeClip,
 }
 
 /// What PackNet over SAC does with the critics.
@@ -175,7 +198,7 @@ pub enum PackNetCritics {
 
 impl Default for PackNetSection {
     fn default() -> Self {
-        PackNetSection { share: None, retrain_fraction: 0.2, critics: PackNetCritics::Fresh }
+        PackNetSection { share: None, retrain_fraction: 0.2, critics: PackNetCritics::Fresh, free_weights: FreeWeights::Restore, masks: MaskOrder::AfterClip }
     }
 }
 

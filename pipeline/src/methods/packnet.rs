@@ -3,7 +3,9 @@
 //! with one output head per task, for DQN, SAC and PPO. The previous task's network and owners go on to
 //! the next task, whose optimiser is fresh, as every method's here. Over SAC PackNet packs the actor alone
 //! and the critics start fresh at every task (`packnet.critics`, the authors' Meta-World code; `owned`
-//! packs and carries them as the rest of the network).
+//! packs and carries them as the rest of the network). As CompoNet's code, the free weights the pruning
+//! zeroed are stored with their values from before it (`packnet.free_weights`), and PPO's masks apply
+//! after the gradient-norm clip (`packnet.masks`).
 //!
 //! A fast checkpoint holds the network with the current task's head (so it loads as a plain policy of its
 //! learner), the owners (`packnet.owner.<weight>`) and the head of every task position so far
@@ -19,7 +21,7 @@ use fame_trainers::warmup::Decision;
 use fame_trainers::{LearnerSettings, NamedParam, NetSpec, Policy};
 
 use crate::checkpoints::{card_spec, load_params_at, missing, save_at};
-use crate::config::{PackNetSection, RunConfig};
+use crate::config::{FreeWeights, MaskOrder, PackNetSection, RunConfig};
 use crate::task::{ContinualMethod, TaskContext, TaskRun};
 use crate::{PipelineError, Result};
 
@@ -52,7 +54,12 @@ impl ContinualMethod for PackNet {
     fn settings(&self, cfg: &RunConfig, settings: LearnerSettings, position: u16, tasks: usize) -> Result<LearnerSettings> {
         let s = cfg.packnet.clone().unwrap_or_default();
         let scope = s.scope_for(&cfg.learner.algo).map(String::from);
-        Ok(LearnerSettings::PackNet(Box::new(settings), PackNetConfig { position, share: s.share_for(tasks), retrain_fraction: s.retrain_fraction, scope }))
+        let settings = match settings {
+            LearnerSettings::Ppo(ppo) => LearnerSettings::Ppo(fame_trainers::PpoConfig { clip_before_masks: s.masks == MaskOrder::AfterClip, ..ppo }),
+            other => other,
+        };
+        let restore_free = s.free_weights == FreeWeights::Restore;
+        Ok(LearnerSettings::PackNet(Box::new(settings), PackNetConfig { position, share: s.share_for(tasks), retrain_fraction: s.retrain_fraction, scope, restore_free }))
     }
 
     /// The previous task's network and owners, with the head last trained on this task's index or, for

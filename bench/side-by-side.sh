@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Issue 18's table: each learner's update and whole loop beside its PyTorch twin, alternating in the same
-# minutes (docs/BENCHMARKS.md, "The three learners beside PyTorch"). Needs the project's environment
-# (scripts/setup.sh), bench/.venv-torch (bench/*_torch/requirements.txt) and a release build.
+# minutes (docs/BENCHMARKS.md, "The three learners beside PyTorch"). Sets up what it needs on a fresh clone:
+# the project's environment (scripts/setup.sh), bench/.venv-torch (bench/setup-torch.sh) and a release build.
 #
 #   bench/side-by-side.sh [UPDATE_ROUNDS] [LOOP_ROUNDS]     (defaults 4 and 2)
 set -euo pipefail
@@ -12,9 +12,14 @@ export PYO3_PYTHON=${PYO3_PYTHON:-$PWD/.venv/bin/python} FAME_PYTHON=${FAME_PYTH
 T=${CARGO_TARGET_DIR:-$PWD/target}
 B=$T/release
 PY=bench/.venv-torch/bin/python
+bash scripts/setup.sh
+bash bench/setup-torch.sh
 cargo build --release --workspace --examples -q
 cargo build --release -q
-SAC=$(cargo test --release --workspace --test sac_maths --no-run 2>&1 | grep -o "$T/release/deps/sac_maths-[a-z0-9]*" | head -1)
+# The test binary's path from cargo's own report (its text output names it relative to the clone unless
+# CARGO_TARGET_DIR is set).
+SAC=$(cargo test --release --workspace --test sac_maths --no-run --message-format=json 2>/dev/null \
+  | python3 -c 'import json, sys; print(next(m["executable"] for m in map(json.loads, sys.stdin) if m.get("executable") and m["target"]["name"] == "sac_maths"))')
 TMP=$(mktemp -d)
 trap 'rm -rf "$TMP"' EXIT
 set +e

@@ -645,6 +645,24 @@ mod tests {
         Sweep::load(&dir.join("s.toml"))
     }
 
+    /// Every sweep file the repository ships loads, each of its cells a valid config.
+    #[test]
+    fn every_sweep_in_configs_loads() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/sweeps");
+        let mut n = 0;
+        for e in std::fs::read_dir(&dir).unwrap() {
+            let path = e.unwrap().path();
+            if path.extension().is_some_and(|x| x == "toml") {
+                let s = Sweep::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+                assert!(!s.cells.is_empty(), "{}", path.display());
+                n += 1;
+            }
+        }
+        assert!(n >= 7, "configs/sweeps holds the sweeps");
+        let table = Sweep::load(&dir.join("minatar-paper-table.toml")).unwrap();
+        assert_eq!(table.cells.len(), 6 * 10 * 3);
+    }
+
     #[test]
     fn cells_are_the_product_named_by_their_values() {
         let dir = tempfile::tempdir().unwrap();

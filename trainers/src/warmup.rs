@@ -214,42 +214,50 @@ fn beats(rule: Rule, a: &[f64], b: &[f64]) -> bool {
     }
 }
 
-/// Decides the warm-up from the episode returns of each candidate in the new task. `meta` is None before
-/// a meta learner exists (the first task switch of a run whose meta learner starts after task 1).
-pub fn decide(rule: Rule, fast: &[f64], meta: Option<&[f64]>, reset: &[f64]) -> Decision {
+/// Decides the warm-up from the episode returns of each candidate in the new task. `fast` is None when the
+/// previous fast learner is not a candidate (the authors' Meta-World warm-up plays meta and fresh only),
+/// `meta` None before a meta learner exists (the first task switch of a run whose meta learner starts after
+/// task 1); a candidate that did not play can neither win nor be beaten.
+pub fn decide(rule: Rule, fast: Option<&[f64]>, meta: Option<&[f64]>, reset: &[f64]) -> Decision {
     let none: &[f64] = &[];
-    let m = meta.unwrap_or(none);
-    let p_meta = meta.map(|m| p_value(rule, m, fast).max(p_value(rule, m, reset)));
-    let p_fast = p_value(rule, fast, reset);
-    let (choice, reason) = if meta.is_some() && beats(rule, m, fast) && beats(rule, m, reset) {
-        (Choice::Meta, "meta beats both fast and reset".to_string())
-    } else if beats(rule, fast, reset) {
-        (Choice::Fast, if meta.is_some() { "meta does not beat both; fast beats reset" } else { "fast beats reset (no meta learner)" }.to_string())
-    } else {
-        (Choice::Reset, "neither meta nor fast beats reset".to_string())
+    let (f, m) = (fast.unwrap_or(none), meta.unwrap_or(none));
+    let p_meta = meta.map(|m| fast.map_or(0.0, |f| p_value(rule, m, f)).max(p_value(rule, m, reset)));
+    let p_fast = fast.map(|f| p_value(rule, f, reset));
+    let meta_wins = meta.is_some() && fast.is_none_or(|f| beats(rule, m, f)) && beats(rule, m, reset);
+    let (choice, reason) = match (meta_wins, fast) {
+        (true, Some(_)) => (Choice::Meta, "meta beats both fast and reset".to_string()),
+        (true, None) => (Choice::Meta, "meta beats reset".to_string()),
+        (false, Some(f)) if beats(rule, f, reset) => {
+            (Choice::Fast, if meta.is_some() { "meta does not beat both; fast beats reset" } else { "fast beats reset (no meta learner)" }.to_string())
+        }
+        (false, Some(_)) => (Choice::Reset, "neither meta nor fast beats reset".to_string()),
+        (false, None) => (Choice::Reset, "meta does not beat reset".to_string()),
     };
     let enough = |x: &[f64]| match rule {
         Rule::Welch { .. } => x.len() >= 2,
         _ => !x.is_empty(),
     };
-    let short: Vec<&str> = [("fast", fast), ("reset", reset)]
+    let short: Vec<&str> = fast
+        .map(|f| ("fast", f))
         .into_iter()
+        .chain([("reset", reset)])
         .chain(meta.map(|m| ("meta", m)))
         .filter(|(_, x)| !enough(x))
         .map(|(n, _)| n)
         .collect();
     let reason = if short.is_empty() { reason } else { format!("{reason} (too few finished episodes: {})", short.join(", ")) };
+    let reason = if fast.is_none() { format!("{reason}; the previous fast learner is not a candidate") } else { reason };
     Decision {
         choice,
         rule,
-        mean_fast: mean(fast),
+        mean_fast: mean(f),
         mean_meta: meta.and_then(mean),
         mean_reset: mean(reset),
-        episodes_fast: fast.len(),
+        episodes_fast: f.len(),
         episodes_meta: m.len(),
         episodes_reset: reset.len(),
         p_meta,
-        p_fast: Some(p_fast),
+        p_fast,
         reason,
     }
 }
@@ -300,15 +308,15 @@ mod tests {
         let fast = [2.0, 3.0, 2.5, 1.5, 2.2, 2.8];
         let reset = [0.0, 0.5, 0.2, 0.1, 0.3, 0.4];
         for rule in [Rule::Ranking, Rule::Welch { alpha: 0.05 }, Rule::Bootstrap { alpha: 0.05, resamples: 2000, seed: 1 }] {
-            let d = decide(rule, &fast, Some(&meta), &reset);
+            let d = decide(rule, Some(&fast), Some(&meta), &reset);
             assert_eq!(d.choice, Choice::Meta, "{rule:?}: {d:?}");
             assert!(d.p_meta.unwrap() < 0.01, "{d:?}");
             // Without meta, fast beats reset.
-            assert_eq!(decide(rule, &fast, None, &reset).choice, Choice::Fast);
+            assert_eq!(decide(rule, Some(&fast), None, &reset).choice, Choice::Fast);
             // Fast the best.
-            assert_eq!(decide(rule, &meta, Some(&fast), &reset).choice, Choice::Fast);
+            assert_eq!(decide(rule, Some(&meta), Some(&fast), &reset).choice, Choice::Fast);
             // Reset the best.
-            assert_eq!(decide(rule, &reset, Some(&fast), &meta).choice, Choice::Reset);
+            assert_eq!(decide(rule, Some(&reset), Some(&fast), &meta).choice, Choice::Reset);
         }
     }
 
@@ -316,34 +324,49 @@ mod tests {
     fn ties_and_noise_are_conservative() {
         // Exact tie: nobody beats anybody; reset.
         let x = [1.0, 2.0, 3.0];
-        let d = decide(Rule::Ranking, &x, Some(&x), &x);
+        let d = decide(Rule::Ranking, Some(&x), Some(&x), &x);
         assert_eq!(d.choice, Choice::Reset, "{d:?}");
         // Meta slightly ahead in the mean but within the noise: ranking takes it, the tests do not.
         let meta = [0.0, 5.0, 1.0, 4.0];
         let fast = [1.0, 3.0, 2.0, 3.5];
         let reset = [0.0, 0.0, 1.0, 0.0];
-        assert_eq!(decide(Rule::Ranking, &fast, Some(&meta), &reset).choice, Choice::Meta);
-        let welch = decide(Rule::Welch { alpha: 0.05 }, &fast, Some(&meta), &reset);
+        assert_eq!(decide(Rule::Ranking, Some(&fast), Some(&meta), &reset).choice, Choice::Meta);
+        let welch = decide(Rule::Welch { alpha: 0.05 }, Some(&fast), Some(&meta), &reset);
         assert_eq!(welch.choice, Choice::Fast, "{welch:?}");
         assert!(welch.p_meta.unwrap() > 0.05 && welch.p_fast.unwrap() < 0.05, "{welch:?}");
-        let boot = decide(Rule::Bootstrap { alpha: 0.05, resamples: 4000, seed: 3 }, &fast, Some(&meta), &reset);
+        let boot = decide(Rule::Bootstrap { alpha: 0.05, resamples: 4000, seed: 3 }, Some(&fast), Some(&meta), &reset);
         assert_eq!(boot.choice, Choice::Fast, "{boot:?}");
     }
 
     #[test]
     fn too_few_episodes() {
         // Meta finished no episode: it cannot win, whatever the others did.
-        let d = decide(Rule::Ranking, &[-5.0], Some(&[]), &[-9.0]);
+        let d = decide(Rule::Ranking, Some(&[-5.0]), Some(&[]), &[-9.0]);
         assert_eq!(d.choice, Choice::Fast, "{d:?}");
         assert_eq!(d.mean_meta, None);
         assert!(d.reason.contains("too few finished episodes: meta"), "{}", d.reason);
         // One episode each: the t-test cannot reject, so reset even though fast's one return is higher.
-        let d = decide(Rule::Welch { alpha: 0.05 }, &[5.0], Some(&[4.0]), &[1.0]);
+        let d = decide(Rule::Welch { alpha: 0.05 }, Some(&[5.0]), Some(&[4.0]), &[1.0]);
         assert_eq!(d.choice, Choice::Reset, "{d:?}");
         assert!(d.reason.contains("fast, reset, meta"), "{}", d.reason);
         // Nobody finished: reset.
-        assert_eq!(decide(Rule::Ranking, &[], Some(&[]), &[]).choice, Choice::Reset);
+        assert_eq!(decide(Rule::Ranking, Some(&[]), Some(&[]), &[]).choice, Choice::Reset);
         // Only reset finished: reset.
-        assert_eq!(decide(Rule::Ranking, &[], Some(&[]), &[0.0]).choice, Choice::Reset);
+        assert_eq!(decide(Rule::Ranking, Some(&[]), Some(&[]), &[0.0]).choice, Choice::Reset);
+    }
+
+    /// Without the previous fast learner among the candidates (SAC's warm-up in the authors' code) meta
+    /// faces reset alone, and the fast learner is neither chosen nor short of episodes.
+    #[test]
+    fn meta_against_reset_alone() {
+        let (meta, reset) = ([3.0, 4.0, 5.0], [1.0, 2.0, 3.0]);
+        let d = decide(Rule::Ranking, None, Some(&meta), &reset);
+        assert_eq!((d.choice, d.mean_fast, d.episodes_fast, d.p_fast), (Choice::Meta, None, 0, None));
+        assert_eq!(d.p_meta, Some(welch_p(&meta, &reset)));
+        assert_eq!(d.reason, "meta beats reset; the previous fast learner is not a candidate");
+        let d = decide(Rule::Ranking, None, Some(&reset), &meta);
+        assert_eq!(d.choice, Choice::Reset);
+        assert!(!d.reason.contains("too few") && d.reason.starts_with("meta does not beat reset"), "{}", d.reason);
+        assert_eq!(decide(Rule::Ranking, None, None, &reset).choice, Choice::Reset);
     }
 }

@@ -58,10 +58,9 @@ impl ContinualMethod for Fame {
         let previous = task.previous_fast.take().expect("a task after the first has a previous fast learner");
         let fresh = task.learner.policy().map_err(PipelineError::Learner)?;
         let s = reset_seed(ctx.seed() ^ 0xA5A5);
-        // Without the previous fast learner among the candidates it has no returns, so it cannot win.
         let fast_returns = match ctx.cfg.warmup.candidates_for(&ctx.cfg.learner.algo) {
-            Candidates::All => task.play_candidate(previous.as_ref(), Learner::Fast, s)?,
-            Candidates::MetaFresh => Vec::new(),
+            Candidates::All => Some(task.play_candidate(previous.as_ref(), Learner::Fast, s)?),
+            Candidates::MetaFresh => None,
         };
         let meta_returns = match &meta {
             Some(m) => Some(task.play_candidate(m.as_ref(), Learner::Meta, s + n)?),
@@ -103,19 +102,14 @@ impl ContinualMethod for Fame {
 
 /// The warm-up's decision at the start of task k from the candidates' returns, recorded in
 /// `warmup/task=NN.json` with the returns behind it.
-fn decide_and_record(ctx: &TaskContext<'_>, fast: Vec<f64>, meta: Option<Vec<f64>>, reset: Vec<f64>) -> Result<Decision> {
+fn decide_and_record(ctx: &TaskContext<'_>, fast: Option<Vec<f64>>, meta: Option<Vec<f64>>, reset: Vec<f64>) -> Result<Decision> {
     let w = &ctx.cfg.warmup;
-    let mut decision = decide(w.rule(ctx.seed()), &fast, meta.as_deref(), &reset);
-    if w.candidates_for(&ctx.cfg.learner.algo) == Candidates::MetaFresh {
-        // The fast learner did not play: its empty returns are no shortfall.
-        let reason = decision.reason.replace("too few finished episodes: fast, ", "too few finished episodes: ").replace(" (too few finished episodes: fast)", "");
-        decision.reason = format!("{reason}; the previous fast learner is not a candidate (warmup.candidates = \"meta-fresh\")");
-    }
+    let decision = decide(w.rule(ctx.seed()), fast.as_deref(), meta.as_deref(), &reset);
     let record = WarmupRecord {
         task_position: ctx.k,
         task_name: ctx.entry().name.clone(),
         decision,
-        returns: CandidateReturns { fast, meta, reset },
+        returns: CandidateReturns { fast: fast.unwrap_or_default(), meta, reset },
         steps_per_candidate: w.steps,
         episode_cap: w.episode_cap,
         sampled: w.sample,

@@ -79,6 +79,16 @@ pub(crate) fn require_params(dir: &RunDir, role: Learner, task: u16) -> Result<V
     Ok(load_params(dir, role, task)?.ok_or_else(|| missing(dir, role, task))?.1)
 }
 
+/// `params` with `own`'s values (a fresh learner's) for the parameters `fresh` names: the parts a method
+/// starts anew at a task (PT-DQN's transient network, PPO Finetune's heads, a MultiHead head met for the
+/// first time, PackNet's unpacked SAC critics). A name `own` lacks is an error naming it.
+pub(crate) fn with_fresh(params: &mut [NamedParam], own: &[NamedParam], fresh: impl Fn(&str) -> bool) -> std::result::Result<(), String> {
+    for p in params.iter_mut().filter(|p| fresh(&p.name)) {
+        *p = own.iter().find(|o| o.name == p.name).cloned().ok_or_else(|| format!("`{}` is not a parameter of the learner", p.name))?;
+    }
+    Ok(())
+}
+
 /// Loads the checkpoint `role`/`task=NN` of `dir` as a policy, if it exists. A checkpoint whose card
 /// names no known network, or whose tensors do not fit it, is an error naming it.
 pub fn load_policy(dir: &RunDir, role: Learner, task: u16) -> Result<Option<Box<dyn Policy>>> {

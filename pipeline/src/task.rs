@@ -30,7 +30,7 @@ use fame_trainers::rng::Rng;
 use fame_trainers::warmup::Decision;
 use fame_trainers::{Learner, LearnerSettings, Policy, Transitions};
 
-use crate::checkpoints::{policy_of, require_params, require_policy, save_at};
+use crate::checkpoints::{policy_of, require_params, require_policy, save_at, with_fresh};
 use crate::config::RunConfig;
 use crate::evaluate::{evaluate_checkpoints, reset_seed, sample_rows, Evaluated};
 use crate::integrate::IntegrationRecord;
@@ -253,9 +253,7 @@ impl<'a> TaskRun<'a> {
         let at = |e: String| PipelineError::Invalid(format!("task {k}: the fast checkpoint of task {}: {e}", k - 1));
         if params.iter().any(|p| fresh(&p.name)) {
             let own = self.learner.checkpoint().map_err(PipelineError::Learner)?.1;
-            for p in params.iter_mut().filter(|p| fresh(&p.name)) {
-                *p = own.iter().find(|o| o.name == p.name).cloned().ok_or_else(|| at(format!("`{}` is not a parameter of the learner", p.name)))?;
-            }
+            with_fresh(&mut params, &own, fresh).map_err(at)?;
         }
         self.learner.continue_from(&params).map_err(at)
     }

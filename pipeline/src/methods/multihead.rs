@@ -20,7 +20,7 @@ use fame_storage::{Learner, Manifest, RunDir};
 use fame_trainers::warmup::Decision;
 use fame_trainers::{NamedParam, Policy};
 
-use crate::checkpoints::{load_params_at, missing, require_params, save_at};
+use crate::checkpoints::{load_params_at, missing, require_params, save_at, with_fresh};
 use crate::config::{RunConfig, Start};
 use crate::task::{ContinualMethod, TaskContext, TaskRun};
 use crate::{PipelineError, Result};
@@ -54,9 +54,7 @@ impl ContinualMethod for MultiHead {
         let heads = stored_heads(run, k - 1, None)?;
         let mut params = with_head(&require_params(run, Learner::Fast, k - 1)?, &heads, index);
         if !heads.contains_key(&index) {
-            for p in params.iter_mut().filter(|p| p.name.starts_with("head.")) {
-                *p = fresh.iter().find(|f| f.name == p.name).expect("the same network").clone();
-            }
+            with_fresh(&mut params, &fresh, |name| name.starts_with("head.")).map_err(learn)?;
         }
         task.learner.continue_from(&params).map_err(learn)?;
         Ok(None)

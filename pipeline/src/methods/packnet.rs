@@ -20,7 +20,7 @@ use fame_trainers::packnet::{stored_owners, task_view, Owners, PackNetConfig, ST
 use fame_trainers::warmup::Decision;
 use fame_trainers::{LearnerSettings, NamedParam, NetSpec, Policy};
 
-use crate::checkpoints::{card_spec, load_params_at, missing, save_at};
+use crate::checkpoints::{card_spec, load_params_at, missing, save_at, with_fresh};
 use crate::config::{FreeWeights, MaskOrder, PackNetSection, RunConfig};
 use crate::task::{ContinualMethod, TaskContext, TaskRun};
 use crate::{PipelineError, Result};
@@ -76,14 +76,11 @@ impl ContinualMethod for PackNet {
             None => fresh.iter().filter(|p| is_head(&spec, scope, &p.name)).cloned().collect(),
         };
         let mut params = with_head(&stored.params, &head);
+        let at = |e: String| PipelineError::Invalid(format!("task {k}: the fast checkpoint of task {}: {e}", k - 1));
         if let Some(scope) = scope {
-            for p in params.iter_mut().filter(|p| !p.name.starts_with(scope) && !p.name.starts_with(STORED_PREFIX)) {
-                if let Some(f) = fresh.iter().find(|f| f.name == p.name) {
-                    *p = f.clone();
-                }
-            }
+            with_fresh(&mut params, &fresh, |name| !name.starts_with(scope) && !name.starts_with(STORED_PREFIX)).map_err(at)?;
         }
-        task.learner.continue_from(&params).map_err(|e| PipelineError::Invalid(format!("task {k}: the fast checkpoint of task {}: {e}", k - 1)))?;
+        task.learner.continue_from(&params).map_err(at)?;
         Ok(None)
     }
 

@@ -432,9 +432,11 @@ pub fn run_metrics_with(run: &RunDir, variant: Option<&str>, reference: Option<&
     };
     let p = PerfMatrix::new(matrix.clone()).map_err(incomplete)?;
     let ap = average_performance(&seq, &p).map_err(incomplete)?;
-    let end_of_task = match forgetting_from {
-        ForgettingFrom::Evaluation => None,
-        ForgettingFrom::Training => Some(training_curves_of(run, &manifest, CURVE_BINS, score)?.iter().map(|c| c[CURVE_BINS - 1]).collect()),
+    // The run's training curves, read once for whichever of forgetting and forward transfer needs them.
+    let mine = if forgetting_from == ForgettingFrom::Training || reference.is_some() { Some(training_curves_of(run, &manifest, CURVE_BINS, score)?) } else { None };
+    let end_of_task = match (forgetting_from, &mine) {
+        (ForgettingFrom::Training, Some(curves)) => Some(curves.iter().map(|c| c[CURVE_BINS - 1]).collect()),
+        _ => None,
     };
     let f = forgetting(&seq, &p, &ForgettingOptions { occurrence, end_of_task }).map_err(incomplete)?;
     let mut forgetting_per_position = vec![None; k];
@@ -453,7 +455,7 @@ pub fn run_metrics_with(run: &RunDir, variant: Option<&str>, reference: Option<&
                 run.root().display()
             )));
         }
-        let mine = training_curves_of(run, &manifest, CURVE_BINS, score)?;
+        let mine = mine.as_ref().expect("read with a reference");
         let theirs = training_curves_of(reference, &ref_manifest, CURVE_BINS, score)?;
         for i in 0..k {
             let one = Sequence::new(vec![seq.slots()[i].clone()]).expect("one slot");

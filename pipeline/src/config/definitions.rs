@@ -55,6 +55,13 @@ impl Default for LargeBufferSection {
 /// The authors' run script's learning rate for LargeBuffer.
 pub const LARGEBUFFER_LR: f64 = 1e-4;
 
+impl LargeBufferSection {
+    /// The learning rate LargeBuffer trains at: its own, else the configured `learner.lr`, else 1e-4.
+    pub fn lr_for(&self, learner_lr: Option<f64>) -> f64 {
+        self.lr.or(learner_lr).unwrap_or(LARGEBUFFER_LR)
+    }
+}
+
 /// MultiHead's settings (`method = "multihead"`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]

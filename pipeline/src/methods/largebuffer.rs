@@ -11,7 +11,7 @@ use fame_storage::{BatchRows, EpisodeRow, StepRow, Table, Value};
 use fame_trainers::warmup::Decision;
 use fame_trainers::{LearnerSettings, Transitions};
 
-use crate::config::{LargeBufferSection, LargeReplay, RunConfig, Start, LARGEBUFFER_LR};
+use crate::config::{LargeBufferSection, LargeReplay, RunConfig, Start};
 use crate::task::{ContinualMethod, TaskRun};
 use crate::{for_each_batch, PipelineError, Result};
 
@@ -28,7 +28,7 @@ impl ContinualMethod for LargeBuffer {
 
     fn resolve(&self, cfg: &mut RunConfig, _tasks: usize) {
         let own = section(cfg);
-        let lr = own.lr.or(cfg.learner.lr).unwrap_or(LARGEBUFFER_LR);
+        let lr = own.lr_for(cfg.learner.lr);
         cfg.clear_method_sections();
         cfg.largebuffer = Some(LargeBufferSection { lr: Some(lr), ..own });
     }
@@ -45,7 +45,7 @@ impl ContinualMethod for LargeBuffer {
         let LearnerSettings::Dqn(mut dqn) = settings else {
             return Err(PipelineError::Config(format!("method = largebuffer runs DQN only; learner.algo is {}", settings.name())));
         };
-        dqn.lr = own.lr.or(cfg.learner.lr).unwrap_or(LARGEBUFFER_LR);
+        dqn.lr = own.lr_for(cfg.learner.lr);
         match own.replay {
             LargeReplay::OneTask => {
                 dqn.replay_capacity = usize::try_from(cfg.steps_per_task).map_err(|_| PipelineError::Config("steps_per_task is too large for a replay".into()))?

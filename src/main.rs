@@ -201,17 +201,25 @@ enum Command {
         #[arg(long, default_value = "evaluation")]
         forgetting_from: String,
     },
-    /// The paper's tables (report.md) and figures (PNG and SVG: learning curves, average performance after each
-    /// task and over the tasks met at every checkpoint, warm-up choices, performance profile) for the given runs.
+    /// The paper's tables (report.md) and figures (PNG and SVG, their numbers in figures.json): per method
+    /// with 95% bootstrap bands, training curves, average performance after each task and at every checkpoint,
+    /// p_i(t) per task, warm-up choices by kind of arriving task, and rliable's interval estimates,
+    /// probability of improvement and performance profiles.
     Report {
         #[arg(required = true)]
         runs: Vec<PathBuf>,
         /// A Reset run of the same sequence and budget, for forward transfer.
         #[arg(long)]
         reference: Option<PathBuf>,
-        /// The score of the tables and the performance profile: return, or success (Meta-World).
+        /// The score of the tables and the evaluation figures: return, or success (Meta-World).
         #[arg(long, default_value = "return")]
         score: String,
+        /// One line per run in the curve figures (coloured by method) instead of each method's line and band.
+        #[arg(long)]
+        per_run: bool,
+        /// A method's line over its runs: mean (the paper's figures) or iqm.
+        #[arg(long, default_value = "mean")]
+        curve_statistic: String,
         #[arg(long)]
         out: PathBuf,
     },
@@ -558,10 +566,14 @@ fn run(cli: Cli) -> Result<()> {
                     .with_context(|| format!("writing the metrics of {}", r.root().display()))?;
             }
         }
-        Command::Report { runs, reference, out, score } => {
+        Command::Report { runs, reference, out, score, per_run, curve_statistic } => {
             let pairs = fame_pipeline::sweep::runs_and_references(&runs, reference.map(RunDir::new).as_ref())?;
-            let score = fame_pipeline::metrics::Score::parse(&score)?;
-            let files = fame_pipeline::report::report_pairs(&pairs, &out, score)
+            let opts = fame_pipeline::report::FigureOptions {
+                score: fame_pipeline::metrics::Score::parse(&score)?,
+                per_run,
+                statistic: fame_pipeline::report::CurveStatistic::parse(&curve_statistic)?,
+            };
+            let files = fame_pipeline::report::report_pairs(&pairs, &out, &opts)
                 .with_context(|| format!("report into {}", out.display()))?;
             for f in files {
                 println!("{}", f.display());

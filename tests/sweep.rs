@@ -149,6 +149,23 @@ fn a_sweep_killed_midway_continues_and_equals_its_runs_by_hand() {
     assert!(r.status.success(), "{}", text(&r));
     let md = std::fs::read_to_string(report.join("report.md")).unwrap();
     assert!(md.contains("method=fame,seed=5 | fame | 5 | meta |") && md.contains("## Per method"), "{md}");
+    // Every figure of the sweep is drawn, one line per method over its two seeds, FAME's warm-ups among them.
+    let figures: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(report.join("figures.json")).unwrap()).unwrap();
+    for name in [
+        "learning_curves",
+        "average_performance",
+        "average_performance_all_tasks",
+        "past_tasks_performance",
+        "warmup_choices",
+        "interval_estimates",
+        "probability_of_improvement",
+        "performance_profile",
+    ] {
+        assert!(report.join(format!("{name}.png")).exists() && report.join(format!("{name}.svg")).exists(), "{name}");
+        assert!(figures["figures"][name]["chart"].is_object(), "{name} in figures.json");
+    }
+    let lines: Vec<&str> = figures["figures"]["learning_curves"]["chart"]["series"].as_array().unwrap().iter().map(|s| s["name"].as_str().unwrap()).collect();
+    assert_eq!(lines, ["fame (2 runs)", "reset (2 runs)"]);
 }
 
 #[test]

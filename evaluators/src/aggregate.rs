@@ -396,6 +396,33 @@ pub fn performance_profile(
         .collect())
 }
 
+/// A performance profile with a stratified bootstrap band (rliable's `create_performance_profile` with
+/// `reps`): per `tau`, the point of [`performance_profile`] and the percentile interval over resamples of the
+/// runs within each task, every `tau` from the same resamples.
+pub fn performance_profile_ci(
+    m: &ScoreMatrix,
+    taus: &[f64],
+    compare: ProfileCompare,
+    opts: BootstrapOptions,
+) -> Result<Vec<Interval>> {
+    opts.check()?;
+    let point = performance_profile(m, taus, compare)?;
+    let mut rng = SplitMix64::new(opts.seed);
+    let mut buf = m.clone();
+    let mut samples = vec![Vec::with_capacity(opts.reps); taus.len()];
+    for _ in 0..opts.reps {
+        resample(m, &mut rng, &mut buf);
+        for (s, v) in samples.iter_mut().zip(performance_profile(&buf, taus, compare)?) {
+            s.push(v);
+        }
+    }
+    Ok(point
+        .into_iter()
+        .zip(samples)
+        .map(|(p, s)| percentile_interval(p, s, opts.confidence))
+        .collect())
+}
+
 /// `n` evenly spaced values from `lo` to `hi` inclusive (`numpy.linspace`), for a tau grid.
 pub fn linspace(lo: f64, hi: f64, n: usize) -> Vec<f64> {
     match n {
@@ -511,6 +538,24 @@ mod tests {
             })
             .collect();
         ScoreMatrix::new(&rows).unwrap()
+    }
+
+    #[test]
+    fn profile_band_holds_the_profile_and_is_one_run_wide_where_runs_agree() {
+        let m = scores(5, 3, 7);
+        let taus = linspace(0.0, 1.0, 11);
+        let band = performance_profile_ci(&m, &taus, ProfileCompare::Greater, BootstrapOptions::default()).unwrap();
+        let point = performance_profile(&m, &taus, ProfileCompare::Greater).unwrap();
+        for (b, p) in band.iter().zip(&point) {
+            assert_eq!(b.point, *p);
+            assert!(b.lower <= b.point + 1e-12 && b.point <= b.upper + 1e-12 && b.lower >= 0.0 && b.upper <= 1.0, "{b:?}");
+        }
+        assert_eq!(band, performance_profile_ci(&m, &taus, ProfileCompare::Greater, BootstrapOptions::default()).unwrap());
+        // Every run the same: no resample changes the profile.
+        let same = ScoreMatrix::new(&[vec![0.2, 0.8], vec![0.2, 0.8]]).unwrap();
+        for b in performance_profile_ci(&same, &taus, ProfileCompare::Greater, BootstrapOptions::default()).unwrap() {
+            assert_eq!((b.lower, b.upper), (b.point, b.point));
+        }
     }
 
     #[test]

@@ -141,7 +141,7 @@ pub struct RunMetrics {
     pub performance_curve: Vec<CurvePoint>,
 }
 
-fn game_of(id: &str) -> String {
+pub(crate) fn game_of(id: &str) -> String {
     id.split('?').next().unwrap_or(id).to_string()
 }
 
@@ -304,6 +304,8 @@ pub struct CurvePoint {
     pub all_tasks: f64,
     /// Mean of `p_i(t)` over the tasks met so far, positions `0..=task_position` ("over past tasks").
     pub seen_tasks: f64,
+    /// `p_i(t)` of every task position i: the checkpoint's score on each task.
+    pub per_task: Vec<f64>,
 }
 
 /// The checkpoints of `role` in the run's order, each with its scores on every task: (task position,
@@ -333,6 +335,7 @@ pub(crate) fn performance_curve(means: &BTreeMap<EvalKey, f64>, manifest: &Manif
             run_step: starts[task as usize] + step,
             all_tasks: mean(&scores),
             seen_tasks: mean(&scores[..=task as usize]),
+            per_task: scores,
         })
         .collect()
 }

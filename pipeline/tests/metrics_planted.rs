@@ -184,7 +184,7 @@ fn report_writes_the_tables_and_figures() {
     let reset = planted(&dir.path().join("reset"), "reset", 0, &[[1.0; 3]; 3], [2.0, 2.0, 1.0]);
     let out = dir.path().join("report");
     let files = fame_pipeline::report::report(&[fame, fame2, reset.clone()], Some(&reset), &out).unwrap();
-    assert_eq!(files.len(), 11, "report.md, then each figure as SVG and PNG: {files:?}");
+    assert_eq!(files.len(), 1 + 7 * 2 + 1, "report.md, each figure as SVG and PNG, figures.json: {files:?}");
     assert_eq!(files[0], out.join("report.md"));
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     // Per-run rows (AP 4 and forgetting 1 for the FAME runs, 1 for Reset) and the per-method table.
@@ -196,21 +196,31 @@ fn report_writes_the_tables_and_figures() {
     assert!(md.contains("## Probability of improvement") && md.contains("| fame | reset | 1.00 [1.00, 1.00] |"), "{md}");
     for f in files.iter().filter(|f| f.extension().is_some_and(|e| e == "svg")) {
         let svg = std::fs::read_to_string(f).unwrap();
-        assert!(svg.starts_with("<svg xmlns=\"http://www.w3.org/2000/svg\"") && svg.trim_end().ends_with("</svg>"), "{}", f.display());
+        assert!(svg.starts_with("<svg ") && svg.contains("xmlns=\"http://www.w3.org/2000/svg\"") && svg.trim_end().ends_with("</svg>"), "{}", f.display());
         assert!(!svg.contains("NaN") && !svg.contains("inf"), "{}: {svg}", f.display());
     }
-    for name in ["learning_curves", "average_performance", "past_tasks_performance", "warmup_choices", "performance_profile"] {
+    // No run here recorded a warm-up or an intermediate checkpoint: no warm-up figure, no p_i(t).
+    let names = [
+        "learning_curves",
+        "average_performance",
+        "average_performance_all_tasks",
+        "past_tasks_performance",
+        "interval_estimates",
+        "probability_of_improvement",
+        "performance_profile",
+    ];
+    for name in names {
         assert!(files.contains(&out.join(format!("{name}.svg"))) && files.contains(&out.join(format!("{name}.png"))), "{name}");
         let png = std::fs::read(out.join(format!("{name}.png"))).unwrap();
         assert!(png.starts_with(b"\x89PNG\r\n\x1a\n") && png.ends_with(b"IEND\xaeB`\x82"), "{name}.png");
         assert!(md.contains(&format!("]({name}.png)")) && md.contains(&format!("]({name}.svg)")), "{md}");
     }
-    let curves = std::fs::read_to_string(out.join("learning_curves.svg")).unwrap();
-    assert_eq!(curves.matches("<polyline").count(), 3, "one training curve per run");
-    let past = std::fs::read_to_string(out.join("past_tasks_performance.svg")).unwrap();
-    assert_eq!(past.matches("<polyline").count(), 3, "one curve of the tasks met per run");
-    let profile = std::fs::read_to_string(out.join("performance_profile.svg")).unwrap();
-    assert_eq!(profile.matches("<polyline").count(), 2, "one profile per method");
+    let figures: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("figures.json")).unwrap()).unwrap();
+    let series = |name: &str| figures["figures"][name]["chart"]["series"].as_array().unwrap().clone();
+    let names_of = |name: &str| series(name).iter().map(|s| s["name"].as_str().unwrap().to_string()).collect::<Vec<_>>();
+    assert_eq!(names_of("learning_curves"), ["fame (2 runs)", "reset (1 run)"], "one line per method");
+    assert_eq!(names_of("performance_profile"), ["fame (2 runs)", "reset (1 run)"]);
+    assert!(series("learning_curves")[0]["band"].is_array() && series("learning_curves")[1]["band"].is_null(), "a band over two runs, none over one");
     // On the success rate: FAME's last row succeeds on tasks 0 and 2 (rate 2/3), Reset never.
     let out = dir.path().join("report-success");
     let runs = [planted(&dir.path().join("f"), "fame", 0, &P, [3.0, 2.0, 4.0]), reset.clone()];
@@ -312,6 +322,23 @@ fn evaluation_curve_forward_transfer_and_performance_curves_by_hand() {
     let plain = planted(&dir.path().join("plain"), "fame", 0, &P, [3.0, 2.0, 4.0]);
     let e = run_metrics_with(&plain, None, Some(&other), &eval).unwrap_err().to_string();
     assert!(e.contains("eval.checkpoint_every"), "{e}");
+    // In a report, a run with intermediate checkpoints gets its p_i(t) figure: each task's line is that
+    // task's score at every checkpoint of the metrics' performance curve.
+    let r = planted(&dir.path().join("r"), "reset", 0, &[[1.0; 3]; 3], [2.0, 2.0, 1.0]);
+    plant_fast_curves(&r, [[1.0, 2.0], [3.0, 3.0], [5.0, 5.0]]);
+    let out = dir.path().join("report");
+    let files = fame_pipeline::report::report(&[r.clone()], None, &out).unwrap();
+    assert!(files.contains(&out.join("task_performance_reset.png")), "{files:?}");
+    let figures: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("figures.json")).unwrap()).unwrap();
+    let chart = &figures["figures"]["task_performance_reset"]["chart"];
+    let m = run_metrics(&r, None, None).unwrap();
+    assert_eq!(m.performance_curve.len(), 6);
+    for i in 0..3 {
+        let want: Vec<serde_json::Value> = m.performance_curve.iter().map(|p| serde_json::json!([p.run_step as f64, p.per_task[i]])).collect();
+        assert_eq!(chart["series"][i]["points"].as_array().unwrap(), &want, "task {i}");
+        assert!(chart["series"][i]["name"].as_str().unwrap().starts_with(&format!("p_{i}: minatar/")));
+    }
+    assert_eq!(chart["spans"].as_array().unwrap().len(), 3);
 }
 
 #[test]
@@ -375,4 +402,73 @@ fn normalised_forgetting_pools_sequences_by_game() {
     let by_hand = (-0.5 / (3.5f64 / 3.0).sqrt() + 2.0 / (3.5f64 / 9.0).sqrt() + 2.0 / (38.0f64 / 9.0).sqrt()) / 3.0;
     assert!((got["fame"] - by_hand).abs() < 1e-12);
     assert_eq!(agg.iter().map(|a| a.runs).collect::<Vec<_>>(), [2, 2, 2]);
+}
+
+/// The numbers behind the figures are the numbers of the tables: each method's line is the mean over its
+/// runs of what `fame metrics` gives per run, and the interval estimates are the aggregates' own.
+#[test]
+fn report_figures_are_the_numbers_of_the_tables() {
+    let dir = tempfile::tempdir().unwrap();
+    let ps = [P, P.map(|r| r.map(|v| v + 1.0)), [[4.0, 0.0, 4.0], [3.0, 6.0, 3.0], [6.0, 2.0, 4.0]]];
+    let mut runs: Vec<RunDir> = ps.iter().enumerate().map(|(s, p)| planted(&dir.path().join(format!("fame{s}")), "fame", s as u64, p, [3.0, 2.0, 4.0])).collect();
+    let reset = planted(&dir.path().join("reset0"), "reset", 0, &[[1.0; 3]; 3], [2.0, 2.0, 1.0]);
+    runs.push(reset.clone());
+    runs.push(planted(&dir.path().join("reset1"), "reset", 1, &[[2.0, 1.0, 1.0]; 3], [2.0, 2.0, 1.0]));
+    let out = dir.path().join("report");
+    fame_pipeline::report::report(&runs, Some(&reset), &out).unwrap();
+    let figures: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("figures.json")).unwrap()).unwrap();
+    let metrics: Vec<_> = runs.iter().map(|r| run_metrics(r, None, Some(&reset)).unwrap()).collect();
+    let methods = aggregate(&metrics).unwrap();
+    let close = |a: f64, b: f64| (a - b).abs() < 1e-9;
+
+    // Figure 3 (left): after task j, the mean over FAME's runs of each run's mean over tasks 0..=j.
+    let fame_line = &figures["figures"]["average_performance"]["chart"]["series"][0];
+    assert_eq!(fame_line["name"], "fame (3 runs)");
+    for j in 0..3 {
+        let want = metrics[..3].iter().map(|m| m.matrix[j][..=j].iter().map(|v| v.unwrap()).sum::<f64>() / (j + 1) as f64).sum::<f64>() / 3.0;
+        let point = &fame_line["points"][j];
+        assert_eq!(point[0], (j + 1) as f64);
+        assert!(close(point[1].as_f64().unwrap(), want), "after task {j}: {point} against {want}");
+        let band = &fame_line["band"][j];
+        assert!(band[0].as_f64().unwrap() <= want + 1e-9 && want <= band[1].as_f64().unwrap() + 1e-9, "{band}");
+    }
+    // The last point of the all-tasks line is the per-method mean of the table's average performance.
+    let all = &figures["figures"]["average_performance_all_tasks"]["chart"]["series"][0]["points"][2][1];
+    assert!(close(all.as_f64().unwrap(), methods[0].average_performance.mean), "{all}");
+
+    // rliable's interval estimates: the IQM row is the per-method table's IQM and interval, exactly.
+    let rows = figures["figures"]["interval_estimates"]["chart"]["rows"].as_array().unwrap();
+    let panels = figures["figures"]["interval_estimates"]["chart"]["panels"].as_array().unwrap();
+    assert_eq!(panels[1], "IQM");
+    for (row, a) in rows.iter().zip(&methods) {
+        assert_eq!(row["name"], format!("{} ({} runs)", a.method, a.runs));
+        let iqm = &row["estimates"][1];
+        let p = &a.average_performance;
+        assert_eq!((iqm["point"].as_f64(), iqm["lower"].as_f64(), iqm["upper"].as_f64()), (Some(p.iqm), Some(p.iqm_lower), Some(p.iqm_upper)));
+        assert!(close(row["estimates"][2]["point"].as_f64().unwrap(), p.mean), "the mean panel");
+    }
+    // Probability of improvement: the figure's row is the table's row.
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    let poi = &figures["figures"]["probability_of_improvement"]["chart"]["rows"][0];
+    assert_eq!(poi["name"], "fame > reset");
+    let e = &poi["estimates"][0];
+    let row = format!("| fame | reset | {:.2} [{:.2}, {:.2}] |", e["point"].as_f64().unwrap(), e["lower"].as_f64().unwrap(), e["upper"].as_f64().unwrap());
+    assert!(md.contains(&row), "{row} in {md}");
+    // The performance profile at tau = 0: the share of FAME's final scores above 0 (all nine).
+    let profile = &figures["figures"]["performance_profile"]["chart"];
+    assert_eq!(profile["steps"], true);
+    let at0 = &profile["series"][0]["points"][0];
+    let share = metrics[..3].iter().flat_map(|m| m.performance.iter()).filter(|v| **v > 0.0).count() as f64 / 9.0;
+    assert_eq!((at0[0].as_f64(), at0[1].as_f64()), (Some(0.0), Some(share)));
+
+    // Per-run lines on request: every run, in its method's colour, the legend naming each method once.
+    let out = dir.path().join("report-runs");
+    let pairs: Vec<_> = runs.iter().map(|r| (r.clone(), Some(reset.clone()))).collect();
+    let opts = fame_pipeline::report::FigureOptions { per_run: true, ..Default::default() };
+    fame_pipeline::report::report_pairs(&pairs, &out, &opts).unwrap();
+    let figures: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("figures.json")).unwrap()).unwrap();
+    let lines = figures["figures"]["learning_curves"]["chart"]["series"].as_array().unwrap().clone();
+    assert_eq!(lines.len(), 5);
+    assert_eq!(lines.iter().filter(|s| s["legend"] == true).count(), 2);
+    assert_eq!(lines.iter().map(|s| s["colour"].as_u64().unwrap()).collect::<Vec<_>>(), [0, 0, 0, 1, 1]);
 }

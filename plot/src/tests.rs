@@ -1,340 +1,7 @@
-//! Checks of the encoder (against a small inflate written here and, when `FAME_PYTHON` names a Python
-//! with zlib and Pillow, against those) and of the pictures.
+//! Checks of the axes, of what each figure draws (in its SVG and its PNG), and a golden SVG per kind of
+//! figure so that a change of layout shows in review (`FAME_BLESS=1` rewrites them).
 
 use super::*;
-
-/// Reads bits least significant first.
-struct In<'a> {
-    data: &'a [u8],
-    pos: usize,
-    bit: u32,
-}
-
-impl In<'_> {
-    fn bit(&mut self) -> u32 {
-        let b = (self.data[self.pos] >> self.bit) & 1;
-        self.bit += 1;
-        if self.bit == 8 {
-            (self.bit, self.pos) = (0, self.pos + 1);
-        }
-        b as u32
-    }
-    fn bits(&mut self, n: u32) -> u32 {
-        (0..n).fold(0, |acc, i| acc | self.bit() << i)
-    }
-    /// A Huffman code of `n` bits, most significant first.
-    fn code(&mut self, n: u32) -> u32 {
-        (0..n).fold(0, |acc, _| acc << 1 | self.bit())
-    }
-}
-
-/// Inflates raw deflate with stored and fixed-Huffman blocks (what [`deflate`] writes).
-fn inflate(data: &[u8]) -> Vec<u8> {
-    const LB: [usize; 29] = [3, 4, 5, 6, 7, 8, 9, 10, 11, 13, 15, 17, 19, 23, 27, 31, 35, 43, 51, 59, 67, 83, 99, 115, 131, 163, 195, 227, 258];
-    const LE: [u32; 29] = [0, 0, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 2, 2, 2, 2, 3, 3, 3, 3, 4, 4, 4, 4, 5, 5, 5, 5, 0];
-    let mut r = In { data, pos: 0, bit: 0 };
-    let mut out = Vec::new();
-    loop {
-        let last = r.bit();
-        match r.bits(2) {
-            0 => {
-                if r.bit != 0 {
-                    (r.bit, r.pos) = (0, r.pos + 1);
-                }
-                let len = u16::from_le_bytes([data[r.pos], data[r.pos + 1]]) as usize;
-                out.extend_from_slice(&data[r.pos + 4..r.pos + 4 + len]);
-                r.pos += 4 + len;
-            }
-            1 => loop {
-                // Fixed codes: 7-bit 0..=0x17 -> 256..=279; 8-bit 0x30..=0xBF -> 0..=143, 0xC0..=0xC7 ->
-                // 280..=287; 9-bit 0x190..=0x1FF -> 144..=255.
-                let mut c = r.code(7);
-                let sym = if c <= 0x17 {
-                    c + 256
-                } else {
-                    c = c << 1 | r.bit();
-                    match c {
-                        0x30..=0xBF => c - 0x30,
-                        0xC0..=0xC7 => c - 0xC0 + 280,
-                        _ => (c << 1 | r.bit()) - 0x190 + 144,
-                    }
-                };
-                match sym {
-                    0..=255 => out.push(sym as u8),
-                    256 => break,
-                    _ => {
-                        let k = (sym - 257) as usize;
-                        let len = LB[k] + r.bits(LE[k]) as usize;
-                        let d = r.code(5) as usize;
-                        let (base, extra) = if d < 4 { (d + 1, 0) } else { ((2 + (d & 1)) << ((d / 2) - 1), (d / 2 - 1) as u32) };
-                        let dist = base + 1 + r.bits(extra) as usize - usize::from(d < 4);
-                        assert!(dist <= out.len(), "distance {dist} before the start");
-                        for _ in 0..len {
-                            out.push(out[out.len() - dist]);
-                        }
-                    }
-                }
-            },
-            t => panic!("block type {t} not written by this encoder"),
-        }
-        if last == 1 {
-            return out;
-        }
-    }
-}
-
-/// A decoded PNG: width, height and RGB rows; checks the signature, chunk CRCs, zlib header and Adler-32.
-fn decode_png(png: &[u8]) -> (u32, u32, Vec<u8>) {
-    assert_eq!(&png[..8], &[0x89, b'P', b'N', b'G', 0x0D, 0x0A, 0x1A, 0x0A]);
-    let (mut pos, mut idat, mut size, mut ended) = (8, Vec::new(), (0, 0), false);
-    while pos < png.len() {
-        let len = u32::from_be_bytes(png[pos..pos + 4].try_into().unwrap()) as usize;
-        let kind = &png[pos + 4..pos + 8];
-        let body = &png[pos + 8..pos + 8 + len];
-        let crc = u32::from_be_bytes(png[pos + 8 + len..pos + 12 + len].try_into().unwrap());
-        assert_eq!(crc, crc32(&png[pos + 4..pos + 8 + len]), "CRC of {}", String::from_utf8_lossy(kind));
-        match kind {
-            b"IHDR" => {
-                size = (u32::from_be_bytes(body[0..4].try_into().unwrap()), u32::from_be_bytes(body[4..8].try_into().unwrap()));
-                assert_eq!(&body[8..], &[8, 2, 0, 0, 0]);
-            }
-            b"IDAT" => idat.extend_from_slice(body),
-            b"IEND" => ended = true,
-            _ => {}
-        }
-        pos += 12 + len;
-    }
-    assert!(ended && pos == png.len());
-    assert_eq!((idat[0] as u16 * 256 + idat[1] as u16) % 31, 0, "zlib header check");
-    let raw = inflate(&idat[2..idat.len() - 4]);
-    assert_eq!(u32::from_be_bytes(idat[idat.len() - 4..].try_into().unwrap()), adler32(&raw));
-    let (w, h) = size;
-    let stride = w as usize * 3;
-    assert_eq!(raw.len(), (stride + 1) * h as usize);
-    let mut rgb = vec![0u8; stride * h as usize];
-    for y in 0..h as usize {
-        let f = raw[y * (stride + 1)];
-        for i in 0..stride {
-            let x = raw[y * (stride + 1) + 1 + i];
-            let a = if i >= 3 { rgb[y * stride + i - 3] } else { 0 };
-            let b = if y > 0 { rgb[(y - 1) * stride + i] } else { 0 };
-            let c = if i >= 3 && y > 0 { rgb[(y - 1) * stride + i - 3] } else { 0 };
-            let pred = match f {
-                0 => 0,
-                1 => a,
-                2 => b,
-                3 => ((a as u16 + b as u16) / 2) as u8,
-                4 => {
-                    let p = a as i16 + b as i16 - c as i16;
-                    let (pa, pb, pc) = ((p - a as i16).abs(), (p - b as i16).abs(), (p - c as i16).abs());
-                    if pa <= pb && pa <= pc {
-                        a
-                    } else if pb <= pc {
-                        b
-                    } else {
-                        c
-                    }
-                }
-                _ => panic!("filter {f}"),
-            };
-            rgb[y * stride + i] = x.wrapping_add(pred);
-        }
-    }
-    (w, h, rgb)
-}
-
-/// Inputs that exercise literals, every match length, long and short distances and the empty stream.
-fn samples() -> Vec<Vec<u8>> {
-    let mut state = 0x2545_F491_4F6C_DD1Du64;
-    let mut rnd = move || {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        state as u8
-    };
-    let random: Vec<u8> = (0..70_000).map(|_| rnd()).collect();
-    let mut lengths = Vec::new();
-    for len in 1..=300 {
-        let start = lengths.len();
-        lengths.extend((0..len).map(|_| rnd() % 4));
-        lengths.extend_from_within(start..start + len);
-    }
-    let mut far = random[..1000].to_vec();
-    far.extend_from_slice(&random[1000..33_000]);
-    far.extend_from_slice(&random[..1000]); // a match 32 768 bytes back, the window's edge
-    let text = "the pictures of fame report, ".repeat(500).into_bytes();
-    vec![Vec::new(), b"a".to_vec(), b"Wikipedia".to_vec(), vec![0; 100_000], random, lengths, far, text]
-}
-
-#[test]
-fn crc32_and_adler32_check_values() {
-    assert_eq!(crc32(b"123456789"), 0xCBF4_3926);
-    assert_eq!(crc32(b""), 0);
-    assert_eq!(adler32(b"Wikipedia"), 0x11E6_0398);
-    assert_eq!(adler32(b""), 1);
-    // Long enough to need the modular reduction.
-    let ones = vec![0xFFu8; 100_000];
-    let (mut a, mut b) = (1u64, 0u64);
-    for &x in &ones {
-        a = (a + x as u64) % 65521;
-        b = (b + a) % 65521;
-    }
-    assert_eq!(adler32(&ones), (b << 16 | a) as u32);
-}
-
-#[test]
-fn deflate_inflates_back_and_compresses_repeats() {
-    for s in samples() {
-        let z = deflate(&s);
-        assert_eq!(inflate(&z), s, "round trip of {} bytes", s.len());
-    }
-    assert!(deflate(&vec![0; 100_000]).len() < 1000);
-    assert!(deflate(&"the pictures of fame report, ".repeat(500).into_bytes()).len() < 400);
-}
-
-fn chart() -> LineChart {
-    LineChart::new("Training return & <more>", "environment steps", "mean episode return")
-        .series("fame s0", (0..50).map(|i| (i as f64 * 100.0, (i as f64 / 8.0).sin())).collect())
-        .series("reset s0", vec![(0.0, 0.5), (4900.0, 0.5)])
-        .markers(vec![1600.0, 3200.0])
-}
-
-#[test]
-fn svg_has_the_title_the_names_and_a_polyline_per_series() {
-    let svg = chart().to_svg();
-    assert!(svg.starts_with("<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"720\" height=\"420\""), "{svg}");
-    assert!(svg.trim_end().ends_with("</svg>"));
-    assert!(svg.contains(">Training return &amp; &lt;more&gt;</text>"), "{svg}");
-    assert!(svg.contains(">fame s0</text>") && svg.contains(">reset s0</text>"));
-    assert_eq!(svg.matches("<polyline").count(), 2);
-    assert_eq!(svg.matches("stroke-dasharray=\"4 3\"").count(), 2, "one dashed line per marker");
-    assert!(svg.contains("stroke=\"#1f77b4\"") && svg.contains("stroke=\"#d62728\""));
-    assert!(svg.contains("transform=\"rotate(-90 16 210)\">mean episode return</text>"));
-    assert_eq!(svg.matches("<circle").count(), 2, "dots on the short series only");
-    assert!(!svg.contains("NaN") && !svg.contains("inf"));
-    let bars = BarChart::new("Warm-up", "share", vec!["fast".into(), "meta".into(), "reset".into()])
-        .series("fame s0", vec![0.5, 0.25, 0.25])
-        .series("fame s1", vec![1.0, 0.0, 0.0]);
-    let svg = bars.to_svg();
-    assert!(svg.contains(">Warm-up</text>") && svg.contains(">fame s1</text>") && svg.contains(">meta</text>"));
-    assert_eq!(svg.matches("<rect").count(), 1 + 6 + 2, "background, bars, legend keys");
-    // Nothing to plot still draws axes, and NaN points are left out.
-    let empty = LineChart::new("t", "x", "y").series("nan", vec![(0.0, f64::NAN), (1.0, f64::INFINITY)]).to_svg();
-    assert!(!empty.contains("NaN") && !empty.contains("inf"), "{empty}");
-}
-
-#[test]
-fn png_has_the_size_the_series_colours_and_the_text() {
-    let c = chart();
-    for scale in [1, PNG_SCALE, 3] {
-        let (w, h, rgb) = decode_png(&c.layout().to_png(scale));
-        assert_eq!((w, h), (720 * scale, 420 * scale));
-        let img = Image { width: w, height: h, rgb };
-        assert_eq!(img, c.layout().render(scale), "the PNG holds the rendered pixels");
-        let k = scale as f64;
-        // The middle of the flat series, away from its dots: its colour exactly.
-        let (x, y) = c.project((2450.0, 0.5));
-        assert_eq!(img.pixel((x * k) as u32, (y * k) as u32), series_colour(1), "scale {scale}");
-        // The middle of a segment of the first series.
-        let (a, b) = (c.project(c.series[0].points[20]), c.project(c.series[0].points[21]));
-        let mid = ((a.0 + b.0) / 2.0 * k, (a.1 + b.1) / 2.0 * k);
-        assert_eq!(img.pixel(mid.0 as u32, mid.1 as u32), series_colour(0), "scale {scale}");
-        // Background: a corner and inside the plot area away from everything.
-        assert_eq!(img.pixel(1, h - 2), Colour::WHITE);
-        assert_eq!(img.pixel((600.0 * k) as u32, (380.0 * k) as u32), Colour::WHITE);
-        // The title: ink on its line above the baseline at y = 22, none right of the plot there.
-        let ink = |x0: f64, x1: f64, y0: f64, y1: f64| {
-            let mut n = 0;
-            for y in (y0 * k) as u32..(y1 * k) as u32 {
-                for x in (x0 * k) as u32..(x1 * k) as u32 {
-                    n += usize::from(img.pixel(x, y) != Colour::WHITE);
-                }
-            }
-            n
-        };
-        assert!(ink(200.0, 410.0, 8.0, 23.0) > 100, "title at scale {scale}");
-        assert_eq!(ink(560.0, 720.0, 0.0, 30.0), 0, "scale {scale}");
-        // A dashed marker: ink and gaps along it.
-        let mx = (c.project((1600.0, 0.0)).0 * k) as u32;
-        let column: Vec<bool> = (60 * scale..360 * scale).map(|y| img.pixel(mx, y) != Colour::WHITE).collect();
-        assert!(column.iter().any(|&b| b) && column.iter().any(|&b| !b), "dashes at scale {scale}");
-    }
-    let bars = BarChart::new("Warm-up", "share", vec!["fast".into(), "meta".into()]).series("a", vec![1.0, 0.5]).series("b", vec![0.25, 0.75]);
-    let (w, h, rgb) = decode_png(&bars.to_png());
-    assert_eq!((w, h), (720 * PNG_SCALE, 380 * PNG_SCALE));
-    let img = Image { width: w, height: h, rgb };
-    let first = bars.layout().marks.iter().find_map(|m| match m {
-        Mark::Rect { x, y, width, height, fill } if *fill == series_colour(0) => Some((x + width / 2.0, y + height / 2.0)),
-        _ => None,
-    });
-    let (x, y) = first.unwrap();
-    let k = PNG_SCALE as f64;
-    assert_eq!(img.pixel((x * k) as u32, (y * k) as u32), series_colour(0));
-}
-
-#[test]
-fn text_fits_and_reads_upwards_when_vertical() {
-    let mut img = Image::new(40, 40, Colour::WHITE);
-    img.text(20.0, 30.0, "I", 1, false, Anchor::Start, true, Colour::BLACK);
-    // 'I' turned anticlockwise: its bar runs along x at its middle row, glyph rows go left to right.
-    let inked: Vec<(u32, u32)> = (0..40).flat_map(|y| (0..40).map(move |x| (x, y))).filter(|&(x, y)| img.pixel(x, y) == Colour::BLACK).collect();
-    assert!(!inked.is_empty());
-    assert!(inked.iter().all(|&(x, y)| (13..20).contains(&x) && (25..30).contains(&y)), "{inked:?}");
-    assert_eq!(raster::text_width("abc", 2, false), 34);
-}
-
-/// With `FAME_PYTHON` set, zlib and Pillow there must read what is written here (and a failure fails).
-#[test]
-fn python_reads_the_streams_and_the_png() {
-    let Ok(python) = std::env::var("FAME_PYTHON") else {
-        eprintln!("FAME_PYTHON not set: the cross-check with zlib and Pillow is skipped");
-        return;
-    };
-    let dir = std::env::temp_dir().join(format!("fame-plot-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let samples = samples();
-    for (i, s) in samples.iter().enumerate() {
-        std::fs::write(dir.join(format!("{i}.raw")), s).unwrap();
-        std::fs::write(dir.join(format!("{i}.z")), zlib(s)).unwrap();
-    }
-    let c = chart();
-    std::fs::write(dir.join("chart.png"), c.to_png()).unwrap();
-    let (x, y) = c.project((2450.0, 0.5));
-    let k = PNG_SCALE as f64;
-    let script = format!(
-        r#"
-import sys, zlib
-from PIL import Image
-d = sys.argv[1]
-for i in range({n}):
-    raw = open(f"{{d}}/{{i}}.raw", "rb").read()
-    assert zlib.decompress(open(f"{{d}}/{{i}}.z", "rb").read()) == raw, i
-im = Image.open(f"{{d}}/chart.png")
-im.load()
-assert im.size == ({w}, {h}) and im.mode == "RGB", (im.size, im.mode)
-assert im.getpixel(({x}, {y})) == {c}, im.getpixel(({x}, {y}))
-assert im.getpixel((1, {h} - 2)) == (255, 255, 255)
-print("ok")
-"#,
-        n = samples.len(),
-        w = 720 * PNG_SCALE,
-        h = 420 * PNG_SCALE,
-        x = (x * k) as u32,
-        y = (y * k) as u32,
-        c = {
-            let s = series_colour(1);
-            format!("({}, {}, {})", s.0, s.1, s.2)
-        },
-    );
-    let out = std::process::Command::new(&python).arg("-c").arg(&script).arg(&dir).output().unwrap_or_else(|e| panic!("running {python}: {e}"));
-    let _ = std::fs::remove_dir_all(&dir);
-    assert!(
-        out.status.success() && String::from_utf8_lossy(&out.stdout).trim() == "ok",
-        "{python} could not read the output:\n{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
 
 fn close(a: &[f64], b: &[f64]) -> bool {
     a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-9 * x.abs().max(y.abs()).max(1.0))
@@ -447,54 +114,180 @@ fn ticks_of_negative_flat_and_odd_ranges() {
 }
 
 #[test]
-fn charts_label_their_axes_with_the_nice_ticks() {
-    let svg = chart().to_svg();
-    for label in ["0", "1000", "2000", "3000", "4000", "5000", "-1.0", "-0.5", "0.0", "0.5", "1.0"] {
-        assert!(svg.contains(&format!(">{label}</text>")), "{label} in {svg}");
-    }
-    let (xa, ya) = chart().axes();
-    assert_eq!((xa.lo, xa.hi), (0.0, 5000.0));
-    assert!(ya.lo < -0.99 && ya.hi > 0.99);
-    // Every data point inside the plot area.
-    let c = chart().series("far", vec![(100.0, -0.43), (12_000.0, 8.93)]);
-    let (left, right, top, bottom) = (70.0, 720.0 - 180.0, 40.0, 420.0 - 50.0);
-    for p in c.series.iter().flat_map(|s| s.points.iter()) {
-        let (x, y) = c.project(*p);
-        assert!(x >= left - 1e-9 && x <= right + 1e-9 && y >= top - 1e-9 && y <= bottom + 1e-9, "{p:?} at {x}, {y}");
-    }
-    let svg = c.to_svg();
-    assert!(svg.contains(">12k</text>") && svg.contains(">2k</text>") && !svg.contains(">2000</text>"), "{svg}");
-    let bars = BarChart::new("Warm-up", "share", vec!["fast".into(), "meta".into()]).series("a", vec![0.93, 0.5]);
-    let a = bars.axis();
-    assert_eq!((a.lo, a.hi), (0.0, 1.0));
-    assert_eq!(a.labels, ["0.0", "0.2", "0.4", "0.6", "0.8", "1.0"]);
-    let neg = BarChart::new("d", "change", vec!["a".into(), "b".into()]).series("a", vec![-3.0, 7.0]).axis();
-    assert!(neg.lo <= -3.0 && neg.hi >= 7.0 && neg.ticks.contains(&0.0), "{neg:?}");
-    assert_eq!(BarChart::new("z", "y", vec!["a".into()]).series("a", vec![0.0]).axis().labels, ["0.0", "0.2", "0.4", "0.6", "0.8", "1.0"]);
+fn counts_have_whole_number_ticks() {
+    let a = Axis::integer(1.0, 3.0, 0.04);
+    assert_eq!(a.ticks, [1.0, 2.0, 3.0]);
+    assert_eq!(a.labels, ["1", "2", "3"]);
+    assert!(a.lo < 1.0 && a.hi > 3.0, "end dots clear the frame: {a:?}");
+    let a = Axis::integer(1.0, 2.0, 0.04);
+    assert_eq!(a.labels, ["1", "2"], "no 1.5");
+    let a = Axis::integer(0.0, 40.0, 0.0);
+    assert_eq!(a.labels, Axis::nice(0.0, 40.0, 0.0).labels, "wide counts keep the nice step");
 }
 
-/// A chart like the one whose ticks were -0.43, 1.45, 3.32 ... and 100, 2460, 4820 ...
-fn steps_chart() -> LineChart {
-    LineChart::new("Training return of the fast learner", "environment steps", "mean episode return")
-        .series("fame s0", (0..=119).map(|i| (100.0 + i as f64 * 100.0, 4.5 + 4.2 * (i as f64 / 9.0).sin() * (i as f64 / 120.0))).collect())
-        .series("reset s0", (1..=12).map(|i| (i as f64 * 1000.0, 0.04 + 0.7 * i as f64)).collect())
-        .markers(vec![4000.0, 8000.0])
+#[test]
+fn colours_are_distinct_for_many_methods() {
+    let colours: Vec<Colour> = (0..40).map(series_colour).collect();
+    for (i, a) in colours.iter().enumerate() {
+        for b in &colours[i + 1..] {
+            assert_ne!(a, b);
+        }
+    }
+    assert_eq!(series_colour(0), Colour(0x1f, 0x77, 0xb4), "tab10 first");
 }
 
-/// Writes a sample of each chart to `FAME_PLOT_SAMPLE` (a path prefix) to look at.
+/// Two methods over three tasks: means with bands, one method's runs thin behind it.
+fn bands() -> LineChart {
+    let mut c = LineChart::new("Average performance over the tasks met so far", "tasks trained", "mean evaluation return");
+    c.x_integer = true;
+    c.series.push(Series::new("fame (3 runs)", 0, vec![(1.0, 4.0), (2.0, 5.0), (3.0, 6.5)]).band(vec![(3.0, 5.0), (4.2, 5.9), (6.0, 7.0)]));
+    c.series.push(Series::new("reset (3 runs)", 1, vec![(1.0, 4.0), (2.0, 2.5), (3.0, 2.0)]).band(vec![(3.5, 4.5), (2.0, 3.1), (1.2, 2.4)]));
+    let mut run = Series::new("fame s0", 0, vec![(1.0, 3.0), (2.0, 5.5), (3.0, 7.0)]);
+    (run.legend, run.thin) = (false, true);
+    c.series.push(run);
+    c
+}
+
+/// Training curves over three named tasks.
+fn curves() -> LineChart {
+    let mut c = LineChart::new("Training return of the fast learner", "environment steps", "mean episode return");
+    let xs: Vec<f64> = (0..60).map(|i| 250.0 + i as f64 * 500.0).collect();
+    c.series.push(Series::new("fame (2 runs)", 0, xs.iter().map(|&x| (x, (x / 3000.0).sin() + 2.0)).collect()).band(xs.iter().map(|&x| ((x / 3000.0).sin() + 1.5, (x / 3000.0).sin() + 2.5)).collect()));
+    c.spans = ["minatar/breakout", "minatar/space_invaders", "minatar/freeway"]
+        .iter()
+        .enumerate()
+        .map(|(i, n)| Span { from: i as f64 * 10_000.0, to: (i + 1) as f64 * 10_000.0, label: n.to_string(), short: i.to_string() })
+        .collect();
+    c
+}
+
+fn profile() -> LineChart {
+    let mut c = LineChart::new("Performance profile of the final evaluation", "evaluation return threshold tau", "share of runs x tasks with score > tau");
+    c.steps = true;
+    c.y_range = Some((0.0, 1.0));
+    let taus: Vec<f64> = (0..6).map(|i| i as f64 * 2.0).collect();
+    c.series.push(Series::new("fame", 0, taus.iter().map(|&t| (t, 1.0 - t / 12.0)).collect()).band(taus.iter().map(|&t| ((0.9 - t / 12.0).max(0.0), (1.1 - t / 12.0).min(1.0))).collect()));
+    c
+}
+
+fn bars() -> BarChart {
+    let mut b = BarChart::new("Adaptive meta warm-up: the choice by kind of arriving task", "arriving task", "share of task switches", vec!["new (n = 4)".into(), "met before (n = 2)".into()]);
+    b.y_range = Some((0.0, 1.0));
+    b.series("meta", vec![0.25, 1.0]).series("fast", vec![0.25, 0.0]).series("reset", vec![0.5, 0.0])
+}
+
+fn intervals() -> IntervalChart {
+    let mut c = IntervalChart::new("Aggregate final performance, 95% stratified bootstrap intervals", vec!["IQM".into(), "mean".into()], "mean evaluation return");
+    c.rows.push(IntervalRow { name: "fame".into(), colour: 0, estimates: vec![Some(Estimate { point: 5.0, lower: 4.0, upper: 6.0 }), None] });
+    c.rows.push(IntervalRow { name: "reset".into(), colour: 1, estimates: vec![Some(Estimate { point: 2.0, lower: 1.5, upper: 2.5 }), Some(Estimate { point: 2.2, lower: 1.0, upper: 3.0 })] });
+    c
+}
+
+/// The text elements of an SVG, in order.
+fn texts(svg: &str) -> Vec<String> {
+    svg.split("<text").skip(1).map(|t| t.split_once('>').unwrap().1.split("</text>").next().unwrap().trim().to_string()).collect()
+}
+
+#[test]
+fn line_charts_draw_bands_lines_names_and_integer_ticks() {
+    let svg = bands().to_svg().unwrap();
+    let t = texts(&svg);
+    for want in ["Average performance over the tasks met so far", "tasks trained", "mean evaluation return", "1", "2", "3", "fame (3 runs)", "reset (3 runs)"] {
+        assert!(t.iter().any(|s| s == want), "{want} in {t:?}");
+    }
+    assert!(!t.iter().any(|s| s == "1.5" || s == "2.5"), "no ticks between counts: {t:?}");
+    assert!(!t.iter().any(|s| s == "fame s0"), "a run behind its method has no legend entry");
+    assert_eq!(svg.matches("<polygon").count(), 2, "a band per method");
+    assert!(svg.contains("font-family=\"sans-serif\"") && svg.contains("font-size=\"12\""), "vector text at 12 units");
+    let names = texts(&curves().to_svg().unwrap());
+    for want in ["minatar/breakout", "minatar/space_invaders", "minatar/freeway", "environment steps", "10k", "20k"] {
+        assert!(names.iter().any(|s| s == want), "{want} in {names:?}");
+    }
+    // Steps: every value held until the next tau (two drawn points per step but the last).
+    let p = profile();
+    let (points, band) = p.drawn(&p.series[0]);
+    assert_eq!(points.len(), 11);
+    assert_eq!((points[1], points[2]), ((2.0, 1.0), (2.0, 1.0 - 2.0 / 12.0)));
+    assert_eq!(band.unwrap().len(), 11);
+    let (_, ya) = p.axes();
+    assert!(ya.lo <= 0.0 && ya.hi >= 1.0);
+}
+
+#[test]
+fn bars_and_intervals_name_their_rows_and_categories() {
+    let t = texts(&bars().to_svg().unwrap());
+    for want in ["new (n = 4)", "met before (n = 2)", "meta", "fast", "reset", "share of task switches", "1.0"] {
+        assert!(t.iter().any(|s| s == want), "{want} in {t:?}");
+    }
+    let svg = intervals().to_svg().unwrap();
+    let t = texts(&svg);
+    for want in ["IQM", "mean", "fame", "reset", "mean evaluation return"] {
+        assert!(t.iter().any(|s| s == want), "{want} in {t:?}");
+    }
+    let (_, h) = intervals().size();
+    assert_eq!(h, 110.0 + 68.0);
+    let a = intervals().axis(0);
+    assert!(a.lo < 1.5 && a.hi > 6.0, "{a:?}");
+}
+
+/// Decodes a PNG with the `png` crate: width, height, RGB bytes.
+fn decode(png: &[u8]) -> (u32, u32, Vec<u8>) {
+    let mut reader = png::Decoder::new(std::io::Cursor::new(png)).read_info().unwrap();
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    assert_eq!(info.color_type, png::ColorType::Rgb);
+    buf.truncate(info.buffer_size());
+    (info.width, info.height, buf)
+}
+
+#[test]
+fn pngs_have_the_size_the_colours_and_antialiased_text() {
+    let (w, h, rgb) = decode(&bands().to_png().unwrap());
+    assert_eq!((w, h), (760 * PNG_SCALE, 440 * PNG_SCALE));
+    let has = |c: Colour| rgb.chunks(3).any(|p| p == [c.0, c.1, c.2]);
+    assert!(has(series_colour(0)) && has(series_colour(1)), "both methods' lines");
+    // Greys between black and white: antialiased glyph edges (the lines are coloured, the grid lighter).
+    let greys = rgb.chunks(3).filter(|p| p[0] == p[1] && p[1] == p[2] && p[0] > 40 && p[0] < 200).count();
+    assert!(greys > 500, "{greys} grey pixels");
+    for png in [curves().to_png().unwrap(), profile().to_png().unwrap(), bars().to_png().unwrap(), intervals().to_png().unwrap()] {
+        let (w, _, rgb) = decode(&png);
+        assert_eq!(w, 760 * PNG_SCALE);
+        assert!(rgb.chunks(3).any(|p| p == [0, 0, 0]), "text and axes drawn");
+    }
+}
+
+/// Each kind of figure against its golden SVG in `plot/golden/` (written anew with `FAME_BLESS=1`).
+#[test]
+fn svgs_match_their_goldens() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("golden");
+    let figures = [
+        ("line-bands", bands().to_svg().unwrap()),
+        ("line-spans", curves().to_svg().unwrap()),
+        ("profile-steps", profile().to_svg().unwrap()),
+        ("bars", bars().to_svg().unwrap()),
+        ("intervals", intervals().to_svg().unwrap()),
+    ];
+    let bless = std::env::var_os("FAME_BLESS").is_some();
+    let mut changed = Vec::new();
+    for (name, svg) in figures {
+        let path = dir.join(format!("{name}.svg"));
+        if bless {
+            std::fs::create_dir_all(&dir).unwrap();
+            std::fs::write(&path, &svg).unwrap();
+        } else if std::fs::read_to_string(&path).ok().as_deref() != Some(svg.as_str()) {
+            changed.push(path.display().to_string());
+        }
+    }
+    assert!(changed.is_empty(), "layout changed (look at the figures, then FAME_BLESS=1 to accept): {changed:?}");
+}
+
+/// Writes each sample figure to `FAME_PLOT_SAMPLE` (a path prefix) to look at.
 #[test]
 fn sample_pictures() {
     let Ok(prefix) = std::env::var("FAME_PLOT_SAMPLE") else { return };
-    let c = steps_chart();
-    std::fs::write(format!("{prefix}.png"), c.to_png()).unwrap();
-    std::fs::write(format!("{prefix}.svg"), c.to_svg()).unwrap();
-    std::fs::write(format!("{prefix}-sin.png"), chart().to_png()).unwrap();
-    let flat = LineChart::new("A flat run", "tasks trained", "mean evaluation return").series("flat", vec![(3.0, 3.0)]);
-    std::fs::write(format!("{prefix}-flat.png"), flat.to_png()).unwrap();
-    let bars = BarChart::new("Adaptive meta warm-up: share of task switches", "share", vec!["fast".into(), "meta".into(), "reset".into()])
-        .series("fame s0", vec![0.5, 0.25, 0.25])
-        .series("fame s1", vec![0.2, 0.8, 0.0])
-        .series("reset s0", vec![0.0, 0.0, 1.0]);
-    std::fs::write(format!("{prefix}-bars.png"), bars.to_png()).unwrap();
-    std::fs::write(format!("{prefix}-bars-1x.png"), bars.layout().to_png(1)).unwrap();
+    std::fs::write(format!("{prefix}-bands.png"), bands().to_png().unwrap()).unwrap();
+    std::fs::write(format!("{prefix}-spans.png"), curves().to_png().unwrap()).unwrap();
+    std::fs::write(format!("{prefix}-profile.png"), profile().to_png().unwrap()).unwrap();
+    std::fs::write(format!("{prefix}-bars.png"), bars().to_png().unwrap()).unwrap();
+    std::fs::write(format!("{prefix}-intervals.png"), intervals().to_png().unwrap()).unwrap();
 }

@@ -65,9 +65,9 @@ enum Command {
         /// A Ray cluster to join (`HOST:PORT`, `auto`; default `$RAY_ADDRESS`); none: Ray on this machine.
         #[arg(long)]
         address: Option<String>,
-        /// CPUs of the local Ray instance (default: all of this machine's).
+        /// CPUs of the local Ray instance (default: all of this machine's; at least 1).
         #[arg(long, conflicts_with = "address")]
-        cpus: Option<usize>,
+        cpus: Option<std::num::NonZeroUsize>,
         /// Accept cells made by different versions of fame or of the environments' Python packages.
         #[arg(long)]
         mixed_versions: bool,
@@ -496,7 +496,7 @@ fn run(cli: Cli) -> Result<()> {
             let s = fame_pipeline::sweep::Sweep::load(&sweep)?;
             let out = out.unwrap_or_else(|| PathBuf::from("runs").join(sweep.file_stem().map_or("sweep".into(), |s| s.to_string_lossy().into_owned())));
             let address = address.or_else(|| std::env::var("RAY_ADDRESS").ok().filter(|a| !a.is_empty()));
-            let opts = fame_pipeline::sweep::SweepOptions { out: out.clone(), address, local_cpus: cpus, mixed_versions, fame: None };
+            let opts = fame_pipeline::sweep::SweepOptions { out: out.clone(), address, local_cpus: cpus.map(|n| n.get()), mixed_versions, fame: None };
             let summary = fame_pipeline::sweep::run_sweep(&s, &opts).with_context(|| format!("sweep {} into {}", sweep.display(), out.display()))?;
             println!(
                 "sweep {} ({}): {} of {} cells complete ({} already before), {} failed, {:.0} s",

@@ -143,6 +143,11 @@ fn bad_input_gives_clear_errors() {
     assert_eq!(o.status.code(), Some(1));
     assert!(text(&o).contains("manifest.json") && text(&o).contains("missing"), "{}", text(&o));
     assert!(!Path::new(&out).join("manifest.json").exists());
+
+    // A local Ray of no CPUs would run nothing, forever.
+    let o = fame(&["sweep", "none.toml", "--cpus", "0"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o).contains("--cpus") && text(&o).contains("zero"), "{}", text(&o));
 }
 
 #[test]

@@ -17,6 +17,10 @@ pub const MANIFEST_VERSION: u32 = 1;
 /// docs/FIDELITY.md says what each revision changed.
 pub const DEFINITIONS: u32 = 2;
 
+/// The most tasks a run's sequence may have: task positions and indices are stored as 16-bit numbers
+/// (`u16`, the partition directories and every table's `task_position`).
+pub const MAX_TASKS: usize = u16::MAX as usize;
+
 /// The definitions of a run whose manifest names none: one made before revision 2.
 fn first_definitions() -> u32 {
     1
@@ -148,6 +152,9 @@ impl Manifest {
         manifest.spaces.check().map_err(|e| invalid(format!("spaces: {e}")))?;
         if manifest.sequence.is_empty() {
             return Err(invalid("the sequence is empty: a run has at least one task".into()));
+        }
+        if manifest.sequence.len() > MAX_TASKS {
+            return Err(invalid(format!("{} tasks: at most {MAX_TASKS} (positions are 16-bit)", manifest.sequence.len())));
         }
         if manifest.method.trim().is_empty() {
             return Err(invalid("no method".into()));

@@ -298,10 +298,17 @@ pub fn table_spaces(run: &RunDir, table: Table) -> Result<Option<Spaces>> {
     }
 }
 
-/// A polars LazyFrame over a table's finished parts, with the Hive partition column (`task` or `after_task`)
-/// added. Filters on the partition column skip whole directories; filters on other columns use the row-group
-/// statistics; only the selected columns are read.
+/// A polars LazyFrame over a table's finished parts, with the partition column (`task` or `after_task`,
+/// UInt16) added. Filters on the partition column skip whole partitions; filters on other columns use the
+/// row-group statistics; only the selected columns are read.
+///
+/// The partition value comes from the part's own directory below the table (`Part::partition`), never from
+/// polars' Hive parsing of the whole path: a run kept under `hp/phase=warmup/` or a sweep cell named
+/// `method=fame` must not gain, or overwrite, a column from a folder above the table. Each partition is
+/// scanned alone with Hive parsing off and the partitions joined diagonally (a part of an older format
+/// version lacks the columns added since: null there).
 pub fn scan(run: &RunDir, table: Table) -> Result<LazyFrame> {
+    use polars::prelude::{concat, lit, DataType, UnionArgs};
     let parts = parts(run, table)?;
     let dir = run.table_dir(table);
     if parts.is_empty() {
@@ -311,14 +318,23 @@ pub fn scan(run: &RunDir, table: Table) -> Result<LazyFrame> {
             detail: "the table has no finished parts".into(),
         });
     }
-    let mut args = ScanArgsParquet::default();
-    args.hive_options.enabled = Some(table.partition_key().is_some());
-    // A part of an older format version lacks the columns added since: null there.
-    args.allow_missing_columns = true;
-    let paths: Vec<PlRefPath> =
-        parts.iter().map(|p| PlRefPath::from(p.path.to_string_lossy().as_ref())).collect();
-    LazyFrame::scan_parquet_files(paths.into_iter().collect(), args)
-        .map_err(|source| StorageError::Polars { path: dir, source })
+    let polars = |source| StorageError::Polars { path: dir.clone(), source };
+    let mut frames = Vec::new();
+    for group in parts.chunk_by(|a, b| a.partition == b.partition) {
+        let mut args = ScanArgsParquet::default();
+        args.hive_options.enabled = Some(false);
+        args.allow_missing_columns = true;
+        let paths: Vec<PlRefPath> = group.iter().map(|p| PlRefPath::from(p.path.to_string_lossy().as_ref())).collect();
+        let frame = LazyFrame::scan_parquet_files(paths.into_iter().collect(), args).map_err(polars)?;
+        frames.push(match (table.partition_key(), group[0].partition) {
+            (Some(key), Some(value)) => frame.with_column(lit(value as u32).cast(DataType::UInt16).alias(key)),
+            _ => frame,
+        });
+    }
+    if frames.len() == 1 {
+        return Ok(frames.pop().expect("one frame"));
+    }
+    concat(frames, UnionArgs { diagonal: true, ..Default::default() }).map_err(polars)
 }
 
 /// Size of a table on disk.

@@ -406,3 +406,31 @@ fn storage_readme_documents_every_column() {
         assert!(readme.contains(&doc), "storage/README.md is stale for `{}`: regenerate with `fame schema`", table.name());
     }
 }
+
+/// A run kept below folders named like partitions (`hp/foo=bar`, `phase=warmup`, `task=07`, a sweep cell
+/// `method=fame`) reads its own columns: partition values come from the levels below a table's root only.
+#[test]
+fn folders_above_a_run_are_not_columns() {
+    for above in ["hp/foo=bar", "phase=warmup", "task=07", "method=fame", "after_task=03/x"] {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().join(above).join("run");
+        std::fs::create_dir_all(&root).unwrap();
+        let spaces = minatar_spaces();
+        let steps = generate_steps(&spaces, 2, 300, 3);
+        let run = write_run(&root, &spaces, &steps, small_groups());
+        let df = scan(&run, Table::Steps).unwrap().collect().unwrap_or_else(|e| panic!("{above}: {e}"));
+        for name in ["foo", "method", "after_task"] {
+            assert!(df.column(name).is_err(), "{above}: a column {name} from the path");
+        }
+        let mut names: Vec<&str> = df.get_column_names().iter().map(|c| c.as_str()).collect();
+        names.sort();
+        let mut want: Vec<&str> = Table::Steps.columns().iter().map(|c| c.name).chain(["task"]).collect();
+        want.sort();
+        assert_eq!(names, want, "{above}");
+        let tasks: Vec<u16> = df.column("task").unwrap().u16().unwrap().into_no_null_iter().collect();
+        assert_eq!(tasks, steps.iter().map(|s| s.task_position).collect::<Vec<_>>(), "{above}");
+        let phase = df.column("phase").unwrap().cast(&DataType::String).unwrap();
+        let phases: Vec<String> = (0..phase.len()).map(|i| phase.get(i).unwrap().get_str().unwrap().to_string()).collect();
+        assert_eq!(phases, steps.iter().map(|s| s.phase.as_str().to_string()).collect::<Vec<_>>(), "{above}");
+    }
+}

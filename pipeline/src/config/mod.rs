@@ -809,6 +809,13 @@ impl RunConfig {
             }
             ids.truncate(n);
         }
+        if ids.len() > fame_storage::manifest::MAX_TASKS {
+            return Err(format!(
+                "sequence: {} tasks, at most {}: task positions are stored as 16-bit numbers",
+                ids.len(),
+                fame_storage::manifest::MAX_TASKS
+            ));
+        }
         // A Meta-World task's goal is hidden from the observation, so it must stay the same for the whole
         // run (training, warm-up, evaluation), fixed by the run's seed as in the paper: without
         // `goal_seed`, every reset seed would draw another goal.
@@ -887,6 +894,12 @@ mod tests {
         }
         let e = RunConfig::parse("sequence = [\"minatar/breakout\"]\nsteps_per_task = 1000000000000000000", "r.toml").unwrap_err().to_string();
         assert!(e.contains("steps_per_task") && e.contains("at most"), "{e}");
+        // A sequence longer than 16-bit positions hold: 65,536 tasks wrapped to 0 and ran nothing.
+        for n in [65_536usize, 65_537] {
+            let ids = vec!["\"minatar/breakout\""; n].join(", ");
+            let e = RunConfig::parse(&format!("sequence = [{ids}]\nsteps_per_task = 10000"), "r.toml").unwrap_err().to_string();
+            assert!(e.contains("r.toml") && e.contains(&format!("{n} tasks, at most 65535")), "{e}");
+        }
         let e = RunConfig::parse("name = \"\"\nsequence = [\"minatar/breakout\"]", "r.toml").unwrap_err().to_string();
         assert!(e.contains("name"), "{e}");
         let sac = "sequence = [\"metaworld/reach-v2\"]\nsteps_per_task = 10000\n[learner]\nalgo = \"sac\"\nlr = -0.5";

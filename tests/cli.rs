@@ -144,6 +144,16 @@ fn bad_input_gives_clear_errors() {
     assert!(text(&o).contains("manifest.json") && text(&o).contains("missing"), "{}", text(&o));
     assert!(!Path::new(&out).join("manifest.json").exists());
 
+    // A replay the machine cannot hold is refused with its bytes before anything is allocated or written
+    // (it aborted the process: "memory allocation of ... bytes failed").
+    let config = dir.path().join("huge.toml");
+    std::fs::write(&config, "sequence = [\"minatar/breakout\"]\nsteps_per_task = 10000\n[learner]\nreplay_capacity = 1000000000\n").unwrap();
+    let huge = dir.path().join("huge");
+    let o = fame(&["run", config.to_str().unwrap(), "--out", huge.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    assert!(text(&o).contains("learner.replay_capacity") && text(&o).contains("bytes available"), "{}", text(&o));
+    assert!(!huge.join("manifest.json").exists());
+
     // A local Ray of no CPUs would run nothing, forever.
     let o = fame(&["sweep", "none.toml", "--cpus", "0"]);
     assert_eq!(o.status.code(), Some(2));

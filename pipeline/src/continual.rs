@@ -94,9 +94,14 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunSummary> {
             )));
         }
     }
+    let spaces = Spaces { observation: storage_space(first.observation_space())?, action: storage_space(first.action_space())? };
+    // The learner's buffers are sized against the machine's memory before any is allocated: a capacity it
+    // cannot hold is refused with its bytes, not an abort on the allocation. The last task's settings are
+    // the largest (LargeBuffer's replay of every task grows with them).
+    let last = method.settings(cfg, settings.clone(), ids.len() as u16 - 1, ids.len())?;
+    crate::memory::check_buffers(&last, &spaces, crate::memory::available_bytes())?;
     // A network that cannot take the task fails before anything is written.
     method.settings(cfg, settings, 0, ids.len())?.build(first.as_ref(), 0).map_err(PipelineError::Config)?;
-    let spaces = Spaces { observation: storage_space(first.observation_space())?, action: storage_space(first.action_space())? };
     // One writer per run, for the whole run (released when the process ends, however it ends); a new run
     // only into a new or empty directory.
     let _lock = if opts.resume {

@@ -17,6 +17,7 @@ pub mod export;
 pub mod integrate;
 pub mod jobs;
 mod methods;
+pub mod memory;
 pub mod metrics;
 pub mod ort_eval;
 pub mod policy;

@@ -1358,6 +1358,13 @@ impl Rollout {
             finished: false,
         }
     }
+    /// The bytes [`Rollout::new`] allocates for these sizes.
+    pub fn bytes_for(n_envs: usize, n_steps: usize, obs_len: usize, images: bool) -> u128 {
+        let obs = if images { 1 } else { 4 };
+        // Observations, then actions, log-probabilities, values, rewards, advantages, returns and starts.
+        n_envs as u128 * n_steps as u128 * (obs_len as u128 * obs + 6 * 4 + 1)
+    }
+
     /// Time steps stored so far (each of `n_envs` environments).
     pub fn steps(&self) -> usize {
         self.steps

@@ -67,6 +67,25 @@ impl LearnerSettings {
         }
     }
 
+    /// The large buffers a learner of these settings allocates when it is built, with their sizes in bytes,
+    /// for observations of `obs_len` values (`images`: stored as bytes) and actions of `act_len`: what a
+    /// run checks against the machine's memory before it builds one.
+    pub fn buffers(&self, obs_len: usize, act_len: usize, images: bool) -> Vec<(&'static str, u128)> {
+        use crate::replay::{ContinuousReplay, ReplayBuffer};
+        match self {
+            LearnerSettings::Dqn(c) | LearnerSettings::PtDqn(PtDqnConfig { transient: c, .. }) => {
+                vec![("the replay buffer (learner.replay_capacity)", ReplayBuffer::bytes_for(c.replay_capacity, obs_len, 1))]
+            }
+            LearnerSettings::Sac(c) => {
+                vec![("the replay buffer (learner.replay_capacity)", ContinuousReplay::bytes_for(c.replay_capacity, obs_len, act_len))]
+            }
+            LearnerSettings::Ppo(c) => {
+                vec![("the rollout (learner.n_envs x learner.n_steps)", crate::ppo::Rollout::bytes_for(c.n_envs, c.n_steps, obs_len, images))]
+            }
+            LearnerSettings::PackNet(inner, _) => inner.buffers(obs_len, act_len, images),
+        }
+    }
+
     /// A fresh learner for `env`, its weights and random draws fixed by `seed`.
     pub fn build(&self, env: &dyn Env, seed: u64) -> Result<Box<dyn Learner>, String> {
         Ok(match self {

@@ -50,6 +50,13 @@ impl<O: Copy + Default, A: Copy + Default> Replay<O, A> {
         }
     }
 
+    /// The bytes [`Replay::new`] allocates for these sizes (as a wide number: a mistyped capacity must be
+    /// sized before anything is allocated, not wrap).
+    pub fn bytes_for(capacity: usize, obs_len: usize, act_len: usize) -> u128 {
+        let per = 2 * obs_len as u128 * size_of::<O>() as u128 + act_len as u128 * size_of::<A>() as u128 + 4 + 1;
+        capacity as u128 * per
+    }
+
     pub fn capacity(&self) -> usize {
         self.capacity
     }

@@ -1,0 +1,77 @@
+//! A run's large buffers (replay, rollout), sized against the machine's memory before any is allocated:
+//! a mistyped capacity is refused with the bytes it asks for, instead of aborting the process on an
+//! allocation it cannot get.
+
+use fame_storage::{Dtype, Space, Spaces};
+use fame_trainers::LearnerSettings;
+
+use crate::{PipelineError, Result};
+
+/// The memory the kernel says can be given to a new process without swapping (`MemAvailable` of
+/// `/proc/meminfo`, in bytes); None where there is no such file.
+pub fn available_bytes() -> Option<u128> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kib: u128 = line.trim_start_matches("MemAvailable:").trim().trim_end_matches("kB").trim().parse().ok()?;
+    Some(kib * 1024)
+}
+
+/// A byte count with thousands separators (`1,409,000,000,000`).
+fn grouped(n: u128) -> String {
+    let digits = n.to_string();
+    let mut out = String::new();
+    for (i, c) in digits.chars().enumerate() {
+        if i > 0 && (digits.len() - i) % 3 == 0 {
+            out.push(',');
+        }
+        out.push(c);
+    }
+    out
+}
+
+/// Refuses a learner whose buffers need more than `available` bytes (or more than one allocation can
+/// hold), naming each buffer, its setting and its size.
+pub fn check_buffers(settings: &LearnerSettings, spaces: &Spaces, available: Option<u128>) -> Result<()> {
+    let images = matches!(&spaces.observation, Space::Box { dtype: Dtype::U8 | Dtype::Bool, .. });
+    let buffers = settings.buffers(spaces.observation.len(), spaces.action.len(), images);
+    let total: u128 = buffers.iter().map(|(_, b)| b).sum();
+    let limit = available.unwrap_or(isize::MAX as u128).min(isize::MAX as u128);
+    if total <= limit {
+        return Ok(());
+    }
+    let list: Vec<String> = buffers.iter().map(|(name, b)| format!("{name}: {} bytes", grouped(*b))).collect();
+    let have = match available {
+        Some(a) => format!("this machine has {} bytes available (MemAvailable)", grouped(a)),
+        None => "more than one allocation can hold".to_string(),
+    };
+    Err(PipelineError::Config(format!(
+        "the {} learner's buffers need {} bytes ({}), and {have}: lower the setting",
+        settings.name(),
+        grouped(total),
+        list.join("; ")
+    )))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_replay_too_large_for_the_machine_is_refused_with_its_bytes() {
+        let spaces = Spaces {
+            observation: Space::Box { shape: vec![10, 10, 7], dtype: Dtype::Bool, low: 0.into(), high: 1.into() },
+            action: Space::Discrete { n: 6 },
+        };
+        let dqn = |capacity| {
+            let mut c = fame_trainers::dqn::DqnConfig::paper();
+            c.replay_capacity = capacity;
+            LearnerSettings::Dqn(c)
+        };
+        // 2 x 700 observation bytes, a 4-byte action, a reward and a flag: 1,409 bytes a transition.
+        assert!(check_buffers(&dqn(100_000), &spaces, Some(1 << 30)).is_ok());
+        let e = check_buffers(&dqn(1_000_000_000), &spaces, Some(16 << 30)).unwrap_err().to_string();
+        assert!(e.contains("1,409,000,000,000 bytes") && e.contains("learner.replay_capacity") && e.contains("17,179,869,184 bytes available"), "{e}");
+        assert!(check_buffers(&dqn(usize::MAX / 2), &spaces, None).unwrap_err().to_string().contains("one allocation"));
+        assert!(available_bytes().is_some_and(|b| b > 0), "Linux has /proc/meminfo");
+    }
+}

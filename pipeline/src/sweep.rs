@@ -249,7 +249,35 @@ impl SweepManifest {
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
             Err(source) => return Err(PipelineError::Io { path, source }),
         };
-        serde_json::from_str(&text).map(Some).map_err(|e| PipelineError::Invalid(format!("{}: not a sweep manifest: {e}", path.display())))
+        let manifest: SweepManifest =
+            serde_json::from_str(&text).map_err(|e| PipelineError::Invalid(format!("{}: not a sweep manifest: {e}", path.display())))?;
+        manifest.check(&path)?;
+        Ok(Some(manifest))
+    }
+
+    /// What a hand edit can break and a reader would follow: every cell is one plain directory name inside
+    /// the sweep (never `../x`), named once, its values a point of the grid.
+    fn check(&self, path: &Path) -> Result<()> {
+        let bad = |detail: String| {
+            PipelineError::Invalid(format!(
+                "{}: {detail}; the file was changed by hand: restore it, or run the sweep into a new --out",
+                path.display()
+            ))
+        };
+        let mut names = std::collections::BTreeSet::new();
+        for c in &self.cells {
+            if fame_storage::guard::check_variant_name(&c.name).is_err() {
+                return Err(bad(format!("cell `{}` is not a plain directory name", c.name)));
+            }
+            if !names.insert(c.name.as_str()) {
+                return Err(bad(format!("two cells are named `{}`", c.name)));
+            }
+            let on_grid = c.values.keys().eq(self.grid.keys()) && c.values.iter().all(|(k, v)| self.grid[k].contains(v));
+            if !on_grid {
+                return Err(bad(format!("cell `{}` has values {} that are not a point of the grid", c.name, serde_json::json!(c.values))));
+            }
+        }
+        Ok(())
     }
 
     fn save(&mut self, dir: &Path) -> Result<()> {
@@ -643,6 +671,47 @@ mod tests {
         std::fs::write(dir.join("base.toml"), "sequence = [\"minatar/breakout?obs=shared7\"]\nsteps_per_task = 3000\n[learner]\npreset = \"minatar\"\n").unwrap();
         std::fs::write(dir.join("s.toml"), format!("base = \"base.toml\"\n[grid]\n{grid}")).unwrap();
         Sweep::load(&dir.join("s.toml"))
+    }
+
+    /// A `sweep.json` whose cells were edited by hand (a cell named `../x`, values off the grid, a name twice)
+    /// is refused when read, naming the cell: `fame metrics` and `fame report` would follow the name.
+    #[test]
+    fn a_hand_edited_sweep_manifest_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let cell = |name: &str, seed: i64| CellRecord {
+            name: name.into(),
+            values: BTreeMap::from([("seed".to_string(), serde_json::json!(seed))]),
+            config_hash: "h".into(),
+            status: CellStatus::Complete,
+            node: None,
+            seconds: None,
+            finished: None,
+            error: None,
+            versions: BTreeMap::new(),
+        };
+        let manifest = |cells: Vec<CellRecord>| SweepManifest {
+            name: "s".into(),
+            base: "base.toml".into(),
+            base_hash: "b".into(),
+            grid: BTreeMap::from([("seed".to_string(), vec![serde_json::json!(0), serde_json::json!(1)])]),
+            resources: Resources::default(),
+            cells,
+            created: "t".into(),
+            updated: "t".into(),
+        };
+        let write = |m: &SweepManifest| std::fs::write(dir.path().join(SWEEP_MANIFEST), serde_json::to_string(m).unwrap()).unwrap();
+        write(&manifest(vec![cell("seed=0", 0), cell("seed=1", 1)]));
+        assert_eq!(SweepManifest::load(dir.path()).unwrap().unwrap().cells.len(), 2);
+        for (cells, want) in [
+            (vec![cell("../x", 0)], "cell `../x` is not a plain directory name"),
+            (vec![cell("/etc", 0)], "cell `/etc` is not a plain directory name"),
+            (vec![cell("seed=0", 0), cell("seed=0", 1)], "two cells are named `seed=0`"),
+            (vec![cell("seed=7", 7)], "cell `seed=7` has values {\"seed\":7} that are not a point of the grid"),
+        ] {
+            write(&manifest(cells));
+            let e = SweepManifest::load(dir.path()).unwrap_err().to_string();
+            assert!(e.contains(want) && e.contains("sweep.json") && e.contains("changed by hand"), "{e}");
+        }
     }
 
     /// Every sweep file the repository ships loads, each of its cells a valid config.

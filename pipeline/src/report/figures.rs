@@ -12,7 +12,7 @@ use fame_evaluators::aggregate::{
 use fame_plot::{BarChart, Estimate, IntervalChart, IntervalRow, LineChart, Series, Span};
 use fame_storage::{Manifest, RunDir};
 
-use crate::metrics::{training_curves, RunMetrics, Score, CURVE_BINS};
+use crate::metrics::{game_of, training_curves, RunMetrics, Score, CURVE_BINS};
 use crate::{PipelineError, Result};
 
 /// The statistic of a method's line over its runs.
@@ -79,12 +79,61 @@ pub struct Method<'a> {
     pub runs: Vec<usize>,
 }
 
-pub fn methods(metrics: &[RunMetrics]) -> Vec<Method<'_>> {
+impl Method<'_> {
+    /// The method's name with its run count (`fame (5 runs)`), as every figure names it.
+    fn label(&self) -> String {
+        format!("{} ({})", self.name, runs_note(self.runs.len()))
+    }
+}
+
+fn methods(metrics: &[RunMetrics]) -> Vec<Method<'_>> {
     let mut by: BTreeMap<&str, Vec<usize>> = BTreeMap::new();
     for (i, m) in metrics.iter().enumerate() {
         by.entry(m.method.as_str()).or_default().push(i);
     }
     by.into_iter().enumerate().map(|(colour, (name, runs))| Method { name, colour, runs }).collect()
+}
+
+/// rliable's P(X > Y) of one method over a later one, on the final evaluation.
+pub struct Improvement<'a> {
+    pub x: &'a Method<'a>,
+    pub y: &'a Method<'a>,
+    pub ci: Interval,
+}
+
+/// The report's methods and their final scores, computed once for the tables and the figures: per method
+/// whose runs all have the same number of tasks, its runs x tasks score matrix.
+pub struct Scores<'a> {
+    pub methods: Vec<Method<'a>>,
+    /// (index into `methods`, its score matrix).
+    pub matrices: Vec<(usize, ScoreMatrix)>,
+}
+
+impl<'a> Scores<'a> {
+    pub fn new(metrics: &'a [RunMetrics]) -> Result<Scores<'a>> {
+        let methods = methods(metrics);
+        let matrices = methods
+            .iter()
+            .enumerate()
+            .filter(|(_, m)| m.runs.iter().all(|&r| metrics[r].performance.len() == metrics[m.runs[0]].performance.len()))
+            .map(|(i, m)| Ok((i, ScoreMatrix::new(&m.runs.iter().map(|&r| metrics[r].performance.clone()).collect::<Vec<_>>()).map_err(bad)?)))
+            .collect::<Result<_>>()?;
+        Ok(Scores { methods, matrices })
+    }
+
+    /// P(X > Y) with its 95% stratified bootstrap interval for every two methods on the same tasks, X before
+    /// Y in the methods' order.
+    pub fn improvements(&self) -> Result<Vec<Improvement<'_>>> {
+        let m = &self.matrices;
+        (0..m.len())
+            .flat_map(|i| (i + 1..m.len()).map(move |j| (i, j)))
+            .filter(|&(i, j)| m[i].1.tasks() == m[j].1.tasks())
+            .map(|(i, j)| {
+                let ci = probability_of_improvement_ci(&m[i].1, &m[j].1, BootstrapOptions::default()).map_err(bad)?;
+                Ok(Improvement { x: &self.methods[m[i].0], y: &self.methods[m[j].0], ci })
+            })
+            .collect()
+    }
 }
 
 fn runs_note(n: usize) -> String {
@@ -99,10 +148,17 @@ fn bad(e: fame_evaluators::MetricsError) -> PipelineError {
     PipelineError::Invalid(e.to_string())
 }
 
+fn estimate(i: Interval) -> Estimate {
+    Estimate { point: i.point, lower: i.lower, upper: i.upper }
+}
+
+/// A line's points and, per point, its band's (lower, upper).
+pub type Line = (Vec<(f64, f64)>, Vec<(f64, f64)>);
+
 /// A method's line over its runs' curves: at each x where some run has a point, the statistic of those
 /// runs' values and its 95% percentile bootstrap interval (2,000 resamples of the runs; the value itself
 /// where only one run has the point).
-pub fn method_line(curves: &[Vec<(f64, f64)>], statistic: CurveStatistic) -> Result<(Vec<(f64, f64)>, Vec<(f64, f64)>)> {
+pub fn method_line(curves: &[Vec<(f64, f64)>], statistic: CurveStatistic) -> Result<Line> {
     let mut all: Vec<(f64, f64)> = curves.iter().flatten().copied().filter(|p| p.0.is_finite() && p.1.is_finite()).collect();
     all.sort_by(|a, b| a.0.total_cmp(&b.0));
     let (mut points, mut band) = (Vec::new(), Vec::new());
@@ -126,7 +182,7 @@ pub fn method_line(curves: &[Vec<(f64, f64)>], statistic: CurveStatistic) -> Res
 fn curve_series(methods: &[Method], curve: impl Fn(usize) -> Vec<(f64, f64)>, opts: &FigureOptions) -> Result<Vec<Series>> {
     let mut out = Vec::new();
     for m in methods {
-        let name = format!("{} ({})", m.name, runs_note(m.runs.len()));
+        let name = m.label();
         if opts.per_run {
             for (n, &r) in m.runs.iter().enumerate() {
                 let mut s = Series::new(name.clone(), m.colour, curve(r));
@@ -168,27 +224,31 @@ fn task_spans(manifests: &[Manifest]) -> Vec<Span> {
         .map(|(i, t)| {
             let from = start;
             start += t.steps as f64;
-            let label = if same { short_task(&t.name) } else { format!("task {i}") };
+            let label = if same { game_of(&t.name) } else { format!("task {i}") };
             Span { from, to: start, label, short: i.to_string() }
         })
         .collect()
 }
 
-/// A task's id without the options every task of fame's sequences carries (`?obs=shared7`).
-fn short_task(id: &str) -> String {
-    id.split('?').next().unwrap_or(id).to_string()
-}
-
-fn score_name(score: Score) -> &'static str {
+/// The score a figure or table shows, by name.
+pub fn score_name(score: Score) -> &'static str {
     match score {
         Score::Return => "evaluation return",
         Score::Success => "success rate",
     }
 }
 
-/// Every figure of a report of `runs` (with their metrics and manifests, in the same order).
-pub fn figures(runs: &[RunDir], manifests: &[Manifest], metrics: &[RunMetrics], opts: &FigureOptions) -> Result<Vec<Figure>> {
-    let methods = methods(metrics);
+/// Every figure of a report of `runs` (with their metrics and manifests, in the same order; `scores` and
+/// `improvements` of those metrics).
+pub fn figures(
+    runs: &[RunDir],
+    manifests: &[Manifest],
+    metrics: &[RunMetrics],
+    scores: &Scores,
+    improvements: &[Improvement],
+    opts: &FigureOptions,
+) -> Result<Vec<Figure>> {
+    let methods = &scores.methods;
     let spans = task_spans(manifests);
     let score = score_name(opts.score);
     let mut out = Vec::new();
@@ -208,7 +268,7 @@ pub fn figures(runs: &[RunDir], manifests: &[Manifest], metrics: &[RunMetrics], 
         curves.push(points);
     }
     let mut chart = LineChart::new("Training return of the fast learner", "environment steps", "mean training-episode return");
-    chart.series = curve_series(&methods, |r| curves[r].clone(), opts)?;
+    chart.series = curve_series(methods, |r| curves[r].clone(), opts)?;
     chart.spans = spans.clone();
     let caption = format!("{} Each point: the episodes ending in one twentieth of a task.", curve_caption(opts));
     out.push(Figure { name: "learning_curves".into(), chart: Chart::Line(chart), caption });
@@ -232,18 +292,18 @@ pub fn figures(runs: &[RunDir], manifests: &[Manifest], metrics: &[RunMetrics], 
     ] {
         let mut chart = LineChart::new(title, "tasks trained", format!("mean {score}"));
         chart.x_integer = true;
-        chart.series = curve_series(&methods, |r| after_each(r, seen_only), opts)?;
+        chart.series = curve_series(methods, |r| after_each(r, seen_only), opts)?;
         out.push(Figure { name: name.into(), chart: Chart::Line(chart), caption: curve_caption(opts) });
     }
 
     // The same over environment steps, at every checkpoint (`eval.checkpoint_every`'s intermediate ones too).
     let mut chart = LineChart::new("Average performance over the tasks met so far, at every checkpoint", "environment steps", format!("mean {score}"));
-    chart.series = curve_series(&methods, |r| metrics[r].performance_curve.iter().map(|p| (p.run_step as f64, p.seen_tasks)).collect(), opts)?;
+    chart.series = curve_series(methods, |r| metrics[r].performance_curve.iter().map(|p| (p.run_step as f64, p.seen_tasks)).collect(), opts)?;
     chart.spans = spans.clone();
     out.push(Figure { name: "past_tasks_performance".into(), chart: Chart::Line(chart), caption: curve_caption(opts) });
 
     // p_i(t) per method, where its runs stored intermediate checkpoints.
-    for m in &methods {
+    for m in methods {
         let tasks = metrics[m.runs[0]].tasks.len();
         if !m.runs.iter().all(|&r| metrics[r].performance_curve.len() > tasks && metrics[r].tasks.len() == tasks) {
             continue;
@@ -256,7 +316,7 @@ pub fn figures(runs: &[RunDir], manifests: &[Manifest], metrics: &[RunMetrics], 
                 .map(|&r| metrics[r].performance_curve.iter().filter_map(|p| Some((p.run_step as f64, *p.per_task.get(i)?))).collect())
                 .collect();
             let (points, band) = method_line(&curves, opts.statistic)?;
-            let s = Series::new(format!("p_{i}: {}", short_task(&metrics[m.runs[0]].tasks[i])), i, points);
+            let s = Series::new(format!("p_{i}: {}", game_of(&metrics[m.runs[0]].tasks[i])), i, points);
             chart.series.push(if m.runs.len() > 1 { s.band(band) } else { s });
         }
         chart.spans = spans.clone();
@@ -269,10 +329,10 @@ pub fn figures(runs: &[RunDir], manifests: &[Manifest], metrics: &[RunMetrics], 
         out.push(Figure { name: format!("task_performance_{}", file_safe(m.name)), chart: Chart::Line(chart), caption });
     }
 
-    if let Some(f) = warmup_figure(runs, manifests, &methods) {
+    if let Some(f) = warmup_figure(runs, manifests, methods) {
         out.push(f);
     }
-    out.extend(aggregate_figures(metrics, &methods, opts)?);
+    out.extend(aggregate_figures(scores, improvements, opts)?);
     Ok(out)
 }
 
@@ -331,14 +391,9 @@ fn warmup_figure(runs: &[RunDir], manifests: &[Manifest], methods: &[Method]) ->
 
 /// The rliable figures of the final evaluation scores (runs x tasks per method): interval estimates, the
 /// probability of improvement between methods, and performance profiles with bands.
-fn aggregate_figures(metrics: &[RunMetrics], methods: &[Method], opts: &FigureOptions) -> Result<Vec<Figure>> {
+fn aggregate_figures(scores: &Scores, improvements: &[Improvement], opts: &FigureOptions) -> Result<Vec<Figure>> {
     let score = score_name(opts.score);
-    // Methods whose runs all have the same number of tasks (a score matrix).
-    let matrices: Vec<(&Method, ScoreMatrix)> = methods
-        .iter()
-        .filter(|m| m.runs.iter().all(|&r| metrics[r].performance.len() == metrics[m.runs[0]].performance.len()))
-        .map(|m| Ok((m, ScoreMatrix::new(&m.runs.iter().map(|&r| metrics[r].performance.clone()).collect::<Vec<_>>()).map_err(bad)?)))
-        .collect::<Result<_>>()?;
+    let matrices: Vec<(&Method, &ScoreMatrix)> = scores.matrices.iter().map(|(i, m)| (&scores.methods[*i], m)).collect();
     let mut out = Vec::new();
     if matrices.is_empty() {
         return Ok(out);
@@ -354,27 +409,22 @@ fn aggregate_figures(metrics: &[RunMetrics], methods: &[Method], opts: &FigureOp
     for (m, matrix) in &matrices {
         let estimates = stats
             .iter()
-            .map(|s| aggregate_ci(matrix, *s, boot).map(|i| Some(Estimate { point: i.point, lower: i.lower, upper: i.upper })).map_err(bad))
+            .map(|s| aggregate_ci(matrix, *s, boot).map(|i| Some(estimate(i))).map_err(bad))
             .collect::<Result<_>>()?;
-        chart.rows.push(IntervalRow { name: format!("{} ({})", m.name, runs_note(m.runs.len())), colour: m.colour, estimates });
+        chart.rows.push(IntervalRow { name: m.label(), colour: m.colour, estimates });
     }
     let caption = "Over each method's runs x tasks of the final evaluation: the median, interquartile mean, mean and optimality gap \
                    (mean shortfall below γ), each with a 95% stratified bootstrap interval (2,000 resamples, strata: tasks), as rliable."
         .to_string();
     out.push(Figure { name: "interval_estimates".into(), chart: Chart::Interval(chart), caption });
 
-    let pairs: Vec<(usize, usize)> = (0..matrices.len())
-        .flat_map(|i| (i + 1..matrices.len()).map(move |j| (i, j)))
-        .filter(|&(i, j)| matrices[i].1.tasks() == matrices[j].1.tasks())
-        .collect();
-    if !pairs.is_empty() {
+    if !improvements.is_empty() {
         let mut chart = IntervalChart::new("Probability of improvement, 95% stratified bootstrap intervals", vec!["P(X > Y)".into()], "probability");
         chart.x_range = Some((0.0, 1.0));
         chart.reference = Some(0.5);
-        for (i, j) in pairs {
-            let ci = probability_of_improvement_ci(&matrices[i].1, &matrices[j].1, boot).map_err(bad)?;
-            let name = format!("{} > {}", matrices[i].0.name, matrices[j].0.name);
-            chart.rows.push(IntervalRow { name, colour: matrices[i].0.colour, estimates: vec![Some(Estimate { point: ci.point, lower: ci.lower, upper: ci.upper })] });
+        for p in improvements {
+            let name = format!("{} > {}", p.x.name, p.y.name);
+            chart.rows.push(IntervalRow { name, colour: p.x.colour, estimates: vec![Some(estimate(p.ci))] });
         }
         let caption = "P(X > Y): per task, the share of pairs of runs where X's final score beats Y's (ties half), averaged over tasks, \
                        with a 95% stratified bootstrap interval (2,000 resamples); 0.5 (dashed) is no difference."
@@ -389,7 +439,7 @@ fn aggregate_figures(metrics: &[RunMetrics], methods: &[Method], opts: &FigureOp
     chart.y_range = Some((0.0, 1.0));
     for (m, matrix) in &matrices {
         let ci = performance_profile_ci(matrix, &taus, ProfileCompare::Greater, boot).map_err(bad)?;
-        let s = Series::new(format!("{} ({})", m.name, runs_note(m.runs.len())), m.colour, taus.iter().zip(&ci).map(|(t, i)| (*t, i.point)).collect());
+        let s = Series::new(m.label(), m.colour, taus.iter().zip(&ci).map(|(t, i)| (*t, i.point)).collect());
         chart.series.push(if m.runs.len() > 1 { s.band(ci.iter().map(|i| (i.lower, i.upper)).collect()) } else { s });
     }
     let caption = "The share of a method's run x task final scores above each threshold τ (a step at each τ of the grid of 101), with a 95% \

@@ -12,7 +12,6 @@ mod figures;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use fame_evaluators::aggregate::{probability_of_improvement_ci, BootstrapOptions, ScoreMatrix};
 use fame_plot::Figure as _;
 use fame_storage::guard::OutputDir;
 use fame_storage::{Manifest, RunDir};
@@ -80,7 +79,7 @@ fn write_report(pairs: &[(RunDir, Option<RunDir>)], out: &Path, opts: &FigureOpt
     let manifests: Vec<Manifest> = runs.iter().map(Manifest::load).collect::<std::result::Result<_, _>>()?;
 
     // Tables.
-    let mut md = format!("# fame report\n\nScore: {}.\n\n## Per run\n\n", if score == Score::Success { "success rate" } else { "evaluation return" });
+    let mut md = format!("# fame report\n\nScore: {}.\n\n## Per run\n\n", figures::score_name(score));
     md += "| run | method | seed | learner | average performance | forgetting | forward transfer |\n| --- | --- | --- | --- | --- | --- | --- |\n";
     for m in &metrics {
         let ft = m.forward_transfer.map_or("-".into(), |v| format!("{v:.3}"));
@@ -125,7 +124,9 @@ fn write_report(pairs: &[(RunDir, Option<RunDir>)], out: &Path, opts: &FigureOpt
     let mut files = Vec::new();
     let mut figures_md = String::from("\n## Figures\n");
     let mut data = serde_json::Map::new();
-    for f in figures::figures(&runs, &manifests, &metrics, opts)? {
+    let scores = figures::Scores::new(&metrics)?;
+    let improvements = scores.improvements()?;
+    for f in figures::figures(&runs, &manifests, &metrics, &scores, &improvements, opts)? {
         let (title, svg, png, value) = match &f.chart {
             figures::Chart::Line(c) => (c.title.clone(), c.to_svg(), c.to_png(), serde_json::to_value(c)),
             figures::Chart::Bar(c) => (c.title.clone(), c.to_svg(), c.to_png(), serde_json::to_value(c)),
@@ -142,25 +143,12 @@ fn write_report(pairs: &[(RunDir, Option<RunDir>)], out: &Path, opts: &FigureOpt
     files.push(write(out.join("figures.json"), json)?);
 
     // Probability of improvement between every two methods on the same tasks (rliable's P(X > Y)).
-    let by = figures::methods(&metrics);
-    let bad = |e: fame_evaluators::MetricsError| PipelineError::Invalid(e.to_string());
-    let matrices = by
-        .iter()
-        .filter(|m| m.runs.iter().all(|&r| metrics[r].performance.len() == metrics[m.runs[0]].performance.len()))
-        .map(|m| Ok((m.name.to_string(), ScoreMatrix::new(&m.runs.iter().map(|&r| metrics[r].performance.clone()).collect::<Vec<_>>()).map_err(bad)?)))
-        .collect::<Result<Vec<_>>>()?;
-    let pairs: Vec<(&(String, ScoreMatrix), &(String, ScoreMatrix))> = matrices
-        .iter()
-        .enumerate()
-        .flat_map(|(i, a)| matrices[i + 1..].iter().map(move |b| (a, b)))
-        .filter(|(a, b)| a.1.tasks() == b.1.tasks())
-        .collect();
-    if !pairs.is_empty() {
+    if !improvements.is_empty() {
         md += "\n## Probability of improvement\n\nP(X > Y) on the final evaluation, per task over pairs of runs, averaged over \
                tasks, with a 95% stratified bootstrap interval (2,000 resamples).\n\n| X | Y | P(X > Y) [95% CI] |\n| --- | --- | --- |\n";
-        for ((x, mx), (y, my)) in pairs {
-            let ci = probability_of_improvement_ci(mx, my, BootstrapOptions::default()).map_err(bad)?;
-            md += &format!("| {x} | {y} | {:.2} [{:.2}, {:.2}] |\n", ci.point, ci.lower, ci.upper);
+        for p in &improvements {
+            let ci = p.ci;
+            md += &format!("| {} | {} | {:.2} [{:.2}, {:.2}] |\n", p.x.name, p.y.name, ci.point, ci.lower, ci.upper);
         }
     }
 

@@ -255,7 +255,7 @@ fn ppo_fame_on_two_freeway_modes_with_the_nature_cnn() {
 
 /// PackNet, ProgressiveNet and CompoNet over PPO (CartPole-v1, CartPole-v0, CartPole-v1: two task
 /// identities): PackNet keeps the actor and critic heads per task position and owns the other weights;
-/// ProgressiveNet grows a column per task and CompoNet a module, the earlier ones held bit for bit. Each
+/// ProgressiveNet grows a column per task (laterals into the trunk alone) and CompoNet a module, the earlier ones held bit for bit. Each
 /// checkpoint plays an earlier task's evaluation episodes exactly as that task's own checkpoint did until
 /// the task trains again (zero forgetting, measured), in the loop and through ONNX Runtime alike.
 #[test]
@@ -288,7 +288,8 @@ fn ppo_packnet_progressivenet_and_componet_hold_each_tasks_network() {
             for k in 0..3u16 {
                 let card = Checkpoints::new(&run).get(Learner::Fast, k).unwrap().unwrap().card;
                 assert_eq!(card.network["columns"].as_u64().unwrap_or(1), k as u64 + 1, "a column per task so far");
-                assert_eq!(card.network["composition"].as_str(), (method == "componet").then_some("componet"), "{}", card.network);
+                let composition = if method == "componet" { "componet" } else { "progressive-trunk" };
+                assert_eq!(card.network["composition"].as_str(), Some(composition), "{}", card.network);
             }
             // Task 0's column, held through tasks 1 and 2 under its new name.
             let (t0, t2) = (tensors(0), tensors(2));
@@ -297,7 +298,9 @@ fn ppo_packnet_progressivenet_and_componet_hold_each_tasks_network() {
             }
             assert_eq!(tensors(1)["actor.weight"], t2["col1.actor.weight"]);
             if method == "progressivenet" {
-                assert!(t2.contains_key("lateral1.actor_fc2.weight") && t2.contains_key("col1.lateral0.critic.weight"));
+                // Laterals into the trunk alone (the authors' Atari ProgressiveNet), none into the heads.
+                assert!(t2.contains_key("lateral1.actor_fc2.weight") && t2.contains_key("col1.lateral0.critic_fc2.weight"));
+                assert!(!t2.keys().any(|n| n.ends_with("lateral0.actor.weight") || n.ends_with("lateral1.critic.weight")), "{:?}", t2.keys());
             } else {
                 assert!(t2.contains_key("att_in.value.weight") && t2.contains_key("col1.att_out.query.weight") && !t2.contains_key("col0.att_out.query.weight"));
                 assert!(!t2.keys().any(|n| n.contains("lateral")));

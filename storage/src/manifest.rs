@@ -15,7 +15,7 @@ pub const MANIFEST_VERSION: u32 = 1;
 
 /// The definitions of the methods and settings a run made now uses ([`Manifest::definitions`]):
 /// docs/FIDELITY.md says what each revision changed.
-pub const DEFINITIONS: u32 = 2;
+pub const DEFINITIONS: u32 = 3;
 
 /// The most tasks a run's sequence may have: task positions and indices are stored as 16-bit numbers
 /// (`u16`, the partition directories and every table's `task_position`).

@@ -796,7 +796,8 @@ struct Column {
     critic_trunk: Vec<Layer>,
     actor: Layer,
     critic: Layer,
-    /// `laterals[j]`: the adapters from column j, one into every layer but each trunk's first.
+    /// `laterals[j]`: the adapters from column j, one into every trunk layer but the first and, as
+    /// `composition` says, into the heads.
     laterals: Vec<Laterals>,
     /// A CompoNet module's internal policy and attention heads (its `actor` is the internal policy's output).
     module: Option<ModuleLayers>,
@@ -804,12 +805,18 @@ struct Column {
 
 /// A column's lateral adapters from one earlier column (weights without bias): `trunk[i]` reads that
 /// column's input of trunk layer i + 1 and adds into this column's (for the CNN's conv2 and conv3 a
-/// convolution of the layer's kernel and stride over its activations, for fc its flattened conv3), the
-/// heads read its features.
+/// convolution of the layer's kernel and stride over its activations, for fc its flattened conv3); `heads`
+/// read its features ([`Composition::Progressive`]; none with [`Composition::ProgressiveTrunk`]).
 #[derive(Debug)]
 struct Laterals {
     trunk: Vec<Layer>,
     critic_trunk: Vec<Layer>,
+    heads: Option<HeadLaterals>,
+}
+
+/// The adapters from an earlier column's features into the actor and critic heads.
+#[derive(Debug)]
+struct HeadLaterals {
     actor: Layer,
     critic: Layer,
 }
@@ -828,7 +835,7 @@ impl Column {
         init: &mut Init,
         dev: &Device,
     ) -> std::result::Result<Self, String> {
-        let earlier = if composition == Composition::Progressive { k } else { 0 };
+        let earlier = if composition.has_laterals() { k } else { 0 };
         let e = |e: candle_core::Error| e.to_string();
         let sqrt2 = std::f64::consts::SQRT_2;
         // (name, weight shape, gain) of the trunks' layers, then the features' width.
@@ -870,12 +877,17 @@ impl Column {
                 spec[spec.len().min(1)..].iter().map(|(n, s)| Layer::lateral(&format!("{prefix}lateral{j}.{n}"), s, sqrt2, init, dev).map_err(e)).collect()
             };
             let (t, c) = (lat(&trunk, init)?, lat(&critic_trunk, init)?);
-            let actor = Layer::lateral(&format!("{prefix}lateral{j}.actor"), &[actions, feat], 0.01, init, dev).map_err(e)?;
-            let critic = Layer::lateral(&format!("{prefix}lateral{j}.critic"), &[1, feat], 1.0, init, dev).map_err(e)?;
-            laterals.push(Laterals { trunk: t, critic_trunk: c, actor, critic });
+            let heads = if composition.head_laterals() {
+                let actor = Layer::lateral(&format!("{prefix}lateral{j}.actor"), &[actions, feat], 0.01, init, dev).map_err(e)?;
+                let critic = Layer::lateral(&format!("{prefix}lateral{j}.critic"), &[1, feat], 1.0, init, dev).map_err(e)?;
+                Some(HeadLaterals { actor, critic })
+            } else {
+                None
+            };
+            laterals.push(Laterals { trunk: t, critic_trunk: c, heads });
         }
         let module = match composition {
-            Composition::Progressive => None,
+            Composition::Progressive | Composition::ProgressiveTrunk => None,
             Composition::CompoNet => {
                 let widths = Widths { input: feat, d: feat, a: actions, hidden_layers: 1 };
                 Some(ModuleLayers::new(prefix, k, widths, sqrt2, init, dev).map_err(e)?)
@@ -885,10 +897,11 @@ impl Column {
     }
 
     /// Its layers, a CompoNet module's, then its laterals' (the order of the parameters).
-    fn layers(&self) -> impl Iterator<Item = &Layer> {
+    fn layers<'a>(&'a self) -> impl Iterator<Item = &'a Layer> {
         let own = self.trunk.iter().chain(&self.critic_trunk).chain([&self.actor, &self.critic]);
         let module = self.module.iter().flat_map(|m| m.layers());
-        own.chain(module).chain(self.laterals.iter().flat_map(|l| l.trunk.iter().chain(&l.critic_trunk).chain([&l.actor, &l.critic])))
+        let heads = |l: &'a Laterals| l.heads.iter().flat_map(|h| [&h.actor, &h.critic]);
+        own.chain(module).chain(self.laterals.iter().flat_map(move |l| l.trunk.iter().chain(&l.critic_trunk).chain(heads(l))))
     }
 }
 
@@ -987,7 +1000,7 @@ impl PolicyNet {
 
     /// Whether it is the plain network: one column, no CompoNet module.
     pub fn is_plain(&self) -> bool {
-        self.columns.len() == 1 && self.composition == Composition::Progressive
+        self.columns.len() == 1 && self.composition.has_laterals()
     }
 
     pub fn composition(&self) -> Composition {
@@ -1141,10 +1154,12 @@ impl PolicyNet {
             earlier.push(self.column_forward(col, &input, n, &earlier)?.detach());
         }
         let last = self.column_forward(self.current(), &input, n, &earlier)?;
-        let head = |layer: &Layer, features: &Tensor, pick: fn(&Laterals) -> &Layer, read: fn(&ColumnActs) -> &Tensor| -> Result<Tensor> {
+        let head = |layer: &Layer, features: &Tensor, pick: fn(&HeadLaterals) -> &Layer, read: fn(&ColumnActs) -> &Tensor| -> Result<Tensor> {
             let mut z = layer.linear(features)?;
             for (lat, acts) in self.current().laterals.iter().zip(&earlier) {
-                z = (z + read(acts).matmul(&pick(lat).w.as_tensor().t()?)?)?;
+                if let Some(h) = &lat.heads {
+                    z = (z + read(acts).matmul(&pick(h).w.as_tensor().t()?)?)?;
+                }
             }
             Ok(z)
         };
@@ -2126,9 +2141,12 @@ mod onnx_graph {
                 format!("{{\"kind\":\"mlp\",\"activation\":\"tanh\",\"obs_shape\":[{shape}],\"hidden\":[{h}],\"actions\":{}}}", net.actions())
             }
         };
-        // A CompoNet says so, with its modules (a progressive network's columns are in the initializers' names).
+        // A CompoNet says so, with its modules, and a trunk-only progressive network with its columns (an
+        // every-layer one's columns are in the initializers' names).
         match net.composition() {
             Composition::Progressive => plain,
+            Composition::ProgressiveTrunk if net.columns() == 1 => plain,
+            Composition::ProgressiveTrunk => format!("{},\"composition\":\"progressive-trunk\",\"columns\":{}}}", &plain[..plain.len() - 1], net.columns()),
             Composition::CompoNet => format!("{},\"composition\":\"componet\",\"modules\":{}}}", &plain[..plain.len() - 1], net.columns()),
         }
     }
@@ -2301,7 +2319,8 @@ mod onnx_graph {
             }
         }
         let (features, critic_features) = feats.last().cloned().expect("a network has a column");
-        let earlier = if compo { &feats[..0] } else { &feats[..columns - 1] };
+        // The features the heads' laterals read (none for a CompoNet or a trunk-only progressive network).
+        let earlier = if net.composition().head_laterals() { &feats[..columns - 1] } else { &feats[..0] };
         if compo {
             // CompoNet: every module's logits in order, each held module's probabilities stacked as the
             // later ones' Phi [batch, k, A]; the last module's logits are the policy's.
@@ -2324,9 +2343,9 @@ mod onnx_graph {
                 g.initializers.push(Tensor::float(&name, &dims, data)?);
             }
         }
-        // The heads of the last column, with its laterals from every earlier column's features (one column:
-        // each head's Gemm writes its output itself, as the plain network's graph does); a CompoNet's
-        // critic alone.
+        // The heads of the last column, with its laterals from every earlier column's features where it has
+        // them (else each head's Gemm writes its output itself, as the plain network's graph does); a
+        // CompoNet's critic alone.
         for (head, input, out) in [("actor", &features, PPO_LOGITS), ("critic", &critic_features, "value_2d")] {
             if compo && head == "actor" {
                 continue;

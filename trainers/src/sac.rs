@@ -498,7 +498,7 @@ impl Actor {
                 module = Some(ModuleLayers::new(&format!("{prefix}."), k, widths, g, &mut Init::Draw(rng), dev)?);
             }
             Composition::CompoNet => {}
-            Composition::Progressive => {
+            Composition::Progressive | Composition::ProgressiveTrunk => {
                 laterals = (0..k).map(|j| Layer::lateral(&format!("{prefix}.lateral{j}.fc2"), &[h, h], g, &mut Init::Draw(rng), dev)).collect::<Result<_>>()?;
             }
         }
@@ -1598,7 +1598,7 @@ mod onnx_graph {
         let params = actor.named_parameters()?;
         let columns = match (cfg.columns, cfg.composition) {
             (1, _) => String::new(),
-            (k, Composition::Progressive) => format!(",\"columns\":{k}"),
+            (k, Composition::Progressive | Composition::ProgressiveTrunk) => format!(",\"columns\":{k}"),
             (k, Composition::CompoNet) => format!(",\"composition\":\"componet\",\"modules\":{k}"),
         };
         let network = format!(

@@ -52,7 +52,13 @@ for d in sys.argv[1:]:
         net = json.loads(dict((p.key, p.value) for p in m.metadata_props)["fame:network"])
         assert (net["composition"], net["modules"]) == ("componet", k), net
     else:
-        assert ops.count("Sum") == (0 if k == 1 else (k - 1) * (3 if images else 2 * (len(case["hidden"]) - 1)) + 2), ops
+        # A Sum per layer with laterals: conv2, conv3 and fc (the MLPs' hidden layers past the first) of
+        # every later column, and the last column's two heads where they take laterals too.
+        heads = 2 if case["head_laterals"] else 0
+        assert ops.count("Sum") == (0 if k == 1 else (k - 1) * (3 if images else 2 * (len(case["hidden"]) - 1)) + heads), ops
+        if k > 1 and not case["head_laterals"]:
+            net = json.loads(dict((p.key, p.value) for p in m.metadata_props)["fame:network"])
+            assert (net["composition"], net["columns"]) == ("progressive-trunk", k), net
     assert ops[-2:] == ["Squeeze", "ArgMax"], ops
     obs = np.fromfile(d + "/obs.bin", dtype=np.uint8 if images else "<f4").reshape([n] + shape)
     want = np.fromfile(d + "/expected.f32", dtype="<f4")
@@ -116,6 +122,7 @@ fn write_case(root: &Path, name: &str, ppo: &Ppo, obs: &Obs, n: usize, extra: &[
         "name": name, "n": n, "obs_shape": ppo.obs_shape(), "actions": ppo.actions(),
         "images": matches!(obs, Obs::U8(_)), "metadata": meta, "columns": ppo.net().columns(),
         "componet": ppo.net().composition() == Composition::CompoNet,
+        "head_laterals": ppo.net().composition().head_laterals(),
         "hidden": match &ppo.config().network { fame_trainers::PpoNetwork::Mlp { hidden } => hidden.clone(), _ => vec![] },
     });
     std::fs::write(dir.join("case.json"), case.to_string()).unwrap();
@@ -204,6 +211,16 @@ fn ppo_policies_match_onnx_runtime() {
     spread_logits(&mut ppo);
     let obs: Vec<f32> = (0..16 * 4).map(|_| (r.normal() * 2.0) as f32).collect();
     dirs.push(write_case(tmp.path(), "mlp-progressive-3", &ppo, &Obs::F32(obs), 16, &[]));
+    // The same with laterals into the trunk alone (the authors' Atari ProgressiveNet): each head reads its
+    // own column.
+    let trunk = |c: PpoConfig| PpoConfig { columns: 3, composition: Composition::ProgressiveTrunk, ..c };
+    let mut ppo = Ppo::new(trunk(PpoConfig::paper()), &[4, 84, 84], 6, 14).unwrap();
+    spread_logits(&mut ppo);
+    dirs.push(write_case(tmp.path(), "cnn-progressive-trunk-3", &ppo, &Obs::U8(random_bytes(4 * ol, 15)), 4, &[]));
+    let mut ppo = Ppo::new(trunk(PpoConfig::cartpole()), &[4], 2, 16).unwrap();
+    spread_logits(&mut ppo);
+    let obs: Vec<f32> = (0..16 * 4).map(|_| (r.normal() * 2.0) as f32).collect();
+    dirs.push(write_case(tmp.path(), "mlp-progressive-trunk-3", &ppo, &Obs::F32(obs), 16, &[]));
 
     // CompoNets of one and three modules: the attention heads over the held modules' probabilities.
     for (m, seed) in [(1, 11), (3, 12)] {
@@ -218,7 +235,7 @@ fn ppo_policies_match_onnx_runtime() {
     dirs.push(write_case(tmp.path(), "mlp-componet-4", &ppo, &Obs::F32(obs), 16, &[]));
 
     let (ok, text) = run_check(&dirs);
-    assert!(ok && text.contains("PPO_ONNX_OK 9"), "{text}");
+    assert!(ok && text.contains("PPO_ONNX_OK 11"), "{text}");
     eprint!("{text}");
 }
 

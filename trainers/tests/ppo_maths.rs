@@ -543,6 +543,34 @@ fn a_progressive_network_trains_its_last_column_only() {
     assert_ne!(l0, l1);
 }
 
+/// The authors' Atari ProgressiveNet (`Composition::ProgressiveTrunk`): laterals into the trunk alone, so
+/// K columns have K networks' parameters plus the trunk's adapters, no adapter into an actor or critic
+/// head; the earlier columns still reach the output through the trunk; training moves the last column only.
+#[test]
+fn a_trunk_progressive_network_has_no_head_laterals() {
+    let cfg = PpoConfig { columns: 3, composition: Composition::ProgressiveTrunk, ..cartpole_cfg() };
+    let mut p = Ppo::new(cfg, &[4], 2, 3).unwrap();
+    let base = Ppo::new(cartpole_cfg(), &[4], 2, 3).unwrap().net().parameter_count();
+    // Laterals from one earlier column: actor_fc2 and critic_fc2 (64 x 64) alone.
+    assert_eq!(p.net().parameter_count(), 3 * base + (1 + 2) * 2 * 64 * 64);
+    let names: Vec<String> = p.parameters().unwrap().into_iter().map(|q| q.name).collect();
+    assert!(names.iter().any(|n| n == "lateral1.actor_fc2.weight") && names.iter().any(|n| n == "col1.lateral0.critic_fc2.weight"), "{names:?}");
+    assert!(!names.iter().any(|n| n.contains("lateral") && (n.ends_with(".actor.weight") || n.ends_with(".critic.weight"))), "{names:?}");
+    let obs = vec_obs(3, 4, 9);
+    let (l0, _) = p.logits_values(ObsRef::F32(&obs), 3).unwrap();
+    let mut cut = p.parameters().unwrap();
+    cut.iter_mut().filter(|q| q.name == "lateral0.actor_fc2.weight").for_each(|q| q.data.iter_mut().for_each(|w| *w = 0.0));
+    p.load_parameters(&cut).unwrap();
+    assert_ne!(l0, p.logits_values(ObsRef::F32(&obs), 3).unwrap().0, "column 0 reaches the output through the trunk");
+    let before = p.parameters().unwrap();
+    let last = fill_rollout(&mut p, &|t| vec_obs(2, 4, 200 + t as u64));
+    p.finish_rollout(ObsRef::F32(&last), &[false, false]).unwrap();
+    p.optimise().unwrap();
+    for (b, a) in before.iter().zip(&p.parameters().unwrap()) {
+        assert_eq!(b.data == a.data, b.name.starts_with("col"), "{}", b.name);
+    }
+}
+
 /// ProgressiveNet's task switch and task views by name: a stored network's last column becomes the held
 /// `col{k}.*` of the grown one, whose fresh last column comes from a fresh network; the view of column p
 /// is the network at the end of task p, which plays as that stored network did.

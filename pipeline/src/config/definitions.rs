@@ -1,7 +1,7 @@
 //! Which reading of a method a run uses, where the paper's text, the authors' code and earlier versions of
 //! fame differ (docs/FIDELITY.md has the table): the sections of the methods whose start has two readings
-//! (`[largebuffer]`, `[multihead]`, `[finetune]`), and how a run made before the fidelity review
-//! (`definitions` 1 in its manifest) is read as what it was.
+//! (`[largebuffer]`, `[multihead]`, `[finetune]`, `[progressivenet]`), and how a run made with earlier
+//! definitions (`definitions` 1 or 2 in its manifest) is read as what it was.
 //!
 //! The defaults are the readings of the authors' code that produced the paper's tables where it and the
 //! text disagree; the other reading is a named value of the same field. A run stores every such value
@@ -106,15 +106,44 @@ impl FinetuneSection {
     }
 }
 
+/// Where a PPO ProgressiveNet's lateral adapters go.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LateralsInto {
+    /// The trunk alone (conv2, conv3, fc; the MLP's hidden layers), each task's actor and critic heads
+    /// reading its own column: the authors' Atari `progressive_net.py` (CompoNet's code), and SAC's
+    /// progressive actor (`fc2`'s alone).
+    #[default]
+    Trunk,
+    /// Every layer but the first, the heads included (Rusu et al.'s every layer; PPO only; fame before
+    /// definitions 3).
+    EveryLayer,
+}
+
+/// ProgressiveNet's settings (`method = "progressivenet"`; a ProgressiveNet run stores them resolved).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ProgressiveNetSection {
+    pub laterals: LateralsInto,
+}
+
 /// The stored config of a run made with `definitions` (its manifest's), with every option it leaves out
 /// set to what that revision meant, and its named sequence replaced by the tasks it ran (`tasks`: the
 /// manifest's ids, since a named sequence's ids may change between revisions).
 pub fn as_made(mut config: Value, definitions: u32, tasks: &[String]) -> Value {
-    if definitions >= 2 {
+    if definitions >= 3 {
         return config;
     }
     let Some(c) = config.as_object_mut() else { return config };
     let method = c.get("method").and_then(Value::as_str).unwrap_or("fame").to_string();
+    // Definitions 2: a PPO ProgressiveNet's heads took laterals too.
+    let algo = c.get("learner").and_then(|l| l.get("algo")).and_then(Value::as_str).unwrap_or_default();
+    if method == "progressivenet" && algo == "ppo" {
+        fill(c, "progressivenet", json!({ "laterals": "every-layer" }));
+    }
+    if definitions >= 2 {
+        return config;
+    }
     // Definitions 1: the meanings fame had before the fidelity review.
     fill(c, "warmup", json!({ "meta_start": "fresh", "bc_scale": "lambda", "candidates": "all" }));
     match method.as_str() {
@@ -158,5 +187,12 @@ mod tests {
         let named = json!({ "method": "multihead", "sequence": "minatar-1", "multihead": { "start": "fresh" } });
         assert_eq!(as_made(named.clone(), 1, &tasks)["multihead"], json!({ "start": "fresh" }));
         assert_eq!(as_made(old.clone(), 2, &tasks), old);
+        assert_eq!(as_made(old.clone(), 3, &tasks), old);
+        // Definitions 2: a PPO ProgressiveNet's laterals went into the heads too; a SAC one's did not.
+        let ppo = json!({ "method": "progressivenet", "sequence": tasks, "learner": { "algo": "ppo" } });
+        assert_eq!(as_made(ppo.clone(), 2, &tasks)["progressivenet"], json!({ "laterals": "every-layer" }));
+        assert_eq!(as_made(ppo.clone(), 3, &tasks), ppo);
+        let sac = json!({ "method": "progressivenet", "sequence": tasks, "learner": { "algo": "sac" } });
+        assert_eq!(as_made(sac.clone(), 2, &tasks), sac);
     }
 }

@@ -18,7 +18,9 @@ use crate::{PipelineError, Result};
 mod definitions;
 mod validate;
 
-pub use definitions::{as_made, Carry, FinetuneSection, LargeBufferSection, LargeReplay, MultiHeadSection, Start, LARGEBUFFER_LR};
+pub use definitions::{
+    as_made, Carry, FinetuneSection, LargeBufferSection, LargeReplay, LateralsInto, MultiHeadSection, ProgressiveNetSection, Start, LARGEBUFFER_LR,
+};
 
 /// How the run treats a new task.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -146,6 +148,9 @@ pub struct RunConfig {
     /// Finetune's (`method = "finetune"`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub finetune: Option<FinetuneSection>,
+    /// ProgressiveNet's (`method = "progressivenet"`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub progressivenet: Option<ProgressiveNetSection>,
 }
 
 /// PackNet's settings beyond the learner's.

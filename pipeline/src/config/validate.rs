@@ -49,6 +49,7 @@ impl RunConfig {
             largebuffer: None,
             multihead: None,
             finetune: None,
+            progressivenet: None,
         };
         cfg.validate().map_err(PipelineError::Config)?;
         Ok(cfg)
@@ -61,6 +62,7 @@ impl RunConfig {
         self.largebuffer = None;
         self.multihead = None;
         self.finetune = None;
+        self.progressivenet = None;
     }
 
     /// The resolved config a run stored in its manifest.

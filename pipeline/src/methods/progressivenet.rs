@@ -1,8 +1,10 @@
 //! ProgressiveNet (Rusu et al., "Progressive Neural Networks", 2016), the paper's baseline on the Atari
 //! modes, for PPO and SAC: a new column per task, the earlier columns held; for PPO a whole network with
-//! lateral adapters from every earlier column into each of its layers but the first
-//! ([`fame_trainers::ppo::PolicyNet::progressive`]), for SAC an actor column whose `fc2` reads the earlier
-//! columns' `fc1` ([`fame_trainers::sac::Actor`]), its critics fresh. Task position k trains a network of
+//! lateral adapters from every earlier column into its conv2, conv3 and fc, its actor and critic heads
+//! reading its own features, as the authors' Atari code (`progressivenet.laterals = "trunk"`;
+//! `"every-layer"` adds laterals into the heads too, [`fame_trainers::ppo::PolicyNet::progressive`]), for
+//! SAC an actor column whose `fc2` reads the earlier columns' `fc1` ([`fame_trainers::sac::Actor`]), its
+//! critics fresh. Task position k trains a network of
 //! k + 1 columns, its last one fresh, with a fresh optimiser, as every method here. The same
 //! [`ColumnPerTask`] is CompoNet's method, composed as its modules.
 //!
@@ -21,17 +23,32 @@ use fame_trainers::componet::Composition;
 use fame_trainers::{LearnerSettings, Policy, PpoConfig, SacConfig};
 
 use crate::checkpoints::{load_params_at, missing, require_params};
-use crate::config::RunConfig;
+use crate::config::{LateralsInto, RunConfig};
 use crate::task::{ContinualMethod, TaskRun};
 use crate::{PipelineError, Result};
 
 pub(crate) const PROGRESSIVENET: ColumnPerTask = ColumnPerTask { method: "progressivenet", composition: Composition::Progressive };
 
 /// A method that trains a network of a column per task so far, the earlier columns held, composed as
-/// `composition`: ProgressiveNet's, and CompoNet's (`super::componet`).
+/// `composition`: ProgressiveNet's (its laterals where `[progressivenet]` says), and CompoNet's
+/// (`super::componet`).
 pub(crate) struct ColumnPerTask {
     pub method: &'static str,
     pub composition: Composition,
+}
+
+impl ColumnPerTask {
+    /// How a run of `cfg` composes its columns: CompoNet's modules, or ProgressiveNet's laterals into the
+    /// trunk alone or into every layer.
+    fn composition(&self, cfg: &RunConfig) -> Composition {
+        if !self.composition.has_laterals() {
+            return self.composition;
+        }
+        match cfg.progressivenet.clone().unwrap_or_default().laterals {
+            LateralsInto::Trunk => Composition::ProgressiveTrunk,
+            LateralsInto::EveryLayer => Composition::Progressive,
+        }
+    }
 }
 
 impl ContinualMethod for ColumnPerTask {
@@ -39,9 +56,28 @@ impl ContinualMethod for ColumnPerTask {
         Some((&["ppo", "sac"], "its columns are PPO networks or SAC actors"))
     }
 
+    fn resolve(&self, cfg: &mut RunConfig, _tasks: usize) {
+        let own = cfg.progressivenet.take().unwrap_or_default();
+        cfg.clear_method_sections();
+        if self.composition.has_laterals() {
+            cfg.progressivenet = Some(own);
+        }
+    }
+
+    fn check(&self, cfg: &RunConfig, _n_envs: usize) -> std::result::Result<(), String> {
+        let laterals = cfg.progressivenet.clone().unwrap_or_default().laterals;
+        if laterals == LateralsInto::EveryLayer && cfg.learner.algo != "ppo" {
+            return Err(format!(
+                "progressivenet.laterals = \"every-layer\" is PPO's (a SAC actor's laterals go into its fc2 alone); learner.algo is {}",
+                cfg.learner.algo
+            ));
+        }
+        Ok(())
+    }
+
     /// The learner's PPO network or SAC actor with one column per task so far.
-    fn settings(&self, _cfg: &RunConfig, settings: LearnerSettings, position: u16, _tasks: usize) -> Result<LearnerSettings> {
-        let (columns, composition) = (position as usize + 1, self.composition);
+    fn settings(&self, cfg: &RunConfig, settings: LearnerSettings, position: u16, _tasks: usize) -> Result<LearnerSettings> {
+        let (columns, composition) = (position as usize + 1, self.composition(cfg));
         match settings {
             LearnerSettings::Ppo(c) => Ok(LearnerSettings::Ppo(PpoConfig { columns, composition, ..c })),
             LearnerSettings::Sac(c) => Ok(LearnerSettings::Sac(SacConfig { columns, composition, ..c })),
@@ -91,4 +127,26 @@ fn column_policies(dir: &RunDir, manifest: &Manifest, k: u16, step: Option<u64>,
         by_task.insert(index, net);
     }
     Ok(by_task)
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::config::{LateralsInto, RunConfig};
+
+    const PPO: &str = "method = \"progressivenet\"\nsequence = [\"gym/CartPole-v1\", \"gym/CartPole-v0\"]\nsteps_per_task = 512\n[learner]\nalgo = \"ppo\"\npreset = \"cartpole\"\n";
+
+    /// A run stores the laterals it used (the trunk alone by default); every layer is PPO's alone.
+    #[test]
+    fn progressivenet_stores_its_laterals_and_every_layer_is_ppos() {
+        let cfg = RunConfig::parse(PPO, "ppo.toml").unwrap().resolved().unwrap();
+        assert_eq!(cfg.progressivenet.unwrap().laterals, LateralsInto::Trunk);
+        let every = format!("{PPO}[progressivenet]\nlaterals = \"every-layer\"\n");
+        assert_eq!(RunConfig::parse(&every, "every.toml").unwrap().resolved().unwrap().progressivenet.unwrap().laterals, LateralsInto::EveryLayer);
+        let sac = every.replace("algo = \"ppo\"\npreset = \"cartpole\"", "algo = \"sac\"").replace("gym/CartPole-v1", "gym/Pendulum-v1").replace("gym/CartPole-v0", "gym/Pendulum-v1");
+        let err = RunConfig::parse(&sac, "sac.toml").unwrap_err().to_string();
+        assert!(err.contains("every-layer") && err.contains("sac"), "{err}");
+        // Another method leaves the section out.
+        let componet = PPO.replace("progressivenet", "componet");
+        assert!(RunConfig::parse(&componet, "c.toml").unwrap().resolved().unwrap().progressivenet.is_none());
+    }
 }

@@ -9,7 +9,8 @@
 #                    and diffs it against the before fingerprints already in WORKDIR
 # Exit status: 0 when every fingerprint matches, 1 on any difference (printed), other on a failed run.
 #
-# Names: demo (configs/minatar-demo.toml, FAME), sac and ppo (tests/fixtures/*-tiny.toml), sac-average,
+# Names: demo (configs/minatar-demo.toml, FAME), sac and ppo (tests/fixtures/*-tiny.toml), sac-METHOD and
+# ppo-METHOD (the same configs with --method: average, progressivenet, componet; packnet, ...),
 # dqn-fame, dqn-reset, dqn-finetune, dqn-largebuffer, dqn-multihead (WORKDIR/configs/minatar-small.toml:
 # the demo with 4000 steps per task and scaled-down warm-up, meta and eval). dqn-fame is also exported to
 # ONNX and re-evaluated through ONNX Runtime (`fame export`, `fame eval`), fingerprinted again as dqn-fame+onnx.
@@ -18,7 +19,7 @@ root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 [ $# -ge 2 ] || { sed -n 2,17p "$0" >&2; exit 2; }
 declare -A bin=([before]="$1" [after]="$2")
 work="$(mkdir -p "${3:-/tmp/fame-bit-identical}" && cd "${3:-/tmp/fame-bit-identical}" && pwd)"
-ALL="demo sac ppo sac-average dqn-fame dqn-reset dqn-finetune dqn-largebuffer dqn-multihead"
+ALL="demo sac ppo sac-average sac-progressivenet sac-componet ppo-packnet ppo-progressivenet ppo-componet dqn-fame dqn-reset dqn-finetune dqn-largebuffer dqn-multihead"
 only="${ONLY:-$ALL}"
 sides="${SIDES:-before after}"
 py="$root/.venv/bin/python"
@@ -48,7 +49,8 @@ run() {
     demo) args=("$demo") ;;
     sac) args=("$root/tests/fixtures/sac-tiny.toml") ;;
     ppo) args=("$root/tests/fixtures/ppo-tiny.toml") ;;
-    sac-average) args=("$root/tests/fixtures/sac-tiny.toml" --method average) ;;
+    sac-*) args=("$root/tests/fixtures/sac-tiny.toml" --method "${name#sac-}") ;;
+    ppo-*) args=("$root/tests/fixtures/ppo-tiny.toml" --method "${name#ppo-}") ;;
     dqn-*) args=("$small" --method "${name#dqn-}") ;;
     *) echo "unknown run name: $name" >&2; exit 2 ;;
   esac

@@ -70,16 +70,14 @@ def edges(crate: str):
         paths = []
         for m in re.finditer(r"\b(crate|super)((?:::(?:\w+|\{[^{}]*\}))+)", code):
             base, rest = m.group(1), m.group(2)[2:]
+            # `super` is the parent of the file's module (`a/b.rs` and `a/b/mod.rs` are both `a::b`).
+            start = list(here[:-1]) if base == "super" else []
             for p in expand(rest):
-                start = list(here) if file.stem == "mod" else list(here[:-1])
-                if base == "super":
-                    start = start[:-1]
-                elif base == "crate":
-                    start = []
                 paths.append(start + p.split("::"))
-        for m in re.finditer(r"(?<![:\w])(\w+)::(\w+)", code):
+        for m in re.finditer(r"(?<![:\w])(\w+)((?:::(?:\w+|\{[^{}]*\}))+)", code):
             if m.group(1) in children:
-                paths.append(list(here) + [m.group(1), m.group(2)])
+                for p in expand(m.group(2)[2:]):
+                    paths.append(list(here) + [m.group(1)] + p.split("::"))
         targets = set()
         for full in paths:
             target = ()

@@ -7,6 +7,8 @@ cd "$root"
 bash scripts/setup.sh
 # pyo3 builds against, and the gymnasium bridge runs, the project's Python.
 export PYO3_PYTHON="$root/.venv/bin/python" FAME_PYTHON="$root/.venv/bin/python"
+# The design's layering (docs/DESIGN.md): no source file imports a file that imports it, in any crate.
+python3 scripts/module-graph.py
 cargo test --release --workspace "$@"
 # The Python package `fame` (python/, its own cargo workspace and target directory, see python/README.md):
 # built and installed into .venv, then its tests, which use the fame binary the line above built.

@@ -121,7 +121,8 @@ fn sac_packnet_componet_and_progressivenet_hold_the_first_tasks_actor() {
             assert!(second.contains_key("packnet.owner.actor.fc1.weight") && !second.keys().any(|n| n.starts_with("packnet.owner.q") || n.starts_with("packnet.head.0.q")));
         } else {
             let card = Checkpoints::new(&run).get(Learner::Fast, 1).unwrap().unwrap().card;
-            let composition = (method == "componet").then_some("componet");
+            // ProgressiveNet's laterals go into the trunk alone (the actor's fc2), as its card says.
+            let composition = Some(if method == "componet" { "componet" } else { "progressive-trunk" });
             assert_eq!((card.network["kind"].as_str(), card.network["columns"].as_u64(), card.network["composition"].as_str()), (Some("sac"), Some(2), composition), "{}", card.network);
             // Task 0's actor, held under its module's names; the critics are task 1's own.
             for (name, data) in first.iter().filter(|(n, _)| n.starts_with("actor.")) {

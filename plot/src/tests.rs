@@ -259,7 +259,10 @@ fn pngs_have_the_size_the_colours_and_antialiased_text() {
 /// Each kind of figure against its golden SVG in `plot/golden/` (written anew with `FAME_BLESS=1`).
 #[test]
 fn svgs_match_their_goldens() {
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("golden");
+    // The crate's directory as cargo gives it to the running test (a test binary reused from a build cache
+    // made in another checkout would otherwise read that checkout's goldens).
+    let crate_dir = std::env::var_os("CARGO_MANIFEST_DIR").map_or_else(|| env!("CARGO_MANIFEST_DIR").into(), std::path::PathBuf::from);
+    let dir = crate_dir.join("golden");
     let figures = [
         ("line-bands", bands().to_svg().unwrap()),
         ("line-spans", curves().to_svg().unwrap()),

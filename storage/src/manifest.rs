@@ -99,6 +99,12 @@ pub fn now() -> String {
 }
 
 impl Manifest {
+    /// For every task index met at positions `0..=k`, the last position that trained it: the task whose
+    /// network plays that index at checkpoint k (a network of a head, mask or column per task).
+    pub fn last_positions(&self, k: u16) -> BTreeMap<u16, u16> {
+        self.sequence[..=k as usize].iter().map(|t| (t.task_index, t.position)).collect()
+    }
+
     /// A fresh manifest of a run about to start: every task pending.
     pub fn new(run_id: &str, method: &str, seed: u64, spaces: Spaces, tasks: Vec<(u16, String, u64)>) -> Self {
         let t = now();

@@ -29,44 +29,8 @@
 
 use candle_core::{Device, Result, Tensor, D};
 use fame_onnx::{Attribute, Node};
-use serde::{Deserialize, Serialize};
 
-use crate::ppo::{Init, Layer};
-
-/// How a PPO network of several task columns composes them.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Composition {
-    /// ProgressiveNet's lateral adapters (Rusu et al. 2016; [`crate::ppo::PolicyNet::progressive`]) into
-    /// every layer but the first, a PPO network's actor and critic heads included (fame before definitions
-    /// 3; a card that names no composition). One column is the plain network.
-    #[default]
-    Progressive,
-    /// ProgressiveNet's lateral adapters into the trunk alone: PPO's conv2, conv3 and fc (the MLP's hidden
-    /// layers), each task's heads reading its own column's features, as the authors' Atari
-    /// `progressive_net.py` (CompoNet's code). A SAC actor's laterals are its `fc2`'s under either name.
-    #[serde(rename = "progressive-trunk")]
-    ProgressiveTrunk,
-    /// CompoNet's modules ([`crate::componet`]).
-    CompoNet,
-}
-
-impl Composition {
-    /// The composition a card leaves unnamed ([`Composition::Progressive`]).
-    pub fn is_progressive(&self) -> bool {
-        *self == Composition::Progressive
-    }
-
-    /// Whether the columns compose through lateral adapters (either of ProgressiveNet's).
-    pub fn has_laterals(&self) -> bool {
-        matches!(self, Composition::Progressive | Composition::ProgressiveTrunk)
-    }
-
-    /// Whether a PPO network's actor and critic heads take laterals from the earlier columns' features.
-    pub fn head_laterals(&self) -> bool {
-        *self == Composition::Progressive
-    }
-}
+use crate::layer::{Init, Layer};
 
 /// The widths of a CompoNet module: its encoding `h` (the state as its encoder gives it), the attention's
 /// and internal policy's width `d`, the outputs `a` (actions), and the internal policy's hidden layers.

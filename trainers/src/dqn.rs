@@ -32,7 +32,9 @@ use fame_envs::{ActionBatch, Env, ObsRef, Space};
 
 use crate::adam::{Adam, AdamParams};
 use crate::learner::{self, Bc, Learner, NetSpec, Policy, Transitions};
-use crate::nets::{im2col_hwc, NamedParam, QNet, QNetConfig};
+use crate::maths::{argmax, softmax_kl, softmax_kl_and_grad};
+use crate::nets::{im2col_hwc, QNet, QNetConfig};
+use crate::params::NamedParam;
 use crate::qnet_grad::{self, Activations, Gradients, ParamsRead};
 use crate::replay::ReplayBuffer;
 use crate::rng::Rng;
@@ -225,13 +227,6 @@ pub fn softmax_with_temperature(q: &[f32], tau: f32, out: &mut [f32]) {
     }
 }
 
-/// `mean_s KL(softmax(teacher / tau) || softmax(student / tau))` over the rows of two `(n, A)` tensors.
-pub fn softmax_kl(teacher: &Tensor, student: &Tensor, tau: f32) -> Result<Tensor> {
-    let log_p = candle_nn::ops::log_softmax(&(teacher / tau as f64)?, 1)?;
-    let log_q = candle_nn::ops::log_softmax(&(student / tau as f64)?, 1)?;
-    (log_p.exp()? * (log_p - log_q)?)?.sum(1)?.mean_all()
-}
-
 /// The TD loss (mean over the batch) of Q-values `q (n, A)` at the taken `actions` against `targets`, and
 /// its gradient `dL/dQ` written into `d_q` (zero except at the taken actions).
 pub fn td_loss_and_grad(loss: TdLoss, q: &[f32], actions: &[usize], targets: &[f32], d_q: &mut [f32]) -> f32 {
@@ -250,40 +245,6 @@ pub fn td_loss_and_grad(loss: TdLoss, q: &[f32], actions: &[usize], targets: &[f
         d_q[k * a + action] = slope / n as f32;
     }
     (total / n as f64) as f32
-}
-
-/// [`softmax_kl`] on plain rows (teacher and student Q-values `(n, A)`), adding `weight` times its
-/// gradient with respect to the student, `(softmax(q / tau) - softmax(teacher / tau)) / (tau n)`, into `d_q`.
-pub fn softmax_kl_and_grad(teacher: &[f32], q: &[f32], actions: usize, tau: f32, weight: f32, d_q: &mut [f32]) -> f32 {
-    let n = q.len() / actions;
-    let mut total = 0.0f64;
-    for k in 0..n {
-        let (t, s) = (&teacher[k * actions..(k + 1) * actions], &q[k * actions..(k + 1) * actions]);
-        let (lse_t, lse_s) = (log_sum_exp(t, tau), log_sum_exp(s, tau));
-        for j in 0..actions {
-            let log_p = (t[j] / tau) as f64 - lse_t;
-            let log_q = (s[j] / tau) as f64 - lse_s;
-            let p = log_p.exp();
-            total += p * (log_p - log_q);
-            d_q[k * actions + j] += weight * ((log_q.exp() - p) / (tau as f64 * n as f64)) as f32;
-        }
-    }
-    (total / n as f64) as f32
-}
-
-fn log_sum_exp(row: &[f32], tau: f32) -> f64 {
-    let max = row.iter().map(|&x| (x / tau) as f64).fold(f64::NEG_INFINITY, f64::max);
-    max + row.iter().map(|&x| ((x / tau) as f64 - max).exp()).sum::<f64>().ln()
-}
-
-pub(crate) fn argmax(q: &[f32]) -> usize {
-    let mut best = 0;
-    for (i, &x) in q.iter().enumerate() {
-        if x > q[best] {
-            best = i;
-        }
-    }
-    best
 }
 
 /// The behaviour-cloning term of the meta warm-up: a fixed teacher network (the meta learner), its weight

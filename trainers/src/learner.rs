@@ -16,9 +16,10 @@ use fame_envs::{ActionBatch, ObsRef};
 use serde::{Deserialize, Serialize};
 
 use crate::adam::Adam;
-use crate::componet::Composition;
+use crate::columns::Composition;
 use crate::export::ExportError;
-use crate::nets::{NamedParam, QNetConfig};
+use crate::nets::QNetConfig;
+use crate::params::NamedParam;
 
 /// The shape of an actor: enough to rebuild it from its parameters (checkpoint cards store it).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -164,7 +165,7 @@ impl NetSpec {
         }
     }
 
-    /// The part of the parameter names a network's columns are under ([`crate::ppo::grow_columns_in`]):
+    /// The part of the parameter names a network's columns are under ([`crate::columns::grow_columns_in`]):
     /// a SAC agent's or actor's columns are its actor's, `actor.`; a PPO network's columns are the whole
     /// network.
     pub fn column_scope(&self) -> &'static str {

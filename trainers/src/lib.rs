@@ -31,17 +31,21 @@
 //! variables, if set, are overridden).
 
 pub mod adam;
+pub mod columns;
 pub mod componet;
+pub(crate) mod conv;
 pub mod dqn;
 pub(crate) mod linalg;
 pub mod export;
+pub mod layer;
 pub mod learner;
+pub(crate) mod maths;
 pub mod meta;
 pub mod meta_policy;
 pub mod nets;
 pub mod packnet;
+pub mod params;
 pub mod ppo;
-pub(crate) mod ppo_grad;
 pub mod ptdqn;
 pub mod qnet_grad;
 pub mod registry;
@@ -54,7 +58,8 @@ pub mod warmup;
 pub use learner::{Bc, Learner, NetSpec, Policy, TrainMasks, Transitions};
 pub use registry::{load_policy, LearnerSettings};
 pub use dqn::{BcRegulariser, Dqn, DqnConfig, Epsilon, NetPreset, TdLoss, Transition};
-pub use nets::{NamedParam, QNet, QNetConfig};
+pub use nets::{QNet, QNetConfig};
+pub use params::NamedParam;
 pub use packnet::{PackNet, PackNetConfig};
 pub use ptdqn::{Consolidation, Distillation, PtDqn, PtDqnConfig, PtQNet};
 pub use ppo::{Act, Ppo, PpoBc, PpoLearner, PpoConfig, PpoNetwork, PpoStats, Rollout};

@@ -274,7 +274,7 @@ pub(crate) fn fit(
 pub fn greedy_actions(net: &QNet, obs: &[u8], n: usize) -> Result<Vec<u32>> {
     let a = net.config().actions;
     let q = net.q_values(obs, n)?;
-    Ok(q.chunks(a).map(|row| crate::dqn::argmax(row) as u32).collect())
+    Ok(q.chunks(a).map(|row| crate::maths::argmax(row) as u32).collect())
 }
 
 /// `Q(s_i, a_i)` of `n` observations at the given actions (the q-l2 targets).

@@ -10,6 +10,7 @@
 
 use candle_core::{bail, CpuStorage, CustomOp1, DType, Device, Layout, Result, Shape, Tensor, Var};
 
+use crate::params::{load_params, NamedParam};
 use crate::rng::Rng;
 
 /// Shape of a MinAtar Q-network.
@@ -70,33 +71,6 @@ impl QNetConfig {
             ("head.bias", vec![self.actions]),
         ]
     }
-}
-
-/// One parameter as plain data, for checkpoints: a name, a shape (C order) and the values.
-#[derive(Clone, Debug, PartialEq)]
-pub struct NamedParam {
-    pub name: String,
-    pub shape: Vec<usize>,
-    pub data: Vec<f32>,
-}
-
-/// Sets every variable of `targets` (its parameter's name, shape, variable) from the parameter of that name
-/// in `params` (other names ignored). All are checked first, so a failed load changes nothing; the error
-/// names the first parameter missing or misshapen.
-pub(crate) fn load_params(targets: Vec<(String, Vec<usize>, &Var)>, params: &[NamedParam]) -> std::result::Result<(), String> {
-    let mut found = Vec::with_capacity(targets.len());
-    for (name, shape, _) in &targets {
-        let p = params.iter().find(|p| &p.name == name).ok_or_else(|| format!("parameter `{name}` missing"))?;
-        if &p.shape != shape || p.data.len() != shape.iter().product::<usize>() {
-            return Err(format!("parameter `{name}`: shape {:?} with {} values, the network needs {shape:?}", p.shape, p.data.len()));
-        }
-        found.push(p);
-    }
-    for (p, (_, _, var)) in found.into_iter().zip(targets) {
-        let t = Tensor::from_slice(&p.data, p.shape.as_slice(), var.device()).map_err(|e| e.to_string())?;
-        var.set(&t).map_err(|e| e.to_string())?;
-    }
-    Ok(())
 }
 
 /// Writes the im2col patches of `n` HWC observations (`obs.len() == n * H * W * C`, values used as
@@ -311,25 +285,11 @@ impl QNet {
             .collect()
     }
 
-    /// Loads parameters from plain data: every name of this network must be present with its shape.
+    /// Loads parameters from plain data: every name of this network must be present with its shape, all
+    /// checked before any changes ([`load_params`]).
     pub fn load_named_parameters(&self, params: &[NamedParam]) -> std::result::Result<(), String> {
-        for ((name, shape), var) in self.cfg.parameter_shapes().into_iter().zip(self.vars.iter()) {
-            let p = params
-                .iter()
-                .find(|p| p.name == name)
-                .ok_or_else(|| format!("parameter `{name}` missing (network {:?})", self.cfg))?;
-            if p.shape != shape || p.data.len() != shape.iter().product::<usize>() {
-                return Err(format!(
-                    "parameter `{name}`: shape {:?} with {} values, the network needs {:?}",
-                    p.shape,
-                    p.data.len(),
-                    shape
-                ));
-            }
-            let t = Tensor::from_slice(&p.data, shape.as_slice(), var.device()).map_err(|e| e.to_string())?;
-            var.set(&t).map_err(|e| e.to_string())?;
-        }
-        Ok(())
+        let targets = self.cfg.parameter_shapes().into_iter().zip(self.vars.iter()).map(|((name, shape), var)| (name.to_string(), shape, var)).collect();
+        load_params(targets, params).map_err(|e| format!("{e} (network {:?})", self.cfg))
     }
 }
 

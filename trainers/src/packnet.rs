@@ -27,7 +27,7 @@ use std::collections::BTreeMap;
 use fame_envs::{ActionBatch, ObsRef};
 
 use crate::learner::{Bc, Learner, NetSpec, Policy, TrainMasks, Transitions};
-use crate::nets::NamedParam;
+use crate::params::NamedParam;
 
 /// The name prefix of everything a PackNet checkpoint holds beside the network.
 pub const STORED_PREFIX: &str = "packnet.";

@@ -22,10 +22,12 @@
 use candle_core::{Device, Tensor};
 use fame_envs::{ActionBatch, Env, ObsRef, Space};
 
-use crate::dqn::{argmax, byte_transitions, Dqn, DqnConfig};
+use crate::dqn::{byte_transitions, Dqn, DqnConfig};
 use crate::export::{merged, ExportError, Q_VALUES};
 use crate::learner::{self, Bc, Learner, NetSpec, Policy, Transitions};
-use crate::nets::{im2col_hwc, NamedParam, QNet, QNetConfig};
+use crate::maths::argmax;
+use crate::nets::{im2col_hwc, QNet, QNetConfig};
+use crate::params::NamedParam;
 use crate::qnet_grad::{self, Activations, Gradients, ParamsRead};
 use crate::rng::Rng;
 

@@ -6,7 +6,8 @@ use fame_envs::Env;
 
 use crate::dqn::{Dqn, DqnConfig};
 use crate::learner::{Learner, NetSpec, Policy};
-use crate::nets::{NamedParam, QNet};
+use crate::nets::QNet;
+use crate::params::NamedParam;
 use crate::packnet::{PackNet, PackNetConfig};
 use crate::ptdqn::{PtDqn, PtDqnConfig, PtQNet};
 use crate::ppo::{PolicyNet, Ppo, PpoConfig, PpoLearner, PpoNetwork, NATURE_HIDDEN};

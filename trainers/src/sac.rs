@@ -46,11 +46,12 @@ use candle_core::{Device, Result, Tensor, Var};
 use fame_envs::{ActionBatch, Env, ObsRef, Space};
 
 use crate::adam::{Adam, AdamParams};
-use crate::componet::{stack, Composition, ModuleLayers, Widths};
+use crate::columns::{column_prefix, Composition};
+use crate::componet::{stack, ModuleLayers, Widths};
 use crate::learner::{self, Bc, Learner, NetSpec, Policy, Transitions};
 use crate::linalg::{cpu_f32, cpu_f32_mut, join, Dense, VarsRead};
-use crate::nets::{load_params, NamedParam};
-use crate::ppo::{column_prefix, Init, Layer};
+use crate::layer::{orthogonal, Init, Layer};
+use crate::params::{load_params, NamedParam};
 pub use crate::replay::ContinuousReplay;
 use crate::rng::Rng;
 use crate::sac_grad::{concat_rows, ActorLayers, CriticLayers, SacTapes};
@@ -193,32 +194,6 @@ pub fn polyak_update(target: &mut [f32], online: &[f32], tau: f32) {
     for (t, &o) in target.iter_mut().zip(online) {
         *t = tau * o + (1.0 - tau) * *t;
     }
-}
-
-/// An orthogonal `(rows, cols)` matrix (row-major) times `gain`, as PyTorch's `orthogonal_` draws it: a
-/// standard-normal `(max, min)` matrix from `rng`, its Q factor with R's diagonal positive (here: Gram-Schmidt
-/// on its columns in f64, [`crate::linalg::orthonormalise`]), transposed when `rows < cols`. Rows are
-/// orthonormal when `rows <= cols` (`W W^T = gain^2 I`), columns when `rows >= cols`.
-pub fn orthogonal(rows: usize, cols: usize, gain: f64, rng: &mut Rng) -> Vec<f32> {
-    assert!(rows > 0 && cols > 0, "orthogonal: empty matrix");
-    let (big, small) = (rows.max(cols), rows.min(cols));
-    // `small` vectors of length `big` (the columns of the (big, small) matrix).
-    let mut a = vec![0f64; big * small];
-    for r in 0..big {
-        for c in 0..small {
-            a[c * big + r] = rng.normal();
-        }
-    }
-    crate::linalg::orthonormalise(&mut a, small, big);
-    let mut w = vec![0f32; rows * cols];
-    for r in 0..rows {
-        for c in 0..cols {
-            // rows >= cols: W = Q (big = rows), W[r][c] = q_c[r]; rows < cols: W = Q^T, W[r][c] = q_r[c].
-            let v = if rows >= cols { a[c * big + r] } else { a[r * big + c] };
-            w[r * cols + c] = (v * gain) as f32;
-        }
-    }
-    w
 }
 
 // ---------------------------------------------------------------------------------------------------

@@ -5,8 +5,9 @@
 use std::collections::BTreeMap;
 
 use fame_envs::ObsRef;
-use fame_trainers::componet::{positional_encoding, Composition};
-use fame_trainers::ppo::{column_prefix, column_view, grow_columns, PolicyNet};
+use fame_trainers::columns::{column_prefix, column_view, grow_columns, Composition};
+use fame_trainers::componet::positional_encoding;
+use fame_trainers::ppo::PolicyNet;
 use fame_trainers::rng::Rng;
 use fame_trainers::{NamedParam, Ppo, PpoConfig, PpoNetwork};
 

@@ -7,7 +7,7 @@ use fame_trainers::rng::Rng;
 use fame_trainers::sac::{squashed_gaussian_log_prob_f64, Actor, ActorSpec};
 use fame_trainers::NamedParam;
 
-const SPEC: ActorSpec = ActorSpec { obs_dim: 1, act_dim: 1, hidden: 1, log_std_min: -5.0, log_std_max: 2.0, columns: 1, composition: fame_trainers::componet::Composition::Progressive };
+const SPEC: ActorSpec = ActorSpec { obs_dim: 1, act_dim: 1, hidden: 1, log_std_min: -5.0, log_std_max: 2.0, columns: 1, composition: fame_trainers::columns::Composition::Progressive };
 
 fn p(name: &str, shape: &[usize], data: &[f32]) -> NamedParam {
     NamedParam { name: format!("actor.{name}"), shape: shape.to_vec(), data: data.to_vec() }
@@ -76,7 +76,7 @@ fn every_task_weighs_the_same() {
 
 #[test]
 fn integration_fits_a_planted_teacher_and_checks_its_input() {
-    let spec = ActorSpec { obs_dim: 6, act_dim: 2, hidden: 32, log_std_min: -5.0, log_std_max: 2.0, columns: 1, composition: fame_trainers::componet::Composition::Progressive };
+    let spec = ActorSpec { obs_dim: 6, act_dim: 2, hidden: 32, log_std_min: -5.0, log_std_max: 2.0, columns: 1, composition: fame_trainers::columns::Composition::Progressive };
     let teacher = Actor::fresh(&spec, 1.0, 7).unwrap();
     let student = Actor::fresh(&spec, 1.0, 8).unwrap();
     let mut rng = Rng::new(3);

@@ -298,7 +298,7 @@ fn the_outside_check_rejects_q_values_that_differ() {
 fn sac_actor_matches_onnx_runtime() {
     use fame_trainers::{SacConfig, Sac};
     sac_case(Sac::new(SacConfig::paper(), 39, 4, 3).unwrap(), 0);
-    let cfg = SacConfig { columns: 3, composition: fame_trainers::componet::Composition::CompoNet, hidden: 64, ..SacConfig::paper() };
+    let cfg = SacConfig { columns: 3, composition: fame_trainers::columns::Composition::CompoNet, hidden: 64, ..SacConfig::paper() };
     let mut sac = Sac::new(cfg, 39, 4, 4).unwrap();
     // Means well apart, so that the attention weights differ from uniform.
     let mut p = sac.parameters().unwrap();

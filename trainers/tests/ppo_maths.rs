@@ -576,7 +576,7 @@ fn a_trunk_progressive_network_has_no_head_laterals() {
 /// is the network at the end of task p, which plays as that stored network did.
 #[test]
 fn growing_columns_and_viewing_one_keep_the_stored_networks() {
-    use fame_trainers::ppo::{column_view, grow_columns};
+    use fame_trainers::columns::{column_view, grow_columns};
     let two = Ppo::new(PpoConfig { columns: 2, ..cartpole_cfg() }, &[4], 2, 5).unwrap();
     let three = Ppo::new(PpoConfig { columns: 3, ..cartpole_cfg() }, &[4], 2, 6).unwrap();
     let grown = grow_columns(&two.parameters().unwrap(), &three.parameters().unwrap(), 2);

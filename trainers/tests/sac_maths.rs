@@ -5,10 +5,11 @@
 //! learning check on a one-step toy task.
 
 use candle_core::{Device, Tensor};
-use fame_trainers::nets::NamedParam;
+use fame_trainers::NamedParam;
+use fame_trainers::layer::orthogonal;
 use fame_trainers::rng::Rng;
 use fame_trainers::sac::{
-    bounded_log_std, orthogonal, polyak_update, sac_td_targets, squashed_gaussian_log_prob,
+    bounded_log_std, polyak_update, sac_td_targets, squashed_gaussian_log_prob,
     squashed_gaussian_log_prob_f64, tanh_log_det_jacobian,
 };
 use fame_trainers::{Sac, SacConfig, SacTransition};

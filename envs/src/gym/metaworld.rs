@@ -22,7 +22,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use super::python::{self, python_error};
-use super::{GymEnv, Seeding};
+use super::{GymEnv, Reseed, Seeding};
 use crate::{Env, EnvError};
 
 /// The 50 tasks of Meta-World 3.x, without their version suffix.
@@ -146,14 +146,9 @@ pub(crate) struct Goal {
     fixed: Option<u64>,
 }
 
-impl Goal {
-    /// For `reset(Some(seed))`: a new instance when the goal seed changes.
-    pub(crate) fn reseed<'py>(
-        &mut self,
-        py: Python<'py>,
-        id: &str,
-        seed: u64,
-    ) -> Result<Option<Bound<'py, PyAny>>, EnvError> {
+impl Reseed for Goal {
+    /// A new instance when the goal seed changes.
+    fn reseed<'py>(&mut self, py: Python<'py>, id: &str, seed: u64) -> Result<Option<Bound<'py, PyAny>>, EnvError> {
         let wanted = self.fixed.unwrap_or(seed);
         if wanted == self.current {
             return Ok(None);
@@ -161,6 +156,11 @@ impl Goal {
         let env = construct(py, id, self.class.bind(py), wanted)?;
         self.current = wanted;
         Ok(Some(env))
+    }
+
+    /// Meta-World states its episode length as `max_path_length`.
+    fn max_episode_steps(&self, env: &Bound<'_, PyAny>) -> Option<u64> {
+        env.getattr("max_path_length").and_then(|m| m.extract::<u64>()).ok()
     }
 }
 
@@ -277,6 +277,6 @@ pub(crate) fn make_metaworld(
             current: seed,
             fixed: config.goal_seed,
         };
-        Ok(Box::new(GymEnv::new(py, canonical, env, Seeding::MetaWorld(goal))?) as Box<dyn Env>)
+        Ok(Box::new(GymEnv::new(py, canonical, env, Seeding::Construction(Box::new(goal)))?) as Box<dyn Env>)
     })
 }

@@ -297,11 +297,21 @@ fn map_space(
 }
 
 /// How `reset(Some(seed))` reaches the Python environment.
-enum Seeding {
+pub(crate) enum Seeding {
     /// `env.reset(seed=seed)`.
     Gymnasium,
-    /// Meta-World: the seed fixes the goal at construction; a new goal needs a new instance.
-    MetaWorld(metaworld::Goal),
+    /// The seed fixes the environment at construction (Meta-World's goal): a new seed may need a new
+    /// instance.
+    Construction(Box<dyn Reseed>),
+}
+
+/// An environment family whose construction takes the seed ([`Seeding::Construction`]; Meta-World's
+/// `metaworld::Goal`).
+pub(crate) trait Reseed: Send {
+    /// For `reset(Some(seed))`: a new instance when the seed changes what construction fixed, else `None`.
+    fn reseed<'py>(&mut self, py: Python<'py>, id: &str, seed: u64) -> Result<Option<Bound<'py, PyAny>>, EnvError>;
+    /// The episode length an instance states (`None`: none).
+    fn max_episode_steps(&self, env: &Bound<'_, PyAny>) -> Option<u64>;
 }
 
 /// A gymnasium-style Python environment (`reset() -> (obs, info)`, `step(a) -> (obs, reward,
@@ -341,10 +351,7 @@ impl GymEnv {
             &env.getattr("action_space").map_err(err)?,
         )?;
         let max_episode_steps = match &seeding {
-            Seeding::MetaWorld(_) => env
-                .getattr("max_path_length")
-                .and_then(|m| m.extract::<u64>())
-                .ok(),
+            Seeding::Construction(family) => family.max_episode_steps(&env),
             Seeding::Gymnasium => env
                 .getattr("spec")
                 .ok()
@@ -378,7 +385,7 @@ impl GymEnv {
                 kwargs.set_item("seed", seed).map_err(err)?;
                 self.reset_fn.call(py, (), Some(&kwargs)).map_err(err)?
             }
-            (Seeding::MetaWorld(goal), Some(seed)) => {
+            (Seeding::Construction(goal), Some(seed)) => {
                 if let Some(env) = goal.reseed(py, id, seed)? {
                     self.step_fn = env.getattr("step").map_err(err)?.unbind();
                     self.reset_fn = env.getattr("reset").map_err(err)?.unbind();

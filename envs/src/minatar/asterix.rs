@@ -2,7 +2,8 @@
 //! row at most; +1 per gold picked up, and the episode ends on touching an enemy. With ramping, entities
 //! spawn more often and move faster as time passes.
 
-use super::{Action, Game, LegacyRandom, Planes};
+use super::game::{Action, Game, Planes};
+use super::rng::LegacyRandom;
 
 const PLAYER: usize = 0;
 const ENEMY: usize = 1;

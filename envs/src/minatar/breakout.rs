@@ -1,7 +1,8 @@
 //! Breakout: a paddle on the bottom row bounces a diagonally moving ball into three rows of bricks;
 //! +1 per brick, a fresh wall once the last brick is gone, and the episode ends when the ball is missed.
 
-use super::{Action, Game, LegacyRandom, Planes};
+use super::game::{Action, Game, Planes};
+use super::rng::LegacyRandom;
 
 const PADDLE: usize = 0;
 const BALL: usize = 1;

@@ -2,7 +2,8 @@
 //! frame; +1 per crossing, after which it starts again at the bottom and every car gets a new speed; a car
 //! sends it back to the bottom. The episode ends after 2500 frames (terminal on the 2501st step).
 
-use super::{Action, Game, LegacyRandom, Planes};
+use super::game::{Action, Game, Planes};
+use super::rng::LegacyRandom;
 
 const CHICKEN: usize = 0;
 const CAR: usize = 1;

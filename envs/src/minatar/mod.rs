@@ -12,6 +12,7 @@
 mod asterix;
 mod breakout;
 mod freeway;
+mod game;
 mod rng;
 mod seaquest;
 mod space_invaders;
@@ -19,6 +20,7 @@ mod space_invaders;
 use std::fmt::Write as _;
 
 use crate::{ActionRef, Bound, Dtype, Env, EnvError, ObsRef, Space, Step};
+use game::{Action, Game, Planes};
 use rng::LegacyRandom;
 
 /// A MinAtar game.
@@ -234,66 +236,6 @@ pub fn make_minatar(game: MinAtarGame, config: &MinAtarConfig) -> Result<Box<dyn
 
 const SHARED_CHANNELS: usize = 7;
 const FULL_ACTIONS: [u8; 6] = [0, 1, 2, 3, 4, 5];
-
-/// The six MinAtar actions, in the order of their indices.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum Action {
-    Noop,
-    Left,
-    Up,
-    Right,
-    Down,
-    Fire,
-}
-
-impl Action {
-    fn from_index(i: u8) -> Action {
-        [
-            Action::Noop,
-            Action::Left,
-            Action::Up,
-            Action::Right,
-            Action::Down,
-            Action::Fire,
-        ][usize::from(i)]
-    }
-}
-
-/// The rules of one game, apart from sticky actions, which are common to all.
-trait Game: Send + 'static {
-    const CHANNELS: usize;
-    /// A placeholder state; the first `reset` gives the real one.
-    fn new(ramping: bool) -> Self;
-    fn reset(&mut self, rng: &mut LegacyRandom);
-    /// Advances one frame of a running episode; returns the reward and whether the episode ended.
-    fn act(&mut self, action: Action, rng: &mut LegacyRandom) -> (i32, bool);
-    fn render(&self, planes: &mut Planes<'_>);
-}
-
-/// A zeroed observation buffer that a game draws into.
-struct Planes<'a> {
-    buf: &'a mut [u8],
-    channels: usize,
-}
-
-impl Planes<'_> {
-    /// Sets cell (row `y`, column `x`) of `channel`; the games only draw inside the 10x10 board.
-    fn set(&mut self, y: i32, x: i32, channel: usize) {
-        self.buf[(y as usize * 10 + x as usize) * self.channels + channel] = 1;
-    }
-
-    /// Sets the cells of `channel` whose bits are set in `rows` (bit x of `rows[y]` is column x).
-    fn set_bits(&mut self, rows: &[u16; 10], channel: usize) {
-        for (y, &row) in rows.iter().enumerate() {
-            let mut bits = row;
-            while bits != 0 {
-                let x = bits.trailing_zeros();
-                self.set(y as i32, x as i32, channel);
-                bits &= bits - 1;
-            }
-        }
-    }
-}
 
 /// A game behind MinAtar's `Environment` wrapper: sticky actions, the action set and the observation.
 struct MinAtar<G: Game> {

@@ -10,7 +10,8 @@
 //! are kept: an enemy sub removed during its update still runs its shot clock and may fire that frame,
 //! and the diver count goes below zero after a six-diver surfacing ([`Seaquest::surface`]).
 
-use super::{Action, Game, LegacyRandom, Planes};
+use super::game::{Action, Game, Planes};
+use super::rng::LegacyRandom;
 
 const SUB_FRONT: usize = 0;
 const SUB_BACK: usize = 1;

@@ -3,7 +3,8 @@
 //! each cleared wave (with ramping), and the episode ends when an alien or an alien bullet reaches the
 //! cannon. The game draws no random numbers.
 
-use super::{Action, Game, LegacyRandom, Planes};
+use super::game::{Action, Game, Planes};
+use super::rng::LegacyRandom;
 
 const CANNON: usize = 0;
 const ALIEN: usize = 1;

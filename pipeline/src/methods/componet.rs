@@ -11,7 +11,7 @@
 //! checkpoint k is the network of modules `0..=p`, p the last position <= k that trained i, exactly the
 //! network at the end of position p. Parameters and compute grow with every task, as the paper states.
 
-use fame_trainers::componet::Composition;
+use fame_trainers::columns::Composition;
 
 use super::progressivenet::ColumnPerTask;
 

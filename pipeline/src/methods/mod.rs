@@ -20,10 +20,6 @@ mod reset;
 
 pub(crate) use fame::WarmupRecord;
 
-use std::collections::BTreeMap;
-
-use fame_storage::Manifest;
-
 use crate::config::{Method, RunConfig};
 use crate::task::ContinualMethod;
 
@@ -66,9 +62,3 @@ fn check_learner(method: Method, algo: &str) -> std::result::Result<(), String> 
     ))
 }
 
-
-/// For every task index met at positions `0..=k`, the last position that trained it: the task whose
-/// network plays that index at checkpoint k (PackNet's and ProgressiveNet's per-task policies).
-pub(crate) fn last_positions(manifest: &Manifest, k: u16) -> BTreeMap<u16, u16> {
-    manifest.sequence[..=k as usize].iter().map(|t| (t.task_index, t.position)).collect()
-}

@@ -71,7 +71,7 @@ impl ContinualMethod for PackNet {
         let scope = scope(ctx.cfg);
         let (spec, fresh) = task.learner.checkpoint().map_err(learn)?;
         let stored = Stored::load(ctx.run, k - 1, None)?;
-        let head = match super::last_positions(ctx.manifest, k - 1).get(&ctx.entry().task_index) {
+        let head = match ctx.manifest.last_positions(k - 1).get(&ctx.entry().task_index) {
             Some(&p) => stored.head(p)?.to_vec(),
             None => fresh.iter().filter(|p| is_head(&spec, scope, &p.name)).cloned().collect(),
         };
@@ -103,7 +103,7 @@ impl ContinualMethod for PackNet {
         let spec = policy.spec();
         let stored = Stored::load(dir, k, step)?;
         let mut by_task = BTreeMap::new();
-        for (index, p) in super::last_positions(manifest, k) {
+        for (index, p) in manifest.last_positions(k) {
             let head = with_head(&stored.params, stored.head(p)?);
             // Within task k (an intermediate checkpoint) its own network is the one training: the weights
             // no task owns yet are still its own (before its pruning).

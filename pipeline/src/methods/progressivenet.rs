@@ -10,16 +10,16 @@
 //!
 //! A fast checkpoint is the whole network (`columns` in its card), its last column under the plain
 //! names, so the checkpoint plays the task it ended. The policy of task index i at checkpoint k is the
-//! network of columns `0..=p`, p the last position <= k that trained i ([`fame_trainers::ppo::column_view`]):
+//! network of columns `0..=p`, p the last position <= k that trained i ([`fame_trainers::columns::column_view`]):
 //! exactly the network at the end of position p, since later tasks never change those columns. A task not
 //! met yet plays the checkpoint as it is. Parameters and compute grow with every task, the method's known cost.
 
 use std::collections::BTreeMap;
 
 use fame_storage::{Learner as Role, Manifest, RunDir};
-use fame_trainers::ppo::{column_view_in, grow_columns_in};
+use fame_trainers::columns::{column_view_in, grow_columns_in};
 use fame_trainers::warmup::Decision;
-use fame_trainers::componet::Composition;
+use fame_trainers::columns::Composition;
 use fame_trainers::{LearnerSettings, Policy, PpoConfig, SacConfig};
 
 use crate::checkpoints::{load_params_at, missing, require_params};
@@ -121,7 +121,7 @@ fn column_policies(dir: &RunDir, manifest: &Manifest, k: u16, step: Option<u64>,
         return Err(PipelineError::Invalid(format!("checkpoint {}: {columns} columns at task position {k}, not {}", ckpt.dir.display(), k + 1)));
     }
     let mut by_task = BTreeMap::new();
-    for (index, p) in super::last_positions(manifest, k) {
+    for (index, p) in manifest.last_positions(k) {
         let view = column_view_in(spec.column_scope(), &params, columns, p as usize);
         let net = fame_trainers::load_policy(&spec.with_columns(p as usize + 1), &view).map_err(PipelineError::Learner)?;
         by_task.insert(index, net);

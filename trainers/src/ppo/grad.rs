@@ -30,7 +30,7 @@
 //! The tests in `ppo.rs` hold all of it to candle's autograd on the same network.
 
 use crate::linalg::{column_sums, join, matmul, relu_mask, Dense, VarsRead, View};
-use crate::ppo::{bytes_to_unit, col2im_nhwc, im2col_chw_f32, im2col_nhwc, nature_sizes, NATURE_CONVS, NATURE_HIDDEN};
+use crate::conv::{bytes_to_unit, col2im_nhwc, im2col_chw_f32, im2col_nhwc, nature_sizes, NATURE_CONVS, NATURE_HIDDEN};
 
 /// Frames whose conv1 patches are made and multiplied at a time. 8 Atari frames' patches are 3.3 MB, still in
 /// the cache when the product reads them; a half-minibatch's whole (128 frames, 52 MB) streamed from memory at
@@ -440,7 +440,7 @@ mod tests {
         let obs: Vec<u8> = (0..n * d.obs_len()).map(|_| rng.below(256) as u8).collect();
         let (_, k1, s1) = NATURE_CONVS[0];
         let mut want = vec![0f32; n * d.positions(0) * d.patch(0)];
-        crate::ppo::im2col_chw_u8(&obs, n, 4, 44, 52, k1, s1, &mut want);
+        crate::conv::im2col_chw_u8(&obs, n, 4, 44, 52, k1, s1, &mut want);
         let (mut frames, mut x) = (vec![0f32; CONV1_CHUNK * d.obs_len()], vec![0f32; CONV1_CHUNK * d.positions(0) * d.patch(0)]);
         for chunk in conv1_chunks(n) {
             let got = conv1_patches(&d, &obs, chunk, &mut frames, &mut x);

@@ -1,7 +1,7 @@
 //! Convolutions as matrix products over image patches, for PPO's Nature CNN: the patches of byte images
 //! (the first layer's, which needs no gradient) and of NHWC activations, their adjoint, candle ops with
 //! the backward each needs and no more, and the Nature CNN's shapes. The written-out update
-//! (`crate::ppo_grad`) and candle's path through [`crate::ppo::PolicyNet`] share them.
+//! (`crate::ppo::grad`) and candle's path through [`crate::ppo::PolicyNet`] share them.
 
 use candle_core::{bail, CpuStorage, CustomOp1, Device, Layout, Result, Shape, Tensor};
 

@@ -4,8 +4,8 @@
 //!
 //! - fast learners, each in its own file with the algorithm in a screenful at its top: DQN for MinAtar
 //!   ([`dqn`], [`nets`], [`replay`]; its update's passes written out in [`qnet_grad`]), SAC for Meta-World
-//!   ([`sac`]), PPO for the ALE Atari modes and vector observations ([`ppo`]; its Nature CNN update written out in
-//!   `ppo_grad`);
+//!   ([`sac`]), PPO for the ALE Atari modes and vector observations ([`ppo`], a folder: its Nature CNN update
+//!   written out in `ppo::grad`);
 //! - the baselines' learners that are not one of those: PT-DQN's permanent and transient networks
 //!   ([`ptdqn`], over [`dqn`]), PackNet's owned, pruned and held weights ([`packnet`], over any of the
 //!   three), and PPO networks of a column per task: ProgressiveNet's ([`ppo`]) and CompoNet's modules
@@ -14,7 +14,11 @@
 //!   for Gaussian and categorical policies), the warm-up decision rules ([`warmup`]) and the BC terms of
 //!   the meta warm-up (in each learner);
 //! - the policies' ONNX graphs, each beside its network (`nets`, `sac`, `ppo`; [`export`] holds the names and
-//!   metadata keys they share), over `fame-onnx`.
+//!   metadata keys they share), over `fame-onnx`;
+//! - below all of them, the primitives they share: [`params`] (parameters as plain data, one loader),
+//!   [`layer`] (layers and their initialisation), `conv` (patches), [`columns`] (a column-per-task
+//!   network's composition and names), `maths`, `linalg`, [`adam`], [`rng`]. No file imports a file that
+//!   imports it (`scripts/module-graph.py`).
 //!
 //! It depends on `fame-envs` (observations, spaces) and `fame-onnx` only.
 //!

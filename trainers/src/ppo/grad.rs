@@ -27,7 +27,8 @@
 //!
 //! Two update threads split the minibatch into halves, each with its own forward and backward into its own
 //! buffers; the halves' gradients are summed in a fixed order, so one thread and two give the same result.
-//! The tests in `ppo.rs` hold all of it to candle's autograd on the same network.
+//! The tests at the end of this file and in `trainers/tests/ppo_maths.rs` hold all of it to candle's autograd
+//! on the same network.
 
 use crate::linalg::{column_sums, join, matmul, relu_mask, Dense, VarsRead, View};
 use crate::conv::{bytes_to_unit, col2im_nhwc, im2col_chw_f32, im2col_nhwc, nature_sizes, NATURE_CONVS, NATURE_HIDDEN};

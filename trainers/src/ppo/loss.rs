@@ -189,7 +189,7 @@ pub struct LossValues {
 }
 
 /// [`ppo_loss`] on plain data, with the gradients of its total written into `d_logits (n, A)` and
-/// `d_values (n,)` (overwritten): what the written-out update ([`crate::ppo_grad`]) back-propagates. At a tie
+/// `d_values (n,)` (overwritten): what the written-out update ([`crate::ppo::grad`]) back-propagates. At a tie
 /// of the two branches of a `max` each gets half the gradient, as candle's autograd gives it.
 #[allow(clippy::too_many_arguments)]
 pub fn ppo_loss_and_grad(

@@ -425,7 +425,7 @@ impl Ppo {
         Ok(l)
     }
 
-    /// Whether minibatches take the written-out CNN update ([`crate::ppo_grad`]): the Nature CNN of one
+    /// Whether minibatches take the written-out CNN update ([`crate::ppo::grad`]): the Nature CNN of one
     /// column (PackNet's masks included), unless [`Ppo::set_autograd`] asked for candle's autograd.
     fn written_out(&self) -> bool {
         !self.autograd && matches!(self.cfg.network, PpoNetwork::NatureCnn) && self.net.is_plain()
@@ -453,7 +453,7 @@ impl Ppo {
         Ok(MinibatchStep { loss, grad_norm, bc_kl: l.bc_kl })
     }
 
-    /// The same step through the written-out CNN forward and backward passes ([`crate::ppo_grad`]), the
+    /// The same step through the written-out CNN forward and backward passes ([`crate::ppo::grad`]), the
     /// loss's gradient from [`ppo_loss_and_grad`] (and the BC term's from [`softmax_kl_and_grad`]).
     fn written_out_step(&mut self, m: usize) -> Result<MinibatchStep> {
         let ol = self.net.obs_len();

@@ -56,7 +56,6 @@ pub mod registry;
 pub mod replay;
 pub mod rng;
 pub mod sac;
-pub(crate) mod sac_grad;
 pub mod warmup;
 
 pub use learner::{Bc, Learner, NetSpec, Policy, TrainMasks, Transitions};

@@ -1,5 +1,5 @@
 //! The few dense-algebra pieces the written-out backward passes share ([`crate::qnet_grad`] for DQN,
-//! [`crate::sac_grad`] for SAC): a strided matrix view, one-thread `gemm` products into given buffers, and a
+//! [`crate::sac::grad`] for SAC): a strided matrix view, one-thread `gemm` products into given buffers, and a
 //! two-way join on scoped threads.
 
 use candle_core::backend::BackendStorage;

@@ -42,228 +42,31 @@
 //! Randomness comes from [`crate::rng::Rng`] only (initial weights, random actions, action noise, replay
 //! sampling), so a seed fixes a run (candle single-threaded, [`crate::init_threads`]).
 
+mod config;
+pub(crate) mod grad;
+mod maths;
+mod net;
+mod onnx;
+
 use candle_core::{Device, Result, Tensor, Var};
 use fame_envs::{ActionBatch, Env, ObsRef, Space};
 
+use grad::{concat_rows, ActorLayers, CriticLayers, SacTapes};
+use net::{load_named, named, targets, Linear};
+
 use crate::adam::{Adam, AdamParams};
-use crate::columns::{column_prefix, Composition};
-use crate::componet::{stack, ModuleLayers, Widths};
 use crate::learner::{self, Bc, Learner, NetSpec, Policy, Transitions};
-use crate::linalg::{cpu_f32, cpu_f32_mut, join, Dense, VarsRead};
-use crate::layer::{orthogonal, Init, Layer};
+use crate::linalg::{join, Dense, VarsRead};
 use crate::params::{load_params, NamedParam};
 pub use crate::replay::ContinuousReplay;
 use crate::rng::Rng;
-use crate::sac_grad::{concat_rows, ActorLayers, CriticLayers, SacTapes};
 
-/// `0.5 * ln(2 pi)`.
-const HALF_LN_2PI: f64 = 0.918_938_533_204_672_7;
-
-/// Settings of a SAC learner.
-#[derive(Clone, Debug, PartialEq)]
-pub struct SacConfig {
-    /// Width of both hidden layers of the actor and of each critic.
-    pub hidden: usize,
-    pub batch_size: usize,
-    pub replay_capacity: usize,
-    /// Behaviour actions are uniform random while the replay buffer holds fewer transitions than this
-    /// (so they start again after [`Sac::clear_replay`]); updates start once it holds
-    /// `max(batch_size, learning_starts)`.
-    pub learning_starts: usize,
-    /// One update every this many environment steps (once updates have started).
-    pub update_every: u64,
-    pub gamma: f32,
-    /// Polyak coefficient of the target critics: `target <- tau online + (1 - tau) target` per update.
-    pub tau: f32,
-    pub actor_lr: f64,
-    pub critic_lr: f64,
-    pub alpha_lr: f64,
-    pub initial_alpha: f64,
-    /// Whether the temperature is learned (else it stays `initial_alpha`).
-    pub learn_alpha: bool,
-    /// Target entropy; `None` is `-|A|`.
-    pub target_entropy: Option<f64>,
-    pub log_std_min: f32,
-    pub log_std_max: f32,
-    /// Gain of the orthogonal weight initialisation (PyTorch's `orthogonal_(w, gain)`).
-    pub init_gain: f64,
-    pub adam_beta1: f64,
-    pub adam_beta2: f64,
-    pub adam_eps: f64,
-    /// Columns of the actor ([`Actor`]; ProgressiveNet's or CompoNet's task position + 1), else 1.
-    pub columns: usize,
-    /// How the actor's columns compose: ProgressiveNet's laterals or CompoNet's modules.
-    pub composition: Composition,
-}
-
-impl SacConfig {
-    /// The FAME paper's SAC on Meta-World: 2x256 ReLU actor and twin critics, orthogonal init (gain 1)
-    /// with zero biases, log-std in [-5, 2], Adam lr 1e-4 for actor, critics and temperature (PyTorch's
-    /// Adam defaults otherwise), initial alpha 0.1 learned towards entropy `-|A|`, gamma 0.99, tau 0.005,
-    /// batch 256, one update per step, 10,000 random steps first, replay 1,000,000.
-    pub fn paper() -> Self {
-        SacConfig {
-            hidden: 256,
-            batch_size: 256,
-            replay_capacity: 1_000_000,
-            learning_starts: 10_000,
-            update_every: 1,
-            gamma: 0.99,
-            tau: 0.005,
-            actor_lr: 1e-4,
-            critic_lr: 1e-4,
-            alpha_lr: 1e-4,
-            initial_alpha: 0.1,
-            learn_alpha: true,
-            target_entropy: None,
-            log_std_min: -5.0,
-            log_std_max: 2.0,
-            init_gain: 1.0,
-            adam_beta1: 0.9,
-            adam_beta2: 0.999,
-            adam_eps: 1e-8,
-            columns: 1,
-            composition: Composition::Progressive,
-        }
-    }
-
-    /// A preset by name: `paper`.
-    pub fn preset(name: &str) -> std::result::Result<Self, String> {
-        match name {
-            "paper" => Ok(Self::paper()),
-            other => Err(format!("unknown SAC preset `{other}`: use paper")),
-        }
-    }
-}
-
-// ---------------------------------------------------------------------------------------------------
-// Plain-data maths (f64 where it is a reference, f32 where the learner uses it).
-
-/// `softplus(x) = ln(1 + e^x)`, computed as `max(x, 0) + ln(1 + e^-|x|)`.
-pub fn softplus(x: f64) -> f64 {
-    x.max(0.0) + (-x.abs()).exp().ln_1p()
-}
-
-/// `log(1 - tanh(u)^2)` in the stable form `2 (ln 2 - u - softplus(-2u))`.
-pub fn tanh_log_det_jacobian(u: f64) -> f64 {
-    2.0 * (std::f64::consts::LN_2 - u - softplus(-2.0 * u))
-}
-
-/// `log pi(tanh(u))` of the tanh-squashed diagonal Gaussian `N(mean, exp(log_std)^2)` at the pre-tanh
-/// point `u`: `sum_i [log N(u_i; mean_i, sigma_i) - log(1 - tanh(u_i)^2)]`.
-pub fn squashed_gaussian_log_prob_f64(mean: &[f64], log_std: &[f64], u: &[f64]) -> f64 {
-    assert!(mean.len() == log_std.len() && mean.len() == u.len(), "log-prob: lengths differ");
-    let mut s = 0.0;
-    for i in 0..u.len() {
-        let z = (u[i] - mean[i]) / log_std[i].exp();
-        s += -0.5 * z * z - log_std[i] - HALF_LN_2PI - tanh_log_det_jacobian(u[i]);
-    }
-    s
-}
-
-/// The bounded log-std of a raw output `x`: `min + 0.5 (max - min) (tanh(x) + 1)`.
-pub fn bounded_log_std(x: f64, min: f64, max: f64) -> f64 {
-    min + 0.5 * (max - min) * (x.tanh() + 1.0)
-}
-
-/// SAC TD targets `y_i = r_i + gamma (1 - terminated_i) (min(q1_i, q2_i) - alpha * next_log_prob_i)`,
-/// where `q1`, `q2` are the target critics at `(s'_i, a'_i)` and `next_log_prob_i = log pi(a'_i|s'_i)`.
-/// Writes `out[..n]`.
-#[allow(clippy::too_many_arguments)] // plain data in, like `dqn::td_targets`
-pub fn sac_td_targets(
-    rewards: &[f32],
-    terminated: &[bool],
-    next_q1: &[f32],
-    next_q2: &[f32],
-    next_log_prob: &[f32],
-    alpha: f32,
-    gamma: f32,
-    out: &mut [f32],
-) {
-    let n = rewards.len();
-    assert!(terminated.len() == n && next_q1.len() == n && next_q2.len() == n && next_log_prob.len() == n, "sac_td_targets: lengths differ");
-    for i in 0..n {
-        let v = next_q1[i].min(next_q2[i]) - alpha * next_log_prob[i];
-        out[i] = rewards[i] + if terminated[i] { 0.0 } else { gamma * v };
-    }
-}
-
-/// `target <- tau * online + (1 - tau) * target`, elementwise in f32.
-pub fn polyak_update(target: &mut [f32], online: &[f32], tau: f32) {
-    assert_eq!(target.len(), online.len(), "polyak_update: lengths differ");
-    for (t, &o) in target.iter_mut().zip(online) {
-        *t = tau * o + (1.0 - tau) * *t;
-    }
-}
-
-// ---------------------------------------------------------------------------------------------------
-// Tensor maths.
-
-fn softplus_t(x: &Tensor) -> Result<Tensor> {
-    x.relu()? + (x.abs()?.neg()?.exp()? + 1.0)?.log()?
-}
-
-/// `log pi` rows `(n,)` of the squashed Gaussian for `(n, A)` tensors `mean`, `log_std` and pre-tanh `u`
-/// (the tensor form of [`squashed_gaussian_log_prob_f64`]; differentiable).
-pub fn squashed_gaussian_log_prob(mean: &Tensor, log_std: &Tensor, u: &Tensor) -> Result<Tensor> {
-    let z = ((u - mean)? / log_std.exp()?)?;
-    let log_n = ((z.sqr()? * -0.5)? - log_std)?.affine(1.0, -HALF_LN_2PI)?;
-    // log(1 - tanh(u)^2) = 2 (ln 2 - u - softplus(-2u))
-    let log_det = ((u.neg()? - softplus_t(&(u * -2.0)?)?)? + std::f64::consts::LN_2)?.affine(2.0, 0.0)?;
-    (log_n - log_det)?.sum(1)
-}
-
-/// The bounded log-std tensor of raw outputs `x`: `min + 0.5 (max - min) (tanh(x) + 1)`.
-pub fn bounded_log_std_t(x: &Tensor, min: f32, max: f32) -> Result<Tensor> {
-    let half = 0.5 * (max as f64 - min as f64);
-    x.tanh()?.affine(half, min as f64 + half)
-}
-
-// ---------------------------------------------------------------------------------------------------
-// Networks.
-
-#[derive(Debug)]
-struct Linear {
-    name: &'static str,
-    inputs: usize,
-    outputs: usize,
-    w: Var,
-    b: Var,
-}
-
-impl Linear {
-    fn new(name: &'static str, inputs: usize, outputs: usize, gain: f64, rng: &mut Rng, dev: &Device) -> Result<Self> {
-        let w = orthogonal(outputs, inputs, gain, rng);
-        Ok(Linear {
-            name,
-            inputs,
-            outputs,
-            w: Var::from_tensor(&Tensor::from_vec(w, (outputs, inputs), dev)?)?,
-            b: Var::from_tensor(&Tensor::zeros(outputs, candle_core::DType::F32, dev)?)?,
-        })
-    }
-
-    /// `x W^T + b`; with `detach`, the parameters get no gradient from this use.
-    fn forward(&self, x: &Tensor, detach: bool) -> Result<Tensor> {
-        let (w, b) = if detach {
-            (self.w.as_tensor().detach(), self.b.as_tensor().detach())
-        } else {
-            (self.w.as_tensor().clone(), self.b.as_tensor().clone())
-        };
-        x.matmul(&w.t()?)?.broadcast_add(&b)
-    }
-
-    fn shapes(&self) -> [(String, Vec<usize>); 2] {
-        [
-            (format!("{}.weight", self.name), vec![self.outputs, self.inputs]),
-            (format!("{}.bias", self.name), vec![self.outputs]),
-        ]
-    }
-
-    fn vars(&self) -> [&Var; 2] {
-        [&self.w, &self.b]
-    }
-}
+pub use config::SacConfig;
+pub use maths::{
+    bounded_log_std, bounded_log_std_t, polyak_update, sac_td_targets, softplus, squashed_gaussian_log_prob, squashed_gaussian_log_prob_f64,
+    tanh_log_det_jacobian,
+};
+pub use net::{Actor, ActorSpec, Critic};
 
 /// The layers as slices of the variables `read` holds (weight and bias of each layer, in order).
 fn dense_layers<'a, const K: usize>(layers: [&Linear; K], read: &'a VarsRead<'_>) -> Result<[Dense<'a>; K]> {
@@ -398,321 +201,6 @@ fn new_tapes(nets: &Nets) -> SacTapes {
     let mut critic_grads = zeros(nets.q1.vars());
     critic_grads.extend(zeros(nets.q2.vars()));
     SacTapes { critic_grads, actor_grads: zeros(nets.actor.all_vars().cloned().collect()), ..SacTapes::default() }
-}
-
-fn named(prefix: &str, layers: &[&Linear]) -> Result<Vec<NamedParam>> {
-    read(targets(prefix, layers))
-}
-
-/// The values of the variables as named parameters.
-fn read(targets: Vec<(String, Vec<usize>, &Var)>) -> Result<Vec<NamedParam>> {
-    targets.into_iter().map(|(name, shape, var)| Ok(NamedParam { name, shape, data: var.as_tensor().flatten_all()?.to_vec1()? })).collect()
-}
-
-/// The layers' parameters as [`load_params`] targets, named `{prefix}.<layer>.{weight,bias}`.
-fn targets<'a>(prefix: &str, layers: &[&'a Linear]) -> Vec<(String, Vec<usize>, &'a Var)> {
-    layers.iter().flat_map(|l| l.shapes().into_iter().zip(l.vars()).map(|((name, shape), var)| (format!("{prefix}.{name}"), shape, var))).collect()
-}
-
-fn load_named(prefix: &str, layers: &[&Linear], params: &[NamedParam]) -> std::result::Result<(), String> {
-    load_params(targets(prefix, layers), params)
-}
-
-pub use crate::learner::ActorSpec;
-
-/// The squashed-Gaussian actor: its `forward` gives the pre-tanh mean and the bounded log-std.
-///
-/// An actor of m > 1 columns, one per task, the earlier ones held, as in CompoNet's authors' Meta-World SAC:
-/// - progressive (ProgressiveNet, Rusu et al. 2016): column k's `fc2` also reads every earlier column's
-///   `fc1` activations through a lateral adapter (no bias), `h2 = relu(fc2 h1 + sum_j U_j h1^(j))`; its own
-///   heads read its `h2`;
-/// - CompoNet (Malagón et al. 2024, [`crate::componet`]): module 0 a plain actor's mean; module k > 0's mean
-///   is its output head over the earlier modules' means plus its internal policy (two hidden layers over
-///   `[x, obs]`, output `fc_mean`), attention and internal-policy width `hidden`, no encoder (the
-///   observation itself); its log-std `fc_logstd` over its own `fc1`, `fc2`, as the authors' separate
-///   log-std network.
-///
-/// One column is the plain actor, draw for draw.
-#[derive(Debug)]
-pub struct Actor {
-    fc1: Linear,
-    fc2: Linear,
-    fc_mean: Linear,
-    fc_logstd: Linear,
-    log_std_min: f32,
-    log_std_max: f32,
-    /// The prefix of its parameters' names: `actor`, or `actor.col{j}` for held column j.
-    prefix: String,
-    /// CompoNet's module k > 0: the internal policy and attention heads its mean comes from.
-    module: Option<ModuleLayers>,
-    /// ProgressiveNet's column k: `laterals[j]` from column j's `fc1` activations into its `fc2`.
-    laterals: Vec<Layer>,
-    /// The earlier columns, held, in order (none: the plain actor).
-    held: Vec<Actor>,
-    composition: Composition,
-}
-
-impl Actor {
-    fn new(cfg: &SacConfig, obs_dim: usize, act_dim: usize, rng: &mut Rng, dev: &Device) -> Result<Self> {
-        let m = cfg.columns.max(1);
-        let held = (0..m - 1).map(|j| Self::column(cfg, obs_dim, act_dim, j, format!("actor.{}", column_prefix(j, m).trim_end_matches('.')), rng, dev));
-        let held = held.collect::<Result<Vec<_>>>()?;
-        Ok(Actor { held, ..Self::column(cfg, obs_dim, act_dim, m - 1, "actor".into(), rng, dev)? })
-    }
-
-    /// Column `k` alone (column 0: the plain actor), its names under `prefix`: its layers, then CompoNet's
-    /// module layers or ProgressiveNet's laterals.
-    fn column(cfg: &SacConfig, obs_dim: usize, act_dim: usize, k: usize, prefix: String, rng: &mut Rng, dev: &Device) -> Result<Self> {
-        let (h, g) = (cfg.hidden, cfg.init_gain);
-        let (fc1, fc2) = (Linear::new("fc1", obs_dim, h, g, rng, dev)?, Linear::new("fc2", h, h, g, rng, dev)?);
-        let (fc_mean, fc_logstd) = (Linear::new("fc_mean", h, act_dim, g, rng, dev)?, Linear::new("fc_logstd", h, act_dim, g, rng, dev)?);
-        let (mut module, mut laterals) = (None, Vec::new());
-        match cfg.composition {
-            Composition::CompoNet if k > 0 => {
-                let widths = Widths { input: obs_dim, d: h, a: act_dim, hidden_layers: 2 };
-                module = Some(ModuleLayers::new(&format!("{prefix}."), k, widths, g, &mut Init::Draw(rng), dev)?);
-            }
-            Composition::CompoNet => {}
-            Composition::Progressive | Composition::ProgressiveTrunk => {
-                laterals = (0..k).map(|j| Layer::lateral(&format!("{prefix}.lateral{j}.fc2"), &[h, h], g, &mut Init::Draw(rng), dev)).collect::<Result<_>>()?;
-            }
-        }
-        let (log_std_min, log_std_max, composition) = (cfg.log_std_min, cfg.log_std_max, cfg.composition);
-        Ok(Actor { fc1, fc2, fc_mean, fc_logstd, log_std_min, log_std_max, prefix, module, laterals, held: Vec::new(), composition })
-    }
-
-    /// The plain actor's layers (a CompoNet's last module's own), the written-out update's.
-    fn layers(&self) -> [&Linear; 4] {
-        [&self.fc1, &self.fc2, &self.fc_mean, &self.fc_logstd]
-    }
-
-    /// Whether it has more than one column.
-    pub fn is_composed(&self) -> bool {
-        !self.held.is_empty()
-    }
-
-    pub fn spec(&self) -> ActorSpec {
-        ActorSpec {
-            obs_dim: self.fc1.inputs,
-            act_dim: self.fc_mean.outputs,
-            hidden: self.fc1.outputs,
-            log_std_min: self.log_std_min,
-            log_std_max: self.log_std_max,
-            columns: self.held.len() + 1,
-            composition: self.composition,
-        }
-    }
-
-    /// A fresh actor of `spec` (orthogonal weights of `gain`, zero biases), fixed by `seed`.
-    pub fn fresh(spec: &ActorSpec, gain: f64, seed: u64) -> Result<Self> {
-        let cfg = SacConfig {
-            hidden: spec.hidden,
-            log_std_min: spec.log_std_min,
-            log_std_max: spec.log_std_max,
-            init_gain: gain,
-            columns: spec.columns,
-            composition: spec.composition,
-            ..SacConfig::paper()
-        };
-        Actor::new(&cfg, spec.obs_dim, spec.act_dim, &mut Rng::new(seed), &Device::Cpu)
-    }
-
-    /// An actor of `spec` with the given parameters (`actor.*`, as [`Actor::named_parameters`] gives).
-    pub fn from_parameters(spec: &ActorSpec, params: &[NamedParam]) -> std::result::Result<Self, String> {
-        let actor = Actor::fresh(spec, 1.0, 0).map_err(|e| e.to_string())?;
-        actor.load(params)?;
-        Ok(actor)
-    }
-
-    /// Every parameter as (name, shape, variable): its own layers, a CompoNet module's or its laterals, then
-    /// the held columns' (the order of [`Actor::named_parameters`]).
-    fn entries(&self) -> Vec<(String, Vec<usize>, &Var)> {
-        let mut out = targets(&self.prefix, &self.layers());
-        for l in self.extra_layers() {
-            for ((name, shape), var) in l.shapes().into_iter().zip(l.vars()) {
-                out.push((name, shape, var));
-            }
-        }
-        out.extend(self.held.iter().flat_map(|m| m.entries()));
-        out
-    }
-
-    /// A CompoNet module's layers or ProgressiveNet's laterals.
-    fn extra_layers(&self) -> impl Iterator<Item = &Layer> {
-        self.module.iter().flat_map(|m| m.layers()).chain(&self.laterals)
-    }
-
-    /// The parameters as plain data, `actor.{fc1,fc2,fc_mean,fc_logstd}.{weight,bias}` (of several
-    /// columns: also the held columns' `actor.col{j}.*`, and a CompoNet's `actor.policy_fc{1,2}.*`,
-    /// `actor.att_{out,in}.*` or a progressive actor's `actor.lateral{j}.fc2.weight`).
-    pub fn named_parameters(&self) -> Result<Vec<NamedParam>> {
-        read(self.entries())
-    }
-
-    /// Loads every parameter from `params` (other names ignored; all checked before anything changes).
-    fn load(&self, params: &[NamedParam]) -> std::result::Result<(), String> {
-        load_params(self.entries(), params)
-    }
-
-    /// Pre-tanh `(mean, std)` of `n` observations (row-major `(n, A)` each, no gradient), in chunks of at
-    /// most 1,024: what FAME-WD compares.
-    pub fn mean_std(&self, obs: &[f32], n: usize) -> Result<(Vec<f32>, Vec<f32>)> {
-        let (od, ad) = (self.fc1.inputs, self.fc_mean.outputs);
-        assert_eq!(obs.len(), n * od, "policy: observation length");
-        let (mut means, mut stds) = (Vec::with_capacity(n * ad), Vec::with_capacity(n * ad));
-        for start in (0..n).step_by(1024) {
-            let m = (n - start).min(1024);
-            let x = Tensor::from_slice(&obs[start * od..(start + m) * od], (m, od), &Device::Cpu)?;
-            let (mean, log_std) = self.forward_with(&x, true)?;
-            means.extend(mean.flatten_all()?.to_vec1::<f32>()?);
-            stds.extend(log_std.exp()?.flatten_all()?.to_vec1::<f32>()?);
-        }
-        Ok((means, stds))
-    }
-
-    /// `tanh(mean)` of `n` observations: the deterministic (evaluation) actions, row-major `(n, A)`.
-    pub fn deterministic_actions(&self, obs: &[f32], n: usize) -> Result<Vec<f32>> {
-        let (mut mean, _) = self.mean_std(obs, n)?;
-        mean.iter_mut().for_each(|m| *m = m.tanh());
-        Ok(mean)
-    }
-
-    /// The variables that train, for an optimiser: its own layers and a CompoNet module's or its laterals
-    /// (not the held columns').
-    pub fn vars(&self) -> Vec<Var> {
-        let extra = self.extra_layers().flat_map(|l| l.vars());
-        self.all_vars().chain(extra).cloned().collect()
-    }
-
-    /// The plain layers' variables (the written-out update's).
-    fn all_vars(&self) -> impl Iterator<Item = &Var> {
-        self.layers().into_iter().flat_map(|l| l.vars())
-    }
-
-    /// `(mean, log_std)`, both `(n, A)`, of observations `(n, obs_dim)`; differentiable in the parameters.
-    pub fn forward(&self, obs: &Tensor) -> Result<(Tensor, Tensor)> {
-        self.forward_with(obs, false)
-    }
-
-    fn trunk(&self, obs: &Tensor, detach: bool) -> Result<Tensor> {
-        let h = self.fc1.forward(obs, detach)?.relu()?;
-        self.fc2.forward(&h, detach)?.relu()
-    }
-
-    /// This module's mean given the earlier modules' means `phi` `(n, k, A)`.
-    fn module_mean(&self, obs: &Tensor, phi: Option<&Tensor>, detach: bool) -> Result<Tensor> {
-        match &self.module {
-            None => self.fc_mean.forward(&self.trunk(obs, detach)?, detach),
-            Some(m) => m.output(&|x| self.fc_mean.forward(x, detach), obs, phi),
-        }
-    }
-
-    fn forward_with(&self, obs: &Tensor, detach: bool) -> Result<(Tensor, Tensor)> {
-        if !self.laterals.is_empty() {
-            // Progressive: every held column's fc1 activations into this column's fc2.
-            let h1 = self.fc1.forward(obs, detach)?.relu()?;
-            let mut z2 = self.fc2.forward(&h1, detach)?;
-            for (u, col) in self.laterals.iter().zip(&self.held) {
-                z2 = (z2 + u.linear(&col.fc1.forward(obs, true)?.relu()?)?)?;
-            }
-            let h2 = z2.relu()?;
-            let raw = self.fc_logstd.forward(&h2, detach)?;
-            return Ok((self.fc_mean.forward(&h2, detach)?, bounded_log_std_t(&raw, self.log_std_min, self.log_std_max)?));
-        }
-        let h = self.trunk(obs, detach)?;
-        let raw = self.fc_logstd.forward(&h, detach)?;
-        let mean = if self.module.is_none() {
-            self.fc_mean.forward(&h, detach)?
-        } else {
-            // The held modules' means in order, each reading the earlier ones', cut from the graph.
-            let mut phi: Option<Tensor> = None;
-            for m in &self.held {
-                let mean = m.module_mean(obs, phi.as_ref(), true)?;
-                phi = Some(stack(phi, &mean)?);
-            }
-            self.module_mean(obs, phi.as_ref(), detach)?
-        };
-        Ok((mean, bounded_log_std_t(&raw, self.log_std_min, self.log_std_max)?))
-    }
-
-    fn copy_from(&self, other: &Actor) -> Result<()> {
-        for ((_, _, d), (_, _, s)) in self.entries().into_iter().zip(other.entries()) {
-            d.set(&s.as_tensor().copy()?)?;
-        }
-        Ok(())
-    }
-}
-
-/// A Q-network on `concat(obs, action)`; `forward` gives `(n,)`.
-#[derive(Debug)]
-pub struct Critic {
-    fc1: Linear,
-    fc2: Linear,
-    fc3: Linear,
-}
-
-impl Critic {
-    fn new(cfg: &SacConfig, obs_dim: usize, act_dim: usize, rng: &mut Rng, dev: &Device) -> Result<Self> {
-        let (h, g) = (cfg.hidden, cfg.init_gain);
-        Ok(Critic {
-            fc1: Linear::new("fc1", obs_dim + act_dim, h, g, rng, dev)?,
-            fc2: Linear::new("fc2", h, h, g, rng, dev)?,
-            fc3: Linear::new("fc3", h, 1, g, rng, dev)?,
-        })
-    }
-
-    fn layers(&self) -> [&Linear; 3] {
-        [&self.fc1, &self.fc2, &self.fc3]
-    }
-
-    /// The variables, for an optimiser.
-    pub fn vars(&self) -> Vec<Var> {
-        self.all_vars().cloned().collect()
-    }
-
-    fn all_vars(&self) -> impl Iterator<Item = &Var> {
-        self.layers().into_iter().flat_map(|l| l.vars())
-    }
-
-    /// `Q(s, a)` as `(n,)` from `concat(obs, action)` rows `(n, obs_dim + act_dim)`.
-    pub fn forward(&self, obs_action: &Tensor) -> Result<Tensor> {
-        self.forward_with(obs_action, false)
-    }
-
-    fn forward_with(&self, x: &Tensor, detach: bool) -> Result<Tensor> {
-        let h = self.fc1.forward(x, detach)?.relu()?;
-        let h = self.fc2.forward(&h, detach)?.relu()?;
-        self.fc3.forward(&h, detach)?.squeeze(1)
-    }
-
-    fn copy_from(&self, other: &Critic) -> Result<()> {
-        for (d, s) in self.layers().iter().flat_map(|l| l.vars()).zip(other.layers().iter().flat_map(|l| l.vars())) {
-            d.set(&s.as_tensor().copy()?)?;
-        }
-        Ok(())
-    }
-
-    /// `self <- tau * online + (1 - tau) * self` ([`polyak_update`]), in place.
-    fn soft_update_from(&self, online: &Critic, tau: f32) -> Result<()> {
-        for (d, s) in self.all_vars().zip(online.all_vars()) {
-            d.as_tensor().inplace_op2(s.as_tensor(), &Polyak(tau))?;
-        }
-        Ok(())
-    }
-}
-
-/// [`polyak_update`] of a variable's storage (the destination) towards another's (the source).
-struct Polyak(f32);
-
-impl candle_core::InplaceOp2 for Polyak {
-    fn name(&self) -> &'static str {
-        "fame-polyak"
-    }
-
-    fn cpu_fwd(&self, s1: &mut candle_core::CpuStorage, l1: &candle_core::Layout, s2: &candle_core::CpuStorage, l2: &candle_core::Layout) -> Result<()> {
-        polyak_update(cpu_f32_mut(s1, l1)?, cpu_f32(s2, l2)?, self.0);
-        Ok(())
-    }
 }
 
 // ---------------------------------------------------------------------------------------------------
@@ -1117,7 +605,7 @@ impl Sac {
     }
 
     /// The update on the first `n` scratch transitions and noise, through the written-out passes of
-    /// [`crate::sac_grad`]: the same losses and steps as [`Sac::losses_on`]'s candle graph (critics, then
+    /// [`crate::sac::grad`]: the same losses and steps as [`Sac::losses_on`]'s candle graph (critics, then
     /// the actor against the updated critics, then the temperature, then the Polyak step).
     ///
     /// Each step's passes run on the two halves of the batch, side by side on two update threads when there
@@ -1344,103 +832,6 @@ impl Sac {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn batch_data(n: usize, od: usize, ad: usize, seed: u64) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
-        let mut rng = Rng::new(seed);
-        let obs = (0..(n + 1) * od).map(|_| rng.normal() as f32).collect();
-        let act = (0..n * ad).map(|_| (rng.uniform() * 2.0 - 1.0) as f32).collect();
-        let rew = (0..n).map(|_| rng.normal() as f32).collect();
-        (obs, act, rew)
-    }
-
-    /// [`batch_data`]'s values as transitions: each one's next observation is the following one's, and every
-    /// `terminal_every`-th ends its episode.
-    fn transitions<'a>(obs: &'a [f32], act: &'a [f32], rew: &[f32], (od, ad): (usize, usize), terminal_every: usize) -> Vec<SacTransition<'a>> {
-        (0..rew.len())
-            .map(|i| SacTransition {
-                obs: &obs[i * od..(i + 1) * od],
-                action: &act[i * ad..(i + 1) * ad],
-                reward: rew[i],
-                next_obs: &obs[(i + 1) * od..(i + 2) * od],
-                terminated: i % terminal_every == 0,
-            })
-            .collect()
-    }
-
-    fn all_values(sac: &Sac) -> Vec<(String, Vec<f32>)> {
-        let mut p = sac.parameters().unwrap();
-        p.extend(sac.target_parameters().unwrap());
-        p.into_iter().map(|p| (p.name, p.data)).collect()
-    }
-
-    /// Three updates through the written-out passes leave every parameter (actor, critics, targets,
-    /// temperature) where three updates through candle's autograd graph leave them, with the same losses;
-    /// with the Average baseline's earlier critics too, with one or two update threads, and for a batch of one.
-    #[test]
-    fn written_out_update_equals_candles_autograd_update() {
-        // A batch of 10, then of 1 (the second half of the batch empty).
-        for n in [10, 1] {
-            let (od, ad) = (7, 3);
-            let cfg = SacConfig { hidden: 16, batch_size: n, ..SacConfig::paper() };
-            let (obs, act, rew) = batch_data(n, od, ad, 4);
-            let batch = transitions(&obs, &act, &rew, (od, ad), 4);
-            for (past, threads) in [(false, 1), (true, 2)] {
-                let (mut ours, mut theirs) = (Sac::new(cfg.clone(), od, ad, 3).unwrap(), Sac::new(cfg.clone(), od, ad, 3).unwrap());
-                ours.set_update_threads(threads);
-                if past {
-                    let earlier = Sac::new(cfg.clone(), od, ad, 8).unwrap().parameters().unwrap();
-                    ours.set_past_critics(std::slice::from_ref(&earlier)).unwrap();
-                    theirs.set_past_critics(&[earlier]).unwrap();
-                }
-                for step in 0..3 {
-                    let a = ours.update_on(&batch).unwrap();
-                    theirs.fill_scratch(&batch);
-                    theirs.fill_noise(n);
-                    let b = theirs.scratch_update(n, true).unwrap();
-                    for (x, y, what) in [
-                        (a.critic, b.critic, "critic"),
-                        (a.actor, b.actor, "actor"),
-                        (a.alpha_loss, b.alpha_loss, "alpha loss"),
-                        (a.alpha, b.alpha, "alpha"),
-                        (a.log_prob, b.log_prob, "log prob"),
-                        (a.q, b.q, "q"),
-                    ] {
-                        assert!((x - y).abs() <= 1e-4 * y.abs().max(1.0), "step {step} {what}: {x} vs candle {y}");
-                    }
-                    for ((name, x), (_, y)) in all_values(&ours).iter().zip(all_values(&theirs)) {
-                        for (u, v) in x.iter().zip(&y) {
-                            assert!((u - v).abs() <= 1e-5 * v.abs().max(1.0), "past {past}, step {step}, {name}: {u} vs candle {v}");
-                        }
-                    }
-                }
-                assert!(all_values(&ours) != all_values(&Sac::new(cfg.clone(), od, ad, 3).unwrap()), "the updates moved nothing");
-            }
-        }
-    }
-
-    /// The written-out update's halves give the same parameters, bit for bit, on one update thread and on
-    /// two, on an odd batch (halves of 6 and 5) with the Average baseline's earlier critics.
-    #[test]
-    fn one_update_thread_and_two_give_the_same_parameters() {
-        let (od, ad, n) = (7, 3, 11);
-        let cfg = SacConfig { hidden: 16, batch_size: n, ..SacConfig::paper() };
-        let (obs, act, rew) = batch_data(n, od, ad, 5);
-        let batch = transitions(&obs, &act, &rew, (od, ad), 3);
-        let earlier = Sac::new(cfg.clone(), od, ad, 8).unwrap().parameters().unwrap();
-        let values = |threads: usize| {
-            let mut sac = Sac::new(cfg.clone(), od, ad, 3).unwrap();
-            sac.set_update_threads(threads);
-            sac.set_past_critics(std::slice::from_ref(&earlier)).unwrap();
-            let losses: Vec<f32> = (0..4).map(|_| sac.update_on(&batch).unwrap().critic).collect();
-            (losses, all_values(&sac))
-        };
-        assert_eq!(values(1), values(2));
-    }
-}
-
 impl Policy for Actor {
     fn spec(&self) -> NetSpec {
         NetSpec::SacActor(Actor::spec(self))
@@ -1551,139 +942,101 @@ impl Sac {
 }
 
 /// The actor's ONNX graph (the names and metadata keys every policy export shares: [`crate::export`]).
-mod onnx_graph {
-    use fame_onnx::{Attribute, Dim, ElemType, Graph, Model, Node, Tensor, ValueInfo};
+pub use onnx::sac_actor_onnx;
 
-    use super::{Actor, Composition};
-    use crate::export::{merged, ExportError, BATCH, OBSERVATION, SAC_ACTION, SAC_MEAN, SAC_STD};
+#[cfg(test)]
+mod tests {
+    use super::*;
 
-    /// ONNX graph of a SAC actor (`crate::sac`):
-    ///
-    /// ```text
-    /// observation float [batch, obs_dim]
-    ///   -> Gemm(fc1) -> Relu -> Gemm(fc2) -> Relu
-    ///   -> Gemm(fc_mean)                                   -> mean float [batch, A]   (pre-tanh)
-    ///   -> Gemm(fc_logstd) -> Tanh -> +1 -> *half -> +min  -> Exp -> std float [batch, A]
-    ///   mean -> Tanh                                       -> action float [batch, A] (deterministic)
-    /// ```
-    /// with `log_std = min + (max - min) / 2 * (tanh(x) + 1)`, the actor's bounded log-std.
-    pub fn sac_actor_onnx(actor: &Actor, metadata: &[(String, String)]) -> Result<Model, ExportError> {
-        let cfg = actor.spec();
-        let (obs_dim, act_dim, hidden) = (cfg.obs_dim, cfg.act_dim, cfg.hidden);
-        let params = actor.named_parameters()?;
-        let columns = match (cfg.columns, cfg.composition) {
-            (1, _) => String::new(),
-            (k, Composition::Progressive | Composition::ProgressiveTrunk) => format!(",\"columns\":{k}"),
-            (k, Composition::CompoNet) => format!(",\"composition\":\"componet\",\"modules\":{k}"),
-        };
-        let network = format!(
-            "{{\"kind\":\"sac-actor\",\"obs_dim\":{obs_dim},\"act_dim\":{act_dim},\"hidden\":{hidden},\"log_std_min\":{},\"log_std_max\":{}{columns}}}",
-            cfg.log_std_min, cfg.log_std_max
-        );
-        let pairs = merged(
-            vec![
-                ("fame:learner".into(), "sac".into()),
-                ("fame:network".into(), network),
-                ("fame:input".into(), OBSERVATION.into()),
-                ("fame:observation_shape".into(), format!("[{obs_dim}]")),
-                ("fame:observation_dtype".into(), "float32".into()),
-                ("fame:actions".into(), act_dim.to_string()),
-                ("fame:outputs".into(), format!("[\"{SAC_MEAN}\",\"{SAC_STD}\",\"{SAC_ACTION}\"]")),
-            ],
-            metadata,
-        )?;
-        let mut g = Graph::new("fame_sac_actor");
-        g.doc_string = format!("SAC actor: {obs_dim} -> {hidden} -> {hidden} -> (mean, bounded log-std) x {act_dim}");
-        for p in params {
-            g.initializers.push(Tensor::float(&p.name, &p.shape, p.data)?);
-        }
-        let half = 0.5 * (cfg.log_std_max - cfg.log_std_min);
-        g.initializers.push(Tensor::float("one", &[], vec![1.0])?);
-        g.initializers.push(Tensor::float("log_std_half_range", &[], vec![half])?);
-        g.initializers.push(Tensor::float("log_std_min", &[], vec![cfg.log_std_min])?);
-        let batch = || Dim::symbolic(BATCH);
-        let fixed = |n: usize| Dim::Fixed(n as u64);
-        g.inputs.push(ValueInfo::new(OBSERVATION, ElemType::Float, vec![batch(), fixed(obs_dim)]));
-        let gemm = |name: &str, x: &str, out: &str| {
-            Node::new("Gemm", out, &[x, &format!("{name}.weight"), &format!("{name}.bias")], &[out]).with_attr(Attribute::int("transB", 1))
-        };
-        // A module's trunk: fc1 -> Relu -> fc2 -> Relu, values named `{v}h1`, `{v}h2`.
-        let trunk = |nodes: &mut Vec<Node>, actor: &Actor, v: &str| {
-            let p = &actor.prefix;
-            nodes.push(gemm(&format!("{p}.fc1"), OBSERVATION, &format!("{v}h1_pre")));
-            nodes.push(Node::new("Relu", &format!("{v}relu1"), &[&format!("{v}h1_pre")], &[&format!("{v}h1")]));
-            nodes.push(gemm(&format!("{p}.fc2"), &format!("{v}h1"), &format!("{v}h2_pre")));
-            nodes.push(Node::new("Relu", &format!("{v}relu2"), &[&format!("{v}h2_pre")], &[&format!("{v}h2")]));
-        };
-        let mut nodes = Vec::new();
-        if actor.laterals.is_empty() {
-            trunk(&mut nodes, actor, "");
-        } else {
-            // Progressive: fc2 of the last column plus a lateral Gemm (no bias) from every held column's fc1
-            // activations, summed.
-            let mut own = vec![];
-            for (j, col) in actor.held.iter().chain(std::iter::once(actor)).enumerate() {
-                let v = if j == actor.held.len() { String::new() } else { format!("c{j}_") };
-                nodes.push(gemm(&format!("{}.fc1", col.prefix), OBSERVATION, &format!("{v}h1_pre")));
-                nodes.push(Node::new("Relu", &format!("{v}relu1"), &[&format!("{v}h1_pre")], &[&format!("{v}h1")]));
-                own.push(format!("{v}h1"));
-            }
-            nodes.push(gemm("actor.fc2", "h1", "fc2_out"));
-            let mut sum = vec!["fc2_out".to_string()];
-            for (j, h1) in own[..actor.held.len()].iter().enumerate() {
-                let out = format!("lateral{j}_out");
-                nodes.push(Node::new("Gemm", &out, &[h1, &format!("actor.lateral{j}.fc2.weight")], &[&out]).with_attr(Attribute::int("transB", 1)));
-                sum.push(out);
-            }
-            nodes.push(Node::new("Sum", "h2_sum", &sum.iter().map(String::as_str).collect::<Vec<_>>(), &["h2_pre"]));
-            nodes.push(Node::new("Relu", "relu2", &["h2_pre"], &["h2"]));
-        }
-        if actor.module.is_some() {
-            // CompoNet: every module's mean in order, the held ones' stacked as the later ones' Phi
-            // [batch, k, A]; the last module's is the actor's.
-            g.initializers.push(Tensor::int64("axes1", &[1], vec![1])?);
-            let mut consts = Vec::new();
-            let mut phi: Option<String> = None;
-            for (k, m) in actor.held.iter().chain(std::iter::once(actor)).enumerate() {
-                let last = k == actor.held.len();
-                let v = format!("m{k}_");
-                let out = if last { SAC_MEAN.to_string() } else { format!("{v}mean") };
-                match &m.module {
-                    None => {
-                        trunk(&mut nodes, m, &v);
-                        nodes.push(gemm(&format!("{}.fc_mean", m.prefix), &format!("{v}h2"), &out));
+    fn batch_data(n: usize, od: usize, ad: usize, seed: u64) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        let mut rng = Rng::new(seed);
+        let obs = (0..(n + 1) * od).map(|_| rng.normal() as f32).collect();
+        let act = (0..n * ad).map(|_| (rng.uniform() * 2.0 - 1.0) as f32).collect();
+        let rew = (0..n).map(|_| rng.normal() as f32).collect();
+        (obs, act, rew)
+    }
+
+    /// [`batch_data`]'s values as transitions: each one's next observation is the following one's, and every
+    /// `terminal_every`-th ends its episode.
+    fn transitions<'a>(obs: &'a [f32], act: &'a [f32], rew: &[f32], (od, ad): (usize, usize), terminal_every: usize) -> Vec<SacTransition<'a>> {
+        (0..rew.len())
+            .map(|i| SacTransition {
+                obs: &obs[i * od..(i + 1) * od],
+                action: &act[i * ad..(i + 1) * ad],
+                reward: rew[i],
+                next_obs: &obs[(i + 1) * od..(i + 2) * od],
+                terminated: i % terminal_every == 0,
+            })
+            .collect()
+    }
+
+    fn all_values(sac: &Sac) -> Vec<(String, Vec<f32>)> {
+        let mut p = sac.parameters().unwrap();
+        p.extend(sac.target_parameters().unwrap());
+        p.into_iter().map(|p| (p.name, p.data)).collect()
+    }
+
+    /// Three updates through the written-out passes leave every parameter (actor, critics, targets,
+    /// temperature) where three updates through candle's autograd graph leave them, with the same losses;
+    /// with the Average baseline's earlier critics too, with one or two update threads, and for a batch of one.
+    #[test]
+    fn written_out_update_equals_candles_autograd_update() {
+        // A batch of 10, then of 1 (the second half of the batch empty).
+        for n in [10, 1] {
+            let (od, ad) = (7, 3);
+            let cfg = SacConfig { hidden: 16, batch_size: n, ..SacConfig::paper() };
+            let (obs, act, rew) = batch_data(n, od, ad, 4);
+            let batch = transitions(&obs, &act, &rew, (od, ad), 4);
+            for (past, threads) in [(false, 1), (true, 2)] {
+                let (mut ours, mut theirs) = (Sac::new(cfg.clone(), od, ad, 3).unwrap(), Sac::new(cfg.clone(), od, ad, 3).unwrap());
+                ours.set_update_threads(threads);
+                if past {
+                    let earlier = Sac::new(cfg.clone(), od, ad, 8).unwrap().parameters().unwrap();
+                    ours.set_past_critics(std::slice::from_ref(&earlier)).unwrap();
+                    theirs.set_past_critics(&[earlier]).unwrap();
+                }
+                for step in 0..3 {
+                    let a = ours.update_on(&batch).unwrap();
+                    theirs.fill_scratch(&batch);
+                    theirs.fill_noise(n);
+                    let b = theirs.scratch_update(n, true).unwrap();
+                    for (x, y, what) in [
+                        (a.critic, b.critic, "critic"),
+                        (a.actor, b.actor, "actor"),
+                        (a.alpha_loss, b.alpha_loss, "alpha loss"),
+                        (a.alpha, b.alpha, "alpha"),
+                        (a.log_prob, b.log_prob, "log prob"),
+                        (a.q, b.q, "q"),
+                    ] {
+                        assert!((x - y).abs() <= 1e-4 * y.abs().max(1.0), "step {step} {what}: {x} vs candle {y}");
                     }
-                    Some(module) => {
-                        let read = phi.as_deref().map(|p| (p, k));
-                        crate::componet::onnx_output(&mut nodes, &mut consts, &v, module, &format!("{}.fc_mean", m.prefix), (OBSERVATION, read), "axes1", &out);
+                    for ((name, x), (_, y)) in all_values(&ours).iter().zip(all_values(&theirs)) {
+                        for (u, v) in x.iter().zip(&y) {
+                            assert!((u - v).abs() <= 1e-5 * v.abs().max(1.0), "past {past}, step {step}, {name}: {u} vs candle {v}");
+                        }
                     }
                 }
-                if !last {
-                    phi = Some(crate::componet::onnx_stack(&mut nodes, phi, &out, k, "axes1"));
-                }
+                assert!(all_values(&ours) != all_values(&Sac::new(cfg.clone(), od, ad, 3).unwrap()), "the updates moved nothing");
             }
-            for (name, dims, data) in consts {
-                g.initializers.push(Tensor::float(&name, &dims, data)?);
-            }
-        } else {
-            nodes.push(gemm("actor.fc_mean", "h2", SAC_MEAN));
         }
-        nodes.extend([
-            gemm("actor.fc_logstd", "h2", "raw_log_std"),
-            Node::new("Tanh", "log_std_tanh", &["raw_log_std"], &["t"]),
-            Node::new("Add", "log_std_plus_one", &["t", "one"], &["t1"]),
-            Node::new("Mul", "log_std_scale", &["t1", "log_std_half_range"], &["t2"]),
-            Node::new("Add", "log_std_shift", &["t2", "log_std_min"], &["log_std"]),
-            Node::new("Exp", "std", &["log_std"], &[SAC_STD]),
-            Node::new("Tanh", "action", &[SAC_MEAN], &[SAC_ACTION]),
-        ]);
-        g.nodes = nodes;
-        for (name, doc) in [(SAC_MEAN, "pre-tanh mean"), (SAC_STD, "std of the pre-tanh Gaussian"), (SAC_ACTION, "tanh(mean), the deterministic action")] {
-            g.outputs.push(ValueInfo::new(name, ElemType::Float, vec![batch(), fixed(act_dim)]).with_doc_string(doc));
-        }
-        let mut model = Model::new(g).with_doc_string("fame SAC actor (fame-trainers, fame-onnx)");
-        model.metadata = pairs;
-        Ok(model)
+    }
+
+    /// The written-out update's halves give the same parameters, bit for bit, on one update thread and on
+    /// two, on an odd batch (halves of 6 and 5) with the Average baseline's earlier critics.
+    #[test]
+    fn one_update_thread_and_two_give_the_same_parameters() {
+        let (od, ad, n) = (7, 3, 11);
+        let cfg = SacConfig { hidden: 16, batch_size: n, ..SacConfig::paper() };
+        let (obs, act, rew) = batch_data(n, od, ad, 5);
+        let batch = transitions(&obs, &act, &rew, (od, ad), 3);
+        let earlier = Sac::new(cfg.clone(), od, ad, 8).unwrap().parameters().unwrap();
+        let values = |threads: usize| {
+            let mut sac = Sac::new(cfg.clone(), od, ad, 3).unwrap();
+            sac.set_update_threads(threads);
+            sac.set_past_critics(std::slice::from_ref(&earlier)).unwrap();
+            let losses: Vec<f32> = (0..4).map(|_| sac.update_on(&batch).unwrap().critic).collect();
+            (losses, all_values(&sac))
+        };
+        assert_eq!(values(1), values(2));
     }
 }
-pub use onnx_graph::sac_actor_onnx;

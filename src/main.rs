@@ -655,10 +655,19 @@ fn inspect(run: &RunDir) -> Result<()> {
             println!("warning: the steps table holds {} rows but the manifest records {recorded} steps done", s.rows);
         }
     }
+    // Each checkpoint's weights are read whole: a truncated or damaged one is named, not listed as normal.
+    let mut damaged = Vec::new();
     for c in Checkpoints::new(run).list()? {
         let onnx = if c.dir.join("model.onnx").exists() { ", model.onnx" } else { "" };
         let at = c.card.step.map_or(String::new(), |s| format!(" step {s}"));
-        println!("checkpoint {} task {}{at} ({}{onnx})", c.card.role, c.card.task_position, c.card.learner);
+        let state = match c.load() {
+            Ok(_) => String::new(),
+            Err(e) => {
+                damaged.push(c.dir.display().to_string());
+                format!(": DAMAGED, {e}")
+            }
+        };
+        println!("checkpoint {} task {}{at} ({}{onnx}){state}", c.card.role, c.card.task_position, c.card.learner);
     }
     for t in &m.sequence {
         if let Some((choice, reason)) = continual::warmup_choice(run, t.position) {
@@ -678,6 +687,10 @@ fn inspect(run: &RunDir) -> Result<()> {
                 });
             println!("variant {name}: {about}");
         }
+    }
+    if !damaged.is_empty() {
+        let detail = format!("{} damaged checkpoint(s): {}", damaged.len(), damaged.join(", "));
+        return Err(fame_storage::StorageError::Checkpoint { path: run.root().to_path_buf(), detail }.into());
     }
     Ok(())
 }

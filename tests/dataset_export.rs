@@ -308,6 +308,17 @@ fn a_minari_export_imports_back_and_integrates_to_the_same_meta_learner() {
     let r = here(&["dataset", "import", "minari", "fame/rel-v0", "--datasets-path", "rel", "--config", "tiny.toml", "--out", "rel-run"]);
     assert!(r.status.success(), "{}", text(&r));
     assert_eq!(rows_of!(&RunDir::new(dir.path().join("rel-run")), Table::Steps, StepRow), steps);
+    // An earlier import is replaced whole, as `--out` says; once something else has written into it (a
+    // curated meta buffer), it is refused, naming what is not the import's.
+    let r = here(&["dataset", "import", "minari", "fame/rel-v0", "--datasets-path", "rel", "--config", "tiny.toml", "--out", "rel-run"]);
+    assert!(r.status.success(), "{}", text(&r));
+    assert_eq!(rows_of!(&RunDir::new(dir.path().join("rel-run")), Table::Steps, StepRow), steps);
+    let r = here(&["curate", "rel-run"]);
+    assert!(r.status.success(), "{}", text(&r));
+    let r = here(&["dataset", "import", "minari", "fame/rel-v0", "--datasets-path", "rel", "--config", "tiny.toml", "--out", "rel-run"]);
+    assert!(!r.status.success() && text(&r).contains("did not write here"), "{}", text(&r));
+    // A run that `fame run` made is never an import's output.
+    assert!(text(&fame(&[&args[..], &["--out", run.to_str().unwrap()]].concat())).contains("is a fame run directory"));
 }
 
 /// Someone else's data: a Minari dataset of random CartPole play made with Minari alone (no fame) imports

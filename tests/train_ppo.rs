@@ -163,6 +163,12 @@ fn ppo_cartpole_writes_a_complete_run() {
     // An existing run is not overwritten.
     let r = fame(&["train", "--env", "gym/CartPole-v1", "--algo", "ppo", "--preset", "cartpole", "--steps", "512", "--out", out.to_str().unwrap()]);
     assert!(!r.status.success() && text(&r).contains("already holds a run"), "{}", text(&r));
+    // A truncated checkpoint is named by `fame inspect`, which then fails, instead of being listed as normal.
+    let weights = Checkpoints::new(&run).list().unwrap()[0].weights_path();
+    let bytes = std::fs::read(&weights).unwrap();
+    std::fs::write(&weights, &bytes[..bytes.len() / 2]).unwrap();
+    let r = fame(&["inspect", out.to_str().unwrap()]);
+    assert!(!r.status.success() && text(&r).contains("DAMAGED") && text(&r).contains("1 damaged checkpoint"), "{}", text(&r));
 }
 
 #[test]

@@ -243,20 +243,26 @@ impl OutputDir {
         if !meta.is_dir() {
             return refuse(format!("is a file, not a directory `fame {}` wrote: choose another output directory", self.command));
         }
-        if dir.join(MANIFEST).exists() {
-            return refuse(format!("is a fame run directory; `fame {}` writes its output into a new or empty directory", self.command));
-        }
         let found = files_below(dir)?;
         if found.is_empty() {
             return Ok(());
         }
-        let owned: BTreeSet<String> = match fs::read_to_string(dir.join(OUTPUT_RECORD)) {
+        let record = match fs::read_to_string(dir.join(OUTPUT_RECORD)) {
             Ok(text) => match serde_json::from_str::<OutputRecord>(&text) {
-                Ok(r) if r.command == self.command => r.files.into_iter().chain([OUTPUT_RECORD.to_string()]).collect(),
-                Ok(r) => return refuse(format!("was written by `fame {}`, not `fame {}`: choose another output directory", r.command, self.command)),
+                Ok(r) => Some(r),
                 Err(e) => return refuse(format!("{OUTPUT_RECORD} is unreadable ({e}); remove the directory yourself or choose another")),
             },
-            Err(_) => self.legacy.iter().map(|s| s.to_string()).collect(),
+            Err(_) => None,
+        };
+        // A run directory only as this command's own output (`fame dataset import`'s run), never a run that
+        // `fame run` made.
+        if dir.join(MANIFEST).exists() && record.as_ref().is_none_or(|r| r.command != self.command) {
+            return refuse(format!("is a fame run directory; `fame {}` writes its output into a new or empty directory", self.command));
+        }
+        let owned: BTreeSet<String> = match record {
+            Some(r) if r.command == self.command => r.files.into_iter().chain([OUTPUT_RECORD.to_string()]).collect(),
+            Some(r) => return refuse(format!("was written by `fame {}`, not `fame {}`: choose another output directory", r.command, self.command)),
+            None => self.legacy.iter().map(|s| s.to_string()).collect(),
         };
         let foreign: Vec<&String> = found.iter().filter(|f| !owned.contains(*f)).collect();
         if foreign.is_empty() {

@@ -10,10 +10,14 @@
 //!   variants of one run may be written at once but the run itself does not change under any of them;
 //! - a sweep: `DIR/.fame-sweep.lock`, taken exclusively by `fame sweep` (its cells' runs have their own);
 //! - any other output (`fame report --out DIR`, `fame mcap --out DIR`, `fame rollout --out FILE`): a hidden
-//!   sibling `.NAME.lock`, since the output itself is replaced whole when complete.
+//!   sibling `.NAME.lock`, since the output itself is replaced whole when complete; it is removed when the
+//!   writer is done, so nothing is left beside the output.
 //!
 //! The exclusive holder writes its pid, command line and start time into the lock file, so a second writer
-//! is told who holds it. Lock files are never removed (removing one races with a writer taking it).
+//! is told who holds it. A run's, variant's and sweep's lock files stay (inside what they guard). An
+//! output's is removed by its holder while still locked; a writer that opened it just before then finds
+//! the path no longer names the file it locked and takes the new one, so two writers never hold two files
+//! of one path. A killed writer leaves its output lock file, which the next writer takes and removes.
 
 use std::fs::{File, OpenOptions, TryLockError};
 use std::io::{Read, Seek, SeekFrom, Write};
@@ -32,6 +36,17 @@ pub const SWEEP_LOCK: &str = ".fame-sweep.lock";
 #[derive(Debug)]
 pub struct WriteLock {
     _files: Vec<File>,
+    /// An output lock's file, removed at release (while still held).
+    remove: Option<PathBuf>,
+}
+
+impl Drop for WriteLock {
+    fn drop(&mut self) {
+        // Before the files close: the lock is still held while its path goes.
+        if let Some(path) = &self.remove {
+            let _ = std::fs::remove_file(path);
+        }
+    }
 }
 
 /// How a lock file is held.
@@ -46,7 +61,7 @@ impl WriteLock {
     pub fn run(run: &RunDir) -> Result<WriteLock> {
         std::fs::create_dir_all(run.root()).at(run.root())?;
         let file = take(&run.root().join(RUN_LOCK), Mode::Exclusive, || holder_of_run(run))?;
-        Ok(WriteLock { _files: vec![file] })
+        Ok(WriteLock { _files: vec![file], remove: None })
     }
 
     /// The lock of a variant `run/variants/name`: exclusive on the variant, shared on the run.
@@ -56,7 +71,7 @@ impl WriteLock {
         let shared = take(&run.root().join(RUN_LOCK), Mode::Shared, || holder(&run.root().join(RUN_LOCK)))?;
         let own = sibling_lock_path(run.variant(name).root());
         let exclusive = take(&own, Mode::Exclusive, || holder(&own))?;
-        Ok(WriteLock { _files: vec![shared, exclusive] })
+        Ok(WriteLock { _files: vec![shared, exclusive], remove: None })
     }
 
     /// The exclusive lock of a sweep directory (`fame sweep`): `DIR/.fame-sweep.lock`. Each cell's run has
@@ -65,7 +80,7 @@ impl WriteLock {
         std::fs::create_dir_all(dir).at(dir)?;
         let lock = dir.join(SWEEP_LOCK);
         let file = take(&lock, Mode::Exclusive, || holder(&lock))?;
-        Ok(WriteLock { _files: vec![file] })
+        Ok(WriteLock { _files: vec![file], remove: None })
     }
 
     /// The exclusive lock of an output outside any run (a directory or a file replaced whole): the hidden
@@ -75,8 +90,28 @@ impl WriteLock {
         if let Some(parent) = lock.parent().filter(|p| !p.as_os_str().is_empty()) {
             std::fs::create_dir_all(parent).at(parent)?;
         }
-        let file = take(&lock, Mode::Exclusive, || holder(&lock))?;
-        Ok(WriteLock { _files: vec![file] })
+        // The path may have been removed by the holder that just finished: take the file it names now.
+        for _ in 0..100 {
+            let file = take(&lock, Mode::Exclusive, || holder(&lock))?;
+            if names(&lock, &file) {
+                return Ok(WriteLock { _files: vec![file], remove: Some(lock) });
+            }
+        }
+        Err(StorageError::Locked { path: lock.clone(), holder: "writers that keep replacing its lock file".into() })
+    }
+}
+
+/// Whether `path` still names the open `file` (the same inode; on other systems, that it exists).
+fn names(path: &Path, file: &File) -> bool {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::MetadataExt;
+        matches!((std::fs::metadata(path), file.metadata()), (Ok(a), Ok(b)) if a.ino() == b.ino() && a.dev() == b.dev())
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = file;
+        path.exists()
     }
 }
 
@@ -151,5 +186,38 @@ fn holder_of_run(run: &RunDir) -> String {
         "a job writing a variant of this run".into()
     } else {
         writers.join("; ")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An output's lock refuses a second writer while held and leaves nothing beside the output once
+    /// released; a lock file a killed writer left is taken and removed by the next.
+    #[test]
+    fn an_output_lock_is_exclusive_and_leaves_no_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("report");
+        let lock_file = sibling_lock_path(&out);
+        let held = WriteLock::output(&out).unwrap();
+        assert!(lock_file.exists());
+        let err = WriteLock::output(&out).unwrap_err().to_string();
+        assert!(err.contains(&std::process::id().to_string()), "names the holder: {err}");
+        drop(held);
+        assert!(!lock_file.exists(), "the lock file is removed at release");
+        std::fs::write(&lock_file, "pid 4242 since then: fame report (killed)\n").unwrap();
+        drop(WriteLock::output(&out).unwrap());
+        assert!(!lock_file.exists());
+        // A writer that opened the file before its holder removed it locks the removed file, sees that the
+        // path no longer names it, and takes the path's own.
+        let stale = OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&lock_file).unwrap();
+        std::fs::remove_file(&lock_file).unwrap();
+        std::fs::write(&lock_file, "").unwrap();
+        assert!(!names(&lock_file, &stale));
+        let again = WriteLock::output(&out).unwrap();
+        assert!(stale.try_lock().is_ok(), "the stale file is not the one held");
+        drop(again);
+        assert!(!lock_file.exists());
     }
 }

@@ -276,6 +276,25 @@ impl SweepManifest {
             if !on_grid {
                 return Err(bad(format!("cell `{}` has values {} that are not a point of the grid", c.name, serde_json::json!(c.values))));
             }
+            // A cell's name is its values' (`Sweep::load`): values swapped to another point of the grid would
+            // read one cell's run as another's.
+            let labels: Option<Vec<String>> = c
+                .values
+                .iter()
+                .map(|(k, v)| {
+                    let index = self.grid[k].iter().position(|g| g == v)?;
+                    Some(format!("{k}={}", value_label(&toml::Value::try_from(v).ok()?, index)))
+                })
+                .collect();
+            let named = labels.map(|l| l.join(","));
+            if named.as_deref() != Some(c.name.as_str()) {
+                return Err(bad(format!(
+                    "cell `{}` has values {}, which name the cell `{}`",
+                    c.name,
+                    serde_json::json!(c.values),
+                    named.unwrap_or_default()
+                )));
+            }
         }
         Ok(())
     }
@@ -673,7 +692,8 @@ mod tests {
         Sweep::load(&dir.join("s.toml"))
     }
 
-    /// A `sweep.json` whose cells were edited by hand (a cell named `../x`, values off the grid, a name twice)
+    /// A `sweep.json` whose cells were edited by hand (a cell named `../x`, values off the grid or swapped to
+    /// another point of it, a name twice)
     /// is refused when read, naming the cell: `fame metrics` and `fame report` would follow the name.
     #[test]
     fn a_hand_edited_sweep_manifest_is_refused() {
@@ -707,6 +727,7 @@ mod tests {
             (vec![cell("/etc", 0)], "cell `/etc` is not a plain directory name"),
             (vec![cell("seed=0", 0), cell("seed=0", 1)], "two cells are named `seed=0`"),
             (vec![cell("seed=7", 7)], "cell `seed=7` has values {\"seed\":7} that are not a point of the grid"),
+            (vec![cell("seed=0", 1), cell("seed=1", 0)], "cell `seed=0` has values {\"seed\":1}, which name the cell `seed=1`"),
         ] {
             write(&manifest(cells));
             let e = SweepManifest::load(dir.path()).unwrap_err().to_string();

@@ -126,7 +126,7 @@ pub struct DqnConfig {
 }
 
 impl DqnConfig {
-    /// The FAME paper's fast learner on MinAtar (its public code's settings, `fame-official-code.md`):
+    /// The FAME paper's fast learner on MinAtar (its public code's settings, `MinAtar/FAME.py`; docs/FIDELITY.md):
     /// paper network, batch 64, replay 100,000, updates from 64 samples on, one update per step, target
     /// copy every 1,000 steps, gamma 0.99, epsilon 0.1 constant, MSE, Adam lr 1e-5 (PyTorch's Adam
     /// defaults otherwise: betas 0.9/0.999, eps 1e-8).

@@ -42,8 +42,9 @@ pub(crate) struct Layer {
 }
 
 /// Where a fresh layer's weights come from: drawn from a generator, or zeros for a network whose parameters
-/// are loaded next ([`crate::ppo::PolicyNet::from_parameters`]: no orthogonalisation of the Nature CNN's 512 x 3136 fc,
-/// ~1.5 s, per column only to overwrite it).
+/// are loaded next ([`crate::ppo::PolicyNet::from_parameters`]: no orthogonalisation of the Nature CNN's 512 x 3136 fc
+/// per column only to overwrite it; `fame export` of two Nature CNN checkpoints took 3.15 s with it and 0.12 s
+/// without, docs/BENCHMARKS.md).
 pub(crate) enum Init<'a> {
     Draw(&'a mut Rng),
     Zeros,

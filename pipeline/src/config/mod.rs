@@ -1,5 +1,5 @@
 //! The configuration of a continual run (`fame run CONFIG`, TOML). Every field has the paper's MinAtar
-//! value as its default (`reference/fame-official-code.md`), so a config names only what it changes;
+//! value as its default (the authors' code, github.com/datake/FAME; docs/FIDELITY.md), so a config names only what it changes;
 //! unknown fields are errors, so a typo never silently falls back to a default. The resolved config, every
 //! default filled in, is stored in the run's manifest. This file holds the types; [`validate`] reads and
 //! checks a config as a whole (its learner, its method, their ranges).

@@ -1,6 +1,6 @@
 //! PPO (clipped surrogate, Schulman et al. 2017) for discrete actions, as the FAME paper's Atari fast
-//! learner uses it: CleanRL's `ppo_atari.py` (which CompoNet's and the paper's code adapt; settings in
-//! `fame-official-code.md`, "Atari (ALE v5 modes), PPO"), and CleanRL's `ppo.py` for vector observations.
+//! learner uses it: CleanRL's `ppo_atari.py` (which CompoNet's and the paper's code adapt; settings of the
+//! authors' `Atari/run_ppo_FAME.py`, docs/FIDELITY.md), and CleanRL's `ppo.py` for vector observations.
 //!
 //! Networks (parameters in PyTorch's layout: convolutions `(out, in, kh, kw)`, linear `(out, in)`;
 //! orthogonal weights with gain sqrt(2), actor head 0.01, critic head 1; zero biases):

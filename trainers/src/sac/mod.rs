@@ -1,5 +1,5 @@
 //! Soft actor-critic for Meta-World, as the FAME paper's fast learner uses it (its public code's settings,
-//! `fame-official-code.md`, "Meta-World, SAC"; the structure follows CleanRL's `sac_continuous_action.py`).
+//! `Metaworld/agent/sac.py`, docs/FIDELITY.md; the structure follows CleanRL's `sac_continuous_action.py`).
 //!
 //! Networks (parameters in PyTorch's `(out, in)` layout, orthogonal weights, zero biases):
 //!

@@ -93,6 +93,9 @@ pub fn rollout(env_id: &str, seed: u64, steps: u64, actions: &Actions, out: &Pat
     if steps == 0 {
         return Err(PipelineError::Config("--steps 0: a rollout plays at least one step".into()));
     }
+    if steps > u64::from(u32::MAX) {
+        return Err(PipelineError::Config(format!("--steps {steps}: at most {} (an episode's frames are counted in 32 bits)", u32::MAX)));
+    }
     let mut env = fame_envs::make(env_id)?;
     if let Actions::Listed(list) = actions {
         if (list.len() as u64) < steps {

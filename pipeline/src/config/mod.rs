@@ -789,8 +789,10 @@ impl Default for EvalConfig {
     }
 }
 
-/// The most environment steps a task may have (a bound that keeps every step index and sum in range).
-pub const MAX_TASK_STEPS: u64 = 1_000_000_000_000;
+/// The most environment steps a task may have: 2^32 - 1, since an episode's frame index and length are
+/// stored in 32 bits and no episode outlives its task (the bound also keeps every step index and sum in
+/// range; the paper's budgets are 10^6).
+pub const MAX_TASK_STEPS: u64 = u32::MAX as u64;
 
 /// The most samples a replay or meta buffer may hold (10^9; the paper's are 10^5 to 10^6).
 pub(crate) const MAX_BUFFER: u64 = 1_000_000_000;
@@ -899,6 +901,10 @@ mod tests {
         }
         let e = RunConfig::parse("sequence = [\"minatar/breakout\"]\nsteps_per_task = 1000000000000000000", "r.toml").unwrap_err().to_string();
         assert!(e.contains("steps_per_task") && e.contains("at most"), "{e}");
+        // One step more than an episode's 32-bit frame count holds (it wrapped silently in a long episode).
+        let e = RunConfig::parse("sequence = [\"minatar/breakout\"]\nsteps_per_task = 4294967296", "r.toml").unwrap_err().to_string();
+        assert!(e.contains("steps_per_task = 4294967296") && e.contains("32 bits"), "{e}");
+        assert!(RunConfig::parse("sequence = [\"minatar/breakout\"]\nsteps_per_task = 4294967295", "r.toml").is_ok());
         // A sequence longer than 16-bit positions hold: 65,536 tasks wrapped to 0 and ran nothing.
         for n in [65_536usize, 65_537] {
             let ids = vec!["\"minatar/breakout\""; n].join(", ");

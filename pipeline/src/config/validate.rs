@@ -144,7 +144,7 @@ impl RunConfig {
         }
         if self.steps_per_task > MAX_TASK_STEPS {
             return Err(format!(
-                "steps_per_task = {}: at most {MAX_TASK_STEPS} (10^12) steps per task, far beyond any published budget",
+                "steps_per_task = {}: at most {MAX_TASK_STEPS} (2^32 - 1) steps per task, as an episode's frames are counted in 32 bits (far beyond any published budget)",
                 self.steps_per_task
             ));
         }

@@ -133,7 +133,7 @@ impl Sweep {
                 let value = &file.grid[key][*index];
                 set_path(&mut table, key, value.clone()).map_err(|e| bad(format!("grid.{key}: {e}")))?;
                 values.insert(key.clone(), grid[key][*index].clone());
-                label.push(format!("{key}={}", value_label(value, *index)));
+                label.push(cell_label(key, value, *index));
             }
             let name = label.join(",");
             let toml = toml::to_string(&table).map_err(|e| bad(format!("cell {name}: {e}")))?;
@@ -184,15 +184,18 @@ fn set_path(table: &mut toml::Table, path: &str, value: toml::Value) -> std::res
     Ok(())
 }
 
-/// A value as a directory name takes it: strings and numbers as written (characters other than letters,
-/// digits, `.`, `_` and `-` as `-`), lists and tables by their index in the grid.
-fn value_label(value: &toml::Value, index: usize) -> String {
+/// One grid coordinate of a cell's name, `key=value`, the value as a directory name takes it: strings and
+/// numbers as written (characters other than letters, digits, `.`, `_` and `-` as `-`), lists and tables by
+/// their index in the grid. A cell's name is its coordinates joined by `,` (`Sweep::load`, and
+/// `SweepManifest::check` holds a stored name to its values).
+fn cell_label(key: &str, value: &toml::Value, index: usize) -> String {
     let text = match value {
         toml::Value::String(s) => s.clone(),
-        toml::Value::Array(_) | toml::Value::Table(_) => return index.to_string(),
+        toml::Value::Array(_) | toml::Value::Table(_) => index.to_string(),
         other => other.to_string(),
     };
-    text.chars().map(|c| if c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-') { c } else { '-' }).collect()
+    let label: String = text.chars().map(|c| if c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-') { c } else { '-' }).collect();
+    format!("{key}={label}")
 }
 
 /// Where a cell stands.
@@ -283,7 +286,7 @@ impl SweepManifest {
                 .iter()
                 .map(|(k, v)| {
                     let index = self.grid[k].iter().position(|g| g == v)?;
-                    Some(format!("{k}={}", value_label(&toml::Value::try_from(v).ok()?, index)))
+                    Some(cell_label(k, &toml::Value::try_from(v).ok()?, index))
                 })
                 .collect();
             let named = labels.map(|l| l.join(","));

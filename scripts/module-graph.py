@@ -1,6 +1,8 @@
 #!/usr/bin/env python3
 """Prints the import cycles between the source files of each crate of the workspace, and exits 1 if there is
-one. DESIGN.md ("Methods and learners") asks that no file import a file that imports it.
+one. DESIGN.md ("Methods and learners") asks that no file import a file that imports it, and that a crate's
+primitives (PRIMITIVES: the modules below its algorithms) import only each other; a primitive that imports
+an algorithm is reported and exits 1 too.
 
 A file imports another when its code (comments, strings and `#[cfg(test)]` modules left out) names a path
 into it: `crate::a::b`, `super::b`, or a child module it declares (`mod b;` then `b::X`). A name the crate
@@ -17,6 +19,10 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 CRATES = ["storage", "envs", "trainers", "evaluators", "pipeline", "onnx", "plot"]
+# The modules of a crate that sit below everything else in it (trainers/src/lib.rs lists its layers).
+PRIMITIVES = {
+    "trainers": {"adam", "columns", "conv", "export", "layer", "linalg", "maths", "params", "replay", "rng"},
+}
 
 
 def module_path(src: Path, file: Path) -> tuple:
@@ -124,8 +130,14 @@ def main() -> int:
         for c in cycles(graph):
             print(f"{crate}: cycle {' -> '.join(c)}")
             bad = 1
+        low = PRIMITIVES.get(crate, set())
+        for a in sorted(low):
+            for b in sorted(graph.get(a, ())):
+                if b.split("::")[0] not in low:
+                    print(f"{crate}: primitive {a} imports {b}, a layer above it")
+                    bad = 1
     if not bad:
-        print("no import cycles between the files of any crate")
+        print("no import cycles between the files of any crate, and no primitive imports a layer above it")
     return bad
 
 

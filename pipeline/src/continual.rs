@@ -14,7 +14,7 @@ use std::time::Instant;
 
 use fame_storage::manifest::Status;
 use fame_storage::{BatchRows, EvalRow, Learner, Manifest, RunDir, Spaces, Table};
-use fame_trainers::warmup::Choice;
+use fame_trainers::fame::warmup::Choice;
 use serde::Serialize;
 
 use crate::checkpoints::config_hash;

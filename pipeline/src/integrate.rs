@@ -1,7 +1,7 @@
 //! `fame integrate`: trains the chain of meta learners task by task from the stored meta buffers and
 //! fast-learner checkpoints, with no environment. The meta learner after task k starts from the one after
-//! task k-1 and is fitted to the buffer after task k: a Q-network for DQN runs (`fame_trainers::meta`:
-//! kl, q-l2, q-l2-all), a Gaussian actor for SAC runs (`fame_trainers::meta_policy`: kl, wd), a
+//! task k-1 and is fitted to the buffer after task k: a Q-network for DQN runs (`fame_trainers::fame::meta`:
+//! kl, q-l2, q-l2-all), a Gaussian actor for SAC runs (`fame_trainers::fame::meta_policy`: kl, wd), a
 //! categorical policy network for PPO runs (kl). Run into a variant
 //! (`variants/<name>/`), it writes only there and reads the run's files: swapping the divergence of a
 //! finished run is one command.
@@ -9,8 +9,8 @@
 use candle_core::Device;
 use fame_envs::ObsRef;
 use fame_storage::{Learner, Manifest, RunDir, Table};
-use fame_trainers::meta::{greedy_actions, integrate, q_at, IntegrationReport, MetaBatchSource, QDivergence};
-use fame_trainers::meta_policy::{integrate_actor, integrate_categorical, CategoricalMetaSource, PolicyDivergence, PolicyMetaSource};
+use fame_trainers::fame::meta::{greedy_actions, integrate, q_at, IntegrationReport, MetaBatchSource, QDivergence};
+use fame_trainers::fame::meta_policy::{integrate_actor, integrate_categorical, CategoricalMetaSource, PolicyDivergence, PolicyMetaSource};
 use fame_trainers::ppo::PolicyNet;
 use fame_trainers::rng::Rng;
 use fame_trainers::sac::Actor;

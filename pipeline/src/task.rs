@@ -27,7 +27,7 @@ use fame_envs::{ActionBatch, Env, ObsBuf, ObsRef};
 use fame_storage::Learner as Role;
 use fame_storage::{Checkpoints, EpisodeRow, Manifest, Phase, RunDir, Spaces, StepRow, Table, TableWriter, TaskEntry, Value, WriterOptions};
 use fame_trainers::rng::Rng;
-use fame_trainers::warmup::Decision;
+use fame_trainers::fame::warmup::Decision;
 use fame_trainers::{Learner, LearnerSettings, Policy, Transitions};
 
 use crate::checkpoints::{policy_of, require_params, require_policy, save_at, with_fresh};

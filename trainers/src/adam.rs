@@ -4,7 +4,7 @@
 //! scalings, the new value), each as large as the parameter: for the paper network's 2048x256 hidden
 //! layer that is 2 MB per tensor, 20+ MB of fresh memory written and read at every update. This optimiser
 //! keeps the first and second moments as plain `Vec<f32>`, reads each gradient's storage without copying
-//! it (when the gradient is contiguous, which it is for every parameter of [`crate::nets::QNet`]) and
+//! it (when the gradient is contiguous, which it is for every parameter of [`crate::dqn::net::QNet`]) and
 //! rewrites the parameter's storage in place with one fused loop per parameter (a candle
 //! [`candle_core::InplaceOp1`]):
 //!

@@ -1,7 +1,7 @@
 //! What every ONNX export of a policy shares, so that a checkpoint runs in ONNX Runtime (`ort` in the
 //! evaluators, `onnxruntime` in Python) without this project's code or candle: the names of the graph's
 //! input and outputs, the metadata keys, and the error. Each network's graph is written beside the network
-//! ([`crate::nets::qnet_onnx`], [`crate::sac::sac_actor_onnx`], [`crate::ppo::ppo_policy_onnx`]), and
+//! ([`crate::dqn::onnx::qnet_onnx`], [`crate::sac::sac_actor_onnx`], [`crate::ppo::ppo_policy_onnx`]), and
 //! [`crate::Policy::onnx`] gives any policy's.
 //!
 //! Every graph takes the observation exactly as the environment gives it, so a reader needs no

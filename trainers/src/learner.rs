@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 use crate::adam::Adam;
 use crate::columns::Composition;
 use crate::export::ExportError;
-use crate::nets::QNetConfig;
+use crate::dqn::net::QNetConfig;
 use crate::params::NamedParam;
 
 /// The shape of an actor: enough to rebuild it from its parameters (checkpoint cards store it).
@@ -319,7 +319,7 @@ pub(crate) fn err(e: candle_core::Error) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::nets::QNet;
+    use crate::dqn::net::QNet;
     use crate::registry::load_policy;
 
     /// The card's `network` entry is the JSON object a checkpoint of every earlier version holds: the kind

@@ -2,23 +2,23 @@
 //! directory. The pipeline drives every algorithm through two interfaces ([`learner`]): a [`Learner`] in
 //! training and a [`Policy`] as stored networks act, with [`NetSpec`] the shape a checkpoint card records.
 //!
-//! - fast learners, each in its own file with the algorithm in a screenful at its top: DQN for MinAtar
-//!   ([`dqn`], [`nets`], [`replay`]; its update's passes written out in [`qnet_grad`]), SAC for Meta-World
-//!   ([`sac`]), PPO for the ALE Atari modes and vector observations ([`ppo`], a folder: its Nature CNN update
-//!   written out in `ppo::grad`);
-//! - the baselines' learners that are not one of those: PT-DQN's permanent and transient networks
-//!   ([`ptdqn`], over [`dqn`]), PackNet's owned, pruned and held weights ([`packnet`], over any of the
-//!   three), and PPO networks of a column per task: ProgressiveNet's ([`ppo`]) and CompoNet's modules
-//!   ([`componet`]);
-//! - FAME's meta integration under KL, Wasserstein or Q-value L2 ([`meta`] for Q-networks, [`meta_policy`]
-//!   for Gaussian and categorical policies), the warm-up decision rules ([`warmup`]) and the BC terms of
-//!   the meta warm-up (in each learner);
-//! - the policies' ONNX graphs, each beside its network (`nets`, `sac`, `ppo`; [`export`] holds the names and
-//!   metadata keys they share), over `fame-onnx`;
-//! - below all of them, the primitives they share: [`params`] (parameters as plain data, one loader),
-//!   [`layer`] (layers and their initialisation), `conv` (patches), [`columns`] (a column-per-task
-//!   network's composition and names), `maths`, `linalg`, [`adam`], [`rng`]. No file imports a file that
-//!   imports it (`scripts/module-graph.py`).
+//! Its layers, each reading only those below it:
+//!
+//! - primitives, named by no algorithm: [`params`] (parameters as plain data, one loader), [`layer`]
+//!   (layers and their initialisation), `conv` (patches), [`columns`] (a column-per-task network's
+//!   composition and names), `maths`, `linalg`, [`adam`], [`replay`], [`rng`], and [`export`] (the names
+//!   and metadata keys every ONNX graph shares, over `fame-onnx`);
+//! - the interfaces ([`learner`]) and the one list of learners ([`registry`]);
+//! - the fast learners, one folder each with the algorithm read top to bottom in its `mod.rs` and its
+//!   network, gradients and ONNX graph beside it: DQN for MinAtar ([`dqn`]), SAC for Meta-World ([`sac`]),
+//!   PPO for the ALE Atari modes and vector observations ([`ppo`]); the column-per-task networks of
+//!   ProgressiveNet (in `ppo::net` and `sac::net`) and CompoNet's modules ([`componet`]);
+//! - the baselines' own learners ([`baselines`]: PT-DQN over DQN, PackNet over any of the three);
+//! - FAME's meta learning ([`fame`]): integration under KL, Wasserstein or Q-value L2, and the warm-up's
+//!   decision rules (the BC terms of the warm-up are in each learner's loss).
+//!
+//! No file imports a file that imports it, and no primitive imports a layer above it
+//! (`scripts/module-graph.py`, run by `scripts/test.sh`).
 //!
 //! It depends on `fame-envs` (observations, spaces) and `fame-onnx` only.
 //!
@@ -34,37 +34,40 @@
 //! glibc's mmap and trim thresholds (`mallopt`, on Linux with glibc only; the `MALLOC_*_` environment
 //! variables, if set, are overridden).
 
+// Primitives: plain maths, parameters and layers, named by no algorithm.
 pub mod adam;
 pub mod columns;
-pub mod componet;
 pub(crate) mod conv;
-pub mod dqn;
-pub(crate) mod linalg;
 pub mod export;
 pub mod layer;
-pub mod learner;
+pub(crate) mod linalg;
 pub(crate) mod maths;
-pub mod meta;
-pub mod meta_policy;
-pub mod nets;
-pub mod packnet;
 pub mod params;
-pub mod ppo;
-pub mod ptdqn;
-pub mod qnet_grad;
-pub mod registry;
 pub mod replay;
 pub mod rng;
+
+// The interfaces and the one list of learners.
+pub mod learner;
+pub mod registry;
+
+// Networks shared by algorithms, then the algorithms, each in its folder with its network, gradients and
+// ONNX graph.
+pub mod componet;
+pub mod dqn;
+pub mod ppo;
 pub mod sac;
-pub mod warmup;
+
+// The baselines' own learners and FAME's meta learning.
+pub mod baselines;
+pub mod fame;
 
 pub use learner::{Bc, Learner, NetSpec, Policy, TrainMasks, Transitions};
 pub use registry::{load_policy, LearnerSettings};
 pub use dqn::{BcRegulariser, Dqn, DqnConfig, Epsilon, NetPreset, TdLoss, Transition};
-pub use nets::{QNet, QNetConfig};
+pub use dqn::net::{QNet, QNetConfig};
 pub use params::NamedParam;
-pub use packnet::{PackNet, PackNetConfig};
-pub use ptdqn::{Consolidation, Distillation, PtDqn, PtDqnConfig, PtQNet};
+pub use baselines::packnet::{PackNet, PackNetConfig};
+pub use baselines::ptdqn::{Consolidation, Distillation, PtDqn, PtDqnConfig, PtQNet};
 pub use ppo::{Act, Ppo, PpoBc, PpoLearner, PpoConfig, PpoNetwork, PpoStats, Rollout};
 pub use replay::{ContinuousReplay, Replay, ReplayBuffer};
 pub use sac::{Sac, SacConfig, SacLosses, SacTransition};

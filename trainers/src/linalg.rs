@@ -1,4 +1,4 @@
-//! The few dense-algebra pieces the written-out backward passes share ([`crate::qnet_grad`] for DQN,
+//! The few dense-algebra pieces the written-out backward passes share ([`crate::dqn::grad`] for DQN,
 //! [`crate::sac::grad`] for SAC): a strided matrix view, one-thread `gemm` products into given buffers, and a
 //! two-way join on scoped threads.
 

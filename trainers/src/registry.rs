@@ -6,10 +6,10 @@ use fame_envs::Env;
 
 use crate::dqn::{Dqn, DqnConfig};
 use crate::learner::{Learner, NetSpec, Policy};
-use crate::nets::QNet;
+use crate::dqn::net::QNet;
 use crate::params::NamedParam;
-use crate::packnet::{PackNet, PackNetConfig};
-use crate::ptdqn::{PtDqn, PtDqnConfig, PtQNet};
+use crate::baselines::packnet::{PackNet, PackNetConfig};
+use crate::baselines::ptdqn::{PtDqn, PtDqnConfig, PtQNet};
 use crate::ppo::{PolicyNet, Ppo, PpoConfig, PpoLearner, PpoNetwork, NATURE_HIDDEN};
 use crate::sac::{Actor, Sac, SacConfig};
 

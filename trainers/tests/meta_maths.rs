@@ -3,7 +3,7 @@
 //! buffer whose best action depends on the state.
 
 use candle_core::Device;
-use fame_trainers::meta::{greedy_actions, integrate, objective, q_at, IntegrateConfig, MetaBatchSource, QDivergence};
+use fame_trainers::fame::meta::{greedy_actions, integrate, objective, q_at, IntegrateConfig, MetaBatchSource, QDivergence};
 use fame_trainers::rng::Rng;
 use fame_trainers::{BcRegulariser, Dqn, DqnConfig, NamedParam, QNet, QNetConfig, Transition};
 

@@ -1,8 +1,8 @@
 //! The meta actor's losses (FAME-KL, FAME-WD) against hand-computed values, the equal weight per task,
 //! and integration fitting a planted teacher.
 
-use fame_trainers::meta::IntegrateConfig;
-use fame_trainers::meta_policy::{integrate_actor, objective, PolicyDivergence, PolicyMetaSource};
+use fame_trainers::fame::meta::IntegrateConfig;
+use fame_trainers::fame::meta_policy::{integrate_actor, objective, PolicyDivergence, PolicyMetaSource};
 use fame_trainers::rng::Rng;
 use fame_trainers::sac::{squashed_gaussian_log_prob_f64, Actor, ActorSpec};
 use fame_trainers::NamedParam;
@@ -106,7 +106,7 @@ fn integration_fits_a_planted_teacher_and_checks_its_input() {
 // Categorical meta policies (PPO).
 
 use fame_envs::ObsRef;
-use fame_trainers::meta_policy::{categorical_objective, integrate_categorical, CategoricalMetaSource};
+use fame_trainers::fame::meta_policy::{categorical_objective, integrate_categorical, CategoricalMetaSource};
 use fame_trainers::ppo::PolicyNet;
 use fame_trainers::PpoNetwork;
 

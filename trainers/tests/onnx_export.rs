@@ -9,7 +9,7 @@ use std::process::Command;
 
 use fame_envs::{make, ActionRef, ObsRef, MINATAR_IDS};
 use fame_trainers::export::{ExportError, METADATA_KEYS};
-use fame_trainers::nets::{qnet_metadata, qnet_onnx};
+use fame_trainers::dqn::onnx::{qnet_metadata, qnet_onnx};
 use fame_trainers::{Dqn, DqnConfig, Learner, Policy, PtDqn, PtDqnConfig, QNetConfig};
 
 fn python() -> PathBuf {

@@ -7,9 +7,9 @@
 
 use serde::{Deserialize, Serialize};
 
-use fame_trainers::meta::{IntegrateConfig, QDivergence};
-use fame_trainers::warmup::Rule;
-use fame_trainers::meta_policy::PolicyDivergence;
+use fame_trainers::fame::meta::{IntegrateConfig, QDivergence};
+use fame_trainers::fame::warmup::Rule;
+use fame_trainers::fame::meta_policy::PolicyDivergence;
 use fame_trainers::{DqnConfig, Epsilon, LearnerSettings, PpoConfig, PpoNetwork, SacConfig};
 
 pub use crate::curate::CapacityPolicy;
@@ -214,7 +214,7 @@ impl PackNetSection {
         self.share.unwrap_or(1.0 / tasks.max(1) as f64)
     }
 
-    /// The parameters PackNet packs for learner `algo` ([`fame_trainers::packnet::PackNetConfig::scope`]):
+    /// The parameters PackNet packs for learner `algo` ([`fame_trainers::baselines::packnet::PackNetConfig::scope`]):
     /// SAC's actor alone when its critics are fresh, else the whole network.
     pub fn scope_for(&self, algo: &str) -> Option<&'static str> {
         (algo == "sac" && self.critics == PackNetCritics::Fresh).then_some("actor.")

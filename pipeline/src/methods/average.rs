@@ -2,7 +2,7 @@
 //! the critics of the fast checkpoints of every earlier task ([`fame_trainers::Sac::set_past_critics`]).
 
 use fame_storage::Learner;
-use fame_trainers::warmup::Decision;
+use fame_trainers::fame::warmup::Decision;
 use fame_trainers::Sac;
 
 use crate::checkpoints::require_params;

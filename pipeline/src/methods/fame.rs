@@ -12,7 +12,7 @@
 
 use fame_storage::{Learner, RunDir};
 use serde::{Deserialize, Serialize};
-use fame_trainers::warmup::{decide, Decision};
+use fame_trainers::fame::warmup::{decide, Decision};
 use fame_trainers::Bc;
 
 use crate::checkpoints::load_policy;
@@ -69,9 +69,9 @@ impl ContinualMethod for Fame {
         let reset_returns = task.play_candidate(fresh.as_ref(), Learner::Fresh, s + 2 * n)?;
         let d = decide_and_record(ctx, fast_returns, meta_returns, reset_returns)?;
         match d.choice {
-            fame_trainers::warmup::Choice::Reset => {}
-            fame_trainers::warmup::Choice::Fast => task.continue_previous()?,
-            fame_trainers::warmup::Choice::Meta => {
+            fame_trainers::fame::warmup::Choice::Reset => {}
+            fame_trainers::fame::warmup::Choice::Fast => task.continue_previous()?,
+            fame_trainers::fame::warmup::Choice::Meta => {
                 let meta = meta.ok_or_else(|| PipelineError::Invalid(format!("task {k}: meta won without a meta policy")))?;
                 let (w, algo) = (&ctx.cfg.warmup, ctx.cfg.learner.algo.as_str());
                 // SAC has no BC term: its fresh agent takes the meta actor (section 3.2).

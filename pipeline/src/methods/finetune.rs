@@ -4,7 +4,7 @@
 //! encoder and starts its actor and critic heads fresh (PPO by default, as the authors' Atari fine-tune,
 //! CompoNet's `cnn-simple-ft`, which reloads the encoder alone).
 
-use fame_trainers::warmup::Decision;
+use fame_trainers::fame::warmup::Decision;
 
 use crate::config::{Carry, RunConfig};
 use crate::task::{ContinualMethod, TaskRun};

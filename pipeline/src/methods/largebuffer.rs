@@ -8,7 +8,7 @@
 //! directory): Anand & Precup's LargeBuffer, and fame's before definitions 2 with both.
 
 use fame_storage::{BatchRows, EpisodeRow, StepRow, Table, Value};
-use fame_trainers::warmup::Decision;
+use fame_trainers::fame::warmup::Decision;
 use fame_trainers::{LearnerSettings, Transitions};
 
 use crate::config::{LargeBufferSection, LargeReplay, RunConfig, Start};

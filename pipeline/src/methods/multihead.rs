@@ -17,7 +17,7 @@
 use std::collections::BTreeMap;
 
 use fame_storage::{Learner, Manifest, RunDir};
-use fame_trainers::warmup::Decision;
+use fame_trainers::fame::warmup::Decision;
 use fame_trainers::{NamedParam, Policy};
 
 use crate::checkpoints::{load_params_at, missing, require_params, save_at, with_fresh};

@@ -1,5 +1,5 @@
 //! PackNet (Mallya & Lazebnik 2018), the paper's baseline on the Atari modes and Meta-World: one network
-//! whose weights are owned task by task, pruned and held ([`fame_trainers::packnet`] has the algorithm),
+//! whose weights are owned task by task, pruned and held ([`fame_trainers::baselines::packnet`] has the algorithm),
 //! with one output head per task, for DQN, SAC and PPO. The previous task's network and owners go on to
 //! the next task, whose optimiser is fresh, as every method's here. Over SAC PackNet packs the actor alone
 //! and the critics start fresh at every task (`packnet.critics`, the authors' Meta-World code; `owned`
@@ -10,14 +10,14 @@
 //! A fast checkpoint holds the network with the current task's head (so it loads as a plain policy of its
 //! learner), the owners (`packnet.owner.<weight>`) and the head of every task position so far
 //! (`packnet.head.<position>.<parameter>`). The policy of task index i at checkpoint k is the network of
-//! the last position p <= k that trained i ([`fame_trainers::packnet::task_view`]) with p's head: what
+//! the last position p <= k that trained i ([`fame_trainers::baselines::packnet::task_view`]) with p's head: what
 //! PackNet plays with the task identity known. A task not met yet plays the checkpoint as it is.
 
 use std::collections::BTreeMap;
 
 use fame_storage::{Learner as Role, Manifest, RunDir};
-use fame_trainers::packnet::{stored_owners, task_view, Owners, PackNetConfig, STORED_PREFIX};
-use fame_trainers::warmup::Decision;
+use fame_trainers::baselines::packnet::{stored_owners, task_view, Owners, PackNetConfig, STORED_PREFIX};
+use fame_trainers::fame::warmup::Decision;
 use fame_trainers::{LearnerSettings, NamedParam, NetSpec, Policy};
 
 use crate::checkpoints::{card_spec, load_params_at, missing, save_at, with_fresh};
@@ -152,7 +152,7 @@ impl Stored {
 }
 
 fn is_head(spec: &NetSpec, scope: Option<&str>, name: &str) -> bool {
-    fame_trainers::packnet::part(spec, scope, name) == fame_trainers::packnet::Part::Head
+    fame_trainers::baselines::packnet::part(spec, scope, name) == fame_trainers::baselines::packnet::Part::Head
 }
 
 /// The parameters the run's PackNet packs ([`PackNetSection::scope_for`]).

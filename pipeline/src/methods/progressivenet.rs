@@ -18,7 +18,7 @@ use std::collections::BTreeMap;
 
 use fame_storage::{Learner as Role, Manifest, RunDir};
 use fame_trainers::columns::{column_view_in, grow_columns_in};
-use fame_trainers::warmup::Decision;
+use fame_trainers::fame::warmup::Decision;
 use fame_trainers::columns::Composition;
 use fame_trainers::{LearnerSettings, Policy, PpoConfig, SacConfig};
 

@@ -1,5 +1,5 @@
 //! PT-DQN (Anand & Precup, NeurIPS 2023), the paper's MinAtar baseline: `Q = P + T`, a permanent and a
-//! transient network of half the learner's size ([`fame_trainers::ptdqn`] has the algorithm). The
+//! transient network of half the learner's size ([`fame_trainers::baselines::ptdqn`] has the algorithm). The
 //! permanent network goes on from task to task; the transient one starts fresh at every task
 //! (`ptdqn.reset_transient`, FAME's `PT_DQN_half.py` with its default `--reset 1`) or goes on too (Anand &
 //! Precup's code). The replay and the transient network's optimiser are fresh at every task, as every
@@ -10,7 +10,7 @@
 //! that is meant to keep what was learnt, and the evaluation scores both.
 
 use fame_storage::Learner as Role;
-use fame_trainers::warmup::Decision;
+use fame_trainers::fame::warmup::Decision;
 use fame_trainers::{LearnerSettings, NetSpec, Policy, PtQNet};
 
 use crate::checkpoints::save_at;

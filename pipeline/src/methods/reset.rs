@@ -1,7 +1,7 @@
 //! Reset: a fresh learner and optimiser at every task (the lower bound of transfer, and the reference of
 //! forward transfer).
 
-use fame_trainers::warmup::Decision;
+use fame_trainers::fame::warmup::Decision;
 
 use crate::task::{ContinualMethod, TaskRun};
 use crate::Result;

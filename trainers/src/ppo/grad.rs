@@ -1,7 +1,7 @@
 //! The PPO update's Nature CNN written out: the forward and backward passes of a one-column
 //! [`PolicyNet`](crate::ppo::PolicyNet) with the CNN as explicit matrix products (the `gemm` kernels candle
 //! itself calls) into buffers kept between minibatches, reading the parameters straight from the candle
-//! variables' storage, as [`crate::qnet_grad`] does for DQN and [`crate::sac::grad`] for SAC.
+//! variables' storage, as [`crate::dqn::grad`] does for DQN and [`crate::sac::grad`] for SAC.
 //!
 //! Why not candle's autograd: it allocates every activation and gradient afresh at each minibatch, sums
 //! gradients into its store element by element and copies the transposed weights; written out, one

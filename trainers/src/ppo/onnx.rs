@@ -30,7 +30,7 @@ pub fn ppo_network_json(net: &PolicyNet) -> String {
     }
 }
 
-/// ONNX graph of a PPO policy (`crate::ppo`), with the same conventions as [`crate::nets::qnet_onnx`] (observation as the
+/// ONNX graph of a PPO policy (`crate::ppo`), with the same conventions as [`crate::dqn::onnx::qnet_onnx`] (observation as the
 /// environment gives it, symbolic batch axis, initializers named as the checkpoint, [`crate::export::METADATA_KEYS`] then
 /// the caller's pairs):
 ///

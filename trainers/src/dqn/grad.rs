@@ -8,7 +8,7 @@
 //! matrix products and a few elementwise loops; [`Dqn`](crate::Dqn) uses it for every gradient step, and the
 //! tests below check it against candle's autograd on the same network.
 //!
-//! Layouts (all row-major): im2col patches `X (n*P, K)`, `K = 9*C` ([`crate::nets::im2col_hwc`]); the
+//! Layouts (all row-major): im2col patches `X (n*P, K)`, `K = 9*C` ([`crate::dqn::net::im2col_hwc`]); the
 //! flattened convolution output in PyTorch's NCHW order (`f * P + p`), transposed for the forward pass
 //! (`flat_t (F*P, n)`) and as rows for the backward pass (`flat (n, F*P)`); hidden transposed `(H, n)`;
 //! Q-values `(n, A)`. Parameters in [`QNetConfig::parameter_shapes`] order and layout.
@@ -20,7 +20,7 @@
 use candle_core::Result;
 
 use crate::linalg::{column_sums, join, matmul, relu_mask, transpose_map, Dense, VarsRead, View};
-use crate::nets::{conv_weight_hwc, QNet, QNetConfig};
+use crate::dqn::net::{conv_weight_hwc, QNet, QNetConfig};
 
 /// A network's parameters as slices, in [`QNetConfig::parameter_shapes`] order and layout.
 #[derive(Clone, Copy)]
@@ -211,7 +211,7 @@ mod tests {
     use candle_core::{Device, Tensor};
 
     use super::*;
-    use crate::nets::im2col_hwc;
+    use crate::dqn::net::im2col_hwc;
     use crate::rng::Rng;
 
     fn close(got: &[f32], want: &[f32], what: &str) {

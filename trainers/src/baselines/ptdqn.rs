@@ -26,9 +26,9 @@ use crate::dqn::{byte_transitions, Dqn, DqnConfig};
 use crate::export::{merged, ExportError, Q_VALUES};
 use crate::learner::{self, Bc, Learner, NetSpec, Policy, Transitions};
 use crate::maths::argmax;
-use crate::nets::{im2col_hwc, QNet, QNetConfig};
+use crate::dqn::net::{im2col_hwc, QNet, QNetConfig};
 use crate::params::NamedParam;
-use crate::qnet_grad::{self, Activations, Gradients, ParamsRead};
+use crate::dqn::grad::{self, Activations, Gradients, ParamsRead};
 use crate::rng::Rng;
 
 /// Settings of a PT-DQN learner.
@@ -175,7 +175,7 @@ impl PtDqn {
             {
                 let read = ParamsRead::of(p);
                 let params = read.params()?;
-                qnet_grad::forward(&cfg, &params, &patches, n, &mut act);
+                grad::forward(&cfg, &params, &patches, n, &mut act);
                 for (k, &i) in chunk.iter().enumerate() {
                     let (q, y) = (&act.q(&cfg, n)[k * a..(k + 1) * a], &targets[i * a..(i + 1) * a]);
                     for j in 0..a {
@@ -188,7 +188,7 @@ impl PtDqn {
                         };
                     }
                 }
-                qnet_grad::backward(&cfg, &params, &patches, n, &act, &d_q[..n * a], &mut grads, false);
+                grad::backward(&cfg, &params, &patches, n, &act, &d_q[..n * a], &mut grads, false);
             }
             for (var, g) in p.vars().iter().zip(grads.as_slices()) {
                 let g = Tensor::from_slice(g, var.shape(), var.device())?;
@@ -275,11 +275,11 @@ impl Policy for PtQNet {
         Ok(out)
     }
 
-    /// The graph of [`crate::nets::qnet_onnx`] twice, on one cast of the observation, the two Q-values
+    /// The graph of [`crate::dqn::onnx::qnet_onnx`] twice, on one cast of the observation, the two Q-values
     /// added: `q_values = permanent(obs) + transient(obs)`.
     fn onnx(&self, metadata: &[(String, String)]) -> Result<fame_onnx::Model, ExportError> {
         let cfg = *self.permanent.config();
-        let mut pairs = crate::nets::qnet_metadata(&cfg);
+        let mut pairs = crate::dqn::onnx::qnet_metadata(&cfg);
         for (key, value) in &mut pairs {
             if key == "fame:learner" {
                 *value = "ptdqn".into();
@@ -287,10 +287,10 @@ impl Policy for PtQNet {
         }
         let mut g = fame_onnx::Graph::new("fame_ptdqn_qnet");
         g.doc_string = format!("PT-DQN: Q = permanent + transient, two Q-networks of conv {} and hidden {}", cfg.conv_channels, cfg.hidden);
-        crate::nets::add_network(&mut g, &self.permanent, PERMANENT, "permanent.q")?;
-        crate::nets::add_network(&mut g, &self.transient, TRANSIENT, "transient.q")?;
+        crate::dqn::onnx::add_network(&mut g, &self.permanent, PERMANENT, "permanent.q")?;
+        crate::dqn::onnx::add_network(&mut g, &self.transient, TRANSIENT, "transient.q")?;
         g.nodes.push(fame_onnx::Node::new("Add", "permanent_plus_transient", &["permanent.q", "transient.q"], &[Q_VALUES]));
-        crate::nets::finish_q_graph(&mut g, &cfg);
+        crate::dqn::onnx::finish_q_graph(&mut g, &cfg);
         let mut model = fame_onnx::Model::new(g).with_doc_string("fame PT-DQN Q-networks (fame-trainers, fame-onnx)");
         model.metadata = merged(pairs, metadata)?;
         Ok(model)
@@ -432,7 +432,7 @@ mod tests {
     /// the mean over the minibatch at the stored actions (or half the sum over every state and action).
     #[test]
     fn distillation_is_one_sgd_step_on_the_authors_loss() {
-        use crate::nets::obs_to_nchw;
+        use crate::dqn::net::obs_to_nchw;
         for distillation in [Distillation::TakenAction, Distillation::AllActions] {
             let dqn = DqnConfig { batch_size: 16, learning_starts: 1000, ..DqnConfig::paper() };
             let cfg = PtDqnConfig { permanent_lr: 0.05, consolidate_every: 16, distillation, ..PtDqnConfig::new(dqn) };

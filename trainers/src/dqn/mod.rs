@@ -24,8 +24,16 @@
 //! [`Dqn::q_values`] and [`Dqn::target_q_values`] stay the online and target networks' own); only the online
 //! network learns.
 //!
-//! Gradient steps run through the network's forward and backward passes written out ([`crate::qnet_grad`]);
+//! Gradient steps run through the network's forward and backward passes written out ([`grad`]);
 //! [`Dqn::loss_on`] computes the same loss with candle's tensor ops, the reference the tests hold them to.
+
+//!
+//! Beside it: its network ([`net`]), the network's forward and backward passes written out ([`grad`]) and
+//! its ONNX graph ([`onnx`]).
+
+pub mod grad;
+pub mod net;
+pub mod onnx;
 
 use candle_core::{Device, Result, Tensor};
 use fame_envs::{ActionBatch, Env, ObsRef, Space};
@@ -33,11 +41,11 @@ use fame_envs::{ActionBatch, Env, ObsRef, Space};
 use crate::adam::{Adam, AdamParams};
 use crate::learner::{self, Bc, Learner, NetSpec, Policy, Transitions};
 use crate::maths::{argmax, softmax_kl, softmax_kl_and_grad};
-use crate::nets::{im2col_hwc, QNet, QNetConfig};
 use crate::params::NamedParam;
-use crate::qnet_grad::{self, Activations, Gradients, ParamsRead};
 use crate::replay::ReplayBuffer;
 use crate::rng::Rng;
+use grad::{Activations, Gradients, ParamsRead};
+use net::{im2col_hwc, QNet, QNetConfig};
 
 /// Which network.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -258,7 +266,7 @@ pub struct BcRegulariser {
 
 /// A fixed network whose Q-values are added to the online and the target network's: the learner then
 /// trains a correction `Q = prior + online` (PT-DQN's transient network over its permanent one,
-/// [`crate::ptdqn`]). The prior gets no gradient; its owner changes it between updates.
+/// [`crate::baselines::ptdqn`]). The prior gets no gradient; its owner changes it between updates.
 struct Prior {
     net: QNet,
     act: Activations,
@@ -522,7 +530,7 @@ impl Dqn {
     }
 
     /// The loss of the first `n` transitions in the scratch buffers and its parameter gradients (into
-    /// `self.grads`), through the hand-written forward and backward passes of [`crate::qnet_grad`]: the
+    /// `self.grads`), through the hand-written forward and backward passes of [`crate::dqn::grad`]: the
     /// same loss as [`Dqn::loss_on`], which is candle's (the tests compare both).
     fn gradients(&mut self, n: usize) -> Result<f32> {
         let cfg = self.net_cfg;
@@ -548,18 +556,18 @@ impl Dqn {
         crate::linalg::join(
             self.update_threads > 1,
             || {
-                qnet_grad::forward(&cfg, &target_params, next_patches, n, target_act);
+                grad::forward(&cfg, &target_params, next_patches, n, target_act);
                 if let (Some(pp), Some(act)) = (&prior_params, prior_next_act.as_deref_mut()) {
-                    qnet_grad::forward(&cfg, pp, next_patches, n, act);
+                    grad::forward(&cfg, pp, next_patches, n, act);
                 }
             },
             || {
-                qnet_grad::forward(&cfg, &params, patches, n, online_act);
+                grad::forward(&cfg, &params, patches, n, online_act);
                 if let Some(tp) = &teacher_params {
-                    qnet_grad::forward(&cfg, tp, patches, n, teacher_act);
+                    grad::forward(&cfg, tp, patches, n, teacher_act);
                 }
                 if let (Some(pp), Some(act)) = (&prior_params, prior_act.as_deref_mut()) {
-                    qnet_grad::forward(&cfg, pp, patches, n, act);
+                    grad::forward(&cfg, pp, patches, n, act);
                 }
             },
         );
@@ -575,7 +583,7 @@ impl Dqn {
             let teacher_q = self.teacher_act.q(&cfg, n);
             loss += lambda * softmax_kl_and_grad(teacher_q, q, a, tau, lambda, d_q);
         }
-        qnet_grad::backward(&cfg, &params, patches, n, &self.online_act, d_q, &mut self.grads, self.update_threads > 1);
+        grad::backward(&cfg, &params, patches, n, &self.online_act, d_q, &mut self.grads, self.update_threads > 1);
         Ok(loss)
     }
 
@@ -766,55 +774,6 @@ impl Dqn {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// The hand-written gradients of the whole update loss (TD under MSE and Huber, with and without the BC
-    /// term) equal candle's autograd of [`Dqn::loss_on`]'s loss on the same batch.
-    #[test]
-    fn hand_written_gradients_equal_candles_autograd_of_the_loss() {
-        let dev = Device::Cpu;
-        let cases = [(TdLoss::Mse, false, false), (TdLoss::Huber { delta: 1.0 }, false, false), (TdLoss::Mse, true, false), (TdLoss::Huber { delta: 1.0 }, false, true)];
-        for (loss, with_bc, with_prior) in cases {
-            let cfg = DqnConfig { loss, ..DqnConfig::paper() };
-            let mut dqn = Dqn::new(cfg, [10, 10, 4], 3, 5).unwrap();
-            if with_bc {
-                let teacher = QNet::new(dqn.net_cfg, &mut Rng::new(9), &dev).unwrap();
-                dqn.set_bc(Some(BcRegulariser { teacher, lambda: 0.7, tau: 0.5, until_env_step: 1 })).unwrap();
-            }
-            if with_prior {
-                dqn.set_prior(QNet::new(dqn.net_cfg, &mut Rng::new(10), &dev).unwrap()).unwrap();
-            }
-            let mut rng = Rng::new(3);
-            let obs: Vec<Vec<u8>> = (0..13).map(|_| (0..400).map(|_| (rng.uniform() < 0.3) as u8).collect()).collect();
-            let batch: Vec<Transition<'_>> = (0..12)
-                .map(|i| Transition {
-                    obs: &obs[i],
-                    action: i % 3,
-                    reward: (i % 4) as f32 - 1.0,
-                    next_obs: &obs[i + 1],
-                    terminated: i % 5 == 0,
-                })
-                .collect();
-            dqn.fill_scratch(&batch);
-            let n = batch.len();
-            let candle_loss = dqn.scratch_loss(n).unwrap();
-            let store = candle_loss.backward().unwrap();
-            let loss = dqn.gradients(n).unwrap();
-            let want = candle_loss.to_scalar::<f32>().unwrap();
-            assert!((loss - want).abs() <= 1e-5 * want.abs().max(1.0), "{loss:?}/{with_bc}: loss {loss} vs candle {want}");
-            for (var, got) in dqn.online.vars().iter().zip(dqn.grads.as_slices()) {
-                let want: Vec<f32> = store.get(var.as_tensor()).unwrap().flatten_all().unwrap().to_vec1().unwrap();
-                let scale = want.iter().fold(0f32, |m, x| m.max(x.abs())).max(1e-3);
-                for (g, w) in got.iter().zip(&want) {
-                    assert!((g - w).abs() <= 2e-5 * scale + 1e-7, "{loss:?}/bc {with_bc}/prior {with_prior}: gradient {g} vs candle {w}");
-                }
-            }
-        }
-    }
-}
-
 impl Policy for QNet {
     fn spec(&self) -> NetSpec {
         NetSpec::QNet(*self.config())
@@ -834,7 +793,7 @@ impl Policy for QNet {
     }
 
     fn onnx(&self, metadata: &[(String, String)]) -> std::result::Result<fame_onnx::Model, crate::export::ExportError> {
-        crate::nets::qnet_onnx(self, metadata)
+        onnx::qnet_onnx(self, metadata)
     }
 
     fn into_any(self: Box<Self>) -> Box<dyn std::any::Any> {
@@ -917,4 +876,53 @@ pub(crate) fn byte_transitions(
         f(o, a, step.rewards[i], next, step.terminated[i]).map_err(learner::err)?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The hand-written gradients of the whole update loss (TD under MSE and Huber, with and without the BC
+    /// term) equal candle's autograd of [`Dqn::loss_on`]'s loss on the same batch.
+    #[test]
+    fn hand_written_gradients_equal_candles_autograd_of_the_loss() {
+        let dev = Device::Cpu;
+        let cases = [(TdLoss::Mse, false, false), (TdLoss::Huber { delta: 1.0 }, false, false), (TdLoss::Mse, true, false), (TdLoss::Huber { delta: 1.0 }, false, true)];
+        for (loss, with_bc, with_prior) in cases {
+            let cfg = DqnConfig { loss, ..DqnConfig::paper() };
+            let mut dqn = Dqn::new(cfg, [10, 10, 4], 3, 5).unwrap();
+            if with_bc {
+                let teacher = QNet::new(dqn.net_cfg, &mut Rng::new(9), &dev).unwrap();
+                dqn.set_bc(Some(BcRegulariser { teacher, lambda: 0.7, tau: 0.5, until_env_step: 1 })).unwrap();
+            }
+            if with_prior {
+                dqn.set_prior(QNet::new(dqn.net_cfg, &mut Rng::new(10), &dev).unwrap()).unwrap();
+            }
+            let mut rng = Rng::new(3);
+            let obs: Vec<Vec<u8>> = (0..13).map(|_| (0..400).map(|_| (rng.uniform() < 0.3) as u8).collect()).collect();
+            let batch: Vec<Transition<'_>> = (0..12)
+                .map(|i| Transition {
+                    obs: &obs[i],
+                    action: i % 3,
+                    reward: (i % 4) as f32 - 1.0,
+                    next_obs: &obs[i + 1],
+                    terminated: i % 5 == 0,
+                })
+                .collect();
+            dqn.fill_scratch(&batch);
+            let n = batch.len();
+            let candle_loss = dqn.scratch_loss(n).unwrap();
+            let store = candle_loss.backward().unwrap();
+            let loss = dqn.gradients(n).unwrap();
+            let want = candle_loss.to_scalar::<f32>().unwrap();
+            assert!((loss - want).abs() <= 1e-5 * want.abs().max(1.0), "{loss:?}/{with_bc}: loss {loss} vs candle {want}");
+            for (var, got) in dqn.online.vars().iter().zip(dqn.grads.as_slices()) {
+                let want: Vec<f32> = store.get(var.as_tensor()).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+                let scale = want.iter().fold(0f32, |m, x| m.max(x.abs())).max(1e-3);
+                for (g, w) in got.iter().zip(&want) {
+                    assert!((g - w).abs() <= 2e-5 * scale + 1e-7, "{loss:?}/bc {with_bc}/prior {with_prior}: gradient {g} vs candle {w}");
+                }
+            }
+        }
+    }
 }

@@ -16,13 +16,13 @@
 //!   learn (the critic head gets no gradient).
 //!
 //! Minibatches weigh every task the same and the optimiser is a fresh Adam with a decaying learning rate,
-//! as for the Q-network meta learner ([`crate::meta`]).
+//! as for the Q-network meta learner ([`crate::fame::meta`]).
 
 use candle_core::{Device, Result, Tensor};
 use fame_envs::ObsRef;
 use serde::Serialize;
 
-use crate::meta::{by_task, fit, IntegrateConfig, IntegrationReport};
+use crate::fame::meta::{by_task, fit, IntegrateConfig, IntegrationReport};
 use crate::ppo::{log_softmax, PolicyNet};
 use crate::sac::{squashed_gaussian_log_prob, Actor};
 

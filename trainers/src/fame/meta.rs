@@ -17,7 +17,7 @@ use candle_core::{Device, Result, Tensor};
 use serde::Serialize;
 
 use crate::adam::{Adam, AdamParams};
-use crate::nets::{im2col_hwc, QNet};
+use crate::dqn::net::{im2col_hwc, QNet};
 use crate::rng::Rng;
 
 /// Which divergence the meta learner minimises.

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
-use fame_pipeline::config::{EvalConfig, LearnerConfig, RunConfig};
+use fame_pipeline::config::{Algo, EvalConfig, LearnerConfig, RunConfig};
 use fame_pipeline::continual::{self, RunOptions};
 use fame_pipeline::jobs;
 use fame_pipeline::rollout::{read_actions, rollout, Actions};
@@ -47,8 +47,8 @@ enum Command {
         /// Also write the summary as JSON to this file.
         #[arg(long)]
         summary_json: Option<PathBuf>,
-        /// Override the config's method: fame, reset, finetune, largebuffer, multihead (DQN), average (SAC), ptdqn (DQN), packnet, progressivenet or componet (PPO, SAC).
-        #[arg(long)]
+        /// Override the config's method (one line per method of `fame_pipeline::METHODS`).
+        #[arg(long, help = fame_pipeline::method_help())]
         method: Option<String>,
         /// Override the config's seed.
         #[arg(long)]
@@ -82,7 +82,7 @@ enum Command {
         /// dqn (MinAtar), sac (Meta-World) or ppo (ALE with preset paper; vector observations, e.g.
         /// gym/CartPole-v1, with preset cartpole).
         #[arg(long, default_value = "dqn")]
-        algo: String,
+        algo: Algo,
         /// dqn: paper, paper-meta-lr or minatar; sac: paper; ppo: paper (Nature CNN, 8 envs x 128 steps) or
         /// cartpole (2x64 tanh MLPs, 4 envs x 128 steps).
         #[arg(long, default_value = "paper")]
@@ -421,11 +421,11 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Train { env, algo, preset, steps, reward_scale, eval_episodes, eval_cap, eval_sample, seed, out } => {
-            let learner = LearnerConfig { algo: algo.clone(), preset, reward_scale, ..LearnerConfig::default() };
+            let learner = LearnerConfig { algo, preset, reward_scale, ..LearnerConfig::default() };
             let mut eval = EvalConfig { sample: eval_sample, ..EvalConfig::default() };
             eval.episodes = eval_episodes.unwrap_or(eval.episodes);
             // ALE's own limit of 108,000 frames (27,000 steps at frame skip 4) for PPO's Atari games.
-            eval.episode_cap = eval_cap.unwrap_or(if algo == "ppo" { 27_000 } else { eval.episode_cap });
+            eval.episode_cap = eval_cap.unwrap_or(if algo == Algo::Ppo { 27_000 } else { eval.episode_cap });
             let cfg = RunConfig::one_task(&env, seed, steps, learner, eval).context("fame train")?;
             let opts = RunOptions {
                 resume_hint: "fame train starts a new run and does not resume one: choose a new --out directory",

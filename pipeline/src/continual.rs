@@ -74,7 +74,8 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunSummary> {
     cfg.validate().map_err(PipelineError::Config)?;
     let ids = cfg.task_ids().map_err(PipelineError::Config)?;
     let settings = cfg.learner.kind()?;
-    let method = crate::methods::of(cfg.method);
+    let method = crate::methods::of(cfg.method.as_str()).map_err(PipelineError::Config)?.run;
+    let plan = cfg.plan()?;
     let resolved = serde_json::to_value(cfg.resolved()?).expect("a config serialises");
     let run = RunDir::new(&opts.out);
 
@@ -98,10 +99,10 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunSummary> {
     // The learner's buffers are sized against the machine's memory before any is allocated: a capacity it
     // cannot hold is refused with its bytes, not an abort on the allocation. The last task's settings are
     // the largest (LargeBuffer's replay of every task grows with them).
-    let last = method.settings(cfg, settings.clone(), ids.len() as u16 - 1, ids.len())?;
+    let last = method.settings(cfg, plan, ids.len() as u16 - 1, settings.clone())?;
     crate::memory::check_buffers(&last, &spaces, crate::memory::available_bytes())?;
     // A network that cannot take the task fails before anything is written.
-    method.settings(cfg, settings, 0, ids.len())?.build(first.as_ref(), 0).map_err(PipelineError::Config)?;
+    method.settings(cfg, plan, 0, settings)?.build(first.as_ref(), 0).map_err(PipelineError::Config)?;
     // One writer per run, for the whole run (released when the process ends, however it ends); a new run
     // only into a new or empty directory.
     let _lock = if opts.resume {
@@ -163,7 +164,7 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunSummary> {
     for k in start..ids.len() as u16 {
         manifest.sequence[k as usize].status = Status::Running;
         manifest.save(&run)?;
-        let ctx = TaskContext { cfg, run: &run, manifest: &manifest, spaces: &spaces, k, method };
+        let ctx = TaskContext { cfg, plan, run: &run, manifest: &manifest, spaces: &spaces, k, method };
         let steps = run_task(&ctx, &mut progress)?;
         let t = &mut manifest.sequence[k as usize];
         t.status = Status::Complete;

@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 use fame_storage::{Checkpoint, Checkpoints, Learner, Manifest, RunDir};
 
 use crate::checkpoints::policy_of;
+use crate::task::StoredFast;
 use crate::target::{remove_stale_temporaries, Target};
 use crate::{PipelineError, Result};
 
@@ -71,7 +72,7 @@ pub fn export_checkpoint(dir: &RunDir, manifest: &Manifest, ckpt: &Checkpoint) -
     model.write(&path).map_err(|e| bad(e.to_string()))?;
     // One more model per task the method keeps a policy for (MultiHead's heads).
     if role == Learner::Fast {
-        for (task, head) in run_method(manifest)?.policies_by_task(dir, manifest, ckpt.card.task_position, ckpt.card.step, policy.as_ref())? {
+        for (task, head) in run_method(manifest)?.policies_by_task(&StoredFast { run: dir, manifest, k: ckpt.card.task_position, step: ckpt.card.step }, policy.as_ref())? {
             let mut meta = metadata.clone();
             meta.push(("fame:head_task_index".into(), task.to_string()));
             let file = head_model_path(ckpt, task);
@@ -89,9 +90,7 @@ fn json<T: serde::Serialize + ?Sized>(v: &T) -> String {
 
 /// The method of the run a manifest describes.
 pub(crate) fn run_method(manifest: &Manifest) -> Result<&'static dyn crate::task::ContinualMethod> {
-    let method = crate::config::Method::parse(&manifest.method)
-        .ok_or_else(|| PipelineError::Invalid(format!("manifest: method `{}` is not one fame knows", manifest.method)))?;
-    Ok(crate::methods::of(method))
+    Ok(crate::methods::of(&manifest.method).map_err(|e| PipelineError::Invalid(format!("manifest: {e}")))?.run)
 }
 
 /// The run's manifest (a variant has none of its own: its checkpoints come from the run's sequence).

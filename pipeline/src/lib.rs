@@ -17,6 +17,7 @@ pub mod export;
 pub mod integrate;
 pub mod jobs;
 mod methods;
+pub use methods::{help as method_help, MethodRow, METHODS};
 pub mod memory;
 pub mod metrics;
 pub mod ort_eval;

@@ -28,7 +28,7 @@ use fame_storage::Learner as Role;
 use fame_storage::{Checkpoints, EpisodeRow, Manifest, Phase, RunDir, Spaces, StepRow, Table, TableWriter, TaskEntry, Value, WriterOptions};
 use fame_trainers::rng::Rng;
 use fame_trainers::fame::warmup::Decision;
-use fame_trainers::{Learner, LearnerSettings, Policy, Transitions};
+use fame_trainers::{Algo, Learner, LearnerSettings, Policy, Transitions};
 
 use crate::checkpoints::{policy_of, require_params, require_policy, save_at, with_fresh};
 use crate::config::RunConfig;
@@ -38,28 +38,45 @@ use crate::policy::Greedy;
 use crate::progress::Progress;
 use crate::{PipelineError, Result};
 
-/// A continual-learning method: what it does at the start and end of every task of the loop.
-pub(crate) trait ContinualMethod: Sync {
-    /// The learners (`learner.algo`) it runs with and why only those; `None`: every learner.
-    fn learners(&self) -> Option<(&'static [&'static str], &'static str)> {
-        None
-    }
+/// What a method's config-level hooks read beside the config: the shape of the run. A hook that needs more
+/// of it gets a field here, not a parameter in every method.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Plan {
+    /// The configured fast learner (`learner.algo`).
+    pub algo: Algo,
+    /// Environments it steps side by side.
+    pub n_envs: usize,
+    /// Tasks in the run.
+    pub tasks: usize,
+}
 
-    /// The config of a run of `tasks` tasks as the run stores it in its manifest: the method's own
-    /// section (PT-DQN's, PackNet's) filled in with its defaults, every other method's left out.
-    fn resolve(&self, cfg: &mut RunConfig, _tasks: usize) {
+/// A stored fast checkpoint of a run, as [`ContinualMethod::policies_by_task`] reads it: task position
+/// `k`, at its end (`step` None) or the intermediate one after `step` of its steps.
+pub(crate) struct StoredFast<'a> {
+    pub run: &'a RunDir,
+    pub manifest: &'a Manifest,
+    pub k: u16,
+    pub step: Option<u64>,
+}
+
+/// A continual-learning method: what it does at the start and end of every task of the loop. Its name,
+/// learners and config section are its row of [`crate::methods::METHODS`].
+pub(crate) trait ContinualMethod: Sync {
+    /// The config as a run of it stores it in its manifest: the method's own section (PT-DQN's,
+    /// PackNet's) filled in with its defaults, every other method's left out.
+    fn resolve(&self, cfg: &mut RunConfig, _plan: Plan) {
         cfg.clear_method_sections();
     }
 
     /// Settings it needs beyond the learner's (checked with the config).
-    fn check(&self, _cfg: &RunConfig, _n_envs: usize) -> std::result::Result<(), String> {
+    fn check(&self, _cfg: &RunConfig, _plan: Plan) -> std::result::Result<(), String> {
         Ok(())
     }
 
-    /// The learner's settings for task position `position` in a run of `cfg` with `tasks` tasks, from the
-    /// configured learner's (LargeBuffer: a replay for every task; PT-DQN: its own learner over the DQN
-    /// settings; PackNet: the learner as the task's PackNet).
-    fn settings(&self, _cfg: &RunConfig, settings: LearnerSettings, _position: u16, _tasks: usize) -> Result<LearnerSettings> {
+    /// The learner's settings for task position `position` of a run of `cfg`, from the configured
+    /// learner's (LargeBuffer: a replay for every task; PT-DQN: its own learner over the DQN settings;
+    /// PackNet: the learner as the task's PackNet).
+    fn settings(&self, _cfg: &RunConfig, _plan: Plan, _position: u16, settings: LearnerSettings) -> Result<LearnerSettings> {
         Ok(settings)
     }
 
@@ -87,7 +104,7 @@ pub(crate) trait ContinualMethod: Sync {
     /// The policy of fast checkpoint k (at its end, or the intermediate one at `step`) for each task index
     /// it holds one for (MultiHead's heads, PackNet's tasks, ProgressiveNet's columns), which plays that
     /// task instead of `policy`; exported as `model-task=NN.onnx`.
-    fn policies_by_task(&self, _dir: &RunDir, _manifest: &Manifest, _k: u16, _step: Option<u64>, _policy: &dyn Policy) -> Result<BTreeMap<u16, Box<dyn Policy>>> {
+    fn policies_by_task(&self, _stored: &StoredFast<'_>, _policy: &dyn Policy) -> Result<BTreeMap<u16, Box<dyn Policy>>> {
         Ok(BTreeMap::new())
     }
 
@@ -100,6 +117,7 @@ pub(crate) trait ContinualMethod: Sync {
 /// What every part of task k reads: the run, its config and manifest, and the method.
 pub(crate) struct TaskContext<'a> {
     pub cfg: &'a RunConfig,
+    pub plan: Plan,
     pub run: &'a RunDir,
     pub manifest: &'a Manifest,
     pub spaces: &'a Spaces,
@@ -160,7 +178,7 @@ pub(crate) fn run_task(ctx: &TaskContext<'_>, progress: &mut Progress) -> Result
         let step = ckpt.card.step;
         let policy = policy_of(ckpt)?;
         let by_task =
-            if role == Role::Fast { ctx.method.policies_by_task(ctx.run, ctx.manifest, ctx.k, step, policy.as_ref())? } else { Default::default() };
+            if role == Role::Fast { ctx.method.policies_by_task(&StoredFast { run: ctx.run, manifest: ctx.manifest, k: ctx.k, step }, policy.as_ref())? } else { Default::default() };
         learners.push(Evaluated { role, step, policy, by_task });
     }
     let scores = evaluate_checkpoints(ctx.run, ctx.manifest, ctx.spaces, ctx.k, &learners, &ctx.cfg.eval, ctx.cfg.seed)?;
@@ -197,7 +215,7 @@ pub(crate) struct TaskRun<'a> {
 impl<'a> TaskRun<'a> {
     fn new(ctx: &'a TaskContext<'a>) -> Result<Self> {
         let entry = ctx.entry();
-        let settings = ctx.method.settings(ctx.cfg, ctx.cfg.learner.kind()?, ctx.k, ctx.manifest.sequence.len())?;
+        let settings = ctx.method.settings(ctx.cfg, ctx.plan, ctx.k, ctx.cfg.learner.kind()?)?;
         let n = settings.n_envs();
         // The learner first: a preset that cannot take the task fails before the other environments are made.
         let mut envs: Vec<Box<dyn Env>> = vec![fame_envs::make(&entry.name)?];

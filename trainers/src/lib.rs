@@ -62,7 +62,7 @@ pub mod baselines;
 pub mod fame;
 
 pub use learner::{Bc, Learner, NetSpec, Policy, TrainMasks, Transitions};
-pub use registry::{load_policy, LearnerSettings};
+pub use registry::{load_policy, Algo, LearnerSettings};
 pub use dqn::{BcRegulariser, Dqn, DqnConfig, Epsilon, NetPreset, TdLoss, Transition};
 pub use dqn::net::{QNet, QNetConfig};
 pub use params::NamedParam;

@@ -1,8 +1,10 @@
-//! The one place that lists the learners: [`LearnerSettings`] (a learner's settings, one variant per
-//! algorithm) builds a fresh [`Learner`], and [`load_policy`] rebuilds a stored [`Policy`] from its
-//! [`NetSpec`]. Adding a learner: its file, then an arm in each here and in [`NetSpec`].
+//! The one place that lists the learners: [`Algo`] (the fast learners a config names), [`LearnerSettings`]
+//! (a learner's settings, one variant per algorithm) builds a fresh [`Learner`], and [`load_policy`]
+//! rebuilds a stored [`Policy`] from its [`NetSpec`]. Adding a learner: its folder, then a variant of
+//! [`Algo`] and an arm in each here and in [`NetSpec`].
 
 use fame_envs::Env;
+use serde::{Deserialize, Serialize};
 
 use crate::dqn::{Dqn, DqnConfig};
 use crate::learner::{Learner, NetSpec, Policy};
@@ -35,6 +37,70 @@ pub fn load_policy(spec: &NetSpec, params: &[NamedParam]) -> Result<Box<dyn Poli
     })
 }
 
+/// A fast learner as a config names it (`learner.algo`): what it learns and which environments it is for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "&'static str")]
+pub enum Algo {
+    /// DQN, for MinAtar ([`crate::dqn`]).
+    Dqn,
+    /// SAC, for Meta-World ([`crate::sac`]).
+    Sac,
+    /// PPO, for the ALE Atari modes and vector observations ([`crate::ppo`]).
+    Ppo,
+}
+
+impl Algo {
+    pub const ALL: [Algo; 3] = [Algo::Dqn, Algo::Sac, Algo::Ppo];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Algo::Dqn => "dqn",
+            Algo::Sac => "sac",
+            Algo::Ppo => "ppo",
+        }
+    }
+
+    /// The environments it is for, as help and errors name them.
+    pub fn environments(self) -> &'static str {
+        match self {
+            Algo::Dqn => "MinAtar",
+            Algo::Sac => "Meta-World",
+            Algo::Ppo => "ALE Atari modes",
+        }
+    }
+}
+
+impl std::fmt::Display for Algo {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for Algo {
+    type Err = String;
+
+    fn from_str(name: &str) -> Result<Algo, String> {
+        Algo::ALL.into_iter().find(|a| a.as_str() == name).ok_or_else(|| {
+            let known: Vec<String> = Algo::ALL.iter().map(|a| format!("`{a}` ({})", a.environments())).collect();
+            format!("learner.algo = `{name}`: use {}", known.join(", "))
+        })
+    }
+}
+
+impl TryFrom<String> for Algo {
+    type Error = String;
+
+    fn try_from(name: String) -> Result<Algo, String> {
+        name.parse()
+    }
+}
+
+impl From<Algo> for &'static str {
+    fn from(algo: Algo) -> &'static str {
+        algo.as_str()
+    }
+}
+
 /// The settings of a fast learner, one variant per algorithm.
 #[derive(Clone, Debug, PartialEq)]
 pub enum LearnerSettings {
@@ -48,7 +114,17 @@ pub enum LearnerSettings {
 }
 
 impl LearnerSettings {
-    /// The algorithm's name (`learner.algo`, the card's `learner`).
+    /// The configured fast learner these settings train (PT-DQN's is DQN; PackNet's, the one it wraps).
+    pub fn algo(&self) -> Algo {
+        match self {
+            LearnerSettings::Dqn(_) | LearnerSettings::PtDqn(_) => Algo::Dqn,
+            LearnerSettings::Sac(_) => Algo::Sac,
+            LearnerSettings::Ppo(_) => Algo::Ppo,
+            LearnerSettings::PackNet(inner, _) => inner.algo(),
+        }
+    }
+
+    /// The learner's name as checkpoint cards record it (`learner`: `dqn`, `ptdqn`, `sac`, `ppo`).
     pub fn name(&self) -> &'static str {
         match self {
             LearnerSettings::Dqn(_) => "dqn",

@@ -101,8 +101,8 @@ pub struct FinetuneSection {
 
 impl FinetuneSection {
     /// What a Finetune run of learner `algo` carries.
-    pub fn carry_for(&self, algo: &str) -> Carry {
-        self.carry.unwrap_or(if algo == "ppo" { Carry::Encoder } else { Carry::All })
+    pub fn carry_for(&self, algo: fame_trainers::Algo) -> Carry {
+        self.carry.unwrap_or(if algo == fame_trainers::Algo::Ppo { Carry::Encoder } else { Carry::All })
     }
 }
 

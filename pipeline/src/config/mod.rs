@@ -13,6 +13,7 @@ use fame_trainers::fame::meta_policy::PolicyDivergence;
 use fame_trainers::{DqnConfig, Epsilon, LearnerSettings, PpoConfig, PpoNetwork, SacConfig};
 
 pub use crate::curate::CapacityPolicy;
+pub use fame_trainers::Algo;
 use crate::{PipelineError, Result};
 
 mod definitions;
@@ -22,82 +23,26 @@ pub use definitions::{
     as_made, Carry, FinetuneSection, LargeBufferSection, LargeReplay, LateralsInto, MultiHeadSection, ProgressiveNetSection, Start, LARGEBUFFER_LR,
 };
 
-/// How the run treats a new task.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Method {
-    /// Adaptive meta warm-up, then meta integration at the end of every task.
-    Fame,
-    /// A fresh learner and optimiser at every task.
-    Reset,
-    /// Keep training the previous task's learner.
-    Finetune,
-    /// Finetune with a replay buffer that keeps every task's transitions (`replay_capacity` per task).
-    #[serde(rename = "largebuffer")]
-    LargeBuffer,
-    /// Finetune of a shared trunk with one output head per task identity (DQN; `crate::methods::multihead`).
-    #[serde(rename = "multihead")]
-    MultiHead,
-    /// A fresh SAC learner per task whose TD targets average the earlier tasks' critics (the paper's
-    /// Meta-World baseline; `fame_trainers::Sac::set_past_critics`).
-    Average,
-    /// PT-DQN (Anand & Precup 2023): permanent and transient networks, `Q = P + T` (`crate::methods::ptdqn`).
-    #[serde(rename = "ptdqn")]
-    PtDqn,
-    /// PackNet (Mallya & Lazebnik 2018): weights owned, pruned and held task by task, a head per task
-    /// (`crate::methods::packnet`).
-    #[serde(rename = "packnet")]
-    PackNet,
-    /// ProgressiveNet (Rusu et al. 2016): a new PPO column per task with lateral adapters from the earlier,
-    /// held ones (`crate::methods::progressivenet`).
-    #[serde(rename = "progressivenet")]
-    ProgressiveNet,
-    /// CompoNet (Malagón et al. 2024): a new PPO module per task attending over the earlier, held modules'
-    /// policies (`crate::methods::componet`).
-    #[serde(rename = "componet")]
-    CompoNet,
+/// A method's name, as configs, manifests and `fame run --method` give it. Which methods there are, and
+/// what each runs with, is the table in `crate::methods` (`METHODS`); a config's name is checked against it
+/// with the rest of the config.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct MethodName(String);
+
+impl MethodName {
+    pub fn new(name: impl Into<String>) -> MethodName {
+        MethodName(name.into())
+    }
+
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
 }
 
-impl Method {
-    /// Every method, in the order of `fame run --help`.
-    pub const ALL: [Method; 10] = [
-        Method::Fame,
-        Method::Reset,
-        Method::Finetune,
-        Method::LargeBuffer,
-        Method::MultiHead,
-        Method::Average,
-        Method::PtDqn,
-        Method::PackNet,
-        Method::ProgressiveNet,
-        Method::CompoNet,
-    ];
-
-    /// The method of a name (`as_str`).
-    pub fn parse(name: &str) -> Option<Method> {
-        Method::ALL.into_iter().find(|m| m.as_str() == name)
-    }
-
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Method::Fame => "fame",
-            Method::Reset => "reset",
-            Method::Finetune => "finetune",
-            Method::LargeBuffer => "largebuffer",
-            Method::MultiHead => "multihead",
-            Method::Average => "average",
-            Method::PtDqn => "ptdqn",
-            Method::PackNet => "packnet",
-            Method::ProgressiveNet => "progressivenet",
-            Method::CompoNet => "componet",
-        }
-    }
-
-    /// Every method's name, as a sentence's list: "a, b or c" (`conjunction` "or" / "and").
-    pub fn names(conjunction: &str) -> String {
-        let names: Vec<&str> = Method::ALL.iter().map(|m| m.as_str()).collect();
-        let (last, rest) = names.split_last().expect("methods");
-        format!("{} {conjunction} {last}", rest.join(", "))
+impl std::fmt::Display for MethodName {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
     }
 }
 
@@ -117,7 +62,7 @@ pub struct RunConfig {
     #[serde(default)]
     pub seed: u64,
     #[serde(default = "default_method")]
-    pub method: Method,
+    pub method: MethodName,
     pub sequence: SequenceSpec,
     /// Only the first this many tasks of the sequence.
     #[serde(default)]
@@ -216,8 +161,8 @@ impl PackNetSection {
 
     /// The parameters PackNet packs for learner `algo` ([`fame_trainers::baselines::packnet::PackNetConfig::scope`]):
     /// SAC's actor alone when its critics are fresh, else the whole network.
-    pub fn scope_for(&self, algo: &str) -> Option<&'static str> {
-        (algo == "sac" && self.critics == PackNetCritics::Fresh).then_some("actor.")
+    pub fn scope_for(&self, algo: Algo) -> Option<&'static str> {
+        (algo == Algo::Sac && self.critics == PackNetCritics::Fresh).then_some("actor.")
     }
 }
 
@@ -279,8 +224,8 @@ impl PtDqnSection {
     }
 }
 
-fn default_method() -> Method {
-    Method::Fame
+fn default_method() -> MethodName {
+    MethodName::new("fame")
 }
 fn default_steps() -> u64 {
     500_000
@@ -292,7 +237,7 @@ fn default_steps() -> u64 {
 #[serde(deny_unknown_fields)]
 pub struct LearnerConfig {
     #[serde(default = "default_algo")]
-    pub algo: String,
+    pub algo: Algo,
     #[serde(default = "default_preset")]
     pub preset: String,
     pub lr: Option<f64>,
@@ -315,8 +260,8 @@ pub struct LearnerConfig {
     pub n_envs: Option<usize>,
 }
 
-fn default_algo() -> String {
-    "dqn".into()
+fn default_algo() -> Algo {
+    Algo::Dqn
 }
 fn default_preset() -> String {
     "paper".into()
@@ -352,13 +297,10 @@ fn set<T>(target: &mut T, value: Option<T>) {
 impl LearnerConfig {
     /// The learner's settings: `dqn` (MinAtar), `sac` (Meta-World) or `ppo` (the ALE modes).
     pub fn kind(&self) -> Result<LearnerSettings> {
-        match self.algo.as_str() {
-            "dqn" => self.dqn().map(LearnerSettings::Dqn),
-            "sac" => self.sac().map(LearnerSettings::Sac),
-            "ppo" => self.ppo().map(LearnerSettings::Ppo),
-            other => Err(PipelineError::Config(format!(
-                "learner.algo = `{other}`: use `dqn` (MinAtar), `sac` (Meta-World) or `ppo` (ALE Atari modes)"
-            ))),
+        match self.algo {
+            Algo::Dqn => self.dqn().map(LearnerSettings::Dqn),
+            Algo::Sac => self.sac().map(LearnerSettings::Sac),
+            Algo::Ppo => self.ppo().map(LearnerSettings::Ppo),
         }
     }
 
@@ -368,7 +310,7 @@ impl LearnerConfig {
     }
 
     /// Checks that the config is for `algo` and sets none of the `fields` that are not its settings.
-    fn refuse(&self, algo: &str, fields: &[(&str, bool)]) -> Result<()> {
+    fn refuse(&self, algo: Algo, fields: &[(&str, bool)]) -> Result<()> {
         if self.algo != algo {
             return Err(PipelineError::Config(format!("learner.algo = `{}`, not `{algo}`", self.algo)));
         }
@@ -382,7 +324,7 @@ impl LearnerConfig {
     /// `hidden` (MLP widths) and `n_envs` applied; `total_steps` is the preset's (a run sets its budget).
     pub fn ppo(&self) -> Result<PpoConfig> {
         self.refuse(
-            "ppo",
+            Algo::Ppo,
             &[
                 ("batch_size", self.batch_size.is_some()),
                 ("replay_capacity", self.replay_capacity.is_some()),
@@ -415,7 +357,7 @@ impl LearnerConfig {
 
     pub fn sac(&self) -> Result<SacConfig> {
         self.refuse(
-            "sac",
+            Algo::Sac,
             &[("target_update_every", self.target_update_every.is_some()), ("epsilon", self.epsilon.is_some()), ("n_envs", self.n_envs.is_some())],
         )?;
         let mut c = SacConfig::preset(&self.preset).map_err(|e| PipelineError::Config(format!("learner.preset: {e}")))?;
@@ -438,7 +380,7 @@ impl LearnerConfig {
     }
 
     pub fn dqn(&self) -> Result<DqnConfig> {
-        self.refuse("dqn", &[("hidden", self.hidden.is_some()), ("n_envs", self.n_envs.is_some())])?;
+        self.refuse(Algo::Dqn, &[("hidden", self.hidden.is_some()), ("n_envs", self.n_envs.is_some())])?;
         let mut c = DqnConfig::preset(&self.preset).map_err(|e| PipelineError::Config(format!("learner.preset: {e}")))?;
         set(&mut c.lr, self.lr);
         set(&mut c.batch_size, self.batch_size);
@@ -567,13 +509,13 @@ pub enum RuleName {
 
 impl WarmupConfig {
     /// The BC term's factor on `lambda` for learner `algo` ([`BcScale`]).
-    pub fn bc_scale_for(&self, algo: &str) -> BcScale {
-        self.bc_scale.unwrap_or(if algo == "ppo" { BcScale::VfCoef } else { BcScale::Lambda })
+    pub fn bc_scale_for(&self, algo: Algo) -> BcScale {
+        self.bc_scale.unwrap_or(if algo == Algo::Ppo { BcScale::VfCoef } else { BcScale::Lambda })
     }
 
     /// The candidates the warm-up of learner `algo` plays ([`Candidates`]).
-    pub fn candidates_for(&self, algo: &str) -> Candidates {
-        self.candidates.unwrap_or(if algo == "sac" { Candidates::MetaFresh } else { Candidates::All })
+    pub fn candidates_for(&self, algo: Algo) -> Candidates {
+        self.candidates.unwrap_or(if algo == Algo::Sac { Candidates::MetaFresh } else { Candidates::All })
     }
 
     /// The decision rule, its tests at level `alpha`, a bootstrap's resamples drawn from `seed`.
@@ -844,7 +786,7 @@ mod tests {
     #[test]
     fn defaults_are_the_papers_minatar_setting() {
         let c = RunConfig::parse("sequence = \"minatar-1\"", "t.toml").unwrap();
-        assert_eq!(c.method, Method::Fame);
+        assert_eq!(c.method.as_str(), "fame");
         assert_eq!(c.steps_per_task, 500_000);
         assert_eq!(c.task_ids().unwrap().len(), 7);
         assert_eq!((c.meta.last_n, c.meta.capacity, c.warmup.steps, c.warmup.bc_steps), (12_000, 100_000, 600, 50_000));

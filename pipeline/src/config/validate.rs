@@ -6,7 +6,8 @@ use std::path::Path;
 
 use fame_trainers::{Epsilon, LearnerSettings, PpoNetwork, PtDqnConfig};
 
-use super::{EvalConfig, MAX_BATCH, MAX_BUFFER, MAX_TASK_STEPS, MAX_WIDTH, LearnerConfig, MetaConfig, Method, RunConfig, SequenceSpec, WarmupConfig};
+use super::{EvalConfig, LearnerConfig, MetaConfig, MethodName, RunConfig, SequenceSpec, WarmupConfig, MAX_BATCH, MAX_BUFFER, MAX_TASK_STEPS, MAX_WIDTH};
+use crate::task::Plan;
 use crate::{PipelineError, Result};
 
 impl RunConfig {
@@ -21,7 +22,8 @@ impl RunConfig {
         let mut cfg: RunConfig =
             toml::from_str(text).map_err(|e| PipelineError::Config(format!("{origin}: {}", e.to_string().trim_end())))?;
         if let Some(m) = method {
-            cfg.method = Method::parse(m).ok_or_else(|| PipelineError::Config(format!("--method {m}: use {}", Method::names("or"))))?;
+            crate::methods::of(m).map_err(|e| PipelineError::Config(format!("--method {m}: {e}")))?;
+            cfg.method = MethodName::new(m);
         }
         if let Some(s) = seed {
             cfg.seed = s;
@@ -36,7 +38,7 @@ impl RunConfig {
         let cfg = RunConfig {
             name: None,
             seed,
-            method: Method::Reset,
+            method: MethodName::new("reset"),
             sequence: SequenceSpec::Ids(vec![env.to_string()]),
             tasks: None,
             steps_per_task: steps,
@@ -78,7 +80,7 @@ impl RunConfig {
                 "method `{}` is not the method of its config (`{}`); fame knows {}",
                 manifest.method,
                 cfg.method.as_str(),
-                Method::names("and")
+                crate::methods::names("and")
             )));
         }
         let ids = cfg.task_ids().map_err(|e| bad(format!("the manifest's config: {e}")))?;
@@ -97,11 +99,17 @@ impl RunConfig {
         if settings.n_envs() > 1 {
             cfg.learner.n_envs = Some(settings.n_envs());
         }
-        cfg.warmup.bc_scale = Some(self.warmup.bc_scale_for(&self.learner.algo));
-        cfg.warmup.candidates = Some(self.warmup.candidates_for(&self.learner.algo));
-        let tasks = self.task_ids().map_err(PipelineError::Config)?.len();
-        crate::methods::of(self.method).resolve(&mut cfg, tasks);
+        cfg.warmup.bc_scale = Some(self.warmup.bc_scale_for(self.learner.algo));
+        cfg.warmup.candidates = Some(self.warmup.candidates_for(self.learner.algo));
+        let method = crate::methods::of(self.method.as_str()).map_err(PipelineError::Config)?;
+        method.run.resolve(&mut cfg, self.plan()?);
         Ok(cfg)
+    }
+
+    /// The shape of the run, as the methods' hooks read it ([`Plan`]).
+    pub(crate) fn plan(&self) -> Result<Plan> {
+        let tasks = self.task_ids().map_err(PipelineError::Config)?.len();
+        Ok(Plan { algo: self.learner.algo, n_envs: self.learner.kind()?.n_envs(), tasks })
     }
 
     pub fn load(path: &Path) -> Result<RunConfig> {
@@ -127,7 +135,7 @@ impl RunConfig {
             return Err(format!(
                 "steps_per_task = {}: {} steps {n} environments side by side, so a task's steps must be multiples of {n}",
                 self.steps_per_task,
-                kind.name().to_uppercase()
+                self.learner.algo.as_str().to_uppercase()
             ));
         }
         if (self.eval.sample || self.warmup.sample) && !matches!(kind, LearnerSettings::Ppo(_)) {
@@ -148,7 +156,8 @@ impl RunConfig {
                 self.steps_per_task
             ));
         }
-        crate::methods::check(self, kind.name(), kind.n_envs())?;
+        let tasks = self.task_ids()?.len();
+        crate::methods::check(self, Plan { algo: self.learner.algo, n_envs: kind.n_envs(), tasks })?;
         check_ranges(self, &kind)?;
         if self.eval.episodes == 0 || self.eval.episode_cap == 0 {
             return Err("eval.episodes and eval.episode_cap must be > 0".into());

@@ -12,10 +12,6 @@ use crate::{PipelineError, Result};
 pub(crate) struct Average;
 
 impl ContinualMethod for Average {
-    fn learners(&self) -> Option<(&'static [&'static str], &'static str)> {
-        Some((&["sac"], "it averages the TD targets of earlier tasks' critics"))
-    }
-
     fn start_task(&self, task: &mut TaskRun<'_>) -> Result<Option<Decision>> {
         let (run, k) = (task.ctx.run, task.ctx.k);
         let agents = (0..k).map(|j| require_params(run, Learner::Fast, j)).collect::<Result<Vec<_>>>()?;

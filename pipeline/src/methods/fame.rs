@@ -20,24 +20,24 @@ use crate::config::{BcScale, Candidates, MetaStart, RunConfig};
 use crate::curate::{curate_task, CurateOptions};
 use crate::integrate::{integrate_task, write_json, IntegrationRecord};
 use crate::evaluate::reset_seed;
-use crate::task::{ContinualMethod, TaskContext, TaskRun};
+use crate::task::{ContinualMethod, Plan, TaskContext, TaskRun};
 use crate::{PipelineError, Result};
 
 pub(crate) struct Fame;
 
 impl ContinualMethod for Fame {
-    fn check(&self, cfg: &RunConfig, n_envs: usize) -> std::result::Result<(), String> {
+    fn check(&self, cfg: &RunConfig, plan: Plan) -> std::result::Result<(), String> {
         let w = &cfg.warmup;
-        let n = n_envs as u64;
+        let n = plan.n_envs as u64;
         if !w.steps.is_multiple_of(n) {
             return Err(format!(
                 "warmup.steps = {}: {} steps {n} environments side by side, so each warm-up candidate's steps must be multiples of {n}",
                 w.steps,
-                cfg.learner.algo.to_uppercase()
+                cfg.learner.algo.as_str().to_uppercase()
             ));
         }
         // Overflow-safe: a warm-up near 2^64 / 3 must not wrap around to a small number.
-        let count = w.candidates_for(&cfg.learner.algo).count();
+        let count = w.candidates_for(cfg.learner.algo).count();
         let candidates = w.steps.saturating_mul(count);
         if candidates >= cfg.steps_per_task {
             return Err(format!(
@@ -58,7 +58,7 @@ impl ContinualMethod for Fame {
         let previous = task.previous_fast.take().expect("a task after the first has a previous fast learner");
         let fresh = task.learner.policy().map_err(PipelineError::Learner)?;
         let s = reset_seed(ctx.seed() ^ 0xA5A5);
-        let fast_returns = match ctx.cfg.warmup.candidates_for(&ctx.cfg.learner.algo) {
+        let fast_returns = match ctx.cfg.warmup.candidates_for(ctx.cfg.learner.algo) {
             Candidates::All => Some(task.play_candidate(previous.as_ref(), Learner::Fast, s)?),
             Candidates::MetaFresh => None,
         };
@@ -73,9 +73,9 @@ impl ContinualMethod for Fame {
             fame_trainers::fame::warmup::Choice::Fast => task.continue_previous()?,
             fame_trainers::fame::warmup::Choice::Meta => {
                 let meta = meta.ok_or_else(|| PipelineError::Invalid(format!("task {k}: meta won without a meta policy")))?;
-                let (w, algo) = (&ctx.cfg.warmup, ctx.cfg.learner.algo.as_str());
+                let (w, algo) = (&ctx.cfg.warmup, ctx.cfg.learner.algo);
                 // SAC has no BC term: its fresh agent takes the meta actor (section 3.2).
-                if algo != "sac" && w.meta_start == MetaStart::PreviousFast {
+                if algo != fame_trainers::Algo::Sac && w.meta_start == MetaStart::PreviousFast {
                     task.continue_previous()?;
                 }
                 let lambda = match w.bc_scale_for(algo) {

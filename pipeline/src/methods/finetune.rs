@@ -7,7 +7,7 @@
 use fame_trainers::fame::warmup::Decision;
 
 use crate::config::{Carry, RunConfig};
-use crate::task::{ContinualMethod, TaskRun};
+use crate::task::{ContinualMethod, Plan, TaskRun};
 use crate::Result;
 
 pub(crate) struct Finetune;
@@ -18,16 +18,16 @@ fn is_ppo_head(name: &str) -> bool {
 }
 
 impl ContinualMethod for Finetune {
-    fn resolve(&self, cfg: &mut RunConfig, _tasks: usize) {
+    fn resolve(&self, cfg: &mut RunConfig, _plan: Plan) {
         let own = cfg.finetune.take().unwrap_or_default();
-        let carry = own.carry_for(&cfg.learner.algo);
+        let carry = own.carry_for(cfg.learner.algo);
         cfg.clear_method_sections();
         cfg.finetune = Some(crate::config::FinetuneSection { carry: Some(carry) });
     }
 
-    fn check(&self, cfg: &RunConfig, _n_envs: usize) -> std::result::Result<(), String> {
-        let carry = cfg.finetune.clone().unwrap_or_default().carry_for(&cfg.learner.algo);
-        if carry == Carry::Encoder && cfg.learner.algo != "ppo" {
+    fn check(&self, cfg: &RunConfig, _plan: Plan) -> std::result::Result<(), String> {
+        let carry = cfg.finetune.clone().unwrap_or_default().carry_for(cfg.learner.algo);
+        if carry == Carry::Encoder && cfg.learner.algo != fame_trainers::Algo::Ppo {
             return Err(format!("finetune.carry = \"encoder\" is PPO's (its actor and critic heads start fresh); learner.algo is {}", cfg.learner.algo));
         }
         Ok(())
@@ -35,7 +35,7 @@ impl ContinualMethod for Finetune {
 
     fn start_task(&self, task: &mut TaskRun<'_>) -> Result<Option<Decision>> {
         let cfg = task.ctx.cfg;
-        let carry = cfg.finetune.clone().unwrap_or_default().carry_for(&cfg.learner.algo);
+        let carry = cfg.finetune.clone().unwrap_or_default().carry_for(cfg.learner.algo);
         task.continue_previous_but(|name| carry == Carry::Encoder && is_ppo_head(name))?;
         Ok(None)
     }

@@ -12,7 +12,7 @@ use fame_trainers::fame::warmup::Decision;
 use fame_trainers::{LearnerSettings, Transitions};
 
 use crate::config::{LargeBufferSection, LargeReplay, RunConfig, Start};
-use crate::task::{ContinualMethod, TaskRun};
+use crate::task::{ContinualMethod, Plan, TaskRun};
 use crate::{for_each_batch, PipelineError, Result};
 
 pub(crate) struct LargeBuffer;
@@ -22,25 +22,21 @@ fn section(cfg: &RunConfig) -> LargeBufferSection {
 }
 
 impl ContinualMethod for LargeBuffer {
-    fn learners(&self) -> Option<(&'static [&'static str], &'static str)> {
-        Some((&["dqn"], "its replay is rebuilt from byte observations"))
-    }
-
-    fn resolve(&self, cfg: &mut RunConfig, _tasks: usize) {
+    fn resolve(&self, cfg: &mut RunConfig, _plan: Plan) {
         let own = section(cfg);
         let lr = own.lr_for(cfg.learner.lr);
         cfg.clear_method_sections();
         cfg.largebuffer = Some(LargeBufferSection { lr: Some(lr), ..own });
     }
 
-    fn check(&self, cfg: &RunConfig, _n_envs: usize) -> std::result::Result<(), String> {
+    fn check(&self, cfg: &RunConfig, _plan: Plan) -> std::result::Result<(), String> {
         match section(cfg).lr {
             Some(lr) if !(lr.is_finite() && lr > 0.0) => Err(format!("largebuffer.lr = {lr}: a positive number")),
             _ => Ok(()),
         }
     }
 
-    fn settings(&self, cfg: &RunConfig, settings: LearnerSettings, _position: u16, tasks: usize) -> Result<LearnerSettings> {
+    fn settings(&self, cfg: &RunConfig, plan: Plan, _position: u16, settings: LearnerSettings) -> Result<LearnerSettings> {
         let own = section(cfg);
         let LearnerSettings::Dqn(mut dqn) = settings else {
             return Err(PipelineError::Config(format!("method = largebuffer runs DQN only; learner.algo is {}", settings.name())));
@@ -50,7 +46,7 @@ impl ContinualMethod for LargeBuffer {
             LargeReplay::OneTask => {
                 dqn.replay_capacity = usize::try_from(cfg.steps_per_task).map_err(|_| PipelineError::Config("steps_per_task is too large for a replay".into()))?
             }
-            LargeReplay::AllTasks => dqn.replay_capacity *= tasks,
+            LargeReplay::AllTasks => dqn.replay_capacity *= plan.tasks,
         }
         Ok(LearnerSettings::Dqn(dqn))
     }

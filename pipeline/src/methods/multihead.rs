@@ -16,13 +16,13 @@
 
 use std::collections::BTreeMap;
 
-use fame_storage::{Learner, Manifest, RunDir};
+use fame_storage::{Learner, RunDir};
 use fame_trainers::fame::warmup::Decision;
 use fame_trainers::{NamedParam, Policy};
 
 use crate::checkpoints::{load_params_at, missing, require_params, save_at, with_fresh};
 use crate::config::{RunConfig, Start};
-use crate::task::{ContinualMethod, TaskContext, TaskRun};
+use crate::task::{ContinualMethod, Plan, StoredFast, TaskContext, TaskRun};
 use crate::{PipelineError, Result};
 
 pub(crate) struct MultiHead;
@@ -32,11 +32,7 @@ fn start(cfg: &RunConfig) -> Start {
 }
 
 impl ContinualMethod for MultiHead {
-    fn learners(&self) -> Option<(&'static [&'static str], &'static str)> {
-        Some((&["dqn"], "one Q-value head per task"))
-    }
-
-    fn resolve(&self, cfg: &mut RunConfig, _tasks: usize) {
+    fn resolve(&self, cfg: &mut RunConfig, _plan: Plan) {
         let own = cfg.multihead.take().unwrap_or_default();
         cfg.clear_method_sections();
         cfg.multihead = Some(own);
@@ -69,8 +65,8 @@ impl ContinualMethod for MultiHead {
         save_at(ctx.run, ctx.manifest, Learner::Fast, ctx.k, step, &spec, &checkpoint_params(params, heads, ctx.entry().task_index))
     }
 
-    fn policies_by_task(&self, dir: &RunDir, _manifest: &Manifest, k: u16, step: Option<u64>, policy: &dyn Policy) -> Result<BTreeMap<u16, Box<dyn Policy>>> {
-        policies_by_task(dir, k, step, policy)
+    fn policies_by_task(&self, stored: &StoredFast<'_>, policy: &dyn Policy) -> Result<BTreeMap<u16, Box<dyn Policy>>> {
+        policies_by_task(stored.run, stored.k, stored.step, policy)
     }
 
     fn has_models_by_task(&self) -> bool {

@@ -15,26 +15,26 @@
 
 use std::collections::BTreeMap;
 
-use fame_storage::{Learner as Role, Manifest, RunDir};
+use fame_storage::{Learner as Role, RunDir};
 use fame_trainers::baselines::packnet::{stored_owners, task_view, Owners, PackNetConfig, STORED_PREFIX};
 use fame_trainers::fame::warmup::Decision;
 use fame_trainers::{LearnerSettings, NamedParam, NetSpec, Policy};
 
 use crate::checkpoints::{card_spec, load_params_at, missing, save_at, with_fresh};
 use crate::config::{FreeWeights, MaskOrder, PackNetSection, RunConfig};
-use crate::task::{ContinualMethod, TaskContext, TaskRun};
+use crate::task::{ContinualMethod, Plan, StoredFast, TaskContext, TaskRun};
 use crate::{PipelineError, Result};
 
 pub(crate) struct PackNet;
 
 impl ContinualMethod for PackNet {
-    fn resolve(&self, cfg: &mut RunConfig, tasks: usize) {
+    fn resolve(&self, cfg: &mut RunConfig, plan: Plan) {
         let own = cfg.packnet.take().unwrap_or_default();
         cfg.clear_method_sections();
-        cfg.packnet = Some(PackNetSection { share: Some(own.share_for(tasks)), ..own });
+        cfg.packnet = Some(PackNetSection { share: Some(own.share_for(plan.tasks)), ..own });
     }
 
-    fn check(&self, cfg: &RunConfig, _n_envs: usize) -> std::result::Result<(), String> {
+    fn check(&self, cfg: &RunConfig, plan: Plan) -> std::result::Result<(), String> {
         let s = cfg.packnet.clone().unwrap_or_default();
         if !(s.retrain_fraction > 0.0 && s.retrain_fraction < 1.0) {
             return Err(format!("packnet.retrain_fraction = {}: in (0, 1)", s.retrain_fraction));
@@ -43,7 +43,7 @@ impl ContinualMethod for PackNet {
             if !(share > 0.0 && share <= 1.0) {
                 return Err(format!("packnet.share = {share}: in (0, 1]"));
             }
-            let tasks = cfg.task_ids()?.len();
+            let tasks = plan.tasks;
             if share * tasks as f64 > 1.0 + 1e-9 {
                 return Err(format!("packnet.share = {share} for {tasks} tasks is more than the whole network: the last tasks would find no free weights"));
             }
@@ -51,15 +51,15 @@ impl ContinualMethod for PackNet {
         Ok(())
     }
 
-    fn settings(&self, cfg: &RunConfig, settings: LearnerSettings, position: u16, tasks: usize) -> Result<LearnerSettings> {
+    fn settings(&self, cfg: &RunConfig, plan: Plan, position: u16, settings: LearnerSettings) -> Result<LearnerSettings> {
         let s = cfg.packnet.clone().unwrap_or_default();
-        let scope = s.scope_for(&cfg.learner.algo).map(String::from);
+        let scope = s.scope_for(cfg.learner.algo).map(String::from);
         let settings = match settings {
             LearnerSettings::Ppo(ppo) => LearnerSettings::Ppo(fame_trainers::PpoConfig { clip_before_masks: s.masks == MaskOrder::AfterClip, ..ppo }),
             other => other,
         };
         let restore_free = s.free_weights == FreeWeights::Restore;
-        Ok(LearnerSettings::PackNet(Box::new(settings), PackNetConfig { position, share: s.share_for(tasks), retrain_fraction: s.retrain_fraction, scope, restore_free }))
+        Ok(LearnerSettings::PackNet(Box::new(settings), PackNetConfig { position, share: s.share_for(plan.tasks), retrain_fraction: s.retrain_fraction, scope, restore_free }))
     }
 
     /// The previous task's network and owners, with the head last trained on this task's index or, for
@@ -99,9 +99,11 @@ impl ContinualMethod for PackNet {
         save_at(ctx.run, ctx.manifest, Role::Fast, ctx.k, step, &spec, &params)
     }
 
-    fn policies_by_task(&self, dir: &RunDir, manifest: &Manifest, k: u16, step: Option<u64>, policy: &dyn Policy) -> Result<BTreeMap<u16, Box<dyn Policy>>> {
+    fn policies_by_task(&self, stored: &StoredFast<'_>, policy: &dyn Policy) -> Result<BTreeMap<u16, Box<dyn Policy>>> {
         let spec = policy.spec();
-        let stored = Stored::load(dir, k, step)?;
+        let (k, step) = (stored.k, stored.step);
+        let manifest = stored.manifest;
+        let stored = Stored::load(stored.run, k, step)?;
         let mut by_task = BTreeMap::new();
         for (index, p) in manifest.last_positions(k) {
             let head = with_head(&stored.params, stored.head(p)?);
@@ -157,7 +159,7 @@ fn is_head(spec: &NetSpec, scope: Option<&str>, name: &str) -> bool {
 
 /// The parameters the run's PackNet packs ([`PackNetSection::scope_for`]).
 fn scope(cfg: &RunConfig) -> Option<&'static str> {
-    cfg.packnet.clone().unwrap_or_default().scope_for(&cfg.learner.algo)
+    cfg.packnet.clone().unwrap_or_default().scope_for(cfg.learner.algo)
 }
 
 fn stored_head_name(position: u16, name: &str) -> String {

@@ -24,7 +24,7 @@ use fame_trainers::{LearnerSettings, Policy, PpoConfig, SacConfig};
 
 use crate::checkpoints::{load_params_at, missing, require_params};
 use crate::config::{LateralsInto, RunConfig};
-use crate::task::{ContinualMethod, TaskRun};
+use crate::task::{ContinualMethod, Plan, StoredFast, TaskRun};
 use crate::{PipelineError, Result};
 
 pub(crate) const PROGRESSIVENET: ColumnPerTask = ColumnPerTask { method: "progressivenet", composition: Composition::Progressive };
@@ -52,11 +52,7 @@ impl ColumnPerTask {
 }
 
 impl ContinualMethod for ColumnPerTask {
-    fn learners(&self) -> Option<(&'static [&'static str], &'static str)> {
-        Some((&["ppo", "sac"], "its columns are PPO networks or SAC actors"))
-    }
-
-    fn resolve(&self, cfg: &mut RunConfig, _tasks: usize) {
+    fn resolve(&self, cfg: &mut RunConfig, _plan: Plan) {
         let own = cfg.progressivenet.take().unwrap_or_default();
         cfg.clear_method_sections();
         if self.composition.has_laterals() {
@@ -64,9 +60,9 @@ impl ContinualMethod for ColumnPerTask {
         }
     }
 
-    fn check(&self, cfg: &RunConfig, _n_envs: usize) -> std::result::Result<(), String> {
+    fn check(&self, cfg: &RunConfig, _plan: Plan) -> std::result::Result<(), String> {
         let laterals = cfg.progressivenet.clone().unwrap_or_default().laterals;
-        if laterals == LateralsInto::EveryLayer && cfg.learner.algo != "ppo" {
+        if laterals == LateralsInto::EveryLayer && cfg.learner.algo != fame_trainers::Algo::Ppo {
             return Err(format!(
                 "progressivenet.laterals = \"every-layer\" is PPO's (a SAC actor's laterals go into its fc2 alone); learner.algo is {}",
                 cfg.learner.algo
@@ -76,7 +72,7 @@ impl ContinualMethod for ColumnPerTask {
     }
 
     /// The learner's PPO network or SAC actor with one column per task so far.
-    fn settings(&self, cfg: &RunConfig, settings: LearnerSettings, position: u16, _tasks: usize) -> Result<LearnerSettings> {
+    fn settings(&self, cfg: &RunConfig, _plan: Plan, position: u16, settings: LearnerSettings) -> Result<LearnerSettings> {
         let (columns, composition) = (position as usize + 1, self.composition(cfg));
         match settings {
             LearnerSettings::Ppo(c) => Ok(LearnerSettings::Ppo(PpoConfig { columns, composition, ..c })),
@@ -90,8 +86,8 @@ impl ContinualMethod for ColumnPerTask {
         grow_from_previous(task)
     }
 
-    fn policies_by_task(&self, dir: &RunDir, manifest: &Manifest, k: u16, step: Option<u64>, policy: &dyn Policy) -> Result<BTreeMap<u16, Box<dyn Policy>>> {
-        column_policies(dir, manifest, k, step, policy)
+    fn policies_by_task(&self, stored: &StoredFast<'_>, policy: &dyn Policy) -> Result<BTreeMap<u16, Box<dyn Policy>>> {
+        column_policies(stored.run, stored.manifest, stored.k, stored.step, policy)
     }
 
     fn has_models_by_task(&self) -> bool {

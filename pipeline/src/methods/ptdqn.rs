@@ -15,23 +15,19 @@ use fame_trainers::{LearnerSettings, NetSpec, Policy, PtQNet};
 
 use crate::checkpoints::save_at;
 use crate::config::RunConfig;
-use crate::task::{ContinualMethod, TaskContext, TaskRun};
+use crate::task::{ContinualMethod, Plan, TaskContext, TaskRun};
 use crate::{PipelineError, Result};
 
 pub(crate) struct PtDqn;
 
 impl ContinualMethod for PtDqn {
-    fn learners(&self) -> Option<(&'static [&'static str], &'static str)> {
-        Some((&["dqn"], "its permanent and transient networks are Q-networks"))
-    }
-
-    fn resolve(&self, cfg: &mut RunConfig, _tasks: usize) {
+    fn resolve(&self, cfg: &mut RunConfig, _plan: Plan) {
         let own = cfg.ptdqn.take().unwrap_or_default();
         cfg.clear_method_sections();
         cfg.ptdqn = Some(own);
     }
 
-    fn check(&self, cfg: &RunConfig, _n_envs: usize) -> std::result::Result<(), String> {
+    fn check(&self, cfg: &RunConfig, _plan: Plan) -> std::result::Result<(), String> {
         let s = cfg.ptdqn.clone().unwrap_or_default();
         if !(s.permanent_lr.is_finite() && s.permanent_lr > 0.0 && s.permanent_lr <= 1.0) {
             return Err(format!("ptdqn.permanent_lr = {}: a positive number at most 1", s.permanent_lr));
@@ -45,7 +41,7 @@ impl ContinualMethod for PtDqn {
         Ok(())
     }
 
-    fn settings(&self, cfg: &RunConfig, settings: LearnerSettings, _position: u16, _tasks: usize) -> Result<LearnerSettings> {
+    fn settings(&self, cfg: &RunConfig, _plan: Plan, _position: u16, settings: LearnerSettings) -> Result<LearnerSettings> {
         match settings {
             LearnerSettings::Dqn(dqn) => Ok(LearnerSettings::PtDqn(cfg.ptdqn.clone().unwrap_or_default().learner(dqn, cfg.learner.lr.is_some()))),
             other => Err(PipelineError::Config(format!("method = ptdqn runs DQN only; learner.algo is {}", other.name()))),

@@ -2,7 +2,8 @@
 """Prints the import cycles between the source files of each crate of the workspace, and exits 1 if there is
 one. DESIGN.md ("Methods and learners") asks that no file import a file that imports it, and that a crate's
 primitives (PRIMITIVES: the modules below its algorithms) import only each other; a primitive that imports
-an algorithm is reported and exits 1 too.
+an algorithm is reported and exits 1 too; so is a module that imports a crate's loop (LOOPS) from outside
+the modules allowed to (the loop's own, its methods and the config its hooks read).
 
 A file imports another when its code (comments, strings and `#[cfg(test)]` modules left out) names a path
 into it: `crate::a::b`, `super::b`, or a child module it declares (`mod b;` then `b::X`). A name the crate
@@ -22,6 +23,10 @@ CRATES = ["storage", "envs", "trainers", "evaluators", "pipeline", "onnx", "plot
 # The modules of a crate that sit below everything else in it (trainers/src/lib.rs lists its layers).
 PRIMITIVES = {
     "trainers": {"adam", "columns", "conv", "export", "layer", "linalg", "maths", "params", "replay", "rng"},
+}
+# A crate's loop, and the top modules that may import it: no job, stage, dataset or sweep calls back into it.
+LOOPS = {
+    "pipeline": ("continual", {"continual", "methods", "config", "lib"}),
 }
 
 
@@ -136,8 +141,17 @@ def main() -> int:
                 if b.split("::")[0] not in low:
                     print(f"{crate}: primitive {a} imports {b}, a layer above it")
                     bad = 1
+        if crate in LOOPS:
+            loop, allowed = LOOPS[crate]
+            for a in sorted(graph):
+                if a.split("::")[0] in allowed:
+                    continue
+                for b in sorted(graph[a]):
+                    if b.split("::")[0] == loop:
+                        print(f"{crate}: {a} imports the loop ({b})")
+                        bad = 1
     if not bad:
-        print("no import cycles between the files of any crate, and no primitive imports a layer above it")
+        print("no import cycles between the files of any crate, no primitive imports a layer above it, and no job imports the loop")
     return bad
 
 

@@ -452,14 +452,14 @@ fn run(cli: Cli) -> Result<()> {
             print!("{s}");
         }
         Command::Export { run, variant, card } => {
-            let files = fame_pipeline::export::export_run(&RunDir::new(&run), variant.as_deref())
+            let files = fame_pipeline::stages::export::export_run(&RunDir::new(&run), variant.as_deref())
                 .with_context(|| format!("exporting the checkpoints of {} to ONNX", run.display()))?;
             for f in &files {
                 println!("{}", f.display());
             }
             println!("{} checkpoints exported", files.len());
             if card {
-                let path = fame_pipeline::export::write_model_card(&RunDir::new(&run), variant.as_deref())
+                let path = fame_pipeline::stages::export::write_model_card(&RunDir::new(&run), variant.as_deref())
                     .with_context(|| format!("writing the model card of {}", run.display()))?;
                 println!("model card {}", path.display());
             }
@@ -473,7 +473,7 @@ fn run(cli: Cli) -> Result<()> {
                 })
                 .collect::<Result<Vec<_>>>()?;
             let dir = RunDir::new(&run);
-            let report = fame_pipeline::ort_eval::eval_run(&dir, variant.as_deref(), episodes, &roles, sample)
+            let report = fame_pipeline::stages::ort_eval::eval_run(&dir, variant.as_deref(), episodes, &roles, sample)
                 .with_context(|| format!("evaluating {} through ONNX Runtime", run.display()))?;
             for f in &report.exported {
                 println!("exported {}", f.display());
@@ -606,14 +606,14 @@ fn run(cli: Cli) -> Result<()> {
                 "all" => None,
                 p => Some(fame_storage::Phase::parse(p).ok_or_else(|| fame_pipeline::PipelineError::Config(format!("--phase {p}: use train, warmup or all")))?),
             };
-            let opts = fame_pipeline::dataset::ExportOptions { tasks, phase };
+            let opts = fame_pipeline::datasets::hf::ExportOptions { tasks, phase };
             let dir = RunDir::new(&run);
             let s = match format {
-                DatasetFormat::Hf => fame_pipeline::dataset::export_hf(&dir, &out, &opts),
-                DatasetFormat::Minari => fame_pipeline::dataset::export_minari(&dir, &out, dataset_id.as_deref(), &data_format, &opts),
+                DatasetFormat::Hf => fame_pipeline::datasets::hf::export_hf(&dir, &out, &opts),
+                DatasetFormat::Minari => fame_pipeline::datasets::hf::export_minari(&dir, &out, dataset_id.as_deref(), &data_format, &opts),
                 DatasetFormat::Lerobot => {
-                    let settings = fame_pipeline::dataset_lerobot::LeRobotSettings { fps, data_files_size_in_mb: file_mb, chunks_size: chunk_size };
-                    fame_pipeline::dataset_lerobot::export_lerobot(&dir, &out, &opts, &settings)
+                    let settings = fame_pipeline::datasets::lerobot::LeRobotSettings { fps, data_files_size_in_mb: file_mb, chunks_size: chunk_size };
+                    fame_pipeline::datasets::lerobot::export_lerobot(&dir, &out, &opts, &settings)
                 }
             }
             .with_context(|| format!("exporting {} as a dataset", run.display()))?;
@@ -624,7 +624,7 @@ fn run(cli: Cli) -> Result<()> {
             println!("{}: {} files, {:.1} MB, {:.1} s", s.out.display(), s.files, s.bytes as f64 / 1e6, s.seconds);
         }
         Command::Dataset(DatasetCommand::Import { format: ImportFormat::Minari, dataset_id, datasets_path, config, out }) => {
-            let s = fame_pipeline::dataset_import::import_minari(&dataset_id, datasets_path.as_deref(), &out, &config)
+            let s = fame_pipeline::datasets::minari_import::import_minari(&dataset_id, datasets_path.as_deref(), &out, &config)
                 .with_context(|| format!("importing the Minari dataset {dataset_id}"))?;
             println!("{}: {} tasks ({}), {} episodes, {} steps, {:.1} s", s.out.display(), s.tasks.len(), s.tasks.join(", "), s.episodes, s.steps, s.seconds);
         }
@@ -670,7 +670,7 @@ fn inspect(run: &RunDir) -> Result<()> {
         println!("checkpoint {} task {}{at} ({}{onnx}){state}", c.card.role, c.card.task_position, c.card.learner);
     }
     for t in &m.sequence {
-        if let Some((choice, reason)) = continual::warmup_choice(run, t.position) {
+        if let Some((choice, reason)) = fame_pipeline::records::warmup_choice(run, t.position) {
             println!("warm-up task {}: {} ({reason})", t.position, choice.as_str());
         }
     }

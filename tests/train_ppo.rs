@@ -100,7 +100,7 @@ fn ppo_cartpole_writes_a_complete_run() {
     assert_eq!(card.network["obs_shape"], serde_json::json!([4]));
     assert_eq!(card.network["hidden"], serde_json::json!([64, 64]));
     assert_eq!(card.network["actions"], 2);
-    let policy = fame_pipeline::checkpoints::require_policy(&run, Learner::Fast, 0).unwrap();
+    let policy = fame_pipeline::stages::checkpoints::require_policy(&run, Learner::Fast, 0).unwrap();
     assert_eq!(policy.spec().algo(), "ppo");
 
     // The evaluation of the checkpoint on its task: the run's 10 episodes.

@@ -9,12 +9,12 @@ use fame_storage::atomic;
 use fame_storage::manifest::Status;
 use fame_storage::{Learner, Manifest, RunDir, Table};
 
-use crate::checkpoints::require_policy;
+use crate::stages::checkpoints::require_policy;
 use crate::config::{MetaActions, RunConfig};
-use crate::continual::eval_means;
-use crate::evaluate::{evaluate_checkpoints, Evaluated};
-use crate::curate::{curate_task, CapacityPolicy, CurateOptions, CurateReport};
-use crate::integrate::{integrate_task, write_json};
+use crate::stages::evaluate::{evaluate_checkpoints, Evaluated};
+use crate::stages::curate::{curate_task, CapacityPolicy, CurateOptions, CurateReport};
+use crate::io::write_json;
+use crate::stages::integrate::integrate_task;
 use crate::target::Target;
 use crate::{PipelineError, Result};
 
@@ -200,7 +200,7 @@ pub fn integrate(run: &RunDir, variant: Option<&str>, divergence: &str, actions:
     } else {
         move_into_run(run, &mut manifest, &staged)?;
     }
-    let means = eval_means(out)?;
+    let means = crate::metrics::eval_scores(out, crate::metrics::Score::Return)?;
     let last = done - 1;
     text += &format!("meta learner after task {last}, mean evaluation return per task:");
     for t in &manifest.sequence {

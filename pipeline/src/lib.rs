@@ -1,38 +1,51 @@
-//! The jobs of fame, each reading and writing only a run directory: the rollout that plays an environment
-//! into the `steps` and `episodes` tables; the continual loop (`fame run`: [`continual`] sequences the
-//! tasks, `task` drives one for every learner, `methods` holds one file per continual-learning method);
-//! and the batch stages it calls, which also run on their own over a finished run (curate, integrate,
-//! export, eval, metrics, report). It joins the environments (`fame-envs`), the learners (`fame-trainers`)
-//! and the store (`fame-storage`), converting between their plain data at the boundary.
+//! The jobs of fame, each reading and writing only a run directory. It joins the environments
+//! (`fame-envs`), the learners (`fame-trainers`) and the store (`fame-storage`), converting between their
+//! plain data at the boundary. Its groups, each a folder or a file:
+//!
+//! - the loop (`fame run`): [`continual`] sequences the tasks and its `task` drives one for every learner;
+//!   `methods` holds one file per continual-learning method and [`METHODS`], the one table of them;
+//! - [`config`]: a run's configuration, read and checked as a whole;
+//! - [`stages`]: evaluation, curation, integration, checkpoints, policies, the ONNX export and its ONNX
+//!   Runtime evaluation, which the loop calls per task and which also run over a finished run;
+//! - the batch jobs over stored runs ([`jobs`]) and what they compute ([`metrics`], [`report`]);
+//! - data in and out: [`rollout`], [`datasets`] (Hugging Face, Minari, LeRobot), [`sweep`] (grids of runs
+//!   on Ray);
+//! - plain helpers: table and JSON I/O (`io`), the stored JSON records ([`records`]), where a job writes
+//!   (`target`), progress, [`versions`].
+//!
+//! The jobs, stages, datasets and sweeps never import the loop (`scripts/module-graph.py`); export and
+//! ONNX evaluation read a run's method from the table (`methods::of`), for the policies it keeps per task.
 
-pub mod checkpoints;
-pub mod config;
+// The loop: the tasks in sequence, one task driven for every learner, and the methods that plug into it.
 pub mod continual;
-pub mod curate;
-pub mod dataset;
-pub mod dataset_import;
-pub mod dataset_lerobot;
-pub mod evaluate;
-pub mod export;
-pub mod integrate;
-pub mod jobs;
 mod methods;
 pub use methods::{help as method_help, MethodRow, METHODS};
-pub mod memory;
+
+// The configuration of a run, read and checked as a whole.
+pub mod config;
+
+// The per-task stages, which the loop calls and which also run as batch jobs over a finished run.
+pub mod stages;
+
+// The batch jobs over stored runs, and what they compute: metrics and the paper's report.
+pub mod jobs;
 pub mod metrics;
-pub mod ort_eval;
-pub mod policy;
-mod progress;
 pub mod report;
+
+// Moving data in and out: a rollout into the tables, datasets other tools load, sweeps of many runs.
+pub mod datasets;
 pub mod rollout;
 pub mod sweep;
+
+// Plain helpers: table and JSON I/O, the stored records, where a job writes, progress, versions.
+mod io;
+pub mod records;
+mod progress;
 mod target;
-mod task;
 pub mod versions;
 
 use std::path::PathBuf;
 
-use fame_storage::{BatchRows, RunDir, Table};
 
 /// Why a job failed.
 #[derive(Debug, thiserror::Error)]
@@ -66,26 +79,3 @@ pub fn storage_space(space: &fame_envs::Space) -> Result<fame_storage::Space> {
     serde_json::from_value(json).map_err(|e| PipelineError::Invalid(format!("space {space} cannot be stored: {e}")))
 }
 
-/// Calls `f` on every record batch of a table (one partition, or all), in order. A row that does not
-/// decode fails with the file's path.
-pub(crate) fn for_each_batch(
-    run: &RunDir,
-    table: Table,
-    partition: Option<u16>,
-    mut f: impl FnMut(&BatchRows<'_>) -> std::result::Result<(), String>,
-) -> Result<()> {
-    for part in fame_storage::parts(run, table)? {
-        if partition.is_some() && part.partition != partition {
-            continue;
-        }
-        let open = fame_storage::reader::open_part(&part.path, table, None)?;
-        for batch in open.reader {
-            let bad = |detail: String| PipelineError::Invalid(format!("{}: {detail}", part.path.display()));
-            let batch = batch.map_err(|e| bad(e.to_string()))?;
-            let batch = batch.with_schema(open.schema.clone()).map_err(|e| bad(e.to_string()))?;
-            let rows = BatchRows::new(table, &batch).map_err(bad)?;
-            f(&rows).map_err(bad)?;
-        }
-    }
-    Ok(())
-}

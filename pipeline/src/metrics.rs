@@ -28,7 +28,8 @@ use fame_evaluators::metrics::{
 use fame_storage::{BatchRows, EpisodeRow, Learner as Role, Manifest, Phase, RunDir, Table};
 use serde::Serialize;
 
-use crate::{for_each_batch, PipelineError, Result};
+use crate::io::for_each_batch;
+use crate::{PipelineError, Result};
 
 /// What the metrics are computed on.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
@@ -393,7 +394,7 @@ pub fn parse_learner(name: &str) -> Result<Role> {
 pub fn write_metrics(run: &RunDir, variant: Option<&str>, metrics: &RunMetrics) -> Result<std::path::PathBuf> {
     let target = crate::target::Target::existing(run, variant)?;
     let path = target.dir.metrics_path();
-    crate::integrate::write_json(&path, metrics)?;
+    crate::io::write_json(&path, metrics)?;
     Ok(path)
 }
 

@@ -3,8 +3,8 @@
 
 use fame_pipeline::config::RunConfig;
 use fame_pipeline::continual::{self, RunOptions};
-use fame_pipeline::export::{export_run, MODEL_ONNX};
-use fame_pipeline::ort_eval::{eval_run, read_evals, EvalRecord};
+use fame_pipeline::stages::export::{export_run, MODEL_ONNX};
+use fame_pipeline::stages::ort_eval::{eval_run, read_evals, EvalRecord};
 use fame_storage::{Checkpoints, Learner, RunDir};
 
 const TOML: &str = r#"

@@ -12,7 +12,7 @@ use fame_trainers::fame::warmup::Rule;
 use fame_trainers::fame::meta_policy::PolicyDivergence;
 use fame_trainers::{DqnConfig, Epsilon, LearnerSettings, PpoConfig, PpoNetwork, SacConfig};
 
-pub use crate::curate::CapacityPolicy;
+pub use crate::stages::curate::CapacityPolicy;
 pub use fame_trainers::Algo;
 use crate::{PipelineError, Result};
 

@@ -7,7 +7,7 @@ use std::path::Path;
 use fame_trainers::{Epsilon, LearnerSettings, PpoNetwork, PtDqnConfig};
 
 use super::{EvalConfig, LearnerConfig, MetaConfig, MethodName, RunConfig, SequenceSpec, WarmupConfig, MAX_BATCH, MAX_BUFFER, MAX_TASK_STEPS, MAX_WIDTH};
-use crate::task::Plan;
+use crate::continual::task::Plan;
 use crate::{PipelineError, Result};
 
 impl RunConfig {

@@ -5,8 +5,8 @@ use fame_storage::Learner;
 use fame_trainers::fame::warmup::Decision;
 use fame_trainers::Sac;
 
-use crate::checkpoints::require_params;
-use crate::task::{ContinualMethod, TaskRun};
+use crate::stages::checkpoints::require_params;
+use crate::continual::task::{ContinualMethod, TaskRun};
 use crate::{PipelineError, Result};
 
 pub(crate) struct Average;

@@ -10,17 +10,18 @@
 //! meta actor; reset wins: the fresh learner as it is. At the end of every task the meta buffer is curated and the meta
 //! learner integrated by the batch jobs `fame curate` and `fame integrate` run.
 
-use fame_storage::{Learner, RunDir};
-use serde::{Deserialize, Serialize};
+use fame_storage::Learner;
 use fame_trainers::fame::warmup::{decide, Decision};
 use fame_trainers::Bc;
 
-use crate::checkpoints::load_policy;
+use crate::stages::checkpoints::load_policy;
 use crate::config::{BcScale, Candidates, MetaStart, RunConfig};
-use crate::curate::{curate_task, CurateOptions};
-use crate::integrate::{integrate_task, write_json, IntegrationRecord};
-use crate::evaluate::reset_seed;
-use crate::task::{ContinualMethod, Plan, TaskContext, TaskRun};
+use crate::stages::curate::{curate_task, CurateOptions};
+use crate::io::write_json;
+use crate::records::{CandidateReturns, WarmupRecord};
+use crate::stages::integrate::{integrate_task, IntegrationRecord};
+use crate::stages::evaluate::reset_seed;
+use crate::continual::task::{ContinualMethod, Plan, TaskContext, TaskRun};
 use crate::{PipelineError, Result};
 
 pub(crate) struct Fame;
@@ -117,33 +118,4 @@ fn decide_and_record(ctx: &TaskContext<'_>, fast: Option<Vec<f64>>, meta: Option
     // Through a JSON value, whose keys are sorted: the file reads as it always did.
     write_json(&ctx.run.warmup_record(ctx.k), &serde_json::to_value(&record).expect("a record serialises"))?;
     Ok(record.decision)
-}
-
-/// What a warm-up decided and why (`warmup/task=NN.json`, `RunDir::warmup_record`).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct WarmupRecord {
-    pub task_position: u16,
-    pub task_name: String,
-    pub decision: Decision,
-    /// The returns of each candidate's episodes that ended on their own or at the cap.
-    pub returns: CandidateReturns,
-    pub steps_per_candidate: u64,
-    pub episode_cap: u32,
-    /// The candidates sampled their policies (PPO's `warmup.sample`) instead of acting greedily.
-    #[serde(default)]
-    pub sampled: bool,
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct CandidateReturns {
-    pub fast: Vec<f64>,
-    pub meta: Option<Vec<f64>>,
-    pub reset: Vec<f64>,
-}
-
-impl WarmupRecord {
-    /// The record of the warm-up at the start of task k, if it had one and it reads.
-    pub fn read(run: &RunDir, k: u16) -> Option<WarmupRecord> {
-        serde_json::from_str(&std::fs::read_to_string(run.warmup_record(k)).ok()?).ok()
-    }
 }

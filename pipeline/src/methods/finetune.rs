@@ -7,7 +7,7 @@
 use fame_trainers::fame::warmup::Decision;
 
 use crate::config::{Carry, RunConfig};
-use crate::task::{ContinualMethod, Plan, TaskRun};
+use crate::continual::task::{ContinualMethod, Plan, TaskRun};
 use crate::Result;
 
 pub(crate) struct Finetune;

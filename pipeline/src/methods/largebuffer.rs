@@ -12,8 +12,9 @@ use fame_trainers::fame::warmup::Decision;
 use fame_trainers::{LearnerSettings, Transitions};
 
 use crate::config::{LargeBufferSection, LargeReplay, RunConfig, Start};
-use crate::task::{ContinualMethod, Plan, TaskRun};
-use crate::{for_each_batch, PipelineError, Result};
+use crate::continual::task::{ContinualMethod, Plan, TaskRun};
+use crate::io::for_each_batch;
+use crate::{PipelineError, Result};
 
 pub(crate) struct LargeBuffer;
 

@@ -1,7 +1,7 @@
 //! The continual-learning methods `fame run --method` knows, one file each: how a task starts (which
 //! weights, which replay, BC or not), how its fast checkpoint is stored, what happens at its end, and which
 //! policies are evaluated and exported after it. Each implements the task driver's interface,
-//! [`crate::task::ContinualMethod`].
+//! [`crate::continual::task::ContinualMethod`].
 //!
 //! [`METHODS`] is the one table of them: a row names a method, the learners it runs with, its own config
 //! section, the line `fame run --help` says of it, and its implementation. Configs and manifests name a
@@ -23,12 +23,10 @@ mod progressivenet;
 mod ptdqn;
 mod reset;
 
-pub(crate) use fame::WarmupRecord;
-
 use fame_trainers::Algo;
 
 use crate::config::RunConfig;
-use crate::task::{ContinualMethod, Plan};
+use crate::continual::task::{ContinualMethod, Plan};
 
 /// A method as every part of fame sees it: one row of [`METHODS`].
 pub struct MethodRow {

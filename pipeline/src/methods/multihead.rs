@@ -20,9 +20,10 @@ use fame_storage::{Learner, RunDir};
 use fame_trainers::fame::warmup::Decision;
 use fame_trainers::{NamedParam, Policy};
 
-use crate::checkpoints::{load_params_at, missing, require_params, save_at, with_fresh};
+use crate::stages::checkpoints::{load_params_at, missing, require_params, save_at, with_fresh};
 use crate::config::{RunConfig, Start};
-use crate::task::{ContinualMethod, Plan, StoredFast, TaskContext, TaskRun};
+use crate::continual::task::{ContinualMethod, Plan, TaskContext, TaskRun};
+use crate::stages::checkpoints::StoredFast;
 use crate::{PipelineError, Result};
 
 pub(crate) struct MultiHead;

@@ -20,9 +20,10 @@ use fame_trainers::baselines::packnet::{stored_owners, task_view, Owners, PackNe
 use fame_trainers::fame::warmup::Decision;
 use fame_trainers::{LearnerSettings, NamedParam, NetSpec, Policy};
 
-use crate::checkpoints::{card_spec, load_params_at, missing, save_at, with_fresh};
+use crate::stages::checkpoints::{card_spec, load_params_at, missing, save_at, with_fresh};
 use crate::config::{FreeWeights, MaskOrder, PackNetSection, RunConfig};
-use crate::task::{ContinualMethod, Plan, StoredFast, TaskContext, TaskRun};
+use crate::continual::task::{ContinualMethod, Plan, TaskContext, TaskRun};
+use crate::stages::checkpoints::StoredFast;
 use crate::{PipelineError, Result};
 
 pub(crate) struct PackNet;

@@ -22,9 +22,10 @@ use fame_trainers::fame::warmup::Decision;
 use fame_trainers::columns::Composition;
 use fame_trainers::{LearnerSettings, Policy, PpoConfig, SacConfig};
 
-use crate::checkpoints::{load_params_at, missing, require_params};
+use crate::stages::checkpoints::{load_params_at, missing, require_params};
 use crate::config::{LateralsInto, RunConfig};
-use crate::task::{ContinualMethod, Plan, StoredFast, TaskRun};
+use crate::continual::task::{ContinualMethod, Plan, TaskRun};
+use crate::stages::checkpoints::StoredFast;
 use crate::{PipelineError, Result};
 
 pub(crate) const PROGRESSIVENET: ColumnPerTask = ColumnPerTask { method: "progressivenet", composition: Composition::Progressive };

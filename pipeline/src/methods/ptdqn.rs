@@ -13,9 +13,9 @@ use fame_storage::Learner as Role;
 use fame_trainers::fame::warmup::Decision;
 use fame_trainers::{LearnerSettings, NetSpec, Policy, PtQNet};
 
-use crate::checkpoints::save_at;
+use crate::stages::checkpoints::save_at;
 use crate::config::RunConfig;
-use crate::task::{ContinualMethod, Plan, TaskContext, TaskRun};
+use crate::continual::task::{ContinualMethod, Plan, TaskContext, TaskRun};
 use crate::{PipelineError, Result};
 
 pub(crate) struct PtDqn;

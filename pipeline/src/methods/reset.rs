@@ -3,7 +3,7 @@
 
 use fame_trainers::fame::warmup::Decision;
 
-use crate::task::{ContinualMethod, TaskRun};
+use crate::continual::task::{ContinualMethod, TaskRun};
 use crate::Result;
 
 pub(crate) struct Reset;

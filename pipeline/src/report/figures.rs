@@ -353,7 +353,7 @@ fn warmup_figure(runs: &[RunDir], manifests: &[Manifest], methods: &[Method]) ->
         for &r in &m.runs {
             let sequence = &manifests[r].sequence;
             for (k, task) in sequence.iter().enumerate().skip(1) {
-                let Some((choice, _)) = crate::continual::warmup_choice(&runs[r], k as u16) else { continue };
+                let Some((choice, _)) = crate::records::warmup_choice(&runs[r], k as u16) else { continue };
                 let Some(c) = CHOICES.iter().position(|c| *c == choice.as_str()) else { continue };
                 let game = crate::metrics::game_of(&task.name);
                 let met = sequence[..k].iter().any(|t| crate::metrics::game_of(&t.name) == game);

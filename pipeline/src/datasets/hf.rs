@@ -12,7 +12,7 @@
 //! Minari episode per stored episode, T+1 observations with the final one, the reset seed, and the task and
 //! phase in the episode's `options`; `minari.load_dataset(id)` opens it.
 //!
-//! The way back, a Minari dataset as a run, is `crate::dataset_import`.
+//! The way back, a Minari dataset as a run, is `crate::datasets::minari_import`.
 //!
 //! The Hugging Face export streams a batch at a time (bounded memory whatever the run's size), can keep one phase
 //! (`train` or `warmup`) and some tasks, and writes nothing into the run: it is built in a hidden sibling

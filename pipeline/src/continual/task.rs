@@ -30,11 +30,11 @@ use fame_trainers::rng::Rng;
 use fame_trainers::fame::warmup::Decision;
 use fame_trainers::{Algo, Learner, LearnerSettings, Policy, Transitions};
 
-use crate::checkpoints::{policy_of, require_params, require_policy, save_at, with_fresh};
+use crate::stages::checkpoints::{StoredFast, policy_of, require_params, require_policy, save_at, with_fresh};
 use crate::config::RunConfig;
-use crate::evaluate::{evaluate_checkpoints, reset_seed, sample_rows, Evaluated};
-use crate::integrate::IntegrationRecord;
-use crate::policy::Greedy;
+use crate::stages::evaluate::{evaluate_checkpoints, reset_seed, sample_rows, Evaluated};
+use crate::stages::integrate::IntegrationRecord;
+use crate::stages::policy::Greedy;
 use crate::progress::Progress;
 use crate::{PipelineError, Result};
 
@@ -50,14 +50,6 @@ pub(crate) struct Plan {
     pub tasks: usize,
 }
 
-/// A stored fast checkpoint of a run, as [`ContinualMethod::policies_by_task`] reads it: task position
-/// `k`, at its end (`step` None) or the intermediate one after `step` of its steps.
-pub(crate) struct StoredFast<'a> {
-    pub run: &'a RunDir,
-    pub manifest: &'a Manifest,
-    pub k: u16,
-    pub step: Option<u64>,
-}
 
 /// A continual-learning method: what it does at the start and end of every task of the loop. Its name,
 /// learners and config section are its row of [`crate::methods::METHODS`].
@@ -291,11 +283,11 @@ impl<'a> TaskRun<'a> {
         let vector_steps = w.steps / n as u64;
         for t in 0..vector_steps {
             if w.sample {
-                let logits = crate::policy::BatchPolicy::logits(&mut greedy, self.rec.obs.as_ref(), n)?
+                let logits = crate::stages::policy::BatchPolicy::logits(&mut greedy, self.rec.obs.as_ref(), n)?
                     .ok_or_else(|| PipelineError::Config("warmup.sample: sampling needs a categorical policy (PPO)".into()))?;
                 actions = ActionBatch::Discrete(sample_rows(&logits, n, &mut rng));
             } else {
-                crate::policy::BatchPolicy::actions(&mut greedy, self.rec.obs.as_ref(), n, &mut actions)?;
+                crate::stages::policy::BatchPolicy::actions(&mut greedy, self.rec.obs.as_ref(), n, &mut actions)?;
             }
             self.rec.step(&mut self.envs, &actions, Phase::Warmup, role, Some(w.episode_cap), t + 1 == vector_steps)?;
             self.learner.remember(&self.rec.transitions(&actions)).map_err(PipelineError::Learner)?;

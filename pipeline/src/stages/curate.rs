@@ -10,8 +10,9 @@ use fame_storage::{Action, BatchRows, MetaRow, Phase, RunDir, StepRow, Table, Ta
 use polars::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::policy::{ActionBatch, ObsBuf};
-use crate::{for_each_batch, PipelineError, Result};
+use crate::stages::policy::{ActionBatch, ObsBuf};
+use crate::io::for_each_batch;
+use crate::{PipelineError, Result};
 
 /// What a curation keeps.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

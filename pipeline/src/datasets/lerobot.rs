@@ -38,8 +38,8 @@ use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::properties::WriterProperties;
 use serde_json::json;
 
-use crate::dataset::{DatasetSummary, ExportOptions};
-use crate::integrate::write_json;
+use crate::datasets::hf::{DatasetSummary, ExportOptions};
+use crate::io::write_json;
 use crate::progress::Progress;
 use crate::{PipelineError, Result};
 
@@ -401,7 +401,7 @@ fn axis_names(name: &str, feature: &Feature) -> Option<serde_json::Value> {
 pub fn export_lerobot(run: &RunDir, out: &Path, opts: &ExportOptions, settings: &LeRobotSettings) -> Result<DatasetSummary> {
     let timer = Instant::now();
     let manifest = Manifest::load(run)?;
-    crate::dataset::check_target(run, out, &manifest, opts)?;
+    crate::datasets::hf::check_target(run, out, &manifest, opts)?;
     let size = settings.data_files_size_in_mb;
     if settings.fps == 0 || settings.chunks_size == 0 || !size.is_finite() || size <= 0.0 {
         return Err(PipelineError::Config(format!("LeRobot settings {settings:?}: fps, chunks_size and data_files_size_in_mb must be positive")));
@@ -507,7 +507,7 @@ pub fn export_lerobot(run: &RunDir, out: &Path, opts: &ExportOptions, settings: 
     write_json(&staged.join("meta/info.json"), &info)?;
     let card = card(&manifest, &info, &all, opts, unfinished);
     fame_storage::atomic::write_file(&staged.join("README.md"), card.as_bytes())?;
-    let (files, bytes) = crate::dataset::files_and_bytes(&staged)?;
+    let (files, bytes) = crate::datasets::hf::files_and_bytes(&staged)?;
     let dir = output.commit()?;
     let counts = BTreeMap::from([("episodes".to_string(), data.episodes.len() as u64), ("frames".to_string(), data.frames)]);
     Ok(DatasetSummary { out: dir, rows: BTreeMap::from([("lerobot".to_string(), counts)]), files, bytes, seconds: timer.elapsed().as_secs_f64() })
@@ -516,7 +516,7 @@ pub fn export_lerobot(run: &RunDir, out: &Path, opts: &ExportOptions, settings: 
 /// The facts of task position `k`'s episodes of the kept phase, by the run's episode index.
 fn episode_facts(run: &RunDir, k: u16, opts: &ExportOptions) -> Result<HashMap<u64, EpisodeFacts>> {
     let mut facts = HashMap::new();
-    crate::for_each_batch(run, Table::Episodes, Some(k), |rows| {
+    crate::io::for_each_batch(run, Table::Episodes, Some(k), |rows| {
         for e in rows.iter::<EpisodeRow>() {
             let e = e?;
             if opts.phase.is_some_and(|p| p != e.phase) {

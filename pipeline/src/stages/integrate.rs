@@ -17,10 +17,11 @@ use fame_trainers::sac::Actor;
 use fame_trainers::{NetSpec, Policy, QNet};
 use serde::Serialize;
 
-use crate::checkpoints::{require, save_policy};
+use crate::stages::checkpoints::{require, save_policy};
 use crate::config::{parse_categorical_divergence, parse_policy_divergence, Divergence, MetaActions, MetaConfig};
-use crate::curate::{read_meta_buffer, MetaBuffer};
-use crate::policy::{ActionBatch, ObsBuf};
+use crate::stages::curate::{read_meta_buffer, MetaBuffer};
+use crate::stages::policy::{ActionBatch, ObsBuf};
+use crate::io::write_json;
 use crate::{PipelineError, Result};
 
 /// The integration of one task, as recorded in `integration/after_task=NN.json`.
@@ -93,7 +94,7 @@ pub fn integrate_task(source: &RunDir, target: &RunDir, manifest: &Manifest, k: 
 /// meta learner its family and shape, so the integrations that need the fast learner as a teacher (Q-value
 /// regression, greedy actions, the Wasserstein distance) are refused there.
 fn fast_network(source: &RunDir, manifest: &Manifest, k: u16, meta: &MetaConfig) -> Result<Box<dyn Policy>> {
-    if let Some(policy) = crate::checkpoints::load_policy(source, Learner::Fast, k)? {
+    if let Some(policy) = crate::stages::checkpoints::load_policy(source, Learner::Fast, k)? {
         return Ok(policy);
     }
     if meta.divergence != crate::config::DivergenceName::Kl || meta.actions != MetaActions::Behaviour {
@@ -297,10 +298,3 @@ fn integrate_categorical_task(job: &Integration<'_>, fast_k: PolicyNet) -> Resul
     Ok(report)
 }
 
-/// Writes a JSON file atomically (temporary name, then rename).
-pub(crate) fn write_json(path: &std::path::Path, value: &impl Serialize) -> Result<()> {
-    let dir = path.parent().expect("a file in a directory");
-    std::fs::create_dir_all(dir).map_err(|source| PipelineError::Io { path: dir.into(), source })?;
-    let text = serde_json::to_string_pretty(value).expect("serialises");
-    Ok(fame_storage::atomic::write_file(path, text.as_bytes())?)
-}

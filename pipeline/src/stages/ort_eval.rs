@@ -1,5 +1,5 @@
 //! `fame eval`: the evaluation of a run's checkpoints through ONNX Runtime, from their exported
-//! `model.onnx` (written first where missing, `crate::export`), on every task of the sequence with the
+//! `model.onnx` (written first where missing, `crate::stages::export`), on every task of the sequence with the
 //! run's evaluation settings and the same episode seeds as the evaluation inside the loop, so that its
 //! rows replace the loop's (candle) rows one for one. The new `evals` table is written in a hidden sibling
 //! and put in place of the old one whole (`fame_storage::atomic::replace_dir`), under the directory's write
@@ -15,18 +15,19 @@ use fame_storage::{BatchRows, Checkpoint, Checkpoints, EvalRow, Learner, Manifes
 use fame_trainers::export::{GREEDY_ACTION, PPO_LOGITS, SAC_ACTION};
 
 use crate::config::RunConfig;
-use crate::evaluate::eval_seed;
-pub use crate::evaluate::EvalRecord;
-use crate::evaluate::{eval_mode, evaluate, ActionBatch, BatchPolicy};
-use crate::export::{card_role, export_checkpoint, export_missing, head_model_path, model_path, run_manifest, run_method};
+use crate::stages::evaluate::eval_seed;
+pub use crate::stages::evaluate::EvalRecord;
+use crate::stages::evaluate::{eval_mode, evaluate, ActionBatch, BatchPolicy};
+use crate::stages::export::{card_role, export_checkpoint, export_missing, head_model_path, model_path, run_manifest, run_method};
 use crate::target::Target;
-use crate::{for_each_batch, PipelineError, Result};
+use crate::io::for_each_batch;
+use crate::{PipelineError, Result};
 
 /// Checkpoints evaluated at once (each ONNX Runtime session runs on one thread).
 pub const EVAL_THREADS: usize = 2;
 
 /// The greedy policy of an exported checkpoint: a Q-network's `greedy_action` output (ArgMax of
-/// `q_values`, lowest index on ties, as [`crate::policy::Greedy`] plays a Q-network), a PPO policy's `greedy_action`
+/// `q_values`, lowest index on ties, as [`crate::stages::policy::Greedy`] plays a Q-network), a PPO policy's `greedy_action`
 /// (ArgMax of `logits`, as a candle PPO policy; uint8 images or float vectors in) or a
 /// SAC actor's deterministic `action` output (`tanh(mean)`, as a candle actor).
 pub struct OrtGreedy {
@@ -243,7 +244,7 @@ pub fn eval_run(run: &RunDir, variant: Option<&str>, episodes: Option<u32>, role
         return Err(PipelineError::Invalid(format!("{}: no {which} checkpoints to evaluate", dir.checkpoints_dir().display())));
     }
     let mut exported = Vec::new();
-    if variant.is_none() && run_method(&manifest)?.has_models_by_task() {
+    if variant.is_none() && run_method(&manifest)?.run.has_models_by_task() {
         // Its per-task models must match the checkpoints: export the fast ones again (cheap).
         for c in chosen.iter().filter(|c| c.card.role == Learner::Fast.as_str()) {
             exported.push(export_checkpoint(&dir, &manifest, c)?);

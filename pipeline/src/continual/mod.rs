@@ -1,13 +1,16 @@
 //! `fame run`: the continual loop over a task sequence (the paper's Algorithm 1). This file only sequences
 //! the tasks: it checks the config and the tasks' spaces, takes the run's write lock, starts or resumes
 //! the manifest, removes what an interrupted task left and runs each remaining task through the task
-//! driver (`crate::task`), which calls the method (`crate::methods`) and the learner
+//! driver (`crate::continual::task`), which calls the method (`crate::methods`) and the learner
 //! (`fame_trainers::Learner`). Every step, episode, decision and evaluation is written to the run directory.
 //!
 //! Resumable: a task's state at its start is fully stored (the previous checkpoints and meta buffer; a
 //! fresh Adam and replay buffer per task; random streams seeded by the run's seed and the task position),
 //! so `--resume` removes what an interrupted task left and replays it from its start, and the finished run
 //! equals one that was never stopped.
+
+pub mod memory;
+pub(crate) mod task;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -17,10 +20,10 @@ use fame_storage::{BatchRows, EvalRow, Learner, Manifest, RunDir, Spaces, Table}
 use fame_trainers::fame::warmup::Choice;
 use serde::Serialize;
 
-use crate::checkpoints::config_hash;
+use crate::stages::checkpoints::config_hash;
 use crate::config::RunConfig;
 use crate::progress::Progress;
-use crate::task::{fmt, run_task, TaskContext};
+use crate::continual::task::{fmt, run_task, TaskContext};
 use crate::{storage_space, PipelineError, Result};
 
 /// How `fame run` runs.
@@ -100,7 +103,7 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunSummary> {
     // cannot hold is refused with its bytes, not an abort on the allocation. The last task's settings are
     // the largest (LargeBuffer's replay of every task grows with them).
     let last = method.settings(cfg, plan, ids.len() as u16 - 1, settings.clone())?;
-    crate::memory::check_buffers(&last, &spaces, crate::memory::available_bytes())?;
+    crate::continual::memory::check_buffers(&last, &spaces, crate::continual::memory::available_bytes())?;
     // A network that cannot take the task fails before anything is written.
     method.settings(cfg, plan, 0, settings)?.build(first.as_ref(), 0).map_err(PipelineError::Config)?;
     // One writer per run, for the whole run (released when the process ends, however it ends); a new run
@@ -238,26 +241,16 @@ fn clean_from(run: &RunDir, from: u16) -> Result<()> {
     Ok(())
 }
 
-/// The choice of the warm-up at the start of task k and its reason, from its record (None when the task had
-/// no warm-up, or its record does not say).
-pub fn warmup_choice(run: &RunDir, k: u16) -> Option<(Choice, String)> {
-    crate::methods::WarmupRecord::read(run, k).map(|r| (r.decision.choice, r.decision.reason))
-}
-
-/// Mean evaluation returns `(role, checkpoint task, eval task) -> mean` from the `evals` table.
-pub fn eval_means(run: &RunDir) -> Result<std::collections::BTreeMap<(String, u16, u16), f64>> {
-    crate::metrics::eval_scores(run, crate::metrics::Score::Return)
-}
 
 fn summarise(run: &RunDir, manifest: &Manifest, seconds: f64) -> Result<RunSummary> {
-    let means = eval_means(run)?;
+    let means = crate::metrics::eval_scores(run, crate::metrics::Score::Return)?;
     let last = manifest.sequence.len() as u16 - 1;
     let get = |role: &str, after: u16, on: u16| means.get(&(role.to_string(), after, on)).copied();
     let tasks = manifest
         .sequence
         .iter()
         .map(|t| {
-            let warmup = warmup_choice(run, t.position).map(|(c, _)| c);
+            let warmup = crate::records::warmup_choice(run, t.position).map(|(c, _)| c);
             TaskSummary {
                 position: t.position,
                 name: t.name.clone(),

@@ -36,7 +36,7 @@ use std::time::Instant;
 use fame_storage::{Manifest, RunDir, Status, WriteLock};
 use serde::{Deserialize, Serialize};
 
-use crate::checkpoints::config_hash;
+use crate::stages::checkpoints::config_hash;
 use crate::config::RunConfig;
 use crate::{PipelineError, Result};
 
@@ -304,7 +304,7 @@ impl SweepManifest {
 
     fn save(&mut self, dir: &Path) -> Result<()> {
         self.updated = fame_storage::manifest::now();
-        crate::integrate::write_json(&dir.join(SWEEP_MANIFEST), self)
+        crate::io::write_json(&dir.join(SWEEP_MANIFEST), self)
     }
 }
 

@@ -9,9 +9,9 @@ use std::path::{Path, PathBuf};
 
 use fame_storage::{Checkpoint, Checkpoints, Learner, Manifest, RunDir};
 
-use crate::checkpoints::policy_of;
-use crate::task::StoredFast;
+use crate::stages::checkpoints::policy_of;
 use crate::target::{remove_stale_temporaries, Target};
+use crate::stages::checkpoints::StoredFast;
 use crate::{PipelineError, Result};
 
 /// The file name of an exported checkpoint, inside the checkpoint's directory.
@@ -72,7 +72,7 @@ pub fn export_checkpoint(dir: &RunDir, manifest: &Manifest, ckpt: &Checkpoint) -
     model.write(&path).map_err(|e| bad(e.to_string()))?;
     // One more model per task the method keeps a policy for (MultiHead's heads).
     if role == Learner::Fast {
-        for (task, head) in run_method(manifest)?.policies_by_task(&StoredFast { run: dir, manifest, k: ckpt.card.task_position, step: ckpt.card.step }, policy.as_ref())? {
+        for (task, head) in run_method(manifest)?.run.policies_by_task(&StoredFast { run: dir, manifest, k: ckpt.card.task_position, step: ckpt.card.step }, policy.as_ref())? {
             let mut meta = metadata.clone();
             meta.push(("fame:head_task_index".into(), task.to_string()));
             let file = head_model_path(ckpt, task);
@@ -89,8 +89,8 @@ fn json<T: serde::Serialize + ?Sized>(v: &T) -> String {
 }
 
 /// The method of the run a manifest describes.
-pub(crate) fn run_method(manifest: &Manifest) -> Result<&'static dyn crate::task::ContinualMethod> {
-    Ok(crate::methods::of(&manifest.method).map_err(|e| PipelineError::Invalid(format!("manifest: {e}")))?.run)
+pub(crate) fn run_method(manifest: &Manifest) -> Result<&'static crate::MethodRow> {
+    crate::methods::of(&manifest.method).map_err(|e| PipelineError::Invalid(format!("manifest: {e}")))
 }
 
 /// The run's manifest (a variant has none of its own: its checkpoints come from the run's sequence).
@@ -176,7 +176,7 @@ pub fn write_model_card(run: &RunDir, variant: Option<&str>) -> Result<PathBuf> 
     }
     for ckpt in Checkpoints::new(dir).list()? {
         let card = &ckpt.card;
-        let spec = crate::checkpoints::card_spec(card).map_err(|e| PipelineError::Invalid(format!("checkpoint {}: {e}", ckpt.dir.display())))?;
+        let spec = crate::stages::checkpoints::card_spec(card).map_err(|e| PipelineError::Invalid(format!("checkpoint {}: {e}", ckpt.dir.display())))?;
         let rel = ckpt.dir.strip_prefix(dir.checkpoints_dir()).unwrap_or(&ckpt.dir).display().to_string();
         let when = card.step.map_or("after task".to_string(), |s| format!("{s} steps into task"));
         s += &format!("\n## `{rel}`: the {} learner {when} {} (`{}`)\n\n", card.role, card.task_position, card.task_name);

@@ -12,9 +12,9 @@ use fame_storage::{EvalMode, EvalRow, Learner, Manifest, RunDir, Spaces, Table, 
 use fame_trainers::rng::Rng;
 use fame_trainers::Policy;
 
-pub use crate::policy::{ActionBatch, BatchPolicy, Greedy};
+pub use crate::stages::policy::{ActionBatch, BatchPolicy, Greedy};
 use crate::config::EvalConfig;
-use crate::policy::ObsBuf;
+use crate::stages::policy::ObsBuf;
 use crate::{PipelineError, Result};
 
 /// The seed of the evaluation episodes on task j (the same for every checkpoint, so they compare on the
@@ -276,7 +276,7 @@ pub(crate) fn evaluate_checkpoints(
     let jobs: Vec<(&Evaluated, &dyn Policy, &TaskEntry)> =
         learners.iter().flat_map(|l| manifest.sequence.iter().map(move |t| (l, l.for_task(t.task_index), t))).collect();
     let next = std::sync::atomic::AtomicUsize::new(0);
-    let results: Vec<std::sync::Mutex<Option<Result<Vec<crate::evaluate::EpisodeResult>>>>> =
+    let results: Vec<std::sync::Mutex<Option<Result<Vec<crate::stages::evaluate::EpisodeResult>>>>> =
         jobs.iter().map(|_| std::sync::Mutex::new(None)).collect();
     std::thread::scope(|scope| {
         for _ in 0..EVAL_WORKERS.min(jobs.len()) {

@@ -130,3 +130,12 @@ pub fn config_hash(config: &serde_json::Value) -> String {
     }
     format!("{h:016x}")
 }
+
+/// A stored fast checkpoint of a run, as a method's per-task policies read it (`ContinualMethod::policies_by_task`): task position
+/// `k`, at its end (`step` None) or the intermediate one after `step` of its steps.
+pub(crate) struct StoredFast<'a> {
+    pub run: &'a RunDir,
+    pub manifest: &'a Manifest,
+    pub k: u16,
+    pub step: Option<u64>,
+}

@@ -93,6 +93,12 @@ fn is_one(n: &usize) -> bool {
 }
 
 impl NetSpec {
+    /// The spec as the card's `network` entry writes it, compact: also the value of an ONNX model's
+    /// `fame:network` metadata, so a model and its checkpoint describe their network in one vocabulary.
+    pub fn to_json(&self) -> String {
+        serde_json::to_string(self).expect("a network spec serialises")
+    }
+
     /// Every `kind` a card may name.
     pub const KINDS: [&'static str; 6] = ["minatar-qnet", "minatar-pt-qnet", "sac", "sac-actor", "ppo-nature-cnn", "ppo-mlp"];
 

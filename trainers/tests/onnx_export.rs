@@ -209,7 +209,7 @@ fn metadata_describes_the_network_and_keeps_the_callers_pairs() {
     assert_eq!(get("fame:learner"), "dqn");
     assert_eq!(
         get("fame:network"),
-        r#"{"height":10,"width":10,"channels":4,"conv_channels":16,"hidden":128,"actions":3}"#
+        r#"{"kind":"minatar-qnet","height":10,"width":10,"channels":4,"conv_channels":16,"hidden":128,"actions":3}"#
     );
     let net: serde_json::Value = serde_json::from_str(&get("fame:network")).unwrap();
     assert_eq!(net["conv_channels"], 16);
@@ -337,7 +337,9 @@ for name, got, want in zip(["mean", "std", "action"], [mean, std, action], exp):
 meta = s.get_modelmeta().custom_metadata_map
 assert meta["fame:learner"] == "sac" and meta["fame:task_name"] == "metaworld/reach", meta
 import json
-assert json.loads(meta["fame:network"]).get("modules", 0) == int(sys.argv[2]), meta
+net, k = json.loads(meta["fame:network"]), int(sys.argv[2])
+# The card's vocabulary: a CompoNet of k modules is `composition` componet with `columns` k (1 left out).
+assert net["kind"] == "sac-actor" and ((net.get("composition"), net.get("columns", 1)) == ("componet", k) if k else net.get("composition") != "componet"), meta
 assert [x.op_type for x in m.graph.node].count("Softmax") == 2 * max(int(sys.argv[2]) - 1, 0)
 assert std.min() >= np.exp(-5) * 0.999 and std.max() <= np.exp(2) * 1.001
 print("SAC_ONNX_OK")

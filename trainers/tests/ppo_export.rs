@@ -50,7 +50,7 @@ for d in sys.argv[1:]:
         # CompoNet: two attention softmaxes per module past the first, one per held module's probabilities.
         assert ops.count("Sum") == 0 and ops.count("Softmax") == 3 * (k - 1), ops
         net = json.loads(dict((p.key, p.value) for p in m.metadata_props)["fame:network"])
-        assert (net["composition"], net["modules"]) == ("componet", k), net
+        assert (net["composition"], net.get("columns", 1)) == ("componet", k), net
     else:
         # A Sum per layer with laterals: conv2, conv3 and fc (the MLPs' hidden layers past the first) of
         # every later column, and the last column's two heads where they take laterals too.
@@ -266,7 +266,7 @@ fn metadata_describes_the_policy_and_refuses_duplicates() {
     assert_eq!(get("fame:observation_dtype"), "uint8");
     assert_eq!(get("fame:observation_shape"), "[4,84,84]");
     let net: serde_json::Value = serde_json::from_str(&get("fame:network")).unwrap();
-    assert_eq!((net["kind"].as_str(), net["actions"].as_u64()), (Some("nature-cnn"), Some(6)));
+    assert_eq!((net["kind"].as_str(), net["actions"].as_u64()), (Some("ppo-nature-cnn"), Some(6)));
     let outputs: serde_json::Value = serde_json::from_str(&get("fame:outputs")).unwrap();
     assert!(outputs["logits"].is_string() && outputs["value"].is_string() && outputs["greedy_action"].is_string());
     // Initializers: the checkpoint's names and values first.

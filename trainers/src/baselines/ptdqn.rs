@@ -281,8 +281,10 @@ impl Policy for PtQNet {
         let cfg = *self.permanent.config();
         let mut pairs = crate::dqn::onnx::qnet_metadata(&cfg);
         for (key, value) in &mut pairs {
-            if key == "fame:learner" {
-                *value = "ptdqn".into();
+            match key.as_str() {
+                "fame:learner" => *value = "ptdqn".into(),
+                "fame:network" => *value = NetSpec::PtQNet(cfg).to_json(),
+                _ => {}
             }
         }
         let mut g = fame_onnx::Graph::new("fame_ptdqn_qnet");

@@ -1,23 +1,28 @@
 //! The Q-network's ONNX graph (the names and metadata keys every policy export shares: [`crate::export`]).
+//! It takes HWC bytes, as the environment gives them:
+//!
+//! ```text
+//! observation uint8 [batch, H, W, C]
+//!   -> Cast(float) -> Transpose(perm 0,3,1,2)        NHWC bytes to the NCHW floats the weights expect
+//!   -> Conv(3x3, stride 1, no padding) + bias -> Relu
+//!   -> Flatten(axis 1)                               NCHW order f * P + p, as the hidden layer's weight
+//!   -> Gemm(transB) -> Relu -> Gemm(transB)          linear weights are (out, in), PyTorch's layout
+//!   -> q_values float [batch, A]
+//!   -> ArgMax(axis 1, keepdims 0) -> greedy_action int64 [batch]   (lowest index on ties)
+//! ```
 
 use fame_onnx::{Attribute, Dim, ElemType, Graph, Model, Node, Tensor, ValueInfo};
 
 use super::net::{QNet, QNetConfig};
 use crate::export::{merged, ExportError, BATCH, GREEDY_ACTION, METADATA_KEYS, OBSERVATION, Q_VALUES};
+use crate::learner::NetSpec;
 
-/// The network's shape as a JSON object of the [`QNetConfig`] fields (the value of `fame:network`).
-pub fn qnet_config_json(cfg: &QNetConfig) -> String {
-    format!(
-        "{{\"height\":{},\"width\":{},\"channels\":{},\"conv_channels\":{},\"hidden\":{},\"actions\":{}}}",
-        cfg.height, cfg.width, cfg.channels, cfg.conv_channels, cfg.hidden, cfg.actions
-    )
-}
-
-/// The metadata pairs [`qnet_onnx`] writes for a network of shape `cfg` (keys [`METADATA_KEYS`]).
+/// The metadata pairs [`qnet_onnx`] writes for a network of shape `cfg` (keys [`METADATA_KEYS`];
+/// `fame:network` the card's `network` entry, [`NetSpec::to_json`]).
 pub fn qnet_metadata(cfg: &QNetConfig) -> Vec<(String, String)> {
     let values = [
         "dqn".to_string(),
-        qnet_config_json(cfg),
+        NetSpec::QNet(*cfg).to_json(),
         OBSERVATION.to_string(),
         format!("[{},{},{}]", cfg.height, cfg.width, cfg.channels),
         "uint8".to_string(),
@@ -31,20 +36,7 @@ pub fn qnet_metadata(cfg: &QNetConfig) -> Vec<(String, String)> {
     METADATA_KEYS.iter().zip(values).map(|(k, v)| (k.to_string(), v)).collect()
 }
 
-/// The Q-network's graph takes HWC bytes, as the environment gives them:
-///
-/// ```text
-/// observation uint8 [batch, H, W, C]
-///   -> Cast(float) -> Transpose(perm 0,3,1,2)        NHWC bytes to the NCHW floats the weights expect
-///   -> Conv(3x3, stride 1, no padding) + bias -> Relu
-///   -> Flatten(axis 1)                               NCHW order f * P + p, as the hidden layer's weight
-///   -> Gemm(transB) -> Relu -> Gemm(transB)          linear weights are (out, in), PyTorch's layout
-///   -> q_values float [batch, A]
-///   -> ArgMax(axis 1, keepdims 0) -> greedy_action int64 [batch]   (lowest index on ties)
-/// ```
-///
-///
-/// The ONNX model of `net` (see the module documentation for the graph), with [`qnet_metadata`] followed
+/// The ONNX model of `net` (the graph of the module documentation), with [`qnet_metadata`] followed
 /// by the caller's `metadata` pairs. Write it with [`Model::write`] (crash-safe) or take
 /// [`Model::to_bytes`].
 pub fn qnet_onnx(net: &QNet, metadata: &[(String, String)]) -> Result<Model, ExportError> {

@@ -770,4 +770,4 @@ impl Learner for PpoLearner {
 }
 
 /// The policy's ONNX graph (the names and metadata keys every policy export shares: [`crate::export`]).
-pub use onnx::{ppo_network_json, ppo_policy_onnx};
+pub use onnx::ppo_policy_onnx;

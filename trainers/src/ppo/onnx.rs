@@ -4,35 +4,14 @@ use fame_onnx::{Attribute, Dim, ElemType, Graph, Model, Node, Tensor, ValueInfo}
 
 use super::config::PpoNetwork;
 use super::net::PolicyNet;
-use crate::conv::{NATURE_CONVS, NATURE_HIDDEN};
+use crate::conv::NATURE_CONVS;
 use crate::columns::{column_prefix, Composition};
 use crate::export::{merged, ExportError, BATCH, GREEDY_ACTION, OBSERVATION, PPO_LOGITS, PPO_VALUE};
-
-/// The value of `fame:network` for a PPO network: its kind, observation shape, actions (and MLP widths).
-pub fn ppo_network_json(net: &PolicyNet) -> String {
-    let shape = net.obs_shape().iter().map(|d| d.to_string()).collect::<Vec<_>>().join(",");
-    let plain = match net.network() {
-        PpoNetwork::NatureCnn => {
-            format!("{{\"kind\":\"nature-cnn\",\"obs_shape\":[{shape}],\"hidden\":{},\"actions\":{}}}", NATURE_HIDDEN, net.actions())
-        }
-        PpoNetwork::Mlp { hidden } => {
-            let h = hidden.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(",");
-            format!("{{\"kind\":\"mlp\",\"activation\":\"tanh\",\"obs_shape\":[{shape}],\"hidden\":[{h}],\"actions\":{}}}", net.actions())
-        }
-    };
-    // A CompoNet says so, with its modules, and a trunk-only progressive network with its columns (an
-    // every-layer one's columns are in the initializers' names).
-    match net.composition() {
-        Composition::Progressive => plain,
-        Composition::ProgressiveTrunk if net.columns() == 1 => plain,
-        Composition::ProgressiveTrunk => format!("{},\"composition\":\"progressive-trunk\",\"columns\":{}}}", &plain[..plain.len() - 1], net.columns()),
-        Composition::CompoNet => format!("{},\"composition\":\"componet\",\"modules\":{}}}", &plain[..plain.len() - 1], net.columns()),
-    }
-}
+use crate::learner::Policy;
 
 /// ONNX graph of a PPO policy (`crate::ppo`), with the same conventions as [`crate::dqn::onnx::qnet_onnx`] (observation as the
 /// environment gives it, symbolic batch axis, initializers named as the checkpoint, [`crate::export::METADATA_KEYS`] then
-/// the caller's pairs):
+/// the caller's pairs; `fame:network` the card's `network` entry, [`crate::NetSpec::to_json`]):
 ///
 /// ```text
 /// Nature CNN: observation uint8 [batch, C, H, W] -> Cast(float) -> Div(255)
@@ -50,7 +29,7 @@ pub fn ppo_policy_onnx(net: &PolicyNet, metadata: &[(String, String)]) -> Result
     let pairs = merged(
         vec![
             ("fame:learner".into(), "ppo".into()),
-            ("fame:network".into(), ppo_network_json(net)),
+            ("fame:network".into(), net.spec().to_json()),
             ("fame:input".into(), OBSERVATION.into()),
             ("fame:observation_shape".into(), format!("[{}]", shape.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(","))),
             ("fame:observation_dtype".into(), if images { "uint8" } else { "float32" }.into()),
@@ -67,7 +46,7 @@ pub fn ppo_policy_onnx(net: &PolicyNet, metadata: &[(String, String)]) -> Result
         metadata,
     )?;
     let mut g = Graph::new("fame_ppo_policy");
-    g.doc_string = format!("PPO policy and value: {}", ppo_network_json(net));
+    g.doc_string = format!("PPO policy and value: {}", net.spec().to_json());
     for p in net.named_parameters()? {
         g.initializers.push(Tensor::float(&p.name, &p.shape, p.data)?);
     }

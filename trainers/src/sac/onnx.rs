@@ -3,8 +3,8 @@
 use fame_onnx::{Attribute, Dim, ElemType, Graph, Model, Node, Tensor, ValueInfo};
 
 use super::net::Actor;
-use crate::columns::Composition;
 use crate::export::{merged, ExportError, BATCH, OBSERVATION, SAC_ACTION, SAC_MEAN, SAC_STD};
+use crate::learner::NetSpec;
 
 /// ONNX graph of a SAC actor (`crate::sac`):
 ///
@@ -20,15 +20,8 @@ pub fn sac_actor_onnx(actor: &Actor, metadata: &[(String, String)]) -> Result<Mo
     let cfg = actor.spec();
     let (obs_dim, act_dim, hidden) = (cfg.obs_dim, cfg.act_dim, cfg.hidden);
     let params = actor.named_parameters()?;
-    let columns = match (cfg.columns, cfg.composition) {
-        (1, _) => String::new(),
-        (k, Composition::Progressive | Composition::ProgressiveTrunk) => format!(",\"columns\":{k}"),
-        (k, Composition::CompoNet) => format!(",\"composition\":\"componet\",\"modules\":{k}"),
-    };
-    let network = format!(
-        "{{\"kind\":\"sac-actor\",\"obs_dim\":{obs_dim},\"act_dim\":{act_dim},\"hidden\":{hidden},\"log_std_min\":{},\"log_std_max\":{}{columns}}}",
-        cfg.log_std_min, cfg.log_std_max
-    );
+    // The card's `network` entry of the actor (`sac-actor`, the kind of a SAC meta checkpoint).
+    let network = NetSpec::SacActor(cfg).to_json();
     let pairs = merged(
         vec![
             ("fame:learner".into(), "sac".into()),

@@ -1,4 +1,5 @@
-//! The layers fame's PPO and SAC networks and CompoNet's modules are built of: a weight in PyTorch's layout
+//! The layers fame's PPO and SAC networks and CompoNet's modules are built of (the DQN Q-network keeps its
+//! six tensors in a fixed order instead, the layout its written-out update reads by position): a weight in PyTorch's layout
 //! with a bias (or none, for a progressive network's lateral adapters), drawn orthogonal as PyTorch's
 //! `orthogonal_` or as `nn.Linear`'s default, or zeros for a network whose parameters are loaded next.
 
@@ -100,8 +101,32 @@ impl Layer {
         }
     }
 
+    /// `x W^T + b`.
     pub(crate) fn linear(&self, x: &Tensor) -> Result<Tensor> {
         self.add_bias(x.matmul(&self.w.as_tensor().t()?)?)
+    }
+
+    /// [`Layer::linear`]; with `detach`, its parameters get no gradient from this use (SAC's target and
+    /// actor-loss passes through the critics).
+    pub(crate) fn forward(&self, x: &Tensor, detach: bool) -> Result<Tensor> {
+        if !detach {
+            return self.linear(x);
+        }
+        let y = x.matmul(&self.w.as_tensor().detach().t()?)?;
+        match &self.b {
+            Some(b) => y.broadcast_add(&b.as_tensor().detach()),
+            None => Ok(y),
+        }
+    }
+
+    /// The weight's rows: the layer's outputs.
+    pub(crate) fn outputs(&self) -> usize {
+        self.shape[0]
+    }
+
+    /// Inputs per output (the fan-in).
+    pub(crate) fn inputs(&self) -> usize {
+        self.shape[1..].iter().product()
     }
 
     /// The weight as `(F, C * k * k)`.

@@ -52,7 +52,8 @@ use candle_core::{Device, Result, Tensor, Var};
 use fame_envs::{ActionBatch, Env, ObsRef, Space};
 
 use grad::{concat_rows, ActorLayers, CriticLayers, SacTapes};
-use net::{load_named, named, targets, Linear};
+use net::{load_named, named, targets};
+use crate::layer::Layer;
 
 use crate::adam::{Adam, AdamParams};
 use crate::learner::{self, Bc, Learner, NetSpec, Policy, Transitions};
@@ -69,10 +70,10 @@ pub use maths::{
 pub use net::{Actor, ActorSpec, Critic};
 
 /// The layers as slices of the variables `read` holds (weight and bias of each layer, in order).
-fn dense_layers<'a, const K: usize>(layers: [&Linear; K], read: &'a VarsRead<'_>) -> Result<[Dense<'a>; K]> {
+fn dense_layers<'a, const K: usize>(layers: [&Layer; K], read: &'a VarsRead<'_>) -> Result<[Dense<'a>; K]> {
     let mut out = Vec::with_capacity(K);
     for (i, l) in layers.iter().enumerate() {
-        out.push(Dense { w: read.slice(2 * i)?, b: read.slice(2 * i + 1)?, inputs: l.inputs, outputs: l.outputs });
+        out.push(Dense { w: read.slice(2 * i)?, b: read.slice(2 * i + 1)?, inputs: l.inputs(), outputs: l.outputs() });
     }
     Ok(out.try_into().unwrap_or_else(|_| unreachable!("K layers")))
 }
@@ -842,7 +843,7 @@ impl Policy for Actor {
             return Err("a SAC actor takes float observations; the task gives bytes".into());
         };
         let values = self.deterministic_actions(obs, n).map_err(learner::err)?;
-        *out = ActionBatch::Continuous { dim: self.fc_mean.outputs, values };
+        *out = ActionBatch::Continuous { dim: self.fc_mean.outputs(), values };
         Ok(())
     }
 

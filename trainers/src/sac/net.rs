@@ -8,56 +8,13 @@ use super::config::SacConfig;
 use super::maths::{bounded_log_std_t, polyak_update};
 use crate::columns::{column_prefix, Composition};
 use crate::componet::{stack, ModuleLayers, Widths};
-use crate::layer::{orthogonal, Init, Layer};
+use crate::layer::{Init, Layer};
 
 use crate::linalg::{cpu_f32, cpu_f32_mut};
 use crate::params::{load_params, NamedParam};
 use crate::rng::Rng;
 
-#[derive(Debug)]
-pub(super) struct Linear {
-    pub(super) name: &'static str,
-    pub(super) inputs: usize,
-    pub(super) outputs: usize,
-    pub(super) w: Var,
-    pub(super) b: Var,
-}
-
-impl Linear {
-    pub(super) fn new(name: &'static str, inputs: usize, outputs: usize, gain: f64, rng: &mut Rng, dev: &Device) -> Result<Self> {
-        let w = orthogonal(outputs, inputs, gain, rng);
-        Ok(Linear {
-            name,
-            inputs,
-            outputs,
-            w: Var::from_tensor(&Tensor::from_vec(w, (outputs, inputs), dev)?)?,
-            b: Var::from_tensor(&Tensor::zeros(outputs, candle_core::DType::F32, dev)?)?,
-        })
-    }
-
-    /// `x W^T + b`; with `detach`, the parameters get no gradient from this use.
-    pub(super) fn forward(&self, x: &Tensor, detach: bool) -> Result<Tensor> {
-        let (w, b) = if detach {
-            (self.w.as_tensor().detach(), self.b.as_tensor().detach())
-        } else {
-            (self.w.as_tensor().clone(), self.b.as_tensor().clone())
-        };
-        x.matmul(&w.t()?)?.broadcast_add(&b)
-    }
-
-    pub(super) fn shapes(&self) -> [(String, Vec<usize>); 2] {
-        [
-            (format!("{}.weight", self.name), vec![self.outputs, self.inputs]),
-            (format!("{}.bias", self.name), vec![self.outputs]),
-        ]
-    }
-
-    pub(super) fn vars(&self) -> [&Var; 2] {
-        [&self.w, &self.b]
-    }
-}
-
-pub(super) fn named(prefix: &str, layers: &[&Linear]) -> Result<Vec<NamedParam>> {
+pub(super) fn named(prefix: &str, layers: &[&Layer]) -> Result<Vec<NamedParam>> {
     read(targets(prefix, layers))
 }
 
@@ -67,11 +24,11 @@ pub(super) fn read(targets: Vec<(String, Vec<usize>, &Var)>) -> Result<Vec<Named
 }
 
 /// The layers' parameters as [`load_params`] targets, named `{prefix}.<layer>.{weight,bias}`.
-pub(super) fn targets<'a>(prefix: &str, layers: &[&'a Linear]) -> Vec<(String, Vec<usize>, &'a Var)> {
+pub(super) fn targets<'a>(prefix: &str, layers: &[&'a Layer]) -> Vec<(String, Vec<usize>, &'a Var)> {
     layers.iter().flat_map(|l| l.shapes().into_iter().zip(l.vars()).map(|((name, shape), var)| (format!("{prefix}.{name}"), shape, var))).collect()
 }
 
-pub(super) fn load_named(prefix: &str, layers: &[&Linear], params: &[NamedParam]) -> std::result::Result<(), String> {
+pub(super) fn load_named(prefix: &str, layers: &[&Layer], params: &[NamedParam]) -> std::result::Result<(), String> {
     load_params(targets(prefix, layers), params)
 }
 
@@ -92,10 +49,10 @@ pub use crate::learner::ActorSpec;
 /// One column is the plain actor, draw for draw.
 #[derive(Debug)]
 pub struct Actor {
-    pub(super) fc1: Linear,
-    pub(super) fc2: Linear,
-    pub(super) fc_mean: Linear,
-    pub(super) fc_logstd: Linear,
+    pub(super) fc1: Layer,
+    pub(super) fc2: Layer,
+    pub(super) fc_mean: Layer,
+    pub(super) fc_logstd: Layer,
     pub(super) log_std_min: f32,
     pub(super) log_std_max: f32,
     /// The prefix of its parameters' names: `actor`, or `actor.col{j}` for held column j.
@@ -121,8 +78,8 @@ impl Actor {
     /// module layers or ProgressiveNet's laterals.
     pub(super) fn column(cfg: &SacConfig, obs_dim: usize, act_dim: usize, k: usize, prefix: String, rng: &mut Rng, dev: &Device) -> Result<Self> {
         let (h, g) = (cfg.hidden, cfg.init_gain);
-        let (fc1, fc2) = (Linear::new("fc1", obs_dim, h, g, rng, dev)?, Linear::new("fc2", h, h, g, rng, dev)?);
-        let (fc_mean, fc_logstd) = (Linear::new("fc_mean", h, act_dim, g, rng, dev)?, Linear::new("fc_logstd", h, act_dim, g, rng, dev)?);
+        let (fc1, fc2) = (Layer::new("fc1", &[h, obs_dim], g, &mut Init::Draw(rng), dev)?, Layer::new("fc2", &[h, h], g, &mut Init::Draw(rng), dev)?);
+        let (fc_mean, fc_logstd) = (Layer::new("fc_mean", &[act_dim, h], g, &mut Init::Draw(rng), dev)?, Layer::new("fc_logstd", &[act_dim, h], g, &mut Init::Draw(rng), dev)?);
         let (mut module, mut laterals) = (None, Vec::new());
         match cfg.composition {
             Composition::CompoNet if k > 0 => {
@@ -139,7 +96,7 @@ impl Actor {
     }
 
     /// The plain actor's layers (a CompoNet's last module's own), the written-out update's.
-    pub(super) fn layers(&self) -> [&Linear; 4] {
+    pub(super) fn layers(&self) -> [&Layer; 4] {
         [&self.fc1, &self.fc2, &self.fc_mean, &self.fc_logstd]
     }
 
@@ -150,9 +107,9 @@ impl Actor {
 
     pub fn spec(&self) -> ActorSpec {
         ActorSpec {
-            obs_dim: self.fc1.inputs,
-            act_dim: self.fc_mean.outputs,
-            hidden: self.fc1.outputs,
+            obs_dim: self.fc1.inputs(),
+            act_dim: self.fc_mean.outputs(),
+            hidden: self.fc1.outputs(),
             log_std_min: self.log_std_min,
             log_std_max: self.log_std_max,
             columns: self.held.len() + 1,
@@ -214,7 +171,7 @@ impl Actor {
     /// Pre-tanh `(mean, std)` of `n` observations (row-major `(n, A)` each, no gradient), in chunks of at
     /// most 1,024: what FAME-WD compares.
     pub fn mean_std(&self, obs: &[f32], n: usize) -> Result<(Vec<f32>, Vec<f32>)> {
-        let (od, ad) = (self.fc1.inputs, self.fc_mean.outputs);
+        let (od, ad) = (self.fc1.inputs(), self.fc_mean.outputs());
         assert_eq!(obs.len(), n * od, "policy: observation length");
         let (mut means, mut stds) = (Vec::with_capacity(n * ad), Vec::with_capacity(n * ad));
         for start in (0..n).step_by(1024) {
@@ -303,22 +260,22 @@ impl Actor {
 /// A Q-network on `concat(obs, action)`; `forward` gives `(n,)`.
 #[derive(Debug)]
 pub struct Critic {
-    pub(super) fc1: Linear,
-    pub(super) fc2: Linear,
-    pub(super) fc3: Linear,
+    pub(super) fc1: Layer,
+    pub(super) fc2: Layer,
+    pub(super) fc3: Layer,
 }
 
 impl Critic {
     pub(super) fn new(cfg: &SacConfig, obs_dim: usize, act_dim: usize, rng: &mut Rng, dev: &Device) -> Result<Self> {
         let (h, g) = (cfg.hidden, cfg.init_gain);
         Ok(Critic {
-            fc1: Linear::new("fc1", obs_dim + act_dim, h, g, rng, dev)?,
-            fc2: Linear::new("fc2", h, h, g, rng, dev)?,
-            fc3: Linear::new("fc3", h, 1, g, rng, dev)?,
+            fc1: Layer::new("fc1", &[h, obs_dim + act_dim], g, &mut Init::Draw(rng), dev)?,
+            fc2: Layer::new("fc2", &[h, h], g, &mut Init::Draw(rng), dev)?,
+            fc3: Layer::new("fc3", &[1, h], g, &mut Init::Draw(rng), dev)?,
         })
     }
 
-    pub(super) fn layers(&self) -> [&Linear; 3] {
+    pub(super) fn layers(&self) -> [&Layer; 3] {
         [&self.fc1, &self.fc2, &self.fc3]
     }
 

@@ -380,3 +380,65 @@ print(json.dumps(episodes))
     }
     assert!(Checkpoints::new(&run).get(Learner::Meta, 0).unwrap().is_some());
 }
+
+/// The processes whose parent is `pid` (from /proc, Linux).
+fn children_of(pid: u32) -> Vec<u32> {
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(child) = entry.file_name().to_string_lossy().parse::<u32>() else { continue };
+        let Ok(stat) = std::fs::read_to_string(entry.path().join("stat")) else { continue };
+        // `pid (comm) state ppid ...`; comm may hold spaces, so read after its closing parenthesis.
+        let fields: Vec<&str> = stat[stat.rfind(')').unwrap() + 2..].split(' ').collect();
+        if fields[1].parse::<u32>().ok() == Some(pid) {
+            out.push(child);
+        }
+    }
+    out
+}
+
+/// Whether process `pid` still runs (a zombie has ended).
+fn alive(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| !s[s.rfind(')').unwrap() + 2..].starts_with('Z'))
+}
+
+/// A `kill -9` of `fame dataset export --format minari` leaves no writer behind: its Python child (the
+/// Minari writer) dies with it, and the next export into the same place succeeds over what it left.
+#[cfg(target_os = "linux")]
+#[test]
+fn a_killed_minari_export_leaves_no_writer_and_the_next_export_succeeds() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = tiny_run(dir.path());
+    let root = dir.path().join("minari");
+    let args = ["dataset", "export", run.to_str().unwrap(), "--format", "minari", "--out", root.to_str().unwrap()];
+    let mut export = std::process::Command::new(env!("CARGO_BIN_EXE_fame"))
+        .args(args)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let t = std::time::Instant::now();
+    let writer = loop {
+        if let Some(&pid) = children_of(export.id()).first() {
+            break pid;
+        }
+        assert!(export.try_wait().unwrap().is_none(), "the export ended before its writer was seen");
+        assert!(t.elapsed().as_secs() < 60, "no Python writer in a minute");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    };
+    // Stopped first, so that it cannot die of its own next write into the closed pipe: only the kernel's
+    // death signal ends it (a stopped process still takes SIGKILL).
+    let signal = |sig: &str| std::process::Command::new("kill").args([sig, &writer.to_string()]).status().unwrap();
+    assert!(signal("-STOP").success());
+    export.kill().unwrap();
+    export.wait().unwrap();
+    let t = std::time::Instant::now();
+    while alive(writer) {
+        if t.elapsed().as_secs() >= 10 {
+            signal("-KILL");
+            panic!("the Minari writer {writer} outlived fame by 10 s");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let r = fame(&args);
+    assert!(r.status.success() && text(&r).contains("fame/run-v0: episodes"), "{}", text(&r));
+}

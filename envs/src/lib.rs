@@ -15,6 +15,7 @@
 //! benchmark ran on.)
 
 mod batch;
+mod child;
 mod error;
 pub mod machine;
 #[cfg(feature = "gymnasium")]
@@ -26,6 +27,7 @@ mod space;
 mod time_limit;
 
 pub use batch::{ActionBatch, ObsBuf};
+pub use child::child_command;
 pub use error::EnvError;
 pub use registry::{make, MINATAR_IDS};
 pub use sequences::{check_id, parse_sequence, sequence, sequence_names};

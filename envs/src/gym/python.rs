@@ -10,7 +10,7 @@
 
 use std::ffi::CStr;
 use std::path::{Path, PathBuf};
-use std::process::Command;
+
 use std::sync::OnceLock;
 
 use pyo3::exceptions::PyImportError;
@@ -81,7 +81,7 @@ fn start() -> Result<(), String> {
     }
     let script = "import json, sys; print(json.dumps({'version': sys.version, 'path': sys.path, \
                   'prefix': sys.prefix, 'exec_prefix': sys.exec_prefix, 'executable': sys.executable}))";
-    let output = Command::new(&python)
+    let output = crate::child_command(&python)
         .args(["-I", "-c", script])
         .env_remove("PYTHONHOME")
         .output()

@@ -131,7 +131,7 @@ pub fn export_minari(run: &RunDir, out: &Path, dataset_id: Option<&str>, data_fo
     let python = fame_envs::gym::python::python_path();
     let arg = |p: &Path| p.to_string_lossy().into_owned();
     let io = |source| PipelineError::Io { path: python.clone(), source };
-    let mut child = std::process::Command::new(&python)
+    let mut child = fame_envs::child_command(&python)
         .args(["-c", MINARI_EXPORT, &arg(run.root()), &arg(&staged), &id, data_format, &tasks, phase])
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())

@@ -64,7 +64,7 @@ pub fn import_minari(dataset_id: &str, datasets_path: Option<&Path>, out: &Path,
         Some(p) => std::path::absolute(p).map_err(|source| PipelineError::Io { path: p.to_path_buf(), source })?.to_string_lossy().into_owned(),
         None => "-".to_string(),
     };
-    let result = std::process::Command::new(&python)
+    let result = fame_envs::child_command(&python)
         .args(["-c", MINARI_IMPORT, dataset_id, &root, &chunks.to_string_lossy()])
         .output()
         .map_err(|source| PipelineError::Io { path: python.clone(), source })?;

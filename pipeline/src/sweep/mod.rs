@@ -531,7 +531,7 @@ fn drive(out: &Path, manifest: &mut SweepManifest, pending: &[String], opts: &Sw
         "created": manifest.created,
         "cells": cells,
     });
-    let child = Command::new(&python)
+    let child = fame_envs::child_command(&python)
         .args(["-c", SWEEP_RAY])
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())

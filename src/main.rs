@@ -200,6 +200,10 @@ enum Command {
         /// the paper's) or training (the training curve's last window of task i, the authors' MinAtar code).
         #[arg(long, default_value = "evaluation")]
         forgetting_from: String,
+        /// Also write each run's metrics as its `metrics.json` (under the run's write lock). Without it the
+        /// runs are only read, so metrics work on a read-only run.
+        #[arg(long)]
+        save: bool,
     },
     /// The paper's tables (report.md) and figures (PNG and SVG, their numbers in figures.json): per method
     /// with 95% bootstrap bands, training curves, average performance after each task and at every checkpoint,
@@ -518,7 +522,7 @@ fn run(cli: Cli) -> Result<()> {
                 anyhow::bail!("{} cells of the sweep failed after their retries (the others are complete); run the same command again to retry them", summary.failed.len());
             }
         }
-        Command::Metrics { runs, variant, reference, format, ft, score, learner, curves, forgetting, forgetting_from } => {
+        Command::Metrics { runs, variant, reference, format, ft, score, learner, curves, forgetting, forgetting_from, save } => {
             let reference = reference.map(RunDir::new);
             let opts = fame_pipeline::metrics::MetricsOptions {
                 ft: fame_pipeline::metrics::ft_options(&ft)?,
@@ -561,7 +565,7 @@ fn run(cli: Cli) -> Result<()> {
                 "csv" => print!("{}", fame_pipeline::metrics::csv(&metrics)),
                 other => anyhow::bail!("--format {other}: use table, json or csv"),
             }
-            for ((r, _), m) in pairs.iter().zip(&metrics) {
+            for ((r, _), m) in pairs.iter().zip(&metrics).filter(|_| save) {
                 fame_pipeline::metrics::write_metrics(r, variant.as_deref(), m)
                     .with_context(|| format!("writing the metrics of {}", r.root().display()))?;
             }

@@ -156,7 +156,10 @@ fn case_5_one_writer_per_run() {
     fails_with(&["integrate", s(&run), "--divergence", "q-l2", "--variant", "mix"], "pid 4242");
     fails_with(&["eval", s(&run)], "pid 4242");
     fails_with(&["export", s(&run)], "pid 4242");
-    fails_with(&["metrics", s(&run)], "another fame job is writing");
+    fails_with(&["metrics", s(&run), "--save"], "another fame job is writing");
+    // Reading takes no lock: plain `fame metrics` reads on beside the writer.
+    let read = fame(&["metrics", s(&run)]);
+    assert!(read.status.success(), "{}", text(&read));
     assert_eq!(snapshot(&run), before);
     drop(lock);
     // A variant being written: a second writer of the same variant is refused; the run itself may not
@@ -280,7 +283,7 @@ fn case_12_no_write_goes_through_a_symbolic_link() {
     let outside = dir.path().join("outside.json");
     std::fs::write(&outside, "keep").unwrap();
     std::os::unix::fs::symlink(&outside, run.join("metrics.json")).unwrap();
-    fails_with(&["metrics", s(&run)], "symbolic link");
+    fails_with(&["metrics", s(&run), "--save"], "symbolic link");
     assert_eq!(std::fs::read_to_string(&outside).unwrap(), "keep");
     std::fs::remove_file(run.join("metrics.json")).unwrap();
     let elsewhere = dir.path().join("elsewhere");
@@ -311,4 +314,66 @@ fn case_14_messages_say_what_to_do() {
     assert!(!t.contains("--resume"), "{t}");
     fails_with(&["rollout", "--env", "minatar/breakout", "--steps", "0", "--out", s(&dir.path().join("r"))], "--steps 0");
     assert!(!dir.path().join("r").exists());
+}
+
+/// Issue 29, class 8: the commands that only read a run work on a read-only one (here a read-only bind
+/// mount in a mount namespace of its own, `unshare -m`), writing nothing into it: `fame metrics` (which
+/// took the run's write lock to write metrics.json; `--save` asks for that file), `fame inspect`,
+/// `fame report --out` and `fame dataset export --out` elsewhere. Skipped, saying so, where the machine
+/// allows no mount namespace.
+#[cfg(target_os = "linux")]
+#[test]
+fn commands_that_only_read_work_on_a_read_only_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = copy_run(dir.path());
+    let ro = dir.path().join("ro");
+    std::fs::create_dir(&ro).unwrap();
+    let fame_bin = env!("CARGO_BIN_EXE_fame");
+    let d = s(dir.path());
+    let script = format!(
+        "mount --bind -o ro '{run}' '{ro}' || exit 77
+         touch '{ro}/probe' 2>/dev/null && exit 78
+         set -e
+         '{fame_bin}' metrics '{ro}' > '{d}/metrics.txt'
+         '{fame_bin}' inspect '{ro}' > '{d}/inspect.txt'
+         '{fame_bin}' report '{ro}' --out '{d}/report' > /dev/null
+         '{fame_bin}' dataset export '{ro}' --format hf --out '{d}/hf' > /dev/null
+         ! '{fame_bin}' metrics '{ro}' --save 2> '{d}/save.txt'",
+        run = s(&run),
+        ro = s(&ro),
+    );
+    let listing = |root: &Path| {
+        let mut files = Vec::new();
+        let mut stack = vec![root.to_path_buf()];
+        while let Some(d) = stack.pop() {
+            for e in std::fs::read_dir(&d).unwrap().flatten() {
+                let m = e.metadata().unwrap();
+                if m.is_dir() {
+                    stack.push(e.path());
+                }
+                files.push((e.path(), m.len(), m.modified().unwrap()));
+            }
+        }
+        files.sort();
+        files
+    };
+    let before = listing(&run);
+    let out = std::process::Command::new("unshare").args(["-m", "sh", "-c", &script]).output();
+    let Ok(out) = out else {
+        eprintln!("skipped: no `unshare` on this machine");
+        return;
+    };
+    if matches!(out.status.code(), Some(77) | Some(78)) || String::from_utf8_lossy(&out.stderr).contains("unshare failed") {
+        eprintln!("skipped: this machine allows no read-only bind mount in a mount namespace ({})", text(&out));
+        return;
+    }
+    assert!(out.status.success(), "a reading command failed on the read-only run: {}", text(&out));
+    let metrics = std::fs::read_to_string(dir.path().join("metrics.txt")).unwrap();
+    assert!(metrics.contains("avg perf") && metrics.contains("minatar/breakout"), "{metrics}");
+    assert!(dir.path().join("report/report.md").exists() && dir.path().join("hf/README.md").exists());
+    // Asked to write, it says where and why.
+    let save = std::fs::read_to_string(dir.path().join("save.txt")).unwrap();
+    assert!(save.contains("Read-only file system"), "{save}");
+    // Nothing was written into the run itself.
+    assert_eq!(listing(&run), before, "the read-only run changed");
 }

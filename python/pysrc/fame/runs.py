@@ -156,7 +156,7 @@ class Run:
         return self._records("integration", "after_task")
 
     def metrics_json(self) -> dict[str, Any] | None:
-        """``metrics.json`` as written by ``fame metrics``, or None."""
+        """``metrics.json`` as written by ``fame metrics --save``, or None."""
         f = self.path / "metrics.json"
         return json.loads(f.read_text()) if f.exists() else None
 

@@ -381,6 +381,54 @@ print(json.dumps(episodes))
     assert!(Checkpoints::new(&run).get(Learner::Meta, 0).unwrap().is_some());
 }
 
+/// Issue 29, class 6: an imported dataset is held to its spaces and its episodes' structure, and a bad value
+/// is refused naming the episode, the step and the field (Minari itself stores them without a word; the
+/// damage showed only at `fame integrate`, or never).
+#[test]
+fn a_minari_import_refuses_values_outside_the_space_naming_episode_step_and_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("minari");
+    let make = r#"
+import os, sys
+os.environ["MINARI_DATASETS_PATH"] = sys.argv[1]
+import gymnasium as gym, minari, numpy as np
+from minari.data_collector.episode_buffer import EpisodeBuffer
+env = gym.make("CartPole-v1")
+for case in ["action", "reward", "observation", "ends"]:
+    buffers = []
+    for i in range(3):
+        obs, _ = env.reset(seed=i)
+        o, a, r, te, tr = [obs], [], [], [], []
+        while not (te and (te[-1] or tr[-1])):
+            obs, rew, t, u, _ = env.step(0)
+            o.append(obs); a.append(0); r.append(float(rew)); te.append(t); tr.append(u)
+        if i == 1:
+            if case == "action": a[2] = 5
+            if case == "reward": r[2] = float("nan")
+            if case == "observation": o[2] = np.array([100.0, 0, 0, 0], dtype=np.float32)
+            if case == "ends": te[2] = True
+        buffers.append(EpisodeBuffer(id=i, seed=i, observations=np.array(o), actions=np.array(a), rewards=r, terminations=te, truncations=tr))
+    minari.create_dataset_from_buffers(f"cartpole/bad-{case}-v0", buffers, env=env, algorithm_name="random", data_format="arrow")
+"#;
+    let r = std::process::Command::new(python()).args(["-c", make, root.to_str().unwrap()]).output().unwrap();
+    assert!(r.status.success(), "{}", text(&r));
+    let config = dir.path().join("cartpole.toml");
+    std::fs::write(&config, "sequence = [\"gym/CartPole-v1\"]\nsteps_per_task = 10000\n[learner]\nalgo = \"ppo\"\npreset = \"cartpole\"\n[warmup]\nsteps = 4\nbc_steps = 0\n[meta]\nlast_n = 10\n").unwrap();
+    for (case, want) in [
+        ("action", "episode 1 (task position 0), step 2, action: action 5 is outside 0..2"),
+        ("reward", "episode 1 (task position 0), step 2, reward: NaN is not a finite number"),
+        ("observation", "episode 1 (task position 0), step 2, observation: element 0 is 100"),
+        ("ends", "episode 1 (task position 0), step 2, terminated/truncated: the episode ends here but has more steps"),
+    ] {
+        let out = dir.path().join(format!("imported-{case}"));
+        let id = format!("cartpole/bad-{case}-v0");
+        let args = ["dataset", "import", "minari", &id, "--datasets-path", root.to_str().unwrap(), "--config", config.to_str().unwrap(), "--out", out.to_str().unwrap()];
+        let r = fame(&args);
+        assert!(!r.status.success() && text(&r).contains(want), "{case}: {}", text(&r));
+        assert!(!out.join("manifest.json").exists(), "{case}: nothing imported");
+    }
+}
+
 /// The processes whose parent is `pid` (from /proc, Linux).
 fn children_of(pid: u32) -> Vec<u32> {
     let mut out = Vec::new();

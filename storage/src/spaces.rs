@@ -59,6 +59,47 @@ impl Space {
         }
     }
 
+    /// Checks that `value` is one of this space's: its number of elements, and each element within the
+    /// box's bounds (where it has them), a float not NaN, a bool 0 or 1. The error says which element and why.
+    pub fn check_value(&self, value: Value<'_>) -> Result<(), String> {
+        let Space::Box { dtype, low, high, .. } = self else { return Err("a discrete space has no observation values".into()) };
+        let n = self.len();
+        let (low, high) = (bounds(low, n), bounds(high, n));
+        let within = |i: usize, x: f64| -> Result<(), String> {
+            let (lo, hi) = (low.as_ref().map_or(f64::NEG_INFINITY, |b| b[i]), high.as_ref().map_or(f64::INFINITY, |b| b[i]));
+            if x.is_nan() || x < lo || x > hi {
+                return Err(format!("element {i} is {x}, outside [{lo}, {hi}]"));
+            }
+            Ok(())
+        };
+        match (dtype, value) {
+            (Dtype::Bool | Dtype::U8, Value::Bytes(b)) if b.len() == n => {
+                for (i, &x) in b.iter().enumerate() {
+                    if *dtype == Dtype::Bool && x > 1 {
+                        return Err(format!("element {i} is {x}, not a bool (0 or 1)"));
+                    }
+                    within(i, x as f64)?;
+                }
+                Ok(())
+            }
+            (Dtype::F32, Value::Floats(f)) if f.len() == n => f.iter().enumerate().try_for_each(|(i, &x)| within(i, x as f64)),
+            (_, Value::Bytes(b)) => Err(format!("{} bytes, where the space is {n} {dtype:?} values", b.len())),
+            (_, Value::Floats(f)) => Err(format!("{} floats, where the space is {n} {dtype:?} values", f.len())),
+        }
+    }
+
+    /// Checks that `action` is one of this space's: a discrete action in `0..n`, a continuous one as
+    /// [`Space::check_value`] checks a box's values.
+    pub fn check_action(&self, action: Action<'_>) -> Result<(), String> {
+        match (self, action) {
+            (Space::Discrete { n }, Action::Discrete(a)) if a >= 0 && (a as u64) < *n => Ok(()),
+            (Space::Discrete { n }, Action::Discrete(a)) => Err(format!("action {a} is outside 0..{n}")),
+            (Space::Box { .. }, Action::Continuous(v)) => self.check_value(Value::Floats(v)),
+            (Space::Discrete { n }, Action::Continuous(_)) => Err(format!("a continuous action, where the space is {n} discrete actions")),
+            (Space::Box { .. }, Action::Discrete(a)) => Err(format!("the discrete action {a}, where the space is a box")),
+        }
+    }
+
     /// How a value of this space is stored in a column.
     pub fn storage(&self) -> ValueStorage {
         match self {
@@ -66,6 +107,34 @@ impl Space {
             Space::Box { dtype: Dtype::Bool | Dtype::U8, .. } => ValueStorage::Bytes(self.len()),
             Space::Box { dtype: Dtype::F32, .. } => ValueStorage::Floats(self.len()),
         }
+    }
+}
+
+/// A box bound as one number per element (`n` of them), from its stored form: a number for all, a list (nested
+/// lists flattened in C order), `"inf"` / `"-inf"`; `None` where it is absent, or does not describe `n` elements.
+fn bounds(stored: &serde_json::Value, n: usize) -> Option<Vec<f64>> {
+    fn number(v: &serde_json::Value) -> Option<f64> {
+        match v {
+            serde_json::Value::Number(x) => x.as_f64(),
+            serde_json::Value::String(s) if s == "inf" => Some(f64::INFINITY),
+            serde_json::Value::String(s) if s == "-inf" => Some(f64::NEG_INFINITY),
+            _ => None,
+        }
+    }
+    fn flatten(v: &serde_json::Value, out: &mut Vec<f64>) -> Option<()> {
+        match v {
+            serde_json::Value::Array(items) => items.iter().try_for_each(|x| flatten(x, out)),
+            other => number(other).map(|x| out.push(x)),
+        }
+    }
+    match stored {
+        serde_json::Value::Null => None,
+        serde_json::Value::Array(_) => {
+            let mut out = Vec::with_capacity(n);
+            flatten(stored, &mut out)?;
+            (out.len() == n).then_some(out)
+        }
+        other => number(other).map(|x| vec![x; n]),
     }
 }
 
@@ -107,4 +176,33 @@ pub enum Value<'a> {
 pub enum Action<'a> {
     Discrete(i64),
     Continuous(&'a [f32]),
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{Action, Dtype, Space, Value};
+
+    /// Values and actions are held to their space: counts, bounds (a number, a list, `inf`, none), bools,
+    /// NaN, discrete ranges, the kind of action.
+    #[test]
+    fn values_and_actions_outside_their_space_are_named() {
+        let b = |dtype, low: serde_json::Value, high: serde_json::Value| Space::Box { shape: vec![3], dtype, low, high };
+        let unit = b(Dtype::F32, 0.0.into(), 1.0.into());
+        assert!(unit.check_value(Value::Floats(&[0.0, 0.5, 1.0])).is_ok());
+        assert!(unit.check_value(Value::Floats(&[0.0, 1.5, 1.0])).unwrap_err().contains("element 1 is 1.5"));
+        assert!(unit.check_value(Value::Floats(&[0.0, f32::NAN, 1.0])).unwrap_err().contains("element 1 is NaN"));
+        assert!(unit.check_value(Value::Floats(&[0.0, 1.0])).unwrap_err().contains("2 floats"));
+        let mixed = b(Dtype::F32, serde_json::json!([-1, "-inf", 0]), serde_json::Value::Null);
+        assert!(mixed.check_value(Value::Floats(&[-1.0, -1e30, 5.0])).is_ok());
+        assert!(mixed.check_value(Value::Floats(&[-1.0, 0.0, -0.1])).unwrap_err().contains("element 2"));
+        let planes = b(Dtype::Bool, 0.0.into(), 1.0.into());
+        assert!(planes.check_value(Value::Bytes(&[0, 1, 1])).is_ok());
+        assert!(planes.check_value(Value::Bytes(&[0, 2, 1])).unwrap_err().contains("not a bool"));
+        let six = Space::Discrete { n: 6 };
+        assert!(six.check_action(Action::Discrete(5)).is_ok());
+        assert!(six.check_action(Action::Discrete(6)).unwrap_err().contains("outside 0..6"));
+        assert!(six.check_action(Action::Discrete(-1)).is_err());
+        assert!(six.check_action(Action::Continuous(&[0.0])).is_err());
+        assert!(unit.check_action(Action::Continuous(&[0.0, 0.2, 2.0])).unwrap_err().contains("element 2 is 2"));
+    }
 }

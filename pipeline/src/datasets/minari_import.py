@@ -26,11 +26,16 @@ CHUNK_STEPS = int(os.environ.get("FAME_MINARI_CHUNK_STEPS", "100000"))
 
 
 def bounds(values: np.ndarray):
-    """A box bound as fame stores it: one number when all agree, else the list; None when unbounded."""
+    """A box bound as fame stores it: one number when all agree, else the list, an infinite element as the
+    string "inf" or "-inf" (JSON has no infinite number); None when no element is bounded."""
     flat = np.asarray(values, dtype=np.float64).ravel()
-    if not np.all(np.isfinite(flat)):
+    if np.all(np.isinf(flat)):
         return None
-    return float(flat[0]) if np.all(flat == flat[0]) else [float(v) for v in flat]
+
+    def number(v: float):
+        return "inf" if v == np.inf else "-inf" if v == -np.inf else float(v)
+
+    return number(flat[0]) if np.all(flat == flat[0]) else [number(v) for v in flat]
 
 
 def fame_space(space: gym.Space) -> dict:
@@ -129,6 +134,18 @@ def main() -> None:
         task = tasks.setdefault(position, {"position": position, "name": name, "task_index": int(opts.get("task_index", 0))})
         if task["name"] != name:
             raise SystemExit(f"episode {e.id}: task position {position} is `{name}`, earlier episodes say `{task['name']}`")
+        # Its arrays agree on its length (with the final observation one more), and with its metadata's.
+        t = len(e.rewards)
+        lengths = {"actions": len(e.actions), "terminations": len(e.terminations), "truncations": len(e.truncations)}
+        for field, n in lengths.items():
+            if n != t:
+                raise SystemExit(f"episode {e.id}: {n} {field} for {t} rewards")
+        if len(e.observations) != t + 1:
+            raise SystemExit(f"episode {e.id}: {len(e.observations)} observations for {t} steps (Minari keeps {t + 1}: the final one too)")
+        if "total_steps" in meta and int(meta["total_steps"]) != t:
+            raise SystemExit(f"episode {e.id}: {t} steps, where its metadata says total_steps {meta['total_steps']}")
+        if t == 0:
+            raise SystemExit(f"episode {e.id}: no steps")
         pending.append((e, meta, opts))
         steps_total += len(e.rewards)
         in_chunk += len(e.rewards)

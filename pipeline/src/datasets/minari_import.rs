@@ -129,18 +129,25 @@ fn write_tables(run: &RunDir, chunks: &Path, info: &Info, seed: u64) -> Result<(
         let steps = read(&steps_path)?;
         let episodes = read(&chunks.join(format!("episodes-{c:05}.parquet")))?;
         let bad = |what: &str| PipelineError::Invalid(format!("{}: {what}", steps_path.display()));
-        let step_episode = steps.column_by_name("episode").ok_or_else(|| bad("no `episode` column"))?.as_primitive::<UInt64Type>();
-        let rewards = steps.column_by_name("reward").ok_or_else(|| bad("no `reward` column"))?.as_primitive::<Float32Type>();
-        let terminated = steps.column_by_name("terminated").ok_or_else(|| bad("no `terminated` column"))?.as_boolean();
-        let truncated = steps.column_by_name("truncated").ok_or_else(|| bad("no `truncated` column"))?.as_boolean();
-        let obs = steps.column_by_name("observation").ok_or_else(|| bad("no `observation` column"))?;
-        let act = steps.column_by_name("action").ok_or_else(|| bad("no `action` column"))?;
-        let ep_id = episodes.column_by_name("episode").ok_or_else(|| bad("episodes: no `episode`"))?.as_primitive::<UInt64Type>();
-        let position = episodes.column_by_name("task_position").ok_or_else(|| bad("episodes: no `task_position`"))?.as_primitive::<UInt16Type>();
-        let phase = episodes.column_by_name("phase").ok_or_else(|| bad("episodes: no `phase`"))?.as_string::<i32>();
-        let learner = episodes.column_by_name("learner").ok_or_else(|| bad("episodes: no `learner`"))?.as_string::<i32>();
-        let reset_seed = episodes.column_by_name("reset_seed").ok_or_else(|| bad("episodes: no `reset_seed`"))?.as_primitive::<UInt64Type>();
-        let finals = episodes.column_by_name("final_observation").ok_or_else(|| bad("episodes: no `final_observation`"))?;
+        let col = |batch: &'_ RecordBatch, name: &str| batch.column_by_name(name).cloned().ok_or_else(|| bad(&format!("no `{name}` column")));
+        let typed = |name: &str, what: &str| bad(&format!("the `{name}` column is not {what}"));
+        let (step_episode, rewards) = (col(&steps, "episode")?, col(&steps, "reward")?);
+        let step_episode = step_episode.as_primitive_opt::<UInt64Type>().ok_or_else(|| typed("episode", "uint64"))?;
+        let rewards = rewards.as_primitive_opt::<Float32Type>().ok_or_else(|| typed("reward", "float32"))?;
+        let (terminated, truncated) = (col(&steps, "terminated")?, col(&steps, "truncated")?);
+        let terminated = terminated.as_boolean_opt().ok_or_else(|| typed("terminated", "bool"))?;
+        let truncated = truncated.as_boolean_opt().ok_or_else(|| typed("truncated", "bool"))?;
+        let obs = col(&steps, "observation")?;
+        let act = col(&steps, "action")?;
+        let (ep_id, position) = (col(&episodes, "episode")?, col(&episodes, "task_position")?);
+        let ep_id = ep_id.as_primitive_opt::<UInt64Type>().ok_or_else(|| typed("episode", "uint64"))?;
+        let position = position.as_primitive_opt::<UInt16Type>().ok_or_else(|| typed("task_position", "uint16"))?;
+        let (phase, learner) = (col(&episodes, "phase")?, col(&episodes, "learner")?);
+        let phase = phase.as_string_opt::<i32>().ok_or_else(|| typed("phase", "a string"))?;
+        let learner = learner.as_string_opt::<i32>().ok_or_else(|| typed("learner", "a string"))?;
+        let reset_seed = col(&episodes, "reset_seed")?;
+        let reset_seed = reset_seed.as_primitive_opt::<UInt64Type>().ok_or_else(|| typed("reset_seed", "uint64"))?;
+        let finals = col(&episodes, "final_observation")?;
         // One writer per task met in this chunk, each a part of its partition.
         let mut writers: Vec<Option<(TableWriter, TableWriter)>> = (0..info.tasks.len()).map(|_| None).collect();
         let mut row = 0usize;
@@ -158,7 +165,28 @@ fn write_tables(run: &RunDir, chunks: &Path, info: &Info, seed: u64) -> Result<(
             let (step_writer, episode_writer) = writers[k].as_mut().expect("made above");
             let start = row;
             let mut ret = 0.0f64;
+            // Every value is held to the dataset's spaces and every episode to its structure, and a bad one
+            // is refused naming its episode, step and field: the damage would otherwise show only at
+            // `fame integrate`.
+            let at = |step: Option<usize>, field: &str, why: String| {
+                let step = step.map_or(String::new(), |s| format!(", step {s}"));
+                bad(&format!("episode {} (task position {k}){step}, {field}: {why}", ep_id.value(e)))
+            };
             while row < steps.num_rows() && step_episode.value(row) == ep_id.value(e) {
+                let i = row - start;
+                let (observation, action_i) = (value(obs.as_ref(), row).map_err(|d| bad(&d))?, action(act.as_ref(), row).map_err(|d| bad(&d))?);
+                spaces.observation.check_value(observation).map_err(|w| at(Some(i), "observation", w))?;
+                spaces.action.check_action(action_i).map_err(|w| at(Some(i), "action", w))?;
+                if !rewards.value(row).is_finite() {
+                    return Err(at(Some(i), "reward", format!("{} is not a finite number", rewards.value(row))));
+                }
+                let last = row + 1 == steps.num_rows() || step_episode.value(row + 1) != ep_id.value(e);
+                if !last && (terminated.value(row) || truncated.value(row)) {
+                    return Err(at(Some(i), "terminated/truncated", "the episode ends here but has more steps".into()));
+                }
+                if last && !(terminated.value(row) || truncated.value(row)) {
+                    return Err(at(Some(i), "terminated/truncated", "the episode's last step is neither terminated nor truncated".into()));
+                }
                 ret += rewards.value(row) as f64;
                 step_writer.push(&StepRow {
                     index,
@@ -171,8 +199,8 @@ fn write_tables(run: &RunDir, chunks: &Path, info: &Info, seed: u64) -> Result<(
                     phase: phase_e,
                     learner: learner_e,
                     seed,
-                    observation: value(obs.as_ref(), row).map_err(|d| bad(&d))?,
-                    action: action(act.as_ref(), row).map_err(|d| bad(&d))?,
+                    observation,
+                    action: action_i,
                     reward: rewards.value(row),
                     terminated: terminated.value(row),
                     truncated: truncated.value(row),
@@ -185,6 +213,8 @@ fn write_tables(run: &RunDir, chunks: &Path, info: &Info, seed: u64) -> Result<(
             if length == 0 {
                 continue;
             }
+            let final_observation = value(finals.as_ref(), e).map_err(|d| bad(&d))?;
+            spaces.observation.check_value(final_observation).map_err(|w| at(None, "final observation", w))?;
             episode_writer.push(&EpisodeRow {
                 episode_index,
                 task_index: task.task_index,
@@ -200,7 +230,7 @@ fn write_tables(run: &RunDir, chunks: &Path, info: &Info, seed: u64) -> Result<(
                 success: None,
                 terminated: terminated.value(row - 1),
                 truncated: truncated.value(row - 1),
-                final_observation: value(finals.as_ref(), e).map_err(|d| bad(&d))?,
+                final_observation,
             })?;
             episode_index += 1;
         }

@@ -458,12 +458,7 @@ fn a_killed_minari_export_leaves_no_writer_and_the_next_export_succeeds() {
     let run = tiny_run(dir.path());
     let root = dir.path().join("minari");
     let args = ["dataset", "export", run.to_str().unwrap(), "--format", "minari", "--out", root.to_str().unwrap()];
-    let mut export = std::process::Command::new(env!("CARGO_BIN_EXE_fame"))
-        .args(args)
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut export = common::spawn(&args);
     let t = std::time::Instant::now();
     let writer = loop {
         if let Some(&pid) = children_of(export.id()).first() {

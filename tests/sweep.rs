@@ -91,7 +91,7 @@ fn a_sweep_killed_midway_continues_and_equals_its_runs_by_hand() {
     let out = dir.path().join("out");
     let args = ["sweep", sweep.to_str().unwrap(), "--out", out.to_str().unwrap(), "--cpus", "2"];
     // Killed as soon as one cell is complete.
-    let mut child = Command::new(env!("CARGO_BIN_EXE_fame")).args(args).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    let mut child = common::spawn(&args);
     wait_for("a complete cell", Duration::from_secs(300), || statuses(&out).iter().any(|s| s == "complete"));
     child.kill().unwrap();
     child.wait().unwrap();

@@ -106,15 +106,20 @@ pub fn run_killed_at(config: &std::path::Path, out: &std::path::Path, marker: &s
     child.wait().unwrap();
 }
 
-/// Starts `fame ARGS` and kills it (SIGKILL) as soon as `marker` exists. Returns whether it was killed
-/// (false: the job finished before the marker appeared, which a fast job on a tiny run may do).
-pub fn spawn_killed_at(args: &[&str], marker: &std::path::Path) -> bool {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_fame"))
+/// Starts `fame ARGS` in the background, its output discarded.
+pub fn spawn(args: &[&str]) -> std::process::Child {
+    Command::new(env!("CARGO_BIN_EXE_fame"))
         .args(args)
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .spawn()
-        .unwrap();
+        .expect("the fame binary runs")
+}
+
+/// Starts `fame ARGS` and kills it (SIGKILL) as soon as `marker` exists. Returns whether it was killed
+/// (false: the job finished before the marker appeared, which a fast job on a tiny run may do).
+pub fn spawn_killed_at(args: &[&str], marker: &std::path::Path) -> bool {
+    let mut child = spawn(args);
     let t = std::time::Instant::now();
     while !marker.exists() {
         if child.try_wait().unwrap().is_some() {

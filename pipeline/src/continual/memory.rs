@@ -1,4 +1,4 @@
-//! A run's large buffers (replay, rollout), sized against the machine's memory before any is allocated:
+//! A run's large buffers (replay, rollout, FAME's meta buffer), sized against the machine's memory before any is allocated:
 //! a mistyped capacity is refused with the bytes it asks for, instead of aborting the process on an
 //! allocation it cannot get.
 
@@ -29,11 +29,12 @@ fn grouped(n: u128) -> String {
     out
 }
 
-/// Refuses a learner whose buffers need more than `available` bytes (or more than one allocation can
-/// hold), naming each buffer, its setting and its size.
-pub fn check_buffers(settings: &LearnerSettings, spaces: &Spaces, available: Option<u128>) -> Result<()> {
+/// Refuses a run whose buffers (the learner's, and the method's own `method_buffers`) need more than
+/// `available` bytes (or more than one allocation can hold), naming each buffer, its setting and its size.
+pub fn check_buffers(settings: &LearnerSettings, method_buffers: &[(String, u128)], spaces: &Spaces, available: Option<u128>) -> Result<()> {
     let images = matches!(&spaces.observation, Space::Box { dtype: Dtype::U8 | Dtype::Bool, .. });
-    let buffers = settings.buffers(spaces.observation.len(), spaces.action.len(), images);
+    let mut buffers: Vec<(String, u128)> = settings.buffers(spaces.observation.len(), spaces.action.len(), images).into_iter().map(|(n, b)| (n.to_string(), b)).collect();
+    buffers.extend(method_buffers.iter().cloned());
     let total: u128 = buffers.iter().map(|(_, b)| b).sum();
     let limit = available.unwrap_or(isize::MAX as u128).min(isize::MAX as u128);
     if total <= limit {
@@ -45,7 +46,7 @@ pub fn check_buffers(settings: &LearnerSettings, spaces: &Spaces, available: Opt
         None => "more than one allocation can hold".to_string(),
     };
     Err(PipelineError::Config(format!(
-        "the {} learner's buffers need {} bytes ({}), and {have}: lower the setting",
+        "the run's buffers ({} learner) need {} bytes ({}), and {have}: lower the setting",
         settings.name(),
         grouped(total),
         list.join("; ")
@@ -68,10 +69,14 @@ mod tests {
             LearnerSettings::Dqn(c)
         };
         // 2 x 700 observation bytes, a 4-byte action, a reward and a flag: 1,409 bytes a transition.
-        assert!(check_buffers(&dqn(100_000), &spaces, Some(1 << 30)).is_ok());
-        let e = check_buffers(&dqn(1_000_000_000), &spaces, Some(16 << 30)).unwrap_err().to_string();
+        assert!(check_buffers(&dqn(100_000), &[], &spaces, Some(1 << 30)).is_ok());
+        let e = check_buffers(&dqn(1_000_000_000), &[], &spaces, Some(16 << 30)).unwrap_err().to_string();
         assert!(e.contains("1,409,000,000,000 bytes") && e.contains("learner.replay_capacity") && e.contains("17,179,869,184 bytes available"), "{e}");
-        assert!(check_buffers(&dqn(usize::MAX / 2), &spaces, None).unwrap_err().to_string().contains("one allocation"));
+        assert!(check_buffers(&dqn(usize::MAX / 2), &[], &spaces, None).unwrap_err().to_string().contains("one allocation"));
+        // A method's own buffers count with the learner's.
+        let meta = [("the meta buffer".to_string(), 20u128 << 30)];
+        let e = check_buffers(&dqn(100_000), &meta, &spaces, Some(16 << 30)).unwrap_err().to_string();
+        assert!(e.contains("the meta buffer: 21,474,836,480 bytes") && e.contains("learner.replay_capacity"), "{e}");
         assert!(available_bytes().is_some_and(|b| b > 0), "Linux has /proc/meminfo");
     }
 }

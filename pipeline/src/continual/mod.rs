@@ -103,7 +103,8 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunSummary> {
     // cannot hold is refused with its bytes, not an abort on the allocation. The last task's settings are
     // the largest (LargeBuffer's replay of every task grows with them).
     let last = method.settings(cfg, plan, ids.len() as u16 - 1, settings.clone())?;
-    crate::continual::memory::check_buffers(&last, &spaces, crate::continual::memory::available_bytes())?;
+    let method_buffers = method.buffers(cfg, plan, &spaces);
+    crate::continual::memory::check_buffers(&last, &method_buffers, &spaces, crate::continual::memory::available_bytes())?;
     // A network that cannot take the task fails before anything is written.
     method.settings(cfg, plan, 0, settings)?.build(first.as_ref(), 0).map_err(PipelineError::Config)?;
     // One writer per run, for the whole run (released when the process ends, however it ends); a new run

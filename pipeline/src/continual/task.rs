@@ -72,6 +72,12 @@ pub(crate) trait ContinualMethod: Sync {
         Ok(settings)
     }
 
+    /// The large buffers it holds beyond the learner's, each `(what and its setting, bytes)`, sized with
+    /// the learner's before the run starts (FAME: the meta buffer of its last integration).
+    fn buffers(&self, _cfg: &RunConfig, _plan: Plan, _spaces: &fame_storage::Spaces) -> Vec<(String, u128)> {
+        Vec::new()
+    }
+
     /// The start of task k > 0: how the fresh learner takes over what came before. Returns the warm-up's
     /// decision when the method plays one.
     fn start_task(&self, task: &mut TaskRun<'_>) -> Result<Option<Decision>>;

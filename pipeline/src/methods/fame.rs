@@ -27,6 +27,26 @@ use crate::{PipelineError, Result};
 pub(crate) struct Fame;
 
 impl ContinualMethod for Fame {
+    /// The meta buffer at the last integration: `min(meta.capacity, tasks x min(meta.last_n,
+    /// steps_per_task))` states (a task gives at most its own steps), each its
+    /// observation, action, task and the integration's targets (a Q-value per action, or a Gaussian's
+    /// mean and std per action dimension), and one minibatch of float observations.
+    fn buffers(&self, cfg: &RunConfig, plan: Plan, spaces: &fame_storage::Spaces) -> Vec<(String, u128)> {
+        let m = &cfg.meta;
+        let states = (m.capacity as u128).min(plan.tasks as u128 * m.last_n.min(cfg.steps_per_task) as u128);
+        let obs = spaces.observation.len() as u128;
+        let images = matches!(spaces.observation, fame_storage::Space::Box { dtype: fame_storage::Dtype::U8 | fame_storage::Dtype::Bool, .. });
+        let (action, targets) = match spaces.action {
+            fame_storage::Space::Discrete { n } => (8, 4 * n as u128),
+            ref a => (4 * a.len() as u128, 8 * a.len() as u128),
+        };
+        let state = if images { obs } else { 4 * obs } + action + 2 + targets;
+        vec![
+            ("the meta buffer (meta.capacity, meta.last_n)".into(), states * state),
+            ("an integration minibatch (meta.batch_size)".into(), m.batch_size as u128 * 4 * obs),
+        ]
+    }
+
     fn check(&self, cfg: &RunConfig, plan: Plan) -> std::result::Result<(), String> {
         let w = &cfg.warmup;
         let n = plan.n_envs as u64;

@@ -176,4 +176,23 @@ mod tests {
         let err = RunConfig::parse(&config_of("nope", Algo::Dqn), "x.toml").unwrap_err().to_string();
         assert!(err.contains("method `nope` is not one fame knows") && err.contains("componet"), "{err}");
     }
+
+    /// FAME's meta buffer is sized with the run before it starts: `min(meta.capacity, tasks x
+    /// min(meta.last_n, steps_per_task))` states, each its observation bytes, action, task and targets, and
+    /// one integration minibatch.
+    #[test]
+    fn fames_meta_buffer_is_sized_with_the_run() {
+        use fame_storage::{Dtype, Space, Spaces};
+        let cfg = RunConfig::parse(&format!("{}[meta]\nlast_n = 4096\n", config_of("fame", Algo::Dqn).replace("[learner]", "[learner]\npreset = \"minatar\"")), "x.toml").unwrap();
+        let spaces = Spaces { observation: Space::Box { shape: vec![10, 10, 7], dtype: Dtype::Bool, low: 0.into(), high: 1.into() }, action: Space::Discrete { n: 6 } };
+        let plan = cfg.plan().unwrap();
+        let buffers = of("fame").unwrap().run.buffers(&cfg, plan, &spaces);
+        // 2 tasks x 4,096 states (under the 100,000 capacity) x (700 + 8 + 2 + 6 x 4) bytes; 64 x 700 floats.
+        assert_eq!(buffers.iter().map(|b| b.1).collect::<Vec<_>>(), [8192 * 734, 64 * 4 * 700]);
+        assert!(buffers[0].0.contains("meta.capacity") && buffers[1].0.contains("meta.batch_size"));
+        assert!(of("reset").unwrap().run.buffers(&cfg, plan, &spaces).is_empty());
+        // A task gives at most its own steps: a last_n beyond them sizes nothing more.
+        let long = RunConfig::parse(&format!("{}[meta]\nlast_n = 1000000000\ncapacity = 1000000000\n", config_of("fame", Algo::Dqn)), "x.toml").unwrap();
+        assert_eq!(of("fame").unwrap().run.buffers(&long, plan, &spaces)[0].1, 8192 * 734);
+    }
 }

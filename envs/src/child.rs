@@ -1,10 +1,12 @@
-//! Child processes that die with fame. Every program fame starts (the Python interpreter for the Minari
-//! writer and reader, the Ray driver, the environment probes) is made through [`child_command`], so that
-//! a `kill -9` of fame never leaves a child running with no parent, holding no lock and still writing into
-//! an output the next writer then trips over.
+//! Child processes that die with fame. The programs fame starts (the Python interpreter for the Minari
+//! writer and reader, the Ray driver, the gymnasium probe) are made through [`child_command`], so that a
+//! `kill -9` of fame never leaves a child running with no parent, holding no lock and still writing into
+//! an output the next writer then trips over. (The one exception is fame-evaluators' one-second probe for
+//! ONNX Runtime's library: that crate depends on no other.)
 //!
 //! On Linux the child asks the kernel for `SIGKILL` when its parent dies (`prctl(PR_SET_PDEATHSIG)`), set
-//! between fork and exec; if the parent is already gone by then, the child does not start. The signal
+//! between fork and exec; if the parent is already gone by then, the child does not start (the spawn fails
+//! with `ESRCH`, "no such process"). The signal
 //! follows the *thread* that spawned the child, so spawn from a thread that lives until the child has
 //! been waited on (every caller in fame spawns and waits in one call). Elsewhere the command is a plain
 //! one.
@@ -25,11 +27,12 @@ pub fn child_command(program: impl AsRef<OsStr>) -> Command {
             fn getppid() -> i32;
         }
         const PR_SET_PDEATHSIG: i32 = 1;
-        const SIGKILL: u64 = 9;
+        const SIGKILL: std::os::raw::c_ulong = 9;
+        const ESRCH: i32 = 3;
         // SAFETY: getpid has no preconditions.
         let parent = unsafe { getpid() };
         // SAFETY: between fork and exec the closure calls only prctl and getppid, which are
-        // async-signal-safe system calls, and allocates nothing.
+        // async-signal-safe system calls, and allocates nothing (its errors are raw OS codes).
         unsafe {
             command.pre_exec(move || {
                 if prctl(PR_SET_PDEATHSIG, SIGKILL) != 0 {
@@ -37,7 +40,7 @@ pub fn child_command(program: impl AsRef<OsStr>) -> Command {
                 }
                 // The parent died before the request took effect: do not start an orphan.
                 if getppid() != parent {
-                    return Err(std::io::Error::other("fame exited before its child started"));
+                    return Err(std::io::Error::from_raw_os_error(ESRCH));
                 }
                 Ok(())
             });

@@ -26,5 +26,5 @@ pub use manifest::{Manifest, Status, TaskEntry, DEFINITIONS};
 pub use reader::{batches, parts, scan};
 pub use rows::{BatchRows, EpisodeRow, EvalMode, EvalRow, FieldValue, Learner, MetaRow, Phase, Row, RowBuffer, StepRow};
 pub use schema::Table;
-pub use spaces::{Action, Dtype, Space, Spaces, Value, ValueStorage};
+pub use spaces::{Action, Dtype, Space, Spaces, Value, ValueCheck, ValueStorage};
 pub use writer::{TableWriter, WriterOptions};

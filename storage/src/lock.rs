@@ -5,7 +5,7 @@
 //! Where the locks live:
 //! - a run: `RUN/.fame.lock`, taken exclusively by the jobs that write the run's own files (`fame run`,
 //!   `fame curate RUN`, `fame integrate RUN`, `fame export RUN`, `fame eval RUN`, `fame mcap RUN`,
-//!   `fame metrics RUN`);
+//!   `fame metrics RUN --save`);
 //! - a variant: `RUN/variants/.NAME.lock`, taken exclusively, and the run's lock taken *shared*, so several
 //!   variants of one run may be written at once but the run itself does not change under any of them;
 //! - a sweep: `DIR/.fame-sweep.lock`, taken exclusively by `fame sweep` (its cells' runs have their own);

@@ -51,6 +51,11 @@ impl Space {
         }
     }
 
+    /// Whether its values are stored as bytes (a box of bools or u8: MinAtar planes, ALE frames).
+    pub fn is_bytes(&self) -> bool {
+        matches!(self, Space::Box { dtype: Dtype::Bool | Dtype::U8, .. })
+    }
+
     /// Number of scalar elements of one value of the space (1 for discrete).
     pub fn len(&self) -> usize {
         match self {
@@ -59,42 +64,37 @@ impl Space {
         }
     }
 
-    /// Checks that `value` is one of this space's: its number of elements, and each element within the
-    /// box's bounds (where it has them), a float not NaN, a bool 0 or 1. The error says which element and why.
+    /// Checks that `value` is one of this space's ([`ValueCheck`]; build one with [`Space::value_check`] to
+    /// check many values against the same space).
     pub fn check_value(&self, value: Value<'_>) -> Result<(), String> {
-        let Space::Box { dtype, low, high, .. } = self else { return Err("a discrete space has no observation values".into()) };
-        let n = self.len();
-        let (low, high) = (bounds(low, n), bounds(high, n));
-        let within = |i: usize, x: f64| -> Result<(), String> {
-            let (lo, hi) = (low.as_ref().map_or(f64::NEG_INFINITY, |b| b[i]), high.as_ref().map_or(f64::INFINITY, |b| b[i]));
-            if x.is_nan() || x < lo || x > hi {
-                return Err(format!("element {i} is {x}, outside [{lo}, {hi}]"));
+        self.value_check().check(value)
+    }
+
+    /// The bounds and element type a value of this box is held to, parsed once.
+    pub fn value_check(&self) -> ValueCheck {
+        match self {
+            Space::Discrete { .. } => ValueCheck { dtype: None, n: 0, low: None, high: None },
+            Space::Box { dtype, low, high, .. } => {
+                let n = self.len();
+                // Stored values of an f32 box are f32: so are its bounds (0.1 is not an f32).
+                let round = |b: Vec<f64>| if *dtype == Dtype::F32 { b.into_iter().map(|x| x as f32 as f64).collect() } else { b };
+                ValueCheck { dtype: Some(*dtype), n, low: bounds(low, n).map(round), high: bounds(high, n).map(round) }
             }
-            Ok(())
-        };
-        match (dtype, value) {
-            (Dtype::Bool | Dtype::U8, Value::Bytes(b)) if b.len() == n => {
-                for (i, &x) in b.iter().enumerate() {
-                    if *dtype == Dtype::Bool && x > 1 {
-                        return Err(format!("element {i} is {x}, not a bool (0 or 1)"));
-                    }
-                    within(i, x as f64)?;
-                }
-                Ok(())
-            }
-            (Dtype::F32, Value::Floats(f)) if f.len() == n => f.iter().enumerate().try_for_each(|(i, &x)| within(i, x as f64)),
-            (_, Value::Bytes(b)) => Err(format!("{} bytes, where the space is {n} {dtype:?} values", b.len())),
-            (_, Value::Floats(f)) => Err(format!("{} floats, where the space is {n} {dtype:?} values", f.len())),
         }
     }
 
     /// Checks that `action` is one of this space's: a discrete action in `0..n`, a continuous one as
     /// [`Space::check_value`] checks a box's values.
     pub fn check_action(&self, action: Action<'_>) -> Result<(), String> {
+        self.check_action_with(&self.value_check(), action)
+    }
+
+    /// [`Space::check_action`] with this space's [`Space::value_check`] parsed once.
+    pub fn check_action_with(&self, check: &ValueCheck, action: Action<'_>) -> Result<(), String> {
         match (self, action) {
             (Space::Discrete { n }, Action::Discrete(a)) if a >= 0 && (a as u64) < *n => Ok(()),
             (Space::Discrete { n }, Action::Discrete(a)) => Err(format!("action {a} is outside 0..{n}")),
-            (Space::Box { .. }, Action::Continuous(v)) => self.check_value(Value::Floats(v)),
+            (Space::Box { .. }, Action::Continuous(v)) => check.check(Value::Floats(v)),
             (Space::Discrete { n }, Action::Continuous(_)) => Err(format!("a continuous action, where the space is {n} discrete actions")),
             (Space::Box { .. }, Action::Discrete(a)) => Err(format!("the discrete action {a}, where the space is a box")),
         }
@@ -110,14 +110,55 @@ impl Space {
     }
 }
 
+/// What a value of a box is held to: its number of elements, each within the bounds (where the box has
+/// them; an element bounded by NaN is not), a float not NaN, a bool 0 or 1.
+#[derive(Clone, Debug)]
+pub struct ValueCheck {
+    dtype: Option<Dtype>,
+    n: usize,
+    low: Option<Vec<f64>>,
+    high: Option<Vec<f64>>,
+}
+
+impl ValueCheck {
+    /// The error says which element and why.
+    pub fn check(&self, value: Value<'_>) -> Result<(), String> {
+        let Some(dtype) = self.dtype else { return Err("a discrete space has no observation values".into()) };
+        let n = self.n;
+        let within = |i: usize, x: f64| -> Result<(), String> {
+            let (lo, hi) = (self.low.as_ref().map_or(f64::NEG_INFINITY, |b| b[i]), self.high.as_ref().map_or(f64::INFINITY, |b| b[i]));
+            // A NaN bound compares false both ways: that element is unbounded on that side.
+            if x.is_nan() || x < lo || x > hi {
+                return Err(format!("element {i} is {x}, outside [{lo}, {hi}]"));
+            }
+            Ok(())
+        };
+        match (dtype, value) {
+            (Dtype::Bool | Dtype::U8, Value::Bytes(b)) if b.len() == n => {
+                for (i, &x) in b.iter().enumerate() {
+                    if dtype == Dtype::Bool && x > 1 {
+                        return Err(format!("element {i} is {x}, not a bool (0 or 1)"));
+                    }
+                    within(i, x as f64)?;
+                }
+                Ok(())
+            }
+            (Dtype::F32, Value::Floats(f)) if f.len() == n => f.iter().enumerate().try_for_each(|(i, &x)| within(i, x as f64)),
+            (_, Value::Bytes(b)) => Err(format!("{} bytes, where the space is {n} {dtype:?} values", b.len())),
+            (_, Value::Floats(f)) => Err(format!("{} floats, where the space is {n} {dtype:?} values", f.len())),
+        }
+    }
+}
+
 /// A box bound as one number per element (`n` of them), from its stored form: a number for all, a list (nested
-/// lists flattened in C order), `"inf"` / `"-inf"`; `None` where it is absent, or does not describe `n` elements.
+/// lists flattened in C order), `"inf"` / `"-inf"` / `"NaN"`; `None` where it is absent, or does not
+/// describe `n` elements (the check then holds the values to their count and type alone).
 fn bounds(stored: &serde_json::Value, n: usize) -> Option<Vec<f64>> {
     fn number(v: &serde_json::Value) -> Option<f64> {
         match v {
             serde_json::Value::Number(x) => x.as_f64(),
-            serde_json::Value::String(s) if s == "inf" => Some(f64::INFINITY),
-            serde_json::Value::String(s) if s == "-inf" => Some(f64::NEG_INFINITY),
+            // "inf", "-inf", "+inf", "infinity", "NaN": as fame_envs and numpy write them.
+            serde_json::Value::String(s) => s.parse::<f64>().ok(),
             _ => None,
         }
     }
@@ -204,5 +245,12 @@ mod tests {
         assert!(six.check_action(Action::Discrete(-1)).is_err());
         assert!(six.check_action(Action::Continuous(&[0.0])).is_err());
         assert!(unit.check_action(Action::Continuous(&[0.0, 0.2, 2.0])).unwrap_err().contains("element 2 is 2"));
+        // An f32 box's bounds are f32, as its values: 0.1f32 is above the f64 0.1 yet within the box.
+        let tenth = b(Dtype::F32, serde_json::Value::Null, 0.1.into());
+        assert!(tenth.check_value(Value::Floats(&[0.1, 0.0, -5.0])).is_ok());
+        // Bounds as fame_envs and numpy write them; a NaN bound leaves its element unbounded.
+        let named = b(Dtype::F32, serde_json::json!(["-inf", "NaN", -1]), serde_json::json!(["+inf", "infinity", 1]));
+        assert!(named.check_value(Value::Floats(&[-1e30, 1e30, 0.5])).is_ok());
+        assert!(named.check_value(Value::Floats(&[0.0, 0.0, 1.5])).unwrap_err().contains("element 2"));
     }
 }

@@ -103,18 +103,16 @@ impl Layer {
 
     /// `x W^T + b`.
     pub(crate) fn linear(&self, x: &Tensor) -> Result<Tensor> {
-        self.add_bias(x.matmul(&self.w.as_tensor().t()?)?)
+        self.forward(x, false)
     }
 
     /// [`Layer::linear`]; with `detach`, its parameters get no gradient from this use (SAC's target and
     /// actor-loss passes through the critics).
     pub(crate) fn forward(&self, x: &Tensor, detach: bool) -> Result<Tensor> {
-        if !detach {
-            return self.linear(x);
-        }
-        let y = x.matmul(&self.w.as_tensor().detach().t()?)?;
+        let held = |v: &Var| if detach { v.as_tensor().detach() } else { v.as_tensor().clone() };
+        let y = x.matmul(&held(&self.w).t()?)?;
         match &self.b {
-            Some(b) => y.broadcast_add(&b.as_tensor().detach()),
+            Some(b) => y.broadcast_add(&held(b)),
             None => Ok(y),
         }
     }

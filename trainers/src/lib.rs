@@ -2,7 +2,8 @@
 //! directory. The pipeline drives every algorithm through two interfaces ([`learner`]): a [`Learner`] in
 //! training and a [`Policy`] as stored networks act, with [`NetSpec`] the shape a checkpoint card records.
 //!
-//! Its layers, each reading only those below it:
+//! Its layers, from the bottom (the primitives import nothing above them; the interfaces name the
+//! Q-network's config for its card, and the registry every algorithm, as the one list of them):
 //!
 //! - primitives, named by no algorithm: [`params`] (parameters as plain data, one loader), [`layer`]
 //!   (layers and their initialisation), `conv` (patches), [`columns`] (a column-per-task network's

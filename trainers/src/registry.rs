@@ -65,7 +65,7 @@ impl Algo {
         match self {
             Algo::Dqn => "MinAtar",
             Algo::Sac => "Meta-World",
-            Algo::Ppo => "ALE Atari modes",
+            Algo::Ppo => "ALE Atari modes, vector observations",
         }
     }
 }
@@ -82,7 +82,7 @@ impl std::str::FromStr for Algo {
     fn from_str(name: &str) -> Result<Algo, String> {
         Algo::ALL.into_iter().find(|a| a.as_str() == name).ok_or_else(|| {
             let known: Vec<String> = Algo::ALL.iter().map(|a| format!("`{a}` ({})", a.environments())).collect();
-            format!("learner.algo = `{name}`: use {}", known.join(", "))
+            format!("`{name}` is not a learner: use {}", known.join(", "))
         })
     }
 }

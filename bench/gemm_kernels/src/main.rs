@@ -72,7 +72,7 @@ fn main() {
     if std::env::args().any(|a| a == "layouts") {
         for _ in 0..6 {
             // The DQN hidden layer's forward: x W^T (gemm repacks the 2 MB weight), the same written transposed
-            // (hidden_t = W x^T, what qnet_grad does), and x W_io with the weight stored (in, out).
+            // (hidden_t = W x^T, what trainers' dqn::grad does), and x W_io with the weight stored (in, out).
             time_gemm_t("DQN fwd x W^T", 64, 2048, 256, 200, false, true);
             time_gemm_tc("DQN fwd x W^T into (H, n)", 64, 2048, 256, 200, false, true, true);
             time_gemm("DQN fwd x W_io", 64, 2048, 256, 200);

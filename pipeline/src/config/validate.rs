@@ -156,8 +156,7 @@ impl RunConfig {
                 self.steps_per_task
             ));
         }
-        let tasks = self.task_ids()?.len();
-        crate::methods::check(self, Plan { algo: self.learner.algo, n_envs: kind.n_envs(), tasks })?;
+        crate::methods::check(self, self.plan().map_err(inner)?)?;
         check_ranges(self, &kind)?;
         if self.eval.episodes == 0 || self.eval.episode_cap == 0 {
             return Err("eval.episodes and eval.episode_cap must be > 0".into());

@@ -2,7 +2,7 @@
 //! a mistyped capacity is refused with the bytes it asks for, instead of aborting the process on an
 //! allocation it cannot get.
 
-use fame_storage::{Dtype, Space, Spaces};
+use fame_storage::Spaces;
 use fame_trainers::LearnerSettings;
 
 use crate::{PipelineError, Result};
@@ -32,7 +32,7 @@ fn grouped(n: u128) -> String {
 /// Refuses a run whose buffers (the learner's, and the method's own `method_buffers`) need more than
 /// `available` bytes (or more than one allocation can hold), naming each buffer, its setting and its size.
 pub fn check_buffers(settings: &LearnerSettings, method_buffers: &[(String, u128)], spaces: &Spaces, available: Option<u128>) -> Result<()> {
-    let images = matches!(&spaces.observation, Space::Box { dtype: Dtype::U8 | Dtype::Bool, .. });
+    let images = spaces.observation.is_bytes();
     let mut buffers: Vec<(String, u128)> = settings.buffers(spaces.observation.len(), spaces.action.len(), images).into_iter().map(|(n, b)| (n.to_string(), b)).collect();
     buffers.extend(method_buffers.iter().cloned());
     let total: u128 = buffers.iter().map(|(_, b)| b).sum();
@@ -56,6 +56,7 @@ pub fn check_buffers(settings: &LearnerSettings, method_buffers: &[(String, u128
 #[cfg(test)]
 mod tests {
     use super::*;
+    use fame_storage::{Dtype, Space};
 
     #[test]
     fn a_replay_too_large_for_the_machine_is_refused_with_its_bytes() {

@@ -119,6 +119,8 @@ pub fn import_minari(dataset_id: &str, datasets_path: Option<&Path>, out: &Path,
 /// the steps of each task and the episodes written.
 fn write_tables(run: &RunDir, chunks: &Path, info: &Info, seed: u64) -> Result<(Vec<u64>, u64)> {
     let spaces = &info.spaces;
+    // The spaces' bounds, parsed once for every value of the import.
+    let (observation_check, action_check) = (spaces.observation.value_check(), spaces.action.value_check());
     let mut steps_per_task = vec![0u64; info.tasks.len()];
     let (mut index, mut episode_index) = (0u64, 0u64);
     for c in 0.. {
@@ -128,25 +130,30 @@ fn write_tables(run: &RunDir, chunks: &Path, info: &Info, seed: u64) -> Result<(
         }
         let steps = read(&steps_path)?;
         let episodes = read(&chunks.join(format!("episodes-{c:05}.parquet")))?;
+        let episodes_path = chunks.join(format!("episodes-{c:05}.parquet"));
         let bad = |what: &str| PipelineError::Invalid(format!("{}: {what}", steps_path.display()));
-        let col = |batch: &'_ RecordBatch, name: &str| batch.column_by_name(name).cloned().ok_or_else(|| bad(&format!("no `{name}` column")));
-        let typed = |name: &str, what: &str| bad(&format!("the `{name}` column is not {what}"));
+        // A column's faults name its own file.
+        let file_of = |batch: &RecordBatch| if std::ptr::eq(batch, &episodes) { &episodes_path } else { &steps_path };
+        let col = |batch: &'_ RecordBatch, name: &str| {
+            batch.column_by_name(name).cloned().ok_or_else(|| PipelineError::Invalid(format!("{}: no `{name}` column", file_of(batch).display())))
+        };
+        let typed = |batch: &RecordBatch, name: &str, what: &str| PipelineError::Invalid(format!("{}: the `{name}` column is not {what}", file_of(batch).display()));
         let (step_episode, rewards) = (col(&steps, "episode")?, col(&steps, "reward")?);
-        let step_episode = step_episode.as_primitive_opt::<UInt64Type>().ok_or_else(|| typed("episode", "uint64"))?;
-        let rewards = rewards.as_primitive_opt::<Float32Type>().ok_or_else(|| typed("reward", "float32"))?;
+        let step_episode = step_episode.as_primitive_opt::<UInt64Type>().ok_or_else(|| typed(&steps, "episode", "uint64"))?;
+        let rewards = rewards.as_primitive_opt::<Float32Type>().ok_or_else(|| typed(&steps, "reward", "float32"))?;
         let (terminated, truncated) = (col(&steps, "terminated")?, col(&steps, "truncated")?);
-        let terminated = terminated.as_boolean_opt().ok_or_else(|| typed("terminated", "bool"))?;
-        let truncated = truncated.as_boolean_opt().ok_or_else(|| typed("truncated", "bool"))?;
+        let terminated = terminated.as_boolean_opt().ok_or_else(|| typed(&steps, "terminated", "bool"))?;
+        let truncated = truncated.as_boolean_opt().ok_or_else(|| typed(&steps, "truncated", "bool"))?;
         let obs = col(&steps, "observation")?;
         let act = col(&steps, "action")?;
         let (ep_id, position) = (col(&episodes, "episode")?, col(&episodes, "task_position")?);
-        let ep_id = ep_id.as_primitive_opt::<UInt64Type>().ok_or_else(|| typed("episode", "uint64"))?;
-        let position = position.as_primitive_opt::<UInt16Type>().ok_or_else(|| typed("task_position", "uint16"))?;
+        let ep_id = ep_id.as_primitive_opt::<UInt64Type>().ok_or_else(|| typed(&episodes, "episode", "uint64"))?;
+        let position = position.as_primitive_opt::<UInt16Type>().ok_or_else(|| typed(&episodes, "task_position", "uint16"))?;
         let (phase, learner) = (col(&episodes, "phase")?, col(&episodes, "learner")?);
-        let phase = phase.as_string_opt::<i32>().ok_or_else(|| typed("phase", "a string"))?;
-        let learner = learner.as_string_opt::<i32>().ok_or_else(|| typed("learner", "a string"))?;
+        let phase = phase.as_string_opt::<i32>().ok_or_else(|| typed(&episodes, "phase", "a string"))?;
+        let learner = learner.as_string_opt::<i32>().ok_or_else(|| typed(&episodes, "learner", "a string"))?;
         let reset_seed = col(&episodes, "reset_seed")?;
-        let reset_seed = reset_seed.as_primitive_opt::<UInt64Type>().ok_or_else(|| typed("reset_seed", "uint64"))?;
+        let reset_seed = reset_seed.as_primitive_opt::<UInt64Type>().ok_or_else(|| typed(&episodes, "reset_seed", "uint64"))?;
         let finals = col(&episodes, "final_observation")?;
         // One writer per task met in this chunk, each a part of its partition.
         let mut writers: Vec<Option<(TableWriter, TableWriter)>> = (0..info.tasks.len()).map(|_| None).collect();
@@ -175,8 +182,8 @@ fn write_tables(run: &RunDir, chunks: &Path, info: &Info, seed: u64) -> Result<(
             while row < steps.num_rows() && step_episode.value(row) == ep_id.value(e) {
                 let i = row - start;
                 let (observation, action_i) = (value(obs.as_ref(), row).map_err(|d| bad(&d))?, action(act.as_ref(), row).map_err(|d| bad(&d))?);
-                spaces.observation.check_value(observation).map_err(|w| at(Some(i), "observation", w))?;
-                spaces.action.check_action(action_i).map_err(|w| at(Some(i), "action", w))?;
+                observation_check.check(observation).map_err(|w| at(Some(i), "observation", w))?;
+                spaces.action.check_action_with(&action_check, action_i).map_err(|w| at(Some(i), "action", w))?;
                 if !rewards.value(row).is_finite() {
                     return Err(at(Some(i), "reward", format!("{} is not a finite number", rewards.value(row))));
                 }
@@ -211,10 +218,10 @@ fn write_tables(run: &RunDir, chunks: &Path, info: &Info, seed: u64) -> Result<(
             }
             let length = (row - start) as u32;
             if length == 0 {
-                continue;
+                return Err(at(None, "steps", "no steps".into()));
             }
             let final_observation = value(finals.as_ref(), e).map_err(|d| bad(&d))?;
-            spaces.observation.check_value(final_observation).map_err(|w| at(None, "final observation", w))?;
+            observation_check.check(final_observation).map_err(|w| at(None, "final observation", w))?;
             episode_writer.push(&EpisodeRow {
                 episode_index,
                 task_index: task.task_index,

@@ -35,7 +35,7 @@ impl ContinualMethod for Fame {
         let m = &cfg.meta;
         let states = (m.capacity as u128).min(plan.tasks as u128 * m.last_n.min(cfg.steps_per_task) as u128);
         let obs = spaces.observation.len() as u128;
-        let images = matches!(spaces.observation, fame_storage::Space::Box { dtype: fame_storage::Dtype::U8 | fame_storage::Dtype::Bool, .. });
+        let images = spaces.observation.is_bytes();
         let (action, targets) = match spaces.action {
             fame_storage::Space::Discrete { n } => (8, 4 * n as u128),
             ref a => (4 * a.len() as u128, 8 * a.len() as u128),

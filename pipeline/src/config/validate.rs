@@ -109,7 +109,7 @@ impl RunConfig {
     /// The shape of the run, as the methods' hooks read it ([`Plan`]).
     pub(crate) fn plan(&self) -> Result<Plan> {
         let tasks = self.task_ids().map_err(PipelineError::Config)?.len();
-        Ok(Plan { algo: self.learner.algo, n_envs: self.learner.kind()?.n_envs(), tasks })
+        Ok(Plan { n_envs: self.learner.kind()?.n_envs(), tasks })
     }
 
     pub fn load(path: &Path) -> Result<RunConfig> {

@@ -28,7 +28,7 @@ use fame_storage::Learner as Role;
 use fame_storage::{Checkpoints, EpisodeRow, Manifest, Phase, RunDir, Spaces, StepRow, Table, TableWriter, TaskEntry, Value, WriterOptions};
 use fame_trainers::rng::Rng;
 use fame_trainers::fame::warmup::Decision;
-use fame_trainers::{Algo, Learner, LearnerSettings, Policy, Transitions};
+use fame_trainers::{Learner, LearnerSettings, Policy, Transitions};
 
 use crate::stages::checkpoints::{StoredFast, policy_of, require_params, require_policy, save_at, with_fresh};
 use crate::config::RunConfig;
@@ -42,9 +42,7 @@ use crate::{PipelineError, Result};
 /// of it gets a field here, not a parameter in every method.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Plan {
-    /// The configured fast learner (`learner.algo`).
-    pub algo: Algo,
-    /// Environments it steps side by side.
+    /// Environments the learner (`cfg.learner.algo`) steps side by side.
     pub n_envs: usize,
     /// Tasks in the run.
     pub tasks: usize,

@@ -128,33 +128,31 @@ fn write_tables(run: &RunDir, chunks: &Path, info: &Info, seed: u64) -> Result<(
         if !steps_path.exists() {
             break;
         }
-        let steps = read(&steps_path)?;
-        let episodes = read(&chunks.join(format!("episodes-{c:05}.parquet")))?;
         let episodes_path = chunks.join(format!("episodes-{c:05}.parquet"));
+        let (steps, episodes) = (read(&steps_path)?, read(&episodes_path)?);
         let bad = |what: &str| PipelineError::Invalid(format!("{}: {what}", steps_path.display()));
         // A column's faults name its own file.
-        let file_of = |batch: &RecordBatch| if std::ptr::eq(batch, &episodes) { &episodes_path } else { &steps_path };
-        let col = |batch: &'_ RecordBatch, name: &str| {
-            batch.column_by_name(name).cloned().ok_or_else(|| PipelineError::Invalid(format!("{}: no `{name}` column", file_of(batch).display())))
+        let col = |batch: &RecordBatch, path: &Path, name: &str| {
+            batch.column_by_name(name).cloned().ok_or_else(|| PipelineError::Invalid(format!("{}: no `{name}` column", path.display())))
         };
-        let typed = |batch: &RecordBatch, name: &str, what: &str| PipelineError::Invalid(format!("{}: the `{name}` column is not {what}", file_of(batch).display()));
-        let (step_episode, rewards) = (col(&steps, "episode")?, col(&steps, "reward")?);
-        let step_episode = step_episode.as_primitive_opt::<UInt64Type>().ok_or_else(|| typed(&steps, "episode", "uint64"))?;
-        let rewards = rewards.as_primitive_opt::<Float32Type>().ok_or_else(|| typed(&steps, "reward", "float32"))?;
-        let (terminated, truncated) = (col(&steps, "terminated")?, col(&steps, "truncated")?);
-        let terminated = terminated.as_boolean_opt().ok_or_else(|| typed(&steps, "terminated", "bool"))?;
-        let truncated = truncated.as_boolean_opt().ok_or_else(|| typed(&steps, "truncated", "bool"))?;
-        let obs = col(&steps, "observation")?;
-        let act = col(&steps, "action")?;
-        let (ep_id, position) = (col(&episodes, "episode")?, col(&episodes, "task_position")?);
-        let ep_id = ep_id.as_primitive_opt::<UInt64Type>().ok_or_else(|| typed(&episodes, "episode", "uint64"))?;
-        let position = position.as_primitive_opt::<UInt16Type>().ok_or_else(|| typed(&episodes, "task_position", "uint16"))?;
-        let (phase, learner) = (col(&episodes, "phase")?, col(&episodes, "learner")?);
-        let phase = phase.as_string_opt::<i32>().ok_or_else(|| typed(&episodes, "phase", "a string"))?;
-        let learner = learner.as_string_opt::<i32>().ok_or_else(|| typed(&episodes, "learner", "a string"))?;
-        let reset_seed = col(&episodes, "reset_seed")?;
-        let reset_seed = reset_seed.as_primitive_opt::<UInt64Type>().ok_or_else(|| typed(&episodes, "reset_seed", "uint64"))?;
-        let finals = col(&episodes, "final_observation")?;
+        let typed = |path: &Path, name: &str, what: &str| PipelineError::Invalid(format!("{}: the `{name}` column is not {what}", path.display()));
+        let (step_episode, rewards) = (col(&steps, &steps_path, "episode")?, col(&steps, &steps_path, "reward")?);
+        let step_episode = step_episode.as_primitive_opt::<UInt64Type>().ok_or_else(|| typed(&steps_path, "episode", "uint64"))?;
+        let rewards = rewards.as_primitive_opt::<Float32Type>().ok_or_else(|| typed(&steps_path, "reward", "float32"))?;
+        let (terminated, truncated) = (col(&steps, &steps_path, "terminated")?, col(&steps, &steps_path, "truncated")?);
+        let terminated = terminated.as_boolean_opt().ok_or_else(|| typed(&steps_path, "terminated", "bool"))?;
+        let truncated = truncated.as_boolean_opt().ok_or_else(|| typed(&steps_path, "truncated", "bool"))?;
+        let obs = col(&steps, &steps_path, "observation")?;
+        let act = col(&steps, &steps_path, "action")?;
+        let (ep_id, position) = (col(&episodes, &episodes_path, "episode")?, col(&episodes, &episodes_path, "task_position")?);
+        let ep_id = ep_id.as_primitive_opt::<UInt64Type>().ok_or_else(|| typed(&episodes_path, "episode", "uint64"))?;
+        let position = position.as_primitive_opt::<UInt16Type>().ok_or_else(|| typed(&episodes_path, "task_position", "uint16"))?;
+        let (phase, learner) = (col(&episodes, &episodes_path, "phase")?, col(&episodes, &episodes_path, "learner")?);
+        let phase = phase.as_string_opt::<i32>().ok_or_else(|| typed(&episodes_path, "phase", "a string"))?;
+        let learner = learner.as_string_opt::<i32>().ok_or_else(|| typed(&episodes_path, "learner", "a string"))?;
+        let reset_seed = col(&episodes, &episodes_path, "reset_seed")?;
+        let reset_seed = reset_seed.as_primitive_opt::<UInt64Type>().ok_or_else(|| typed(&episodes_path, "reset_seed", "uint64"))?;
+        let finals = col(&episodes, &episodes_path, "final_observation")?;
         // One writer per task met in this chunk, each a part of its partition.
         let mut writers: Vec<Option<(TableWriter, TableWriter)>> = (0..info.tasks.len()).map(|_| None).collect();
         let mut row = 0usize;

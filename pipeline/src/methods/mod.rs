@@ -99,9 +99,16 @@ pub fn of(name: &str) -> std::result::Result<&'static MethodRow, String> {
 
 /// Every method's name, as a sentence's list: "a, b or c" (`conjunction` "or" / "and").
 pub fn names(conjunction: &str) -> String {
-    let names: Vec<&str> = METHODS.iter().map(|m| m.name).collect();
-    let (last, rest) = names.split_last().expect("methods");
-    format!("{} {conjunction} {last}", rest.join(", "))
+    sentence(&METHODS.iter().map(|m| m.name).collect::<Vec<_>>(), conjunction)
+}
+
+/// Names as a sentence's list: "a", "a or b", "a, b or c".
+fn sentence(names: &[&str], conjunction: &str) -> String {
+    match names.split_last() {
+        Some((last, [])) => last.to_string(),
+        Some((last, rest)) => format!("{} {conjunction} {last}", rest.join(", ")),
+        None => String::new(),
+    }
 }
 
 /// `fame run --help`'s text for `--method`: every row's name, its learners and its summary.
@@ -117,7 +124,7 @@ pub fn help() -> String {
 /// Checks a config against what its method declares: the learners it runs with and its own settings.
 pub(crate) fn check(cfg: &RunConfig, plan: Plan) -> std::result::Result<(), String> {
     let method = of(cfg.method.as_str())?;
-    check_learner(method, plan.algo)?;
+    check_learner(method, cfg.learner.algo)?;
     method.run.check(cfg, plan)
 }
 
@@ -128,8 +135,7 @@ fn check_learner(method: &MethodRow, algo: Algo) -> std::result::Result<(), Stri
         return Ok(());
     }
     let others: Vec<&str> = METHODS.iter().filter(|m| m.learners.is_none_or(|(l, _)| l.contains(&algo))).map(|m| m.name).collect();
-    let (last, rest) = others.split_last().expect("reset runs every learner");
-    let runs = if rest.is_empty() { last.to_string() } else { format!("{} or {last}", rest.join(", ")) };
+    let runs = sentence(&others, "or");
     Err(format!(
         "method = {} runs {} only ({why}); {} runs {runs}",
         method.name,

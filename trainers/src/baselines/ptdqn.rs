@@ -279,14 +279,7 @@ impl Policy for PtQNet {
     /// added: `q_values = permanent(obs) + transient(obs)`.
     fn onnx(&self, metadata: &[(String, String)]) -> Result<fame_onnx::Model, ExportError> {
         let cfg = *self.permanent.config();
-        let mut pairs = crate::dqn::onnx::qnet_metadata(&cfg);
-        for (key, value) in &mut pairs {
-            match key.as_str() {
-                "fame:learner" => *value = "ptdqn".into(),
-                "fame:network" => *value = NetSpec::PtQNet(cfg).to_json(),
-                _ => {}
-            }
-        }
+        let pairs = crate::dqn::onnx::q_metadata("ptdqn", &NetSpec::PtQNet(cfg), &cfg);
         let mut g = fame_onnx::Graph::new("fame_ptdqn_qnet");
         g.doc_string = format!("PT-DQN: Q = permanent + transient, two Q-networks of conv {} and hidden {}", cfg.conv_channels, cfg.hidden);
         crate::dqn::onnx::add_network(&mut g, &self.permanent, PERMANENT, "permanent.q")?;

@@ -20,9 +20,15 @@ use crate::learner::NetSpec;
 /// The metadata pairs [`qnet_onnx`] writes for a network of shape `cfg` (keys [`METADATA_KEYS`];
 /// `fame:network` the card's `network` entry, [`NetSpec::to_json`]).
 pub fn qnet_metadata(cfg: &QNetConfig) -> Vec<(String, String)> {
+    q_metadata("dqn", &NetSpec::QNet(*cfg), cfg)
+}
+
+/// The metadata pairs of a graph whose output is the Q-values of networks of shape `cfg`: `learner`'s,
+/// its `network` described by `network` (a Q-network's, or PT-DQN's pair).
+pub(crate) fn q_metadata(learner: &str, network: &NetSpec, cfg: &QNetConfig) -> Vec<(String, String)> {
     let values = [
-        "dqn".to_string(),
-        NetSpec::QNet(*cfg).to_json(),
+        learner.to_string(),
+        network.to_json(),
         OBSERVATION.to_string(),
         format!("[{},{},{}]", cfg.height, cfg.width, cfg.channels),
         "uint8".to_string(),

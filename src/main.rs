@@ -352,6 +352,10 @@ fn restore_sigpipe() {
 fn error_kind(e: &anyhow::Error) -> &'static str {
     use fame_pipeline::PipelineError as P;
     use fame_storage::StorageError as S;
+    // A full disk is never damage, whichever library's words carry it.
+    if e.chain().any(fame_storage::error::is_disk_full) {
+        return "failed";
+    }
     let storage = |s: &S| match s {
         S::ManifestMissing { .. } => "not-found",
         S::Variant { detail, .. } if detail.starts_with("no such variant") => "not-found",
@@ -388,6 +392,9 @@ fn message(e: &anyhow::Error) -> String {
         if !text.ends_with(&c) {
             text = format!("{text}: {c}");
         }
+    }
+    if e.chain().any(fame_storage::error::is_disk_full) && !text.contains("the disk is full") {
+        text.push_str(" (the disk is full; free space there and run the command again: what was complete is kept)");
     }
     text
 }

@@ -358,15 +358,7 @@ fn commands_that_only_read_work_on_a_read_only_run() {
         files
     };
     let before = listing(&run);
-    let out = std::process::Command::new("unshare").args(["-m", "sh", "-c", &script]).output();
-    let Ok(out) = out else {
-        eprintln!("skipped: no `unshare` on this machine");
-        return;
-    };
-    if matches!(out.status.code(), Some(77) | Some(78)) || String::from_utf8_lossy(&out.stderr).contains("unshare failed") {
-        eprintln!("skipped: this machine allows no read-only bind mount in a mount namespace ({})", text(&out));
-        return;
-    }
+    let Some(out) = in_mount_namespace(&script, "a read-only bind mount") else { return };
     assert!(out.status.success(), "a reading command failed on the read-only run: {}", text(&out));
     let metrics = std::fs::read_to_string(dir.path().join("metrics.txt")).unwrap();
     assert!(metrics.contains("avg perf") && metrics.contains("minatar/breakout"), "{metrics}");
@@ -376,4 +368,51 @@ fn commands_that_only_read_work_on_a_read_only_run() {
     assert!(save.contains("Read-only file system"), "{save}");
     // Nothing was written into the run itself.
     assert_eq!(listing(&run), before, "the read-only run changed");
+}
+
+/// Runs `script` with `sh` in a mount namespace of its own (`unshare -m`): None, having said why, where the
+/// machine allows none or the script's mount fails (it exits 77 or 78 then).
+#[cfg(target_os = "linux")]
+fn in_mount_namespace(script: &str, what: &str) -> Option<std::process::Output> {
+    let Ok(out) = std::process::Command::new("unshare").args(["-m", "sh", "-c", script]).output() else {
+        eprintln!("skipped: no `unshare` on this machine");
+        return None;
+    };
+    if matches!(out.status.code(), Some(77) | Some(78)) || String::from_utf8_lossy(&out.stderr).contains("unshare failed") {
+        eprintln!("skipped: this machine allows no {what} in a mount namespace ({})", text(&out));
+        return None;
+    }
+    Some(out)
+}
+
+/// Issue 29, class 7: a full disk is named as one (kind `failed`, the path, the space left), never as a
+/// damaged file, whichever library was writing: the MCAP writer (which said "I/O error from writing, or
+/// reading a compression stream", kind `damaged`), the Parquet writer of a dataset export ("not a readable
+/// Parquet file ... may be truncated", `damaged`) and a run's own files. The disk is a 64 KiB tmpfs in a
+/// mount namespace of the test's own; skipped, saying so, where the machine allows none.
+#[cfg(target_os = "linux")]
+#[test]
+fn a_full_disk_is_named_as_a_full_disk() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = copy_run(dir.path());
+    let full = dir.path().join("full");
+    std::fs::create_dir(&full).unwrap();
+    let fame_bin = env!("CARGO_BIN_EXE_fame");
+    let (d, f) = (s(dir.path()), s(&full));
+    let script = format!(
+        "mount -t tmpfs -o size=64k tmpfs '{f}' || exit 77
+         '{fame_bin}' mcap '{run}' --out '{f}/bag' 2> '{d}/mcap.txt'
+         '{fame_bin}' dataset export '{run}' --format hf --out '{f}/hf' 2> '{d}/export.txt'
+         '{fame_bin}' rollout --env minatar/breakout --steps 40000 --out '{f}/r' 2> '{d}/rollout.txt'
+         exit 0",
+        run = s(&run),
+    );
+    let Some(out) = in_mount_namespace(&script, "tmpfs mount") else { return };
+    assert!(out.status.success(), "{}", text(&out));
+    for job in ["mcap", "export", "rollout"] {
+        let said = std::fs::read_to_string(dir.path().join(format!("{job}.txt"))).unwrap();
+        assert!(said.contains("the disk is full (no space left on device") && said.contains(" free on "), "{job}: {said}");
+        assert!(said.trim_end().ends_with("fame-error: failed"), "{job}: {said}");
+        assert!(!said.contains("damaged") && !said.contains("truncated") && !said.contains("compression stream"), "{job}: {said}");
+    }
 }

@@ -1,4 +1,4 @@
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// Everything that can go wrong reading or writing a run directory. Every variant names the file.
 #[derive(Debug, thiserror::Error)]
@@ -6,8 +6,17 @@ pub enum StorageError {
     #[error("{}: {source}", path.display())]
     Io { path: PathBuf, source: std::io::Error },
 
+    /// A write the file system refused for want of space (ENOSPC, or EDQUOT: a quota), whichever library
+    /// was writing: nothing is wrong with the run, and what was complete before is kept.
+    #[error("{}: the disk is full (no space left on device{}); free space there and run the command again: what was complete is kept", path.display(), free_text(path))]
+    DiskFull { path: PathBuf },
+
     #[error("{}: not a readable Parquet file ({source}); it may be truncated or still being written", path.display())]
     Parquet { path: PathBuf, source: parquet::errors::ParquetError },
+
+    /// A Parquet writer's failure (not a full disk: that is [`StorageError::DiskFull`]).
+    #[error("{}: writing Parquet failed: {source}", path.display())]
+    ParquetWrite { path: PathBuf, source: parquet::errors::ParquetError },
 
     #[error("{}: {source}", path.display())]
     Arrow { path: PathBuf, source: arrow_schema::ArrowError },
@@ -57,6 +66,53 @@ pub enum StorageError {
 
 pub type Result<T, E = StorageError> = std::result::Result<T, E>;
 
+/// Whether an error, or any error it came from, is a full disk: ENOSPC, or EDQUOT (a quota). Libraries name
+/// it in their own words ("I/O error from writing, or reading a compression stream", "External: ..."), so
+/// the chain of sources is searched for the operating system's error.
+pub fn is_disk_full(error: &(dyn std::error::Error + 'static)) -> bool {
+    let mut cause = Some(error);
+    while let Some(e) = cause {
+        if let Some(io) = e.downcast_ref::<std::io::Error>() {
+            if io.kind() == std::io::ErrorKind::StorageFull || matches!(io.raw_os_error(), Some(libc::ENOSPC | libc::EDQUOT)) {
+                return true;
+            }
+        }
+        cause = e.source();
+    }
+    false
+}
+
+impl StorageError {
+    /// The error of a write to `path`: [`StorageError::DiskFull`] when `source` is a full disk, `other(source)`
+    /// otherwise. Every writer's error goes through here, so a full disk is never reported as damage.
+    pub(crate) fn writing<E: std::error::Error + 'static>(path: &Path, source: E, other: impl FnOnce(E) -> StorageError) -> StorageError {
+        if is_disk_full(&source) {
+            StorageError::DiskFull { path: path.to_path_buf() }
+        } else {
+            other(source)
+        }
+    }
+}
+
+/// The error of a Parquet writer writing `path`.
+pub fn parquet_write(path: &Path) -> impl Fn(parquet::errors::ParquetError) -> StorageError + '_ {
+    move |source| StorageError::writing(path, source, |source| StorageError::ParquetWrite { path: path.to_path_buf(), source })
+}
+
+/// ", N MiB free" on the file system holding `path` (or its nearest existing parent), when it can be read.
+fn free_text(path: &Path) -> String {
+    let Some(dir) = path.ancestors().find(|p| p.is_dir()) else { return String::new() };
+    let Ok(c) = std::ffi::CString::new(dir.as_os_str().as_encoded_bytes()) else { return String::new() };
+    let mut stat: libc::statvfs = unsafe { std::mem::zeroed() };
+    // SAFETY: `c` is a valid NUL-terminated path and `stat` a writable statvfs.
+    if unsafe { libc::statvfs(c.as_ptr(), &mut stat) } != 0 {
+        return String::new();
+    }
+    let free = stat.f_bavail as u64 * stat.f_frsize as u64;
+    let size = if free < 1 << 20 { format!("{} KiB", free >> 10) } else { format!("{:.1} MiB", free as f64 / (1 << 20) as f64) };
+    format!(", {size} free on {}", dir.display())
+}
+
 /// Attaches a path to `std::io` errors.
 pub(crate) trait IoContext<T> {
     fn at(self, path: impl Into<PathBuf>) -> Result<T>;
@@ -64,6 +120,9 @@ pub(crate) trait IoContext<T> {
 
 impl<T> IoContext<T> for std::io::Result<T> {
     fn at(self, path: impl Into<PathBuf>) -> Result<T> {
-        self.map_err(|source| StorageError::Io { path: path.into(), source })
+        self.map_err(|source| {
+            let path = path.into();
+            StorageError::writing(&path.clone(), source, |source| StorageError::Io { path, source })
+        })
     }
 }

@@ -224,7 +224,7 @@ pub struct BagSummary {
 }
 
 fn mcap_error(path: &Path) -> impl Fn(mcap::McapError) -> StorageError + '_ {
-    move |e| StorageError::Mcap { path: path.to_path_buf(), detail: e.to_string() }
+    move |e| StorageError::writing(path, e, |e| StorageError::Mcap { path: path.to_path_buf(), detail: e.to_string() })
 }
 
 /// Writes the run's steps and episodes (from its Parquet store) as a rosbag2 bag in `out_dir` (by default
@@ -311,7 +311,7 @@ pub fn export(run: &RunDir, out_dir: Option<&Path>) -> Result<BagSummary> {
         episodes_written += 1;
     }
     writer.finish().map_err(&err)?;
-    let file = writer.into_inner().into_inner().map_err(|e| StorageError::Io { path: file_path.clone(), source: e.into_error() })?;
+    let file = writer.into_inner().into_inner().map_err(|e| e.into_error()).at(&file_path)?;
     file.sync_all().at(&file_path)?;
     drop(file);
 

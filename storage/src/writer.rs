@@ -13,7 +13,7 @@ use parquet::file::properties::{EnabledStatistics, WriterProperties};
 use parquet::schema::types::ColumnPath;
 
 use crate::atomic;
-use crate::error::{IoContext, Result, StorageError};
+use crate::error::{parquet_write, IoContext, Result, StorageError};
 use crate::layout::{is_temporary, part_file_name, part_number};
 use crate::rows::{Row, RowBuffer};
 use crate::schema::{ColumnKind, Table};
@@ -149,8 +149,8 @@ impl TableWriter {
             self.open_part()?;
         }
         let part = self.part.as_mut().expect("opened above");
-        part.writer.write(batch).map_err(|source| StorageError::Parquet { path: part.tmp.clone(), source })?;
-        part.writer.flush().map_err(|source| StorageError::Parquet { path: part.tmp.clone(), source })?;
+        part.writer.write(batch).map_err(parquet_write(&part.tmp))?;
+        part.writer.flush().map_err(parquet_write(&part.tmp))?;
         part.rows += batch.num_rows();
         if part.rows >= self.options.part_rows && matches!(self.target, Target::Parts(_)) {
             self.finish_part()?;
@@ -177,7 +177,7 @@ impl TableWriter {
             self.buffer.schema().clone(),
             Some(self.properties.clone()),
         )
-        .map_err(|source| StorageError::Parquet { path: tmp.clone(), source })?;
+        .map_err(parquet_write(&tmp))?;
         self.part = Some(OpenPart { tmp, path, writer, rows: 0 });
         Ok(())
     }
@@ -189,9 +189,9 @@ impl TableWriter {
         let OpenPart { tmp, path, writer, .. } = part;
         let file = writer
             .into_inner()
-            .map_err(|source| StorageError::Parquet { path: tmp.clone(), source })?
+            .map_err(parquet_write(&tmp))?
             .into_inner()
-            .map_err(|e| StorageError::Io { path: tmp.clone(), source: e.into_error() })?;
+            .map_err(|e| e.into_error()).at(&tmp)?;
         file.sync_all().at(&tmp)?;
         match self.target {
             Target::Parts(_) => atomic::commit(&tmp, &path)?,
@@ -256,7 +256,7 @@ pub struct CopyOptions {
 pub fn copy_part(src: &Path, table: Table, dest: &Path, opts: CopyOptions) -> Result<u64> {
     let phase = opts.phase;
     let open = crate::reader::open_part(src, table, None)?;
-    let parquet = |source| StorageError::Parquet { path: dest.to_path_buf(), source };
+    let parquet = parquet_write(dest);
     let schema = if opts.bytes_as_lists { bytes_as_lists_schema(&open.schema) } else { open.schema.clone() };
     let options = WriterOptions::default();
     let props = properties(table, &open.spaces, &options, group_rows(table, &open.spaces, &options))?;
@@ -281,13 +281,13 @@ pub fn copy_part(src: &Path, table: Table, dest: &Path, opts: CopyOptions) -> Re
         let batch = if opts.bytes_as_lists { bytes_as_lists(&batch, &schema).map_err(bad)? } else { batch };
         if writer.is_none() {
             let file = BufWriter::new(File::create(dest).at(dest)?);
-            writer = Some(ArrowWriter::try_new(file, schema.clone(), Some(props.clone())).map_err(parquet)?);
+            writer = Some(ArrowWriter::try_new(file, schema.clone(), Some(props.clone())).map_err(&parquet)?);
         }
-        writer.as_mut().expect("created above").write(&batch).map_err(parquet)?;
+        writer.as_mut().expect("created above").write(&batch).map_err(&parquet)?;
         rows += batch.num_rows() as u64;
     }
     if let Some(w) = writer {
-        w.close().map_err(parquet)?;
+        w.close().map_err(&parquet)?;
     }
     Ok(rows)
 }

@@ -291,7 +291,7 @@ impl DataFiles {
 
     fn parquet(&self) -> impl Fn(parquet::errors::ParquetError) -> PipelineError + '_ {
         let path = self.path();
-        move |source| fame_storage::StorageError::Parquet { path: path.clone(), source }.into()
+        move |source| fame_storage::error::parquet_write(&path)(source).into()
     }
 
     /// Writes one whole episode's frames as episode `episodes.len()` of the dataset.
@@ -355,7 +355,7 @@ impl DataFiles {
         let path = self.path();
         let writer = self.writer.as_mut().expect("opened above");
         for start in (0..n).step_by(group) {
-            writer.write(&batch.slice(start, group.min(n - start))).map_err(|source| fame_storage::StorageError::Parquet { path: path.clone(), source })?;
+            writer.write(&batch.slice(start, group.min(n - start))).map_err(fame_storage::error::parquet_write(&path))?;
         }
         self.episodes.push(Written { fame_episode, facts, chunk: self.chunk, file: self.file, from: self.frames });
         self.frames += n as u64;
@@ -552,7 +552,7 @@ fn distinct_tasks(manifest: &Manifest) -> BTreeMap<u16, &str> {
 fn write_parquet(path: &Path, batch: &RecordBatch) -> Result<()> {
     let dir = path.parent().expect("a meta file has a directory");
     std::fs::create_dir_all(dir).map_err(|source| PipelineError::Io { path: dir.to_path_buf(), source })?;
-    let parquet = |source| PipelineError::from(fame_storage::StorageError::Parquet { path: path.to_path_buf(), source });
+    let parquet = |source| PipelineError::from(fame_storage::error::parquet_write(path)(source));
     let file = File::create(path).map_err(|source| PipelineError::Io { path: path.to_path_buf(), source })?;
     let mut w = ArrowWriter::try_new(BufWriter::new(file), batch.schema(), None).map_err(parquet)?;
     w.write(batch).map_err(parquet)?;

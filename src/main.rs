@@ -236,6 +236,10 @@ enum Command {
     Sequences { name: Option<String> },
     /// Summarise a run directory: manifest, tables, checkpoints.
     Inspect { run: PathBuf },
+    /// Check every file of a run, variant, sweep or export against its recorded SHA-256 (`.fame.sha256` in
+    /// each directory) and its format: names every bad file and how to repair it, and fails if there is one.
+    /// Reads only.
+    Verify { path: PathBuf },
     /// Write the run's steps and episodes as a rosbag2 bag (MCAP + metadata.yaml), by default RUN/mcap.
     Mcap {
         run: PathBuf,
@@ -362,7 +366,7 @@ fn error_kind(e: &anyhow::Error) -> &'static str {
         S::Variant { .. } => "config",
         S::Io { source, .. } if source.kind() == std::io::ErrorKind::NotFound => "not-found",
         S::Locked { .. } | S::Symlink { .. } | S::NotOwned { .. } => "refused",
-        S::Parquet { .. } | S::Arrow { .. } | S::Schema { .. } | S::ManifestInvalid { .. } | S::Mcap { .. } | S::Checkpoint { .. } | S::Corrupt { .. } => {
+        S::Parquet { .. } | S::Arrow { .. } | S::Schema { .. } | S::ManifestInvalid { .. } | S::Mcap { .. } | S::Checkpoint { .. } | S::Corrupt { .. } | S::Digest { .. } | S::Damaged { .. } => {
             "damaged"
         }
         _ => "failed",
@@ -612,6 +616,13 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Inspect { run } => inspect(&RunDir::new(run))?,
+        Command::Verify { path } => {
+            let report = fame_pipeline::verify::verify(&path)?;
+            print!("{}", report.text());
+            if !report.bad.is_empty() {
+                return Err(fame_storage::StorageError::Damaged { path, count: report.bad.len() }.into());
+            }
+        }
         Command::Dataset(DatasetCommand::Export { run, format, dataset_id, data_format, out, tasks, phase, fps, file_mb, chunk_size }) => {
             let phase = match phase.as_str() {
                 "all" => None,

@@ -236,6 +236,12 @@ fn case_8_a_card_that_names_another_checkpoint_is_refused() {
     let card = run.join("checkpoints/fast/task=01/card.json");
     let text_before = std::fs::read_to_string(&card).unwrap();
     std::fs::write(&card, text_before.replace("\"role\": \"fast\"", "\"role\": \"meta\"")).unwrap();
+    // Edited by hand, it no longer matches its digest (issue 29, class 3).
+    fails_with(&["export", s(&run)], "card.json: changed since fame wrote it");
+    // Another checkpoint's files, ledger and all, match their digests: the card says whose they are.
+    for f in ["card.json", "model.safetensors", ".fame.sha256"] {
+        std::fs::copy(run.join("checkpoints/fast/task=00").join(f), run.join("checkpoints/fast/task=01").join(f)).unwrap();
+    }
     fails_with(&["export", s(&run)], "lies in fast/task=01");
     fails_with(&["eval", s(&run)], "lies in fast/task=01");
 }
@@ -415,4 +421,81 @@ fn a_full_disk_is_named_as_a_full_disk() {
         assert!(said.trim_end().ends_with("fame-error: failed"), "{job}: {said}");
         assert!(!said.contains("damaged") && !said.contains("truncated") && !said.contains("compression stream"), "{job}: {said}");
     }
+}
+
+/// Every file below `dir` named `name`.
+fn every(dir: &Path, name: &str) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap().flatten() {
+            if e.file_type().unwrap().is_dir() {
+                stack.push(e.path());
+            } else if e.file_name() == name {
+                out.push(e.path());
+            }
+        }
+    }
+    out
+}
+
+/// Issue 29, class 3: bytes that change after fame wrote them are found. A flipped bit in a steps part was
+/// read back as other actions with no error anywhere; now every reader refuses the part naming it, and
+/// `fame verify` names it and says it cannot be made again. A model.onnx copied over another checkpoint's
+/// was evaluated as that checkpoint; now `fame eval` refuses it (by the directory's ledger, and without one
+/// by the checkpoint digest the model carries), and `fame verify` says to export it again. A run without
+/// ledgers (written before them) verifies by structure and says so.
+#[test]
+fn bytes_changed_after_fame_wrote_them_are_refused_and_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = copy_run(dir.path());
+    assert!(fame(&["export", s(&run)]).status.success());
+    let clean = fame(&["verify", s(&run)]);
+    assert!(clean.status.success(), "{}", text(&clean));
+    let said = String::from_utf8_lossy(&clean.stdout).into_owned();
+    assert!(said.contains(" 0 have none") && said.contains(", 0 bad"), "{said}");
+    let ledger = std::fs::read_to_string(run.join("steps/task=00/.fame.sha256")).unwrap();
+    assert!(ledger.lines().any(|l| l.ends_with("  part-00000.parquet") && l.len() == 64 + 2 + 18), "{ledger}");
+
+    // One flipped bit in the middle of a steps part.
+    let part = run.join("steps/task=00/part-00000.parquet");
+    let mut bytes = std::fs::read(&part).unwrap();
+    let middle = bytes.len() / 2;
+    bytes[middle] ^= 0x10;
+    std::fs::write(&part, &bytes).unwrap();
+    let export = fails_with(&["dataset", "export", s(&run), "--format", "hf", "--out", s(&dir.path().join("hf"))], "changed since fame wrote it");
+    assert!(export.contains("part-00000.parquet") && export.trim_end().ends_with("fame-error: damaged"), "{export}");
+    let verify = fame(&["verify", s(&run)]);
+    assert!(!verify.status.success());
+    let said = text(&verify);
+    assert!(said.contains("BAD ") && said.contains("steps/task=00/part-00000.parquet") && said.contains("cannot make it again"), "{said}");
+    assert!(said.trim_end().ends_with("fame-error: damaged"), "{said}");
+    bytes[middle] ^= 0x10;
+    std::fs::write(&part, &bytes).unwrap();
+
+    // A model copied over another checkpoint's.
+    let (a, b) = (run.join("checkpoints/fast/task=00/model.onnx"), run.join("checkpoints/fast/task=01/model.onnx"));
+    std::fs::copy(&a, &b).unwrap();
+    let eval = fails_with(&["eval", s(&run)], "changed since fame wrote it");
+    assert!(eval.contains("task=01/model.onnx"), "{eval}");
+    let verify = text(&fame(&["verify", s(&run)]));
+    assert!(verify.contains("task=01/model.onnx") && verify.contains("fame export"), "{verify}");
+    // Without the directory's ledger (a run from before digests), the model's own record of its weights.
+    std::fs::remove_file(run.join("checkpoints/fast/task=01/.fame.sha256")).unwrap();
+    fails_with(&["eval", s(&run)], "exported from other weights");
+    let verify = text(&fame(&["verify", s(&run)]));
+    assert!(verify.contains("task=01/model.onnx: exported from other weights"), "{verify}");
+    // Exported again, it evaluates.
+    assert!(fame(&["export", s(&run)]).status.success());
+    let eval = fame(&["eval", s(&run)]);
+    assert!(eval.status.success(), "{}", text(&eval));
+
+    // No ledgers at all: verified by structure, and said so.
+    for l in every(&run, ".fame.sha256") {
+        std::fs::remove_file(l).unwrap();
+    }
+    let old = fame(&["verify", s(&run)]);
+    assert!(old.status.success(), "{}", text(&old));
+    let said = String::from_utf8_lossy(&old.stdout).into_owned();
+    assert!(said.contains(" 0 match their digests") && !said.contains(" 0 have none") && said.contains(", 0 bad"), "{said}");
 }

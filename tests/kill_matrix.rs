@@ -23,6 +23,13 @@ fn ok(args: &[&str]) {
 }
 
 
+/// `fame verify` finds every file of `run` as fame wrote it, whenever the job writing it was killed (issue
+/// 29, class 3): a killed writer leaves its old files or its new ones, each matching its ledger.
+fn verified(run: &Path) {
+    let out = fame(&["verify", s(run)]);
+    assert!(out.status.success(), "fame verify {}: {}", run.display(), text(&out));
+}
+
 /// Files below `dir` with their bytes, hidden ones (locks, records with times) left out; `skip` drops more
 /// by name (files that hold times, such as records).
 fn files(dir: &Path, skip: &[&str]) -> Vec<(PathBuf, Vec<u8>)> {
@@ -88,7 +95,9 @@ fn every_job_killed_and_run_again_equals_the_job_never_stopped() {
         if spawn_killed_at(&["run", s(&config), "--out", s(&out)], &out.join(marker)) {
             killed.push(name);
         }
+        verified(&out);
         ok(&["run", s(&config), "--out", s(&out), "--resume"]);
+        verified(&out);
         assert!(outcome(&whole) == outcome(&out), "run killed during {name}, resumed, differs from the whole run");
     }
 
@@ -114,7 +123,9 @@ fn every_job_killed_and_run_again_equals_the_job_never_stopped() {
         if spawn_killed_at(&again_args, &again.join(marker)) {
             killed.push(name);
         }
+        verified(&again);
         ok(&again_args);
+        verified(&again);
         // Records with times (variant.json, integration records, card times of re-saved checkpoints) aside,
         // the results are the same bytes; evaluations and checkpoints are compared as values too.
         // Checkpoint cards and integration records hold times: the variant's checkpoints are compared as

@@ -443,8 +443,93 @@ impl Model {
     }
 }
 
+/// The `metadata_props` of a serialised `ModelProto`, in order, read without decoding the rest (its other
+/// fields are skipped by their wire type): what a reader needs to tell where a model came from without
+/// loading it in ONNX Runtime. The error says where the bytes stop being protobuf.
+pub fn read_metadata(bytes: &[u8]) -> Result<Vec<(String, String)>, String> {
+    let mut out = Vec::new();
+    for field in fields(bytes) {
+        let (number, value) = field?;
+        if number != 14 {
+            continue;
+        }
+        let Value::Bytes(entry) = value else { return Err("metadata_props (field 14) is not a message".into()) };
+        let (mut key, mut val) = (String::new(), String::new());
+        for f in fields(entry) {
+            match f? {
+                (1, Value::Bytes(b)) => key = String::from_utf8(b.to_vec()).map_err(|_| "a metadata key is not UTF-8")?,
+                (2, Value::Bytes(b)) => val = String::from_utf8(b.to_vec()).map_err(|_| "a metadata value is not UTF-8")?,
+                _ => {}
+            }
+        }
+        out.push((key, val));
+    }
+    Ok(out)
+}
+
+/// A protobuf field's value: a varint or fixed-width number (not needed here) or length-delimited bytes.
+enum Value<'a> {
+    Number,
+    Bytes(&'a [u8]),
+}
+
+/// The top-level fields of a protobuf message.
+fn fields(mut bytes: &[u8]) -> impl Iterator<Item = Result<(u64, Value<'_>), String>> {
+    std::iter::from_fn(move || {
+        if bytes.is_empty() {
+            return None;
+        }
+        let field = (|| {
+            let key = varint(&mut bytes)?;
+            let value = match key & 7 {
+                0 => varint(&mut bytes).map(|_| Value::Number)?,
+                1 | 5 => {
+                    let n = if key & 7 == 1 { 8 } else { 4 };
+                    bytes = bytes.get(n..).ok_or("a fixed-width field runs past the end")?;
+                    Value::Number
+                }
+                2 => {
+                    let n = usize::try_from(varint(&mut bytes)?).map_err(|_| "a length does not fit")?;
+                    let (value, rest) = (bytes.get(..n).ok_or("a length-delimited field runs past the end")?, &bytes[n..]);
+                    bytes = rest;
+                    Value::Bytes(value)
+                }
+                w => return Err(format!("wire type {w} is not one ONNX uses")),
+            };
+            Ok((key >> 3, value))
+        })();
+        if field.is_err() {
+            bytes = &[];
+        }
+        Some(field)
+    })
+}
+
+fn varint(bytes: &mut &[u8]) -> Result<u64, String> {
+    let mut v = 0u64;
+    for shift in (0..64).step_by(7) {
+        let (&b, rest) = bytes.split_first().ok_or("a varint runs past the end")?;
+        *bytes = rest;
+        v |= u64::from(b & 0x7f) << shift;
+        if b & 0x80 == 0 {
+            return Ok(v);
+        }
+    }
+    Err("a varint longer than 10 bytes".into())
+}
+
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn metadata_reads_back_as_written() {
+        let model = Model::new(Graph::new("g")).with_metadata("fame:a", "1").with_metadata("k", "héllo");
+        let back = read_metadata(&model.to_bytes()).unwrap();
+        assert_eq!(back, vec![("fame:a".to_string(), "1".to_string()), ("k".to_string(), "héllo".to_string())]);
+        let bytes = model.to_bytes();
+        assert!(read_metadata(&bytes[..bytes.len() - 3]).is_err());
+    }
+
     use super::*;
 
     #[test]

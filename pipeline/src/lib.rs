@@ -31,6 +31,7 @@ pub mod stages;
 pub mod jobs;
 pub mod metrics;
 pub mod report;
+pub mod verify;
 
 // Moving data in and out: a rollout into the tables, datasets other tools load, sweeps of many runs.
 pub mod datasets;

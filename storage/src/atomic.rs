@@ -6,18 +6,31 @@ use std::fs::{self, File};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use crate::digest;
 use crate::error::{IoContext, Result};
 use crate::layout::hidden_sibling;
 
-/// Writes `bytes` to `path` atomically (replacing any previous file only once the new one is complete).
+/// Writes `bytes` to `path` atomically (replacing any previous file only once the new one is complete), and
+/// records its digest in the directory's ledger ([`crate::digest`]).
 pub fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
     let tmp = temporary_path(path);
-    {
-        let mut f = File::create(&tmp).at(&tmp)?;
-        f.write_all(bytes).at(&tmp)?;
-        f.sync_all().at(&tmp)?;
-    }
-    commit(&tmp, path)
+    write_synced(&tmp, bytes)?;
+    commit_digest(&tmp, path, &digest::sha256(bytes))
+}
+
+/// [`write_file`] without a line in the ledger: the ledger itself.
+pub(crate) fn write_unrecorded(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = temporary_path(path);
+    write_synced(&tmp, bytes)?;
+    fs::rename(&tmp, path).at(path)?;
+    sync_parent(path);
+    Ok(())
+}
+
+fn write_synced(tmp: &Path, bytes: &[u8]) -> Result<()> {
+    let mut f = File::create(tmp).at(tmp)?;
+    f.write_all(bytes).at(tmp)?;
+    f.sync_all().at(tmp)
 }
 
 /// The temporary sibling of a final path.
@@ -25,11 +38,28 @@ pub fn temporary_path(path: &Path) -> PathBuf {
     hidden_sibling(path, "tmp")
 }
 
-/// Renames a complete temporary file or directory to its final name and syncs the parent directory.
+/// Renames a complete temporary file or directory to its final name and syncs the parent directory. A file
+/// is recorded in its directory's ledger ([`crate::digest`]); a directory carries its own ledgers.
 pub fn commit(tmp: &Path, path: &Path) -> Result<()> {
+    if fs::symlink_metadata(tmp).at(tmp)?.is_file() {
+        return commit_digest(tmp, path, &digest::sha256_file(tmp)?);
+    }
     fs::rename(tmp, path).at(path)?;
     sync_parent(path);
     Ok(())
+}
+
+/// Commits the file `tmp`, whose contents have the SHA-256 `sha256`, as `path`: a file it replaces stays
+/// valid in the ledger until the rename has happened, so a writer killed at any moment leaves a file that
+/// matches its ledger.
+fn commit_digest(tmp: &Path, path: &Path, sha256: &str) -> Result<()> {
+    let replaces = path.exists();
+    if replaces {
+        digest::expect(path, sha256)?;
+    }
+    fs::rename(tmp, path).at(path)?;
+    sync_parent(path);
+    digest::record(path, sha256)
 }
 
 /// The hidden sibling a whole-directory replacement of `dir` is built in: `.NAME.new`.

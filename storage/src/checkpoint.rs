@@ -107,21 +107,26 @@ impl Checkpoint {
 
     /// Loads the tensors.
     pub fn load(&self) -> Result<Vec<Tensor>> {
-        let path = self.weights_path();
-        let bytes = fs::read(&path).at(&path)?;
-        let bad = |detail: String| StorageError::Checkpoint { path: path.clone(), detail };
-        let st = SafeTensors::deserialize(&bytes).map_err(|e| bad(format!("not a safetensors file: {e}")))?;
-        let mut out: Vec<Tensor> = st
-            .iter()
-            .map(|(name, view)| {
-                let dtype =
-                    TensorDtype::from_safe(view.dtype()).ok_or_else(|| bad(format!("tensor `{name}`: dtype {:?} not supported", view.dtype())))?;
-                Ok(Tensor { name: name.to_string(), dtype, shape: view.shape().to_vec(), data: view.data().to_vec() })
-            })
-            .collect::<Result<_>>()?;
-        out.sort_by(|a, b| a.name.cmp(&b.name));
-        Ok(out)
+        read_weights(&self.weights_path())
     }
+}
+
+/// The tensors of a `model.safetensors` file, checked against its ledger (`crate::digest`).
+pub fn read_weights(path: &Path) -> Result<Vec<Tensor>> {
+    let bytes = fs::read(path).at(path)?;
+    crate::digest::check_bytes(path, &bytes)?;
+    let bad = |detail: String| StorageError::Checkpoint { path: path.to_path_buf(), detail };
+    let st = SafeTensors::deserialize(&bytes).map_err(|e| bad(format!("not a safetensors file: {e}")))?;
+    let mut out: Vec<Tensor> = st
+        .iter()
+        .map(|(name, view)| {
+            let dtype =
+                TensorDtype::from_safe(view.dtype()).ok_or_else(|| bad(format!("tensor `{name}`: dtype {:?} not supported", view.dtype())))?;
+            Ok(Tensor { name: name.to_string(), dtype, shape: view.shape().to_vec(), data: view.data().to_vec() })
+        })
+        .collect::<Result<_>>()?;
+    out.sort_by(|a, b| a.name.cmp(&b.name));
+    Ok(out)
 }
 
 /// The checkpoints of a run (or of a variant).
@@ -280,6 +285,7 @@ fn link_steps(dir: &Path, into: &Path) -> Result<()> {
 fn read_card(dir: &Path, role: Learner, task_position: u16, step: Option<u64>) -> Result<CheckpointCard> {
     let path = dir.join(CARD);
     let text = fs::read_to_string(&path).at(&path)?;
+    crate::digest::check_bytes(&path, text.as_bytes())?;
     let card: CheckpointCard =
         serde_json::from_str(&text).map_err(|e| StorageError::Checkpoint { path: path.clone(), detail: format!("card.json: {e}") })?;
     if card.role != role.as_str() || card.task_position != task_position || card.step != step {

@@ -47,6 +47,14 @@ pub enum StorageError {
     #[error("{}: malformed file ({detail}); it may be damaged or not what its name says", path.display())]
     Corrupt { path: PathBuf, detail: String },
 
+    /// A file whose contents are not those fame recorded when it wrote it (`crate::digest`).
+    #[error("{}: changed since fame wrote it (its SHA-256 is {found}, the directory's .fame.sha256 records {recorded}): damaged, or replaced by another file; `fame verify` lists what can be repaired", path.display())]
+    Digest { path: PathBuf, recorded: String, found: String },
+
+    /// Files below a directory that are damaged, each named before (`fame verify`).
+    #[error("{}: {count} bad files (listed above)", path.display())]
+    Damaged { path: PathBuf, count: usize },
+
     /// A symbolic link where fame would write: it never writes through a link out of a run.
     #[error("{} is a symbolic link: fame does not write through links (it could reach files outside the run); replace it with a real directory or file", path.display())]
     Symlink { path: PathBuf },

@@ -1,11 +1,13 @@
 //! The run directory of fame, the contract every stage reads and writes: Arrow schemas of the `steps`,
 //! `episodes`, `evals` and `meta_buffer` tables, Hive-partitioned Parquet writers and readers (record-batch
 //! streams and polars LazyFrames), MCAP export and import (rosbag2), the checkpoint store and the manifest.
-//! It knows nothing of learning or environments: collection writes into it, every batch job reads from it.
-//! `storage/README.md` documents every file and column.
+//! Every file it commits is recorded with its SHA-256 in its directory's `.fame.sha256` (`digest`), and the
+//! readers check what they read against it. It knows nothing of learning or environments: collection writes
+//! into it, every batch job reads from it. `storage/README.md` documents every file and column.
 
 pub mod atomic;
 pub mod checkpoint;
+pub mod digest;
 pub mod error;
 pub mod guard;
 pub mod layout;

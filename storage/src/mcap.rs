@@ -314,6 +314,7 @@ pub fn export(run: &RunDir, out_dir: Option<&Path>) -> Result<BagSummary> {
     let file = writer.into_inner().into_inner().map_err(|e| e.into_error()).at(&file_path)?;
     file.sync_all().at(&file_path)?;
     drop(file);
+    crate::digest::record_file(&file_path)?;
 
     summary.steps = steps;
     summary.episodes = episodes_written;
@@ -428,6 +429,7 @@ pub struct BagTables {
 pub fn read(path: &Path) -> Result<BagTables> {
     let path = if path.is_dir() { path.join(BAG_FILE) } else { path.to_path_buf() };
     let bytes = fs::read(&path).at(&path)?;
+    crate::digest::check_bytes(&path, &bytes)?;
     let bad = |detail: String| StorageError::Mcap { path: path.clone(), detail };
     let mut spaces: Option<Spaces> = None;
     let mut buffers: Vec<(Table, RowBuffer)> = Vec::new();

@@ -65,7 +65,8 @@ fn row_key(table: Table) -> Option<&'static str> {
     }
 }
 
-/// Checks the parts of a table from their footers alone (no data is read): each has the table's schema;
+/// Checks the parts of a table: each matches its digest (`crate::digest`), and from their footers, each has
+/// the table's schema;
 /// all record the same spaces, the run's own when the directory has a manifest; and no two hold the same
 /// rows (their ranges of the row key overlap: a copied or duplicated part), which would otherwise be read
 /// as data twice. Every error names the file.
@@ -79,6 +80,7 @@ pub fn check_parts(run: &RunDir, table: Table, parts: &[Part]) -> Result<()> {
     let mut ranges: Vec<(Option<u16>, u64, u64, &Path)> = Vec::new();
     for part in parts {
         let path = part.path.as_path();
+        crate::digest::check(path)?;
         let file = File::open(path).at(path)?;
         let builder = guarded(path, || ParquetRecordBatchReaderBuilder::try_new(file))?
             .map_err(|source| StorageError::Parquet { path: path.to_path_buf(), source })?;

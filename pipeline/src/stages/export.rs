@@ -18,7 +18,7 @@ use crate::{PipelineError, Result};
 pub const MODEL_ONNX: &str = "model.onnx";
 
 /// The metadata keys [`export_checkpoint`] adds to the network's own (`fame_trainers::export::METADATA_KEYS`).
-pub const RUN_METADATA_KEYS: [&str; 8] = [
+pub const RUN_METADATA_KEYS: [&str; 9] = [
     "fame:role",
     "fame:task_position",
     "fame:checkpoint_step",
@@ -27,7 +27,12 @@ pub const RUN_METADATA_KEYS: [&str; 8] = [
     "fame:run_id",
     "fame:observation_space",
     "fame:action_space",
+    CHECKPOINT_DIGEST_KEY,
 ];
+
+/// The metadata key of the SHA-256 of the `model.safetensors` a model was exported from: `fame eval` refuses
+/// a model whose checkpoint's weights are not those ([`check_model`]).
+pub const CHECKPOINT_DIGEST_KEY: &str = "fame:checkpoint_sha256";
 
 /// The path of a checkpoint's exported model.
 pub fn model_path(ckpt: &Checkpoint) -> PathBuf {
@@ -64,12 +69,13 @@ pub fn export_checkpoint(dir: &RunDir, manifest: &Manifest, ckpt: &Checkpoint) -
             manifest.run_id.clone(),
             json(&manifest.spaces.observation),
             json(&manifest.spaces.action),
+            fame_storage::digest::checked_sha256(&ckpt.weights_path())?,
         ])
         .collect();
     let path = model_path(ckpt);
     let bad = |detail: String| PipelineError::Invalid(format!("{}: {detail}", path.display()));
     let model = policy.onnx(&metadata).map_err(|e| bad(e.to_string()))?;
-    model.write(&path).map_err(|e| bad(e.to_string()))?;
+    fame_storage::atomic::write_file(&path, &model.to_bytes())?;
     // One more model per task the method keeps a policy for (MultiHead's heads).
     if role == Learner::Fast {
         for (task, head) in run_method(manifest)?.run.policies_by_task(&StoredFast { run: dir, manifest, k: ckpt.card.task_position, step: ckpt.card.step }, policy.as_ref())? {
@@ -77,10 +83,29 @@ pub fn export_checkpoint(dir: &RunDir, manifest: &Manifest, ckpt: &Checkpoint) -
             meta.push(("fame:head_task_index".into(), task.to_string()));
             let file = head_model_path(ckpt, task);
             let bad = |detail: String| PipelineError::Invalid(format!("{}: {detail}", file.display()));
-            head.onnx(&meta).map_err(|e| bad(e.to_string()))?.write(&file).map_err(|e| bad(e.to_string()))?;
+            fame_storage::atomic::write_file(&file, &head.onnx(&meta).map_err(|e| bad(e.to_string()))?.to_bytes())?;
         }
     }
     Ok(path)
+}
+
+/// Refuses the exported model `model` of `ckpt` when it is not the file fame wrote (its directory's ledger)
+/// or not made from the checkpoint's weights as they are now (its [`CHECKPOINT_DIGEST_KEY`]: a model copied
+/// over another checkpoint's, or weights replaced after the export). Models exported before the key was
+/// written are checked against the ledger alone.
+pub(crate) fn check_model(ckpt: &Checkpoint, model: &Path, metadata: &std::collections::BTreeMap<String, String>) -> Result<()> {
+    fame_storage::digest::check(model)?;
+    let Some(exported_from) = metadata.get(CHECKPOINT_DIGEST_KEY) else { return Ok(()) };
+    let weights = fame_storage::digest::checked_sha256(&ckpt.weights_path())?;
+    if exported_from != &weights {
+        return Err(PipelineError::Invalid(format!(
+            "{}: exported from other weights (SHA-256 {exported_from}) than {}'s ({weights}): a model of another \
+             checkpoint, or one older than its weights; export it again with `fame export`",
+            model.display(),
+            ckpt.weights_path().display()
+        )));
+    }
+    Ok(())
 }
 
 /// A value as compact JSON, for the ONNX metadata.

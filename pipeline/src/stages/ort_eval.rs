@@ -18,7 +18,7 @@ use crate::config::RunConfig;
 use crate::stages::evaluate::eval_seed;
 pub use crate::stages::evaluate::EvalRecord;
 use crate::stages::evaluate::{eval_mode, evaluate, ActionBatch, BatchPolicy};
-use crate::stages::export::{card_role, export_checkpoint, export_missing, head_model_path, model_path, run_manifest, run_method};
+use crate::stages::export::{card_role, check_model, export_checkpoint, export_missing, head_model_path, model_path, run_manifest, run_method};
 use crate::target::Target;
 use crate::io::for_each_batch;
 use crate::{PipelineError, Result};
@@ -187,6 +187,7 @@ fn eval_checkpoint(
     let role = card_role(ckpt)?;
     let path = model_path(ckpt);
     let mut policy = OrtGreedy::load(&path)?;
+    check_model(ckpt, &path, policy.policy().metadata())?;
     // MultiHead: a task whose head the checkpoint has plays with it (`model-task=NN.onnx`).
     let mut heads: std::collections::BTreeMap<u16, OrtGreedy> = Default::default();
     let e = &cfg.eval;
@@ -197,7 +198,9 @@ fn eval_checkpoint(
         let seed = eval_seed(cfg.seed, task.position);
         let head = head_model_path(ckpt, task.task_index);
         if head.exists() && !heads.contains_key(&task.task_index) {
-            heads.insert(task.task_index, OrtGreedy::load(&head)?);
+            let model = OrtGreedy::load(&head)?;
+            check_model(ckpt, &head, model.policy().metadata())?;
+            heads.insert(task.task_index, model);
         }
         let player = match heads.get_mut(&task.task_index) {
             Some(h) => h,

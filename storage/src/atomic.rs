@@ -18,15 +18,6 @@ pub fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
     commit_digest(&tmp, path, &digest::sha256(bytes))
 }
 
-/// [`write_file`] without a line in the ledger: the ledger itself.
-pub(crate) fn write_unrecorded(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = temporary_path(path);
-    write_synced(&tmp, bytes)?;
-    fs::rename(&tmp, path).at(path)?;
-    sync_parent(path);
-    Ok(())
-}
-
 fn write_synced(tmp: &Path, bytes: &[u8]) -> Result<()> {
     let mut f = File::create(tmp).at(tmp)?;
     f.write_all(bytes).at(tmp)?;

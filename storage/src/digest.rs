@@ -16,7 +16,7 @@
 
 use std::collections::BTreeMap;
 use std::fs;
-use std::io::Read;
+use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
@@ -170,7 +170,15 @@ fn update(path: &Path, change: impl FnOnce(&mut Vec<String>)) -> Result<()> {
             text.push_str(&format!("{d}  {name}\n"));
         }
     }
-    crate::atomic::write_unrecorded(&dir.join(LEDGER), text.as_bytes())
+    // Written whole and renamed, as `atomic::write_file` does, but without a line of its own.
+    let path = dir.join(LEDGER);
+    let tmp = crate::layout::hidden_sibling(&path, "tmp");
+    {
+        let mut f = fs::File::create(&tmp).at(&tmp)?;
+        f.write_all(text.as_bytes()).at(&tmp)?;
+        f.sync_all().at(&tmp)?;
+    }
+    fs::rename(&tmp, &path).at(&path)
 }
 
 /// The directory and file name of a path.

@@ -260,7 +260,8 @@ impl OutputDir {
             return refuse(format!("is a fame run directory; `fame {}` writes its output into a new or empty directory", self.command));
         }
         let owned: BTreeSet<String> = match record {
-            Some(r) if r.command == self.command => r.files.into_iter().chain([OUTPUT_RECORD.to_string()]).collect(),
+            // The record and the ledger beside it are written after the files are listed.
+            Some(r) if r.command == self.command => r.files.into_iter().chain([OUTPUT_RECORD.to_string(), crate::digest::LEDGER.to_string()]).collect(),
             Some(r) => return refuse(format!("was written by `fame {}`, not `fame {}`: choose another output directory", r.command, self.command)),
             None => self.legacy.iter().map(|s| s.to_string()).collect(),
         };

@@ -31,6 +31,13 @@ fn truncated_parquet_names_the_file() {
     let part = run.partition_dir(Table::Steps, 0).join("part-00000.parquet");
     let bytes = fs::read(&part).unwrap();
     fs::write(&part, &bytes[..bytes.len() / 2]).unwrap();
+    // Its digest no longer matches the directory's ledger.
+    let err = collect_err(&run, Table::Steps);
+    let msg = err.to_string();
+    assert!(matches!(err, StorageError::Digest { .. }), "{msg}");
+    assert!(msg.contains("steps/task=00/part-00000.parquet") && msg.contains("changed since fame wrote it"), "{msg}");
+    // Without a ledger (a run written before digests), the Parquet reader names it.
+    fs::remove_file(run.partition_dir(Table::Steps, 0).join(fame_storage::digest::LEDGER)).unwrap();
     let err = collect_err(&run, Table::Steps);
     let msg = err.to_string();
     assert!(matches!(err, StorageError::Parquet { .. }), "{msg}");

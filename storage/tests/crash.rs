@@ -43,7 +43,7 @@ fn crash_leaves_finished_parts_intact() {
     loop {
         let finished = parts(&run, Table::Steps).unwrap().len();
         let tmp = std::fs::read_dir(run.partition_dir(Table::Steps, 0))
-            .map(|d| d.filter_map(|e| e.ok()).any(|e| e.file_name().to_string_lossy().ends_with(".tmp")))
+            .map(|d| d.filter_map(|e| e.ok()).any(|e| e.file_name().to_string_lossy().ends_with(".parquet.tmp")))
             .unwrap_or(false);
         if finished >= 3 && tmp {
             break;

@@ -327,6 +327,11 @@ fn intermediate_checkpoints_live_inside_their_task_and_survive_its_end() {
     let wrong = dir.path().join("checkpoints/fast/task=00/step=0000500/card.json");
     let text = std::fs::read_to_string(&wrong).unwrap().replace("\"step\": 500", "\"step\": 501");
     std::fs::write(&wrong, text).unwrap();
+    // Changed by hand, it no longer matches its digest; without its directory's ledger (a checkpoint written
+    // before digests), the card itself is checked against where it lies.
+    let e = store.list().unwrap_err().to_string();
+    assert!(e.contains("step=0000500/card.json") && e.contains("changed since fame wrote it"), "{e}");
+    std::fs::remove_file(wrong.with_file_name(fame_storage::digest::LEDGER)).unwrap();
     let e = store.list().unwrap_err().to_string();
     assert!(e.contains("step=0000500") && e.contains("step 501"), "{e}");
 }

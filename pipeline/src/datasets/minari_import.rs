@@ -179,6 +179,10 @@ fn write_tables(run: &RunDir, chunks: &Path, info: &Info, seed: u64) -> Result<(
             };
             while row < steps.num_rows() && step_episode.value(row) == ep_id.value(e) {
                 let i = row - start;
+                // Frame indices and episode lengths are stored in 32 bits.
+                let Some(frame_index) = u32::try_from(i).ok().filter(|&f| f < u32::MAX) else {
+                    return Err(at(Some(i), "steps", format!("more than {} steps in one episode: fame stores an episode's frames in 32 bits", u32::MAX)));
+                };
                 let (observation, action_i) = (value(obs.as_ref(), row).map_err(|d| bad(&d))?, action(act.as_ref(), row).map_err(|d| bad(&d))?);
                 observation_check.check(observation).map_err(|w| at(Some(i), "observation", w))?;
                 spaces.action.check_action_with(&action_check, action_i).map_err(|w| at(Some(i), "action", w))?;
@@ -196,7 +200,7 @@ fn write_tables(run: &RunDir, chunks: &Path, info: &Info, seed: u64) -> Result<(
                 step_writer.push(&StepRow {
                     index,
                     episode_index,
-                    frame_index: (row - start) as u32,
+                    frame_index,
                     task_index: task.task_index,
                     task_position: k as u16,
                     task_name: &task.name,
@@ -214,7 +218,7 @@ fn write_tables(run: &RunDir, chunks: &Path, info: &Info, seed: u64) -> Result<(
                 steps_per_task[k] += 1;
                 row += 1;
             }
-            let length = (row - start) as u32;
+            let length = u32::try_from(row - start).expect("each frame index was checked to be below 2^32 - 1");
             if length == 0 {
                 return Err(at(None, "steps", "no steps".into()));
             }

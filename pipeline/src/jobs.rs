@@ -223,6 +223,11 @@ fn move_into_run(run: &RunDir, manifest: &mut Manifest, staged: &RunDir) -> Resu
     }
     let records = fame_storage::layout::INTEGRATION_DIR;
     for entry in std::fs::read_dir(staged.root().join(records)).into_iter().flatten().flatten() {
+        // The staging directory's ledger and temporaries stay behind: each record is recorded where it lands.
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if name == fame_storage::digest::LEDGER || fame_storage::layout::is_temporary(&name) {
+            continue;
+        }
         moves.push((entry.path(), run.root().join(records).join(entry.file_name())));
     }
     let mut next = fame_storage::parts(run, Table::Evals)?.iter().map(|p| p.number + 1).max().unwrap_or(0);
@@ -261,7 +266,10 @@ fn repair_integration(run: &RunDir, manifest: &mut Manifest) -> Result<()> {
         }
         match std::fs::symlink_metadata(&path) {
             Ok(m) if m.is_dir() => remove_dir(&path)?,
-            Ok(_) => std::fs::remove_file(&path).map_err(|source| PipelineError::Io { path: path.clone(), source })?,
+            Ok(_) => {
+                fame_storage::digest::forget(&path)?;
+                std::fs::remove_file(&path).map_err(|source| PipelineError::Io { path: path.clone(), source })?
+            }
             Err(_) => {}
         }
     }

@@ -76,6 +76,10 @@ fn walk(root: &Path, dir: &Path, report: &mut VerifyReport) {
                 problem: "a symbolic link: fame writes none, and verify does not follow it".into(),
                 repair: "replace it with the file or directory it points to".into(),
             });
+        } else if kind.is_dir() && name.starts_with('.') {
+            // A staging or parked directory of an unfinished writer (`.NAME.new`, `.NAME.old`): its next
+            // writer clears it; its files were never in place.
+            report.leftovers.push(path);
         } else if kind.is_dir() {
             walk(root, &path, report);
         } else if name == LEDGER || name.ends_with(".lock") {
@@ -90,7 +94,7 @@ fn walk(root: &Path, dir: &Path, report: &mut VerifyReport) {
     }
     // A file the ledger lists that is gone.
     for name in ledger.iter().flat_map(BTreeMap::keys) {
-        if !seen.contains(name) && !is_temporary(name) {
+        if !seen.contains(name) && !is_temporary(name) && name != LEDGER {
             report.bad.push(finding(root, &dir.join(name), "listed in the directory's .fame.sha256 but missing".into()));
         }
     }
@@ -160,9 +164,16 @@ fn model(path: &Path) -> Result<(), String> {
     Ok(())
 }
 
-/// The table a Parquet part belongs to: the nearest directory above it named after one.
+/// The table a Parquet part belongs to, in a run's or a variant's layout (`ROOT/<table>[/<key>=NN]/part`,
+/// ROOT holding a manifest or a variant's records); None elsewhere (a dataset export's files have schemas
+/// of their own).
 fn table_of(path: &Path) -> Option<Table> {
-    path.ancestors().skip(1).find_map(|d| d.file_name().and_then(|n| Table::from_name(&n.to_string_lossy())))
+    let dir = path.parent()?;
+    let (table_dir, table) = [dir, dir.parent()?]
+        .into_iter()
+        .find_map(|d| Some((d, Table::from_name(&d.file_name()?.to_string_lossy())?)))?;
+    let root = fame_storage::RunDir::new(table_dir.parent()?);
+    (root.manifest_path().exists() || root.variant_record().exists() || root.curate_record().exists()).then_some(table)
 }
 
 fn finding(root: &Path, path: &Path, problem: String) -> Finding {

@@ -44,10 +44,7 @@ pub fn commit(tmp: &Path, path: &Path) -> Result<()> {
 /// valid in the ledger until the rename has happened, so a writer killed at any moment leaves a file that
 /// matches its ledger.
 fn commit_digest(tmp: &Path, path: &Path, sha256: &str) -> Result<()> {
-    let replaces = path.exists();
-    if replaces {
-        digest::expect(path, sha256)?;
-    }
+    digest::expect(path, sha256)?;
     fs::rename(tmp, path).at(path)?;
     sync_parent(path);
     digest::record(path, sha256)

@@ -90,7 +90,7 @@ pub fn ledger(dir: &Path) -> Result<Option<BTreeMap<String, Vec<String>>>> {
         let Some((digest, name)) = parsed else {
             return Err(StorageError::Corrupt { path, detail: format!("line {} is not `<sha256>  <file name>`", i + 1) });
         };
-        out.entry(name.to_string()).or_default().push(digest.to_string());
+        out.entry(name.to_string()).or_default().push(digest.to_ascii_lowercase());
     }
     Ok(Some(out))
 }
@@ -104,12 +104,40 @@ pub fn recorded(path: &Path) -> Result<Recorded> {
     })
 }
 
-/// Checks a file against its ledger: [`StorageError::Digest`] when it has changed since fame wrote it.
+/// Checks a file against its ledger: [`StorageError::Digest`] when it has changed since fame wrote it. A
+/// file this process has checked before and that has not changed since (same inode, size and modification
+/// time) is not read again: the loop's readers list a table many times per task.
 pub fn check(path: &Path) -> Result<Checked> {
-    match recorded(path)? {
-        Recorded::Digests(d) => compare(path, &d, &sha256_file(path)?),
-        _ => Ok(Checked::Unrecorded),
+    let stamp = stamp(path);
+    if stamp.is_some() && CHECKED.lock().unwrap_or_else(|e| e.into_inner()).get(path) == stamp.as_ref() {
+        return Ok(Checked::Matches);
     }
+    let checked = match recorded(path)? {
+        Recorded::Digests(d) => compare(path, &d, &sha256_file(path)?),
+        _ => return Ok(Checked::Unrecorded),
+    };
+    // A reader takes no lock: a mismatch may be a replacement under way, so it is looked at once more.
+    let checked = match checked {
+        Err(StorageError::Digest { .. }) => match recorded(path)? {
+            Recorded::Digests(d) => compare(path, &d, &sha256_file(path)?),
+            _ => return Ok(Checked::Unrecorded),
+        },
+        other => other,
+    }?;
+    if let Some(s) = stamp {
+        CHECKED.lock().unwrap_or_else(|e| e.into_inner()).insert(path.to_path_buf(), s);
+    }
+    Ok(checked)
+}
+
+/// Files this process found matching their ledger, with what they were then.
+static CHECKED: Mutex<BTreeMap<PathBuf, (u64, u64, u64, i64, i64)>> = Mutex::new(BTreeMap::new());
+
+/// (device, inode, size, mtime seconds, mtime nanoseconds) of a file.
+fn stamp(path: &Path) -> Option<(u64, u64, u64, i64, i64)> {
+    use std::os::unix::fs::MetadataExt;
+    let m = fs::metadata(path).ok()?;
+    Some((m.dev(), m.ino(), m.size(), m.mtime(), m.mtime_nsec()))
 }
 
 /// The SHA-256 of a file, refused as [`check`] refuses when its ledger records another.
@@ -137,15 +165,36 @@ fn compare(path: &Path, recorded: &[String], found: &str) -> Result<Checked> {
     }
 }
 
+/// Removes `path`'s line from its directory's ledger (before fame removes the file: a file it writes again
+/// under the name must not meet its predecessor's digest).
+pub fn forget(path: &Path) -> Result<()> {
+    let (dir, name) = split(path);
+    if !ledger(&dir)?.is_some_and(|l| l.contains_key(&name)) {
+        return Ok(());
+    }
+    let _one = LEDGER_UPDATE.lock().unwrap_or_else(|e| e.into_inner());
+    let mut entries = ledger(&dir)?.unwrap_or_default();
+    entries.remove(&name);
+    write_ledger(&dir, &entries)
+}
+
 /// Records `digest` as the only content of `path` in its directory's ledger (after its rename).
 pub(crate) fn record(path: &Path, digest: &str) -> Result<()> {
     update(path, |digests| *digests = vec![digest.to_string()])
 }
 
-/// Adds `digest` to what `path` may hold (before a rename replaces it): until [`record`], the old content
-/// and the new both match.
+/// Adds `digest` to what `path` may hold before a rename puts it there: until [`record`], the file there
+/// now and the new one both match. A file with no line yet (written before digests) is listed with its own
+/// digest beside the new one; a name with neither file nor line needs nothing (a kill leaves no file, or
+/// one without a line).
 pub(crate) fn expect(path: &Path, digest: &str) -> Result<()> {
+    let listed = matches!(recorded(path)?, Recorded::Digests(_));
+    let present = if !listed && path.exists() { Some(sha256_file(path)?) } else { None };
+    if !listed && present.is_none() {
+        return Ok(());
+    }
     update(path, |digests| {
+        digests.extend(present);
         if !digests.iter().any(|d| d == digest) {
             digests.insert(0, digest.to_string());
         }
@@ -164,8 +213,12 @@ fn update(path: &Path, change: impl FnOnce(&mut Vec<String>)) -> Result<()> {
     let mut entries = ledger(&dir)?.unwrap_or_default();
     let digests = entries.entry(name).or_default();
     change(digests);
+    write_ledger(&dir, &entries)
+}
+
+fn write_ledger(dir: &Path, entries: &BTreeMap<String, Vec<String>>) -> Result<()> {
     let mut text = String::new();
-    for (name, digests) in &entries {
+    for (name, digests) in entries {
         for d in digests {
             text.push_str(&format!("{d}  {name}\n"));
         }
@@ -178,7 +231,11 @@ fn update(path: &Path, change: impl FnOnce(&mut Vec<String>)) -> Result<()> {
         f.write_all(text.as_bytes()).at(&tmp)?;
         f.sync_all().at(&tmp)?;
     }
-    fs::rename(&tmp, &path).at(&path)
+    fs::rename(&tmp, &path).at(&path)?;
+    if let Ok(d) = fs::File::open(dir) {
+        let _ = d.sync_all();
+    }
+    Ok(())
 }
 
 /// The directory and file name of a path.

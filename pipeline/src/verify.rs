@@ -12,9 +12,9 @@ use std::path::{Path, PathBuf};
 
 use fame_storage::digest::{self, Recorded, LEDGER};
 use fame_storage::layout::is_temporary;
-use fame_storage::{checkpoint, reader, StorageError, Table};
+use fame_storage::{checkpoint, reader, Table};
 
-use crate::stages::export::CHECKPOINT_DIGEST_KEY;
+use crate::stages::export::{exported_from_other_weights, CHECKPOINT_DIGEST_KEY};
 
 /// A file `fame verify` found wrong.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -104,13 +104,9 @@ fn check_file(root: &Path, path: &Path, recorded: Recorded, report: &mut VerifyR
     report.files += 1;
     report.bytes += fs::metadata(path).map_or(0, |m| m.len());
     match recorded {
-        Recorded::Digests(d) => match digest::sha256_file(path) {
-            Ok(found) if d.contains(&found) => report.matched += 1,
-            Ok(found) => {
-                let e = StorageError::Digest { path: path.to_path_buf(), recorded: d[0].clone(), found };
-                // Its structure may be intact, but its bytes are not what fame wrote: one finding is enough.
-                return report.bad.push(finding(root, path, e.to_string()));
-            }
+        Recorded::Digests(d) => match digest::sha256_file(path).and_then(|found| digest::compare(path, &d, &found)) {
+            Ok(_) => report.matched += 1,
+            // Its structure may be intact, but its bytes are not what fame wrote: one finding is enough.
             Err(e) => return report.bad.push(finding(root, path, e.to_string())),
         },
         Recorded::Unlisted | Recorded::NoLedger => report.unrecorded.push(path.to_path_buf()),
@@ -156,12 +152,11 @@ fn model(path: &Path) -> Result<(), String> {
     let bytes = fs::read(path).map_err(|e| e.to_string())?;
     let metadata = fame_onnx::read_metadata(&bytes).map_err(|e| format!("not an ONNX model: {e}"))?;
     let Some((_, exported_from)) = metadata.iter().find(|(k, _)| k == CHECKPOINT_DIGEST_KEY) else { return Ok(()) };
-    let weights = path.with_file_name(checkpoint::WEIGHTS);
-    let now = digest::sha256_file(&weights).map_err(|e| e.to_string())?;
-    if &now != exported_from {
-        return Err(format!("exported from other weights (SHA-256 {exported_from}) than the {} beside it ({now})", checkpoint::WEIGHTS));
+    match exported_from_other_weights(&path.with_file_name(checkpoint::WEIGHTS), exported_from) {
+        Ok(None) => Ok(()),
+        Ok(Some(detail)) => Err(detail),
+        Err(e) => Err(e.to_string()),
     }
-    Ok(())
 }
 
 /// The table a Parquet part belongs to, in a run's or a variant's layout (`ROOT/<table>[/<key>=NN]/part`,

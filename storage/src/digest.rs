@@ -112,19 +112,16 @@ pub fn check(path: &Path) -> Result<Checked> {
     if stamp.is_some() && CHECKED.lock().unwrap_or_else(|e| e.into_inner()).get(path) == stamp.as_ref() {
         return Ok(Checked::Matches);
     }
-    let checked = match recorded(path)? {
+    let once = || match recorded(path)? {
         Recorded::Digests(d) => compare(path, &d, &sha256_file(path)?),
-        _ => return Ok(Checked::Unrecorded),
+        _ => Ok(Checked::Unrecorded),
     };
     // A reader takes no lock: a mismatch may be a replacement under way, so it is looked at once more.
-    let checked = match checked {
-        Err(StorageError::Digest { .. }) => match recorded(path)? {
-            Recorded::Digests(d) => compare(path, &d, &sha256_file(path)?),
-            _ => return Ok(Checked::Unrecorded),
-        },
+    let checked = match once() {
+        Err(StorageError::Digest { .. }) => once(),
         other => other,
     }?;
-    if let Some(s) = stamp {
+    if let (Checked::Matches, Some(s)) = (checked, stamp) {
         CHECKED.lock().unwrap_or_else(|e| e.into_inner()).insert(path.to_path_buf(), s);
     }
     Ok(checked)
@@ -157,7 +154,8 @@ pub fn check_bytes(path: &Path, bytes: &[u8]) -> Result<Checked> {
     }
 }
 
-fn compare(path: &Path, recorded: &[String], found: &str) -> Result<Checked> {
+/// `found` against the digests a ledger records of `path`: [`StorageError::Digest`] when it is none of them.
+pub fn compare(path: &Path, recorded: &[String], found: &str) -> Result<Checked> {
     if recorded.iter().any(|d| d == found) {
         Ok(Checked::Matches)
     } else {
@@ -168,13 +166,12 @@ fn compare(path: &Path, recorded: &[String], found: &str) -> Result<Checked> {
 /// Removes `path`'s line from its directory's ledger (before fame removes the file: a file it writes again
 /// under the name must not meet its predecessor's digest).
 pub fn forget(path: &Path) -> Result<()> {
+    let _one = LEDGER_UPDATE.lock().unwrap_or_else(|e| e.into_inner());
     let (dir, name) = split(path);
-    if !ledger(&dir)?.is_some_and(|l| l.contains_key(&name)) {
+    let Some(mut entries) = ledger(&dir)? else { return Ok(()) };
+    if entries.remove(&name).is_none() {
         return Ok(());
     }
-    let _one = LEDGER_UPDATE.lock().unwrap_or_else(|e| e.into_inner());
-    let mut entries = ledger(&dir)?.unwrap_or_default();
-    entries.remove(&name);
     write_ledger(&dir, &entries)
 }
 

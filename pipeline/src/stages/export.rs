@@ -96,16 +96,20 @@ pub fn export_checkpoint(dir: &RunDir, manifest: &Manifest, ckpt: &Checkpoint) -
 pub(crate) fn check_model(ckpt: &Checkpoint, model: &Path, metadata: &std::collections::BTreeMap<String, String>) -> Result<()> {
     fame_storage::digest::check(model)?;
     let Some(exported_from) = metadata.get(CHECKPOINT_DIGEST_KEY) else { return Ok(()) };
-    let weights = fame_storage::digest::checked_sha256(&ckpt.weights_path())?;
-    if exported_from != &weights {
-        return Err(PipelineError::Invalid(format!(
-            "{}: exported from other weights (SHA-256 {exported_from}) than {}'s ({weights}): a model of another \
-             checkpoint, or one older than its weights; export it again with `fame export`",
-            model.display(),
-            ckpt.weights_path().display()
-        )));
+    match exported_from_other_weights(&ckpt.weights_path(), exported_from)? {
+        Some(detail) => Err(PipelineError::Invalid(format!(
+            "{}: {detail}: a model of another checkpoint, or one older than its weights; export it again with `fame export`",
+            model.display()
+        ))),
+        None => Ok(()),
     }
-    Ok(())
+}
+
+/// What is wrong when a model's recorded [`CHECKPOINT_DIGEST_KEY`] (`exported_from`) is not the digest of
+/// the weights file `weights` as it is now (None when it is); `fame eval` and `fame verify` both ask.
+pub(crate) fn exported_from_other_weights(weights: &Path, exported_from: &str) -> Result<Option<String>> {
+    let now = fame_storage::digest::checked_sha256(weights)?;
+    Ok((now != exported_from).then(|| format!("exported from other weights (SHA-256 {exported_from}) than {}'s ({now})", weights.display())))
 }
 
 /// A value as compact JSON, for the ONNX metadata.

@@ -372,8 +372,11 @@ fn error_kind(e: &anyhow::Error) -> &'static str {
         _ => "failed",
     };
     for cause in e.chain() {
-        if let Some(p) = cause.downcast_ref::<P>() {
+        // `PipelineError::Partial` holds what stopped it boxed.
+        if let Some(p) = cause.downcast_ref::<P>().or_else(|| cause.downcast_ref::<Box<P>>().map(|b| b.as_ref())) {
             return match p {
+                // What stopped it is its source, next in the chain.
+                P::Partial { .. } => continue,
                 P::Config(_) => "config",
                 P::Storage(s) => storage(s),
                 P::Io { source, .. } if source.kind() == std::io::ErrorKind::NotFound => "not-found",
@@ -576,9 +579,9 @@ fn run(cli: Cli) -> Result<()> {
                 "csv" => print!("{}", fame_pipeline::metrics::csv(&metrics)),
                 other => anyhow::bail!("--format {other}: use table, json or csv"),
             }
-            for ((r, _), m) in pairs.iter().zip(&metrics).filter(|_| save) {
-                fame_pipeline::metrics::write_metrics(r, variant.as_deref(), m)
-                    .with_context(|| format!("writing the metrics of {}", r.root().display()))?;
+            if save {
+                let runs: Vec<_> = pairs.iter().map(|(r, _)| r).zip(&metrics).collect();
+                fame_pipeline::metrics::save_metrics(&runs, variant.as_deref()).context("metrics --save")?;
             }
         }
         Command::Report { runs, reference, out, score, per_run, curve_statistic } => {

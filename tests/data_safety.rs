@@ -157,6 +157,14 @@ fn case_5_one_writer_per_run() {
     fails_with(&["eval", s(&run)], "pid 4242");
     fails_with(&["export", s(&run)], "pid 4242");
     fails_with(&["metrics", s(&run), "--save"], "another fame job is writing");
+    // Saved over several runs, one busy: all or none (it wrote the runs before the busy one).
+    let free = dir.path().join("free");
+    copy_tree(&run, &free);
+    std::fs::remove_file(free.join(".fame.lock")).unwrap();
+    let _ = std::fs::remove_file(free.join("metrics.json"));
+    let t = fails_with(&["metrics", s(&free), s(&run), "--save"], "another fame job is writing");
+    assert!(t.contains("before any file was written") && !free.join("metrics.json").exists(), "{t}");
+    assert!(t.ends_with("fame-error: refused\n"), "the kind of what stopped it: {t}");
     // Reading takes no lock: plain `fame metrics` reads on beside the writer.
     let read = fame(&["metrics", s(&run)]);
     assert!(read.status.success(), "{}", text(&read));

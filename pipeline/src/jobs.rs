@@ -266,10 +266,7 @@ fn repair_integration(run: &RunDir, manifest: &mut Manifest) -> Result<()> {
         }
         match std::fs::symlink_metadata(&path) {
             Ok(m) if m.is_dir() => remove_dir(&path)?,
-            Ok(_) => {
-                fame_storage::digest::forget(&path)?;
-                std::fs::remove_file(&path).map_err(|source| PipelineError::Io { path: path.clone(), source })?
-            }
+            Ok(_) => fame_storage::digest::remove_file(&path)?,
             Err(_) => {}
         }
     }

@@ -70,6 +70,16 @@ pub enum PipelineError {
     Onnx(#[from] fame_evaluators::OnnxError),
     #[error("{0}")]
     Invalid(String),
+    /// A job that writes several files stopped part-way: the files it had written, and why it stopped.
+    #[error("{}", partial_message(written))]
+    Partial { written: Vec<PathBuf>, #[source] source: Box<PipelineError> },
+}
+
+fn partial_message(written: &[PathBuf]) -> String {
+    match written {
+        [] => "stopped before any file was written".into(),
+        _ => format!("stopped after writing {}", written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")),
+    }
 }
 
 pub type Result<T, E = PipelineError> = std::result::Result<T, E>;

@@ -389,13 +389,23 @@ pub fn parse_learner(name: &str) -> Result<Role> {
     }
 }
 
-/// Writes `metrics.json` of the run (or of its variant) atomically under its write lock: the rename
-/// replaces a link at that name, never writes through it.
-pub fn write_metrics(run: &RunDir, variant: Option<&str>, metrics: &RunMetrics) -> Result<std::path::PathBuf> {
-    let target = crate::target::Target::existing(run, variant)?;
-    let path = target.dir.metrics_path();
-    crate::io::write_json(&path, metrics)?;
-    Ok(path)
+/// Writes `metrics.json` of each run (or of its variant) atomically under its write lock (the rename
+/// replaces a link at that name, never writes through it), all or none where it can: every run is locked
+/// first, so a run that is busy, read-only or missing refuses the whole save before any file changes. A
+/// failure after that (a full disk) names the files already written.
+pub fn save_metrics(runs: &[(&RunDir, &RunMetrics)], variant: Option<&str>) -> Result<Vec<std::path::PathBuf>> {
+    let partial = |written: &[std::path::PathBuf], e: PipelineError| PipelineError::Partial { written: written.to_vec(), source: Box::new(e) };
+    // A run named twice (by any path) is written once: its lock is taken once.
+    let mut seen = std::collections::BTreeSet::new();
+    let runs: Vec<_> = runs.iter().filter(|(run, _)| seen.insert(std::fs::canonicalize(run.root()).unwrap_or_else(|_| run.root().to_path_buf()))).collect();
+    let targets = runs.iter().map(|(run, _)| crate::target::Target::existing(run, variant)).collect::<Result<Vec<_>>>().map_err(|e| partial(&[], e))?;
+    let mut written = Vec::with_capacity(runs.len());
+    for (target, (_, metrics)) in targets.iter().zip(&runs) {
+        let path = target.dir.metrics_path();
+        crate::io::write_json(&path, metrics).map_err(|e| partial(&written, e))?;
+        written.push(path);
+    }
+    Ok(written)
 }
 
 /// Whether `run` (or its variant) has evaluations of the `role` learner (a Reset run has no meta learner).
@@ -638,10 +648,12 @@ pub fn table(metrics: &[RunMetrics], aggregates: &[MethodAggregate]) -> String {
         }
     };
     let header = if both { format!("{:>10} {:>10}", "FT train", "FT eval") } else { format!("{:>10}", "FT") };
-    let mut s = format!("{:<40} {:<16} {:>6} {:>10} {:>10} {header}\n", "run", "method", "seed", "avg perf", "forgetting");
+    // The first column as wide as its longest entry (a sweep cell's path, a task id with its options).
+    let w = metrics.iter().flat_map(|m| std::iter::once(m.run.chars().count()).chain(m.tasks.iter().map(|t| t.chars().count() + 4))).fold(40, usize::max);
+    let mut s = format!("{:<w$} {:<16} {:>6} {:>10} {:>10} {header}\n", "run", "method", "seed", "avg perf", "forgetting");
     for m in metrics {
         s += &format!(
-            "{:<40} {:<16} {:>6} {:>10.3} {:>10.3} {}\n",
+            "{:<w$} {:<16} {:>6} {:>10.3} {:>10.3} {}\n",
             m.run,
             m.method,
             m.seed,
@@ -649,9 +661,10 @@ pub fn table(metrics: &[RunMetrics], aggregates: &[MethodAggregate]) -> String {
             m.forgetting,
             fts(m.forward_transfer_training, m.forward_transfer_eval, m.forward_transfer)
         );
+        let tw = w - 4;
         for (i, t) in m.tasks.iter().enumerate() {
             s += &format!(
-                "    {:<36} {:<16} {:>6} {:>10.3} {:>10.3} {}\n",
+                "    {:<tw$} {:<16} {:>6} {:>10.3} {:>10.3} {}\n",
                 t,
                 "",
                 i,

@@ -2,11 +2,11 @@
 //! crash never leaves a partial file under a finished name; a directory is replaced whole by building its
 //! successor in a hidden sibling and exchanging the two.
 
-use std::fs::{self, File};
-use std::io::Write;
+use std::fs;
 use std::path::{Path, PathBuf};
 
 use crate::digest;
+use crate::durable::{rename_synced, sync_parent, write_synced};
 use crate::error::{IoContext, Result};
 use crate::layout::hidden_sibling;
 
@@ -16,12 +16,6 @@ pub fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
     let tmp = temporary_path(path);
     write_synced(&tmp, bytes)?;
     commit_digest(&tmp, path, &digest::sha256(bytes))
-}
-
-fn write_synced(tmp: &Path, bytes: &[u8]) -> Result<()> {
-    let mut f = File::create(tmp).at(tmp)?;
-    f.write_all(bytes).at(tmp)?;
-    f.sync_all().at(tmp)
 }
 
 /// The temporary sibling of a final path.
@@ -35,9 +29,7 @@ pub fn commit(tmp: &Path, path: &Path) -> Result<()> {
     if fs::symlink_metadata(tmp).at(tmp)?.is_file() {
         return commit_digest(tmp, path, &digest::sha256_file(tmp)?);
     }
-    fs::rename(tmp, path).at(path)?;
-    sync_parent(path);
-    Ok(())
+    rename_synced(tmp, path)
 }
 
 /// Commits the file `tmp`, whose contents have the SHA-256 `sha256`, as `path`: a file it replaces stays
@@ -45,8 +37,7 @@ pub fn commit(tmp: &Path, path: &Path) -> Result<()> {
 /// matches its ledger.
 fn commit_digest(tmp: &Path, path: &Path, sha256: &str) -> Result<()> {
     digest::expect(path, sha256)?;
-    fs::rename(tmp, path).at(path)?;
-    sync_parent(path);
+    rename_synced(tmp, path)?;
     digest::record(path, sha256)
 }
 
@@ -126,15 +117,6 @@ pub fn commit_new(tmp: &Path, path: &Path) -> Result<()> {
             })
         }
         Err(e) => Err(crate::error::StorageError::Io { path: path.to_path_buf(), source: e }),
-    }
-}
-
-/// Syncing the directory makes a rename itself durable; not every platform allows it.
-fn sync_parent(path: &Path) {
-    if let Some(parent) = path.parent() {
-        if let Ok(dir) = File::open(parent) {
-            let _ = dir.sync_all();
-        }
     }
 }
 

@@ -113,8 +113,7 @@ impl Checkpoint {
 
 /// The tensors of a `model.safetensors` file, checked against its ledger (`crate::digest`).
 pub fn read_weights(path: &Path) -> Result<Vec<Tensor>> {
-    let bytes = fs::read(path).at(path)?;
-    crate::digest::check_bytes(path, &bytes)?;
+    let bytes = crate::digest::read_checked(path)?;
     let bad = |detail: String| StorageError::Checkpoint { path: path.to_path_buf(), detail };
     let st = SafeTensors::deserialize(&bytes).map_err(|e| bad(format!("not a safetensors file: {e}")))?;
     let mut out: Vec<Tensor> = st
@@ -284,8 +283,8 @@ fn link_steps(dir: &Path, into: &Path) -> Result<()> {
 /// that says it is another checkpoint would make export and evaluation act on the wrong weights.
 fn read_card(dir: &Path, role: Learner, task_position: u16, step: Option<u64>) -> Result<CheckpointCard> {
     let path = dir.join(CARD);
-    let text = fs::read_to_string(&path).at(&path)?;
-    crate::digest::check_bytes(&path, text.as_bytes())?;
+    let text = String::from_utf8(crate::digest::read_checked(&path)?)
+        .map_err(|e| StorageError::Checkpoint { path: path.clone(), detail: format!("card.json is not UTF-8: {e}") })?;
     let card: CheckpointCard =
         serde_json::from_str(&text).map_err(|e| StorageError::Checkpoint { path: path.clone(), detail: format!("card.json: {e}") })?;
     if card.role != role.as_str() || card.task_position != task_position || card.step != step {

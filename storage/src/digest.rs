@@ -16,7 +16,7 @@
 
 use std::collections::BTreeMap;
 use std::fs;
-use std::io::{Read, Write};
+use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
@@ -112,15 +112,10 @@ pub fn check(path: &Path) -> Result<Checked> {
     if stamp.is_some() && CHECKED.lock().unwrap_or_else(|e| e.into_inner()).get(path) == stamp.as_ref() {
         return Ok(Checked::Matches);
     }
-    let once = || match recorded(path)? {
+    let checked = twice(|| match recorded(path)? {
         Recorded::Digests(d) => compare(path, &d, &sha256_file(path)?),
         _ => Ok(Checked::Unrecorded),
-    };
-    // A reader takes no lock: a mismatch may be a replacement under way, so it is looked at once more.
-    let checked = match once() {
-        Err(StorageError::Digest { .. }) => once(),
-        other => other,
-    }?;
+    })?;
     if let (Checked::Matches, Some(s)) = (checked, stamp) {
         CHECKED.lock().unwrap_or_else(|e| e.into_inner()).insert(path.to_path_buf(), s);
     }
@@ -154,6 +149,24 @@ pub fn check_bytes(path: &Path, bytes: &[u8]) -> Result<Checked> {
     }
 }
 
+/// A file's bytes, checked against its ledger (read once more on a mismatch, as [`check`] looks twice).
+pub fn read_checked(path: &Path) -> Result<Vec<u8>> {
+    twice(|| {
+        let bytes = fs::read(path).at(path)?;
+        check_bytes(path, &bytes)?;
+        Ok(bytes)
+    })
+}
+
+/// `once()`, and again if it found a digest mismatch. A reader takes no lock: a file that matches no digest
+/// may be one replaced under it (read before its successor's rename, the ledger after it).
+fn twice<T>(once: impl Fn() -> Result<T>) -> Result<T> {
+    match once() {
+        Err(StorageError::Digest { .. }) => once(),
+        other => other,
+    }
+}
+
 /// `found` against the digests a ledger records of `path`: [`StorageError::Digest`] when it is none of them.
 pub fn compare(path: &Path, recorded: &[String], found: &str) -> Result<Checked> {
     if recorded.iter().any(|d| d == found) {
@@ -173,6 +186,12 @@ pub fn forget(path: &Path) -> Result<()> {
         return Ok(());
     }
     write_ledger(&dir, &entries)
+}
+
+/// Removes a file fame wrote, its ledger line first ([`forget`]).
+pub fn remove_file(path: &Path) -> Result<()> {
+    forget(path)?;
+    fs::remove_file(path).at(path)
 }
 
 /// Records `digest` as the only content of `path` in its directory's ledger (after its rename).
@@ -223,16 +242,8 @@ fn write_ledger(dir: &Path, entries: &BTreeMap<String, Vec<String>>) -> Result<(
     // Written whole and renamed, as `atomic::write_file` does, but without a line of its own.
     let path = dir.join(LEDGER);
     let tmp = crate::layout::hidden_sibling(&path, "tmp");
-    {
-        let mut f = fs::File::create(&tmp).at(&tmp)?;
-        f.write_all(text.as_bytes()).at(&tmp)?;
-        f.sync_all().at(&tmp)?;
-    }
-    fs::rename(&tmp, &path).at(&path)?;
-    if let Ok(d) = fs::File::open(dir) {
-        let _ = d.sync_all();
-    }
-    Ok(())
+    crate::durable::write_synced(&tmp, text.as_bytes())?;
+    crate::durable::rename_synced(&tmp, &path)
 }
 
 /// The directory and file name of a path.
@@ -258,9 +269,11 @@ mod tests {
         // A replacement leaves one line; a change behind fame's back is refused naming the file.
         crate::atomic::write_file(&path, b"second").unwrap();
         assert_eq!(recorded(&path).unwrap(), Recorded::Digests(vec![sha256(b"second")]));
+        assert_eq!(read_checked(&path).unwrap(), b"second");
         fs::write(&path, b"secone").unwrap();
         let e = check(&path).unwrap_err().to_string();
         assert!(e.contains("a.bin") && e.contains("changed since fame wrote it"), "{e}");
+        assert!(matches!(read_checked(&path), Err(StorageError::Digest { .. })), "read twice, refused");
         // While a replacement is under way, the old content and the new both match.
         expect(&path, &sha256(b"third")).unwrap();
         fs::write(&path, b"second").unwrap();

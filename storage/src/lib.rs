@@ -8,6 +8,7 @@
 pub mod atomic;
 pub mod checkpoint;
 pub mod digest;
+mod durable;
 pub mod error;
 pub mod guard;
 pub mod layout;

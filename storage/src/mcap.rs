@@ -10,7 +10,7 @@
 
 use std::borrow::Cow;
 use std::collections::{BTreeMap, HashMap};
-use std::fs::{self, File};
+use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
@@ -428,8 +428,7 @@ pub struct BagTables {
 /// batches of the tables' schemas, in the order the messages were logged.
 pub fn read(path: &Path) -> Result<BagTables> {
     let path = if path.is_dir() { path.join(BAG_FILE) } else { path.to_path_buf() };
-    let bytes = fs::read(&path).at(&path)?;
-    crate::digest::check_bytes(&path, &bytes)?;
+    let bytes = crate::digest::read_checked(&path)?;
     let bad = |detail: String| StorageError::Mcap { path: path.clone(), detail };
     let mut spaces: Option<Spaces> = None;
     let mut buffers: Vec<(Table, RowBuffer)> = Vec::new();

@@ -203,6 +203,14 @@ impl Spaces {
         self.observation.check().map_err(|e| format!("observation space: {e}"))?;
         self.action.check().map_err(|e| format!("action space: {e}"))
     }
+
+    /// The values a network puts out for an action: one per discrete action, else the action's values.
+    pub fn action_outputs(&self) -> usize {
+        match self.action {
+            Space::Discrete { n } => usize::try_from(n).unwrap_or(usize::MAX),
+            ref a => a.len(),
+        }
+    }
 }
 
 /// A borrowed observation or continuous action value, as it goes into or comes out of a column.

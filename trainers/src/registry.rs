@@ -149,7 +149,7 @@ impl LearnerSettings {
     /// run checks against the machine's memory before it builds one.
     pub fn buffers(&self, obs_len: usize, act_len: usize, images: bool) -> Vec<(&'static str, u128)> {
         use crate::replay::{ContinuousReplay, ReplayBuffer};
-        match self {
+        let mut out = match self {
             LearnerSettings::Dqn(c) | LearnerSettings::PtDqn(PtDqnConfig { transient: c, .. }) => {
                 vec![("the replay buffer (learner.replay_capacity)", ReplayBuffer::bytes_for(c.replay_capacity, obs_len, 1))]
             }
@@ -160,6 +160,20 @@ impl LearnerSettings {
                 vec![("the rollout (learner.n_envs x learner.n_steps)", crate::ppo::Rollout::bytes_for(c.n_envs, c.n_steps, obs_len, images))]
             }
             LearnerSettings::PackNet(inner, _) => inner.buffers(obs_len, act_len, images),
+        };
+        out.extend(self.network_bytes(obs_len, act_len).map(|b| ("the networks (learner.hidden, and a column per task)", b)));
+        out
+    }
+
+    /// An upper bound on the bytes of one learner's networks with their gradients and optimiser states, where
+    /// a config sets their widths (SAC, PPO's MLP); None where the widths are fixed (the DQN and Nature CNN
+    /// presets, whose size the frames bound).
+    pub fn network_bytes(&self, obs_len: usize, act_len: usize) -> Option<u128> {
+        match self {
+            LearnerSettings::Sac(c) => Some(4 * c.network_values(obs_len, act_len)),
+            LearnerSettings::Ppo(c) => c.network_values(obs_len, act_len).map(|v| 4 * v),
+            LearnerSettings::PackNet(inner, _) => inner.network_bytes(obs_len, act_len),
+            LearnerSettings::Dqn(_) | LearnerSettings::PtDqn(_) => None,
         }
     }
 
@@ -172,5 +186,37 @@ impl LearnerSettings {
             LearnerSettings::Ppo(c) => Box::new(PpoLearner::new(Ppo::for_env(c.clone(), env, seed)?)),
             LearnerSettings::PackNet(inner, c) => Box::new(PackNet::new(inner.build(env, seed)?, c.clone())?),
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::columns::Composition;
+
+    /// The bound on a learner's network bytes holds the networks as built: at least their weights, each
+    /// trained one's two gradients (the update's halves) and Adam's moments, and within 2x of that.
+    #[test]
+    fn network_bytes_bound_the_built_networks() {
+        let values = |p: &[crate::NamedParam]| p.iter().map(|p| p.data.len() as u128).sum::<u128>();
+        let (obs, act) = (7, 3);
+        for (columns, composition) in [(1, Composition::Progressive), (3, Composition::Progressive), (3, Composition::CompoNet)] {
+            let cfg = crate::sac::SacConfig { hidden: 16, columns, composition, ..crate::sac::SacConfig::paper() };
+            let sac = crate::sac::Sac::new(cfg.clone(), obs, act, 0).unwrap();
+            let (actor, all) = (values(&sac.actor_parameters().unwrap()), values(&sac.parameters().unwrap()));
+            // Each critic, trained (with its two gradients and two moments), and its target.
+            let critics = all - actor - 1;
+            let least = 4 * (5 * actor + 5 * critics + critics);
+            let bound = LearnerSettings::Sac(cfg).network_bytes(obs, act).unwrap();
+            assert!((least..2 * least).contains(&bound), "SAC, {columns} {composition:?}: {bound} bytes for {least}");
+        }
+        for (columns, composition) in [(1, Composition::Progressive), (3, Composition::Progressive), (3, Composition::CompoNet)] {
+            let cfg = crate::PpoConfig { network: crate::PpoNetwork::Mlp { hidden: vec![16, 16] }, columns, composition, ..crate::PpoConfig::cartpole() };
+            let ppo = crate::Ppo::new(cfg.clone(), &[obs], act, 0).unwrap();
+            let least = 4 * 5 * values(&ppo.parameters().unwrap());
+            let bound = LearnerSettings::Ppo(cfg).network_bytes(obs, act).unwrap();
+            assert!((least..3 * least).contains(&bound), "PPO, {columns} {composition:?}: {bound} bytes for {least}");
+        }
+        assert_eq!(LearnerSettings::Ppo(crate::PpoConfig::paper()).network_bytes(obs, act), None, "the Nature CNN's widths are fixed");
     }
 }

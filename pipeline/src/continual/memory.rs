@@ -33,7 +33,7 @@ fn grouped(n: u128) -> String {
 /// `available` bytes (or more than one allocation can hold), naming each buffer, its setting and its size.
 pub fn check_buffers(settings: &LearnerSettings, method_buffers: &[(String, u128)], spaces: &Spaces, available: Option<u128>) -> Result<()> {
     let images = spaces.observation.is_bytes();
-    let mut buffers: Vec<(String, u128)> = settings.buffers(spaces.observation.len(), spaces.action.len(), images).into_iter().map(|(n, b)| (n.to_string(), b)).collect();
+    let mut buffers: Vec<(String, u128)> = settings.buffers(spaces.observation.len(), spaces.action_outputs(), images).into_iter().map(|(n, b)| (n.to_string(), b)).collect();
     buffers.extend(method_buffers.iter().cloned());
     let total: u128 = buffers.iter().map(|(_, b)| b).sum();
     let limit = available.unwrap_or(isize::MAX as u128).min(isize::MAX as u128);
@@ -79,5 +79,24 @@ mod tests {
         let e = check_buffers(&dqn(100_000), &meta, &spaces, Some(16 << 30)).unwrap_err().to_string();
         assert!(e.contains("the meta buffer: 21,474,836,480 bytes") && e.contains("learner.replay_capacity"), "{e}");
         assert!(available_bytes().is_some_and(|b| b > 0), "Linux has /proc/meminfo");
+    }
+
+    #[test]
+    fn networks_wider_than_the_machine_holds_are_refused_with_their_bytes() {
+        // `learner.hidden = 65536` passed validation and the process aborted on building SAC's 2^32-value layers.
+        let spaces = Spaces {
+            observation: Space::Box { shape: vec![39], dtype: Dtype::F32, low: "-inf".into(), high: "inf".into() },
+            action: Space::Box { shape: vec![4], dtype: Dtype::F32, low: (-1).into(), high: 1.into() },
+        };
+        let sac = |hidden, columns| {
+            let mut c = fame_trainers::sac::SacConfig::paper();
+            (c.hidden, c.replay_capacity, c.columns) = (hidden, 1000, columns);
+            LearnerSettings::Sac(c)
+        };
+        let e = check_buffers(&sac(65536, 1), &[], &spaces, Some(64 << 30)).unwrap_err().to_string();
+        assert!(e.contains("the networks (learner.hidden") && e.contains("68,719,476,736 bytes available"), "{e}");
+        // The paper's width fits, and so does a ProgressiveNet of ten columns of it, in 1 GiB.
+        assert!(check_buffers(&sac(256, 1), &[], &spaces, Some(1 << 30)).is_ok());
+        assert!(check_buffers(&sac(256, 10), &[], &spaces, Some(1 << 30)).is_ok());
     }
 }

@@ -191,8 +191,7 @@ fn clean_from(run: &RunDir, from: u16) -> Result<()> {
     };
     let remove_file = |p: PathBuf| -> Result<()> {
         if p.exists() {
-            fame_storage::digest::forget(&p)?;
-            std::fs::remove_file(&p).map_err(|source| PipelineError::Io { path: p, source })?;
+            fame_storage::digest::remove_file(&p)?;
         }
         Ok(())
     };

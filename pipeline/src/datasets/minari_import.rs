@@ -53,7 +53,7 @@ const MINARI_IMPORT: &str = include_str!("minari_import.py");
 /// default when None) as a run at `out` (new or empty), configured by `config`.
 pub fn import_minari(dataset_id: &str, datasets_path: Option<&Path>, out: &Path, config: &Path) -> Result<ImportSummary> {
     let timer = Instant::now();
-    let mut cfg = RunConfig::load(config)?;
+    let cfg = RunConfig::load(config)?;
     let output = OutputDir::claim(out, "dataset import", &[], true)?;
     // Absolute: Minari resolves a relative MINARI_DATASETS_PATH against its own paths, not the working directory.
     let staged = std::path::absolute(output.staged()).map_err(|source| PipelineError::Io { path: output.staged().to_path_buf(), source })?;
@@ -73,10 +73,33 @@ pub fn import_minari(dataset_id: &str, datasets_path: Option<&Path>, out: &Path,
         let last = stderr.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("").trim();
         return Err(PipelineError::Invalid(format!("reading the Minari dataset `{dataset_id}` ({}) failed: {last}", python.display())));
     }
+    let (tasks, episodes, steps) = write_run(&RunDir::new(&staged), out, &chunks, cfg, config, dataset_id)?;
+    std::fs::remove_dir_all(&chunks).map_err(|source| PipelineError::Io { path: chunks.clone(), source })?;
+    let dir = output.commit()?;
+    Ok(ImportSummary { out: dir, tasks, episodes, steps, seconds: timer.elapsed().as_secs_f64() })
+}
+
+/// The import's second half alone: a run at `out` (new or empty) from interchange chunks already written
+/// into `chunks` (`minari_import.py`'s `info.json`, `steps-NNNNN.parquet` and `episodes-NNNNN.parquet`,
+/// read and left as they are), `dataset_id` recorded as their source. Every value is checked as
+/// [`import_minari`] checks it: what the import fuzz target drives.
+pub fn import_chunks(chunks: &Path, out: &Path, config: &Path, dataset_id: &str) -> Result<ImportSummary> {
+    let timer = Instant::now();
+    let cfg = RunConfig::load(config)?;
+    let output = OutputDir::claim(out, "dataset import", &[], true)?;
+    let (tasks, episodes, steps) = write_run(&RunDir::new(output.staged()), out, chunks, cfg, config, dataset_id)?;
+    let dir = output.commit()?;
+    Ok(ImportSummary { out: dir, tasks, episodes, steps, seconds: timer.elapsed().as_secs_f64() })
+}
+
+/// Writes the run of the chunks in `chunks` into `run` (the staged `out`, whose name it takes): its tables
+/// and its manifest, the config `cfg` (loaded from `config`) with the dataset's tasks as its sequence.
+/// Returns the tasks, episodes and steps.
+fn write_run(run: &RunDir, out: &Path, chunks: &Path, mut cfg: RunConfig, config: &Path, dataset_id: &str) -> Result<(Vec<String>, u64, u64)> {
     let info_path = chunks.join("info.json");
     let text = std::fs::read_to_string(&info_path).map_err(|source| PipelineError::Io { path: info_path.clone(), source })?;
     let info: Info = serde_json::from_str(&text).map_err(|e| PipelineError::Invalid(format!("{}: {e}", info_path.display())))?;
-    info.spaces.check().map_err(|e| PipelineError::Invalid(format!("the dataset's {e}")))?;
+    info.spaces.check().map_err(|e| PipelineError::Invalid(format!("{}: the dataset's {e}", info_path.display())))?;
 
     // The config with the dataset's tasks as its sequence; each task id as the config resolves it.
     let names: Vec<String> = info.tasks.iter().map(|t| t.name.clone()).collect();
@@ -87,8 +110,7 @@ pub fn import_minari(dataset_id: &str, datasets_path: Option<&Path>, out: &Path,
         return Err(PipelineError::Config(format!("the dataset's tasks {names:?} resolve to {ids:?} under {}: name them as fame does", config.display())));
     }
 
-    let run = RunDir::new(&staged);
-    let (steps_per_task, episodes) = write_tables(&run, &chunks, &info, cfg.seed)?;
+    let (steps_per_task, episodes) = write_tables(run, chunks, &info, cfg.seed)?;
     let steps: u64 = steps_per_task.iter().sum();
     if steps == 0 {
         return Err(PipelineError::Invalid(format!("the Minari dataset `{dataset_id}` holds no steps")));
@@ -109,10 +131,8 @@ pub fn import_minari(dataset_id: &str, datasets_path: Option<&Path>, out: &Path,
         t.steps_done = t.steps;
     }
     manifest.status = Status::Complete;
-    std::fs::remove_dir_all(&chunks).map_err(|source| PipelineError::Io { path: chunks.clone(), source })?;
-    manifest.save(&run)?;
-    let dir = output.commit()?;
-    Ok(ImportSummary { out: dir, tasks: names, episodes, steps, seconds: timer.elapsed().as_secs_f64() })
+    manifest.save(run)?;
+    Ok((names, episodes, steps))
 }
 
 /// Writes the steps and episodes of every chunk into `run`'s tables (a part per task and chunk); returns
@@ -131,9 +151,15 @@ fn write_tables(run: &RunDir, chunks: &Path, info: &Info, seed: u64) -> Result<(
         let episodes_path = chunks.join(format!("episodes-{c:05}.parquet"));
         let (steps, episodes) = (read(&steps_path)?, read(&episodes_path)?);
         let bad = |what: &str| PipelineError::Invalid(format!("{}: {what}", steps_path.display()));
-        // A column's faults name its own file.
+        // A column's faults name its own file. A null is no value (arrow reads a slot's stale bytes through
+        // it): refused in every column but the optional `reset_seed`.
         let col = |batch: &RecordBatch, path: &Path, name: &str| {
-            batch.column_by_name(name).cloned().ok_or_else(|| PipelineError::Invalid(format!("{}: no `{name}` column", path.display())))
+            let c = batch.column_by_name(name).cloned().ok_or_else(|| PipelineError::Invalid(format!("{}: no `{name}` column", path.display())))?;
+            let nulls = c.logical_null_count() + c.as_fixed_size_list_opt().map_or(0, |l| l.values().logical_null_count());
+            if nulls > 0 && name != "reset_seed" {
+                return Err(PipelineError::Invalid(format!("{}: the `{name}` column has {nulls} nulls, where every row needs a value", path.display())));
+            }
+            Ok(c)
         };
         let typed = |path: &Path, name: &str, what: &str| PipelineError::Invalid(format!("{}: the `{name}` column is not {what}", path.display()));
         let (step_episode, rewards) = (col(&steps, &steps_path, "episode")?, col(&steps, &steps_path, "reward")?);

@@ -12,6 +12,14 @@ use crate::{PipelineError, Result};
 pub(crate) struct Average;
 
 impl ContinualMethod for Average {
+    /// At the last task, every earlier task's critic pair, held beside the learner, and the stored agents
+    /// they are read from (bounded by two pairs each).
+    fn buffers(&self, cfg: &crate::config::RunConfig, plan: crate::continual::task::Plan, spaces: &fame_storage::Spaces) -> Vec<(String, u128)> {
+        let Ok(fame_trainers::LearnerSettings::Sac(c)) = cfg.learner.kind() else { return Vec::new() };
+        let critic = c.critic_values(spaces.observation.len(), spaces.action_outputs());
+        vec![("the earlier tasks' critics (Average; learner.hidden)".into(), 4 * 2 * 2 * (plan.tasks as u128).saturating_sub(1) * critic)]
+    }
+
     fn start_task(&self, task: &mut TaskRun<'_>) -> Result<Option<Decision>> {
         let (run, k) = (task.ctx.run, task.ctx.k);
         let agents = (0..k).map(|j| require_params(run, Learner::Fast, j)).collect::<Result<Vec<_>>>()?;

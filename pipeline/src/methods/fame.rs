@@ -30,7 +30,8 @@ impl ContinualMethod for Fame {
     /// The meta buffer at the last integration: `min(meta.capacity, tasks x min(meta.last_n,
     /// steps_per_task))` states (a task gives at most its own steps), each its
     /// observation, action, task and the integration's targets (a Q-value per action, or a Gaussian's
-    /// mean and std per action dimension), and one minibatch of float observations.
+    /// mean and std per action dimension), and one minibatch of float observations; and, where a config
+    /// sets the networks' widths, the networks it holds beside the learner's.
     fn buffers(&self, cfg: &RunConfig, plan: Plan, spaces: &fame_storage::Spaces) -> Vec<(String, u128)> {
         let m = &cfg.meta;
         let states = (m.capacity as u128).min(plan.tasks as u128 * m.last_n.min(cfg.steps_per_task) as u128);
@@ -41,10 +42,16 @@ impl ContinualMethod for Fame {
             ref a => (4 * a.len() as u128, 8 * a.len() as u128),
         };
         let state = if images { obs } else { 4 * obs } + action + 2 + targets;
-        vec![
+        let mut out = vec![
             ("the meta buffer (meta.capacity, meta.last_n)".into(), states * state),
             ("an integration minibatch (meta.batch_size)".into(), m.batch_size as u128 * 4 * obs),
-        ]
+        ];
+        // Beside the learner's own networks: the warm-up's previous fast and meta policies, or the meta
+        // learner an integration trains; two networks bound either.
+        if let Some(network) = cfg.learner.kind().ok().and_then(|s| s.network_bytes(spaces.observation.len(), spaces.action_outputs())) {
+            out.push(("the warm-up's candidates and the meta learner (learner.hidden)".into(), 2 * network));
+        }
+        out
     }
 
     fn check(&self, cfg: &RunConfig, plan: Plan) -> std::result::Result<(), String> {

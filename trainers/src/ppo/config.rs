@@ -50,6 +50,30 @@ pub struct PpoConfig {
 }
 
 impl PpoConfig {
+    /// An upper bound on the f32 values the learner's networks hold for `obs` observation values and `act`
+    /// actions, for the MLP (the Nature CNN's widths are fixed, and its frames the environment's): every
+    /// column's actor and critic trunks and heads, with a progressive network's laterals, each with Adam's
+    /// two moments and two gradients (the update's halves). None for the CNN.
+    pub fn network_values(&self, obs: usize, act: usize) -> Option<u128> {
+        let PpoNetwork::Mlp { hidden } = &self.network else { return None };
+        let mut column: u128 = 0;
+        let mut inputs = obs as u128;
+        for &width in hidden {
+            column += 2 * (width as u128) * (inputs + 1);
+            inputs = width as u128;
+        }
+        column += (act as u128 + 1) * (inputs + 1);
+        let (m, d, a) = (self.columns.max(1) as u128, inputs, act as u128);
+        let composing = match self.composition {
+            // Every module's internal policy; module k > 0's over `[x, h]`, two queries, and keys and a value
+            // over actions.
+            Composition::CompoNet => m * d * (d + 1) + (m - 1) * (4 * d * (d + 2) + 3 * (a + 1) * d),
+            // Column k's laterals from each earlier column are bounded by a column each.
+            Composition::Progressive | Composition::ProgressiveTrunk => m * (m - 1) / 2 * column,
+        };
+        Some(5 * (m * column + composing))
+    }
+
     /// The FAME paper's Atari PPO (CleanRL `ppo_atari.py`): Nature CNN, lr 2.5e-4 annealed to 0, Adam eps
     /// 1e-5, 8 envs x 128 steps, 4 minibatches, 4 epochs, clip 0.1 (value too), entropy 0.01, value coef
     /// 0.5, grad norm 0.5, gamma 0.99, lambda 0.95, 1M steps per task.

@@ -77,4 +77,28 @@ impl SacConfig {
             other => Err(format!("unknown SAC preset `{other}`: use paper")),
         }
     }
+
+    /// An upper bound on the f32 values the learner's networks hold for `obs` observation and `act` action
+    /// values: every actor column (with ProgressiveNet's laterals or CompoNet's module layers) and the twin
+    /// critics, each with Adam's two moments and the gradients of the update's two halves, and the critics'
+    /// targets. What a run sizes against the machine's memory before it builds one: `hidden` is a config's
+    /// to set.
+    pub fn network_values(&self, obs: usize, act: usize) -> u128 {
+        let (h, o, a, m) = (self.hidden as u128, obs as u128, act as u128, self.columns.max(1) as u128);
+        let column = h * (o + 1) + h * (h + 1) + 2 * a * (h + 1);
+        let composing = match self.composition {
+            // Module k > 0: two internal-policy layers over `[x, obs]`, two queries over the observation, and
+            // keys and a value over actions.
+            Composition::CompoNet => (m - 1) * ((h + o) * h + h * h + 2 * h + 2 * h * (o + 1) + 3 * (a + 1) * h),
+            // Column k: a lateral from each earlier column's `fc1` into its `fc2`.
+            Composition::Progressive | Composition::ProgressiveTrunk => m * (m - 1) / 2 * h * h,
+        };
+        5 * (m * column + composing) + (2 * 5 + 2) * self.critic_values(obs, act)
+    }
+
+    /// The f32 values of one critic for `obs` observation and `act` action values.
+    pub fn critic_values(&self, obs: usize, act: usize) -> u128 {
+        let (h, o, a) = (self.hidden as u128, obs as u128, act as u128);
+        h * (o + a + 1) + h * (h + 1) + h + 1
+    }
 }

@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parent.parent
 CRATES = ["storage", "envs", "trainers", "evaluators", "pipeline", "onnx", "plot"]
 # The modules of a crate that sit below everything else in it (trainers/src/lib.rs lists its layers).
 PRIMITIVES = {
-    "trainers": {"adam", "columns", "conv", "export", "layer", "linalg", "maths", "params", "replay", "rng"},
+    "trainers": {"adam", "ceiling", "columns", "conv", "export", "layer", "linalg", "maths", "params", "replay", "rng"},
 }
 # A crate's loop, and the top modules that may import it: no job, stage, dataset or sweep calls back into it.
 LOOPS = {

@@ -55,13 +55,23 @@ fn main() {
     // Target forward + online forward + backward (~2x forward: input and weight gradients; the conv input
     // gradient is not needed but counted in the 2x convention).
     let flops = fwd + fwd + 2.0 * fwd;
+    let (gflops, threads) = (flops / (ms * 1e-3) / 1e9, dqn.update_threads());
+    // The kernels' ceiling here: large squares, and the update's own products (a half batch on each thread:
+    // the conv's patches, the hidden layer, the head).
+    use fame_trainers::ceiling::{Ceiling, Shape};
+    let half = cfg.batch_size.div_ceil(threads);
+    let shapes = [
+        Shape { m: half * n.positions(), k: n.patch_len(), n: n.conv_channels },
+        Shape { m: half, k: n.flat(), n: n.hidden },
+        Shape { m: half, k: n.hidden, n: n.actions },
+    ];
     println!(
-        "fame update: preset {preset}, batch {}, {updates} updates in {secs:.2} s: {ms:.3} ms/update, {:.2} GFLOP/s \
-         ({:.1} MFLOP/update), update threads {} ({})",
+        "fame update: preset {preset}, batch {}, {updates} updates in {secs:.2} s: {ms:.3} ms/update, {gflops:.2} GFLOP/s \
+         ({:.1} MFLOP/update), update threads {threads} ({}; {}; {})",
         cfg.batch_size,
-        flops / (ms * 1e-3) / 1e9,
         flops / 1e6,
-        dqn.update_threads(),
-        machine.share_of_peak(flops / (ms * 1e-3) / 1e9, dqn.update_threads())
+        Ceiling::square(threads).share(gflops),
+        Ceiling::measure(&shapes, threads, 0.5).share(gflops),
+        machine.share_of_peak(gflops, threads)
     );
 }

@@ -69,10 +69,17 @@ fn main() {
         );
         return;
     }
+    let threads = if autograd { 1 } else { ppo.update_threads() };
+    // The kernels' ceiling here: large squares, and the update's own products on a half minibatch of 128
+    // frames per thread (conv1 in chunks of 8 frames, conv2, conv3, fc).
+    use fame_trainers::ceiling::{Ceiling, Shape};
+    let shapes = [Shape { m: 8 * 400, k: 256, n: 32 }, Shape { m: 128 * 81, k: 512, n: 64 }, Shape { m: 128 * 49, k: 576, n: 64 }, Shape { m: 128, k: 3136, n: 512 }];
     println!(
-        "fame PPO update ({path}; Nature CNN, 8x128 steps, 4 epochs x 4 minibatches, {} parameters): {per:.2} s per update, {:.1} GFLOP/s ({gflop:.0} GFLOP; {})",
+        "fame PPO update ({path}; Nature CNN, 8x128 steps, 4 epochs x 4 minibatches, {} parameters): {per:.2} s per update, {:.1} GFLOP/s ({gflop:.0} GFLOP; {}; {}; {})",
         ppo.net().parameter_count(),
         gflop / per,
-        machine.share_of_peak(gflop / per, if autograd { 1 } else { ppo.update_threads() })
+        Ceiling::square(threads).share(gflop / per),
+        Ceiling::measure(&shapes, threads, 0.5).share(gflop / per),
+        machine.share_of_peak(gflop / per, threads)
     );
 }

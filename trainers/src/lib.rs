@@ -7,13 +7,15 @@
 //!
 //! - primitives, named by no algorithm: [`params`] (parameters as plain data, one loader), [`layer`]
 //!   (layers and their initialisation), `conv` (patches), [`columns`] (a column-per-task network's
-//!   composition and names), `maths`, `linalg`, [`adam`], [`replay`], [`rng`], and [`export`] (the names
-//!   and metadata keys every ONNX graph shares, over `fame-onnx`);
+//!   composition and names), `maths`, `linalg`, [`adam`], [`replay`], [`rng`], [`ceiling`] (the measured
+//!   rate of the `gemm` kernel the updates run on, for the benches), and [`export`] (the names and metadata
+//!   keys every ONNX graph shares, over `fame-onnx`);
 //! - the interfaces ([`learner`]) and the one list of learners ([`registry`]);
 //! - the fast learners, one folder each with the algorithm read top to bottom in its `mod.rs` and its
 //!   network, gradients and ONNX graph beside it: DQN for MinAtar ([`dqn`]), SAC for Meta-World ([`sac`]),
 //!   PPO for the ALE Atari modes and vector observations ([`ppo`]); the column-per-task networks of
-//!   ProgressiveNet (in `ppo::net` and `sac::net`) and CompoNet's modules ([`componet`]);
+//!   ProgressiveNet (in `ppo::net` and `sac::net`) and CompoNet's modules ([`componet`], and
+//!   `componet_grad`: a module's passes written out for SAC's update);
 //! - the baselines' own learners ([`baselines`]: PT-DQN over DQN, PackNet over any of the three);
 //! - FAME's meta learning ([`fame`]): integration under KL, Wasserstein or Q-value L2, and the warm-up's
 //!   decision rules (the BC terms of the warm-up are in each learner's loss).
@@ -37,6 +39,7 @@
 
 // Primitives: plain maths, parameters and layers, named by no algorithm.
 pub mod adam;
+pub mod ceiling;
 pub mod columns;
 pub(crate) mod conv;
 pub mod export;
@@ -54,6 +57,7 @@ pub mod registry;
 // Networks shared by algorithms, then the algorithms, each in its folder with its network, gradients and
 // ONNX graph.
 pub mod componet;
+pub(crate) mod componet_grad;
 pub mod dqn;
 pub mod ppo;
 pub mod sac;

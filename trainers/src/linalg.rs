@@ -220,6 +220,13 @@ pub(crate) fn column_sums(m: &[f32], rows: usize, cols: usize, out: &mut [f32]) 
     }
 }
 
+/// Grows a buffer kept between passes to at least `len` values (never shrinks it: a batch may be smaller).
+pub(crate) fn grow(v: &mut Vec<f32>, len: usize) {
+    if v.len() < len {
+        v.resize(len, 0.0);
+    }
+}
+
 /// Zeroes the gradient where the ReLU's output was 0.
 pub(crate) fn relu_mask(grad: &mut [f32], out: &[f32]) {
     // A select, not a conditional store, so that it vectorises.

@@ -479,6 +479,48 @@ fn bench_update_paper_size() {
     }
 }
 
+/// Time of one update of a three-task actor (ProgressiveNet's and CompoNet's, the last column training)
+/// beside the plain actor's, at the paper's networks and at hidden 32, through the written-out passes and
+/// through candle's autograd: `cargo test --release -p fame-trainers --test sac_maths -- --ignored
+/// --nocapture bench_update_columns`.
+#[test]
+#[ignore]
+fn bench_update_columns() {
+    use fame_trainers::columns::Composition;
+    println!("{}", fame_envs::machine::Machine::this().line());
+    for hidden in [256, 32] {
+        for (columns, composition, name) in [(1, Composition::Progressive, "plain"), (3, Composition::Progressive, "ProgressiveNet"), (3, Composition::CompoNet, "CompoNet")] {
+            for autograd in [false, true] {
+                let cfg = SacConfig { hidden, columns, composition, replay_capacity: 2_000, learning_starts: 256, ..SacConfig::paper() };
+                let mut sac = Sac::new(cfg, 39, 4, 0).unwrap();
+                sac.set_update_threads(1);
+                sac.set_autograd(autograd);
+                let ms = time_updates(&mut sac, if hidden == 32 { 400 } else { 100 });
+                let how = if autograd { "candle autograd" } else { "written out" };
+                println!("SAC update, hidden {hidden}, {name} of {columns} columns, 1 update thread, {how}: {ms:.3} ms per update");
+            }
+        }
+    }
+}
+
+/// Fills the replay with random steps, then times `n` updates; milliseconds per update.
+fn time_updates(sac: &mut Sac, n: usize) -> f64 {
+    let mut rng = Rng::new(1);
+    let mut o: Vec<f32> = (0..39).map(|_| rng.normal() as f32).collect();
+    for _ in 0..300 {
+        let a = sac.behaviour_action(&o).unwrap();
+        let next: Vec<f32> = (0..39).map(|_| rng.normal() as f32).collect();
+        sac.remember(&o, &a, rng.normal() as f32, &next, false);
+        o = next;
+    }
+    sac.update().unwrap();
+    let t = std::time::Instant::now();
+    for _ in 0..n {
+        sac.update().unwrap();
+    }
+    t.elapsed().as_secs_f64() * 1e3 / n as f64
+}
+
 fn bench_update_with_threads(threads: usize) {
     let cfg = SacConfig { replay_capacity: 2_000, learning_starts: 256, ..SacConfig::paper() };
     let mut sac = Sac::new(cfg, 39, 4, 0).unwrap();
@@ -502,7 +544,18 @@ fn bench_update_with_threads(threads: usize) {
         sac.sample_action(&o).unwrap();
     }
     let act_us = t.elapsed().as_secs_f64() * 1e6 / n as f64;
-    println!("SAC paper update (batch 256, obs 39, act 4), {threads} update thread(s): {ms:.2} ms per update; sampled action {act_us:.0} us");
+    // Forward passes of one sample counted, a backward as two: the critic step runs the actor once and the
+    // critics 8 times (two targets, two online, their backward), the actor step the actor 3 and the critics 6.
+    let (actor, critic) = ((39 * 256 + 256 * 256 + 2 * 4 * 256) as f64, (43 * 256 + 256 * 256 + 256) as f64);
+    let gflops = 2.0 * 256.0 * (4.0 * actor + 14.0 * critic) / (ms * 1e-3) / 1e9;
+    use fame_trainers::ceiling::{Ceiling, Shape};
+    let half = 256usize.div_ceil(threads);
+    let shapes = [Shape { m: half, k: 43, n: 256 }, Shape { m: half, k: 256, n: 256 }, Shape { m: 256, k: half, n: 256 }];
+    println!(
+        "SAC paper update (batch 256, obs 39, act 4), {threads} update thread(s): {ms:.2} ms per update, {gflops:.1} GFLOP/s ({}; {}); sampled action {act_us:.0} us",
+        Ceiling::square(threads).share(gflops),
+        Ceiling::measure(&shapes, threads, 0.5).share(gflops)
+    );
 }
 
 #[test]

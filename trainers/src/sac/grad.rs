@@ -16,19 +16,36 @@
 //! ```
 //!
 //! with `dL/da` back through the critic that gave the minimum (half to each on a tie, as candle's `minimum`).
+//!
+//! A progressive actor (ProgressiveNet's, of several columns) is the same passes with its held columns
+//! forward only: each held column's `fc1` activations `h1^(j)`, and `fc2`'s pre-activation gains
+//! `sum_j U_j h1^(j)`; the backward adds each lateral's gradient `dU_j = d_pre2^T h1^(j)` and sends nothing
+//! into the held columns, which do not train.
+//!
+//! A CompoNet actor's mean is its last module's output ([`crate::componet_grad`]) over the held modules'
+//! means, computed forward only in order (module 0 a plain actor's `fc1`, `fc2`, `fc_mean`); its log-std is
+//! `fc_logstd` over its own `fc1`, `fc2` as the plain actor's.
 
-use crate::linalg::{relu_mask, Dense};
+use crate::componet_grad::{ModuleDense, ModuleTape};
+use crate::linalg::{grow, matmul, relu_mask, Dense, View};
 
 /// A critic's three layers, in order.
 pub(crate) type CriticLayers<'a> = [Dense<'a>; 3];
 
-/// An actor's four layers: the trunk `fc1`, `fc2` and the heads `fc_mean`, `fc_logstd`.
-pub(crate) type ActorLayers<'a> = [Dense<'a>; 4];
+/// An actor's layers: its own four (the trunk `fc1`, `fc2` and the heads `fc_mean`, `fc_logstd`) and, for a
+/// progressive actor, each held column's `fc1` with the lateral (no bias) from its activations into `fc2`.
+pub(crate) struct ActorLayers<'a> {
+    pub own: [Dense<'a>; 4],
+    pub held: Vec<(Dense<'a>, Dense<'a>)>,
+    pub compo: Option<CompoLayers<'a>>,
+}
 
-fn grow(v: &mut Vec<f32>, len: usize) {
-    if v.len() < len {
-        v.resize(len, 0.0);
-    }
+/// A CompoNet actor's modules: the first (held; a plain actor's `fc1`, `fc2`, `fc_mean`), the held ones
+/// after it, and the last (training; its output layer the actor's own `fc_mean`).
+pub(crate) struct CompoLayers<'a> {
+    pub first: [Dense<'a>; 3],
+    pub held: Vec<ModuleDense<'a>>,
+    pub last: ModuleDense<'a>,
 }
 
 /// A critic's activations over a batch, and the scratch of its backward pass.
@@ -80,6 +97,16 @@ impl CriticTape {
 pub(crate) struct ActorTape {
     h1: Vec<f32>,
     h2: Vec<f32>,
+    /// The held columns' `fc1` activations, one `(n, H)` block each.
+    held_h1: Vec<f32>,
+    /// CompoNet: the held modules' means `Phi` `(n, k, A)`, the first module's trunk, a contiguous copy of
+    /// Phi's first rows, the held modules' and the last module's tapes.
+    phi: Vec<f32>,
+    first_h1: Vec<f32>,
+    first_h2: Vec<f32>,
+    phi_j: Vec<f32>,
+    modules: Vec<ModuleTape>,
+    last: ModuleTape,
     mean: Vec<f32>,
     raw: Vec<f32>,
     std: Vec<f32>,
@@ -96,18 +123,32 @@ pub(crate) struct ActorTape {
 impl ActorTape {
     /// The actor's pass on `obs (n, obs_dim)` and the sample `tanh(mean + std * eps)` with its log-probability,
     /// written as [`crate::sac::squashed_gaussian_log_prob`] computes it (in `f32`).
-    pub(crate) fn forward(&mut self, l: &ActorLayers<'_>, obs: &[f32], n: usize, eps: &[f32], log_std_min: f32, log_std_max: f32) {
+    pub(crate) fn forward(&mut self, layers: &ActorLayers<'_>, obs: &[f32], n: usize, eps: &[f32], log_std_min: f32, log_std_max: f32) {
+        let l = &layers.own;
         let (h, a) = (l[0].outputs, l[2].outputs);
         for v in [&mut self.h1, &mut self.h2] {
             grow(v, n * h);
         }
+        grow(&mut self.held_h1, layers.held.len() * n * h);
         for v in [&mut self.mean, &mut self.raw, &mut self.std, &mut self.action] {
             grow(v, n * a);
         }
         grow(&mut self.log_prob, n);
         l[0].forward(obs, n, &mut self.h1, true);
-        l[1].forward(&self.h1, n, &mut self.h2, true);
-        l[2].forward(&self.h2, n, &mut self.mean, false);
+        l[1].forward(&self.h1, n, &mut self.h2, layers.held.is_empty());
+        if !layers.held.is_empty() {
+            // fc2's pre-activation plus each held column's lateral, in the columns' order, then the ReLU.
+            for (j, (fc1, lateral)) in layers.held.iter().enumerate() {
+                let h1 = &mut self.held_h1[j * n * h..(j + 1) * n * h];
+                fc1.forward(obs, n, h1, true);
+                matmul(&mut self.h2, View::rows(h1, n, h), View::rows(lateral.w, h, h).t(), true);
+            }
+            self.h2[..n * h].iter_mut().for_each(|v| *v = v.max(0.0));
+        }
+        match &layers.compo {
+            None => l[2].forward(&self.h2, n, &mut self.mean, false),
+            Some(c) => self.compo_mean(c, obs, n, h, a),
+        }
         l[3].forward(&self.h2, n, &mut self.raw, false);
         let half = 0.5 * (log_std_max - log_std_min);
         let half_ln_2pi = 0.5 * (2.0 * std::f32::consts::PI).ln();
@@ -127,12 +168,13 @@ impl ActorTape {
         }
     }
 
-    /// Back-propagates the actor loss into the eight parameter gradients: `d_action = dL/da (n, A)` from
-    /// the critics and `d_log_prob = dL/d log pi`, the same for every sample (`alpha / n`).
+    /// Back-propagates the actor loss into the parameter gradients (the eight of its own layers, then each
+    /// lateral's or a CompoNet module's internal policy and heads): `d_action = dL/da (n, A)` from the critics and `d_log_prob = dL/d log pi`, the same for
+    /// every sample (`alpha / n`).
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn backward(
         &mut self,
-        l: &ActorLayers<'_>,
+        layers: &ActorLayers<'_>,
         obs: &[f32],
         n: usize,
         eps: &[f32],
@@ -142,6 +184,7 @@ impl ActorTape {
         log_std_max: f32,
         grads: &mut [Vec<f32>],
     ) {
+        let l = &layers.own;
         let (h, a) = (l[0].outputs, l[2].outputs);
         for v in [&mut self.d_mean, &mut self.d_raw] {
             grow(v, n * a);
@@ -158,16 +201,63 @@ impl ActorTape {
             self.d_mean[j] = v;
             self.d_raw[j] = d_log_std * half * (1.0 - t * t);
         }
-        let [w1, b1, w2, b2, wm, bm, ws, bs] = grads else { panic!("the actor has eight parameters") };
-        l[2].param_grads(&self.h2, n, &self.d_mean, wm, bm);
+        let (own, laterals) = grads.split_at_mut(8);
+        let [w1, b1, w2, b2, wm, bm, ws, bs] = own else { panic!("the actor has eight parameters of its own") };
         l[3].param_grads(&self.h2, n, &self.d_raw, ws, bs);
-        l[2].input_grad(n, &self.d_mean, &mut self.d_h2, false);
-        l[3].input_grad(n, &self.d_raw, &mut self.d_h2, true);
+        match &layers.compo {
+            None => {
+                l[2].param_grads(&self.h2, n, &self.d_mean, wm, bm);
+                l[2].input_grad(n, &self.d_mean, &mut self.d_h2, false);
+                l[3].input_grad(n, &self.d_raw, &mut self.d_h2, true);
+            }
+            // The mean is the last module's (its output layer `fc_mean`); the trunk serves the log-std alone.
+            Some(c) => {
+                let k = 1 + c.held.len();
+                self.last.backward(&c.last, obs, n, Some((&self.phi[..n * k * a], k)), &self.d_mean, [wm, bm], laterals);
+                l[3].input_grad(n, &self.d_raw, &mut self.d_h2, false);
+            }
+        }
         relu_mask(&mut self.d_h2[..n * h], &self.h2[..n * h]);
         l[1].param_grads(&self.h1, n, &self.d_h2, w2, b2);
+        for (j, ((_, lateral), d_u)) in layers.held.iter().zip(laterals.iter_mut()).enumerate() {
+            lateral.param_grads(&self.held_h1[j * n * h..(j + 1) * n * h], n, &self.d_h2, d_u, &mut []);
+        }
         l[1].input_grad(n, &self.d_h2, &mut self.d_h1, false);
         relu_mask(&mut self.d_h1[..n * h], &self.h1[..n * h]);
         l[0].param_grads(obs, n, &self.d_h1, w1, b1);
+    }
+}
+
+impl ActorTape {
+    /// A CompoNet actor's mean into `mean`: the held modules' means in order (each over the ones before it),
+    /// then the last module's over all of them.
+    fn compo_mean(&mut self, c: &CompoLayers<'_>, obs: &[f32], n: usize, h: usize, a: usize) {
+        let k = 1 + c.held.len();
+        grow(&mut self.phi, n * k * a);
+        grow(&mut self.first_h1, n * h);
+        grow(&mut self.first_h2, n * h);
+        grow(&mut self.phi_j, n * k * a);
+        self.modules.resize_with(c.held.len(), ModuleTape::default);
+        // Row `j` of Phi from a module's output `(n, A)`.
+        let put = |phi: &mut [f32], j: usize, out: &[f32]| {
+            for i in 0..n {
+                phi[(i * k + j) * a..(i * k + j + 1) * a].copy_from_slice(&out[i * a..(i + 1) * a]);
+            }
+        };
+        c.first[0].forward(obs, n, &mut self.first_h1, true);
+        c.first[1].forward(&self.first_h1, n, &mut self.first_h2, true);
+        c.first[2].forward(&self.first_h2, n, &mut self.mean, false);
+        put(&mut self.phi, 0, &self.mean);
+        for (j, (m, tape)) in c.held.iter().zip(self.modules.iter_mut()).enumerate() {
+            let rows = j + 1;
+            for i in 0..n {
+                self.phi_j[i * rows * a..(i + 1) * rows * a].copy_from_slice(&self.phi[i * k * a..(i * k + rows) * a]);
+            }
+            tape.forward(m, obs, n, Some((&self.phi_j[..n * rows * a], rows)));
+            put(&mut self.phi, rows, &tape.out);
+        }
+        self.last.forward(&c.last, obs, n, Some((&self.phi[..n * k * a], k)));
+        self.mean[..n * a].copy_from_slice(&self.last.out[..n * a]);
     }
 }
 

@@ -51,7 +51,9 @@ mod onnx;
 use candle_core::{Device, Result, Tensor, Var};
 use fame_envs::{ActionBatch, Env, ObsRef, Space};
 
-use grad::{concat_rows, ActorLayers, CriticLayers, SacTapes};
+use grad::{concat_rows, ActorLayers, CompoLayers, CriticLayers, SacTapes};
+use crate::componet::ModuleLayers;
+use crate::componet_grad::ModuleDense;
 use net::{load_named, named, targets};
 use crate::layer::Layer;
 
@@ -69,17 +71,52 @@ pub use maths::{
 };
 pub use net::{Actor, ActorSpec, Critic};
 
+/// The variables `read` holds, taken in order as layers' slices: each layer's weight, then its bias if it has one.
+struct LayerSlices<'a, 'r> {
+    read: &'a VarsRead<'r>,
+    next: usize,
+}
+
+impl<'a> LayerSlices<'a, '_> {
+    fn dense(&mut self, l: &Layer) -> Result<Dense<'a>> {
+        let w = self.read.slice(self.next)?;
+        let b = if l.vars().len() == 2 { self.read.slice(self.next + 1)? } else { &[] };
+        self.next += l.vars().len();
+        Ok(Dense { w, b, inputs: l.inputs(), outputs: l.outputs() })
+    }
+}
+
 /// The layers as slices of the variables `read` holds (weight and bias of each layer, in order).
 fn dense_layers<'a, const K: usize>(layers: [&Layer; K], read: &'a VarsRead<'_>) -> Result<[Dense<'a>; K]> {
-    let mut out = Vec::with_capacity(K);
-    for (i, l) in layers.iter().enumerate() {
-        out.push(Dense { w: read.slice(2 * i)?, b: read.slice(2 * i + 1)?, inputs: l.inputs(), outputs: l.outputs() });
-    }
+    let mut slices = LayerSlices { read, next: 0 };
+    let out = layers.iter().map(|l| slices.dense(l)).collect::<Result<Vec<_>>>()?;
     Ok(out.try_into().unwrap_or_else(|_| unreachable!("K layers")))
 }
 
+/// The actor's layers as slices of `read`, which holds [`Actor::written_out_vars`] (in the order of
+/// [`Actor::written_out_layers`]).
 fn actor_layers<'a>(actor: &Actor, read: &'a VarsRead<'_>) -> Result<ActorLayers<'a>> {
-    dense_layers(actor.layers(), read)
+    let (layers, mut slices) = (actor.written_out_layers(), LayerSlices { read, next: 0 });
+    let mut layers = layers.into_iter();
+    let mut next = || slices.dense(layers.next().expect("a layer of written_out_layers"));
+    let own = [next()?, next()?, next()?, next()?];
+    let held = if actor.laterals.is_empty() { Vec::new() } else { (0..actor.held.len()).map(|_| Ok((next()?, next()?))).collect::<Result<_>>()? };
+    // A module's internal policy and heads, then its output layer unless given.
+    fn module<'a>(m: &ModuleLayers, output: Option<Dense<'a>>, next: &mut impl FnMut() -> Result<Dense<'a>>) -> Result<ModuleDense<'a>> {
+        let policy = m.policy.iter().map(|_| next()).collect::<Result<_>>()?;
+        let heads = [next()?, next()?, next()?, next()?, next()?];
+        Ok(ModuleDense { policy, heads: Some(heads), output: match output { Some(o) => o, None => next()? } })
+    }
+    let compo = match &actor.module {
+        None => None,
+        Some(m) => {
+            let last = module(m, Some(own[2]), &mut next)?;
+            let first = [next()?, next()?, next()?];
+            let held = actor.held[1..].iter().map(|c| module(c.module.as_ref().expect("a held CompoNet module after the first"), None, &mut next)).collect::<Result<_>>()?;
+            Some(CompoLayers { first, held, last })
+        }
+    };
+    Ok(ActorLayers { own, held, compo })
 }
 
 fn critic_layers<'a>(critic: &Critic, read: &'a VarsRead<'_>) -> Result<CriticLayers<'a>> {
@@ -201,7 +238,7 @@ fn new_tapes(nets: &Nets) -> SacTapes {
     let zeros = |vars: Vec<Var>| vars.iter().map(|v| vec![0.0; v.elem_count()]).collect::<Vec<_>>();
     let mut critic_grads = zeros(nets.q1.vars());
     critic_grads.extend(zeros(nets.q2.vars()));
-    SacTapes { critic_grads, actor_grads: zeros(nets.actor.all_vars().cloned().collect()), ..SacTapes::default() }
+    SacTapes { critic_grads, actor_grads: zeros(nets.actor.vars()), ..SacTapes::default() }
 }
 
 // ---------------------------------------------------------------------------------------------------
@@ -253,6 +290,8 @@ pub struct Sac {
     replay: ContinuousReplay,
     /// Frozen critic pairs of earlier tasks whose targets the TD target averages (the Average baseline).
     past_critics: Vec<(Critic, Critic)>,
+    /// Whether updates go through candle's autograd even where the written-out passes apply.
+    autograd: bool,
     rng: Rng,
     env_steps: u64,
     updates: u64,
@@ -327,6 +366,7 @@ impl Sac {
             alpha_opt,
             replay,
             past_critics: Vec::new(),
+            autograd: false,
             rng,
             env_steps: 0,
             updates: 0,
@@ -477,6 +517,12 @@ impl Sac {
         self.replay.clear();
     }
 
+    /// Updates through candle's autograd (`true`) or, where they apply, the written-out passes (`false`, the
+    /// default): the same losses and steps, for comparison and benchmarks.
+    pub fn set_autograd(&mut self, on: bool) {
+        self.autograd = on;
+    }
+
     /// Threads of an update: 1, or 2 (the default on two cores or more) to run the twin critics' passes side
     /// by side. The parameters after an update are the same either way.
     pub fn set_update_threads(&mut self, threads: usize) {
@@ -508,10 +554,10 @@ impl Sac {
         self.step(b)
     }
 
-    /// The update on the first `n` scratch transitions: written out, or through candle's autograd for an
-    /// actor of several columns (ProgressiveNet's, CompoNet's).
+    /// The update on the first `n` scratch transitions: written out, or through candle's autograd when
+    /// [`Sac::set_autograd`] asked for it.
     fn step(&mut self, n: usize) -> Result<SacLosses> {
-        if self.actor.is_composed() {
+        if self.autograd {
             self.scratch_update(n, true)
         } else {
             self.written_out_update(n)
@@ -635,7 +681,7 @@ impl Sac {
         // Critics: TD targets from a' ~ pi(s') and the target critics' min at (s', a') (averaged with earlier
         // tasks' critics), then mean (Q_k(s, a) - y)^2 each.
         let critic = {
-            let read_actor = VarsRead::of(self.actor.all_vars());
+            let read_actor = VarsRead::of(self.actor.written_out_vars());
             let actor = actor_layers(&self.actor, &read_actor)?;
             let target_nets: Vec<(&Critic, &Critic)> =
                 std::iter::once((&self.q1_target, &self.q2_target)).chain(self.past_critics.iter().map(|(a, b)| (a, b))).collect();
@@ -654,7 +700,7 @@ impl Sac {
         self.critic_opt.step_slices(&t0.critic_grads)?;
         // Actor: mean(alpha log pi(a|s) - min(Q1, Q2)(s, a)), a ~ pi(s), against the updated critics.
         let (actor, mean_log_prob, mean_q) = {
-            let read_actor = VarsRead::of(self.actor.all_vars());
+            let read_actor = VarsRead::of(self.actor.written_out_vars());
             let actor = actor_layers(&self.actor, &read_actor)?;
             let (r1, r2) = (VarsRead::of(self.q1.all_vars()), VarsRead::of(self.q2.all_vars()));
             let critics = (critic_layers(&self.q1, &r1)?, critic_layers(&self.q2, &r2)?);
@@ -979,13 +1025,22 @@ mod tests {
 
     /// Three updates through the written-out passes leave every parameter (actor, critics, targets,
     /// temperature) where three updates through candle's autograd graph leave them, with the same losses;
-    /// with the Average baseline's earlier critics too, with one or two update threads, and for a batch of one.
+    /// with the Average baseline's earlier critics too, with one or two update threads, for a batch of one,
+    /// and for progressive and CompoNet actors of several columns (their held columns forward only).
     #[test]
     fn written_out_update_equals_candles_autograd_update() {
         // A batch of 10, then of 1 (the second half of the batch empty).
-        for n in [10, 1] {
+        use crate::columns::Composition::{CompoNet, Progressive};
+        // `linear`: Adam's eps far above every gradient and the rates 1, so that each step is about the
+        // gradient / 100: the parameters then tell a gradient's scale too, which Adam's normalised steps hide.
+        let cases = [(10, 1, Progressive, false), (1, 1, Progressive, false), (10, 3, Progressive, false), (1, 3, Progressive, false)];
+        let cases = cases.into_iter().chain([(10, 2, CompoNet, false), (10, 3, CompoNet, false), (1, 3, CompoNet, false)]);
+        for (n, columns, composition, linear) in cases.chain([(10, 1, Progressive, true), (10, 3, Progressive, true), (10, 3, CompoNet, true)]) {
             let (od, ad) = (7, 3);
-            let cfg = SacConfig { hidden: 16, batch_size: n, ..SacConfig::paper() };
+            let mut cfg = SacConfig { hidden: 16, batch_size: n, columns, composition, ..SacConfig::paper() };
+            if linear {
+                (cfg.adam_eps, cfg.actor_lr, cfg.critic_lr, cfg.alpha_lr) = (100.0, 1.0, 1.0, 1.0);
+            }
             let (obs, act, rew) = batch_data(n, od, ad, 4);
             let batch = transitions(&obs, &act, &rew, (od, ad), 4);
             for (past, threads) in [(false, 1), (true, 2)] {
@@ -1012,8 +1067,12 @@ mod tests {
                         assert!((x - y).abs() <= 1e-4 * y.abs().max(1.0), "step {step} {what}: {x} vs candle {y}");
                     }
                     for ((name, x), (_, y)) in all_values(&ours).iter().zip(all_values(&theirs)) {
+                        // An attention key's bias adds the same to every score, which the softmax takes away: its
+                        // gradient is zero but for round-off, which Adam scales up to steps of up to the learning
+                        // rate, in either direction. Both sides are held to those steps.
+                        let tolerance = if name.ends_with(".key.bias") && !linear { 2.0 * (step + 1) as f32 * cfg.actor_lr as f32 } else { 1e-5 };
                         for (u, v) in x.iter().zip(&y) {
-                            assert!((u - v).abs() <= 1e-5 * v.abs().max(1.0), "past {past}, step {step}, {name}: {u} vs candle {v}");
+                            assert!((u - v).abs() <= tolerance * v.abs().max(1.0), "{columns} columns, past {past}, step {step}, {name}: {u} vs candle {v}");
                         }
                     }
                 }
@@ -1023,11 +1082,18 @@ mod tests {
     }
 
     /// The written-out update's halves give the same parameters, bit for bit, on one update thread and on
-    /// two, on an odd batch (halves of 6 and 5) with the Average baseline's earlier critics.
+    /// two, on an odd batch (halves of 6 and 5) with the Average baseline's earlier critics; for the plain,
+    /// progressive and CompoNet actors.
     #[test]
     fn one_update_thread_and_two_give_the_same_parameters() {
-        let (od, ad, n) = (7, 3, 11);
-        let cfg = SacConfig { hidden: 16, batch_size: n, ..SacConfig::paper() };
+        use crate::columns::Composition::{CompoNet, Progressive};
+        for (columns, composition) in [(1, Progressive), (3, Progressive), (3, CompoNet)] {
+            one_thread_and_two(SacConfig { hidden: 16, batch_size: 11, columns, composition, ..SacConfig::paper() });
+        }
+    }
+
+    fn one_thread_and_two(cfg: SacConfig) {
+        let (od, ad, n) = (7, 3, cfg.batch_size);
         let (obs, act, rew) = batch_data(n, od, ad, 5);
         let batch = transitions(&obs, &act, &rew, (od, ad), 3);
         let earlier = Sac::new(cfg.clone(), od, ad, 8).unwrap().parameters().unwrap();

@@ -100,11 +100,6 @@ impl Actor {
         [&self.fc1, &self.fc2, &self.fc_mean, &self.fc_logstd]
     }
 
-    /// Whether it has more than one column.
-    pub fn is_composed(&self) -> bool {
-        !self.held.is_empty()
-    }
-
     pub fn spec(&self) -> ActorSpec {
         ActorSpec {
             obs_dim: self.fc1.inputs(),
@@ -198,9 +193,34 @@ impl Actor {
         self.all_vars().chain(extra).cloned().collect()
     }
 
-    /// The plain layers' variables (the written-out update's).
+    /// The plain layers' variables.
     pub(super) fn all_vars(&self) -> impl Iterator<Item = &Var> {
         self.layers().into_iter().flat_map(|l| l.vars())
+    }
+
+    /// The layers the written-out passes read ([`crate::sac::grad`]), in order: its own four; a progressive
+    /// actor's held columns' `fc1`, each followed by the lateral from it; a CompoNet actor's module layers
+    /// (internal policy, then heads), the first held module's `fc1`, `fc2` and `fc_mean`, then each later
+    /// held module's layers and `fc_mean`.
+    pub(super) fn written_out_layers(&self) -> Vec<&Layer> {
+        let mut out: Vec<&Layer> = self.layers().to_vec();
+        for (column, lateral) in self.held.iter().zip(&self.laterals) {
+            out.extend([&column.fc1, lateral]);
+        }
+        if let (Some(module), Some((first, later))) = (&self.module, self.held.split_first()) {
+            out.extend(module.layers());
+            out.extend([&first.fc1, &first.fc2, &first.fc_mean]);
+            for m in later {
+                out.extend(m.module.iter().flat_map(|m| m.layers()));
+                out.push(&m.fc_mean);
+            }
+        }
+        out
+    }
+
+    /// The variables of [`Actor::written_out_layers`], weight then bias of each.
+    pub(super) fn written_out_vars(&self) -> impl Iterator<Item = &Var> {
+        self.written_out_layers().into_iter().flat_map(|l| l.vars())
     }
 
     /// `(mean, log_std)`, both `(n, A)`, of observations `(n, obs_dim)`; differentiable in the parameters.

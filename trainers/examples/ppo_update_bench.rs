@@ -4,13 +4,15 @@
 //! gradient clipping), as `bench/ppo_torch/ppo_torch.py UPDATES` does for PyTorch (CleanRL's update).
 //!
 //! `cargo run --release -p fame-trainers --example ppo_update_bench -- [UPDATES] [COLUMNS] [--threads 1|2]
-//! [--autograd]` (defaults 3 and 1; COLUMNS > 1: a ProgressiveNet network of that many columns, the last one
-//! training; `--threads`: the written-out update's threads, default `FAME_UPDATE_THREADS` or 2 on two cores;
-//! `--autograd`: candle's autograd instead of the written-out update, for comparison).
+//! [--componet] [--autograd]` (defaults 3 and 1; COLUMNS > 1: a ProgressiveNet network of that many columns,
+//! the last one training, or with `--componet` a CompoNet of that many modules; `--threads`: the update's
+//! threads, default `FAME_UPDATE_THREADS` or 2 on two cores; `--autograd`: candle's autograd instead of the
+//! written-out update, for comparison).
 
 use std::time::Instant;
 
 use fame_envs::ObsRef;
+use fame_trainers::columns::Composition;
 use fame_trainers::rng::Rng;
 use fame_trainers::{Ppo, PpoConfig};
 
@@ -24,7 +26,8 @@ fn main() {
     let positional: Vec<&String> = args.iter().enumerate().filter(|(i, a)| !a.starts_with("--") && (*i == 0 || args[i - 1] != "--threads")).map(|(_, a)| a).collect();
     let updates: usize = positional.first().map(|s| s.parse().expect("UPDATES")).unwrap_or(3);
     let columns: usize = positional.get(1).map(|s| s.parse().expect("COLUMNS")).unwrap_or(1);
-    let cfg = PpoConfig { columns, ..PpoConfig::paper() };
+    let composition = if args.iter().any(|a| a == "--componet") { Composition::CompoNet } else { Composition::Progressive };
+    let cfg = PpoConfig { columns, composition, ..PpoConfig::paper() };
     let (n, frame) = (cfg.n_envs, 4 * 84 * 84);
     let built = Instant::now();
     let mut ppo = Ppo::new(cfg.clone(), &[4, 84, 84], 3, 0).unwrap();
@@ -33,7 +36,8 @@ fn main() {
     if let Some(t) = threads {
         ppo.set_update_threads(t);
     }
-    let path = if autograd || columns > 1 { "candle autograd".to_string() } else { format!("written out, {} update threads", ppo.update_threads()) };
+    let path = if autograd { "candle autograd".to_string() } else { format!("written out, {} update threads", ppo.update_threads()) };
+    println!("network: {columns} column(s), {composition:?}");
     let mut rng = Rng::new(1);
     let mut obs = vec![0u8; n * frame];
     let starts = vec![false; n];
@@ -63,7 +67,7 @@ fn main() {
     if columns > 1 {
         // Each column's forward and the laterals cost more than one network: no FLOP count is claimed.
         println!(
-            "fame PPO update, ProgressiveNet of {columns} columns ({} parameters, {} training): {per:.2} s per update",
+            "fame PPO update ({path}), {composition:?} of {columns} columns ({} parameters, {} training): {per:.2} s per update",
             ppo.net().parameter_count(),
             ppo.net().vars().iter().map(|v| v.elem_count()).sum::<usize>()
         );

@@ -1,9 +1,9 @@
 //! A CompoNet module ([`crate::componet`]) written out for an update: the forward pass of its output from its
 //! encoding `h` `(n, input)` and the earlier modules' outputs `Phi` `(n, k, A)`, as `gemm` products into
 //! buffers kept between updates, and the backward pass into its parameter gradients (the internal
-//! policy's, the attention heads' and the output layer's). The earlier modules are held, so `Phi` is a
-//! constant here and only the module's own output row `v` of `Phi'` carries a gradient; the encoding gets
-//! none (SAC's is the observation).
+//! policy's, the attention heads' and the output layer's), and the encoding's gradient where the encoding
+//! trains (PPO's: its column's CNN; SAC's is the observation). The earlier modules are held, so `Phi` is a
+//! constant here and only the module's own output row `v` of `Phi'` carries a gradient.
 //!
 //! An attention's backward, scores `s_r = q . k_r / sqrt(d)` and weights `w = softmax(s)`:
 //!
@@ -182,8 +182,20 @@ impl ModuleTape {
 
     /// Back-propagates `d_out` `(n, A)` from the last [`ModuleTape::forward`] on the same `h` and `phi`:
     /// the output layer's gradients into `output`, the internal policy's and then the heads' (weight, bias
-    /// each, in [`crate::componet::ModuleLayers::layers`]'s order) into `module`.
-    pub(crate) fn backward(&mut self, m: &ModuleDense<'_>, h: &[f32], n: usize, phi: Option<(&[f32], usize)>, d_out: &[f32], output: [&mut Vec<f32>; 2], module: &mut [Vec<f32>]) {
+    /// each, in [`crate::componet::ModuleLayers::layers`]'s order) into `module`, and the gradient of `h`
+    /// `(n, input)` into `d_h` where given (overwritten).
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn backward(
+        &mut self,
+        m: &ModuleDense<'_>,
+        h: &[f32],
+        n: usize,
+        phi: Option<(&[f32], usize)>,
+        d_out: &[f32],
+        output: [&mut Vec<f32>; 2],
+        module: &mut [Vec<f32>],
+        mut d_h: Option<&mut [f32]>,
+    ) {
         let a = m.output.outputs;
         let layers = m.policy.len();
         self.d_acts.resize_with(layers, Vec::new);
@@ -206,11 +218,20 @@ impl ModuleTape {
             } else if heads.is_some() {
                 grow(&mut self.d_xh, n * m.policy[0].inputs);
                 m.policy[0].input_grad(n, &rest[0], &mut self.d_xh, false);
+            } else if let Some(d_h) = d_h.as_deref_mut() {
+                m.policy[0].input_grad(n, &rest[0], d_h, false);
             }
         }
         let Some((heads, (phi, k))) = heads else { return };
         let (d, r) = (heads[0].outputs, k + 1);
         let w = m.policy[0].inputs;
+        // h reaches the internal policy as the last columns of [x, h], and both heads' queries (below).
+        if let Some(d_h) = d_h.as_deref_mut() {
+            let input = w - d;
+            for i in 0..n {
+                d_h[i * input..(i + 1) * input].copy_from_slice(&self.d_xh[i * w + d..(i + 1) * w]);
+            }
+        }
         for (v, len) in [(&mut self.d_w, n * r), (&mut self.d_values, n * r * d), (&mut self.d_keys, n * r * d), (&mut self.d_q, n * d), (&mut self.row_d, n * d), (&mut self.row_a, n * a)] {
             grow(v, len);
         }
@@ -235,6 +256,9 @@ impl ModuleTape {
         self.d_v.iter_mut().zip(&self.row_a).for_each(|(g, x)| *g += x);
         attend_backward(&self.q_in, &self.keys_in, &self.w_in, &mut self.d_w, n, r, d, &mut self.d_q, &mut self.d_keys);
         heads[2].param_grads(h, n, &self.d_q, iqw, iqb);
+        if let Some(d_h) = d_h.as_deref_mut() {
+            heads[2].input_grad(n, &self.d_q, d_h, true);
+        }
         heads[3].param_grads(&self.xe_in, n * r, &self.d_keys, ikw, ikb);
         // ... and through the key of its row.
         rows_at(&self.d_keys, n, r, k, d, &mut self.row_d);
@@ -249,6 +273,9 @@ impl ModuleTape {
         }
         attend_backward(&self.q_out, &self.keys_out, &self.w_out, &mut self.d_w, n, k, d, &mut self.d_q, &mut self.d_keys);
         heads[0].param_grads(h, n, &self.d_q, oqw, oqb);
+        if let Some(d_h) = d_h {
+            heads[0].input_grad(n, &self.d_q, d_h, true);
+        }
         heads[1].param_grads(&self.xe_out, n * k, &self.d_keys, okw, okb);
     }
 }

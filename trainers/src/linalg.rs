@@ -16,6 +16,11 @@ impl<'a> VarsRead<'a> {
         VarsRead { guards: vars.into_iter().map(|v| v.as_tensor().storage_and_layout()).collect() }
     }
 
+    /// How many variables it reads.
+    pub(crate) fn len(&self) -> usize {
+        self.guards.len()
+    }
+
     /// The contiguous `f32` values of the `i`-th variable.
     pub(crate) fn slice(&self, i: usize) -> Result<&[f32]> {
         let (storage, layout) = &self.guards[i];

@@ -600,19 +600,34 @@ fn growing_columns_and_viewing_one_keep_the_stored_networks() {
 /// gives bit-identical parameters to one thread.
 #[test]
 fn the_written_out_cnn_update_equals_candles_autograd_over_whole_updates() {
+    written_out_equals_autograd_over_whole_updates(1, Composition::Progressive, true);
+}
+
+/// The same for ProgressiveNet's and CompoNet's networks of three columns (without the BC term, which only
+/// FAME's plain network takes): every parameter, the held columns' and the training one's, agrees.
+#[test]
+fn the_written_out_column_updates_equal_candles_autograd_over_whole_updates() {
+    for composition in [Composition::Progressive, Composition::ProgressiveTrunk, Composition::CompoNet] {
+        written_out_equals_autograd_over_whole_updates(3, composition, false);
+    }
+}
+
+fn written_out_equals_autograd_over_whole_updates(columns: usize, composition: Composition, bc: bool) {
     use fame_trainers::ppo::{PolicyNet, PpoBc};
     let (shape, a) = ([4usize, 44, 52], 4usize);
     let ol: usize = shape.iter().product();
-    let cfg = PpoConfig { n_envs: 2, n_steps: 10, update_epochs: 2, n_minibatches: 2, total_steps: 1 << 20, ..PpoConfig::paper() };
+    let cfg = PpoConfig { n_envs: 2, n_steps: 10, update_epochs: 2, n_minibatches: 2, total_steps: 1 << 20, columns, composition, ..PpoConfig::paper() };
     let learner = |autograd: bool, threads: usize| {
         let mut p = Ppo::new(cfg.clone(), &shape, a, 9).unwrap();
         p.set_autograd(autograd);
         p.set_update_threads(threads);
-        let teacher = PolicyNet::new(&cfg.network, &shape, a, &mut Rng::new(31), &Device::Cpu).unwrap();
-        let mut tp = teacher.named_parameters().unwrap();
-        tp.iter_mut().filter(|p| p.name == "actor.weight").for_each(|p| p.data.iter_mut().for_each(|w| *w *= 100.0));
-        teacher.load_named_parameters(&tp).unwrap();
-        p.set_bc(Some(PpoBc { teacher, lambda: 0.5, until_env_step: 20 })).unwrap();
+        if bc {
+            let teacher = PolicyNet::new(&cfg.network, &shape, a, &mut Rng::new(31), &Device::Cpu).unwrap();
+            let mut tp = teacher.named_parameters().unwrap();
+            tp.iter_mut().filter(|p| p.name == "actor.weight").for_each(|p| p.data.iter_mut().for_each(|w| *w *= 100.0));
+            teacher.load_named_parameters(&tp).unwrap();
+            p.set_bc(Some(PpoBc { teacher, lambda: 0.5, until_env_step: 20 })).unwrap();
+        }
         let mut stats = Vec::new();
         for u in 0..2u64 {
             let mut starts = vec![u == 0; 2];
@@ -631,7 +646,7 @@ fn the_written_out_cnn_update_equals_candles_autograd_over_whole_updates() {
     let (ours, stats) = learner(false, 1);
     let (ours2, _) = learner(false, 2);
     assert_eq!(ours, ours2, "two update threads change the result");
-    assert!(ref_stats[0].bc_kl.is_some() && ref_stats[1].bc_kl.is_none(), "BC applies to the first rollout only");
+    assert!(!bc || (ref_stats[0].bc_kl.is_some() && ref_stats[1].bc_kl.is_none()), "BC applies to the first rollout only");
     for (s, r) in stats.iter().zip(&ref_stats) {
         for (name, x, y) in [
             ("loss", s.loss, r.loss),
@@ -643,13 +658,13 @@ fn the_written_out_cnn_update_equals_candles_autograd_over_whole_updates() {
             ("grad_norm", s.grad_norm, r.grad_norm),
             ("bc_kl", s.bc_kl.unwrap_or(0.0), r.bc_kl.unwrap_or(0.0)),
         ] {
-            assert!(close(x as f64, y as f64, 1e-3), "{name}: written out {x}, autograd {y}");
+            assert!(close(x as f64, y as f64, 1e-3), "{columns} {composition:?}, {name}: written out {x}, autograd {y}");
         }
     }
     for (p, q) in ours.iter().zip(&reference) {
         assert_eq!(p.name, q.name);
         let scale = q.data.iter().fold(0f32, |m, x| m.max(x.abs())).max(1e-3);
         let diff = p.data.iter().zip(&q.data).fold(0f32, |m, (x, y)| m.max((x - y).abs()));
-        assert!(diff <= 1e-4 * scale, "{}: parameters differ by {diff} (scale {scale})", p.name);
+        assert!(diff <= 1e-4 * scale, "{columns} {composition:?}, {}: parameters differ by {diff} (scale {scale})", p.name);
     }
 }

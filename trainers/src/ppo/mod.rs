@@ -101,7 +101,7 @@ pub struct Act {
 /// The written-out CNN's buffers in `slot` for `net` and at least `n` samples (made at the first use, remade
 /// when the network's shape or a larger batch asks for it).
 fn cnn_buffers<'a>(slot: &'a mut Option<Box<CnnUpdate>>, net: &PolicyNet, n: usize) -> &'a mut CnnUpdate {
-    let dims = CnnDims::new(net.obs_shape(), net.actions()).expect("a Nature CNN's observation shape");
+    let dims = CnnDims::composed(net.obs_shape(), net.actions(), net.columns(), net.composition()).expect("a Nature CNN's observation shape");
     if slot.as_ref().is_none_or(|c| *c.dims() != dims || c.capacity() < n) {
         *slot = Some(Box::new(CnnUpdate::new(dims, n)));
     }
@@ -302,9 +302,8 @@ impl Ppo {
             // environments' few observations; one thread, so that no result depends on the threads).
             ObsRef::U8(bytes) if self.written_out() => {
                 self.net.check_obs(obs, n)?;
-                let vars = self.net.vars();
                 let cnn = cnn_buffers(&mut self.cnn, &self.net, self.cfg.minibatch_size().max(n));
-                let read = VarsRead::of(&vars);
+                let read = VarsRead::of(self.net.all_vars());
                 let p = cnn_params(&read)?;
                 cnn.infer(&p, bytes, n);
                 let (logits, values, _, _) = cnn.outputs_and_grads(n);
@@ -426,9 +425,10 @@ impl Ppo {
     }
 
     /// Whether minibatches take the written-out CNN update ([`crate::ppo::grad`]): the Nature CNN of one
-    /// column (PackNet's masks included), unless [`Ppo::set_autograd`] asked for candle's autograd.
+    /// column (PackNet's masks included), a progressive network's columns or a CompoNet's, unless
+    /// [`Ppo::set_autograd`] asked for candle's autograd.
     fn written_out(&self) -> bool {
-        !self.autograd && matches!(self.cfg.network, PpoNetwork::NatureCnn) && self.net.is_plain()
+        !self.autograd && matches!(self.cfg.network, PpoNetwork::NatureCnn)
     }
 
     /// One minibatch step on the first `m` scratch rows through candle's autograd.
@@ -462,11 +462,10 @@ impl Ppo {
             Some(bc) => Some((bc.teacher.forward_with(ObsRef::U8(obs), m, &mut self.patches.borrow_mut())?.0.flatten_all()?.to_vec1::<f32>()?, bc.lambda)),
             None => None,
         };
-        let vars = self.net.vars();
         let cnn = cnn_buffers(&mut self.cnn, &self.net, self.cfg.minibatch_size().max(m));
         let parallel = self.update_threads > 1;
         let (mut loss, bc_kl) = {
-            let read = VarsRead::of(&vars);
+            let read = VarsRead::of(self.net.all_vars());
             let p = cnn_params(&read)?;
             cnn.forward(&p, obs, m, parallel);
             let (logits, values, d_logits, d_values) = cnn.outputs_and_grads(m);

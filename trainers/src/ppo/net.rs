@@ -322,7 +322,7 @@ impl PolicyNet {
     }
 
     /// Every variable, in the order of [`PolicyNet::named_parameters`].
-    fn all_vars(&self) -> Vec<&Var> {
+    pub(crate) fn all_vars(&self) -> Vec<&Var> {
         self.layers().flat_map(|l| l.vars()).collect()
     }
 

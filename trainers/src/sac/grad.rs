@@ -213,7 +213,7 @@ impl ActorTape {
             // The mean is the last module's (its output layer `fc_mean`); the trunk serves the log-std alone.
             Some(c) => {
                 let k = 1 + c.held.len();
-                self.last.backward(&c.last, obs, n, Some((&self.phi[..n * k * a], k)), &self.d_mean, [wm, bm], laterals);
+                self.last.backward(&c.last, obs, n, Some((&self.phi[..n * k * a], k)), &self.d_mean, [wm, bm], laterals, None);
                 l[3].input_grad(n, &self.d_raw, &mut self.d_h2, false);
             }
         }

@@ -270,7 +270,17 @@ pub(crate) struct Dense<'a> {
 impl Dense<'_> {
     /// `y (n, outputs) = x (n, inputs) W^T + b`, then the ReLU when `relu`.
     pub(crate) fn forward(&self, x: &[f32], n: usize, y: &mut [f32], relu: bool) {
-        matmul(y, View::rows(x, n, self.inputs), View::rows(self.w, self.outputs, self.inputs).t(), false);
+        // A few rows (acting on the environments' observations): `y^T = W x^T`, so that `gemm` reads the
+        // weight as it lies; `x W^T` would copy all of it into its packed layout at every call.
+        const FEW: usize = 4096;
+        let w = View::rows(self.w, self.outputs, self.inputs);
+        if n > 1 && n * self.outputs <= FEW && n < 16 {
+            let mut yt = [0f32; FEW];
+            matmul(&mut yt, w, View::rows(x, n, self.inputs).t(), false);
+            transpose_map(&yt[..n * self.outputs], self.outputs, n, y, |v| v);
+        } else {
+            matmul(y, View::rows(x, n, self.inputs), w.t(), false);
+        }
         for row in y[..n * self.outputs].chunks_exact_mut(self.outputs) {
             for (v, &b) in row.iter_mut().zip(self.b) {
                 *v = if relu { (*v + b).max(0.0) } else { *v + b };
@@ -294,6 +304,31 @@ impl Dense<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Both ways of a dense layer's forward pass (the weight read as it lies for a few rows, packed by
+    /// `gemm` for more) against the sums written out, with the bias and the ReLU.
+    #[test]
+    fn dense_forward_equals_the_sums_for_few_rows_and_many() {
+        let mut rng = crate::rng::Rng::new(9);
+        let (inputs, outputs) = (37, 29);
+        let w: Vec<f32> = (0..outputs * inputs).map(|_| rng.uniform() as f32 - 0.5).collect();
+        let b: Vec<f32> = (0..outputs).map(|_| rng.uniform() as f32 - 0.5).collect();
+        let layer = Dense { w: &w, b: &b, inputs, outputs };
+        for n in [1, 2, 8, 15, 16, 40] {
+            let x: Vec<f32> = (0..n * inputs).map(|_| rng.uniform() as f32 - 0.5).collect();
+            for relu in [false, true] {
+                let mut y = vec![f32::NAN; n * outputs];
+                layer.forward(&x, n, &mut y, relu);
+                for i in 0..n {
+                    for o in 0..outputs {
+                        let sum = b[o] + (0..inputs).map(|k| x[i * inputs + k] * w[o * inputs + k]).sum::<f32>();
+                        let want = if relu { sum.max(0.0) } else { sum };
+                        assert!((y[i * outputs + o] - want).abs() <= 1e-5, "n {n}, relu {relu}, y[{i}, {o}] = {} vs {want}", y[i * outputs + o]);
+                    }
+                }
+            }
+        }
+    }
 
     #[test]
     fn transpose_map_covers_tiles_and_edges() {

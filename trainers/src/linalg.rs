@@ -119,6 +119,25 @@ pub(crate) fn matmul<T: Copy + From<f32> + 'static>(dst: &mut [T], a: View<'_, T
     }
 }
 
+/// `dst (n, outputs) = x (n, inputs) W^T`, or `dst += ...` when `accumulate`, for a weight `w` stored
+/// `(outputs, inputs)` as PyTorch stores it. On a few rows (acting on the environments' observations) it runs
+/// as `dst^T = W x^T`, so that `gemm` reads the weight as it lies: `x W^T` would copy all of it into its packed
+/// layout at every call.
+pub(crate) fn matmul_wt(dst: &mut [f32], x: View<'_, f32>, w: View<'_, f32>, accumulate: bool) {
+    const FEW: usize = 4096;
+    let (n, outputs) = (x.rows, w.rows);
+    if !(2..16).contains(&n) || n * outputs > FEW {
+        return matmul(dst, x, w.t(), accumulate);
+    }
+    let mut t = [0f32; FEW];
+    matmul(&mut t, w, x.t(), false);
+    for (i, row) in dst[..n * outputs].chunks_exact_mut(outputs).enumerate() {
+        for (o, d) in row.iter_mut().enumerate() {
+            *d = if accumulate { *d + t[o * n + i] } else { t[o * n + i] };
+        }
+    }
+}
+
 /// Orthonormalises, in order, the `n` vectors of length `len` stored one after another in `a` (the rows of an
 /// `(n, len)` matrix, `n <= len`), as Gram-Schmidt does: each vector loses its components along those before
 /// it and is normalised, so the result is the Q factor (R's diagonal positive) of the matrix whose columns
@@ -270,17 +289,7 @@ pub(crate) struct Dense<'a> {
 impl Dense<'_> {
     /// `y (n, outputs) = x (n, inputs) W^T + b`, then the ReLU when `relu`.
     pub(crate) fn forward(&self, x: &[f32], n: usize, y: &mut [f32], relu: bool) {
-        // A few rows (acting on the environments' observations): `y^T = W x^T`, so that `gemm` reads the
-        // weight as it lies; `x W^T` would copy all of it into its packed layout at every call.
-        const FEW: usize = 4096;
-        let w = View::rows(self.w, self.outputs, self.inputs);
-        if n > 1 && n * self.outputs <= FEW && n < 16 {
-            let mut yt = [0f32; FEW];
-            matmul(&mut yt, w, View::rows(x, n, self.inputs).t(), false);
-            transpose_map(&yt[..n * self.outputs], self.outputs, n, y, |v| v);
-        } else {
-            matmul(y, View::rows(x, n, self.inputs), w.t(), false);
-        }
+        matmul_wt(y, View::rows(x, n, self.inputs), View::rows(self.w, self.outputs, self.inputs), false);
         for row in y[..n * self.outputs].chunks_exact_mut(self.outputs) {
             for (v, &b) in row.iter_mut().zip(self.b) {
                 *v = if relu { (*v + b).max(0.0) } else { *v + b };
@@ -306,7 +315,8 @@ mod tests {
     use super::*;
 
     /// Both ways of a dense layer's forward pass (the weight read as it lies for a few rows, packed by
-    /// `gemm` for more) against the sums written out, with the bias and the ReLU.
+    /// `gemm` for more) against the sums written out, with the bias and the ReLU, and `matmul_wt`'s
+    /// accumulation.
     #[test]
     fn dense_forward_equals_the_sums_for_few_rows_and_many() {
         let mut rng = crate::rng::Rng::new(9);
@@ -325,6 +335,15 @@ mod tests {
                         let want = if relu { sum.max(0.0) } else { sum };
                         assert!((y[i * outputs + o] - want).abs() <= 1e-5, "n {n}, relu {relu}, y[{i}, {o}] = {} vs {want}", y[i * outputs + o]);
                     }
+                }
+            }
+            // `matmul_wt` adding to what is there, as the adapters' products do.
+            let mut y = vec![1.0f32; n * outputs];
+            matmul_wt(&mut y, View::rows(&x, n, inputs), View::rows(&w, outputs, inputs), true);
+            for i in 0..n {
+                for o in 0..outputs {
+                    let want = 1.0 + (0..inputs).map(|k| x[i * inputs + k] * w[o * inputs + k]).sum::<f32>();
+                    assert!((y[i * outputs + o] - want).abs() <= 1e-5, "n {n}, accumulated y[{i}, {o}] = {} vs {want}", y[i * outputs + o]);
                 }
             }
         }

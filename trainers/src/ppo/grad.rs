@@ -43,7 +43,7 @@
 
 use crate::columns::Composition;
 use crate::componet_grad::{ModuleDense, ModuleTape};
-use crate::linalg::{column_sums, grow, join, matmul, relu_mask, Dense, VarsRead, View};
+use crate::linalg::{column_sums, grow, join, matmul, matmul_wt, relu_mask, Dense, VarsRead, View};
 use crate::conv::{bytes_to_unit, col2im_nhwc, im2col_chw_f32, im2col_nhwc, nature_sizes, NATURE_CONVS, NATURE_HIDDEN};
 
 /// Frames whose conv1 patches are made and multiplied at a time. 8 Atari frames' patches are 3.3 MB, still in
@@ -292,7 +292,7 @@ impl Acts {
                 let (rows, f) = (n * d.positions(i), NATURE_CONVS[i].0);
                 l.conv[i].forward(&self.x[i], rows, &mut self.a[i], plain);
                 for (lat, e) in l.laterals.iter().zip(earlier) {
-                    matmul(&mut self.a[i], View::rows(&e.x[i], rows, d.patch(i)), View::rows(lat.conv[i - 1], f, d.patch(i)).t(), true);
+                    matmul_wt(&mut self.a[i], View::rows(&e.x[i], rows, d.patch(i)), View::rows(lat.conv[i - 1], f, d.patch(i)), true);
                 }
                 if !plain {
                     relu(&mut self.a[i][..rows * f]);
@@ -314,7 +314,7 @@ impl Acts {
         }
         l.fc.forward(&self.a[2], n, &mut self.hid, plain);
         for (lat, e) in l.laterals.iter().zip(earlier) {
-            matmul(&mut self.hid, View::rows(&e.a[2], n, d.flat()), View::rows(lat.fc, NATURE_HIDDEN, d.flat()).t(), true);
+            matmul_wt(&mut self.hid, View::rows(&e.a[2], n, d.flat()), View::rows(lat.fc, NATURE_HIDDEN, d.flat()), true);
         }
         if !plain {
             relu(&mut self.hid[..n * NATURE_HIDDEN]);
@@ -380,8 +380,8 @@ impl Half {
         for (lat, e) in l.laterals.iter().zip(earlier) {
             if let Some([actor, critic]) = lat.heads {
                 let hid = View::rows(&e.hid, n, NATURE_HIDDEN);
-                matmul(&mut self.logits, hid, View::rows(actor, d.actions, NATURE_HIDDEN).t(), true);
-                matmul(&mut self.values, hid, View::rows(critic, 1, NATURE_HIDDEN).t(), true);
+                matmul_wt(&mut self.logits, hid, View::rows(actor, d.actions, NATURE_HIDDEN), true);
+                matmul_wt(&mut self.values, hid, View::rows(critic, 1, NATURE_HIDDEN), true);
             }
         }
     }

@@ -8,6 +8,9 @@
 //!
 //! `-- ppo-chunks`: PPO's first two convolutions over a half-minibatch whole against in chunks of 8 frames
 //! (why `ppo_grad` makes conv1's patches a chunk at a time).
+//!
+//! `-- ppo-layouts`: every product of PPO's update over a half-minibatch (128 frames) in the layout
+//! `ppo::grad` holds it, beside the other layouts of the same product (which operand `gemm` packs).
 
 use std::time::Instant;
 
@@ -50,6 +53,39 @@ fn time_gemm_tc(label: &str, m: usize, k: usize, n: usize, reps: usize, a_t: boo
     println!("{label:<28} {layout:<8} {m:>5}x{k:<5}x{n:>5}  {:>8.3} ms  {:>6.1} GFLOP/s", secs * 1e3, 2.0 * (m * k * n) as f64 / secs / 1e9);
 }
 
+/// conv2's weight gradient `dW (64, 512) = dA^T X` as two products of 32 output channels each (`gemm` reads the
+/// patches `X` unpacked when the product has at most 48 columns after its transpose), and over 16 chunks of 8
+/// frames' rows accumulated.
+fn conv2_dw_split(reps: usize) {
+    let (f, rows, k) = (64usize, 10368usize, 512usize);
+    let d_a: Vec<f32> = (0..rows * f).map(|i| (i % 7) as f32 * 0.1).collect();
+    let x: Vec<f32> = (0..rows * k).map(|i| (i % 5) as f32 * 0.1).collect();
+    let mut dw = vec![0f32; f * k];
+    let call = |dw: &mut [f32], c0: usize, c: usize, r0: usize, r: usize, acc: bool| unsafe {
+        gemm::gemm(
+            c, k, r, dw.as_mut_ptr().add(c0 * k), 1, k as isize, acc, d_a.as_ptr().add(r0 * f + c0), f as isize, 1,
+            x.as_ptr().add(r0 * k), 1, k as isize, 1.0f32, 1.0f32, false, false, false, gemm::Parallelism::None,
+        )
+    };
+    for (label, split, chunks) in [("conv2 dW: 2 x 32 channels", 2usize, 1usize), ("conv2 dW: 16 row chunks", 1, 16), ("conv2 dW: 2 x 32, 16 chunks", 2, 16)] {
+        let run = |dw: &mut [f32]| {
+            for s in 0..split {
+                for c in 0..chunks {
+                    let r = rows / chunks;
+                    call(dw, s * f / split, f / split, c * r, r, c > 0);
+                }
+            }
+        };
+        run(&mut dw);
+        let start = Instant::now();
+        for _ in 0..reps {
+            run(&mut dw);
+        }
+        let secs = start.elapsed().as_secs_f64() / reps as f64;
+        println!("{label:<37} {f:>5}x{rows:<5}x{k:>5}  {:>8.3} ms  {:>6.1} GFLOP/s", secs * 1e3, 2.0 * (f * k * rows) as f64 / secs / 1e9);
+    }
+}
+
 fn main() {
     if std::env::args().any(|a| a == "ppo-chunks") {
         // PPO's conv1 and conv2 over a half-minibatch of 128 frames (conv1's patches 52 MB, conv2's 21 MB)
@@ -66,6 +102,32 @@ fn main() {
             time_gemm_t("PPO conv2 grad, 8 frames", 64, 648, 512, 80, true, false);
             time_gemm("PPO conv2 input grad, 128", 10368, 64, 512, 5);
             time_gemm("PPO conv2 input grad, 8", 648, 64, 512, 80);
+        }
+        return;
+    }
+    if std::env::args().any(|a| a == "ppo-layouts") {
+        // m x k x n of C = A B; a_t: A stored (k, m); b_t: B stored (n, k); c_t: C stored (n, m).
+        for _ in 0..3 {
+            time_gemm_t("conv1 fwd 8 fr: X W^T", 3200, 256, 32, 100, false, true);
+            time_gemm_t("conv1 dW 8 fr: dA^T X", 32, 3200, 256, 100, true, false);
+            time_gemm_t("conv2 fwd: X W^T", 10368, 512, 64, 10, false, true);
+            time_gemm_t("conv2 dW: dA^T X", 64, 10368, 512, 10, true, false);
+            time_gemm_tc("conv2 dW: (X^T dA)^T", 512, 10368, 64, 10, true, false, true);
+            conv2_dw_split(10);
+            time_gemm("conv2 dX: dA W", 10368, 64, 512, 10);
+            time_gemm_tc("conv3 fwd: W X^T (now)", 64, 576, 6272, 10, false, true, false);
+            time_gemm_t("conv3 fwd: X W^T", 6272, 576, 64, 10, false, true);
+            time_gemm("conv3 dW: dT X (now)", 64, 6272, 576, 10);
+            time_gemm_t("conv3 dW: dA^T X", 64, 6272, 576, 10, true, false);
+            time_gemm_t("conv3 dX: dT^T W (now)", 6272, 64, 576, 10, true, false);
+            time_gemm("conv3 dX: dA W", 6272, 64, 576, 10);
+            time_gemm_t("fc fwd: x W^T (now)", 128, 3136, 512, 20, false, true);
+            time_gemm_tc("fc fwd: into (H, n)", 128, 3136, 512, 20, false, true, true);
+            time_gemm_t("fc dW: dh^T x (now)", 512, 128, 3136, 20, true, false);
+            time_gemm_tc("fc dW: into (in, out)", 512, 128, 3136, 20, true, false, true);
+            time_gemm("fc dx: dh W (now)", 128, 512, 3136, 20);
+            time_gemm_tc("fc dx: into (in, n)", 128, 512, 3136, 20, false, false, true);
+            println!();
         }
         return;
     }

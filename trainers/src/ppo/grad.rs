@@ -16,10 +16,15 @@
 //! x1 (n*P1, C*8*8)  patches of the bytes / 255, columns (c, ky, kx): conv1's weight (32, C, 8, 8) as it is
 //! a1 (n*P1, 32) = relu(x1 W1^T + b1)      -> im2col 4x4/2 -> x2 (n*P2, 4*4*32), columns (ky, kx, c)
 //! a2 (n*P2, 64) = relu(x2 W2'^T + b2)     -> im2col 3x3/1 -> x3 (n*P3, 3*3*64)
-//! t3 (64, n*P3) = W3' x3^T                 (transposed, so that the flatten below is a copy of rows)
-//! flat (n, 64*P3) = relu(t3 + b3) in PyTorch's NCHW order (f * P3 + p)
+//! a3 (n*P3, 64) = relu(x3 W3'^T + b3)     -> each sample's (P3, 64) transposed -> flat (n, 64*P3)
+//! flat             in PyTorch's NCHW order (f * P3 + p)
 //! hid (n, 512) = relu(flat Wfc^T + bfc); logits = hid Wa^T + ba; values = hid Wc^T + bc
 //! ```
+//!
+//! Every convolution's product is `x W^T` with the patches as the left operand, which `gemm` reads as they lie
+//! (it packs only the small weight): conv3 as `W3' x3^T`, whose flatten would be a copy of rows, made `gemm`
+//! pack all of `x3` and ran at 103-123 GFLOP/s against 177-214 on one AVX-512 core of an AMD EPYC Zen 5, and at
+//! 74-85 against 88-102 on its AVX2 kernels (128 frames; `bench/gemm_kernels -- ppo-layouts`).
 //!
 //! `W'` is a convolution weight with its columns in the patches' order (ky, kx, c) where PyTorch has
 //! (c, ky, kx), permuted once per minibatch (small: conv2's and conv3's); their gradients are permuted back.
@@ -43,7 +48,7 @@
 
 use crate::columns::Composition;
 use crate::componet_grad::{ModuleDense, ModuleTape};
-use crate::linalg::{column_sums, grow, join, matmul, matmul_wt, relu_mask, Dense, VarsRead, View};
+use crate::linalg::{column_sums, grow, join, matmul, matmul_wt, relu_mask, transpose_map, Dense, VarsRead, View};
 use crate::conv::{bytes_to_unit, col2im_nhwc, im2col_chw_f32, im2col_nhwc, nature_sizes, NATURE_CONVS, NATURE_HIDDEN};
 
 /// Frames whose conv1 patches are made and multiplied at a time. 8 Atari frames' patches are 3.3 MB, still in
@@ -262,8 +267,9 @@ impl<'a> Layers<'a> {
 /// One column's activations over a thread's share of a minibatch.
 struct Acts {
     x: [Vec<f32>; 3], // patches into conv2 and conv3 (x[0] unused: conv1's are made a chunk at a time)
-    a: [Vec<f32>; 3], // each convolution's output after bias and ReLU (conv3's: flat, NCHW)
-    t3: Vec<f32>,     // conv3 before its bias, transposed (64, n*P3)
+    a: [Vec<f32>; 3], // each convolution's output after bias and ReLU, (n*P, F)
+    flat: Vec<f32>,   // conv3's output flattened in PyTorch's NCHW order, (n, F*P3)
+    hid_t: Vec<f32>,  // fc before its bias, transposed (512, n)
     hid: Vec<f32>,
 }
 
@@ -271,7 +277,7 @@ impl Acts {
     fn new(d: &CnnDims, rows: usize) -> Self {
         let x = |i: usize| vec![0f32; rows * d.positions(i) * d.patch(i)];
         let a = |i: usize| vec![0f32; rows * d.out_len(i)];
-        Acts { x: [Vec::new(), x(1), x(2)], a: [a(0), a(1), a(2)], t3: a(2), hid: vec![0.0; rows * NATURE_HIDDEN] }
+        Acts { x: [Vec::new(), x(1), x(2)], a: [a(0), a(1), a(2)], flat: a(2), hid_t: vec![0.0; rows * NATURE_HIDDEN], hid: vec![0.0; rows * NATURE_HIDDEN] }
     }
 
     /// The trunk of column `l` over `n` observations' bytes, its adapters reading the `earlier` columns'
@@ -284,40 +290,37 @@ impl Acts {
             l.conv[0].forward(x, chunk.1 * rows1, &mut self.a[0][chunk.0 * d.out_len(0)..], true);
         }
         let plain = l.laterals.is_empty();
-        for (i, &(_, k, s)) in NATURE_CONVS.iter().enumerate().skip(1) {
+        for (i, &(f, k, s)) in NATURE_CONVS.iter().enumerate().skip(1) {
+            // conv2 and conv3, each plus its adapters over the earlier columns' patches, then the ReLU.
             let (h, w) = d.sizes[i - 1];
             im2col_nhwc(&self.a[i - 1][..n * d.out_len(i - 1)], (n, h, w, d.channels_in(i)), k, s, &mut self.x[i]);
-            if i < 2 {
-                // conv2, plus its adapters over the earlier columns' patches, then the ReLU.
-                let (rows, f) = (n * d.positions(i), NATURE_CONVS[i].0);
-                l.conv[i].forward(&self.x[i], rows, &mut self.a[i], plain);
-                for (lat, e) in l.laterals.iter().zip(earlier) {
-                    matmul_wt(&mut self.a[i], View::rows(&e.x[i], rows, d.patch(i)), View::rows(lat.conv[i - 1], f, d.patch(i)), true);
-                }
-                if !plain {
-                    relu(&mut self.a[i][..rows * f]);
-                }
+            let rows = n * d.positions(i);
+            l.conv[i].forward(&self.x[i], rows, &mut self.a[i], plain);
+            for (lat, e) in l.laterals.iter().zip(earlier) {
+                matmul_wt(&mut self.a[i], View::rows(&e.x[i], rows, d.patch(i)), View::rows(lat.conv[i - 1], f, d.patch(i)), true);
+            }
+            if !plain {
+                relu(&mut self.a[i][..rows * f]);
             }
         }
-        // conv3 (and its adapters) transposed, then (F, n, P) -> (n, F, P) with bias and ReLU: the NCHW flatten.
-        let (c3, f3, p3) = (&l.conv[2], NATURE_CONVS[2].0, d.positions(2));
-        matmul(&mut self.t3, View::rows(c3.w, f3, c3.inputs), View::rows(&self.x[2], n * p3, c3.inputs).t(), false);
-        for (lat, e) in l.laterals.iter().zip(earlier) {
-            matmul(&mut self.t3, View::rows(lat.conv[1], f3, c3.inputs), View::rows(&e.x[2], n * p3, c3.inputs).t(), true);
+        // The NCHW flatten: each sample's (P, F) to (F, P).
+        let (f3, p3) = (NATURE_CONVS[2].0, d.positions(2));
+        for (a3, flat) in self.a[2][..n * f3 * p3].chunks_exact(f3 * p3).zip(self.flat.chunks_exact_mut(f3 * p3)) {
+            transpose_map(a3, p3, f3, flat, |v| v);
         }
-        for (f, &bias) in c3.b.iter().enumerate() {
-            for (b, row) in self.t3[f * n * p3..(f + 1) * n * p3].chunks_exact(p3).enumerate() {
-                for (dst, &v) in self.a[2][b * f3 * p3 + f * p3..][..p3].iter_mut().zip(row) {
-                    *dst = (v + bias).max(0.0);
-                }
+        // fc (and its adapters) transposed, hid^T = Wfc flat^T, so that `gemm` packs the samples' 1.6 MB
+        // rather than the weight's 6.4 MB (`ppo-layouts`, 128 samples: 2.0-2.4 ms against 2.7-3.1 on AVX-512,
+        // 4.0-4.4 against 4.2-4.6 on AVX2), then back with the bias and ReLU.
+        let (hid, flat) = (NATURE_HIDDEN, d.flat());
+        matmul(&mut self.hid_t, View::rows(l.fc.w, hid, flat), View::rows(&self.flat, n, flat).t(), false);
+        for (lat, e) in l.laterals.iter().zip(earlier) {
+            matmul(&mut self.hid_t, View::rows(lat.fc, hid, flat), View::rows(&e.flat, n, flat).t(), true);
+        }
+        transpose_map(&self.hid_t, hid, n, &mut self.hid, |v| v);
+        for row in self.hid[..n * hid].chunks_exact_mut(hid) {
+            for (v, &b) in row.iter_mut().zip(l.fc.b) {
+                *v = (*v + b).max(0.0);
             }
-        }
-        l.fc.forward(&self.a[2], n, &mut self.hid, plain);
-        for (lat, e) in l.laterals.iter().zip(earlier) {
-            matmul_wt(&mut self.hid, View::rows(&e.a[2], n, d.flat()), View::rows(lat.fc, NATURE_HIDDEN, d.flat()), true);
-        }
-        if !plain {
-            relu(&mut self.hid[..n * NATURE_HIDDEN]);
         }
     }
 }
@@ -336,7 +339,7 @@ struct Half {
     phi_j: Vec<f32>,
     logits: Vec<f32>,
     values: Vec<f32>,
-    d_t3: Vec<f32>,
+    d_flat: Vec<f32>,
     d_hid: Vec<f32>,
     d_a: [Vec<f32>; 3],
     d_x: [Vec<f32>; 3], // d_x[0] unused: the first convolution needs no input gradient
@@ -356,7 +359,7 @@ impl Half {
             phi_j: Vec::new(),
             logits: vec![0.0; rows * d.actions],
             values: vec![0.0; rows],
-            d_t3: a(2),
+            d_flat: a(2),
             d_hid: vec![0.0; rows * NATURE_HIDDEN],
             d_a: [a(0), a(1), a(2)],
             d_x: [Vec::new(), x(1, rows), x(2, rows)],
@@ -451,41 +454,30 @@ impl Half {
         l.critic.input_grad(n, d_values, &mut self.d_hid, true);
         relu_mask(&mut self.d_hid[..hn], &last.hid[..hn]);
         let (w, b) = weight_and_bias(&mut self.grads, 3);
-        l.fc.param_grads(&last.a[2], n, &self.d_hid, w, b);
+        l.fc.param_grads(&last.flat, n, &self.d_hid, w, b);
         for (j, e) in earlier.iter().enumerate() {
-            matmul(&mut self.grads[lateral(j, 2)], View::rows(&self.d_hid, n, NATURE_HIDDEN).t(), View::rows(&e.a[2], n, d.flat()), false);
+            matmul(&mut self.grads[lateral(j, 2)], View::rows(&self.d_hid, n, NATURE_HIDDEN).t(), View::rows(&e.flat, n, d.flat()), false);
         }
-        l.fc.input_grad(n, &self.d_hid, &mut self.d_a[2], false);
-        // conv3: the flat gradient back to the transposed layout; dW3' = dT3 x3 (an adapter's: its column's
-        // x3), dx3 = dT3^T W3'.
-        let (c3, f3, p3) = (&l.conv[2], NATURE_CONVS[2].0, d.positions(2));
-        relu_mask(&mut self.d_a[2][..n * f3 * p3], &last.a[2][..n * f3 * p3]);
-        let (dw3, db3) = weight_and_bias(&mut self.grads, 2);
-        for (f, db) in db3.iter_mut().enumerate() {
-            let dst = &mut self.d_t3[f * n * p3..(f + 1) * n * p3];
-            for (b, chunk) in dst.chunks_exact_mut(p3).enumerate() {
-                chunk.copy_from_slice(&self.d_a[2][b * f3 * p3 + f * p3..][..p3]);
+        l.fc.input_grad(n, &self.d_hid, &mut self.d_flat, false);
+        // The flatten undone: each sample's (F, P) gradient back to conv3's (P, F).
+        let (f3, p3) = (NATURE_CONVS[2].0, d.positions(2));
+        for (d_flat, d_a3) in self.d_flat[..n * f3 * p3].chunks_exact(f3 * p3).zip(self.d_a[2].chunks_exact_mut(f3 * p3)) {
+            transpose_map(d_flat, f3, p3, d_a3, |v| v);
+        }
+        // conv3, then conv2: through the ReLU, dW' = dA^T x (an adapter's: over its column's x), dx = dA W',
+        // back through the patches into the previous convolution's output.
+        for i in [2, 1] {
+            let (rows, len, f) = (n * d.positions(i), n * d.out_len(i), NATURE_CONVS[i].0);
+            relu_mask(&mut self.d_a[i][..len], &last.a[i][..len]);
+            let (w, b) = weight_and_bias(&mut self.grads, i);
+            l.conv[i].param_grads(&last.x[i], rows, &self.d_a[i], w, b);
+            for (j, e) in earlier.iter().enumerate() {
+                let d_a = View::rows(&self.d_a[i], rows, f).t();
+                matmul(&mut self.grads[lateral(j, i - 1)], d_a, View::rows(&e.x[i], rows, d.patch(i)), false);
             }
-            *db = dst.iter().sum();
+            l.conv[i].input_grad(rows, &self.d_a[i], &mut self.d_x[i], false);
+            patch_grads_back(d, n, i, &self.d_x, &mut self.d_a);
         }
-        let d_t3 = View::rows(&self.d_t3, f3, n * p3);
-        matmul(dw3, d_t3, View::rows(&last.x[2], n * p3, c3.inputs), false);
-        for (j, e) in earlier.iter().enumerate() {
-            matmul(&mut self.grads[lateral(j, 1)], d_t3, View::rows(&e.x[2], n * p3, c3.inputs), false);
-        }
-        matmul(&mut self.d_x[2], d_t3.t(), View::rows(c3.w, f3, c3.inputs), false);
-        patch_grads_back(d, n, 2, &self.d_x, &mut self.d_a);
-        // conv2: through its ReLU, dW2' = dA2^T x2, dx2 = dA2 W2', back through its patches to conv1's output.
-        let (rows2, len2) = (n * d.positions(1), n * d.out_len(1));
-        relu_mask(&mut self.d_a[1][..len2], &last.a[1][..len2]);
-        let (w, b) = weight_and_bias(&mut self.grads, 1);
-        l.conv[1].param_grads(&last.x[1], rows2, &self.d_a[1], w, b);
-        for (j, e) in earlier.iter().enumerate() {
-            let d_a2 = View::rows(&self.d_a[1], rows2, NATURE_CONVS[1].0).t();
-            matmul(&mut self.grads[lateral(j, 0)], d_a2, View::rows(&e.x[1], rows2, d.patch(1)), false);
-        }
-        l.conv[1].input_grad(rows2, &self.d_a[1], &mut self.d_x[1], false);
-        patch_grads_back(d, n, 1, &self.d_x, &mut self.d_a);
         // conv1: through its ReLU, dW1 = dA1^T x1 summed over the chunks, their patches made again (zero for no
         // frames: a minibatch of one leaves the second half empty); no input gradient.
         let ((f1, k1), (rows1, len1)) = ((NATURE_CONVS[0].0, d.patch(0)), (n * d.positions(0), n * d.out_len(0)));

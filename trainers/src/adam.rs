@@ -27,6 +27,7 @@ use std::cell::RefCell;
 
 use candle_core::backprop::GradStore;
 use candle_core::{bail, CpuStorage, InplaceOp1, Layout, Result, Storage, Tensor, Var};
+use multiversion::multiversion;
 
 use crate::linalg::{cpu_f32, cpu_f32_mut};
 
@@ -80,6 +81,7 @@ struct StepConsts {
 
 /// The fused update of one parameter `p` with gradient `g` (times `mask` where there is one) and moments
 /// `m`, `v` (all the same length).
+#[multiversion(targets = "simd")]
 fn fused_step(p: &mut [f32], g: &[f32], mask: Option<&[f32]>, m: &mut [f32], v: &mut [f32], c: StepConsts) -> Result<()> {
     if p.len() != g.len() || p.len() != m.len() || p.len() != v.len() || mask.is_some_and(|k| k.len() != p.len()) {
         bail!("fame Adam: {} values, gradient {}, moments {}", p.len(), g.len(), m.len());

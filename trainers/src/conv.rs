@@ -4,6 +4,7 @@
 //! (`crate::ppo::grad`) and candle's path through [`crate::ppo::PolicyNet`] share them.
 
 use candle_core::{bail, CpuStorage, CustomOp1, Device, Layout, Result, Shape, Tensor};
+use multiversion::multiversion;
 
 /// The Nature CNN's convolutions: (out channels, kernel, stride).
 pub const NATURE_CONVS: [(usize, usize, usize); 3] = [(32, 8, 4), (64, 4, 2), (64, 3, 1)];
@@ -32,17 +33,48 @@ pub fn im2col_chw_u8(obs: &[u8], n: usize, c: usize, h: usize, w: usize, k: usiz
     im2col_chw(obs, (n, c, h, w), k, s, out, bytes_to_unit)
 }
 
-/// [`im2col_chw_u8`] of images already divided by 255 ([`bytes_to_unit`]): the same values, each pixel
-/// converted once rather than once per patch it falls in.
-pub(crate) fn im2col_chw_f32(frames: &[f32], (n, c, h, w): (usize, usize, usize, usize), k: usize, s: usize, out: &mut [f32]) {
-    // Fixed-size rows for the Nature CNN's 8-wide kernel: a slice copy of a run-time length is a memcpy call.
-    im2col_chw(frames, (n, c, h, w), k, s, out, |src, dst| match (<&[f32; 8]>::try_from(src), <&mut [f32; 8]>::try_from(&mut *dst)) {
-        (Ok(src), Ok(dst)) => *dst = *src,
-        _ => dst.copy_from_slice(src),
-    })
+/// `n` CHW byte images divided by 255 as cells of `s x s` pixels (space-to-depth), for a convolution whose
+/// kernel is two cells wide (`2s`, stride `s`): cell `(Y, X)` of a `(gh, gw)` grid holds the pixels
+/// `(c, Y*s + ry, X*s + rx)` in `(c, ry, rx)` order, into `out (n * gh * gw, c * s * s)`; pixels past the grid
+/// are left out. An output position's patch is then the cells `(oy + qy, ox + qx)` for `qy, qx` in `0..2`,
+/// each row of two of them one run of `out`: the patches are rows of `out` read at a stride of one cell, never
+/// made (`crate::ppo::grad`'s conv1). Allocation-free.
+#[multiversion(targets = "simd")]
+pub(crate) fn space_to_depth_u8(obs: &[u8], (n, c, h, w): (usize, usize, usize, usize), s: usize, (gh, gw): (usize, usize), out: &mut [f32]) {
+    let cl = c * s * s;
+    assert_eq!(obs.len(), n * c * h * w, "space to depth: image values");
+    assert!(gh * s <= h && gw * s <= w, "space to depth: a {gh}x{gw} grid of {s}x{s} cells past a {h}x{w} image");
+    assert!(out.len() >= n * gh * gw * cl, "space to depth: output length");
+    // Each image row converted 16 values at a time (vectorised) where the cells are 4 wide, then cut into its
+    // cells' runs; the rest a cell at a time.
+    const V: usize = 16;
+    let mut unit = [0f32; V];
+    for (b, ch) in (0..n).flat_map(|b| (0..c).map(move |ch| (b, ch))) {
+        for y in 0..gh * s {
+            let src = &obs[((b * c + ch) * h + y) * w..][..gw * s];
+            let out = &mut out[((b * gh + y / s) * gw * c + ch) * s * s + y % s * s..];
+            let mut x = 0;
+            if s == 4 {
+                for run in src.chunks_exact(V) {
+                    for (u, &v) in unit.iter_mut().zip(run) {
+                        *u = v as f32 / 255.0;
+                    }
+                    for (q, cell) in unit.chunks_exact(4).enumerate() {
+                        out[(x + q) * cl..][..4].copy_from_slice(cell);
+                    }
+                    x += V / 4;
+                }
+            }
+            for run in src[x * s..].chunks_exact(s) {
+                bytes_to_unit(run, &mut out[x * cl..][..s]);
+                x += 1;
+            }
+        }
+    }
 }
 
 /// The patches of CHW images, each kernel row of `k` values written by `row(src, dst)`.
+#[multiversion(targets = "simd")]
 fn im2col_chw<T>(src: &[T], (n, c, h, w): (usize, usize, usize, usize), k: usize, s: usize, out: &mut [f32], row: impl Fn(&[T], &mut [f32])) {
     let (oh, ow) = ((h - k) / s + 1, (w - k) / s + 1);
     assert_eq!(src.len(), n * c * h * w, "im2col: image values");
@@ -62,25 +94,30 @@ fn im2col_chw<T>(src: &[T], (n, c, h, w): (usize, usize, usize, usize), k: usize
     }
 }
 
-/// `dst = src / 255`; the Nature CNN's 8-wide kernel rows as fixed-size arrays (unrolled and vectorised).
+/// `dst = src / 255`; the Nature CNN's 8-wide kernel rows and 4-wide cell rows as fixed-size arrays (unrolled
+/// and vectorised).
 #[inline(always)]
 pub(crate) fn bytes_to_unit(src: &[u8], dst: &mut [f32]) {
-    match (<&[u8; 8]>::try_from(src), <&mut [f32; 8]>::try_from(&mut *dst)) {
-        (Ok(src), Ok(dst)) => {
-            for j in 0..8 {
-                dst[j] = src[j] as f32 / 255.0;
-            }
+    #[inline(always)]
+    fn fixed<const N: usize>(src: &[u8; N], dst: &mut [f32; N]) {
+        for j in 0..N {
+            dst[j] = src[j] as f32 / 255.0;
         }
-        _ => {
-            for (d, &v) in dst.iter_mut().zip(src) {
-                *d = v as f32 / 255.0;
-            }
-        }
+    }
+    if let (Ok(src), Ok(dst)) = (<&[u8; 8]>::try_from(src), <&mut [f32; 8]>::try_from(&mut *dst)) {
+        return fixed(src, dst);
+    }
+    if let (Ok(src), Ok(dst)) = (<&[u8; 4]>::try_from(src), <&mut [f32; 4]>::try_from(&mut *dst)) {
+        return fixed(src, dst);
+    }
+    for (d, &v) in dst.iter_mut().zip(src) {
+        *d = v as f32 / 255.0;
     }
 }
 
 /// Patches of `n` NHWC images `src (n, H, W, C)` for a `k x k` kernel of stride `s` into `out (n * OH * OW,
 /// k * k * C)`, columns in `(ky, kx, c)` order (each kernel row one contiguous copy). Allocation-free.
+#[multiversion(targets = "simd")]
 pub(crate) fn im2col_nhwc(src: &[f32], (n, h, w, c): (usize, usize, usize, usize), k: usize, s: usize, out: &mut [f32]) {
     let (oh, ow) = ((h - k) / s + 1, (w - k) / s + 1);
     let (kc, kk) = (k * c, k * k * c);
@@ -101,6 +138,7 @@ pub(crate) fn im2col_nhwc(src: &[f32], (n, h, w, c): (usize, usize, usize, usize
 
 /// The adjoint of [`im2col_nhwc`]: sums patch gradients `src (n * OH * OW, k * k * C)` into `out (n, H, W,
 /// C)`, which it overwrites. Allocation-free.
+#[multiversion(targets = "simd")]
 pub(crate) fn col2im_nhwc(src: &[f32], (n, h, w, c): (usize, usize, usize, usize), k: usize, s: usize, out: &mut [f32]) {
     let (oh, ow) = ((h - k) / s + 1, (w - k) / s + 1);
     let (kc, kk) = (k * c, k * k * c);

@@ -1,6 +1,14 @@
 //! The few dense-algebra pieces the written-out backward passes share ([`crate::dqn::grad`] for DQN,
-//! [`crate::sac::grad`] for SAC): a strided matrix view, one-thread `gemm` products into given buffers, and a
-//! two-way join on scoped threads.
+//! [`crate::sac::grad`] for SAC): a strided matrix view, one-thread `gemm` products into given buffers, the
+//! elementwise loops around them, and a two-way join on scoped threads.
+//!
+//! The elementwise loops carry `#[multiversion(targets = "simd")]`: each is compiled for x86-64-v4 (AVX-512),
+//! v3 (AVX2) and v2 beside the baseline (SSE2), and the best the machine has is chosen when it runs, as
+//! `gemm` chooses its kernels; the crate itself is built for the baseline, so that one binary runs on every
+//! x86-64. Each version gives the same bits: Rust never fuses a multiply and an add, and none of these loops
+//! reorders a sum.
+
+use multiversion::multiversion;
 
 use candle_core::backend::BackendStorage;
 use candle_core::{bail, CpuStorage, Layout, Result, Storage, StorageRef, Var};
@@ -66,6 +74,13 @@ impl<'a, T> View<'a, T> {
     pub(crate) fn rows(data: &'a [T], rows: usize, cols: usize) -> Self {
         assert!(data.len() >= rows * cols, "matrix view: {} values for {rows}x{cols}", data.len());
         View { data, rows, cols, rs: cols, cs: 1 }
+    }
+
+    /// `rows x cols` from the start of `data`, row `i` from `i * rs` on: rows may overlap (`rs < cols`), as
+    /// a convolution's patches do in its input.
+    pub(crate) fn strided(data: &'a [T], rows: usize, cols: usize, rs: usize) -> Self {
+        assert!(rows == 0 || cols == 0 || data.len() >= (rows - 1) * rs + cols, "matrix view: {} values for {rows}x{cols} at a row stride of {rs}", data.len());
+        View { data, rows, cols, rs, cs: 1 }
     }
 
     /// The transpose (no copy).
@@ -209,6 +224,7 @@ pub(crate) fn join(parallel: bool, a: impl FnOnce() + Send, b: impl FnOnce()) {
 
 /// `dst (cols, rows) = map(src (rows, cols))^T`, both row-major, through 8x8 tiles (whole runs read and written
 /// where a plain loop would stride one of the two by a row per element).
+#[multiversion(targets = "simd")]
 pub(crate) fn transpose_map(src: &[f32], rows: usize, cols: usize, dst: &mut [f32], map: impl Fn(f32) -> f32) {
     const T: usize = 8;
     assert!(src.len() >= rows * cols && dst.len() >= rows * cols, "transpose: {rows}x{cols} past a slice");
@@ -235,6 +251,7 @@ pub(crate) fn transpose_map(src: &[f32], rows: usize, cols: usize, dst: &mut [f3
     }
 }
 
+#[multiversion(targets = "simd")]
 pub(crate) fn column_sums(m: &[f32], rows: usize, cols: usize, out: &mut [f32]) {
     out.fill(0.0);
     for row in m[..rows * cols].chunks_exact(cols) {
@@ -252,10 +269,38 @@ pub(crate) fn grow(v: &mut Vec<f32>, len: usize) {
 }
 
 /// Zeroes the gradient where the ReLU's output was 0.
+#[multiversion(targets = "simd")]
 pub(crate) fn relu_mask(grad: &mut [f32], out: &[f32]) {
     // A select, not a conditional store, so that it vectorises.
     for (g, &y) in grad.iter_mut().zip(out) {
         *g = if y > 0.0 { *g } else { 0.0 };
+    }
+}
+
+/// `y = max(y, 0)`.
+#[multiversion(targets = "simd")]
+pub(crate) fn relu(y: &mut [f32]) {
+    y.iter_mut().for_each(|v| *v = v.max(0.0));
+}
+
+/// `dst = src + b` row by row (rows of `b.len()` values), then the ReLU when `relu`.
+#[multiversion(targets = "simd")]
+pub(crate) fn add_bias(src: &[f32], b: &[f32], dst: &mut [f32], relu: bool) {
+    assert_eq!(src.len(), dst.len(), "add_bias: lengths");
+    for (dst, src) in dst.chunks_exact_mut(b.len()).zip(src.chunks_exact(b.len())) {
+        for ((d, &v), &b) in dst.iter_mut().zip(src).zip(b) {
+            *d = if relu { (v + b).max(0.0) } else { v + b };
+        }
+    }
+}
+
+/// `y += b` row by row (rows of `b.len()` values), then the ReLU when `relu`.
+#[multiversion(targets = "simd")]
+pub(crate) fn add_bias_in_place(y: &mut [f32], b: &[f32], relu: bool) {
+    for row in y.chunks_exact_mut(b.len()) {
+        for (v, &b) in row.iter_mut().zip(b) {
+            *v = if relu { (*v + b).max(0.0) } else { *v + b };
+        }
     }
 }
 
@@ -290,11 +335,7 @@ impl Dense<'_> {
     /// `y (n, outputs) = x (n, inputs) W^T + b`, then the ReLU when `relu`.
     pub(crate) fn forward(&self, x: &[f32], n: usize, y: &mut [f32], relu: bool) {
         matmul_wt(y, View::rows(x, n, self.inputs), View::rows(self.w, self.outputs, self.inputs), false);
-        for row in y[..n * self.outputs].chunks_exact_mut(self.outputs) {
-            for (v, &b) in row.iter_mut().zip(self.b) {
-                *v = if relu { (*v + b).max(0.0) } else { *v + b };
-            }
-        }
+        add_bias_in_place(&mut y[..n * self.outputs], self.b, relu);
     }
 
     /// The parameter gradients from `dy = dL/dy (n, outputs)` and the layer's input `x`: `dW = dy^T x`,

@@ -6,15 +6,16 @@
 //!
 //! Why not candle's autograd: it allocates every activation and gradient afresh at each minibatch, sums
 //! gradients into its store element by element and copies the transposed weights; written out, one
-//! minibatch is six products forward and eleven backward (conv1's a chunk of frames at a time), conv1's
-//! patches made twice (for the forward pass and for its weight gradient), two more im2col and two col2im
-//! passes.
+//! minibatch is seven products forward and twelve backward (conv1's two a chunk of frames at a time), conv1's
+//! cells made twice (for the forward pass and for its weight gradient), two im2col and two col2im passes.
 //!
 //! Layouts (row-major; activations NHWC, so no transposes between layers):
 //!
 //! ```text
-//! x1 (n*P1, C*8*8)  patches of the bytes / 255, columns (c, ky, kx): conv1's weight (32, C, 8, 8) as it is
-//! a1 (n*P1, 32) = relu(x1 W1^T + b1)      -> im2col 4x4/2 -> x2 (n*P2, 4*4*32), columns (ky, kx, c)
+//! s1 (n*G, C*4*4)   the bytes / 255 as cells of 4x4 pixels (`conv::space_to_depth_u8`), G = (OH1+1)*(OW1+1)
+//! t1 (n*G, 32) = s1[0..] W1'_0^T + s1[OW1+1..] W1'_1^T, each s1 read as rows of two cells, then without
+//!                the grid's last row and column:
+//! a1 (n*P1, 32) = relu(t1 + b1)           -> im2col 4x4/2 -> x2 (n*P2, 4*4*32), columns (ky, kx, c)
 //! a2 (n*P2, 64) = relu(x2 W2'^T + b2)     -> im2col 3x3/1 -> x3 (n*P3, 3*3*64)
 //! a3 (n*P3, 64) = relu(x3 W3'^T + b3)     -> each sample's (P3, 64) transposed -> flat (n, 64*P3)
 //! flat             in PyTorch's NCHW order (f * P3 + p)
@@ -27,9 +28,14 @@
 //! 74-85 against 88-102 on its AVX2 kernels (128 frames; `bench/gemm_kernels -- ppo-layouts`).
 //!
 //! `W'` is a convolution weight with its columns in the patches' order (ky, kx, c) where PyTorch has
-//! (c, ky, kx), permuted once per minibatch (small: conv2's and conv3's); their gradients are permuted back.
-//! The first convolution gets no input gradient (nothing needs it), and its patches `x1` are made and used
-//! [`CONV1_CHUNK`] frames at a time, in the forward pass and again for its weight gradient, never whole.
+//! (c, ky, kx), permuted once per minibatch (small); their gradients are permuted back. conv1's 8x8 kernel of
+//! stride 4 is 2x2 cells: the patch of output `(oy, ox)` is the cells `(oy + qy, ox + qx)`, so for each kernel
+//! row of cells `qy` the rows of `s1` from cell `qy * (OW1 + 1)` on, read two cells at a time, are that row's
+//! patches on the grid of cells (whose last row and column hold no output and are dropped): conv1 is two
+//! products over `s1` as it lies, its weight `W1'` cut into the two rows of cells `(qy, F, qx, C, ry, rx)`,
+//! and its patches (four times the cells' bytes) are never made. It gets no input gradient (nothing needs
+//! it), and its cells are made [`CONV1_CHUNK`] frames at a time, in the forward pass and again for its weight
+//! gradient, never whole.
 //!
 //! A progressive network (Rusu et al. 2016) runs its columns in order, each as above plus its adapters from
 //! the earlier columns: one more product per earlier column into conv2, conv3 and fc (over that column's
@@ -48,16 +54,19 @@
 
 use crate::columns::Composition;
 use crate::componet_grad::{ModuleDense, ModuleTape};
-use crate::linalg::{column_sums, grow, join, matmul, matmul_wt, relu_mask, transpose_map, Dense, VarsRead, View};
-use crate::conv::{bytes_to_unit, col2im_nhwc, im2col_chw_f32, im2col_nhwc, nature_sizes, NATURE_CONVS, NATURE_HIDDEN};
+use crate::linalg::{add_bias, add_bias_in_place, column_sums, grow, join, matmul, matmul_wt, relu, relu_mask, transpose_map, Dense, VarsRead, View};
+use crate::conv::{col2im_nhwc, im2col_nhwc, nature_sizes, space_to_depth_u8, NATURE_CONVS, NATURE_HIDDEN};
 
-/// Frames whose conv1 patches are made and multiplied at a time. 8 Atari frames' patches are 3.3 MB, still in
-/// the cache when the product reads them; a half-minibatch's whole (128 frames, 52 MB) streamed from memory at
-/// each of its two products and ran them at 40-65 GFLOP/s instead of 75-95 (one core of an AMD EPYC, AVX2:
-/// forward 13.0-13.9 ms against 16 x 0.56, weight gradient 18.9-20.6 ms against 16 x 0.66-0.70; `bench/
-/// gemm_kernels -- ppo-chunks`). conv2's products gain a tenth from chunks, less than making its patches
-/// again would cost, so they stay whole.
+/// Frames whose conv1 input is made and multiplied at a time. 8 Atari frames' cells are 0.9 MB, still in the
+/// cache when the products read them. (Measured on the patches that came before the cells, 3.3 MB a chunk: a
+/// half-minibatch's whole, 128 frames, 52 MB, streamed from memory at each of its products and ran them at
+/// 40-65 GFLOP/s instead of 75-95 on one core of an AMD EPYC, AVX2; `bench/gemm_kernels -- ppo-chunks`.)
+/// conv2's products gain a tenth from chunks, less than making its patches again would cost, so they stay
+/// whole.
 const CONV1_CHUNK: usize = 8;
+
+// conv1's kernel is two cells of its stride wide, which its products over cells rely on.
+const _: () = assert!(NATURE_CONVS[0].1 == 2 * NATURE_CONVS[0].2, "conv1's kernel is twice its stride");
 
 /// `(first frame, frames)` of each chunk of `n` frames.
 fn conv1_chunks(n: usize) -> impl Iterator<Item = (usize, usize)> {
@@ -129,6 +138,24 @@ impl CnnDims {
         self.out_len(2)
     }
 
+    /// conv1's grid of cells `(OH1 + 1, OW1 + 1)`: every output position's patch is 2x2 of its cells.
+    fn cell_grid(&self) -> (usize, usize) {
+        let (oh, ow) = self.sizes[0];
+        (oh + 1, ow + 1)
+    }
+
+    /// Cells in one frame's grid.
+    fn cells(&self) -> usize {
+        let (gh, gw) = self.cell_grid();
+        gh * gw
+    }
+
+    /// Values in a cell: `C * s * s` for conv1's stride `s`.
+    fn cell_len(&self) -> usize {
+        let s = NATURE_CONVS[0].2;
+        self.c * s * s
+    }
+
     fn obs_len(&self) -> usize {
         self.c * self.h * self.w
     }
@@ -184,17 +211,57 @@ impl CnnDims {
         lens
     }
 
-    /// Column `k`'s weights stored permuted (conv2's and conv3's, then its adapters' into them from each
-    /// earlier column): their index among the column's parameters and PyTorch's `(outer, a, b)` view of them
-    /// (`(F, C, k * k)`); the layer reads `(outer, b, a)`.
-    fn permuted(&self, k: usize) -> Vec<(usize, usize, usize, usize)> {
-        let view = |index: usize, i: usize| (index, NATURE_CONVS[i].0, self.channels_in(i), NATURE_CONVS[i].1 * NATURE_CONVS[i].1);
-        let mut out = vec![view(2, 1), view(4, 2)];
+    /// Column `k`'s weights stored permuted (conv1's, conv2's and conv3's, then its adapters' into conv2 and
+    /// conv3 from each earlier column): their index among the column's parameters and their layout.
+    fn permuted(&self, k: usize) -> Vec<(usize, Permutation)> {
+        let view = |index: usize, i: usize| (index, Permutation::SwapInner(NATURE_CONVS[i].0, self.channels_in(i), NATURE_CONVS[i].1 * NATURE_CONVS[i].1));
+        let (f, _, s) = NATURE_CONVS[0];
+        let mut out = vec![(0, Permutation::Cells { f, c: self.c, s }), view(2, 1), view(4, 2)];
         for j in 0..k * usize::from(self.composition.has_laterals()) {
             let base = CNN_PARAMS + j * self.lateral_params();
             out.extend([view(base, 1), view(base + 1, 2)]);
         }
         out
+    }
+}
+
+/// How a weight is stored for the product that reads it, permuted from PyTorch's layout.
+#[derive(Clone, Copy, Debug)]
+enum Permutation {
+    /// `(outer, a, b)` read as `(outer, b, a)`: conv2's and conv3's `(F, C, k * k)` in the patches' column
+    /// order `(F, k * k, C)`.
+    SwapInner(usize, usize, usize),
+    /// conv1's `(F, C, 2s, 2s)` as its two rows of cells `(qy, F, qx, C, ry, rx)` (`ky = qy * s + ry`, `kx =
+    /// qx * s + rx`).
+    Cells { f: usize, c: usize, s: usize },
+}
+
+impl Permutation {
+    /// `dst` = the weight `src` (PyTorch's layout) in this layout.
+    fn apply(self, src: &[f32], dst: &mut [f32]) {
+        match self {
+            Permutation::SwapInner(outer, a, b) => swap_inner(src, (outer, a, b), dst),
+            Permutation::Cells { f, c, s } => cell_pairs((f, c, s), |from, to| dst[to] = src[from]),
+        }
+    }
+
+    /// `dst` = a gradient `src` in this layout back in PyTorch's.
+    fn undo(self, src: &[f32], dst: &mut [f32]) {
+        match self {
+            Permutation::SwapInner(outer, a, b) => swap_inner(src, (outer, b, a), dst),
+            Permutation::Cells { f, c, s } => cell_pairs((f, c, s), |from, to| dst[from] = src[to]),
+        }
+    }
+
+}
+
+/// Calls `pair(PyTorch's index, the cells' index)` for every value of conv1's weight `(F, C, 2s, 2s)` (see
+/// [`Permutation::Cells`]).
+fn cell_pairs((f, c, s): (usize, usize, usize), mut pair: impl FnMut(usize, usize)) {
+    let k = 2 * s;
+    for (fi, ch, ky, kx) in (0..f).flat_map(|fi| (0..c).flat_map(move |ch| (0..k).flat_map(move |ky| (0..k).map(move |kx| (fi, ch, ky, kx))))) {
+        let ((qy, ry), (qx, rx)) = ((ky / s, ky % s), (kx / s, kx % s));
+        pair(((fi * c + ch) * k + ky) * k + kx, (((qy * f + fi) * 2 + qx) * c + ch) * s * s + ry * s + rx);
     }
 }
 
@@ -210,10 +277,6 @@ fn swap_inner(src: &[f32], (outer, a, b): (usize, usize, usize), dst: &mut [f32]
     }
 }
 
-fn relu(v: &mut [f32]) {
-    v.iter_mut().for_each(|x| *x = x.max(0.0));
-}
-
 /// A column's adapters from one earlier column: into conv2 and conv3 (permuted), fc, and the actor and critic.
 struct Lateral<'a> {
     conv: [&'a [f32]; 2],
@@ -221,8 +284,8 @@ struct Lateral<'a> {
     heads: Option<[&'a [f32]; 2]>,
 }
 
-/// One column's six layers as dense layers over the current parameters (conv2 and conv3 with permuted
-/// weights), and its adapters from each earlier column or its CompoNet module (whose output layer is
+/// One column's six layers as dense layers over the current parameters (the convolutions' weights permuted,
+/// conv1's in its rows of cells), and its adapters from each earlier column or its CompoNet module (whose output layer is
 /// `actor`).
 struct Layers<'a> {
     conv: [Dense<'a>; 3],
@@ -242,7 +305,7 @@ impl<'a> Layers<'a> {
             .map(|j| {
                 let base = CNN_PARAMS + j * d.lateral_params();
                 let heads = d.composition.head_laterals().then(|| [p[base + 3], p[base + 4]]);
-                Lateral { conv: [&permuted[2 + 2 * j], &permuted[3 + 2 * j]], fc: p[base + 2], heads }
+                Lateral { conv: [&permuted[3 + 2 * j], &permuted[4 + 2 * j]], fc: p[base + 2], heads }
             })
             .collect();
         let (hid, a) = (NATURE_HIDDEN, d.actions);
@@ -254,7 +317,7 @@ impl<'a> Layers<'a> {
             ModuleDense { policy: vec![dense(m, hid + if k > 0 { hid } else { 0 })], heads, output: actor }
         });
         Layers {
-            conv: [conv(0, p[0]), conv(1, &permuted[0]), conv(2, &permuted[1])],
+            conv: [conv(0, &permuted[0]), conv(1, &permuted[1]), conv(2, &permuted[2])],
             fc: Dense { w: p[6], b: p[7], inputs: d.flat(), outputs: hid },
             actor,
             critic: Dense { w: p[10], b: p[11], inputs: hid, outputs: 1 },
@@ -281,13 +344,18 @@ impl Acts {
     }
 
     /// The trunk of column `l` over `n` observations' bytes, its adapters reading the `earlier` columns'
-    /// activations (`scratch`: a chunk of frames divided by 255, and its conv1 patches).
+    /// activations (`scratch`: a chunk of frames' conv1 cells and conv1's output on their grid).
     fn forward(&mut self, d: &CnnDims, l: &Layers<'_>, obs: &[u8], n: usize, earlier: &[Acts], scratch: (&mut [f32], &mut [f32])) {
-        let (frames, x1) = scratch;
-        let rows1 = d.positions(0);
+        let (cells, t1) = scratch;
+        let (f1, (oh, ow), gw) = (NATURE_CONVS[0].0, d.sizes[0], d.cell_grid().1);
         for chunk in conv1_chunks(n) {
-            let x = conv1_patches(d, obs, chunk, frames, x1);
-            l.conv[0].forward(x, chunk.1 * rows1, &mut self.a[0][chunk.0 * d.out_len(0)..], true);
+            let t1 = conv1_on_cells(d, l.conv[0].w, obs, chunk, cells, t1);
+            // The grid's outputs less its last row and column, with the bias and ReLU.
+            let a1 = &mut self.a[0][chunk.0 * d.out_len(0)..][..chunk.1 * d.out_len(0)];
+            for (row, dst) in a1.chunks_exact_mut(ow * f1).enumerate() {
+                let (frame, oy) = (row / oh, row % oh);
+                add_bias(&t1[(frame * d.cells() + oy * gw) * f1..][..ow * f1], l.conv[0].b, dst, true);
+            }
         }
         let plain = l.laterals.is_empty();
         for (i, &(f, k, s)) in NATURE_CONVS.iter().enumerate().skip(1) {
@@ -317,19 +385,15 @@ impl Acts {
             matmul(&mut self.hid_t, View::rows(lat.fc, hid, flat), View::rows(&e.flat, n, flat).t(), true);
         }
         transpose_map(&self.hid_t, hid, n, &mut self.hid, |v| v);
-        for row in self.hid[..n * hid].chunks_exact_mut(hid) {
-            for (v, &b) in row.iter_mut().zip(l.fc.b) {
-                *v = (*v + b).max(0.0);
-            }
-        }
+        add_bias_in_place(&mut self.hid[..n * hid], l.fc.b, true);
     }
 }
 
 /// One thread's share of a minibatch: every column's activations, the heads' outputs, the backward scratch
-/// and the training column's gradients (conv2's and conv3's, and their adapters', in the permuted layout).
+/// and the training column's gradients (the convolutions', and their adapters', in their permuted layouts).
 struct Half {
-    frames: Vec<f32>, // one chunk of frames divided by 255
-    x1: Vec<f32>,     // conv1's patches of one chunk of frames
+    cells: Vec<f32>, // conv1's input cells of one chunk of frames, and a cell row past them (never read but in rows dropped)
+    t1: Vec<f32>,    // conv1's output on the chunk's grid of cells before its bias (backward: its gradient there)
     /// Each column's activations; the last one trains.
     cols: Vec<Acts>,
     /// CompoNet: each module's tape, the held modules' probabilities `Phi` `(n, k, A)` and a contiguous
@@ -351,8 +415,8 @@ impl Half {
         let x = |i: usize, rows: usize| vec![0f32; rows * d.positions(i) * d.patch(i)];
         let a = |i: usize| vec![0f32; rows * d.out_len(i)];
         Half {
-            frames: vec![0.0; rows.min(CONV1_CHUNK) * d.obs_len()],
-            x1: x(0, rows.min(CONV1_CHUNK)),
+            cells: vec![0.0; (rows.min(CONV1_CHUNK) * d.cells() + d.cell_grid().1 + 1) * d.cell_len()],
+            t1: vec![0.0; rows.min(CONV1_CHUNK) * d.cells() * NATURE_CONVS[0].0],
             cols: (0..d.columns).map(|_| Acts::new(d, rows)).collect(),
             tapes: if d.composition == Composition::CompoNet { (0..d.columns).map(|_| ModuleTape::default()).collect() } else { Vec::new() },
             phi: Vec::new(),
@@ -372,7 +436,7 @@ impl Half {
     fn forward(&mut self, d: &CnnDims, layers: &[Layers<'_>], obs: &[u8], n: usize) {
         for (k, l) in layers.iter().enumerate() {
             let (earlier, rest) = self.cols.split_at_mut(k);
-            rest[0].forward(d, l, obs, n, earlier, (&mut self.frames, &mut self.x1));
+            rest[0].forward(d, l, obs, n, earlier, (&mut self.cells, &mut self.t1));
         }
         if d.composition == Composition::CompoNet {
             return self.modules_forward(d, layers, n);
@@ -478,15 +542,30 @@ impl Half {
             l.conv[i].input_grad(rows, &self.d_a[i], &mut self.d_x[i], false);
             patch_grads_back(d, n, i, &self.d_x, &mut self.d_a);
         }
-        // conv1: through its ReLU, dW1 = dA1^T x1 summed over the chunks, their patches made again (zero for no
-        // frames: a minibatch of one leaves the second half empty); no input gradient.
-        let ((f1, k1), (rows1, len1)) = ((NATURE_CONVS[0].0, d.patch(0)), (n * d.positions(0), n * d.out_len(0)));
+        // conv1: through its ReLU, dW1' = dT1^T s1 for each row of cells, summed over the chunks, their cells
+        // made again and the gradient spread onto their grid (zero on its last row and column, so that the
+        // cells there add nothing); zero for no frames (a minibatch of one leaves the second half empty). No
+        // input gradient.
+        let ((f1, (oh, ow)), (rows1, len1)) = ((NATURE_CONVS[0].0, d.sizes[0]), (n * d.positions(0), n * d.out_len(0)));
+        let ((gh, gw), (g, cl)) = (d.cell_grid(), (d.cells(), d.cell_len()));
         relu_mask(&mut self.d_a[0][..len1], &last.a[0][..len1]);
         self.grads[0].fill(0.0);
         for chunk in conv1_chunks(n) {
-            let x = conv1_patches(d, obs, chunk, &mut self.frames, &mut self.x1);
+            let rows = chunk.1 * g;
+            space_to_depth_u8(&obs[chunk.0 * d.obs_len()..][..chunk.1 * d.obs_len()], (chunk.1, d.c, d.h, d.w), NATURE_CONVS[0].2, (gh, gw), &mut self.cells);
             let d_a = &self.d_a[0][chunk.0 * d.out_len(0)..][..chunk.1 * d.out_len(0)];
-            matmul(&mut self.grads[0], View::rows(d_a, chunk.1 * d.positions(0), f1).t(), View::rows(x, chunk.1 * d.positions(0), k1), true);
+            for frame in 0..chunk.1 {
+                let grid = &mut self.t1[frame * g * f1..][..g * f1];
+                for oy in 0..oh {
+                    grid[oy * gw * f1..][..ow * f1].copy_from_slice(&d_a[(frame * oh + oy) * ow * f1..][..ow * f1]);
+                    grid[(oy * gw + ow) * f1..][..f1].fill(0.0);
+                }
+                grid[oh * gw * f1..].fill(0.0);
+            }
+            let d_t1 = View::rows(&self.t1, rows, f1).t();
+            for (qy, dw) in self.grads[0].chunks_exact_mut(f1 * 2 * cl).enumerate() {
+                matmul(dw, d_t1, View::strided(&self.cells[qy * gw * cl..], rows, 2 * cl, cl), true);
+            }
         }
         column_sums(&self.d_a[0][..len1], rows1, f1, &mut self.grads[1]);
     }
@@ -509,14 +588,17 @@ fn patch_grads_back(d: &CnnDims, n: usize, i: usize, d_x: &[Vec<f32>; 3], d_a: &
     col2im_nhwc(&d_x[i][..n * d.positions(i) * d.patch(i)], (n, h, w, d.channels_in(i)), k, s, &mut d_a[i - 1]);
 }
 
-/// conv1's patches of the `m` frames from `start` of `obs`, written into the start of `x` (the frames
-/// divided by 255 into `frames` on the way: each pixel is in four patches).
-fn conv1_patches<'x>(d: &CnnDims, obs: &[u8], (start, m): (usize, usize), frames: &mut [f32], x: &'x mut [f32]) -> &'x [f32] {
-    let ((_, k1, s1), ol) = (NATURE_CONVS[0], d.obs_len());
-    let (frames, x) = (&mut frames[..m * ol], &mut x[..m * d.positions(0) * d.patch(0)]);
-    bytes_to_unit(&obs[start * ol..(start + m) * ol], frames);
-    im2col_chw_f32(frames, (m, d.c, d.h, d.w), k1, s1, x);
-    x
+/// conv1 over the `m` frames from `start` of `obs` on their grid of cells, before its bias: the frames' cells
+/// into `cells`, and `t1 (m * G, F)`, the sum over conv1's two rows of cells `qy` of the cells from the `qy`-th
+/// row on, read two at a time, by that row's weight (`w`: [`Permutation::Cells`]).
+fn conv1_on_cells<'t>(d: &CnnDims, w: &[f32], obs: &[u8], (start, m): (usize, usize), cells: &mut [f32], t1: &'t mut [f32]) -> &'t [f32] {
+    let ((f1, _, s1), (gh, gw), cl) = (NATURE_CONVS[0], d.cell_grid(), d.cell_len());
+    let (rows, ol) = (m * d.cells(), d.obs_len());
+    space_to_depth_u8(&obs[start * ol..(start + m) * ol], (m, d.c, d.h, d.w), s1, (gh, gw), cells);
+    for (qy, w) in w.chunks_exact(f1 * 2 * cl).enumerate() {
+        matmul(t1, View::strided(&cells[qy * gw * cl..], rows, 2 * cl, cl), View::rows(w, f1, 2 * cl).t(), qy > 0);
+    }
+    &t1[..rows * f1]
 }
 
 /// Layer `layer`'s weight and bias gradients (layers: conv1, conv2, conv3, fc, actor, critic).
@@ -546,7 +628,7 @@ fn per_column<'p, 'a>(d: &CnnDims, p: &'p [&'a [f32]]) -> Vec<&'p [&'a [f32]]> {
 pub(crate) struct CnnUpdate {
     dims: CnnDims,
     halves: [Half; 2],
-    /// Each column's conv2 and conv3 weights (and their adapters') in the patches' column order (see
+    /// Each column's convolution weights (and their adapters') in the layouts their products read (see
     /// [`CnnDims::permuted`]).
     permuted: Vec<Vec<Vec<f32>>>,
     logits: Vec<f32>,
@@ -564,7 +646,7 @@ impl CnnUpdate {
         let permuted = (0..dims.columns)
             .map(|k| {
                 let lens = dims.param_lens(k);
-                dims.permuted(k).iter().map(|&(i, ..)| vec![0.0; lens[i]]).collect()
+                dims.permuted(k).iter().map(|&(i, _)| vec![0.0; lens[i]]).collect()
             })
             .collect();
         CnnUpdate {
@@ -595,11 +677,11 @@ impl CnnUpdate {
         (first, n - first)
     }
 
-    /// Every column's conv2 and conv3 weights (and adapters) of `p` into the patches' column order.
+    /// Every column's convolution weights (and adapters) of `p` into the layouts their products read.
     fn permute_weights(&mut self, p: &[&[f32]]) {
         for (k, (column, dst)) in per_column(&self.dims, p).into_iter().zip(&mut self.permuted).enumerate() {
-            for (&(i, outer, a, b), dst) in self.dims.permuted(k).iter().zip(dst) {
-                swap_inner(column[i], (outer, a, b), dst);
+            for (&(i, layout), dst) in self.dims.permuted(k).iter().zip(dst) {
+                layout.apply(column[i], dst);
             }
         }
     }
@@ -665,8 +747,7 @@ impl CnnUpdate {
                 *x += y;
             }
             match permuted.iter().find(|q| q.0 == i) {
-                // The layer's (outer, b, a) gradient back to the parameter's (outer, a, b).
-                Some(&(_, outer, a, b)) => swap_inner(&h0.grads[i], (outer, b, a), dst),
+                Some(&(_, layout)) => layout.undo(&h0.grads[i], dst),
                 None => dst.copy_from_slice(&h0.grads[i]),
             }
         }
@@ -711,19 +792,38 @@ mod tests {
         }
     }
 
+    /// conv1 over each chunk's cells (its weight in rows of cells) against the sums over its patches, on an
+    /// image whose sides are no multiple of the stride (pixels past the grid of cells) and on one whose are;
+    /// and the weight's layout undone gives it back.
     #[test]
-    fn conv1_patches_of_a_chunk_equal_the_patches_of_the_bytes() {
-        let (shape, n) = ([4usize, 44, 52], 11usize);
-        let d = CnnDims::composed(&shape, 3, 1, Composition::Progressive).unwrap();
-        let mut rng = Rng::new(4);
-        let obs: Vec<u8> = (0..n * d.obs_len()).map(|_| rng.below(256) as u8).collect();
-        let (_, k1, s1) = NATURE_CONVS[0];
-        let mut want = vec![0f32; n * d.positions(0) * d.patch(0)];
-        crate::conv::im2col_chw_u8(&obs, n, 4, 44, 52, k1, s1, &mut want);
-        let (mut frames, mut x) = (vec![0f32; CONV1_CHUNK * d.obs_len()], vec![0f32; CONV1_CHUNK * d.positions(0) * d.patch(0)]);
-        for chunk in conv1_chunks(n) {
-            let got = conv1_patches(&d, &obs, chunk, &mut frames, &mut x);
-            assert_eq!(got, &want[chunk.0 * d.positions(0) * d.patch(0)..][..got.len()], "chunk {chunk:?}");
+    fn conv1_on_cells_equals_the_sums_over_the_patches() {
+        for (shape, n) in [([3usize, 45, 50], 11usize), ([4, 44, 52], 9)] {
+            let d = CnnDims::composed(&shape, 3, 1, Composition::Progressive).unwrap();
+            let mut rng = Rng::new(4);
+            let obs: Vec<u8> = (0..n * d.obs_len()).map(|_| rng.below(256) as u8).collect();
+            let ((f1, k1, s1), k) = (NATURE_CONVS[0], d.patch(0));
+            let w: Vec<f32> = (0..f1 * k).map(|_| rng.normal() as f32).collect();
+            let mut patches = vec![0f32; n * d.positions(0) * k];
+            crate::conv::im2col_chw_u8(&obs, n, shape[0], shape[1], shape[2], k1, s1, &mut patches);
+            let layout = Permutation::Cells { f: f1, c: shape[0], s: s1 };
+            let (mut in_cells, mut back) = (vec![0f32; w.len()], vec![0f32; w.len()]);
+            layout.apply(&w, &mut in_cells);
+            layout.undo(&in_cells, &mut back);
+            assert_eq!(back, w, "the cells' layout undone");
+            let mut cells = vec![0f32; (CONV1_CHUNK * d.cells() + d.cell_grid().1 + 1) * d.cell_len()];
+            let mut t1 = vec![0f32; CONV1_CHUNK * d.cells() * f1];
+            let ((oh, ow), gw) = (d.sizes[0], d.cell_grid().1);
+            for chunk in conv1_chunks(n) {
+                let got = conv1_on_cells(&d, &in_cells, &obs, chunk, &mut cells, &mut t1);
+                for (frame, oy, ox) in (0..chunk.1).flat_map(|b| (0..oh).flat_map(move |oy| (0..ow).map(move |ox| (b, oy, ox)))) {
+                    let patch = &patches[(((chunk.0 + frame) * oh + oy) * ow + ox) * k..][..k];
+                    for (f, w) in w.chunks_exact(k).enumerate() {
+                        let want: f32 = patch.iter().zip(w).map(|(x, w)| x * w).sum();
+                        let got = got[(frame * d.cells() + oy * gw + ox) * f1 + f];
+                        assert!((got - want).abs() < 1e-4 * (1.0 + want.abs()), "{shape:?} frame {} ({oy}, {ox}) filter {f}: {got} vs {want}", chunk.0 + frame);
+                    }
+                }
+            }
         }
     }
 
@@ -732,30 +832,32 @@ mod tests {
     /// and every parameter's gradient; and two threads give the very same gradients as one.
     #[test]
     fn written_out_cnn_update_equals_candles_conv2d_autograd() {
-        written_out_update_equals_autograd(1, Composition::Progressive);
+        written_out_update_equals_autograd([4, 44, 52], 1, Composition::Progressive);
+        // Sides no multiple of conv1's stride: pixels past its grid of cells, which no output reads.
+        written_out_update_equals_autograd([4, 46, 54], 1, Composition::Progressive);
     }
 
     /// The same for progressive networks of three columns (the last training, the earlier ones held), with
     /// adapters into the heads and without, against candle's autograd through the patch path.
     #[test]
     fn written_out_progressive_cnn_update_equals_candles_autograd() {
-        written_out_update_equals_autograd(3, Composition::Progressive);
-        written_out_update_equals_autograd(3, Composition::ProgressiveTrunk);
+        written_out_update_equals_autograd([4, 44, 52], 3, Composition::Progressive);
+        written_out_update_equals_autograd([4, 44, 52], 3, Composition::ProgressiveTrunk);
     }
 
     /// The same for a CompoNet of three modules, and of its first module alone.
     #[test]
     fn written_out_componet_cnn_update_equals_candles_autograd() {
-        written_out_update_equals_autograd(3, Composition::CompoNet);
-        written_out_update_equals_autograd(1, Composition::CompoNet);
+        written_out_update_equals_autograd([4, 44, 52], 3, Composition::CompoNet);
+        written_out_update_equals_autograd([4, 44, 52], 1, Composition::CompoNet);
     }
 
-    fn written_out_update_equals_autograd(columns: usize, composition: Composition) {
+    fn written_out_update_equals_autograd(shape: [usize; 3], columns: usize, composition: Composition) {
         let dev = Device::Cpu;
         // A non-square image, an odd minibatch (halves of 11 and 10, each more than one chunk of conv1's
         // frames) and 5 actions: a mixed-up size shows. Then a minibatch of one through the same buffers (its
         // second half empty: no gradient of the first may be left in it).
-        let (shape, a) = ([4usize, 44, 52], 5usize);
+        let a = 5usize;
         let mut rng = Rng::new(21);
         let net = PolicyNet::composed(&PpoNetwork::NatureCnn, &shape, a, columns, composition, &mut rng, &dev).unwrap();
         let dims = CnnDims::composed(&shape, a, columns, composition).unwrap();

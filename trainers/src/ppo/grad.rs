@@ -45,7 +45,11 @@
 //!
 //! A CompoNet runs each module's CNN as the plain one, then its module over its `hid`
 //! ([`crate::componet_grad`]): the held modules' probabilities stack into `Phi` for the later ones; the last
-//! module's backward gives the gradient of its `hid`, which goes down its own CNN as the heads' does.
+//! module's backward gives the gradient of its `hid`, which goes down its own CNN as the heads' does. The held
+//! modules reach the last one only through `Phi`, which their frozen parameters fix for each observation:
+//! the optimiser makes it once per update for the whole rollout ([`CnnUpdate::held_phi`]) and hands each
+//! minibatch its rows, so a minibatch runs the training module's CNN alone, as the plain network's (a
+//! progressive network's adapters read the held columns' patches, far too large to keep for a rollout).
 //!
 //! Two update threads split the minibatch into halves, each with its own forward and backward into its own
 //! buffers; the halves' gradients are summed in a fixed order, so one thread and two give the same result.
@@ -156,8 +160,14 @@ impl CnnDims {
         self.c * s * s
     }
 
-    fn obs_len(&self) -> usize {
+    pub(crate) fn obs_len(&self) -> usize {
         self.c * self.h * self.w
+    }
+
+    /// Values of a CompoNet's held modules' probabilities per sample (`k * A` for `k` held modules; 0 for
+    /// any other network).
+    pub(crate) fn held_phi_len(&self) -> usize {
+        if self.composition == Composition::CompoNet { (self.columns - 1) * self.actions } else { 0 }
     }
 
     /// Parameters of a column's adapters from one earlier column (weights without bias): into conv2, conv3
@@ -432,15 +442,24 @@ impl Half {
     }
 
     /// Forward pass over `n` observations' bytes: the columns in order, then the last one's heads (and
-    /// their adapters from the earlier columns' features).
-    fn forward(&mut self, d: &CnnDims, layers: &[Layers<'_>], obs: &[u8], n: usize) {
-        for (k, l) in layers.iter().enumerate() {
+    /// their adapters from the earlier columns' features). A CompoNet's held modules reach the last one only
+    /// through their probabilities Phi `(n, k, A)`: given as `held`, their columns are not run.
+    fn forward(&mut self, d: &CnnDims, layers: &[Layers<'_>], obs: &[u8], n: usize, held: Option<&[f32]>) {
+        let last = d.columns - 1;
+        for (k, l) in layers.iter().enumerate().skip(if held.is_some() { last } else { 0 }) {
             let (earlier, rest) = self.cols.split_at_mut(k);
             rest[0].forward(d, l, obs, n, earlier, (&mut self.cells, &mut self.t1));
         }
         if d.composition == Composition::CompoNet {
-            return self.modules_forward(d, layers, n);
+            let phi_len = n * last * d.actions;
+            grow(&mut self.phi, phi_len);
+            match held {
+                Some(phi) => self.phi[..phi_len].copy_from_slice(&phi[..phi_len]),
+                None => self.held_modules_forward(d, layers, n),
+            }
+            return self.last_module_forward(d, layers, n);
         }
+        assert!(held.is_none(), "CNN update: held modules' outputs given to a network without modules");
         let (l, (earlier, last)) = (&layers[d.columns - 1], self.cols.split_at(d.columns - 1));
         l.actor.forward(&last[0].hid, n, &mut self.logits, false);
         l.critic.forward(&last[0].hid, n, &mut self.values, false);
@@ -453,20 +472,15 @@ impl Half {
         }
     }
 
-    /// A CompoNet's logits and values over the columns' features: the modules in order, each held one's
-    /// probabilities stacked into `Phi` for the later ones, the last module's logits and its critic's values.
-    fn modules_forward(&mut self, d: &CnnDims, layers: &[Layers<'_>], n: usize) {
+    /// A CompoNet's held modules over their columns' features, in order, each one's probabilities stacked
+    /// into `Phi` `(n, k, A)` for the later ones.
+    fn held_modules_forward(&mut self, d: &CnnDims, layers: &[Layers<'_>], n: usize) {
         let (last, a) = (d.columns - 1, d.actions);
         grow(&mut self.phi, n * last * a);
         grow(&mut self.phi_j, n * last * a);
-        for (k, l) in layers.iter().enumerate() {
+        for (k, l) in layers.iter().enumerate().take(last) {
             let m = l.module.as_ref().expect("a CompoNet column is a module");
             let tape = &mut self.tapes[k];
-            if k == last {
-                let phi = (k > 0).then(|| (&self.phi[..n * k * a], k));
-                tape.forward(m, &self.cols[k].hid, n, phi);
-                break;
-            }
             if k > 0 {
                 for i in 0..n {
                     self.phi_j[i * k * a..(i + 1) * k * a].copy_from_slice(&self.phi[i * last * a..(i * last + k) * a]);
@@ -477,6 +491,15 @@ impl Half {
                 softmax_row(&tape.out[i * a..(i + 1) * a], &mut self.phi[(i * last + k) * a..(i * last + k + 1) * a]);
             }
         }
+    }
+
+    /// A CompoNet's logits and values: the last module over its column's features and the held modules'
+    /// `Phi`, and its critic's values.
+    fn last_module_forward(&mut self, d: &CnnDims, layers: &[Layers<'_>], n: usize) {
+        let (last, a) = (d.columns - 1, d.actions);
+        let m = layers[last].module.as_ref().expect("a CompoNet column is a module");
+        let phi = (last > 0).then(|| (&self.phi[..n * last * a], last));
+        self.tapes[last].forward(m, &self.cols[last].hid, n, phi);
         self.logits[..n * a].copy_from_slice(&self.tapes[last].out[..n * a]);
         layers[last].critic.forward(&self.cols[last].hid, n, &mut self.values, false);
     }
@@ -687,8 +710,10 @@ impl CnnUpdate {
     }
 
     /// Forward pass of `n` observations (`obs`: their bytes) under the parameters `p` (every parameter, in
-    /// the network's order); the halves side by side when `parallel`.
-    pub(crate) fn forward(&mut self, p: &[&[f32]], obs: &[u8], n: usize, parallel: bool) {
+    /// the network's order); the halves side by side when `parallel`. A CompoNet's held modules' `Phi` of
+    /// the same observations ([`CnnUpdate::held_phi`]) may be given as `held`, `(n, k, A)`: their columns are
+    /// then not run.
+    pub(crate) fn forward(&mut self, p: &[&[f32]], obs: &[u8], n: usize, parallel: bool, held: Option<&[f32]>) {
         assert_eq!(obs.len(), n * self.dims.obs_len(), "CNN update: observation bytes");
         let (n0, n1) = self.split(n);
         self.permute_weights(p);
@@ -696,7 +721,16 @@ impl CnnUpdate {
         let layers = layers(d, p, &self.permuted);
         let [h0, h1] = &mut self.halves;
         let (obs0, obs1) = obs.split_at(n0 * d.obs_len());
-        join(parallel, || h0.forward(d, &layers, obs0, n0), || h1.forward(d, &layers, obs1, n1));
+        let row = d.held_phi_len();
+        let (held0, held1) = match held {
+            Some(phi) => {
+                assert!(phi.len() >= n * row, "CNN update: held modules' outputs for {} of {n} samples", phi.len() / row.max(1));
+                let (a, b) = phi.split_at(n0 * row);
+                (Some(a), Some(b))
+            }
+            None => (None, None),
+        };
+        join(parallel, || h0.forward(d, &layers, obs0, n0, held0), || h1.forward(d, &layers, obs1, n1, held1));
         let a = d.actions;
         for (h, (rows, at)) in self.halves.iter().zip([(n0, 0), (n1, n0)]) {
             self.logits[at * a..(at + rows) * a].copy_from_slice(&h.logits[..rows * a]);
@@ -710,16 +744,41 @@ impl CnnUpdate {
     /// takes other paths for products of one or two rows.)
     pub(crate) fn infer(&mut self, p: &[&[f32]], obs: &[u8], n: usize) {
         if n > self.halves[0].values.len() {
-            return self.forward(p, obs, n, false);
+            return self.forward(p, obs, n, false, None);
         }
         assert_eq!(obs.len(), n * self.dims.obs_len(), "CNN update: observation bytes");
         self.permute_weights(p);
         let d = &self.dims;
         let layers = layers(d, p, &self.permuted);
         let h = &mut self.halves[0];
-        h.forward(d, &layers, obs, n);
+        h.forward(d, &layers, obs, n, None);
         self.logits[..n * d.actions].copy_from_slice(&h.logits[..n * d.actions]);
         self.values[..n].copy_from_slice(&h.values[..n]);
+    }
+
+    /// A CompoNet's held modules' probabilities `Phi` `(n, k, A)` of `n` observations under `p`, into `out`,
+    /// a half's capacity at a time on one thread. They depend on the held modules alone, which no update
+    /// changes, so an update computes them once for its rollout ([`crate::Ppo`]'s optimiser) instead of at
+    /// every minibatch of every epoch.
+    pub(crate) fn held_phi(&mut self, p: &[&[f32]], obs: &[u8], n: usize, out: &mut [f32]) {
+        assert!(self.dims.composition == Composition::CompoNet && self.dims.columns > 1, "CNN update: held modules' outputs of a network without held modules");
+        let (ol, row) = (self.dims.obs_len(), self.dims.held_phi_len());
+        assert_eq!(obs.len(), n * ol, "CNN update: observation bytes");
+        assert!(out.len() >= n * row, "CNN update: {} values for {n} samples' held outputs", out.len());
+        self.permute_weights(p);
+        let d = &self.dims;
+        let layers = layers(d, p, &self.permuted);
+        let h = &mut self.halves[0];
+        let chunk = h.values.len();
+        for start in (0..n).step_by(chunk) {
+            let m = chunk.min(n - start);
+            for (k, l) in layers.iter().enumerate().take(d.columns - 1) {
+                let (earlier, rest) = h.cols.split_at_mut(k);
+                rest[0].forward(d, l, &obs[start * ol..(start + m) * ol], m, earlier, (&mut h.cells, &mut h.t1));
+            }
+            h.held_modules_forward(d, &layers, m);
+            out[start * row..(start + m) * row].copy_from_slice(&h.phi[..m * row]);
+        }
     }
 
     /// The last forward pass's `(logits, values)` and the buffers for their gradients `(d_logits,
@@ -887,9 +946,15 @@ mod tests {
             // Acting's one-pass forward gives the same values, but for rounding.
             cnn.infer(&p, &obs, n);
             let one_pass = cnn.outputs_and_grads(n).0.to_vec();
+            // A CompoNet's held modules' outputs made once for the rollout, as the optimiser does.
+            let held = (dims.held_phi_len() > 0).then(|| {
+                let mut phi = vec![0f32; n * dims.held_phi_len()];
+                cnn.held_phi(&p, &obs, n, &mut phi);
+                phi
+            });
             let mut grads_by_threads = Vec::new();
-            for parallel in [false, true] {
-                cnn.forward(&p, &obs, n, parallel);
+            for (parallel, held) in [(false, None), (true, None), (false, held.as_deref())] {
+                cnn.forward(&p, &obs, n, parallel, held);
                 let (logits, values, d_logits, d_values) = cnn.outputs_and_grads(n);
                 close(&one_pass, logits, 1e-5, "one-pass logits");
                 close(logits, &logits_ref.flatten_all().unwrap().to_vec1::<f32>().unwrap(), 1e-5, "logits");
@@ -903,6 +968,11 @@ mod tests {
                 grads_by_threads.push(cnn.grads_mut().to_vec());
             }
             assert_eq!(grads_by_threads[0], grads_by_threads[1], "two threads change the gradients");
+            if held.is_some() {
+                for (i, (got, want)) in grads_by_threads[2].iter().zip(&grads_by_threads[0]).enumerate() {
+                    close(got, want, 1e-5, &format!("gradient {i} over the held modules' outputs made beforehand"));
+                }
+            }
             assert_eq!(grads_by_threads[0].len(), vars.len(), "a gradient for each trained parameter");
             for ((name, _), (var, got)) in net.parameter_shapes().iter().zip(vars.iter().zip(&grads_by_threads[0])) {
                 let want: Vec<f32> = store.get(var.as_tensor()).unwrap().flatten_all().unwrap().to_vec1().unwrap();

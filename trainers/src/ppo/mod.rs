@@ -56,7 +56,7 @@ use crate::adam::{Adam, AdamParams};
 pub use crate::columns::Composition;
 pub use crate::conv::NATURE_HIDDEN;
 use crate::learner::{self, Bc, Learner, NetSpec, Policy, Transitions};
-use crate::linalg::VarsRead;
+use crate::linalg::{grow, VarsRead};
 use crate::maths::{argmax, softmax_kl, softmax_kl_and_grad};
 use crate::params::NamedParam;
 use crate::rng::Rng;
@@ -157,6 +157,10 @@ pub struct Ppo {
     mb_adv: Vec<f32>,
     mb_ret: Vec<f32>,
     mb_val: Vec<f32>,
+    /// A CompoNet's held modules' probabilities Phi `(k, A)` of every rollout sample, made once per update
+    /// (they do not change while it runs), and the minibatch's rows of them.
+    held_phi: Vec<f32>,
+    mb_held: Vec<f32>,
 }
 
 impl Ppo {
@@ -183,6 +187,8 @@ impl Ppo {
             mb_adv: vec![0.0; mb],
             mb_ret: vec![0.0; mb],
             mb_val: vec![0.0; mb],
+            held_phi: Vec::new(),
+            mb_held: Vec::new(),
             lp_row: vec![0.0; actions],
             patches: RefCell::new(Vec::new()),
             update_threads: crate::linalg::default_update_threads(),
@@ -402,6 +408,13 @@ impl Ppo {
             self.mb_ret[k] = r.returns[i];
             self.mb_val[k] = r.values[i];
         }
+        let row = self.cnn.as_ref().map_or(0, |c| c.dims().held_phi_len());
+        if row > 0 && !self.held_phi.is_empty() {
+            grow(&mut self.mb_held, m * row);
+            for (k, &i) in self.idx[start..start + m].iter().enumerate() {
+                self.mb_held[k * row..(k + 1) * row].copy_from_slice(&self.held_phi[i * row..(i + 1) * row]);
+            }
+        }
         if self.cfg.norm_adv {
             normalize_advantages(&mut self.mb_adv[..m]);
         }
@@ -467,7 +480,8 @@ impl Ppo {
         let (mut loss, bc_kl) = {
             let read = VarsRead::of(self.net.all_vars());
             let p = cnn_params(&read)?;
-            cnn.forward(&p, obs, m, parallel);
+            let row = cnn.dims().held_phi_len();
+            cnn.forward(&p, obs, m, parallel, (row > 0).then(|| &self.mb_held[..m * row]));
             let (logits, values, d_logits, d_values) = cnn.outputs_and_grads(m);
             let coefs = LossCoefs::from_config(&self.cfg);
             let (lp, adv, ret, val) = (&self.mb_lp[..m], &self.mb_adv[..m], &self.mb_ret[..m], &self.mb_val[..m]);
@@ -524,6 +538,16 @@ impl Ppo {
         let mut sums = [0f64; 7];
         let mut bc_sum: Option<f64> = None;
         let mut count = 0usize;
+        self.held_phi.clear();
+        if self.written_out() && self.net.composition() == Composition::CompoNet && self.net.columns() > 1 {
+            // The held modules' outputs of the whole rollout, once: a minibatch then runs the training module's
+            // column alone.
+            let cnn = cnn_buffers(&mut self.cnn, &self.net, mb);
+            let row = cnn.dims().held_phi_len();
+            self.held_phi.resize(b * row, 0.0);
+            let read = VarsRead::of(self.net.all_vars());
+            cnn.held_phi(&cnn_params(&read)?, &self.rollout.obs_u8[..b * self.net.obs_len()], b, &mut self.held_phi);
+        }
         for _ in 0..self.cfg.update_epochs {
             for i in (1..b).rev() {
                 let j = self.rng.below(i as u64 + 1) as usize;

@@ -86,98 +86,61 @@ fn conv2_dw_split(reps: usize) {
     }
 }
 
-/// conv1 over a chunk of 8 frames as four products over a space-to-depth image `S (8, 21, 21, 4*4*4)`, one per
-/// 4x4 block `(qy, qx)` of the 8x8 kernel: the rows of `S` shifted by `qy * 21 + qx` pixels are that block's
-/// patches (on a 21x21 grid whose last row and column are thrown away), so no patches are made. Forward
-/// `A (8*441, 32) += S_q W_q^T`, weight gradient `dW_q (32, 64) = dA^T S_q`.
+/// conv1 over a chunk of 8 frames as products over a space-to-depth image `S (8, 21, 21, 4*4*4)`: the rows of
+/// `S` shifted by a kernel block's offset in pixels are that block's patches (on a 21x21 grid whose last row and
+/// column are thrown away), so no patches are made. Four products, one per 4x4 block `(qy, qx)` of the 8x8
+/// kernel (`K = 64`), or two, one per kernel row of blocks `qy`, each row of `S` read 128 values long (the pixel
+/// and its right neighbour, `K = 128`); the forward `A (8*441, 32) += S_q W_q^T` (or written transposed,
+/// `A^T = W_q S_q^T`, which makes `gemm` pack the cells), the weight gradient `dW_q = dA^T S_q`. GFLOP/s are of
+/// the 400 positions' work.
 fn conv1_space_to_depth(reps: usize) {
     let (rows, c, f) = (8 * 441usize, 64usize, 32usize);
     let s: Vec<f32> = (0..(rows + 22) * c).map(|i| (i % 7) as f32 * 0.1).collect();
     let w: Vec<f32> = (0..4 * f * c).map(|i| (i % 5) as f32 * 0.1).collect();
     let mut a = vec![0f32; rows * f];
     let mut dw = vec![0f32; 4 * f * c];
-    let shifts = [0usize, 1, 21, 22];
-    let fwd = |a: &mut [f32]| {
-        for (q, &sh) in shifts.iter().enumerate() {
+    // (pixel offset, block width in cells) of each product: four single blocks, or two rows of two.
+    let singles: &[(usize, usize)] = &[(0, 1), (1, 1), (21, 1), (22, 1)];
+    let pairs: &[(usize, usize)] = &[(0, 2), (21, 2)];
+    let forward = |a: &mut [f32], blocks: &[(usize, usize)], transposed: bool| {
+        for (q, &(shift, width)) in blocks.iter().enumerate() {
+            let (k, w) = (width * c, w.as_ptr().wrapping_add(q * f * width * c));
+            let (dst_cs, dst_rs) = if transposed { (rows as isize, 1) } else { (1, f as isize) };
+            // SAFETY: the views stay inside `a`, `s` (padded by 22 cells) and `w`.
             unsafe {
                 gemm::gemm(
-                    rows, f, c, a.as_mut_ptr(), 1, f as isize, q > 0, s.as_ptr().add(sh * c), 1, c as isize,
-                    w.as_ptr().add(q * f * c), c as isize, 1, 1.0f32, 1.0f32, false, false, false, gemm::Parallelism::None,
+                    rows, f, k, a.as_mut_ptr(), dst_cs, dst_rs, q > 0, s.as_ptr().add(shift * c), 1, c as isize, w, k as isize, 1,
+                    1.0f32, 1.0f32, false, false, false, gemm::Parallelism::None,
                 )
             }
         }
     };
-    let grad = |dw: &mut [f32], a: &[f32]| {
-        for (q, &sh) in shifts.iter().enumerate() {
+    let grad = |dw: &mut [f32], a: &[f32], blocks: &[(usize, usize)]| {
+        for (q, &(shift, width)) in blocks.iter().enumerate() {
+            let k = width * c;
+            // SAFETY: as above.
             unsafe {
                 gemm::gemm(
-                    f, c, rows, dw.as_mut_ptr().add(q * f * c), 1, c as isize, false, a.as_ptr(), f as isize, 1,
-                    s.as_ptr().add(sh * c), 1, c as isize, 1.0f32, 1.0f32, false, false, false, gemm::Parallelism::None,
+                    f, k, rows, dw.as_mut_ptr().add(q * f * k), 1, k as isize, false, a.as_ptr(), f as isize, 1,
+                    s.as_ptr().add(shift * c), 1, c as isize, 1.0f32, 1.0f32, false, false, false, gemm::Parallelism::None,
                 )
             }
         }
     };
-    // The same as two products of 128 columns, one per kernel row of blocks `qy`: the rows of `S` (stride 64)
-    // read 128 values, the pixel and its right neighbour.
-    let fwd2 = |a: &mut [f32]| {
-        for qy in 0..2 {
-            unsafe {
-                gemm::gemm(
-                    rows, f, 2 * c, a.as_mut_ptr(), 1, f as isize, qy > 0, s.as_ptr().add(qy * 21 * c), 1, c as isize,
-                    w.as_ptr().add(qy * f * 2 * c), 2 * c as isize, 1, 1.0f32, 1.0f32, false, false, false, gemm::Parallelism::None,
-                )
-            }
-        }
-    };
-    let grad2 = |dw: &mut [f32], a: &[f32]| {
-        for qy in 0..2 {
-            unsafe {
-                gemm::gemm(
-                    f, 2 * c, rows, dw.as_mut_ptr().add(qy * f * 2 * c), 1, 2 * c as isize, false, a.as_ptr(), f as isize, 1,
-                    s.as_ptr().add(qy * 21 * c), 1, c as isize, 1.0f32, 1.0f32, false, false, false, gemm::Parallelism::None,
-                )
-            }
-        }
-    };
-    // ... and written transposed, A^T (32, 8*441) = W_qy S_qy^T: `gemm` then packs the cells' rows (its
-    // im2col) and runs its full-width kernels over the 3528 rows instead of the half-width ones over 32.
-    let fwd2t = |a: &mut [f32]| {
-        for qy in 0..2 {
-            unsafe {
-                gemm::gemm(
-                    f, rows, 2 * c, a.as_mut_ptr(), 1, rows as isize, qy > 0, w.as_ptr().add(qy * f * 2 * c), 1, 2 * c as isize,
-                    s.as_ptr().add(qy * 21 * c), c as isize, 1, 1.0f32, 1.0f32, false, false, false, gemm::Parallelism::None,
-                )
-            }
-        }
-    };
-    for (label, run) in [("conv1 fwd 8 fr: 2 x S_qy W_qy^T", &fwd2 as &dyn Fn(&mut [f32])), ("conv1 fwd 8 fr: 2 x W_qy S_qy^T", &fwd2t)] {
+    let time = |label: &str, run: &mut dyn FnMut()| {
+        run();
         let start = Instant::now();
         for _ in 0..reps {
-            run(&mut a);
+            run();
         }
         let secs = start.elapsed().as_secs_f64() / reps as f64;
         println!("{label:<37}{:>8.3} ms  {:>6.1} GFLOP/s", secs * 1e3, 2.0 * (3200 * 256 * 32) as f64 / secs / 1e9);
-    }
-    let start = Instant::now();
-    for _ in 0..reps {
-        grad2(&mut dw, &a);
-    }
-    let secs = start.elapsed().as_secs_f64() / reps as f64;
-    println!("conv1 dW 8 fr: 2 x dA^T S_qy         {:>8.3} ms  {:>6.1} GFLOP/s", secs * 1e3, 2.0 * (3200 * 256 * 32) as f64 / secs / 1e9);
-    fwd(&mut a);
-    let start = Instant::now();
-    for _ in 0..reps {
-        fwd(&mut a);
-    }
-    let secs = start.elapsed().as_secs_f64() / reps as f64;
-    println!("conv1 fwd 8 fr: 4 x S_q W_q^T        {:>8.3} ms  {:>6.1} GFLOP/s (of the 400 positions' work)", secs * 1e3, 2.0 * (3200 * 256 * 32) as f64 / secs / 1e9);
-    let start = Instant::now();
-    for _ in 0..reps {
-        grad(&mut dw, &a);
-    }
-    let secs = start.elapsed().as_secs_f64() / reps as f64;
-    println!("conv1 dW 8 fr: 4 x dA^T S_q          {:>8.3} ms  {:>6.1} GFLOP/s (of the 400 positions' work)", secs * 1e3, 2.0 * (3200 * 256 * 32) as f64 / secs / 1e9);
+    };
+    time("conv1 fwd 8 fr: 2 x S_qy W_qy^T", &mut || forward(&mut a, pairs, false));
+    time("conv1 fwd 8 fr: 2 x W_qy S_qy^T", &mut || forward(&mut a, pairs, true));
+    time("conv1 fwd 8 fr: 4 x S_q W_q^T", &mut || forward(&mut a, singles, false));
+    time("conv1 dW 8 fr: 2 x dA^T S_qy", &mut || grad(&mut dw, &a, pairs));
+    time("conv1 dW 8 fr: 4 x dA^T S_q", &mut || grad(&mut dw, &a, singles));
 }
 
 fn main() {

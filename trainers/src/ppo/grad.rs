@@ -757,10 +757,11 @@ impl CnnUpdate {
     }
 
     /// A CompoNet's held modules' probabilities `Phi` `(n, k, A)` of `n` observations under `p`, into `out`,
-    /// a half's capacity at a time on one thread. They depend on the held modules alone, which no update
-    /// changes, so an update computes them once for its rollout ([`crate::Ppo`]'s optimiser) instead of at
-    /// every minibatch of every epoch.
-    pub(crate) fn held_phi(&mut self, p: &[&[f32]], obs: &[u8], n: usize, out: &mut [f32]) {
+    /// a half's capacity at a time, the chunks shared out between the halves when `parallel` (each chunk the
+    /// same computation either way, so one thread and two give the same values). They depend on the held
+    /// modules alone, which no update changes, so an update computes them once for its rollout
+    /// ([`crate::Ppo`]'s optimiser) instead of at every minibatch of every epoch.
+    pub(crate) fn held_phi(&mut self, p: &[&[f32]], obs: &[u8], n: usize, out: &mut [f32], parallel: bool) {
         assert!(self.dims.composition == Composition::CompoNet && self.dims.columns > 1, "CNN update: held modules' outputs of a network without held modules");
         let (ol, row) = (self.dims.obs_len(), self.dims.held_phi_len());
         assert_eq!(obs.len(), n * ol, "CNN update: observation bytes");
@@ -768,16 +769,28 @@ impl CnnUpdate {
         self.permute_weights(p);
         let d = &self.dims;
         let layers = layers(d, p, &self.permuted);
-        let h = &mut self.halves[0];
-        let chunk = h.values.len();
-        for start in (0..n).step_by(chunk) {
-            let m = chunk.min(n - start);
-            for (k, l) in layers.iter().enumerate().take(d.columns - 1) {
-                let (earlier, rest) = h.cols.split_at_mut(k);
-                rest[0].forward(d, l, &obs[start * ol..(start + m) * ol], m, earlier, (&mut h.cells, &mut h.t1));
+        let [h0, h1] = &mut self.halves;
+        let chunk = h0.values.len();
+        let (mut even, mut odd) = (Vec::new(), Vec::new());
+        for (i, (dst, obs)) in out[..n * row].chunks_mut(chunk * row).zip(obs.chunks(chunk * ol)).enumerate() {
+            if i % 2 == 0 { even.push((dst, obs)) } else { odd.push((dst, obs)) }
+        }
+        let held = |h: &mut Half, chunks: Vec<(&mut [f32], &[u8])>| {
+            for (dst, obs) in chunks {
+                let m = obs.len() / ol;
+                for (k, l) in layers.iter().enumerate().take(d.columns - 1) {
+                    let (earlier, rest) = h.cols.split_at_mut(k);
+                    rest[0].forward(d, l, obs, m, earlier, (&mut h.cells, &mut h.t1));
+                }
+                h.held_modules_forward(d, &layers, m);
+                dst.copy_from_slice(&h.phi[..m * row]);
             }
-            h.held_modules_forward(d, &layers, m);
-            out[start * row..(start + m) * row].copy_from_slice(&h.phi[..m * row]);
+        };
+        if parallel {
+            join(true, || held(h0, even), || held(h1, odd));
+        } else {
+            even.append(&mut odd);
+            held(h0, even);
         }
     }
 
@@ -949,7 +962,10 @@ mod tests {
             // A CompoNet's held modules' outputs made once for the rollout, as the optimiser does.
             let held = (dims.held_phi_len() > 0).then(|| {
                 let mut phi = vec![0f32; n * dims.held_phi_len()];
-                cnn.held_phi(&p, &obs, n, &mut phi);
+                cnn.held_phi(&p, &obs, n, &mut phi, false);
+                let mut on_two = vec![0f32; phi.len()];
+                cnn.held_phi(&p, &obs, n, &mut on_two, true);
+                assert_eq!(phi, on_two, "two threads change the held modules' outputs");
                 phi
             });
             let mut grads_by_threads = Vec::new();

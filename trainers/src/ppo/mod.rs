@@ -546,7 +546,7 @@ impl Ppo {
             let row = cnn.dims().held_phi_len();
             self.held_phi.resize(b * row, 0.0);
             let read = VarsRead::of(self.net.all_vars());
-            cnn.held_phi(&cnn_params(&read)?, &self.rollout.obs_u8[..b * self.net.obs_len()], b, &mut self.held_phi);
+            cnn.held_phi(&cnn_params(&read)?, &self.rollout.obs_u8[..b * self.net.obs_len()], b, &mut self.held_phi, self.update_threads > 1);
         }
         for _ in 0..self.cfg.update_epochs {
             for i in (1..b).rev() {

@@ -24,7 +24,9 @@
 //!
 //! A CompoNet actor's mean is its last module's output ([`crate::componet_grad`]) over the held modules'
 //! means, computed forward only in order (module 0 a plain actor's `fc1`, `fc2`, `fc_mean`); its log-std is
-//! `fc_logstd` over its own `fc1`, `fc2` as the plain actor's.
+//! `fc_logstd` over its own `fc1`, `fc2` as the plain actor's. The held modules' means depend on their frozen
+//! parameters and the observation alone, so [`crate::Sac`] keeps them for each replay slot (made when the slot
+//! is first sampled, for one fingerprint of those parameters, [`held_fingerprint`]) and hands the passes them.
 
 use crate::componet_grad::{ModuleDense, ModuleTape};
 use crate::linalg::{grow, matmul, relu_mask, Dense, View};
@@ -123,7 +125,10 @@ pub(crate) struct ActorTape {
 impl ActorTape {
     /// The actor's pass on `obs (n, obs_dim)` and the sample `tanh(mean + std * eps)` with its log-probability,
     /// written as [`crate::sac::squashed_gaussian_log_prob`] computes it (in `f32`).
-    pub(crate) fn forward(&mut self, layers: &ActorLayers<'_>, obs: &[f32], n: usize, eps: &[f32], log_std_min: f32, log_std_max: f32) {
+    /// A CompoNet actor's held modules' means `Phi (n, k, A)` of the same observations may be given as `held`
+    /// ([`ActorTape::held_phi`]): they are then not computed again.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn forward(&mut self, layers: &ActorLayers<'_>, obs: &[f32], n: usize, eps: &[f32], log_std_min: f32, log_std_max: f32, held: Option<&[f32]>) {
         let l = &layers.own;
         let (h, a) = (l[0].outputs, l[2].outputs);
         for v in [&mut self.h1, &mut self.h2] {
@@ -147,7 +152,7 @@ impl ActorTape {
         }
         match &layers.compo {
             None => l[2].forward(&self.h2, n, &mut self.mean, false),
-            Some(c) => self.compo_mean(c, obs, n, h, a),
+            Some(c) => self.compo_mean(c, obs, n, h, a, held),
         }
         l[3].forward(&self.h2, n, &mut self.raw, false);
         let half = 0.5 * (log_std_max - log_std_min);
@@ -230,10 +235,31 @@ impl ActorTape {
 
 impl ActorTape {
     /// A CompoNet actor's mean into `mean`: the held modules' means in order (each over the ones before it),
-    /// then the last module's over all of them.
-    fn compo_mean(&mut self, c: &CompoLayers<'_>, obs: &[f32], n: usize, h: usize, a: usize) {
+    /// or `held`, then the last module's over all of them.
+    fn compo_mean(&mut self, c: &CompoLayers<'_>, obs: &[f32], n: usize, h: usize, a: usize, held: Option<&[f32]>) {
         let k = 1 + c.held.len();
         grow(&mut self.phi, n * k * a);
+        match held {
+            Some(phi) => self.phi[..n * k * a].copy_from_slice(&phi[..n * k * a]),
+            None => self.held_means(c, obs, n, h, a),
+        }
+        self.last.forward(&c.last, obs, n, Some((&self.phi[..n * k * a], k)));
+        self.mean[..n * a].copy_from_slice(&self.last.out[..n * a]);
+    }
+
+    /// A CompoNet actor's held modules' means `Phi (n, k, A)` of `obs` into `out`. They depend on the held
+    /// modules alone, which no update changes, so [`crate::Sac`] keeps them for each replay transition.
+    pub(crate) fn held_phi(&mut self, c: &CompoLayers<'_>, obs: &[f32], n: usize, out: &mut [f32]) {
+        let (h, a, k) = (c.first[0].outputs, c.first[2].outputs, 1 + c.held.len());
+        grow(&mut self.phi, n * k * a);
+        self.held_means(c, obs, n, h, a);
+        out[..n * k * a].copy_from_slice(&self.phi[..n * k * a]);
+    }
+
+    /// The held modules' means in order into `phi`, each over the ones before it.
+    fn held_means(&mut self, c: &CompoLayers<'_>, obs: &[f32], n: usize, h: usize, a: usize) {
+        let k = 1 + c.held.len();
+        grow(&mut self.mean, n * a);
         grow(&mut self.first_h1, n * h);
         grow(&mut self.first_h2, n * h);
         grow(&mut self.phi_j, n * k * a);
@@ -256,9 +282,27 @@ impl ActorTape {
             tape.forward(m, obs, n, Some((&self.phi_j[..n * rows * a], rows)));
             put(&mut self.phi, rows, &tape.out);
         }
-        self.last.forward(&c.last, obs, n, Some((&self.phi[..n * k * a], k)));
-        self.mean[..n * a].copy_from_slice(&self.last.out[..n * a]);
     }
+}
+
+/// A fingerprint of a CompoNet actor's held modules' parameters (every weight and bias, bit for bit): what a
+/// cache of their outputs is valid for.
+pub(crate) fn held_fingerprint(c: &CompoLayers<'_>) -> u64 {
+    let dense = c.first.iter().chain(c.held.iter().flat_map(|m| m.policy.iter().chain(m.heads.iter().flatten()).chain([&m.output])));
+    // FNV-1a in four interleaved lanes (one multiply chain would be latency-bound), then folded.
+    let mut lanes = [0xcbf2_9ce4_8422_2325u64; 4];
+    let mut mix = |lane: usize, v: f32| lanes[lane] = (lanes[lane] ^ u64::from(v.to_bits())).wrapping_mul(0x0000_0100_0000_01b3);
+    for d in dense {
+        for values in [d.w, d.b] {
+            let mut quads = values.chunks_exact(4);
+            for q in &mut quads {
+                (0..4).for_each(|lane| mix(lane, q[lane]));
+            }
+            quads.remainder().iter().for_each(|&v| mix(0, v));
+            (0..4).for_each(|lane| mix(lane, f32::from_bits(values.len() as u32)));
+        }
+    }
+    lanes.iter().fold(0u64, |h, &l| (h ^ l).wrapping_mul(0x0000_0100_0000_01b3))
 }
 
 fn softplus(x: f32) -> f32 {

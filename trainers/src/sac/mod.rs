@@ -51,7 +51,7 @@ mod onnx;
 use candle_core::{Device, Result, Tensor, Var};
 use fame_envs::{ActionBatch, Env, ObsRef, Space};
 
-use grad::{concat_rows, ActorLayers, CompoLayers, CriticLayers, SacTapes};
+use grad::{concat_rows, held_fingerprint, ActorLayers, CompoLayers, CriticLayers, SacTapes};
 use crate::componet::ModuleLayers;
 use crate::componet_grad::ModuleDense;
 use net::{load_named, named, targets};
@@ -59,7 +59,7 @@ use crate::layer::Layer;
 
 use crate::adam::{Adam, AdamParams};
 use crate::learner::{self, Bc, Learner, NetSpec, Policy, Transitions};
-use crate::linalg::{join, Dense, VarsRead};
+use crate::linalg::{grow, join, Dense, VarsRead};
 use crate::params::{load_params, NamedParam};
 pub use crate::replay::ContinuousReplay;
 use crate::rng::Rng;
@@ -144,6 +144,9 @@ struct HalfBatch<'a> {
     term: &'a [bool],
     eps_next: &'a [f32],
     eps_cur: &'a [f32],
+    /// A CompoNet actor's held modules' means `Phi` of `obs` and of `next_obs`, from the replay's cache.
+    held_obs: Option<&'a [f32]>,
+    held_next: Option<&'a [f32]>,
     rows: usize,
 }
 
@@ -160,7 +163,7 @@ fn critic_half(
 ) -> f64 {
     let ((od, ad), rows, (lmin, lmax)) = ((c.od, c.ad), b.rows, c.log_std);
     t.grow_batch(rows, od, ad);
-    t.actor.forward(actor, b.next_obs, rows, b.eps_next, lmin, lmax);
+    t.actor.forward(actor, b.next_obs, rows, b.eps_next, lmin, lmax, b.held_next);
     concat_rows(b.next_obs, od, &t.actor.action, ad, rows, &mut t.next_x);
     for (k, (c1, c2)) in targets.iter().enumerate() {
         t.c1.forward(c1, &t.next_x, rows);
@@ -196,7 +199,7 @@ fn critic_half(
 /// Returns the half's sums of the loss terms, of `log pi` and of `min(Q1, Q2)`.
 fn actor_half(t: &mut SacTapes, b: HalfBatch<'_>, actor: &ActorLayers<'_>, (q1, q2): &(CriticLayers<'_>, CriticLayers<'_>), c: &UpdateConsts) -> [f64; 3] {
     let ((od, ad), rows, (lmin, lmax)) = ((c.od, c.ad), b.rows, c.log_std);
-    t.actor.forward(actor, b.obs, rows, b.eps_cur, lmin, lmax);
+    t.actor.forward(actor, b.obs, rows, b.eps_cur, lmin, lmax, b.held_obs);
     concat_rows(b.obs, od, &t.actor.action, ad, rows, &mut t.xa);
     t.c1.forward(q1, &t.xa, rows);
     t.c2.forward(q2, &t.xa, rows);
@@ -271,6 +274,26 @@ pub struct SacLosses {
     pub q: f32,
 }
 
+/// A CompoNet actor's held modules' means `Phi` `(k, A)` of each replay slot's observation and next
+/// observation, for one fingerprint of their parameters; `valid` per slot.
+#[derive(Default)]
+struct HeldCache {
+    fingerprint: Option<u64>,
+    row: usize,
+    obs: Vec<f32>,
+    next: Vec<f32>,
+    valid: Vec<bool>,
+}
+
+impl HeldCache {
+    /// Drops slot `i`'s entry (the replay writes it again).
+    fn forget(&mut self, i: usize) {
+        if let Some(v) = self.valid.get_mut(i) {
+            *v = false;
+        }
+    }
+}
+
 /// A SAC learner: actor, twin critics and their targets, temperature, three Adams, replay buffer.
 pub struct Sac {
     cfg: SacConfig,
@@ -288,6 +311,11 @@ pub struct Sac {
     critic_opt: Adam,
     alpha_opt: Adam,
     replay: ContinuousReplay,
+    /// A CompoNet actor's held modules' means of each replay slot's observations (see [`Sac::gather_held`]),
+    /// and the batch's rows of them.
+    held_cache: HeldCache,
+    held_obs_b: Vec<f32>,
+    held_next_b: Vec<f32>,
     /// Frozen critic pairs of earlier tasks whose targets the TD target averages (the Average baseline).
     past_critics: Vec<(Critic, Critic)>,
     /// Whether updates go through candle's autograd even where the written-out passes apply.
@@ -365,6 +393,9 @@ impl Sac {
             critic_opt,
             alpha_opt,
             replay,
+            held_cache: HeldCache::default(),
+            held_obs_b: Vec::new(),
+            held_next_b: Vec::new(),
             past_critics: Vec::new(),
             autograd: false,
             rng,
@@ -498,6 +529,7 @@ impl Sac {
     /// Records one environment step and, when due, makes one update. `terminated` is the environment's
     /// `terminated` only (never `truncated`). Returns the update's values, if one was made.
     pub fn observe(&mut self, obs: &[f32], action: &[f32], reward: f32, next_obs: &[f32], terminated: bool) -> Result<Option<SacLosses>> {
+        self.held_cache.forget(self.replay.next_index());
         self.replay.push(obs, action, reward, next_obs, terminated);
         self.env_steps += 1;
         let ready = self.replay.len() >= self.cfg.batch_size.max(self.cfg.learning_starts);
@@ -509,6 +541,7 @@ impl Sac {
 
     /// Stores a transition without counting an environment step or updating (warm-up evaluation steps).
     pub fn remember(&mut self, obs: &[f32], action: &[f32], reward: f32, next_obs: &[f32], terminated: bool) {
+        self.held_cache.forget(self.replay.next_index());
         self.replay.push(obs, action, reward, next_obs, terminated);
     }
 
@@ -551,7 +584,52 @@ impl Sac {
             self.term_b[k] = self.replay.terminated(i);
         }
         self.fill_noise(b);
-        self.step(b)
+        if self.autograd {
+            return self.scratch_update(b, true);
+        }
+        let held = self.gather_held(b)?;
+        self.written_out_update(b, held)
+    }
+
+    /// A CompoNet actor's held modules' means of the batch's observations and next observations into
+    /// `held_obs_b` and `held_next_b`, from the replay's cache (made for the slots not in it yet); `false`
+    /// for any other actor. The cache holds for one fingerprint of the held modules' parameters (so any
+    /// load of them empties it) and a slot's entry goes when [`Sac::observe`] or [`Sac::remember`] writes
+    /// the slot again.
+    fn gather_held(&mut self, b: usize) -> Result<bool> {
+        let read = VarsRead::of(self.actor.written_out_vars());
+        let layers = actor_layers(&self.actor, &read)?;
+        let Some(c) = &layers.compo else { return Ok(false) };
+        let (row, capacity, od) = ((1 + c.held.len()) * self.act_dim, self.replay.capacity(), self.obs_dim);
+        let fingerprint = held_fingerprint(c);
+        let cache = &mut self.held_cache;
+        if cache.fingerprint != Some(fingerprint) || cache.row != row || cache.valid.len() != capacity {
+            *cache = HeldCache { fingerprint: Some(fingerprint), row, obs: vec![0.0; capacity * row], next: vec![0.0; capacity * row], valid: vec![false; capacity] };
+        }
+        let mut missing: Vec<usize> = self.idx[..b].iter().copied().filter(|&i| !cache.valid[i]).collect();
+        missing.sort_unstable();
+        missing.dedup();
+        if !missing.is_empty() {
+            let m = missing.len();
+            // The slots' observations, then their next observations, in one pass.
+            let mut obs = Vec::with_capacity(2 * m * od);
+            missing.iter().for_each(|&i| obs.extend_from_slice(self.replay.obs(i)));
+            missing.iter().for_each(|&i| obs.extend_from_slice(self.replay.next_obs(i)));
+            let mut phi = vec![0f32; 2 * m * row];
+            self.tapes[0].actor.held_phi(c, &obs, 2 * m, &mut phi);
+            for (j, &i) in missing.iter().enumerate() {
+                cache.obs[i * row..(i + 1) * row].copy_from_slice(&phi[j * row..(j + 1) * row]);
+                cache.next[i * row..(i + 1) * row].copy_from_slice(&phi[(m + j) * row..(m + j + 1) * row]);
+                cache.valid[i] = true;
+            }
+        }
+        grow(&mut self.held_obs_b, b * row);
+        grow(&mut self.held_next_b, b * row);
+        for (k, &i) in self.idx[..b].iter().enumerate() {
+            self.held_obs_b[k * row..(k + 1) * row].copy_from_slice(&cache.obs[i * row..(i + 1) * row]);
+            self.held_next_b[k * row..(k + 1) * row].copy_from_slice(&cache.next[i * row..(i + 1) * row]);
+        }
+        Ok(true)
     }
 
     /// The update on the first `n` scratch transitions: written out, or through candle's autograd when
@@ -560,7 +638,7 @@ impl Sac {
         if self.autograd {
             self.scratch_update(n, true)
         } else {
-            self.written_out_update(n)
+            self.written_out_update(n, false)
         }
     }
 
@@ -659,13 +737,14 @@ impl Sac {
     /// are two, each into its own buffers; the halves' gradients are summed in a fixed order, so one thread
     /// and two give the same update. (Splitting the batch keeps both threads busy through the actor's passes
     /// too, where splitting by critic leaves the actor on one; two joins per update instead of five.)
-    fn written_out_update(&mut self, n: usize) -> Result<SacLosses> {
+    fn written_out_update(&mut self, n: usize, held: bool) -> Result<SacLosses> {
         let (od, ad) = (self.obs_dim, self.act_dim);
         let log_alpha = self.log_alpha.as_tensor().to_vec1::<f32>()?[0];
         let alpha = log_alpha.exp(); // as Sac::alpha
         let parallel = self.update_threads > 1;
         let consts = UpdateConsts { n, alpha, gamma: self.cfg.gamma, log_std: (self.actor.log_std_min, self.actor.log_std_max), od, ad };
         let first = n.div_ceil(2);
+        let held_row = self.held_cache.row;
         let half = |rows: std::ops::Range<usize>| HalfBatch {
             obs: &self.obs_b[rows.start * od..rows.end * od],
             next_obs: &self.next_b[rows.start * od..rows.end * od],
@@ -674,6 +753,8 @@ impl Sac {
             term: &self.term_b[rows.clone()],
             eps_next: &self.eps_next[rows.start * ad..rows.end * ad],
             eps_cur: &self.eps_cur[rows.start * ad..rows.end * ad],
+            held_obs: held.then(|| &self.held_obs_b[rows.start * held_row..rows.end * held_row]),
+            held_next: held.then(|| &self.held_next_b[rows.start * held_row..rows.end * held_row]),
             rows: rows.len(),
         };
         let (b0, b1) = (half(0..first), half(first..n));
@@ -1089,6 +1170,59 @@ mod tests {
         use crate::columns::Composition::{CompoNet, Progressive};
         for (columns, composition) in [(1, Progressive), (3, Progressive), (3, CompoNet)] {
             one_thread_and_two(SacConfig { hidden: 16, batch_size: 11, columns, composition, ..SacConfig::paper() });
+        }
+    }
+
+    /// A CompoNet actor's held modules' means taken from the replay's cache (made when a slot is first
+    /// sampled, dropped when the slot is written again) give the updates that computing them afresh for each
+    /// batch gives: updates from the replay against `update_on` of the same sampled transitions on a twin
+    /// learner, with pushes between them that overwrite sampled slots, and a load of the actor's parameters
+    /// (a new fingerprint) midway.
+    #[test]
+    fn componet_held_means_from_the_replay_cache_equal_them_made_afresh() {
+        use crate::columns::Composition::CompoNet;
+        let (od, ad) = (7, 3);
+        let cfg = SacConfig { hidden: 16, batch_size: 9, columns: 3, composition: CompoNet, replay_capacity: 24, learning_starts: 0, ..SacConfig::paper() };
+        let (mut cached, mut afresh) = (Sac::new(cfg.clone(), od, ad, 3).unwrap(), Sac::new(cfg.clone(), od, ad, 3).unwrap());
+        let other = Sac::new(cfg, od, ad, 11).unwrap().actor_parameters().unwrap();
+        let mut rng = Rng::new(7);
+        let mut push = |[a, b]: [&mut Sac; 2], count: usize| {
+            for _ in 0..count {
+                let v: Vec<f32> = (0..2 * od + ad + 1).map(|_| rng.normal() as f32).collect();
+                let (obs, rest) = v.split_at(od);
+                let (next, rest) = rest.split_at(od);
+                a.remember(obs, &rest[..ad], rest[ad], next, false);
+                b.remember(obs, &rest[..ad], rest[ad], next, false);
+            }
+        };
+        push([&mut cached, &mut afresh], 30);
+        for step in 0..8 {
+            if step == 4 {
+                for sac in [&mut cached, &mut afresh] {
+                    sac.load_actor_parameters(&other).unwrap();
+                }
+            }
+            let got = cached.update().unwrap();
+            assert!(cached.held_cache.valid.iter().any(|&v| v), "the cache holds the sampled slots");
+            let batch: Vec<(Vec<f32>, Vec<f32>, f32, Vec<f32>, bool)> = cached.idx.iter().map(|&i| {
+                let r = &cached.replay;
+                (r.obs(i).to_vec(), r.action(i).to_vec(), r.reward(i), r.next_obs(i).to_vec(), r.terminated(i))
+            }).collect();
+            let batch: Vec<SacTransition<'_>> = batch.iter().map(|(o, a, r, n, t)| SacTransition { obs: o, action: a, reward: *r, next_obs: n, terminated: *t }).collect();
+            let want = afresh.update_on(&batch).unwrap();
+            for (g, w, what) in [(got.critic, want.critic, "critic loss"), (got.actor, want.actor, "actor loss"), (got.log_prob, want.log_prob, "log prob")] {
+                assert!((g - w).abs() <= 1e-5 * w.abs().max(1.0), "step {step}, {what}: {g} from the cache vs {w} afresh");
+            }
+            push([&mut cached, &mut afresh], 5);
+        }
+        // An attention key's bias has a zero gradient but for round-off, which Adam scales up to steps of the
+        // learning rate: it is held to that, as in the test against candle's autograd.
+        let lr = cached.config().actor_lr as f32;
+        for ((name, g), (_, w)) in all_values(&cached).iter().zip(all_values(&afresh).iter()) {
+            let tolerance = if name.ends_with(".key.bias") { 2.0 * 8.0 * lr } else { 1e-5 };
+            for (x, y) in g.iter().zip(w) {
+                assert!((x - y).abs() <= tolerance * y.abs().max(1.0), "{name}: {x} from the cache vs {y} afresh");
+            }
         }
     }
 

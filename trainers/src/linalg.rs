@@ -283,17 +283,6 @@ pub(crate) fn relu(y: &mut [f32]) {
     y.iter_mut().for_each(|v| *v = v.max(0.0));
 }
 
-/// `dst = src + b` row by row (rows of `b.len()` values), then the ReLU when `relu`.
-#[multiversion(targets = "simd")]
-pub(crate) fn add_bias(src: &[f32], b: &[f32], dst: &mut [f32], relu: bool) {
-    assert_eq!(src.len(), dst.len(), "add_bias: lengths");
-    for (dst, src) in dst.chunks_exact_mut(b.len()).zip(src.chunks_exact(b.len())) {
-        for ((d, &v), &b) in dst.iter_mut().zip(src).zip(b) {
-            *d = if relu { (v + b).max(0.0) } else { v + b };
-        }
-    }
-}
-
 /// `y += b` row by row (rows of `b.len()` values), then the ReLU when `relu`.
 #[multiversion(targets = "simd")]
 pub(crate) fn add_bias_in_place(y: &mut [f32], b: &[f32], relu: bool) {

@@ -70,13 +70,13 @@ impl<O: Copy + Default, A: Copy + Default> Replay<O, A> {
         self.obs_len
     }
 
-    /// Stores one transition (overwriting the oldest when full). `terminated` is the environment's
-    /// `terminated` only: a time-limit truncation is stored as not terminated, so that it bootstraps.
     /// The slot the next [`Replay::push`] writes (overwriting the oldest transition once full).
     pub fn next_index(&self) -> usize {
         self.pos
     }
 
+    /// Stores one transition (overwriting the oldest when full). `terminated` is the environment's
+    /// `terminated` only: a time-limit truncation is stored as not terminated, so that it bootstraps.
     pub fn push(&mut self, obs: &[O], action: &[A], reward: f32, next_obs: &[O], terminated: bool) {
         let (ol, al, i) = (self.obs_len, self.act_len, self.pos);
         assert_eq!(obs.len(), ol, "replay push: observation length");

@@ -58,7 +58,7 @@
 
 use crate::columns::Composition;
 use crate::componet_grad::{ModuleDense, ModuleTape};
-use crate::linalg::{add_bias, add_bias_in_place, column_sums, grow, join, matmul, matmul_wt, relu, relu_mask, transpose_map, Dense, VarsRead, View};
+use crate::linalg::{add_bias_in_place, column_sums, grow, join, matmul, matmul_wt, relu, relu_mask, transpose_map, Dense, VarsRead, View};
 use crate::conv::{col2im_nhwc, im2col_nhwc, nature_sizes, space_to_depth_u8, NATURE_CONVS, NATURE_HIDDEN};
 
 /// Frames whose conv1 input is made and multiplied at a time. 8 Atari frames' cells are 0.9 MB, still in the
@@ -262,7 +262,6 @@ impl Permutation {
             Permutation::Cells { f, c, s } => cell_pairs((f, c, s), |from, to| dst[from] = src[to]),
         }
     }
-
 }
 
 /// Calls `pair(PyTorch's index, the cells' index)` for every value of conv1's weight `(F, C, 2s, 2s)` (see
@@ -339,7 +338,7 @@ impl<'a> Layers<'a> {
 
 /// One column's activations over a thread's share of a minibatch.
 struct Acts {
-    x: [Vec<f32>; 3], // patches into conv2 and conv3 (x[0] unused: conv1's are made a chunk at a time)
+    x: [Vec<f32>; 3], // patches into conv2 and conv3 (x[0] unused: conv1 reads its cells, made a chunk at a time)
     a: [Vec<f32>; 3], // each convolution's output after bias and ReLU, (n*P, F)
     flat: Vec<f32>,   // conv3's output flattened in PyTorch's NCHW order, (n, F*P3)
     hid_t: Vec<f32>,  // fc before its bias, transposed (512, n)
@@ -364,7 +363,8 @@ impl Acts {
             let a1 = &mut self.a[0][chunk.0 * d.out_len(0)..][..chunk.1 * d.out_len(0)];
             for (row, dst) in a1.chunks_exact_mut(ow * f1).enumerate() {
                 let (frame, oy) = (row / oh, row % oh);
-                add_bias(&t1[(frame * d.cells() + oy * gw) * f1..][..ow * f1], l.conv[0].b, dst, true);
+                dst.copy_from_slice(&t1[(frame * d.cells() + oy * gw) * f1..][..ow * f1]);
+                add_bias_in_place(dst, l.conv[0].b, true);
             }
         }
         let plain = l.laterals.is_empty();
@@ -446,20 +446,20 @@ impl Half {
     /// through their probabilities Phi `(n, k, A)`: given as `held`, their columns are not run.
     fn forward(&mut self, d: &CnnDims, layers: &[Layers<'_>], obs: &[u8], n: usize, held: Option<&[f32]>) {
         let last = d.columns - 1;
-        for (k, l) in layers.iter().enumerate().skip(if held.is_some() { last } else { 0 }) {
-            let (earlier, rest) = self.cols.split_at_mut(k);
-            rest[0].forward(d, l, obs, n, earlier, (&mut self.cells, &mut self.t1));
-        }
-        if d.composition == Composition::CompoNet {
-            let phi_len = n * last * d.actions;
-            grow(&mut self.phi, phi_len);
-            match held {
-                Some(phi) => self.phi[..phi_len].copy_from_slice(&phi[..phi_len]),
-                None => self.held_modules_forward(d, layers, n),
+        assert!(held.is_none() || d.composition == Composition::CompoNet, "CNN update: held modules' outputs given to a network without modules");
+        match held {
+            None => self.held_forward(d, layers, obs, n),
+            Some(phi) => {
+                let phi_len = n * d.held_phi_len();
+                grow(&mut self.phi, phi_len);
+                self.phi[..phi_len].copy_from_slice(&phi[..phi_len]);
             }
+        }
+        let (earlier, rest) = self.cols.split_at_mut(last);
+        rest[0].forward(d, &layers[last], obs, n, earlier, (&mut self.cells, &mut self.t1));
+        if d.composition == Composition::CompoNet {
             return self.last_module_forward(d, layers, n);
         }
-        assert!(held.is_none(), "CNN update: held modules' outputs given to a network without modules");
         let (l, (earlier, last)) = (&layers[d.columns - 1], self.cols.split_at(d.columns - 1));
         l.actor.forward(&last[0].hid, n, &mut self.logits, false);
         l.critic.forward(&last[0].hid, n, &mut self.values, false);
@@ -469,6 +469,18 @@ impl Half {
                 matmul_wt(&mut self.logits, hid, View::rows(actor, d.actions, NATURE_HIDDEN), true);
                 matmul_wt(&mut self.values, hid, View::rows(critic, 1, NATURE_HIDDEN), true);
             }
+        }
+    }
+
+    /// The held columns over `n` observations' bytes, in order, and a CompoNet's held modules over their
+    /// features (their `Phi`).
+    fn held_forward(&mut self, d: &CnnDims, layers: &[Layers<'_>], obs: &[u8], n: usize) {
+        for (k, l) in layers.iter().enumerate().take(d.columns - 1) {
+            let (earlier, rest) = self.cols.split_at_mut(k);
+            rest[0].forward(d, l, obs, n, earlier, (&mut self.cells, &mut self.t1));
+        }
+        if d.composition == Composition::CompoNet {
+            self.held_modules_forward(d, layers, n);
         }
     }
 
@@ -570,12 +582,12 @@ impl Half {
         // cells there add nothing); zero for no frames (a minibatch of one leaves the second half empty). No
         // input gradient.
         let ((f1, (oh, ow)), (rows1, len1)) = ((NATURE_CONVS[0].0, d.sizes[0]), (n * d.positions(0), n * d.out_len(0)));
-        let ((gh, gw), (g, cl)) = (d.cell_grid(), (d.cells(), d.cell_len()));
+        let (gw, g, cl) = (d.cell_grid().1, d.cells(), d.cell_len());
         relu_mask(&mut self.d_a[0][..len1], &last.a[0][..len1]);
         self.grads[0].fill(0.0);
         for chunk in conv1_chunks(n) {
             let rows = chunk.1 * g;
-            space_to_depth_u8(&obs[chunk.0 * d.obs_len()..][..chunk.1 * d.obs_len()], (chunk.1, d.c, d.h, d.w), NATURE_CONVS[0].2, (gh, gw), &mut self.cells);
+            conv1_cells(d, obs, chunk, &mut self.cells);
             let d_a = &self.d_a[0][chunk.0 * d.out_len(0)..][..chunk.1 * d.out_len(0)];
             for frame in 0..chunk.1 {
                 let grid = &mut self.t1[frame * g * f1..][..g * f1];
@@ -614,14 +626,20 @@ fn patch_grads_back(d: &CnnDims, n: usize, i: usize, d_x: &[Vec<f32>; 3], d_a: &
 /// conv1 over the `m` frames from `start` of `obs` on their grid of cells, before its bias: the frames' cells
 /// into `cells`, and `t1 (m * G, F)`, the sum over conv1's two rows of cells `qy` of the cells from the `qy`-th
 /// row on, read two at a time, by that row's weight (`w`: [`Permutation::Cells`]).
-fn conv1_on_cells<'t>(d: &CnnDims, w: &[f32], obs: &[u8], (start, m): (usize, usize), cells: &mut [f32], t1: &'t mut [f32]) -> &'t [f32] {
-    let ((f1, _, s1), (gh, gw), cl) = (NATURE_CONVS[0], d.cell_grid(), d.cell_len());
-    let (rows, ol) = (m * d.cells(), d.obs_len());
-    space_to_depth_u8(&obs[start * ol..(start + m) * ol], (m, d.c, d.h, d.w), s1, (gh, gw), cells);
+fn conv1_on_cells<'t>(d: &CnnDims, w: &[f32], obs: &[u8], chunk: (usize, usize), cells: &mut [f32], t1: &'t mut [f32]) -> &'t [f32] {
+    let (f1, gw, cl) = (NATURE_CONVS[0].0, d.cell_grid().1, d.cell_len());
+    let rows = chunk.1 * d.cells();
+    conv1_cells(d, obs, chunk, cells);
     for (qy, w) in w.chunks_exact(f1 * 2 * cl).enumerate() {
         matmul(t1, View::strided(&cells[qy * gw * cl..], rows, 2 * cl, cl), View::rows(w, f1, 2 * cl).t(), qy > 0);
     }
     &t1[..rows * f1]
+}
+
+/// conv1's input cells of the `m` frames from `start` of `obs` into `cells` ([`space_to_depth_u8`]).
+fn conv1_cells(d: &CnnDims, obs: &[u8], (start, m): (usize, usize), cells: &mut [f32]) {
+    let ol = d.obs_len();
+    space_to_depth_u8(&obs[start * ol..(start + m) * ol], (m, d.c, d.h, d.w), NATURE_CONVS[0].2, d.cell_grid(), cells);
 }
 
 /// Layer `layer`'s weight and bias gradients (layers: conv1, conv2, conv3, fc, actor, critic).
@@ -778,11 +796,7 @@ impl CnnUpdate {
         let held = |h: &mut Half, chunks: Vec<(&mut [f32], &[u8])>| {
             for (dst, obs) in chunks {
                 let m = obs.len() / ol;
-                for (k, l) in layers.iter().enumerate().take(d.columns - 1) {
-                    let (earlier, rest) = h.cols.split_at_mut(k);
-                    rest[0].forward(d, l, obs, m, earlier, (&mut h.cells, &mut h.t1));
-                }
-                h.held_modules_forward(d, &layers, m);
+                h.held_forward(d, &layers, obs, m);
                 dst.copy_from_slice(&h.phi[..m * row]);
             }
         };

@@ -539,14 +539,16 @@ impl Ppo {
         let mut bc_sum: Option<f64> = None;
         let mut count = 0usize;
         self.held_phi.clear();
-        if self.written_out() && self.net.composition() == Composition::CompoNet && self.net.columns() > 1 {
-            // The held modules' outputs of the whole rollout, once: a minibatch then runs the training module's
-            // column alone.
+        if self.written_out() {
+            // A CompoNet's held modules' outputs of the whole rollout, once: a minibatch then runs the training
+            // module's column alone.
             let cnn = cnn_buffers(&mut self.cnn, &self.net, mb);
             let row = cnn.dims().held_phi_len();
-            self.held_phi.resize(b * row, 0.0);
-            let read = VarsRead::of(self.net.all_vars());
-            cnn.held_phi(&cnn_params(&read)?, &self.rollout.obs_u8[..b * self.net.obs_len()], b, &mut self.held_phi, self.update_threads > 1);
+            if row > 0 {
+                self.held_phi.resize(b * row, 0.0);
+                let read = VarsRead::of(self.net.all_vars());
+                cnn.held_phi(&cnn_params(&read)?, &self.rollout.obs_u8[..b * self.net.obs_len()], b, &mut self.held_phi, self.update_threads > 1);
+            }
         }
         for _ in 0..self.cfg.update_epochs {
             for i in (1..b).rev() {

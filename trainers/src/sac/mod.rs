@@ -44,6 +44,7 @@
 
 mod config;
 pub(crate) mod grad;
+mod held;
 mod maths;
 mod net;
 mod onnx;
@@ -51,7 +52,8 @@ mod onnx;
 use candle_core::{Device, Result, Tensor, Var};
 use fame_envs::{ActionBatch, Env, ObsRef, Space};
 
-use grad::{concat_rows, held_fingerprint, ActorLayers, CompoLayers, CriticLayers, SacTapes};
+use grad::{concat_rows, ActorLayers, CompoLayers, CriticLayers, SacTapes};
+use held::HeldMeans;
 use crate::componet::ModuleLayers;
 use crate::componet_grad::ModuleDense;
 use net::{load_named, named, targets};
@@ -59,7 +61,7 @@ use crate::layer::Layer;
 
 use crate::adam::{Adam, AdamParams};
 use crate::learner::{self, Bc, Learner, NetSpec, Policy, Transitions};
-use crate::linalg::{grow, join, Dense, VarsRead};
+use crate::linalg::{join, Dense, VarsRead};
 use crate::params::{load_params, NamedParam};
 pub use crate::replay::ContinuousReplay;
 use crate::rng::Rng;
@@ -274,26 +276,6 @@ pub struct SacLosses {
     pub q: f32,
 }
 
-/// A CompoNet actor's held modules' means `Phi` `(k, A)` of each replay slot's observation and next
-/// observation, for one fingerprint of their parameters; `valid` per slot.
-#[derive(Default)]
-struct HeldCache {
-    fingerprint: Option<u64>,
-    row: usize,
-    obs: Vec<f32>,
-    next: Vec<f32>,
-    valid: Vec<bool>,
-}
-
-impl HeldCache {
-    /// Drops slot `i`'s entry (the replay writes it again).
-    fn forget(&mut self, i: usize) {
-        if let Some(v) = self.valid.get_mut(i) {
-            *v = false;
-        }
-    }
-}
-
 /// A SAC learner: actor, twin critics and their targets, temperature, three Adams, replay buffer.
 pub struct Sac {
     cfg: SacConfig,
@@ -311,11 +293,8 @@ pub struct Sac {
     critic_opt: Adam,
     alpha_opt: Adam,
     replay: ContinuousReplay,
-    /// A CompoNet actor's held modules' means of each replay slot's observations (see [`Sac::gather_held`]),
-    /// and the batch's rows of them.
-    held_cache: HeldCache,
-    held_obs_b: Vec<f32>,
-    held_next_b: Vec<f32>,
+    /// A CompoNet actor's held modules' means of each replay slot's observations, and the batch's rows.
+    held: HeldMeans,
     /// Frozen critic pairs of earlier tasks whose targets the TD target averages (the Average baseline).
     past_critics: Vec<(Critic, Critic)>,
     /// Whether updates go through candle's autograd even where the written-out passes apply.
@@ -393,9 +372,7 @@ impl Sac {
             critic_opt,
             alpha_opt,
             replay,
-            held_cache: HeldCache::default(),
-            held_obs_b: Vec::new(),
-            held_next_b: Vec::new(),
+            held: HeldMeans::default(),
             past_critics: Vec::new(),
             autograd: false,
             rng,
@@ -529,7 +506,7 @@ impl Sac {
     /// Records one environment step and, when due, makes one update. `terminated` is the environment's
     /// `terminated` only (never `truncated`). Returns the update's values, if one was made.
     pub fn observe(&mut self, obs: &[f32], action: &[f32], reward: f32, next_obs: &[f32], terminated: bool) -> Result<Option<SacLosses>> {
-        self.held_cache.forget(self.replay.next_index());
+        self.held.forget(self.replay.next_index());
         self.replay.push(obs, action, reward, next_obs, terminated);
         self.env_steps += 1;
         let ready = self.replay.len() >= self.cfg.batch_size.max(self.cfg.learning_starts);
@@ -541,7 +518,7 @@ impl Sac {
 
     /// Stores a transition without counting an environment step or updating (warm-up evaluation steps).
     pub fn remember(&mut self, obs: &[f32], action: &[f32], reward: f32, next_obs: &[f32], terminated: bool) {
-        self.held_cache.forget(self.replay.next_index());
+        self.held.forget(self.replay.next_index());
         self.replay.push(obs, action, reward, next_obs, terminated);
     }
 
@@ -592,43 +569,12 @@ impl Sac {
     }
 
     /// A CompoNet actor's held modules' means of the batch's observations and next observations into
-    /// `held_obs_b` and `held_next_b`, from the replay's cache (made for the slots not in it yet); `false`
-    /// for any other actor. The cache holds for one fingerprint of the held modules' parameters (so any
-    /// load of them empties it) and a slot's entry goes when [`Sac::observe`] or [`Sac::remember`] writes
-    /// the slot again.
+    /// [`HeldMeans`]' batch rows, from its cache of the replay's slots; `false` for any other actor.
     fn gather_held(&mut self, b: usize) -> Result<bool> {
         let read = VarsRead::of(self.actor.written_out_vars());
         let layers = actor_layers(&self.actor, &read)?;
         let Some(c) = &layers.compo else { return Ok(false) };
-        let (row, capacity, od) = ((1 + c.held.len()) * self.act_dim, self.replay.capacity(), self.obs_dim);
-        let fingerprint = held_fingerprint(c);
-        let cache = &mut self.held_cache;
-        if cache.fingerprint != Some(fingerprint) || cache.row != row || cache.valid.len() != capacity {
-            *cache = HeldCache { fingerprint: Some(fingerprint), row, obs: vec![0.0; capacity * row], next: vec![0.0; capacity * row], valid: vec![false; capacity] };
-        }
-        let mut missing: Vec<usize> = self.idx[..b].iter().copied().filter(|&i| !cache.valid[i]).collect();
-        missing.sort_unstable();
-        missing.dedup();
-        if !missing.is_empty() {
-            let m = missing.len();
-            // The slots' observations, then their next observations, in one pass.
-            let mut obs = Vec::with_capacity(2 * m * od);
-            missing.iter().for_each(|&i| obs.extend_from_slice(self.replay.obs(i)));
-            missing.iter().for_each(|&i| obs.extend_from_slice(self.replay.next_obs(i)));
-            let mut phi = vec![0f32; 2 * m * row];
-            self.tapes[0].actor.held_phi(c, &obs, 2 * m, &mut phi);
-            for (j, &i) in missing.iter().enumerate() {
-                cache.obs[i * row..(i + 1) * row].copy_from_slice(&phi[j * row..(j + 1) * row]);
-                cache.next[i * row..(i + 1) * row].copy_from_slice(&phi[(m + j) * row..(m + j + 1) * row]);
-                cache.valid[i] = true;
-            }
-        }
-        grow(&mut self.held_obs_b, b * row);
-        grow(&mut self.held_next_b, b * row);
-        for (k, &i) in self.idx[..b].iter().enumerate() {
-            self.held_obs_b[k * row..(k + 1) * row].copy_from_slice(&cache.obs[i * row..(i + 1) * row]);
-            self.held_next_b[k * row..(k + 1) * row].copy_from_slice(&cache.next[i * row..(i + 1) * row]);
-        }
+        self.held.gather(c, self.act_dim, &self.replay, &self.idx[..b], &mut self.tapes[0].actor);
         Ok(true)
     }
 
@@ -744,7 +690,7 @@ impl Sac {
         let parallel = self.update_threads > 1;
         let consts = UpdateConsts { n, alpha, gamma: self.cfg.gamma, log_std: (self.actor.log_std_min, self.actor.log_std_max), od, ad };
         let first = n.div_ceil(2);
-        let held_row = self.held_cache.row;
+        let held_row = self.held.row();
         let half = |rows: std::ops::Range<usize>| HalfBatch {
             obs: &self.obs_b[rows.start * od..rows.end * od],
             next_obs: &self.next_b[rows.start * od..rows.end * od],
@@ -753,8 +699,8 @@ impl Sac {
             term: &self.term_b[rows.clone()],
             eps_next: &self.eps_next[rows.start * ad..rows.end * ad],
             eps_cur: &self.eps_cur[rows.start * ad..rows.end * ad],
-            held_obs: held.then(|| &self.held_obs_b[rows.start * held_row..rows.end * held_row]),
-            held_next: held.then(|| &self.held_next_b[rows.start * held_row..rows.end * held_row]),
+            held_obs: held.then(|| &self.held.obs_b[rows.start * held_row..rows.end * held_row]),
+            held_next: held.then(|| &self.held.next_b[rows.start * held_row..rows.end * held_row]),
             rows: rows.len(),
         };
         let (b0, b1) = (half(0..first), half(first..n));
@@ -1203,7 +1149,7 @@ mod tests {
                 }
             }
             let got = cached.update().unwrap();
-            assert!(cached.held_cache.valid.iter().any(|&v| v), "the cache holds the sampled slots");
+            assert!(cached.held.holds_any(), "the cache holds the sampled slots");
             let batch: Vec<(Vec<f32>, Vec<f32>, f32, Vec<f32>, bool)> = cached.idx.iter().map(|&i| {
                 let r = &cached.replay;
                 (r.obs(i).to_vec(), r.action(i).to_vec(), r.reward(i), r.next_obs(i).to_vec(), r.terminated(i))

@@ -46,10 +46,14 @@
 //! A CompoNet runs each module's CNN as the plain one, then its module over its `hid`
 //! ([`crate::componet_grad`]): the held modules' probabilities stack into `Phi` for the later ones; the last
 //! module's backward gives the gradient of its `hid`, which goes down its own CNN as the heads' does. The held
-//! modules reach the last one only through `Phi`, which their frozen parameters fix for each observation:
-//! the optimiser makes it once per update for the whole rollout ([`CnnUpdate::held_phi`]) and hands each
-//! minibatch its rows, so a minibatch runs the training module's CNN alone, as the plain network's (a
-//! progressive network's adapters read the held columns' patches, far too large to keep for a rollout).
+//! modules reach the last one only through `Phi`, which their frozen parameters fix for each observation.
+//!
+//! The same holds for a progressive network's held columns: what the last column reads of them (conv1's and
+//! conv2's outputs, whose patches its adapters take, the flattened conv3 and the features) is fixed for each
+//! observation. So the optimiser makes what the last column reads of the held ones once per update for the
+//! whole rollout ([`CnnUpdate::held_outputs`]; a progressive network's 86 KB per held column and frame at
+//! 84x84, 89 MB for a rollout of 1,024 frames) and hands each minibatch its rows, so that a minibatch runs
+//! the training column alone (a progressive network's remakes the patches of its rows).
 //!
 //! Two update threads split the minibatch into halves, each with its own forward and backward into its own
 //! buffers; the halves' gradients are summed in a fixed order, so one thread and two give the same result.
@@ -164,10 +168,20 @@ impl CnnDims {
         self.c * self.h * self.w
     }
 
-    /// Values of a CompoNet's held modules' probabilities per sample (`k * A` for `k` held modules; 0 for
-    /// any other network).
-    pub(crate) fn held_phi_len(&self) -> usize {
-        if self.composition == Composition::CompoNet { (self.columns - 1) * self.actions } else { 0 }
+    /// Values per sample of what the last column reads of the held ones, which their frozen parameters fix
+    /// for each observation ([`CnnUpdate::held_outputs`]): a CompoNet's held modules' probabilities (`k * A`
+    /// for `k` held modules), a progressive network's held columns' activations that the adapters read
+    /// ([`CnnDims::held_acts_len`] each); 0 for one column.
+    pub(crate) fn held_len(&self) -> usize {
+        let k = self.columns - 1;
+        if self.composition == Composition::CompoNet { k * self.actions } else { k * self.held_acts_len() }
+    }
+
+    /// A held column's activations per sample that a later column's adapters read: conv1's and conv2's
+    /// outputs (whose patches conv2's and conv3's adapters take), the flattened conv3 and, where the heads
+    /// take adapters, fc's features.
+    fn held_acts_len(&self) -> usize {
+        self.out_len(0) + self.out_len(1) + self.flat() + if self.composition.head_laterals() { NATURE_HIDDEN } else { 0 }
     }
 
     /// Parameters of a column's adapters from one earlier column (weights without bias): into conv2, conv3
@@ -368,10 +382,9 @@ impl Acts {
             }
         }
         let plain = l.laterals.is_empty();
-        for (i, &(f, k, s)) in NATURE_CONVS.iter().enumerate().skip(1) {
+        for (i, &(f, ..)) in NATURE_CONVS.iter().enumerate().skip(1) {
             // conv2 and conv3, each plus its adapters over the earlier columns' patches, then the ReLU.
-            let (h, w) = d.sizes[i - 1];
-            im2col_nhwc(&self.a[i - 1][..n * d.out_len(i - 1)], (n, h, w, d.channels_in(i)), k, s, &mut self.x[i]);
+            self.patches(d, n, i);
             let rows = n * d.positions(i);
             l.conv[i].forward(&self.x[i], rows, &mut self.a[i], plain);
             for (lat, e) in l.laterals.iter().zip(earlier) {
@@ -396,6 +409,38 @@ impl Acts {
         }
         transpose_map(&self.hid_t, hid, n, &mut self.hid, |v| v);
         add_bias_in_place(&mut self.hid[..n * hid], l.fc.b, true);
+    }
+
+    /// Convolution `i`'s patches `x[i]` of the `n` samples' outputs of the one before it.
+    fn patches(&mut self, d: &CnnDims, n: usize, i: usize) {
+        let ((_, k, s), (h, w)) = (NATURE_CONVS[i], d.sizes[i - 1]);
+        im2col_nhwc(&self.a[i - 1][..n * d.out_len(i - 1)], (n, h, w, d.channels_in(i)), k, s, &mut self.x[i]);
+    }
+
+    /// This column's activations that a later column's adapters read ([`CnnDims::held_acts_len`]), each
+    /// with its length per sample.
+    fn held_fields(&mut self, d: &CnnDims) -> [(&mut Vec<f32>, usize); 4] {
+        let hid = if d.composition.head_laterals() { NATURE_HIDDEN } else { 0 };
+        let [a1, a2, _] = &mut self.a;
+        [(a1, d.out_len(0)), (a2, d.out_len(1)), (&mut self.flat, d.flat()), (&mut self.hid, hid)]
+    }
+
+    /// Those activations of sample `i`, one after another, into `out`.
+    fn held_row(&mut self, d: &CnnDims, i: usize, out: &mut [f32]) {
+        let mut at = 0;
+        for (v, len) in self.held_fields(d) {
+            out[at..at + len].copy_from_slice(&v[i * len..(i + 1) * len]);
+            at += len;
+        }
+    }
+
+    /// The reverse of [`Acts::held_row`]: `row` into sample `i`'s activations.
+    fn set_held_row(&mut self, d: &CnnDims, i: usize, row: &[f32]) {
+        let mut at = 0;
+        for (v, len) in self.held_fields(d) {
+            v[i * len..(i + 1) * len].copy_from_slice(&row[at..at + len]);
+            at += len;
+        }
     }
 }
 
@@ -446,14 +491,9 @@ impl Half {
     /// through their probabilities Phi `(n, k, A)`: given as `held`, their columns are not run.
     fn forward(&mut self, d: &CnnDims, layers: &[Layers<'_>], obs: &[u8], n: usize, held: Option<&[f32]>) {
         let last = d.columns - 1;
-        assert!(held.is_none() || d.composition == Composition::CompoNet, "CNN update: held modules' outputs given to a network without modules");
         match held {
             None => self.held_forward(d, layers, obs, n),
-            Some(phi) => {
-                let phi_len = n * d.held_phi_len();
-                grow(&mut self.phi, phi_len);
-                self.phi[..phi_len].copy_from_slice(&phi[..phi_len]);
-            }
+            Some(held) => self.set_held(d, n, held),
         }
         let (earlier, rest) = self.cols.split_at_mut(last);
         rest[0].forward(d, &layers[last], obs, n, earlier, (&mut self.cells, &mut self.t1));
@@ -481,6 +521,42 @@ impl Half {
         }
         if d.composition == Composition::CompoNet {
             self.held_modules_forward(d, layers, n);
+        }
+    }
+
+    /// What the last column reads of the held ones ([`CnnDims::held_len`]), of the last
+    /// [`Half::held_forward`]'s `n` samples, into `out` `(n, held_len)`.
+    fn held_values(&mut self, d: &CnnDims, n: usize, out: &mut [f32]) {
+        let row = d.held_len();
+        if d.composition == Composition::CompoNet {
+            return out[..n * row].copy_from_slice(&self.phi[..n * row]);
+        }
+        let len = d.held_acts_len();
+        for (i, out) in out[..n * row].chunks_exact_mut(row).enumerate() {
+            for (e, out) in self.cols[..d.columns - 1].iter_mut().zip(out.chunks_exact_mut(len)) {
+                e.held_row(d, i, out);
+            }
+        }
+    }
+
+    /// The held columns as [`Half::held_values`] gave them, for `n` samples (`held` `(n, held_len)`): a
+    /// CompoNet's `Phi`, or a progressive network's held activations and the patches its adapters take.
+    fn set_held(&mut self, d: &CnnDims, n: usize, held: &[f32]) {
+        let row = d.held_len();
+        assert!(row > 0 && held.len() >= n * row, "CNN update: held columns' outputs for {} of {n} samples", held.len() / row.max(1));
+        if d.composition == Composition::CompoNet {
+            grow(&mut self.phi, n * row);
+            return self.phi[..n * row].copy_from_slice(&held[..n * row]);
+        }
+        let len = d.held_acts_len();
+        for (i, held) in held[..n * row].chunks_exact(row).enumerate() {
+            for (e, values) in self.cols[..d.columns - 1].iter_mut().zip(held.chunks_exact(len)) {
+                e.set_held_row(d, i, values);
+            }
+        }
+        for e in &mut self.cols[..d.columns - 1] {
+            e.patches(d, n, 1);
+            e.patches(d, n, 2);
         }
     }
 
@@ -728,9 +804,9 @@ impl CnnUpdate {
     }
 
     /// Forward pass of `n` observations (`obs`: their bytes) under the parameters `p` (every parameter, in
-    /// the network's order); the halves side by side when `parallel`. A CompoNet's held modules' `Phi` of
-    /// the same observations ([`CnnUpdate::held_phi`]) may be given as `held`, `(n, k, A)`: their columns are
-    /// then not run.
+    /// the network's order); the halves side by side when `parallel`. The held columns' outputs of the same
+    /// observations ([`CnnUpdate::held_outputs`]) may be given as `held`, `(n, held_len)`: they are then
+    /// not run.
     pub(crate) fn forward(&mut self, p: &[&[f32]], obs: &[u8], n: usize, parallel: bool, held: Option<&[f32]>) {
         assert_eq!(obs.len(), n * self.dims.obs_len(), "CNN update: observation bytes");
         let (n0, n1) = self.split(n);
@@ -739,11 +815,11 @@ impl CnnUpdate {
         let layers = layers(d, p, &self.permuted);
         let [h0, h1] = &mut self.halves;
         let (obs0, obs1) = obs.split_at(n0 * d.obs_len());
-        let row = d.held_phi_len();
+        let row = d.held_len();
         let (held0, held1) = match held {
-            Some(phi) => {
-                assert!(phi.len() >= n * row, "CNN update: held modules' outputs for {} of {n} samples", phi.len() / row.max(1));
-                let (a, b) = phi.split_at(n0 * row);
+            Some(held) => {
+                assert!(held.len() >= n * row, "CNN update: held columns' outputs for {} of {n} samples", held.len() / row.max(1));
+                let (a, b) = held.split_at(n0 * row);
                 (Some(a), Some(b))
             }
             None => (None, None),
@@ -774,14 +850,15 @@ impl CnnUpdate {
         self.values[..n].copy_from_slice(&h.values[..n]);
     }
 
-    /// A CompoNet's held modules' probabilities `Phi` `(n, k, A)` of `n` observations under `p`, into `out`,
-    /// a half's capacity at a time, the chunks shared out between the halves when `parallel` (each chunk the
-    /// same computation either way, so one thread and two give the same values). They depend on the held
-    /// modules alone, which no update changes, so an update computes them once for its rollout
-    /// ([`crate::Ppo`]'s optimiser) instead of at every minibatch of every epoch.
-    pub(crate) fn held_phi(&mut self, p: &[&[f32]], obs: &[u8], n: usize, out: &mut [f32], parallel: bool) {
-        assert!(self.dims.composition == Composition::CompoNet && self.dims.columns > 1, "CNN update: held modules' outputs of a network without held modules");
-        let (ol, row) = (self.dims.obs_len(), self.dims.held_phi_len());
+    /// What the last column reads of the held ones ([`CnnDims::held_len`]: a CompoNet's held modules'
+    /// probabilities `Phi`, a progressive network's held activations) for `n` observations under `p`, into
+    /// `out` `(n, held_len)`, a half's capacity at a time, the chunks shared out between the halves when
+    /// `parallel` (each chunk the same computation either way, so one thread and two give the same values).
+    /// They depend on the held columns alone, which no update changes, so an update computes them once for
+    /// its rollout ([`crate::Ppo`]'s optimiser) instead of at every minibatch of every epoch.
+    pub(crate) fn held_outputs(&mut self, p: &[&[f32]], obs: &[u8], n: usize, out: &mut [f32], parallel: bool) {
+        assert!(self.dims.held_len() > 0, "CNN update: held columns' outputs of a network of one column");
+        let (ol, row) = (self.dims.obs_len(), self.dims.held_len());
         assert_eq!(obs.len(), n * ol, "CNN update: observation bytes");
         assert!(out.len() >= n * row, "CNN update: {} values for {n} samples' held outputs", out.len());
         self.permute_weights(p);
@@ -797,7 +874,7 @@ impl CnnUpdate {
             for (dst, obs) in chunks {
                 let m = obs.len() / ol;
                 h.held_forward(d, &layers, obs, m);
-                dst.copy_from_slice(&h.phi[..m * row]);
+                h.held_values(d, m, dst);
             }
         };
         if parallel {
@@ -973,14 +1050,14 @@ mod tests {
             // Acting's one-pass forward gives the same values, but for rounding.
             cnn.infer(&p, &obs, n);
             let one_pass = cnn.outputs_and_grads(n).0.to_vec();
-            // A CompoNet's held modules' outputs made once for the rollout, as the optimiser does.
-            let held = (dims.held_phi_len() > 0).then(|| {
-                let mut phi = vec![0f32; n * dims.held_phi_len()];
-                cnn.held_phi(&p, &obs, n, &mut phi, false);
-                let mut on_two = vec![0f32; phi.len()];
-                cnn.held_phi(&p, &obs, n, &mut on_two, true);
-                assert_eq!(phi, on_two, "two threads change the held modules' outputs");
-                phi
+            // The held columns' outputs made once for the rollout, as the optimiser does.
+            let held = (dims.held_len() > 0).then(|| {
+                let mut held = vec![0f32; n * dims.held_len()];
+                cnn.held_outputs(&p, &obs, n, &mut held, false);
+                let mut on_two = vec![0f32; held.len()];
+                cnn.held_outputs(&p, &obs, n, &mut on_two, true);
+                assert_eq!(held, on_two, "two threads change the held columns' outputs");
+                held
             });
             let mut grads_by_threads = Vec::new();
             for (parallel, held) in [(false, None), (true, None), (false, held.as_deref())] {
@@ -1000,7 +1077,7 @@ mod tests {
             assert_eq!(grads_by_threads[0], grads_by_threads[1], "two threads change the gradients");
             if held.is_some() {
                 for (i, (got, want)) in grads_by_threads[2].iter().zip(&grads_by_threads[0]).enumerate() {
-                    close(got, want, 1e-5, &format!("gradient {i} over the held modules' outputs made beforehand"));
+                    close(got, want, 1e-5, &format!("gradient {i} over the held columns' outputs made beforehand"));
                 }
             }
             assert_eq!(grads_by_threads[0].len(), vars.len(), "a gradient for each trained parameter");

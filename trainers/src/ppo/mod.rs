@@ -157,9 +157,10 @@ pub struct Ppo {
     mb_adv: Vec<f32>,
     mb_ret: Vec<f32>,
     mb_val: Vec<f32>,
-    /// A CompoNet's held modules' probabilities Phi `(k, A)` of every rollout sample, made once per update
-    /// (they do not change while it runs), and the minibatch's rows of them.
-    held_phi: Vec<f32>,
+    /// What the training column reads of the held ones for every rollout sample (a CompoNet's held modules'
+    /// probabilities Phi `(k, A)`, a progressive network's held activations), made once per update (they do
+    /// not change while it runs), and the minibatch's rows of them.
+    held: Vec<f32>,
     mb_held: Vec<f32>,
 }
 
@@ -187,7 +188,7 @@ impl Ppo {
             mb_adv: vec![0.0; mb],
             mb_ret: vec![0.0; mb],
             mb_val: vec![0.0; mb],
-            held_phi: Vec::new(),
+            held: Vec::new(),
             mb_held: Vec::new(),
             lp_row: vec![0.0; actions],
             patches: RefCell::new(Vec::new()),
@@ -408,11 +409,11 @@ impl Ppo {
             self.mb_ret[k] = r.returns[i];
             self.mb_val[k] = r.values[i];
         }
-        let row = self.cnn.as_ref().map_or(0, |c| c.dims().held_phi_len());
-        if row > 0 && !self.held_phi.is_empty() {
+        let row = self.cnn.as_ref().map_or(0, |c| c.dims().held_len());
+        if row > 0 && !self.held.is_empty() {
             grow(&mut self.mb_held, m * row);
             for (k, &i) in self.idx[start..start + m].iter().enumerate() {
-                self.mb_held[k * row..(k + 1) * row].copy_from_slice(&self.held_phi[i * row..(i + 1) * row]);
+                self.mb_held[k * row..(k + 1) * row].copy_from_slice(&self.held[i * row..(i + 1) * row]);
             }
         }
         if self.cfg.norm_adv {
@@ -480,7 +481,7 @@ impl Ppo {
         let (mut loss, bc_kl) = {
             let read = VarsRead::of(self.net.all_vars());
             let p = cnn_params(&read)?;
-            let row = cnn.dims().held_phi_len();
+            let row = cnn.dims().held_len();
             cnn.forward(&p, obs, m, parallel, (row > 0).then(|| &self.mb_held[..m * row]));
             let (logits, values, d_logits, d_values) = cnn.outputs_and_grads(m);
             let coefs = LossCoefs::from_config(&self.cfg);
@@ -538,17 +539,16 @@ impl Ppo {
         let mut sums = [0f64; 7];
         let mut bc_sum: Option<f64> = None;
         let mut count = 0usize;
-        self.held_phi.clear();
-        if self.written_out() {
-            // A CompoNet's held modules' outputs of the whole rollout, once: a minibatch then runs the training
-            // module's column alone.
+        let row = if self.written_out() { cnn_buffers(&mut self.cnn, &self.net, mb).dims().held_len() } else { 0 };
+        if row == 0 {
+            self.held.clear();
+        } else {
+            // The held columns' outputs of the whole rollout, once (overwriting the last update's): a minibatch
+            // then runs the training column alone, with its adapters or module over its rows of them.
             let cnn = cnn_buffers(&mut self.cnn, &self.net, mb);
-            let row = cnn.dims().held_phi_len();
-            if row > 0 {
-                self.held_phi.resize(b * row, 0.0);
-                let read = VarsRead::of(self.net.all_vars());
-                cnn.held_phi(&cnn_params(&read)?, &self.rollout.obs_u8[..b * self.net.obs_len()], b, &mut self.held_phi, self.update_threads > 1);
-            }
+            self.held.resize(b * row, 0.0);
+            let read = VarsRead::of(self.net.all_vars());
+            cnn.held_outputs(&cnn_params(&read)?, &self.rollout.obs_u8[..b * self.net.obs_len()], b, &mut self.held, self.update_threads > 1);
         }
         for _ in 0..self.cfg.update_epochs {
             for i in (1..b).rev() {

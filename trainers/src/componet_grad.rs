@@ -10,9 +10,14 @@
 //! ```text
 //! d s_r = w_r (d w_r - sum_r' w_r' d w_r'),   d q = sum_r d s_r k_r / sqrt(d),   d k_r = d s_r q / sqrt(d)
 //! ```
+//!
+//! The attention's per-sample loops are compiled for each x86-64 level as [`crate::linalg`]'s elementwise
+//! loops are, their dot products in [`dot_product`]'s fixed lanes.
 
 use crate::componet::positional_encoding;
-use crate::linalg::{grow, relu_mask, Dense};
+use multiversion::multiversion;
+
+use crate::linalg::{dot_product, grow, relu_mask, Dense};
 
 /// A module's layers as slices: its internal policy (ReLU after each), its attention heads (`out_query`,
 /// `out_key`, `in_query`, `in_key`, `in_value`; none for the first module) and its output layer.
@@ -55,6 +60,7 @@ pub(crate) struct ModuleTape {
 }
 
 /// `w = softmax_r(q . keys_r / sqrt(d))` per sample: `q` `(n, d)`, `keys` `(n * r, d)`, `w` `(n, r)`.
+#[multiversion(targets = "simd")]
 fn attend(q: &[f32], keys: &[f32], n: usize, r: usize, d: usize, w: &mut [f32]) {
     let scale = (d as f64).sqrt() as f32;
     for i in 0..n {
@@ -62,7 +68,7 @@ fn attend(q: &[f32], keys: &[f32], n: usize, r: usize, d: usize, w: &mut [f32]) 
         let wi = &mut w[i * r..(i + 1) * r];
         for (j, wj) in wi.iter_mut().enumerate() {
             let k = &keys[(i * r + j) * d..(i * r + j + 1) * d];
-            *wj = qi.iter().zip(k).map(|(a, b)| a * b).sum::<f32>() / scale;
+            *wj = dot_product(qi, k) / scale;
         }
         let max = wi.iter().copied().fold(f32::NEG_INFINITY, f32::max);
         let mut sum = 0.0;
@@ -75,6 +81,7 @@ fn attend(q: &[f32], keys: &[f32], n: usize, r: usize, d: usize, w: &mut [f32]) 
 }
 
 /// `out[i] = sum_r w[i, r] x[i, r]`: `w` `(n, r)`, `x` `(n * r, width)`, `out` `(n, width)`.
+#[multiversion(targets = "simd")]
 fn weighted_rows(w: &[f32], x: &[f32], n: usize, r: usize, width: usize, out: &mut [f32]) {
     for i in 0..n {
         let o = &mut out[i * width..(i + 1) * width];
@@ -87,6 +94,7 @@ fn weighted_rows(w: &[f32], x: &[f32], n: usize, r: usize, width: usize, out: &m
 }
 
 /// The backward of [`attend`] given `d_w` (overwritten with `d s`): `d_q` `(n, d)` and `d_keys` `(n * r, d)`.
+#[multiversion(targets = "simd")]
 fn attend_backward(q: &[f32], keys: &[f32], w: &[f32], d_w: &mut [f32], n: usize, r: usize, d: usize, d_q: &mut [f32], d_keys: &mut [f32]) {
     let scale = (d as f64).sqrt() as f32;
     for i in 0..n {
@@ -243,7 +251,7 @@ impl ModuleTape {
             let dx = &self.d_xh[i * w..i * w + d];
             for j in 0..r {
                 let row = (i * r + j) * d..(i * r + j + 1) * d;
-                self.d_w[i * r + j] = dx.iter().zip(&self.values[row.clone()]).map(|(a, b)| a * b).sum();
+                self.d_w[i * r + j] = dot_product(dx, &self.values[row.clone()]);
                 let wj = self.w_in[i * r + j];
                 self.d_values[row].iter_mut().zip(dx).for_each(|(o, g)| *o = wj * g);
             }

@@ -261,6 +261,22 @@ pub(crate) fn column_sums(m: &[f32], rows: usize, cols: usize, out: &mut [f32]) 
     }
 }
 
+/// `a . b` summed in 16 lanes, then the lanes and the tail in order: one running sum would not vectorise
+/// (Rust keeps a sum's order), this does, in the same order in every version.
+#[multiversion(targets = "simd")]
+pub(crate) fn dot_product(a: &[f32], b: &[f32]) -> f32 {
+    const LANES: usize = 16;
+    let n = a.len().min(b.len());
+    let (mut lanes, split) = ([0f32; LANES], n - n % LANES);
+    for (x, y) in a[..split].chunks_exact(LANES).zip(b[..split].chunks_exact(LANES)) {
+        for l in 0..LANES {
+            lanes[l] += x[l] * y[l];
+        }
+    }
+    let tail: f32 = a[split..n].iter().zip(&b[split..n]).map(|(x, y)| x * y).sum();
+    lanes.iter().sum::<f32>() + tail
+}
+
 /// Grows a buffer kept between passes to at least `len` values (never shrinks it: a batch may be smaller).
 pub(crate) fn grow(v: &mut Vec<f32>, len: usize) {
     if v.len() < len {

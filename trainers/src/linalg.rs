@@ -277,6 +277,23 @@ pub(crate) fn dot_product(a: &[f32], b: &[f32]) -> f32 {
     lanes.iter().sum::<f32>() + tail
 }
 
+/// A fingerprint of the values of `slices` (every value bit for bit, and each slice's length): what a cache
+/// of outputs made from them is valid for. FNV-1a in four interleaved lanes (one multiply chain would be
+/// latency-bound), then folded.
+pub(crate) fn fingerprint<'a>(slices: impl IntoIterator<Item = &'a [f32]>) -> u64 {
+    let mut lanes = [0xcbf2_9ce4_8422_2325u64; 4];
+    let mut mix = |lane: usize, v: f32| lanes[lane] = (lanes[lane] ^ u64::from(v.to_bits())).wrapping_mul(0x0000_0100_0000_01b3);
+    for values in slices {
+        let mut quads = values.chunks_exact(4);
+        for q in &mut quads {
+            (0..4).for_each(|lane| mix(lane, q[lane]));
+        }
+        quads.remainder().iter().for_each(|&v| mix(0, v));
+        (0..4).for_each(|lane| mix(lane, f32::from_bits(values.len() as u32)));
+    }
+    lanes.iter().fold(0u64, |h, &l| (h ^ l).wrapping_mul(0x0000_0100_0000_01b3))
+}
+
 /// Grows a buffer kept between passes to at least `len` values (never shrinks it: a batch may be smaller).
 pub(crate) fn grow(v: &mut Vec<f32>, len: usize) {
     if v.len() < len {

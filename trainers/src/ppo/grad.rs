@@ -62,7 +62,7 @@
 
 use crate::columns::Composition;
 use crate::componet_grad::{ModuleDense, ModuleTape};
-use crate::linalg::{add_bias_in_place, column_sums, grow, join, matmul, matmul_wt, relu, relu_mask, transpose_map, Dense, VarsRead, View};
+use crate::linalg::{add_bias_in_place, column_sums, fingerprint, grow, join, matmul, matmul_wt, relu, relu_mask, transpose_map, Dense, VarsRead, View};
 use crate::conv::{col2im_nhwc, im2col_nhwc, nature_sizes, space_to_depth_u8, NATURE_CONVS, NATURE_HIDDEN};
 
 /// Frames whose conv1 input is made and multiplied at a time. 8 Atari frames' cells are 0.9 MB, still in the
@@ -883,6 +883,25 @@ impl CnnUpdate {
             even.append(&mut odd);
             held(h0, even);
         }
+    }
+
+    /// The held columns' values that the last [`CnnUpdate::infer`] of `n` observations read, as
+    /// [`CnnUpdate::held_outputs`] gives them (`n * held_len` values into `out`), so that acting can hand
+    /// them to the update; false, and `out` untouched, where that pass ran its two halves (more observations
+    /// than a half takes).
+    pub(crate) fn inferred_held(&mut self, n: usize, out: &mut [f32]) -> bool {
+        if self.dims.held_len() == 0 || n > self.halves[0].values.len() {
+            return false;
+        }
+        self.halves[0].held_values(&self.dims, n, out);
+        true
+    }
+
+    /// A fingerprint of the held columns' parameters in `p` (every value, bit for bit): what their values
+    /// ([`CnnUpdate::held_outputs`], [`CnnUpdate::inferred_held`]) are valid for.
+    pub(crate) fn held_fingerprint(&self, p: &[&[f32]]) -> u64 {
+        let columns = per_column(&self.dims, p);
+        fingerprint(columns[..self.dims.columns - 1].iter().flat_map(|c| c.iter().copied()))
     }
 
     /// The last forward pass's `(logits, values)` and the buffers for their gradients `(d_logits,

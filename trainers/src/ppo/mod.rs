@@ -162,6 +162,13 @@ pub struct Ppo {
     /// not change while it runs), and the minibatch's rows of them.
     held: Vec<f32>,
     mb_held: Vec<f32>,
+    /// Acting already runs the held columns: `act` writes their values into `held` at the rollout's next
+    /// step, and keeps the observations they are of, so that `store` can tell whether the step it stores is
+    /// that one; whether each step's are acting's; and the fingerprint of the held columns' parameters at
+    /// the rollout's first act, which the update's must equal for it to take them rather than make them again.
+    acted_obs: Vec<u8>,
+    held_acted: Vec<bool>,
+    held_acted_fingerprint: Option<u64>,
 }
 
 impl Ppo {
@@ -190,6 +197,9 @@ impl Ppo {
             mb_val: vec![0.0; mb],
             held: Vec::new(),
             mb_held: Vec::new(),
+            acted_obs: Vec::new(),
+            held_acted: vec![false; cfg.n_steps],
+            held_acted_fingerprint: None,
             lp_row: vec![0.0; actions],
             patches: RefCell::new(Vec::new()),
             update_threads: crate::linalg::default_update_threads(),
@@ -313,6 +323,18 @@ impl Ppo {
                 let read = VarsRead::of(self.net.all_vars());
                 let p = cnn_params(&read)?;
                 cnn.infer(&p, bytes, n);
+                // The held columns' values the update reads, at the rollout's next step, for `store` to keep.
+                self.acted_obs.clear();
+                let (row, at) = (cnn.dims().held_len(), self.rollout.steps * n);
+                if row > 0 && n == self.cfg.n_envs && !self.rollout.is_full() {
+                    self.held.resize(self.cfg.batch_size() * row, 0.0);
+                    if cnn.inferred_held(n, &mut self.held[at * row..(at + n) * row]) {
+                        if self.rollout.steps == 0 {
+                            self.held_acted_fingerprint = Some(cnn.held_fingerprint(&p));
+                        }
+                        self.acted_obs.extend_from_slice(bytes);
+                    }
+                }
                 let (logits, values, _, _) = cnn.outputs_and_grads(n);
                 (logits.to_vec(), values.to_vec())
             }
@@ -354,6 +376,9 @@ impl Ppo {
             ObsRef::F32(x) if !r.obs_f32.is_empty() && x.len() == n * ol => r.obs_f32[at * ol..(at + n) * ol].copy_from_slice(x),
             _ => return Err(format!("PPO store: need {n} observations of {ol} values of the network's dtype")),
         }
+        // The step's held values are acting's where its observations are the ones the last act saw.
+        self.held_acted[r.steps] = !self.acted_obs.is_empty() && matches!(obs, ObsRef::U8(x) if x == self.acted_obs.as_slice());
+        self.acted_obs.clear();
         for e in 0..n {
             r.actions[at + e] = act.actions[e] as u32;
             r.log_probs[at + e] = act.log_probs[e];
@@ -390,6 +415,7 @@ impl Ppo {
         self.finish_rollout(last_obs, last_starts)?;
         let s = self.optimise()?;
         self.rollout.clear();
+        self.held_acted.fill(false);
         Ok(s)
     }
 
@@ -543,12 +569,17 @@ impl Ppo {
         if row == 0 {
             self.held.clear();
         } else {
-            // The held columns' outputs of the whole rollout, once (overwriting the last update's): a minibatch
-            // then runs the training column alone, with its adapters or module over its rows of them.
+            // The held columns' outputs of the whole rollout, once: a minibatch then runs the training column
+            // alone, with its adapters or module over its rows of them. Acting's, where every step has them
+            // under the same held parameters; else made here (overwriting them).
             let cnn = cnn_buffers(&mut self.cnn, &self.net, mb);
-            self.held.resize(b * row, 0.0);
             let read = VarsRead::of(self.net.all_vars());
-            cnn.held_outputs(&cnn_params(&read)?, &self.rollout.obs_u8[..b * self.net.obs_len()], b, &mut self.held, self.update_threads > 1);
+            let p = cnn_params(&read)?;
+            let acted = self.held.len() == b * row && self.held_acted.iter().all(|&a| a) && self.held_acted_fingerprint == Some(cnn.held_fingerprint(&p));
+            if !acted {
+                self.held.resize(b * row, 0.0);
+                cnn.held_outputs(&p, &self.rollout.obs_u8[..b * self.net.obs_len()], b, &mut self.held, self.update_threads > 1);
+            }
         }
         for _ in 0..self.cfg.update_epochs {
             for i in (1..b).rev() {
@@ -796,3 +827,57 @@ impl Learner for PpoLearner {
 
 /// The policy's ONNX graph (the names and metadata keys every policy export shares: [`crate::export`]).
 pub use onnx::ppo_policy_onnx;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::columns::Composition;
+
+    /// Acting's held values, kept by `store`, are the ones the update would make of the rollout (but for
+    /// rounding: acting's products take fewer rows), and an update takes them; with the parameters loaded
+    /// anew mid-rollout (so the held columns changed since its first act) it makes them again.
+    #[test]
+    fn acting_hands_the_update_the_held_columns_values_while_their_parameters_stay() {
+        for composition in [Composition::Progressive, Composition::ProgressiveTrunk, Composition::CompoNet] {
+            let (shape, a) = ([4usize, 44, 52], 4usize);
+            let ol: usize = shape.iter().product();
+            let cfg = PpoConfig { n_envs: 2, n_steps: 4, update_epochs: 1, n_minibatches: 2, total_steps: 1 << 20, columns: 3, composition, ..PpoConfig::paper() };
+            let mut p = Ppo::new(cfg.clone(), &shape, a, 9).unwrap();
+            let other = Ppo::new(cfg.clone(), &shape, a, 10).unwrap().parameters().unwrap();
+            let mut rng = Rng::new(4);
+            let mut frames = |n: usize| -> Vec<u8> { (0..n * ol).map(|_| rng.below(256) as u8).collect() };
+            for reload in [false, true] {
+                for t in 0..cfg.n_steps {
+                    if reload && t == 2 {
+                        p.load_parameters(&other).unwrap();
+                    }
+                    let obs = frames(2);
+                    let act = p.act(ObsRef::U8(&obs), 2).unwrap();
+                    p.store(ObsRef::U8(&obs), &[t == 0; 2], &act, &[1.0, 0.0]).unwrap();
+                }
+                assert!(p.held_acted.iter().all(|&x| x), "{composition:?}: every step's held values from acting");
+                let acted = p.held.clone();
+                let b = cfg.batch_size();
+                let mut made = vec![0f32; acted.len()];
+                {
+                    let cnn = cnn_buffers(&mut p.cnn, &p.net, cfg.minibatch_size());
+                    let read = VarsRead::of(p.net.all_vars());
+                    cnn.held_outputs(&cnn_params(&read).unwrap(), &p.rollout.obs_u8[..b * ol], b, &mut made, false);
+                }
+                if reload {
+                    p.update(ObsRef::U8(&frames(2)), &[false; 2]).unwrap();
+                    assert!(acted != made, "{composition:?}: the reload changed the held columns");
+                    assert_eq!(p.held, made, "{composition:?}: the update made the held values again");
+                } else {
+                    let scale = made.iter().fold(1f32, |m, x| m.max(x.abs()));
+                    let diff = acted.iter().zip(&made).fold(0f32, |m, (x, y)| m.max((x - y).abs()));
+                    assert!(diff <= 1e-5 * scale, "{composition:?}: acting's held values differ by {diff} (scale {scale})");
+                    // A mark on them shows which the update used: acting's stay, made ones would overwrite it.
+                    p.held[0] += 1.0;
+                    p.update(ObsRef::U8(&frames(2)), &[false; 2]).unwrap();
+                    assert_eq!(p.held[0], acted[0] + 1.0, "{composition:?}: the update took acting's");
+                }
+            }
+        }
+    }
+}

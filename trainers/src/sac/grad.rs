@@ -29,7 +29,7 @@
 //! is first sampled, for one fingerprint of those parameters, [`held_fingerprint`]) and hands the passes them.
 
 use crate::componet_grad::{ModuleDense, ModuleTape};
-use crate::linalg::{grow, matmul, relu_mask, Dense, View};
+use crate::linalg::{fingerprint, grow, matmul, relu_mask, Dense, View};
 
 /// A critic's three layers, in order.
 pub(crate) type CriticLayers<'a> = [Dense<'a>; 3];
@@ -289,20 +289,7 @@ impl ActorTape {
 /// cache of their outputs is valid for.
 pub(crate) fn held_fingerprint(c: &CompoLayers<'_>) -> u64 {
     let dense = c.first.iter().chain(c.held.iter().flat_map(|m| m.policy.iter().chain(m.heads.iter().flatten()).chain([&m.output])));
-    // FNV-1a in four interleaved lanes (one multiply chain would be latency-bound), then folded.
-    let mut lanes = [0xcbf2_9ce4_8422_2325u64; 4];
-    let mut mix = |lane: usize, v: f32| lanes[lane] = (lanes[lane] ^ u64::from(v.to_bits())).wrapping_mul(0x0000_0100_0000_01b3);
-    for d in dense {
-        for values in [d.w, d.b] {
-            let mut quads = values.chunks_exact(4);
-            for q in &mut quads {
-                (0..4).for_each(|lane| mix(lane, q[lane]));
-            }
-            quads.remainder().iter().for_each(|&v| mix(0, v));
-            (0..4).for_each(|lane| mix(lane, f32::from_bits(values.len() as u32)));
-        }
-    }
-    lanes.iter().fold(0u64, |h, &l| (h ^ l).wrapping_mul(0x0000_0100_0000_01b3))
+    fingerprint(dense.flat_map(|d| [d.w, d.b]))
 }
 
 fn softplus(x: f32) -> f32 {

@@ -50,10 +50,12 @@
 //!
 //! The same holds for a progressive network's held columns: what the last column reads of them (conv1's and
 //! conv2's outputs, whose patches its adapters take, the flattened conv3 and the features) is fixed for each
-//! observation. So the optimiser makes what the last column reads of the held ones once per update for the
-//! whole rollout ([`CnnUpdate::held_outputs`]; a progressive network's 86 KB per held column and frame at
-//! 84x84, 89 MB for a rollout of 1,024 frames) and hands each minibatch its rows, so that a minibatch runs
-//! the training column alone (a progressive network's remakes the patches of its rows).
+//! observation. So what the last column reads of the held ones is made once for the whole rollout (a
+//! progressive network's 86 KB per held column and frame at 84x84, 89 MB for a rollout of 1,024 frames):
+//! by acting's pass, which runs the held columns anyway ([`CnnUpdate::inferred_held`]), or by the optimiser
+//! at the update ([`CnnUpdate::held_outputs`]) where acting's are missing or their parameters changed since.
+//! Each minibatch gets its rows, so that it runs the training column alone (a progressive network's remakes
+//! the patches of its rows).
 //!
 //! Two update threads split the minibatch into halves, each with its own forward and backward into its own
 //! buffers; the halves' gradients are summed in a fixed order, so one thread and two give the same result.

@@ -19,7 +19,8 @@
 //! ```
 //!
 //! The attention's per-sample loops are compiled for each x86-64 level as [`crate::linalg`]'s elementwise
-//! loops are, their dot products in [`dot_product`]'s fixed lanes.
+//! loops are; a query's product with its key bias (`d` values) takes [`dot_product`]'s fixed lanes, the
+//! scores' products over `A` values are too short to gain from them.
 
 use crate::componet::positional_encoding;
 use multiversion::multiversion;

@@ -489,8 +489,9 @@ impl Half {
     }
 
     /// Forward pass over `n` observations' bytes: the columns in order, then the last one's heads (and
-    /// their adapters from the earlier columns' features). A CompoNet's held modules reach the last one only
-    /// through their probabilities Phi `(n, k, A)`: given as `held`, their columns are not run.
+    /// their adapters from the earlier columns' features). What the last column reads of the held ones
+    /// ([`CnnDims::held_len`] a sample: a CompoNet's Phi, a progressive network's held activations) may be
+    /// given as `held`: the held columns are then not run.
     fn forward(&mut self, d: &CnnDims, layers: &[Layers<'_>], obs: &[u8], n: usize, held: Option<&[f32]>) {
         let last = d.columns - 1;
         match held {

@@ -565,14 +565,12 @@ impl Ppo {
         let mut sums = [0f64; 7];
         let mut bc_sum: Option<f64> = None;
         let mut count = 0usize;
-        let row = if self.written_out() { cnn_buffers(&mut self.cnn, &self.net, mb).dims().held_len() } else { 0 };
-        if row == 0 {
-            self.held.clear();
-        } else {
+        let cnn = if self.written_out() { Some(cnn_buffers(&mut self.cnn, &self.net, mb)) } else { None };
+        if let Some(cnn) = cnn.filter(|c| c.dims().held_len() > 0) {
             // The held columns' outputs of the whole rollout, once: a minibatch then runs the training column
             // alone, with its adapters or module over its rows of them. Acting's, where every step has them
             // under the same held parameters; else made here (overwriting them).
-            let cnn = cnn_buffers(&mut self.cnn, &self.net, mb);
+            let row = cnn.dims().held_len();
             let read = VarsRead::of(self.net.all_vars());
             let p = cnn_params(&read)?;
             let acted = self.held.len() == b * row && self.held_acted.iter().all(|&a| a) && self.held_acted_fingerprint == Some(cnn.held_fingerprint(&p));
@@ -580,6 +578,8 @@ impl Ppo {
                 self.held.resize(b * row, 0.0);
                 cnn.held_outputs(&p, &self.rollout.obs_u8[..b * self.net.obs_len()], b, &mut self.held, self.update_threads > 1);
             }
+        } else {
+            self.held.clear();
         }
         for _ in 0..self.cfg.update_epochs {
             for i in (1..b).rev() {
